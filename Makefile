@@ -1,0 +1,42 @@
+# Two commands do all the set-up: `make demo` and `make test`.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed-stamp
+SF ?= 0.1
+
+.PHONY: venv test lint typecheck pytest demo clean
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+lint: venv
+	$(BIN)/ruff check .
+
+typecheck: venv
+	$(BIN)/mypy
+
+# pytest exits 5 when it collects no tests; that must fail, never pass as green.
+pytest: venv
+	$(BIN)/pytest -q; rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing"; exit 1; fi; exit $$rc
+
+test: lint typecheck pytest
+
+demo: venv
+	$(BIN)/rlqopt workload tpch-data --sf $(SF) --engine duckdb --database data/tpch.duckdb
+	$(BIN)/rlqopt query --backend duckdb --database data/tpch.duckdb \
+	  "SELECT n_name, round(sum(l_extendedprice * (1 - l_discount)), 2) AS revenue \
+	   FROM customer, orders, lineitem, supplier, nation, region \
+	   WHERE c_custkey = o_custkey AND l_orderkey = o_orderkey AND l_suppkey = s_suppkey \
+	     AND c_nationkey = s_nationkey AND s_nationkey = n_nationkey AND n_regionkey = r_regionkey \
+	     AND r_name = 'ASIA' AND o_orderdate >= DATE '1994-01-01' AND o_orderdate < DATE '1995-01-01' \
+	   GROUP BY n_name ORDER BY revenue DESC"
+
+clean:
+	rm -rf $(VENV) data/*.duckdb

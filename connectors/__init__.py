@@ -1,0 +1,42 @@
+"""The I/O layer: one `Connector` protocol, implemented for PostgreSQL and DuckDB.
+
+Everything above this package (optimizer, cleaning, server) talks to an engine
+only through `Connector`, so the rest of rlqopt is engine-agnostic.
+"""
+
+from connectors.base import (
+    ColumnStats,
+    ConfigError,
+    Connector,
+    ConnectorError,
+    ExplainResult,
+    QueryError,
+    QueryResult,
+    QueryTimeout,
+    TableStats,
+    TimedRun,
+    UnknownTableError,
+)
+from connectors.factory import connect
+from connectors.quoting import quote_ident, quote_literal, quote_qualified
+from connectors.settings import Settings, get_settings
+
+__all__ = [
+    "ColumnStats",
+    "ConfigError",
+    "Connector",
+    "ConnectorError",
+    "ExplainResult",
+    "QueryError",
+    "QueryResult",
+    "QueryTimeout",
+    "Settings",
+    "TableStats",
+    "TimedRun",
+    "UnknownTableError",
+    "connect",
+    "get_settings",
+    "quote_ident",
+    "quote_literal",
+    "quote_qualified",
+]

@@ -1,0 +1,19 @@
+"""Build the configured connector."""
+
+from __future__ import annotations
+
+from connectors.base import Connector
+from connectors.settings import Settings, get_settings
+
+
+def connect(settings: Settings | None = None) -> Connector:
+    settings = settings or get_settings()
+    if settings.backend == "postgres":
+        from connectors.postgres import PostgresConnector
+
+        return PostgresConnector(
+            settings.pg_dsn, max_size=settings.pg_pool_max, connect_timeout_s=settings.connect_timeout_s
+        )
+    from connectors.duckdb import DuckDBConnector
+
+    return DuckDBConnector(settings.duckdb_path)

@@ -1,0 +1,41 @@
+"""All of rlqopt's configuration, read once from the environment (prefix ``RLQOPT_``).
+
+Kept in the bottom layer so every package can read the same settings without
+importing the server.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="RLQOPT_", env_file=".env", extra="ignore")
+
+    backend: Literal["postgres", "duckdb"] = "duckdb"
+    pg_dsn: str = "postgresql://postgres@127.0.0.1:5432/postgres"
+    pg_pool_max: int = Field(8, ge=1)
+    duckdb_path: Path = REPO_ROOT / "data" / "tpch.duckdb"
+    data_dir: Path = REPO_ROOT / "data"
+    shared_dir: Path = REPO_ROOT.parent / "shared"
+    connect_timeout_s: float = Field(5.0, gt=0)
+
+    @property
+    def job_dir(self) -> Path:
+        return self.shared_dir / "workloads" / "job"
+
+    @property
+    def hospital_dir(self) -> Path:
+        return self.shared_dir / "datasets" / "hospital"
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    return Settings()

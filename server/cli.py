@@ -1,0 +1,22 @@
+"""The `rlqopt` command line: one typer app, with one module per command group.
+
+Workload and benchmark commands are the harness's front door, so this module
+(and only this one in `server/`) may import `workloads`, lazily, inside commands.
+"""
+
+from __future__ import annotations
+
+import typer
+
+from server.commands import query
+
+app = typer.Typer(
+    help="rlqopt: a learned join-order optimizer and AlphaClean data cleaning for PostgreSQL and DuckDB.",
+    no_args_is_help=True,
+    pretty_exceptions_show_locals=False,
+)
+app.command("query")(query.query)
+
+
+if __name__ == "__main__":
+    app()

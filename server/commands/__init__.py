@@ -1,0 +1,1 @@
+"""One module per `rlqopt` command group; `server.cli` wires them together."""

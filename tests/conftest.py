@@ -1,0 +1,123 @@
+"""Fixtures for live engines: a real PostgreSQL and an embedded DuckDB, never mocks.
+
+PostgreSQL comes from, in order: ``RLQOPT_PG_DSN`` (or the default DSN) when
+reachable; a throwaway cluster started with pytest-postgresql when ``pg_ctl``
+exists; otherwise the tests that need it skip, naming what is missing. Each
+test session works in its own freshly created database, so it never touches
+the server's existing data.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import shutil
+import tempfile
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import psycopg
+import pytest
+from psycopg import sql
+
+from connectors import Settings
+from connectors.duckdb import DuckDBConnector
+from connectors.postgres import PostgresConnector
+
+
+def _reachable(dsn: str) -> bool:
+    try:
+        psycopg.connect(dsn, connect_timeout=3).close()
+        return True
+    except psycopg.Error:
+        return False
+
+
+def _pg_ctl() -> str | None:
+    found = shutil.which("pg_ctl") or next(
+        iter(sorted(glob.glob("/usr/lib/postgresql/*/bin/pg_ctl"), reverse=True)), None
+    )
+    return found
+
+
+@pytest.fixture(scope="session")
+def pg_server_dsn() -> Iterator[str]:
+    """A DSN for a maintenance database on a live server."""
+    dsn = os.environ.get("RLQOPT_PG_DSN") or Settings().pg_dsn
+    if _reachable(dsn):
+        yield dsn
+        return
+    pg_ctl = _pg_ctl()
+    if pg_ctl is None:
+        pytest.skip(f"no PostgreSQL: {dsn!r} is unreachable (set RLQOPT_PG_DSN) and pg_ctl is not installed")
+    from pytest_postgresql.executors.proc import PostgreSQLExecutor
+
+    tmp = Path(tempfile.mkdtemp(prefix="rlqopt-pg-"))
+    executor = PostgreSQLExecutor(
+        executable=pg_ctl,
+        host="127.0.0.1",
+        port=55432,
+        datadir=str(tmp / "data"),
+        unixsocketdir=str(tmp),
+        logfile=str(tmp / "pg.log"),
+        startparams="-w",
+        dbname="postgres",
+    )
+    try:
+        executor.start()
+    except Exception as exc:
+        pytest.skip(f"no PostgreSQL: {dsn!r} is unreachable and a throwaway cluster failed to start: {exc}")
+    try:
+        yield "postgresql://postgres@127.0.0.1:55432/postgres"
+    finally:
+        executor.stop()
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def pg_dsn(pg_server_dsn: str) -> Iterator[str]:
+    """A DSN for a database created for this test session and dropped after it."""
+    name = f"rlqopt_test_{uuid.uuid4().hex[:10]}"
+    with psycopg.connect(pg_server_dsn, autocommit=True) as conn:
+        conn.execute(sql.SQL("CREATE DATABASE {}").format(sql.Identifier(name)))
+    info = psycopg.conninfo.conninfo_to_dict(pg_server_dsn)
+    info["dbname"] = name
+    yield psycopg.conninfo.make_conninfo(**info)  # type: ignore[arg-type]
+    with psycopg.connect(pg_server_dsn, autocommit=True) as conn:
+        conn.execute(sql.SQL("DROP DATABASE IF EXISTS {} WITH (FORCE)").format(sql.Identifier(name)))
+
+
+@pytest.fixture(scope="session")
+def pg(pg_dsn: str) -> Iterator[PostgresConnector]:
+    conn = PostgresConnector(pg_dsn)
+    yield conn
+    conn.close()
+
+
+@pytest.fixture
+def duck() -> Iterator[DuckDBConnector]:
+    conn = DuckDBConnector(":memory:")
+    yield conn
+    conn.close()
+
+
+@pytest.fixture(scope="session")
+def shared_dir() -> Path:
+    return Settings().shared_dir
+
+
+@pytest.fixture(scope="session")
+def job_dir(shared_dir: Path) -> Path:
+    path = shared_dir / "workloads" / "job"
+    if not path.is_dir():
+        pytest.skip(f"JOB queries not found at {path} (set RLQOPT_SHARED_DIR)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def hospital_dir(shared_dir: Path) -> Path:
+    path = shared_dir / "datasets" / "hospital"
+    if not path.is_dir():
+        pytest.skip(f"hospital dataset not found at {path} (set RLQOPT_SHARED_DIR)")
+    return path
