@@ -41,6 +41,15 @@ def _pg_ctl() -> str | None:
     return found
 
 
+def _as_postgres_user(pg_ctl: str, tmp: Path) -> str:
+    """initdb refuses to run as root, so run pg_ctl as the `postgres` OS user through a wrapper."""
+    wrapper = tmp / "pg_ctl"
+    wrapper.write_text(f'#!/bin/sh\nexec runuser -u postgres -- {pg_ctl} "$@"\n')
+    wrapper.chmod(0o755)
+    shutil.chown(tmp, user="postgres")
+    return str(wrapper)
+
+
 @pytest.fixture(scope="session")
 def pg_server_dsn() -> Iterator[str]:
     """A DSN for a maintenance database on a live server."""
@@ -54,6 +63,8 @@ def pg_server_dsn() -> Iterator[str]:
     from pytest_postgresql.executors.proc import PostgreSQLExecutor
 
     tmp = Path(tempfile.mkdtemp(prefix="rlqopt-pg-"))
+    if os.geteuid() == 0:
+        pg_ctl = _as_postgres_user(pg_ctl, tmp)
     executor = PostgreSQLExecutor(
         executable=pg_ctl,
         host="127.0.0.1",
