@@ -1,0 +1,15 @@
+# Image for every rlqopt service in docker-compose.yml. torch is pinned to the CPU build.
+FROM python:3.11-slim
+WORKDIR /app
+COPY pyproject.toml README.md ./
+COPY server server
+COPY optimizer optimizer
+COPY cleaning cleaning
+COPY connectors connectors
+COPY workloads workloads
+COPY rl rl
+COPY sim sim
+COPY sql sql
+RUN pip install --no-cache-dir --extra-index-url https://download.pytorch.org/whl/cpu .
+ENV RLQOPT_DATA_DIR=/data RLQOPT_SHARED_DIR=/shared
+ENTRYPOINT ["rlqopt"]
