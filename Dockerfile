@@ -1,4 +1,4 @@
-# Image for every rlqopt service in docker-compose.yml. torch is pinned to the CPU build.
+# Image for every rlqopt service in docker-compose.yml. torch is pinned in pyproject.toml.
 FROM python:3.11-slim
 WORKDIR /app
 COPY pyproject.toml README.md ./
@@ -10,6 +10,6 @@ COPY workloads workloads
 COPY rl rl
 COPY sim sim
 COPY sql sql
-RUN pip install --no-cache-dir --extra-index-url https://download.pytorch.org/whl/cpu .
+RUN pip install --no-cache-dir .
 ENV RLQOPT_DATA_DIR=/data RLQOPT_SHARED_DIR=/shared
 ENTRYPOINT ["rlqopt"]
