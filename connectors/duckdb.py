@@ -116,6 +116,17 @@ class DuckDBConnector:
         with self._lock:
             self._run(sql_text, params)
 
+    def execute_atomic(self, statements: Sequence[str]) -> None:
+        with self._lock:
+            self._conn.execute("BEGIN TRANSACTION")
+            try:
+                for statement in statements:
+                    self._run(statement)
+            except BaseException:
+                self._conn.execute("ROLLBACK")
+                raise
+            self._conn.execute("COMMIT")
+
     def fetch(self, sql_text: str, params: Params = None) -> QueryResult:
         with self._lock:
             return self._result(self._run(sql_text, params))

@@ -102,6 +102,11 @@ class PostgresConnector:
         with self._cursor() as cur:
             self._run(cur, sql_text, params)
 
+    def execute_atomic(self, statements: Sequence[str]) -> None:
+        with self._cursor() as cur:
+            for statement in statements:
+                self._run(cur, statement)
+
     def fetch(self, sql_text: str, params: Params = None) -> QueryResult:
         with self._cursor() as cur:
             self._run(cur, sql_text, params)

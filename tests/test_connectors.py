@@ -51,6 +51,14 @@ def test_execute_fetch_and_params(conn: Connector) -> None:
     assert pd.isna(df["price"][1])
 
 
+def test_execute_atomic_is_all_or_nothing(conn: Connector) -> None:
+    conn.execute_atomic(["INSERT INTO items VALUES (1, 'a', 1.0)", "UPDATE items SET price = 2.0 WHERE id = 1"])
+    assert conn.fetch("SELECT price FROM items").rows == [(2.0,)]
+    with pytest.raises(QueryError):
+        conn.execute_atomic(["UPDATE items SET price = 9.0", "INSERT INTO items VALUES (1, 'dup', 0.0)"])
+    assert conn.fetch("SELECT price FROM items").rows == [(2.0,)]
+
+
 def test_load_csv_parquet_and_dataframe(conn: Connector, tmp_path: Path) -> None:
     path = tmp_path / "items.csv"
     with path.open("w", newline="") as fh:
