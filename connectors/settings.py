@@ -26,6 +26,16 @@ class Settings(BaseSettings):
     data_dir: Path = REPO_ROOT / "data"
     shared_dir: Path = REPO_ROOT.parent / "shared"
     connect_timeout_s: float = Field(5.0, gt=0)
+    # HTTP API and its durable job queue (server/api, server/jobs).
+    api_token: str = ""  # bearer token; `rlqopt serve` generates and prints one when empty
+    api_host: str = "127.0.0.1"
+    api_port: int = Field(8080, ge=1, le=65535)
+    api_max_body_bytes: int = Field(1_000_000, ge=1024)
+    jobs_dsn: str = ""  # PostgreSQL holding the job tables; empty means pg_dsn
+    jobs_heartbeat_s: float = Field(1.0, gt=0)
+    jobs_stale_after_s: float = Field(30.0, gt=0)
+    jobs_max_attempts: int = Field(2, ge=1)
+    models_dir: Path = REPO_ROOT / "data" / "models"
 
     @property
     def job_dir(self) -> Path:
