@@ -13,7 +13,7 @@ import pytest
 
 from connectors.base import ConfigError
 from server.jobs.migrate import load_migrations, migrate
-from server.jobs.store import JobStateError, JobStore
+from server.jobs.store import Job, JobStateError, JobStore
 from server.jobs.worker import JobCancelled, JobContext, Worker
 
 
@@ -56,7 +56,7 @@ def test_an_edited_migration_is_refused(store: JobStore, pg_dsn: str, tmp_path: 
 
 def test_badly_named_migration_is_refused(tmp_path: Path) -> None:
     (tmp_path / "jobs.sql").write_text("SELECT 1")
-    with pytest.raises(ConfigError, match="NNNN_name.sql"):
+    with pytest.raises(ConfigError, match=r"NNNN_name\.sql"):
         load_migrations(tmp_path)
 
 
@@ -126,7 +126,7 @@ def test_worker_runs_handler_reports_and_stops_on_cancel(store: JobStore) -> Non
     """A real Worker loop: one job succeeds with its events recorded, a second stops at its next step on cancel."""
     steps_seen: list[int] = []
 
-    def handler(job, ctx: JobContext) -> dict[str, object]:  # type: ignore[no-untyped-def]
+    def handler(job: Job, ctx: JobContext) -> dict[str, object]:
         for step in range(10_000):
             if ctx.should_stop():
                 raise JobCancelled({"steps": step})
@@ -166,7 +166,7 @@ def test_worker_runs_handler_reports_and_stops_on_cancel(store: JobStore) -> Non
 
 
 def test_handler_exception_fails_the_job_with_its_message(store: JobStore) -> None:
-    def handler(job, ctx):  # type: ignore[no-untyped-def]
+    def handler(job: Job, ctx: JobContext) -> dict[str, object]:
         raise ValueError("bad table layout")
 
     worker = Worker(store, {"cleaning": handler}, heartbeat_s=0.1, stale_after_s=5)

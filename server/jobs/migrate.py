@@ -60,7 +60,9 @@ def migrate(dsn: str, directory: Path = MIGRATIONS_DIR) -> list[Migration]:
             "version integer PRIMARY KEY, name text NOT NULL, checksum text NOT NULL, "
             "applied_at timestamptz NOT NULL DEFAULT now())"
         )
-        applied = dict(conn.execute("SELECT version, checksum FROM rlqopt_schema_migrations").fetchall())
+        applied: dict[int, str] = dict(
+            conn.execute("SELECT version, checksum FROM rlqopt_schema_migrations").fetchall()
+        )
         done = []
         for m in migrations:
             if m.version in applied:

@@ -11,7 +11,7 @@ import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import psycopg
 from psycopg.rows import dict_row
@@ -106,8 +106,8 @@ class JobStore:
 
     def _rows(self, query: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
         with self._pool.connection() as conn:
-            cur = conn.execute(query.encode(), params)  # type: ignore[call-overload]
-            return list(cur.fetchall()) if cur.description is not None else []
+            cur = conn.execute(query.encode(), params)
+            return cast(list[dict[str, Any]], cur.fetchall()) if cur.description is not None else []
 
     def _job(self, query: str, params: Sequence[Any] = ()) -> Job | None:
         rows = self._rows(query, params)
@@ -128,7 +128,7 @@ class JobStore:
     def get(self, job_id: uuid.UUID) -> Job | None:
         return self._job(f"SELECT {_JOB_COLUMNS} FROM rlqopt_jobs WHERE id = %s", [job_id])
 
-    def list(self, kind: JobKind | None = None, limit: int = 100) -> list[Job]:
+    def list_jobs(self, kind: JobKind | None = None, limit: int = 100) -> list[Job]:
         rows = self._rows(
             f"SELECT {_JOB_COLUMNS} FROM rlqopt_jobs WHERE %s::text IS NULL OR kind = %s "
             "ORDER BY created_at DESC LIMIT %s",

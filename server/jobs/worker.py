@@ -95,8 +95,8 @@ class Worker:
 
     def run_once(self) -> bool:
         """Reap stale jobs, then claim and run at most one; return whether one ran."""
-        for job in self.store.reap_stale(self.stale_after_s):
-            log.warning("job %s: %s -> %s", job.id, job.error, job.status)
+        for stale in self.store.reap_stale(self.stale_after_s):
+            log.warning("job %s: %s -> %s", stale.id, stale.error, stale.status)
         job = self.store.claim(self.worker_id, list(self.handlers))
         if job is None:
             return False
