@@ -1,0 +1,123 @@
+"""`plan_query`: the one entry point the proxy and the HTTP service call.
+
+It never raises on SQL it cannot handle: any block it cannot reorder safely is
+left as written and the statement comes back unchanged with the reason, so
+the caller can always forward the original text.
+"""
+
+from __future__ import annotations
+
+import time
+import weakref
+from dataclasses import dataclass
+
+import sqlglot
+from sqlglot import exp
+from sqlglot.errors import ParseError
+
+from connectors import Connector
+from optimizer.cardinality import Estimator, TextbookEstimator
+from optimizer.context import PlanningContext
+from optimizer.cost_models import get_cost_model
+from optimizer.enumerators import enumerate_plan, get_enumerator
+from optimizer.extract import Block
+from optimizer.graph import QueryGraph
+from optimizer.plan import Plan
+from optimizer.rewrite import PLACEHOLDER, apply_plans, find_blocks
+
+_DEFAULT_ESTIMATORS: weakref.WeakKeyDictionary[Connector, Estimator] = weakref.WeakKeyDictionary()
+
+
+@dataclass(frozen=True)
+class BlockPlan:
+    """One SELECT block's outcome: planned (plan and cost set) or left as written (reason set)."""
+
+    relations: int
+    graph: QueryGraph | None
+    plan: Plan | None
+    cost: float | None
+    reason: str | None
+
+
+@dataclass(frozen=True)
+class Rewrite:
+    sql: str
+    changed: bool
+    reason: str | None
+    planning_s: float
+    plan: Plan | None  # the plan of the largest rewritten block
+    relations: int  # relations in the largest block
+    cost: float | None = None
+    blocks: tuple[BlockPlan, ...] = ()
+
+
+def default_estimator(connector: Connector) -> Estimator:
+    """One textbook estimator per connector, so its per-table counts are reused across queries."""
+    est = _DEFAULT_ESTIMATORS.get(connector)
+    if est is None:
+        est = _DEFAULT_ESTIMATORS[connector] = TextbookEstimator(connector)
+    return est
+
+
+def plan_query(
+    sql: str,
+    *,
+    dialect: str,
+    connector: Connector,
+    enumerator: str = "dpccp",
+    cost_model: str = "cm1",
+    min_relations: int = 3,
+    estimator: Estimator | None = None,
+) -> Rewrite:
+    start = time.perf_counter()
+
+    def unchanged(reason: str, blocks: tuple[BlockPlan, ...] = (), relations: int = 0) -> Rewrite:
+        return Rewrite(sql, False, reason, time.perf_counter() - start, None, relations, None, blocks)
+
+    try:
+        get_enumerator(enumerator)
+        model = get_cost_model(cost_model)
+    except ValueError as exc:
+        return unchanged(str(exc))
+    if PLACEHOLDER in sql:
+        return unchanged(f"the text contains the reserved name {PLACEHOLDER!r}")
+    try:
+        statements = sqlglot.parse(sql, read=dialect)
+    except (ParseError, ValueError) as exc:  # ValueError: unknown dialect
+        return unchanged(f"cannot parse: {str(exc).splitlines()[0]}")
+    present = [s for s in statements if s is not None]
+    if len(present) != 1:
+        return unchanged(f"expected one statement, got {len(present)}")
+    statement = present[0]
+    if not isinstance(statement, exp.Query):
+        return unchanged(f"not a query: {statement.key.upper()}")
+    try:
+        est = estimator or default_estimator(connector)
+        found = find_blocks(statement, est.catalog.columns)
+        outcomes: list[BlockPlan] = []
+        planned: list[tuple[Block, Plan]] = []
+        for item in found:
+            block = item.block
+            if block is None:
+                outcomes.append(BlockPlan(0, None, None, None, item.reason))
+                continue
+            graph = block.graph
+            if graph.n < min_relations:
+                outcomes.append(BlockPlan(graph.n, graph, None, None, f"{graph.n} relations < {min_relations}"))
+            elif len(graph.components()) > 1:
+                outcomes.append(BlockPlan(graph.n, graph, None, None, "join graph is disconnected (cross product)"))
+            else:
+                result = enumerate_plan(enumerator, PlanningContext(graph, est), model)
+                outcomes.append(BlockPlan(graph.n, graph, result.plan, result.cost, None))
+                planned.append((block, result.plan))
+        blocks = tuple(outcomes)
+        largest = max(blocks, key=lambda b: b.relations, default=None)
+        relations = largest.relations if largest else 0
+        if not planned:
+            reasons = "; ".join(dict.fromkeys(b.reason for b in blocks if b.reason))
+            return unchanged(reasons or "no SELECT block", blocks, relations)
+        new_sql = apply_plans(statement, planned, dialect)
+    except Exception as exc:  # the contract is "never raise": the caller forwards the original text
+        return unchanged(f"optimizer error: {type(exc).__name__}: {exc}")
+    best = max((b for b in blocks if b.plan is not None), key=lambda b: b.relations)
+    return Rewrite(new_sql, True, None, time.perf_counter() - start, best.plan, best.relations, best.cost, blocks)

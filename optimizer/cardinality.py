@@ -1,0 +1,261 @@
+"""Cardinality estimators for connected sub-joins, behind one interface.
+
+- `TextbookEstimator` (a): exact filtered base-table counts, counted once and
+  cached, times 1/max(NDV) per equi-join equivalence class — the thesis's
+  "perfect single-table selectivities" setting.
+- `EngineEstimator` (b): the engine's own row estimate (EXPLAIN) of the sub-join.
+- `TrueCardinalityEstimator` (c): the true size, counted on the engine and
+  cached on disk, for evaluating plans rather than for planning.
+
+Every `Estimate` names its source, so a report can say where a number came from.
+Predicates holding query parameters ($1, ...) cannot be evaluated ahead of
+execution: estimators leave them out and apply `PARAM_SELECTIVITY` instead.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import sqlite3
+import weakref
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+from sqlglot import exp
+
+from connectors import Connector, get_settings
+from optimizer.catalog import Catalog
+from optimizer.graph import ColumnRef, QueryGraph, bits
+
+PARAM_SELECTIVITY = 0.1
+# Textbook defaults (Selinger) for join predicates the NDV rule cannot handle.
+DEFAULT_SELECTIVITY = {"=": 0.005, "!=": 0.995, "<": 1 / 3, ">": 1 / 3, "<=": 1 / 3, ">=": 1 / 3, "other": 1 / 3}
+
+
+@dataclass(frozen=True)
+class Estimate:
+    rows: float
+    source: str
+
+
+class Estimator(Protocol):
+    """Rows of the connected sub-join of `graph` over the relations in `mask`."""
+
+    name: str
+    catalog: Catalog
+
+    def prepare(self, graph: QueryGraph) -> None:
+        """Fetch per-relation facts up front, so that planning time measures planning, not I/O."""
+
+    def estimate(self, graph: QueryGraph, mask: int) -> Estimate: ...
+
+
+def _has_param(node: exp.Expr) -> bool:
+    return any(isinstance(n, exp.Parameter | exp.Placeholder) for n in node.walk())
+
+
+def subjoin_sql(graph: QueryGraph, mask: int, dialect: str, select: str = "count(*)") -> tuple[str, int]:
+    """SQL counting the sub-join over `mask`, and how many parameterised predicates it had to leave out."""
+    sources: list[str] = []
+    preds: list[exp.Expr] = []
+    dropped = 0
+    for i in bits(mask):
+        rel = graph.relations[i]
+        sources.append(rel.source.sql(dialect))
+        preds += rel.predicates
+    preds += [e.predicate for e in graph.edges_within(mask)]
+    kept = []
+    for p in preds:
+        if _has_param(p):
+            dropped += 1
+        else:
+            kept.append(p.sql(dialect))
+    where = " WHERE " + " AND ".join(f"({p})" for p in kept) if kept else ""
+    return f"SELECT {select} FROM {', '.join(sources)}{where}", dropped
+
+
+class TextbookEstimator:
+    """(a) Exact filtered base counts with 1/max(NDV) join selectivity per equivalence class.
+
+    Equality edges are grouped into equivalence classes (JOB states
+    `t.id = mc.movie_id`, `t.id = mi.movie_id` and `mc.movie_id = mi.movie_id`
+    together); a class over k columns contributes the product of the k-1
+    largest 1/NDV factors, so redundant transitive predicates are not counted
+    twice. NDVs are capped by the relation's filtered row count.
+    """
+
+    name = "textbook"
+
+    def __init__(self, connector: Connector, catalog: Catalog | None = None) -> None:
+        self.connector = connector
+        self.catalog = catalog or Catalog(connector)
+        self._counts: dict[str, float] = {}
+        self._prepared: weakref.WeakKeyDictionary[QueryGraph, _Prepared] = weakref.WeakKeyDictionary()
+
+    def prepare(self, graph: QueryGraph) -> None:
+        self._prepare(graph)
+
+    def _count(self, sql: str) -> float:
+        if sql not in self._counts:
+            self._counts[sql] = float(self.connector.fetch(sql).rows[0][0])
+        return self._counts[sql]
+
+    def _prepare(self, graph: QueryGraph) -> _Prepared:
+        prepared = self._prepared.get(graph)
+        if prepared is not None:
+            return prepared
+        rows = []
+        for i in range(graph.n):
+            sql, dropped = subjoin_sql(graph, 1 << i, self.connector.dialect)
+            rows.append(self._count(sql) * PARAM_SELECTIVITY**dropped)
+
+        def ndv(ref: ColumnRef) -> float:
+            rel = graph.index(ref.alias)
+            table = dict(graph.relations[rel].tables)[ref.alias]
+            cap = max(1.0, rows[rel])
+            return cap if table is None else min(float(self.catalog.ndv(table, ref.column)), cap)
+
+        columns: dict[ColumnRef, int] = {}
+        equi: list[tuple[int, int, int]] = []
+        others: list[tuple[int, float]] = []
+        ndvs: list[float] = []
+        for e in graph.edges:
+            if e.op == "=" and e.columns is not None:
+                ids = []
+                for ref in e.columns:
+                    if ref not in columns:
+                        columns[ref] = len(ndvs)
+                        ndvs.append(max(1.0, ndv(ref)))
+                    ids.append(columns[ref])
+                equi.append((e.mask, ids[0], ids[1]))
+            elif e.op == "!=" and e.columns is not None:
+                others.append((e.mask, 1.0 - 1.0 / max(ndv(e.columns[0]), ndv(e.columns[1]), 2.0)))
+            else:
+                others.append((e.mask, DEFAULT_SELECTIVITY[e.op]))
+        prepared = _Prepared(rows, equi, others, ndvs)
+        self._prepared[graph] = prepared
+        return prepared
+
+    def filtered_rows(self, graph: QueryGraph, rel: int) -> float:
+        """Exact rows of one relation after its local predicates (parameterised ones estimated)."""
+        return self._prepare(graph).rows[rel]
+
+    def estimate(self, graph: QueryGraph, mask: int) -> Estimate:
+        p = self._prepare(graph)
+        rows = 1.0
+        for i in bits(mask):
+            rows *= p.rows[i]
+        parent: dict[int, int] = {}
+
+        def find(x: int) -> int:
+            while parent.get(x, x) != x:
+                x = parent[x]
+            return x
+
+        for emask, a, b in p.equi:
+            if emask & mask == emask:
+                ra, rb = find(a), find(b)
+                parent.setdefault(a, a)
+                parent.setdefault(b, b)
+                if ra != rb:
+                    parent[ra] = rb
+        groups: dict[int, list[float]] = {}
+        for col in parent:
+            groups.setdefault(find(col), []).append(p.ndvs[col])
+        for group in groups.values():
+            for ndv in sorted(group, reverse=True)[:-1]:
+                rows /= ndv
+        for emask, sel in p.others:
+            if emask & mask == emask:
+                rows *= sel
+        return Estimate(max(1.0, rows), "textbook: exact filtered counts × 1/max(NDV)")
+
+
+@dataclass
+class _Prepared:
+    """Per-graph facts for the textbook estimator: filtered rows, equality edges by column id, other edges."""
+
+    rows: list[float]
+    equi: list[tuple[int, int, int]]
+    others: list[tuple[int, float]]
+    ndvs: list[float]
+
+
+class EngineEstimator:
+    """(b) The engine's own estimate: EXPLAIN of the sub-join, cached per SQL text."""
+
+    name = "engine"
+
+    def __init__(self, connector: Connector, catalog: Catalog | None = None) -> None:
+        self.connector = connector
+        self.catalog = catalog or Catalog(connector)
+        self._memo: dict[str, float] = {}
+
+    def prepare(self, graph: QueryGraph) -> None:
+        for i in range(graph.n):
+            self.estimate(graph, 1 << i)
+
+    def estimate(self, graph: QueryGraph, mask: int) -> Estimate:
+        sql, dropped = subjoin_sql(graph, mask, self.connector.dialect, select="1")
+        if sql not in self._memo:
+            self._memo[sql] = max(1.0, self.connector.explain(sql).rows)
+        return Estimate(self._memo[sql] * PARAM_SELECTIVITY**dropped, f"{self.connector.dialect} EXPLAIN")
+
+
+def _namespace(connector: Connector) -> str:
+    """Which database a count belongs to; a DSN is hashed so no credentials reach the cache file."""
+    ident = str(getattr(connector, "path", None) or getattr(connector, "dsn", "") or id(connector))
+    return f"{connector.dialect}:{hashlib.sha256(ident.encode()).hexdigest()[:16]}"
+
+
+class TrueCardinalityEstimator:
+    """(c) True sub-join sizes, counted on the engine and cached in SQLite on disk.
+
+    The cache key is the database's namespace plus the counting SQL, so a
+    different database (or changed predicates) never reuses a stale count.
+    """
+
+    name = "true"
+
+    def __init__(
+        self,
+        connector: Connector,
+        catalog: Catalog | None = None,
+        *,
+        cache_path: Path | None = None,
+        namespace: str | None = None,
+    ) -> None:
+        self.connector = connector
+        self.catalog = catalog or Catalog(connector)
+        self.namespace = namespace or _namespace(connector)
+        self.cache_path = cache_path or get_settings().data_dir / "cardinalities.sqlite"
+        self.cache_path.parent.mkdir(parents=True, exist_ok=True)
+        self._db = sqlite3.connect(self.cache_path)
+        self._db.execute(
+            "CREATE TABLE IF NOT EXISTS counts (namespace TEXT, sql TEXT, rows REAL, PRIMARY KEY (namespace, sql))"
+        )
+        self._memo: dict[str, float] = {}
+
+    def prepare(self, graph: QueryGraph) -> None:
+        for i in range(graph.n):
+            self.estimate(graph, 1 << i)
+
+    def estimate(self, graph: QueryGraph, mask: int) -> Estimate:
+        sql, dropped = subjoin_sql(graph, mask, self.connector.dialect)
+        if dropped:
+            raise ValueError("true cardinalities need the parameter values; bind them before counting")
+        if sql not in self._memo:
+            row = self._db.execute(
+                "SELECT rows FROM counts WHERE namespace = ? AND sql = ?", (self.namespace, sql)
+            ).fetchone()
+            if row is None:
+                rows = float(self.connector.fetch(sql).rows[0][0])
+                with self._db:
+                    self._db.execute("INSERT OR REPLACE INTO counts VALUES (?, ?, ?)", (self.namespace, sql, rows))
+            else:
+                rows = float(row[0])
+            self._memo[sql] = rows
+        return Estimate(max(1.0, self._memo[sql]), f"true count on {self.connector.dialect}")
+
+    def close(self) -> None:
+        self._db.close()

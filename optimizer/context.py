@@ -1,0 +1,56 @@
+"""What a cost model sees while costing plans of one query graph: memoised cardinalities and index facts."""
+
+from __future__ import annotations
+
+from optimizer.cardinality import Estimate, Estimator
+from optimizer.graph import QueryGraph
+
+
+class PlanningContext:
+    """One graph plus one estimator, with every sub-join cardinality memoised by bitmask.
+
+    `probe_index[i]` is the set (bitmask) of relations from which relation i
+    can be reached through an index: an equality edge whose column on i's
+    side is indexed. CM1 uses it to decide on index nested-loop joins.
+    """
+
+    def __init__(self, graph: QueryGraph, estimator: Estimator) -> None:
+        self.graph = graph
+        self.estimator = estimator
+        estimator.prepare(graph)
+        self._rows: dict[int, float] = {}
+        self.probe_index = tuple(self._probe_index(i) for i in range(graph.n))
+        self.base_rows = tuple(self._base_rows(i) for i in range(graph.n))
+
+    def rows(self, mask: int) -> float:
+        hit = self._rows.get(mask)
+        if hit is None:
+            hit = self._rows[mask] = self.estimator.estimate(self.graph, mask).rows
+        return hit
+
+    def estimate(self, mask: int) -> Estimate:
+        """The estimate with its source (not memoised: for reports, not for inner loops)."""
+        return self.estimator.estimate(self.graph, mask)
+
+    def _base_rows(self, i: int) -> float:
+        """Unfiltered rows of a base table; a derived table or fixed unit counts its own rows."""
+        table = self.graph.relations[i].table
+        return float(self.estimator.catalog.rows(table)) if table else self.rows(1 << i)
+
+    def _probe_index(self, i: int) -> int:
+        rel = self.graph.relations[i]
+        if rel.table is None:
+            return 0
+        indexed = self.estimator.catalog.indexed(rel.table)
+        out = 0
+        for e in self.graph.edges:
+            if e.op != "=" or e.columns is None or not (e.mask >> i) & 1:
+                continue
+            own, other = (e.columns[0], e.right) if e.left == i else (e.columns[1], e.left)
+            if own.column.lower() in indexed:
+                out |= 1 << other
+        return out
+
+    def selection_factor(self, i: int) -> float:
+        """δ_r: the fraction of relation i's rows its local predicates keep (the featuriser's scaling)."""
+        return min(1.0, self.rows(1 << i) / max(1.0, self.base_rows[i]))

@@ -1,0 +1,277 @@
+"""DQ's featurisation of a join decision (thesis §1.1): a vector for (query graph, contraction).
+
+Layout, with A the attribute universe of the schema (every ``table.column``, sorted):
+
+* state block ``A_G`` (|A|): the attributes the query references, each set to
+  the selection reduction factor delta_r of its relation (filtered rows / table rows);
+* candidate blocks, for a contraction of the left input L with the right input R:
+  ``A_L`` (|A|) and ``A_R`` (|A|), the same delta-scaled one-hots restricted to L and R
+  (together with A_G: V_rel, 3·|A|);
+  ``V_cond`` (N·(|A|+4)): one slot per join predicate between L and R, each a
+  two-hot of its attributes plus a one-hot of its operator in (=, !=, <, >);
+  optional ``physical`` (3): the operator the cost model picks (hash / index-NL / sort-merge);
+  optional ``indexed`` (|A|): the indexed attributes of R when R is a base relation.
+
+A relation's attributes are the columns the query mentions for it (in join or
+local predicates): the thesis's "attributes visible in G". The same table under
+two aliases maps onto the same attributes; the larger delta wins. Predicate
+slots are sorted by attribute index so a predicate set always lands the same way;
+a contraction with more than N predicates keeps the first N.
+
+Everything that fixes the layout goes into ``describe()``, which the model
+manifest stores, so a model refuses to load against a different schema.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import sqlglot
+from sqlglot import exp
+
+from optimizer.graph import Edge, QueryGraph
+
+FEATURIZER_VERSION = 1
+COND_OPS = ("=", "!=", "<", ">")
+# The graph's operators folded onto the thesis's four; "other" (non-comparison) predicates get no operator bit.
+OP_INDEX: dict[str, int | None] = {"=": 0, "!=": 1, "<": 2, "<=": 2, ">": 3, ">=": 3, "other": None}
+PHYSICAL_OPS = ("hash", "index_nl", "sort_merge")
+
+
+@dataclass(frozen=True)
+class Schema:
+    """Column names per table and the (table, column) pairs that carry an index."""
+
+    columns: Mapping[str, tuple[str, ...]]
+    indexed: frozenset[tuple[str, str]] = frozenset()
+
+    @classmethod
+    def from_ddl(cls, *ddl: str, dialect: str = "postgres") -> Schema:
+        """Read CREATE TABLE and CREATE INDEX statements; PRIMARY KEY columns count as indexed."""
+        columns: dict[str, tuple[str, ...]] = {}
+        indexed: set[tuple[str, str]] = set()
+        for stmt in sqlglot.parse("\n".join(ddl), read=dialect):
+            if not isinstance(stmt, exp.Create):
+                continue
+            target = stmt.this
+            if isinstance(target, exp.Schema) and isinstance(target.this, exp.Table):
+                table = target.this.name.lower()
+                defs = [d for d in target.expressions if isinstance(d, exp.ColumnDef)]
+                columns[table] = tuple(d.name.lower() for d in defs)
+                for d in defs:
+                    if any(isinstance(c.kind, exp.PrimaryKeyColumnConstraint) for c in d.constraints):
+                        indexed.add((table, d.name.lower()))
+                for pk in target.find_all(exp.PrimaryKey):
+                    indexed.update((table, c.name.lower()) for c in pk.find_all(exp.Identifier))
+            elif isinstance(target, exp.Index) and isinstance(target.args.get("table"), exp.Table):
+                table = target.args["table"].name.lower()
+                params = target.args.get("params")
+                for col in params.find_all(exp.Column) if params is not None else ():
+                    indexed.add((table, col.name.lower()))
+        if not columns:
+            raise ValueError("schema DDL defines no tables (expected CREATE TABLE statements)")
+        unknown = sorted(f"{t}.{c}" for t, c in indexed if c not in columns.get(t, ()))
+        if unknown:
+            raise ValueError(f"indexes name columns the schema does not define: {', '.join(unknown)}")
+        return cls(columns, frozenset(indexed))
+
+
+@dataclass(frozen=True)
+class QueryEncoding:
+    """Per-query arrays the featuriser reuses for every contraction of that query."""
+
+    rel_attrs: np.ndarray  # [n, |A|] delta-scaled one-hots of each relation's attributes
+    rel_indexed: np.ndarray  # [n, |A|] 1 where the relation (a base table) has an index on the attribute
+    base: np.ndarray  # [n] bool: the vertex is a plain base table
+    edge_masks: tuple[int, ...]  # bitmask of the two relations of each edge
+    edge_slots: tuple[np.ndarray, ...]  # [|A| + 4] V_cond slot of each edge
+    edge_order: tuple[tuple[int, int], ...]  # sort key of each edge's slot
+    state: np.ndarray  # [|A|] A_G
+
+
+class Featurizer:
+    def __init__(
+        self,
+        schema: Schema,
+        max_predicates: int,
+        physical_block: bool = False,
+        index_block: bool = False,
+    ) -> None:
+        if max_predicates < 1:
+            raise ValueError(f"max_predicates (N) must be >= 1, got {max_predicates}")
+        self.schema = schema
+        self.attributes = tuple(sorted(f"{t}.{c}" for t, cols in schema.columns.items() for c in cols))
+        self.attr_index = {a: i for i, a in enumerate(self.attributes)}
+        self.max_predicates = max_predicates
+        self.physical_block = physical_block
+        self.index_block = index_block
+
+    @property
+    def n_attributes(self) -> int:
+        return len(self.attributes)
+
+    @property
+    def state_dim(self) -> int:
+        return self.n_attributes
+
+    @property
+    def action_dim(self) -> int:
+        a = self.n_attributes
+        return (
+            2 * a
+            + self.max_predicates * (a + len(COND_OPS))
+            + (len(PHYSICAL_OPS) if self.physical_block else 0)
+            + (a if self.index_block else 0)
+        )
+
+    def describe(self) -> dict[str, Any]:
+        """The layout, for the model manifest: any change here makes saved weights meaningless."""
+        digest = hashlib.sha256("\n".join(self.attributes).encode()).hexdigest()[:16]
+        indexed = sorted(f"{t}.{c}" for t, c in self.schema.indexed)
+        return {
+            "featurizer": "dq-join",
+            "version": FEATURIZER_VERSION,
+            "n_attributes": self.n_attributes,
+            "attributes_sha256": digest,
+            "tables": sorted(self.schema.columns),
+            "max_predicates": self.max_predicates,
+            "cond_ops": list(COND_OPS),
+            "physical_block": self.physical_block,
+            "physical_ops": list(PHYSICAL_OPS) if self.physical_block else [],
+            "index_block": self.index_block,
+            "indexed_sha256": hashlib.sha256("\n".join(indexed).encode()).hexdigest()[:16] if self.index_block else "",
+        }
+
+    def _attribute(self, table: str | None, column: str, where: str) -> int:
+        key = f"{(table or '').lower()}.{column.lower()}"
+        if key not in self.attr_index:
+            raise ValueError(f"{where}: attribute {key!r} is not in the featurizer's schema")
+        return self.attr_index[key]
+
+    def encode(self, graph: QueryGraph, selectivity: Sequence[float]) -> QueryEncoding:
+        """Per-relation and per-edge vectors for one query; ``selectivity[r]`` is delta_r in (0, 1]."""
+        if len(selectivity) != graph.n:
+            raise ValueError(f"need one selectivity per relation ({graph.n}), got {len(selectivity)}")
+        a = self.n_attributes
+        rel_attrs = np.zeros((graph.n, a), dtype=np.float32)
+        rel_indexed = np.zeros((graph.n, a), dtype=np.float32)
+        tables_of = [dict(rel.tables) for rel in graph.relations]
+        for r, rel in enumerate(graph.relations):
+            delta = float(selectivity[r])
+            if not 0.0 <= delta <= 1.0 or not np.isfinite(delta):
+                raise ValueError(f"selectivity of {rel.alias!r} must lie in [0, 1], got {delta}")
+            for table, column in _local_columns(rel.predicates, tables_of[r]):
+                i = self._attribute(table, column, f"local predicate of {rel.alias!r}")
+                rel_attrs[r, i] = max(rel_attrs[r, i], delta)
+        edge_slots, edge_order = [], []
+        for e in graph.edges:
+            slot = np.zeros(a + len(COND_OPS), dtype=np.float32)
+            attrs: list[int] = []
+            for r, table, column in _edge_columns(e, tables_of):
+                i = self._attribute(table, column, f"join predicate {e.predicate.sql()!r}")
+                rel_attrs[r, i] = max(rel_attrs[r, i], float(selectivity[r]))
+                attrs.append(i)
+            slot[attrs] = 1.0
+            op = OP_INDEX[e.op]
+            if op is not None:
+                slot[a + op] = 1.0
+            edge_slots.append(slot)
+            edge_order.append((min(attrs, default=-1), max(attrs, default=-1)))
+        base = np.array([rel.kind == "table" for rel in graph.relations])
+        for r, rel in enumerate(graph.relations):
+            if rel.kind == "table" and rel.table is not None:
+                for hot in np.flatnonzero(rel_attrs[r]):
+                    table, column = self.attributes[hot].split(".", 1)
+                    if table == rel.table.lower() and (table, column) in self.schema.indexed:
+                        rel_indexed[r, hot] = 1.0
+        return QueryEncoding(
+            rel_attrs=rel_attrs,
+            rel_indexed=rel_indexed,
+            base=base,
+            edge_masks=tuple(e.mask for e in graph.edges),
+            edge_slots=tuple(edge_slots),
+            edge_order=tuple(edge_order),
+            state=rel_attrs.max(axis=0) if graph.n else np.zeros(a, np.float32),
+        )
+
+    def candidates(
+        self,
+        enc: QueryEncoding,
+        pairs: Sequence[tuple[int, int]],
+        physical: Sequence[int] | None = None,
+    ) -> np.ndarray:
+        """Candidate blocks for contractions (left mask, right mask): [K, action_dim], one row per pair.
+
+        ``physical[k]`` is the index into PHYSICAL_OPS the cost model picks for pair k
+        (required exactly when the physical block is on).
+        """
+        if self.physical_block != (physical is not None):
+            raise ValueError("physical operator labels must be given exactly when physical_block is on")
+        a, n_slots, width = self.n_attributes, self.max_predicates, self.n_attributes + len(COND_OPS)
+        out = np.zeros((len(pairs), self.action_dim), dtype=np.float32)
+        for k, (left, right) in enumerate(pairs):
+            out[k, :a] = _rows_max(enc.rel_attrs, left)
+            out[k, a : 2 * a] = _rows_max(enc.rel_attrs, right)
+            between = [
+                j
+                for j, m in enumerate(enc.edge_masks)
+                if (m & left) and (m & right)  # an edge is binary, so this means one end in each
+            ]
+            between.sort(key=lambda j: enc.edge_order[j])
+            offset = 2 * a
+            for s, j in enumerate(between[:n_slots]):
+                out[k, offset + s * width : offset + (s + 1) * width] = enc.edge_slots[j]
+            offset += n_slots * width
+            if physical is not None:
+                out[k, offset + int(physical[k])] = 1.0
+                offset += len(PHYSICAL_OPS)
+            if self.index_block and right & (right - 1) == 0 and enc.base[right.bit_length() - 1]:
+                out[k, offset : offset + a] = enc.rel_indexed[right.bit_length() - 1]
+        return out
+
+
+def max_predicates_of(graphs: Iterable[QueryGraph]) -> int:
+    """N for a workload: the most join predicates any one query has (an upper bound for any contraction)."""
+    return max((len(g.edges) for g in graphs), default=1) or 1
+
+
+def _rows_max(matrix: np.ndarray, mask: int) -> np.ndarray:
+    rows = [i for i in range(mask.bit_length()) if mask >> i & 1]
+    out: np.ndarray = matrix[rows].max(axis=0)
+    return out
+
+
+def _local_columns(predicates: Iterable[exp.Expr], tables: dict[str, str | None]) -> list[tuple[str, str]]:
+    """(table, column) of every column a vertex's local predicates read, skipping derived tables."""
+    out = []
+    only = next(iter(tables.values())) if len(tables) == 1 else None
+    for pred in predicates:
+        for col in pred.find_all(exp.Column):
+            table = tables.get(col.table) if col.table else only
+            if table is not None:
+                out.append((table, col.name))
+    return out
+
+
+def _edge_columns(edge: Edge, tables_of: list[dict[str, str | None]]) -> list[tuple[int, str, str]]:
+    """(relation, table, column) for the columns of a join predicate that belong to base tables."""
+    refs = (
+        [(c.alias, c.column) for c in edge.columns]
+        if edge.columns is not None
+        else [c for c in (_column_ref(col) for col in edge.predicate.find_all(exp.Column)) if c is not None]
+    )
+    out = []
+    for alias, column in refs:
+        for r in (edge.left, edge.right):
+            table = tables_of[r].get(alias)
+            if table is not None:
+                out.append((r, table, column))
+    return out
+
+
+def _column_ref(col: exp.Column) -> tuple[str, str] | None:
+    return (col.table, col.name) if col.table else None

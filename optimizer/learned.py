@@ -1,0 +1,316 @@
+"""DQ, the learned join optimizer: regress Q(G, c) from features, then plan greedily on it.
+
+Training data (`sample`): walk a query graph one contraction at a time. At each
+step every legal contraction c = (L, R) is scored by its own cost J(c) plus the
+best left-deep completion V_ld(c(G)) of what remains (System R's DP over the
+current vertices, each vertex a fixed sub-plan). With probability 1 - epsilon
+the walk takes the best contraction, otherwise a random one, so the learner
+also sees states off the optimal path. Every scored candidate of every visited
+state becomes a tuple; its Bellman target is
+
+    Q(G, c) = J(c) + gamma * V_ld(c(G)),
+
+regressed in log space relative to the query's own left-deep optimum, so
+queries whose costs differ by orders of magnitude weigh alike.
+
+Planning (`LearnedPlanner`): featurise every candidate of the current state in
+one matrix, score it with one forward pass, contract the argmin, repeat. That
+is n - 1 batched inferences instead of a DP over every connected subset.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from optimizer.context import PlanningContext
+from optimizer.cost_models import CostModel, get_cost_model
+from optimizer.featurize import PHYSICAL_OPS, Featurizer, QueryEncoding, Schema, max_predicates_of
+from optimizer.graph import QueryGraph
+from optimizer.plan import Join, Leaf, Plan
+from rl import (
+    DQN,
+    DQNConfig,
+    MLPConfig,
+    QNetworkSpec,
+    QPolicy,
+    ReplayBuffer,
+    configure_torch_threads,
+    load_policy,
+    save_policy,
+    seeded,
+)
+
+Pair = tuple[int, int]  # (left vertex mask, right vertex mask)
+
+
+# ---------------------------------------------------------------- contraction states
+
+
+def legal_pairs(graph: QueryGraph, vertices: Sequence[int]) -> list[Pair]:
+    """Ordered pairs of distinct vertices joined by at least one edge (both orders: J is asymmetric)."""
+    out: list[Pair] = []
+    for a in vertices:
+        reach = graph.neighbours(a)
+        out.extend((a, b) for b in vertices if b != a and reach & b)
+    return out
+
+
+def contract(vertices: tuple[int, ...], left: int, right: int) -> tuple[int, ...]:
+    return tuple(sorted([v for v in vertices if v not in (left, right)] + [left | right]))
+
+
+class LeftDeepCompletion:
+    """V_ld over a set of fixed vertices, memoised by the vertex set, shared by every step of one query.
+
+    f({v}) = 0 (a vertex is already built); f(S) = min over Y in S with S - Y
+    connected of f(S - Y) + J(union(S - Y), Y). Cost models price a join from
+    masks alone, so the memo is exact across candidates and steps.
+    """
+
+    def __init__(self, ctx: PlanningContext, model: CostModel) -> None:
+        self.ctx = ctx
+        self.model = model
+        self._memo: dict[tuple[int, ...], float] = {}
+        self._connected: dict[int, bool] = {}
+
+    def _is_connected(self, mask: int) -> bool:
+        hit = self._connected.get(mask)
+        if hit is None:
+            hit = self._connected[mask] = self.ctx.graph.connected(mask)
+        return hit
+
+    def cost(self, vertices: tuple[int, ...]) -> float:
+        if len(vertices) == 1:
+            return 0.0
+        hit = self._memo.get(vertices)
+        if hit is not None:
+            return hit
+        union = sum(vertices)
+        best = math.inf
+        for k, last in enumerate(vertices):
+            rest_mask = union & ~last
+            if not self._is_connected(rest_mask):
+                continue
+            rest = vertices[:k] + vertices[k + 1 :]
+            best = min(best, self.cost(rest) + self.model.join(self.ctx, rest_mask, last))
+        self._memo[vertices] = best
+        return best
+
+
+# ---------------------------------------------------------------- training data
+
+
+@dataclass(frozen=True)
+class StepSample:
+    """One visited state: its features and, for each candidate, J(c) and V_ld(c(G))."""
+
+    state: np.ndarray  # [state_dim]
+    candidates: np.ndarray  # [K, action_dim]
+    step_costs: np.ndarray  # [K]
+    rest_costs: np.ndarray  # [K]
+
+
+@dataclass(frozen=True)
+class QuerySamples:
+    name: str
+    n_relations: int
+    scale: float  # V_ld of the whole query: targets are relative to it
+    steps: tuple[StepSample, ...]
+
+    @property
+    def n_tuples(self) -> int:
+        return sum(s.candidates.shape[0] for s in self.steps)
+
+
+def physical_labels(ctx: PlanningContext, model: CostModel, pairs: Sequence[Pair]) -> list[int]:
+    """The operator the cost model's formula implies: index-NL where CM1 would probe an index, else hash."""
+    labels = []
+    for left, right in pairs:
+        inl = model.name == "cm1" and right & (right - 1) == 0 and ctx.probe_index[right.bit_length() - 1] & left
+        labels.append(PHYSICAL_OPS.index("index_nl") if inl else PHYSICAL_OPS.index("hash"))
+    return labels
+
+
+def _features(
+    featurizer: Featurizer, enc: QueryEncoding, ctx: PlanningContext, model: CostModel, pairs: Sequence[Pair]
+) -> np.ndarray:
+    labels = physical_labels(ctx, model, pairs) if featurizer.physical_block else None
+    return featurizer.candidates(enc, pairs, labels)
+
+
+def sample(
+    name: str,
+    ctx: PlanningContext,
+    model: CostModel,
+    featurizer: Featurizer,
+    epsilon: float,
+    rng: np.random.Generator,
+    episodes: int = 1,
+) -> QuerySamples:
+    """``episodes`` epsilon-greedy walks over one query; each distinct visited state is kept once."""
+    if not 0.0 <= epsilon <= 1.0:
+        raise ValueError(f"epsilon must lie in [0, 1], got {epsilon}")
+    graph = ctx.graph
+    if len(graph.components()) != 1:
+        raise ValueError(f"query {name!r}: the join graph is disconnected; DQ plans one connected graph")
+    enc = featurizer.encode(graph, [ctx.selection_factor(i) for i in range(graph.n)])
+    completion = LeftDeepCompletion(ctx, model)
+    start = tuple(1 << i for i in range(graph.n))
+    seen: dict[tuple[int, ...], StepSample] = {}
+    for _ in range(episodes):
+        vertices = start
+        while len(vertices) > 1:
+            pairs = legal_pairs(graph, vertices)
+            step = np.array([model.join(ctx, left, right) for left, right in pairs])
+            rest = np.array([completion.cost(contract(vertices, left, right)) for left, right in pairs])
+            if vertices not in seen:
+                seen[vertices] = StepSample(enc.state, _features(featurizer, enc, ctx, model, pairs), step, rest)
+            k = int(rng.integers(len(pairs))) if rng.random() < epsilon else int(np.argmin(step + rest))
+            vertices = contract(vertices, *pairs[k])
+    return QuerySamples(name, graph.n, completion.cost(start), tuple(seen.values()))
+
+
+def q_targets(samples: QuerySamples, gamma: float) -> np.ndarray:
+    """log((J + gamma * V_ld(rest)) / V_ld(query)) for every tuple of a query, in step order."""
+    values = np.concatenate([s.step_costs + gamma * s.rest_costs for s in samples.steps])
+    return np.log(np.maximum(values, 1e-9) / max(samples.scale, 1e-9)).astype(np.float32)
+
+
+# ---------------------------------------------------------------- the model
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    gamma: float = 1.0
+    epsilon: float = 0.2
+    episodes: int = 3
+    hidden: tuple[int, ...] = (256, 128)
+    learning_rate: float = 1e-3
+    batch_size: int = 128
+    updates: int = 4000
+    seed: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["hidden"] = list(self.hidden)
+        return data
+
+
+@dataclass
+class LearnedModel:
+    """A trained Q-network with the featurizer and cost model it was trained for."""
+
+    policy: QPolicy
+    featurizer: Featurizer
+    cost_model: CostModel
+    config: TrainConfig
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+    def save(self, directory: Path) -> Path:
+        return save_policy(
+            directory,
+            self.policy,
+            self.featurizer.describe(),
+            extra={"cost_model": self.cost_model.name, "train": self.config.to_dict(), "metrics": self.metrics},
+        )
+
+    @classmethod
+    def load(cls, directory: Path, featurizer: Featurizer) -> LearnedModel:
+        """Load a saved model; raises rl.SchemaMismatchError if ``featurizer`` differs from the training one."""
+        loaded = load_policy(directory, featurizer.describe())
+        train = dict(loaded.manifest["train"])
+        train["hidden"] = tuple(train["hidden"])
+        return cls(
+            loaded.policy,
+            featurizer,
+            get_cost_model(loaded.manifest["cost_model"]),
+            TrainConfig(**train),
+            loaded.manifest.get("metrics", {}),
+        )
+
+
+def featurizer_config(manifest_featurizer: dict[str, Any]) -> dict[str, Any]:
+    """The Featurizer constructor arguments a manifest implies (the schema itself comes from the caller)."""
+    return {
+        "max_predicates": int(manifest_featurizer["max_predicates"]),
+        "physical_block": bool(manifest_featurizer["physical_block"]),
+        "index_block": bool(manifest_featurizer["index_block"]),
+    }
+
+
+def fit(
+    samples: Iterable[QuerySamples],
+    featurizer: Featurizer,
+    cost_model: CostModel,
+    config: TrainConfig,
+    on_update: Callable[[int, float], None] | None = None,
+) -> LearnedModel:
+    """Regress Q on the tuples of ``samples`` (Huber loss on terminal targets through the rl core)."""
+    configure_torch_threads()
+    data = list(samples)
+    n_tuples = sum(s.n_tuples for s in data)
+    if n_tuples == 0:
+        raise ValueError("no training tuples: every training query has a single relation")
+    spec = QNetworkSpec(featurizer.state_dim, featurizer.action_dim, MLPConfig(hidden=config.hidden))
+    rng = seeded(config.seed)
+    policy = QPolicy(spec, sense="min", seed=config.seed)
+    buffer = ReplayBuffer(capacity=n_tuples, feature_dim=spec.input_dim)
+    for query in data:
+        targets = iter(q_targets(query, config.gamma))
+        for step in query.steps:
+            for row in step.candidates:
+                buffer.add(np.concatenate([step.state, row]), float(next(targets)), done=True)
+    # Terminal transitions: the DP label is the whole target, so gamma enters through q_targets, not the TD step.
+    algo = DQN(policy, DQNConfig(gamma=0.0, learning_rate=config.learning_rate, batch_size=config.batch_size))
+    losses = algo.train(buffer, config.updates, rng, on_update)
+    tail = losses[-max(1, len(losses) // 20) :]
+    metrics = {"train_queries": len(data), "train_tuples": n_tuples, "final_loss": float(np.mean(tail))}
+    return LearnedModel(policy, featurizer, cost_model, config, metrics)
+
+
+# ---------------------------------------------------------------- planning
+
+
+@dataclass(frozen=True)
+class LearnedPlan:
+    plan: Plan
+    planning_s: float
+
+
+class LearnedPlanner:
+    """Greedy descent on predicted Q with one batched forward pass per contraction step."""
+
+    name = "learned"
+
+    def __init__(self, model: LearnedModel) -> None:
+        self.model = model
+
+    def plan(self, ctx: PlanningContext) -> LearnedPlan:
+        start_time = time.perf_counter()
+        graph, featurizer, model = ctx.graph, self.model.featurizer, self.model.cost_model
+        if len(graph.components()) != 1:
+            raise ValueError("the join graph is disconnected; DQ plans one connected graph")
+        enc = featurizer.encode(graph, [ctx.selection_factor(i) for i in range(graph.n)])
+        state = torch.from_numpy(enc.state)
+        plans: dict[int, Plan] = {1 << i: Leaf(i) for i in range(graph.n)}
+        vertices = tuple(plans)
+        while len(vertices) > 1:
+            pairs = legal_pairs(graph, vertices)
+            q = self.model.policy.q_values(state, torch.from_numpy(_features(featurizer, enc, ctx, model, pairs)))
+            left, right = pairs[self.model.policy.best_index(q)]
+            plans[left | right] = Join(plans.pop(left), plans.pop(right))
+            vertices = contract(vertices, left, right)
+        return LearnedPlan(plans[vertices[0]], time.perf_counter() - start_time)
+
+
+def featurizer_for(schema: Schema, graphs: Iterable[QueryGraph], index_block: bool = True) -> Featurizer:
+    """The featurizer for a schema and workload: N is the most join predicates of any workload query."""
+    return Featurizer(schema, max_predicates_of(graphs), index_block=index_block)
