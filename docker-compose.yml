@@ -22,6 +22,38 @@ services:
       postgres: {condition: service_healthy}
     volumes: ["rlqopt-data:/data", "../shared:/shared:ro"]
 
+  # The job tables' migrations; api and worker also apply them at start-up, this makes the order explicit.
+  migrate:
+    build: .
+    command: ["migrate", "--jobs-dsn", "postgresql://postgres@postgres:5432/postgres"]
+    depends_on:
+      postgres: {condition: service_healthy}
+
+  api:
+    build: .
+    command: ["serve", "--backend", "postgres", "--dsn", "postgresql://postgres@postgres:5432/postgres",
+              "--host", "0.0.0.0", "--port", "8080", "--no-worker"]
+    environment:
+      RLQOPT_API_TOKEN: ${RLQOPT_API_TOKEN:?set RLQOPT_API_TOKEN to the bearer token clients must send}
+      RLQOPT_MODELS_DIR: /data/models
+    ports: ["8080:8080"]
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8080/healthz')"]
+      interval: 5s
+      retries: 20
+    depends_on:
+      migrate: {condition: service_completed_successfully}
+    volumes: ["rlqopt-data:/data", "../shared:/shared:ro"]
+
+  worker:
+    build: .
+    command: ["worker", "--backend", "postgres", "--dsn", "postgresql://postgres@postgres:5432/postgres"]
+    environment:
+      RLQOPT_MODELS_DIR: /data/models
+    depends_on:
+      migrate: {condition: service_completed_successfully}
+    volumes: ["rlqopt-data:/data", "../shared:/shared:ro"]
+
 volumes:
   pgdata:
   rlqopt-data:

@@ -1,0 +1,199 @@
+"""`rlqopt serve`, `rlqopt worker`, `rlqopt migrate`: run the HTTP service and its job worker.
+
+`serve` runs the API, the worker (as a thread) and the proxy in one process. That is the only
+way to serve an embedded DuckDB file: DuckDB lets one process open a file for writing, so the
+API and the worker must share one connection. `worker` runs a worker on its own, for a Postgres
+deployment with the API elsewhere (docker-compose.yml).
+"""
+
+from __future__ import annotations
+
+import logging
+import secrets
+import signal
+import threading
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+
+from connectors import ConnectorError, Settings, connect
+from connectors.base import Connector
+from server.jobs.migrate import migrate as apply_migrations
+from server.jobs.store import JobStore, jobs_dsn
+from server.jobs.worker import Worker
+
+console = Console()
+
+Backend = Annotated[str | None, typer.Option(help="postgres or duckdb (default: RLQOPT_BACKEND).")]
+Database = Annotated[Path | None, typer.Option(help="DuckDB file (default: RLQOPT_DUCKDB_PATH).")]
+Dsn = Annotated[str | None, typer.Option(help="PostgreSQL DSN of the data (default: RLQOPT_PG_DSN).")]
+JobsDsn = Annotated[
+    str | None,
+    typer.Option("--jobs-dsn", help="PostgreSQL DSN of the job tables (default: RLQOPT_JOBS_DSN, else the data DSN)."),
+]
+Heartbeat = Annotated[
+    float | None, typer.Option(help="Seconds between job heartbeats (default: RLQOPT_JOBS_HEARTBEAT_S).")
+]
+StaleAfter = Annotated[
+    float | None, typer.Option(help="Seconds without a heartbeat before a job's worker counts as dead.")
+]
+
+
+def _settings(**overrides: Any) -> Settings:
+    given = {k: v for k, v in overrides.items() if v is not None}
+    if "pg_dsn" in given:
+        given.setdefault("backend", "postgres")
+    try:
+        return Settings(**given)
+    except ValueError as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+
+
+def _open(settings: Settings) -> tuple[JobStore, Connector]:
+    """Migrate the job database, then open it and the data engine; exit 2 with the reason if either fails."""
+    try:
+        applied = apply_migrations(jobs_dsn(settings))
+        for m in applied:
+            console.print(f"applied migration {m.version:04d}_{m.name}")
+        store = JobStore(jobs_dsn(settings))
+        if settings.backend == "duckdb" and not Path(settings.duckdb_path).exists():
+            raise ConnectorError(
+                f"DuckDB file {settings.duckdb_path} does not exist (run `make demo` or set RLQOPT_DUCKDB_PATH)"
+            )
+        return store, connect(settings)
+    except ConnectorError as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+
+
+def _worker(settings: Settings, store: JobStore, connector: Connector) -> Worker:
+    from server.jobs.handlers import build_handlers  # pulls in the optimizer and cleaning (torch): only when needed
+
+    return Worker(
+        store,
+        build_handlers(connector, store, settings),
+        heartbeat_s=settings.jobs_heartbeat_s,
+        stale_after_s=settings.jobs_stale_after_s,
+    )
+
+
+def migrate(jobs_dsn_opt: JobsDsn = None, dsn: Dsn = None) -> None:
+    """Apply the job tables' migrations (sql/migrations) that are not applied yet."""
+    settings = _settings(jobs_dsn=jobs_dsn_opt, pg_dsn=dsn)
+    try:
+        applied = apply_migrations(jobs_dsn(settings))
+    except ConnectorError as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+    names = ", ".join(f"{m.version:04d}_{m.name}" for m in applied) or "nothing (up to date)"
+    console.print(f"migrations applied: {names}")
+
+
+def worker(
+    backend: Backend = None,
+    database: Database = None,
+    dsn: Dsn = None,
+    jobs_dsn_opt: JobsDsn = None,
+    heartbeat: Heartbeat = None,
+    stale_after: StaleAfter = None,
+) -> None:
+    """Run queued cleaning and training jobs until SIGTERM/SIGINT (finishing the current step first)."""
+    settings = _settings(
+        backend=backend,
+        duckdb_path=database,
+        pg_dsn=dsn,
+        jobs_dsn=jobs_dsn_opt,
+        jobs_heartbeat_s=heartbeat,
+        jobs_stale_after_s=stale_after,
+    )
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    store, connector = _open(settings)
+    w = _worker(settings, store, connector)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    console.print(f"worker {w.worker_id} on {settings.backend}, jobs in {jobs_dsn(settings)}")
+    try:
+        w.run_forever(stop)
+    finally:
+        store.close()
+        connector.close()
+
+
+def examples(base: str, token: str) -> list[str]:
+    """One curl line per endpoint, printed at start-up so the service can be tried by copy and paste."""
+    auth = f"-H 'Authorization: Bearer {token}'"
+    json_h = "-H 'Content-Type: application/json'"
+    q = (
+        "SELECT count(*) FROM customer c, orders o, lineitem l "
+        "WHERE c.c_custkey = o.o_custkey AND l.l_orderkey = o.o_orderkey"
+    )
+    return [
+        f"curl -s {base}/healthz",
+        f"curl -s {auth} {base}/metrics",
+        f'curl -s {auth} {json_h} {base}/v1/optimize -d \'{{"sql": "{q}", "compare": ["greedy"]}}\'',
+        f'curl -s {auth} {json_h} {base}/v1/explain -d \'{{"sql": "{q}"}}\'',
+        f'curl -s {auth} {json_h} {base}/v1/models -d \'{{"workload": "tpch", "objective": "cm1"}}\'',
+        f"curl -s {auth} {base}/v1/models",
+        f"curl -s {auth} -X POST {base}/v1/models/MODEL_ID/activate",
+        f"curl -s -i {auth} {json_h} {base}/v1/cleaning/jobs -d "
+        '\'{"table": "nation", "spec": {"constraints": [{"type": "fd", "lhs": ["n_name"], '
+        '"rhs": ["n_regionkey"]}], "templates": ["find_replace"]}}\'',
+        f"curl -s {auth} {base}/v1/cleaning/jobs/JOB_ID",
+        f"curl -s -N {auth} {base}/v1/cleaning/jobs/JOB_ID/events",
+        f"curl -s {auth} {base}/v1/cleaning/jobs/JOB_ID/program",
+        f"curl -s {auth} -X POST {base}/v1/cleaning/jobs/JOB_ID/cancel",
+        f"curl -s {auth} -X POST {base}/v1/cleaning/jobs/JOB_ID/acknowledge",
+        f"curl -s {base}/openapi.json",
+    ]
+
+
+def serve(
+    backend: Backend = None,
+    database: Database = None,
+    dsn: Dsn = None,
+    jobs_dsn_opt: JobsDsn = None,
+    host: Annotated[str | None, typer.Option(help="Listen address (default: RLQOPT_API_HOST).")] = None,
+    port: Annotated[int | None, typer.Option(help="Listen port (default: RLQOPT_API_PORT).")] = None,
+    token: Annotated[
+        str | None, typer.Option(help="Bearer token (default: RLQOPT_API_TOKEN, else a random one).")
+    ] = None,
+    run_worker: Annotated[bool, typer.Option("--worker/--no-worker", help="Run a job worker in this process.")] = True,
+) -> None:
+    """Start the HTTP API and a job worker in one process, and print an example curl per endpoint."""
+    import uvicorn
+
+    from server.api.app import create_app
+    from server.api.state import ApiState
+
+    settings = _settings(
+        backend=backend, duckdb_path=database, pg_dsn=dsn, jobs_dsn=jobs_dsn_opt, api_host=host, api_port=port
+    )
+    if token or not settings.api_token:
+        settings = settings.model_copy(update={"api_token": token or secrets.token_urlsafe(24)})
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    store, connector = _open(settings)
+    app = create_app(ApiState(settings=settings, connector=connector, store=store))
+    stop = threading.Event()
+    threads = []
+    if run_worker:
+        w = _worker(settings, store, connector)
+        threads.append(threading.Thread(target=w.run_forever, args=(stop,), name="worker", daemon=True))
+    for t in threads:
+        t.start()
+    base = f"http://{settings.api_host}:{settings.api_port}"
+    console.print(f"rlqopt API on {base} (engine: {settings.backend}); token: {settings.api_token}")
+    console.print("try:")
+    for line in examples(base, settings.api_token):
+        console.print(f"  {line}", highlight=False, soft_wrap=True)
+    try:
+        uvicorn.run(app, host=settings.api_host, port=settings.api_port, log_level="info")
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(timeout=10)
+        store.close()
+        connector.close()

@@ -1,0 +1,65 @@
+"""docker-compose.yml stays consistent with the CLI: every rlqopt service's command parses as a real command."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+import typer
+import yaml
+
+from connectors.settings import REPO_ROOT
+from server.cli import app
+
+COMPOSE = REPO_ROOT / "docker-compose.yml"
+
+
+def _rlqopt_services() -> dict[str, list[str]]:
+    """Services built from this repo's Dockerfile, whose entrypoint is `rlqopt`."""
+    services = yaml.safe_load(Path(COMPOSE).read_text())["services"]
+    return {name: svc["command"] for name, svc in services.items() if svc.get("build") == "."}
+
+
+def _parse(args: list[str]) -> Any:
+    """Parse and type-convert `rlqopt <args>` the way the CLI would, without running the command.
+
+    Typer vendors its click, so commands are used through their click-style methods rather than click's
+    types. Sub-groups (``workload tpch-data``) are descended into; the leaf command's context is returned.
+    """
+    command: Any = typer.main.get_command(app)
+    ctx = command.make_context("rlqopt", list(args))
+    while hasattr(command, "resolve_command"):
+        name, command, rest = command.resolve_command(ctx, [*ctx._protected_args, *ctx.args])
+        assert command is not None, f"unknown command {name!r}"
+        ctx = command.make_context(name or "", rest, parent=ctx)
+    return ctx
+
+
+def test_compose_runs_the_services_the_issue_asks_for() -> None:
+    services = yaml.safe_load(COMPOSE.read_text())["services"]
+    assert {"postgres", "api", "worker"} <= set(services)
+    assert _rlqopt_services()["api"][0] == "serve"
+    assert _rlqopt_services()["worker"][0] == "worker"
+
+
+@pytest.mark.parametrize("service", sorted(_rlqopt_services()))
+def test_every_command_is_a_real_cli_invocation(service: str) -> None:
+    command = _rlqopt_services()[service]
+    assert isinstance(command, list) and all(isinstance(a, str) for a in command), "use the exec (list) form"
+    ctx = _parse(command)
+    assert ctx.command.name in command
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["serve", "--no-such-option"], ["serve", "--port", "eighty"], ["worker", "--heartbeat"], ["no-such-command"]],
+)
+def test_the_checker_rejects_what_the_cli_would(args: list[str]) -> None:
+    with pytest.raises(Exception) as info:
+        _parse(args)
+    assert (
+        "Usage" in type(info.value).__name__
+        or "Option" in type(info.value).__name__
+        or "Parameter" in type(info.value).__name__
+    )
