@@ -1,0 +1,43 @@
+"""Proxy configuration as one frozen dataclass, built by the CLI or by tests."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class ProxyConfig:
+    """Where the proxy listens, what it fronts, and the limits that keep a bad client from hurting others.
+
+    `message_timeout_s` bounds how long a half-received message may stay incomplete, so a
+    client that sends a truncated message and stalls gets an error instead of holding a
+    session open forever; idle time between messages is not limited.
+    """
+
+    backend: Literal["postgres", "duckdb"] = "postgres"
+    listen_host: str = "127.0.0.1"
+    listen_port: int = 6432
+    upstream_host: str = "127.0.0.1"
+    upstream_port: int = 5432
+    duckdb_path: Path | None = None
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
+    max_message_bytes: int = 64 * 1024 * 1024
+    message_timeout_s: float = 30.0
+    connect_timeout_s: float = 5.0
+    intercept: bool = True
+    planning_budget_s: float = 2.0
+    rewrite_cache_size: int = 1024
+
+    def __post_init__(self) -> None:
+        if (self.tls_cert is None) != (self.tls_key is None):
+            raise ValueError("TLS needs both tls_cert and tls_key (got only one)")
+        if self.backend == "duckdb" and self.duckdb_path is None:
+            raise ValueError("the duckdb backend needs duckdb_path")
+        if self.max_message_bytes < 1024:
+            raise ValueError(f"max_message_bytes={self.max_message_bytes} is too small to carry a query")
+        for name in ("message_timeout_s", "connect_timeout_s", "planning_budget_s"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive")

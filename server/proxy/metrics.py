@@ -1,0 +1,51 @@
+"""Counters the proxy keeps, in one small object the HTTP service can read.
+
+The proxy runs on one event loop, but the HTTP service reads from another thread,
+so updates and snapshots go through a lock.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import Counter
+from dataclasses import dataclass, field
+
+
+@dataclass
+class ProxyMetrics:
+    queries: int = 0
+    rewritten: int = 0
+    fallbacks: int = 0
+    errors: int = 0
+    server_errors: int = 0
+    sessions_opened: int = 0
+    sessions_active: int = 0
+    cancels: int = 0
+    planning_s_total: float = 0.0
+    fallback_reasons: Counter[str] = field(default_factory=Counter)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
+
+    def add(self, **deltas: float) -> None:
+        with self._lock:
+            for name, delta in deltas.items():
+                setattr(self, name, getattr(self, name) + delta)
+
+    def fallback(self, reason: str) -> None:
+        with self._lock:
+            self.fallbacks += 1
+            self.fallback_reasons[reason] += 1
+
+    def snapshot(self) -> dict[str, object]:
+        with self._lock:
+            return {
+                "queries": self.queries,
+                "rewritten": self.rewritten,
+                "fallbacks": self.fallbacks,
+                "errors": self.errors,
+                "server_errors": self.server_errors,
+                "sessions_opened": self.sessions_opened,
+                "sessions_active": self.sessions_active,
+                "cancels": self.cancels,
+                "planning_s_total": self.planning_s_total,
+                "fallback_reasons": dict(self.fallback_reasons),
+            }

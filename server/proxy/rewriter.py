@@ -1,0 +1,249 @@
+"""What the proxy asks of an optimizer, and the bookkeeping around each ask.
+
+The protocol layer depends only on the small `Rewriter` protocol below, so it can be
+tested with any rewriter; `PlanQueryRewriter` adapts `optimizer.api.plan_query` to it.
+`Interceptor` adds what a proxy needs on top: a cheap pre-filter so the hot path
+(pgbench-style point queries) never pays for SQL parsing, a cache, a planning-time
+budget, counters, and one log line per decision.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import logging
+import re
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Protocol
+
+from connectors import Connector
+from server.proxy.metrics import ProxyMetrics
+
+log = logging.getLogger("rlqopt.proxy")
+
+
+@dataclass(frozen=True)
+class RewriteOutcome:
+    """`sql` is the text to run instead, or None to keep the original.
+
+    `fallback` separates "something went wrong, the original ran instead" (counted and
+    logged as a fallback) from "nothing to do" (too few relations, not a SELECT).
+    """
+
+    sql: str | None
+    reason: str
+    planning_s: float
+    fallback: bool = False
+
+
+class Rewriter(Protocol):
+    def rewrite(self, sql: str, *, database: str) -> RewriteOutcome: ...
+
+
+# -- cheap text checks ---------------------------------------------------------
+
+_LEADING_NOISE = re.compile(r"^(?:\s+|--[^\n]*\n?|/\*.*?\*/|\()*", re.S)
+_FROM = re.compile(r"\bfrom\b", re.I)
+_JOIN_OR_COMMA = re.compile(r",|\bjoin\b", re.I)
+_POSITIONAL = re.compile(r"\$\d")
+
+
+def is_candidate(sql: str, *, allow_params: bool) -> bool:
+    """Could this be a SELECT over several relations? False negatives are fine, false positives cost a parse.
+
+    Simple-protocol text never legitimately holds ``$n`` parameters, so those are left to
+    the server to reject exactly as it would without the proxy.
+    """
+    text = _LEADING_NOISE.sub("", sql, count=1)
+    head = text[:6].lower()
+    if not (head.startswith("select") or head.startswith("with")):
+        return False
+    if ";" in text.rstrip().rstrip(";"):
+        return False
+    if not allow_params and _POSITIONAL.search(text):
+        return False
+    found = _FROM.search(text)
+    return found is not None and _JOIN_OR_COMMA.search(text, found.end()) is not None
+
+
+_SWITCH = re.compile(
+    r"^\s*(?:SET\s+(?:SESSION\s+)?rlqopt\.enabled\s*(?:=|\bTO\b)\s*'?(\w+)'?|RESET\s+rlqopt\.enabled)\s*;?\s*$", re.I
+)
+_TRUE = {"on", "true", "yes", "1", "default"}
+_FALSE = {"off", "false", "no", "0"}
+
+
+def session_switch(sql: str) -> bool | None:
+    """The new value of the per-session ``rlqopt.enabled`` switch if `sql` sets it, else None."""
+    found = _SWITCH.match(sql)
+    if found is None:
+        return None
+    value = (found.group(1) or "default").lower()
+    if value in _TRUE:
+        return True
+    if value in _FALSE:
+        return False
+    return None
+
+
+_LITERALS = re.compile(r"'(?:[^']|'')*'|\b\d+(?:\.\d+)?\b")
+_SPACE = re.compile(r"\s+")
+
+
+def fingerprint(sql: str) -> str:
+    """A short id for a statement's shape: literals and spacing do not change it, structure does."""
+    normal = _SPACE.sub(" ", _LITERALS.sub("?", sql)).strip().lower()
+    return hashlib.sha1(normal.encode()).hexdigest()[:12]
+
+
+# -- the adapter for optimizer.api.plan_query -----------------------------------
+
+_NOTHING_TO_DO = re.compile(r"^(?:\d+ relations < \d+|not a query.*|no SELECT block)$")
+
+
+def _nothing_to_do(reason: str) -> bool:
+    """True when plan_query declined because the statement simply has nothing to reorder."""
+    return all(_NOTHING_TO_DO.match(part.strip()) for part in reason.split(";"))
+
+
+class PlanQueryRewriter:
+    """Rewrites through `optimizer.api.plan_query`, with one statistics connector per database.
+
+    The proxy relays the client's own authentication, so it cannot borrow the client's
+    session for catalog statistics; `connector_for(database)` opens the proxy's own side
+    connection instead, once per database.
+    """
+
+    def __init__(
+        self,
+        connector_for: Callable[[str], Connector],
+        *,
+        dialect: str,
+        enumerator: str = "dpccp",
+        cost_model: str = "cm1",
+        min_relations: int = 3,
+    ) -> None:
+        from optimizer.api import plan_query  # the optimizer may be absent in a partial checkout
+
+        self._plan_query = plan_query
+        self._connector_for = connector_for
+        self._connectors: dict[str, Connector] = {}
+        self.dialect = dialect
+        self.enumerator = enumerator
+        self.cost_model = cost_model
+        self.min_relations = min_relations
+
+    def rewrite(self, sql: str, *, database: str) -> RewriteOutcome:
+        start = time.perf_counter()
+        try:
+            connector = self._connectors.get(database)
+            if connector is None:
+                connector = self._connectors[database] = self._connector_for(database)
+        except Exception as exc:
+            return RewriteOutcome(None, f"no statistics connection: {exc}", time.perf_counter() - start, True)
+        result = self._plan_query(
+            sql,
+            dialect=self.dialect,
+            connector=connector,
+            enumerator=self.enumerator,
+            cost_model=self.cost_model,
+            min_relations=self.min_relations,
+        )
+        reason = result.reason or ""
+        if result.changed:
+            return RewriteOutcome(result.sql, reason or f"{result.relations} relations reordered", result.planning_s)
+        return RewriteOutcome(None, reason, result.planning_s, fallback=not _nothing_to_do(reason))
+
+    def close(self) -> None:
+        for connector in self._connectors.values():
+            connector.close()
+        self._connectors.clear()
+
+
+# -- the proxy's side of each decision ------------------------------------------
+
+
+class Interceptor:
+    """Decides, per statement, whether to run a rewrite; never raises into the protocol layer."""
+
+    def __init__(
+        self,
+        rewriter: Rewriter,
+        metrics: ProxyMetrics,
+        *,
+        budget_s: float,
+        cache_size: int = 1024,
+        workers: int = 2,
+    ) -> None:
+        self._rewriter = rewriter
+        self._metrics = metrics
+        self._budget_s = budget_s
+        self._cache: OrderedDict[tuple[str, str], RewriteOutcome] = OrderedDict()
+        self._cache_size = cache_size
+        self._cache_lock = threading.Lock()  # late planning results arrive on a worker thread
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="rlqopt-plan")
+
+    def _remember(self, key: tuple[str, str], job: Future[RewriteOutcome]) -> None:
+        if job.cancelled():
+            return
+        with self._cache_lock:
+            self._cache[key] = job.result()
+            while len(self._cache) > self._cache_size:
+                self._cache.popitem(last=False)
+
+    def _plan(self, sql: str, database: str) -> RewriteOutcome:
+        try:
+            return self._rewriter.rewrite(sql, database=database)
+        except Exception as exc:  # a rewriter bug must never reach a client
+            return RewriteOutcome(None, f"optimizer error: {type(exc).__name__}: {exc}", 0.0, fallback=True)
+
+    async def rewrite(self, sql: str, *, database: str, allow_params: bool) -> str | None:
+        """The SQL to run instead of `sql`, or None to forward the original bytes."""
+        if not is_candidate(sql, allow_params=allow_params):
+            return None
+        key = (database, sql)
+        with self._cache_lock:
+            outcome = self._cache.get(key)
+        cached = outcome is not None
+        if outcome is None:
+            job: Future[RewriteOutcome] = self._pool.submit(self._plan, sql, database)
+            # A late answer is still worth keeping: the next run of the same text gets it.
+            job.add_done_callback(lambda f: self._remember(key, f))
+            try:
+                outcome = await asyncio.wait_for(asyncio.wrap_future(job), self._budget_s)
+            except TimeoutError:
+                outcome = RewriteOutcome(None, f"planning over budget ({self._budget_s:g}s)", self._budget_s, True)
+        self._record(sql, outcome, cached)
+        return outcome.sql
+
+    def _record(self, sql: str, outcome: RewriteOutcome, cached: bool) -> None:
+        planning_ms = 0.0 if cached else outcome.planning_s * 1000
+        if outcome.sql is not None:
+            self._metrics.add(rewritten=1, planning_s_total=0.0 if cached else outcome.planning_s)
+            log.info(
+                "rewrite original=%s rewritten=%s planning_ms=%.2f cached=%s reason=%s",
+                fingerprint(sql),
+                fingerprint(outcome.sql),
+                planning_ms,
+                cached,
+                outcome.reason,
+            )
+        elif outcome.fallback:
+            self._metrics.fallback(outcome.reason.split(":")[0])
+            log.warning(
+                "fallback original=%s planning_ms=%.2f cached=%s reason=%s",
+                fingerprint(sql),
+                planning_ms,
+                cached,
+                outcome.reason,
+            )
+        else:
+            log.debug("unchanged original=%s reason=%s", fingerprint(sql), outcome.reason)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)

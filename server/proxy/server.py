@@ -1,0 +1,225 @@
+"""The listening side: accept a connection, negotiate SSL, route startup/cancel, run one session.
+
+Every connection is its own task and its own upstream connection; a session that fails
+(bad bytes, lost upstream, a bug) ends only itself, never the listener or other sessions.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import ssl
+import struct
+import threading
+from collections.abc import Iterator
+from typing import TYPE_CHECKING
+
+from server.proxy import wire
+from server.proxy.cancel import CancelRegistry
+from server.proxy.config import ProxyConfig
+from server.proxy.metrics import ProxyMetrics
+from server.proxy.pg_session import PostgresSession
+from server.proxy.rewriter import Interceptor, Rewriter
+from server.proxy.wire import ProtocolViolation
+
+if TYPE_CHECKING:
+    from server.proxy.duck_session import DuckBackend
+
+log = logging.getLogger("rlqopt.proxy")
+
+
+class ProxyServer:
+    def __init__(self, config: ProxyConfig, *, rewriter: Rewriter | None = None, metrics: ProxyMetrics | None = None):
+        self.config = config
+        self.metrics = metrics or ProxyMetrics()
+        self.registry = CancelRegistry()
+        self._interceptor = (
+            Interceptor(rewriter, self.metrics, budget_s=config.planning_budget_s, cache_size=config.rewrite_cache_size)
+            if rewriter is not None and config.intercept
+            else None
+        )
+        self._tls = self._tls_context(config)
+        self._server: asyncio.Server | None = None
+        self._sessions: set[asyncio.Task[None]] = set()
+        self._duck: DuckBackend | None = None  # the embedded backend, opened on start
+
+    @staticmethod
+    def _tls_context(config: ProxyConfig) -> ssl.SSLContext | None:
+        if config.tls_cert is None or config.tls_key is None:
+            return None
+        context = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
+        context.load_cert_chain(str(config.tls_cert), str(config.tls_key))
+        return context
+
+    @property
+    def port(self) -> int:
+        if self._server is None:
+            raise RuntimeError("the proxy is not listening")
+        return int(self._server.sockets[0].getsockname()[1])
+
+    async def start(self) -> None:
+        if self.config.backend == "duckdb":
+            from server.proxy.duck_session import DuckBackend
+
+            assert self.config.duckdb_path is not None
+            self._duck = DuckBackend(
+                self.config.duckdb_path,
+                interceptor=self._interceptor,
+                metrics=self.metrics,
+                max_message_bytes=self.config.max_message_bytes,
+                message_timeout_s=self.config.message_timeout_s,
+            )
+        self._server = await asyncio.start_server(self._accept, self.config.listen_host, self.config.listen_port)
+        log.info("rlqopt proxy listening on %s:%d (%s)", self.config.listen_host, self.port, self.config.backend)
+
+    async def stop(self) -> None:
+        if self._server is not None:
+            self._server.close()
+        for task in list(self._sessions):
+            task.cancel()
+        if self._sessions:
+            await asyncio.wait(self._sessions, timeout=5)
+        if self._server is not None:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(self._server.wait_closed(), 5)
+        if self._interceptor is not None:
+            self._interceptor.close()
+        if self._duck is not None:
+            self._duck.close()
+
+    async def serve_forever(self) -> None:
+        await self.start()
+        assert self._server is not None
+        try:
+            await self._server.serve_forever()
+        finally:
+            await self.stop()
+
+    # -- one connection -------------------------------------------------------------
+
+    async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        task = asyncio.current_task()
+        assert task is not None
+        self._sessions.add(task)
+        try:
+            await self._connection(reader, writer)
+        except (ConnectionError, asyncio.IncompleteReadError):
+            pass
+        except asyncio.CancelledError:
+            pass  # the proxy is stopping; this task is the top of its connection
+        except ProtocolViolation as exc:
+            self.metrics.add(errors=1)
+            log.warning("rejected connection: %s", exc)
+            with contextlib.suppress(Exception):
+                writer.write(wire.error_response(str(exc), severity="FATAL"))
+                await writer.drain()
+        except Exception:
+            self.metrics.add(errors=1)
+            log.exception("connection failed")
+        finally:
+            self._sessions.discard(task)
+            with contextlib.suppress(Exception):
+                writer.close()
+                await asyncio.wait_for(writer.wait_closed(), 1.0)
+
+    async def _startup_packet(self, reader: asyncio.StreamReader) -> tuple[int, bytes, bytes]:
+        """(protocol code, body after the code, raw packet), read within the message timeout."""
+
+        async def read() -> tuple[int, bytes, bytes]:
+            header = await reader.readexactly(4)
+            length = wire.parse_startup_header(header)
+            body = await reader.readexactly(length - 4)
+            (code,) = struct.unpack_from("!I", body)
+            return code, body[4:], header + body
+
+        try:
+            return await asyncio.wait_for(read(), self.config.message_timeout_s)
+        except TimeoutError:
+            raise ProtocolViolation(f"no complete startup packet within {self.config.message_timeout_s:g}s") from None
+
+    async def _connection(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        code, body, raw = await self._startup_packet(reader)
+        if code == wire.SSL_REQUEST:
+            if self._tls is None:
+                writer.write(b"N")
+                await writer.drain()
+            else:
+                writer.write(b"S")
+                await writer.drain()
+                await writer.start_tls(self._tls)
+            code, body, raw = await self._startup_packet(reader)
+        if code == wire.GSSENC_REQUEST:
+            writer.write(b"N")
+            await writer.drain()
+            code, body, raw = await self._startup_packet(reader)
+        if code == wire.CANCEL_REQUEST:
+            await self._cancel(body)
+            return
+        if code != wire.PROTOCOL_V3:
+            major, minor = code >> 16, code & 0xFFFF
+            raise ProtocolViolation(f"unsupported frontend protocol {major}.{minor}: rlqopt speaks 3.0")
+        params = wire.parse_startup_params(body)
+        self.metrics.add(sessions_opened=1, sessions_active=1)
+        try:
+            if self._duck is not None:
+                await self._duck.serve(reader, writer, params, self.registry)
+            else:
+                await PostgresSession(
+                    reader,
+                    writer,
+                    raw,
+                    params,
+                    upstream=(self.config.upstream_host, self.config.upstream_port),
+                    metrics=self.metrics,
+                    registry=self.registry,
+                    interceptor=self._interceptor,
+                    max_message_bytes=self.config.max_message_bytes,
+                    message_timeout_s=self.config.message_timeout_s,
+                    connect_timeout_s=self.config.connect_timeout_s,
+                ).run()
+        finally:
+            self.metrics.add(sessions_active=-1)
+
+    async def _cancel(self, body: bytes) -> None:
+        if len(body) != 8:
+            raise ProtocolViolation("CancelRequest must carry exactly a process id and a secret key")
+        pid, secret = struct.unpack("!II", body)
+        action = self.registry.lookup(pid, secret)
+        if action is None:
+            log.info("cancel request for an unknown key ignored")  # PostgreSQL also answers nothing
+            return
+        self.metrics.add(cancels=1)
+        await action()
+
+
+@contextlib.contextmanager
+def running_in_thread(server: ProxyServer) -> Iterator[ProxyServer]:
+    """Run `server` on its own event loop in a daemon thread; for tests and embedding next to sync code."""
+    loop = asyncio.new_event_loop()
+    ready = threading.Event()
+    failure: list[BaseException] = []
+
+    def main() -> None:
+        asyncio.set_event_loop(loop)
+        try:
+            loop.run_until_complete(server.start())
+        except BaseException as exc:
+            failure.append(exc)
+            ready.set()
+            return
+        ready.set()
+        loop.run_forever()
+        loop.run_until_complete(server.stop())
+        loop.close()
+
+    thread = threading.Thread(target=main, name="rlqopt-proxy", daemon=True)
+    thread.start()
+    ready.wait()
+    if failure:
+        raise failure[0]
+    try:
+        yield server
+    finally:
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(timeout=10)
