@@ -1,0 +1,75 @@
+"""Block-wise decomposition: split the table into independent pieces that can be searched one at a time.
+
+With a partition attribute, each of its groups that holds a violating cell is
+a block. Otherwise blocks come from how violations link records, one
+constraint at a time: each violating left-hand-side group of an FD (or an
+FD-shaped denial constraint), each connected component of a general denial
+constraint's violating pairs, and the violating rows of a per-cell check.
+Functions scored on the whole table (correlation, model accuracy) cannot be
+decomposed and contribute one block of all their violating rows. Linking
+records across all constraints at once tends to give one component holding
+the whole table (it does on hospital), which would defeat the point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from cleaning.quality import DenialConstraint, FunctionalDependency, QualityFunction
+
+
+@dataclass(frozen=True)
+class Block:
+    rows: np.ndarray
+    source: str
+
+
+def _components(n: int, left: np.ndarray, right: np.ndarray) -> list[np.ndarray]:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    graph = coo_matrix((np.ones(len(left)), (left, right)), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    touched = np.zeros(n, dtype=bool)
+    touched[left] = True
+    touched[right] = True
+    return [np.flatnonzero((labels == lab) & touched) for lab in np.unique(labels[touched])]
+
+
+def _term_blocks(df: pd.DataFrame, term: QualityFunction) -> list[np.ndarray]:
+    fd = term.as_fd() if isinstance(term, DenialConstraint) else term
+    if isinstance(fd, FunctionalDependency):
+        return fd.violating_groups(df)
+    if isinstance(term, DenialConstraint):
+        pairs = term.violating_pairs(df)
+        if pairs.empty:
+            return []
+        return _components(len(df), pairs["l__pos"].to_numpy(), pairs["r__pos"].to_numpy())
+    mask = term.violations(df)
+    rows = np.zeros(len(df), dtype=bool)
+    for cells in mask.values():
+        rows |= cells
+    return [np.flatnonzero(rows)] if rows.any() else []
+
+
+def partition(df: pd.DataFrame, quality: QualityFunction, by: str | None = None) -> list[Block]:
+    """Blocks of row positions in `df`, deduplicated, in a deterministic order."""
+    blocks: list[Block] = []
+    seen: set[bytes] = set()
+    if by is not None:
+        violating = np.zeros(len(df), dtype=bool)
+        for cells in quality.violations(df).values():
+            violating |= cells
+        codes, _ = pd.factorize(df[by], use_na_sentinel=False)
+        candidates = [(np.flatnonzero(codes == c), f"{by} group") for c in np.unique(codes[violating])]
+    else:
+        candidates = [(rows, term.name) for term in quality.terms() for rows in _term_blocks(df, term)]
+    for rows, source in candidates:
+        sig = np.sort(rows).tobytes()
+        if len(rows) and sig not in seen:
+            seen.add(sig)
+            blocks.append(Block(np.sort(rows), source))
+    return blocks

@@ -1,0 +1,143 @@
+"""Compile a program to SQL: one fused ``UPDATE ... SET col = CASE ... END`` per stage, plus ``DELETE``s.
+
+Steps are scheduled into stages by their data dependencies, so a stage never
+reads a column that an earlier step of the same stage wrote. Inside a stage
+every condition therefore sees the values as the stage began, and one UPDATE
+can apply all of the stage's edits in a single scan, the latest step winning
+on a shared column (it is the first WHEN). Deletes in a stage run before its
+UPDATE; that is safe because a delete never shares a stage with a step that
+writes what it reads. A program with no read-after-write chains compiles to
+exactly one UPDATE (and at most one DELETE).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from cleaning.expr import And, Cond, Eq, Lit, Stat, Value
+from cleaning.program import Program
+from cleaning.transformations import Transformation, UpdateRule, stat_reads
+from connectors import quote_ident, quote_qualified
+from connectors.base import Dialect
+
+_MISSING = object()
+
+
+def _eq_literal(cond: Cond, column: str) -> Any:
+    """The literal `v` if `cond` requires ``column = v`` (alone or in a conjunction)."""
+    parts = cond.parts if isinstance(cond, And) else (cond,)
+    for part in parts:
+        if isinstance(part, Eq) and part.column == column and part.value is not None:
+            return part.value
+    return _MISSING
+
+
+def _cond_of(step: Transformation) -> Cond | None:
+    rule = step.rule()
+    return rule.cond if rule is not None else step.delete_cond()
+
+
+def _observes(later: Transformation, earlier: Transformation, column: str) -> bool:
+    """Whether `later` could see `earlier`'s write to `column`.
+
+    The one case proven not to: `earlier` sets ``column`` from ``a`` to a
+    literal ``w``, and `later` only looks at it through ``column = v`` with
+    ``v`` different from both, so the rows `earlier` changed match `later`
+    neither before nor after the change. This lets chains of find-replaces on
+    one column share an UPDATE.
+    """
+    first = earlier.rule()
+    cond = _cond_of(later)
+    if first is None or cond is None or not isinstance(first.value, Lit):
+        return True
+    later_rule = later.rule()
+    if later_rule is not None and column in later_rule.value.columns():
+        return True
+    parts = cond.parts if isinstance(cond, And) else (cond,)
+    if any(column in part.columns() and not isinstance(part, Eq) for part in parts):
+        return True
+    wanted = _eq_literal(cond, column)
+    was = _eq_literal(first.cond, column)
+    if wanted is _MISSING or was is _MISSING:
+        return True
+    return wanted in (was, first.value.value)
+
+
+def schedule(program: Program) -> list[list[Transformation]]:
+    """Group steps into stages (earliest possible, order within a stage = program order)."""
+    steps = list(program)
+    stage_of: list[int] = []
+    for j, step in enumerate(steps):
+        reads, writes = step.reads(), step.writes()
+        is_delete = step.delete_cond() is not None
+        has_stat = bool(stat_reads(step))
+        stage = 0
+        for i in range(j):
+            earlier = steps[i]
+            e_reads, e_writes = earlier.reads(), earlier.writes()
+            if any(_observes(step, earlier, c) for c in reads & e_writes):
+                stage = max(stage, stage_of[i] + 1)
+            if writes & (e_reads | e_writes):
+                stage = max(stage, stage_of[i])
+            if earlier.delete_cond() is not None and has_stat:
+                stage = max(stage, stage_of[i])
+            if is_delete and stat_reads(earlier):
+                stage = max(stage, stage_of[i] + 1)
+        stage_of.append(stage)
+    stages: list[list[Transformation]] = [[] for _ in range(max(stage_of, default=-1) + 1)]
+    for step, stage in zip(steps, stage_of, strict=True):
+        stages[stage].append(step)
+    return stages
+
+
+@dataclass(frozen=True)
+class _Branch:
+    cond: Cond
+    value: Value
+
+
+def _value_sql(value: Value, dialect: Dialect, table: str) -> str:
+    return (value.with_table(table) if isinstance(value, Stat) else value).to_sql(dialect)
+
+
+def _stage_sql(stage: list[Transformation], dialect: Dialect, table: str) -> list[str]:
+    target = quote_qualified(table)
+    statements: list[str] = []
+    deletes = [c for step in stage if (c := step.delete_cond()) is not None]
+    if deletes:
+        statements.append(f"DELETE FROM {target} WHERE " + " OR ".join(f"({c.to_sql(dialect)})" for c in deletes))
+    rules: list[UpdateRule] = [r for step in stage if (r := step.rule()) is not None]
+    if rules:
+        by_column: dict[str, list[_Branch]] = {}
+        for rule in rules:
+            by_column.setdefault(rule.target, []).append(_Branch(rule.cond, rule.value))
+        sets = []
+        for column, branches in by_column.items():
+            whens = " ".join(
+                f"WHEN {b.cond.to_sql(dialect)} THEN {_value_sql(b.value, dialect, table)}" for b in reversed(branches)
+            )
+            sets.append(f"{quote_ident(column)} = CASE {whens} ELSE {quote_ident(column)} END")
+        where = " OR ".join(f"({r.cond.to_sql(dialect)})" for r in rules)
+        statements.append(f"UPDATE {target} SET {', '.join(sets)} WHERE {where}")
+    return statements
+
+
+def compile_sql(program: Program, dialect: Dialect, *, table: str) -> list[str]:
+    """The statements that apply `program` to `table`, to be run in order in one transaction.
+
+    Run `cleaning.optimise` first when the program holds merges (they must be
+    inlined against the data) or statistics you want fixed as literals.
+    """
+    statements: list[str] = []
+    for stage in schedule(program):
+        statements.extend(_stage_sql(stage, dialect, table))
+    return statements
+
+
+def compile_unfused(program: Program, dialect: Dialect, *, table: str) -> list[str]:
+    """One statement per step, in program order: the baseline the fused program is measured against."""
+    statements: list[str] = []
+    for step in program:
+        statements.extend(_stage_sql([step], dialect, table))
+    return statements

@@ -1,0 +1,239 @@
+"""A tiny expression language shared by the pandas executor and the SQL compiler.
+
+Every row-local transformation is stated once as `target := value WHERE cond`
+in these nodes; `evaluate` gives the vectorised pandas meaning and `to_sql` the
+SQL meaning. Keeping one definition is what lets the equivalence tests compare
+the two executors rather than two hand-written copies of each rule.
+
+NULL semantics follow SQL: a comparison with NULL is not true, so a NULL cell
+never satisfies a condition unless the condition is `IsNull`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import pandas as pd
+
+from connectors import quote_ident, quote_literal
+from connectors.base import Dialect
+
+
+def plain(value: Any) -> Any:
+    """Turn numpy/pandas scalars into Python ones so they quote, hash and serialise predictably."""
+    if value is None or value is pd.NA:
+        return None
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and np.isnan(value):
+        return None
+    return value
+
+
+def _bool(series: pd.Series) -> np.ndarray:
+    """A plain bool array, with NULL (NaN/NA) comparisons counted as not true."""
+    if series.dtype == bool:
+        return series.to_numpy()
+    return np.asarray(series.astype(object).fillna(False), dtype=bool)
+
+
+@dataclass(frozen=True)
+class Col:
+    name: str
+
+    def columns(self) -> frozenset[str]:
+        return frozenset({self.name})
+
+    def evaluate(self, df: pd.DataFrame) -> pd.Series:
+        return df[self.name]
+
+    def to_sql(self, dialect: Dialect) -> str:
+        return quote_ident(self.name)
+
+
+@dataclass(frozen=True)
+class Lit:
+    value: Any
+
+    def columns(self) -> frozenset[str]:
+        return frozenset()
+
+    def evaluate(self, df: pd.DataFrame) -> Any:
+        return self.value
+
+    def to_sql(self, dialect: Dialect) -> str:
+        return quote_literal(self.value)
+
+
+@dataclass(frozen=True)
+class RegexRewrite:
+    """Rewrite a value that fully matches `pattern` by `replacement` (``\\1`` group references).
+
+    Anchoring to the whole value makes Python's `re.sub`, PostgreSQL's and
+    DuckDB's `regexp_replace` agree: there is at most one match to replace.
+    """
+
+    column: str
+    pattern: str
+    replacement: str
+
+    def columns(self) -> frozenset[str]:
+        return frozenset({self.column})
+
+    def evaluate(self, df: pd.DataFrame) -> pd.Series:
+        return df[self.column].str.replace(f"^(?:{self.pattern})$", self.replacement, regex=True)
+
+    def to_sql(self, dialect: Dialect) -> str:
+        return (
+            f"regexp_replace({quote_ident(self.column)}, {quote_literal(f'^(?:{self.pattern})$')}, "
+            f"{quote_literal(self.replacement)})"
+        )
+
+
+@dataclass(frozen=True)
+class Stat:
+    """A whole-column statistic (mean or mode) over the rows whose value is not `exclude`.
+
+    In SQL it is a scalar subquery, so it reads the table as the statement
+    started; the compiler schedules it accordingly. Mode ties break to the
+    smallest value in binary (C) order on every engine.
+    """
+
+    column: str
+    stat: Literal["mean", "mode"]
+    exclude: Any
+    table: str = ""
+
+    def columns(self) -> frozenset[str]:
+        return frozenset({self.column})
+
+    def evaluate(self, df: pd.DataFrame) -> Any:
+        s = df[self.column]
+        keep = s.notna() if self.exclude is None else (s.notna() & (s != self.exclude))
+        s = s[keep]
+        if s.empty:
+            return None
+        if self.stat == "mean":
+            return float(s.astype(float).mean())
+        counts = s.value_counts()
+        top = counts[counts == counts.max()].index
+        return plain(min(top))
+
+    def with_table(self, table: str) -> Stat:
+        return Stat(self.column, self.stat, self.exclude, table)
+
+    def to_sql(self, dialect: Dialect) -> str:
+        from connectors import quote_qualified
+
+        col = quote_ident(self.column)
+        where = f"{col} IS NOT NULL" + ("" if self.exclude is None else f" AND {col} <> {quote_literal(self.exclude)}")
+        src = quote_qualified(self.table)
+        if self.stat == "mean":
+            return f"(SELECT avg({col}) FROM {src} WHERE {where})"
+        order = f'{col} COLLATE "C"' if dialect == "postgres" else col
+        return f"(SELECT {col} FROM {src} WHERE {where} GROUP BY {col} ORDER BY count(*) DESC, {order} LIMIT 1)"
+
+
+Value = Col | Lit | RegexRewrite | Stat
+
+
+@dataclass(frozen=True)
+class Eq:
+    column: str
+    value: Any
+
+    def columns(self) -> frozenset[str]:
+        return frozenset({self.column})
+
+    def evaluate(self, df: pd.DataFrame) -> np.ndarray:
+        if self.value is None:
+            return np.asarray(df[self.column].isna(), dtype=bool)
+        return _bool(df[self.column] == self.value)
+
+    def to_sql(self, dialect: Dialect) -> str:
+        if self.value is None:
+            return f"{quote_ident(self.column)} IS NULL"
+        return f"{quote_ident(self.column)} = {quote_literal(self.value)}"
+
+
+@dataclass(frozen=True)
+class In:
+    column: str
+    values: tuple[Any, ...]
+
+    def columns(self) -> frozenset[str]:
+        return frozenset({self.column})
+
+    def evaluate(self, df: pd.DataFrame) -> np.ndarray:
+        return np.asarray(df[self.column].isin(list(self.values)), dtype=bool)
+
+    def to_sql(self, dialect: Dialect) -> str:
+        if not self.values:
+            return "FALSE"
+        return f"{quote_ident(self.column)} IN ({', '.join(quote_literal(v) for v in self.values)})"
+
+
+@dataclass(frozen=True)
+class Cmp:
+    """``column > bound`` or ``column < bound``."""
+
+    column: str
+    op: Literal[">", "<"]
+    bound: Any
+
+    def columns(self) -> frozenset[str]:
+        return frozenset({self.column})
+
+    def evaluate(self, df: pd.DataFrame) -> np.ndarray:
+        s = df[self.column]
+        return _bool(s > self.bound if self.op == ">" else s < self.bound)
+
+    def to_sql(self, dialect: Dialect) -> str:
+        return f"{quote_ident(self.column)} {self.op} {quote_literal(self.bound)}"
+
+
+@dataclass(frozen=True)
+class FullMatch:
+    column: str
+    pattern: str
+
+    def columns(self) -> frozenset[str]:
+        return frozenset({self.column})
+
+    def evaluate(self, df: pd.DataFrame) -> np.ndarray:
+        s = df[self.column]
+        return _bool(s.str.fullmatch(self.pattern)) & np.asarray(s.notna(), dtype=bool)
+
+    def to_sql(self, dialect: Dialect) -> str:
+        col = quote_ident(self.column)
+        if dialect == "duckdb":
+            return f"regexp_full_match({col}, {quote_literal(self.pattern)})"
+        return f"{col} ~ {quote_literal(f'^(?:{self.pattern})$')}"
+
+
+@dataclass(frozen=True)
+class And:
+    parts: tuple[Cond, ...]
+
+    def columns(self) -> frozenset[str]:
+        return frozenset().union(*(p.columns() for p in self.parts))
+
+    def evaluate(self, df: pd.DataFrame) -> np.ndarray:
+        out = np.ones(len(df), dtype=bool)
+        for part in self.parts:
+            out &= part.evaluate(df)
+        return out
+
+    def to_sql(self, dialect: Dialect) -> str:
+        return " AND ".join(f"({p.to_sql(dialect)})" for p in self.parts) if self.parts else "TRUE"
+
+
+Cond = Eq | In | Cmp | FullMatch | And
+
+
+def conjunction(pairs: tuple[tuple[str, Any], ...]) -> Cond:
+    """The condition ``a1 = v1 AND a2 = v2 ...`` used by conditional assignment and deletion."""
+    parts = tuple(Eq(a, v) for a, v in pairs)
+    return parts[0] if len(parts) == 1 else And(parts)

@@ -1,0 +1,155 @@
+"""Pruning the candidate set: static rules over the program text, and a learned filter.
+
+Static rules are patterns over (program so far, candidate) that can never
+help: repeating a step, undoing one, or overwriting the same cells with the
+same predicate. The learned filter is a logistic regression over cheap
+features of (block, candidate), trained on whether evaluated candidates
+raised quality in the blocks already searched and shared across blocks. It
+spends a little time on features to skip the expensive part, applying the
+candidate and re-scoring the block. A small, seeded share of the candidates it
+would reject is still evaluated so that it keeps seeing fresh labels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from cleaning.expr import Lit, plain
+from cleaning.quality import CellMask
+from cleaning.textdist import edit_cost
+from cleaning.transformations import Clip, ConditionalAssign, FindReplace, Transformation
+
+StaticRule = Callable[[Sequence[Transformation], Transformation], bool]
+
+
+def _repeat(program: Sequence[Transformation], t: Transformation) -> bool:
+    return t in program
+
+
+def _undo(program: Sequence[Transformation], t: Transformation) -> bool:
+    return isinstance(t, FindReplace) and any(
+        isinstance(p, FindReplace) and p.attr == t.attr and p.old == t.new and p.new == t.old for p in program
+    )
+
+
+def _overwrite(program: Sequence[Transformation], t: Transformation) -> bool:
+    return isinstance(t, ConditionalAssign) and any(
+        isinstance(p, ConditionalAssign) and p.when == t.when and p.target == t.target for p in program
+    )
+
+
+def _reclip(program: Sequence[Transformation], t: Transformation) -> bool:
+    return isinstance(t, Clip) and any(isinstance(p, Clip) and (p.attr, p.side) == (t.attr, t.side) for p in program)
+
+
+def _noop(program: Sequence[Transformation], t: Transformation) -> bool:
+    return isinstance(t, FindReplace) and t.old == t.new
+
+
+STATIC_RULES: dict[str, StaticRule] = {
+    "no_repeat": _repeat,
+    "no_undo": _undo,
+    "no_overwrite": _overwrite,
+    "no_reclip": _reclip,
+    "no_noop": _noop,
+}
+
+
+def statically_pruned(program: Sequence[Transformation], t: Transformation) -> str | None:
+    """The name of the first static rule that rejects `t` after `program`, or None."""
+    for name, rule in STATIC_RULES.items():
+        if rule(program, t):
+            return name
+    return None
+
+
+_OPS = ("find_replace", "conditional_assign", "clip", "default", "regex_normalise", "delete_rows", "merge_duplicates")
+
+
+def featurise(df: pd.DataFrame, candidates: Sequence[Transformation], focus: CellMask, depth: int) -> np.ndarray:
+    """Cheap features of each candidate on a block (one row each): what kind of edit, how much it touches,
+    how common the value it writes and the values it overwrites are, and how far it moves them."""
+    n = max(len(df), 1)
+    counts: dict[str, dict[object, int]] = {}
+    rows_out = []
+    for t in candidates:
+        onehot = [float(t.op == op) for op in _OPS]
+        rows = t.touched_rows(df)
+        touched = float(rows.sum())
+        rule = t.rule()
+        target = rule.target if rule is not None else None
+        focus_share = float((rows & focus[target]).sum() / touched) if target in focus and touched else 0.0
+        new_freq = old_freq = cost = 0.0
+        if rule is not None and isinstance(rule.value, Lit) and touched:
+            if rule.target not in counts:
+                counts[rule.target] = {plain(k): int(v) for k, v in df[rule.target].value_counts().items()}
+            freq = counts[rule.target]
+            new_value = rule.value.value
+            new_freq = freq.get(new_value, 0) / n
+            olds = [plain(v) for v in df[rule.target].to_numpy()[rows]]
+            distinct = list(dict.fromkeys(olds))
+            old_freq = float(np.mean([freq.get(v, 0) for v in olds])) / n
+            cost = float(np.mean([edit_cost(v, new_value) for v in distinct[:4]]))
+        rows_out.append([*onehot, touched / n, focus_share, new_freq, old_freq, cost, float(depth), np.log1p(n)])
+    return np.asarray(rows_out, dtype=float).reshape(len(rows_out), len(_OPS) + 7)
+
+
+@dataclass
+class LearnedPruner:
+    """Logistic-regression filter over candidate features, refitted after every block.
+
+    Prediction is a dot product over the standardised features (the fitted
+    scaler and coefficients are copied out of scikit-learn), because one
+    sklearn call per candidate would cost more than the evaluation it saves.
+    """
+
+    threshold: float = 0.1
+    explore: float = 0.05
+    min_samples: int = 40
+    seed: int = 0
+    features: list[np.ndarray] = field(default_factory=list)
+    labels: list[bool] = field(default_factory=list)
+    _weights: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = None
+    _rng: np.random.Generator = field(init=False)
+
+    def __post_init__(self) -> None:
+        self._rng = np.random.default_rng(self.seed)
+
+    @property
+    def trained(self) -> bool:
+        return self._weights is not None
+
+    def probability(self, x: np.ndarray) -> np.ndarray:
+        if self._weights is None:
+            return np.ones(len(x))
+        mean, scale, coef, intercept = self._weights
+        z = ((x - mean) / scale) @ coef + intercept
+        return 1.0 / (1.0 + np.exp(-z))
+
+    def keep(self, x: np.ndarray) -> np.ndarray:
+        """Which candidates (rows of `x`) to evaluate."""
+        if self._weights is None:
+            return np.ones(len(x), dtype=bool)
+        return (self.probability(x) >= self.threshold) | (self._rng.random(len(x)) < self.explore)
+
+    def record(self, x: np.ndarray, useful: bool) -> None:
+        self.features.append(x)
+        self.labels.append(useful)
+
+    def fit(self) -> None:
+        y = np.asarray(self.labels, dtype=bool)
+        if len(y) < self.min_samples or y.all() or not y.any():
+            return
+        from sklearn.linear_model import LogisticRegression
+
+        x = np.vstack(self.features)
+        mean = x.mean(axis=0)
+        scale = x.std(axis=0)
+        scale[scale == 0] = 1.0
+        model = LogisticRegression(class_weight="balanced", max_iter=1000)
+        model.fit((x - mean) / scale, y)
+        self._weights = (mean, scale, model.coef_[0], float(model.intercept_[0]))
