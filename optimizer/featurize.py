@@ -33,6 +33,7 @@ import numpy as np
 import sqlglot
 from sqlglot import exp
 
+from optimizer.catalog import Catalog
 from optimizer.graph import Edge, QueryGraph
 
 FEATURIZER_VERSION = 1
@@ -77,6 +78,21 @@ class Schema:
         unknown = sorted(f"{t}.{c}" for t, c in indexed if c not in columns.get(t, ()))
         if unknown:
             raise ValueError(f"indexes name columns the schema does not define: {', '.join(unknown)}")
+        return cls(columns, frozenset(indexed))
+
+    @classmethod
+    def from_catalog(cls, tables: Iterable[str], catalog: Catalog) -> Schema:
+        """The schema of a live database: every column of ``tables``, indexed ones per the engine's stats."""
+        columns: dict[str, tuple[str, ...]] = {}
+        indexed: set[tuple[str, str]] = set()
+        for table in sorted(t.lower() for t in tables):
+            cols = catalog.columns(table)
+            if cols is None:
+                raise ValueError(f"table {table!r} does not exist in the database")
+            columns[table] = tuple(c.lower() for c in cols)
+            indexed.update((table, c) for c in catalog.indexed(table) if c in columns[table])
+        if not columns:
+            raise ValueError("the database has no tables to build a featurizer schema from")
         return cls(columns, frozenset(indexed))
 
 

@@ -28,13 +28,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import sqlglot
 import torch
 
 from optimizer.context import PlanningContext
-from optimizer.cost_models import CostModel, get_cost_model
+from optimizer.cost_models import CostModel, get_cost_model, plan_cost
+from optimizer.enumerators import Enumerator, enumerate_plan
+from optimizer.extract import ColumnsOf
 from optimizer.featurize import PHYSICAL_OPS, Featurizer, QueryEncoding, Schema, max_predicates_of
 from optimizer.graph import QueryGraph
-from optimizer.plan import Join, Leaf, Plan
+from optimizer.plan import Join, Leaf, Plan, validate
+from optimizer.rewrite import find_blocks
 from rl import (
     DQN,
     DQNConfig,
@@ -310,7 +314,48 @@ class LearnedPlanner:
             vertices = contract(vertices, left, right)
         return LearnedPlan(plans[vertices[0]], time.perf_counter() - start_time)
 
+    def enumerator(self) -> Enumerator:
+        """This planner in the classical enumerators' calling convention (ctx, cost model, seed) -> Plan."""
+
+        def search(ctx: PlanningContext, model: CostModel, seed: int = 0) -> Plan:
+            if model.name != self.model.cost_model.name:
+                raise ValueError(
+                    f"this model was trained for cost model {self.model.cost_model.name!r}, not {model.name!r}"
+                )
+            return self.plan(ctx).plan
+
+        return search
+
 
 def featurizer_for(schema: Schema, graphs: Iterable[QueryGraph], index_block: bool = True) -> Featurizer:
     """The featurizer for a schema and workload: N is the most join predicates of any workload query."""
     return Featurizer(schema, max_predicates_of(graphs), index_block=index_block)
+
+
+def query_graph(sql: str, dialect: str, columns_of: ColumnsOf) -> QueryGraph:
+    """The largest reorderable SELECT block of a workload query (JOB and TPC-H queries train on that one)."""
+    found = find_blocks(sqlglot.parse_one(sql, read=dialect), columns_of)
+    blocks = [f.block for f in found if f.block is not None]
+    if not blocks:
+        reasons = "; ".join(f.reason or "" for f in found)
+        raise ValueError(f"no reorderable SELECT block: {reasons or 'no SELECT'}")
+    return max(blocks, key=lambda b: b.graph.n).graph
+
+
+def relative_costs(
+    planner: LearnedPlanner, contexts: dict[str, PlanningContext], reference: str = "dpccp"
+) -> dict[str, float]:
+    """cost(learned plan) / cost(reference enumerator's plan) per query, both priced by the model's cost model."""
+    model = planner.model.cost_model
+    out = {}
+    for name, ctx in contexts.items():
+        plan = planner.plan(ctx).plan
+        validate(plan, ctx.graph)
+        ref = enumerate_plan(reference, ctx, model).cost
+        out[name] = plan_cost(plan, model, ctx) / max(ref, 1e-12)
+    return out
+
+
+def geometric_mean(values: Iterable[float]) -> float:
+    arr = np.asarray(list(values), dtype=np.float64)
+    return float(np.exp(np.log(arr).mean())) if arr.size else float("nan")

@@ -1,0 +1,205 @@
+"""The DQ learned optimizer on the JOB queries: featurizer content, training tuples, plan validity, persistence.
+
+The database is the JOB schema on DuckDB with a small seeded filling (skewed
+foreign keys, a few vocabulary values), enough for the textbook estimator to
+give every JOB query distinct, non-trivial sub-join sizes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import sqlglot
+from sqlglot import exp
+
+from connectors.duckdb import DuckDBConnector
+from optimizer.cardinality import TextbookEstimator
+from optimizer.context import PlanningContext
+from optimizer.cost_models import get_cost_model, plan_cost
+from optimizer.enumerators import enumerate_plan
+from optimizer.featurize import COND_OPS, Featurizer, Schema
+from optimizer.graph import QueryGraph
+from optimizer.learned import (
+    LearnedModel,
+    LearnedPlanner,
+    LeftDeepCompletion,
+    TrainConfig,
+    featurizer_for,
+    fit,
+    legal_pairs,
+    q_targets,
+    query_graph,
+    sample,
+)
+from optimizer.plan import render, validate
+from rl import SchemaMismatchError
+from workloads.job.queries import load_queries
+
+WORDS = ["production companies", "top 250 rank", "(co-production)", "(presents)", "[us]", "[de]", "sequel", "USA"]
+
+
+def _fill_job_schema(conn: DuckDBConnector, job_dir: Path) -> None:
+    ddl = (job_dir / "schema.sql").read_text()
+    for stmt in sqlglot.parse(ddl, read="postgres"):
+        conn.execute(stmt.sql("duckdb"))
+    words = "[" + ", ".join("'" + w.replace("'", "''") + "'" for w in WORDS) + "]"
+    for k, stmt in enumerate(s for s in sqlglot.parse(ddl, read="postgres") if isinstance(s, exp.Create)):
+        table = stmt.this.this.name
+        rows = 50 + (k * 379) % 1500
+        exprs = []
+        for col in (d for d in stmt.this.expressions if isinstance(d, exp.ColumnDef)):
+            name, is_text = col.name, not col.kind.is_type(*exp.DataType.INTEGER_TYPES)
+            if name == "id":
+                exprs.append("i + 1")
+            elif is_text:
+                exprs.append(f"{words}[(1 + hash(i, '{name}') % {len(WORDS)})::BIGINT]")
+            else:  # skewed toward small ids, like the popular titles of IMDB
+                exprs.append(f"(1 + hash(i, '{name}') % (1 + hash(i, '{name}x') % 400))::BIGINT")
+        conn.execute(f"INSERT INTO {table} SELECT {', '.join(exprs)} FROM range({rows}) t(i)")
+    for stmt in sqlglot.parse((job_dir / "fkindexes.sql").read_text(), read="postgres"):
+        conn.execute(stmt.sql("duckdb"))
+
+
+@dataclass
+class JobSetup:
+    conn: DuckDBConnector
+    schema: Schema
+    graphs: dict[str, QueryGraph]
+    contexts: dict[str, PlanningContext]
+    featurizer: Featurizer
+
+
+@pytest.fixture(scope="session")
+def job(job_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[JobSetup]:
+    conn = DuckDBConnector(tmp_path_factory.mktemp("job") / "job.duckdb")
+    _fill_job_schema(conn, job_dir)
+    estimator = TextbookEstimator(conn)
+    schema = Schema.from_catalog(conn.tables(), estimator.catalog)
+    graphs = {
+        name: query_graph(sql, "postgres", estimator.catalog.columns) for name, sql in load_queries(job_dir).items()
+    }
+    contexts = {name: PlanningContext(g, estimator) for name, g in graphs.items()}
+    yield JobSetup(conn, schema, graphs, contexts, featurizer_for(schema, graphs.values()))
+    conn.close()
+
+
+TRAIN = ["1a", "2a", "3a", "6a", "8a", "13a", "17a", "22a", "25a", "33a"]
+
+
+@pytest.fixture(scope="session")
+def trained(job: JobSetup) -> LearnedModel:
+    cm = get_cost_model("cm1")
+    rng = np.random.default_rng(0)
+    samples = [sample(n, job.contexts[n], cm, job.featurizer, 0.2, rng, episodes=2) for n in TRAIN]
+    return fit(samples, job.featurizer, cm, TrainConfig(hidden=(64, 32), updates=300, seed=0))
+
+
+def test_schema_from_the_database_matches_the_ddl(job: JobSetup, job_dir: Path) -> None:
+    ddl = Schema.from_ddl((job_dir / "schema.sql").read_text(), (job_dir / "fkindexes.sql").read_text())
+    assert dict(job.schema.columns) == dict(ddl.columns)
+    assert ("movie_companies", "company_type_id") in job.schema.indexed
+
+
+def test_featurizer_shapes_and_content_on_query_1a(job: JobSetup) -> None:
+    f, g, ctx = job.featurizer, job.graphs["1a"], job.contexts["1a"]
+    a = f.n_attributes
+    assert a == sum(len(c) for c in job.schema.columns.values())
+    assert f.max_predicates == max(len(q.edges) for q in job.graphs.values())
+    assert f.state_dim == a
+    assert f.action_dim == 2 * a + f.max_predicates * (a + len(COND_OPS)) + a  # V_rel (with A_G) + V_cond + index
+
+    delta = [ctx.selection_factor(i) for i in range(g.n)]
+    enc = f.encode(g, delta)
+    ct, mc = g.index("ct"), g.index("mc")
+    attr = f.attr_index
+    # A_G: every attribute 1a mentions, at its relation's reduction factor; nothing else.
+    mentioned = {"company_type.kind", "company_type.id", "info_type.info", "info_type.id", "movie_companies.note",
+                 "movie_companies.company_type_id", "movie_companies.movie_id", "movie_info_idx.movie_id",
+                 "movie_info_idx.info_type_id", "title.id"}  # fmt: skip
+    assert {f.attributes[i] for i in np.flatnonzero(enc.state)} == mentioned
+    assert enc.state[attr["company_type.kind"]] == pytest.approx(delta[ct])
+    assert enc.state[attr["movie_companies.note"]] == pytest.approx(delta[mc])
+
+    row = f.candidates(enc, [(1 << ct, 1 << mc)])[0]
+    left, right, cond = row[:a], row[a : 2 * a], row[2 * a : 2 * a + f.max_predicates * (a + 4)]
+    assert {f.attributes[i] for i in np.flatnonzero(left)} == {"company_type.kind", "company_type.id"}
+    assert left[attr["company_type.id"]] == pytest.approx(delta[ct])
+    assert {f.attributes[i] for i in np.flatnonzero(right)} == {
+        "movie_companies.note", "movie_companies.company_type_id", "movie_companies.movie_id"}  # fmt: skip
+    slots = cond.reshape(f.max_predicates, a + 4)
+    assert {f.attributes[i] for i in np.flatnonzero(slots[0, :a])} == {
+        "company_type.id",
+        "movie_companies.company_type_id",
+    }
+    assert slots[0, a:].tolist() == [1.0, 0.0, 0.0, 0.0]  # "="
+    assert not slots[1:].any()  # one predicate joins ct and mc
+    indexed = row[-a:]
+    assert {f.attributes[i] for i in np.flatnonzero(indexed)} == {"movie_companies.company_type_id",
+                                                                  "movie_companies.movie_id"}  # fmt: skip
+    assert f.describe()["n_attributes"] == a and f.describe()["max_predicates"] == f.max_predicates
+
+
+def test_featurizer_rejects_attributes_outside_its_schema(job: JobSetup) -> None:
+    small = Featurizer(Schema({"title": ("id", "title")}), max_predicates=4)
+    with pytest.raises(ValueError, match="not in the featurizer's schema"):
+        small.encode(job.graphs["1a"], [1.0] * job.graphs["1a"].n)
+
+
+@pytest.mark.parametrize("cost_model", ["cm1", "cm2", "cm3"])
+def test_left_deep_completion_of_the_start_state_equals_left_deep_dp(job: JobSetup, cost_model: str) -> None:
+    cm = get_cost_model(cost_model)
+    for name in ("1a", "13a", "33a"):
+        ctx = job.contexts[name]
+        start = tuple(1 << i for i in range(ctx.graph.n))
+        assert LeftDeepCompletion(ctx, cm).cost(start) == pytest.approx(enumerate_plan("left_deep", ctx, cm).cost)
+
+
+def test_sample_emits_bellman_targets_for_every_candidate(job: JobSetup) -> None:
+    cm, ctx = get_cost_model("cm2"), job.contexts["13a"]
+    s = sample("13a", ctx, cm, job.featurizer, 0.0, np.random.default_rng(0))
+    first = s.steps[0]
+    assert first.candidates.shape == (len(legal_pairs(ctx.graph, tuple(1 << i for i in range(ctx.graph.n)))),
+                                      job.featurizer.action_dim)  # fmt: skip
+    assert len(s.steps) == ctx.graph.n - 1  # epsilon = 0: one greedy walk
+    # Contracting first and completing left-deep can only match or beat left-deep DP (the vertex may go right).
+    assert (first.step_costs + first.rest_costs).min() <= s.scale * (1 + 1e-9)
+    g0, g1 = q_targets(s, 1.0), q_targets(s, 0.5)
+    assert g0.shape == (s.n_tuples,) and (g1 <= g0 + 1e-6).all()
+
+
+def test_learned_plans_are_valid_for_every_job_query(job: JobSetup, trained: LearnedModel) -> None:
+    planner = LearnedPlanner(trained)
+    assert len(job.graphs) == 113
+    for name, ctx in job.contexts.items():
+        result = planner.plan(ctx)
+        validate(result.plan, ctx.graph)
+        assert np.isfinite(plan_cost(result.plan, trained.cost_model, ctx)), name
+
+
+def test_save_load_plan_round_trip_is_identical(job: JobSetup, trained: LearnedModel, tmp_path: Path) -> None:
+    trained.save(tmp_path)
+    loaded = LearnedModel.load(tmp_path, featurizer_for(job.schema, job.graphs.values()))
+    assert loaded.cost_model.name == "cm1" and loaded.metrics == trained.metrics
+    before, after = LearnedPlanner(trained), LearnedPlanner(loaded)
+    for name, ctx in job.contexts.items():
+        assert render(before.plan(ctx).plan, ctx.graph) == render(after.plan(ctx).plan, ctx.graph), name
+
+
+def test_a_model_refuses_a_different_schema(job: JobSetup, trained: LearnedModel, tmp_path: Path) -> None:
+    trained.save(tmp_path)
+    other = Schema({**job.schema.columns, "extra_table": ("id",)}, job.schema.indexed)
+    with pytest.raises(SchemaMismatchError, match=r"n_attributes: model has \d+, offered \d+"):
+        LearnedModel.load(tmp_path, featurizer_for(other, job.graphs.values()))
+    with pytest.raises(SchemaMismatchError, match="index_block"):
+        LearnedModel.load(tmp_path, featurizer_for(job.schema, job.graphs.values(), index_block=False))
+
+
+def test_the_learned_planner_is_an_enumerator_for_its_own_cost_model(job: JobSetup, trained: LearnedModel) -> None:
+    search = LearnedPlanner(trained).enumerator()
+    validate(search(job.contexts["2a"], get_cost_model("cm1"), 0), job.graphs["2a"])
+    with pytest.raises(ValueError, match="trained for cost model 'cm1', not 'cm3'"):
+        search(job.contexts["2a"], get_cost_model("cm3"), 0)
