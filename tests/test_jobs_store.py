@@ -28,22 +28,22 @@ def store(pg_dsn: str) -> Iterator[JobStore]:
 @pytest.fixture(autouse=True)
 def _empty_queue(store: JobStore, pg_dsn: str) -> None:
     with psycopg.connect(pg_dsn, autocommit=True) as conn:
-        conn.execute("DELETE FROM rlqopt_active_model")
-        conn.execute("DELETE FROM rlqopt_models")
-        conn.execute("DELETE FROM rlqopt_jobs")
+        conn.execute("DELETE FROM rlqopt.active_model")
+        conn.execute("DELETE FROM rlqopt.models")
+        conn.execute("DELETE FROM rlqopt.jobs")
 
 
 def _age_heartbeat(dsn: str, job_id: uuid.UUID, seconds: int) -> None:
     with psycopg.connect(dsn, autocommit=True) as conn:
         conn.execute(
-            "UPDATE rlqopt_jobs SET heartbeat_at = now() - make_interval(secs => %s) WHERE id = %s", [seconds, job_id]
+            "UPDATE rlqopt.jobs SET heartbeat_at = now() - make_interval(secs => %s) WHERE id = %s", [seconds, job_id]
         )
 
 
 def test_migrations_are_idempotent_and_versioned(store: JobStore, pg_dsn: str) -> None:
     assert migrate(pg_dsn) == []  # already applied by the fixture
     with psycopg.connect(pg_dsn) as conn:
-        versions = [r[0] for r in conn.execute("SELECT version FROM rlqopt_schema_migrations ORDER BY 1")]
+        versions = [r[0] for r in conn.execute("SELECT version FROM rlqopt.schema_migrations ORDER BY 1")]
     assert versions == [m.version for m in load_migrations()]
 
 

@@ -55,13 +55,15 @@ def migrate(dsn: str, directory: Path = MIGRATIONS_DIR) -> list[Migration]:
         raise ConfigError(f"cannot connect to the job database {dsn!r}: {str(exc).strip()}") from None
     with conn, conn.transaction():
         conn.execute("SELECT pg_advisory_xact_lock(%s)", [_LOCK_KEY])
+        # A schema of their own keeps the job tables out of the data catalog the API validates names against.
+        conn.execute("CREATE SCHEMA IF NOT EXISTS rlqopt")
         conn.execute(
-            "CREATE TABLE IF NOT EXISTS rlqopt_schema_migrations ("
+            "CREATE TABLE IF NOT EXISTS rlqopt.schema_migrations ("
             "version integer PRIMARY KEY, name text NOT NULL, checksum text NOT NULL, "
             "applied_at timestamptz NOT NULL DEFAULT now())"
         )
         applied: dict[int, str] = dict(
-            conn.execute("SELECT version, checksum FROM rlqopt_schema_migrations").fetchall()
+            conn.execute("SELECT version, checksum FROM rlqopt.schema_migrations").fetchall()
         )
         done = []
         for m in migrations:
@@ -73,7 +75,7 @@ def migrate(dsn: str, directory: Path = MIGRATIONS_DIR) -> list[Migration]:
                 continue
             conn.execute(m.sql.encode())
             conn.execute(
-                "INSERT INTO rlqopt_schema_migrations (version, name, checksum) VALUES (%s, %s, %s)",
+                "INSERT INTO rlqopt.schema_migrations (version, name, checksum) VALUES (%s, %s, %s)",
                 [m.version, m.name, m.checksum],
             )
             done.append(m)

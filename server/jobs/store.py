@@ -115,34 +115,37 @@ class JobStore:
 
     # -- submitting and reading -----------------------------------------
 
-    def enqueue(self, kind: JobKind, payload: dict[str, Any], *, max_attempts: int) -> Job:
+    def enqueue(
+        self, kind: JobKind, payload: dict[str, Any], *, max_attempts: int, job_id: uuid.UUID | None = None
+    ) -> Job:
+        """Queue a job; pass `job_id` when the payload must name things after the job (output tables)."""
         job = self._job(
-            f"INSERT INTO rlqopt_jobs (id, kind, payload, max_attempts) VALUES (%s, %s, %s, %s) "
+            f"INSERT INTO rlqopt.jobs (id, kind, payload, max_attempts) VALUES (%s, %s, %s, %s) "
             f"RETURNING {_JOB_COLUMNS}",
-            [uuid.uuid4(), kind, Jsonb(payload), max_attempts],
+            [job_id or uuid.uuid4(), kind, Jsonb(payload), max_attempts],
         )
         assert job is not None
         self.add_event(job.id, "queued", {})
         return job
 
     def get(self, job_id: uuid.UUID) -> Job | None:
-        return self._job(f"SELECT {_JOB_COLUMNS} FROM rlqopt_jobs WHERE id = %s", [job_id])
+        return self._job(f"SELECT {_JOB_COLUMNS} FROM rlqopt.jobs WHERE id = %s", [job_id])
 
     def list_jobs(self, kind: JobKind | None = None, limit: int = 100) -> list[Job]:
         rows = self._rows(
-            f"SELECT {_JOB_COLUMNS} FROM rlqopt_jobs WHERE %s::text IS NULL OR kind = %s "
+            f"SELECT {_JOB_COLUMNS} FROM rlqopt.jobs WHERE %s::text IS NULL OR kind = %s "
             "ORDER BY created_at DESC LIMIT %s",
             [kind, kind, limit],
         )
         return [Job(**r) for r in rows]
 
     def count_by_status(self) -> dict[tuple[str, str], int]:
-        rows = self._rows("SELECT kind, status, count(*) AS n FROM rlqopt_jobs GROUP BY kind, status")
+        rows = self._rows("SELECT kind, status, count(*) AS n FROM rlqopt.jobs GROUP BY kind, status")
         return {(r["kind"], r["status"]): int(r["n"]) for r in rows}
 
     def events_after(self, job_id: uuid.UUID, seq: int = 0, limit: int = 500) -> list[JobEvent]:
         rows = self._rows(
-            "SELECT seq, job_id, at, kind, data FROM rlqopt_job_events WHERE job_id = %s AND seq > %s "
+            "SELECT seq, job_id, at, kind, data FROM rlqopt.job_events WHERE job_id = %s AND seq > %s "
             "ORDER BY seq LIMIT %s",
             [job_id, seq, limit],
         )
@@ -151,13 +154,13 @@ class JobStore:
     def request_cancel(self, job_id: uuid.UUID) -> Job:
         """A queued job is cancelled at once; a running one is flagged and its worker stops at the next step."""
         job = self._job(
-            "WITH j AS (UPDATE rlqopt_jobs SET "
+            "WITH j AS (UPDATE rlqopt.jobs SET "
             "status = CASE WHEN status = 'queued' THEN 'cancelled' ELSE status END, "
             "finished_at = CASE WHEN status = 'queued' THEN now() ELSE finished_at END, "
             "error = CASE WHEN status = 'queued' THEN 'cancelled before it started' ELSE error END, "
             "cancel_requested = true "
             f"WHERE id = %s AND status IN ('queued', 'running') RETURNING {_JOB_COLUMNS}), "
-            "e AS (INSERT INTO rlqopt_job_events (job_id, kind, data) "
+            "e AS (INSERT INTO rlqopt.job_events (job_id, kind, data) "
             "SELECT id, CASE WHEN status = 'cancelled' THEN 'cancelled' ELSE 'cancel_requested' END, '{}'::jsonb "
             "FROM j) SELECT * FROM j",
             [job_id],
@@ -171,7 +174,7 @@ class JobStore:
 
     def acknowledge(self, job_id: uuid.UUID) -> Job:
         job = self._job(
-            "UPDATE rlqopt_jobs SET acknowledged_at = coalesce(acknowledged_at, now()) "
+            "UPDATE rlqopt.jobs SET acknowledged_at = coalesce(acknowledged_at, now()) "
             f"WHERE id = %s AND status = 'succeeded' RETURNING {_JOB_COLUMNS}",
             [job_id],
         )
@@ -186,9 +189,9 @@ class JobStore:
 
     def claim(self, worker_id: str, kinds: Sequence[str]) -> Job | None:
         return self._job(
-            "UPDATE rlqopt_jobs SET status = 'running', worker_id = %s, attempts = attempts + 1, "
+            "UPDATE rlqopt.jobs SET status = 'running', worker_id = %s, attempts = attempts + 1, "
             "started_at = now(), heartbeat_at = now() "
-            "WHERE id = (SELECT id FROM rlqopt_jobs WHERE status = 'queued' AND kind = ANY(%s) "
+            "WHERE id = (SELECT id FROM rlqopt.jobs WHERE status = 'queued' AND kind = ANY(%s) "
             "ORDER BY created_at FOR UPDATE SKIP LOCKED LIMIT 1) "
             f"RETURNING {_JOB_COLUMNS}",
             [worker_id, list(kinds)],
@@ -197,7 +200,7 @@ class JobStore:
     def heartbeat(self, job_id: uuid.UUID, worker_id: str) -> bool | None:
         """Refresh the lease; return whether cancel was requested, or None if this worker no longer owns the job."""
         rows = self._rows(
-            "UPDATE rlqopt_jobs SET heartbeat_at = now() WHERE id = %s AND worker_id = %s AND status = 'running' "
+            "UPDATE rlqopt.jobs SET heartbeat_at = now() WHERE id = %s AND worker_id = %s AND status = 'running' "
             "RETURNING cancel_requested",
             [job_id, worker_id],
         )
@@ -206,7 +209,7 @@ class JobStore:
     def report(self, job_id: uuid.UUID, worker_id: str, kind: str, data: dict[str, Any]) -> None:
         """Record a progress event and make it the job's current progress."""
         self._rows(
-            "UPDATE rlqopt_jobs SET progress = %s, heartbeat_at = now() "
+            "UPDATE rlqopt.jobs SET progress = %s, heartbeat_at = now() "
             "WHERE id = %s AND worker_id = %s AND status = 'running'",
             [Jsonb({"event": kind, **data}), job_id, worker_id],
         )
@@ -214,12 +217,12 @@ class JobStore:
 
     def add_event(self, job_id: uuid.UUID, kind: str, data: dict[str, Any]) -> None:
         self._rows(
-            "INSERT INTO rlqopt_job_events (job_id, kind, data) VALUES (%s, %s, %s)", [job_id, kind, Jsonb(data)]
+            "INSERT INTO rlqopt.job_events (job_id, kind, data) VALUES (%s, %s, %s)", [job_id, kind, Jsonb(data)]
         )
 
     def save_checkpoint(self, job_id: uuid.UUID, worker_id: str, checkpoint: dict[str, Any]) -> None:
         self._rows(
-            "UPDATE rlqopt_jobs SET checkpoint = %s WHERE id = %s AND worker_id = %s AND status = 'running'",
+            "UPDATE rlqopt.jobs SET checkpoint = %s WHERE id = %s AND worker_id = %s AND status = 'running'",
             [Jsonb(checkpoint), job_id, worker_id],
         )
 
@@ -236,9 +239,9 @@ class JobStore:
         # The status change and its event commit together, so an SSE reader that sees the final status
         # is guaranteed to find the final event too.
         rows = self._rows(
-            "WITH j AS (UPDATE rlqopt_jobs SET status = %s, result = %s, error = %s, finished_at = now() "
+            "WITH j AS (UPDATE rlqopt.jobs SET status = %s, result = %s, error = %s, finished_at = now() "
             "WHERE id = %s AND worker_id = %s AND status = 'running' RETURNING id) "
-            "INSERT INTO rlqopt_job_events (job_id, kind, data) SELECT id, %s, %s FROM j RETURNING job_id",
+            "INSERT INTO rlqopt.job_events (job_id, kind, data) SELECT id, %s, %s FROM j RETURNING job_id",
             [
                 status,
                 Jsonb(result) if result is not None else None,
@@ -254,7 +257,7 @@ class JobStore:
     def reap_stale(self, stale_after_s: float) -> list[Job]:
         """Jobs whose worker stopped heartbeating: re-queue them, or fail them once out of attempts."""
         rows = self._rows(
-            "WITH j AS (UPDATE rlqopt_jobs SET "
+            "WITH j AS (UPDATE rlqopt.jobs SET "
             "status = CASE WHEN cancel_requested THEN 'cancelled' "
             "WHEN attempts < max_attempts THEN 'queued' ELSE 'failed' END, "
             "error = format('worker %%s stopped heartbeating (last beat %%s, attempt %%s of %%s)', "
@@ -263,7 +266,7 @@ class JobStore:
             "worker_id = NULL "
             "WHERE status = 'running' AND heartbeat_at < now() - make_interval(secs => %s) "
             f"RETURNING {_JOB_COLUMNS}), "
-            "e AS (INSERT INTO rlqopt_job_events (job_id, kind, data) "
+            "e AS (INSERT INTO rlqopt.job_events (job_id, kind, data) "
             "SELECT id, CASE WHEN status = 'queued' THEN 'requeued' ELSE status END, "
             "jsonb_build_object('error', error) FROM j) "
             "SELECT * FROM j",
@@ -275,7 +278,7 @@ class JobStore:
 
     _MODEL_SELECT = (
         "SELECT m.id, m.job_id, m.workload, m.split, m.objective, m.path, m.metrics, m.created_at, "
-        "(a.model_id IS NOT NULL) AS active FROM rlqopt_models m LEFT JOIN rlqopt_active_model a ON a.model_id = m.id"
+        "(a.model_id IS NOT NULL) AS active FROM rlqopt.models m LEFT JOIN rlqopt.active_model a ON a.model_id = m.id"
     )
 
     def add_model(
@@ -290,7 +293,7 @@ class JobStore:
         metrics: dict[str, Any],
     ) -> ModelRecord:
         self._rows(
-            "INSERT INTO rlqopt_models (id, job_id, workload, split, objective, path, metrics) "
+            "INSERT INTO rlqopt.models (id, job_id, workload, split, objective, path, metrics) "
             "VALUES (%s, %s, %s, %s, %s, %s, %s) ON CONFLICT (id) DO NOTHING",
             [model_id, job_id, workload, split, objective, path, Jsonb(metrics)],
         )
@@ -307,7 +310,7 @@ class JobStore:
 
     def activate_model(self, model_id: uuid.UUID) -> ModelRecord:
         rows = self._rows(
-            "INSERT INTO rlqopt_active_model (singleton, model_id) SELECT true, id FROM rlqopt_models WHERE id = %s "
+            "INSERT INTO rlqopt.active_model (singleton, model_id) SELECT true, id FROM rlqopt.models WHERE id = %s "
             "ON CONFLICT (singleton) DO UPDATE SET model_id = EXCLUDED.model_id, activated_at = now() "
             "RETURNING model_id",
             [model_id],

@@ -1,8 +1,9 @@
 -- Durable jobs for the HTTP service: the queue the worker claims from, the progress events
 -- streamed over SSE, trained models and which one the proxy uses. Applied by `rlqopt migrate`
--- (and at `rlqopt serve` / `rlqopt worker` start-up), once, in a transaction.
+-- (and at `rlqopt serve` / `rlqopt worker` start-up), once, in a transaction, in the
+-- `rlqopt` schema that the migration runner creates (so the tables stay out of the data catalog).
 
-CREATE TABLE rlqopt_jobs (
+CREATE TABLE rlqopt.jobs (
     id               uuid PRIMARY KEY,
     kind             text NOT NULL CHECK (kind IN ('cleaning', 'training')),
     status           text NOT NULL DEFAULT 'queued'
@@ -24,22 +25,22 @@ CREATE TABLE rlqopt_jobs (
     acknowledged_at  timestamptz
 );
 
-CREATE INDEX rlqopt_jobs_queued_idx ON rlqopt_jobs (created_at) WHERE status = 'queued';
-CREATE INDEX rlqopt_jobs_running_idx ON rlqopt_jobs (heartbeat_at) WHERE status = 'running';
+CREATE INDEX jobs_queued_idx ON rlqopt.jobs (created_at) WHERE status = 'queued';
+CREATE INDEX jobs_running_idx ON rlqopt.jobs (heartbeat_at) WHERE status = 'running';
 
-CREATE TABLE rlqopt_job_events (
+CREATE TABLE rlqopt.job_events (
     seq     bigserial PRIMARY KEY,
-    job_id  uuid NOT NULL REFERENCES rlqopt_jobs (id) ON DELETE CASCADE,
+    job_id  uuid NOT NULL REFERENCES rlqopt.jobs (id) ON DELETE CASCADE,
     at      timestamptz NOT NULL DEFAULT now(),
     kind    text NOT NULL,
     data    jsonb NOT NULL DEFAULT '{}'::jsonb
 );
 
-CREATE INDEX rlqopt_job_events_job_idx ON rlqopt_job_events (job_id, seq);
+CREATE INDEX job_events_job_idx ON rlqopt.job_events (job_id, seq);
 
-CREATE TABLE rlqopt_models (
+CREATE TABLE rlqopt.models (
     id          uuid PRIMARY KEY,
-    job_id      uuid REFERENCES rlqopt_jobs (id) ON DELETE SET NULL,
+    job_id      uuid REFERENCES rlqopt.jobs (id) ON DELETE SET NULL,
     workload    text NOT NULL,
     split       text NOT NULL,
     objective   text NOT NULL,
@@ -49,8 +50,8 @@ CREATE TABLE rlqopt_models (
 );
 
 -- At most one row: the model the proxy plans with.
-CREATE TABLE rlqopt_active_model (
+CREATE TABLE rlqopt.active_model (
     singleton    boolean PRIMARY KEY DEFAULT true CHECK (singleton),
-    model_id     uuid NOT NULL REFERENCES rlqopt_models (id) ON DELETE CASCADE,
+    model_id     uuid NOT NULL REFERENCES rlqopt.models (id) ON DELETE CASCADE,
     activated_at timestamptz NOT NULL DEFAULT now()
 );
