@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import typer
 
-from server.commands import query, serve
+from server.commands import clean, learn, proxy, query, serve
 
 app = typer.Typer(
     help="rlqopt: a learned join-order optimizer and AlphaClean data cleaning for PostgreSQL and DuckDB.",
@@ -16,9 +16,13 @@ app = typer.Typer(
     pretty_exceptions_show_locals=False,
 )
 app.command("query")(query.query)
+app.command("proxy")(proxy.proxy)
 app.command("serve")(serve.serve)
 app.command("worker")(serve.worker)
 app.command("migrate")(serve.migrate)
+app.command("train")(learn.train)
+app.command("plan")(learn.plan)
+app.command("clean")(clean.clean)
 
 
 if __name__ == "__main__":

@@ -217,7 +217,7 @@ class Interceptor:
             try:
                 outcome = await asyncio.wait_for(asyncio.wrap_future(job), self._budget_s)
             except TimeoutError:
-                outcome = RewriteOutcome(None, f"planning over budget ({self._budget_s:g}s)", self._budget_s, True)
+                outcome = RewriteOutcome(None, f"planning over budget: {self._budget_s:g}s", self._budget_s, True)
         self._record(sql, outcome, cached)
         return outcome.sql
 
@@ -247,3 +247,29 @@ class Interceptor:
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+def side_connector_factory(backend: str, *, stats_dsn: str, duckdb_path: str | None) -> Callable[[str], Connector]:
+    """How the proxy opens its own statistics connection for a client's database.
+
+    PostgreSQL: the configured DSN with the client's database name swapped in (the
+    proxy's own credentials, never the client's). DuckDB: the served file itself.
+    """
+
+    def for_postgres(database: str) -> Connector:
+        from psycopg.conninfo import conninfo_to_dict, make_conninfo
+
+        from connectors.postgres import PostgresConnector
+
+        info = conninfo_to_dict(stats_dsn)
+        if database:
+            info["dbname"] = database
+        return PostgresConnector(make_conninfo(**info), max_size=2)  # type: ignore[arg-type]
+
+    def for_duckdb(_database: str) -> Connector:
+        from connectors.duckdb import DuckDBConnector
+
+        assert duckdb_path is not None
+        return DuckDBConnector(duckdb_path)
+
+    return for_duckdb if backend == "duckdb" else for_postgres

@@ -1,0 +1,83 @@
+"""`rlqopt proxy`: serve the PostgreSQL wire protocol, in front of PostgreSQL or over an embedded DuckDB file."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from psycopg.conninfo import conninfo_to_dict
+from rich.console import Console
+
+from connectors import Settings
+from server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer
+from server.proxy.rewriter import side_connector_factory
+
+console = Console(stderr=True)
+
+
+def proxy(
+    backend: Annotated[str, typer.Option(help="postgres (relay to a server) or duckdb (embedded file).")] = "postgres",
+    database: Annotated[Path | None, typer.Option(help="DuckDB file for --backend duckdb.")] = None,
+    host: Annotated[str, typer.Option(help="Address to listen on.")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="Port to listen on (0: any free port).")] = 6432,
+    dsn: Annotated[
+        str | None,
+        typer.Option(
+            help="Upstream PostgreSQL; its host/port receive client sessions, and the proxy's own "
+            "statistics connection logs in with it (default: RLQOPT_PG_DSN)."
+        ),
+    ] = None,
+    tls_cert: Annotated[Path | None, typer.Option(help="PEM certificate: answer SSLRequest with TLS.")] = None,
+    tls_key: Annotated[Path | None, typer.Option(help="PEM private key for --tls-cert.")] = None,
+    intercept: Annotated[bool, typer.Option(help="Rewrite multi-join SELECTs with the optimizer's join order.")] = True,
+    enumerator: Annotated[str, typer.Option(help="Join enumerator used by plan_query.")] = "dpccp",
+    cost_model: Annotated[str, typer.Option(help="Cost model used by plan_query.")] = "cm1",
+    min_relations: Annotated[int, typer.Option(help="Smallest join worth rewriting.")] = 3,
+    planning_budget_s: Annotated[float, typer.Option(help="Planning time after which the original runs.")] = 2.0,
+    log_level: Annotated[str, typer.Option(help="DEBUG, INFO, WARNING.")] = "INFO",
+) -> None:
+    """Run the proxy until interrupted; clients connect with their usual driver."""
+    logging.basicConfig(level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s %(message)s")
+    settings = Settings()
+    upstream_dsn = dsn or settings.pg_dsn
+    try:
+        info = conninfo_to_dict(upstream_dsn)
+        config = ProxyConfig(
+            backend="duckdb" if backend == "duckdb" else "postgres",
+            listen_host=host,
+            listen_port=port,
+            upstream_host=str(info.get("host") or "127.0.0.1"),
+            upstream_port=int(info.get("port") or 5432),
+            duckdb_path=database,
+            tls_cert=tls_cert,
+            tls_key=tls_key,
+            intercept=intercept,
+            planning_budget_s=planning_budget_s,
+        )
+        if backend not in ("postgres", "duckdb"):
+            raise ValueError(f"--backend must be postgres or duckdb, got {backend!r}")
+        if database is not None and not database.exists():
+            raise ValueError(f"--database {database} does not exist (run `make demo` to build data/tpch.duckdb)")
+    except Exception as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+    rewriter = None
+    if intercept:
+        rewriter = PlanQueryRewriter(
+            side_connector_factory(config.backend, stats_dsn=upstream_dsn, duckdb_path=str(database)),
+            dialect=config.backend,
+            enumerator=enumerator,
+            cost_model=cost_model,
+            min_relations=min_relations,
+        )
+    server = ProxyServer(config, rewriter=rewriter)
+    target = f"DuckDB {database}" if config.backend == "duckdb" else f"{config.upstream_host}:{config.upstream_port}"
+    console.print(f"rlqopt proxy on {host}:{port} -> {target}; connect with: psql -h {host} -p {port} -U postgres")
+    with contextlib.suppress(KeyboardInterrupt):
+        asyncio.run(server.serve_forever())
+    if rewriter is not None:
+        rewriter.close()
