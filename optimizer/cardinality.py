@@ -24,7 +24,7 @@ from typing import Protocol
 from sqlglot import exp
 
 from connectors import Connector, get_settings
-from optimizer.catalog import Catalog
+from optimizer.catalog import Catalog, TableFacts
 from optimizer.graph import ColumnRef, QueryGraph, bits
 
 PARAM_SELECTIVITY = 0.1
@@ -41,8 +41,11 @@ class Estimate:
 class Estimator(Protocol):
     """Rows of the connected sub-join of `graph` over the relations in `mask`."""
 
-    name: str
-    catalog: Catalog
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def catalog(self) -> TableFacts: ...
 
     def prepare(self, graph: QueryGraph) -> None:
         """Fetch per-relation facts up front, so that planning time measures planning, not I/O."""
@@ -50,7 +53,7 @@ class Estimator(Protocol):
     def estimate(self, graph: QueryGraph, mask: int) -> Estimate: ...
 
 
-def _has_param(node: exp.Expr) -> bool:
+def has_param(node: exp.Expr) -> bool:
     return any(isinstance(n, exp.Parameter | exp.Placeholder) for n in node.walk())
 
 
@@ -66,7 +69,7 @@ def subjoin_sql(graph: QueryGraph, mask: int, dialect: str, select: str = "count
     preds += [e.predicate for e in graph.edges_within(mask)]
     kept = []
     for p in preds:
-        if _has_param(p):
+        if has_param(p):
             dropped += 1
         else:
             kept.append(p.sql(dialect))

@@ -7,7 +7,21 @@ not notice later data changes; build a new estimator after a bulk load.
 
 from __future__ import annotations
 
+from typing import Protocol
+
 from connectors import Connector, TableStats, UnknownTableError
+
+
+class TableFacts(Protocol):
+    """What estimators and cost models ask about base tables."""
+
+    def columns(self, table: str) -> list[str] | None: ...
+
+    def rows(self, table: str) -> int: ...
+
+    def ndv(self, table: str, column: str) -> int: ...
+
+    def indexed(self, table: str) -> frozenset[str]: ...
 
 
 class Catalog:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+import zlib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -180,6 +181,29 @@ def sample(
             k = int(rng.integers(len(pairs))) if rng.random() < epsilon else int(np.argmin(step + rest))
             vertices = contract(vertices, *pairs[k])
     return QuerySamples(name, graph.n, completion.cost(start), tuple(seen.values()))
+
+
+def sample_workload(
+    contexts: dict[str, PlanningContext],
+    model: CostModel,
+    featurizer: Featurizer,
+    epsilon: float,
+    episodes: int,
+    seed: int,
+    on_query: Callable[[str], None] | None = None,
+) -> dict[str, QuerySamples]:
+    """`sample` for every query, each from its own generator seeded by (seed, query name).
+
+    Per-query seeds make a query's tuples independent of which other queries are
+    sampled with it, so learning curves and CV folds can share one sampling pass.
+    """
+    out = {}
+    for name, ctx in contexts.items():
+        rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
+        out[name] = sample(name, ctx, model, featurizer, epsilon, rng, episodes)
+        if on_query is not None:
+            on_query(name)
+    return out
 
 
 def q_targets(samples: QuerySamples, gamma: float) -> np.ndarray:
