@@ -1,0 +1,142 @@
+"""Protocol framing and the proxy's text checks, as pure functions (no sockets, no engines)."""
+
+from __future__ import annotations
+
+import datetime as dt
+import struct
+from decimal import Decimal
+
+import pytest
+
+from server.proxy import duck_values, wire
+from server.proxy.rewriter import fingerprint, is_candidate, session_switch
+from server.proxy.wire import FrameBuffer, ProtocolViolation
+
+
+def _bind(portal: str, stmt: str, params: list[bytes | None]) -> bytes:
+    body = portal.encode() + b"\0" + stmt.encode() + b"\0" + struct.pack("!hh", 1, 0) + struct.pack("!h", len(params))
+    for p in params:
+        body += struct.pack("!i", -1) if p is None else struct.pack("!I", len(p)) + p
+    return wire.message(b"B", body + struct.pack("!hh", 1, 0))
+
+
+def test_frames_survive_any_split_point() -> None:
+    stream = wire.message(b"Q", b"SELECT 1\0") + _bind("", "s1", [b"42", None]) + wire.SYNC
+    for cut in range(len(stream) + 1):
+        buf = FrameBuffer(max_length=1024, allowed=wire.FRONTEND_TYPES)
+        buf.feed(stream[:cut])
+        frames = list(buf.frames())
+        buf.feed(stream[cut:])
+        frames += list(buf.frames())
+        assert [f.type for f in frames] == [b"Q", b"B", b"S"]
+        assert b"".join(f.raw for f in frames) == stream
+        assert not buf.partial
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        (b"Q\0\0\0\3", "invalid length 3"),
+        (b"Q\xff\xff\xff\xff", "exceeds"),
+        (b"y\0\0\0\4", "unknown message type"),
+    ],
+)
+def test_bad_headers_are_rejected_at_once(data: bytes, message: str) -> None:
+    buf = FrameBuffer(max_length=1024, allowed=wire.FRONTEND_TYPES)
+    buf.feed(data)
+    with pytest.raises(ProtocolViolation, match=message):
+        list(buf.frames())
+
+
+def test_bind_round_trip() -> None:
+    msg = wire.parse_bind(_bind("p", "s1", [b"42", None, b""])[5:])
+    assert (msg.portal, msg.statement, msg.params) == ("p", "s1", (b"42", None, b""))
+    assert wire.bind_names(_bind("p", "s1", [])[5:]) == ("p", "s1")
+    with pytest.raises(ProtocolViolation):
+        wire.parse_bind(_bind("p", "s1", [b"42"])[5:-6])
+
+
+def test_startup_params() -> None:
+    raw = wire.startup_message({"user": "u", "database": "d"})
+    assert wire.parse_startup_header(raw[:4]) == len(raw)
+    assert wire.parse_startup_params(raw[8:]) == {"user": "u", "database": "d"}
+    with pytest.raises(ProtocolViolation, match="without a value"):
+        wire.parse_startup_params(b"user\0\0")
+    with pytest.raises(ProtocolViolation, match="startup packet length"):
+        wire.parse_startup_header(struct.pack("!I", 20000))
+
+
+def test_error_response_fields() -> None:
+    fields = wire.error_fields(wire.error_response("boom", code="42601")[5:])
+    assert fields == {"S": "ERROR", "V": "ERROR", "C": "42601", "M": "boom"}
+
+
+@pytest.mark.parametrize(
+    ("sql", "params", "expected"),
+    [
+        ("SELECT * FROM a, b, c WHERE a.x = b.x", False, True),
+        ("  /* hint */ -- c\n with q as (select 1) select * from a join b on true", False, True),
+        ("SELECT abalance FROM pgbench_accounts WHERE aid = $1", True, False),
+        ("SELECT * FROM a, b WHERE a.x = $1", False, False),
+        ("SELECT * FROM a, b WHERE a.x = $1", True, True),
+        ("SELECT 1, 2", False, False),
+        ("UPDATE a SET x = 1 FROM b, c", False, False),
+        ("SELECT * FROM a, b; SELECT 1", False, False),
+        ("SELECT * FROM a, b;", False, True),
+    ],
+)
+def test_candidate_filter(sql: str, params: bool, expected: bool) -> None:
+    assert is_candidate(sql, allow_params=params) is expected
+
+
+@pytest.mark.parametrize(
+    ("sql", "value"),
+    [
+        ("SET rlqopt.enabled = off", False),
+        ("set session rlqopt.enabled to 'on';", True),
+        ("RESET rlqopt.enabled", True),
+        ("SET rlqopt.enabled TO DEFAULT", True),
+        ("SET rlqopt.enabled = maybe", None),
+        ("SET work_mem = '4MB'", None),
+    ],
+)
+def test_session_switch(sql: str, value: bool | None) -> None:
+    assert session_switch(sql) is value
+
+
+def test_fingerprint_ignores_literals_and_spacing_only() -> None:
+    a = fingerprint("SELECT * FROM t WHERE x = 1 AND y = 'a'")
+    assert a == fingerprint("select *  from t\nwhere x = 27 and y = 'it''s'")
+    assert a != fingerprint("SELECT * FROM t WHERE z = 1 AND y = 'a'")
+
+
+@pytest.mark.parametrize(
+    ("value", "text"),
+    [
+        (True, b"t"),
+        (1.5, b"1.5"),
+        (2.0, b"2"),
+        (float("inf"), b"Infinity"),
+        (Decimal("3.10"), b"3.10"),
+        (dt.date(2020, 1, 2), b"2020-01-02"),
+        (dt.datetime(2020, 1, 2, 3, 4, 5), b"2020-01-02 03:04:05"),
+        (dt.timedelta(days=2, seconds=3661), b"2 days 01:01:01"),
+        (b"\x01\xff", b"\\x01ff"),
+        ([1, None, 3], b"{1,NULL,3}"),
+        (None, None),
+    ],
+)
+def test_duck_text_format(value: object, text: bytes | None) -> None:
+    assert duck_values.to_text(value) == text
+
+
+def test_duck_params_and_oids() -> None:
+    assert duck_values.from_param(b"42", duck_values.INT8, False) == 42
+    assert duck_values.from_param(struct.pack("!i", -7), duck_values.INT4, True) == -7
+    assert duck_values.from_param(b"2.50", duck_values.NUMERIC, False) == Decimal("2.50")
+    assert duck_values.from_param(b"x", 0, False) == "x"
+    with pytest.raises(ValueError, match="OID 1082"):
+        duck_values.from_param(b"\0\0\0\0", duck_values.DATE, True)
+    assert duck_values.type_oid("DECIMAL(15,2)") == duck_values.NUMERIC
+    assert duck_values.type_oid("INTEGER") == duck_values.INT4
+    assert duck_values.type_oid("STRUCT(a INTEGER)") == duck_values.TEXT
