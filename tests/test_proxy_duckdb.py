@@ -30,7 +30,8 @@ def db_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     conn.execute("""
         CREATE TABLE region AS SELECT i AS r_id, 'r' || i AS r_name FROM range(1, 6) t(i);
         CREATE TABLE nation AS SELECT i AS n_id, 1 + i % 5 AS n_region, 'n' || i AS n_name FROM range(1, 26) t(i);
-        CREATE TABLE cust AS SELECT i::INTEGER AS c_id, (1 + i % 25)::INTEGER AS c_nation, (i % 100)::INTEGER AS c_score,
+        CREATE TABLE cust AS SELECT i::INTEGER AS c_id, (1 + i % 25)::INTEGER AS c_nation,
+            (i % 100)::INTEGER AS c_score,
             (i / 7.0)::DECIMAL(10,2) AS c_bal, DATE '2020-01-01' + (i % 30)::INTEGER AS c_day, i % 2 = 0 AS c_even
             FROM range(1, 2001) t(i);
     """)
