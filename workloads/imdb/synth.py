@@ -1,0 +1,950 @@
+"""A synthetic IMDB with the JOB schema, generated with numpy so that JOB keeps its character.
+
+What makes join ordering matter on the real IMDB, and what this generator reproduces:
+
+* **Skew with a ceiling.** Every foreign key is Zipf-distributed over a popularity order (popular
+  titles have many cast, info, keyword and company rows; popular people play in many titles), but
+  each parent's fan-out is capped. The real data's fan-out runs to thousands; capping it keeps every
+  JOB query cheap at small scale even under a bad join order, while the skew still separates good
+  orders from bad ones by orders of magnitude.
+* **Correlation.** A title's kind drives its production year, popularity and kind of links; its main
+  genre drives its keywords; its home country drives its countries, languages, release dates,
+  company notes and companies. Independent columns would make every estimator look good.
+* **Real lookup tables** (`vocab`) and **the JOB literals** (`harvest`): the strings the 113 queries
+  filter on occur at plausible frequencies, the most specific ones (``'Shrek 2'``,
+  ``'%Downey%Robert%'``) on the most popular entities, where the real ones sit too.
+
+Row counts are the real database's times `sf` (cast_info about 36M at sf 1). Everything is drawn
+from generators seeded by (seed, table), so a seed gives identical data whatever else changes.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+from rich.progress import Progress
+
+from connectors.base import Connector
+from workloads.imdb import vocab
+from workloads.imdb.harvest import Filter, load_filters
+from workloads.job.imdb_csv import schema
+from workloads.loading import LoadReport, load
+
+# Bump when the generator changes, so cached files from an older version are not reused.
+GENERATOR_VERSION = 1
+
+REAL_ROWS = {
+    "aka_name": 901_343, "aka_title": 361_472, "cast_info": 36_244_344, "char_name": 3_140_339,
+    "company_name": 234_997, "complete_cast": 135_086, "keyword": 134_170, "movie_companies": 2_609_129,
+    "movie_info": 14_835_720, "movie_info_idx": 1_380_035, "movie_keyword": 4_523_930, "movie_link": 29_997,
+    "name": 4_167_491, "person_info": 2_963_664, "title": 2_528_312,
+}  # fmt: skip
+MIN_ROWS = {"keyword": 400, "company_name": 300, "movie_link": 100, "complete_cast": 100}
+# Tables kept denser than the real ratio. The link queries (JOB 7, 11, 21, 27, 33) need a followed-by
+# chain through several other filters; at the real 1.2% of titles almost none survive at small scale.
+DENSER = {"movie_link": 4.0}
+
+# Per-parent fan-out ceilings (see the module docstring).
+CAP = {
+    "cast_info": 60, "movie_info": 30, "movie_keyword": 25, "movie_companies": 12, "aka_title": 4,
+    "person_cast": 80, "person_info": 15, "aka_name": 4, "char_cast": 120, "company_mc": 150, "keyword_mk": 400,
+}  # fmt: skip
+
+Arrays = dict[str, pa.Array]
+
+
+def rows_at(sf: float) -> dict[str, int]:
+    """Target row count of each generated table at scale `sf`."""
+    return {t: max(MIN_ROWS.get(t, 1), round(n * sf * DENSER.get(t, 1.0))) for t, n in REAL_ROWS.items()}
+
+
+# -- small vectorised helpers -------------------------------------------------
+
+
+def _rng(seed: int, table: str) -> np.random.Generator:
+    return np.random.default_rng([seed, zlib.crc32(table.encode())])
+
+
+def _strings(values: Sequence[str], idx: np.ndarray, null: np.ndarray | None = None) -> pa.Array:
+    """values[idx] as an Arrow string array, NULL where `null` is true."""
+    return pa.array(list(values), type=pa.string()).take(pa.array(idx.astype(np.int64), mask=null))
+
+
+def _ints(values: np.ndarray, null: np.ndarray | None = None) -> pa.Array:
+    return pa.array(values.astype(np.int32), type=pa.int32(), mask=null)
+
+
+def _join(*parts: pa.Array | str) -> pa.Array:
+    return pc.binary_join_element_wise(*parts, "")
+
+
+def _choice(
+    rng: np.random.Generator, weights: Mapping[Any, float] | Sequence[float] | np.ndarray, size: int
+) -> np.ndarray:
+    """`size` indices into `weights` drawn in proportion to them (a mapping's values, in order)."""
+    w = np.asarray(list(weights.values()) if isinstance(weights, Mapping) else weights, dtype=float)
+    return rng.choice(len(w), size=size, p=w / w.sum())
+
+
+def _zipf(rank: np.ndarray, a: float) -> np.ndarray:
+    """Popularity weight of each entity from its rank (0 = most popular)."""
+    return (rank.astype(float) + 1.0) ** -a
+
+
+def _rank(key: np.ndarray) -> np.ndarray:
+    """Rank of every entry of `key`, 0 for the largest."""
+    rank = np.empty(len(key), dtype=np.int64)
+    rank[np.argsort(-key, kind="stable")] = np.arange(len(key))
+    return rank
+
+
+def _bounded_counts(weights: np.ndarray, total: int, cap: int, rng: np.random.Generator) -> np.ndarray:
+    """Children per parent: about `total` in all, in proportion to `weights`, none above `cap`."""
+    expected = total * weights / weights.sum()
+    for _ in range(20):
+        over = expected > cap
+        excess = float((expected[over] - cap).sum())
+        if excess < 1e-9:
+            break
+        expected[over] = cap
+        free = ~over
+        expected[free] += excess * expected[free] / expected[free].sum()
+    return np.minimum(rng.poisson(expected), cap)
+
+
+def _foreign_keys(weights: np.ndarray, length: int, cap: int, rng: np.random.Generator) -> np.ndarray:
+    """`length` 0-based parent indices, Zipf-skewed by `weights`, at most about `cap` uses of each parent."""
+    keys = rng.permutation(np.repeat(np.arange(len(weights)), _bounded_counts(weights, length, cap, rng)))
+    if len(keys) < length:
+        keys = np.concatenate([keys, rng.choice(len(weights), size=length - len(keys), p=weights / weights.sum())])
+    return keys[:length]
+
+
+def _assortative(
+    child_parent: np.ndarray,
+    parent_weight: np.ndarray,
+    keys: np.ndarray,
+    key_weight: np.ndarray,
+    noise: float,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Reorder foreign keys `keys` so popular keys tend to land on rows of popular parents.
+
+    Rows and keys are each sorted by log-popularity plus Gaussian noise and paired in that order,
+    so the multiset of keys (and its per-key ceiling) is unchanged; `noise` sets how loose the pairing is.
+    """
+    row_score = np.log(parent_weight[child_parent]) + rng.normal(0, noise, len(child_parent))
+    key_score = np.log(key_weight[keys]) + rng.normal(0, noise, len(keys))
+    out = np.empty_like(keys)
+    out[np.argsort(-row_score, kind="stable")] = keys[np.argsort(-key_score, kind="stable")]
+    return out
+
+
+def _group_position(group: np.ndarray) -> np.ndarray:
+    """Position of each row within its run of equal, contiguous `group` values (0, 1, 2, …)."""
+    starts = np.r_[0, np.flatnonzero(np.diff(group)) + 1]
+    lengths = np.diff(np.r_[starts, len(group)])
+    return np.arange(len(group)) - np.repeat(starts, lengths)
+
+
+def _hex32(rng: np.random.Generator, n: int) -> pa.Array:
+    digits = np.frombuffer(b"0123456789abcdef", dtype=np.uint8)[rng.integers(0, 16, size=(n, 32))]
+    return pa.array(np.frombuffer(digits.tobytes(), dtype="S32").astype("U32"), type=pa.string())
+
+
+_CODES = [f"{chr(65 + i // 100)}{i % 100 * 7 % 1000:03d}" for i in range(2600)]
+
+
+def _codes(rng: np.random.Generator, n: int, first_letters: np.ndarray | None = None) -> pa.Array:
+    """Soundex-shaped codes (a letter, three digits); with `first_letters` (0-25), starting with that letter."""
+    letters = rng.integers(0, 26, n) if first_letters is None else first_letters
+    return _strings(_CODES, letters * 100 + rng.integers(0, 100, n))
+
+
+def _witness(pattern: str) -> str:
+    """A readable string matching a LIKE pattern: inner wildcards become spaces, outer ones vanish."""
+    return " ".join(pattern.replace("_", "x").replace("%", " ").split())
+
+
+def _literals(filters: list[Filter], table: str, column: str, *, context: str | None = None) -> list[str]:
+    """Distinct positive literals (= and IN values, LIKE witnesses) the JOB queries use on table.column."""
+    found: dict[str, None] = {}
+    for f in filters:
+        if f.table != table or f.column != column or f.op.startswith("not") or f.op == "<>":
+            continue
+        if context is not None and context not in (f.context or []):
+            continue
+        for v in f.values:
+            found[_witness(v) if f.op == "like" else v] = None
+    return list(found)
+
+
+# -- the generator -------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Titles:
+    """Per-title attributes later tables depend on (0-based index = id - 1)."""
+
+    kind: np.ndarray  # kind_type id
+    year: np.ndarray  # production year (0 = NULL)
+    weight: np.ndarray  # popularity weight
+    rank: np.ndarray  # popularity rank, 0 = most popular
+    genre: np.ndarray  # index into vocab.GENRES
+    country: np.ndarray  # index into vocab.COUNTRIES
+    title: pa.Array
+
+
+@dataclass(frozen=True)
+class People:
+    gender: np.ndarray  # 0 m, 1 f, 2 NULL
+    weight: np.ndarray
+    surname: np.ndarray
+    given: np.ndarray  # index into the gender's given-name list (NULL gender uses the male list)
+
+
+_COUNTRY_NAMES = list(vocab.COUNTRIES)
+_COUNTRY_SHARE = np.array([v[2] for v in vocab.COUNTRIES.values()])
+_LANGUAGES = list(dict.fromkeys(v[0] for v in vocab.COUNTRIES.values()))
+_COUNTRY_LANGUAGE = np.array([_LANGUAGES.index(v[0]) for v in vocab.COUNTRIES.values()])
+_COUNTRY_CODES = list(dict.fromkeys(v[1] for v in vocab.COUNTRIES.values()))
+_COUNTRY_CODE = np.array([_COUNTRY_CODES.index(v[1]) for v in vocab.COUNTRIES.values()])
+
+
+def _lookup_tables() -> dict[str, pa.Table]:
+    def table(labels: tuple[str, ...], column: str) -> pa.Table:
+        return pa.table({"id": _ints(np.arange(1, len(labels) + 1)), column: pa.array(labels, type=pa.string())})
+
+    return {
+        "kind_type": table(vocab.KIND_TYPE, "kind"),
+        "company_type": table(vocab.COMPANY_TYPE, "kind"),
+        "role_type": table(vocab.ROLE_TYPE, "role"),
+        "link_type": table(vocab.LINK_TYPE, "link"),
+        "comp_cast_type": table(vocab.COMP_CAST_TYPE, "kind"),
+        "info_type": table(vocab.INFO_TYPE, "info"),
+    }
+
+
+_KIND_POPULARITY = {"movie": 4.0, "tv series": 3.0, "tv mini series": 2.0, "video game": 1.0, "tv movie": 1.5}
+_KIND_YEAR_SCALE = {"episode": 6.0, "movie": 22.0, "tv series": 10.0, "video game": 6.0, "video movie": 9.0}
+_KIND_GENRES: dict[str, dict[str, float]] = {
+    "movie": {"Drama": 5, "Comedy": 4, "Horror": 2, "Action": 2, "Thriller": 2, "Crime": 1, "Romance": 1,
+              "Documentary": 2, "Animation": 1, "Sci-Fi": 1, "Adventure": 1, "Family": 1, "War": 0.5,
+              "Western": 0.5, "Fantasy": 0.7, "Mystery": 0.5},
+    "episode": {"Comedy": 4, "Drama": 4, "Reality-TV": 2, "Talk-Show": 2, "News": 1, "Documentary": 2,
+                "Animation": 1, "Crime": 1, "Game-Show": 1, "Family": 1},
+    "video game": {"Action": 4, "Adventure": 3, "Sci-Fi": 2, "Fantasy": 2, "Family": 1},
+}  # fmt: skip
+_DEFAULT_GENRES: dict[str, float] = {
+    "Drama": 3,
+    "Comedy": 3,
+    "Documentary": 2,
+    "Action": 1,
+    "Thriller": 1,
+    "Horror": 1,
+    "Family": 1,
+}
+
+
+def _titles(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa.Table, Titles]:
+    kinds = list(vocab.KIND_SHARE)
+    kind_idx = _choice(rng, vocab.KIND_SHARE, n)
+    kind = np.array([vocab.KIND_ID[k] for k in kinds])[kind_idx]
+    boost = np.array([_KIND_POPULARITY.get(k, 0.6) for k in kinds])[kind_idx]
+    rank = _rank(rng.exponential(size=n) * boost)
+    weight = _zipf(rank, 0.9)
+    scale = np.array([_KIND_YEAR_SCALE.get(k, 14.0) for k in kinds])[kind_idx]
+    year = np.clip(2016 - np.floor(rng.exponential(scale)), 1880, 2019).astype(np.int32)
+    announced = rng.random(n) < 0.02  # titles in production, with years after the 2013 snapshot as on IMDB
+    year = np.where(announced, rng.integers(2014, 2020, n), year).astype(np.int32)
+    year_null = (rng.random(n) < 0.03) & (rank > n // 10)
+    year = np.where(year_null, 0, year)
+
+    genre = np.empty(n, dtype=np.int64)
+    for i, k in enumerate(kinds):
+        rows = np.flatnonzero(kind_idx == i)
+        table = _KIND_GENRES.get(k, _DEFAULT_GENRES)
+        genre[rows] = np.array([vocab.GENRES.index(g) for g in table])[_choice(rng, table, len(rows))]
+    country = _choice(rng, _COUNTRY_SHARE, n)
+
+    # Titles: "<Word> <Word>" or "The <Word> of <Word>"; episodes are "Episode #<season>.<episode>".
+    words = list(vocab.TITLE_WORDS)
+    w1, w2 = (_strings(words, rng.integers(0, len(words), n)) for _ in range(2))
+    shape = rng.random(n)
+    plain = pc.if_else(pa.array(shape < 0.5), _join(w1, " ", w2), _join("The ", w1, " of ", w2))
+    plain = pc.if_else(pa.array(shape > 0.85), w1, plain)
+    episode = kind == vocab.KIND_ID["episode"]
+    season = np.where(episode, 1 + np.floor(rng.exponential(2.0, n)), 0).astype(np.int64)
+    episode_nr = np.where(episode, 1 + np.floor(rng.exponential(25.0, n)), 0).astype(np.int64)
+    ep_title = _join("Episode #", pa.array(season.astype(str)), ".", pa.array(episode_nr.astype(str)))
+    title = pc.if_else(pa.array(episode), ep_title, plain)
+    # The JOB title literals go to the most popular movies, where the real ones are.
+    specials = _literals(filters, "title", "title")
+    movies_by_rank = np.flatnonzero(kind == vocab.KIND_ID["movie"])
+    movies_by_rank = movies_by_rank[np.argsort(rank[movies_by_rank])][: len(specials)]
+    title_list = title.to_pylist()
+    for j, text in zip(movies_by_rank, specials, strict=False):
+        title_list[j] = text
+        if year[j] < 2001:  # the iconic titles of the queries are 2000s films
+            year[j] = 2001 + rng.integers(0, 10)
+    title = pa.array(title_list, type=pa.string())
+
+    series = np.flatnonzero(kind == vocab.KIND_ID["tv series"])
+    has_series = episode & (len(series) > 0)
+    episode_of = series[rng.integers(0, max(len(series), 1), n) % max(len(series), 1)] + 1 if len(series) else None
+    series_start = np.where(year > 0, year, 2000)
+    is_series = kind == vocab.KIND_ID["tv series"]
+    series_years = _join(
+        pa.array(series_start.astype(str)),
+        "-",
+        pa.array(np.minimum(series_start + rng.integers(0, 9, n), 2015).astype(str)),
+    )
+    ids = np.arange(1, n + 1)
+    table = pa.table(
+        {
+            "id": _ints(ids),
+            "title": title,
+            "imdb_index": _strings(["I", "II"], rng.integers(0, 2, n), rng.random(n) > 0.03),
+            "kind_id": _ints(kind),
+            "production_year": _ints(year, year == 0),
+            "imdb_id": _ints(np.zeros(n), np.ones(n, dtype=bool)),
+            "phonetic_code": _codes(rng, n),
+            "episode_of_id": _ints(episode_of if episode_of is not None else np.zeros(n), ~has_series),
+            "season_nr": _ints(season, ~episode),
+            "episode_nr": _ints(episode_nr, ~episode),
+            "series_years": pc.if_else(pa.array(is_series), series_years, pa.nulls(n, pa.string())),
+            "md5sum": _hex32(rng, n),
+        }
+    )
+    return table, Titles(kind, year, weight, rank, genre, country, title)
+
+
+def _given_names(gender: np.ndarray, given: np.ndarray) -> pa.Array:
+    female, male = vocab.GIVEN_FEMALE, vocab.GIVEN_MALE
+    return pc.if_else(pa.array(gender == 1), _strings(female, given % len(female)), _strings(male, given % len(male)))
+
+
+def _people(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa.Table, People]:
+    gender = _choice(rng, [0.55, 0.32, 0.13], n)
+    rank = _rank(rng.random(n))
+    weight = _zipf(rank, 0.8)
+    surname = rng.integers(0, len(vocab.SURNAMES), n)
+    male, female = list(vocab.GIVEN_MALE), list(vocab.GIVEN_FEMALE)
+    given = np.where(gender == 1, rng.integers(0, len(female), n), rng.integers(0, len(male), n))
+    surnames = _strings(vocab.SURNAMES, surname)
+    given_names = _given_names(gender, given)
+    names = _join(surnames, ", ", given_names).to_pylist()
+    # Multi-word JOB patterns ('%Downey%Robert%') name the most popular men ("Downey, Robert").
+    top_men = np.flatnonzero(gender == 0)
+    top_men = top_men[np.argsort(rank[top_men])]
+    specials = [w for w in _literals(filters, "name", "name") if " " in w]
+    for i, text in zip(top_men, specials, strict=False):
+        first, *rest = text.split(" ")
+        names[i] = f"{first}, {' '.join(rest)}"
+    letters = np.array([ord(s[0]) - 65 for s in vocab.SURNAMES])[surname]
+    table = pa.table(
+        {
+            "id": _ints(np.arange(1, n + 1)),
+            "name": pa.array(names, type=pa.string()),
+            "imdb_index": _strings(["I", "II", "III"], rng.integers(0, 3, n), rng.random(n) > 0.05),
+            "imdb_id": _ints(np.zeros(n), np.ones(n, dtype=bool)),
+            "gender": _strings(["m", "f", "m"], gender, gender == 2),
+            "name_pcode_cf": _codes(rng, n, letters),
+            "name_pcode_nf": _codes(rng, n),
+            "surname_pcode": _codes(rng, n, letters),
+            "md5sum": _hex32(rng, n),
+        }
+    )
+    return table, People(gender, weight, surname, given)
+
+
+def _char_names(rng: np.random.Generator, n: int, filters: list[Filter]) -> pa.Table:
+    """Character names, most popular first: the stock characters, then "Given Surname" combinations."""
+    stock = list(dict.fromkeys([*vocab.CHARACTERS, *_literals(filters, "char_name", "name")]))
+    given = list(vocab.GIVEN_MALE + vocab.GIVEN_FEMALE)
+    generated = _join(
+        _strings(given, rng.integers(0, len(given), n)),
+        " ",
+        _strings(vocab.SURNAMES, rng.integers(0, len(vocab.SURNAMES), n)),
+    ).to_pylist()
+    names = (stock + generated)[:n]
+    return pa.table(
+        {
+            "id": _ints(np.arange(1, n + 1)),
+            "name": pa.array(names, type=pa.string()),
+            "imdb_index": pa.nulls(n, pa.string()),
+            "imdb_id": _ints(np.zeros(n), np.ones(n, dtype=bool)),
+            "name_pcode_nf": _codes(rng, n),
+            "surname_pcode": _codes(rng, n),
+            "md5sum": _hex32(rng, n),
+        }
+    )
+
+
+def _companies(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa.Table, np.ndarray]:
+    """Companies (famous ones first, so they are the popular ones) and each one's country index."""
+    famous = dict(vocab.FAMOUS_COMPANIES)
+    by_code = {code: _COUNTRY_CODES.index(code) for code in _COUNTRY_CODES}
+    for name in _literals(filters, "company_name", "name"):
+        famous.setdefault(name, "[us]")
+    country = _choice(rng, _COUNTRY_SHARE, n)
+    head = min(len(famous), n)
+    country[:head] = [
+        _COUNTRY_CODE.tolist().index(by_code[c]) if c in by_code else 0 for c in list(famous.values())[:head]
+    ]
+    suffixes = list(vocab.COMPANY_SUFFIXES)
+    base = _join(
+        _strings(vocab.SURNAMES, rng.integers(0, len(vocab.SURNAMES), n)),
+        " ",
+        _strings(suffixes, rng.integers(0, len(suffixes), n)),
+    ).to_pylist()
+    names = [*list(famous)[:head], *base[head:]]
+    code = _COUNTRY_CODE[country]
+    table = pa.table(
+        {
+            "id": _ints(np.arange(1, n + 1)),
+            "name": pa.array(names, type=pa.string()),
+            "country_code": _strings(_COUNTRY_CODES, code, (rng.random(n) < 0.08) & (np.arange(n) >= head)),
+            "imdb_id": _ints(np.zeros(n), np.ones(n, dtype=bool)),
+            "name_pcode_nf": _codes(rng, n),
+            "name_pcode_sf": _codes(rng, n),
+            "md5sum": _hex32(rng, n),
+        }
+    )
+    return table, country
+
+
+def _keywords(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa.Table, list[str]]:
+    """Keywords, most popular first: the common ones and the ones the queries name, then generated pairs."""
+    head = [*vocab.COMMON_KEYWORDS, *(k for ks in vocab.GENRE_KEYWORDS.values() for k in ks)]
+    head += _literals(filters, "keyword", "keyword")
+    head = list(dict.fromkeys(head))
+    words = vocab.KEYWORD_WORDS
+    pairs = [f"{a}-{b}" for a in words for b in words if a != b]
+    extra = [pairs[i] for i in rng.permutation(len(pairs))]
+    extra += [f"{p}-{i}" for i, p in enumerate(pairs)]
+    keywords = [*head, *extra][:n]
+    return (
+        pa.table(
+            {
+                "id": _ints(np.arange(1, n + 1)),
+                "keyword": pa.array(keywords, type=pa.string()),
+                "phonetic_code": _codes(rng, n),
+            }
+        ),
+        keywords,
+    )
+
+
+def _movie_keyword(rng: np.random.Generator, n: int, t: Titles, keywords: list[str], sequels: np.ndarray) -> pa.Table:
+    """Keywords per movie; `sequels` (0-based title indices in a follows link) also get 'sequel'."""
+    movie = np.repeat(np.arange(len(t.kind)), _bounded_counts(t.weight, n, CAP["movie_keyword"], rng))
+    m = len(movie)
+    kw_weight = _zipf(np.arange(len(keywords)), 1.0)
+    global_kw = _foreign_keys(kw_weight, m, CAP["keyword_mk"], rng)
+    # Half of a movie's keywords come from its main genre's list.
+    index = {k: i for i, k in enumerate(keywords)}
+    genre_kw = global_kw.copy()
+    for g, ks in vocab.GENRE_KEYWORDS.items():
+        rows = np.flatnonzero(t.genre[movie] == vocab.GENRES.index(g))
+        pool = np.array([index[k] for k in ks if k in index])
+        if len(rows) and len(pool):
+            genre_kw[rows] = pool[rng.integers(0, len(pool), len(rows))]
+    keyword = np.where(rng.random(m) < 0.5, genre_kw, global_kw)
+    if "sequel" in index:
+        tagged = sequels[rng.random(len(sequels)) < 0.8]
+        movie = np.concatenate([movie, tagged])
+        keyword = np.concatenate([keyword, np.full(len(tagged), index["sequel"])])
+    pairs = np.unique(movie.astype(np.int64) * len(keywords) + keyword)
+    movie, keyword = pairs // len(keywords), pairs % len(keywords)
+    return pa.table(
+        {"id": _ints(np.arange(1, len(pairs) + 1)), "movie_id": _ints(movie + 1), "keyword_id": _ints(keyword + 1)}
+    )
+
+
+_MOVIE_INFO_TYPES = {
+    "release dates": 14, "genres": 6, "countries": 5, "languages": 5, "runtimes": 7, "color info": 5,
+    "sound mix": 4, "certificates": 6, "locations": 5, "plot": 5, "taglines": 2, "trivia": 4, "goofs": 3,
+    "quotes": 3, "tech info": 5, "budget": 1.5, "production dates": 1, "filming dates": 1, "gross": 1,
+    "opening weekend": 0.5, "copyright holder": 0.5, "mpaa": 1, "crazy credits": 0.5, "alternate versions": 1,
+    "soundtrack": 2,
+}  # fmt: skip
+# A movie's first info rows are always these, so genre, country and language are known for most movies.
+_LEADING_INFO = ("genres", "countries", "release dates", "languages", "genres", "release dates")
+_TEXT = [
+    f"{a} {b.lower()} {c.lower()}."
+    for a in vocab.TITLE_WORDS[:20]
+    for b in vocab.TITLE_WORDS[20:30]
+    for c in vocab.TITLE_WORDS[30:35]
+]
+
+
+def _release_dates(rng: np.random.Generator, country: np.ndarray, year: np.ndarray) -> pa.Array:
+    n = len(country)
+    day = pa.array(rng.integers(1, 29, n).astype(str))
+    month = _strings(vocab.MONTHS, rng.integers(0, 12, n))
+    when = pa.array(np.where(year > 0, year, 2005).astype(str))
+    full = _join(_strings(_COUNTRY_NAMES, country), ":", day, " ", month, " ", when)
+    return pc.if_else(pa.array(rng.random(n) < 0.85), full, _join(_strings(_COUNTRY_NAMES, country), ":", when))
+
+
+def _with_literals(
+    rng: np.random.Generator, base: pa.Array, extra: list[str], share: float, rows: np.ndarray
+) -> pa.Array:
+    """Replace a `share` of the `rows` of `base` by the query literals in `extra` (uniformly among them)."""
+    if not extra or not len(rows):
+        return base
+    pick = rows[rng.random(len(rows)) < share]
+    values = base.to_numpy(zero_copy_only=False).astype(object)
+    values[pick] = np.array(extra, dtype=object)[rng.integers(0, len(extra), len(pick))]
+    return pa.array(values, type=pa.string())
+
+
+def _movie_info(rng: np.random.Generator, n: int, t: Titles, filters: list[Filter]) -> pa.Table:
+    movie = np.repeat(np.arange(len(t.kind)), _bounded_counts(t.weight, n, CAP["movie_info"], rng))
+    m = len(movie)
+    pos = _group_position(movie)
+    names = list(_MOVIE_INFO_TYPES)
+    kind = np.array(names, dtype=object)[_choice(rng, _MOVIE_INFO_TYPES, m)]
+    for k, label in enumerate(_LEADING_INFO):
+        kind[pos == k] = label
+    home = t.country[movie]
+    other = _choice(rng, _COUNTRY_SHARE, m)
+    country = np.where((pos < 3) | (rng.random(m) < 0.4), home, other)
+    year = t.year[movie] + (rng.random(m) < 0.3)
+    genre = np.where(
+        pos == 0, t.genre[movie], _choice(rng, [5 if g in ("Drama", "Comedy") else 1 for g in vocab.GENRES], m)
+    )
+    language = np.where(rng.random(m) < 0.8, _COUNTRY_LANGUAGE[home], _COUNTRY_LANGUAGE[other])
+    runtime = pa.array(np.clip(rng.normal(95, 25, m), 3, 300).astype(int).astype(str))
+    candidates = {
+        "genres": _strings(vocab.GENRES, genre),
+        "countries": _strings(_COUNTRY_NAMES, country),
+        "languages": _strings(_LANGUAGES, language),
+        "release dates": _release_dates(rng, country, year),
+        "runtimes": pc.if_else(pa.array(rng.random(m) < 0.5), _join("USA:", runtime), runtime),
+        "budget": _join("$", pa.array((rng.integers(1, 200, m) * 100_000).astype(str))),
+    }
+    info = _strings(_TEXT, rng.integers(0, len(_TEXT), m))
+    for label, values in candidates.items():
+        info = pc.if_else(pa.array(kind == label), values, info)
+    # Literals the queries look for under a type ('Denish' as a country) that the lists above lack.
+    known = set(vocab.GENRES) | set(_COUNTRY_NAMES) | set(_LANGUAGES)
+    for label in ("genres", "countries", "languages"):
+        extra = [v for v in _literals(filters, "movie_info", "info", context=label) if v not in known]
+        info = _with_literals(rng, info, extra, 0.03, np.flatnonzero(kind == label))
+    untyped = [f for f in filters if f.table == "movie_info" and f.context is None]
+    extra = [v for v in _literals(untyped, "movie_info", "info") if v not in known]
+    info = _with_literals(rng, info, extra, 0.02, np.flatnonzero(kind == "countries"))
+    notes = ["(internet)", "(premiere)", "(limited)", "(DVD premiere)", "(festival)", "(TV premiere)"]
+    release = kind == "release dates"
+    note_null = np.where(release, rng.random(m) < 0.45, rng.random(m) < 0.9)
+    note_idx = np.where(release, _choice(rng, [5, 2, 1, 1, 1, 1], m), rng.integers(0, len(notes), m))
+    return pa.table(
+        {
+            "id": _ints(np.arange(1, m + 1)),
+            "movie_id": _ints(movie + 1),
+            "info_type_id": _ints(np.array([vocab.INFO_ID[k] for k in kind])),
+            "info": info,
+            "note": _strings(notes, note_idx, note_null),
+        }
+    )
+
+
+def _movie_info_idx(rng: np.random.Generator, n: int, t: Titles, sf: float) -> pa.Table:
+    """Ratings: rating, votes and votes distribution for the rated movies; top 250 and bottom 10 ranks."""
+    n_movies = len(t.kind)
+    rated = np.sort(rng.choice(n_movies, size=min(n // 3, n_movies), replace=False, p=t.weight / t.weight.sum()))
+    k = len(rated)
+    # Popular titles rate higher; a minority of ratings is spread over the whole scale (the flops).
+    percentile = 1.0 - t.rank[rated] / n_movies
+    rating = np.where(rng.random(k) < 0.12, rng.uniform(1.0, 9.9, k), rng.normal(5.6 + 1.6 * percentile, 1.1))
+    rating = np.round(np.clip(rating, 1.0, 9.9), 1)
+    votes = (5 + t.weight[rated] / t.weight.max() * 500_000 * rng.lognormal(0, 0.5, k)).astype(np.int64)
+    movies_rated = t.kind[rated] == vocab.KIND_ID["movie"]
+    by_quality = np.argsort(-(rating + np.log10(votes)) * np.where(movies_rated, 1, 0.0), kind="stable")
+    top = by_quality[: min(max(25, round(250 * sf)), int(movies_rated.sum()) // 2)]
+    recent = (t.year[rated] >= 2000) & (t.year[rated] <= 2012)  # the real bottom 10 are 2000s releases
+    bottom = np.argsort(np.where(movies_rated & recent, rating, 99), kind="stable")[:10]
+    rating[top] = np.maximum(rating[top], 8.0)
+    rating[bottom] = np.minimum(rating[bottom], 2.9)
+    distribution = _strings(
+        [f"{a}{b}000{c}1{a}{b}" for a in "0123456789" for b in "01234" for c in ".*12"], rng.integers(0, 200, k)
+    )
+    movie = np.concatenate([rated, rated, rated, rated[top], rated[bottom]])
+    info_type = np.concatenate(
+        [np.full(k, vocab.INFO_ID[label]) for label in ("votes distribution", "votes", "rating")]
+        + [np.full(len(top), vocab.INFO_ID["top 250 rank"]), np.full(len(bottom), vocab.INFO_ID["bottom 10 rank"])]
+    )
+    info = pa.concat_arrays(
+        [
+            distribution,
+            pa.array(votes.astype(str)),
+            pa.array(np.char.mod("%.1f", rating)),
+            pa.array(np.arange(1, len(top) + 1).astype(str)),
+            pa.array(np.arange(1, len(bottom) + 1).astype(str)),
+        ]
+    )
+    order = np.argsort(movie, kind="stable")
+    m = len(movie)
+    return pa.table(
+        {
+            "id": _ints(np.arange(1, m + 1)),
+            "movie_id": _ints(movie[order] + 1),
+            "info_type_id": _ints(info_type[order]),
+            "info": info.take(pa.array(order)),
+            "note": pa.nulls(m, pa.string()),
+        }
+    )
+
+
+_MEDIA = ("theatrical", "TV", "VHS", "DVD", "Blu-ray", "video", "all media")
+_PRODUCTION_NOTES = {
+    "(co-production)": 6, "(presents)": 4, "(in association with)": 3, "(as Metro-Goldwyn-Mayer Pictures)": 0.5,
+    "(uncredited)": 2, "(production)": 2, "(with the participation of)": 1, "(in co-production with)": 1,
+}  # fmt: skip
+_OTHER_NOTES = ("(uncredited)", "(visual effects)", "(special effects)", "(additional)", "(post-production)")
+
+
+def _movie_companies(
+    rng: np.random.Generator, n: int, t: Titles, company_country: np.ndarray, company_weight: np.ndarray
+) -> pa.Table:
+    movie = np.repeat(np.arange(len(t.kind)), _bounded_counts(t.weight, n, CAP["movie_companies"], rng))
+    m = len(movie)
+    company = _foreign_keys(company_weight, m, CAP["company_mc"], rng)
+    # Most of a movie's companies come from its home country.
+    home = t.country[movie]
+    local = rng.random(m) < 0.6
+    for c in range(len(_COUNTRY_NAMES)):
+        pool = np.flatnonzero(company_country == c)
+        rows = np.flatnonzero(local & (home == c))
+        if len(pool) and len(rows):
+            w = company_weight[pool]
+            company[rows] = pool[rng.choice(len(pool), size=len(rows), p=w / w.sum())]
+    ctype = 1 + _choice(rng, [0.45, 0.42, 0.04, 0.09], m)
+    # Distributor-style notes: "(2006) (USA) (theatrical)", or "(worldwide) (all media)".
+    # The release a note dates is mostly the production year or soon after, now and then the year before.
+    offset = np.array([-1, 0, 0, 0, 1, 1, 2, 3, 5])[rng.integers(0, 9, m)]
+    year = np.where(t.year[movie] > 0, t.year[movie], 2005) + offset
+    where = np.where(rng.random(m) < 0.6, home, company_country[company])
+    dated = _join(
+        "(",
+        pa.array(year.astype(str)),
+        ") (",
+        _strings(_COUNTRY_NAMES, where),
+        ") (",
+        _strings(_MEDIA, _choice(rng, [4, 3, 2, 3, 1, 1, 1], m)),
+        ")",
+    )
+    worldwide = _join("(", pa.array(year.astype(str)), ") (worldwide) (all media)")
+    dated = pc.if_else(pa.array(rng.random(m) < 0.12), worldwide, dated)
+    tags = _strings(list(_PRODUCTION_NOTES), _choice(rng, _PRODUCTION_NOTES, m))
+    other = _strings(_OTHER_NOTES, rng.integers(0, len(_OTHER_NOTES), m))
+    producer = ctype == 2
+    use_dated = np.where(ctype == 1, rng.random(m) < 0.9, np.where(producer, rng.random(m) < 0.4, False))
+    note = pc.if_else(pa.array(use_dated), dated, pc.if_else(pa.array(producer), tags, other))
+    null = np.where(ctype == 1, rng.random(m) < 0.15, np.where(producer, rng.random(m) < 0.35, rng.random(m) < 0.6))
+    return pa.table(
+        {
+            "id": _ints(np.arange(1, m + 1)),
+            "movie_id": _ints(movie + 1),
+            "company_id": _ints(company + 1),
+            "company_type_id": _ints(ctype),
+            "note": pc.if_else(pa.array(null), pa.nulls(m, pa.string()), note),
+        }
+    )
+
+
+_ROLE_BY_GENDER: tuple[dict[str, float], ...] = (
+    # male
+    {"actor": 62, "producer": 7, "writer": 8, "director": 6, "cinematographer": 3, "composer": 3, "editor": 3,
+     "miscellaneous crew": 5, "production designer": 1, "guest": 2},
+    # female
+    {"actress": 62, "producer": 7, "writer": 7, "director": 3, "costume designer": 5, "editor": 3,
+     "miscellaneous crew": 8, "composer": 1, "guest": 2, "production designer": 2},
+    # unknown
+    {"miscellaneous crew": 30, "producer": 15, "writer": 15, "director": 10, "cinematographer": 10,
+     "composer": 10, "editor": 5, "costume designer": 3, "production designer": 2},
+)  # fmt: skip
+_CAST_NOTES: dict[str, dict[str | None, float]] = {
+    "acting": {None: 52, "(uncredited)": 12, "(voice)": 10, "(voice: English version)": 4,
+               "(voice: Japanese version)": 3, "(voice) (uncredited)": 3, "(archive footage)": 5,
+               "(credit only)": 2, "(singing voice)": 2, "(as a child)": 2, "(producer)": 1},
+    "producer": {"(producer)": 35, "(executive producer)": 30, "(co-producer)": 10, "(associate producer)": 10,
+                 "(line producer)": 5, None: 10},
+    "writer": {"(writer)": 25, "(written by)": 15, "(story)": 10, "(head writer)": 5, "(story editor)": 5,
+               "(screenplay)": 10, "(novel)": 5, "(teleplay)": 5, "(characters)": 5, None: 15},
+    "crew": {None: 70, "(uncredited)": 15, "(assistant)": 8, "(second unit)": 7},
+    # actors of animated titles mostly lend their voice
+    "voice": {"(voice)": 60, "(voice: English version)": 15, "(voice: Japanese version)": 10,
+              "(voice) (uncredited)": 10, "(singing voice)": 5},
+}  # fmt: skip
+
+
+def _cast_info(rng: np.random.Generator, n: int, t: Titles, p: People, n_chars: int) -> pa.Table:
+    movie = np.repeat(np.arange(len(t.kind)), _bounded_counts(t.weight, n, CAP["cast_info"], rng))
+    m = len(movie)
+    person = _assortative(movie, t.weight, _foreign_keys(p.weight, m, CAP["person_cast"], rng), p.weight, 1.0, rng)
+    gender = p.gender[person]
+    role = np.zeros(m, dtype=np.int64)
+    for g, table in enumerate(_ROLE_BY_GENDER):
+        rows = np.flatnonzero(gender == g)
+        role[rows] = np.array([vocab.ROLE_ID[r] for r in table])[_choice(rng, table, len(rows))]
+    acting = np.isin(role, [vocab.ROLE_ID["actor"], vocab.ROLE_ID["actress"]])
+    group = np.where(
+        acting,
+        "acting",
+        np.where(
+            role == vocab.ROLE_ID["producer"], "producer", np.where(role == vocab.ROLE_ID["writer"], "writer", "crew")
+        ),
+    )
+    animated = t.genre[movie] == vocab.GENRES.index("Animation")
+    group = np.where(acting & animated & (rng.random(m) < 0.6), "voice", group)
+    note = pa.nulls(m, pa.string())
+    for name, notes in _CAST_NOTES.items():
+        labels = [k or "" for k in notes]
+        idx = _choice(rng, list(notes.values()), m)
+        values = _strings(labels, idx, np.array([k is None for k in notes])[idx])
+        note = pc.if_else(pa.array(group == name), values, note)
+    char_weight = _zipf(np.arange(n_chars), 0.9)
+    character = _foreign_keys(char_weight, m, CAP["char_cast"], rng) + 1
+    order = _group_position(movie) + 1
+    return pa.table(
+        {
+            "id": _ints(np.arange(1, m + 1)),
+            "person_id": _ints(person + 1),
+            "movie_id": _ints(movie + 1),
+            "person_role_id": _ints(character, ~acting | (rng.random(m) < 0.25)),
+            "note": note,
+            "nr_order": _ints(order, ~acting),
+            "role_id": _ints(role),
+        }
+    )
+
+
+_PERSON_INFO_TYPES = {
+    "mini biography": 15, "birth date": 10, "birth notes": 8, "height": 8, "trivia": 15, "other works": 8,
+    "spouse": 5, "death date": 3, "birth name": 4, "nick names": 3, "trade mark": 4, "quotes": 5,
+    "salary history": 2, "where now": 2, "interviews": 2, "article": 2, "biographical movies": 1,
+    "portrayed in": 1, "books": 1, "magazine cover photo": 1, "pictorial": 1, "death notes": 1,
+}  # fmt: skip
+
+
+def _person_info(rng: np.random.Generator, n: int, p: People, filters: list[Filter]) -> pa.Table:
+    person = np.repeat(np.arange(len(p.gender)), _bounded_counts(p.weight, n, CAP["person_info"], rng))
+    m = len(person)
+    kind = np.array(list(_PERSON_INFO_TYPES), dtype=object)[_choice(rng, _PERSON_INFO_TYPES, m)]
+    height = _join(pa.array(np.clip(rng.normal(172, 10, m), 140, 210).astype(int).astype(str)), " cm")
+    born = _join(
+        pa.array(rng.integers(1, 29, m).astype(str)),
+        " ",
+        _strings(vocab.MONTHS, rng.integers(0, 12, m)),
+        " ",
+        pa.array(rng.integers(1900, 2000, m).astype(str)),
+    )
+    info = _strings(_TEXT, rng.integers(0, len(_TEXT), m))
+    info = pc.if_else(pa.array(kind == "height"), height, info)
+    info = pc.if_else(pa.array(np.isin(kind, ["birth date", "death date"])), born, info)
+    # Biographies and trivia carry their author in the note; the queries ask for one of them by name.
+    authors = [*_literals(filters, "person_info", "note"), "Anonymous", "IMDb Staff"]
+    authors += [f"{g} {s}" for g, s in zip(vocab.GIVEN_MALE[:40], vocab.SURNAMES[:40], strict=True)]
+    weights = np.r_[np.full(len(authors) - 40, 10.0), np.ones(40)]
+    authored = np.isin(kind, ["mini biography", "trivia", "other works", "quotes"])
+    return pa.table(
+        {
+            "id": _ints(np.arange(1, m + 1)),
+            "person_id": _ints(person + 1),
+            "info_type_id": _ints(np.array([vocab.INFO_ID[k] for k in kind])),
+            "info": info,
+            "note": _strings(authors, _choice(rng, weights, m), ~authored | (rng.random(m) < 0.3)),
+        }
+    )
+
+
+def _aka_name(rng: np.random.Generator, n: int, p: People) -> pa.Table:
+    person = np.repeat(np.arange(len(p.gender)), _bounded_counts(p.weight, n, CAP["aka_name"], rng))
+    m = len(person)
+    given_idx = p.given[person]
+    given = _given_names(p.gender[person], given_idx)
+    surname = _strings(vocab.SURNAMES, p.surname[person])
+    initial = pc.utf8_slice_codeunits(given, 0, 1)
+    name = pc.if_else(pa.array(rng.random(m) < 0.5), _join(given, " ", surname), _join(surname, ", ", initial, "."))
+    return pa.table(
+        {
+            "id": _ints(np.arange(1, m + 1)),
+            "person_id": _ints(person + 1),
+            "name": name,
+            "imdb_index": pa.nulls(m, pa.string()),
+            "name_pcode_cf": _codes(rng, m),
+            "name_pcode_nf": _codes(rng, m),
+            "surname_pcode": _codes(rng, m),
+            "md5sum": _hex32(rng, m),
+        }
+    )
+
+
+def _aka_title(rng: np.random.Generator, n: int, t: Titles, title: pa.Table) -> pa.Table:
+    movie = np.repeat(np.arange(len(t.kind)), _bounded_counts(t.weight, n, CAP["aka_title"], rng))
+    m = len(movie)
+    take = pa.array(movie)
+    country = _strings(_COUNTRY_NAMES, _choice(rng, _COUNTRY_SHARE, m))
+    return pa.table(
+        {
+            "id": _ints(np.arange(1, m + 1)),
+            "movie_id": _ints(movie + 1),
+            "title": _join(t.title.take(take), " (", country, ")"),
+            "imdb_index": pa.nulls(m, pa.string()),
+            "kind_id": _ints(t.kind[movie]),
+            "production_year": title["production_year"].combine_chunks().take(take),
+            "phonetic_code": _codes(rng, m),
+            "episode_of_id": title["episode_of_id"].combine_chunks().take(take),
+            "season_nr": title["season_nr"].combine_chunks().take(take),
+            "episode_nr": title["episode_nr"].combine_chunks().take(take),
+            "note": _join("(", country, ") (alternative title)"),
+            "md5sum": _hex32(rng, m),
+        }
+    )
+
+
+def _complete_cast(rng: np.random.Generator, n: int, t: Titles) -> pa.Table:
+    """Cast (and often crew) completeness records for popular titles."""
+    k = min(len(t.kind), max(1, round(n / 1.6)))
+    movie = np.sort(rng.choice(len(t.kind), size=k, replace=False, p=t.weight / t.weight.sum()))
+    crew = movie[rng.random(k) < 0.6]
+    movies = np.concatenate([movie, crew])
+    subject = np.concatenate([np.full(k, 1), np.full(len(crew), 2)])
+    status = np.where(rng.random(len(movies)) < 0.55, 4, 3)
+    order = np.argsort(movies, kind="stable")
+    m = len(movies)
+    return pa.table(
+        {
+            "id": _ints(np.arange(1, m + 1)),
+            "movie_id": _ints(movies[order] + 1),
+            "subject_id": _ints(subject[order]),
+            "status_id": _ints(status[order]),
+        }
+    )
+
+
+_LINK_SHARE = {
+    "follows": 25, "followed by": 25, "features": 10, "featured in": 10, "references": 8, "referenced in": 8,
+    "remake of": 3, "remade as": 3, "spoofs": 2, "spoofed in": 2, "version of": 2, "spin off from": 1,
+    "spin off": 1,
+}  # fmt: skip
+
+
+def _movie_link(rng: np.random.Generator, n: int, t: Titles) -> pa.Table:
+    """Links between popular titles of the same kind (sequels of movies are movies)."""
+    w = t.weight / t.weight.sum()
+    source = rng.choice(len(t.kind), size=n, p=w)
+    target = np.empty(n, dtype=np.int64)
+    for kind in np.unique(t.kind[source]):
+        rows = np.flatnonzero(t.kind[source] == kind)
+        pool = np.flatnonzero(t.kind == kind)
+        pw = t.weight[pool]
+        target[rows] = pool[rng.choice(len(pool), size=len(rows), p=pw / pw.sum())]
+    target = np.where(target == source, (source + 1) % len(t.kind), target)
+    link = np.array([vocab.LINK_TYPE.index(k) + 1 for k in _LINK_SHARE])[_choice(rng, _LINK_SHARE, n)]
+    order = np.argsort(source, kind="stable")
+    return pa.table(
+        {
+            "id": _ints(np.arange(1, n + 1)),
+            "movie_id": _ints(source[order] + 1),
+            "linked_movie_id": _ints(target[order] + 1),
+            "link_type_id": _ints(link[order]),
+        }
+    )
+
+
+def generate(sf: float, seed: int = 0, *, show_progress: bool = True) -> dict[str, pa.Table]:
+    """All 21 tables at scale `sf`, as Arrow tables in the JOB schema's column order."""
+    if not sf > 0:
+        raise ValueError(f"scale factor must be > 0, got {sf}")
+    n = rows_at(sf)
+    filters = load_filters()
+    out: dict[str, pa.Table] = _lookup_tables()
+    steps = [
+        "title", "name", "char_name", "company_name", "keyword", "movie_keyword", "movie_info", "movie_info_idx",
+        "movie_companies", "cast_info", "person_info", "aka_name", "aka_title", "complete_cast", "movie_link",
+    ]  # fmt: skip
+    with Progress(disable=not show_progress, transient=True) as progress:
+        task = progress.add_task(f"imdb-synth sf={sf:g}", total=len(steps))
+
+        def step(table: str) -> np.random.Generator:
+            progress.update(task, description=f"imdb-synth sf={sf:g}: {table}")
+            return _rng(seed, table)
+
+        out["title"], titles = _titles(step("title"), n["title"], filters)
+        progress.advance(task)
+        out["name"], people = _people(step("name"), n["name"], filters)
+        progress.advance(task)
+        out["char_name"] = _char_names(step("char_name"), n["char_name"], filters)
+        progress.advance(task)
+        out["company_name"], company_country = _companies(step("company_name"), n["company_name"], filters)
+        company_weight = _zipf(np.arange(n["company_name"]), 1.0)
+        progress.advance(task)
+        out["keyword"], keywords = _keywords(step("keyword"), n["keyword"], filters)
+        progress.advance(task)
+        out["movie_link"] = _movie_link(step("movie_link"), n["movie_link"], titles)
+        follows = pc.is_in(out["movie_link"]["link_type_id"], pa.array([1, 2], pa.int32())).to_numpy(
+            zero_copy_only=False
+        )
+        linked = np.concatenate([out["movie_link"][c].to_numpy()[follows] - 1 for c in ("movie_id", "linked_movie_id")])
+        out["movie_keyword"] = _movie_keyword(
+            step("movie_keyword"), n["movie_keyword"], titles, keywords, np.unique(linked)
+        )
+        progress.advance(task)
+        out["movie_info"] = _movie_info(step("movie_info"), n["movie_info"], titles, filters)
+        progress.advance(task)
+        out["movie_info_idx"] = _movie_info_idx(step("movie_info_idx"), n["movie_info_idx"], titles, sf)
+        progress.advance(task)
+        out["movie_companies"] = _movie_companies(
+            step("movie_companies"), n["movie_companies"], titles, company_country, company_weight
+        )
+        progress.advance(task)
+        out["cast_info"] = _cast_info(step("cast_info"), n["cast_info"], titles, people, n["char_name"])
+        progress.advance(task)
+        out["person_info"] = _person_info(step("person_info"), n["person_info"], people, filters)
+        progress.advance(task)
+        out["aka_name"] = _aka_name(step("aka_name"), n["aka_name"], people)
+        progress.advance(task)
+        out["aka_title"] = _aka_title(step("aka_title"), n["aka_title"], titles, out["title"])
+        progress.advance(task)
+        out["complete_cast"] = _complete_cast(step("complete_cast"), n["complete_cast"], titles)
+        progress.advance(task)
+        progress.advance(task)
+    return {t: out[t] for t in schema().tables}
+
+
+def write(tables: dict[str, pa.Table], out_dir: Path) -> dict[str, Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for name, table in tables.items():
+        paths[name] = out_dir / f"{name}.parquet"
+        pq.write_table(table, paths[name])
+    return paths
+
+
+def generate_files(sf: float, seed: int, out_dir: Path, *, show_progress: bool = True) -> dict[str, Path]:
+    """Parquet files for `sf` and `seed` under `out_dir`, reusing ones a previous call left there."""
+    out_dir = Path(out_dir)
+    stamp = f"sf={sf!r} seed={seed} version={GENERATOR_VERSION}"
+    marker = out_dir / "GENERATED"
+    files = {t: out_dir / f"{t}.parquet" for t in schema().tables}
+    if marker.exists() and marker.read_text().strip() == stamp and all(p.exists() for p in files.values()):
+        return files
+    files = write(generate(sf, seed, show_progress=show_progress), out_dir)
+    marker.write_text(stamp)
+    return files
+
+
+def load_imdb_synth(conn: Connector, files: dict[str, Path], *, show_progress: bool = True) -> LoadReport:
+    return load(conn, schema(), files, show_progress=show_progress)
