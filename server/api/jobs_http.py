@@ -1,0 +1,45 @@
+"""HTTP plumbing shared by the routes that front durable jobs: lookup, 202 Accepted, SSE."""
+
+from __future__ import annotations
+
+import uuid
+
+from fastapi.responses import JSONResponse, StreamingResponse
+from starlette.concurrency import run_in_threadpool
+
+from server.api.problems import Problem
+from server.api.schemas.jobs import JobAccepted
+from server.api.sse import job_events
+from server.jobs.store import Job, JobKind, JobStateError, JobStore
+
+
+async def get_job(store: JobStore, job_id: uuid.UUID, kind: JobKind) -> Job:
+    job = await run_in_threadpool(store.get, job_id)
+    if job is None or job.kind != kind:
+        raise Problem(404, "Not found", f"no {kind} job {job_id}", field="job_id")
+    return job
+
+
+def accepted(job: Job, location: str) -> JSONResponse:
+    body = JobAccepted(id=job.id, status=job.status, location=location, events=f"{location}/events")
+    return JSONResponse(body.model_dump(mode="json"), status_code=202, headers={"Location": location})
+
+
+def events_response(store: JobStore, job: Job, last_event_id: str | None) -> StreamingResponse:
+    after = 0
+    if last_event_id:
+        if not last_event_id.isdigit():
+            raise Problem(422, "Invalid request", "Last-Event-ID must be an event id", field="header.Last-Event-ID")
+        after = int(last_event_id)
+    return StreamingResponse(
+        job_events(store, job.id, after=after),
+        media_type="text/event-stream",
+        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+    )
+
+
+async def cancel_job(store: JobStore, job_id: uuid.UUID) -> Job:
+    try:
+        return await run_in_threadpool(store.request_cancel, job_id)
+    except JobStateError as exc:
+        raise Problem(409, "Conflict", str(exc), field="job_id") from None

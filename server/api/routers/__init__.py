@@ -1,0 +1,1 @@
+"""One router per concern: operations, optimizer, models, cleaning jobs."""

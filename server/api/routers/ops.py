@@ -1,0 +1,76 @@
+"""Operations: the unauthenticated liveness probe and the Prometheus scrape."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Depends, Request
+from fastapi.responses import PlainTextResponse
+from pydantic import BaseModel
+from starlette.concurrency import run_in_threadpool
+
+from server.api.auth import require_token
+from server.api.metrics import Family, metric_name, render
+from server.api.problems import responses
+from server.api.state import ApiState, get_state
+
+router = APIRouter(tags=["operations"])
+
+
+class Health(BaseModel):
+    status: str
+    engine: str
+    job_store: str
+
+
+@router.get("/healthz", response_model=Health, responses=responses(503))
+async def healthz(request: Request) -> Health:
+    """Liveness without a token: reports the engine and whether the job database answers."""
+    state = get_state(request)
+    try:
+        await run_in_threadpool(state.store.count_by_status)
+        job_store = "ok"
+    except Exception as exc:
+        job_store = f"error: {type(exc).__name__}"
+    return Health(status="ok" if job_store == "ok" else "degraded", engine=state.connector.dialect, job_store=job_store)
+
+
+def _families(state: ApiState) -> list[Family]:
+    counts, seconds = state.requests.samples()
+    jobs = state.store.count_by_status()
+    families = [
+        Family(
+            "rlqopt_http_requests_total",
+            "counter",
+            "HTTP requests served, by method, route template and status.",
+            [({"method": m, "route": r, "status": s}, float(n)) for (m, r, s), n in sorted(counts.items())],
+        ),
+        Family(
+            "rlqopt_http_request_seconds_total",
+            "counter",
+            "Total seconds spent serving HTTP requests, by method and route template.",
+            [({"method": m, "route": r}, v) for (m, r), v in sorted(seconds.items())],
+        ),
+        Family(
+            "rlqopt_jobs",
+            "gauge",
+            "Jobs in the durable queue, by kind and status.",
+            [({"kind": k, "status": s}, float(n)) for (k, s), n in sorted(jobs.items())],
+        ),
+    ]
+    if state.proxy_counters is not None:
+        for name, value in sorted(state.proxy_counters().items()):
+            families.append(
+                Family(f"rlqopt_proxy_{metric_name(name)}_total", "counter", f"Proxy counter {name}.", [({}, value)])
+            )
+    return families
+
+
+@router.get(
+    "/metrics",
+    response_class=PlainTextResponse,
+    dependencies=[Depends(require_token)],
+    responses={**responses(401), 200: {"content": {"text/plain": {}}, "description": "Prometheus text format 0.0.4"}},
+)
+async def metrics(request: Request) -> PlainTextResponse:
+    """Request counters, job-queue gauges and (when the proxy runs in this process) the proxy's counters."""
+    families = await run_in_threadpool(_families, get_state(request))
+    return PlainTextResponse(render(families), media_type="text/plain; version=0.0.4")

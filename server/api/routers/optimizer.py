@@ -1,0 +1,159 @@
+"""Optimizer: rewrite a SELECT with a chosen join order, and EXPLAIN the original and the rewrite side by side.
+
+The statement is parsed and its tables checked against the catalog before the optimizer sees it,
+so a bad request gets a 422 naming `sql` rather than an "unchanged" answer with a buried reason;
+the only statement ever sent to the engine is EXPLAIN of a checked SELECT.
+"""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Depends, Request
+from sqlglot import exp, parse
+from sqlglot.errors import SqlglotError
+from starlette.concurrency import run_in_threadpool
+
+from connectors.base import Connector, ConnectorError
+from optimizer.api import Rewrite, default_estimator, plan_query
+from optimizer.context import PlanningContext
+from optimizer.cost_models import COST_MODELS, plan_cost
+from optimizer.graph import QueryGraph
+from optimizer.plan import Leaf, Plan
+from server.api.auth import require_token
+from server.api.problems import Problem, responses
+from server.api.schemas.optimizer import (
+    Alternative,
+    EngineExplain,
+    ExplainResponse,
+    OptimizeRequest,
+    OptimizeResponse,
+    PlanNode,
+    PlanOptions,
+)
+from server.api.state import get_state
+
+router = APIRouter(prefix="/v1", tags=["optimizer"], dependencies=[Depends(require_token)])
+
+
+def check_select(sql: str, connector: Connector) -> None:
+    """422 unless `sql` is one query over tables the catalog knows (CTE names excepted)."""
+    try:
+        statements = [s for s in parse(sql, read=connector.dialect) if s is not None]
+    except SqlglotError as exc:
+        raise Problem(422, "Invalid SQL", f"cannot parse: {str(exc).splitlines()[0]}", field="body.sql") from None
+    if len(statements) != 1 or not isinstance(statements[0], exp.Query):
+        kinds = ", ".join(s.key.upper() for s in statements) or "nothing"
+        raise Problem(422, "Invalid SQL", f"expected one SELECT statement, got {kinds}", field="body.sql")
+    statement = statements[0]
+    ctes = {cte.alias_or_name for cte in statement.find_all(exp.CTE)}
+    known = set(connector.tables())
+    for table in statement.find_all(exp.Table):
+        if table.name not in ctes and table.name not in known:
+            raise Problem(422, "Unknown table", f"table {table.name!r} does not exist", field="body.sql")
+
+
+def plan_tree(plan: Plan | None, graph: QueryGraph | None) -> PlanNode | None:
+    if plan is None or graph is None:
+        return None
+    if isinstance(plan, Leaf):
+        rel = graph.relations[plan.rel]
+        return PlanNode(relation=rel.alias, table=rel.table)
+    return PlanNode(left=plan_tree(plan.left, graph), right=plan_tree(plan.right, graph))
+
+
+def _largest_graph(rewrite: Rewrite) -> QueryGraph | None:
+    planned = [b for b in rewrite.blocks if b.plan is not None and b.plan is rewrite.plan]
+    return planned[0].graph if planned else None
+
+
+def _costs(rewrite: Rewrite, connector: Connector) -> dict[str, float]:
+    graph = _largest_graph(rewrite)
+    if rewrite.plan is None or graph is None:
+        return {}
+    ctx = PlanningContext(graph, default_estimator(connector))
+    return {name: plan_cost(rewrite.plan, model, ctx) for name, model in COST_MODELS.items()}
+
+
+def _plan(body: PlanOptions, connector: Connector, enumerator: str) -> Rewrite:
+    return plan_query(
+        body.sql,
+        dialect=connector.dialect,
+        connector=connector,
+        enumerator=enumerator,
+        cost_model=body.cost_model,
+        min_relations=body.min_relations,
+    )
+
+
+def _optimize(body: OptimizeRequest, connector: Connector) -> OptimizeResponse:
+    check_select(body.sql, connector)
+    rewrite = _plan(body, connector, body.enumerator)
+    alternatives = []
+    for name in body.compare:
+        alt = _plan(body, connector, name)
+        alternatives.append(
+            Alternative(
+                enumerator=name,
+                sql=alt.sql,
+                changed=alt.changed,
+                reason=alt.reason,
+                cost=alt.cost,
+                planning_ms=alt.planning_s * 1000,
+                plan=plan_tree(alt.plan, _largest_graph(alt)),
+            )
+        )
+    return OptimizeResponse(
+        sql=rewrite.sql,
+        changed=rewrite.changed,
+        reason=rewrite.reason,
+        dialect=connector.dialect,
+        enumerator=body.enumerator,
+        cost_model=body.cost_model,
+        planning_ms=rewrite.planning_s * 1000,
+        relations=rewrite.relations,
+        plan=plan_tree(rewrite.plan, _largest_graph(rewrite)),
+        costs=_costs(rewrite, connector),
+        compare=alternatives,
+    )
+
+
+@router.post("/optimize", response_model=OptimizeResponse, responses=responses(401, 413, 422))
+async def optimize(body: OptimizeRequest, request: Request) -> OptimizeResponse:
+    """Rewrite the statement with the chosen join order; run the rewrite with the engine's join reordering off."""
+    return await run_in_threadpool(_optimize, body, get_state(request).connector)
+
+
+def _explain(body: PlanOptions, connector: Connector) -> ExplainResponse:
+    check_select(body.sql, connector)
+    rewrite = _plan(body, connector, body.enumerator)
+    try:
+        original = connector.explain(body.sql)
+        rewritten = connector.explain_with_join_order(rewrite.sql)
+    except ConnectorError as exc:
+        raise Problem(422, "Engine rejected the statement", str(exc), field="body.sql") from None
+    return ExplainResponse(
+        changed=rewrite.changed,
+        reason=rewrite.reason,
+        dialect=connector.dialect,
+        original=EngineExplain(
+            sql=body.sql,
+            forced_join_order=False,
+            rows=original.rows,
+            cost=original.cost,
+            join_tree=original.join_tree,
+            plan=original.raw,
+        ),
+        rewrite=EngineExplain(
+            sql=rewrite.sql,
+            forced_join_order=True,
+            rows=rewritten.rows,
+            cost=rewritten.cost,
+            join_tree=rewritten.join_tree,
+            plan=rewritten.raw,
+        ),
+    )
+
+
+@router.post("/explain", response_model=ExplainResponse, responses=responses(401, 413, 422))
+async def explain(body: PlanOptions, request: Request) -> ExplainResponse:
+    """The engine's EXPLAIN of the original (its own join order) and of the rewrite (the written order forced)."""
+    return await run_in_threadpool(_explain, body, get_state(request).connector)

@@ -1,0 +1,32 @@
+"""What the routers share: settings, the data engine's connector, the job store, counters.
+
+Built once by whoever starts the app (`rlqopt serve`, tests) and hung on ``app.state``, so the
+routers hold no globals and a test can build an app on its own database.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+from fastapi import Request
+
+from connectors.base import Connector
+from connectors.settings import Settings
+from server.api.metrics import RequestMetrics
+from server.jobs.store import JobStore
+
+
+@dataclass
+class ApiState:
+    settings: Settings
+    connector: Connector
+    store: JobStore
+    # The proxy's counters when it runs in the same process (`rlqopt serve`); read on each /metrics scrape.
+    proxy_counters: Callable[[], Mapping[str, float]] | None = None
+    requests: RequestMetrics = field(default_factory=RequestMetrics)
+
+
+def get_state(request: Request) -> ApiState:
+    state: ApiState = request.app.state.rlqopt
+    return state

@@ -1,0 +1,165 @@
+"""The cleaning job: read the table, search for a program, compile it, apply it in one transaction.
+
+Crash safety rests on two facts. The output (or backup) table's name is reserved when the job is
+submitted, and it is created by the same transaction that applies the program, so its existence
+says whether that transaction committed. Before applying, the job checkpoints the compiled
+statements and its result; a re-run that finds the checkpoint either reports the committed work
+or re-applies the same statements, and never searches (or writes) twice.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import uuid
+from collections.abc import Sequence
+from dataclasses import replace
+from typing import Any
+
+import pandas as pd
+
+from cleaning.compile import compile_sql
+from cleaning.errors import SpecError
+from cleaning.optimise import optimise
+from cleaning.search import SearchProgress, search
+from cleaning.spec import BoundSpec, CleaningSpec, parse_spec
+from connectors import quote_ident
+from connectors.base import Connector
+from server.jobs.store import Job
+from server.jobs.worker import JobCancelled, JobContext, JobFailed
+
+SIMPLE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,62}$")
+
+# Spec fields that name files on the server: fine for `rlqopt clean`, never for a remote caller.
+_FILE_FIELDS = ("fd_file", "dc_file")
+
+
+def parse_request_spec(spec: dict[str, Any]) -> CleaningSpec:
+    """The cleaning package's spec reader (the one `rlqopt clean` uses), minus server-side file references."""
+    for key in _FILE_FIELDS:
+        if key in spec:
+            raise SpecError(key, "file references are not accepted over HTTP; list the constraints inline")
+    return parse_spec(spec)
+
+
+_PANDAS_DTYPE = (
+    (("int", "serial"), "Int64"),
+    (("double", "real", "float", "numeric", "decimal"), "float64"),
+    (("bool",), "boolean"),
+    (("char", "text", "string", "varchar"), "string"),
+)
+
+
+def typed_empty_frame(columns: Sequence[tuple[str, str]]) -> pd.DataFrame:
+    """An empty frame whose dtypes follow the catalog's column types, to check a spec without reading rows."""
+
+    def dtype(sql_type: str) -> str:
+        lowered = sql_type.lower()
+        return next((d for keys, d in _PANDAS_DTYPE if any(k in lowered for k in keys)), "object")
+
+    return pd.DataFrame({name: pd.Series(dtype=dtype(t)) for name, t in columns})
+
+
+def bind_spec(spec: CleaningSpec, df: pd.DataFrame, payload: dict[str, Any]) -> BoundSpec:
+    """Bind to the table, with the request's k, gamma and block_by (when given) over the spec's search section."""
+    bound = spec.bind(df)
+    overrides = {key: payload[key] for key in ("k", "gamma", "block_by") if payload.get(key) is not None}
+    if overrides.get("block_by") is not None and overrides["block_by"] not in df.columns:
+        raise SpecError("block_by", f"unknown column {overrides['block_by']!r}")
+    return replace(bound, config=replace(bound.config, **overrides))
+
+
+def reserved_names(table: str, job_id: uuid.UUID, output: str | None) -> tuple[str, str]:
+    """(cleaned copy, backup) names for a job; the suffix makes them unique per job."""
+    suffix = job_id.hex[:8]
+    stem = table[: 63 - len("_backup_") - len(suffix)]
+    return output or f"{stem}_clean_{suffix}", f"{stem}_backup_{suffix}"
+
+
+def _in_place(payload: dict[str, Any]) -> bool:
+    return bool(payload["output"]["mode"] == "in_place")
+
+
+def apply_statements(payload: dict[str, Any], program_sql: list[str]) -> list[str]:
+    """The whole write as one transaction: copy (or back up) the source, then the compiled program."""
+    source = quote_ident(payload["table"])
+    if _in_place(payload):
+        return [f"CREATE TABLE {quote_ident(payload['backup_table'])} AS SELECT * FROM {source}", *program_sql]
+    return [f"CREATE TABLE {quote_ident(payload['output_table'])} AS SELECT * FROM {source}", *program_sql]
+
+
+def marker_table(payload: dict[str, Any]) -> str:
+    """The table whose existence proves the apply transaction committed."""
+    return payload["backup_table"] if _in_place(payload) else payload["output_table"]
+
+
+def target_table(payload: dict[str, Any]) -> str:
+    return payload["table"] if _in_place(payload) else payload["output_table"]
+
+
+def run_cleaning(job: Job, ctx: JobContext, connector: Connector) -> dict[str, Any]:
+    payload = job.payload
+    if job.checkpoint and job.checkpoint.get("phase") == "applying":
+        return _resume_apply(job, ctx, connector)
+    ctx.report("phase", phase="reading", table=payload["table"])
+    df = connector.fetch_df(f"SELECT * FROM {quote_ident(payload['table'])}")
+    try:
+        bound = bind_spec(parse_request_spec(payload["spec"]), df, payload)
+    except SpecError as exc:
+        raise JobFailed(f"spec does not fit the table as read: {exc}") from None
+
+    def progress(p: SearchProgress) -> None:
+        ctx.report(
+            "progress",
+            round=p.round,
+            block=p.block,
+            blocks_in_round=p.blocks_in_round,
+            program_length=p.program_length,
+            score=p.score,
+        )
+
+    ctx.report("phase", phase="searching", rows=len(df))
+    found = search(df, bound.quality, bound.templates, bound.config, on_progress=progress, should_stop=ctx.should_stop)
+    program = optimise(found.program, df)
+    summary = {
+        "program": json.loads(program.to_json()),
+        "text": str(program),
+        "quality_before": found.score_before,
+        "quality_after": found.score_after,
+        "evaluations": found.evaluations,
+        "search_s": found.seconds,
+        "blocks": len(found.blocks),
+    }
+    if ctx.lease_lost.is_set():
+        raise JobFailed("lost the job's lease (presumed dead and re-queued); nothing applied")
+    if ctx.cancel_requested.is_set():
+        raise JobCancelled({**summary, "applied": False, "sql": []})
+    program_sql = compile_sql(program, connector.dialect, table=target_table(payload))
+    statements = apply_statements(payload, program_sql)
+    result = {**summary, "sql": program_sql, "statements": statements, "dialect": connector.dialect}
+    ctx.checkpoint({"phase": "applying", "result": result})
+    ctx.report("phase", phase="applying", statements=len(statements))
+    connector.execute_atomic(statements)
+    return _measured(result, bound, connector, payload)
+
+
+def _resume_apply(job: Job, ctx: JobContext, connector: Connector) -> dict[str, Any]:
+    assert job.checkpoint is not None
+    payload, result = job.payload, job.checkpoint["result"]
+    if marker_table(payload) in connector.tables():
+        ctx.report("phase", phase="recovered", detail="the apply transaction had committed before the crash")
+    else:
+        ctx.report("phase", phase="applying", statements=len(result["statements"]), resumed=True)
+        connector.execute_atomic(result["statements"])
+    # The spec is bound to the table as the search saw it: the untouched source, or the in-place backup.
+    df = connector.fetch_df(
+        f"SELECT * FROM {quote_ident(marker_table(payload) if _in_place(payload) else payload['table'])}"
+    )
+    return _measured(result, bind_spec(parse_request_spec(payload["spec"]), df, payload), connector, payload)
+
+
+def _measured(
+    result: dict[str, Any], bound: BoundSpec, connector: Connector, payload: dict[str, Any]
+) -> dict[str, Any]:
+    """Add the quality as the engine measures it on the written table (None where SQL cannot express it)."""
+    return {**result, "applied": True, "quality_after_engine": bound.quality.measure(connector, target_table(payload))}

@@ -1,0 +1,15 @@
+"""Which function runs each job kind, bound to the worker's data connector."""
+
+from __future__ import annotations
+
+from functools import partial
+
+from connectors.base import Connector
+from connectors.settings import Settings
+from server.jobs.cleaning_job import run_cleaning
+from server.jobs.store import JobStore
+from server.jobs.worker import Handler
+
+
+def build_handlers(connector: Connector, store: JobStore, settings: Settings) -> dict[str, Handler]:
+    return {"cleaning": partial(run_cleaning, connector=connector)}
