@@ -10,7 +10,9 @@ Layout, with A the attribute universe of the schema (every ``table.column``, sor
   ``V_cond`` (N·(|A|+4)): one slot per join predicate between L and R, each a
   two-hot of its attributes plus a one-hot of its operator in (=, !=, <, >);
   optional ``physical`` (3): the operator the cost model picks (hash / index-NL / sort-merge);
-  optional ``indexed`` (|A|): the indexed attributes of R when R is a base relation.
+  optional ``indexed`` (|A|): the indexed attributes of R when R is a base relation;
+  optional ``cardinality`` (3), an addition of ours, not the thesis's: log10 of the
+  estimated rows of L, R and their join, so the network need not infer sizes from delta alone.
 
 A relation's attributes are the columns the query mentions for it (in join or
 local predicates): the thesis's "attributes visible in G". The same table under
@@ -41,6 +43,9 @@ COND_OPS = ("=", "!=", "<", ">")
 # The graph's operators folded onto the thesis's four; "other" (non-comparison) predicates get no operator bit.
 OP_INDEX: dict[str, int | None] = {"=": 0, "!=": 1, "<": 2, "<=": 2, ">": 3, ">=": 3, "other": None}
 PHYSICAL_OPS = ("hash", "index_nl", "sort_merge")
+# Not in the thesis: log10 of the estimated rows of L, R and L join R, divided by CARDINALITY_SCALE.
+CARDINALITY_FEATURES = ("log_rows_left", "log_rows_right", "log_rows_out")
+CARDINALITY_SCALE = 10.0
 
 
 @dataclass(frozen=True)
@@ -116,6 +121,7 @@ class Featurizer:
         max_predicates: int,
         physical_block: bool = False,
         index_block: bool = False,
+        cardinality_block: bool = False,
     ) -> None:
         if max_predicates < 1:
             raise ValueError(f"max_predicates (N) must be >= 1, got {max_predicates}")
@@ -125,6 +131,7 @@ class Featurizer:
         self.max_predicates = max_predicates
         self.physical_block = physical_block
         self.index_block = index_block
+        self.cardinality_block = cardinality_block
 
     @property
     def n_attributes(self) -> int:
@@ -142,6 +149,7 @@ class Featurizer:
             + self.max_predicates * (a + len(COND_OPS))
             + (len(PHYSICAL_OPS) if self.physical_block else 0)
             + (a if self.index_block else 0)
+            + (len(CARDINALITY_FEATURES) if self.cardinality_block else 0)
         )
 
     def describe(self) -> dict[str, Any]:
@@ -159,6 +167,8 @@ class Featurizer:
             "physical_block": self.physical_block,
             "physical_ops": list(PHYSICAL_OPS) if self.physical_block else [],
             "index_block": self.index_block,
+            "cardinality_block": self.cardinality_block,
+            "cardinality_scale": CARDINALITY_SCALE if self.cardinality_block else None,
             "indexed_sha256": hashlib.sha256("\n".join(indexed).encode()).hexdigest()[:16] if self.index_block else "",
         }
 
@@ -219,14 +229,18 @@ class Featurizer:
         enc: QueryEncoding,
         pairs: Sequence[tuple[int, int]],
         physical: Sequence[int] | None = None,
+        cardinalities: Sequence[tuple[float, float, float]] | None = None,
     ) -> np.ndarray:
         """Candidate blocks for contractions (left mask, right mask): [K, action_dim], one row per pair.
 
-        ``physical[k]`` is the index into PHYSICAL_OPS the cost model picks for pair k
-        (required exactly when the physical block is on).
+        ``physical[k]`` is the index into PHYSICAL_OPS the cost model picks for pair k, and
+        ``cardinalities[k]`` the estimated rows of (L, R, L join R); each is required exactly
+        when its block is on.
         """
         if self.physical_block != (physical is not None):
             raise ValueError("physical operator labels must be given exactly when physical_block is on")
+        if self.cardinality_block != (cardinalities is not None):
+            raise ValueError("cardinalities must be given exactly when cardinality_block is on")
         a, n_slots, width = self.n_attributes, self.max_predicates, self.n_attributes + len(COND_OPS)
         out = np.zeros((len(pairs), self.action_dim), dtype=np.float32)
         for k, (left, right) in enumerate(pairs):
@@ -245,8 +259,12 @@ class Featurizer:
             if physical is not None:
                 out[k, offset + int(physical[k])] = 1.0
                 offset += len(PHYSICAL_OPS)
-            if self.index_block and right & (right - 1) == 0 and enc.base[right.bit_length() - 1]:
-                out[k, offset : offset + a] = enc.rel_indexed[right.bit_length() - 1]
+            if self.index_block:
+                if right & (right - 1) == 0 and enc.base[right.bit_length() - 1]:
+                    out[k, offset : offset + a] = enc.rel_indexed[right.bit_length() - 1]
+                offset += a
+            if cardinalities is not None:
+                out[k, offset : offset + 3] = np.log10(np.maximum(cardinalities[k], 1.0)) / CARDINALITY_SCALE
         return out
 
 

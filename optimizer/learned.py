@@ -148,7 +148,10 @@ def _features(
     featurizer: Featurizer, enc: QueryEncoding, ctx: PlanningContext, model: CostModel, pairs: Sequence[Pair]
 ) -> np.ndarray:
     labels = physical_labels(ctx, model, pairs) if featurizer.physical_block else None
-    return featurizer.candidates(enc, pairs, labels)
+    rows = (
+        [(ctx.rows(lm), ctx.rows(rm), ctx.rows(lm | rm)) for lm, rm in pairs] if featurizer.cardinality_block else None
+    )
+    return featurizer.candidates(enc, pairs, labels, rows)
 
 
 def sample(
@@ -271,6 +274,7 @@ def featurizer_config(manifest_featurizer: dict[str, Any]) -> dict[str, Any]:
         "max_predicates": int(manifest_featurizer["max_predicates"]),
         "physical_block": bool(manifest_featurizer["physical_block"]),
         "index_block": bool(manifest_featurizer["index_block"]),
+        "cardinality_block": bool(manifest_featurizer.get("cardinality_block", False)),
     }
 
 
@@ -351,9 +355,11 @@ class LearnedPlanner:
         return search
 
 
-def featurizer_for(schema: Schema, graphs: Iterable[QueryGraph], index_block: bool = True) -> Featurizer:
+def featurizer_for(
+    schema: Schema, graphs: Iterable[QueryGraph], index_block: bool = True, cardinality_block: bool = False
+) -> Featurizer:
     """The featurizer for a schema and workload: N is the most join predicates of any workload query."""
-    return Featurizer(schema, max_predicates_of(graphs), index_block=index_block)
+    return Featurizer(schema, max_predicates_of(graphs), index_block=index_block, cardinality_block=cardinality_block)
 
 
 def query_graph(sql: str, dialect: str, columns_of: ColumnsOf) -> QueryGraph:
