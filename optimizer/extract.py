@@ -167,8 +167,6 @@ def _resolve(
 
 def extract(select: exp.Select, columns_of: ColumnsOf) -> Block:
     """Build the join graph of `select` (its own block only; nested blocks are separate)."""
-    if any(isinstance(p, exp.Star) for p in select.expressions):
-        raise Unsupported("SELECT * takes its column order from the FROM order")
     items = _from_items(select)
     chains: list[list[tuple[exp.Expr, exp.Join | None]]] = []
     for item, join in items:
@@ -197,6 +195,8 @@ def extract(select: exp.Select, columns_of: ColumnsOf) -> Block:
             relations.append(rel)
             visible.update(cols)
 
+    if len(relations) > 1 and any(isinstance(p, exp.Star) for p in select.expressions):
+        raise Unsupported("SELECT * takes its column order from the FROM order")
     owner = {alias: i for i, rel in enumerate(relations) for alias in rel.aliases}
     local: list[list[exp.Expr]] = [[] for _ in relations]
     edges: list[Edge] = []

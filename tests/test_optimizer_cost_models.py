@@ -87,5 +87,5 @@ def test_shape_preferences_over_a_random_workload() -> None:
 
 
 def test_unknown_cost_model_names_the_choices() -> None:
-    with pytest.raises(ValueError, match="cm4.*cm1"):
+    with pytest.raises(ValueError, match=r"cm4.*cm1"):
         get_cost_model("cm4")

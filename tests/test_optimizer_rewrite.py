@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import uuid
 from collections import Counter
 from collections.abc import Iterator
@@ -20,6 +21,7 @@ from sqlglot import exp
 
 from connectors import Connector
 from connectors.duckdb import DuckDBConnector
+from connectors.plan_tree import canonical
 from connectors.postgres import PostgresConnector
 from optimizer.api import plan_query
 from optimizer.extract import Unsupported, extract
@@ -208,21 +210,20 @@ def test_rewrites_return_the_original_result(engine: str, query: str, request: p
             assert_same_result(original, conn.run_with_join_order(rw.sql).rows, ordered)
 
 
-def test_forced_order_is_the_planned_order(small_duck: DuckDBConnector, small_pg: PostgresConnector) -> None:
-    from connectors.plan_tree import canonical
+def _tables(plan: Plan, graph: QueryGraph) -> Any:
+    if isinstance(plan, Leaf):
+        return graph.relations[plan.rel].table
+    return (_tables(plan.left, graph), _tables(plan.right, graph))
 
+
+def test_forced_order_is_the_planned_order(small_duck: DuckDBConnector, small_pg: PostgresConnector) -> None:
     query = EQUALITY_QUERIES[0]
     for conn in (small_duck, small_pg):
         rw = plan_query(query, dialect=conn.dialect, connector=conn, enumerator="right_deep", cost_model="cm2")
         assert rw.plan is not None and rw.blocks[0].graph is not None
         graph = rw.blocks[0].graph
 
-        def tables(p: Plan) -> Any:
-            if isinstance(p, Leaf):
-                return graph.relations[p.rel].table
-            return (tables(p.left), tables(p.right))
-
-        assert canonical(conn.explain_with_join_order(rw.sql).join_tree) == canonical(tables(rw.plan))
+        assert canonical(conn.explain_with_join_order(rw.sql).join_tree) == canonical(_tables(rw.plan, graph))
 
 
 def test_parameters_survive(small_pg: PostgresConnector) -> None:
@@ -255,7 +256,7 @@ def test_parameters_survive(small_pg: PostgresConnector) -> None:
 def test_pass_through_with_reason(small_duck: DuckDBConnector, query: str, reason: str) -> None:
     rw = plan_query(query, dialect="duckdb", connector=small_duck)
     assert not rw.changed and rw.sql == query
-    assert rw.reason is not None and __import__("re").search(reason, rw.reason), rw.reason
+    assert rw.reason is not None and re.search(reason, rw.reason), rw.reason
 
 
 def test_bad_names_are_reported_not_raised(small_duck: DuckDBConnector) -> None:

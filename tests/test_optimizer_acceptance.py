@@ -1,0 +1,167 @@
+"""Acceptance: the rewrite returns exactly the original result on every JOB and TPC-H query, on both engines.
+
+JOB runs on the synthetic IMDB (sf 0.005), TPC-H on sf 0.01, each under the
+plans of three enumerators. Results are compared as multisets, or as lists
+where the query has ORDER BY; floats are compared to 6 decimals because a
+different join order sums them in a different order.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import sqlglot
+from sqlglot import exp
+
+from connectors import Connector
+from connectors.duckdb import DuckDBConnector
+from optimizer.api import plan_query
+from optimizer.catalog import Catalog
+from optimizer.rewrite import find_blocks
+
+ENUMERATORS = ("dpccp", "left_deep", "geqo")
+
+try:  # the workloads engineer's shared session fixtures
+    from tests.workload_fixtures import imdb_small_duck, imdb_small_pg, tpch_duck, tpch_pg  # noqa: F401
+except ImportError:  # until they exist: the same data, loaded here with the same workloads code
+    import uuid
+
+    import psycopg
+    from psycopg import sql as pgsql
+
+    from connectors.postgres import PostgresConnector
+
+    def _fresh_pg(server: str) -> Iterator[PostgresConnector]:
+        name = f"rlqopt_acc_{uuid.uuid4().hex[:10]}"
+        with psycopg.connect(server, autocommit=True) as admin:
+            admin.execute(pgsql.SQL("CREATE DATABASE {}").format(pgsql.Identifier(name)))
+        info = psycopg.conninfo.conninfo_to_dict(server)
+        info["dbname"] = name
+        conn = PostgresConnector(psycopg.conninfo.make_conninfo(**info))  # type: ignore[arg-type]
+        yield conn
+        conn.close()
+        with psycopg.connect(server, autocommit=True) as admin:
+            admin.execute(pgsql.SQL("DROP DATABASE IF EXISTS {} WITH (FORCE)").format(pgsql.Identifier(name)))
+
+    def _imdb_files(tmp: pytest.TempPathFactory) -> dict[str, Path]:
+        from workloads.imdb.synth import generate_files
+
+        return generate_files(0.005, 0, tmp.mktemp("imdb"), show_progress=False)
+
+    def _tpch_files(tmp: pytest.TempPathFactory) -> dict[str, Path]:
+        from workloads.tpch import generate
+
+        return generate(0.01, tmp.mktemp("tpch"), show_progress=False)
+
+    @pytest.fixture(scope="session")
+    def imdb_small_duck(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DuckDBConnector]:
+        from workloads.imdb.synth import load_imdb_synth
+
+        conn = DuckDBConnector(":memory:")
+        load_imdb_synth(conn, _imdb_files(tmp_path_factory), show_progress=False)
+        yield conn
+        conn.close()
+
+    @pytest.fixture(scope="session")
+    def imdb_small_pg(tmp_path_factory: pytest.TempPathFactory, pg_server_dsn: str) -> Iterator[PostgresConnector]:
+        from workloads.imdb.synth import load_imdb_synth
+
+        for conn in _fresh_pg(pg_server_dsn):
+            load_imdb_synth(conn, _imdb_files(tmp_path_factory), show_progress=False)
+            yield conn
+
+    @pytest.fixture(scope="session")
+    def tpch_duck(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DuckDBConnector]:
+        from workloads.tpch import load_tpch
+
+        conn = DuckDBConnector(":memory:")
+        load_tpch(conn, _tpch_files(tmp_path_factory), show_progress=False)
+        yield conn
+        conn.close()
+
+    @pytest.fixture(scope="session")
+    def tpch_pg(tmp_path_factory: pytest.TempPathFactory, pg_server_dsn: str) -> Iterator[PostgresConnector]:
+        from workloads.tpch import load_tpch
+
+        for conn in _fresh_pg(pg_server_dsn):
+            load_tpch(conn, _tpch_files(tmp_path_factory), show_progress=False)
+            yield conn
+
+
+def _normalise(rows: list[tuple[Any, ...]]) -> list[tuple[Any, ...]]:
+    return [tuple(round(float(v), 6) if isinstance(v, float) and math.isfinite(v) else v for v in r) for r in rows]
+
+
+def _check_workload(conn: Connector, queries: dict[str, str], min_relations: int) -> int:
+    """Run every query and its rewrites; return how many (query, enumerator) rewrites were checked."""
+    checked, failures = 0, []
+    for name, sql in queries.items():
+        original = _normalise(conn.fetch(sql).rows)
+        ordered = sqlglot.parse_one(sql, read=conn.dialect).args.get("order") is not None
+        for enumerator in ENUMERATORS:
+            rw = plan_query(
+                sql, dialect=conn.dialect, connector=conn, enumerator=enumerator, min_relations=min_relations
+            )
+            if not rw.changed:
+                continue
+            got = _normalise(conn.run_with_join_order(rw.sql).rows)
+            if (got != original) if ordered else (Counter(got) != Counter(original)):
+                failures.append(f"{name}/{enumerator}")
+            checked += 1
+    assert not failures, f"rewrites changed the result: {failures}"
+    return checked
+
+
+def _job(dialect: str) -> dict[str, str]:
+    from workloads.job.queries import load_queries
+
+    return load_queries(dialect=dialect)  # type: ignore[arg-type]
+
+
+def _tpch(dialect: str) -> dict[str, str]:
+    from workloads.tpch import validation_queries
+
+    return {str(k): v for k, v in validation_queries(dialect, 0.01).items()}  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("engine", ["duckdb", "postgres"])
+def test_job_rewrites_keep_results(engine: str, request: pytest.FixtureRequest, job_dir: Path) -> None:
+    conn: Connector = request.getfixturevalue("imdb_small_duck" if engine == "duckdb" else "imdb_small_pg")
+    queries = _job(engine)
+    assert len(queries) == 113
+    # Every JOB query is rewritten under every enumerator.
+    assert _check_workload(conn, queries, min_relations=3) == 113 * len(ENUMERATORS)
+
+
+@pytest.mark.parametrize("engine", ["duckdb", "postgres"])
+def test_tpch_rewrites_keep_results(engine: str, request: pytest.FixtureRequest) -> None:
+    conn: Connector = request.getfixturevalue("tpch_duck" if engine == "duckdb" else "tpch_pg")
+    queries = _tpch(engine)
+    assert len(queries) == 22
+    # Templates with a join block of two or more relations: all but 1, 4, 6, 13, 15 and 22.
+    assert _check_workload(conn, queries, min_relations=2) >= 16 * len(ENUMERATORS)
+
+
+def test_every_job_query_has_a_connected_graph_of_all_its_relations(job_dir: Path) -> None:
+    conn = DuckDBConnector(":memory:")
+    conn.execute((job_dir / "schema.sql").read_text())
+    catalog = Catalog(conn)
+    sizes = []
+    for name, sql in _job("postgres").items():
+        tree = sqlglot.parse_one(sql, read="postgres")
+        assert isinstance(tree, exp.Select)
+        (found,) = find_blocks(tree, catalog.columns)
+        assert found.block is not None, (name, found.reason)
+        graph = found.block.graph
+        assert graph.n == 1 + len(tree.args.get("joins") or []), name  # every FROM item is a vertex
+        assert len(graph.components()) == 1, name
+        assert not graph.residual, name
+        sizes.append(graph.n)
+    conn.close()
+    assert min(sizes) == 4 and max(sizes) == 17
+    assert sum(sizes) / len(sizes) == pytest.approx(8.65, abs=0.01)  # the published JOB mean
