@@ -27,7 +27,7 @@ from optimizer.rewrite import find_blocks
 ENUMERATORS = ("dpccp", "left_deep", "geqo")
 
 try:  # the workloads engineer's shared session fixtures
-    from tests.workload_fixtures import imdb_small_duck, imdb_small_pg, tpch_duck, tpch_pg  # noqa: F401
+    from tests.workload_fixtures import imdb_small_duck, imdb_small_pg, tpch_duck, tpch_pg
 except ImportError:  # until they exist: the same data, loaded here with the same workloads code
     import uuid
 

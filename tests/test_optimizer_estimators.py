@@ -25,7 +25,10 @@ from optimizer.enumerators import ENUMERATORS, enumerate_plan
 from optimizer.extract import extract
 from optimizer.graph import QueryGraph
 from optimizer.plan import validate
-from tests.test_optimizer_rewrite import load, small_duck, small_pg  # noqa: F401  (module-scoped fixtures)
+from tests.fixtures.optimizer import small_tables
+
+small_duck = small_tables.small_duck
+small_pg = small_tables.small_pg
 
 THREE_WAY = (
     "SELECT 1 FROM title AS t, movie_companies AS mc, cast_info AS ci "
@@ -46,7 +49,7 @@ def count(conn: DuckDBConnector | PostgresConnector, sql: str) -> int:
 def test_textbook_filtered_counts_are_exact_and_joins_follow_the_ndv_rule(small_duck: DuckDBConnector) -> None:
     est = TextbookEstimator(small_duck)
     graph = graph_of(THREE_WAY, est)
-    t, mc, ci = (graph.index(a) for a in ("t", "mc", "ci"))
+    t, mc = graph.index("t"), graph.index("mc")
     rows_t = count(small_duck, "SELECT count(*) FROM title WHERE production_year > 2000")
     assert est.estimate(graph, 1 << t).rows == rows_t
     assert est.estimate(graph, 1 << mc).rows == 900
@@ -82,7 +85,7 @@ def test_engine_estimate_is_the_explain_estimate(small_pg: PostgresConnector) ->
 
 def test_true_cardinalities_are_counted_and_cached_on_disk(tmp_path: Path) -> None:
     conn = DuckDBConnector(":memory:")
-    load(conn)
+    small_tables.load(conn)
     cache = tmp_path / "cards.sqlite"
     est = TrueCardinalityEstimator(conn, cache_path=cache, namespace="small")
     graph = graph_of(THREE_WAY, est)

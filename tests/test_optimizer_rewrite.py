@@ -4,19 +4,13 @@ from __future__ import annotations
 
 import math
 import re
-import uuid
 from collections import Counter
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-import pandas as pd
-import psycopg
 import pytest
 import sqlglot
 import yaml
-from psycopg import sql as pgsql
 from sqlglot import exp
 
 from connectors import Connector
@@ -28,98 +22,15 @@ from optimizer.extract import Unsupported, extract
 from optimizer.graph import QueryGraph
 from optimizer.plan import Join, Leaf, Plan
 from optimizer.rewrite import apply_plans
+from tests.fixtures.optimizer import small_tables
 
 FIXTURES = Path(__file__).parent / "fixtures" / "optimizer"
 
-DDL = """
-CREATE TABLE kind_type (id integer PRIMARY KEY, kind varchar(15) NOT NULL);
-CREATE TABLE title (id integer PRIMARY KEY, title text NOT NULL, kind_id integer, production_year integer);
-CREATE TABLE company_name (id integer PRIMARY KEY, country_code varchar(8));
-CREATE TABLE movie_companies (id integer PRIMARY KEY, movie_id integer NOT NULL, company_id integer NOT NULL,
-                              note text);
-CREATE TABLE cast_info (id integer PRIMARY KEY, movie_id integer NOT NULL, person_id integer NOT NULL, note text);
-CREATE INDEX mc_movie ON movie_companies (movie_id);
-CREATE INDEX ci_movie ON cast_info (movie_id);
-"""
+small_duck = small_tables.small_duck
+small_pg = small_tables.small_pg
 
 
-def frames(seed: int = 7) -> dict[str, pd.DataFrame]:
-    """Small skewed tables with NULLs and duplicates, so wrong join semantics would show."""
-    rng = np.random.default_rng(seed)
-    n_title, n_comp = 300, 40
-    zipf = lambda k, n: np.minimum(rng.zipf(1.6, n), k)  # noqa: E731
-    kind = pd.DataFrame({"id": range(1, 8), "kind": [f"kind{i}" for i in range(1, 8)]})
-    title = pd.DataFrame(
-        {
-            "id": range(1, n_title + 1),
-            "title": [f"t{i % 97}" for i in range(n_title)],
-            "kind_id": pd.array(np.where(rng.random(n_title) < 0.1, None, rng.integers(1, 9, n_title)), "Int64"),
-            "production_year": rng.integers(1950, 2020, n_title),
-        }
-    )
-    comp = pd.DataFrame(
-        {
-            "id": range(1, n_comp + 1),
-            "country_code": rng.choice(np.array(["[us]", "[de]", "[fr]", None], dtype=object), n_comp),
-        }
-    )
-    mc = pd.DataFrame(
-        {
-            "id": range(1, 901),
-            "movie_id": zipf(n_title, 900),
-            "company_id": rng.integers(1, n_comp + 1, 900),
-            "note": rng.choice(np.array(["(co-production)", "(presents)", None], dtype=object), 900),
-        }
-    )
-    ci = pd.DataFrame(
-        {
-            "id": range(1, 1501),
-            "movie_id": zipf(n_title, 1500),
-            "person_id": rng.integers(1, 200, 1500),
-            "note": rng.choice(np.array(["(voice)", "(uncredited)", None], dtype=object), 1500),
-        }
-    )
-    return {"kind_type": kind, "title": title, "company_name": comp, "movie_companies": mc, "cast_info": ci}
-
-
-def load(conn: Connector) -> None:
-    for stmt in filter(str.strip, DDL.split(";")):
-        conn.execute(stmt)
-    for name, df in frames().items():
-        conn.load_df(name, df)
-
-
-@pytest.fixture(scope="module")
-def small_duck() -> Iterator[DuckDBConnector]:
-    conn = DuckDBConnector(":memory:")
-    load(conn)
-    yield conn
-    conn.close()
-
-
-@pytest.fixture(scope="module")
-def small_pg(pg_server_dsn: str) -> Iterator[PostgresConnector]:
-    name = f"rlqopt_opt_{uuid.uuid4().hex[:10]}"
-    with psycopg.connect(pg_server_dsn, autocommit=True) as admin:
-        admin.execute(pgsql.SQL("CREATE DATABASE {}").format(pgsql.Identifier(name)))
-    info = psycopg.conninfo.conninfo_to_dict(pg_server_dsn)
-    info["dbname"] = name
-    conn = PostgresConnector(psycopg.conninfo.make_conninfo(**info))  # type: ignore[arg-type]
-    load(conn)
-    conn.execute("ANALYZE")
-    yield conn
-    conn.close()
-    with psycopg.connect(pg_server_dsn, autocommit=True) as admin:
-        admin.execute(pgsql.SQL("DROP DATABASE IF EXISTS {} WITH (FORCE)").format(pgsql.Identifier(name)))
-
-
-SCHEMA = {name: list(df.columns) for name, df in frames().items()}
-
-
-def _graph(sql: str) -> tuple[exp.Expr, QueryGraph]:
-    tree = sqlglot.parse_one(sql, read="postgres")
-    assert isinstance(tree, exp.Select)
-    return tree, extract(tree, SCHEMA.get).graph
+SCHEMA = {name: list(df.columns) for name, df in small_tables.frames().items()}
 
 
 @pytest.mark.parametrize(
