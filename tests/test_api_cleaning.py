@@ -102,6 +102,9 @@ def test_hospital_job_completes_and_writes_a_cleaned_copy(
     view = client.get(f"/v1/cleaning/jobs/{job_id}", headers=AUTH).json()
     assert view["status"] == "succeeded" and view["attempts"] == 1 and view["error"] is None
     assert view["quality_after"] > view["quality_before"]
+    before, after = view["engine_scores_before"], view["engine_scores_after"]
+    assert set(before) == set(after) == set(FD_LINES[:4])
+    assert all(after[fd] >= before[fd] for fd in before) and sum(after.values()) > sum(before.values())
     output = view["output_table"]
     assert output == f"hospital_clean_{job_id.hex[:8]}" and view["mode"] == "new_table"
 

@@ -158,8 +158,27 @@ def _resume_apply(job: Job, ctx: JobContext, connector: Connector) -> dict[str, 
     return _measured(result, bind_spec(parse_request_spec(payload["spec"]), df, payload), connector, payload)
 
 
+def _engine_scores(bound: BoundSpec, connector: Connector, table: str) -> dict[str, float]:
+    """Each constraint's score measured by SQL inside the engine (terms SQL cannot express are left out)."""
+    scores = {}
+    for term in bound.quality.terms():
+        value = term.measure(connector, table)
+        if value is not None:
+            scores[term.name] = value
+    return scores
+
+
 def _measured(
     result: dict[str, Any], bound: BoundSpec, connector: Connector, payload: dict[str, Any]
 ) -> dict[str, Any]:
-    """Add the quality as the engine measures it on the written table (None where SQL cannot express it)."""
-    return {**result, "applied": True, "quality_after_engine": bound.quality.measure(connector, target_table(payload))}
+    """Add per-constraint scores measured in the engine before (on the original rows) and after (on the written table).
+
+    They cross-check the pandas scores of the search against what the compiled SQL actually wrote.
+    """
+    original = marker_table(payload) if _in_place(payload) else payload["table"]
+    return {
+        **result,
+        "applied": True,
+        "engine_scores_before": _engine_scores(bound, connector, original),
+        "engine_scores_after": _engine_scores(bound, connector, target_table(payload)),
+    }

@@ -46,8 +46,14 @@ class CleaningJobView(JobView):
     mode: Mode
     output_table: str | None
     backup_table: str | None
-    quality_before: float | None
-    quality_after: float | None
+    quality_before: float | None = Field(description="Quality of the source table (the search's pandas score).")
+    quality_after: float | None = Field(description="Quality after the program (the search's pandas score).")
+    engine_scores_before: dict[str, float] | None = Field(
+        description="Each SQL-expressible constraint's score, measured in the engine on the original rows."
+    )
+    engine_scores_after: dict[str, float] | None = Field(
+        description="The same, measured on the table the program wrote."
+    )
 
     @classmethod
     def of_cleaning(cls, job: Job) -> CleaningJobView:
@@ -61,6 +67,8 @@ class CleaningJobView(JobView):
             backup_table=job.payload.get("backup_table"),
             quality_before=result.get("quality_before"),
             quality_after=result.get("quality_after"),
+            engine_scores_before=result.get("engine_scores_before"),
+            engine_scores_after=result.get("engine_scores_after"),
         )
 
 
