@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import typer
 
-from server.commands import clean, learn, proxy, query, serve, workload
+from server.commands import bench, clean, learn, proxy, query, serve, workload
 
 app = typer.Typer(
     help="rlqopt: a learned join-order optimizer and AlphaClean data cleaning for PostgreSQL and DuckDB.",
@@ -24,6 +24,7 @@ app.command("train")(learn.train)
 app.command("plan")(learn.plan)
 app.command("clean")(clean.clean)
 app.add_typer(workload.app, name="workload")
+app.add_typer(bench.app, name="bench")
 
 
 if __name__ == "__main__":
