@@ -55,9 +55,18 @@ def client(pg: PostgresConnector, api_store: JobStore, api_settings: Settings) -
 class WorkerProcess:
     """`rlqopt worker` as a real subprocess, with a short lease so a killed one is noticed quickly."""
 
-    def __init__(self, dsn: str, log: Path, *, heartbeat_s: float = 0.2, stale_after_s: float = 2.0) -> None:
+    def __init__(
+        self,
+        dsn: str,
+        log: Path,
+        *,
+        jobs_dsn: str | None = None,
+        heartbeat_s: float = 0.2,
+        stale_after_s: float = 2.0,
+    ) -> None:
         self.log = log
         args = [sys.executable, "-m", "server.cli", "worker", "--backend", "postgres", "--dsn", dsn]
+        args += ["--jobs-dsn", jobs_dsn or dsn]
         args += ["--heartbeat", str(heartbeat_s), "--stale-after", str(stale_after_s)]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         with log.open("ab") as fh:

@@ -8,8 +8,12 @@ from connectors.base import Connector
 from connectors.settings import Settings
 from server.jobs.cleaning_job import run_cleaning
 from server.jobs.store import JobStore
+from server.jobs.training_job import run_training
 from server.jobs.worker import Handler
 
 
 def build_handlers(connector: Connector, store: JobStore, settings: Settings) -> dict[str, Handler]:
-    return {"cleaning": partial(run_cleaning, connector=connector)}
+    return {
+        "cleaning": partial(run_cleaning, connector=connector),
+        "training": partial(run_training, store=store, settings=settings),
+    }

@@ -10,17 +10,23 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from server.jobs.store import ModelRecord
 
-Workload = Literal["job", "tpch"]
-Objective = Literal["cm1", "cm2", "cm3", "latency"]
+# What `rlqopt train` supports; training on measured latency is not implemented there yet.
+Workload = Literal["job"]
+Objective = Literal["cm1", "cm2", "cm3", "cout"]
 
 
 class TrainRequest(BaseModel):
+    """The options of `rlqopt train`, which the job runs against the service's engine."""
+
     model_config = ConfigDict(extra="forbid")
 
-    workload: Workload = Field(description="Query workload to train on (queries are read from the shared workloads).")
-    split: Literal["random", "template"] = Field("random", description="How queries are split into train and test.")
-    objective: Objective = Field("cm1", description="A cost model to minimise, or measured latency on the engine.")
-    train_queries: int = Field(50, ge=2, le=500, description="Number of training queries.")
+    workload: Workload = Field("job", description="Query workload (its tables must be loaded in the engine).")
+    objective: Objective = Field("cm1", description="The cost model the learned planner minimises.")
+    split: Literal["random", "cv"] = Field("random", description="random: the fixed 90/23 split; cv: 4-fold.")
+    fold: int = Field(0, ge=0, le=3, description="Held-out fold for split=cv.")
+    train_queries: int | None = Field(None, ge=2, le=113, description="Use only the first N training queries.")
+    episodes: int = Field(3, ge=1, le=50, description="Sampling walks per training query.")
+    updates: int = Field(4000, ge=10, le=200_000, description="Gradient steps.")
     seed: int = Field(0, ge=0)
 
 
