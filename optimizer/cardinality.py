@@ -9,7 +9,9 @@
 
 Every `Estimate` names its source, so a report can say where a number came from.
 Predicates holding query parameters ($1, ...) cannot be evaluated ahead of
-execution: estimators leave them out and apply `PARAM_SELECTIVITY` instead.
+execution, and calls to functions sqlglot does not know are never run on the
+optimizer's connection: estimators leave both out and apply
+`PARAM_SELECTIVITY` for each instead.
 """
 
 from __future__ import annotations
@@ -57,8 +59,18 @@ def has_param(node: exp.Expr) -> bool:
     return any(isinstance(n, exp.Parameter | exp.Placeholder) for n in node.walk())
 
 
+def evaluable(node: exp.Expr) -> bool:
+    """Whether an estimator may run this predicate ahead of the query.
+
+    Not when it holds parameters (no values yet), nor when it calls a function sqlglot does not know
+    (`exp.Anonymous`): estimators run on the optimizer's own connection, which must never execute a
+    client's arbitrary function calls with its privileges.
+    """
+    return not any(isinstance(n, exp.Parameter | exp.Placeholder | exp.Anonymous) for n in node.walk())
+
+
 def subjoin_sql(graph: QueryGraph, mask: int, dialect: str, select: str = "count(*)") -> tuple[str, int]:
-    """SQL counting the sub-join over `mask`, and how many parameterised predicates it had to leave out."""
+    """SQL counting the sub-join over `mask`, and how many predicates it had to leave out (see `evaluable`)."""
     sources: list[str] = []
     preds: list[exp.Expr] = []
     dropped = 0
@@ -69,7 +81,7 @@ def subjoin_sql(graph: QueryGraph, mask: int, dialect: str, select: str = "count
     preds += [e.predicate for e in graph.edges_within(mask)]
     kept = []
     for p in preds:
-        if has_param(p):
+        if not evaluable(p):
             dropped += 1
         else:
             kept.append(p.sql(dialect))
@@ -246,7 +258,7 @@ class TrueCardinalityEstimator:
     def estimate(self, graph: QueryGraph, mask: int) -> Estimate:
         sql, dropped = subjoin_sql(graph, mask, self.connector.dialect)
         if dropped:
-            raise ValueError("true cardinalities need the parameter values; bind them before counting")
+            raise ValueError("true cardinalities need every predicate: bind parameters, avoid unknown functions")
         if sql not in self._memo:
             row = self._db.execute(
                 "SELECT rows FROM counts WHERE namespace = ? AND sql = ?", (self.namespace, sql)

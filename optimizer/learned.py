@@ -223,7 +223,7 @@ class TrainConfig:
     gamma: float = 1.0
     epsilon: float = 0.2
     episodes: int = 3
-    hidden: tuple[int, ...] = (256, 128)
+    hidden: tuple[int, ...] = (128, 64)
     learning_rate: float = 1e-3
     batch_size: int = 128
     updates: int = 4000

@@ -74,6 +74,15 @@ def test_parameterised_predicates_get_the_default_selectivity(small_duck: DuckDB
     assert dropped == 1
 
 
+def test_unknown_functions_are_never_run_by_the_estimator(small_duck: DuckDBConnector) -> None:
+    est = TextbookEstimator(small_duck)
+    # DuckDB would fail on this made-up function: the estimator must not send it at all.
+    graph = graph_of(THREE_WAY.replace("t.production_year > 2000", "no_such_fn(t.production_year) > 1"), est)
+    sql, dropped = subjoin_sql(graph, graph.full_mask, "duckdb")
+    assert dropped == 1 and "no_such_fn" not in sql
+    assert est.estimate(graph, 1 << graph.index("t")).rows == pytest.approx(300 * PARAM_SELECTIVITY)
+
+
 def test_engine_estimate_is_the_explain_estimate(small_pg: PostgresConnector) -> None:
     est = EngineEstimator(small_pg)
     graph = graph_of(THREE_WAY, est)

@@ -175,3 +175,17 @@ def test_bad_names_are_reported_not_raised(small_duck: DuckDBConnector) -> None:
     assert not rw.changed and "unknown enumerator 'nope'" in (rw.reason or "")
     rw = plan_query("SELECT 1", dialect="duckdb", connector=small_duck, cost_model="cm9")
     assert not rw.changed and "unknown cost model 'cm9'" in (rw.reason or "")
+
+
+def test_engine_cost_is_explain_cost_of_the_forced_plan(small_pg: PostgresConnector) -> None:
+    from optimizer.engine_cost import engine_cost, forced_join_sql
+
+    rw = plan_query(EQUALITY_QUERIES[0], dialect="postgres", connector=small_pg, enumerator="dpccp")
+    graph = rw.blocks[0].graph
+    assert graph is not None and rw.plan is not None
+    worst = plan_query(EQUALITY_QUERIES[0], dialect="postgres", connector=small_pg, enumerator="right_deep")
+    assert worst.plan is not None
+    for plan in (rw.plan, worst.plan):
+        sql = forced_join_sql(plan, graph, "postgres")
+        assert engine_cost(plan, graph, small_pg) == small_pg.explain_with_join_order(sql).cost > 0
+        assert canonical(small_pg.explain_with_join_order(sql).join_tree) == canonical(_tables(plan, graph))
