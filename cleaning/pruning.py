@@ -113,7 +113,10 @@ class LearnedPruner:
     seed: int = 0
     features: list[np.ndarray] = field(default_factory=list)
     labels: list[bool] = field(default_factory=list)
+    refit_growth: float = 1.25
+    window: int = 4000
     _weights: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = None
+    _fitted_on: int = 0
     _rng: np.random.Generator = field(init=False)
 
     def __post_init__(self) -> None:
@@ -141,12 +144,16 @@ class LearnedPruner:
         self.labels.append(useful)
 
     def fit(self) -> None:
-        y = np.asarray(self.labels, dtype=bool)
-        if len(y) < self.min_samples or y.all() or not y.any():
+        """Refit on the latest `window` outcomes once the data has grown by `refit_growth` since the last fit."""
+        if len(self.labels) < max(self.min_samples, self.refit_growth * self._fitted_on):
             return
+        y = np.asarray(self.labels[-self.window :], dtype=bool)
+        if y.all() or not y.any():
+            return
+        self._fitted_on = len(self.labels)
         from sklearn.linear_model import LogisticRegression
 
-        x = np.vstack(self.features)
+        x = np.vstack(self.features[-self.window :])
         mean = x.mean(axis=0)
         scale = x.std(axis=0)
         scale[scale == 0] = 1.0

@@ -558,13 +558,18 @@ class ModelAccuracy(QualityFunction):
 class EditPenalty(QualityFunction):
     """Regulariser: 1 minus the mean normalised edit cost of the changes made to `reference`.
 
-    A deleted row costs 1, like one fully rewritten cell. Only changed cells
-    are compared, so the Levenshtein calls stay off the per-row path.
+    A deleted row costs 1, like one fully rewritten cell. Cells are compared as
+    one object array (no per-row Python), and Levenshtein runs only on the
+    cells that changed.
     """
 
     reference: pd.DataFrame = field(repr=False)
     name: str = "edit_penalty"
     separability: Separability = "cell"
+    _values: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_values", self.reference.to_numpy(dtype=object))
 
     def attributes(self) -> tuple[str, ...]:
         return tuple(self.reference.columns)
@@ -573,14 +578,20 @@ class EditPenalty(QualityFunction):
         return EditPenalty(self.reference.loc[index], self.name)
 
     def cost(self, df: pd.DataFrame) -> float:
-        ref = self.reference.loc[self.reference.index.intersection(df.index)]
-        now = df.loc[ref.index, ref.columns]
-        total = float(len(self.reference) - len(ref))
-        for col in ref.columns:
-            a, b = ref[col], now[col]
-            changed = np.asarray(~((a == b).fillna(False) | (a.isna() & b.isna())), dtype=bool)
-            if changed.any():
-                total += sum(edit_cost(plain(x), plain(y)) for x, y in zip(a[changed], b[changed], strict=True))
+        if df.index.equals(self.reference.index):
+            ref, deleted = self._values, 0
+        else:
+            kept = self.reference.index.get_indexer(df.index)
+            if (kept < 0).any():
+                raise ValueError("edit penalty: the frame holds rows that are not in its reference")
+            ref, deleted = self._values[kept], len(self.reference) - len(kept)
+        now = df[self.reference.columns].to_numpy(dtype=object)
+        changed = ref != now
+        if changed.any():
+            changed &= ~(pd.isna(ref) & pd.isna(now))
+        total = float(deleted)
+        if changed.any():
+            total += sum(edit_cost(plain(a), plain(b)) for a, b in zip(ref[changed], now[changed], strict=True))
         return total
 
     def score(self, df: pd.DataFrame) -> float:

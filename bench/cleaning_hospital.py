@@ -1,0 +1,211 @@
+"""Hospital repair accuracy: cell-level precision, recall and F1 against clean.csv, with no labelled data.
+
+Each variant is a cleaning spec (constraints only; templates derived from them
+unless listed) run through `cleaning.search` on dirty.csv; the program it finds
+is scored with the pandas executor and also compiled and run on DuckDB and,
+when reachable, PostgreSQL, to check that the SQL leaves the same table.
+
+    .venv/bin/python -m bench.cleaning_hospital                  # every variant
+    .venv/bin/python -m bench.cleaning_hospital --variant dcs
+
+Writes docs/results/cleaning-hospital.md, .csv (per variant and column) and
+cleaning-hospital.png (per-column recall and precision of the best variant).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+import pandas as pd
+from rich.console import Console
+from rich.table import Table
+
+from cleaning import Program, compile_sql, optimise, parse_spec, search
+from cleaning.compile import schedule
+from cleaning.evaluation import RepairScores, repair_scores
+from cleaning.search import SearchResult
+from connectors import Connector, ConnectorError, Settings, quote_ident
+from connectors.duckdb import DuckDBConnector
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results"
+console = Console()
+
+FORMAT_CONSTRAINTS = [
+    {"pattern": {"attr": "Score", "regex": r"\d+%", "ignore": ["empty"]}},
+    {"pattern": {"attr": "Sample", "regex": r"\d+ patients", "ignore": ["empty"]}},
+]
+FORMAT_TEMPLATES = [
+    {"regex_normalise": {"attr": "Score", "pattern": r"(\d+)[^\d%]+", "replacement": r"\1%"}},
+    {"regex_normalise": {"attr": "Sample", "pattern": r"(\d+) ?[a-z]+", "replacement": r"\1 patients"}},
+]
+SEARCH = {"k": 3, "gamma": 1.0, "rounds": 4, "learned_pruning": True, "seed": 0}
+
+
+def variants(hospital_dir: Path) -> dict[str, dict[str, Any]]:
+    """The specs compared: the dataset's FD rules as given, its denial constraints, and those plus formats."""
+    fds = str(hospital_dir / "fd_rules.txt")
+    dcs = str(hospital_dir / "dc_rules_holoclean.txt")
+    return {
+        "fd_rules": {"fd_file": fds, "search": SEARCH},
+        "dcs": {"dc_file": dcs, "search": SEARCH},
+        "dcs_formats": {
+            "dc_file": dcs,
+            "constraints": FORMAT_CONSTRAINTS,
+            "templates": FORMAT_TEMPLATES,
+            "derive_templates": True,
+            "search": SEARCH,
+        },
+    }
+
+
+def load(hospital_dir: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    read = {"dtype": str, "keep_default_na": False}
+    return pd.read_csv(hospital_dir / "dirty.csv", **read), pd.read_csv(hospital_dir / "clean.csv", **read)  # type: ignore[call-overload]
+
+
+@dataclass(frozen=True)
+class Outcome:
+    variant: str
+    result: SearchResult
+    program: Program
+    repaired: pd.DataFrame
+    scores: dict[str, RepairScores]
+    stages: int
+
+
+def run_variant(name: str, spec: dict[str, Any], dirty: pd.DataFrame, clean: pd.DataFrame) -> Outcome:
+    bound = parse_spec(spec).bind(dirty)
+    result = search(dirty, bound.quality, bound.templates, bound.config)
+    program = optimise(result.program, dirty)
+    repaired = program.apply(dirty)
+    return Outcome(name, result, program, repaired, repair_scores(dirty, repaired, clean), len(schedule(program)))
+
+
+def sql_matches(conn: Connector, program: Program, dirty: pd.DataFrame, repaired: pd.DataFrame) -> bool:
+    """Run the compiled program on `conn` and compare every cell with the pandas executor's table."""
+    table = f"hospital_{uuid.uuid4().hex[:8]}"
+    keyed = dirty.assign(rid=range(len(dirty)))
+    conn.load_df(table, keyed)
+    try:
+        for statement in compile_sql(program, conn.dialect, table=table):
+            conn.execute(statement)
+        got = conn.fetch_df(f"SELECT * FROM {quote_ident(table)} ORDER BY rid").drop(columns="rid")
+    finally:
+        conn.execute(f"DROP TABLE {quote_ident(table)}")
+    got.index = repaired.index
+    return bool((got.astype(str).to_numpy() == repaired.astype(str).to_numpy()).all())
+
+
+def engines() -> list[Connector]:
+    conns: list[Connector] = [DuckDBConnector(":memory:")]
+    try:
+        from connectors.postgres import PostgresConnector
+
+        pg = PostgresConnector(Settings().pg_dsn)
+        pg.fetch("SELECT 1")
+        conns.append(pg)
+    except ConnectorError as exc:
+        console.print(f"[yellow]PostgreSQL unavailable, SQL checked on DuckDB only:[/yellow] {exc}")
+    return conns
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--variant", action="append", help="run only these variants")
+    args = parser.parse_args(argv)
+    hospital_dir = Settings().hospital_dir
+    if not hospital_dir.is_dir():
+        raise SystemExit(f"hospital dataset not found at {hospital_dir} (set RLQOPT_SHARED_DIR)")
+    dirty, clean = load(hospital_dir)
+    specs = {k: v for k, v in variants(hospital_dir).items() if not args.variant or k in args.variant}
+    conns = engines()
+    outcomes: list[Outcome] = []
+    checks: dict[str, dict[str, bool]] = {}
+    for name, spec in specs.items():
+        t0 = time.perf_counter()
+        outcome = run_variant(name, spec, dirty, clean)
+        checks[name] = {c.dialect: sql_matches(c, outcome.program, dirty, outcome.repaired) for c in conns}
+        outcomes.append(outcome)
+        s = outcome.scores["all"]
+        console.print(f"{name}: P={s.precision:.3f} R={s.recall:.3f} F1={s.f1:.3f} ({time.perf_counter() - t0:.1f}s)")
+    for c in conns:
+        c.close()
+    report(outcomes, checks, dirty)
+
+
+def report(outcomes: list[Outcome], checks: dict[str, dict[str, bool]], dirty: pd.DataFrame) -> None:
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    table = Table("variant", "P", "R", "F1", "changed", "errors", "steps", "UPDATE stages", "search s", "SQL = pandas")
+    for o in outcomes:
+        s = o.scores["all"]
+        ok = ", ".join(f"{d}: {'yes' if v else 'NO'}" for d, v in checks[o.variant].items())
+        table.add_row(
+            o.variant, f"{s.precision:.3f}", f"{s.recall:.3f}", f"{s.f1:.3f}", str(s.changed), str(s.errors),
+            str(len(o.program)), str(o.stages), f"{o.result.seconds:.1f}", ok,
+        )  # fmt: skip
+    console.print(table)
+    with (RESULTS / "cleaning-hospital.csv").open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["variant", "column", "errors", "changed", "correct", "precision", "recall", "f1"])
+        for o in outcomes:
+            for col, s in o.scores.items():
+                writer.writerow([o.variant, col, s.errors, s.changed, s.correct, s.precision, s.recall, s.f1])
+    best = max(outcomes, key=lambda o: o.scores["all"].f1)
+    cols = [c for c in dirty.columns if best.scores[c].errors]
+    fig, ax = plt.subplots(figsize=(10, 4))
+    x = range(len(cols))
+    ax.bar([i - 0.2 for i in x], [best.scores[c].recall for c in cols], 0.4, label="recall")
+    ax.bar([i + 0.2 for i in x], [best.scores[c].precision for c in cols], 0.4, label="precision")
+    ax.set_xticks(list(x), cols, rotation=60, ha="right")
+    ax.set_ylim(0, 1.05)
+    ax.set_title(f"hospital, variant {best.variant}: per-column repair precision and recall")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(RESULTS / "cleaning-hospital.png", dpi=120)
+    plt.close(fig)
+    lines = [
+        "# Hospital: repair accuracy with no labelled data",
+        "",
+        "Generated by `.venv/bin/python -m bench.cleaning_hospital` (dirty.csv and clean.csv from",
+        "`Settings().hospital_dir`; 1000 rows x 19 attributes, 509 wrong cells). Cell-level precision = correct",
+        "changes / changes, recall = correct changes / wrong cells. No labels are used: only the constraints",
+        "listed per variant. Search: best-first, k=3, gamma=1, learned pruning on, edit penalty 0.1, up to 4 rounds.",
+        "",
+        "| variant | constraints | P | R | F1 | changed | steps | UPDATE stages | search s | SQL = pandas |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    described = {
+        "fd_rules": "fd_rules.txt as given (13 FDs)",
+        "dcs": "dc_rules_holoclean.txt (the 13 FDs + 2 composite-key DCs)",
+        "dcs_formats": "the DCs + Score/Sample format patterns with regex normalisation templates",
+    }
+    for o in outcomes:
+        s = o.scores["all"]
+        ok = ", ".join(f"{d} {'yes' if v else 'NO'}" for d, v in checks[o.variant].items())
+        lines.append(
+            f"| {o.variant} | {described.get(o.variant, '')} | {s.precision:.3f} | {s.recall:.3f} | {s.f1:.3f} | "
+            f"{s.changed} | {len(o.program)} | {o.stages} | {o.result.seconds:.1f} | {ok} |"
+        )
+    lines += ["", f"Per-column scores for `{best.variant}` (all variants in cleaning-hospital.csv):", ""]
+    lines += ["| column | wrong cells | changed | correct | P | R |", "|---|---|---|---|---|---|"]
+    for col in dirty.columns:
+        s = best.scores[col]
+        if s.errors or s.changed:
+            lines.append(f"| {col} | {s.errors} | {s.changed} | {s.correct} | {s.precision:.2f} | {s.recall:.2f} |")
+    lines += ["", "![per-column precision and recall](cleaning-hospital.png)", ""]
+    (RESULTS / "cleaning-hospital.md").write_text("\n".join(lines) + "\n")
+    console.print(f"wrote {RESULTS / 'cleaning-hospital.md'}")
+
+
+if __name__ == "__main__":
+    main()

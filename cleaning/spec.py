@@ -1,0 +1,510 @@
+"""Cleaning specs: what clean means (constraints) and which fixes are allowed (templates), from YAML/JSON.
+
+Parsing happens in two steps so an HTTP handler can reject a bad spec before
+touching any data: `parse_spec` checks the structure and parses FDs and
+denial constraints; `CleaningSpec.bind` checks every named column and type
+against the actual table and builds the quality function (whose edit penalty
+is measured against that table). Every error is a `SpecError` whose `where`
+names the offending part, such as ``constraints[3].fd`` or ``templates[1].clip_gt.attr``.
+
+A spec may also be a plain text file of FDs, one ``A ⇒ B`` per line.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Literal
+
+import pandas as pd
+import yaml
+
+from cleaning.errors import SpecError
+from cleaning.quality import (
+    Correlation,
+    DenialConstraint,
+    Domain,
+    EditPenalty,
+    FunctionalDependency,
+    MADOutlier,
+    ModelAccuracy,
+    NumericRange,
+    Pattern,
+    Product,
+    QualityFunction,
+    WeightedSum,
+    ZScoreOutlier,
+    parse_dc,
+    parse_fd,
+    type_check,
+)
+from cleaning.search import SearchConfig
+from cleaning.templates import (
+    ClipTemplate,
+    ConditionalAssignTemplate,
+    DefaultTemplate,
+    DeleteRowTemplate,
+    FindReplaceTemplate,
+    MergeTemplate,
+    RegexNormaliseTemplate,
+    Template,
+)
+
+Kind = Literal["text", "int", "float", "other"]
+
+
+def column_kinds(df: pd.DataFrame) -> dict[str, Kind]:
+    kinds: dict[str, Kind] = {}
+    for col in df.columns:
+        dtype = df[col].dtype
+        if pd.api.types.is_bool_dtype(dtype):
+            kinds[str(col)] = "other"
+        elif pd.api.types.is_integer_dtype(dtype):
+            kinds[str(col)] = "int"
+        elif pd.api.types.is_float_dtype(dtype):
+            kinds[str(col)] = "float"
+        elif pd.api.types.is_string_dtype(dtype) or pd.api.types.is_object_dtype(dtype):
+            kinds[str(col)] = "text"
+        else:
+            kinds[str(col)] = "other"
+    return kinds
+
+
+# -- small typed readers that name the bad field -----------------------------
+
+
+def _mapping(value: Any, where: str) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        raise SpecError(where, f"expected a mapping, got {type(value).__name__}")
+    return value
+
+
+def _str(raw: Mapping[str, Any], key: str, where: str, default: str | None = None) -> str:
+    value = raw.get(key, default)
+    if not isinstance(value, str) or not value:
+        raise SpecError(f"{where}.{key}", f"expected a non-empty string, got {value!r}")
+    return value
+
+
+def _strs(raw: Mapping[str, Any], key: str, where: str) -> tuple[str, ...]:
+    value = raw.get(key)
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) and v for v in value):
+        raise SpecError(f"{where}.{key}", f"expected a list of column names, got {value!r}")
+    return tuple(value)
+
+
+def _num(raw: Mapping[str, Any], key: str, where: str, default: float | None = None) -> float | None:
+    value = raw.get(key, default)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise SpecError(f"{where}.{key}", f"expected a number, got {value!r}")
+    return float(value)
+
+
+def _regex(raw: Mapping[str, Any], key: str, where: str) -> str:
+    pattern = _str(raw, key, where)
+    try:
+        re.compile(pattern)
+    except re.error as exc:
+        raise SpecError(f"{where}.{key}", f"invalid regular expression {pattern!r}: {exc}") from None
+    return pattern
+
+
+# -- the parsed spec ----------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ConstraintSpec:
+    where: str
+    kind: str
+    quality: QualityFunction
+    weight: float
+
+
+@dataclass(frozen=True)
+class TemplateSpec:
+    where: str
+    template: Template
+
+
+@dataclass(frozen=True)
+class BoundSpec:
+    """A spec checked against one table. `quality` is what search maximises; `constraints` is the same
+    without the edit penalty, which can be measured in the engine (the penalty needs the original table)."""
+
+    quality: QualityFunction
+    templates: tuple[Template, ...]
+    config: SearchConfig
+    constraints: QualityFunction
+
+
+@dataclass(frozen=True)
+class CleaningSpec:
+    constraints: tuple[ConstraintSpec, ...]
+    templates: tuple[TemplateSpec, ...] | None
+    config: SearchConfig
+    edit_penalty: float = 0.1
+    combine: Literal["sum", "product"] = "sum"
+    table: str | None = None
+    key: str | None = None
+    derive_templates: bool = False
+
+    def bind(self, df: pd.DataFrame) -> BoundSpec:
+        """Check the spec against `df` and build the quality function and templates for it."""
+        kinds = column_kinds(df)
+        for c in self.constraints:
+            _check_constraint(c, kinds)
+        templates = self.templates or ()
+        if self.templates is None or self.derive_templates:
+            templates = _derived_templates(self.constraints, self.key) + templates
+        for t in templates:
+            _check_template(t, kinds)
+        if self.config.block_by is not None and self.config.block_by not in kinds:
+            raise SpecError("search.block_by", _unknown(self.config.block_by, kinds))
+        if self.key is not None and self.key not in kinds:
+            raise SpecError("key", _unknown(self.key, kinds))
+        parts = tuple((c.weight, c.quality) for c in self.constraints)
+        base: QualityFunction
+        if self.combine == "product":
+            base = Product(tuple(q for _, q in parts))
+            total = 1.0
+        else:
+            base = WeightedSum(parts)
+            total = sum(w for w, _ in parts)
+        quality: QualityFunction = base
+        if self.edit_penalty > 0:
+            weight = self.edit_penalty * total
+            if isinstance(base, WeightedSum):
+                quality = WeightedSum((*base.parts, (weight, EditPenalty(df))))
+            else:
+                quality = WeightedSum(((1.0, base), (self.edit_penalty, EditPenalty(df))))
+        return BoundSpec(quality, tuple(t.template for t in templates), self.config, base)
+
+
+def _unknown(column: str, kinds: Mapping[str, Kind]) -> str:
+    return f"unknown column {column!r} (table has: {', '.join(kinds)})"
+
+
+def _check_columns(where: str, columns: tuple[str, ...], kinds: Mapping[str, Kind]) -> None:
+    for col in columns:
+        if col not in kinds:
+            raise SpecError(where, _unknown(col, kinds))
+
+
+def _need(where: str, col: str, kinds: Mapping[str, Kind], allowed: tuple[Kind, ...], what: str) -> None:
+    if kinds[col] not in allowed:
+        raise SpecError(where, f"impossible: {what} needs a {'/'.join(allowed)} column, but {col!r} is {kinds[col]}")
+
+
+def _check_constraint(c: ConstraintSpec, kinds: Mapping[str, Kind]) -> None:
+    q = c.quality
+    _check_columns(c.where, q.attributes(), kinds)
+    if isinstance(q, NumericRange | ZScoreOutlier | MADOutlier):
+        _need(c.where, q.attr, kinds, ("int", "float"), c.kind)
+    elif isinstance(q, Correlation):
+        for col in (q.x, q.y):
+            _need(c.where, col, kinds, ("int", "float"), c.kind)
+    elif isinstance(q, Pattern):
+        _need(c.where, q.attr, kinds, ("text",), c.kind)
+
+
+def _check_template(t: TemplateSpec, kinds: Mapping[str, Kind]) -> None:
+    tpl = t.template
+    _check_columns(t.where, tpl.attributes(), kinds)
+    if isinstance(tpl, ClipTemplate):
+        _need(t.where, tpl.attr, kinds, ("int", "float"), f"clip_{tpl.side}")
+    elif isinstance(tpl, RegexNormaliseTemplate):
+        _need(t.where, tpl.attr, kinds, ("text",), "regex_normalise")
+    elif isinstance(tpl, DefaultTemplate) and tpl.stat == "mean":
+        _need(t.where, tpl.attr, kinds, ("float",), "default with stat=mean")
+
+
+def _derived_templates(constraints: tuple[ConstraintSpec, ...], key: str | None) -> tuple[TemplateSpec, ...]:
+    """Templates implied by the constraints when the spec lists none: a repair for each kind of violation."""
+    out: list[TemplateSpec] = []
+    for c in constraints:
+        q = c.quality
+        fd = q.as_fd() if isinstance(q, DenialConstraint) else q
+        if isinstance(fd, FunctionalDependency):
+            out.append(TemplateSpec(c.where, ConditionalAssignTemplate(fd.rhs, fd.lhs)))
+        elif isinstance(q, Domain):
+            out.append(TemplateSpec(c.where, FindReplaceTemplate(q.attr)))
+        elif isinstance(q, NumericRange | ZScoreOutlier | MADOutlier):
+            out.extend(TemplateSpec(c.where, ClipTemplate(q.attr, side)) for side in ("gt", "lt"))
+    return tuple(out)
+
+
+# -- parsing -----------------------------------------------------------------
+
+
+def _fd(body: Any, where: str) -> QualityFunction:
+    if not isinstance(body, str):
+        raise SpecError(where, f"expected an FD string like 'A ⇒ B', got {body!r}")
+    try:
+        return parse_fd(body)
+    except ValueError as exc:
+        raise SpecError(where, str(exc)) from None
+
+
+def _dc(body: Any, where: str) -> QualityFunction:
+    if not isinstance(body, str):
+        raise SpecError(where, f"expected a denial constraint string, got {body!r}")
+    try:
+        return parse_dc(body)
+    except ValueError as exc:
+        raise SpecError(where, str(exc)) from None
+
+
+def _domain(body: Any, where: str) -> QualityFunction:
+    raw = _mapping(body, where)
+    values = raw.get("values")
+    if not isinstance(values, list) or not values:
+        raise SpecError(f"{where}.values", f"expected a non-empty list of allowed values, got {values!r}")
+    return Domain(_str(raw, "attr", where), tuple(values))
+
+
+def _ignore(raw: Mapping[str, Any], where: str) -> tuple[str, ...]:
+    ignore = raw.get("ignore", [])
+    if not isinstance(ignore, list) or not all(isinstance(v, str) for v in ignore):
+        raise SpecError(f"{where}.ignore", f"expected a list of strings, got {ignore!r}")
+    return tuple(ignore)
+
+
+def _pattern(body: Any, where: str) -> QualityFunction:
+    raw = _mapping(body, where)
+    return Pattern(_str(raw, "attr", where), _regex(raw, "regex", where), _ignore(raw, where))
+
+
+def _type(body: Any, where: str) -> QualityFunction:
+    raw = _mapping(body, where)
+    try:
+        return type_check(_str(raw, "attr", where), _str(raw, "type", where), _ignore(raw, where))
+    except ValueError as exc:
+        raise SpecError(f"{where}.type", str(exc)) from None
+
+
+def _range(body: Any, where: str) -> QualityFunction:
+    raw = _mapping(body, where)
+    low, high = _num(raw, "min", where), _num(raw, "max", where)
+    if low is None and high is None:
+        raise SpecError(where, "a range needs min, max or both")
+    if low is not None and high is not None and low > high:
+        raise SpecError(where, f"impossible range: min {low:g} > max {high:g}")
+    return NumericRange(_str(raw, "attr", where), low, high)
+
+
+def _outlier(cls: type[ZScoreOutlier] | type[MADOutlier]) -> Callable[[Any, str], QualityFunction]:
+    def build(body: Any, where: str) -> QualityFunction:
+        raw = _mapping(body, where)
+        threshold = _num(raw, "threshold", where, 3.0)
+        if threshold is None or threshold <= 0:
+            raise SpecError(f"{where}.threshold", f"must be positive, got {threshold!r}")
+        return cls(_str(raw, "attr", where), threshold)
+
+    return build
+
+
+def _correlation(body: Any, where: str) -> QualityFunction:
+    raw = _mapping(body, where)
+    min_abs = _num(raw, "min_abs", where, 0.8)
+    if min_abs is None or not 0 < min_abs <= 1:
+        raise SpecError(f"{where}.min_abs", f"must be in (0, 1], got {min_abs!r}")
+    return Correlation(_str(raw, "x", where), _str(raw, "y", where), min_abs)
+
+
+def _model(body: Any, where: str) -> QualityFunction:
+    raw = _mapping(body, where)
+    model = raw.get("model", "tree")
+    if model not in ("tree", "logistic"):
+        raise SpecError(f"{where}.model", f"expected 'tree' or 'logistic', got {model!r}")
+    return ModelAccuracy(_str(raw, "label", where), _strs(raw, "features", where), model)
+
+
+_CONSTRAINTS: dict[str, Callable[[Any, str], QualityFunction]] = {
+    "fd": _fd,
+    "dc": _dc,
+    "domain": _domain,
+    "pattern": _pattern,
+    "type": _type,
+    "range": _range,
+    "zscore": _outlier(ZScoreOutlier),
+    "mad": _outlier(MADOutlier),
+    "correlation": _correlation,
+    "model_accuracy": _model,
+}
+
+
+def _template(kind: str, body: Any, where: str, key: str | None) -> Template:
+    raw = _mapping(body, where)
+    if kind == "find_replace":
+        max_values = _num(raw, "max_values", where, 8)
+        return FindReplaceTemplate(_str(raw, "attr", where), int(max_values or 8))
+    if kind == "conditional_assign":
+        target, when = _str(raw, "target", where), _strs(raw, "when", where)
+        if len(when) > 3:
+            raise SpecError(f"{where}.when", f"a predicate may use 1 to 3 attributes, got {len(when)}")
+        if target in when:
+            raise SpecError(where, f"impossible: target {target!r} is also in the predicate")
+        return ConditionalAssignTemplate(target, when)
+    if kind in ("clip_gt", "clip_lt"):
+        return ClipTemplate(_str(raw, "attr", where), "gt" if kind == "clip_gt" else "lt")
+    if kind == "default":
+        stat = raw.get("stat", "mode")
+        if stat not in ("mean", "mode"):
+            raise SpecError(f"{where}.stat", f"expected 'mean' or 'mode', got {stat!r}")
+        return DefaultTemplate(_str(raw, "attr", where), stat, raw.get("badval"), "badval" in raw)
+    if kind == "regex_normalise":
+        pattern = _regex(raw, "pattern", where)
+        replacement = _str(raw, "replacement", where)
+        groups = re.compile(pattern).groups
+        for ref in re.findall(r"\\(\d)", replacement):
+            if int(ref) > groups:
+                raise SpecError(f"{where}.replacement", f"impossible: refers to group \\{ref}, pattern has {groups}")
+        return RegexNormaliseTemplate(_str(raw, "attr", where), pattern, replacement)
+    if kind == "delete_row":
+        return DeleteRowTemplate(_strs(raw, "when", where))
+    if kind == "merge_duplicates":
+        merge_key = raw.get("key", key)
+        if not isinstance(merge_key, str) or not merge_key:
+            raise SpecError(where, "impossible: merging duplicates needs a key column (set 'key' in the spec)")
+        thresholds = raw.get("thresholds", [0.9])
+        if not isinstance(thresholds, list) or not all(isinstance(t, int | float) and 0 < t <= 1 for t in thresholds):
+            raise SpecError(f"{where}.thresholds", f"expected similarities in (0, 1], got {thresholds!r}")
+        return MergeTemplate(
+            merge_key, _str(raw, "block_on", where), _strs(raw, "compare", where), tuple(float(t) for t in thresholds)
+        )
+    known = "find_replace, conditional_assign, clip_gt, clip_lt, default, regex_normalise, delete_row, merge_duplicates"
+    raise SpecError(where, f"unknown template {kind!r} (known: {known})")
+
+
+def _single_entry(item: Any, where: str, what: str) -> tuple[str, Any, Mapping[str, Any]]:
+    """An entry is ``{kind: body}`` plus optional extra keys such as ``weight``."""
+    raw = _mapping(item, where)
+    kinds = [k for k in raw if k != "weight"]
+    if len(kinds) != 1:
+        raise SpecError(where, f"expected exactly one {what} kind per entry, got {kinds or 'none'}")
+    return kinds[0], raw[kinds[0]], raw
+
+
+def _lines(path_value: Any, where: str, base: Path | None) -> list[str]:
+    if not isinstance(path_value, str):
+        raise SpecError(where, f"expected a file path, got {path_value!r}")
+    path = Path(path_value)
+    if not path.is_absolute() and base is not None:
+        path = base / path
+    if not path.is_file():
+        raise SpecError(where, f"file not found: {path}")
+    return [line.strip() for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+
+
+def _search_config(raw: Any) -> SearchConfig:
+    if raw is None:
+        return SearchConfig()
+    raw = _mapping(raw, "search")
+    allowed = {f.name: f for f in fields(SearchConfig)}
+    values: dict[str, Any] = {}
+    for key, value in raw.items():
+        if key not in allowed:
+            raise SpecError(f"search.{key}", f"unknown search option (known: {', '.join(allowed)})")
+        default = allowed[key].default
+        if isinstance(default, bool) and not isinstance(value, bool):
+            raise SpecError(f"search.{key}", f"expected true or false, got {value!r}")
+        if isinstance(default, int | float) and not isinstance(default, bool):
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise SpecError(f"search.{key}", f"expected a number, got {value!r}")
+            value = type(default)(value)
+        values[key] = value
+    try:
+        return SearchConfig(**values)
+    except ValueError as exc:
+        raise SpecError("search", str(exc)) from None
+
+
+def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None) -> CleaningSpec:
+    """Validate the structure of a spec dict (as loaded from YAML/JSON) and parse its constraints."""
+    data = _mapping(data, "spec")
+    known = {
+        "table",
+        "key",
+        "constraints",
+        "fd_file",
+        "dc_file",
+        "templates",
+        "derive_templates",
+        "search",
+        "edit_penalty",
+        "combine",
+    }
+    for key in data:
+        if key not in known:
+            raise SpecError(str(key), f"unknown spec field (known: {', '.join(sorted(known))})")
+    constraints: list[ConstraintSpec] = []
+    raw_constraints = data.get("constraints", [])
+    if not isinstance(raw_constraints, list):
+        raise SpecError("constraints", "expected a list")
+    for i, item in enumerate(raw_constraints):
+        where = f"constraints[{i}]"
+        kind, body, raw = _single_entry(item, where, "constraint")
+        if kind not in _CONSTRAINTS:
+            raise SpecError(where, f"unknown constraint {kind!r} (known: {', '.join(_CONSTRAINTS)})")
+        weight = _num(raw, "weight", where, 1.0)
+        if weight is None or weight <= 0:
+            raise SpecError(f"{where}.weight", f"must be positive, got {weight!r}")
+        constraints.append(ConstraintSpec(f"{where}.{kind}", kind, _CONSTRAINTS[kind](body, f"{where}.{kind}"), weight))
+    for field_name, kind in (("fd_file", "fd"), ("dc_file", "dc")):
+        if field_name in data:
+            for n, line in enumerate(_lines(data[field_name], field_name, base_dir), 1):
+                where = f"{field_name} line {n}"
+                constraints.append(ConstraintSpec(where, kind, _CONSTRAINTS[kind](line, where), 1.0))
+    if not constraints:
+        raise SpecError("constraints", "a spec needs at least one constraint (constraints, fd_file or dc_file)")
+    templates: tuple[TemplateSpec, ...] | None = None
+    row_key = data.get("key")
+    if row_key is not None and (not isinstance(row_key, str) or not row_key):
+        raise SpecError("key", f"expected a column name, got {row_key!r}")
+    if "templates" in data:
+        raw_templates = data["templates"]
+        if not isinstance(raw_templates, list) or not raw_templates:
+            raise SpecError("templates", "expected a non-empty list")
+        parsed = []
+        for i, item in enumerate(raw_templates):
+            kind, body, _ = _single_entry(item, f"templates[{i}]", "template")
+            where = f"templates[{i}].{kind}"
+            parsed.append(TemplateSpec(where, _template(kind, body, where, row_key)))
+        templates = tuple(parsed)
+    edit = _num(data, "edit_penalty", "spec", 0.1)
+    if edit is None or edit < 0:
+        raise SpecError("edit_penalty", f"must be >= 0, got {edit!r}")
+    combine = data.get("combine", "sum")
+    if combine not in ("sum", "product"):
+        raise SpecError("combine", f"expected 'sum' or 'product', got {combine!r}")
+    table = data.get("table")
+    if table is not None and not isinstance(table, str):
+        raise SpecError("table", f"expected a table name, got {table!r}")
+    derive = data.get("derive_templates", False)
+    if not isinstance(derive, bool):
+        raise SpecError("derive_templates", f"expected true or false, got {derive!r}")
+    config = _search_config(data.get("search"))
+    return CleaningSpec(tuple(constraints), templates, config, edit, combine, table, row_key, derive)
+
+
+def load_spec(path: Path) -> CleaningSpec:
+    """Read a YAML/JSON spec, or a text file of ``A ⇒ B`` FD lines."""
+    path = Path(path)
+    if not path.is_file():
+        raise SpecError("spec", f"file not found: {path}")
+    text = path.read_text(encoding="utf-8")
+    if path.suffix == ".txt":
+        lines = [line.strip() for line in text.splitlines() if line.strip()]
+        return parse_spec({"constraints": [{"fd": line} for line in lines]})
+    try:
+        data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+    except (json.JSONDecodeError, yaml.YAMLError) as exc:
+        raise SpecError("spec", f"cannot parse {path.name}: {exc}") from None
+    return parse_spec(data, base_dir=path.parent)

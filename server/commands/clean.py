@@ -1,0 +1,110 @@
+"""`rlqopt clean`: run a cleaning spec against a table in PostgreSQL or DuckDB, or against a CSV file.
+
+A CSV is loaded into an in-memory DuckDB table and cleaned by the same compiled
+SQL as an engine table, then written back out, so every path runs the program
+the user is shown.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated
+
+import pandas as pd
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.syntax import Syntax
+
+from cleaning import CleaningError, clean_table, load_spec
+from cleaning.search import SearchProgress
+from connectors import Connector, ConnectorError, Settings, connect, quote_qualified
+
+console = Console()
+
+
+def _connector(backend: str | None, database: Path | None, dsn: str | None) -> Connector:
+    overrides: dict[str, object] = {}
+    if backend:
+        overrides["backend"] = backend
+    if database:
+        overrides["duckdb_path"] = database
+    if dsn:
+        overrides["pg_dsn"] = dsn
+        overrides.setdefault("backend", "postgres")
+    return connect(Settings(**overrides))  # type: ignore[arg-type]
+
+
+def clean(
+    spec_path: Annotated[Path, typer.Argument(metavar="SPEC", help="YAML/JSON spec, or a text file of 'A ⇒ B' FDs.")],
+    table: Annotated[str | None, typer.Option(help="Table to clean (default: the spec's 'table').")] = None,
+    csv: Annotated[Path | None, typer.Option(help="Clean this CSV instead of an engine table.")] = None,
+    out: Annotated[Path | None, typer.Option(help="Where to write the cleaned CSV (default: <csv>.clean.csv).")] = None,
+    text: Annotated[bool, typer.Option(help="Read every CSV column as text (no type inference).")] = False,
+    copy_to: Annotated[str | None, typer.Option(help="Clean a copy of the table made under this name.")] = None,
+    dry_run: Annotated[bool, typer.Option(help="Search and compile, but do not change the table.")] = False,
+    backend: Annotated[str | None, typer.Option(help="postgres or duckdb (default: RLQOPT_BACKEND).")] = None,
+    database: Annotated[Path | None, typer.Option(help="DuckDB file (default: RLQOPT_DUCKDB_PATH).")] = None,
+    dsn: Annotated[str | None, typer.Option(help="PostgreSQL DSN (default: RLQOPT_PG_DSN).")] = None,
+    max_sql_chars: Annotated[int, typer.Option(help="Truncate each printed statement to this many characters.")] = 2000,
+) -> None:
+    """Search for a cleaning program, print it with its SQL and quality, and apply it."""
+    started = time.perf_counter()
+    try:
+        spec = load_spec(spec_path)
+        if csv is not None:
+            from connectors.duckdb import DuckDBConnector
+
+            if not csv.is_file():
+                raise ConnectorError(f"CSV file not found: {csv}")
+            frame = pd.read_csv(csv, dtype=str, keep_default_na=False) if text else pd.read_csv(csv)
+            conn: Connector = DuckDBConnector(":memory:")
+            name = table or spec.table or "data"
+            conn.load_df(name, frame)
+        else:
+            name = table or spec.table or ""
+            if not name:
+                raise CleaningError("no table given: pass --table, --csv, or set 'table' in the spec")
+            conn = _connector(backend, database, dsn)
+            if copy_to:
+                conn.execute(f"CREATE TABLE {quote_qualified(copy_to)} AS SELECT * FROM {quote_qualified(name)}")
+                name = copy_to
+        with Progress(TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn(), console=console) as bar:
+            task = bar.add_task("searching", total=None)
+
+            def progress(p: SearchProgress) -> None:
+                bar.update(
+                    task,
+                    total=p.blocks_in_round,
+                    completed=p.block,
+                    description=f"round {p.round + 1}: block {p.block}/{p.blocks_in_round}, {p.program_length} steps",
+                )
+
+            outcome = clean_table(conn, name, spec, apply=not dry_run, on_progress=progress)
+        if csv is not None and not dry_run:
+            target = out or csv.with_suffix(".clean.csv")
+            conn.fetch_df(f"SELECT * FROM {quote_qualified(name)}").to_csv(target, index=False)
+            console.print(f"cleaned CSV written to {target}")
+        conn.close()
+    except (CleaningError, ConnectorError) as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+    console.rule("program")
+    console.print(str(outcome.program), markup=False)
+    console.rule(f"SQL ({len(outcome.statements)} statements)")
+    for statement in outcome.statements:
+        shown = statement if len(statement) <= max_sql_chars else statement[:max_sql_chars] + " ..."
+        console.print(Syntax(shown + ";", "sql", word_wrap=True))
+    console.rule("quality")
+    console.print(f"objective (with edit penalty):  {outcome.score_before:.6f} -> {outcome.score_after:.6f}")
+    console.print(f"constraints, pandas executor:  {outcome.constraints_before:.6f} -> {outcome.constraints_after:.6f}")
+    if outcome.sql_constraints_before is not None:
+        after = "n/a (dry run)" if outcome.sql_constraints_after is None else f"{outcome.sql_constraints_after:.6f}"
+        console.print(f"constraints, in the engine:    {outcome.sql_constraints_before:.6f} -> {after}")
+    s = outcome.search
+    console.print(
+        f"{len(outcome.program)} steps from {len(s.blocks)} blocks, {s.evaluations} evaluations; "
+        f"search {outcome.search_seconds:.2f}s, apply {outcome.apply_seconds * 1000:.1f} ms, "
+        f"total {time.perf_counter() - started:.2f}s" + (" (dry run: table unchanged)" if dry_run else "")
+    )
