@@ -25,6 +25,8 @@ from connectors import Settings
 from connectors.duckdb import DuckDBConnector
 from connectors.postgres import PostgresConnector
 
+pytest_plugins = ["tests.workload_fixtures"]
+
 
 def _reachable(dsn: str) -> bool:
     try:

@@ -20,6 +20,7 @@ from generators seeded by (seed, table), so a seed gives identical data whatever
 
 from __future__ import annotations
 
+import re
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -169,6 +170,15 @@ def _codes(rng: np.random.Generator, n: int, first_letters: np.ndarray | None = 
     return _strings(_CODES, letters * 100 + rng.integers(0, 100, n))
 
 
+def _append_rows(table: pa.Table, rows: list[dict[str, Any]]) -> pa.Table:
+    """`table` with `rows` appended (ids continue after the last one)."""
+    if not rows:
+        return table
+    start = table.num_rows + 1
+    extra = pa.Table.from_pylist([{"id": start + i, **r} for i, r in enumerate(rows)], schema=table.schema)
+    return pa.concat_tables([table, extra])
+
+
 def _witness(pattern: str) -> str:
     """A readable string matching a LIKE pattern: inner wildcards become spaces, outer ones vanish."""
     return " ".join(pattern.replace("_", "x").replace("%", " ").split())
@@ -201,6 +211,7 @@ class Titles:
     genre: np.ndarray  # index into vocab.GENRES
     country: np.ndarray  # index into vocab.COUNTRIES
     title: pa.Array
+    facts: dict[int, vocab.TitleFact]  # famous titles (by index) and what the real IMDB says about them
 
 
 @dataclass(frozen=True)
@@ -209,6 +220,7 @@ class People:
     weight: np.ndarray
     surname: np.ndarray
     given: np.ndarray  # index into the gender's given-name list (NULL gender uses the male list)
+    named: dict[str, int]  # famous people's names -> index
 
 
 _COUNTRY_NAMES = list(vocab.COUNTRIES)
@@ -286,14 +298,27 @@ def _titles(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa
     episode_nr = np.where(episode, 1 + np.floor(rng.exponential(25.0, n)), 0).astype(np.int64)
     ep_title = _join("Episode #", pa.array(season.astype(str)), ".", pa.array(episode_nr.astype(str)))
     title = pc.if_else(pa.array(episode), ep_title, plain)
-    # The JOB title literals go to the most popular movies, where the real ones are.
-    specials = _literals(filters, "title", "title")
+    # The titles the JOB literals name go to the most popular movies, where the real ones are, with
+    # the real ones' year, genre and country when vocab knows them.
+    specials: list[tuple[str, vocab.TitleFact | None]] = []
+    for witness in _literals(filters, "title", "title"):
+        specials += [(f.title, f) for f in vocab.TITLE_FACTS.get(witness, ())] or [(witness, None)]
+    for witness in _literals(filters, "name", "name"):
+        specials += [(f.title, f) for f in vocab.PERSON_FACTS.get(witness, ())]
     movies_by_rank = np.flatnonzero(kind == vocab.KIND_ID["movie"])
     movies_by_rank = movies_by_rank[np.argsort(rank[movies_by_rank])][: len(specials)]
     title_list = title.to_pylist()
-    for j, text in zip(movies_by_rank, specials, strict=False):
+    facts: dict[int, vocab.TitleFact] = {}
+    for j, (text, fact) in zip(movies_by_rank, specials, strict=False):
         title_list[j] = text
-        if year[j] < 2001:  # the iconic titles of the queries are 2000s films
+        if fact is not None:
+            facts[int(j)] = fact
+            year[j], genre[j], country[j] = (
+                fact.year,
+                vocab.GENRES.index(fact.genre),
+                _COUNTRY_NAMES.index(fact.country),
+            )
+        elif year[j] < 2001:  # the other named titles are 2000s films in the queries' year ranges
             year[j] = 2001 + rng.integers(0, 10)
     title = pa.array(title_list, type=pa.string())
 
@@ -324,7 +349,7 @@ def _titles(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa
             "md5sum": _hex32(rng, n),
         }
     )
-    return table, Titles(kind, year, weight, rank, genre, country, title)
+    return table, Titles(kind, year, weight, rank, genre, country, title, facts)
 
 
 def _given_names(gender: np.ndarray, given: np.ndarray) -> pa.Array:
@@ -332,7 +357,15 @@ def _given_names(gender: np.ndarray, given: np.ndarray) -> pa.Array:
     return pc.if_else(pa.array(gender == 1), _strings(female, given % len(female)), _strings(male, given % len(male)))
 
 
-def _people(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa.Table, People]:
+def _like(pattern: str, text: str) -> bool:
+    """SQL LIKE, for checking generated names against the queries' patterns."""
+    regex = "".join(".*" if c == "%" else "." if c == "_" else re.escape(c) for c in pattern)
+    return re.fullmatch(regex, text, flags=re.DOTALL) is not None
+
+
+def _people(
+    rng: np.random.Generator, n: int, filters: list[Filter], facts: dict[int, vocab.TitleFact]
+) -> tuple[pa.Table, People]:
     gender = _choice(rng, [0.55, 0.32, 0.13], n)
     rank = _rank(rng.random(n))
     weight = _zipf(rank, 0.8)
@@ -342,13 +375,20 @@ def _people(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa
     surnames = _strings(vocab.SURNAMES, surname)
     given_names = _given_names(gender, given)
     names = _join(surnames, ", ", given_names).to_pylist()
-    # Multi-word JOB patterns ('%Downey%Robert%') name the most popular men ("Downey, Robert").
-    top_men = np.flatnonzero(gender == 0)
-    top_men = top_men[np.argsort(rank[top_men])]
-    specials = [w for w in _literals(filters, "name", "name") if " " in w]
-    for i, text in zip(top_men, specials, strict=False):
-        first, *rest = text.split(" ")
-        names[i] = f"{first}, {' '.join(rest)}"
+    # The famous people of `facts` are the most popular of their gender; other multi-word JOB patterns
+    # ('%Downey%Robert%') name the next most popular men ("Downey, Robert").
+    famous = dict.fromkeys((person, sex) for f in facts.values() for person, sex, *_ in f.cast)
+    patterns = [f"%{w.replace(' ', '%')}%" for w in _literals(filters, "name", "name") if " " in w]
+    unmatched = [p for p in patterns if not any(_like(p, person) for person, _ in famous)]
+    wanted = [*famous, *((p.strip("%").replace("%", ", ", 1).replace("%", " "), "m") for p in unmatched)]
+    by_rank = np.argsort(rank, kind="stable")
+    named: dict[str, int] = {}
+    for person, sex in wanted:
+        free = by_rank[(gender[by_rank] == (1 if sex == "f" else 0)) & ~np.isin(by_rank, list(named.values()))]
+        if len(free) == 0:
+            break
+        names[int(free[0])] = person
+        named[person] = int(free[0])
     letters = np.array([ord(s[0]) - 65 for s in vocab.SURNAMES])[surname]
     table = pa.table(
         {
@@ -363,12 +403,13 @@ def _people(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa
             "md5sum": _hex32(rng, n),
         }
     )
-    return table, People(gender, weight, surname, given)
+    return table, People(gender, weight, surname, given, named)
 
 
-def _char_names(rng: np.random.Generator, n: int, filters: list[Filter]) -> pa.Table:
+def _char_names(rng: np.random.Generator, n: int, filters: list[Filter], facts: dict[int, vocab.TitleFact]) -> pa.Table:
     """Character names, most popular first: the stock characters, then "Given Surname" combinations."""
-    stock = list(dict.fromkeys([*vocab.CHARACTERS, *_literals(filters, "char_name", "name")]))
+    played = [c[4] for f in facts.values() for c in f.cast]
+    stock = list(dict.fromkeys([*vocab.CHARACTERS, *_literals(filters, "char_name", "name"), *played]))
     given = list(vocab.GIVEN_MALE + vocab.GIVEN_FEMALE)
     generated = _join(
         _strings(given, rng.integers(0, len(given), n)),
@@ -463,6 +504,10 @@ def _movie_keyword(rng: np.random.Generator, n: int, t: Titles, keywords: list[s
         tagged = sequels[rng.random(len(sequels)) < 0.8]
         movie = np.concatenate([movie, tagged])
         keyword = np.concatenate([keyword, np.full(len(tagged), index["sequel"])])
+    planted = [(i, index[k]) for i, f in t.facts.items() for k in f.keywords if k in index]
+    if planted:
+        movie = np.concatenate([movie, np.array([i for i, _ in planted])])
+        keyword = np.concatenate([keyword, np.array([k for _, k in planted])])
     pairs = np.unique(movie.astype(np.int64) * len(keywords) + keyword)
     movie, keyword = pairs // len(keywords), pairs % len(keywords)
     return pa.table(
@@ -548,7 +593,7 @@ def _movie_info(rng: np.random.Generator, n: int, t: Titles, filters: list[Filte
     release = kind == "release dates"
     note_null = np.where(release, rng.random(m) < 0.45, rng.random(m) < 0.9)
     note_idx = np.where(release, _choice(rng, [5, 2, 1, 1, 1, 1], m), rng.integers(0, len(notes), m))
-    return pa.table(
+    table = pa.table(
         {
             "id": _ints(np.arange(1, m + 1)),
             "movie_id": _ints(movie + 1),
@@ -557,23 +602,34 @@ def _movie_info(rng: np.random.Generator, n: int, t: Titles, filters: list[Filte
             "note": _strings(notes, note_idx, note_null),
         }
     )
+    budgets = [
+        {"movie_id": i + 1, "info_type_id": vocab.INFO_ID["budget"], "info": f.budget, "note": None}
+        for i, f in t.facts.items()
+        if f.budget is not None
+    ]
+    return _append_rows(table, budgets)
 
 
 def _movie_info_idx(rng: np.random.Generator, n: int, t: Titles, sf: float) -> pa.Table:
     """Ratings: rating, votes and votes distribution for the rated movies; top 250 and bottom 10 ranks."""
     n_movies = len(t.kind)
-    rated = np.sort(rng.choice(n_movies, size=min(n // 3, n_movies), replace=False, p=t.weight / t.weight.sum()))
+    rated = rng.choice(n_movies, size=min(n // 3, n_movies), replace=False, p=t.weight / t.weight.sum())
+    known = {i: f.rating for i, f in t.facts.items() if f.rating is not None}
+    rated = np.unique(np.concatenate([rated, np.array(list(known), dtype=np.int64)]))
     k = len(rated)
     # Popular titles rate higher; a minority of ratings is spread over the whole scale (the flops).
     percentile = 1.0 - t.rank[rated] / n_movies
     rating = np.where(rng.random(k) < 0.12, rng.uniform(1.0, 9.9, k), rng.normal(5.6 + 1.6 * percentile, 1.1))
     rating = np.round(np.clip(rating, 1.0, 9.9), 1)
+    for i, value in known.items():
+        rating[np.searchsorted(rated, i)] = value
     votes = (5 + t.weight[rated] / t.weight.max() * 500_000 * rng.lognormal(0, 0.5, k)).astype(np.int64)
     movies_rated = t.kind[rated] == vocab.KIND_ID["movie"]
     by_quality = np.argsort(-(rating + np.log10(votes)) * np.where(movies_rated, 1, 0.0), kind="stable")
     top = by_quality[: min(max(25, round(250 * sf)), int(movies_rated.sum()) // 2)]
     recent = (t.year[rated] >= 2000) & (t.year[rated] <= 2012)  # the real bottom 10 are 2000s releases
-    bottom = np.argsort(np.where(movies_rated & recent, rating, 99), kind="stable")[:10]
+    well_known = votes >= np.median(votes)  # the chart needs enough votes, so obscure flops do not count
+    bottom = np.argsort(np.where(movies_rated & recent & well_known, rating, 99), kind="stable")[:10]
     rating[top] = np.maximum(rating[top], 8.0)
     rating[bottom] = np.minimum(rating[bottom], 2.9)
     distribution = _strings(
@@ -615,7 +671,12 @@ _OTHER_NOTES = ("(uncredited)", "(visual effects)", "(special effects)", "(addit
 
 
 def _movie_companies(
-    rng: np.random.Generator, n: int, t: Titles, company_country: np.ndarray, company_weight: np.ndarray
+    rng: np.random.Generator,
+    n: int,
+    t: Titles,
+    company_country: np.ndarray,
+    company_weight: np.ndarray,
+    company_names: list[str],
 ) -> pa.Table:
     movie = np.repeat(np.arange(len(t.kind)), _bounded_counts(t.weight, n, CAP["movie_companies"], rng))
     m = len(movie)
@@ -652,7 +713,7 @@ def _movie_companies(
     use_dated = np.where(ctype == 1, rng.random(m) < 0.9, np.where(producer, rng.random(m) < 0.4, False))
     note = pc.if_else(pa.array(use_dated), dated, pc.if_else(pa.array(producer), tags, other))
     null = np.where(ctype == 1, rng.random(m) < 0.15, np.where(producer, rng.random(m) < 0.35, rng.random(m) < 0.6))
-    return pa.table(
+    table = pa.table(
         {
             "id": _ints(np.arange(1, m + 1)),
             "movie_id": _ints(movie + 1),
@@ -661,6 +722,19 @@ def _movie_companies(
             "note": pc.if_else(pa.array(null), pa.nulls(m, pa.string()), note),
         }
     )
+    company_id = {name: i + 1 for i, name in reversed(list(enumerate(company_names)))}
+    famous = [
+        {
+            "movie_id": movie_idx + 1,
+            "company_id": company_id[name],
+            "company_type_id": vocab.COMPANY_TYPE.index(kind) + 1,
+            "note": note_text,
+        }
+        for movie_idx, fact in t.facts.items()
+        for name, kind, note_text in fact.companies
+        if name in company_id
+    ]
+    return _append_rows(table, famous)
 
 
 _ROLE_BY_GENDER: tuple[dict[str, float], ...] = (
@@ -689,7 +763,8 @@ _CAST_NOTES: dict[str, dict[str | None, float]] = {
 }  # fmt: skip
 
 
-def _cast_info(rng: np.random.Generator, n: int, t: Titles, p: People, n_chars: int) -> pa.Table:
+def _cast_info(rng: np.random.Generator, n: int, t: Titles, p: People, characters: list[str]) -> pa.Table:
+    n_chars = len(characters)
     movie = np.repeat(np.arange(len(t.kind)), _bounded_counts(t.weight, n, CAP["cast_info"], rng))
     m = len(movie)
     person = _assortative(movie, t.weight, _foreign_keys(p.weight, m, CAP["person_cast"], rng), p.weight, 1.0, rng)
@@ -717,7 +792,7 @@ def _cast_info(rng: np.random.Generator, n: int, t: Titles, p: People, n_chars: 
     char_weight = _zipf(np.arange(n_chars), 0.9)
     character = _foreign_keys(char_weight, m, CAP["char_cast"], rng) + 1
     order = _group_position(movie) + 1
-    return pa.table(
+    table = pa.table(
         {
             "id": _ints(np.arange(1, m + 1)),
             "person_id": _ints(person + 1),
@@ -728,6 +803,21 @@ def _cast_info(rng: np.random.Generator, n: int, t: Titles, p: People, n_chars: 
             "role_id": _ints(role),
         }
     )
+    char_id = {name: i + 1 for i, name in reversed(list(enumerate(characters)))}
+    famous = [
+        {
+            "person_id": p.named[person] + 1,
+            "movie_id": movie_idx + 1,
+            "person_role_id": char_id.get(character),
+            "note": note_text,
+            "nr_order": 1,
+            "role_id": vocab.ROLE_ID[role_name],
+        }
+        for movie_idx, fact in t.facts.items()
+        for person, _, role_name, note_text, character in fact.cast
+        if person in p.named
+    ]
+    return _append_rows(table, famous)
 
 
 _PERSON_INFO_TYPES = {
@@ -821,7 +911,9 @@ def _complete_cast(rng: np.random.Generator, n: int, t: Titles) -> pa.Table:
     crew = movie[rng.random(k) < 0.6]
     movies = np.concatenate([movie, crew])
     subject = np.concatenate([np.full(k, 1), np.full(len(crew), 2)])
-    status = np.where(rng.random(len(movies)) < 0.55, 4, 3)
+    # The more popular the title, the likelier its cast list has been verified.
+    percentile = 1.0 - t.rank[movies] / len(t.kind)
+    status = np.where(rng.random(len(movies)) < 0.2 + 0.7 * percentile**4, 4, 3)
     order = np.argsort(movies, kind="stable")
     m = len(movies)
     return pa.table(
@@ -884,9 +976,9 @@ def generate(sf: float, seed: int = 0, *, show_progress: bool = True) -> dict[st
 
         out["title"], titles = _titles(step("title"), n["title"], filters)
         progress.advance(task)
-        out["name"], people = _people(step("name"), n["name"], filters)
+        out["name"], people = _people(step("name"), n["name"], filters, titles.facts)
         progress.advance(task)
-        out["char_name"] = _char_names(step("char_name"), n["char_name"], filters)
+        out["char_name"] = _char_names(step("char_name"), n["char_name"], filters, titles.facts)
         progress.advance(task)
         out["company_name"], company_country = _companies(step("company_name"), n["company_name"], filters)
         company_weight = _zipf(np.arange(n["company_name"]), 1.0)
@@ -907,10 +999,17 @@ def generate(sf: float, seed: int = 0, *, show_progress: bool = True) -> dict[st
         out["movie_info_idx"] = _movie_info_idx(step("movie_info_idx"), n["movie_info_idx"], titles, sf)
         progress.advance(task)
         out["movie_companies"] = _movie_companies(
-            step("movie_companies"), n["movie_companies"], titles, company_country, company_weight
+            step("movie_companies"),
+            n["movie_companies"],
+            titles,
+            company_country,
+            company_weight,
+            out["company_name"]["name"].to_pylist(),
         )
         progress.advance(task)
-        out["cast_info"] = _cast_info(step("cast_info"), n["cast_info"], titles, people, n["char_name"])
+        out["cast_info"] = _cast_info(
+            step("cast_info"), n["cast_info"], titles, people, out["char_name"]["name"].to_pylist()
+        )
         progress.advance(task)
         out["person_info"] = _person_info(step("person_info"), n["person_info"], people, filters)
         progress.advance(task)

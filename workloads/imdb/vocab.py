@@ -8,6 +8,8 @@ formats; the literals the JOB queries filter on are merged in from `harvest` by 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 KIND_TYPE = ("movie", "tv series", "tv movie", "video movie", "tv mini series", "video game", "episode")
 COMPANY_TYPE = ("distributors", "production companies", "special effects companies", "miscellaneous companies")
 ROLE_TYPE = (
@@ -234,4 +236,109 @@ FAMOUS_COMPANIES = {
     "Tokyo Movie Shinsha": "[jp]", "Constantin Film": "[de]", "UFA Filmproduktion": "[de]", "Gaumont": "[fr]",
     "Pathe": "[fr]", "BBC Films": "[gb]", "Film4": "[gb]", "Mosfilm": "[ru]", "Svensk Filmindustri": "[se]",
     "Nordisk Film": "[dk]", "Rai Cinema": "[it]", "Canal+": "[fr]", "Film Polski": "[pl]",
+    "Moviehead Pictures": "[us]", "Severin Films": "[us]",
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class TitleFact:
+    """What the real IMDB says about a famous title a JOB query names (by a literal or LIKE pattern).
+
+    `companies` are (company name, company_type label, note) rows of movie_companies; `cast` are
+    (person as "Surname, Given", gender, role, note, character) rows of cast_info.
+    """
+
+    title: str
+    year: int
+    genre: str
+    country: str
+    companies: tuple[tuple[str, str, str | None], ...] = ()
+    rating: float | None = None
+    budget: str | None = None
+    cast: tuple[tuple[str, str, str, str | None, str], ...] = ()
+    keywords: tuple[str, ...] = ()
+
+
+# Keyed by the witness string of the JOB pattern that names the title ('Kung Fu Panda%' -> 'Kung Fu Panda').
+# Facts from the public IMDB pages of these films; a pattern without an entry becomes a generic title.
+TITLE_FACTS: dict[str, tuple[TitleFact, ...]] = {
+    "Shrek 2": (
+        TitleFact("Shrek 2", 2004, "Animation", "USA", (
+            ("DreamWorks Animation", "production companies", None),
+            ("DreamWorks SKG", "distributors", "(2004) (USA) (theatrical)"),
+        ), cast=(
+            ("Andrews, Julie", "f", "actress", "(voice)", "Queen"),
+            ("Murphy, Eddie", "m", "actor", "(voice)", "Donkey"),
+        ), keywords=("computer-animation", "sequel")),
+    ),
+    "Kung Fu Panda": (
+        TitleFact("Kung Fu Panda", 2008, "Animation", "USA", (
+            ("DreamWorks Animation", "production companies", None),
+            ("Paramount Pictures", "distributors", "(2008) (USA) (theatrical)"),
+            ("Paramount Pictures", "distributors", "(2008) (worldwide) (theatrical)"),
+        ), cast=(
+            ("Jolie, Angelina", "f", "actress", "(voice)", "Tigress"),
+            ("Black, Jack", "m", "actor", "(voice)", "Po"),
+        ), keywords=("martial-arts", "computer-animation", "hero")),
+        TitleFact("Kung Fu Panda 2", 2011, "Animation", "USA", (
+            ("DreamWorks Animation", "production companies", None),
+            ("Paramount Pictures", "distributors", "(2011) (USA) (theatrical)"),
+        ), cast=(
+            ("Jolie, Angelina", "f", "actress", "(voice)", "Tigress"),
+            ("Black, Jack", "m", "actor", "(voice)", "Po"),
+        ), keywords=("martial-arts", "computer-animated-movie", "sequel")),
+    ),
+    "Saw": (
+        TitleFact("Saw", 2004, "Horror", "USA", (
+            ("Lionsgate", "production companies", None),
+            ("Lionsgate", "distributors", "(2004) (USA) (theatrical)"),
+            ("Lionsgate Home Entertainment", "distributors", "(2008) (USA) (Blu-ray)"),
+        )),
+        TitleFact("Saw II", 2005, "Horror", "USA", (
+            ("Lionsgate Films", "distributors", "(2005) (USA) (theatrical)"),
+            ("Lionsgate Home Entertainment", "distributors", "(2008) (USA) (Blu-ray)"),
+        )),
+    ),
+    "Freddy": (
+        TitleFact("Freddy vs. Jason", 2003, "Horror", "USA", (
+            ("New Line Cinema", "production companies", None),
+            ("New Line Cinema", "distributors", "(2003) (USA) (theatrical)"),
+        )),
+    ),
+    "Jason": (
+        TitleFact("Jason X", 2001, "Horror", "USA", (
+            ("New Line Cinema", "distributors", "(2002) (USA) (theatrical)"),
+        )),
+    ),
+    "Birdemic": (
+        TitleFact("Birdemic: Shock and Terror", 2010, "Horror", "USA", (
+            ("Moviehead Pictures", "production companies", None),
+            ("Severin Films", "distributors", "(2010) (USA) (DVD)"),
+        ), rating=1.8, budget="$10,000"),
+    ),
+    "One Piece": (
+        TitleFact("One Piece: Episode of Alabaster - Sabaku no Oujo to Kaizoku Tachi", 2007, "Animation", "Japan", (
+            ("Toei Animation", "production companies", None),
+            ("Toei Animation", "distributors", "(2007) (Japan) (theatrical)"),
+        )),
+    ),
+    "Dragon Ball Z": (
+        TitleFact("Dragon Ball Z: Kami to Kami", 2013, "Animation", "Japan", (
+            ("Toei Animation", "production companies", None),
+            ("Toei Animation", "distributors", "(2013) (Japan) (theatrical)"),
+        )),
+    ),
+}  # fmt: skip
+
+_MARVEL = (("Marvel Studios", "production companies", None), ("Paramount Pictures", "distributors", None))
+
+# Famous people a JOB pattern names ('%Downey%Robert%'), keyed by the pattern's witness, with titles they are in.
+PERSON_FACTS: dict[str, tuple[TitleFact, ...]] = {
+    "Downey Robert": tuple(
+        TitleFact(title, year, "Action", "USA", _MARVEL,
+                  cast=(("Downey Jr., Robert", "m", "actor", None, "Tony Stark"),),
+                  keywords=("marvel-cinematic-universe", "superhero", "based-on-comic", "sequel"))
+        for title, year in (("Iron Man", 2008), ("Iron Man 2", 2010), ("The Avengers", 2012), ("Iron Man 3", 2013),
+                            ("Avengers: Age of Ultron", 2015))
+    ),
 }  # fmt: skip
