@@ -81,18 +81,21 @@ def database(workload: str, sf: float) -> DuckDBConnector:
     data = Settings().data_dir
     data.mkdir(parents=True, exist_ok=True)
     path = data / f"bench-{workload}-sf{sf:g}.duckdb"
-    fresh = not path.exists()
+    if path.exists():
+        conn = DuckDBConnector(path, read_only=True)  # read-only: other readers may share the file
+        if conn.tables():
+            return conn
+        conn.close()
+    console.print(f"building {path} (sf {sf:g}) ...")
     conn = DuckDBConnector(path)
-    if fresh or not conn.tables():
-        console.print(f"building {path} (sf {sf:g}) ...")
-        if workload == "job":
-            from workloads.imdb.synth import generate_files, load_imdb_synth
+    if workload == "job":
+        from workloads.imdb.synth import generate_files, load_imdb_synth
 
-            load_imdb_synth(conn, generate_files(sf, 0, data / f"imdb-synth-sf{sf:g}"), show_progress=True)
-        else:
-            from workloads.tpch import generate, load_tpch
+        load_imdb_synth(conn, generate_files(sf, 0, data / f"imdb-synth-sf{sf:g}"), show_progress=True)
+    else:
+        from workloads.tpch import generate, load_tpch
 
-            load_tpch(conn, generate(sf, data / f"tpch-sf{sf:g}"), show_progress=True)
+        load_tpch(conn, generate(sf, data / f"tpch-sf{sf:g}"), show_progress=True)
     return conn
 
 

@@ -8,6 +8,7 @@ different join order sums them in a different order.
 
 from __future__ import annotations
 
+import importlib.util
 import math
 from collections import Counter
 from collections.abc import Iterator
@@ -26,9 +27,9 @@ from optimizer.rewrite import find_blocks
 
 ENUMERATORS = ("dpccp", "left_deep", "geqo")
 
-try:  # the workloads engineer's shared session fixtures
-    from tests.workload_fixtures import imdb_small_duck, imdb_small_pg, tpch_duck, tpch_pg
-except ImportError:  # until they exist: the same data, loaded here with the same workloads code
+# The loaded engines are the shared session fixtures of tests/workload_fixtures.py (a conftest plugin).
+# Until that module exists in a checkout, the same data is loaded here with the same workloads code.
+if importlib.util.find_spec("tests.workload_fixtures") is None:
     import uuid
 
     import psycopg
