@@ -1,7 +1,7 @@
 """One SELECT block (sqlglot AST) → `QueryGraph`, or `Unsupported` with the reason.
 
 Only inner joins are reordered: comma joins, `[INNER] JOIN ... ON` and
-`CROSS JOIN`. A chain of joins that contains an outer (or semi/anti) join is
+`CROSS JOIN`. A chain of joins that contains an outer (or semi/anti/ASOF/positional) join is
 kept as one fixed vertex, from its first item through its last outer join, so
 its semantics never change. Constructs whose meaning depends on the FROM order
 (USING/NATURAL column merging, LATERAL references, a bare `SELECT *`) make the
@@ -57,7 +57,7 @@ def conjuncts(node: exp.Expr | None) -> list[exp.Expr]:
 
 def _is_inner(join: exp.Join) -> bool:
     kind = (join.args.get("kind") or "").upper()
-    return not join.args.get("side") and kind in ("", "INNER", "CROSS")
+    return not join.args.get("side") and not join.args.get("method") and kind in ("", "INNER", "CROSS")
 
 
 def _is_comma(join: exp.Join) -> bool:
@@ -99,8 +99,8 @@ def _from_items(select: exp.Select) -> list[tuple[exp.Expr, exp.Join | None]]:
 def _check_join(join: exp.Join) -> None:
     if join.args.get("using"):
         raise Unsupported("JOIN ... USING merges columns by FROM order")
-    if join.args.get("method"):
-        raise Unsupported(f"{join.args['method']} JOIN merges columns by FROM order")
+    if (join.args.get("method") or "").upper() == "NATURAL":
+        raise Unsupported("NATURAL JOIN merges columns by FROM order")
 
 
 def _table_relation(item: exp.Expr, columns_of: ColumnsOf) -> tuple[Relation, dict[str, set[str] | None]]:
