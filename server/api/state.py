@@ -22,8 +22,9 @@ class ApiState:
     settings: Settings
     connector: Connector
     store: JobStore
-    # The proxy's counters when it runs in the same process (`rlqopt serve`); read on each /metrics scrape.
-    proxy_counters: Callable[[], Mapping[str, float]] | None = None
+    # The proxy's counters when it runs in the same process (`rlqopt serve`): `ProxyMetrics.snapshot`,
+    # read on each /metrics scrape. Values are numbers, or a mapping label -> number (fallback reasons).
+    proxy_counters: Callable[[], Mapping[str, object]] | None = None
     requests: RequestMetrics = field(default_factory=RequestMetrics)
 
 

@@ -8,6 +8,7 @@ deployment with the API elsewhere (docker-compose.yml).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import secrets
 import signal
@@ -123,6 +124,26 @@ def worker(
         connector.close()
 
 
+def _proxy_server(settings: Settings, port: int, metrics: Any) -> Any:
+    """The proxy in front of the same engine as the API, planning with the default enumerator and cost model."""
+    from psycopg.conninfo import conninfo_to_dict
+
+    from server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer
+    from server.proxy.rewriter import side_connector_factory
+
+    info = conninfo_to_dict(settings.pg_dsn)
+    config = ProxyConfig(
+        backend=settings.backend,
+        listen_host=settings.api_host,
+        listen_port=port,
+        upstream_host=str(info.get("host") or "127.0.0.1"),
+        upstream_port=int(info.get("port") or 5432),
+        duckdb_path=Path(settings.duckdb_path) if settings.backend == "duckdb" else None,
+    )
+    factory = side_connector_factory(config.backend, stats_dsn=settings.pg_dsn, duckdb_path=str(settings.duckdb_path))
+    return ProxyServer(config, rewriter=PlanQueryRewriter(factory, dialect=config.backend), metrics=metrics)
+
+
 def examples(base: str, token: str) -> list[str]:
     """One curl line per endpoint, printed at start-up so the service can be tried by copy and paste."""
     auth = f"-H 'Authorization: Bearer {token}'"
@@ -134,14 +155,13 @@ def examples(base: str, token: str) -> list[str]:
     return [
         f"curl -s {base}/healthz",
         f"curl -s {auth} {base}/metrics",
-        f'curl -s {auth} {json_h} {base}/v1/optimize -d \'{{"sql": "{q}", "compare": ["greedy"]}}\'',
+        f'curl -s {auth} {json_h} {base}/v1/optimize -d \'{{"sql": "{q}", "compare": ["goo", "left_deep"]}}\'',
         f'curl -s {auth} {json_h} {base}/v1/explain -d \'{{"sql": "{q}"}}\'',
-        f'curl -s {auth} {json_h} {base}/v1/models -d \'{{"workload": "tpch", "objective": "cm1"}}\'',
+        f'curl -s {auth} {json_h} {base}/v1/models -d \'{{"workload": "job", "objective": "cm2"}}\'',
         f"curl -s {auth} {base}/v1/models",
         f"curl -s {auth} -X POST {base}/v1/models/MODEL_ID/activate",
         f"curl -s -i {auth} {json_h} {base}/v1/cleaning/jobs -d "
-        '\'{"table": "nation", "spec": {"constraints": [{"type": "fd", "lhs": ["n_name"], '
-        '"rhs": ["n_regionkey"]}], "templates": ["find_replace"]}}\'',
+        '\'{"table": "customer", "k": 1, "spec": {"constraints": [{"fd": "c_nationkey => c_mktsegment"}]}}\'',
         f"curl -s {auth} {base}/v1/cleaning/jobs/JOB_ID",
         f"curl -s -N {auth} {base}/v1/cleaning/jobs/JOB_ID/events",
         f"curl -s {auth} {base}/v1/cleaning/jobs/JOB_ID/program",
@@ -162,12 +182,17 @@ def serve(
         str | None, typer.Option(help="Bearer token (default: RLQOPT_API_TOKEN, else a random one).")
     ] = None,
     run_worker: Annotated[bool, typer.Option("--worker/--no-worker", help="Run a job worker in this process.")] = True,
+    run_proxy: Annotated[
+        bool, typer.Option("--proxy/--no-proxy", help="Run the PG-wire proxy in this process.")
+    ] = True,
+    proxy_port: Annotated[int, typer.Option(help="Port of the PG-wire proxy (0: any free port).")] = 6432,
 ) -> None:
-    """Start the HTTP API and a job worker in one process, and print an example curl per endpoint."""
+    """Start the HTTP API, a job worker and the PG-wire proxy in one process; print an example curl per endpoint."""
     import uvicorn
 
     from server.api.app import create_app
     from server.api.state import ApiState
+    from server.proxy import ProxyMetrics, running_in_thread
 
     settings = _settings(
         backend=backend, duckdb_path=database, pg_dsn=dsn, jobs_dsn=jobs_dsn_opt, api_host=host, api_port=port
@@ -176,7 +201,11 @@ def serve(
         settings = settings.model_copy(update={"api_token": token or secrets.token_urlsafe(24)})
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     store, connector = _open(settings)
-    app = create_app(ApiState(settings=settings, connector=connector, store=store))
+    proxy_metrics = ProxyMetrics()
+    state = ApiState(settings=settings, connector=connector, store=store)
+    if run_proxy:
+        state.proxy_counters = proxy_metrics.snapshot
+    app = create_app(state)
     stop = threading.Event()
     threads = []
     if run_worker:
@@ -185,12 +214,18 @@ def serve(
     for t in threads:
         t.start()
     base = f"http://{settings.api_host}:{settings.api_port}"
+    stack, proxy = contextlib.ExitStack(), None
+    if run_proxy:
+        proxy = stack.enter_context(running_in_thread(_proxy_server(settings, proxy_port, proxy_metrics)))
     console.print(f"rlqopt API on {base} (engine: {settings.backend}); token: {settings.api_token}")
+    if proxy is not None:
+        console.print(f"rlqopt proxy on {settings.api_host}:{proxy.port}: psql -h {settings.api_host} -p {proxy.port}")
     console.print("try:")
     for line in examples(base, settings.api_token):
         console.print(f"  {line}", highlight=False, soft_wrap=True)
     try:
-        uvicorn.run(app, host=settings.api_host, port=settings.api_port, log_level="info")
+        with stack:
+            uvicorn.run(app, host=settings.api_host, port=settings.api_port, log_level="info")
     finally:
         stop.set()
         for t in threads:

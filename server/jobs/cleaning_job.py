@@ -160,11 +160,14 @@ def _resume_apply(job: Job, ctx: JobContext, connector: Connector) -> dict[str, 
 
 def _engine_scores(bound: BoundSpec, connector: Connector, table: str) -> dict[str, float]:
     """Each constraint's score measured by SQL inside the engine (terms SQL cannot express are left out)."""
-    scores = {}
+    scores: dict[str, float] = {}
     for term in bound.quality.terms():
         value = term.measure(connector, table)
         if value is not None:
-            scores[term.name] = value
+            name, n = term.name, 2
+            while name in scores:  # two constraints of one kind share a name: number the later ones
+                name, n = f"{term.name} ({n})", n + 1
+            scores[name] = value
     return scores
 
 

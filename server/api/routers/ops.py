@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 from fastapi import APIRouter, Depends, Request
 from fastapi.responses import PlainTextResponse
 from pydantic import BaseModel
@@ -57,11 +59,23 @@ def _families(state: ApiState) -> list[Family]:
         ),
     ]
     if state.proxy_counters is not None:
-        for name, value in sorted(state.proxy_counters().items()):
-            families.append(
-                Family(f"rlqopt_proxy_{metric_name(name)}_total", "counter", f"Proxy counter {name}.", [({}, value)])
-            )
+        families += proxy_families(state.proxy_counters())
     return families
+
+
+def proxy_families(snapshot: Mapping[str, object]) -> list[Family]:
+    """The proxy's counters; `*_active` values are gauges, a mapping becomes one labelled counter family."""
+    out = []
+    for name, value in sorted(snapshot.items()):
+        metric = f"rlqopt_proxy_{metric_name(name)}"
+        if isinstance(value, Mapping):
+            samples = [({"reason": k}, float(v)) for k, v in sorted(value.items())]
+            out.append(Family(f"{metric}_total", "counter", f"Proxy {name}, by label.", samples))
+        elif isinstance(value, int | float):
+            kind = "gauge" if name.endswith("_active") else "counter"
+            full = metric if kind == "gauge" else f"{metric.removesuffix('_total')}_total"
+            out.append(Family(full, kind, f"Proxy {name}.", [({}, float(value))]))
+    return out
 
 
 @router.get(

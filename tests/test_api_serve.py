@@ -1,0 +1,143 @@
+"""`rlqopt serve` on an embedded DuckDB file: API, in-process worker and proxy start together, and every
+curl line it prints at start-up works as printed (run by bash, against the live server).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import duckdb
+import psycopg
+import pytest
+
+from connectors.settings import REPO_ROOT
+
+TOKEN = "serve-test-token"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _demo_db(path: Path) -> None:
+    """A tiny TPC-H-shaped database with the tables the printed examples name.
+
+    The printed cleaning example asks for the FD c_nationkey => c_mktsegment; here it holds except in
+    every 25th row, so the job has something to repair.
+    """
+    con = duckdb.connect(str(path))
+    con.execute("CREATE TABLE customer (c_custkey INTEGER, c_nationkey INTEGER, c_mktsegment VARCHAR)")
+    con.execute(
+        "INSERT INTO customer SELECT i, i % 5, CASE WHEN i % 25 = 0 THEN 'TYPO' ELSE 'SEGMENT' || (i % 5) END "
+        "FROM range(1, 201) t(i)"
+    )
+    con.execute("CREATE TABLE orders (o_orderkey INTEGER, o_custkey INTEGER)")
+    con.execute("INSERT INTO orders SELECT i, 1 + i % 200 FROM range(1, 1001) t(i)")
+    con.execute("CREATE TABLE lineitem (l_orderkey INTEGER, l_quantity INTEGER)")
+    con.execute("INSERT INTO lineitem SELECT 1 + i % 1000, i % 50 FROM range(1, 4001) t(i)")
+    con.close()
+
+
+@pytest.fixture
+def served(pg_dsn: str, tmp_path: Path) -> Iterator[tuple[subprocess.Popen[str], list[str], Path]]:
+    if shutil.which("curl") is None:
+        pytest.skip("curl is not installed: the printed examples cannot be run")
+    database = tmp_path / "demo.duckdb"
+    _demo_db(database)
+    port = _free_port()
+    log = tmp_path / "serve.log"
+    args = [sys.executable, "-m", "server.cli", "serve", "--backend", "duckdb", "--database", str(database)]
+    args += ["--jobs-dsn", pg_dsn, "--port", str(port), "--proxy-port", "0", "--token", TOKEN]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": "400", "RLQOPT_JOBS_HEARTBEAT_S": "0.2"}
+    with log.open("w") as fh:
+        proc = subprocess.Popen(args, cwd=REPO_ROOT, stdout=fh, stderr=subprocess.STDOUT, text=True, env=env)
+    try:
+        deadline = time.monotonic() + 90
+        while "Uvicorn running" not in log.read_text() and "Application startup complete" not in log.read_text():
+            assert proc.poll() is None, log.read_text()
+            assert time.monotonic() < deadline, log.read_text()
+            time.sleep(0.2)
+        curls = [line.strip() for line in log.read_text().splitlines() if line.strip().startswith("curl ")]
+        yield proc, curls, log
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def _run(line: str) -> str:
+    done = subprocess.run(["bash", "-c", line], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, (line, done.stderr)
+    return done.stdout
+
+
+def _one(curls: list[str], *, ends: str, has: str = "") -> str:
+    """The single printed example whose command ends with `ends` (and contains `has`)."""
+    matches = [c for c in curls if c.rstrip("'").endswith(ends) and has in c]
+    assert len(matches) == 1, (ends, has, curls)
+    return matches[0]
+
+
+def test_serve_starts_everything_and_its_printed_examples_work(
+    served: tuple[subprocess.Popen[str], list[str], Path],
+) -> None:
+    _, curls, log = served
+    assert len(curls) == 14
+    assert all(f"Bearer {TOKEN}" in c for c in curls if not c.endswith(("/healthz", "/openapi.json")))
+
+    assert json.loads(_run(_one(curls, ends="/healthz")))["engine"] == "duckdb"
+    assert "/v1/optimize" in json.loads(_run(_one(curls, ends="/openapi.json")))["paths"]
+    optimized = json.loads(_run(_one(curls, ends="}", has="/v1/optimize")))
+    assert optimized["changed"] is True and [a["enumerator"] for a in optimized["compare"]] == ["goo", "left_deep"]
+    explained = json.loads(_run(_one(curls, ends="}", has="/v1/explain")))
+    assert explained["rewrite"]["forced_join_order"] is True
+    assert isinstance(json.loads(_run(_one(curls, ends="/v1/models"))), list)
+    # MODEL_ID is a placeholder: as printed, it is a bad path parameter and says so.
+    assert json.loads(_run(_one(curls, ends="/activate")))["errors"][0]["field"] == "path.model_id"
+
+    submitted = _run(_one(curls, ends="}", has="/v1/cleaning/jobs"))
+    assert submitted.startswith("HTTP/1.1 202")
+    location = re.search(r"(?im)^location: (\S+)", submitted)
+    assert location is not None
+    job_id = location.group(1).rsplit("/", 1)[1]
+    with_id = [c.replace("JOB_ID", job_id) for c in curls]
+    status_line = _one(with_id, ends=f"/v1/cleaning/jobs/{job_id}")
+    deadline = time.monotonic() + 60
+    while (status := json.loads(_run(status_line)))["status"] in ("queued", "running"):
+        assert time.monotonic() < deadline, log.read_text()[-3000:]
+        time.sleep(0.3)
+    assert status["status"] == "succeeded", status
+    assert status["engine_scores_before"] == {"c_nationkey ⇒ c_mktsegment": pytest.approx(1 - 8 / 200)}, status
+    assert status["engine_scores_after"] == {"c_nationkey ⇒ c_mktsegment": 1.0}
+    events = _run(_one(with_id, ends="/events"))
+    assert "event: progress" in events and "event: succeeded" in events.rstrip().split("\n\n")[-1]
+    program = json.loads(_run(_one(with_id, ends="/program")))
+    assert program["applied"] is True and program["dialect"] == "duckdb" and program["sql"]
+    assert json.loads(_run(_one(with_id, ends="/cancel")))["status"] == 409  # it already finished
+    assert json.loads(_run(_one(with_id, ends="/acknowledge")))["acknowledged_at"]
+    assert json.loads(_run(_one(curls, ends="}", has="/v1/models")))["status"] == "queued"
+
+    proxy = re.search(r"rlqopt proxy on 127\.0\.0\.1:(\d+)", log.read_text())
+    assert proxy is not None, log.read_text()
+    with psycopg.connect(host="127.0.0.1", port=int(proxy.group(1)), user="postgres", autocommit=True) as conn:
+        typos = conn.execute("SELECT count(*) FROM customer WHERE c_mktsegment = 'TYPO'").fetchone()
+        cleaned = conn.execute(f"SELECT count(*) FROM {status['output_table']} WHERE c_mktsegment = 'TYPO'").fetchone()
+    assert typos == (8,) and cleaned == (0,)  # the source is untouched; the job wrote a cleaned copy
+    metrics = _run(_one(curls, ends="/metrics"))
+    assert "rlqopt_proxy_queries_total" in metrics
+    assert 'rlqopt_http_requests_total{method="POST",route="/v1/optimize",status="200"} 1' in metrics
