@@ -15,6 +15,7 @@ from rich.console import Console
 from connectors import Settings
 from server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer
 from server.proxy.rewriter import side_connector_factory
+from server.proxy.server import new_event_loop
 
 console = Console(stderr=True)
 
@@ -77,7 +78,11 @@ def proxy(
     server = ProxyServer(config, rewriter=rewriter)
     target = f"DuckDB {database}" if config.backend == "duckdb" else f"{config.upstream_host}:{config.upstream_port}"
     console.print(f"rlqopt proxy on {host}:{port} -> {target}; connect with: psql -h {host} -p {port} -U postgres")
-    with contextlib.suppress(KeyboardInterrupt):
-        asyncio.run(server.serve_forever())
+    with contextlib.suppress(KeyboardInterrupt), asyncio.Runner(loop_factory=new_event_loop) as runner:
+        runner.run(server.serve_forever())
     if rewriter is not None:
         rewriter.close()
+
+
+if __name__ == "__main__":  # `python -m server.commands.proxy`: the same command without the rest of the CLI
+    typer.run(proxy)

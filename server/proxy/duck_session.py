@@ -25,13 +25,13 @@ import duckdb
 
 from server.proxy import duck_values, wire
 from server.proxy.cancel import CancelRegistry
+from server.proxy.conn import Conn
 from server.proxy.metrics import ProxyMetrics
 from server.proxy.rewriter import Interceptor, session_switch
 from server.proxy.wire import Column, Frame, FrameBuffer, ProtocolViolation
 
 log = logging.getLogger("rlqopt.proxy")
 
-_CHUNK = 65536
 _FORCED_OPTIMIZERS = "join_order,build_side_probe_side"
 _USERBYID = re.compile(r"\bpg_catalog\.pg_get_userbyid\s*\(", re.I)
 _PARAM = re.compile(r"\$(\d+)")
@@ -149,13 +149,7 @@ class DuckBackend:
     def close(self) -> None:
         self._conn.close()
 
-    async def serve(
-        self,
-        reader: asyncio.StreamReader,
-        writer: asyncio.StreamWriter,
-        params: dict[str, str],
-        registry: CancelRegistry,
-    ) -> None:
+    async def serve(self, client: Conn, params: dict[str, str], registry: CancelRegistry) -> None:
         cursor = self._conn.cursor()
         with contextlib.suppress(duckdb.Error):
             cursor.execute("CREATE TEMP MACRO pg_get_userbyid(role_oid) AS 'duckdb'")
@@ -170,9 +164,8 @@ class DuckBackend:
             out += [wire.parameter_status(k, v) for k, v in _SESSION_PARAMS.items()]
             out += [wire.parameter_status("session_authorization", user), wire.backend_key_data(*key)]
             out.append(wire.ready_for_query("I"))
-            writer.write(b"".join(out))
-            await writer.drain()
-            await _DuckSession(self, cursor, reader, writer).run()
+            client.write(b"".join(out))
+            await _DuckSession(self, cursor, client).run()
         finally:
             registry.drop(key)
             cursor.close()
@@ -218,30 +211,19 @@ class DuckBackend:
 
 
 class _DuckSession:
-    def __init__(
-        self,
-        backend: DuckBackend,
-        cursor: duckdb.DuckDBPyConnection,
-        reader: asyncio.StreamReader,
-        writer: asyncio.StreamWriter,
-    ) -> None:
+    def __init__(self, backend: DuckBackend, cursor: duckdb.DuckDBPyConnection, client: Conn) -> None:
         self._b = backend
         self._cursor = cursor
-        self._r, self._w = reader, writer
+        self._client = client
         self._s = _SessionState()
 
     async def run(self) -> None:
         buf = FrameBuffer(max_length=self._b._max, allowed=wire.FRONTEND_TYPES)
         while True:
-            if buf.partial:
-                try:
-                    data = await asyncio.wait_for(self._r.read(_CHUNK), self._b._timeout)
-                except TimeoutError:
-                    raise ProtocolViolation(
-                        f"incomplete message: nothing more arrived in {self._b._timeout:g}s"
-                    ) from None
-            else:
-                data = await self._r.read(_CHUNK)
+            try:
+                data = await self._client.read_some(self._b._timeout if buf.partial else None)
+            except TimeoutError:
+                raise ProtocolViolation(f"incomplete message: nothing more arrived in {self._b._timeout:g}s") from None
             if not data:
                 return
             buf.feed(data)
@@ -250,8 +232,8 @@ class _DuckSession:
                     return
                 out = await self._on_frame(frame)
                 if out:
-                    self._w.write(b"".join(out))
-            await self._w.drain()
+                    self._client.write(b"".join(out))
+            await self._client.drain()
 
     async def _execute(self, plan: _Plan, params: list[Any]) -> _Result:
         self._b._metrics.add(queries=1)

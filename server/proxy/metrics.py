@@ -1,7 +1,8 @@
 """Counters the proxy keeps, in one small object the HTTP service can read.
 
-The proxy runs on one event loop, but the HTTP service reads from another thread,
-so updates and snapshots go through a lock.
+Only the proxy's event-loop thread changes the counters, so the per-query hot path
+increments them without a lock; `snapshot` (called from any thread, e.g. the HTTP
+service) copies them under a lock so the reason table is never read mid-update.
 """
 
 from __future__ import annotations
@@ -26,9 +27,8 @@ class ProxyMetrics:
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
 
     def add(self, **deltas: float) -> None:
-        with self._lock:
-            for name, delta in deltas.items():
-                setattr(self, name, getattr(self, name) + delta)
+        for name, delta in deltas.items():
+            setattr(self, name, getattr(self, name) + delta)
 
     def fallback(self, reason: str) -> None:
         with self._lock:

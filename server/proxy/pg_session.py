@@ -21,20 +21,23 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
+import struct
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from server.proxy import wire
 from server.proxy.cancel import CancelRegistry, upstream_cancel
+from server.proxy.conn import Conn
 from server.proxy.metrics import ProxyMetrics
 from server.proxy.rewriter import Interceptor, session_switch
 from server.proxy.wire import Frame, FrameBuffer, ProtocolViolation
 
 log = logging.getLogger("rlqopt.proxy")
 
-_CHUNK = 65536
 _PORTAL = "__rlqopt_portal"
 _FORCE = "__rlqopt_force"
 _RESTORE = "__rlqopt_restore"
@@ -46,7 +49,12 @@ _FORCE_SQL = "SELECT " + ", ".join(
 _RESTORE_SQL = "SELECT " + ", ".join(f"set_config('{g}', current_setting('rlqopt.saved_{g}'), true)" for g in _LIMITS)
 # Responses that end the server's answer to each kind of client message.
 _ENDS = {b"P": b"1", b"B": b"2", b"C": b"3", b"D": b"Tn", b"E": b"CIs"}
-_ASYNC = b"NSA"  # NoticeResponse, ParameterStatus, NotificationResponse: may arrive at any time
+_ASYNC = b"NSA"
+_SYNC_POINTS = (b"Q", b"S")  # client messages answered by ReadyForQuery (a FunctionCall is queued as b"Q")
+_HEADER = struct.Struct("!cI")  # NoticeResponse, ParameterStatus, NotificationResponse: may arrive at any time
+
+
+_Finish = Callable[[str | None, list[bytes]], None]
 
 
 @dataclass(slots=True)
@@ -59,8 +67,7 @@ class _Pending:
 class PostgresSession:
     def __init__(
         self,
-        client_reader: asyncio.StreamReader,
-        client_writer: asyncio.StreamWriter,
+        client: Conn,
         startup_raw: bytes,
         params: dict[str, str],
         *,
@@ -72,21 +79,30 @@ class PostgresSession:
         message_timeout_s: float,
         connect_timeout_s: float,
     ) -> None:
-        self._cr, self._cw = client_reader, client_writer
+        self._client = client
         self._startup_raw = startup_raw
         self.database = params.get("database") or params.get("user", "")
         self._upstream = upstream
         self._metrics = metrics
         self._registry = registry
         self._interceptor = interceptor
-        self._max = max_message_bytes
         self._timeout = message_timeout_s
         self._connect_timeout = connect_timeout_s
-        self._ur: asyncio.StreamReader | None = None
-        self._uw: asyncio.StreamWriter | None = None
+        self._up = Conn()
+        self._client_buf = FrameBuffer(max_length=max_message_bytes, allowed=wire.FRONTEND_TYPES)
+        self._up_buf = FrameBuffer(max_length=None)
         self._pending: deque[_Pending] = deque()
+        self._tracking = False  # see the module docstring: per-message bookkeeping only while the proxy edits
+        self._syncs_out = 0  # fast mode: Query/Sync/FunctionCall sent but not yet answered by ReadyForQuery
+        self._unsynced = False  # fast mode: extended-protocol messages sent since the last Sync
+        self._scan = bytearray()  # fast mode: the unfinished tail of what upstream sent (headers only matter)
+        self._skip = 0  # fast mode: bytes of a long message still to pass before the next header
         self._forced: set[str] = set()  # prepared statements whose text was rewritten
         self._helpers_ready = False
+        self._backlog: list[Frame] | None = None  # client messages held while the optimizer works
+        self._tasks: set[asyncio.Task[None]] = set()
+        self._stall: asyncio.TimerHandle | None = None
+        self._ended: asyncio.Future[BaseException | None] | None = None
         self.enabled = True
         self.status = "I"
         self.key: tuple[int, int] | None = None
@@ -94,80 +110,64 @@ class PostgresSession:
     # -- lifecycle ------------------------------------------------------------
 
     async def run(self) -> None:
+        loop = asyncio.get_running_loop()
+        host, port = self._upstream
         try:
-            reader, writer = await asyncio.wait_for(asyncio.open_connection(*self._upstream), self._connect_timeout)
+            await asyncio.wait_for(loop.create_connection(lambda: self._up, host, port), self._connect_timeout)
         except (OSError, TimeoutError) as exc:
             self._metrics.add(errors=1)
-            host, port = self._upstream
             await self._fatal(f"rlqopt proxy cannot reach upstream PostgreSQL at {host}:{port}: {exc}", "08006")
             return
-        self._ur, self._uw = reader, writer
         try:
-            writer.write(self._startup_raw)
+            self._up.write(self._startup_raw)
             if not await self._authenticate():
                 return
-            tasks = [asyncio.create_task(self._pump_client()), asyncio.create_task(self._pump_upstream())]
-            try:
-                done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
-            finally:
-                for task in tasks:
-                    task.cancel()
-            for task in done:
-                failure = task.exception()
-                if isinstance(failure, ProtocolViolation):
-                    self._metrics.add(errors=1)
-                    log.warning("closing session on %s: %s", self.database, failure)
-                    await self._fatal(str(failure), "08P01")
-                elif isinstance(failure, ConnectionError):
-                    pass  # the peer went away; nothing left to tell it
-                elif failure is not None:
-                    self._metrics.add(errors=1)
-                    log.error("proxy session failed", exc_info=failure)
-                    await self._fatal(f"rlqopt proxy internal error: {type(failure).__name__}: {failure}", "XX000")
+            self._ended = loop.create_future()
+            self._client.peer, self._up.peer = self._up, self._client
+            self._up.relay(self._on_upstream_data)
+            self._client.relay(self._on_client_data)
+            assert self._client.closed is not None and self._up.closed is not None
+            watched: list[asyncio.Future[Any]] = [self._client.closed, self._up.closed, self._ended]
+            await asyncio.wait(watched, return_when=asyncio.FIRST_COMPLETED)
+            failure = self._ended.result() if self._ended.done() else None
+            if isinstance(failure, ProtocolViolation):
+                self._metrics.add(errors=1)
+                log.warning("closing session on %s: %s", self.database, failure)
+                await self._fatal(str(failure), "08P01")
+            elif failure is not None and not isinstance(failure, ConnectionError):
+                self._metrics.add(errors=1)
+                log.error("proxy session failed", exc_info=failure)
+                await self._fatal(f"rlqopt proxy internal error: {type(failure).__name__}: {failure}", "XX000")
         finally:
+            for task in self._tasks:
+                task.cancel()
+            if self._stall is not None:
+                self._stall.cancel()
             self._registry.drop(self.key)
-            await self._close_upstream()
+            self._up.write(wire.message(b"X"))
+            self._up.close()
+            await self._up.wait_closed()
 
-    async def _close_upstream(self) -> None:
-        if self._uw is None:
-            return
-        with contextlib.suppress(Exception):
-            if not self._uw.is_closing():
-                self._uw.write(wire.message(b"X"))
-            self._uw.close()
-            await asyncio.wait_for(self._uw.wait_closed(), 1.0)
+    def _end(self, failure: BaseException | None = None) -> None:
+        if self._ended is not None and not self._ended.done():
+            self._ended.set_result(failure)
 
     async def _fatal(self, text: str, code: str) -> None:
         with contextlib.suppress(Exception):
-            self._cw.write(wire.error_response(text, code=code, severity="FATAL"))
-            await asyncio.wait_for(self._cw.drain(), 1.0)
-
-    async def _read(self, reader: asyncio.StreamReader, buf: FrameBuffer, who: str) -> bytes:
-        """Next chunk; a message left half-sent longer than the timeout is a protocol violation."""
-        if not buf.partial:
-            return await reader.read(_CHUNK)
-        try:
-            return await asyncio.wait_for(reader.read(_CHUNK), self._timeout)
-        except TimeoutError:
-            raise ProtocolViolation(
-                f"incomplete message from {who}: nothing more arrived in {self._timeout:g}s"
-            ) from None
+            self._client.write(wire.error_response(text, code=code, severity="FATAL"))
+            await asyncio.wait_for(self._client.drain(), 1.0)
 
     # -- authentication: relayed, never terminated here -------------------------
 
     async def _authenticate(self) -> bool:
         """Relay the upstream's authentication exchange until ReadyForQuery; False if it ended the session."""
-        assert self._ur is not None and self._uw is not None
-        up = FrameBuffer(max_length=None)
-        client = FrameBuffer(max_length=self._max, allowed=frozenset(b"p"))
         while True:
-            await self._uw.drain()
-            data = await self._ur.read(_CHUNK)
+            data = await self._up.read_some(self._timeout)
             if not data:
                 return False
-            up.feed(data)
+            self._up_buf.feed(data)
             out: list[bytes] = []
-            for frame in up.frames():
+            for frame in self._up_buf.frames():
                 if frame.type == b"K":
                     pid, secret = int.from_bytes(frame.body[:4]), int.from_bytes(frame.body[4:8])
                     host, port = self._upstream
@@ -175,89 +175,196 @@ class PostgresSession:
                     out.append(wire.backend_key_data(*self.key))
                     continue
                 out.append(frame.raw)
-                if frame.type == b"E":
-                    self._cw.write(b"".join(out))
-                    await self._cw.drain()
-                    return False
-                if frame.type == b"Z":
-                    self.status = frame.body[:1].decode()
-                    self._cw.write(b"".join(out))
-                    await self._cw.drain()
-                    return True
+                if frame.type in (b"E", b"Z"):
+                    self._client.write(b"".join(out))
+                    self.status = frame.body[:1].decode() if frame.type == b"Z" else self.status
+                    return frame.type == b"Z"
                 if frame.type == b"R" and int.from_bytes(frame.body[:4]) not in (0, 12):
                     # Every request except Ok and SASLFinal expects exactly one answer from the client.
-                    self._cw.write(b"".join(out))
+                    self._client.write(b"".join(out))
                     out.clear()
-                    await self._cw.drain()
-                    answer = await self._one_client_frame(client)
+                    answer = await self._one_client_frame()
                     if answer is None:
                         return False
-                    self._uw.write(answer.raw)
+                    self._up.write(answer.raw)
             if out:
-                self._cw.write(b"".join(out))
-                await self._cw.drain()
+                self._client.write(b"".join(out))
 
-    async def _one_client_frame(self, buf: FrameBuffer) -> Frame | None:
+    async def _one_client_frame(self) -> Frame | None:
         while True:
-            for frame in buf.frames():
-                return frame
-            data = await self._read(self._cr, buf, "client")
+            frames = self._client_buf.frames()
+            if frames:
+                if frames[0].type != b"p" or len(frames) > 1:
+                    raise ProtocolViolation(
+                        f"expected a password message during authentication, got {frames[0].type!r}"
+                    )
+                return frames[0]
+            try:
+                data = await self._client.read_some(self._timeout)
+            except TimeoutError:
+                raise ProtocolViolation(f"no authentication answer from the client in {self._timeout:g}s") from None
             if not data:
                 return None
-            buf.feed(data)
+            self._client_buf.feed(data)
 
     # -- client -> upstream -------------------------------------------------------
 
-    async def _pump_client(self) -> None:
-        assert self._uw is not None
-        buf = FrameBuffer(max_length=self._max, allowed=wire.FRONTEND_TYPES)
-        while True:
-            data = await self._read(self._cr, buf, "client")
-            if not data:
-                return
+    def _on_client_data(self, data: bytes) -> None:
+        try:
+            buf = self._client_buf
             buf.feed(data)
+            frames = buf.frames()
+            self._watch_stall(buf.partial)
+            if self._backlog is not None:
+                self._backlog.extend(frames)
+            else:
+                self._process(frames)
+        except Exception as exc:
+            self._end(exc)
+
+    def _watch_stall(self, partial: bool) -> None:
+        """A message left half-sent for longer than the timeout ends the session instead of holding it open."""
+        if self._stall is not None:
+            self._stall.cancel()
+            self._stall = None
+        if partial:
+            message = f"incomplete message from client: nothing more arrived in {self._timeout:g}s"
+            self._stall = asyncio.get_running_loop().call_later(
+                self._timeout, lambda: self._end(ProtocolViolation(message))
+            )
+
+    def _flush(self, out: list[bytes]) -> None:
+        if out:
+            self._up.write(b"".join(out))
+            out.clear()
+
+    def _process(self, frames: list[Frame]) -> None:
+        out: list[bytes] = []
+        for i, frame in enumerate(frames):
+            ask = self._query_or_parse(frame, out) if frame.type in (b"Q", b"P") else None
+            if ask is not None:
+                self._flush(out)
+                self._backlog = frames[i + 1 :]
+                self._client.pause("optimizer")
+                task = asyncio.get_running_loop().create_task(self._rewrite_then_continue(*ask))
+                self._tasks.add(task)
+                task.add_done_callback(self._tasks.discard)
+                return
+            if frame.type not in (b"Q", b"P") and self._on_client(frame, out):
+                self._flush(out)
+                self._end()
+                return
+        self._flush(out)
+
+    async def _rewrite_then_continue(self, sql: str, allow_params: bool, finish: _Finish) -> None:
+        try:
+            assert self._interceptor is not None
+            new_sql = await self._interceptor.rewrite(sql, database=self.database, allow_params=allow_params)
             out: list[bytes] = []
-            for frame in buf.frames():
-                if await self._on_client(frame, out):
-                    self._uw.write(b"".join(out))
-                    return
-            if out:
-                self._uw.write(b"".join(out))
-                await self._uw.drain()
+            finish(new_sql, out)
+            self._flush(out)
+            backlog, self._backlog = self._backlog or [], None
+            self._process(backlog)
+            if self._backlog is None:
+                self._client.resume("optimizer")
+        except Exception as exc:
+            self._end(exc)
 
     def _send(self, out: list[bytes], raw: bytes, kind: bytes | None, **pending: object) -> None:
-        if kind is not None:
-            self._pending.append(_Pending(kind, **pending))  # type: ignore[arg-type]
         out.append(raw)
+        if kind is None:
+            return
+        if self._tracking:
+            self._pending.append(_Pending(kind, **pending))  # type: ignore[arg-type]
+        elif kind in _SYNC_POINTS:
+            self._syncs_out += 1
+            self._unsynced = self._unsynced and kind != b"S"
+        else:
+            self._unsynced = True
 
-    async def _rewrite(self, sql: str, *, allow_params: bool) -> str | None:
-        if self._interceptor is None or not self.enabled or self.status == "E":
-            return None
-        return await self._interceptor.rewrite(sql, database=self.database, allow_params=allow_params)
+    def _can_edit(self) -> bool:
+        """Whether the proxy may send something other than the client's bytes, starting tracking if needed.
 
-    async def _on_client(self, frame: Frame, out: list[bytes]) -> bool:
-        """Queue what to send upstream for one client message; True once the client said Terminate."""
-        kind = frame.type
-        if kind == b"Q":
-            self._metrics.add(queries=1)
+        Tracking starts only from a quiet point (every earlier message answered), so the queue
+        never has to account for responses that were already on their way; a client that is
+        mid-pipeline gets its statement forwarded unchanged instead (a counted fallback).
+        """
+        if self._tracking:
+            return True
+        if self._syncs_out or self._unsynced or self._scan or self._skip:
+            return False
+        self._tracking = True
+        return True
+
+    def _wants(self, sql: str, *, allow_params: bool) -> bool:
+        return (
+            self._interceptor is not None
+            and self.enabled
+            and self.status != "E"
+            and self._interceptor.wants(sql, allow_params=allow_params)
+        )
+
+    def _query_or_parse(self, frame: Frame, out: list[bytes]) -> tuple[str, bool, _Finish] | None:
+        """Handle a Query or Parse; when the optimizer must be asked first, return (sql, allow_params, finish)."""
+        if frame.type == b"Q":
+            self._metrics.queries += 1
             self._forced.discard("")  # a simple Query destroys the unnamed statement
             try:
                 sql = wire.query_text(frame.body)
             except ProtocolViolation:
                 self._send(out, frame.raw, b"Q")  # let the server word the rejection
-                return False
-            self._note_switch(sql)
-            new_sql = await self._rewrite(sql, allow_params=False)
-            if new_sql is None:
+                return None
+            if b"rlqopt" in frame.body:
+                self._note_switch(sql)
+            if not self._wants(sql, allow_params=False):
                 self._send(out, frame.raw, b"Q")
-            else:
-                self._simple_as_extended(new_sql, out)
-        elif kind == b"P":
-            await self._on_parse(frame, out)
-        elif kind == b"B":
+                return None
+            return sql, False, functools.partial(self._finish_query, frame)
+        try:
+            msg = wire.parse_parse(frame.body)
+        except ProtocolViolation:
+            self._send(out, frame.raw, b"P")
+            return None
+        if b"rlqopt" in frame.body:
+            self._note_switch(msg.sql)
+        if not self._wants(msg.sql, allow_params=True):
+            self._finish_parse(frame, msg, None, out)
+            return None
+        return msg.sql, True, functools.partial(self._finish_parse, frame, msg)
+
+    def _finish_query(self, frame: Frame, new_sql: str | None, out: list[bytes]) -> None:
+        if new_sql is not None and self._editable():
+            self._simple_as_extended(new_sql, out)
+        else:
+            self._send(out, frame.raw, b"Q")
+
+    def _editable(self) -> bool:
+        if self._can_edit():
+            return True
+        self._metrics.fallback("client pipeline busy")
+        log.warning("fallback: a rewrite arrived while the client's pipeline was busy; the original runs")
+        return False
+
+    def _finish_parse(self, frame: Frame, msg: wire.ParseMsg, new_sql: str | None, out: list[bytes]) -> None:
+        was_forced = msg.name in self._forced
+
+        def revert() -> None:  # a failed Parse leaves the old statement (if any) in place
+            (self._forced.add if was_forced else self._forced.discard)(msg.name)
+
+        if new_sql is None or not self._editable():
+            self._forced.discard(msg.name)
+            self._send(out, frame.raw, b"P", on_error=revert)
+        else:
+            self._forced.add(msg.name)
+            self._send(out, wire.parse(msg.name, new_sql, msg.param_oids), b"P", on_error=revert)
+
+    def _on_client(self, frame: Frame, out: list[bytes]) -> bool:
+        """Queue what to send upstream for one client message other than Query/Parse; True on Terminate."""
+        kind = frame.type
+        if kind == b"B":
             self._on_bind(frame, out)
         elif kind == b"E":
-            self._metrics.add(queries=1)
+            self._metrics.queries += 1
             self._send(out, frame.raw, b"E")
         elif kind == b"C":
             with contextlib.suppress(ProtocolViolation):
@@ -282,32 +389,12 @@ class PostgresSession:
             self.enabled = switch
             log.info("interception %s for a session on %s", "on" if switch else "off", self.database)
 
-    async def _on_parse(self, frame: Frame, out: list[bytes]) -> None:
-        try:
-            msg = wire.parse_parse(frame.body)
-        except ProtocolViolation:
-            self._send(out, frame.raw, b"P")
-            return
-        self._note_switch(msg.sql)
-        was_forced = msg.name in self._forced
-
-        def revert() -> None:  # a failed Parse leaves the old statement (if any) in place
-            (self._forced.add if was_forced else self._forced.discard)(msg.name)
-
-        new_sql = await self._rewrite(msg.sql, allow_params=True)
-        if new_sql is None:
-            self._forced.discard(msg.name)
-            self._send(out, frame.raw, b"P", on_error=revert)
-        else:
-            self._forced.add(msg.name)
-            self._send(out, wire.parse(msg.name, new_sql, msg.param_oids), b"P", on_error=revert)
-
     def _on_bind(self, frame: Frame, out: list[bytes]) -> None:
         try:
             _, statement = wire.bind_names(frame.body)
         except ProtocolViolation:
             statement = None
-        if statement is None or statement not in self._forced:
+        if statement is None or statement not in self._forced or not self._editable():
             self._send(out, frame.raw, b"B")
             return
         self._helper(_FORCE, out)
@@ -346,18 +433,53 @@ class PostgresSession:
 
     # -- upstream -> client -------------------------------------------------------
 
-    async def _pump_upstream(self) -> None:
-        assert self._ur is not None
-        buf = FrameBuffer(max_length=None)
-        while True:
-            data = await self._ur.read(_CHUNK)
-            if not data:
+    def _on_upstream_data(self, data: bytes) -> None:
+        try:
+            if not self._tracking:
+                self._client.write(data)
+                self._scan_fast(data)
                 return
-            buf.feed(data)
-            out = [frame.raw for frame in buf.frames() if self._route(frame)]
+            self._up_buf.feed(data)
+            out = [frame.raw for frame in self._up_buf.frames() if self._route(frame)]
             if out:
-                self._cw.write(b"".join(out))
-                await self._cw.drain()
+                self._client.write(b"".join(out))
+            if not self._pending and not self._up_buf.partial:
+                self._tracking, self._syncs_out, self._unsynced = False, 0, False
+        except Exception as exc:
+            self._end(exc)
+
+    def _scan_fast(self, data: bytes) -> None:
+        """Fast mode: the bytes already went to the client; only note ReadyForQuery, errors and DEALLOCATEs."""
+        if self._skip >= len(data):
+            self._skip -= len(data)
+            return
+        buf = self._scan
+        buf += memoryview(data)[self._skip :]
+        self._skip = 0
+        pos, n = 0, len(buf)
+        while n - pos >= 5:
+            kind, length = _HEADER.unpack_from(buf, pos)
+            end = pos + 1 + length
+            if kind == b"Z":
+                if end > n:
+                    break
+                self.status = chr(buf[pos + 5])
+                self._syncs_out = max(0, self._syncs_out - 1)
+            elif kind == b"C":
+                if end > n:
+                    break
+                if buf.startswith((b"DEALLOCATE", b"DISCARD"), pos + 5):
+                    self._helpers_ready = False
+                    if buf.startswith((b"DEALLOCATE ALL\0", b"DISCARD ALL\0"), pos + 5):
+                        self._forced.clear()
+            elif kind == b"E":
+                self._metrics.server_errors += 1
+            if end > n:  # a long message (a big DataRow): pass over its body without buffering it
+                self._skip = end - n
+                pos = n
+                break
+            pos = end
+        del buf[:pos]
 
     def _route(self, frame: Frame) -> bool:
         """Advance the pending queue past one server message; True if the client should see it."""
@@ -378,7 +500,7 @@ class PostgresSession:
             return True
         head = pending[0]
         if kind == b"E":
-            self._metrics.add(server_errors=1)
+            self._metrics.server_errors += 1
             if head.kind == b"Q":
                 return True
             # Extended protocol: the server now discards everything up to Sync.

@@ -47,28 +47,29 @@ class Rewriter(Protocol):
 
 # -- cheap text checks ---------------------------------------------------------
 
-_LEADING_NOISE = re.compile(r"^(?:\s+|--[^\n]*\n?|/\*.*?\*/|\()*", re.S)
-_FROM = re.compile(r"\bfrom\b", re.I)
-_JOIN_OR_COMMA = re.compile(r",|\bjoin\b", re.I)
+_LEADING_COMMENTS = re.compile(r"^(?:\s+|--[^\n]*\n?|/\*.*?\*/|\()*", re.S)
 _POSITIONAL = re.compile(r"\$\d")
 
 
 def is_candidate(sql: str, *, allow_params: bool) -> bool:
     """Could this be a SELECT over several relations? False negatives are fine, false positives cost a parse.
 
-    Simple-protocol text never legitimately holds ``$n`` parameters, so those are left to
-    the server to reject exactly as it would without the proxy.
+    It runs on every statement the proxy relays, so it sticks to C-speed string methods
+    (a regular expression only when the text starts with a comment). Simple-protocol text
+    never legitimately holds ``$n`` parameters, so those are left to the server to reject
+    exactly as it would without the proxy.
     """
-    text = _LEADING_NOISE.sub("", sql, count=1)
-    head = text[:6].lower()
-    if not (head.startswith("select") or head.startswith("with")):
+    text = sql.lower().lstrip(" \t\r\n(")
+    if text.startswith(("--", "/*")):
+        text = _LEADING_COMMENTS.sub("", text, count=1)
+    if not text.startswith(("select", "with")):
+        return False
+    at = text.find("from")
+    if at < 0 or (text.find(",", at) < 0 and text.find("join", at) < 0):
         return False
     if ";" in text.rstrip().rstrip(";"):
         return False
-    if not allow_params and _POSITIONAL.search(text):
-        return False
-    found = _FROM.search(text)
-    return found is not None and _JOIN_OR_COMMA.search(text, found.end()) is not None
+    return allow_params or _POSITIONAL.search(text) is None
 
 
 _SWITCH = re.compile(
@@ -201,6 +202,11 @@ class Interceptor:
             return self._rewriter.rewrite(sql, database=database)
         except Exception as exc:  # a rewriter bug must never reach a client
             return RewriteOutcome(None, f"optimizer error: {type(exc).__name__}: {exc}", 0.0, fallback=True)
+
+    @staticmethod
+    def wants(sql: str, *, allow_params: bool) -> bool:
+        """The cheap check the relay makes before pausing a client for the optimizer."""
+        return is_candidate(sql, allow_params=allow_params)
 
     async def rewrite(self, sql: str, *, database: str, allow_params: bool) -> str | None:
         """The SQL to run instead of `sql`, or None to forward the original bytes."""

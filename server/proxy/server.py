@@ -12,12 +12,13 @@ import logging
 import ssl
 import struct
 import threading
-from collections.abc import Iterator
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Coroutine, Iterator
+from typing import TYPE_CHECKING, Any
 
 from server.proxy import wire
 from server.proxy.cancel import CancelRegistry
 from server.proxy.config import ProxyConfig
+from server.proxy.conn import Conn
 from server.proxy.metrics import ProxyMetrics
 from server.proxy.pg_session import PostgresSession
 from server.proxy.rewriter import Interceptor, Rewriter
@@ -27,6 +28,18 @@ if TYPE_CHECKING:
     from server.proxy.duck_session import DuckBackend
 
 log = logging.getLogger("rlqopt.proxy")
+
+
+class _ClientConn(Conn):
+    """An accepted client socket; each one starts its own session task."""
+
+    def __init__(self, start: Callable[[Conn], Coroutine[Any, Any, None]]) -> None:
+        super().__init__()
+        self._start = start
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        super().connection_made(transport)
+        asyncio.get_running_loop().create_task(self._start(self))
 
 
 class ProxyServer:
@@ -70,7 +83,10 @@ class ProxyServer:
                 max_message_bytes=self.config.max_message_bytes,
                 message_timeout_s=self.config.message_timeout_s,
             )
-        self._server = await asyncio.start_server(self._accept, self.config.listen_host, self.config.listen_port)
+        loop = asyncio.get_running_loop()
+        self._server = await loop.create_server(
+            lambda: _ClientConn(self._accept), self.config.listen_host, self.config.listen_port
+        )
         log.info("rlqopt proxy listening on %s:%d (%s)", self.config.listen_host, self.port, self.config.backend)
 
     async def stop(self) -> None:
@@ -98,12 +114,12 @@ class ProxyServer:
 
     # -- one connection -------------------------------------------------------------
 
-    async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    async def _accept(self, client: Conn) -> None:
         task = asyncio.current_task()
         assert task is not None
         self._sessions.add(task)
         try:
-            await self._connection(reader, writer)
+            await self._connection(client)
         except (ConnectionError, asyncio.IncompleteReadError):
             pass
         except asyncio.CancelledError:
@@ -111,48 +127,37 @@ class ProxyServer:
         except ProtocolViolation as exc:
             self.metrics.add(errors=1)
             log.warning("rejected connection: %s", exc)
-            with contextlib.suppress(Exception):
-                writer.write(wire.error_response(str(exc), severity="FATAL"))
-                await writer.drain()
+            client.write(wire.error_response(str(exc), severity="FATAL"))
         except Exception:
             self.metrics.add(errors=1)
             log.exception("connection failed")
         finally:
             self._sessions.discard(task)
-            with contextlib.suppress(Exception):
-                writer.close()
-                await asyncio.wait_for(writer.wait_closed(), 1.0)
+            client.close()
+            await client.wait_closed()
 
-    async def _startup_packet(self, reader: asyncio.StreamReader) -> tuple[int, bytes, bytes]:
+    async def _startup_packet(self, client: Conn) -> tuple[int, bytes, bytes]:
         """(protocol code, body after the code, raw packet), read within the message timeout."""
-
-        async def read() -> tuple[int, bytes, bytes]:
-            header = await reader.readexactly(4)
-            length = wire.parse_startup_header(header)
-            body = await reader.readexactly(length - 4)
-            (code,) = struct.unpack_from("!I", body)
-            return code, body[4:], header + body
-
+        timeout = self.config.message_timeout_s
         try:
-            return await asyncio.wait_for(read(), self.config.message_timeout_s)
+            header = await client.read_exactly(4, timeout)
+            length = wire.parse_startup_header(header)
+            body = await client.read_exactly(length - 4, timeout)
         except TimeoutError:
-            raise ProtocolViolation(f"no complete startup packet within {self.config.message_timeout_s:g}s") from None
+            raise ProtocolViolation(f"no complete startup packet within {timeout:g}s") from None
+        (code,) = struct.unpack_from("!I", body)
+        return code, body[4:], header + body
 
-    async def _connection(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        code, body, raw = await self._startup_packet(reader)
+    async def _connection(self, client: Conn) -> None:
+        code, body, raw = await self._startup_packet(client)
         if code == wire.SSL_REQUEST:
-            if self._tls is None:
-                writer.write(b"N")
-                await writer.drain()
-            else:
-                writer.write(b"S")
-                await writer.drain()
-                await writer.start_tls(self._tls)
-            code, body, raw = await self._startup_packet(reader)
+            client.write(b"N" if self._tls is None else b"S")
+            if self._tls is not None:
+                await client.start_tls(self._tls)
+            code, body, raw = await self._startup_packet(client)
         if code == wire.GSSENC_REQUEST:
-            writer.write(b"N")
-            await writer.drain()
-            code, body, raw = await self._startup_packet(reader)
+            client.write(b"N")
+            code, body, raw = await self._startup_packet(client)
         if code == wire.CANCEL_REQUEST:
             await self._cancel(body)
             return
@@ -163,11 +168,10 @@ class ProxyServer:
         self.metrics.add(sessions_opened=1, sessions_active=1)
         try:
             if self._duck is not None:
-                await self._duck.serve(reader, writer, params, self.registry)
+                await self._duck.serve(client, params, self.registry)
             else:
                 await PostgresSession(
-                    reader,
-                    writer,
+                    client,
                     raw,
                     params,
                     upstream=(self.config.upstream_host, self.config.upstream_port),
@@ -193,10 +197,19 @@ class ProxyServer:
         await action()
 
 
+def new_event_loop() -> asyncio.AbstractEventLoop:
+    """uvloop when installed (the relay spends most of its time in the event loop), else asyncio's own."""
+    try:
+        import uvloop
+    except ImportError:
+        return asyncio.new_event_loop()
+    return uvloop.new_event_loop()
+
+
 @contextlib.contextmanager
 def running_in_thread(server: ProxyServer) -> Iterator[ProxyServer]:
     """Run `server` on its own event loop in a daemon thread; for tests and embedding next to sync code."""
-    loop = asyncio.new_event_loop()
+    loop = new_event_loop()
     ready = threading.Event()
     failure: list[BaseException] = []
 

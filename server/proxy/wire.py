@@ -8,8 +8,9 @@ share one definition of what a well-formed message is.
 from __future__ import annotations
 
 import struct
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 PROTOCOL_V3 = 196608
 SSL_REQUEST = 80877103
@@ -30,9 +31,11 @@ class ProtocolViolation(Exception):
     """The peer broke the framing rules; the session must answer with an error and close."""
 
 
-@dataclass(frozen=True)
-class Frame:
-    """One typed message: `raw` is the exact bytes received, so a relay can forward it untouched."""
+class Frame(NamedTuple):
+    """One typed message: `raw` is the exact bytes received, so a relay can forward it untouched.
+
+    A NamedTuple rather than a dataclass: one is built per message on the relay's hot path.
+    """
 
     type: bytes
     body: bytes
@@ -59,8 +62,10 @@ class FrameBuffer:
         """True while part of a message has arrived but not all of it."""
         return len(self._buf) > 0
 
-    def frames(self) -> Iterator[Frame]:
+    def frames(self) -> list[Frame]:
+        """Every complete message received so far, removed from the buffer; a partial one stays."""
         buf = self._buf
+        out: list[Frame] = []
         pos = 0
         try:
             while len(buf) - pos >= 5:
@@ -75,10 +80,11 @@ class FrameBuffer:
                 if end > len(buf):
                     break
                 raw = bytes(buf[pos:end])
-                yield Frame(kind, raw[5:], raw)
+                out.append(Frame(kind, raw[5:], raw))
                 pos = end
         finally:
             del buf[:pos]
+        return out
 
 
 def parse_startup_header(header: bytes) -> int:

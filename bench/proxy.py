@@ -1,0 +1,456 @@
+"""What the proxy costs: pgbench -S throughput through rlqopt, directly, and through PgBouncer; JOB latency added.
+
+Part 1 runs ``pgbench -S`` (select-only, simple protocol) with the same clients and duration
+three ways, interleaved in rounds so that load from elsewhere on a shared machine hits all
+three alike: straight at PostgreSQL, through ``rlqopt proxy`` with interception on (a
+separate process, as deployed), and through PgBouncer in session mode (started here on
+loopback, installed with apt-get when missing). Each proxy is reported as a ratio of its
+TPS to direct TPS measured in the same run.
+
+Part 2 runs every JOB query (on the synthetic IMDB the workloads package builds) directly
+and through the proxy, which rewrites it. The proxy's first run of a text includes
+planning; later runs hit its rewrite cache. Added latency is proxy minus direct wall
+time per query, reported separately from the planning time the proxy logged, and the
+query's own plan change is part of it (that is what a client would see).
+
+    .venv/bin/python -m bench.proxy                 # 3 x 10 s of pgbench per target, all JOB queries
+    .venv/bin/python -m bench.proxy --seconds 3 --rounds 1 --job-limit 10   # a quick look
+
+Writes docs/results/proxy.md, proxy_tps.csv, proxy_job.csv and proxy.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import os
+import re
+import shutil
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import psycopg
+from psycopg import sql
+from psycopg.conninfo import conninfo_to_dict, make_conninfo
+from rich.console import Console
+from rich.progress import track
+from rich.table import Table
+
+from connectors import Settings
+from server.proxy.rewriter import fingerprint
+
+PG_BIN = Path("/usr/lib/postgresql/15/bin")
+RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results"
+console = Console()
+
+
+@dataclass(frozen=True)
+class TpsRun:
+    target: str
+    clients: int
+    seconds: int
+    tps: float
+    latency_ms: float
+    transactions: int
+    failed: int
+    ratio_to_direct: float
+
+
+@dataclass(frozen=True)
+class JobRun:
+    query: str
+    direct_ms: float
+    proxy_first_ms: float
+    proxy_cached_ms: float
+    planning_ms: float
+    added_first_ms: float
+    added_cached_ms: float
+    rewritten: bool
+
+
+# -- processes -------------------------------------------------------------------
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_port(port: int, proc: subprocess.Popen[bytes], what: str, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise SystemExit(f"{what} exited with code {proc.returncode} before listening on port {port}")
+        with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), timeout=0.5):
+            return
+        time.sleep(0.1)
+    raise SystemExit(f"{what} did not listen on port {port} within {timeout_s:g}s")
+
+
+@contextlib.contextmanager
+def _process(cmd: list[str], port: int, what: str, log: Path, **kw: object) -> Iterator[subprocess.Popen[bytes]]:
+    with log.open("wb") as out:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, **kw)  # type: ignore[call-overload]
+        try:
+            _wait_port(port, proc, what)
+            yield proc
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def _pgbouncer_binary() -> str:
+    found = shutil.which("pgbouncer") or ("/usr/sbin/pgbouncer" if Path("/usr/sbin/pgbouncer").exists() else None)
+    if found:
+        return found
+    if os.geteuid() == 0 and shutil.which("apt-get"):
+        console.print("pgbouncer is missing: installing the Debian package with apt-get")
+        subprocess.run(["apt-get", "update", "-q"], check=False, capture_output=True)
+        subprocess.run(["apt-get", "install", "-y", "-q", "pgbouncer"], check=True, capture_output=True)
+        return shutil.which("pgbouncer") or "/usr/sbin/pgbouncer"
+    raise SystemExit("pgbouncer is not installed: run `sudo apt-get install -y pgbouncer` and start this again")
+
+
+@contextlib.contextmanager
+def _pgbouncer(dsn: str, workdir: Path) -> Iterator[int]:
+    """PgBouncer in session mode on loopback, trusting the local user as PostgreSQL does here."""
+    info = conninfo_to_dict(dsn)
+    port = _free_port()
+    workdir.chmod(0o777)  # pgbouncer refuses to run as root, so it may run as postgres and write here
+    (workdir / "users.txt").write_text(f'"{info["user"]}" ""\n')
+    ini = workdir / "pgbouncer.ini"
+    ini.write_text(
+        "[databases]\n"
+        f"* = host={info.get('host', '127.0.0.1')} port={info.get('port', 5432)}\n"
+        "[pgbouncer]\n"
+        f"listen_addr = 127.0.0.1\nlisten_port = {port}\nunix_socket_dir =\n"
+        f"auth_type = trust\nauth_file = {workdir / 'users.txt'}\npool_mode = session\n"
+        "max_client_conn = 200\ndefault_pool_size = 50\n"
+        f"logfile = {workdir / 'pgbouncer.log'}\npidfile = {workdir / 'pgbouncer.pid'}\n"
+    )
+    for path in workdir.iterdir():
+        path.chmod(0o666)
+    cmd = [_pgbouncer_binary(), str(ini)]
+    if os.geteuid() == 0:
+        cmd[1:1] = ["-u", "postgres"]
+    with _process(cmd, port, "pgbouncer", workdir / "pgbouncer.out"):
+        yield port
+
+
+@contextlib.contextmanager
+def _rlqopt(dsn: str, log: Path) -> Iterator[int]:
+    port = _free_port()
+    cmd = [sys.executable, "-m", "server.commands.proxy", "--port", str(port), "--dsn", dsn, "--log-level", "INFO"]
+    with _process(cmd, port, "rlqopt proxy", log, cwd=Path(__file__).resolve().parent.parent):
+        yield port
+
+
+# -- part 1: pgbench --------------------------------------------------------------
+
+
+def _pgbench(dsn: str, port: int, args: list[str]) -> str:
+    info = conninfo_to_dict(dsn)
+    cmd = [str(PG_BIN / "pgbench"), "-h", "127.0.0.1", "-p", str(port), "-U", str(info["user"]), *args]
+    run = subprocess.run([*cmd, str(info["dbname"])], capture_output=True, text=True)
+    if run.returncode != 0:
+        raise SystemExit(f"pgbench failed on port {port}: {run.stderr.strip()}")
+    return run.stdout
+
+
+def _number(pattern: str, text: str) -> float:
+    found = re.search(pattern, text)
+    if found is None:
+        raise SystemExit(f"pgbench output lacks {pattern!r}:\n{text}")
+    return float(found.group(1))
+
+
+def _tps_run(target: str, dsn: str, port: int, clients: int, threads: int, seconds: int) -> TpsRun:
+    out = _pgbench(dsn, port, ["-S", "-n", "-c", str(clients), "-j", str(threads), "-T", str(seconds)])
+    return TpsRun(
+        target,
+        clients,
+        seconds,
+        _number(r"tps = ([\d.]+)", out),
+        _number(r"latency average = ([\d.]+) ms", out),
+        int(_number(r"number of transactions actually processed: (\d+)", out)),
+        int(_number(r"number of failed transactions: (\d+)", out)),
+        0.0,
+    )
+
+
+def _ensure_database(server_dsn: str, name: str) -> str:
+    with psycopg.connect(server_dsn, autocommit=True) as conn:
+        exists = conn.execute("SELECT 1 FROM pg_database WHERE datname = %s", (name,)).fetchone()
+        if not exists:
+            conn.execute(sql.SQL("CREATE DATABASE {}").format(sql.Identifier(name)))
+    info = conninfo_to_dict(server_dsn)
+    info["dbname"] = name
+    return make_conninfo(**info)  # type: ignore[arg-type]
+
+
+def run_tps(
+    server_dsn: str, *, clients: int, threads: int, seconds: int, rounds: int, scale: int, workdir: Path
+) -> list[TpsRun]:
+    """Each target gets `rounds` runs of `seconds`, interleaved, so load from elsewhere hits all three alike."""
+    dsn = _ensure_database(server_dsn, "rlqopt_bench_pgbench")
+    info = conninfo_to_dict(dsn)
+    direct_port = int(str(info.get("port") or 5432))
+    console.print(f"pgbench -i -s {scale} on {info['dbname']}")
+    _pgbench(dsn, direct_port, ["-i", "-q", "-s", str(scale)])
+    runs: list[TpsRun] = []
+    with _rlqopt(dsn, workdir / "rlqopt-pgbench.log") as rl_port, _pgbouncer(dsn, workdir) as pb_port:
+        targets = [("direct", direct_port), ("rlqopt", rl_port), ("pgbouncer", pb_port)]
+        for target, port in track(
+            targets * rounds,
+            description=f"pgbench -S, {clients} clients, {rounds} x {seconds}s per target",
+            console=console,
+        ):
+            runs.append(_tps_run(target, dsn, port, clients, threads, seconds))
+    merged = []
+    for target, _ in targets:
+        mine = [r for r in runs if r.target == target]
+        total = sum(r.transactions for r in mine)
+        merged.append(
+            TpsRun(
+                target,
+                clients,
+                seconds * rounds,
+                total / (seconds * rounds),
+                statistics.fmean(r.latency_ms for r in mine),
+                total,
+                sum(r.failed for r in mine),
+                0.0,
+            )
+        )
+    direct = merged[0].tps
+    return [TpsRun(**{**asdict(r), "ratio_to_direct": r.tps / direct}) for r in merged]
+
+
+# -- part 2: JOB latency ----------------------------------------------------------
+
+
+def _timed(conn: psycopg.Connection[tuple[object, ...]], text: str) -> tuple[float, list[tuple[object, ...]]]:
+    start = time.perf_counter()
+    rows = conn.execute(text.encode()).fetchall()
+    return (time.perf_counter() - start) * 1000, rows
+
+
+_REWRITE_LINE = re.compile(r"rewrite original=(\w+) rewritten=\w+ planning_ms=([\d.]+) cached=False")
+
+
+def run_job(job_dsn: str, queries: dict[str, str], workdir: Path) -> list[JobRun]:
+    log = workdir / "rlqopt-job.log"
+    info = conninfo_to_dict(job_dsn)
+    results: list[tuple[str, float, float, float]] = []
+    with _rlqopt(job_dsn, log) as port:
+        via = make_conninfo(**{**info, "host": "127.0.0.1", "port": port})  # type: ignore[arg-type]
+        with psycopg.connect(job_dsn, autocommit=True) as direct, psycopg.connect(via, autocommit=True) as proxied:
+            for name, text in track(list(queries.items()), description="JOB direct vs proxy", console=console):
+                _timed(direct, text)  # warm the buffer cache so both sides read the same pages
+                direct_ms, expected = _timed(direct, text)
+                first_ms, got = _timed(proxied, text)
+                cached_ms, again = _timed(proxied, text)
+                if sorted(map(repr, got)) != sorted(map(repr, expected)) or got != again:
+                    raise SystemExit(f"JOB {name}: the proxy returned a different result")
+                results.append((name, direct_ms, first_ms, cached_ms))
+        time.sleep(0.5)  # let the proxy flush its log
+    planning = {m.group(1): float(m.group(2)) for m in _REWRITE_LINE.finditer(log.read_text())}
+    runs = []
+    for name, direct_ms, first_ms, cached_ms in results:
+        fp = fingerprint(queries[name])
+        runs.append(
+            JobRun(
+                name,
+                direct_ms,
+                first_ms,
+                cached_ms,
+                planning.get(fp, 0.0),
+                first_ms - direct_ms,
+                cached_ms - direct_ms,
+                fp in planning,
+            )
+        )
+    return runs
+
+
+def _job_database(server_dsn: str) -> tuple[str, dict[str, str]] | None:
+    """The synthetic IMDB in PostgreSQL and the JOB texts, built by the workloads package if it offers a loader."""
+    try:
+        from workloads.imdb import load_synthetic_pg  # type: ignore[attr-defined]
+        from workloads.job import load_queries
+    except ImportError as exc:
+        console.print(f"[yellow]JOB part skipped:[/yellow] no synthetic IMDB loader available ({exc})")
+        return None
+    dsn = _ensure_database(server_dsn, "rlqopt_bench_imdb")
+    load_synthetic_pg(dsn)
+    return dsn, load_queries()
+
+
+# -- report -------------------------------------------------------------------------
+
+
+def _pct(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    if not ordered:
+        return float("nan")
+    return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
+
+
+def _write(tps: list[TpsRun], job: list[JobRun], out: Path, command: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / "proxy_tps.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(asdict(tps[0])))
+        writer.writeheader()
+        writer.writerows(asdict(r) for r in tps)
+    if job:
+        with (out / "proxy_job.csv").open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(asdict(job[0])))
+            writer.writeheader()
+            writer.writerows(asdict(r) for r in job)
+
+    fig, axes = plt.subplots(1, 2 if job else 1, figsize=(11 if job else 5.5, 4), squeeze=False)
+    ax = axes[0][0]
+    ax.bar([r.target for r in tps], [r.ratio_to_direct for r in tps], color=["#888", "#2a7", "#37c"])
+    for i, r in enumerate(tps):
+        ax.text(i, r.ratio_to_direct, f"{r.ratio_to_direct:.2f}\n{r.tps:,.0f} tps", ha="center", va="bottom")
+    ax.set_ylabel("TPS / direct TPS")
+    ax.set_ylim(0, 1.25)
+    ax.set_title(f"pgbench -S, {tps[0].clients} clients, {tps[0].seconds}s per target")
+    if job:
+        ax = axes[0][1]
+        rewritten = [r for r in job if r.rewritten]
+        ax.boxplot(
+            [[r.planning_ms for r in rewritten], [r.added_first_ms for r in job], [r.added_cached_ms for r in job]],
+            tick_labels=["planning", "added (1st run)", "added (cached)"],
+        )
+        ax.axhline(0, color="#999", lw=0.8)
+        ax.set_ylabel("ms")
+        ax.set_title(f"JOB through the proxy ({len(job)} queries)")
+    fig.tight_layout()
+    fig.savefig(out / "proxy.png", dpi=120)
+    plt.close(fig)
+
+    lines = [
+        "# Proxy overhead",
+        "",
+        f"Produced by `{command}` on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
+        f"{os.cpu_count()} cores shared by the clients, the proxies and PostgreSQL.",
+        "",
+        "## pgbench -S throughput",
+        "",
+        "| target | TPS | ratio to direct | avg latency (ms) | transactions | failed |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    lines += [
+        f"| {r.target} | {r.tps:,.0f} | {r.ratio_to_direct:.2f} | {r.latency_ms:.3f} | {r.transactions} | {r.failed} |"
+        for r in tps
+    ]
+    by = {r.target: r for r in tps}
+    verdict = "meets" if by["rlqopt"].ratio_to_direct >= by["pgbouncer"].ratio_to_direct else "falls short of"
+    lines += [
+        "",
+        f"rlqopt (interception on) {verdict} the target of at least PgBouncer's ratio "
+        f"({by['rlqopt'].ratio_to_direct:.2f} vs {by['pgbouncer'].ratio_to_direct:.2f}). "
+        "pgbench's point queries have one relation, so the proxy's pre-filter passes them through "
+        "without calling the optimizer; what is measured is the relay itself.",
+        "",
+    ]
+    if job:
+        rewritten = [r for r in job if r.rewritten]
+        lines += [
+            "## JOB latency added by interception",
+            "",
+            f"{len(job)} queries, {len(rewritten)} rewritten. Added = proxy wall time minus direct wall time "
+            "for the same text (it includes the effect of the forced join order on execution).",
+            "",
+            "| measure | p50 (ms) | p95 (ms) |",
+            "|---|---:|---:|",
+            f"| planning (proxy log) | {_pct([r.planning_ms for r in rewritten], 0.5):.2f} "
+            f"| {_pct([r.planning_ms for r in rewritten], 0.95):.2f} |",
+            f"| added, first run (planning + relay + plan change) | {_pct([r.added_first_ms for r in job], 0.5):.2f} "
+            f"| {_pct([r.added_first_ms for r in job], 0.95):.2f} |",
+            f"| added, cached rewrite (relay + plan change) | {_pct([r.added_cached_ms for r in job], 0.5):.2f} "
+            f"| {_pct([r.added_cached_ms for r in job], 0.95):.2f} |",
+            f"| direct execution | {_pct([r.direct_ms for r in job], 0.5):.2f} "
+            f"| {_pct([r.direct_ms for r in job], 0.95):.2f} |",
+            "",
+        ]
+    else:
+        lines += ["## JOB latency", "", "Not measured in this run: no synthetic IMDB loader was available.", ""]
+    lines += ["![proxy](proxy.png)", "", "Raw numbers: `proxy_tps.csv`" + (", `proxy_job.csv`." if job else "."), ""]
+    (out / "proxy.md").write_text("\n".join(lines))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--dsn", default=None, help="maintenance DSN of the PostgreSQL server (RLQOPT_PG_DSN)")
+    parser.add_argument("--seconds", type=int, default=10, help="length of one pgbench run")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved runs per target (30 s in all by default)")
+    parser.add_argument("--clients", type=int, default=8)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--scale", type=int, default=10, help="pgbench -i scale factor")
+    parser.add_argument("--job-limit", type=int, default=0, help="run only the first N JOB queries (0: all)")
+    parser.add_argument("--skip-job", action="store_true")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args(argv)
+    server_dsn = args.dsn or Settings().pg_dsn
+    command = "python -m bench.proxy" + ("" if argv is None else " " + " ".join(argv))
+    if argv is None and len(sys.argv) > 1:
+        command += " " + " ".join(sys.argv[1:])
+    with tempfile.TemporaryDirectory(prefix="rlqopt-bench-proxy-") as tmp:
+        workdir = Path(tmp)
+        tps = run_tps(
+            server_dsn,
+            clients=args.clients,
+            threads=args.threads,
+            seconds=args.seconds,
+            rounds=args.rounds,
+            scale=args.scale,
+            workdir=workdir,
+        )
+        job: list[JobRun] = []
+        if not args.skip_job:
+            found = _job_database(server_dsn)
+            if found is not None:
+                dsn, queries = found
+                if args.job_limit:
+                    queries = dict(list(queries.items())[: args.job_limit])
+                job = run_job(dsn, queries, workdir)
+    table = Table("target", "TPS", "ratio", "latency ms", "failed")
+    for r in tps:
+        table.add_row(r.target, f"{r.tps:,.0f}", f"{r.ratio_to_direct:.2f}", f"{r.latency_ms:.3f}", str(r.failed))
+    console.print(table)
+    if job:
+        jt = Table("JOB measure", "p50 ms", "p95 ms")
+        for label, values in (
+            ("planning", [r.planning_ms for r in job if r.rewritten]),
+            ("added (first)", [r.added_first_ms for r in job]),
+            ("added (cached)", [r.added_cached_ms for r in job]),
+        ):
+            jt.add_row(label, f"{_pct(values, 0.5):.2f}", f"{_pct(values, 0.95):.2f}")
+        console.print(jt)
+        console.print(f"median direct JOB time {statistics.median(r.direct_ms for r in job):.1f} ms")
+    _write(tps, job, args.out, command)
+    console.print(f"wrote {args.out / 'proxy.md'}")
+
+
+if __name__ == "__main__":
+    main()
