@@ -32,7 +32,7 @@ services:
   api:
     build: .
     command: ["serve", "--backend", "postgres", "--dsn", "postgresql://postgres@postgres:5432/postgres",
-              "--host", "0.0.0.0", "--port", "8080", "--no-worker"]
+              "--host", "0.0.0.0", "--port", "8080", "--no-worker", "--no-proxy"]
     environment:
       RLQOPT_API_TOKEN: ${RLQOPT_API_TOKEN:?set RLQOPT_API_TOKEN to the bearer token clients must send}
       RLQOPT_MODELS_DIR: /data/models
@@ -44,6 +44,15 @@ services:
     depends_on:
       migrate: {condition: service_completed_successfully}
     volumes: ["rlqopt-data:/data", "../shared:/shared:ro"]
+
+  # Clients connect here instead of to postgres: psql -h localhost -p 6432 -U postgres
+  proxy:
+    build: .
+    command: ["proxy", "--backend", "postgres", "--dsn", "postgresql://postgres@postgres:5432/postgres",
+              "--host", "0.0.0.0", "--port", "6432"]
+    ports: ["6432:6432"]
+    depends_on:
+      postgres: {condition: service_healthy}
 
   worker:
     build: .

@@ -38,9 +38,11 @@ def _parse(args: list[str]) -> Any:
 
 def test_compose_runs_the_services_the_issue_asks_for() -> None:
     services = yaml.safe_load(COMPOSE.read_text())["services"]
-    assert {"postgres", "api", "worker"} <= set(services)
-    assert _rlqopt_services()["api"][0] == "serve"
-    assert _rlqopt_services()["worker"][0] == "worker"
+    assert {"postgres", "api", "proxy", "worker"} <= set(services)
+    commands = {name: command[0] for name, command in _rlqopt_services().items()}
+    assert commands["api"] == "serve" and commands["proxy"] == "proxy" and commands["worker"] == "worker"
+    # One process per concern in compose: the api service must not also start a worker or a proxy.
+    assert {"--no-worker", "--no-proxy"} <= set(_rlqopt_services()["api"])
 
 
 @pytest.mark.parametrize("service", sorted(_rlqopt_services()))
