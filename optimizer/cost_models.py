@@ -74,19 +74,21 @@ class CM2:
 
 @dataclass(frozen=True)
 class CM3:
-    """Memory budget of `budget` tuples: intermediates that fit stay materialised and re-read for free.
+    """Memory budget of `budget` tuples: intermediates that fit stay in memory and are re-read for free.
 
-    read(X) = 0 for a join result with |X| ≤ budget, else |X| (base relations
-    are always read). J = read(L) + read(R) + |L⋈R|, plus 2·(|L|+|R|) when
-    neither input fits (a partitioned, spilling hash join).
+    read(X) = |X| for a join result larger than the budget (written out and read back), else 0; base
+    relations are scanned exactly once in every plan, so their reads are left out as a constant.
+    J = read(L) + read(R) + |L⋈R|, plus 2·(|L|+|R|) when neither input fits (a partitioned hash join).
     """
 
     name: str = "cm3"
     budget: float = 10_000.0
 
     def _read(self, ctx: PlanningContext, mask: int) -> float:
+        if _is_leaf(mask):
+            return 0.0
         rows = ctx.rows(mask)
-        return 0.0 if not _is_leaf(mask) and rows <= self.budget else rows
+        return rows if rows > self.budget else 0.0
 
     def join(self, ctx: PlanningContext, left: int, right: int) -> float:
         rows_l, rows_r = ctx.rows(left), ctx.rows(right)

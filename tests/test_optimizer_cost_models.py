@@ -44,10 +44,12 @@ def test_formulas_by_hand() -> None:
     assert plan_cost(plan, COST_MODELS["cm1"], ctx) == pytest.approx((10 + 1e4) + (1e4 + 1e3))
     # CM2: d1 is a base relation on the build side (probe f: 1e6 + 1e4); then build on d1⋈f (1e4 + 100 + 1e3)
     assert plan_cost(plan, COST_MODELS["cm2"], ctx) == pytest.approx((1e6 + 1e4) + (1e4 + 100 + 1e3))
-    # CM3 (budget 1e4): read both leaves (10 + 1e6) + 1e4; d1⋈f fits, so it is free to read: 0 + 100 + 1e3
-    assert plan_cost(plan, COST_MODELS["cm3"], ctx) == pytest.approx((10 + 1e6 + 1e4) + (100 + 1e3))
-    # With a smaller budget d1⋈f no longer fits and is read at full size.
-    assert plan_cost(plan, CM3(budget=100), ctx) == pytest.approx((10 + 1e6 + 1e4) + (1e4 + 100 + 1e3))
+    # CM3 (budget 1e4): base reads are a constant left out; d1⋈f (1e4) fits, so it is free to read again
+    assert plan_cost(plan, COST_MODELS["cm3"], ctx) == pytest.approx(1e4 + 1e3)
+    # Budget 100: d1⋈f no longer fits and is read back at full size; each join still has an input that fits.
+    assert plan_cost(plan, CM3(budget=100), ctx) == pytest.approx(1e4 + (1e4 + 1e3))
+    # Budget 5: no join has an input that fits, so both are partitioned: 2·(|L| + |R|) each.
+    assert plan_cost(plan, CM3(budget=5), ctx) == pytest.approx(1e4 + 2 * (10 + 1e6) + (1e4 + 1e3) + 2 * (1e4 + 100))
 
 
 def test_cm1_prefers_left_deep_with_indexed_right_inputs() -> None:
