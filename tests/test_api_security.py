@@ -236,3 +236,20 @@ def test_models_list_and_activate(client: TestClient, api_store: JobStore, pg_ds
     assert resp.status_code == 200 and resp.json()["active"] is True
     with psycopg.connect(pg_dsn) as conn:
         assert conn.execute("SELECT model_id FROM rlqopt.active_model").fetchall() == [(model_id,)]
+
+
+def test_reading_a_job_whose_worker_died_never_shows_running(
+    client: TestClient, api_store: JobStore, pg_dsn: str
+) -> None:
+    """With no worker alive to reap it, the API's own read notices the stale lease and fails the job with the reason."""
+    job_id = uuid.uuid4()
+    payload = {"table": "people", "spec": {}, "output": {"mode": "new_table", "table": None}}
+    api_store.enqueue("cleaning", payload, max_attempts=1, job_id=job_id)
+    with psycopg.connect(pg_dsn, autocommit=True) as conn:  # claimed by a worker that then vanished
+        conn.execute(
+            "UPDATE rlqopt.jobs SET status = 'running', worker_id = 'gone', attempts = 1, "
+            "heartbeat_at = now() - interval '1 hour' WHERE id = %s",
+            [job_id],
+        )
+    view = client.get(f"/v1/cleaning/jobs/{job_id}", headers=AUTH).json()
+    assert view["status"] == "failed" and "worker gone stopped heartbeating" in view["error"]

@@ -10,11 +10,15 @@ from starlette.concurrency import run_in_threadpool
 from server.api.problems import Problem
 from server.api.schemas.jobs import JobAccepted
 from server.api.sse import job_events
+from server.api.state import ApiState
 from server.jobs.store import Job, JobKind, JobStateError, JobStore
 
 
-async def get_job(store: JobStore, job_id: uuid.UUID, kind: JobKind) -> Job:
-    job = await run_in_threadpool(store.get, job_id)
+async def get_job(state: ApiState, job_id: uuid.UUID, kind: JobKind) -> Job:
+    """The job, after reaping dead workers' leases: a reader never sees "running" for a job nobody runs,
+    even while no worker is up to reap it."""
+    await run_in_threadpool(state.store.reap_stale, state.settings.jobs_stale_after_s)
+    job = await run_in_threadpool(state.store.get, job_id)
     if job is None or job.kind != kind:
         raise Problem(404, "Not found", f"no {kind} job {job_id}", field="job_id")
     return job

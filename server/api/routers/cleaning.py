@@ -88,7 +88,7 @@ async def list_jobs(request: Request) -> list[CleaningJobView]:
 @router.get("/{job_id}", response_model=CleaningJobView, responses=responses(401, 404))
 async def status(job_id: uuid.UUID, request: Request) -> CleaningJobView:
     """Status, progress (the latest event), quality before and after, output/backup tables, and the error if any."""
-    return CleaningJobView.of_cleaning(await get_job(get_state(request).store, job_id, "cleaning"))
+    return CleaningJobView.of_cleaning(await get_job(get_state(request), job_id, "cleaning"))
 
 
 @router.get(
@@ -101,13 +101,13 @@ async def events(
 ) -> StreamingResponse:
     """Server-sent events, one per progress step; the stream ends after the job's final event."""
     state = get_state(request)
-    return events_response(state.store, await get_job(state.store, job_id, "cleaning"), last_event_id)
+    return events_response(state.store, await get_job(state, job_id, "cleaning"), last_event_id)
 
 
 @router.get("/{job_id}/program", response_model=ProgramView, responses=responses(401, 404, 409))
 async def program(job_id: uuid.UUID, request: Request) -> ProgramView:
     """The program as text and JSON, and the SQL it compiled to (empty for a cancelled job: nothing was applied)."""
-    job = await get_job(get_state(request).store, job_id, "cleaning")
+    job = await get_job(get_state(request), job_id, "cleaning")
     result = job.result or (job.checkpoint or {}).get("result")
     if result is None:
         raise Problem(
@@ -128,7 +128,7 @@ async def program(job_id: uuid.UUID, request: Request) -> ProgramView:
 async def cancel(job_id: uuid.UUID, request: Request) -> CleaningJobView:
     """A queued job is cancelled at once; a running one stops at its search's next step and applies nothing."""
     state = get_state(request)
-    await get_job(state.store, job_id, "cleaning")
+    await get_job(state, job_id, "cleaning")
     return CleaningJobView.of_cleaning(await cancel_job(state.store, job_id))
 
 
@@ -151,5 +151,5 @@ def _acknowledge(job_id: uuid.UUID, connector: Connector, store: JobStore) -> Cl
 async def acknowledge(job_id: uuid.UUID, request: Request) -> CleaningJobView:
     """Accept the result: for an in-place job this drops the backup table kept until now."""
     state = get_state(request)
-    await get_job(state.store, job_id, "cleaning")
+    await get_job(state, job_id, "cleaning")
     return await run_in_threadpool(_acknowledge, job_id, state.connector, state.store)

@@ -48,7 +48,7 @@ async def activate(model_id: uuid.UUID, request: Request) -> ModelView:
 
 @router.get("/jobs/{job_id}", response_model=JobView, responses=responses(401, 404))
 async def training_job(job_id: uuid.UUID, request: Request) -> JobView:
-    return JobView.of(await get_job(get_state(request).store, job_id, "training"))
+    return JobView.of(await get_job(get_state(request), job_id, "training"))
 
 
 @router.get(
@@ -60,11 +60,11 @@ async def training_events(
     job_id: uuid.UUID, request: Request, last_event_id: Annotated[str | None, Header()] = None
 ) -> StreamingResponse:
     state = get_state(request)
-    return events_response(state.store, await get_job(state.store, job_id, "training"), last_event_id)
+    return events_response(state.store, await get_job(state, job_id, "training"), last_event_id)
 
 
 @router.post("/jobs/{job_id}/cancel", response_model=JobView, responses=responses(401, 404, 409))
 async def cancel_training(job_id: uuid.UUID, request: Request) -> JobView:
     state = get_state(request)
-    await get_job(state.store, job_id, "training")
+    await get_job(state, job_id, "training")
     return JobView.of(await cancel_job(state.store, job_id))
