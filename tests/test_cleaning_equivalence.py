@@ -64,7 +64,9 @@ def steps(draw: st.DrawFn) -> Transformation:
         value: Any = {"n": draw(st.integers(0, 9)), "x": draw(st.sampled_from([1.0, 3.25]))}.get(target, draw(text))
         return ConditionalAssign(pairs, target, value)
     if kind == "clip":
-        return Clip(draw(st.sampled_from(["n", "x"])), draw(st.sampled_from(["gt", "lt"])), draw(st.sampled_from([1, 2])))
+        return Clip(
+            draw(st.sampled_from(["n", "x"])), draw(st.sampled_from(["gt", "lt"])), draw(st.sampled_from([1, 2]))
+        )
     if kind == "default":
         if draw(st.booleans()):
             return Default("x", draw(st.sampled_from([None, 0.5, 8.0])), "mean")
@@ -128,7 +130,9 @@ def duck_module() -> Any:
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(case=cases())
-def test_random_programs_match_pandas(case: tuple[pd.DataFrame, Program], duck_module: Any, pg: PostgresConnector) -> None:
+def test_random_programs_match_pandas(
+    case: tuple[pd.DataFrame, Program], duck_module: Any, pg: PostgresConnector
+) -> None:
     df, program = case
     cleaned = program.apply(df)
     expected = rows(cleaned)
