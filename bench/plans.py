@@ -30,16 +30,21 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import matplotlib
+import psycopg
 import sqlglot
+from psycopg import sql as pgsql
+from psycopg.conninfo import conninfo_to_dict, make_conninfo
 from rich.console import Console
-from rich.progress import Progress
+from rich.progress import Progress, track
 from rich.table import Table
 
-from connectors import Settings
+from connectors import Connector, Settings
 from connectors.duckdb import DuckDBConnector
+from connectors.postgres import PostgresConnector
 from optimizer.cardinality import TextbookEstimator
 from optimizer.context import PlanningContext
 from optimizer.cost_models import COST_MODELS, get_cost_model
+from optimizer.engine_cost import engine_cost
 from optimizer.enumerators import ENUMERATORS, enumerate_plan, get_enumerator
 from optimizer.graph import QueryGraph
 from optimizer.rewrite import find_blocks
@@ -149,6 +154,50 @@ def measure(
     return rows
 
 
+def engine_rows(
+    workload: str, named: dict[str, QueryGraph], est: TextbookEstimator, enumerators: Sequence[str], pg: Connector
+) -> list[Row]:
+    """PostgreSQL's EXPLAIN cost of each enumerator's C_out plan, forced, relative to DPccp's plan.
+
+    No enumerator optimises the engine's cost (it is not a sum over joins), so this asks how the plans
+    chosen on estimator (a) look to the engine's own cost model; a ratio below 1 means PostgreSQL
+    prices that plan cheaper than the C_out optimum.
+    """
+    rows: list[Row] = []
+    model = get_cost_model("cout")
+    for name, graph in track(list(named.items()), description=f"{workload}: engine cost", console=console):
+        plans = {e: enumerate_plan(e, PlanningContext(graph, est), model) for e in enumerators}
+        costs = {e: engine_cost(r.plan, graph, pg) for e, r in plans.items()}
+        for e in enumerators:
+            rows.append(
+                Row(workload, name, graph.n, "engine", e, costs[e], costs[e] / costs["dpccp"], plans[e].planning_s)
+            )
+    return rows
+
+
+def postgres_database(workload: str, sf: float, server_dsn: str) -> PostgresConnector:
+    """A database on `server_dsn` holding the workload at `sf`, created and loaded when missing."""
+    name = f"rlqopt_bench_{workload}_sf{sf:g}".replace(".", "_")
+    with psycopg.connect(server_dsn, autocommit=True) as admin:
+        if admin.execute("SELECT 1 FROM pg_database WHERE datname = %s", [name]).fetchone() is None:
+            admin.execute(pgsql.SQL("CREATE DATABASE {}").format(pgsql.Identifier(name)))
+    info = conninfo_to_dict(server_dsn)
+    info["dbname"] = name
+    conn = PostgresConnector(make_conninfo(**info))  # type: ignore[arg-type]
+    if not conn.tables():
+        data = Settings().data_dir
+        console.print(f"loading {workload} sf {sf:g} into PostgreSQL database {name} ...")
+        if workload == "job":
+            from workloads.imdb.synth import generate_files, load_imdb_synth
+
+            load_imdb_synth(conn, generate_files(sf, 0, data / f"imdb-synth-sf{sf:g}"), show_progress=True)
+        else:
+            from workloads.tpch import generate, load_tpch
+
+            load_tpch(conn, generate(sf, data / f"tpch-sf{sf:g}"), show_progress=True)
+    return conn
+
+
 def summarise(rows: list[Row]) -> list[Summary]:
     groups: dict[tuple[str, str], list[Row]] = defaultdict(list)
     for r in rows:
@@ -176,7 +225,8 @@ def planning_by_relations(rows: list[Row]) -> dict[str, dict[int, float]]:
     """Median planning seconds per enumerator and relation count (all cost models pooled)."""
     cells: dict[str, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
     for r in rows:
-        cells[r.enumerator][r.relations].append(r.planning_s)
+        if r.cost_model != "engine":  # those rows repeat the C_out runs
+            cells[r.enumerator][r.relations].append(r.planning_s)
     return {e: {n: statistics.median(v) for n, v in sorted(by_n.items())} for e, by_n in cells.items()}
 
 
@@ -225,6 +275,15 @@ def report(workload: str, rows: list[Row], summary: list[Summary], argv: Sequenc
         f"- {len({r.query for r in rows})} query blocks with ≥ 3 relations; relations {sizes[0]}–{sizes[-1]}.",
         "- Relative cost = the enumerator's plan cost / DPccp's (the exhaustive bushy optimum), per cost model.",
         "- Planning time: wall time of the search, one fresh planning context per run; base counts fetched before.",
+        *(
+            [
+                "- `engine` rows: PostgreSQL's EXPLAIN total cost of each enumerator's C_out plan with the join order "
+                "forced, relative to the DPccp C_out plan's. No enumerator optimises that cost, so ratios below 1 "
+                "occur: the engine prices some plan cheaper than the C_out optimum."
+            ]
+            if any(r.cost_model == "engine" for r in rows)
+            else []
+        ),
         f"- Machine: {_machine()}; run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
         "",
         "## Relative cost",
@@ -296,6 +355,7 @@ def run(
     limit: int | None,
     out: Path,
     argv: Sequence[str],
+    pg_dsn: str | None = None,
 ) -> list[Summary]:
     for name in enumerators:
         get_enumerator(name)
@@ -307,6 +367,12 @@ def run(
             sql_by_name = dict(list(sql_by_name.items())[:limit])
         named = graphs(sql_by_name, est, min_relations=3)
         rows = measure(workload, named, est, models, enumerators, repeats)
+        if pg_dsn:
+            pg = postgres_database(workload, sf, pg_dsn)
+            try:
+                rows += engine_rows(workload, named, est, enumerators, pg)
+            finally:
+                pg.close()
     finally:
         conn.close()
     out.mkdir(parents=True, exist_ok=True)
@@ -315,7 +381,7 @@ def run(
         writer.writeheader()
         writer.writerows(asdict(r) for r in rows)
     summary = summarise(rows)
-    plot(workload, rows, models, enumerators, out)
+    plot(workload, rows, [*models, "engine"] if pg_dsn else models, enumerators, out)
     path = report(workload, rows, summary, argv, sf, out)
     print_summary(workload, summary)
     console.print(f"wrote {path} and its CSV/PNG")
@@ -332,6 +398,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=1, help="planning runs per cell; the median time is kept")
     parser.add_argument("--limit", type=int, default=None, help="only the first N queries (a quick look)")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--pg-dsn",
+        default=None,
+        help="a PostgreSQL server DSN: also price each enumerator's C_out plan with PostgreSQL's EXPLAIN cost",
+    )
     args = parser.parse_args(argv)
     models = args.cost_model or ["cm1", "cm2", "cm3", "cout"]
     enumerators = args.enumerator or list(ENUMERATORS)
@@ -347,6 +418,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             limit=args.limit,
             out=args.out,
             argv=argv,
+            pg_dsn=args.pg_dsn,
         )
     return 0
 

@@ -35,6 +35,9 @@ def plans(
     repeats: Annotated[int, typer.Option(help="Planning runs per cell (median time kept).")] = 1,
     limit: Annotated[int | None, typer.Option(help="Only the first N queries of each workload.")] = None,
     out: Annotated[Path | None, typer.Option(help="Output directory (default docs/results).")] = None,
+    pg_dsn: Annotated[
+        str | None, typer.Option(help="PostgreSQL server DSN: also price each plan with the engine's EXPLAIN cost.")
+    ] = None,
 ) -> None:
     """Classical enumerators against exhaustive DP: relative plan cost and planning time (bench/plans.py)."""
     from bench import plans as bench_plans
@@ -52,4 +55,6 @@ def plans(
         argv += ["--limit", str(limit)]
     if out:
         argv += ["--out", str(out)]
+    if pg_dsn:
+        argv += ["--pg-dsn", pg_dsn]
     raise typer.Exit(bench_plans.main(argv))
