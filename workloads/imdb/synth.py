@@ -124,8 +124,8 @@ def _bounded_counts(weights: np.ndarray, total: int, cap: int, rng: np.random.Ge
 def _foreign_keys(weights: np.ndarray, length: int, cap: int, rng: np.random.Generator) -> np.ndarray:
     """`length` 0-based parent indices, Zipf-skewed by `weights`, at most about `cap` uses of each parent."""
     keys = rng.permutation(np.repeat(np.arange(len(weights)), _bounded_counts(weights, length, cap, rng)))
-    if len(keys) < length:
-        keys = np.concatenate([keys, rng.choice(len(weights), size=length - len(keys), p=weights / weights.sum())])
+    if len(keys) < length:  # the ceiling cut some draws: spread the rest evenly so no parent exceeds it by much
+        keys = np.concatenate([keys, rng.integers(0, len(weights), size=length - len(keys))])
     return keys[:length]
 
 
@@ -749,8 +749,8 @@ _ROLE_BY_GENDER: tuple[dict[str, float], ...] = (
      "composer": 10, "editor": 5, "costume designer": 3, "production designer": 2},
 )  # fmt: skip
 _CAST_NOTES: dict[str, dict[str | None, float]] = {
-    "acting": {None: 52, "(uncredited)": 12, "(voice)": 10, "(voice: English version)": 4,
-               "(voice: Japanese version)": 3, "(voice) (uncredited)": 3, "(archive footage)": 5,
+    "acting": {None: 60, "(uncredited)": 12, "(voice)": 5, "(voice: English version)": 2,
+               "(voice: Japanese version)": 1.5, "(voice) (uncredited)": 1.5, "(archive footage)": 5,
                "(credit only)": 2, "(singing voice)": 2, "(as a child)": 2, "(producer)": 1},
     "producer": {"(producer)": 35, "(executive producer)": 30, "(co-producer)": 10, "(associate producer)": 10,
                  "(line producer)": 5, None: 10},
