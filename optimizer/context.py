@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from optimizer.cardinality import Estimate, Estimator
+from optimizer.cardinality import Estimator
 from optimizer.graph import QueryGraph
 
 
@@ -27,10 +27,6 @@ class PlanningContext:
         if hit is None:
             hit = self._rows[mask] = self.estimator.estimate(self.graph, mask).rows
         return hit
-
-    def estimate(self, mask: int) -> Estimate:
-        """The estimate with its source (not memoised: for reports, not for inner loops)."""
-        return self.estimator.estimate(self.graph, mask)
 
     def _base_rows(self, i: int) -> float:
         """Unfiltered rows of a base table; a derived table or fixed unit counts its own rows."""

@@ -62,6 +62,12 @@ class Edge:
     # For a plain `col op col` comparison, the two columns in (left, right) order.
     columns: tuple[ColumnRef, ColumnRef] | None
 
+    def __post_init__(self) -> None:
+        if self.op not in EDGE_OPS:
+            raise ValueError(f"edge operator {self.op!r} is not one of {EDGE_OPS}")
+        if not 0 <= self.left < self.right:
+            raise ValueError(f"edge endpoints must satisfy 0 <= left < right, got {self.left}, {self.right}")
+
     @property
     def mask(self) -> int:
         return (1 << self.left) | (1 << self.right)
@@ -140,7 +146,3 @@ def bits(mask: int) -> Iterator[int]:
         low = mask & -mask
         yield low.bit_length() - 1
         mask ^= low
-
-
-def popcount(mask: int) -> int:
-    return mask.bit_count()
