@@ -166,3 +166,13 @@ def test_every_job_query_has_a_connected_graph_of_all_its_relations(job_dir: Pat
     conn.close()
     assert min(sizes) == 4 and max(sizes) == 17
     assert sum(sizes) / len(sizes) == pytest.approx(8.65, abs=0.01)  # the published JOB mean
+
+
+def test_every_tpch_block_is_understood_except_cte_references(tpch_duck: DuckDBConnector) -> None:
+    catalog = Catalog(tpch_duck)
+    reasons = set()
+    for sql in _tpch("duckdb").values():
+        for found in find_blocks(sqlglot.parse_one(sql, read="duckdb"), catalog.columns):
+            if found.block is None:
+                reasons.add(found.reason)
+    assert reasons == {"unknown table 'revenue0' (a CTE or a table the engine does not have)"}
