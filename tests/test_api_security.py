@@ -253,3 +253,9 @@ def test_reading_a_job_whose_worker_died_never_shows_running(
         )
     view = client.get(f"/v1/cleaning/jobs/{job_id}", headers=AUTH).json()
     assert view["status"] == "failed" and "worker gone stopped heartbeating" in view["error"]
+
+
+def test_sql_the_engine_rejects_is_a_422_with_its_message(client: TestClient, canary: str) -> None:
+    resp = client.post("/v1/explain", headers=AUTH, json={"sql": "SELECT no_such_column FROM x"})
+    body = _assert_problem(resp, 422, "body.sql")
+    assert "no_such_column" in body["detail"]

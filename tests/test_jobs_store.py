@@ -145,8 +145,7 @@ def test_worker_runs_handler_reports_and_stops_on_cancel(store: JobStore) -> Non
     assert [e.data.get("step") for e in store.events_after(quick.id) if e.kind == "step"] == [0, 1, 2]
 
     slow = store.enqueue("training", {"steps": 10_000}, max_attempts=1)
-    stop = threading.Event()
-    loop = threading.Thread(target=worker.run_forever, args=(stop,))
+    loop = threading.Thread(target=worker.run_forever)
     loop.start()
     try:
         deadline = time.monotonic() + 10
@@ -158,7 +157,7 @@ def test_worker_runs_handler_reports_and_stops_on_cancel(store: JobStore) -> Non
             assert time.monotonic() < deadline, "cancel was not honoured"
             time.sleep(0.05)
     finally:
-        stop.set()
+        worker.stop()
         loop.join()
     final = store.get(slow.id)
     assert final is not None and final.status == "cancelled" and final.result is not None
@@ -190,3 +189,28 @@ def test_models_activate_exactly_one(store: JobStore) -> None:
     assert [m.active for m in store.list_models() if m.id == a] == [False]
     with pytest.raises(KeyError):
         store.activate_model(uuid.uuid4())
+
+
+def test_worker_shutdown_puts_the_running_job_back_without_using_an_attempt(store: JobStore) -> None:
+    def handler(job: Job, ctx: JobContext) -> dict[str, object]:
+        while not ctx.should_stop():
+            ctx.report("step")
+            time.sleep(0.02)
+        ctx.raise_if_stopped()
+        raise AssertionError("raise_if_stopped must raise once should_stop is true")
+
+    worker = Worker(store, {"training": handler}, heartbeat_s=0.1, stale_after_s=5, poll_s=0.05)
+    job = store.enqueue("training", {}, max_attempts=1)
+    loop = threading.Thread(target=worker.run_forever)
+    loop.start()
+    try:
+        wait = time.monotonic() + 10
+        while not [e for e in store.events_after(job.id) if e.kind == "step"]:
+            assert time.monotonic() < wait, "the job never started"
+            time.sleep(0.02)
+    finally:
+        worker.stop()
+        loop.join()
+    back = store.get(job.id)
+    assert back is not None and back.status == "queued" and back.attempts == 0 and back.worker_id is None
+    assert [e.kind for e in store.events_after(job.id)][-1] == "released"

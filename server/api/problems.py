@@ -7,6 +7,7 @@ client can point at the field without parsing prose.
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -14,6 +15,10 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from connectors.base import ConnectorError
+
+log = logging.getLogger("rlqopt.api")
 
 MEDIA_TYPE = "application/problem+json"
 
@@ -58,6 +63,7 @@ _TITLES = {
     409: "Conflict",
     413: "Request body too large",
     422: "Invalid request",
+    500: "Internal error",
     503: "Service unavailable",
 }
 
@@ -116,6 +122,17 @@ def install(app: FastAPI) -> None:
         errors = [FieldError(field=_field_path(e["loc"]), message=e["msg"]) for e in exc.errors()]
         detail = "; ".join(f"{e.field}: {e.message}" for e in errors) or "invalid request"
         return problem_response(422, detail, errors=errors, instance=request.url.path)
+
+    @app.exception_handler(ConnectorError)
+    async def _engine(request: Request, exc: ConnectorError) -> JSONResponse:
+        log.warning("engine error on %s: %s", request.url.path, exc)
+        return problem_response(503, f"the engine failed: {exc}", instance=request.url.path)
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+        # Details stay in the server log: an internal error message can carry data the caller should not see.
+        log.exception("unhandled error on %s", request.url.path)
+        return problem_response(500, "internal error (logged on the server)", instance=request.url.path)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:

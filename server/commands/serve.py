@@ -113,12 +113,11 @@ def worker(
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     store, connector = _open(settings)
     w = _worker(settings, store, connector)
-    stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, lambda *_: w.stop())
     console.print(f"worker {w.worker_id} on {settings.backend}, jobs in {jobs_dsn(settings)}")
     try:
-        w.run_forever(stop)
+        w.run_forever()
     finally:
         store.close()
         connector.close()
@@ -206,13 +205,10 @@ def serve(
     if run_proxy:
         state.proxy_counters = proxy_metrics.snapshot
     app = create_app(state)
-    stop = threading.Event()
-    threads = []
-    if run_worker:
-        w = _worker(settings, store, connector)
-        threads.append(threading.Thread(target=w.run_forever, args=(stop,), name="worker", daemon=True))
-    for t in threads:
-        t.start()
+    worker = _worker(settings, store, connector) if run_worker else None
+    thread = threading.Thread(target=worker.run_forever, name="worker", daemon=True) if worker else None
+    if thread is not None:
+        thread.start()
     base = f"http://{settings.api_host}:{settings.api_port}"
     stack, proxy = contextlib.ExitStack(), None
     if run_proxy:
@@ -223,12 +219,14 @@ def serve(
     console.print("try:")
     for line in examples(base, settings.api_token):
         console.print(f"  {line}", highlight=False, soft_wrap=True)
+    if settings.backend == "duckdb":
+        console.print("  (a training job needs the JOB tables in PostgreSQL: on DuckDB it fails and says why)")
     try:
         with stack:
             uvicorn.run(app, host=settings.api_host, port=settings.api_port, log_level="info")
     finally:
-        stop.set()
-        for t in threads:
-            t.join(timeout=10)
+        if worker is not None and thread is not None:
+            worker.stop()  # a running job stops at its next step and goes back to the queue
+            thread.join(timeout=30)
         store.close()
         connector.close()

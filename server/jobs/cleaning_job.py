@@ -26,7 +26,7 @@ from cleaning.spec import BoundSpec, CleaningSpec, parse_spec
 from connectors import quote_ident
 from connectors.base import Connector
 from server.jobs.store import Job
-from server.jobs.worker import JobCancelled, JobContext, JobFailed
+from server.jobs.worker import JobContext, JobFailed
 
 SIMPLE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,62}$")
 
@@ -130,10 +130,7 @@ def run_cleaning(job: Job, ctx: JobContext, connector: Connector) -> dict[str, A
         "search_s": found.seconds,
         "blocks": len(found.blocks),
     }
-    if ctx.lease_lost.is_set():
-        raise JobFailed("lost the job's lease (presumed dead and re-queued); nothing applied")
-    if ctx.cancel_requested.is_set():
-        raise JobCancelled({**summary, "applied": False, "sql": []})
+    ctx.raise_if_stopped({**summary, "applied": False, "sql": []})  # stopped early: apply nothing
     program_sql = compile_sql(program, connector.dialect, table=target_table(payload))
     statements = apply_statements(payload, program_sql)
     result = {**summary, "sql": program_sql, "statements": statements, "dialect": connector.dialect}

@@ -254,6 +254,16 @@ class JobStore:
         )
         return bool(rows)
 
+    def release(self, job_id: uuid.UUID, worker_id: str, reason: str) -> bool:
+        """Give an unfinished job back to the queue (worker shutdown); the attempt does not count."""
+        rows = self._rows(
+            "WITH j AS (UPDATE rlqopt.jobs SET status = 'queued', worker_id = NULL, heartbeat_at = NULL, "
+            "attempts = attempts - 1 WHERE id = %s AND worker_id = %s AND status = 'running' RETURNING id) "
+            "INSERT INTO rlqopt.job_events (job_id, kind, data) SELECT id, 'released', %s FROM j RETURNING job_id",
+            [job_id, worker_id, Jsonb({"reason": reason})],
+        )
+        return bool(rows)
+
     def reap_stale(self, stale_after_s: float) -> list[Job]:
         """Jobs whose worker stopped heartbeating: re-queue them, or fail them once out of attempts."""
         rows = self._rows(

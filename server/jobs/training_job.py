@@ -19,7 +19,7 @@ from typing import Any
 
 from connectors.settings import REPO_ROOT, Settings
 from server.jobs.store import Job, JobStore
-from server.jobs.worker import JobCancelled, JobContext, JobFailed
+from server.jobs.worker import JobContext, JobFailed
 
 MANIFEST = "manifest.json"
 _TAIL = 20
@@ -88,9 +88,7 @@ def _train(ctx: JobContext, command: list[str]) -> None:
                 proc.kill()
                 proc.wait()
             reader.join(timeout=5)
-            if ctx.cancel_requested.is_set():
-                raise JobCancelled({"output": list(tail)})
-            raise JobFailed("lost the job's lease (presumed dead and re-queued); training stopped")
+            ctx.raise_if_stopped({"output": list(tail)})
         try:
             proc.wait(timeout=0.5)
         except subprocess.TimeoutExpired:

@@ -33,20 +33,34 @@ class JobFailed(Exception):
     """An expected failure whose message is the whole story (no traceback needed)."""
 
 
+class JobInterrupted(Exception):
+    """The handler stopped because its worker is shutting down or lost the lease; the job is not finished."""
+
+
 class JobContext:
     """What a handler may do with its job: report progress, checkpoint, and ask whether to stop."""
 
-    def __init__(self, store: JobStore, job: Job, worker_id: str) -> None:
+    def __init__(self, store: JobStore, job: Job, worker_id: str, shutdown: threading.Event | None = None) -> None:
         self.store = store
         self.job = job
         self.worker_id = worker_id
         self.cancel_requested = threading.Event()
         self.lease_lost = threading.Event()
+        self.shutdown = shutdown or threading.Event()
         if job.cancel_requested:
             self.cancel_requested.set()
 
     def should_stop(self) -> bool:
-        return self.cancel_requested.is_set() or self.lease_lost.is_set()
+        return self.cancel_requested.is_set() or self.lease_lost.is_set() or self.shutdown.is_set()
+
+    def raise_if_stopped(self, partial: dict[str, Any] | None = None) -> None:
+        """Call after an anytime step returned early: turn the reason it stopped into the matching outcome."""
+        if self.cancel_requested.is_set():
+            raise JobCancelled(partial)
+        if self.lease_lost.is_set():
+            raise JobInterrupted("lost the job's lease (presumed dead and re-queued)")
+        if self.shutdown.is_set():
+            raise JobInterrupted("the worker is shutting down")
 
     def report(self, kind: str, **data: Any) -> None:
         self.store.report(self.job.id, self.worker_id, kind, data)
@@ -81,17 +95,22 @@ class Worker:
         self.stale_after_s = stale_after_s
         self.poll_s = poll_s
         self.worker_id = worker_id or default_worker_id()
+        # Set by `stop()`: the loop ends, and a running job stops at its next step and goes back to the queue.
+        self.stopping = threading.Event()
 
-    def run_forever(self, stop: threading.Event) -> None:
+    def stop(self) -> None:
+        self.stopping.set()
+
+    def run_forever(self) -> None:
         log.info("worker %s polling for %s jobs", self.worker_id, ", ".join(sorted(self.handlers)))
-        while not stop.is_set():
+        while not self.stopping.is_set():
             try:
                 ran = self.run_once()
             except Exception:
                 log.exception("worker loop error; retrying")
                 ran = False
             if not ran:
-                stop.wait(self.poll_s)
+                self.stopping.wait(self.poll_s)
 
     def run_once(self) -> bool:
         """Reap stale jobs, then claim and run at most one; return whether one ran."""
@@ -105,7 +124,7 @@ class Worker:
 
     def _run(self, job: Job) -> None:
         log.info("job %s (%s) claimed, attempt %d of %d", job.id, job.kind, job.attempts, job.max_attempts)
-        ctx = JobContext(self.store, job, self.worker_id)
+        ctx = JobContext(self.store, job, self.worker_id, self.stopping)
         done = threading.Event()
         beat = threading.Thread(target=self._heartbeat, args=(ctx, done), daemon=True, name=f"heartbeat-{job.id}")
         beat.start()
@@ -117,6 +136,14 @@ class Worker:
             status, result, error = "cancelled", exc.result, "cancelled on request"
         except JobFailed as exc:
             status, error = "failed", str(exc)
+        except JobInterrupted as exc:
+            done.set()
+            beat.join()
+            if not ctx.lease_lost.is_set() and self.store.release(job.id, self.worker_id, str(exc)):
+                log.info("job %s released back to the queue: %s", job.id, exc)
+            else:
+                log.warning("job %s: %s; its outcome is left to the worker that took it over", job.id, exc)
+            return
         except Exception as exc:
             log.exception("job %s failed", job.id)
             status, error = "failed", f"{type(exc).__name__}: {exc}"
