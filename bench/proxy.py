@@ -286,17 +286,23 @@ def run_job(job_dsn: str, queries: dict[str, str], workdir: Path) -> list[JobRun
     return runs
 
 
-def _job_database(server_dsn: str) -> tuple[str, dict[str, str]] | None:
-    """The synthetic IMDB in PostgreSQL and the JOB texts, built by the workloads package if it offers a loader."""
-    try:
-        from workloads.imdb import load_synthetic_pg  # type: ignore[attr-defined]
-        from workloads.job import load_queries
-    except ImportError as exc:
-        console.print(f"[yellow]JOB part skipped:[/yellow] no synthetic IMDB loader available ({exc})")
-        return None
+def _job_database(server_dsn: str, sf: float, workdir: Path) -> tuple[str, dict[str, str]]:
+    """The synthetic IMDB at `sf` in its own PostgreSQL database (rebuilt each run) and the 113 JOB texts."""
+    from connectors.postgres import PostgresConnector
+    from workloads.imdb import synth
+    from workloads.job import load_queries
+
+    with psycopg.connect(server_dsn, autocommit=True) as admin:
+        admin.execute("DROP DATABASE IF EXISTS rlqopt_bench_imdb WITH (FORCE)")
     dsn = _ensure_database(server_dsn, "rlqopt_bench_imdb")
-    load_synthetic_pg(dsn)
-    return dsn, load_queries()
+    console.print(f"synthetic IMDB sf={sf} into rlqopt_bench_imdb")
+    files = synth.generate_files(sf, 0, workdir / "imdb", show_progress=True)
+    target = PostgresConnector(dsn)
+    try:
+        synth.load_imdb_synth(target, files, show_progress=True)
+    finally:
+        target.close()
+    return dsn, load_queries(dialect="postgres")
 
 
 # -- report -------------------------------------------------------------------------
@@ -394,7 +400,7 @@ def _write(tps: list[TpsRun], job: list[JobRun], out: Path, command: str) -> Non
             "",
         ]
     else:
-        lines += ["## JOB latency", "", "Not measured in this run: no synthetic IMDB loader was available.", ""]
+        lines += ["## JOB latency", "", "Not measured in this run (--skip-job).", ""]
     lines += ["![proxy](proxy.png)", "", "Raw numbers: `proxy_tps.csv`" + (", `proxy_job.csv`." if job else "."), ""]
     (out / "proxy.md").write_text("\n".join(lines))
 
@@ -408,6 +414,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--scale", type=int, default=10, help="pgbench -i scale factor")
     parser.add_argument("--job-limit", type=int, default=0, help="run only the first N JOB queries (0: all)")
+    parser.add_argument("--imdb-sf", type=float, default=0.01, help="scale of the synthetic IMDB for the JOB part")
     parser.add_argument("--skip-job", action="store_true")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
@@ -428,12 +435,10 @@ def main(argv: list[str] | None = None) -> None:
         )
         job: list[JobRun] = []
         if not args.skip_job:
-            found = _job_database(server_dsn)
-            if found is not None:
-                dsn, queries = found
-                if args.job_limit:
-                    queries = dict(list(queries.items())[: args.job_limit])
-                job = run_job(dsn, queries, workdir)
+            dsn, queries = _job_database(server_dsn, args.imdb_sf, workdir)
+            if args.job_limit:
+                queries = dict(list(queries.items())[: args.job_limit])
+            job = run_job(dsn, queries, workdir)
     table = Table("target", "TPS", "ratio", "latency ms", "failed")
     for r in tps:
         table.add_row(r.target, f"{r.tps:,.0f}", f"{r.ratio_to_direct:.2f}", f"{r.latency_ms:.3f}", str(r.failed))
