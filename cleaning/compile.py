@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from cleaning.expr import And, Cond, Eq, Lit, Stat, Value
+from cleaning.expr import And, Cond, Eq, In, Lit, Stat, Value
 from cleaning.program import Program
 from cleaning.transformations import Transformation, UpdateRule, stat_reads
 from connectors import quote_ident, quote_qualified
@@ -101,12 +101,28 @@ def _value_sql(value: Value, dialect: Dialect, table: str) -> str:
     return (value.with_table(table) if isinstance(value, Stat) else value).to_sql(dialect)
 
 
+def _any_of(conds: list[Cond], dialect: Dialect) -> str:
+    """OR of `conds`, with equalities on one column merged into one IN list (both engines hash long IN lists,
+    where a chain of ORs is tested one by one for every row)."""
+    by_column: dict[str, list[Any]] = {}
+    others: list[Cond] = []
+    for cond in conds:
+        if isinstance(cond, Eq) and cond.value is not None:
+            by_column.setdefault(cond.column, []).append(cond.value)
+        else:
+            others.append(cond)
+    merged: list[Cond] = [
+        Eq(col, vals[0]) if len(vals) == 1 else In(col, tuple(dict.fromkeys(vals))) for col, vals in by_column.items()
+    ]
+    return " OR ".join(f"({c.to_sql(dialect)})" for c in [*merged, *others])
+
+
 def _stage_sql(stage: list[Transformation], dialect: Dialect, table: str) -> list[str]:
     target = quote_qualified(table)
     statements: list[str] = []
     deletes = [c for step in stage if (c := step.delete_cond()) is not None]
     if deletes:
-        statements.append(f"DELETE FROM {target} WHERE " + " OR ".join(f"({c.to_sql(dialect)})" for c in deletes))
+        statements.append(f"DELETE FROM {target} WHERE {_any_of(deletes, dialect)}")
     rules: list[UpdateRule] = [r for step in stage if (r := step.rule()) is not None]
     if rules:
         by_column: dict[str, list[_Branch]] = {}
@@ -118,7 +134,7 @@ def _stage_sql(stage: list[Transformation], dialect: Dialect, table: str) -> lis
                 f"WHEN {b.cond.to_sql(dialect)} THEN {_value_sql(b.value, dialect, table)}" for b in reversed(branches)
             )
             sets.append(f"{quote_ident(column)} = CASE {whens} ELSE {quote_ident(column)} END")
-        where = " OR ".join(f"({r.cond.to_sql(dialect)})" for r in rules)
+        where = _any_of([r.cond for r in rules], dialect)
         statements.append(f"UPDATE {target} SET {', '.join(sets)} WHERE {where}")
     return statements
 

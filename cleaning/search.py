@@ -31,7 +31,7 @@ from cleaning.blocks import partition
 from cleaning.program import Program
 from cleaning.pruning import LearnedPruner, featurise, statically_pruned
 from cleaning.quality import CellMask, QualityFunction
-from cleaning.templates import Template
+from cleaning.templates import ActiveDomain, Template, active_domain
 from cleaning.transformations import Transformation
 
 Strategy = Literal["best_first", "bfs", "dfs"]
@@ -126,6 +126,7 @@ class _BlockSearch:
     config: SearchConfig
     pruner: LearnedPruner | None
     should_stop: Callable[[], bool]
+    domain: ActiveDomain | None = None
     counters: _Counters = field(default_factory=_Counters)
     best: _Node | None = None
     stopped: bool = False
@@ -137,7 +138,7 @@ class _BlockSearch:
 
     def _candidates(self, node: _Node) -> list[Transformation]:
         focus = self._focus(node.df)
-        proposed = list(dict.fromkeys(t for tpl in self.templates for t in tpl.candidates(node.df, focus)))
+        proposed = list(dict.fromkeys(t for tpl in self.templates for t in tpl.candidates(node.df, focus, self.domain)))
         self.counters.candidates += len(proposed)
         if self.config.static_pruning:
             kept = [t for t in proposed if statically_pruned(node.steps, t) is None]
@@ -222,6 +223,7 @@ def search(
     current = df
     program = Program()
     result = SearchResult(program, quality.score(df), 0.0)
+    domain = active_domain(df, sorted({a for t in templates for a in t.attributes()}))
     searched: set[str] = set()
     for round_no in range(config.rounds):
         blocks = partition(current, quality, config.block_by)
@@ -233,7 +235,7 @@ def search(
                 continue
             searched.add(sig)
             block_quality = quality.restrict(view.index)
-            runner = _BlockSearch(block_quality, templates, config, pruner, stop)
+            runner = _BlockSearch(block_quality, templates, config, pruner, stop, domain)
             t0 = time.perf_counter()
             root = _Node((), view, block_quality.score(view))
             best = runner.run(root)
@@ -279,8 +281,9 @@ def search_block(
     templates: Sequence[Template],
     config: SearchConfig,
     pruner: LearnedPruner | None = None,
+    domain: ActiveDomain | None = None,
 ) -> tuple[Program, float, _Counters]:
     """Search one block as it stands (no partitioning): the unit the strategy benchmarks time."""
-    runner = _BlockSearch(quality, templates, config, pruner, lambda: False)
+    runner = _BlockSearch(quality, templates, config, pruner, lambda: False, domain)
     best = runner.run(_Node((), df, quality.score(df)))
     return Program(best.steps), best.score, runner.counters

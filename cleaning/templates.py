@@ -9,7 +9,7 @@ the set of currently violating cells; without it, every cell.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -28,6 +28,13 @@ from cleaning.transformations import (
     RegexNormalise,
     Transformation,
 )
+
+ActiveDomain = Mapping[str, Sequence[Any]]
+"""Each column's distinct values in the whole table, most frequent first: parameters a block alone lacks."""
+
+
+def active_domain(df: pd.DataFrame, columns: Sequence[str], limit: int = 64) -> dict[str, list[Any]]:
+    return {c: _distinct(df[c])[:limit] for c in columns}
 
 
 def _focus_rows(df: pd.DataFrame, focus: CellMask, columns: Sequence[str]) -> np.ndarray:
@@ -53,12 +60,15 @@ class Template(ABC):
         """Every column the template names (validated against the table)."""
 
     @abstractmethod
-    def candidates(self, df: pd.DataFrame, focus: CellMask) -> list[Transformation]: ...
+    def candidates(
+        self, df: pd.DataFrame, focus: CellMask, domain: ActiveDomain | None = None
+    ) -> list[Transformation]: ...
 
 
 @dataclass(frozen=True)
 class FindReplaceTemplate(Template):
-    """Replace a focus value of `attr` everywhere by another value of `attr` (up to `max_values` most frequent)."""
+    """Replace a focus value of `attr` everywhere by another value of `attr`: the block's own values, then the
+    table's most frequent ones (given the active domain), up to `max_values` in all."""
 
     attr: str
     max_values: int = 8
@@ -67,12 +77,13 @@ class FindReplaceTemplate(Template):
     def attributes(self) -> tuple[str, ...]:
         return (self.attr,)
 
-    def candidates(self, df: pd.DataFrame, focus: CellMask) -> list[Transformation]:
+    def candidates(self, df: pd.DataFrame, focus: CellMask, domain: ActiveDomain | None = None) -> list[Transformation]:
         rows = _focus_rows(df, focus, (self.attr,))
         if not rows.any():
             return []
         olds = _distinct(df[self.attr][rows])
-        news = _distinct(df[self.attr])[: self.max_values]
+        table_values = domain.get(self.attr, ()) if domain else ()
+        news = list(dict.fromkeys([*_distinct(df[self.attr]), *table_values]))[: self.max_values]
         return [FindReplace(self.attr, a, b) for a in olds for b in news if a != b and a is not None]
 
 
@@ -88,7 +99,7 @@ class ConditionalAssignTemplate(Template):
     def attributes(self) -> tuple[str, ...]:
         return (*self.when, self.target)
 
-    def candidates(self, df: pd.DataFrame, focus: CellMask) -> list[Transformation]:
+    def candidates(self, df: pd.DataFrame, focus: CellMask, domain: ActiveDomain | None = None) -> list[Transformation]:
         rows = _focus_rows(df, focus, (self.target,))
         if not rows.any():
             return []
@@ -120,7 +131,7 @@ class ClipTemplate(Template):
     def attributes(self) -> tuple[str, ...]:
         return (self.attr,)
 
-    def candidates(self, df: pd.DataFrame, focus: CellMask) -> list[Transformation]:
+    def candidates(self, df: pd.DataFrame, focus: CellMask, domain: ActiveDomain | None = None) -> list[Transformation]:
         rows = _focus_rows(df, focus, (self.attr,))
         values = df[self.attr].dropna()
         if not rows.any() or values.empty:
@@ -150,7 +161,7 @@ class DefaultTemplate(Template):
     def attributes(self) -> tuple[str, ...]:
         return (self.attr,)
 
-    def candidates(self, df: pd.DataFrame, focus: CellMask) -> list[Transformation]:
+    def candidates(self, df: pd.DataFrame, focus: CellMask, domain: ActiveDomain | None = None) -> list[Transformation]:
         rows = _focus_rows(df, focus, (self.attr,))
         if not rows.any():
             return []
@@ -175,7 +186,7 @@ class RegexNormaliseTemplate(Template):
     def attributes(self) -> tuple[str, ...]:
         return (self.attr,)
 
-    def candidates(self, df: pd.DataFrame, focus: CellMask) -> list[Transformation]:
+    def candidates(self, df: pd.DataFrame, focus: CellMask, domain: ActiveDomain | None = None) -> list[Transformation]:
         rows = _focus_rows(df, focus, (self.attr,))
         if not (rows & FullMatch(self.attr, self.pattern).evaluate(df)).any():
             return []
@@ -192,7 +203,7 @@ class DeleteRowTemplate(Template):
     def attributes(self) -> tuple[str, ...]:
         return self.when
 
-    def candidates(self, df: pd.DataFrame, focus: CellMask) -> list[Transformation]:
+    def candidates(self, df: pd.DataFrame, focus: CellMask, domain: ActiveDomain | None = None) -> list[Transformation]:
         rows = _focus_rows(df, focus, self.when)
         if not rows.any():
             return []
@@ -216,7 +227,7 @@ class MergeTemplate(Template):
     def attributes(self) -> tuple[str, ...]:
         return (self.key, self.block_on, *self.compare)
 
-    def candidates(self, df: pd.DataFrame, focus: CellMask) -> list[Transformation]:
+    def candidates(self, df: pd.DataFrame, focus: CellMask, domain: ActiveDomain | None = None) -> list[Transformation]:
         if not _focus_rows(df, focus, (self.block_on, *self.compare)).any():
             return []
         return [MergeDuplicates(self.key, self.block_on, self.compare, t) for t in self.thresholds]
