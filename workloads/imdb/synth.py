@@ -21,11 +21,8 @@ from generators seeded by (seed, table), so a seed gives identical data whatever
 from __future__ import annotations
 
 import re
-import zlib
-from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -36,6 +33,22 @@ from rich.progress import Progress
 from connectors.base import Connector
 from workloads.imdb import vocab
 from workloads.imdb.harvest import Filter, load_filters
+from workloads.imdb.sampling import (
+    append_rows,
+    assortative,
+    bounded_counts,
+    choice,
+    codes,
+    foreign_keys,
+    group_position,
+    hex32,
+    ints,
+    join,
+    rank_of,
+    rng_for,
+    strings,
+    zipf,
+)
 from workloads.job.imdb_csv import schema
 from workloads.loading import LoadReport, load
 
@@ -59,124 +72,10 @@ CAP = {
     "person_cast": 80, "person_info": 15, "aka_name": 4, "char_cast": 120, "company_mc": 150, "keyword_mk": 400,
 }  # fmt: skip
 
-Arrays = dict[str, pa.Array]
-
 
 def rows_at(sf: float) -> dict[str, int]:
     """Target row count of each generated table at scale `sf`."""
     return {t: max(MIN_ROWS.get(t, 1), round(n * sf * DENSER.get(t, 1.0))) for t, n in REAL_ROWS.items()}
-
-
-# -- small vectorised helpers -------------------------------------------------
-
-
-def _rng(seed: int, table: str) -> np.random.Generator:
-    return np.random.default_rng([seed, zlib.crc32(table.encode())])
-
-
-def _strings(values: Sequence[str], idx: np.ndarray, null: np.ndarray | None = None) -> pa.Array:
-    """values[idx] as an Arrow string array, NULL where `null` is true."""
-    return pa.array(list(values), type=pa.string()).take(pa.array(idx.astype(np.int64), mask=null))
-
-
-def _ints(values: np.ndarray, null: np.ndarray | None = None) -> pa.Array:
-    return pa.array(values.astype(np.int32), type=pa.int32(), mask=null)
-
-
-def _join(*parts: pa.Array | str) -> pa.Array:
-    return pc.binary_join_element_wise(*parts, "")
-
-
-def _choice(
-    rng: np.random.Generator, weights: Mapping[Any, float] | Sequence[float] | np.ndarray, size: int
-) -> np.ndarray:
-    """`size` indices into `weights` drawn in proportion to them (a mapping's values, in order)."""
-    w = np.asarray(list(weights.values()) if isinstance(weights, Mapping) else weights, dtype=float)
-    return rng.choice(len(w), size=size, p=w / w.sum())
-
-
-def _zipf(rank: np.ndarray, a: float) -> np.ndarray:
-    """Popularity weight of each entity from its rank (0 = most popular)."""
-    return (rank.astype(float) + 1.0) ** -a
-
-
-def _rank(key: np.ndarray) -> np.ndarray:
-    """Rank of every entry of `key`, 0 for the largest."""
-    rank = np.empty(len(key), dtype=np.int64)
-    rank[np.argsort(-key, kind="stable")] = np.arange(len(key))
-    return rank
-
-
-def _bounded_counts(weights: np.ndarray, total: int, cap: int, rng: np.random.Generator) -> np.ndarray:
-    """Children per parent: about `total` in all, in proportion to `weights`, none above `cap`."""
-    expected = total * weights / weights.sum()
-    for _ in range(20):
-        over = expected > cap
-        excess = float((expected[over] - cap).sum())
-        if excess < 1e-9:
-            break
-        expected[over] = cap
-        free = ~over
-        expected[free] += excess * expected[free] / expected[free].sum()
-    return np.minimum(rng.poisson(expected), cap)
-
-
-def _foreign_keys(weights: np.ndarray, length: int, cap: int, rng: np.random.Generator) -> np.ndarray:
-    """`length` 0-based parent indices, Zipf-skewed by `weights`, at most about `cap` uses of each parent."""
-    keys = rng.permutation(np.repeat(np.arange(len(weights)), _bounded_counts(weights, length, cap, rng)))
-    if len(keys) < length:  # the ceiling cut some draws: spread the rest evenly so no parent exceeds it by much
-        keys = np.concatenate([keys, rng.integers(0, len(weights), size=length - len(keys))])
-    return keys[:length]
-
-
-def _assortative(
-    child_parent: np.ndarray,
-    parent_weight: np.ndarray,
-    keys: np.ndarray,
-    key_weight: np.ndarray,
-    noise: float,
-    rng: np.random.Generator,
-) -> np.ndarray:
-    """Reorder foreign keys `keys` so popular keys tend to land on rows of popular parents.
-
-    Rows and keys are each sorted by log-popularity plus Gaussian noise and paired in that order,
-    so the multiset of keys (and its per-key ceiling) is unchanged; `noise` sets how loose the pairing is.
-    """
-    row_score = np.log(parent_weight[child_parent]) + rng.normal(0, noise, len(child_parent))
-    key_score = np.log(key_weight[keys]) + rng.normal(0, noise, len(keys))
-    out = np.empty_like(keys)
-    out[np.argsort(-row_score, kind="stable")] = keys[np.argsort(-key_score, kind="stable")]
-    return out
-
-
-def _group_position(group: np.ndarray) -> np.ndarray:
-    """Position of each row within its run of equal, contiguous `group` values (0, 1, 2, …)."""
-    starts = np.r_[0, np.flatnonzero(np.diff(group)) + 1]
-    lengths = np.diff(np.r_[starts, len(group)])
-    return np.arange(len(group)) - np.repeat(starts, lengths)
-
-
-def _hex32(rng: np.random.Generator, n: int) -> pa.Array:
-    digits = np.frombuffer(b"0123456789abcdef", dtype=np.uint8)[rng.integers(0, 16, size=(n, 32))]
-    return pa.array(np.frombuffer(digits.tobytes(), dtype="S32").astype("U32"), type=pa.string())
-
-
-_CODES = [f"{chr(65 + i // 100)}{i % 100 * 7 % 1000:03d}" for i in range(2600)]
-
-
-def _codes(rng: np.random.Generator, n: int, first_letters: np.ndarray | None = None) -> pa.Array:
-    """Soundex-shaped codes (a letter, three digits); with `first_letters` (0-25), starting with that letter."""
-    letters = rng.integers(0, 26, n) if first_letters is None else first_letters
-    return _strings(_CODES, letters * 100 + rng.integers(0, 100, n))
-
-
-def _append_rows(table: pa.Table, rows: list[dict[str, Any]]) -> pa.Table:
-    """`table` with `rows` appended (ids continue after the last one)."""
-    if not rows:
-        return table
-    start = table.num_rows + 1
-    extra = pa.Table.from_pylist([{"id": start + i, **r} for i, r in enumerate(rows)], schema=table.schema)
-    return pa.concat_tables([table, extra])
 
 
 def _witness(pattern: str) -> str:
@@ -233,7 +132,7 @@ _COUNTRY_CODE = np.array([_COUNTRY_CODES.index(v[1]) for v in vocab.COUNTRIES.va
 
 def _lookup_tables() -> dict[str, pa.Table]:
     def table(labels: tuple[str, ...], column: str) -> pa.Table:
-        return pa.table({"id": _ints(np.arange(1, len(labels) + 1)), column: pa.array(labels, type=pa.string())})
+        return pa.table({"id": ints(np.arange(1, len(labels) + 1)), column: pa.array(labels, type=pa.string())})
 
     return {
         "kind_type": table(vocab.KIND_TYPE, "kind"),
@@ -268,11 +167,11 @@ _DEFAULT_GENRES: dict[str, float] = {
 
 def _titles(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa.Table, Titles]:
     kinds = list(vocab.KIND_SHARE)
-    kind_idx = _choice(rng, vocab.KIND_SHARE, n)
+    kind_idx = choice(rng, vocab.KIND_SHARE, n)
     kind = np.array([vocab.KIND_ID[k] for k in kinds])[kind_idx]
     boost = np.array([_KIND_POPULARITY.get(k, 0.6) for k in kinds])[kind_idx]
-    rank = _rank(rng.exponential(size=n) * boost)
-    weight = _zipf(rank, 0.9)
+    rank = rank_of(rng.exponential(size=n) * boost)
+    weight = zipf(rank, 0.9)
     scale = np.array([_KIND_YEAR_SCALE.get(k, 14.0) for k in kinds])[kind_idx]
     year = np.clip(2016 - np.floor(rng.exponential(scale)), 1880, 2019).astype(np.int32)
     announced = rng.random(n) < 0.02  # titles in production, with years after the 2013 snapshot as on IMDB
@@ -284,19 +183,19 @@ def _titles(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa
     for i, k in enumerate(kinds):
         rows = np.flatnonzero(kind_idx == i)
         table = _KIND_GENRES.get(k, _DEFAULT_GENRES)
-        genre[rows] = np.array([vocab.GENRES.index(g) for g in table])[_choice(rng, table, len(rows))]
-    country = _choice(rng, _COUNTRY_SHARE, n)
+        genre[rows] = np.array([vocab.GENRES.index(g) for g in table])[choice(rng, table, len(rows))]
+    country = choice(rng, _COUNTRY_SHARE, n)
 
     # Titles: "<Word> <Word>" or "The <Word> of <Word>"; episodes are "Episode #<season>.<episode>".
     words = list(vocab.TITLE_WORDS)
-    w1, w2 = (_strings(words, rng.integers(0, len(words), n)) for _ in range(2))
+    w1, w2 = (strings(words, rng.integers(0, len(words), n)) for _ in range(2))
     shape = rng.random(n)
-    plain = pc.if_else(pa.array(shape < 0.5), _join(w1, " ", w2), _join("The ", w1, " of ", w2))
+    plain = pc.if_else(pa.array(shape < 0.5), join(w1, " ", w2), join("The ", w1, " of ", w2))
     plain = pc.if_else(pa.array(shape > 0.85), w1, plain)
     episode = kind == vocab.KIND_ID["episode"]
     season = np.where(episode, 1 + np.floor(rng.exponential(2.0, n)), 0).astype(np.int64)
     episode_nr = np.where(episode, 1 + np.floor(rng.exponential(25.0, n)), 0).astype(np.int64)
-    ep_title = _join("Episode #", pa.array(season.astype(str)), ".", pa.array(episode_nr.astype(str)))
+    ep_title = join("Episode #", pa.array(season.astype(str)), ".", pa.array(episode_nr.astype(str)))
     title = pc.if_else(pa.array(episode), ep_title, plain)
     # The titles the JOB literals name go to the most popular movies, where the real ones are, with
     # the real ones' year, genre and country when vocab knows them.
@@ -327,7 +226,7 @@ def _titles(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa
     episode_of = series[rng.integers(0, max(len(series), 1), n) % max(len(series), 1)] + 1 if len(series) else None
     series_start = np.where(year > 0, year, 2000)
     is_series = kind == vocab.KIND_ID["tv series"]
-    series_years = _join(
+    series_years = join(
         pa.array(series_start.astype(str)),
         "-",
         pa.array(np.minimum(series_start + rng.integers(0, 9, n), 2015).astype(str)),
@@ -335,18 +234,18 @@ def _titles(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa
     ids = np.arange(1, n + 1)
     table = pa.table(
         {
-            "id": _ints(ids),
+            "id": ints(ids),
             "title": title,
-            "imdb_index": _strings(["I", "II"], rng.integers(0, 2, n), rng.random(n) > 0.03),
-            "kind_id": _ints(kind),
-            "production_year": _ints(year, year == 0),
-            "imdb_id": _ints(np.zeros(n), np.ones(n, dtype=bool)),
-            "phonetic_code": _codes(rng, n),
-            "episode_of_id": _ints(episode_of if episode_of is not None else np.zeros(n), ~has_series),
-            "season_nr": _ints(season, ~episode),
-            "episode_nr": _ints(episode_nr, ~episode),
+            "imdb_index": strings(["I", "II"], rng.integers(0, 2, n), rng.random(n) > 0.03),
+            "kind_id": ints(kind),
+            "production_year": ints(year, year == 0),
+            "imdb_id": ints(np.zeros(n), np.ones(n, dtype=bool)),
+            "phonetic_code": codes(rng, n),
+            "episode_of_id": ints(episode_of if episode_of is not None else np.zeros(n), ~has_series),
+            "season_nr": ints(season, ~episode),
+            "episode_nr": ints(episode_nr, ~episode),
             "series_years": pc.if_else(pa.array(is_series), series_years, pa.nulls(n, pa.string())),
-            "md5sum": _hex32(rng, n),
+            "md5sum": hex32(rng, n),
         }
     )
     return table, Titles(kind, year, weight, rank, genre, country, title, facts)
@@ -354,7 +253,7 @@ def _titles(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa
 
 def _given_names(gender: np.ndarray, given: np.ndarray) -> pa.Array:
     female, male = vocab.GIVEN_FEMALE, vocab.GIVEN_MALE
-    return pc.if_else(pa.array(gender == 1), _strings(female, given % len(female)), _strings(male, given % len(male)))
+    return pc.if_else(pa.array(gender == 1), strings(female, given % len(female)), strings(male, given % len(male)))
 
 
 def _like(pattern: str, text: str) -> bool:
@@ -366,15 +265,15 @@ def _like(pattern: str, text: str) -> bool:
 def _people(
     rng: np.random.Generator, n: int, filters: list[Filter], facts: dict[int, vocab.TitleFact]
 ) -> tuple[pa.Table, People]:
-    gender = _choice(rng, [0.55, 0.32, 0.13], n)
-    rank = _rank(rng.random(n))
-    weight = _zipf(rank, 0.8)
+    gender = choice(rng, [0.55, 0.32, 0.13], n)
+    rank = rank_of(rng.random(n))
+    weight = zipf(rank, 0.8)
     surname = rng.integers(0, len(vocab.SURNAMES), n)
     male, female = list(vocab.GIVEN_MALE), list(vocab.GIVEN_FEMALE)
     given = np.where(gender == 1, rng.integers(0, len(female), n), rng.integers(0, len(male), n))
-    surnames = _strings(vocab.SURNAMES, surname)
+    surnames = strings(vocab.SURNAMES, surname)
     given_names = _given_names(gender, given)
-    names = _join(surnames, ", ", given_names).to_pylist()
+    names = join(surnames, ", ", given_names).to_pylist()
     # The famous people of `facts` are the most popular of their gender; other multi-word JOB patterns
     # ('%Downey%Robert%') name the next most popular men ("Downey, Robert").
     famous = dict.fromkeys((person, sex) for f in facts.values() for person, sex, *_ in f.cast)
@@ -392,15 +291,15 @@ def _people(
     letters = np.array([ord(s[0]) - 65 for s in vocab.SURNAMES])[surname]
     table = pa.table(
         {
-            "id": _ints(np.arange(1, n + 1)),
+            "id": ints(np.arange(1, n + 1)),
             "name": pa.array(names, type=pa.string()),
-            "imdb_index": _strings(["I", "II", "III"], rng.integers(0, 3, n), rng.random(n) > 0.05),
-            "imdb_id": _ints(np.zeros(n), np.ones(n, dtype=bool)),
-            "gender": _strings(["m", "f", "m"], gender, gender == 2),
-            "name_pcode_cf": _codes(rng, n, letters),
-            "name_pcode_nf": _codes(rng, n),
-            "surname_pcode": _codes(rng, n, letters),
-            "md5sum": _hex32(rng, n),
+            "imdb_index": strings(["I", "II", "III"], rng.integers(0, 3, n), rng.random(n) > 0.05),
+            "imdb_id": ints(np.zeros(n), np.ones(n, dtype=bool)),
+            "gender": strings(["m", "f", "m"], gender, gender == 2),
+            "name_pcode_cf": codes(rng, n, letters),
+            "name_pcode_nf": codes(rng, n),
+            "surname_pcode": codes(rng, n, letters),
+            "md5sum": hex32(rng, n),
         }
     )
     return table, People(gender, weight, surname, given, named)
@@ -411,21 +310,21 @@ def _char_names(rng: np.random.Generator, n: int, filters: list[Filter], facts: 
     played = [c[4] for f in facts.values() for c in f.cast]
     stock = list(dict.fromkeys([*vocab.CHARACTERS, *_literals(filters, "char_name", "name"), *played]))
     given = list(vocab.GIVEN_MALE + vocab.GIVEN_FEMALE)
-    generated = _join(
-        _strings(given, rng.integers(0, len(given), n)),
+    generated = join(
+        strings(given, rng.integers(0, len(given), n)),
         " ",
-        _strings(vocab.SURNAMES, rng.integers(0, len(vocab.SURNAMES), n)),
+        strings(vocab.SURNAMES, rng.integers(0, len(vocab.SURNAMES), n)),
     ).to_pylist()
     names = (stock + generated)[:n]
     return pa.table(
         {
-            "id": _ints(np.arange(1, n + 1)),
+            "id": ints(np.arange(1, n + 1)),
             "name": pa.array(names, type=pa.string()),
             "imdb_index": pa.nulls(n, pa.string()),
-            "imdb_id": _ints(np.zeros(n), np.ones(n, dtype=bool)),
-            "name_pcode_nf": _codes(rng, n),
-            "surname_pcode": _codes(rng, n),
-            "md5sum": _hex32(rng, n),
+            "imdb_id": ints(np.zeros(n), np.ones(n, dtype=bool)),
+            "name_pcode_nf": codes(rng, n),
+            "surname_pcode": codes(rng, n),
+            "md5sum": hex32(rng, n),
         }
     )
 
@@ -436,28 +335,28 @@ def _companies(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple
     by_code = {code: _COUNTRY_CODES.index(code) for code in _COUNTRY_CODES}
     for name in _literals(filters, "company_name", "name"):
         famous.setdefault(name, "[us]")
-    country = _choice(rng, _COUNTRY_SHARE, n)
+    country = choice(rng, _COUNTRY_SHARE, n)
     head = min(len(famous), n)
     country[:head] = [
         _COUNTRY_CODE.tolist().index(by_code[c]) if c in by_code else 0 for c in list(famous.values())[:head]
     ]
     suffixes = list(vocab.COMPANY_SUFFIXES)
-    base = _join(
-        _strings(vocab.SURNAMES, rng.integers(0, len(vocab.SURNAMES), n)),
+    base = join(
+        strings(vocab.SURNAMES, rng.integers(0, len(vocab.SURNAMES), n)),
         " ",
-        _strings(suffixes, rng.integers(0, len(suffixes), n)),
+        strings(suffixes, rng.integers(0, len(suffixes), n)),
     ).to_pylist()
     names = [*list(famous)[:head], *base[head:]]
     code = _COUNTRY_CODE[country]
     table = pa.table(
         {
-            "id": _ints(np.arange(1, n + 1)),
+            "id": ints(np.arange(1, n + 1)),
             "name": pa.array(names, type=pa.string()),
-            "country_code": _strings(_COUNTRY_CODES, code, (rng.random(n) < 0.08) & (np.arange(n) >= head)),
-            "imdb_id": _ints(np.zeros(n), np.ones(n, dtype=bool)),
-            "name_pcode_nf": _codes(rng, n),
-            "name_pcode_sf": _codes(rng, n),
-            "md5sum": _hex32(rng, n),
+            "country_code": strings(_COUNTRY_CODES, code, (rng.random(n) < 0.08) & (np.arange(n) >= head)),
+            "imdb_id": ints(np.zeros(n), np.ones(n, dtype=bool)),
+            "name_pcode_nf": codes(rng, n),
+            "name_pcode_sf": codes(rng, n),
+            "md5sum": hex32(rng, n),
         }
     )
     return table, country
@@ -471,14 +370,15 @@ def _keywords(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[
     words = vocab.KEYWORD_WORDS
     pairs = [f"{a}-{b}" for a in words for b in words if a != b]
     extra = [pairs[i] for i in rng.permutation(len(pairs))]
-    extra += [f"{p}-{i}" for i, p in enumerate(pairs)]
+    rounds = max(0, -(-(n - len(head) - len(extra)) // len(extra)))  # numbered variants when pairs run out
+    extra += [f"{extra[i]}-{r}" for r in range(2, rounds + 2) for i in range(len(pairs))]
     keywords = [*head, *extra][:n]
     return (
         pa.table(
             {
-                "id": _ints(np.arange(1, n + 1)),
+                "id": ints(np.arange(1, n + 1)),
                 "keyword": pa.array(keywords, type=pa.string()),
-                "phonetic_code": _codes(rng, n),
+                "phonetic_code": codes(rng, n),
             }
         ),
         keywords,
@@ -487,10 +387,10 @@ def _keywords(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[
 
 def _movie_keyword(rng: np.random.Generator, n: int, t: Titles, keywords: list[str], sequels: np.ndarray) -> pa.Table:
     """Keywords per movie; `sequels` (0-based title indices in a follows link) also get 'sequel'."""
-    movie = np.repeat(np.arange(len(t.kind)), _bounded_counts(t.weight, n, CAP["movie_keyword"], rng))
+    movie = np.repeat(np.arange(len(t.kind)), bounded_counts(t.weight, n, CAP["movie_keyword"], rng))
     m = len(movie)
-    kw_weight = _zipf(np.arange(len(keywords)), 1.0)
-    global_kw = _foreign_keys(kw_weight, m, CAP["keyword_mk"], rng)
+    kw_weight = zipf(np.arange(len(keywords)), 1.0)
+    global_kw = foreign_keys(kw_weight, m, CAP["keyword_mk"], rng)
     # Half of a movie's keywords come from its main genre's list.
     index = {k: i for i, k in enumerate(keywords)}
     genre_kw = global_kw.copy()
@@ -511,7 +411,7 @@ def _movie_keyword(rng: np.random.Generator, n: int, t: Titles, keywords: list[s
     pairs = np.unique(movie.astype(np.int64) * len(keywords) + keyword)
     movie, keyword = pairs // len(keywords), pairs % len(keywords)
     return pa.table(
-        {"id": _ints(np.arange(1, len(pairs) + 1)), "movie_id": _ints(movie + 1), "keyword_id": _ints(keyword + 1)}
+        {"id": ints(np.arange(1, len(pairs) + 1)), "movie_id": ints(movie + 1), "keyword_id": ints(keyword + 1)}
     )
 
 
@@ -535,10 +435,10 @@ _TEXT = [
 def _release_dates(rng: np.random.Generator, country: np.ndarray, year: np.ndarray) -> pa.Array:
     n = len(country)
     day = pa.array(rng.integers(1, 29, n).astype(str))
-    month = _strings(vocab.MONTHS, rng.integers(0, 12, n))
+    month = strings(vocab.MONTHS, rng.integers(0, 12, n))
     when = pa.array(np.where(year > 0, year, 2005).astype(str))
-    full = _join(_strings(_COUNTRY_NAMES, country), ":", day, " ", month, " ", when)
-    return pc.if_else(pa.array(rng.random(n) < 0.85), full, _join(_strings(_COUNTRY_NAMES, country), ":", when))
+    full = join(strings(_COUNTRY_NAMES, country), ":", day, " ", month, " ", when)
+    return pc.if_else(pa.array(rng.random(n) < 0.85), full, join(strings(_COUNTRY_NAMES, country), ":", when))
 
 
 def _with_literals(
@@ -554,31 +454,31 @@ def _with_literals(
 
 
 def _movie_info(rng: np.random.Generator, n: int, t: Titles, filters: list[Filter]) -> pa.Table:
-    movie = np.repeat(np.arange(len(t.kind)), _bounded_counts(t.weight, n, CAP["movie_info"], rng))
+    movie = np.repeat(np.arange(len(t.kind)), bounded_counts(t.weight, n, CAP["movie_info"], rng))
     m = len(movie)
-    pos = _group_position(movie)
+    pos = group_position(movie)
     names = list(_MOVIE_INFO_TYPES)
-    kind = np.array(names, dtype=object)[_choice(rng, _MOVIE_INFO_TYPES, m)]
+    kind = np.array(names, dtype=object)[choice(rng, _MOVIE_INFO_TYPES, m)]
     for k, label in enumerate(_LEADING_INFO):
         kind[pos == k] = label
     home = t.country[movie]
-    other = _choice(rng, _COUNTRY_SHARE, m)
+    other = choice(rng, _COUNTRY_SHARE, m)
     country = np.where((pos < 3) | (rng.random(m) < 0.4), home, other)
     year = t.year[movie] + (rng.random(m) < 0.3)
     genre = np.where(
-        pos == 0, t.genre[movie], _choice(rng, [5 if g in ("Drama", "Comedy") else 1 for g in vocab.GENRES], m)
+        pos == 0, t.genre[movie], choice(rng, [5 if g in ("Drama", "Comedy") else 1 for g in vocab.GENRES], m)
     )
     language = np.where(rng.random(m) < 0.8, _COUNTRY_LANGUAGE[home], _COUNTRY_LANGUAGE[other])
     runtime = pa.array(np.clip(rng.normal(95, 25, m), 3, 300).astype(int).astype(str))
     candidates = {
-        "genres": _strings(vocab.GENRES, genre),
-        "countries": _strings(_COUNTRY_NAMES, country),
-        "languages": _strings(_LANGUAGES, language),
+        "genres": strings(vocab.GENRES, genre),
+        "countries": strings(_COUNTRY_NAMES, country),
+        "languages": strings(_LANGUAGES, language),
         "release dates": _release_dates(rng, country, year),
-        "runtimes": pc.if_else(pa.array(rng.random(m) < 0.5), _join("USA:", runtime), runtime),
-        "budget": _join("$", pa.array((rng.integers(1, 200, m) * 100_000).astype(str))),
+        "runtimes": pc.if_else(pa.array(rng.random(m) < 0.5), join("USA:", runtime), runtime),
+        "budget": join("$", pa.array((rng.integers(1, 200, m) * 100_000).astype(str))),
     }
-    info = _strings(_TEXT, rng.integers(0, len(_TEXT), m))
+    info = strings(_TEXT, rng.integers(0, len(_TEXT), m))
     for label, values in candidates.items():
         info = pc.if_else(pa.array(kind == label), values, info)
     # Literals the queries look for under a type ('Denish' as a country) that the lists above lack.
@@ -592,14 +492,14 @@ def _movie_info(rng: np.random.Generator, n: int, t: Titles, filters: list[Filte
     notes = ["(internet)", "(premiere)", "(limited)", "(DVD premiere)", "(festival)", "(TV premiere)"]
     release = kind == "release dates"
     note_null = np.where(release, rng.random(m) < 0.45, rng.random(m) < 0.9)
-    note_idx = np.where(release, _choice(rng, [5, 2, 1, 1, 1, 1], m), rng.integers(0, len(notes), m))
+    note_idx = np.where(release, choice(rng, [5, 2, 1, 1, 1, 1], m), rng.integers(0, len(notes), m))
     table = pa.table(
         {
-            "id": _ints(np.arange(1, m + 1)),
-            "movie_id": _ints(movie + 1),
-            "info_type_id": _ints(np.array([vocab.INFO_ID[k] for k in kind])),
+            "id": ints(np.arange(1, m + 1)),
+            "movie_id": ints(movie + 1),
+            "info_type_id": ints(np.array([vocab.INFO_ID[k] for k in kind])),
             "info": info,
-            "note": _strings(notes, note_idx, note_null),
+            "note": strings(notes, note_idx, note_null),
         }
     )
     budgets = [
@@ -607,7 +507,7 @@ def _movie_info(rng: np.random.Generator, n: int, t: Titles, filters: list[Filte
         for i, f in t.facts.items()
         if f.budget is not None
     ]
-    return _append_rows(table, budgets)
+    return append_rows(table, budgets)
 
 
 def _movie_info_idx(rng: np.random.Generator, n: int, t: Titles, sf: float) -> pa.Table:
@@ -632,7 +532,7 @@ def _movie_info_idx(rng: np.random.Generator, n: int, t: Titles, sf: float) -> p
     bottom = np.argsort(np.where(movies_rated & recent & well_known, rating, 99), kind="stable")[:10]
     rating[top] = np.maximum(rating[top], 8.0)
     rating[bottom] = np.minimum(rating[bottom], 2.9)
-    distribution = _strings(
+    distribution = strings(
         [f"{a}{b}000{c}1{a}{b}" for a in "0123456789" for b in "01234" for c in ".*12"], rng.integers(0, 200, k)
     )
     movie = np.concatenate([rated, rated, rated, rated[top], rated[bottom]])
@@ -653,9 +553,9 @@ def _movie_info_idx(rng: np.random.Generator, n: int, t: Titles, sf: float) -> p
     m = len(movie)
     return pa.table(
         {
-            "id": _ints(np.arange(1, m + 1)),
-            "movie_id": _ints(movie[order] + 1),
-            "info_type_id": _ints(info_type[order]),
+            "id": ints(np.arange(1, m + 1)),
+            "movie_id": ints(movie[order] + 1),
+            "info_type_id": ints(info_type[order]),
             "info": info.take(pa.array(order)),
             "note": pa.nulls(m, pa.string()),
         }
@@ -678,9 +578,9 @@ def _movie_companies(
     company_weight: np.ndarray,
     company_names: list[str],
 ) -> pa.Table:
-    movie = np.repeat(np.arange(len(t.kind)), _bounded_counts(t.weight, n, CAP["movie_companies"], rng))
+    movie = np.repeat(np.arange(len(t.kind)), bounded_counts(t.weight, n, CAP["movie_companies"], rng))
     m = len(movie)
-    company = _foreign_keys(company_weight, m, CAP["company_mc"], rng)
+    company = foreign_keys(company_weight, m, CAP["company_mc"], rng)
     # Most of a movie's companies come from its home country.
     home = t.country[movie]
     local = rng.random(m) < 0.6
@@ -690,35 +590,35 @@ def _movie_companies(
         if len(pool) and len(rows):
             w = company_weight[pool]
             company[rows] = pool[rng.choice(len(pool), size=len(rows), p=w / w.sum())]
-    ctype = 1 + _choice(rng, [0.45, 0.42, 0.04, 0.09], m)
+    ctype = 1 + choice(rng, [0.45, 0.42, 0.04, 0.09], m)
     # Distributor-style notes: "(2006) (USA) (theatrical)", or "(worldwide) (all media)".
     # The release a note dates is mostly the production year or soon after, now and then the year before.
     offset = np.array([-1, 0, 0, 0, 1, 1, 2, 3, 5])[rng.integers(0, 9, m)]
     year = np.where(t.year[movie] > 0, t.year[movie], 2005) + offset
     where = np.where(rng.random(m) < 0.6, home, company_country[company])
-    dated = _join(
+    dated = join(
         "(",
         pa.array(year.astype(str)),
         ") (",
-        _strings(_COUNTRY_NAMES, where),
+        strings(_COUNTRY_NAMES, where),
         ") (",
-        _strings(_MEDIA, _choice(rng, [4, 3, 2, 3, 1, 1, 1], m)),
+        strings(_MEDIA, choice(rng, [4, 3, 2, 3, 1, 1, 1], m)),
         ")",
     )
-    worldwide = _join("(", pa.array(year.astype(str)), ") (worldwide) (all media)")
+    worldwide = join("(", pa.array(year.astype(str)), ") (worldwide) (all media)")
     dated = pc.if_else(pa.array(rng.random(m) < 0.12), worldwide, dated)
-    tags = _strings(list(_PRODUCTION_NOTES), _choice(rng, _PRODUCTION_NOTES, m))
-    other = _strings(_OTHER_NOTES, rng.integers(0, len(_OTHER_NOTES), m))
+    tags = strings(list(_PRODUCTION_NOTES), choice(rng, _PRODUCTION_NOTES, m))
+    other = strings(_OTHER_NOTES, rng.integers(0, len(_OTHER_NOTES), m))
     producer = ctype == 2
     use_dated = np.where(ctype == 1, rng.random(m) < 0.9, np.where(producer, rng.random(m) < 0.4, False))
     note = pc.if_else(pa.array(use_dated), dated, pc.if_else(pa.array(producer), tags, other))
     null = np.where(ctype == 1, rng.random(m) < 0.15, np.where(producer, rng.random(m) < 0.35, rng.random(m) < 0.6))
     table = pa.table(
         {
-            "id": _ints(np.arange(1, m + 1)),
-            "movie_id": _ints(movie + 1),
-            "company_id": _ints(company + 1),
-            "company_type_id": _ints(ctype),
+            "id": ints(np.arange(1, m + 1)),
+            "movie_id": ints(movie + 1),
+            "company_id": ints(company + 1),
+            "company_type_id": ints(ctype),
             "note": pc.if_else(pa.array(null), pa.nulls(m, pa.string()), note),
         }
     )
@@ -734,7 +634,7 @@ def _movie_companies(
         for name, kind, note_text in fact.companies
         if name in company_id
     ]
-    return _append_rows(table, famous)
+    return append_rows(table, famous)
 
 
 _ROLE_BY_GENDER: tuple[dict[str, float], ...] = (
@@ -765,14 +665,14 @@ _CAST_NOTES: dict[str, dict[str | None, float]] = {
 
 def _cast_info(rng: np.random.Generator, n: int, t: Titles, p: People, characters: list[str]) -> pa.Table:
     n_chars = len(characters)
-    movie = np.repeat(np.arange(len(t.kind)), _bounded_counts(t.weight, n, CAP["cast_info"], rng))
+    movie = np.repeat(np.arange(len(t.kind)), bounded_counts(t.weight, n, CAP["cast_info"], rng))
     m = len(movie)
-    person = _assortative(movie, t.weight, _foreign_keys(p.weight, m, CAP["person_cast"], rng), p.weight, 1.0, rng)
+    person = assortative(movie, t.weight, foreign_keys(p.weight, m, CAP["person_cast"], rng), p.weight, 1.0, rng)
     gender = p.gender[person]
     role = np.zeros(m, dtype=np.int64)
     for g, table in enumerate(_ROLE_BY_GENDER):
         rows = np.flatnonzero(gender == g)
-        role[rows] = np.array([vocab.ROLE_ID[r] for r in table])[_choice(rng, table, len(rows))]
+        role[rows] = np.array([vocab.ROLE_ID[r] for r in table])[choice(rng, table, len(rows))]
     acting = np.isin(role, [vocab.ROLE_ID["actor"], vocab.ROLE_ID["actress"]])
     group = np.where(
         acting,
@@ -786,21 +686,21 @@ def _cast_info(rng: np.random.Generator, n: int, t: Titles, p: People, character
     note = pa.nulls(m, pa.string())
     for name, notes in _CAST_NOTES.items():
         labels = [k or "" for k in notes]
-        idx = _choice(rng, list(notes.values()), m)
-        values = _strings(labels, idx, np.array([k is None for k in notes])[idx])
+        idx = choice(rng, list(notes.values()), m)
+        values = strings(labels, idx, np.array([k is None for k in notes])[idx])
         note = pc.if_else(pa.array(group == name), values, note)
-    char_weight = _zipf(np.arange(n_chars), 0.9)
-    character = _foreign_keys(char_weight, m, CAP["char_cast"], rng) + 1
-    order = _group_position(movie) + 1
+    char_weight = zipf(np.arange(n_chars), 0.9)
+    character = foreign_keys(char_weight, m, CAP["char_cast"], rng) + 1
+    order = group_position(movie) + 1
     table = pa.table(
         {
-            "id": _ints(np.arange(1, m + 1)),
-            "person_id": _ints(person + 1),
-            "movie_id": _ints(movie + 1),
-            "person_role_id": _ints(character, ~acting | (rng.random(m) < 0.25)),
+            "id": ints(np.arange(1, m + 1)),
+            "person_id": ints(person + 1),
+            "movie_id": ints(movie + 1),
+            "person_role_id": ints(character, ~acting | (rng.random(m) < 0.25)),
             "note": note,
-            "nr_order": _ints(order, ~acting),
-            "role_id": _ints(role),
+            "nr_order": ints(order, ~acting),
+            "role_id": ints(role),
         }
     )
     char_id = {name: i + 1 for i, name in reversed(list(enumerate(characters)))}
@@ -817,7 +717,7 @@ def _cast_info(rng: np.random.Generator, n: int, t: Titles, p: People, character
         for person, _, role_name, note_text, character in fact.cast
         if person in p.named
     ]
-    return _append_rows(table, famous)
+    return append_rows(table, famous)
 
 
 _PERSON_INFO_TYPES = {
@@ -829,18 +729,18 @@ _PERSON_INFO_TYPES = {
 
 
 def _person_info(rng: np.random.Generator, n: int, p: People, filters: list[Filter]) -> pa.Table:
-    person = np.repeat(np.arange(len(p.gender)), _bounded_counts(p.weight, n, CAP["person_info"], rng))
+    person = np.repeat(np.arange(len(p.gender)), bounded_counts(p.weight, n, CAP["person_info"], rng))
     m = len(person)
-    kind = np.array(list(_PERSON_INFO_TYPES), dtype=object)[_choice(rng, _PERSON_INFO_TYPES, m)]
-    height = _join(pa.array(np.clip(rng.normal(172, 10, m), 140, 210).astype(int).astype(str)), " cm")
-    born = _join(
+    kind = np.array(list(_PERSON_INFO_TYPES), dtype=object)[choice(rng, _PERSON_INFO_TYPES, m)]
+    height = join(pa.array(np.clip(rng.normal(172, 10, m), 140, 210).astype(int).astype(str)), " cm")
+    born = join(
         pa.array(rng.integers(1, 29, m).astype(str)),
         " ",
-        _strings(vocab.MONTHS, rng.integers(0, 12, m)),
+        strings(vocab.MONTHS, rng.integers(0, 12, m)),
         " ",
         pa.array(rng.integers(1900, 2000, m).astype(str)),
     )
-    info = _strings(_TEXT, rng.integers(0, len(_TEXT), m))
+    info = strings(_TEXT, rng.integers(0, len(_TEXT), m))
     info = pc.if_else(pa.array(kind == "height"), height, info)
     info = pc.if_else(pa.array(np.isin(kind, ["birth date", "death date"])), born, info)
     # Biographies and trivia carry their author in the note; the queries ask for one of them by name.
@@ -850,56 +750,56 @@ def _person_info(rng: np.random.Generator, n: int, p: People, filters: list[Filt
     authored = np.isin(kind, ["mini biography", "trivia", "other works", "quotes"])
     return pa.table(
         {
-            "id": _ints(np.arange(1, m + 1)),
-            "person_id": _ints(person + 1),
-            "info_type_id": _ints(np.array([vocab.INFO_ID[k] for k in kind])),
+            "id": ints(np.arange(1, m + 1)),
+            "person_id": ints(person + 1),
+            "info_type_id": ints(np.array([vocab.INFO_ID[k] for k in kind])),
             "info": info,
-            "note": _strings(authors, _choice(rng, weights, m), ~authored | (rng.random(m) < 0.3)),
+            "note": strings(authors, choice(rng, weights, m), ~authored | (rng.random(m) < 0.3)),
         }
     )
 
 
 def _aka_name(rng: np.random.Generator, n: int, p: People) -> pa.Table:
-    person = np.repeat(np.arange(len(p.gender)), _bounded_counts(p.weight, n, CAP["aka_name"], rng))
+    person = np.repeat(np.arange(len(p.gender)), bounded_counts(p.weight, n, CAP["aka_name"], rng))
     m = len(person)
     given_idx = p.given[person]
     given = _given_names(p.gender[person], given_idx)
-    surname = _strings(vocab.SURNAMES, p.surname[person])
+    surname = strings(vocab.SURNAMES, p.surname[person])
     initial = pc.utf8_slice_codeunits(given, 0, 1)
-    name = pc.if_else(pa.array(rng.random(m) < 0.5), _join(given, " ", surname), _join(surname, ", ", initial, "."))
+    name = pc.if_else(pa.array(rng.random(m) < 0.5), join(given, " ", surname), join(surname, ", ", initial, "."))
     return pa.table(
         {
-            "id": _ints(np.arange(1, m + 1)),
-            "person_id": _ints(person + 1),
+            "id": ints(np.arange(1, m + 1)),
+            "person_id": ints(person + 1),
             "name": name,
             "imdb_index": pa.nulls(m, pa.string()),
-            "name_pcode_cf": _codes(rng, m),
-            "name_pcode_nf": _codes(rng, m),
-            "surname_pcode": _codes(rng, m),
-            "md5sum": _hex32(rng, m),
+            "name_pcode_cf": codes(rng, m),
+            "name_pcode_nf": codes(rng, m),
+            "surname_pcode": codes(rng, m),
+            "md5sum": hex32(rng, m),
         }
     )
 
 
 def _aka_title(rng: np.random.Generator, n: int, t: Titles, title: pa.Table) -> pa.Table:
-    movie = np.repeat(np.arange(len(t.kind)), _bounded_counts(t.weight, n, CAP["aka_title"], rng))
+    movie = np.repeat(np.arange(len(t.kind)), bounded_counts(t.weight, n, CAP["aka_title"], rng))
     m = len(movie)
     take = pa.array(movie)
-    country = _strings(_COUNTRY_NAMES, _choice(rng, _COUNTRY_SHARE, m))
+    country = strings(_COUNTRY_NAMES, choice(rng, _COUNTRY_SHARE, m))
     return pa.table(
         {
-            "id": _ints(np.arange(1, m + 1)),
-            "movie_id": _ints(movie + 1),
-            "title": _join(t.title.take(take), " (", country, ")"),
+            "id": ints(np.arange(1, m + 1)),
+            "movie_id": ints(movie + 1),
+            "title": join(t.title.take(take), " (", country, ")"),
             "imdb_index": pa.nulls(m, pa.string()),
-            "kind_id": _ints(t.kind[movie]),
+            "kind_id": ints(t.kind[movie]),
             "production_year": title["production_year"].combine_chunks().take(take),
-            "phonetic_code": _codes(rng, m),
+            "phonetic_code": codes(rng, m),
             "episode_of_id": title["episode_of_id"].combine_chunks().take(take),
             "season_nr": title["season_nr"].combine_chunks().take(take),
             "episode_nr": title["episode_nr"].combine_chunks().take(take),
-            "note": _join("(", country, ") (alternative title)"),
-            "md5sum": _hex32(rng, m),
+            "note": join("(", country, ") (alternative title)"),
+            "md5sum": hex32(rng, m),
         }
     )
 
@@ -918,10 +818,10 @@ def _complete_cast(rng: np.random.Generator, n: int, t: Titles) -> pa.Table:
     m = len(movies)
     return pa.table(
         {
-            "id": _ints(np.arange(1, m + 1)),
-            "movie_id": _ints(movies[order] + 1),
-            "subject_id": _ints(subject[order]),
-            "status_id": _ints(status[order]),
+            "id": ints(np.arange(1, m + 1)),
+            "movie_id": ints(movies[order] + 1),
+            "subject_id": ints(subject[order]),
+            "status_id": ints(status[order]),
         }
     )
 
@@ -944,14 +844,14 @@ def _movie_link(rng: np.random.Generator, n: int, t: Titles) -> pa.Table:
         pw = t.weight[pool]
         target[rows] = pool[rng.choice(len(pool), size=len(rows), p=pw / pw.sum())]
     target = np.where(target == source, (source + 1) % len(t.kind), target)
-    link = np.array([vocab.LINK_TYPE.index(k) + 1 for k in _LINK_SHARE])[_choice(rng, _LINK_SHARE, n)]
+    link = np.array([vocab.LINK_TYPE.index(k) + 1 for k in _LINK_SHARE])[choice(rng, _LINK_SHARE, n)]
     order = np.argsort(source, kind="stable")
     return pa.table(
         {
-            "id": _ints(np.arange(1, n + 1)),
-            "movie_id": _ints(source[order] + 1),
-            "linked_movie_id": _ints(target[order] + 1),
-            "link_type_id": _ints(link[order]),
+            "id": ints(np.arange(1, n + 1)),
+            "movie_id": ints(source[order] + 1),
+            "linked_movie_id": ints(target[order] + 1),
+            "link_type_id": ints(link[order]),
         }
     )
 
@@ -972,7 +872,7 @@ def generate(sf: float, seed: int = 0, *, show_progress: bool = True) -> dict[st
 
         def step(table: str) -> np.random.Generator:
             progress.update(task, description=f"imdb-synth sf={sf:g}: {table}")
-            return _rng(seed, table)
+            return rng_for(seed, table)
 
         out["title"], titles = _titles(step("title"), n["title"], filters)
         progress.advance(task)
@@ -981,7 +881,7 @@ def generate(sf: float, seed: int = 0, *, show_progress: bool = True) -> dict[st
         out["char_name"] = _char_names(step("char_name"), n["char_name"], filters, titles.facts)
         progress.advance(task)
         out["company_name"], company_country = _companies(step("company_name"), n["company_name"], filters)
-        company_weight = _zipf(np.arange(n["company_name"]), 1.0)
+        company_weight = zipf(np.arange(n["company_name"]), 1.0)
         progress.advance(task)
         out["keyword"], keywords = _keywords(step("keyword"), n["keyword"], filters)
         progress.advance(task)

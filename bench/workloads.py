@@ -1,0 +1,340 @@
+"""Workload report: TPC-H and the synthetic IMDB (JOB) on PostgreSQL and DuckDB with their native optimizers.
+
+    .venv/bin/python -m bench.workloads                       # TPC-H sf 0.1, IMDB sf 0.01 (about 5 minutes)
+    .venv/bin/python -m bench.workloads --tpch-sf 0.01 --imdb-sf 0.005 --orders 3
+
+What is timed, and nothing else:
+  * generation: `tpch.generate` (tpchgen-cli plus the Parquet rewrite) and `synth.generate` + `synth.write`;
+  * loading: per table, CREATE TABLE + the Parquet load; then keys/indexes and ANALYZE (the `LoadReport`);
+  * query latency: `Connector.run_timed` (execute and fetch every row), median of `--repeats` runs after one
+    warm-up run, on a warm engine;
+  * join-order spread: for `--sample` JOB queries, the native plan against `--orders` random valid left-deep
+    orders (explicit JOINs the engine may not reorder, via `run_with_join_order`), one run each (the tables are
+    already cached by the native runs); a run past `--timeout` counts as the timeout (marked in the CSV).
+
+Writes docs/results/workloads.md, workloads-tables.csv, workloads-queries.csv, workloads-join-orders.csv and
+workloads-join-orders.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+import pandas as pd
+import psycopg
+from psycopg import sql
+from rich.console import Console
+from rich.progress import track
+from rich.table import Table
+
+from connectors import Connector, QueryTimeout, Settings
+from connectors.duckdb import DuckDBConnector
+from connectors.postgres import PostgresConnector
+from workloads import tpch
+from workloads.imdb import synth
+from workloads.job import load_queries
+from workloads.job.orders import join_graph, random_order, with_join_order
+from workloads.loading import LoadReport
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results"
+console = Console()
+
+
+@dataclass(frozen=True)
+class QueryRun:
+    workload: str
+    engine: str
+    query: str
+    rows: int
+    first_value_null: bool
+    median_s: float
+
+
+@dataclass(frozen=True)
+class OrderRun:
+    engine: str
+    query: str
+    plan: str  # "native" or "random-<i>"
+    seconds: float
+    timed_out: bool
+
+
+@contextmanager
+def postgres_database(server_dsn: str) -> Iterator[PostgresConnector]:
+    """A PostgresConnector on a database created for this run and dropped after it."""
+    name = f"rlqopt_bench_{uuid.uuid4().hex[:8]}"
+    with psycopg.connect(server_dsn, autocommit=True) as conn:
+        conn.execute(sql.SQL("CREATE DATABASE {}").format(sql.Identifier(name)))
+    info = psycopg.conninfo.conninfo_to_dict(server_dsn)
+    info["dbname"] = name
+    pg = PostgresConnector(psycopg.conninfo.make_conninfo(**info))  # type: ignore[arg-type]
+    try:
+        yield pg
+    finally:
+        pg.close()
+        with psycopg.connect(server_dsn, autocommit=True) as conn:
+            conn.execute(sql.SQL("DROP DATABASE IF EXISTS {} WITH (FORCE)").format(sql.Identifier(name)))
+
+
+def timed_query(conn: Connector, text: str, repeats: int, timeout_s: float) -> tuple[int, bool, float]:
+    """(rows, whether the first value is NULL, median seconds) after one warm-up run."""
+    first = conn.fetch(text)
+    null = not first.rows or first.rows[0][0] is None
+    times = [conn.run_timed(text, timeout_s).seconds for _ in range(repeats)]
+    return len(first.rows), null, statistics.median(times)
+
+
+def run_queries(
+    workload: str, conn: Connector, queries: dict[str, str], repeats: int, timeout_s: float
+) -> list[QueryRun]:
+    out = []
+    for name, text in track(queries.items(), description=f"{workload} on {conn.dialect}", console=console):
+        rows, null, seconds = timed_query(conn, text, repeats, timeout_s)
+        out.append(QueryRun(workload, conn.dialect, name, rows, null, seconds))
+    return out
+
+
+def join_order_spread(conn: Connector, names: list[str], orders: int, timeout_s: float, seed: int) -> list[OrderRun]:
+    postgres_text = load_queries()
+    native_text = load_queries(dialect=conn.dialect)
+    rng = np.random.default_rng(seed)
+    out = []
+    for name in track(names, description=f"join orders on {conn.dialect}", console=console):
+        _, _, native = timed_query(conn, native_text[name], 1, timeout_s)
+        out.append(OrderRun(conn.dialect, name, "native", native, False))
+        graph = join_graph(postgres_text[name])
+        for i in range(orders):
+            forced = with_join_order(graph, random_order(graph, rng), conn.dialect)
+            try:
+                start = time.perf_counter()
+                conn.run_with_join_order(forced, timeout_s)
+                out.append(OrderRun(conn.dialect, name, f"random-{i}", time.perf_counter() - start, False))
+            except QueryTimeout:
+                out.append(OrderRun(conn.dialect, name, f"random-{i}", timeout_s, True))
+    return out
+
+
+def table_rows(workload: str, sf: float, report: LoadReport) -> list[dict[str, object]]:
+    rows: list[dict[str, object]] = [
+        {"workload": workload, "sf": sf, "engine": report.engine, "table": t.table, "rows": t.rows, "load_s": t.seconds}
+        for t in report.tables
+    ]
+    rows.append(
+        {
+            "workload": workload,
+            "sf": sf,
+            "engine": report.engine,
+            "table": "(keys, indexes, ANALYZE)",
+            "rows": sum(t.rows for t in report.tables),
+            "load_s": report.keys_indexes_seconds + report.analyze_seconds,
+        }
+    )
+    return rows
+
+
+def plot_spread(spread: pd.DataFrame, path: Path) -> None:
+    engines = sorted(spread["engine"].unique())
+    fig, axes = plt.subplots(1, len(engines), figsize=(6 * len(engines), 4.5), squeeze=False)
+    for ax, engine in zip(axes[0], engines, strict=True):
+        part = spread[spread["engine"] == engine]
+        names = list(dict.fromkeys(part["query"]))
+        for x, name in enumerate(names):
+            q = part[part["query"] == name]
+            rand = q[q["plan"] != "native"]
+            ax.scatter([x] * len(rand), rand["seconds"] * 1000, color="tab:orange", alpha=0.7, s=18,
+                       label="random valid order" if x == 0 else None)  # fmt: skip
+            ax.scatter([x], q[q["plan"] == "native"]["seconds"] * 1000, color="tab:blue", marker="_", s=300,
+                       label="native optimizer" if x == 0 else None)  # fmt: skip
+        ax.set_yscale("log")
+        ax.set_xticks(range(len(names)), names, rotation=45)
+        ax.set_ylabel("latency (ms, log scale)")
+        ax.set_title(f"JOB on synthetic IMDB: {engine}")
+        ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def markdown(
+    args: argparse.Namespace,
+    generation: dict[str, float],
+    tables: pd.DataFrame,
+    queries: pd.DataFrame,
+    spread: pd.DataFrame,
+) -> str:
+    lines = [
+        "# Workload report",
+        "",
+        "Produced by `.venv/bin/python -m bench.workloads "
+        f"--tpch-sf {args.tpch_sf:g} --imdb-sf {args.imdb_sf:g} --seed {args.seed} --sample {args.sample} "
+        f"--orders {args.orders} --repeats {args.repeats}` on a shared 2-core machine (timings are noisy to "
+        "tens of percent; compare orders of magnitude). Latency is execute + fetch, median of "
+        f"{args.repeats} runs after a warm-up.",
+        "",
+        "## Generation",
+        "",
+        "| data | seconds |",
+        "|---|---:|",
+        *[f"| {k} | {v:.1f} |" for k, v in generation.items()],
+        "",
+        "## Rows and load time per table",
+        "",
+    ]
+    for (workload, engine), part in tables.groupby(["workload", "engine"], sort=False):
+        total = part["load_s"].sum()
+        lines += [
+            f"**{workload} on {engine}**: {total:.1f} s in all",
+            "",
+            "| table | rows | load s |",
+            "|---|---:|---:|",
+        ]
+        lines += [f"| {r.table} | {r.rows:,} | {r.load_s:.2f} |" for r in part.itertuples()]
+        lines.append("")
+    lines += ["## Queries with the native optimizers", ""]
+    for workload in [str(w) for w in dict.fromkeys(queries["workload"])]:
+        part = queries[queries["workload"] == workload]
+        wide = part.pivot(index="query", columns="engine", values=["rows", "median_s", "first_value_null"])
+        order = list(dict.fromkeys(part["query"]))
+        wide = wide.loc[order]
+        engines = sorted(part["engine"].unique())
+        summary = []
+        for engine in engines:
+            e = part[part["engine"] == engine]
+            text = f"{engine}: total {e['median_s'].sum():.2f} s, median {e['median_s'].median() * 1000:.1f} ms"
+            if workload.startswith("JOB"):
+                nonempty = int((~e["first_value_null"]).sum())
+                text += f", **{nonempty}/{len(e)} non-empty ({nonempty / len(e):.0%})**"
+            summary.append(text)
+        lines += [f"### {workload}", "", "; ".join(summary), ""]
+        header = " | ".join(f"{e} rows | {e} ms" for e in engines)
+        lines += [f"| query | {header} |", "|---|" + "---:|" * (2 * len(engines))]
+        for name in order:
+            cells = []
+            for e in engines:
+                rows = int(wide.loc[name, ("rows", e)])
+                empty = bool(wide.loc[name, ("first_value_null", e)])
+                cells += [
+                    "empty" if empty and workload.startswith("JOB") else f"{rows}",
+                    f"{wide.loc[name, ('median_s', e)] * 1000:.1f}",
+                ]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += [
+        "## Join order matters",
+        "",
+        f"For {args.sample} JOB queries (a seeded sample of the non-empty ones), the native plan against "
+        f"{args.orders} random valid left-deep join orders, forced with explicit JOINs "
+        "(PostgreSQL: `join_collapse_limit = 1`; DuckDB: join-order optimizer disabled). PostgreSQL still picks "
+        f"the join operator of each step. A run past {args.timeout:g} s counts as {args.timeout:g} s.",
+        "",
+        "![latency spread](workloads-join-orders.png)",
+        "",
+        "| engine | query | native ms | best random ms | worst random ms | worst / native | timeouts |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for (engine, name), part in spread.groupby(["engine", "query"], sort=False):
+        native = float(part[part["plan"] == "native"]["seconds"].iloc[0])
+        rand = part[part["plan"] != "native"]
+        worst = float(rand["seconds"].max())
+        lines.append(
+            f"| {engine} | {name} | {native * 1000:.1f} | {rand['seconds'].min() * 1000:.1f} | {worst * 1000:.1f} | "
+            f"{worst / native:.0f}x | {int(rand['timed_out'].sum())} |"
+        )
+    lines.append("")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tpch-sf", type=float, default=0.1)
+    parser.add_argument("--imdb-sf", type=float, default=0.01)
+    parser.add_argument("--gen-sf", type=float, default=0.1, help="scale at which synthetic-IMDB generation is timed")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--sample", type=int, default=10)
+    parser.add_argument("--orders", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--timeout", type=float, default=20.0)
+    args = parser.parse_args()
+    settings = Settings()
+    generation: dict[str, float] = {}
+    table_records: list[dict[str, object]] = []
+    query_runs: list[QueryRun] = []
+    order_runs: list[OrderRun] = []
+    with tempfile.TemporaryDirectory(prefix="rlqopt-bench-") as tmp_name:
+        tmp = Path(tmp_name)
+        start = time.perf_counter()
+        synth.write(synth.generate(args.gen_sf, args.seed), tmp / "imdb-gen")
+        generation[f"synthetic IMDB sf {args.gen_sf:g} (generate + write Parquet)"] = time.perf_counter() - start
+        start = time.perf_counter()
+        tpch_files = tpch.generate(args.tpch_sf, tmp / "tpch")
+        generation[f"TPC-H sf {args.tpch_sf:g} (tpchgen-cli + Parquet rewrite)"] = time.perf_counter() - start
+        start = time.perf_counter()
+        imdb_files = synth.write(synth.generate(args.imdb_sf, args.seed), tmp / "imdb")
+        generation[f"synthetic IMDB sf {args.imdb_sf:g}"] = time.perf_counter() - start
+
+        job = load_queries()
+        sample: list[str] = []
+        with postgres_database(settings.pg_dsn) as pg, DuckDBConnector(tmp / "bench.duckdb") as duck:
+            for conn in (duck, pg):
+                report = tpch.load_tpch(conn, tpch_files)
+                table_records += table_rows(f"TPC-H sf {args.tpch_sf:g}", args.tpch_sf, report)
+                texts = {f"Q{n}": q for n, q in tpch.validation_queries(conn.dialect, args.tpch_sf).items()}
+                query_runs += run_queries(f"TPC-H sf {args.tpch_sf:g}", conn, texts, args.repeats, args.timeout)
+            for conn in (duck, pg):
+                report = synth.load_imdb_synth(conn, imdb_files)
+                table_records += table_rows(f"synthetic IMDB sf {args.imdb_sf:g}", args.imdb_sf, report)
+                texts = load_queries(dialect=conn.dialect)
+                query_runs += run_queries(f"JOB sf {args.imdb_sf:g}", conn, texts, args.repeats, args.timeout)
+            nonempty = [
+                r.query
+                for r in query_runs
+                if r.engine == "postgres" and r.workload.startswith("JOB") and not r.first_value_null
+            ]
+            sample = sorted(np.random.default_rng(args.seed).choice(nonempty, args.sample, replace=False).tolist(),
+                            key=list(job).index)  # fmt: skip
+            for conn in (duck, pg):
+                order_runs += join_order_spread(conn, sample, args.orders, args.timeout, args.seed)
+
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    tables = pd.DataFrame(table_records)
+    queries = pd.DataFrame([asdict(r) for r in query_runs])
+    spread = pd.DataFrame([asdict(r) for r in order_runs])
+    tables.to_csv(RESULTS / "workloads-tables.csv", index=False)
+    queries.to_csv(RESULTS / "workloads-queries.csv", index=False)
+    spread.to_csv(RESULTS / "workloads-join-orders.csv", index=False)
+    plot_spread(spread, RESULTS / "workloads-join-orders.png")
+    (RESULTS / "workloads.md").write_text(markdown(args, generation, tables, queries, spread))
+
+    summary = Table("workload", "engine", "queries", "non-empty", "total s", title="workload report")
+    for (workload, engine), part in queries.groupby(["workload", "engine"], sort=False):
+        summary.add_row(
+            str(workload),
+            str(engine),
+            str(len(part)),
+            str(int((~part["first_value_null"]).sum())),
+            f"{part['median_s'].sum():.2f}",
+        )
+    console.print(summary)
+    spread_table = Table("engine", "query", "native ms", "worst random ms", title="join-order spread")
+    for (engine, name), part in spread.groupby(["engine", "query"], sort=False):
+        native = part[part["plan"] == "native"]["seconds"].iloc[0]
+        spread_table.add_row(str(engine), str(name), f"{native * 1000:.1f}", f"{part['seconds'].max() * 1000:.1f}")
+    console.print(spread_table)
+    console.print(f"wrote {RESULTS / 'workloads.md'}")
+
+
+if __name__ == "__main__":
+    main()
