@@ -27,7 +27,7 @@ manifest stores, so a model refuses to load against a different schema.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -36,6 +36,7 @@ import sqlglot
 from sqlglot import exp
 
 from optimizer.catalog import Catalog
+from optimizer.enumerators.dpccp import csg_cmp_pairs
 from optimizer.graph import Edge, QueryGraph
 
 FEATURIZER_VERSION = 1
@@ -172,10 +173,10 @@ class Featurizer:
             "indexed_sha256": hashlib.sha256("\n".join(indexed).encode()).hexdigest()[:16] if self.index_block else "",
         }
 
-    def _attribute(self, table: str | None, column: str, where: str) -> int:
+    def _attribute(self, table: str | None, column: str, where: Callable[[], str]) -> int:
         key = f"{(table or '').lower()}.{column.lower()}"
         if key not in self.attr_index:
-            raise ValueError(f"{where}: attribute {key!r} is not in the featurizer's schema")
+            raise ValueError(f"{where()}: attribute {key!r} is not in the featurizer's schema")
         return self.attr_index[key]
 
     def encode(self, graph: QueryGraph, selectivity: Sequence[float]) -> QueryEncoding:
@@ -191,14 +192,14 @@ class Featurizer:
             if not 0.0 <= delta <= 1.0 or not np.isfinite(delta):
                 raise ValueError(f"selectivity of {rel.alias!r} must lie in [0, 1], got {delta}")
             for table, column in _local_columns(rel.predicates, tables_of[r]):
-                i = self._attribute(table, column, f"local predicate of {rel.alias!r}")
+                i = self._attribute(table, column, lambda a=rel.alias: f"local predicate of {a!r}")
                 rel_attrs[r, i] = max(rel_attrs[r, i], delta)
         edge_slots, edge_order = [], []
         for e in graph.edges:
             slot = np.zeros(a + len(COND_OPS), dtype=np.float32)
             attrs: list[int] = []
             for r, table, column in _edge_columns(e, tables_of):
-                i = self._attribute(table, column, f"join predicate {e.predicate.sql()!r}")
+                i = self._attribute(table, column, lambda p=e.predicate: f"join predicate {p.sql()!r}")
                 rel_attrs[r, i] = max(rel_attrs[r, i], float(selectivity[r]))
                 attrs.append(i)
             slot[attrs] = 1.0
@@ -269,8 +270,19 @@ class Featurizer:
 
 
 def max_predicates_of(graphs: Iterable[QueryGraph]) -> int:
-    """N for a workload: the most join predicates any one query has (an upper bound for any contraction)."""
-    return max((len(g.edges) for g in graphs), default=1) or 1
+    """N for a workload: the most join predicates between the two inputs of any cross-product-free join.
+
+    Every csg-cmp pair is a possible contraction of some plan, so no plan of a
+    workload query ever needs more than N V_cond slots (9 on JOB, against 28 edges
+    in its largest query).
+    """
+    most = 1
+    for graph in graphs:
+        masks = [e.mask for e in graph.edges]
+        for bucket in csg_cmp_pairs(graph.adjacency):
+            for s1, s2 in bucket:
+                most = max(most, sum(1 for m in masks if m & s1 and m & s2))
+    return most
 
 
 def _rows_max(matrix: np.ndarray, mask: int) -> np.ndarray:

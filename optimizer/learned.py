@@ -323,6 +323,7 @@ class LearnedPlanner:
     name = "learned"
 
     def __init__(self, model: LearnedModel) -> None:
+        configure_torch_threads()
         self.model = model
 
     def plan(self, ctx: PlanningContext) -> LearnedPlan:

@@ -9,13 +9,14 @@ import torch
 
 
 def configure_torch_threads(n_threads: int | None = None) -> int:
-    """Cap torch's intra-op threads (default: RLQOPT_TORCH_THREADS, else min(2, cores)).
+    """Cap torch's intra-op threads (default: RLQOPT_TORCH_THREADS, else 1).
 
-    The small MLPs here gain nothing from many threads, and the machines are shared.
+    The small MLPs here gain nothing from more threads, and on a shared machine
+    OpenMP workers that wait on each other made one forward pass 10x slower.
     """
     if n_threads is None:
         env = os.environ.get("RLQOPT_TORCH_THREADS")
-        n_threads = int(env) if env else min(2, os.cpu_count() or 1)
+        n_threads = int(env) if env else 1
     if n_threads < 1:
         raise ValueError(f"torch thread count must be >= 1, got {n_threads}")
     if torch.get_num_threads() != n_threads:

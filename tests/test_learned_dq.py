@@ -28,6 +28,7 @@ from optimizer.learned import (
     LearnedPlanner,
     LeftDeepCompletion,
     TrainConfig,
+    featurizer_config,
     featurizer_for,
     fit,
     legal_pairs,
@@ -36,7 +37,7 @@ from optimizer.learned import (
     sample,
 )
 from optimizer.plan import render, validate
-from rl import SchemaMismatchError
+from rl import SchemaMismatchError, read_manifest
 from workloads.job.queries import load_queries
 
 WORDS = ["production companies", "top 250 rank", "(co-production)", "(presents)", "[us]", "[de]", "sequel", "USA"]
@@ -108,7 +109,7 @@ def test_featurizer_shapes_and_content_on_query_1a(job: JobSetup) -> None:
     f, g, ctx = job.featurizer, job.graphs["1a"], job.contexts["1a"]
     a = f.n_attributes
     assert a == sum(len(c) for c in job.schema.columns.values())
-    assert f.max_predicates == max(len(q.edges) for q in job.graphs.values())
+    assert f.max_predicates == 9  # most predicates between two join inputs on JOB (its largest query has 28 edges)
     assert f.state_dim == a
     assert f.action_dim == 2 * a + f.max_predicates * (a + len(COND_OPS)) + a  # V_rel (with A_G) + V_cond + index
 
@@ -182,7 +183,8 @@ def test_learned_plans_are_valid_for_every_job_query(job: JobSetup, trained: Lea
 
 def test_save_load_plan_round_trip_is_identical(job: JobSetup, trained: LearnedModel, tmp_path: Path) -> None:
     trained.save(tmp_path)
-    loaded = LearnedModel.load(tmp_path, featurizer_for(job.schema, job.graphs.values()))
+    manifest = read_manifest(tmp_path)
+    loaded = LearnedModel.load(tmp_path, Featurizer(job.schema, **featurizer_config(manifest["featurizer"])))
     assert loaded.cost_model.name == "cm1" and loaded.metrics == trained.metrics
     before, after = LearnedPlanner(trained), LearnedPlanner(loaded)
     for name, ctx in job.contexts.items():
@@ -193,9 +195,9 @@ def test_a_model_refuses_a_different_schema(job: JobSetup, trained: LearnedModel
     trained.save(tmp_path)
     other = Schema({**job.schema.columns, "extra_table": ("id",)}, job.schema.indexed)
     with pytest.raises(SchemaMismatchError, match=r"n_attributes: model has \d+, offered \d+"):
-        LearnedModel.load(tmp_path, featurizer_for(other, job.graphs.values()))
+        LearnedModel.load(tmp_path, Featurizer(other, job.featurizer.max_predicates, index_block=True))
     with pytest.raises(SchemaMismatchError, match="index_block"):
-        LearnedModel.load(tmp_path, featurizer_for(job.schema, job.graphs.values(), index_block=False))
+        LearnedModel.load(tmp_path, Featurizer(job.schema, job.featurizer.max_predicates, index_block=False))
 
 
 def test_the_learned_planner_is_an_enumerator_for_its_own_cost_model(job: JobSetup, trained: LearnedModel) -> None:

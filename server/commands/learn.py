@@ -105,7 +105,7 @@ def train(
     gamma: Annotated[float, typer.Option(help="Discount of the Bellman targets.")] = 1.0,
     episodes: Annotated[int, typer.Option(help="Sampling walks per training query.")] = 3,
     updates: Annotated[int, typer.Option(help="Gradient steps.")] = 4000,
-    hidden: Annotated[str, typer.Option(help="Hidden layer widths, comma-separated.")] = "256,128",
+    hidden: Annotated[str, typer.Option(help="Hidden layer widths, comma-separated.")] = "128,64",
     seed: Annotated[int, typer.Option(help="Seed for sampling and training.")] = 0,
     out: Annotated[Path | None, typer.Option(help="Model directory (default: data/models/dq-<workload>-<cm>).")] = None,
     backend: Backend = None,

@@ -1,0 +1,374 @@
+"""The DQ learned join optimizer against exhaustive DP and the classical heuristics, on JOB (synthetic IMDB).
+
+Four experiments, each per cost model (CM1, CM2, CM3), all costs priced by that model with the textbook
+estimator (exact filtered base counts, 1/max(NDV) joins), all ratios relative to exhaustive bushy DP (DPccp):
+
+(a) held-out cost ratio of learned, left-deep, right-deep, zig-zag, greedy (GOO), IK-KBZ and QuickPick on the
+    committed random 90/23 split and on 4-fold cross-validation (the thesis's Figure 5.1);
+(b) planning time against relations for learned, DPccp and left-deep DP: the median of 5 runs of each, side by
+    side per query, each run on a fresh planning context so no memoised cardinality carries over;
+(c) the learning curve: held-out geometric mean against the number of training queries (Figure 5.2);
+(d) sensitivity to the sampling epsilon and the discount gamma (Figure 5.4).
+
+    .venv/bin/python -m bench.learned --database data/imdb.duckdb
+    .venv/bin/python -m bench.learned --database data/imdb.duckdb --cost-models cm1 --parts a --updates 500  # quick
+
+Writes docs/results/learned-{costs,planning-time,curve,sensitivity}.{md,csv,png} and learned.md (headlines).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import statistics
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from rich.console import Console
+from rich.progress import Progress
+from rich.table import Table
+
+from connectors.duckdb import DuckDBConnector
+from optimizer.cardinality import TextbookEstimator
+from optimizer.context import PlanningContext
+from optimizer.cost_models import CostModel, get_cost_model, plan_cost
+from optimizer.enumerators import enumerate_plan
+from optimizer.featurize import Featurizer, Schema
+from optimizer.graph import QueryGraph
+from optimizer.learned import (
+    LearnedPlanner,
+    QuerySamples,
+    TrainConfig,
+    featurizer_for,
+    fit,
+    geometric_mean,
+    query_graph,
+    sample_workload,
+)
+from workloads.job.queries import load_queries
+from workloads.job.splits import standard_folds, standard_split
+
+Row = tuple[Any, ...]  # one CSV line
+RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results"
+HEURISTICS = ("left_deep", "right_deep", "zigzag", "goo", "ikkbz", "quickpick")
+TIMED = ("learned", "dpccp", "left_deep")
+CURVE_SIZES = (10, 20, 30, 50, 70, 90)
+EPSILONS = (0.0, 0.1, 0.2, 0.5, 1.0)
+GAMMAS = (0.5, 0.8, 0.95, 1.0)
+console = Console()
+
+
+@dataclass
+class Bench:
+    graphs: dict[str, QueryGraph]
+    estimator: TextbookEstimator
+    featurizer: Featurizer
+    config: TrainConfig
+    contexts: dict[str, PlanningContext]
+
+    def fresh_context(self, name: str) -> PlanningContext:
+        return PlanningContext(self.graphs[name], self.estimator)
+
+
+@dataclass(frozen=True)
+class CostRow:
+    cost_model: str
+    split: str  # "random" or "cv<k>"
+    query: str
+    relations: int
+    method: str
+    ratio: float  # cost / DPccp cost
+
+
+def _write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
+    with path.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(header)
+        writer.writerows(rows)
+
+
+def exhaustive_costs(bench: Bench, model: CostModel) -> dict[str, dict[str, float]]:
+    """Cost of every classical enumerator's plan per query, DPccp included."""
+    out: dict[str, dict[str, float]] = {}
+    for name, ctx in bench.contexts.items():
+        out[name] = {m: enumerate_plan(m, ctx, model).cost for m in ("dpccp", *HEURISTICS)}
+    return out
+
+
+def _learned_ratios(
+    bench: Bench, model: CostModel, samples: dict[str, QuerySamples], train: Sequence[str], test: Sequence[str],
+    reference: dict[str, dict[str, float]], config: TrainConfig,
+) -> dict[str, float]:  # fmt: skip
+    learned = fit([samples[n] for n in train], bench.featurizer, model, config)
+    planner = LearnedPlanner(learned)
+    return {n: plan_cost(planner.plan(bench.contexts[n]).plan, model, bench.contexts[n]) / reference[n]["dpccp"]
+            for n in test}  # fmt: skip
+
+
+def part_a(
+    bench: Bench, model: CostModel, samples: dict[str, QuerySamples], reference: dict[str, dict[str, float]]
+) -> list[CostRow]:
+    splits = [("random", standard_split())] + [(f"cv{k}", s) for k, s in enumerate(standard_folds())]
+    rows = []
+    for split_name, split in splits:
+        learned = _learned_ratios(bench, model, samples, split.train, split.test, reference, bench.config)
+        for n in split.test:
+            n_rel = bench.graphs[n].n
+            rows.append(CostRow(model.name, split_name, n, n_rel, "learned", learned[n]))
+            for m in HEURISTICS:
+                rows.append(CostRow(model.name, split_name, n, n_rel, m, reference[n][m] / reference[n]["dpccp"]))
+    return rows
+
+
+def part_b(bench: Bench, model: CostModel, planner: LearnedPlanner, repeats: int = 5) -> list[Row]:
+    """Median planning seconds per query and method, runs interleaved so load affects all methods alike."""
+
+    def run(method: str, name: str) -> float:
+        ctx = bench.fresh_context(name)
+        if method == "learned":
+            return planner.plan(ctx).planning_s
+        return enumerate_plan(method, ctx, model).planning_s
+
+    rows = []
+    for name in bench.graphs:
+        times: dict[str, list[float]] = {m: [] for m in TIMED}
+        for _ in range(repeats):
+            for method in TIMED:
+                times[method].append(run(method, name))
+        rows.append((model.name, name, bench.graphs[name].n, *(statistics.median(times[m]) for m in TIMED)))
+    return rows
+
+
+def part_c(
+    bench: Bench, model: CostModel, samples: dict[str, QuerySamples], reference: dict[str, dict[str, float]]
+) -> list[Row]:
+    split = standard_split()
+    order = np.random.default_rng(bench.config.seed).permutation(split.train).tolist()
+    rows: list[Row] = []
+    for size in CURVE_SIZES:
+        ratios = _learned_ratios(bench, model, samples, order[:size], split.test, reference, bench.config)
+        values = list(ratios.values())
+        rows.append((model.name, size, geometric_mean(values), float(np.median(values)), max(values)))
+    return rows
+
+
+def part_d(
+    bench: Bench, model: CostModel, samples: dict[str, QuerySamples], reference: dict[str, dict[str, float]]
+) -> list[Row]:
+    split = standard_split()
+    train = {n: bench.contexts[n] for n in split.train}
+    rows: list[Row] = []
+    for eps in EPSILONS:
+        resampled = sample_workload(train, model, bench.featurizer, eps, bench.config.episodes, bench.config.seed)
+        config = replace(bench.config, epsilon=eps)
+        values = list(_learned_ratios(bench, model, resampled, split.train, split.test, reference, config).values())
+        rows.append((model.name, "epsilon", eps, geometric_mean(values), max(values)))
+    for gamma in GAMMAS:
+        config = replace(bench.config, gamma=gamma)
+        values = list(_learned_ratios(bench, model, samples, split.train, split.test, reference, config).values())
+        rows.append((model.name, "gamma", gamma, geometric_mean(values), max(values)))
+    return rows
+
+
+def _summary(rows: Sequence[CostRow], cost_model: str, split_filter: Callable[[str], bool], method: str) -> tuple:
+    values = [r.ratio for r in rows if r.cost_model == cost_model and split_filter(r.split) and r.method == method]
+    return (geometric_mean(values), float(np.median(values)), max(values), len(values))
+
+
+def report_a(rows: list[CostRow], cost_models: Sequence[str], out: Path) -> list[str]:
+    _write_csv(out / "learned-costs.csv", ["cost_model", "split", "query", "relations", "method", "ratio"],
+               [(r.cost_model, r.split, r.query, r.relations, r.method, f"{r.ratio:.6g}") for r in rows])  # fmt: skip
+    methods = ("learned", *HEURISTICS)
+    fig, axes = plt.subplots(1, len(cost_models), figsize=(5 * len(cost_models), 4.2), squeeze=False)
+    lines = ["| cost model | split | method | geo-mean | median | max | queries |", "|---|---|---|---|---|---|---|"]
+    for ax, cm in zip(axes[0], cost_models, strict=True):
+        data = [[r.ratio for r in rows if r.cost_model == cm and r.split == "random" and r.method == m]
+                for m in methods]  # fmt: skip
+        ax.boxplot(data, tick_labels=methods)
+        ax.set_yscale("log")
+        ax.set_title(f"{cm}: cost / DPccp, held-out (random 90/23)")
+        ax.tick_params(axis="x", rotation=45)
+        for split_name, keep in (("random 90/23", lambda s: s == "random"), ("4-fold CV", lambda s: s != "random")):
+            for m in methods:
+                g, med, mx, k = _summary(rows, cm, keep, m)
+                lines.append(f"| {cm} | {split_name} | {m} | {g:.3f} | {med:.3f} | {mx:.2f} | {k} |")
+    fig.tight_layout()
+    fig.savefig(out / "learned-costs.png", dpi=120)
+    plt.close(fig)
+    return lines
+
+
+def report_b(rows: list[Row], out: Path) -> list[str]:
+    _write_csv(out / "learned-planning-time.csv", ["cost_model", "query", "relations", *(f"{m}_s" for m in TIMED)],
+               rows)  # fmt: skip
+    by_n: dict[int, list[Row]] = {}
+    for r in rows:
+        by_n.setdefault(int(r[2]), []).append(r)
+    sizes = sorted(by_n)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for k, m in enumerate(TIMED):
+        ax.plot(sizes, [statistics.median(float(r[3 + k]) for r in by_n[n]) * 1000 for n in sizes], "o-", label=m)
+    ax.set_yscale("log")
+    ax.set_xlabel("relations")
+    ax.set_ylabel("planning time, ms (median over queries of the median of 5 runs)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "learned-planning-time.png", dpi=120)
+    plt.close(fig)
+    lines = [
+        "| relations | queries | learned ms | DPccp ms | left-deep DP ms | DPccp / learned | left-deep / learned |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for n in sizes:
+        med = [statistics.median(float(r[3 + k]) for r in by_n[n]) for k in range(len(TIMED))]
+        lines.append(f"| {n} | {len(by_n[n])} | {med[0] * 1e3:.2f} | {med[1] * 1e3:.2f} | {med[2] * 1e3:.2f} | "
+                     f"{med[1] / med[0]:.1f}x | {med[2] / med[0]:.1f}x |")  # fmt: skip
+    return lines
+
+
+def report_c(rows: list[Row], cost_models: Sequence[str], out: Path) -> list[str]:
+    _write_csv(out / "learned-curve.csv", ["cost_model", "train_queries", "geomean", "median", "max"], rows)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for cm in cost_models:
+        pts = [r for r in rows if r[0] == cm]
+        ax.plot([r[1] for r in pts], [r[2] for r in pts], "o-", label=cm)
+    ax.axhline(1.25, color="grey", linestyle="--", linewidth=0.8, label="target at 50 queries (1.25)")
+    ax.set_xlabel("training queries")
+    ax.set_ylabel("held-out geo-mean cost / DPccp")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "learned-curve.png", dpi=120)
+    plt.close(fig)
+    lines = ["| cost model | training queries | geo-mean | median | max |", "|---|---|---|---|---|"]
+    lines += [f"| {r[0]} | {r[1]} | {r[2]:.3f} | {r[3]:.3f} | {r[4]:.2f} |" for r in rows]
+    return lines
+
+
+def report_d(rows: list[Row], cost_models: Sequence[str], out: Path) -> list[str]:
+    _write_csv(out / "learned-sensitivity.csv", ["cost_model", "parameter", "value", "geomean", "max"], rows)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, param in zip(axes, ("epsilon", "gamma"), strict=True):
+        for cm in cost_models:
+            pts = [r for r in rows if r[0] == cm and r[1] == param]
+            ax.plot([r[2] for r in pts], [r[3] for r in pts], "o-", label=cm)
+        ax.set_xlabel(param)
+        ax.set_ylabel("held-out geo-mean cost / DPccp")
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "learned-sensitivity.png", dpi=120)
+    plt.close(fig)
+    lines = ["| cost model | parameter | value | geo-mean | max |", "|---|---|---|---|---|"]
+    lines += [f"| {r[0]} | {r[1]} | {r[2]:g} | {r[3]:.3f} | {r[4]:.2f} |" for r in rows]
+    return lines
+
+
+def _write_md(path: Path, title: str, intro: str, lines: list[str]) -> None:
+    path.write_text(f"# {title}\n\n{intro}\n\n" + "\n".join(lines) + "\n")
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--database", type=Path, required=True, help="DuckDB file with the IMDB tables")
+    parser.add_argument("--cost-models", default="cm1,cm2,cm3")
+    parser.add_argument("--parts", default="a,b,c,d")
+    parser.add_argument("--updates", type=int, default=TrainConfig.updates)
+    parser.add_argument("--epsilon", type=float, default=TrainConfig.epsilon)
+    parser.add_argument("--episodes", type=int, default=TrainConfig.episodes)
+    parser.add_argument("--thesis-features", action="store_true", help="omit the cardinality block (thesis-exact)")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args(argv)
+    parts = set(args.parts.split(","))
+    cost_models = args.cost_models.split(",")
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    conn = DuckDBConnector(args.database, read_only=True)
+    estimator = TextbookEstimator(conn)
+    schema = Schema.from_catalog(conn.tables(), estimator.catalog)
+    graphs = {n: query_graph(sql, "postgres", estimator.catalog.columns) for n, sql in load_queries().items()}
+    featurizer = featurizer_for(schema, graphs.values(), cardinality_block=not args.thesis_features)
+    config = TrainConfig(epsilon=args.epsilon, episodes=args.episodes, updates=args.updates)
+    with Progress(console=console, transient=True) as progress:
+        task = progress.add_task("statistics", total=len(graphs))
+        contexts = {}
+        for n, g in graphs.items():
+            contexts[n] = PlanningContext(g, estimator)
+            progress.advance(task)
+    bench = Bench(graphs, estimator, featurizer, config, contexts)
+    features = "V_rel + V_cond + index block" + ("" if args.thesis_features else " + cardinality block (ours)")
+    setting = (
+        f"Database `{args.database.name}` (DuckDB), textbook estimator, features: {features}; "
+        f"training: {config.updates} updates, epsilon={config.epsilon}, episodes={config.episodes}, "
+        f"gamma={config.gamma}, MLP {list(config.hidden)}, seed {config.seed}. Command: "
+        f"`.venv/bin/python -m bench.learned --database {args.database} --cost-models {args.cost_models} "
+        f"--parts {args.parts} --updates {args.updates}{' --thesis-features' if args.thesis_features else ''}`."
+    )
+    cost_rows: list[CostRow] = []
+    time_rows: list[Row] = []
+    curve_rows: list[Row] = []
+    sens_rows: list[Row] = []
+    for cm_name in cost_models:
+        model = get_cost_model(cm_name)
+        start = time.perf_counter()
+        reference = exhaustive_costs(bench, model)
+        samples = sample_workload(contexts, model, featurizer, config.epsilon, config.episodes, config.seed)
+        console.print(f"{cm_name}: baselines + sampling {time.perf_counter() - start:.0f}s")
+        if "a" in parts:
+            cost_rows += part_a(bench, model, samples, reference)
+            console.print(f"{cm_name}: (a) done at {time.perf_counter() - start:.0f}s")
+        if "b" in parts and cm_name == cost_models[0]:
+            split = standard_split()
+            planner = LearnedPlanner(fit([samples[n] for n in split.train], featurizer, model, config))
+            time_rows += part_b(bench, model, planner)
+            console.print(f"{cm_name}: (b) done at {time.perf_counter() - start:.0f}s")
+        if "c" in parts:
+            curve_rows += part_c(bench, model, samples, reference)
+            console.print(f"{cm_name}: (c) done at {time.perf_counter() - start:.0f}s")
+        if "d" in parts:
+            sens_rows += part_d(bench, model, samples, reference)
+            console.print(f"{cm_name}: (d) done at {time.perf_counter() - start:.0f}s")
+
+    headline: list[str] = [setting, ""]
+    if cost_rows:
+        lines = report_a(cost_rows, cost_models, args.out)
+        _write_md(args.out / "learned-costs.md", "Learned vs classical: cost relative to exhaustive DP (held-out)",
+                  setting, lines)  # fmt: skip
+        table = Table("cost model", "split", "learned geo-mean", "learned max", "best heuristic (geo-mean)")
+        headline += ["| cost model | split | learned geo-mean | learned max | best heuristic geo-mean |",
+                     "|---|---|---|---|---|"]  # fmt: skip
+        for cm in cost_models:
+            for split_name, keep in (("random", lambda s: s == "random"), ("4-fold CV", lambda s: s != "random")):
+                g, _, mx, _ = _summary(cost_rows, cm, keep, "learned")
+                best = min((_summary(cost_rows, cm, keep, m)[0], m) for m in HEURISTICS)
+                table.add_row(cm, split_name, f"{g:.3f}", f"{mx:.2f}", f"{best[1]} {best[0]:.3f}")
+                headline.append(f"| {cm} | {split_name} | {g:.3f} | {mx:.2f} | {best[1]} {best[0]:.3f} |")
+        console.print(table)
+    if time_rows:
+        lines = report_b(time_rows, args.out)
+        note = " Median of 5 interleaved runs per query and method, fresh context per run."
+        _write_md(args.out / "learned-planning-time.md", "Planning time against relations", setting + note, lines)
+        headline += ["", *lines]
+        console.print("\n".join(lines))
+    if curve_rows:
+        lines = report_c(curve_rows, cost_models, args.out)
+        _write_md(args.out / "learned-curve.md", "Learning curve (random split, held-out 23)", setting, lines)
+        headline += ["", *lines]
+        console.print("\n".join(lines))
+    if sens_rows:
+        lines = report_d(sens_rows, cost_models, args.out)
+        _write_md(args.out / "learned-sensitivity.md", "Sensitivity to epsilon and gamma", setting, lines)
+        headline += ["", *lines]
+        console.print("\n".join(lines))
+    _write_md(args.out / "learned.md", "DQ learned optimizer: headline numbers", "", headline)
+    conn.close()
+
+
+if __name__ == "__main__":
+    main()
