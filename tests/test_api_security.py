@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import re
 import uuid
 from collections.abc import Iterator
 from typing import Any
@@ -211,8 +213,14 @@ def test_openapi_covers_every_endpoint_with_its_errors(client: TestClient) -> No
         if "requestBody" in op:
             assert {"413", "422"} <= codes, (method, path)
         if "{job_id}" in path or "{model_id}" in path:
-            assert "404" in codes, (method, path)
+            assert {"404", "422"} <= codes, (method, path)
+        for code, response in op["responses"].items():
+            if code.startswith(("4", "5")):  # every error is documented as what is really sent
+                assert list(response["content"]) == ["application/problem+json"], (method, path, code)
     assert "ProblemDetail" in schema["components"]["schemas"]
+    assert "HTTPValidationError" not in schema["components"]["schemas"]
+    refs = set(re.findall(r"#/components/schemas/(\w+)", json.dumps(schema)))
+    assert refs <= set(schema["components"]["schemas"]), "dangling $ref"
 
 
 def test_metrics_in_prometheus_text_format(client: TestClient) -> None:

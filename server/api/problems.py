@@ -99,11 +99,19 @@ def responses(*codes: int) -> dict[int | str, dict[str, Any]]:
 
 
 def add_schema(openapi: dict[str, Any]) -> None:
-    """Register ProblemDetail (and FieldError) under components, where `responses()` points."""
+    """Register ProblemDetail (and FieldError) under components, where `responses()` points, and describe
+    FastAPI's automatic 422s (its HTTPValidationError) as the problem documents the handler really sends."""
     schema = ProblemDetail.model_json_schema(ref_template="#/components/schemas/{model}")
     components = openapi.setdefault("components", {}).setdefault("schemas", {})
     components.update(schema.pop("$defs", {}))
     components["ProblemDetail"] = schema
+    for operations in openapi.get("paths", {}).values():
+        for operation in operations.values():
+            for code, response in operation.get("responses", {}).items():
+                if code.startswith(("4", "5")):
+                    response["content"] = {MEDIA_TYPE: {"schema": _PROBLEM_REF}}
+    for name in ("HTTPValidationError", "ValidationError"):
+        components.pop(name, None)
 
 
 def _field_path(loc: tuple[Any, ...] | list[Any]) -> str:
