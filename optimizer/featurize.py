@@ -27,7 +27,7 @@ manifest stores, so a model refuses to load against a different schema.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -173,10 +173,10 @@ class Featurizer:
             "indexed_sha256": hashlib.sha256("\n".join(indexed).encode()).hexdigest()[:16] if self.index_block else "",
         }
 
-    def _attribute(self, table: str | None, column: str, where: Callable[[], str]) -> int:
+    def _attribute(self, table: str | None, column: str, where: str) -> int:
         key = f"{(table or '').lower()}.{column.lower()}"
         if key not in self.attr_index:
-            raise ValueError(f"{where()}: attribute {key!r} is not in the featurizer's schema")
+            raise ValueError(f"{where}: attribute {key!r} is not in the featurizer's schema")
         return self.attr_index[key]
 
     def encode(self, graph: QueryGraph, selectivity: Sequence[float]) -> QueryEncoding:
@@ -192,14 +192,15 @@ class Featurizer:
             if not 0.0 <= delta <= 1.0 or not np.isfinite(delta):
                 raise ValueError(f"selectivity of {rel.alias!r} must lie in [0, 1], got {delta}")
             for table, column in _local_columns(rel.predicates, tables_of[r]):
-                i = self._attribute(table, column, lambda a=rel.alias: f"local predicate of {a!r}")
+                i = self._attribute(table, column, f"local predicate of {rel.alias!r}")
                 rel_attrs[r, i] = max(rel_attrs[r, i], delta)
         edge_slots, edge_order = [], []
         for e in graph.edges:
             slot = np.zeros(a + len(COND_OPS), dtype=np.float32)
             attrs: list[int] = []
+            where = f"join predicate between {graph.relations[e.left].alias!r} and {graph.relations[e.right].alias!r}"
             for r, table, column in _edge_columns(e, tables_of):
-                i = self._attribute(table, column, lambda p=e.predicate: f"join predicate {p.sql()!r}")
+                i = self._attribute(table, column, where)
                 rel_attrs[r, i] = max(rel_attrs[r, i], float(selectivity[r]))
                 attrs.append(i)
             slot[attrs] = 1.0
