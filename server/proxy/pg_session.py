@@ -211,6 +211,8 @@ class PostgresSession:
 
     def _on_client_data(self, data: bytes) -> None:
         try:
+            if self._one_plain_query(data):
+                return
             buf = self._client_buf
             buf.feed(data)
             frames = buf.frames()
@@ -221,6 +223,32 @@ class PostgresSession:
                 self._process(frames)
         except Exception as exc:
             self._end(exc)
+
+    def _one_plain_query(self, data: bytes) -> bool:
+        """The hot path: `data` is exactly one simple Query that needs nothing from the proxy; forward it as is."""
+        if (
+            data[:1] != b"Q"
+            or data[-1:] != b"\0"
+            or self._backlog is not None
+            or self._client_buf.partial
+            or int.from_bytes(data[1:5]) + 1 != len(data)
+            or b"rlqopt" in data
+        ):
+            return False
+        try:
+            sql = data[5:-1].decode()
+        except UnicodeDecodeError:
+            return False
+        if "\0" in sql or self._wants(sql, allow_params=False):
+            return False
+        self._metrics.queries += 1
+        self._forced.discard("")
+        out: list[bytes] = []
+        self._send(out, data, b"Q")
+        self._up.write(data)
+        if self._stall is not None:
+            self._watch_stall(False)
+        return True
 
     def _watch_stall(self, partial: bool) -> None:
         """A message left half-sent for longer than the timeout ends the session instead of holding it open."""
