@@ -113,7 +113,7 @@ class LearnedPruner:
     seed: int = 0
     features: list[np.ndarray] = field(default_factory=list)
     labels: list[bool] = field(default_factory=list)
-    refit_growth: float = 1.25
+    refit_growth: float = 1.5
     window: int = 4000
     _weights: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = None
     _fitted_on: int = 0
@@ -131,7 +131,7 @@ class LearnedPruner:
             return np.ones(len(x))
         mean, scale, coef, intercept = self._weights
         z = ((x - mean) / scale) @ coef + intercept
-        return 1.0 / (1.0 + np.exp(-z))
+        return 1.0 / (1.0 + np.exp(-np.clip(z, -50, 50)))
 
     def keep(self, x: np.ndarray) -> np.ndarray:
         """Which candidates (rows of `x`) to evaluate."""
@@ -157,6 +157,6 @@ class LearnedPruner:
         mean = x.mean(axis=0)
         scale = x.std(axis=0)
         scale[scale == 0] = 1.0
-        model = LogisticRegression(class_weight="balanced", max_iter=1000)
+        model = LogisticRegression(class_weight="balanced", max_iter=200)
         model.fit((x - mean) / scale, y)
         self._weights = (mean, scale, model.coef_[0], float(model.intercept_[0]))

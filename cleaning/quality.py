@@ -46,7 +46,7 @@ def _codes(df: pd.DataFrame, columns: Sequence[str]) -> tuple[np.ndarray, int]:
     codes = np.zeros(len(df), dtype=np.int64)
     size = 1
     for col in columns:
-        c, uniques = pd.factorize(df[col], use_na_sentinel=False)
+        c, uniques = pd.factorize(df[col].to_numpy(), use_na_sentinel=False)
         codes = codes * (len(uniques) + 1) + c
         size *= len(uniques) + 1
         if size > 2**40:
@@ -133,7 +133,7 @@ class FunctionalDependency(CountingQuality):
 
     def _groups(self, df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         keys, n_keys = _codes(df, self.lhs)
-        y, ys = pd.factorize(df[self.rhs], use_na_sentinel=False)
+        y, ys = pd.factorize(df[self.rhs].to_numpy(), use_na_sentinel=False)
         pair = keys * (len(ys) + 1) + y
         uniq, counts = np.unique(pair, return_counts=True)
         key_of = uniq // (len(ys) + 1)

@@ -202,6 +202,13 @@ class _BlockSearch:
             self._dfs(self._evaluate(root, t, x))
 
 
+def _working_copy(df: pd.DataFrame) -> pd.DataFrame:
+    """The table with text held as plain Python objects: the same values, but small blocks of it factorise
+    and copy several times faster than Arrow-backed strings, and search does that for every candidate."""
+    text = [c for c in df.columns if pd.api.types.is_string_dtype(df[c].dtype) and df[c].dtype != object]
+    return df.astype(dict.fromkeys(text, object)) if text else df
+
+
 def _signature(df: pd.DataFrame) -> str:
     return hashlib.sha1(pd.util.hash_pandas_object(df, index=True).to_numpy().tobytes()).hexdigest()
 
@@ -220,7 +227,7 @@ def search(
     stop = should_stop or (lambda: False)
     started = time.perf_counter()
     pruner = LearnedPruner(config.prune_threshold, config.explore, seed=config.seed) if config.learned_pruning else None
-    current = df
+    current = _working_copy(df)
     program = Program()
     result = SearchResult(program, quality.score(df), 0.0)
     domain = active_domain(df, sorted({a for t in templates for a in t.attributes()}))
