@@ -72,10 +72,7 @@ def served(pg_dsn: str, tmp_path: Path) -> Iterator[tuple[subprocess.Popen[str],
         curls = [line.strip() for line in log.read_text().splitlines() if line.strip().startswith("curl ")]
         yield proc, curls, log
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
+        if proc.poll() is None:
             proc.kill()
             proc.wait()
 
@@ -141,3 +138,8 @@ def test_serve_starts_everything_and_its_printed_examples_work(
     metrics = _run(_one(curls, ends="/metrics"))
     assert "rlqopt_proxy_queries_total" in metrics
     assert 'rlqopt_http_requests_total{method="POST",route="/v1/optimize",status="200"} 1' in metrics
+
+    proc = served[0]
+    proc.send_signal(signal.SIGINT)  # Ctrl-C: a clean exit, no traceback
+    assert proc.wait(timeout=30) == 0, log.read_text()[-3000:]
+    assert "Traceback" not in log.read_text(), log.read_text()[-3000:]

@@ -222,8 +222,9 @@ def serve(
     if settings.backend == "duckdb":
         console.print("  (a training job needs the JOB tables in PostgreSQL: on DuckDB it fails and says why)")
     try:
-        with stack:
-            uvicorn.run(app, host=settings.api_host, port=settings.api_port, log_level="info")
+        # Ctrl-C: uvicorn shuts down gracefully and re-raises the signal; that is the normal way out.
+        with stack, contextlib.suppress(KeyboardInterrupt):
+            uvicorn.run(app, host=settings.api_host, port=settings.api_port, log_level="info", lifespan="off")
     finally:
         if worker is not None and thread is not None:
             worker.stop()  # a running job stops at its next step and goes back to the queue
