@@ -14,11 +14,14 @@ import pytest
 from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
 
+from connectors import Settings
 from connectors.postgres import PostgresConnector
+from server.api.app import create_app
 from server.api.routers import cleaning as cleaning_router
 from server.api.routers import models as models_router
 from server.api.routers import ops as ops_router
 from server.api.routers import optimizer as optimizer_router
+from server.api.state import ApiState
 from server.jobs.store import JobStore
 from tests.api_support import AUTH, MAX_BODY, api_settings, api_store, client
 
@@ -267,3 +270,15 @@ def test_sql_the_engine_rejects_is_a_422_with_its_message(client: TestClient, ca
     resp = client.post("/v1/explain", headers=AUTH, json={"sql": "SELECT no_such_column FROM x"})
     body = _assert_problem(resp, 422, "body.sql")
     assert "no_such_column" in body["detail"]
+
+
+def test_an_app_without_a_configured_token_refuses_everyone(
+    pg: PostgresConnector, api_store: JobStore, pg_dsn: str
+) -> None:
+    app = create_app(
+        ApiState(settings=Settings(backend="postgres", pg_dsn=pg_dsn, api_token=""), connector=pg, store=api_store)
+    )
+    with TestClient(app) as bare:
+        for headers in ({}, {"Authorization": "Bearer "}, {"Authorization": "Bearer x"}):
+            _assert_problem(bare.get("/v1/models", headers=headers), 401)
+        assert bare.get("/healthz").status_code == 200

@@ -19,6 +19,10 @@ def require_token(
 ) -> None:
     expected = get_state(request).settings.api_token
     challenge = {"WWW-Authenticate": "Bearer"}
+    if not expected:  # an app built without a token must not accept an empty one
+        raise Problem(
+            401, "Unauthorized", "no API token is configured on the server (RLQOPT_API_TOKEN)", headers=challenge
+        )
     if credentials is None:
         raise Problem(401, "Unauthorized", "missing bearer token (Authorization: Bearer <token>)", headers=challenge)
     if not secrets.compare_digest(credentials.credentials.encode(), expected.encode()):
