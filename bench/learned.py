@@ -44,6 +44,7 @@ from optimizer.enumerators import enumerate_plan
 from optimizer.featurize import Featurizer, Schema
 from optimizer.graph import QueryGraph
 from optimizer.learned import (
+    LearnedModel,
     LearnedPlanner,
     QuerySamples,
     TrainConfig,
@@ -51,6 +52,7 @@ from optimizer.learned import (
     fit,
     geometric_mean,
     query_graph,
+    refine,
     sample_workload,
 )
 from workloads.job.queries import load_queries
@@ -103,12 +105,20 @@ def exhaustive_costs(bench: Bench, model: CostModel) -> dict[str, dict[str, floa
     return out
 
 
+def train_model(
+    bench: Bench, model: CostModel, samples: dict[str, QuerySamples], train: Sequence[str], config: TrainConfig
+) -> LearnedModel:
+    """fit on the training queries' samples, then the configured refinement rounds on those queries."""
+    learned = fit([samples[n] for n in train], bench.featurizer, model, config)
+    learned, _ = refine(learned, {n: samples[n] for n in train}, {n: bench.contexts[n] for n in train})
+    return learned
+
+
 def _learned_ratios(
     bench: Bench, model: CostModel, samples: dict[str, QuerySamples], train: Sequence[str], test: Sequence[str],
     reference: dict[str, dict[str, float]], config: TrainConfig,
 ) -> dict[str, float]:  # fmt: skip
-    learned = fit([samples[n] for n in train], bench.featurizer, model, config)
-    planner = LearnedPlanner(learned)
+    planner = LearnedPlanner(train_model(bench, model, samples, train, config))
     return {n: plan_cost(planner.plan(bench.contexts[n]).plan, model, bench.contexts[n]) / reference[n]["dpccp"]
             for n in test}  # fmt: skip
 
@@ -282,6 +292,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--updates", type=int, default=TrainConfig.updates)
     parser.add_argument("--epsilon", type=float, default=TrainConfig.epsilon)
     parser.add_argument("--episodes", type=int, default=TrainConfig.episodes)
+    parser.add_argument("--refine-rounds", type=int, default=TrainConfig.refine_rounds)
     parser.add_argument("--thesis-features", action="store_true", help="omit the cardinality block (thesis-exact)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
@@ -294,7 +305,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     schema = Schema.from_catalog(conn.tables(), estimator.catalog)
     graphs = {n: query_graph(sql, "postgres", estimator.catalog.columns) for n, sql in load_queries().items()}
     featurizer = featurizer_for(schema, graphs.values(), cardinality_block=not args.thesis_features)
-    config = TrainConfig(epsilon=args.epsilon, episodes=args.episodes, updates=args.updates)
+    config = TrainConfig(
+        epsilon=args.epsilon, episodes=args.episodes, updates=args.updates, refine_rounds=args.refine_rounds
+    )
     with Progress(console=console, transient=True) as progress:
         task = progress.add_task("statistics", total=len(graphs))
         contexts = {}
@@ -303,12 +316,14 @@ def main(argv: Sequence[str] | None = None) -> None:
             progress.advance(task)
     bench = Bench(graphs, estimator, featurizer, config, contexts)
     features = "V_rel + V_cond + index block" + ("" if args.thesis_features else " + cardinality block (ours)")
+    thesis_flag = " --thesis-features" if args.thesis_features else ""
     setting = (
         f"Database `{args.database.name}` (DuckDB), textbook estimator, features: {features}; "
-        f"training: {config.updates} updates, epsilon={config.epsilon}, episodes={config.episodes}, "
-        f"gamma={config.gamma}, MLP {list(config.hidden)}, seed {config.seed}. Command: "
+        f"training: {config.updates} updates + {config.refine_rounds} refinement round(s) of {config.updates // 2}, "
+        f"epsilon={config.epsilon}, episodes={config.episodes}, gamma={config.gamma}, "
+        f"targets relative to the {config.normalization}, MLP {list(config.hidden)}, seed {config.seed}. Command: "
         f"`.venv/bin/python -m bench.learned --database {args.database} --cost-models {args.cost_models} "
-        f"--parts {args.parts} --updates {args.updates}{' --thesis-features' if args.thesis_features else ''}`."
+        f"--parts {args.parts} --updates {args.updates} --refine-rounds {args.refine_rounds}{thesis_flag}`."
     )
     cost_rows: list[CostRow] = []
     time_rows: list[Row] = []
@@ -325,7 +340,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             console.print(f"{cm_name}: (a) done at {time.perf_counter() - start:.0f}s")
         if "b" in parts and cm_name == cost_models[0]:
             split = standard_split()
-            planner = LearnedPlanner(fit([samples[n] for n in split.train], featurizer, model, config))
+            planner = LearnedPlanner(train_model(bench, model, samples, split.train, config))
             time_rows += part_b(bench, model, planner)
             console.print(f"{cm_name}: (b) done at {time.perf_counter() - start:.0f}s")
         if "c" in parts:

@@ -10,8 +10,9 @@ state becomes a tuple; its Bellman target is
 
     Q(G, c) = J(c) + gamma * V_ld(c(G)),
 
-regressed in log space relative to the query's own left-deep optimum, so
-queries whose costs differ by orders of magnitude weigh alike.
+regressed in log space relative to the query's own left-deep optimum (or,
+optionally, to the best candidate of the same state), so queries whose costs
+differ by orders of magnitude weigh alike.
 
 Planning (`LearnedPlanner`): featurise every candidate of the current state in
 one matrix, score it with one forward pass, contract the argmin, repeat. That
@@ -24,9 +25,9 @@ import math
 import time
 import zlib
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import sqlglot
@@ -54,6 +55,7 @@ from rl import (
 )
 
 Pair = tuple[int, int]  # (left vertex mask, right vertex mask)
+Guide = Callable[[np.ndarray, np.ndarray], int]  # (state features, candidate matrix) -> chosen row
 
 
 # ---------------------------------------------------------------- contraction states
@@ -117,6 +119,7 @@ class LeftDeepCompletion:
 class StepSample:
     """One visited state: its features and, for each candidate, J(c) and V_ld(c(G))."""
 
+    vertices: tuple[int, ...]
     state: np.ndarray  # [state_dim]
     candidates: np.ndarray  # [K, action_dim]
     step_costs: np.ndarray  # [K]
@@ -162,8 +165,14 @@ def sample(
     epsilon: float,
     rng: np.random.Generator,
     episodes: int = 1,
+    guide: Guide | None = None,
 ) -> QuerySamples:
-    """``episodes`` epsilon-greedy walks over one query; each distinct visited state is kept once."""
+    """``episodes`` epsilon-greedy walks over one query; each distinct visited state is kept once.
+
+    The walk's greedy choice is the DP's best contraction, or, with ``guide``, the choice of a
+    learned policy: labelling the states a trained planner actually reaches is how `train`'s
+    refinement rounds teach it to recover from its own mistakes.
+    """
     if not 0.0 <= epsilon <= 1.0:
         raise ValueError(f"epsilon must lie in [0, 1], got {epsilon}")
     graph = ctx.graph
@@ -180,8 +189,14 @@ def sample(
             step = np.array([model.join(ctx, left, right) for left, right in pairs])
             rest = np.array([completion.cost(contract(vertices, left, right)) for left, right in pairs])
             if vertices not in seen:
-                seen[vertices] = StepSample(enc.state, _features(featurizer, enc, ctx, model, pairs), step, rest)
-            k = int(rng.integers(len(pairs))) if rng.random() < epsilon else int(np.argmin(step + rest))
+                features = _features(featurizer, enc, ctx, model, pairs)
+                seen[vertices] = StepSample(vertices, enc.state, features, step, rest)
+            if rng.random() < epsilon:
+                k = int(rng.integers(len(pairs)))
+            elif guide is not None:
+                k = guide(seen[vertices].state, seen[vertices].candidates)
+            else:
+                k = int(np.argmin(step + rest))
             vertices = contract(vertices, *pairs[k])
     return QuerySamples(name, graph.n, completion.cost(start), tuple(seen.values()))
 
@@ -209,10 +224,25 @@ def sample_workload(
     return out
 
 
-def q_targets(samples: QuerySamples, gamma: float) -> np.ndarray:
-    """log((J + gamma * V_ld(rest)) / V_ld(query)) for every tuple of a query, in step order."""
-    values = np.concatenate([s.step_costs + gamma * s.rest_costs for s in samples.steps])
-    return np.log(np.maximum(values, 1e-9) / max(samples.scale, 1e-9)).astype(np.float32)
+Normalization = Literal["state", "query"]
+
+
+def q_targets(samples: QuerySamples, gamma: float, normalization: Normalization = "query") -> np.ndarray:
+    """log Q(G, c) with Q = J + gamma * V_ld(c(G)), for every tuple of a query in step order, relative to
+
+    * ``"state"``: the best candidate of the same state (a log-advantage, 0 for the best). The featurisation
+      does not describe which vertices are still unjoined, so the level of V(G) is noise to the network;
+      dividing it out leaves only the differences greedy planning acts on.
+    * ``"query"``: the query's own left-deep optimum (so only the scale of each query is removed).
+    """
+    if normalization not in ("state", "query"):
+        raise ValueError(f"normalization must be 'state' or 'query', got {normalization!r}")
+    out = []
+    for step in samples.steps:
+        values = np.maximum(step.step_costs + gamma * step.rest_costs, 1e-9)
+        base = values.min() if normalization == "state" else max(samples.scale, 1e-9)
+        out.append(np.log(values / base))
+    return np.concatenate(out).astype(np.float32)
 
 
 # ---------------------------------------------------------------- the model
@@ -221,12 +251,14 @@ def q_targets(samples: QuerySamples, gamma: float) -> np.ndarray:
 @dataclass(frozen=True)
 class TrainConfig:
     gamma: float = 1.0
+    normalization: Normalization = "query"
     epsilon: float = 0.2
     episodes: int = 3
     hidden: tuple[int, ...] = (128, 64)
     learning_rate: float = 1e-3
     batch_size: int = 128
     updates: int = 4000
+    refine_rounds: int = 1
     seed: int = 0
 
     def to_dict(self) -> dict[str, Any]:
@@ -284,8 +316,14 @@ def fit(
     cost_model: CostModel,
     config: TrainConfig,
     on_update: Callable[[int, float], None] | None = None,
+    init: QPolicy | None = None,
+    updates: int | None = None,
 ) -> LearnedModel:
-    """Regress Q on the tuples of ``samples`` (Huber loss on terminal targets through the rl core)."""
+    """Regress Q on the tuples of ``samples`` (Huber loss on terminal targets through the rl core).
+
+    With ``init``, training continues from that policy's weights (a refinement round) for
+    ``updates`` steps (default ``config.updates``).
+    """
     configure_torch_threads()
     data = list(samples)
     n_tuples = sum(s.n_tuples for s in data)
@@ -293,19 +331,62 @@ def fit(
         raise ValueError("no training tuples: every training query has a single relation")
     spec = QNetworkSpec(featurizer.state_dim, featurizer.action_dim, MLPConfig(hidden=config.hidden))
     rng = seeded(config.seed)
-    policy = QPolicy(spec, sense="min", seed=config.seed)
+    policy = init if init is not None else QPolicy(spec, sense="min", seed=config.seed)
     buffer = ReplayBuffer(capacity=n_tuples, feature_dim=spec.input_dim)
     for query in data:
-        targets = iter(q_targets(query, config.gamma))
+        targets = iter(q_targets(query, config.gamma, config.normalization))
         for step in query.steps:
             for row in step.candidates:
                 buffer.add(np.concatenate([step.state, row]), float(next(targets)), done=True)
     # Terminal transitions: the DP label is the whole target, so gamma enters through q_targets, not the TD step.
     algo = DQN(policy, DQNConfig(gamma=0.0, learning_rate=config.learning_rate, batch_size=config.batch_size))
-    losses = algo.train(buffer, config.updates, rng, on_update)
+    losses = algo.train(buffer, config.updates if updates is None else updates, rng, on_update)
     tail = losses[-max(1, len(losses) // 20) :]
     metrics = {"train_queries": len(data), "train_tuples": n_tuples, "final_loss": float(np.mean(tail))}
     return LearnedModel(policy, featurizer, cost_model, config, metrics)
+
+
+def policy_guide(policy: QPolicy) -> Guide:
+    """The greedy choice of ``policy`` as a `sample` guide."""
+
+    def guide(state: np.ndarray, candidates: np.ndarray) -> int:
+        return policy.best_index(policy.q_values(torch.from_numpy(state), torch.from_numpy(candidates)))
+
+    return guide
+
+
+def refine(
+    learned: LearnedModel,
+    samples: dict[str, QuerySamples],
+    contexts: dict[str, PlanningContext],
+    on_query: Callable[[str], None] | None = None,
+    on_update: Callable[[int, float], None] | None = None,
+) -> tuple[LearnedModel, dict[str, QuerySamples]]:
+    """``config.refine_rounds`` rounds of: plan every training query with the current model, label each
+    state it reaches that sampling never visited (J + V_ld for all candidates), continue training on the union.
+
+    DP-guided walks only show states near the optimal path; a learned planner's first mistake takes it
+    elsewhere, where it had no data. These rounds (DAgger-style) put its own states into the training set.
+    """
+    config = learned.config
+    for round_ in range(config.refine_rounds):
+        guide = policy_guide(learned.policy)
+        merged = {}
+        for name, ctx in contexts.items():
+            rng = np.random.default_rng([config.seed, round_ + 1, zlib.crc32(name.encode())])
+            extra = sample(name, ctx, learned.cost_model, learned.featurizer, 0.0, rng, 1, guide)
+            known = {step.vertices for step in samples[name].steps}
+            new_steps = tuple(step for step in extra.steps if step.vertices not in known)
+            merged[name] = replace(samples[name], steps=samples[name].steps + new_steps)
+            if on_query is not None:
+                on_query(name)
+        samples = {**samples, **merged}
+        learned = fit(
+            [samples[n] for n in contexts], learned.featurizer, learned.cost_model, config, on_update,
+            init=learned.policy, updates=config.updates // 2,
+        )  # fmt: skip
+        learned.metrics["refine_rounds"] = round_ + 1
+    return learned, samples
 
 
 # ---------------------------------------------------------------- planning

@@ -8,13 +8,14 @@ give every JOB query distinct, non-trivial sub-join sizes.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import sqlglot
 from sqlglot import exp
+from typer.testing import CliRunner
 
 from connectors.duckdb import DuckDBConnector
 from optimizer.cardinality import TextbookEstimator
@@ -34,10 +35,12 @@ from optimizer.learned import (
     legal_pairs,
     q_targets,
     query_graph,
+    refine,
     sample,
 )
 from optimizer.plan import render, validate
 from rl import SchemaMismatchError, read_manifest
+from server.cli import app
 from workloads.job.queries import load_queries
 
 WORDS = ["production companies", "top 250 rank", "(co-production)", "(presents)", "[us]", "[de]", "sequel", "USA"]
@@ -168,8 +171,14 @@ def test_sample_emits_bellman_targets_for_every_candidate(job: JobSetup) -> None
     assert len(s.steps) == ctx.graph.n - 1  # epsilon = 0: one greedy walk
     # Contracting first and completing left-deep can only match or beat left-deep DP (the vertex may go right).
     assert (first.step_costs + first.rest_costs).min() <= s.scale * (1 + 1e-9)
-    g0, g1 = q_targets(s, 1.0), q_targets(s, 0.5)
-    assert g0.shape == (s.n_tuples,) and (g1 <= g0 + 1e-6).all()
+    full, discounted = q_targets(s, 1.0, "query"), q_targets(s, 0.5, "query")
+    assert full.shape == (s.n_tuples,) and (discounted <= full + 1e-6).all()
+    assert full[: len(first.step_costs)].min() <= 1e-9  # relative to the query's left-deep optimum
+    per_state = q_targets(s, 1.0, "state")
+    offsets = np.cumsum([0] + [st.candidates.shape[0] for st in s.steps])
+    for k in range(len(s.steps)):  # a log-advantage: the best candidate of each state is 0, the others above
+        chunk = per_state[offsets[k] : offsets[k + 1]]
+        assert chunk.min() == pytest.approx(0.0, abs=1e-6) and (chunk >= 0).all()
 
 
 def test_learned_plans_are_valid_for_every_job_query(job: JobSetup, trained: LearnedModel) -> None:
@@ -205,3 +214,44 @@ def test_the_learned_planner_is_an_enumerator_for_its_own_cost_model(job: JobSet
     validate(search(job.contexts["2a"], get_cost_model("cm1"), 0), job.graphs["2a"])
     with pytest.raises(ValueError, match="trained for cost model 'cm1', not 'cm3'"):
         search(job.contexts["2a"], get_cost_model("cm3"), 0)
+
+
+def test_refinement_labels_the_planners_own_states(job: JobSetup, trained: LearnedModel) -> None:
+    names = ["1a", "13a"]
+    contexts = {n: job.contexts[n] for n in names}
+    samples = {n: sample(n, job.contexts[n], trained.cost_model, job.featurizer, 0.0, np.random.default_rng(0))
+               for n in names}  # fmt: skip
+    refined, grown = refine(replace_updates(trained, 20), samples, contexts)
+    assert refined.metrics["refine_rounds"] == 1
+    for n in names:
+        before = {s.vertices for s in samples[n].steps}
+        after = [s.vertices for s in grown[n].steps]
+        assert before <= set(after) and len(after) == len(set(after))  # old states kept, none twice
+
+
+def replace_updates(model: LearnedModel, updates: int) -> LearnedModel:
+    return LearnedModel(model.policy, model.featurizer, model.cost_model, replace(model.config, updates=updates))
+
+
+def test_plan_command_plans_with_a_saved_model_and_refuses_another_schema(
+    job_dir: Path, trained: LearnedModel, tmp_path: Path
+) -> None:
+    trained.save(tmp_path / "model")
+    same = DuckDBConnector(tmp_path / "same.duckdb")
+    _fill_job_schema(same, job_dir)
+    same.close()
+    sql = load_queries(job_dir)["1a"]
+    runner = CliRunner()
+    ok = runner.invoke(
+        app, ["plan", sql, "--model", str(tmp_path / "model"), "--database", str(tmp_path / "same.duckdb")]
+    )
+    assert ok.exit_code == 0, ok.output
+    assert '"cost_model": "cm1"' in ok.output and "JOIN" in ok.output
+    other = DuckDBConnector(tmp_path / "other.duckdb")
+    other.execute("CREATE TABLE title (id INTEGER, title TEXT)")
+    other.close()
+    refused = runner.invoke(
+        app, ["plan", sql, "--model", str(tmp_path / "model"), "--database", str(tmp_path / "other.duckdb")]
+    )
+    assert refused.exit_code == 2
+    assert "refusing to load" in refused.output and "n_attributes" in refused.output

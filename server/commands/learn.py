@@ -35,6 +35,7 @@ from optimizer.learned import (
     fit,
     geometric_mean,
     query_graph,
+    refine,
     relative_costs,
     sample_workload,
 )
@@ -105,6 +106,10 @@ def train(
     gamma: Annotated[float, typer.Option(help="Discount of the Bellman targets.")] = 1.0,
     episodes: Annotated[int, typer.Option(help="Sampling walks per training query.")] = 3,
     updates: Annotated[int, typer.Option(help="Gradient steps.")] = 4000,
+    refine_rounds: Annotated[int, typer.Option(help="Rounds of labelling the planner's own states.")] = 1,
+    cardinality_features: Annotated[
+        bool, typer.Option(help="Add the (non-thesis) log-cardinality block to the features.")
+    ] = True,
     hidden: Annotated[str, typer.Option(help="Hidden layer widths, comma-separated.")] = "128,64",
     seed: Annotated[int, typer.Option(help="Seed for sampling and training.")] = 0,
     out: Annotated[Path | None, typer.Option(help="Model directory (default: data/models/dq-<workload>-<cm>).")] = None,
@@ -116,7 +121,10 @@ def train(
     try:
         model = get_cost_model(cost_model)
         widths = tuple(int(w) for w in hidden.split(","))
-        config = TrainConfig(gamma=gamma, epsilon=epsilon, episodes=episodes, hidden=widths, updates=updates, seed=seed)
+        config = TrainConfig(
+            gamma=gamma, epsilon=epsilon, episodes=episodes, hidden=widths, updates=updates,
+            refine_rounds=refine_rounds, seed=seed,
+        )  # fmt: skip
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     queries, train_names, test_names = _workload_queries(workload, split, fold)
@@ -129,7 +137,7 @@ def train(
     estimator = TextbookEstimator(conn)
     schema = Schema.from_catalog(conn.tables(), estimator.catalog)
     graphs = {name: query_graph(sql, "postgres", estimator.catalog.columns) for name, sql in queries.items()}
-    featurizer = featurizer_for(schema, graphs.values())
+    featurizer = featurizer_for(schema, graphs.values(), cardinality_block=cardinality_features)
     with _progress() as progress:
         task = progress.add_task("statistics", total=len(graphs))
         contexts = {}
@@ -143,6 +151,14 @@ def train(
         )  # fmt: skip
         task = progress.add_task("training", total=updates)
         learned = fit(samples.values(), featurizer, model, config, lambda _step, _loss: progress.advance(task))
+        if config.refine_rounds:
+            train_contexts = {n: contexts[n] for n in train_names}
+            label = progress.add_task("refine: label planner states", total=len(train_names) * config.refine_rounds)
+            task = progress.add_task("refine: training", total=(updates // 2) * config.refine_rounds)
+            learned, samples = refine(
+                learned, samples, train_contexts,
+                lambda _: progress.advance(label), lambda _step, _loss: progress.advance(task),
+            )  # fmt: skip
         task = progress.add_task("held-out evaluation", total=len(test_names))
         planner = LearnedPlanner(learned)
         ratios = {}
