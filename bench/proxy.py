@@ -41,7 +41,7 @@ import psycopg
 from psycopg import sql
 from psycopg.conninfo import conninfo_to_dict, make_conninfo
 from rich.console import Console
-from rich.progress import track
+from rich.progress import Progress, track
 from rich.table import Table
 
 from connectors import Settings
@@ -203,22 +203,34 @@ def _ensure_database(server_dsn: str, name: str) -> str:
 
 def run_tps(
     server_dsn: str, *, clients: int, threads: int, seconds: int, rounds: int, scale: int, workdir: Path
-) -> list[TpsRun]:
+) -> tuple[list[TpsRun], list[TpsRun]]:
     """Each target gets `rounds` runs of `seconds`, interleaved, so load from elsewhere hits all three alike."""
     dsn = _ensure_database(server_dsn, "rlqopt_bench_pgbench")
     info = conninfo_to_dict(dsn)
     direct_port = int(str(info.get("port") or 5432))
     console.print(f"pgbench -i -s {scale} on {info['dbname']}")
     _pgbench(dsn, direct_port, ["-i", "-q", "-s", str(scale)])
+    with psycopg.connect(dsn, autocommit=True) as conn:
+        conn.execute("CHECKPOINT")  # write out the load now rather than during a measured run
     runs: list[TpsRun] = []
+    by_round: list[TpsRun] = []
     with _rlqopt(dsn, workdir / "rlqopt-pgbench.log") as rl_port, _pgbouncer(dsn, workdir) as pb_port:
         targets = [("direct", direct_port), ("rlqopt", rl_port), ("pgbouncer", pb_port)]
-        for target, port in track(
-            targets * rounds,
-            description=f"pgbench -S, {clients} clients, {rounds} x {seconds}s per target",
-            console=console,
-        ):
-            runs.append(_tps_run(target, dsn, port, clients, threads, seconds))
+        for target, port in targets:  # warm-up, not recorded: caches, the proxies' first connections
+            _tps_run(target, dsn, port, clients, threads, 1)
+        # Each round runs the three in a rotated order, so no target always follows the same one.
+        schedule = [targets[k % 3 :] + targets[: k % 3] for k in range(rounds)]
+        with Progress(console=console) as progress:
+            task = progress.add_task(
+                f"pgbench -S, {clients} clients, {rounds} x {seconds}s per target", total=3 * rounds
+            )
+            for order in schedule:
+                done = {target: _tps_run(target, dsn, port, clients, threads, seconds) for target, port in order}
+                progress.advance(task, 3)
+                runs += done.values()
+                by_round += [
+                    TpsRun(**{**asdict(r), "ratio_to_direct": r.tps / done["direct"].tps}) for r in done.values()
+                ]
     merged = []
     for target, _ in targets:
         mine = [r for r in runs if r.target == target]
@@ -236,7 +248,7 @@ def run_tps(
             )
         )
     direct = merged[0].tps
-    return [TpsRun(**{**asdict(r), "ratio_to_direct": r.tps / direct}) for r in merged]
+    return [TpsRun(**{**asdict(r), "ratio_to_direct": r.tps / direct}) for r in merged], by_round
 
 
 # -- part 2: JOB latency ----------------------------------------------------------
@@ -315,7 +327,9 @@ def _pct(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
 
 
-def _write(tps: list[TpsRun], job: list[JobRun], out: Path, command: str) -> None:
+def _write(
+    tps: list[TpsRun], tps_rounds: list[TpsRun], job: list[JobRun], out: Path, command: str, load: float
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -326,6 +340,10 @@ def _write(tps: list[TpsRun], job: list[JobRun], out: Path, command: str) -> Non
         writer = csv.DictWriter(f, fieldnames=list(asdict(tps[0])))
         writer.writeheader()
         writer.writerows(asdict(r) for r in tps)
+    with (out / "proxy_tps_rounds.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(asdict(tps_rounds[0])))
+        writer.writeheader()
+        writer.writerows(asdict(r) for r in tps_rounds)
     if job:
         with (out / "proxy_job.csv").open("w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=list(asdict(job[0])))
@@ -358,7 +376,9 @@ def _write(tps: list[TpsRun], job: list[JobRun], out: Path, command: str) -> Non
         "# Proxy overhead",
         "",
         f"Produced by `{command}` on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
-        f"{os.cpu_count()} cores shared by the clients, the proxies and PostgreSQL.",
+        f"{os.cpu_count()} cores shared by the clients, the proxies and PostgreSQL (and, on the development "
+        f"machine, other work: the 1-minute load average was {load:.1f} when the run started, so single runs "
+        "vary; the per-round ratios are in `proxy_tps_rounds.csv`).",
         "",
         "## pgbench -S throughput",
         "",
@@ -368,6 +388,13 @@ def _write(tps: list[TpsRun], job: list[JobRun], out: Path, command: str) -> Non
     lines += [
         f"| {r.target} | {r.tps:,.0f} | {r.ratio_to_direct:.2f} | {r.latency_ms:.3f} | {r.transactions} | {r.failed} |"
         for r in tps
+    ]
+    spread = {t: sorted(r.ratio_to_direct for r in tps_rounds if r.target == t) for t in ("rlqopt", "pgbouncer")}
+    lines += [
+        "",
+        "Ratio per round (each run over its own round's direct run): "
+        + "; ".join(f"{t} {', '.join(f'{v:.2f}' for v in vals)}" for t, vals in spread.items())
+        + ".",
     ]
     by = {r.target: r for r in tps}
     verdict = "meets" if by["rlqopt"].ratio_to_direct >= by["pgbouncer"].ratio_to_direct else "falls short of"
@@ -424,7 +451,8 @@ def main(argv: list[str] | None = None) -> None:
         command += " " + " ".join(sys.argv[1:])
     with tempfile.TemporaryDirectory(prefix="rlqopt-bench-proxy-") as tmp:
         workdir = Path(tmp)
-        tps = run_tps(
+        load_before = os.getloadavg()[0]
+        tps, tps_rounds = run_tps(
             server_dsn,
             clients=args.clients,
             threads=args.threads,
@@ -453,7 +481,7 @@ def main(argv: list[str] | None = None) -> None:
             jt.add_row(label, f"{_pct(values, 0.5):.2f}", f"{_pct(values, 0.95):.2f}")
         console.print(jt)
         console.print(f"median direct JOB time {statistics.median(r.direct_ms for r in job):.1f} ms")
-    _write(tps, job, args.out, command)
+    _write(tps, tps_rounds, job, args.out, command, load_before)
     console.print(f"wrote {args.out / 'proxy.md'}")
 
 
