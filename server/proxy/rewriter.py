@@ -134,6 +134,7 @@ class PlanQueryRewriter:
         self._plan_query = plan_query
         self._connector_for = connector_for
         self._connectors: dict[str, Connector] = {}
+        self._lock = threading.Lock()
         self.dialect = dialect
         self.enumerator = enumerator
         self.cost_model = cost_model
@@ -142,9 +143,10 @@ class PlanQueryRewriter:
     def rewrite(self, sql: str, *, database: str) -> RewriteOutcome:
         start = time.perf_counter()
         try:
-            connector = self._connectors.get(database)
-            if connector is None:
-                connector = self._connectors[database] = self._connector_for(database)
+            with self._lock:  # planning runs on worker threads; open each database's connection once
+                connector = self._connectors.get(database)
+                if connector is None:
+                    connector = self._connectors[database] = self._connector_for(database)
         except Exception as exc:
             return RewriteOutcome(None, f"no statistics connection: {exc}", time.perf_counter() - start, True)
         result = self._plan_query(
