@@ -13,7 +13,7 @@ planning; later runs hit its rewrite cache. Added latency is proxy minus direct 
 time per query, reported separately from the planning time the proxy logged, and the
 query's own plan change is part of it (that is what a client would see).
 
-    .venv/bin/python -m bench.proxy                 # 3 x 10 s of pgbench per target, all JOB queries
+    .venv/bin/python -m bench.proxy                 # 6 x 5 s of pgbench per target, all JOB queries
     .venv/bin/python -m bench.proxy --seconds 3 --rounds 1 --job-limit 10   # a quick look
 
 Writes docs/results/proxy.md, proxy_tps.csv, proxy_job.csv and proxy.png.
@@ -398,10 +398,12 @@ def _write(
     ]
     by = {r.target: r for r in tps}
     verdict = "meets" if by["rlqopt"].ratio_to_direct >= by["pgbouncer"].ratio_to_direct else "falls short of"
+    medians = {t: statistics.median(vals) for t, vals in spread.items()}
     lines += [
         "",
-        f"rlqopt (interception on) {verdict} the target of at least PgBouncer's ratio "
-        f"({by['rlqopt'].ratio_to_direct:.2f} vs {by['pgbouncer'].ratio_to_direct:.2f}). "
+        f"rlqopt (interception on) {verdict} the target of at least PgBouncer's ratio over the whole run "
+        f"({by['rlqopt'].ratio_to_direct:.2f} vs {by['pgbouncer'].ratio_to_direct:.2f}; median of the rounds "
+        f"{medians['rlqopt']:.2f} vs {medians['pgbouncer']:.2f}). "
         "pgbench's point queries have one relation, so the proxy's pre-filter passes them through "
         "without calling the optimizer; what is measured is the relay itself.",
         "",
@@ -435,8 +437,8 @@ def _write(
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("--dsn", default=None, help="maintenance DSN of the PostgreSQL server (RLQOPT_PG_DSN)")
-    parser.add_argument("--seconds", type=int, default=10, help="length of one pgbench run")
-    parser.add_argument("--rounds", type=int, default=3, help="interleaved runs per target (30 s in all by default)")
+    parser.add_argument("--seconds", type=int, default=5, help="length of one pgbench run")
+    parser.add_argument("--rounds", type=int, default=6, help="interleaved runs per target (30 s in all by default)")
     parser.add_argument("--clients", type=int, default=8)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--scale", type=int, default=10, help="pgbench -i scale factor")
