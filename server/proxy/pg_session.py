@@ -1,10 +1,15 @@
 """One client session relayed to its own upstream PostgreSQL connection.
 
 The relay forwards the client's bytes untouched except where it intercepts a SELECT.
-To know which server responses belong to which message, it keeps a queue with one
-entry per client message that the server answers (`_Pending`), popping entries as
-their last response arrives, exactly as the v3 protocol orders them; after an error
-in the extended protocol the server skips everything up to Sync, and so does the queue.
+
+Two modes. In fast mode (the usual one) bytes are forwarded as they arrive and only
+ReadyForQuery, errors and DEALLOCATE/DISCARD tags are noted. When the proxy must send
+something of its own, it switches to tracking mode, from a quiet point (every earlier
+message answered): it keeps a queue with one entry per message the server answers
+(`_Pending`), popping entries as their last response arrives, exactly as the v3
+protocol orders them (after an error in the extended protocol the server skips
+everything up to Sync, and so does the queue), so that the answers to its own messages
+can be swallowed. Once the queue is empty again it returns to fast mode.
 
 Forcing the join order: a rewritten statement must be planned with
 ``join_collapse_limit=1`` (and ``from_collapse_limit=1``) without touching the client's
@@ -49,9 +54,9 @@ _FORCE_SQL = "SELECT " + ", ".join(
 _RESTORE_SQL = "SELECT " + ", ".join(f"set_config('{g}', current_setting('rlqopt.saved_{g}'), true)" for g in _LIMITS)
 # Responses that end the server's answer to each kind of client message.
 _ENDS = {b"P": b"1", b"B": b"2", b"C": b"3", b"D": b"Tn", b"E": b"CIs"}
-_ASYNC = b"NSA"
+_ASYNC = b"NSA"  # NoticeResponse, ParameterStatus, NotificationResponse: may arrive at any time
 _SYNC_POINTS = (b"Q", b"S")  # client messages answered by ReadyForQuery (a FunctionCall is queued as b"Q")
-_HEADER = struct.Struct("!cI")  # NoticeResponse, ParameterStatus, NotificationResponse: may arrive at any time
+_HEADER = struct.Struct("!cI")
 
 
 _Finish = Callable[[str | None, list[bytes]], None]
