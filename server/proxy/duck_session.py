@@ -279,13 +279,12 @@ class _DuckSession:
         return None
 
     def _track_transaction(self, sql: str, kind: str, failed: bool) -> None:
-        word = sql.lstrip().split(None, 1)[0].upper().rstrip(";") if sql.strip() else ""
+        """ReadyForQuery status as PostgreSQL would report it: an error inside a transaction leaves it failed."""
         if failed:
             self._s.status = "E" if self._s.status != "I" else "I"
-        elif kind == "TRANSACTION" and word in ("BEGIN", "START"):
-            self._s.status = "T"
         elif kind == "TRANSACTION":
-            self._s.status = "I"
+            first = sql.lstrip().split(None, 1)[0].upper().rstrip(";") if sql.strip() else ""
+            self._s.status = "T" if first in ("BEGIN", "START") else "I"
 
     @staticmethod
     def _error(exc: SQLFailure | ValueError | ProtocolViolation) -> bytes:
