@@ -422,6 +422,14 @@ _MOVIE_INFO_TYPES = {
     "opening weekend": 0.5, "copyright holder": 0.5, "mpaa": 1, "crazy credits": 0.5, "alternate versions": 1,
     "soundtrack": 2,
 }  # fmt: skip
+# How much likelier (or rarer) each info type is for the title kinds other than movies.
+_INFO_BY_KIND: dict[str, dict[str, float]] = {
+    "episode": {"budget": 0.05, "gross": 0.05, "opening weekend": 0.0, "mpaa": 0.05, "certificates": 0.3,
+                "plot": 3.0, "locations": 0.5, "production dates": 0.3, "filming dates": 0.3, "taglines": 0.2},
+    "tv series": {"budget": 0.2, "gross": 0.1, "opening weekend": 0.0, "mpaa": 0.1, "plot": 2.0, "taglines": 0.3},
+    "video game": {"budget": 0.3, "gross": 0.2, "opening weekend": 0.0, "tech info": 3.0, "certificates": 2.0,
+                   "locations": 0.1, "soundtrack": 0.3, "filming dates": 0.0},
+}  # fmt: skip
 # A movie's first info rows are always these, so genre, country and language are known for most movies.
 _LEADING_INFO = ("genres", "countries", "release dates", "languages", "genres", "release dates")
 _TEXT = [
@@ -457,8 +465,14 @@ def _movie_info(rng: np.random.Generator, n: int, t: Titles, filters: list[Filte
     movie = np.repeat(np.arange(len(t.kind)), bounded_counts(t.weight, n, CAP["movie_info"], rng))
     m = len(movie)
     pos = group_position(movie)
-    names = list(_MOVIE_INFO_TYPES)
-    kind = np.array(names, dtype=object)[choice(rng, _MOVIE_INFO_TYPES, m)]
+    names = np.array(list(_MOVIE_INFO_TYPES), dtype=object)
+    kind = np.empty(m, dtype=object)
+    title_kind = t.kind[movie]
+    for label, kind_id in vocab.KIND_ID.items():
+        rows = np.flatnonzero(title_kind == kind_id)
+        scale = _INFO_BY_KIND.get(label, {})
+        weights = [w * scale.get(name, 1.0) for name, w in _MOVIE_INFO_TYPES.items()]
+        kind[rows] = names[choice(rng, weights, len(rows))]
     for k, label in enumerate(_LEADING_INFO):
         kind[pos == k] = label
     home = t.country[movie]
@@ -477,6 +491,11 @@ def _movie_info(rng: np.random.Generator, n: int, t: Titles, filters: list[Filte
         "release dates": _release_dates(rng, country, year),
         "runtimes": pc.if_else(pa.array(rng.random(m) < 0.5), join("USA:", runtime), runtime),
         "budget": join("$", pa.array((rng.integers(1, 200, m) * 100_000).astype(str))),
+        # black and white until the 1950s, colour after the 1960s
+        "color info": strings(
+            ["Color", "Black and White"],
+            (rng.random(m) < np.clip((1965 - np.where(year > 0, year, 2000)) / 30, 0.02, 1.0)).astype(int),
+        ),
     }
     info = strings(_TEXT, rng.integers(0, len(_TEXT), m))
     for label, values in candidates.items():
