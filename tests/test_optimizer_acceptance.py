@@ -8,10 +8,8 @@ different join order sums them in a different order.
 
 from __future__ import annotations
 
-import importlib.util
 import math
 from collections import Counter
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -27,71 +25,7 @@ from optimizer.rewrite import find_blocks
 
 ENUMERATORS = ("dpccp", "left_deep", "geqo")
 
-# The loaded engines are the shared session fixtures of tests/workload_fixtures.py (a conftest plugin).
-# Until that module exists in a checkout, the same data is loaded here with the same workloads code.
-if importlib.util.find_spec("tests.workload_fixtures") is None:
-    import uuid
-
-    import psycopg
-    from psycopg import sql as pgsql
-
-    from connectors.postgres import PostgresConnector
-
-    def _fresh_pg(server: str) -> Iterator[PostgresConnector]:
-        name = f"rlqopt_acc_{uuid.uuid4().hex[:10]}"
-        with psycopg.connect(server, autocommit=True) as admin:
-            admin.execute(pgsql.SQL("CREATE DATABASE {}").format(pgsql.Identifier(name)))
-        info = psycopg.conninfo.conninfo_to_dict(server)
-        info["dbname"] = name
-        conn = PostgresConnector(psycopg.conninfo.make_conninfo(**info))  # type: ignore[arg-type]
-        yield conn
-        conn.close()
-        with psycopg.connect(server, autocommit=True) as admin:
-            admin.execute(pgsql.SQL("DROP DATABASE IF EXISTS {} WITH (FORCE)").format(pgsql.Identifier(name)))
-
-    def _imdb_files(tmp: pytest.TempPathFactory) -> dict[str, Path]:
-        from workloads.imdb.synth import generate_files
-
-        return generate_files(0.005, 0, tmp.mktemp("imdb"), show_progress=False)
-
-    def _tpch_files(tmp: pytest.TempPathFactory) -> dict[str, Path]:
-        from workloads.tpch import generate
-
-        return generate(0.01, tmp.mktemp("tpch"), show_progress=False)
-
-    @pytest.fixture(scope="session")
-    def imdb_small_duck(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DuckDBConnector]:
-        from workloads.imdb.synth import load_imdb_synth
-
-        conn = DuckDBConnector(":memory:")
-        load_imdb_synth(conn, _imdb_files(tmp_path_factory), show_progress=False)
-        yield conn
-        conn.close()
-
-    @pytest.fixture(scope="session")
-    def imdb_small_pg(tmp_path_factory: pytest.TempPathFactory, pg_server_dsn: str) -> Iterator[PostgresConnector]:
-        from workloads.imdb.synth import load_imdb_synth
-
-        for conn in _fresh_pg(pg_server_dsn):
-            load_imdb_synth(conn, _imdb_files(tmp_path_factory), show_progress=False)
-            yield conn
-
-    @pytest.fixture(scope="session")
-    def tpch_duck(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DuckDBConnector]:
-        from workloads.tpch import load_tpch
-
-        conn = DuckDBConnector(":memory:")
-        load_tpch(conn, _tpch_files(tmp_path_factory), show_progress=False)
-        yield conn
-        conn.close()
-
-    @pytest.fixture(scope="session")
-    def tpch_pg(tmp_path_factory: pytest.TempPathFactory, pg_server_dsn: str) -> Iterator[PostgresConnector]:
-        from workloads.tpch import load_tpch
-
-        for conn in _fresh_pg(pg_server_dsn):
-            load_tpch(conn, _tpch_files(tmp_path_factory), show_progress=False)
-            yield conn
+# The loaded engines (imdb_small_*, tpch_*) are the shared session fixtures of tests/workload_fixtures.py.
 
 
 def _normalise(rows: list[tuple[Any, ...]]) -> list[tuple[Any, ...]]:
