@@ -59,8 +59,9 @@ def served(pg_dsn: str, tmp_path: Path) -> Iterator[tuple[subprocess.Popen[str],
     port = _free_port()
     log = tmp_path / "serve.log"
     args = [sys.executable, "-m", "server.cli", "serve", "--backend", "duckdb", "--database", str(database)]
-    args += ["--jobs-dsn", pg_dsn, "--port", str(port), "--proxy-port", "0", "--token", TOKEN]
+    args += ["--jobs-dsn", pg_dsn, "--port", str(port), "--proxy-port", "0"]
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": "400", "RLQOPT_JOBS_HEARTBEAT_S": "0.2"}
+    env["RLQOPT_API_TOKEN"] = TOKEN
     with log.open("w") as fh:
         proc = subprocess.Popen(args, cwd=REPO_ROOT, stdout=fh, stderr=subprocess.STDOUT, text=True, env=env)
     try:
@@ -78,7 +79,8 @@ def served(pg_dsn: str, tmp_path: Path) -> Iterator[tuple[subprocess.Popen[str],
 
 
 def _run(line: str) -> str:
-    done = subprocess.run(["bash", "-c", line], capture_output=True, text=True, timeout=60)
+    env = {**os.environ, "RLQOPT_API_TOKEN": TOKEN}  # the printed lines name the variable, not the secret
+    done = subprocess.run(["bash", "-c", line], capture_output=True, text=True, timeout=60, env=env)
     assert done.returncode == 0, (line, done.stderr)
     return done.stdout
 
@@ -95,7 +97,10 @@ def test_serve_starts_everything_and_its_printed_examples_work(
 ) -> None:
     _, curls, log = served
     assert len(curls) == 14
-    assert all(f"Bearer {TOKEN}" in c for c in curls if not c.endswith(("/healthz", "/openapi.json")))
+    assert all(
+        '"Authorization: Bearer $RLQOPT_API_TOKEN"' in c for c in curls if not c.endswith(("/healthz", "/openapi.json"))
+    )
+    assert TOKEN not in log.read_text()  # a configured token is a secret: never echoed
 
     assert json.loads(_run(_one(curls, ends="/healthz")))["engine"] == "duckdb"
     assert "/v1/optimize" in json.loads(_run(_one(curls, ends="/openapi.json")))["paths"]
@@ -143,3 +148,33 @@ def test_serve_starts_everything_and_its_printed_examples_work(
     proc.send_signal(signal.SIGINT)  # Ctrl-C: a clean exit, no traceback
     assert proc.wait(timeout=30) == 0, log.read_text()[-3000:]
     assert "Traceback" not in log.read_text(), log.read_text()[-3000:]
+
+
+def test_serve_without_a_token_generates_one_and_prints_it(pg_dsn: str, tmp_path: Path) -> None:
+    """What `make demo` relies on: no configuration, a random token, printed once, that works."""
+    database = tmp_path / "demo.duckdb"
+    _demo_db(database)
+    port = _free_port()
+    log = tmp_path / "serve.log"
+    args = [sys.executable, "-m", "server.cli", "serve", "--backend", "duckdb", "--database", str(database)]
+    args += ["--jobs-dsn", pg_dsn, "--port", str(port), "--no-worker", "--no-proxy"]
+    env = {k: v for k, v in os.environ.items() if k != "RLQOPT_API_TOKEN"}
+    with log.open("w") as fh:
+        proc = subprocess.Popen(args, cwd=REPO_ROOT, stdout=fh, stderr=subprocess.STDOUT, env={**env, "COLUMNS": "400"})
+    try:
+        deadline = time.monotonic() + 90
+        while "Application startup complete" not in log.read_text() and "Uvicorn running" not in log.read_text():
+            assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
+            time.sleep(0.2)
+        found = re.search(r"token: (\S+)", log.read_text())
+        assert found is not None and len(found.group(1)) >= 24
+        ok = subprocess.run(
+            ["curl", "-s", "-o", "/dev/null", "-w", "%{http_code}", "-H", f"Authorization: Bearer {found.group(1)}",
+             f"http://127.0.0.1:{port}/v1/models"],
+            capture_output=True, text=True, timeout=30,
+        )  # fmt: skip
+        assert ok.stdout == "200"
+        assert "rlqopt proxy on" not in log.read_text()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=30)

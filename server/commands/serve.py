@@ -145,7 +145,7 @@ def _proxy_server(settings: Settings, port: int, metrics: Any) -> Any:
 
 def examples(base: str, token: str) -> list[str]:
     """One curl line per endpoint, printed at start-up so the service can be tried by copy and paste."""
-    auth = f"-H 'Authorization: Bearer {token}'"
+    auth = f'-H "Authorization: Bearer {token}"'
     json_h = "-H 'Content-Type: application/json'"
     q = (
         "SELECT count(*) FROM customer c, orders o, lineitem l "
@@ -196,8 +196,11 @@ def serve(
     settings = _settings(
         backend=backend, duckdb_path=database, pg_dsn=dsn, jobs_dsn=jobs_dsn_opt, api_host=host, api_port=port
     )
-    if token or not settings.api_token:
+    # A token from the environment is a deployment secret: never echo it, show the variable instead.
+    from_env = not token and bool(settings.api_token)
+    if not from_env:
         settings = settings.model_copy(update={"api_token": token or secrets.token_urlsafe(24)})
+    shown = "$RLQOPT_API_TOKEN" if from_env else settings.api_token
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     store, connector = _open(settings)
     proxy_metrics = ProxyMetrics()
@@ -213,11 +216,11 @@ def serve(
     stack, proxy = contextlib.ExitStack(), None
     if run_proxy:
         proxy = stack.enter_context(running_in_thread(_proxy_server(settings, proxy_port, proxy_metrics)))
-    console.print(f"rlqopt API on {base} (engine: {settings.backend}); token: {settings.api_token}")
+    console.print(f"rlqopt API on {base} (engine: {settings.backend}); token: {shown}")
     if proxy is not None:
         console.print(f"rlqopt proxy on {settings.api_host}:{proxy.port}: psql -h {settings.api_host} -p {proxy.port}")
     console.print("try:")
-    for line in examples(base, settings.api_token):
+    for line in examples(base, shown):
         console.print(f"  {line}", highlight=False, soft_wrap=True)
     if settings.backend == "duckdb":
         console.print("  (a training job needs the JOB tables in PostgreSQL: on DuckDB it fails and says why)")
