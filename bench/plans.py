@@ -322,10 +322,12 @@ def report(workload: str, rows: list[Row], summary: list[Summary], argv: Sequenc
 
 
 def _machine() -> str:
+    """The machine and its load: planning times are wall times, so other work on the cores inflates them."""
     import os
     import platform
 
-    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, load average {load}"
 
 
 def print_summary(workload: str, summary: list[Summary]) -> None:
