@@ -381,7 +381,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         _write_md(args.out / "learned-sensitivity.md", "Sensitivity to epsilon and gamma", setting, lines)
         headline += ["", *lines]
         console.print("\n".join(lines))
-    _write_md(args.out / "learned.md", "DQ learned optimizer: headline numbers", "", headline)
+    if cost_rows:  # the headline is part (a); runs of other parts alone leave it as it was
+        _write_md(args.out / "learned.md", "DQ learned optimizer: headline numbers", "", headline)
     conn.close()
 
 

@@ -257,8 +257,8 @@ class TrainConfig:
     hidden: tuple[int, ...] = (128, 64)
     learning_rate: float = 1e-3
     batch_size: int = 128
-    updates: int = 4000
-    refine_rounds: int = 1
+    updates: int = 2000
+    refine_rounds: int = 0
     seed: int = 0
 
     def to_dict(self) -> dict[str, Any]:

@@ -105,8 +105,8 @@ def train(
     epsilon: Annotated[float, typer.Option(help="Exploration rate of sample(G, epsilon).")] = 0.2,
     gamma: Annotated[float, typer.Option(help="Discount of the Bellman targets.")] = 1.0,
     episodes: Annotated[int, typer.Option(help="Sampling walks per training query.")] = 3,
-    updates: Annotated[int, typer.Option(help="Gradient steps.")] = 4000,
-    refine_rounds: Annotated[int, typer.Option(help="Rounds of labelling the planner's own states.")] = 1,
+    updates: Annotated[int, typer.Option(help="Gradient steps.")] = 2000,
+    refine_rounds: Annotated[int, typer.Option(help="Rounds of labelling the planner's own states.")] = 0,
     cardinality_features: Annotated[
         bool, typer.Option(help="Add the (non-thesis) log-cardinality block to the features.")
     ] = True,
