@@ -189,3 +189,12 @@ def test_engine_cost_is_explain_cost_of_the_forced_plan(small_pg: PostgresConnec
         sql = forced_join_sql(plan, graph, "postgres")
         assert engine_cost(plan, graph, small_pg) == small_pg.explain_with_join_order(sql).cost > 0
         assert canonical(small_pg.explain_with_join_order(sql).join_tree) == canonical(_tables(plan, graph))
+
+
+def test_a_rewritten_query_can_be_planned_again(small_duck: DuckDBConnector) -> None:
+    """Parenthesised inner joins (the rewriter's own output) flatten back into one join graph."""
+    query = EQUALITY_QUERIES[0]
+    first = plan_query(query, dialect="duckdb", connector=small_duck, enumerator="quickpick", cost_model="cm3")
+    again = plan_query(first.sql, dialect="duckdb", connector=small_duck, enumerator="right_deep", cost_model="cm2")
+    assert first.changed and again.changed and again.relations == first.relations == 4
+    assert Counter(small_duck.fetch(query).rows) == Counter(small_duck.run_with_join_order(again.sql).rows)
