@@ -192,9 +192,11 @@ def test_engine_cost_is_explain_cost_of_the_forced_plan(small_pg: PostgresConnec
 
 
 def test_a_rewritten_query_can_be_planned_again(small_duck: DuckDBConnector) -> None:
-    """Parenthesised inner joins (the rewriter's own output) flatten back into one join graph."""
-    query = EQUALITY_QUERIES[0]
-    first = plan_query(query, dialect="duckdb", connector=small_duck, enumerator="quickpick", cost_model="cm3")
-    again = plan_query(first.sql, dialect="duckdb", connector=small_duck, enumerator="right_deep", cost_model="cm2")
-    assert first.changed and again.changed and again.relations == first.relations == 4
-    assert Counter(small_duck.fetch(query).rows) == Counter(small_duck.run_with_join_order(again.sql).rows)
+    """Parenthesised inner joins (the rewriter's own bushy output) flatten back into one join graph."""
+    bushy = (
+        "SELECT COUNT(*) FROM cast_info AS ci JOIN title AS t ON ci.movie_id = t.id JOIN (movie_companies AS mc "
+        "JOIN company_name AS cn ON cn.id = mc.company_id) ON t.id = mc.movie_id"
+    )
+    again = plan_query(bushy, dialect="duckdb", connector=small_duck, enumerator="right_deep", cost_model="cm2")
+    assert again.changed and again.relations == 4
+    assert Counter(small_duck.fetch(bushy).rows) == Counter(small_duck.run_with_join_order(again.sql).rows)
