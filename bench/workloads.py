@@ -264,7 +264,7 @@ def main() -> None:
     parser.add_argument("--gen-sf", type=float, default=0.1, help="scale at which synthetic-IMDB generation is timed")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--sample", type=int, default=10)
-    parser.add_argument("--orders", type=int, default=5)
+    parser.add_argument("--orders", type=int, default=8)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--timeout", type=float, default=20.0)
     args = parser.parse_args()
