@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
+import math
 import os
 import re
 import shutil
@@ -62,6 +63,7 @@ class TpsRun:
     transactions: int
     failed: int
     ratio_to_direct: float
+    proxy_cpu_us_per_txn: float  # the proxy process's own CPU time per transaction (NaN for direct)
 
 
 @dataclass(frozen=True)
@@ -125,7 +127,7 @@ def _pgbouncer_binary() -> str:
 
 
 @contextlib.contextmanager
-def _pgbouncer(dsn: str, workdir: Path) -> Iterator[int]:
+def _pgbouncer(dsn: str, workdir: Path) -> Iterator[tuple[int, int]]:
     """PgBouncer in session mode on loopback, trusting the local user as PostgreSQL does here."""
     info = conninfo_to_dict(dsn)
     port = _free_port()
@@ -146,16 +148,16 @@ def _pgbouncer(dsn: str, workdir: Path) -> Iterator[int]:
     cmd = [_pgbouncer_binary(), str(ini)]
     if os.geteuid() == 0:
         cmd[1:1] = ["-u", "postgres"]
-    with _process(cmd, port, "pgbouncer", workdir / "pgbouncer.out"):
-        yield port
+    with _process(cmd, port, "pgbouncer", workdir / "pgbouncer.out") as proc:
+        yield port, proc.pid
 
 
 @contextlib.contextmanager
-def _rlqopt(dsn: str, log: Path) -> Iterator[int]:
+def _rlqopt(dsn: str, log: Path) -> Iterator[tuple[int, int]]:
     port = _free_port()
     cmd = [sys.executable, "-m", "server.commands.proxy", "--port", str(port), "--dsn", dsn, "--log-level", "INFO"]
-    with _process(cmd, port, "rlqopt proxy", log, cwd=Path(__file__).resolve().parent.parent):
-        yield port
+    with _process(cmd, port, "rlqopt proxy", log, cwd=Path(__file__).resolve().parent.parent) as proc:
+        yield port, proc.pid
 
 
 # -- part 1: pgbench --------------------------------------------------------------
@@ -177,17 +179,29 @@ def _number(pattern: str, text: str) -> float:
     return float(found.group(1))
 
 
-def _tps_run(target: str, dsn: str, port: int, clients: int, threads: int, seconds: int) -> TpsRun:
+def _cpu_s(pid: int | None) -> float:
+    """User + system CPU seconds a process has used so far (from /proc; 0 for no process)."""
+    if pid is None:
+        return 0.0
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _tps_run(target: str, dsn: str, port: int, pid: int | None, clients: int, threads: int, seconds: int) -> TpsRun:
+    before = _cpu_s(pid)
     out = _pgbench(dsn, port, ["-S", "-n", "-c", str(clients), "-j", str(threads), "-T", str(seconds)])
+    cpu = _cpu_s(pid) - before
+    transactions = int(_number(r"number of transactions actually processed: (\d+)", out))
     return TpsRun(
         target,
         clients,
         seconds,
         _number(r"tps = ([\d.]+)", out),
         _number(r"latency average = ([\d.]+) ms", out),
-        int(_number(r"number of transactions actually processed: (\d+)", out)),
+        transactions,
         int(_number(r"number of failed transactions: (\d+)", out)),
         0.0,
+        cpu * 1e6 / transactions if pid is not None and transactions else float("nan"),
     )
 
 
@@ -214,10 +228,14 @@ def run_tps(
         conn.execute("CHECKPOINT")  # write out the load now rather than during a measured run
     runs: list[TpsRun] = []
     by_round: list[TpsRun] = []
-    with _rlqopt(dsn, workdir / "rlqopt-pgbench.log") as rl_port, _pgbouncer(dsn, workdir) as pb_port:
-        targets = [("direct", direct_port), ("rlqopt", rl_port), ("pgbouncer", pb_port)]
-        for target, port in targets:  # warm-up, not recorded: caches, the proxies' first connections
-            _tps_run(target, dsn, port, clients, threads, 1)
+    with _rlqopt(dsn, workdir / "rlqopt-pgbench.log") as rl, _pgbouncer(dsn, workdir) as pb:
+        targets: list[tuple[str, int, int | None]] = [
+            ("direct", direct_port, None),
+            ("rlqopt", *rl),
+            ("pgbouncer", *pb),
+        ]
+        for target, port, pid in targets:  # warm-up, not recorded: caches, the proxies' first connections
+            _tps_run(target, dsn, port, pid, clients, threads, 1)
         # Each round runs the three in a rotated order, so no target always follows the same one.
         schedule = [targets[k % 3 :] + targets[: k % 3] for k in range(rounds)]
         with Progress(console=console) as progress:
@@ -225,16 +243,17 @@ def run_tps(
                 f"pgbench -S, {clients} clients, {rounds} x {seconds}s per target", total=3 * rounds
             )
             for order in schedule:
-                done = {target: _tps_run(target, dsn, port, clients, threads, seconds) for target, port in order}
+                done = {t: _tps_run(t, dsn, port, pid, clients, threads, seconds) for t, port, pid in order}
                 progress.advance(task, 3)
                 runs += done.values()
                 by_round += [
                     TpsRun(**{**asdict(r), "ratio_to_direct": r.tps / done["direct"].tps}) for r in done.values()
                 ]
     merged = []
-    for target, _ in targets:
+    for target, _, _ in targets:
         mine = [r for r in runs if r.target == target]
         total = sum(r.transactions for r in mine)
+        cpu_us = sum(r.proxy_cpu_us_per_txn * r.transactions for r in mine) / total
         merged.append(
             TpsRun(
                 target,
@@ -245,6 +264,7 @@ def run_tps(
                 total,
                 sum(r.failed for r in mine),
                 0.0,
+                cpu_us,
             )
         )
     direct = merged[0].tps
@@ -382,11 +402,12 @@ def _write(
         "",
         "## pgbench -S throughput",
         "",
-        "| target | TPS | ratio to direct | avg latency (ms) | transactions | failed |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| target | TPS | ratio to direct | avg latency (ms) | transactions | failed | proxy CPU per txn (µs) |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     lines += [
-        f"| {r.target} | {r.tps:,.0f} | {r.ratio_to_direct:.2f} | {r.latency_ms:.3f} | {r.transactions} | {r.failed} |"
+        f"| {r.target} | {r.tps:,.0f} | {r.ratio_to_direct:.2f} | {r.latency_ms:.3f} | {r.transactions} | {r.failed} "
+        f"| {'-' if math.isnan(r.proxy_cpu_us_per_txn) else f'{r.proxy_cpu_us_per_txn:.1f}'} |"
         for r in tps
     ]
     spread = {t: sorted(r.ratio_to_direct for r in tps_rounds if r.target == t) for t in ("rlqopt", "pgbouncer")}
@@ -405,7 +426,9 @@ def _write(
         f"({by['rlqopt'].ratio_to_direct:.2f} vs {by['pgbouncer'].ratio_to_direct:.2f}; median of the rounds "
         f"{medians['rlqopt']:.2f} vs {medians['pgbouncer']:.2f}). "
         "pgbench's point queries have one relation, so the proxy's pre-filter passes them through "
-        "without calling the optimizer; what is measured is the relay itself.",
+        "without calling the optimizer; what is measured is the relay itself. On a machine shared with other "
+        "work the TPS ratios move a lot from round to round; the CPU each proxy process spends per transaction "
+        "(its user + system time from /proc over the transactions it relayed) is the steadier comparison.",
         "",
     ]
     if job:
@@ -469,9 +492,10 @@ def main(argv: list[str] | None = None) -> None:
             if args.job_limit:
                 queries = dict(list(queries.items())[: args.job_limit])
             job = run_job(dsn, queries, workdir)
-    table = Table("target", "TPS", "ratio", "latency ms", "failed")
+    table = Table("target", "TPS", "ratio", "latency ms", "failed", "proxy CPU µs/txn")
     for r in tps:
-        table.add_row(r.target, f"{r.tps:,.0f}", f"{r.ratio_to_direct:.2f}", f"{r.latency_ms:.3f}", str(r.failed))
+        cpu = "-" if math.isnan(r.proxy_cpu_us_per_txn) else f"{r.proxy_cpu_us_per_txn:.1f}"
+        table.add_row(r.target, f"{r.tps:,.0f}", f"{r.ratio_to_direct:.2f}", f"{r.latency_ms:.3f}", str(r.failed), cpu)
     console.print(table)
     if job:
         jt = Table("JOB measure", "p50 ms", "p95 ms")
