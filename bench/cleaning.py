@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import os
 import statistics
 import time
 import uuid
@@ -58,6 +59,8 @@ def bind(table: DirtyTable, *, find_replace: bool = True, **search_options: Any)
 
 def write(name: str, rows: Sequence[dict[str, Any]], md: list[str]) -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    md = [*md, "", f"Machine: {os.cpu_count()} cores, shared; load average (1/5/15 min) when written: {load}."]
     with (RESULTS / f"cleaning-{name}.csv").open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
         writer.writeheader()

@@ -30,6 +30,7 @@ from rich.table import Table
 from cleaning import Program, compile_sql, optimise, parse_spec, search
 from cleaning.compile import schedule
 from cleaning.evaluation import RepairScores, repair_scores
+from cleaning.quality import CountingQuality, QualityFunction
 from cleaning.search import SearchResult
 from connectors import Connector, ConnectorError, Settings, quote_ident
 from connectors.duckdb import DuckDBConnector
@@ -81,6 +82,7 @@ class Outcome:
     repaired: pd.DataFrame
     scores: dict[str, RepairScores]
     stages: int
+    constraints: QualityFunction
 
 
 def run_variant(name: str, spec: dict[str, Any], dirty: pd.DataFrame, clean: pd.DataFrame) -> Outcome:
@@ -88,7 +90,8 @@ def run_variant(name: str, spec: dict[str, Any], dirty: pd.DataFrame, clean: pd.
     result = search(dirty, bound.quality, bound.templates, bound.config)
     program = optimise(result.program, dirty)
     repaired = program.apply(dirty)
-    return Outcome(name, result, program, repaired, repair_scores(dirty, repaired, clean), len(schedule(program)))
+    scores = repair_scores(dirty, repaired, clean)
+    return Outcome(name, result, program, repaired, scores, len(schedule(program)), bound.constraints)
 
 
 def sql_matches(conn: Connector, program: Program, dirty: pd.DataFrame, repaired: pd.DataFrame) -> bool:
@@ -140,10 +143,50 @@ def main(argv: list[str] | None = None) -> None:
         console.print(f"{name}: P={s.precision:.3f} R={s.recall:.3f} F1={s.f1:.3f} ({time.perf_counter() - t0:.1f}s)")
     for c in conns:
         c.close()
-    report(outcomes, checks, dirty)
+    report(outcomes, checks, dirty, clean)
 
 
-def report(outcomes: list[Outcome], checks: dict[str, dict[str, bool]], dirty: pd.DataFrame) -> None:
+def limits(outcomes: list[Outcome], best: Outcome, dirty: pd.DataFrame, clean: pd.DataFrame) -> list[str]:
+    """What bounds the scores, computed from the data (clean.csv is used here only to explain, never to search)."""
+    lines = ["## What limits it", ""]
+    for o in outcomes:
+        named = set(o.constraints.attributes())
+        uncovered = [c for c in dirty.columns if c not in named and o.scores[c].errors]
+        lost = sum(o.scores[c].errors for c in uncovered)
+        lines.append(
+            f"- `{o.variant}`: {lost} of {o.scores['all'].errors} wrong cells are in attributes no constraint names "
+            f"({', '.join(uncovered) or 'none'}): recall can reach at most {1 - lost / o.scores['all'].errors:.3f}."
+        )
+    broken = [
+        f"`{t.name}` ({int(t.count(clean))} cells)"
+        for t in best.constraints.terms()
+        if isinstance(t, CountingQuality) and t.count(clean) > 0
+    ]
+    false = {c: best.scores[c].changed - best.scores[c].correct for c in dirty.columns}
+    lines.append(
+        f"- Constraints that clean.csv itself violates: {', '.join(broken) or 'none'}. Repairing to the majority "
+        "therefore makes false changes there."
+    )
+    lines.append(
+        f"- False changes of `{best.variant}` by column: "
+        + (", ".join(f"{c} {n}" for c, n in false.items() if n) or "none")
+        + f" (of {best.scores['all'].changed - best.scores['all'].correct} in all)."
+    )
+    missed = {c: best.scores[c].errors - best.scores[c].correct for c in dirty.columns if best.scores[c].errors}
+    lines.append(
+        "- Wrong cells left by `"
+        + best.variant
+        + "`: "
+        + ", ".join(f"{c} {n}" for c, n in sorted(missed.items(), key=lambda kv: -kv[1]) if n)
+        + ". Score and Sample typos that replace a digit by 'x' carry no signal a constraint can use; elsewhere the"
+        " misses are rows where the key itself is wrong too, or groups split evenly with no majority."
+    )
+    return [*lines, ""]
+
+
+def report(
+    outcomes: list[Outcome], checks: dict[str, dict[str, bool]], dirty: pd.DataFrame, clean: pd.DataFrame
+) -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     table = Table("variant", "P", "R", "F1", "changed", "errors", "steps", "UPDATE stages", "search s", "SQL = pandas")
     for o in outcomes:
@@ -203,6 +246,7 @@ def report(outcomes: list[Outcome], checks: dict[str, dict[str, bool]], dirty: p
         if s.errors or s.changed:
             lines.append(f"| {col} | {s.errors} | {s.changed} | {s.correct} | {s.precision:.2f} | {s.recall:.2f} |")
     lines += ["", "![per-column precision and recall](cleaning-hospital.png)", ""]
+    lines += limits(outcomes, best, dirty, clean)
     (RESULTS / "cleaning-hospital.md").write_text("\n".join(lines) + "\n")
     console.print(f"wrote {RESULTS / 'cleaning-hospital.md'}")
 

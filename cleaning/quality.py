@@ -29,7 +29,9 @@ from cleaning.textdist import edit_cost
 from connectors import quote_ident, quote_literal, quote_qualified
 from connectors.base import Connector, Dialect
 
-Separability = Literal["cell", "row", "table"]
+Separability = Literal["cell", "row", "pair", "table"]
+"""How a function decomposes: per cell, per row, per pair of rows (FDs, DCs: what block-wise search uses),
+or only over the whole table (correlation, model accuracy)."""
 CellMask = dict[str, np.ndarray]
 
 
@@ -123,6 +125,7 @@ class FunctionalDependency(CountingQuality):
     lhs: tuple[str, ...]
     rhs: str
     name: str = ""
+    separability: Separability = "pair"
 
     def __post_init__(self) -> None:
         if not self.name:
@@ -197,6 +200,7 @@ class DenialConstraint(CountingQuality):
 
     predicates: tuple[Predicate, ...]
     name: str = ""
+    separability: Separability = "pair"
 
     def __post_init__(self) -> None:
         if not self.name:

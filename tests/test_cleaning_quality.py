@@ -177,3 +177,11 @@ def test_malformed_fds_are_named(text: str, fragment: str) -> None:
 def test_malformed_dcs_are_named(text: str, fragment: str) -> None:
     with pytest.raises(ValueError, match=fragment):
         parse_dc(text)
+
+
+def test_functions_declare_how_they_decompose() -> None:
+    assert parse_fd("a ⇒ b").separability == "pair"
+    assert parse_dc("t1&t2&EQ(t1.a,t2.a)&IQ(t1.b,t2.b)").separability == "pair"
+    assert Domain("a", ("x",)).separability == "cell"
+    assert Correlation("a", "b").separability == "table"
+    assert ModelAccuracy("a", ("b",)).separability == "table"

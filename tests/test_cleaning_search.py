@@ -22,7 +22,7 @@ from cleaning.transformations import ConditionalAssign, FindReplace
 
 @pytest.fixture(scope="module")
 def table() -> DirtyTable:
-    return dirty_table(entities=30, rows_per_entity=8, attributes=3, error_rate=0.06, seed=3)
+    return dirty_table(entities=18, rows_per_entity=8, attributes=3, error_rate=0.07, seed=3)
 
 
 def _bound(table: DirtyTable, **search_options: object) -> BoundSpec:
