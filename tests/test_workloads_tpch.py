@@ -4,15 +4,18 @@ from __future__ import annotations
 
 from datetime import date
 from decimal import Decimal
+from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from connectors.base import Connector
+from connectors.base import Connector, ConnectorError
+from connectors.duckdb import DuckDBConnector
 from server.cli import app
 from workloads import tpch
+from workloads.loading import Schema, load
 from workloads.tpch import params as tpch_params
 from workloads.tpch import spec
 
@@ -113,3 +116,20 @@ def test_cli_emits_the_requested_number_of_queries() -> None:
     assert "template 3:" in result.stdout
     bad = CliRunner().invoke(app, ["workload", "tpch", "--templates", "1,x"])
     assert bad.exit_code == 2 and "--templates" in bad.output
+
+
+def test_loader_names_what_is_wrong(tmp_path: Path, tpch_files: dict) -> None:
+    (tmp_path / "schema.sql").write_text("CREATE TABLE a (x INT);\nDROP TABLE b;")
+    (tmp_path / "keys.sql").write_text("")
+    (tmp_path / "indexes.sql").write_text("")
+    with pytest.raises(ConnectorError, match="not a CREATE TABLE statement: 'DROP TABLE b'"):
+        Schema.from_dir(tmp_path)
+    with DuckDBConnector(":memory:") as conn:
+        partial = {t: p for t, p in tpch_files.items() if t != "lineitem"}
+        with pytest.raises(ConnectorError, match=r"no data file for table.*lineitem"):
+            load(conn, tpch.schema(), partial, show_progress=False)
+        conn.execute("CREATE TABLE region (r_regionkey BIGINT)")
+        with pytest.raises(ConnectorError, match="already exist: region"):
+            load(conn, tpch.schema(), tpch_files, replace=False, show_progress=False)
+        report = load(conn, tpch.schema(), tpch_files, show_progress=False)  # replace=True drops it first
+        assert report.rows["region"] == 5
