@@ -16,6 +16,7 @@ from typing import Any, ClassVar
 
 import pandas as pd
 import psycopg
+import pyarrow as pa
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 from psycopg import sql
@@ -218,11 +219,15 @@ class PostgresConnector:
             raise ConfigError(f"Parquet file not found: {path}")
         parquet = pq.ParquetFile(path)
         columns = parquet.schema_arrow.names
+        # pyarrow's CSV writer rejects string_view (what tpchgen-cli writes); plain strings are equivalent here.
+        plain = pa.schema(
+            [f.with_type(pa.string()) if pa.types.is_string_view(f.type) else f for f in parquet.schema_arrow]
+        )
 
         def chunks() -> Iterator[bytes]:
             for batch in parquet.iter_batches(batch_size=100_000):
                 buf = io.BytesIO()
-                pacsv.write_csv(batch, buf, pacsv.WriteOptions(include_header=False))
+                pacsv.write_csv(batch.cast(plain), buf, pacsv.WriteOptions(include_header=False))
                 yield buf.getvalue()
 
         return self._copy_csv(table, columns, chunks(), False, ",")

@@ -67,7 +67,9 @@ def test_load_csv_parquet_and_dataframe(conn: Connector, tmp_path: Path) -> None
         writer.writerows([(1, "a;b", 1.0), (2, "c", "")])
     assert conn.load_csv("items", path, delimiter=";") == 2
     parquet = tmp_path / "items.parquet"
-    pq.write_table(pa.table({"id": [10, 11], "name": ["x", "y"], "price": [3.5, 4.5]}), parquet)
+    # string_view is what tpchgen-cli writes.
+    names = pa.array(["x", "y"], type=pa.string_view())
+    pq.write_table(pa.table({"id": [10, 11], "name": names, "price": [3.5, 4.5]}), parquet)
     assert conn.load_parquet("items", parquet) == 2
     assert conn.fetch("SELECT name FROM items WHERE id = 1").rows == [("a;b",)]
     assert conn.fetch("SELECT count(*) FROM items").rows == [(4,)]

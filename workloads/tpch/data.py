@@ -7,9 +7,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pyarrow as pa
-import pyarrow.parquet as pq
-
 from connectors.base import ConfigError, Connector
 from connectors.settings import REPO_ROOT
 from workloads.loading import LoadReport, Schema, load
@@ -46,27 +43,8 @@ def generate(sf: float, out_dir: Path, *, show_progress: bool = True) -> dict[st
     result = subprocess.run(cmd, check=False, stderr=None if show_progress else subprocess.PIPE, text=True)
     if result.returncode != 0:
         raise ConfigError(f"tpchgen-cli failed (exit {result.returncode}): {(result.stderr or '').strip()[-500:]}")
-    for path in files.values():
-        _plain_strings(path)
     marker.write_text(repr(sf))
     return files
-
-
-def _plain_strings(path: Path) -> None:
-    """Rewrite tpchgen-cli's ``string_view`` columns as plain strings, streaming one row group at a time.
-
-    pyarrow's CSV writer, which the PostgreSQL connector uses to COPY Parquet, rejects ``string_view``.
-    """
-    source = pq.ParquetFile(path)
-    arrow = source.schema_arrow
-    if not any(pa.types.is_string_view(f.type) for f in arrow):
-        return
-    target = pa.schema([f.with_type(pa.string()) if pa.types.is_string_view(f.type) else f for f in arrow])
-    tmp = path.with_suffix(".tmp.parquet")
-    with pq.ParquetWriter(tmp, target) as writer:
-        for i in range(source.num_row_groups):
-            writer.write_table(source.read_row_group(i).cast(target))
-    tmp.replace(path)
 
 
 def load_tpch(conn: Connector, files: dict[str, Path], *, show_progress: bool = True) -> LoadReport:
