@@ -287,7 +287,7 @@ def run_job(job_dsn: str, queries: dict[str, str], workdir: Path) -> list[JobRun
     log = workdir / "rlqopt-job.log"
     info = conninfo_to_dict(job_dsn)
     results: list[tuple[str, float, float, float]] = []
-    with _rlqopt(job_dsn, log) as port:
+    with _rlqopt(job_dsn, log) as (port, _pid):
         via = make_conninfo(**{**info, "host": "127.0.0.1", "port": port})  # type: ignore[arg-type]
         with psycopg.connect(job_dsn, autocommit=True) as direct, psycopg.connect(via, autocommit=True) as proxied:
             for name, text in track(list(queries.items()), description="JOB direct vs proxy", console=console):
