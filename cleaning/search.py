@@ -43,6 +43,7 @@ class SearchConfig:
     k: int = 3
     gamma: float = 1.0
     max_frontier: int = 4
+    patience: int = 1
     strategy: Strategy = "best_first"
     static_pruning: bool = True
     dynamic_pruning: bool = True
@@ -177,12 +178,21 @@ class _BlockSearch:
         return self.best
 
     def _best_first(self, root: _Node) -> None:
-        frontier = [root]
+        """Greedy best-first with plateau lookahead: a level that does not beat the best program so far is
+        still expanded `patience` more times, because two repairs that only help together (fix a key, then
+        the value it now disagrees with) score no better than nothing after the first of them."""
+        frontier, best, stale = [root], root.score, 0
         for _ in range(self.config.k):
-            children = [c for node in frontier for c in self._expand(node) if c.score > node.score + _EPS]
+            children = [c for node in frontier for c in self._expand(node)]
             if not children:
                 return
             top = max(c.score for c in children)
+            if top > best + _EPS:
+                best, stale = top, 0
+            else:
+                stale += 1
+                if stale > self.config.patience:
+                    return
             kept = [c for c in children if c.score >= self.config.gamma * top]
             kept.sort(key=lambda c: -c.score)
             frontier = kept[: self.config.max_frontier]

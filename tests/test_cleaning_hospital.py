@@ -21,8 +21,8 @@ def outcome(hospital_dir: Path) -> Outcome:
 def test_hospital_repair_accuracy(outcome: Outcome) -> None:
     scores = outcome.scores["all"]
     assert scores.errors == 509
-    # measured 0.956 / 0.849 / 0.899; the guard leaves room for tie-breaking changes, not for regressions
-    assert scores.precision > 0.93 and scores.recall > 0.8 and scores.f1 > 0.87
+    # measured 0.958 / 0.894 / 0.925; the guard leaves room for tie-breaking changes, not for regressions
+    assert scores.precision > 0.94 and scores.recall > 0.87 and scores.f1 > 0.90
     assert outcome.result.score_after > outcome.result.score_before
 
 
