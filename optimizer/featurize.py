@@ -245,18 +245,17 @@ class Featurizer:
             raise ValueError("cardinalities must be given exactly when cardinality_block is on")
         a, n_slots, width = self.n_attributes, self.max_predicates, self.n_attributes + len(COND_OPS)
         out = np.zeros((len(pairs), self.action_dim), dtype=np.float32)
+        vertex = {m: _rows_max(enc.rel_attrs, m) for m in {m for pair in pairs for m in pair}}  # each vertex once
+        order = sorted(range(len(enc.edge_masks)), key=lambda j: enc.edge_order[j])
+        edge_masks = np.array([enc.edge_masks[j] for j in order], dtype=np.int64)
+        slot_rows = np.stack([enc.edge_slots[j] for j in order]) if order else np.zeros((0, width), np.float32)
         for k, (left, right) in enumerate(pairs):
-            out[k, :a] = _rows_max(enc.rel_attrs, left)
-            out[k, a : 2 * a] = _rows_max(enc.rel_attrs, right)
-            between = [
-                j
-                for j, m in enumerate(enc.edge_masks)
-                if (m & left) and (m & right)  # an edge is binary, so this means one end in each
-            ]
-            between.sort(key=lambda j: enc.edge_order[j])
+            out[k, :a] = vertex[left]
+            out[k, a : 2 * a] = vertex[right]
+            # An edge is binary, so touching both inputs means one end in each; already in slot order.
+            between = np.flatnonzero(((edge_masks & left) != 0) & ((edge_masks & right) != 0))[:n_slots]
             offset = 2 * a
-            for s, j in enumerate(between[:n_slots]):
-                out[k, offset + s * width : offset + (s + 1) * width] = enc.edge_slots[j]
+            out[k, offset : offset + len(between) * width] = slot_rows[between].reshape(-1)
             offset += n_slots * width
             if physical is not None:
                 out[k, offset + int(physical[k])] = 1.0
