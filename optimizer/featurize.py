@@ -244,28 +244,41 @@ class Featurizer:
         if self.cardinality_block != (cardinalities is not None):
             raise ValueError("cardinalities must be given exactly when cardinality_block is on")
         a, n_slots, width = self.n_attributes, self.max_predicates, self.n_attributes + len(COND_OPS)
-        out = np.zeros((len(pairs), self.action_dim), dtype=np.float32)
-        vertex = {m: _rows_max(enc.rel_attrs, m) for m in {m for pair in pairs for m in pair}}  # each vertex once
-        order = sorted(range(len(enc.edge_masks)), key=lambda j: enc.edge_order[j])
-        edge_masks = np.array([enc.edge_masks[j] for j in order], dtype=np.int64)
-        slot_rows = np.stack([enc.edge_slots[j] for j in order]) if order else np.zeros((0, width), np.float32)
-        for k, (left, right) in enumerate(pairs):
-            out[k, :a] = vertex[left]
-            out[k, a : 2 * a] = vertex[right]
-            # An edge is binary, so touching both inputs means one end in each; already in slot order.
-            between = np.flatnonzero(((edge_masks & left) != 0) & ((edge_masks & right) != 0))[:n_slots]
-            offset = 2 * a
-            out[k, offset : offset + len(between) * width] = slot_rows[between].reshape(-1)
-            offset += n_slots * width
-            if physical is not None:
-                out[k, offset + int(physical[k])] = 1.0
-                offset += len(PHYSICAL_OPS)
-            if self.index_block:
-                if right & (right - 1) == 0 and enc.base[right.bit_length() - 1]:
-                    out[k, offset : offset + a] = enc.rel_indexed[right.bit_length() - 1]
-                offset += a
-            if cardinalities is not None:
-                out[k, offset : offset + 3] = np.log10(np.maximum(cardinalities[k], 1.0)) / CARDINALITY_SCALE
+        k = len(pairs)
+        out = np.zeros((k, self.action_dim), dtype=np.float32)
+        if k == 0:
+            return out
+        lefts = np.array([p[0] for p in pairs], dtype=np.int64)
+        rights = np.array([p[1] for p in pairs], dtype=np.int64)
+        vertices = sorted({m for pair in pairs for m in pair})  # each vertex's vector once per call
+        vectors = np.stack([_rows_max(enc.rel_attrs, m) for m in vertices])
+        out[:, :a] = vectors[np.searchsorted(vertices, lefts)]
+        out[:, a : 2 * a] = vectors[np.searchsorted(vertices, rights)]
+        offset = 2 * a
+        if enc.edge_masks:
+            order = sorted(range(len(enc.edge_masks)), key=lambda j: enc.edge_order[j])
+            edge_masks = np.array([enc.edge_masks[j] for j in order], dtype=np.int64)
+            slot_rows = np.stack([enc.edge_slots[j] for j in order])
+            # An edge is binary, so touching both inputs means one end in each; columns are in slot order.
+            between = ((edge_masks[None, :] & lefts[:, None]) != 0) & ((edge_masks[None, :] & rights[:, None]) != 0)
+            rank = np.cumsum(between, axis=1) - 1
+            row, edge = np.nonzero(between & (rank < n_slots))
+            block = np.zeros((k, n_slots, width), dtype=np.float32)
+            block[row, rank[row, edge]] = slot_rows[edge]
+            out[:, offset : offset + n_slots * width] = block.reshape(k, -1)
+        offset += n_slots * width
+        if physical is not None:
+            out[np.arange(k), offset + np.asarray(physical, dtype=np.int64)] = 1.0
+            offset += len(PHYSICAL_OPS)
+        if self.index_block:
+            single = (rights & (rights - 1)) == 0
+            rel = np.where(single, np.log2(np.maximum(rights, 1)).astype(np.int64), 0)
+            usable = np.flatnonzero(single & enc.base[rel])
+            out[usable, offset : offset + a] = enc.rel_indexed[rel[usable]]
+            offset += a
+        if cardinalities is not None:
+            rows = np.asarray(cardinalities, dtype=np.float64).reshape(k, 3)
+            out[:, offset : offset + 3] = np.log10(np.maximum(rows, 1.0)) / CARDINALITY_SCALE
         return out
 
 
