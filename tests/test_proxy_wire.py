@@ -140,3 +140,53 @@ def test_duck_params_and_oids() -> None:
     assert duck_values.type_oid("DECIMAL(15,2)") == duck_values.NUMERIC
     assert duck_values.type_oid("INTEGER") == duck_values.INT4
     assert duck_values.type_oid("STRUCT(a INTEGER)") == duck_values.TEXT
+
+
+class _Sink:
+    def write(self, data: bytes) -> None:
+        pass
+
+
+def test_fast_mode_scan_survives_any_split() -> None:
+    """The relay's fast mode reads only headers; replies cut anywhere must still update status and counters."""
+    from server.proxy.cancel import CancelRegistry
+    from server.proxy.metrics import ProxyMetrics
+    from server.proxy.pg_session import PostgresSession
+
+    reply = (
+        wire.row_description([wire.Column("a", 23)])
+        + wire.data_row([b"x" * 300])
+        + wire.command_complete("SELECT 1")
+        + wire.error_response("boom")
+        + wire.ready_for_query("E")
+        + wire.command_complete("DEALLOCATE ALL")
+        + wire.ready_for_query("I")
+    )
+    metrics = ProxyMetrics()
+    for cut in range(len(reply) + 1):
+        for cut2 in range(cut, len(reply) + 1, 13):
+            session = PostgresSession(
+                _Sink(),  # type: ignore[arg-type]
+                b"",
+                {},
+                upstream=("127.0.0.1", 1),
+                metrics=metrics,
+                registry=CancelRegistry(),
+                interceptor=None,
+                max_message_bytes=1 << 20,
+                message_timeout_s=5,
+                connect_timeout_s=5,
+            )
+            session._syncs_out, session._helpers_ready = 2, True
+            session._forced.add("s1")
+            for part in (reply[:cut], reply[cut:cut2], reply[cut2:]):
+                if part:
+                    session._scan_fast(part)
+            assert (session.status, session._syncs_out, session._helpers_ready, session._forced) == (
+                "I",
+                0,
+                False,
+                set(),
+            )
+            assert not session._scan and session._skip == 0
+    assert metrics.server_errors == sum(1 for c in range(len(reply) + 1) for _ in range(c, len(reply) + 1, 13))

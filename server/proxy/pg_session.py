@@ -486,10 +486,14 @@ class PostgresSession:
         if self._skip >= len(data):
             self._skip -= len(data)
             return
-        buf = self._scan
-        buf += memoryview(data)[self._skip :]
+        if self._scan:  # a header or a short message was split across reads: join it with what follows
+            self._scan += memoryview(data)[self._skip :]
+            buf: bytes | bytearray = self._scan
+            start = 0
+        else:  # the usual case: scan the received bytes in place, without copying them
+            buf, start = data, self._skip
         self._skip = 0
-        pos, n = 0, len(buf)
+        pos, n = start, len(buf)
         while n - pos >= 5:
             kind, length = _HEADER.unpack_from(buf, pos)
             end = pos + 1 + length
@@ -512,7 +516,10 @@ class PostgresSession:
                 pos = n
                 break
             pos = end
-        del buf[:pos]
+        if buf is self._scan:
+            del self._scan[:pos]
+        elif pos < n:
+            self._scan += memoryview(buf)[pos:]
 
     def _route(self, frame: Frame) -> bool:
         """Advance the pending queue past one server message; True if the client should see it."""
