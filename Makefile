@@ -28,6 +28,8 @@ pytest: venv
 
 test: lint typecheck pytest
 
+# The main job on the embedded default: TPC-H in DuckDB, one query, then the HTTP service and the
+# PG-wire proxy in the foreground (Ctrl-C stops them). The job queue lives in PostgreSQL (RLQOPT_PG_DSN).
 demo: venv
 	$(BIN)/rlqopt workload tpch-data --sf $(SF) --engine duckdb --database data/tpch.duckdb
 	$(BIN)/rlqopt query --backend duckdb --database data/tpch.duckdb \
@@ -37,6 +39,7 @@ demo: venv
 	     AND c_nationkey = s_nationkey AND s_nationkey = n_nationkey AND n_regionkey = r_regionkey \
 	     AND r_name = 'ASIA' AND o_orderdate >= DATE '1994-01-01' AND o_orderdate < DATE '1995-01-01' \
 	   GROUP BY n_name ORDER BY revenue DESC"
+	$(BIN)/rlqopt serve --backend duckdb --database data/tpch.duckdb
 
 clean:
 	rm -rf $(VENV) data/*.duckdb
