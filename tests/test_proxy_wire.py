@@ -83,6 +83,7 @@ def test_error_response_fields() -> None:
         ("UPDATE a SET x = 1 FROM b, c", False, False),
         ("SELECT * FROM a, b; SELECT 1", False, False),
         ("SELECT * FROM a, b;", False, True),
+        ("SELECT n.nspname FROM pg_catalog.pg_class c LEFT JOIN pg_catalog.pg_namespace n ON true", False, False),
     ],
 )
 def test_candidate_filter(sql: str, params: bool, expected: bool) -> None:

@@ -67,8 +67,8 @@ def is_candidate(sql: str, *, allow_params: bool) -> bool:
     at = text.find("from")
     if at < 0 or (text.find(",", at) < 0 and text.find("join", at) < 0):
         return False
-    if ";" in text.rstrip().rstrip(";"):
-        return False
+    if ";" in text.rstrip().rstrip(";") or "pg_catalog." in text or "information_schema." in text:
+        return False  # one statement only; catalog queries (psql's \d commands) are never worth planning
     return allow_params or _POSITIONAL.search(text) is None
 
 
