@@ -137,7 +137,8 @@ class _BlockSearch:
             return self.quality.violations(df)
         return {c: np.ones(len(df), dtype=bool) for c in df.columns}
 
-    def _candidates(self, node: _Node) -> list[Transformation]:
+    def _candidates(self, node: _Node) -> list[tuple[Transformation, np.ndarray | None]]:
+        """The candidates to evaluate at `node`, each with its learned-pruning features (None when off)."""
         focus = self._focus(node.df)
         proposed = list(dict.fromkeys(t for tpl in self.templates for t in tpl.candidates(node.df, focus, self.domain)))
         self.counters.candidates += len(proposed)
@@ -149,10 +150,8 @@ class _BlockSearch:
             x = featurise(node.df, proposed, focus, len(node.steps))
             keep = self.pruner.keep(x)
             self.counters.learned += int((~keep).sum())
-            self._pending = [(t, x[i]) for i, t in enumerate(proposed) if keep[i]]
-            return [t for t, _ in self._pending]
-        self._pending = [(t, None) for t in proposed]
-        return proposed
+            return [(t, x[i]) for i, t in enumerate(proposed) if keep[i]]
+        return [(t, None) for t in proposed]
 
     def _evaluate(self, node: _Node, t: Transformation, features: np.ndarray | None) -> _Node:
         if self.should_stop() or self.counters.evaluated >= self.config.max_evals_per_block:
@@ -168,8 +167,7 @@ class _BlockSearch:
         return child
 
     def _expand(self, node: _Node) -> list[_Node]:
-        self._candidates(node)
-        return [self._evaluate(node, t, x) for t, x in self._pending]
+        return [self._evaluate(node, t, x) for t, x in self._candidates(node)]
 
     def run(self, root: _Node) -> _Node:
         self.best = root
@@ -207,8 +205,7 @@ class _BlockSearch:
     def _dfs(self, root: _Node) -> None:
         if len(root.steps) >= self.config.k:
             return
-        self._candidates(root)
-        for t, x in list(self._pending):
+        for t, x in self._candidates(root):
             self._dfs(self._evaluate(root, t, x))
 
 
