@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import ssl
 from pathlib import Path
 from typing import Annotated
 
@@ -75,11 +76,19 @@ def proxy(
             cost_model=cost_model,
             min_relations=min_relations,
         )
-    server = ProxyServer(config, rewriter=rewriter)
+    try:
+        server = ProxyServer(config, rewriter=rewriter)
+    except (OSError, ssl.SSLError) as exc:  # unreadable or mismatched certificate/key
+        console.print(f"[red]error:[/red] cannot load TLS certificate {tls_cert} / key {tls_key}: {exc}")
+        raise typer.Exit(2) from None
     target = f"DuckDB {database}" if config.backend == "duckdb" else f"{config.upstream_host}:{config.upstream_port}"
     console.print(f"rlqopt proxy on {host}:{port} -> {target}; connect with: psql -h {host} -p {port} -U postgres")
-    with contextlib.suppress(KeyboardInterrupt), asyncio.Runner(loop_factory=new_event_loop) as runner:
-        runner.run(server.serve_forever())
+    try:
+        with contextlib.suppress(KeyboardInterrupt), asyncio.Runner(loop_factory=new_event_loop) as runner:
+            runner.run(server.serve_forever())
+    except OSError as exc:  # typically: the port is taken
+        console.print(f"[red]error:[/red] cannot listen on {host}:{port}: {exc}")
+        raise typer.Exit(2) from None
     if rewriter is not None:
         rewriter.close()
 
