@@ -21,6 +21,7 @@ is n - 1 batched inferences instead of a DP over every connected subset.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 import zlib
@@ -321,8 +322,8 @@ def fit(
 ) -> LearnedModel:
     """Regress Q on the tuples of ``samples`` (Huber loss on terminal targets through the rl core).
 
-    With ``init``, training continues from that policy's weights (a refinement round) for
-    ``updates`` steps (default ``config.updates``).
+    With ``init``, training continues from a copy of that policy's weights (a refinement round)
+    for ``updates`` steps (default ``config.updates``); ``init`` itself is left as it was.
     """
     configure_torch_threads()
     data = list(samples)
@@ -331,7 +332,7 @@ def fit(
         raise ValueError("no training tuples: every training query has a single relation")
     spec = QNetworkSpec(featurizer.state_dim, featurizer.action_dim, MLPConfig(hidden=config.hidden))
     rng = seeded(config.seed)
-    policy = init if init is not None else QPolicy(spec, sense="min", seed=config.seed)
+    policy = copy.deepcopy(init) if init is not None else QPolicy(spec, sense="min", seed=config.seed)
     buffer = ReplayBuffer(capacity=n_tuples, feature_dim=spec.input_dim)
     for query in data:
         targets = iter(q_targets(query, config.gamma, config.normalization))

@@ -230,7 +230,8 @@ def test_refinement_labels_the_planners_own_states(job: JobSetup, trained: Learn
 
 
 def replace_updates(model: LearnedModel, updates: int) -> LearnedModel:
-    return LearnedModel(model.policy, model.featurizer, model.cost_model, replace(model.config, updates=updates))
+    """The same weights, configured for one short refinement round."""
+    return LearnedModel(model.policy, model.featurizer, model.cost_model, replace(model.config, updates=updates, refine_rounds=1))
 
 
 def test_plan_command_plans_with_a_saved_model_and_refuses_another_schema(
