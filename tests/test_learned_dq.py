@@ -231,7 +231,8 @@ def test_refinement_labels_the_planners_own_states(job: JobSetup, trained: Learn
 
 def replace_updates(model: LearnedModel, updates: int) -> LearnedModel:
     """The same weights, configured for one short refinement round."""
-    return LearnedModel(model.policy, model.featurizer, model.cost_model, replace(model.config, updates=updates, refine_rounds=1))
+    config = replace(model.config, updates=updates, refine_rounds=1)
+    return LearnedModel(model.policy, model.featurizer, model.cost_model, config)
 
 
 def test_plan_command_plans_with_a_saved_model_and_refuses_another_schema(
