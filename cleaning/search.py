@@ -60,6 +60,14 @@ class SearchConfig:
             raise ValueError(f"k must be >= 1, got {self.k}")
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
+        for name in ("max_frontier", "rounds", "max_evals_per_block"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.patience < 0:
+            raise ValueError(f"patience must be >= 0, got {self.patience}")
+        for name in ("prune_threshold", "explore"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)
@@ -231,6 +239,8 @@ def search(
 ) -> SearchResult:
     """Find a program of block programs (each at most `config.k` long) that raises `quality` on `df`."""
     config = config or SearchConfig()
+    if not df.index.is_unique:
+        raise ValueError("search needs a DataFrame with a unique index (blocks and the edit penalty align rows by it)")
     stop = should_stop or (lambda: False)
     started = time.perf_counter()
     pruner = LearnedPruner(config.prune_threshold, config.explore, seed=config.seed) if config.learned_pruning else None

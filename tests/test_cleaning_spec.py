@@ -89,6 +89,7 @@ def _error(spec: dict[str, Any], frame: pd.DataFrame = FRAME) -> SpecError:
         ({"constraints": [{"fd": "k ⇒ city"}], "search": {"k": "three"}}, "search.k", "expected a number"),
         ({"constraints": [{"fd": "k ⇒ city"}], "search": {"gamma": 2}}, "search", "gamma must be in (0, 1]"),
         ({"constraints": [{"fd": "k ⇒ city"}], "search": {"beam": 2}}, "search.beam", "unknown search option"),
+        ({"constraints": [{"fd": "k ⇒ city"}], "search": {"max_frontier": 0}}, "search", "max_frontier must be >= 1"),
         ({"constraints": [{"fd": "k ⇒ city"}], "search": {"block_by": "zz"}}, "search.block_by", "unknown column 'zz'"),
         ({"constraints": [{"fd": "k ⇒ city"}], "colour": 1}, "colour", "unknown spec field"),
     ],
