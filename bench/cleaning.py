@@ -90,19 +90,29 @@ def md_table(rows: Sequence[dict[str, Any]]) -> list[str]:
 # -- (a) fusion ----------------------------------------------------------------------------------------
 
 
-def _timed_statements(conn: Connector, base: str, statements: list[str], table: str, reps: int) -> float:
-    """Median over `reps` runs of the statements, each on a fresh copy of `base` (the copy is not timed)."""
-    times = []
-    for _ in range(reps):
-        conn.execute(f"CREATE TABLE {quote_ident(table)} AS SELECT * FROM {quote_ident(base)}")
-        try:
-            start = time.perf_counter()
-            for statement in statements:
-                conn.execute(statement)
-            times.append(time.perf_counter() - start)
-        finally:
-            conn.execute(f"DROP TABLE {quote_ident(table)}")
-    return statistics.median(times)
+def _run_once(conn: Connector, base: str, statements: list[str], table: str) -> float:
+    """Wall time of `statements` on a fresh copy of `base` (the copy is not timed)."""
+    conn.execute(f"CREATE TABLE {quote_ident(table)} AS SELECT * FROM {quote_ident(base)}")
+    try:
+        start = time.perf_counter()
+        for statement in statements:
+            conn.execute(statement)
+        return time.perf_counter() - start
+    finally:
+        conn.execute(f"DROP TABLE {quote_ident(table)}")
+
+
+def _timed_pair(conn: Connector, base: str, fused: list[str], unfused: list[str], reps: int) -> tuple[float, float]:
+    """Median times of both variants over `reps` rounds, alternating which goes first so neither always gets
+    the colder cache, after one untimed warm-up run of each."""
+    _run_once(conn, base, fused, "fusion_run")
+    _run_once(conn, base, unfused, "fusion_run")
+    times: dict[str, list[float]] = {"fused": [], "unfused": []}
+    for rep in range(reps):
+        order = [("fused", fused), ("unfused", unfused)]
+        for name, statements in order if rep % 2 == 0 else order[::-1]:
+            times[name].append(_run_once(conn, base, statements, "fusion_run"))
+    return statistics.median(times["fused"]), statistics.median(times["unfused"])
 
 
 def bench_fusion(rows: int, sample_entities: int, reps: int, seed: int) -> None:
@@ -138,8 +148,7 @@ def bench_fusion(rows: int, sample_entities: int, reps: int, seed: int) -> None:
                 prefix = Program(program.steps[:n])
                 fused = compile_sql(prefix, conn.dialect, table="fusion_run")
                 unfused = compile_unfused(prefix, conn.dialect, table="fusion_run")
-                t_fused = _timed_statements(conn, base, fused, "fusion_run", reps)
-                t_unfused = _timed_statements(conn, base, unfused, "fusion_run", reps)
+                t_fused, t_unfused = _timed_pair(conn, base, fused, unfused, reps)
                 results.append(
                     {
                         "engine": conn.dialect,
@@ -175,7 +184,8 @@ def bench_fusion(rows: int, sample_entities: int, reps: int, seed: int) -> None:
         f"{sample_entities} entities ({len(program)} conditional assignments, `k = ... -> a_i := ...`); prefixes of it",
         "are timed. Fused = `compile_sql` (dependent steps would get extra stages; these have none); unfused =",
         "`compile_unfused`, one UPDATE per step. Each run starts from a fresh copy of the table (copy not timed);",
-        f"times are the median of {reps} runs, in autocommit mode (one transaction per statement).",
+        f"after one untimed warm-up of each, times are the median of {reps} runs alternating which variant goes",
+        "first, in autocommit mode (one transaction per statement).",
         "",
         *md_table(results),
         "",
