@@ -177,7 +177,10 @@ def part_d(
     train = {n: bench.contexts[n] for n in split.train}
     rows: list[Row] = []
     for eps in EPSILONS:
-        resampled = sample_workload(train, model, bench.featurizer, eps, bench.config.episodes, bench.config.seed)
+        resampled = sample_workload(
+            train, model, bench.featurizer, eps, bench.config.episodes, bench.config.seed,
+            completion=bench.config.completion,
+        )  # fmt: skip
         config = replace(bench.config, epsilon=eps)
         values = list(_learned_ratios(bench, model, resampled, split.train, split.test, reference, config).values())
         rows.append((model.name, "epsilon", eps, geometric_mean(values), max(values)))
@@ -293,6 +296,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--epsilon", type=float, default=TrainConfig.epsilon)
     parser.add_argument("--episodes", type=int, default=TrainConfig.episodes)
     parser.add_argument("--refine-rounds", type=int, default=TrainConfig.refine_rounds)
+    parser.add_argument("--completion", choices=("left_deep", "zigzag"), default=TrainConfig.completion)
     parser.add_argument("--thesis-features", action="store_true", help="omit the cardinality block (thesis-exact)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
@@ -306,8 +310,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     graphs = {n: query_graph(sql, "postgres", estimator.catalog.columns) for n, sql in load_queries().items()}
     featurizer = featurizer_for(schema, graphs.values(), cardinality_block=not args.thesis_features)
     config = TrainConfig(
-        epsilon=args.epsilon, episodes=args.episodes, updates=args.updates, refine_rounds=args.refine_rounds
-    )
+        epsilon=args.epsilon, episodes=args.episodes, updates=args.updates, refine_rounds=args.refine_rounds,
+        completion=args.completion,
+    )  # fmt: skip
     with Progress(console=console, transient=True) as progress:
         task = progress.add_task("statistics", total=len(graphs))
         contexts = {}
@@ -321,9 +326,11 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"Database `{args.database.name}` (DuckDB), textbook estimator, features: {features}; "
         f"training: {config.updates} updates + {config.refine_rounds} refinement round(s) of {config.updates // 2}, "
         f"epsilon={config.epsilon}, episodes={config.episodes}, gamma={config.gamma}, "
+        f"{config.completion} completion of the remainder, "
         f"targets relative to the {config.normalization}, MLP {list(config.hidden)}, seed {config.seed}. Command: "
         f"`.venv/bin/python -m bench.learned --database {args.database} --cost-models {args.cost_models} "
-        f"--parts {args.parts} --updates {args.updates} --refine-rounds {args.refine_rounds}{thesis_flag}`."
+        f"--parts {args.parts} --updates {args.updates} --refine-rounds {args.refine_rounds} --epsilon {args.epsilon} "
+        f"--completion {args.completion}{thesis_flag}`."
     )
     cost_rows: list[CostRow] = []
     time_rows: list[Row] = []
@@ -333,7 +340,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         model = get_cost_model(cm_name)
         start = time.perf_counter()
         reference = exhaustive_costs(bench, model)
-        samples = sample_workload(contexts, model, featurizer, config.epsilon, config.episodes, config.seed)
+        samples = sample_workload(
+            contexts, model, featurizer, config.epsilon, config.episodes, config.seed, completion=config.completion
+        )
         console.print(f"{cm_name}: baselines + sampling {time.perf_counter() - start:.0f}s")
         if "a" in parts:
             cost_rows += part_a(bench, model, samples, reference)

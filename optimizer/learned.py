@@ -75,17 +75,25 @@ def contract(vertices: tuple[int, ...], left: int, right: int) -> tuple[int, ...
     return tuple(sorted([v for v in vertices if v not in (left, right)] + [left | right]))
 
 
-class LeftDeepCompletion:
-    """V_ld over a set of fixed vertices, memoised by the vertex set, shared by every step of one query.
+CompletionShape = Literal["left_deep", "zigzag"]
 
-    f({v}) = 0 (a vertex is already built); f(S) = min over Y in S with S - Y
-    connected of f(S - Y) + J(union(S - Y), Y). Cost models price a join from
-    masks alone, so the memo is exact across candidates and steps.
+
+class LinearCompletion:
+    """The best linear completion over a set of fixed vertices, memoised by the vertex set for one query.
+
+    Left-deep (the thesis's V_ld): f({v}) = 0 (a vertex is already built); f(S) = min over Y in S
+    with S - Y connected of f(S - Y) + J(union(S - Y), Y). Zig-zag also lets Y take the left side,
+    + min(J(rest, Y), J(Y, rest)), which covers right-deep completions too: CM2 rewards those, and
+    a left-deep-only cost-to-go misprices every CM2 state. Cost models price a join from masks
+    alone, so the memo is exact across candidates and steps.
     """
 
-    def __init__(self, ctx: PlanningContext, model: CostModel) -> None:
+    def __init__(self, ctx: PlanningContext, model: CostModel, shape: CompletionShape = "left_deep") -> None:
+        if shape not in ("left_deep", "zigzag"):
+            raise ValueError(f"completion shape must be 'left_deep' or 'zigzag', got {shape!r}")
         self.ctx = ctx
         self.model = model
+        self.zigzag = shape == "zigzag"
         self._memo: dict[tuple[int, ...], float] = {}
         self._connected: dict[int, bool] = {}
 
@@ -108,7 +116,10 @@ class LeftDeepCompletion:
             if not self._is_connected(rest_mask):
                 continue
             rest = vertices[:k] + vertices[k + 1 :]
-            best = min(best, self.cost(rest) + self.model.join(self.ctx, rest_mask, last))
+            step = self.model.join(self.ctx, rest_mask, last)
+            if self.zigzag:
+                step = min(step, self.model.join(self.ctx, last, rest_mask))
+            best = min(best, self.cost(rest) + step)
         self._memo[vertices] = best
         return best
 
@@ -167,6 +178,7 @@ def sample(
     rng: np.random.Generator,
     episodes: int = 1,
     guide: Guide | None = None,
+    completion: CompletionShape = "left_deep",
 ) -> QuerySamples:
     """``episodes`` epsilon-greedy walks over one query; each distinct visited state is kept once.
 
@@ -180,7 +192,7 @@ def sample(
     if len(graph.components()) != 1:
         raise ValueError(f"query {name!r}: the join graph is disconnected; DQ plans one connected graph")
     enc = featurizer.encode(graph, [ctx.selection_factor(i) for i in range(graph.n)])
-    completion = LeftDeepCompletion(ctx, model)
+    completion_cost = LinearCompletion(ctx, model, completion)
     start = tuple(1 << i for i in range(graph.n))
     seen: dict[tuple[int, ...], StepSample] = {}
     for _ in range(episodes):
@@ -188,7 +200,7 @@ def sample(
         while len(vertices) > 1:
             pairs = legal_pairs(graph, vertices)
             step = np.array([model.join(ctx, left, right) for left, right in pairs])
-            rest = np.array([completion.cost(contract(vertices, left, right)) for left, right in pairs])
+            rest = np.array([completion_cost.cost(contract(vertices, left, right)) for left, right in pairs])
             if vertices not in seen:
                 features = _features(featurizer, enc, ctx, model, pairs)
                 seen[vertices] = StepSample(vertices, enc.state, features, step, rest)
@@ -199,7 +211,7 @@ def sample(
             else:
                 k = int(np.argmin(step + rest))
             vertices = contract(vertices, *pairs[k])
-    return QuerySamples(name, graph.n, completion.cost(start), tuple(seen.values()))
+    return QuerySamples(name, graph.n, completion_cost.cost(start), tuple(seen.values()))
 
 
 def sample_workload(
@@ -210,6 +222,7 @@ def sample_workload(
     episodes: int,
     seed: int,
     on_query: Callable[[str], None] | None = None,
+    completion: CompletionShape = "left_deep",
 ) -> dict[str, QuerySamples]:
     """`sample` for every query, each from its own generator seeded by (seed, query name).
 
@@ -219,7 +232,7 @@ def sample_workload(
     out = {}
     for name, ctx in contexts.items():
         rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
-        out[name] = sample(name, ctx, model, featurizer, epsilon, rng, episodes)
+        out[name] = sample(name, ctx, model, featurizer, epsilon, rng, episodes, completion=completion)
         if on_query is not None:
             on_query(name)
     return out
@@ -253,6 +266,7 @@ def q_targets(samples: QuerySamples, gamma: float, normalization: Normalization 
 class TrainConfig:
     gamma: float = 1.0
     normalization: Normalization = "query"
+    completion: CompletionShape = "left_deep"
     epsilon: float = 0.2
     episodes: int = 3
     hidden: tuple[int, ...] = (128, 64)
@@ -261,6 +275,16 @@ class TrainConfig:
     updates: int = 2000
     refine_rounds: int = 0
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.completion not in ("left_deep", "zigzag"):
+            raise ValueError(f"completion must be 'left_deep' or 'zigzag', got {self.completion!r}")
+        if self.normalization not in ("state", "query"):
+            raise ValueError(f"normalization must be 'state' or 'query', got {self.normalization!r}")
+        if not 0.0 <= self.epsilon <= 1.0 or not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"epsilon and gamma must lie in [0, 1], got {self.epsilon} and {self.gamma}")
+        if self.episodes < 1 or self.updates < 1 or self.refine_rounds < 0 or not self.hidden:
+            raise ValueError("episodes and updates must be >= 1, refine_rounds >= 0, hidden non-empty")
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
@@ -375,7 +399,9 @@ def refine(
         merged = {}
         for name, ctx in contexts.items():
             rng = np.random.default_rng([config.seed, round_ + 1, zlib.crc32(name.encode())])
-            extra = sample(name, ctx, learned.cost_model, learned.featurizer, 0.0, rng, 1, guide)
+            extra = sample(
+                name, ctx, learned.cost_model, learned.featurizer, 0.0, rng, 1, guide, completion=config.completion
+            )
             known = {step.vertices for step in samples[name].steps}
             new_steps = tuple(step for step in extra.steps if step.vertices not in known)
             merged[name] = replace(samples[name], steps=samples[name].steps + new_steps)

@@ -27,7 +27,7 @@ from optimizer.graph import QueryGraph
 from optimizer.learned import (
     LearnedModel,
     LearnedPlanner,
-    LeftDeepCompletion,
+    LinearCompletion,
     TrainConfig,
     featurizer_config,
     featurizer_for,
@@ -154,12 +154,14 @@ def test_featurizer_rejects_attributes_outside_its_schema(job: JobSetup) -> None
 
 
 @pytest.mark.parametrize("cost_model", ["cm1", "cm2", "cm3"])
-def test_left_deep_completion_of_the_start_state_equals_left_deep_dp(job: JobSetup, cost_model: str) -> None:
+def test_linear_completion_of_the_start_state_equals_linear_dp(job: JobSetup, cost_model: str) -> None:
     cm = get_cost_model(cost_model)
     for name in ("1a", "13a", "33a"):
         ctx = job.contexts[name]
         start = tuple(1 << i for i in range(ctx.graph.n))
-        assert LeftDeepCompletion(ctx, cm).cost(start) == pytest.approx(enumerate_plan("left_deep", ctx, cm).cost)
+        for shape in ("left_deep", "zigzag"):
+            expected = enumerate_plan(shape, ctx, cm).cost
+            assert LinearCompletion(ctx, cm, shape).cost(start) == pytest.approx(expected), (name, shape)
 
 
 def test_sample_emits_bellman_targets_for_every_candidate(job: JobSetup) -> None:

@@ -106,6 +106,9 @@ def train(
     gamma: Annotated[float, typer.Option(help="Discount of the Bellman targets.")] = 1.0,
     episodes: Annotated[int, typer.Option(help="Sampling walks per training query.")] = 3,
     updates: Annotated[int, typer.Option(help="Gradient steps.")] = 2000,
+    completion: Annotated[
+        str, typer.Option(help="Cost-to-go of the remainder: left_deep (the thesis) or zigzag DP.")
+    ] = "left_deep",
     refine_rounds: Annotated[int, typer.Option(help="Rounds of labelling the planner's own states.")] = 0,
     cardinality_features: Annotated[
         bool, typer.Option(help="Add the (non-thesis) log-cardinality block to the features.")
@@ -123,7 +126,7 @@ def train(
         widths = tuple(int(w) for w in hidden.split(","))
         config = TrainConfig(
             gamma=gamma, epsilon=epsilon, episodes=episodes, hidden=widths, updates=updates,
-            refine_rounds=refine_rounds, seed=seed,
+            refine_rounds=refine_rounds, seed=seed, completion=completion,  # type: ignore[arg-type]
         )  # fmt: skip
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
@@ -147,7 +150,7 @@ def train(
         task = progress.add_task(f"sample(G, ε={epsilon})", total=len(train_names))
         samples = sample_workload(
             {n: contexts[n] for n in train_names}, model, featurizer, epsilon, episodes, seed,
-            lambda _: progress.advance(task),
+            lambda _: progress.advance(task), completion=config.completion,
         )  # fmt: skip
         task = progress.add_task("training", total=updates)
         learned = fit(samples.values(), featurizer, model, config, lambda _step, _loss: progress.advance(task))
