@@ -13,7 +13,7 @@ from cleaning.errors import CleaningError, CompileError, SpecError
 from cleaning.optimise import optimise
 from cleaning.program import Program
 from cleaning.quality import QualityFunction
-from cleaning.run import CleaningOutcome, apply_statements, clean_table
+from cleaning.run import CleaningOutcome, clean_table
 from cleaning.search import SearchConfig, SearchProgress, SearchResult, search
 from cleaning.spec import CleaningSpec, load_spec, parse_spec
 from cleaning.templates import Template
@@ -32,7 +32,6 @@ __all__ = [
     "SpecError",
     "Template",
     "Transformation",
-    "apply_statements",
     "clean_table",
     "compile_sql",
     "compile_unfused",

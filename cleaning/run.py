@@ -9,7 +9,7 @@ found so far is still applied unless the caller passes ``apply=False``).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import pandas as pd
@@ -19,7 +19,7 @@ from cleaning.optimise import optimise
 from cleaning.program import Program
 from cleaning.search import SearchProgress, SearchResult, search
 from cleaning.spec import CleaningSpec
-from connectors import Connector, ConnectorError, quote_qualified
+from connectors import Connector, quote_qualified
 
 
 @dataclass(frozen=True)
@@ -42,22 +42,6 @@ def read_table(conn: Connector, table: str) -> pd.DataFrame:
     return conn.fetch_df(f"SELECT * FROM {quote_qualified(table)}")
 
 
-def apply_statements(conn: Connector, statements: Sequence[str]) -> None:
-    """Run `statements` atomically: all of them or, on any error, none."""
-    atomic = getattr(conn, "execute_atomic", None)
-    if callable(atomic):
-        atomic(list(statements))
-        return
-    conn.execute("BEGIN TRANSACTION")
-    try:
-        for statement in statements:
-            conn.execute(statement)
-    except ConnectorError:
-        conn.execute("ROLLBACK")
-        raise
-    conn.execute("COMMIT")
-
-
 def clean_table(
     conn: Connector,
     table: str,
@@ -77,7 +61,7 @@ def clean_table(
     sql_before = bound.constraints.measure(conn, table)
     t0 = time.perf_counter()
     if apply and statements:
-        apply_statements(conn, statements)
+        conn.execute_atomic(statements)
     apply_seconds = time.perf_counter() - t0
     cleaned = program.apply(df)
     return CleaningOutcome(
