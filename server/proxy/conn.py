@@ -23,7 +23,6 @@ class Conn(asyncio.Protocol):
     def __init__(self) -> None:
         self.transport: asyncio.Transport | None = None
         self.peer: Conn | None = None  # whose reading to pause while our write buffer is full
-        self.on_data: Callable[[bytes], None] | None = None
         self._buf = bytearray()
         self._waiter: asyncio.Future[None] | None = None
         self._pauses: set[str] = set()
@@ -39,10 +38,7 @@ class Conn(asyncio.Protocol):
         self._writable = asyncio.Event()
         self._writable.set()
 
-    def data_received(self, data: bytes) -> None:
-        if self.on_data is not None:
-            self.on_data(data)
-            return
+    def data_received(self, data: bytes) -> None:  # until `relay` replaces it
         self._buf += data
         self._wake()
 
@@ -106,8 +102,15 @@ class Conn(asyncio.Protocol):
         return data
 
     def relay(self, on_data: Callable[[bytes], None]) -> None:
-        """From now on hand every received chunk to `on_data`, starting with anything already buffered."""
-        self.on_data = on_data
+        """From now on hand every received chunk to `on_data`, starting with anything already buffered.
+
+        `on_data` becomes this protocol's own `data_received`, and the transport is told
+        again, because uvloop caches the bound method when the protocol is set: that takes
+        one Python call per received chunk off the relay's hot path.
+        """
+        self.data_received = on_data  # type: ignore[method-assign,assignment]
+        if self.transport is not None:
+            self.transport.set_protocol(self)
         if self._buf:
             leftover = bytes(self._buf)
             self._buf.clear()

@@ -38,7 +38,7 @@ from server.proxy import wire
 from server.proxy.cancel import CancelRegistry, upstream_cancel
 from server.proxy.conn import Conn
 from server.proxy.metrics import ProxyMetrics
-from server.proxy.rewriter import Interceptor, session_switch
+from server.proxy.rewriter import Interceptor, is_candidate, session_switch
 from server.proxy.wire import Frame, FrameBuffer, ProtocolViolation
 
 log = logging.getLogger("rlqopt.proxy")
@@ -56,7 +56,10 @@ _RESTORE_SQL = "SELECT " + ", ".join(f"set_config('{g}', current_setting('rlqopt
 _ENDS = {b"P": b"1", b"B": b"2", b"C": b"3", b"D": b"Tn", b"E": b"CIs"}
 _ASYNC = b"NSA"  # NoticeResponse, ParameterStatus, NotificationResponse: may arrive at any time
 _SYNC_POINTS = (b"Q", b"S")  # client messages answered by ReadyForQuery (a FunctionCall is queued as b"Q")
-_HEADER = struct.Struct("!cI")
+# The fast path compares message types as ints: indexing bytes gives an int without a new object.
+_HEADER = struct.Struct("!BI")
+_INT32 = struct.Struct("!I")
+_Q, _Z, _C, _E = b"QZCE"
 
 
 _Finish = Callable[[str | None, list[bytes]], None]
@@ -230,26 +233,29 @@ class PostgresSession:
             self._end(exc)
 
     def _one_plain_query(self, data: bytes) -> bool:
-        """The hot path: `data` is exactly one simple Query that needs nothing from the proxy; forward it as is."""
+        """The hot path: `data` is exactly one simple Query that needs nothing from the proxy; forward it as is.
+
+        Every check here is one C-level operation on the received bytes (no framing, no
+        list, no message object); anything unusual (a switch, a NUL inside the text, a
+        candidate for rewriting, bytes that are not UTF-8) goes the general way instead.
+        """
         if (
-            data[:1] != b"Q"
-            or data[-1:] != b"\0"
+            data[0] != _Q
+            or data[-1] != 0
             or self._backlog is not None
             or self._client_buf.partial
-            or int.from_bytes(data[1:5]) + 1 != len(data)
-            or b"rlqopt" in data
+            or _INT32.unpack_from(data, 1)[0] + 1 != len(data)
         ):
             return False
         try:
             sql = data[5:-1].decode()
         except UnicodeDecodeError:
             return False
-        if "\0" in sql or self._wants(sql, allow_params=False):
+        if "\0" in sql or "rlqopt" in sql or self._wants(sql, allow_params=False):
             return False
         self._metrics.queries += 1
         self._forced.discard("")
-        out: list[bytes] = []
-        self._send(out, data, b"Q")
+        self._expect(b"Q")
         self._up.write(data)
         if self._stall is not None:
             self._watch_stall(False)
@@ -305,8 +311,11 @@ class PostgresSession:
 
     def _send(self, out: list[bytes], raw: bytes, kind: bytes | None, **pending: object) -> None:
         out.append(raw)
-        if kind is None:
-            return
+        if kind is not None:
+            self._expect(kind, **pending)
+
+    def _expect(self, kind: bytes, **pending: object) -> None:
+        """Account for one message the server will answer (kind: the client message type, b"Q" for a FunctionCall)."""
         if self._tracking:
             self._pending.append(_Pending(kind, **pending))  # type: ignore[arg-type]
         elif kind in _SYNC_POINTS:
@@ -334,7 +343,7 @@ class PostgresSession:
             self._interceptor is not None
             and self.enabled
             and self.status != "E"
-            and self._interceptor.wants(sql, allow_params=allow_params)
+            and is_candidate(sql, allow_params=allow_params)
         )
 
     def _query_or_parse(self, frame: Frame, out: list[bytes]) -> tuple[str, bool, _Finish] | None:
@@ -497,19 +506,20 @@ class PostgresSession:
         while n - pos >= 5:
             kind, length = _HEADER.unpack_from(buf, pos)
             end = pos + 1 + length
-            if kind == b"Z":
+            if kind == _Z:
                 if end > n:
                     break
                 self.status = chr(buf[pos + 5])
-                self._syncs_out = max(0, self._syncs_out - 1)
-            elif kind == b"C":
+                if self._syncs_out:
+                    self._syncs_out -= 1
+            elif kind == _C:
                 if end > n:
                     break
                 if buf.startswith((b"DEALLOCATE", b"DISCARD"), pos + 5):
                     self._helpers_ready = False
                     if buf.startswith((b"DEALLOCATE ALL\0", b"DISCARD ALL\0"), pos + 5):
                         self._forced.clear()
-            elif kind == b"E":
+            elif kind == _E:
                 self._metrics.server_errors += 1
             if end > n:  # a long message (a big DataRow): pass over its body without buffering it
                 self._skip = end - n

@@ -59,7 +59,10 @@ def is_candidate(sql: str, *, allow_params: bool) -> bool:
     never legitimately holds ``$n`` parameters, so those are left to the server to reject
     exactly as it would without the proxy.
     """
-    text = sql.lower().lstrip(" \t\r\n(")
+    text = sql.lower()
+    if "," not in text and "join" not in text:  # no second relation anywhere: most statements stop here
+        return False
+    text = text.lstrip(" \t\r\n(")
     if text.startswith(("--", "/*")):
         text = _LEADING_COMMENTS.sub("", text, count=1)
     if not text.startswith(("select", "with")):
@@ -204,11 +207,6 @@ class Interceptor:
             return self._rewriter.rewrite(sql, database=database)
         except Exception as exc:  # a rewriter bug must never reach a client
             return RewriteOutcome(None, f"optimizer error: {type(exc).__name__}: {exc}", 0.0, fallback=True)
-
-    @staticmethod
-    def wants(sql: str, *, allow_params: bool) -> bool:
-        """The cheap check the relay makes before pausing a client for the optimizer."""
-        return is_candidate(sql, allow_params=allow_params)
 
     async def rewrite(self, sql: str, *, database: str, allow_params: bool) -> str | None:
         """The SQL to run instead of `sql`, or None to forward the original bytes."""
