@@ -10,12 +10,10 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from psycopg.conninfo import conninfo_to_dict
 from rich.console import Console
 
 from connectors import Settings
-from server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer
-from server.proxy.rewriter import side_connector_factory
+from server.proxy.build import build_proxy
 from server.proxy.server import new_event_loop
 
 console = Console(stderr=True)
@@ -44,43 +42,28 @@ def proxy(
 ) -> None:
     """Run the proxy until interrupted; clients connect with their usual driver."""
     logging.basicConfig(level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s %(message)s")
-    settings = Settings()
-    upstream_dsn = dsn or settings.pg_dsn
     try:
-        info = conninfo_to_dict(upstream_dsn)
-        config = ProxyConfig(
-            backend="duckdb" if backend == "duckdb" else "postgres",
+        server = build_proxy(
+            backend=backend,
+            upstream_dsn=dsn or Settings().pg_dsn,
             listen_host=host,
             listen_port=port,
-            upstream_host=str(info.get("host") or "127.0.0.1"),
-            upstream_port=int(info.get("port") or 5432),
             duckdb_path=database,
             tls_cert=tls_cert,
             tls_key=tls_key,
             intercept=intercept,
-            planning_budget_s=planning_budget_s,
-        )
-        if backend not in ("postgres", "duckdb"):
-            raise ValueError(f"--backend must be postgres or duckdb, got {backend!r}")
-        if database is not None and not database.exists():
-            raise ValueError(f"--database {database} does not exist (run `make demo` to build data/tpch.duckdb)")
-    except Exception as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from None
-    rewriter = None
-    if intercept:
-        rewriter = PlanQueryRewriter(
-            side_connector_factory(config.backend, stats_dsn=upstream_dsn, duckdb_path=str(database)),
-            dialect=config.backend,
             enumerator=enumerator,
             cost_model=cost_model,
             min_relations=min_relations,
+            planning_budget_s=planning_budget_s,
         )
-    try:
-        server = ProxyServer(config, rewriter=rewriter)
     except (OSError, ssl.SSLError) as exc:  # unreadable or mismatched certificate/key
         console.print(f"[red]error:[/red] cannot load TLS certificate {tls_cert} / key {tls_key}: {exc}")
         raise typer.Exit(2) from None
+    except Exception as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+    config = server.config
     target = f"DuckDB {database}" if config.backend == "duckdb" else f"{config.upstream_host}:{config.upstream_port}"
     console.print(f"rlqopt proxy on {host}:{port} -> {target}; connect with: psql -h {host} -p {port} -U postgres")
     try:
@@ -89,8 +72,6 @@ def proxy(
     except OSError as exc:  # typically: the port is taken
         console.print(f"[red]error:[/red] cannot listen on {host}:{port}: {exc}")
         raise typer.Exit(2) from None
-    if rewriter is not None:
-        rewriter.close()
 
 
 if __name__ == "__main__":  # `python -m server.commands.proxy`: the same command without the rest of the CLI

@@ -125,22 +125,16 @@ def worker(
 
 def _proxy_server(settings: Settings, port: int, metrics: Any) -> Any:
     """The proxy in front of the same engine as the API, planning with the default enumerator and cost model."""
-    from psycopg.conninfo import conninfo_to_dict
+    from server.proxy.build import build_proxy
 
-    from server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer
-    from server.proxy.rewriter import side_connector_factory
-
-    info = conninfo_to_dict(settings.pg_dsn)
-    config = ProxyConfig(
+    return build_proxy(
         backend=settings.backend,
+        upstream_dsn=settings.pg_dsn,
         listen_host=settings.api_host,
         listen_port=port,
-        upstream_host=str(info.get("host") or "127.0.0.1"),
-        upstream_port=int(info.get("port") or 5432),
         duckdb_path=Path(settings.duckdb_path) if settings.backend == "duckdb" else None,
+        metrics=metrics,
     )
-    factory = side_connector_factory(config.backend, stats_dsn=settings.pg_dsn, duckdb_path=str(settings.duckdb_path))
-    return ProxyServer(config, rewriter=PlanQueryRewriter(factory, dialect=config.backend), metrics=metrics)
 
 
 def examples(base: str, token: str) -> list[str]:

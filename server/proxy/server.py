@@ -47,6 +47,7 @@ class ProxyServer:
         self.config = config
         self.metrics = metrics or ProxyMetrics()
         self.registry = CancelRegistry()
+        self._rewriter = rewriter
         self._interceptor = (
             Interceptor(rewriter, self.metrics, budget_s=config.planning_budget_s, cache_size=config.rewrite_cache_size)
             if rewriter is not None and config.intercept
@@ -101,6 +102,9 @@ class ProxyServer:
                 await asyncio.wait_for(self._server.wait_closed(), 5)
         if self._interceptor is not None:
             self._interceptor.close()
+        close = getattr(self._rewriter, "close", None)  # the Rewriter protocol does not require one
+        if close is not None:
+            close()  # e.g. PlanQueryRewriter's statistics connections, which outlive every session
         if self._duck is not None:
             self._duck.close()
 

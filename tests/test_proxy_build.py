@@ -1,0 +1,51 @@
+"""build_proxy, shared by `rlqopt proxy` and `rlqopt serve`: bad settings are named; a built proxy relays, rewrites."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import psycopg
+import pytest
+from psycopg.conninfo import conninfo_to_dict, make_conninfo
+
+from server.proxy import ProxyMetrics, running_in_thread
+from server.proxy.build import build_proxy
+
+
+def test_bad_backend_is_named() -> None:
+    with pytest.raises(ValueError, match="'mysql'"):
+        build_proxy(backend="mysql", upstream_dsn="host=127.0.0.1", listen_host="127.0.0.1", listen_port=0)
+
+
+def test_missing_duckdb_file_is_named(tmp_path: Path) -> None:
+    missing = tmp_path / "nope.duckdb"
+    with pytest.raises(ValueError, match=r"nope\.duckdb"):
+        build_proxy(backend="duckdb", upstream_dsn="", listen_host="127.0.0.1", listen_port=0, duckdb_path=missing)
+
+
+def test_upstream_comes_from_the_dsn() -> None:
+    server = build_proxy(
+        backend="postgres", upstream_dsn="host=db.internal port=6543 user=u", listen_host="0.0.0.0", listen_port=7000
+    )
+    assert (server.config.upstream_host, server.config.upstream_port) == ("db.internal", 6543)
+    assert (server.config.listen_host, server.config.listen_port) == ("0.0.0.0", 7000)
+    assert server.config.duckdb_path is None and server.config.intercept
+
+
+def test_built_proxy_relays_and_rewrites(pg_dsn: str) -> None:
+    metrics = ProxyMetrics()
+    server = build_proxy(
+        backend="postgres", upstream_dsn=pg_dsn, listen_host="127.0.0.1", listen_port=0, metrics=metrics
+    )
+    with running_in_thread(server):
+        info = conninfo_to_dict(pg_dsn)
+        info["port"] = server.port
+        with psycopg.connect(make_conninfo(**info), autocommit=True) as conn:  # type: ignore[arg-type]
+            conn.execute("CREATE TABLE IF NOT EXISTS b1 (k int)")
+            conn.execute("CREATE TABLE IF NOT EXISTS b2 (k int)")
+            conn.execute("CREATE TABLE IF NOT EXISTS b3 (k int)")
+            conn.execute("INSERT INTO b1 SELECT 1; INSERT INTO b2 SELECT 1; INSERT INTO b3 SELECT 1")
+            conn.execute("ANALYZE b1; ANALYZE b2; ANALYZE b3")
+            row = conn.execute("SELECT count(*) FROM b1, b2, b3 WHERE b1.k = b2.k AND b2.k = b3.k").fetchone()
+    assert row == (1,)
+    assert metrics.rewritten == 1  # the shared builder wires the optimizer in, not just the relay
