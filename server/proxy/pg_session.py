@@ -63,13 +63,14 @@ _Q, _Z, _C, _E = b"QZCE"
 
 
 _Finish = Callable[[str | None, list[bytes]], None]
+_OnError = Callable[[], None] | None
 
 
 @dataclass(slots=True)
 class _Pending:
     kind: bytes
     relay: bool = True
-    on_error: Callable[[], None] | None = None
+    on_error: _OnError = None
 
 
 class PostgresSession:
@@ -309,15 +310,20 @@ class PostgresSession:
         except Exception as exc:
             self._end(exc)
 
-    def _send(self, out: list[bytes], raw: bytes, kind: bytes | None, **pending: object) -> None:
+    def _send(
+        self, out: list[bytes], raw: bytes, kind: bytes | None, *, relay: bool = True, on_error: _OnError = None
+    ) -> None:
         out.append(raw)
         if kind is not None:
-            self._expect(kind, **pending)
+            self._expect(kind, relay, on_error)
 
-    def _expect(self, kind: bytes, **pending: object) -> None:
-        """Account for one message the server will answer (kind: the client message type, b"Q" for a FunctionCall)."""
+    def _expect(self, kind: bytes, relay: bool = True, on_error: _OnError = None) -> None:
+        """Account for one message the server will answer (kind: the client message type, b"Q" for a FunctionCall).
+
+        Positional, with defaults: the hot path calls it once per query, without a kwargs dict.
+        """
         if self._tracking:
-            self._pending.append(_Pending(kind, **pending))  # type: ignore[arg-type]
+            self._pending.append(_Pending(kind, relay, on_error))
         elif kind in _SYNC_POINTS:
             self._syncs_out += 1
             self._unsynced = self._unsynced and kind != b"S"
