@@ -266,14 +266,14 @@ def q_targets(samples: QuerySamples, gamma: float, normalization: Normalization 
 class TrainConfig:
     gamma: float = 1.0
     normalization: Normalization = "query"
-    completion: CompletionShape = "left_deep"
-    epsilon: float = 0.2
+    completion: CompletionShape = "zigzag"
+    epsilon: float = 0.1
     episodes: int = 3
     hidden: tuple[int, ...] = (128, 64)
     learning_rate: float = 1e-3
     batch_size: int = 128
     updates: int = 2000
-    refine_rounds: int = 0
+    refine_rounds: int = 1
     seed: int = 0
 
     def __post_init__(self) -> None:

@@ -102,14 +102,14 @@ def train(
     split: Annotated[str, typer.Option(help="random (the 90/23 split) or cv (4-fold).")] = "random",
     fold: Annotated[int, typer.Option(help="CV fold to hold out (with --split cv).")] = 0,
     train_queries: Annotated[int | None, typer.Option(help="Use only the first N training queries.")] = None,
-    epsilon: Annotated[float, typer.Option(help="Exploration rate of sample(G, epsilon).")] = 0.2,
+    epsilon: Annotated[float, typer.Option(help="Exploration rate of sample(G, epsilon).")] = 0.1,
     gamma: Annotated[float, typer.Option(help="Discount of the Bellman targets.")] = 1.0,
     episodes: Annotated[int, typer.Option(help="Sampling walks per training query.")] = 3,
     updates: Annotated[int, typer.Option(help="Gradient steps.")] = 2000,
     completion: Annotated[
         str, typer.Option(help="Cost-to-go of the remainder: left_deep (the thesis) or zigzag DP.")
-    ] = "left_deep",
-    refine_rounds: Annotated[int, typer.Option(help="Rounds of labelling the planner's own states.")] = 0,
+    ] = "zigzag",
+    refine_rounds: Annotated[int, typer.Option(help="Rounds of labelling the planner's own states.")] = 1,
     cardinality_features: Annotated[
         bool, typer.Option(help="Add the (non-thesis) log-cardinality block to the features.")
     ] = True,
