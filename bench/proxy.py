@@ -64,6 +64,8 @@ class TpsRun:
     failed: int
     ratio_to_direct: float
     proxy_cpu_us_per_txn: float  # the proxy process's own CPU time per transaction (NaN for direct)
+    proxy_user_us_per_txn: float  # ... of it in user space (the proxy's own code, its interpreter, its event loop)
+    proxy_sys_us_per_txn: float  # ... of it in the kernel (socket reads and writes, wake-ups)
 
 
 @dataclass(frozen=True)
@@ -179,19 +181,30 @@ def _number(pattern: str, text: str) -> float:
     return float(found.group(1))
 
 
-def _cpu_s(pid: int | None) -> float:
-    """User + system CPU seconds a process has used so far (from /proc; 0 for no process)."""
+def _cpu_s(pid: int | None) -> tuple[float, float]:
+    """(user, system) CPU seconds a process has used so far (from /proc; zeros for no process)."""
     if pid is None:
-        return 0.0
+        return 0.0, 0.0
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    tick = os.sysconf("SC_CLK_TCK")
+    return int(fields[11]) / tick, int(fields[12]) / tick
+
+
+def _event_loop(log: Path) -> str:
+    """Which event loop the rlqopt proxy says it runs on (its start-up log line)."""
+    found = re.search(r"(\w+) event loop\)", log.read_text(errors="replace"))
+    return found.group(1) if found else "unknown"
 
 
 def _tps_run(target: str, dsn: str, port: int, pid: int | None, clients: int, threads: int, seconds: int) -> TpsRun:
-    before = _cpu_s(pid)
+    user0, sys0 = _cpu_s(pid)
     out = _pgbench(dsn, port, ["-S", "-n", "-c", str(clients), "-j", str(threads), "-T", str(seconds)])
-    cpu = _cpu_s(pid) - before
+    user1, sys1 = _cpu_s(pid)
     transactions = int(_number(r"number of transactions actually processed: (\d+)", out))
+
+    def per_txn(cpu_s: float) -> float:
+        return cpu_s * 1e6 / transactions if pid is not None and transactions else float("nan")
+
     return TpsRun(
         target,
         clients,
@@ -201,7 +214,9 @@ def _tps_run(target: str, dsn: str, port: int, pid: int | None, clients: int, th
         transactions,
         int(_number(r"number of failed transactions: (\d+)", out)),
         0.0,
-        cpu * 1e6 / transactions if pid is not None and transactions else float("nan"),
+        per_txn(user1 - user0 + sys1 - sys0),
+        per_txn(user1 - user0),
+        per_txn(sys1 - sys0),
     )
 
 
@@ -217,7 +232,7 @@ def _ensure_database(server_dsn: str, name: str) -> str:
 
 def run_tps(
     server_dsn: str, *, clients: int, threads: int, seconds: int, rounds: int, scale: int, workdir: Path
-) -> tuple[list[TpsRun], list[TpsRun]]:
+) -> tuple[list[TpsRun], list[TpsRun], str]:
     """Each target gets `rounds` runs of `seconds`, interleaved, so load from elsewhere hits all three alike."""
     dsn = _ensure_database(server_dsn, "rlqopt_bench_pgbench")
     info = conninfo_to_dict(dsn)
@@ -253,7 +268,10 @@ def run_tps(
     for target, _, _ in targets:
         mine = [r for r in runs if r.target == target]
         total = sum(r.transactions for r in mine)
-        cpu_us = sum(r.proxy_cpu_us_per_txn * r.transactions for r in mine) / total
+
+        def weighted(field: str, mine: list[TpsRun] = mine, total: int = total) -> float:
+            return sum(getattr(r, field) * r.transactions for r in mine) / total
+
         merged.append(
             TpsRun(
                 target,
@@ -264,11 +282,14 @@ def run_tps(
                 total,
                 sum(r.failed for r in mine),
                 0.0,
-                cpu_us,
+                weighted("proxy_cpu_us_per_txn"),
+                weighted("proxy_user_us_per_txn"),
+                weighted("proxy_sys_us_per_txn"),
             )
         )
     direct = merged[0].tps
-    return [TpsRun(**{**asdict(r), "ratio_to_direct": r.tps / direct}) for r in merged], by_round
+    loop = _event_loop(workdir / "rlqopt-pgbench.log")
+    return [TpsRun(**{**asdict(r), "ratio_to_direct": r.tps / direct}) for r in merged], by_round, loop
 
 
 # -- part 2: JOB latency ----------------------------------------------------------
@@ -347,8 +368,30 @@ def _pct(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
 
 
+def _us(value: float) -> str:
+    return "-" if math.isnan(value) else f"{value:.1f}"
+
+
+def _cpu_verdict(rl: TpsRun, pb: TpsRun, loop: str) -> str:
+    """The CPU comparison in words, with where the difference lies (user or kernel time), from the measured split."""
+    user_gap, sys_gap = (
+        rl.proxy_user_us_per_txn - pb.proxy_user_us_per_txn,
+        rl.proxy_sys_us_per_txn - pb.proxy_sys_us_per_txn,
+    )
+    where = "user" if user_gap > sys_gap else "system"
+    return (
+        f"CPU per transaction: rlqopt {rl.proxy_cpu_us_per_txn:.1f} µs ({rl.proxy_user_us_per_txn:.1f} user + "
+        f"{rl.proxy_sys_us_per_txn:.1f} system, on the {loop} event loop according to its start-up log), PgBouncer "
+        f"{pb.proxy_cpu_us_per_txn:.1f} µs ({pb.proxy_user_us_per_txn:.1f} + {pb.proxy_sys_us_per_txn:.1f}): "
+        f"{rl.proxy_cpu_us_per_txn / pb.proxy_cpu_us_per_txn:.2f}x PgBouncer's. Most of the difference is {where} "
+        f"time ({user_gap:+.1f} µs user, {sys_gap:+.1f} µs system): both relay the same bytes through the same "
+        "kernel, but each message rlqopt relays costs a Python callback from the event loop, which PgBouncer's C "
+        "does not pay."
+    )
+
+
 def _write(
-    tps: list[TpsRun], tps_rounds: list[TpsRun], job: list[JobRun], out: Path, command: str, load: float
+    tps: list[TpsRun], tps_rounds: list[TpsRun], job: list[JobRun], out: Path, command: str, load: float, loop: str
 ) -> None:
     import matplotlib
 
@@ -402,12 +445,13 @@ def _write(
         "",
         "## pgbench -S throughput",
         "",
-        "| target | TPS | ratio to direct | avg latency (ms) | transactions | failed | proxy CPU per txn (µs) |",
-        "|---|---:|---:|---:|---:|---:|---:|",
+        "| target | TPS | ratio to direct | avg latency (ms) | transactions | failed "
+        "| proxy CPU per txn (µs) | of it user (µs) | of it system (µs) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     lines += [
         f"| {r.target} | {r.tps:,.0f} | {r.ratio_to_direct:.2f} | {r.latency_ms:.3f} | {r.transactions} | {r.failed} "
-        f"| {'-' if math.isnan(r.proxy_cpu_us_per_txn) else f'{r.proxy_cpu_us_per_txn:.1f}'} |"
+        f"| {_us(r.proxy_cpu_us_per_txn)} | {_us(r.proxy_user_us_per_txn)} | {_us(r.proxy_sys_us_per_txn)} |"
         for r in tps
     ]
     spread = {t: sorted(r.ratio_to_direct for r in tps_rounds if r.target == t) for t in ("rlqopt", "pgbouncer")}
@@ -429,6 +473,8 @@ def _write(
         "without calling the optimizer; what is measured is the relay itself. On a machine shared with other "
         "work the TPS ratios move a lot from round to round; the CPU each proxy process spends per transaction "
         "(its user + system time from /proc over the transactions it relayed) is the steadier comparison.",
+        "",
+        _cpu_verdict(by["rlqopt"], by["pgbouncer"], loop),
         "",
     ]
     if job:
@@ -477,7 +523,7 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory(prefix="rlqopt-bench-proxy-") as tmp:
         workdir = Path(tmp)
         load_before = os.getloadavg()[0]
-        tps, tps_rounds = run_tps(
+        tps, tps_rounds, loop = run_tps(
             server_dsn,
             clients=args.clients,
             threads=args.threads,
@@ -492,10 +538,18 @@ def main(argv: list[str] | None = None) -> None:
             if args.job_limit:
                 queries = dict(list(queries.items())[: args.job_limit])
             job = run_job(dsn, queries, workdir)
-    table = Table("target", "TPS", "ratio", "latency ms", "failed", "proxy CPU µs/txn")
+    table = Table("target", "TPS", "ratio", "latency ms", "failed", "proxy CPU µs/txn", "user", "system")
     for r in tps:
-        cpu = "-" if math.isnan(r.proxy_cpu_us_per_txn) else f"{r.proxy_cpu_us_per_txn:.1f}"
-        table.add_row(r.target, f"{r.tps:,.0f}", f"{r.ratio_to_direct:.2f}", f"{r.latency_ms:.3f}", str(r.failed), cpu)
+        table.add_row(
+            r.target,
+            f"{r.tps:,.0f}",
+            f"{r.ratio_to_direct:.2f}",
+            f"{r.latency_ms:.3f}",
+            str(r.failed),
+            _us(r.proxy_cpu_us_per_txn),
+            _us(r.proxy_user_us_per_txn),
+            _us(r.proxy_sys_us_per_txn),
+        )
     console.print(table)
     if job:
         jt = Table("JOB measure", "p50 ms", "p95 ms")
@@ -507,7 +561,7 @@ def main(argv: list[str] | None = None) -> None:
             jt.add_row(label, f"{_pct(values, 0.5):.2f}", f"{_pct(values, 0.95):.2f}")
         console.print(jt)
         console.print(f"median direct JOB time {statistics.median(r.direct_ms for r in job):.1f} ms")
-    _write(tps, tps_rounds, job, args.out, command, load_before)
+    _write(tps, tps_rounds, job, args.out, command, load_before, loop)
     console.print(f"wrote {args.out / 'proxy.md'}")
 
 

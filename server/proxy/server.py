@@ -88,7 +88,13 @@ class ProxyServer:
         self._server = await loop.create_server(
             lambda: _ClientConn(self._accept), self.config.listen_host, self.config.listen_port
         )
-        log.info("rlqopt proxy listening on %s:%d (%s)", self.config.listen_host, self.port, self.config.backend)
+        log.info(
+            "rlqopt proxy listening on %s:%d (%s backend, %s event loop)",
+            self.config.listen_host,
+            self.port,
+            self.config.backend,
+            type(loop).__module__.split(".")[0],  # "uvloop" or "asyncio": the relay's speed depends on it
+        )
 
     async def stop(self) -> None:
         if self._server is not None:
