@@ -3,6 +3,11 @@
 It never raises on SQL it cannot handle: any block it cannot reorder safely is
 left as written and the statement comes back unchanged with the reason, so
 the caller can always forward the original text.
+
+The join order comes from a classical enumerator named in the registry, or from
+any callable with the enumerators' signature (a learned planner's
+`LearnedPlanner.enumerator()`), so callers plan with a trained model through the
+same entry point and get the same reasons back when a block is left alone.
 """
 
 from __future__ import annotations
@@ -18,11 +23,11 @@ from sqlglot.errors import ParseError
 from connectors import Connector
 from optimizer.cardinality import Estimator, TextbookEstimator
 from optimizer.context import PlanningContext
-from optimizer.cost_models import get_cost_model
-from optimizer.enumerators import enumerate_plan, get_enumerator
+from optimizer.cost_models import CostModel, get_cost_model, plan_cost
+from optimizer.enumerators import Enumerator, enumerate_plan, get_enumerator
 from optimizer.extract import Block
 from optimizer.graph import QueryGraph
-from optimizer.plan import Plan
+from optimizer.plan import Plan, validate
 from optimizer.rewrite import PLACEHOLDER, apply_plans, find_blocks
 
 _DEFAULT_ESTIMATORS: weakref.WeakKeyDictionary[Connector, Estimator] = weakref.WeakKeyDictionary()
@@ -59,23 +64,39 @@ def default_estimator(connector: Connector) -> Estimator:
     return est
 
 
+def _plan_block(enumerator: str | Enumerator, ctx: PlanningContext, model: CostModel) -> tuple[Plan, float]:
+    """The plan and its cost; a caller-supplied search is validated, since nothing else vouches for its output."""
+    if isinstance(enumerator, str):
+        result = enumerate_plan(enumerator, ctx, model)
+        return result.plan, result.cost
+    plan = enumerator(ctx, model, 0)
+    validate(plan, ctx.graph)
+    return plan, plan_cost(plan, model, ctx)
+
+
 def plan_query(
     sql: str,
     *,
     dialect: str,
     connector: Connector,
-    enumerator: str = "dpccp",
+    enumerator: str | Enumerator = "dpccp",
     cost_model: str = "cm1",
     min_relations: int = 3,
     estimator: Estimator | None = None,
 ) -> Rewrite:
+    """Reorder the joins of every reorderable block of `sql`.
+
+    `enumerator` is a registry name or a search with the enumerators' signature (ctx, cost model, seed) -> Plan;
+    an error a search raises leaves the statement unchanged with an "optimizer error: ..." reason.
+    """
     start = time.perf_counter()
 
     def unchanged(reason: str, blocks: tuple[BlockPlan, ...] = (), relations: int = 0) -> Rewrite:
         return Rewrite(sql, False, reason, time.perf_counter() - start, None, relations, None, blocks)
 
     try:
-        get_enumerator(enumerator)
+        if isinstance(enumerator, str):
+            get_enumerator(enumerator)
         model = get_cost_model(cost_model)
     except ValueError as exc:
         return unchanged(str(exc))
@@ -107,9 +128,9 @@ def plan_query(
             elif len(graph.components()) > 1:
                 outcomes.append(BlockPlan(graph.n, graph, None, None, "join graph is disconnected (cross product)"))
             else:
-                result = enumerate_plan(enumerator, PlanningContext(graph, est), model)
-                outcomes.append(BlockPlan(graph.n, graph, result.plan, result.cost, None))
-                planned.append((block, result.plan))
+                plan, cost = _plan_block(enumerator, PlanningContext(graph, est), model)
+                outcomes.append(BlockPlan(graph.n, graph, plan, cost, None))
+                planned.append((block, plan))
         blocks = tuple(outcomes)
         largest = max(blocks, key=lambda b: b.relations, default=None)
         relations = largest.relations if largest else 0

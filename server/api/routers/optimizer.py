@@ -3,9 +3,15 @@
 The statement is parsed and its tables checked against the catalog before the optimizer sees it,
 so a bad request gets a 422 naming `sql` rather than an "unchanged" answer with a buried reason;
 the only statement ever sent to the engine is EXPLAIN of a checked SELECT.
+
+With `model`, a trained model plans instead of the named enumerator. A model id
+the client names must work (404/422 otherwise); 'active' follows the proxy's rule
+instead, falling back to the enumerator, and the response says which planned.
 """
 
 from __future__ import annotations
+
+import uuid
 
 from fastapi import APIRouter, Depends, Request
 from sqlglot import exp, parse
@@ -18,6 +24,8 @@ from optimizer.context import PlanningContext
 from optimizer.cost_models import COST_MODELS, plan_cost
 from optimizer.graph import QueryGraph
 from optimizer.plan import Leaf, Plan
+from rl import ModelLoadError
+from server.active_model import PlannerChoice, active_choice, classical, model_choice
 from server.api.auth import require_token
 from server.api.problems import Problem, responses
 from server.api.schemas.optimizer import (
@@ -29,7 +37,7 @@ from server.api.schemas.optimizer import (
     PlanNode,
     PlanOptions,
 )
-from server.api.state import get_state
+from server.api.state import ApiState, get_state
 
 router = APIRouter(prefix="/v1", tags=["optimizer"], dependencies=[Depends(require_token)])
 
@@ -73,23 +81,53 @@ def _costs(rewrite: Rewrite, connector: Connector) -> dict[str, float]:
     return {name: plan_cost(rewrite.plan, model, ctx) for name, model in COST_MODELS.items()}
 
 
-def _plan(body: PlanOptions, connector: Connector, enumerator: str) -> Rewrite:
+def choose_planner(body: PlanOptions, state: ApiState) -> tuple[PlannerChoice, str | None]:
+    """The planner the request asks for, and why the requested model was not used when it was not."""
+    requested = classical(body.enumerator, body.cost_model)
+    if body.model is None:
+        return requested, None
+    if body.model == "active":
+        found, why = active_choice(state.store.active_model(), state.connector)
+        if found is None:
+            return requested, why
+        choice = found
+    else:
+        record = state.store.get_model(uuid.UUID(body.model))
+        if record is None:
+            raise Problem(404, "Not found", f"no model {body.model}", field="body.model")
+        try:
+            choice = model_choice(record, state.connector)
+        except ModelLoadError as exc:
+            raise Problem(422, "Model cannot be used", str(exc), field="body.model") from None
+    if "cost_model" in body.model_fields_set and body.cost_model != choice.cost_model:
+        raise Problem(
+            422,
+            "Cost model mismatch",
+            f"model {choice.model_id} was trained for cost model {choice.cost_model!r}, not {body.cost_model!r}",
+            field="body.cost_model",
+        )
+    return choice, None
+
+
+def _plan(body: PlanOptions, connector: Connector, choice: PlannerChoice) -> Rewrite:
     return plan_query(
         body.sql,
         dialect=connector.dialect,
         connector=connector,
-        enumerator=enumerator,
-        cost_model=body.cost_model,
+        enumerator=choice.enumerator,
+        cost_model=choice.cost_model,
         min_relations=body.min_relations,
     )
 
 
-def _optimize(body: OptimizeRequest, connector: Connector) -> OptimizeResponse:
+def _optimize(body: OptimizeRequest, state: ApiState) -> OptimizeResponse:
+    connector = state.connector
     check_select(body.sql, connector)
-    rewrite = _plan(body, connector, body.enumerator)
+    choice, note = choose_planner(body, state)
+    rewrite = _plan(body, connector, choice)
     alternatives = []
     for name in body.compare:
-        alt = _plan(body, connector, name)
+        alt = _plan(body, connector, classical(name, choice.cost_model))
         alternatives.append(
             Alternative(
                 enumerator=name,
@@ -107,7 +145,10 @@ def _optimize(body: OptimizeRequest, connector: Connector) -> OptimizeResponse:
         reason=rewrite.reason,
         dialect=connector.dialect,
         enumerator=body.enumerator,
-        cost_model=body.cost_model,
+        planner=choice.planner,
+        model_id=choice.model_id,
+        planner_note=note,
+        cost_model=choice.cost_model,
         planning_ms=rewrite.planning_s * 1000,
         relations=rewrite.relations,
         plan=plan_tree(rewrite.plan, _largest_graph(rewrite)),
@@ -116,21 +157,26 @@ def _optimize(body: OptimizeRequest, connector: Connector) -> OptimizeResponse:
     )
 
 
-@router.post("/optimize", response_model=OptimizeResponse, responses=responses(401, 413, 422))
+@router.post("/optimize", response_model=OptimizeResponse, responses=responses(401, 404, 413, 422))
 async def optimize(body: OptimizeRequest, request: Request) -> OptimizeResponse:
     """Rewrite the statement with the chosen join order; run the rewrite with the engine's join reordering off."""
-    return await run_in_threadpool(_optimize, body, get_state(request).connector)
+    return await run_in_threadpool(_optimize, body, get_state(request))
 
 
-def _explain(body: PlanOptions, connector: Connector) -> ExplainResponse:
+def _explain(body: PlanOptions, state: ApiState) -> ExplainResponse:
+    connector = state.connector
     check_select(body.sql, connector)
-    rewrite = _plan(body, connector, body.enumerator)
+    choice, note = choose_planner(body, state)
+    rewrite = _plan(body, connector, choice)
     try:
         original = connector.explain(body.sql)
         rewritten = connector.explain_with_join_order(rewrite.sql)
     except ConnectorError as exc:
         raise Problem(422, "Engine rejected the statement", str(exc), field="body.sql") from None
     return ExplainResponse(
+        planner=choice.planner,
+        model_id=choice.model_id,
+        planner_note=note,
         changed=rewrite.changed,
         reason=rewrite.reason,
         dialect=connector.dialect,
@@ -153,7 +199,7 @@ def _explain(body: PlanOptions, connector: Connector) -> ExplainResponse:
     )
 
 
-@router.post("/explain", response_model=ExplainResponse, responses=responses(401, 413, 422))
+@router.post("/explain", response_model=ExplainResponse, responses=responses(401, 404, 413, 422))
 async def explain(body: PlanOptions, request: Request) -> ExplainResponse:
     """The engine's EXPLAIN of the original (its own join order) and of the rewrite (the written order forced)."""
-    return await run_in_threadpool(_explain, body, get_state(request).connector)
+    return await run_in_threadpool(_explain, body, get_state(request))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import uuid
 from typing import Annotated, Any
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
@@ -24,8 +25,18 @@ def _cost_model(name: str) -> str:
     return name.lower()
 
 
+def _model(value: str) -> str:
+    if value == "active":
+        return value
+    try:
+        return str(uuid.UUID(value))
+    except ValueError:
+        raise ValueError(f"model must be 'active' or a model id (a UUID), got {value!r}") from None
+
+
 EnumeratorName = Annotated[str, AfterValidator(_enumerator)]
 CostModelName = Annotated[str, AfterValidator(_cost_model)]
+ModelChoice = Annotated[str, AfterValidator(_model)]
 
 
 class PlanOptions(BaseModel):
@@ -37,6 +48,12 @@ class PlanOptions(BaseModel):
     enumerator: EnumeratorName = Field("dpccp", description=f"Join enumerator: one of {', '.join(ENUMERATORS)}.")
     cost_model: CostModelName = Field("cm1", description=f"Cost model to minimise: one of {', '.join(COST_MODELS)}.")
     min_relations: int = Field(3, ge=2, le=64, description="Blocks with fewer relations are left as written.")
+    model: ModelChoice | None = Field(
+        None,
+        description="Plan with a trained model instead of `enumerator`: a model id, or 'active' for the active model "
+        "(falling back to `enumerator` when none is active or it cannot be loaded). The model's own cost model is "
+        "used; an explicit, different `cost_model` is refused.",
+    )
 
 
 class OptimizeRequest(PlanOptions):
@@ -64,7 +81,15 @@ class Alternative(BaseModel):
     plan: PlanNode | None
 
 
-class OptimizeResponse(BaseModel):
+class PlannerUsed(BaseModel):
+    """Which planner produced the rewrite, so a client asking for a model can tell whether it got one."""
+
+    planner: str = Field(description="What planned the statement: 'learned', or the classical enumerator's name.")
+    model_id: uuid.UUID | None = Field(description="The trained model that planned it, when one did.")
+    planner_note: str | None = Field(description="Why the requested model was not used, when it was not.")
+
+
+class OptimizeResponse(PlannerUsed):
     sql: str = Field(description="The rewritten statement (the original text when unchanged).")
     changed: bool
     reason: str | None = Field(description="Why the statement was left as written, when it was.")
@@ -87,7 +112,7 @@ class EngineExplain(BaseModel):
     plan: Any = Field(description="The engine's EXPLAIN (FORMAT JSON) output, as it gave it.")
 
 
-class ExplainResponse(BaseModel):
+class ExplainResponse(PlannerUsed):
     changed: bool
     reason: str | None
     dialect: str

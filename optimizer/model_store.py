@@ -1,0 +1,76 @@
+"""Saved DQ models loaded against a live database, ready for `plan_query`.
+
+A model's network only means something for the featurizer it was trained with,
+and that featurizer is built from the schema of the database being planned for:
+the same directory needs one load per database, and a database whose schema
+differs from the training one must be refused (rl's `SchemaMismatchError`), not
+planned on silently. Loading reads the catalog and deserialises weights, far
+too slow for every statement a proxy plans, so loads are cached per connector
+and keyed by the files' modification times: retraining into the same directory
+is picked up on the next call, without a restart.
+"""
+
+from __future__ import annotations
+
+import threading
+import weakref
+from pathlib import Path
+
+from connectors import Connector
+from optimizer.cardinality import TextbookEstimator
+from optimizer.featurize import Featurizer, Schema
+from optimizer.learned import LearnedModel, LearnedPlanner, featurizer_config
+from rl import ModelLoadError, read_manifest
+from rl.persist import MANIFEST_NAME, WEIGHTS_NAME
+
+Stamp = tuple[int, int]  # (manifest mtime_ns, weights mtime_ns)
+
+_LOADED: weakref.WeakKeyDictionary[Connector, dict[Path, tuple[Stamp, LearnedPlanner]]] = weakref.WeakKeyDictionary()
+_LOCK = threading.Lock()  # the proxy plans on worker threads
+
+
+def _stamp(directory: Path) -> Stamp:
+    try:
+        return (directory / MANIFEST_NAME).stat().st_mtime_ns, (directory / WEIGHTS_NAME).stat().st_mtime_ns
+    except OSError as exc:
+        raise ModelLoadError(f"no model at {directory}: {exc.strerror}: {exc.filename}") from None
+
+
+def featurizer_of(directory: Path, connector: Connector) -> Featurizer:
+    """The featurizer the model at `directory` would see on this database (its manifest's settings, the live schema).
+
+    Built exactly as `rlqopt train` builds the training one, so a match means the same attribute universe.
+    """
+    manifest = read_manifest(directory)
+    try:
+        settings = featurizer_config(manifest["featurizer"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelLoadError(f"{directory / MANIFEST_NAME} has no usable featurizer settings: {exc!r}") from None
+    try:
+        schema = Schema.from_catalog(connector.tables(), TextbookEstimator(connector).catalog)
+    except ValueError as exc:  # e.g. an empty database: nothing to match the model's schema against
+        raise ModelLoadError(f"cannot read the schema to load the model at {directory} against: {exc}") from None
+    return Featurizer(schema, **settings)
+
+
+def load_planner(directory: Path, connector: Connector) -> LearnedPlanner:
+    """The model at `directory` as a planner for `connector`'s database; `planner.enumerator()` goes to plan_query.
+
+    Raises rl.ModelLoadError (its subclass SchemaMismatchError when the database's schema is not the one the
+    model was trained on, naming the fields that differ).
+    """
+    path = directory.resolve()
+    stamp = _stamp(path)
+    with _LOCK:
+        hit = _LOADED.get(connector, {}).get(path)
+    if hit is not None and hit[0] == stamp:
+        return hit[1]
+    featurizer = featurizer_of(path, connector)
+    try:
+        model = LearnedModel.load(path, featurizer)
+    except (KeyError, TypeError, RuntimeError, EOFError) as exc:  # a manifest or weights file of the wrong shape
+        raise ModelLoadError(f"model at {path} is corrupt: {type(exc).__name__}: {exc}") from None
+    planner = LearnedPlanner(model)
+    with _LOCK:
+        _LOADED.setdefault(connector, {})[path] = (stamp, planner)
+    return planner
