@@ -80,6 +80,9 @@ def test_error_response_fields() -> None:
         ("SELECT * FROM a, b WHERE a.x = $1", False, False),
         ("SELECT * FROM a, b WHERE a.x = $1", True, True),
         ("SELECT 1, 2", False, False),
+        ("SELECT abalance FROM pgbench_accounts WHERE aid = 7;", False, False),  # no comma, no join: rejected first
+        ("SELECT a, b FROM t WHERE k = 1", False, False),  # a comma before FROM only
+        ("SELECT * FROM A JOIN B USING (k)", False, True),
         ("UPDATE a SET x = 1 FROM b, c", False, False),
         ("SELECT * FROM a, b; SELECT 1", False, False),
         ("SELECT * FROM a, b;", False, True),
