@@ -25,7 +25,8 @@ from rl.persist import MANIFEST_NAME, WEIGHTS_NAME
 
 Stamp = tuple[int, int]  # (manifest mtime_ns, weights mtime_ns)
 
-_LOADED: weakref.WeakKeyDictionary[Connector, dict[Path, tuple[Stamp, LearnedPlanner]]] = weakref.WeakKeyDictionary()
+Outcome = LearnedPlanner | ModelLoadError
+_LOADED: weakref.WeakKeyDictionary[Connector, dict[Path, tuple[Stamp, Outcome]]] = weakref.WeakKeyDictionary()
 _LOCK = threading.Lock()  # the proxy plans on worker threads
 
 
@@ -57,20 +58,28 @@ def load_planner(directory: Path, connector: Connector) -> LearnedPlanner:
     """The model at `directory` as a planner for `connector`'s database; `planner.enumerator()` goes to plan_query.
 
     Raises rl.ModelLoadError (its subclass SchemaMismatchError when the database's schema is not the one the
-    model was trained on, naming the fields that differ).
+    model was trained on, naming the fields that differ). A refusal is remembered like a load, until the files
+    change: a proxy in front of a database the model does not fit asks on every statement, and must not re-read
+    the catalog each time. (A schema change in the database itself is therefore seen after a restart.)
     """
     path = directory.resolve()
     stamp = _stamp(path)
     with _LOCK:
         hit = _LOADED.get(connector, {}).get(path)
-    if hit is not None and hit[0] == stamp:
-        return hit[1]
-    featurizer = featurizer_of(path, connector)
+    if hit is None or hit[0] != stamp:
+        hit = stamp, _load(path, connector)
+        with _LOCK:
+            _LOADED.setdefault(connector, {})[path] = hit
+    if isinstance(hit[1], ModelLoadError):
+        raise hit[1].with_traceback(None)  # the same refusal each time, not one growing traceback
+    return hit[1]
+
+
+def _load(path: Path, connector: Connector) -> Outcome:
     try:
-        model = LearnedModel.load(path, featurizer)
+        model = LearnedModel.load(path, featurizer_of(path, connector))
+    except ModelLoadError as exc:
+        return exc
     except (KeyError, TypeError, RuntimeError, EOFError) as exc:  # a manifest or weights file of the wrong shape
-        raise ModelLoadError(f"model at {path} is corrupt: {type(exc).__name__}: {exc}") from None
-    planner = LearnedPlanner(model)
-    with _LOCK:
-        _LOADED.setdefault(connector, {})[path] = (stamp, planner)
-    return planner
+        return ModelLoadError(f"model at {path} is corrupt: {type(exc).__name__}: {exc}")
+    return LearnedPlanner(model)

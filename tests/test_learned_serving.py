@@ -131,11 +131,17 @@ def test_load_planner_is_cached_until_the_files_change(trained: Trained, imdb_sm
 
 
 def test_load_planner_refuses_a_database_with_another_schema(trained: Trained, duck: DuckDBConnector) -> None:
-    with pytest.raises(ModelLoadError, match="cannot read the schema"):
-        load_planner(trained.path, duck)  # no tables at all
     duck.execute("CREATE TABLE title (id INTEGER, title VARCHAR)")
-    with pytest.raises(SchemaMismatchError, match="different schema/featurizer; refusing to load"):
-        load_planner(trained.path, duck)
+    for _ in range(2):  # the second refusal comes from the cache, with the same reason and type
+        with pytest.raises(SchemaMismatchError, match="different schema/featurizer; refusing to load") as refused:
+            load_planner(trained.path, duck)
+        assert "tables: model has" in str(refused.value)
+    empty = DuckDBConnector(":memory:")
+    try:
+        with pytest.raises(ModelLoadError, match="cannot read the schema"):
+            load_planner(trained.path, empty)
+    finally:
+        empty.close()
     with pytest.raises(ModelLoadError, match="no model at"):
         load_planner(trained.path.parent / "nowhere", duck)
 
