@@ -194,3 +194,54 @@ def test_fast_mode_scan_survives_any_split() -> None:
             )
             assert not session._scan and session._skip == 0
     assert metrics.server_errors == sum(1 for c in range(len(reply) + 1) for _ in range(c, len(reply) + 1, 13))
+
+
+class _Capture:
+    """A transport that keeps what the session sends upstream."""
+
+    def __init__(self) -> None:
+        self.sent = bytearray()
+
+    def write(self, data: bytes) -> None:
+        self.sent += data
+
+    def is_closing(self) -> bool:
+        return False
+
+
+def test_client_queries_cut_anywhere_reach_upstream_whole() -> None:
+    """The one-Query hot path must leave a Query cut at any byte (even "Q\\0\\0") to the general framing."""
+    import asyncio
+
+    from server.proxy.cancel import CancelRegistry
+    from server.proxy.metrics import ProxyMetrics
+    from server.proxy.pg_session import PostgresSession
+
+    stream = wire.message(b"Q", b"SELECT 1\0") + wire.message(b"Q", b"SELECT abalance FROM t WHERE aid = 7\0")
+
+    async def feed(cut: int) -> tuple[bytes, object, int]:
+        session = PostgresSession(
+            _Sink(),  # type: ignore[arg-type]
+            b"",
+            {},
+            upstream=("127.0.0.1", 1),
+            metrics=ProxyMetrics(),
+            registry=CancelRegistry(),
+            interceptor=None,
+            max_message_bytes=1 << 20,
+            message_timeout_s=5,
+            connect_timeout_s=5,
+        )
+        sink = _Capture()
+        session._up.transport = sink  # type: ignore[assignment]
+        session._ended = asyncio.get_running_loop().create_future()
+        for part in (stream[:cut], stream[cut:]):
+            if part:
+                session._on_client_data(part)
+        failure = session._ended.result() if session._ended.done() else None
+        if session._stall is not None:
+            session._stall.cancel()
+        return bytes(sink.sent), failure, session._syncs_out
+
+    for cut in range(len(stream) + 1):
+        assert asyncio.run(feed(cut)) == (stream, None, 2), f"cut at byte {cut}"

@@ -243,6 +243,7 @@ class PostgresSession:
         if (
             data[0] != _Q
             or data[-1] != 0
+            or len(data) < 6  # the shortest Query: type, length, the text's NUL
             or self._backlog is not None
             or self._client_buf.partial
             or _INT32.unpack_from(data, 1)[0] + 1 != len(data)
