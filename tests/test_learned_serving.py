@@ -6,6 +6,7 @@ The model is really trained here (small and seeded) on the synthetic IMDB in Pos
 
 from __future__ import annotations
 
+import inspect
 import logging
 import os
 import uuid
@@ -240,3 +241,41 @@ def test_optimize_falls_back_or_refuses_when_the_model_cannot_plan(
     with TestClient(create_app(ApiState(settings=settings, connector=duck, store=api_store))) as duck_client:
         status, detail, field = problem({"model": str(trained.record.id)}, duck_client, other)
     assert (status, field) == (422, "body.model") and "different schema/featurizer; refusing to load" in detail
+
+
+# -- the proxy's rewriter -----------------------------------------------------------
+
+
+def _rewriter_takes_a_planner_choice() -> bool:
+    from server.proxy.rewriter import PlanQueryRewriter
+
+    return "choose" in inspect.signature(PlanQueryRewriter).parameters
+
+
+@pytest.mark.skipif(
+    not _rewriter_takes_a_planner_choice(),
+    reason="PlanQueryRewriter has no `choose` argument yet (the server/proxy change is pending with the lead)",
+)
+def test_proxy_rewriter_plans_with_the_active_model_and_falls_back_to_its_enumerator(
+    trained: Trained, imdb_small_pg: PostgresConnector, api_store: JobStore, job_dir: Path, tmp_path: Path
+) -> None:
+    from server.proxy.rewriter import PlanQueryRewriter
+
+    sql = _sql(job_dir, "29a")
+    learned = load_planner(trained.path, imdb_small_pg).enumerator()
+    expected = plan_query(sql, dialect="postgres", connector=imdb_small_pg, enumerator=learned).sql
+    classical = plan_query(sql, dialect="postgres", connector=imdb_small_pg, enumerator="goo").sql
+    assert expected != classical  # otherwise this test could not tell the two planners apart
+    choose = ActiveModel(api_store, ttl_s=0).choice
+    # The ignore goes with the skip above, once server/proxy takes `choose`.
+    rewriter = PlanQueryRewriter(lambda _db: imdb_small_pg, dialect="postgres", enumerator="goo", choose=choose)  # type: ignore[call-arg,unused-ignore]
+    api_store.activate_model(trained.record.id)
+    outcome = rewriter.rewrite(sql, database="imdb")
+    assert outcome.sql == expected and not outcome.fallback
+    assert _same_rows(imdb_small_pg, sql, outcome.sql)
+    broken = api_store.add_model(
+        model_id=uuid.uuid4(), job_id=None, workload="job", split="random", objective="cm1",
+        path=str(tmp_path / "deleted"), metrics={},
+    )  # fmt: skip
+    api_store.activate_model(broken.id)
+    assert rewriter.rewrite(sql, database="imdb").sql == classical
