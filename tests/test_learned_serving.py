@@ -6,7 +6,6 @@ The model is really trained here (small and seeded) on the synthetic IMDB in Pos
 
 from __future__ import annotations
 
-import inspect
 import logging
 import os
 import uuid
@@ -246,16 +245,6 @@ def test_optimize_falls_back_or_refuses_when_the_model_cannot_plan(
 # -- the proxy's rewriter -----------------------------------------------------------
 
 
-def _rewriter_takes_a_planner_choice() -> bool:
-    from server.proxy.rewriter import PlanQueryRewriter
-
-    return "choose" in inspect.signature(PlanQueryRewriter).parameters
-
-
-@pytest.mark.skipif(
-    not _rewriter_takes_a_planner_choice(),
-    reason="PlanQueryRewriter has no `choose` argument yet (the server/proxy change is pending with the lead)",
-)
 def test_proxy_rewriter_plans_with_the_active_model_and_falls_back_to_its_enumerator(
     trained: Trained, imdb_small_pg: PostgresConnector, api_store: JobStore, job_dir: Path, tmp_path: Path
 ) -> None:
@@ -267,8 +256,7 @@ def test_proxy_rewriter_plans_with_the_active_model_and_falls_back_to_its_enumer
     classical = plan_query(sql, dialect="postgres", connector=imdb_small_pg, enumerator="goo").sql
     assert expected != classical  # otherwise this test could not tell the two planners apart
     choose = ActiveModel(api_store, ttl_s=0).choice
-    # The ignore goes with the skip above, once server/proxy takes `choose`.
-    rewriter = PlanQueryRewriter(lambda _db: imdb_small_pg, dialect="postgres", enumerator="goo", choose=choose)  # type: ignore[call-arg,unused-ignore]
+    rewriter = PlanQueryRewriter(lambda _db: imdb_small_pg, dialect="postgres", enumerator="goo", choose=choose)
     api_store.activate_model(trained.record.id)
     outcome = rewriter.rewrite(sql, database="imdb")
     assert outcome.sql == expected and not outcome.fallback

@@ -123,8 +123,9 @@ def worker(
         connector.close()
 
 
-def _proxy_server(settings: Settings, port: int, metrics: Any) -> Any:
-    """The proxy in front of the same engine as the API, planning with the default enumerator and cost model."""
+def _proxy_server(settings: Settings, port: int, metrics: Any, store: JobStore) -> Any:
+    """The proxy in front of the same engine as the API: the active learned model plans, else the default enumerator."""
+    from server.active_model import ActiveModel
     from server.proxy.build import build_proxy
 
     return build_proxy(
@@ -134,6 +135,7 @@ def _proxy_server(settings: Settings, port: int, metrics: Any) -> Any:
         listen_port=port,
         duckdb_path=Path(settings.duckdb_path) if settings.backend == "duckdb" else None,
         metrics=metrics,
+        choose=ActiveModel(store).choice,
     )
 
 
@@ -209,7 +211,7 @@ def serve(
     base = f"http://{settings.api_host}:{settings.api_port}"
     stack, proxy = contextlib.ExitStack(), None
     if run_proxy:
-        proxy = stack.enter_context(running_in_thread(_proxy_server(settings, proxy_port, proxy_metrics)))
+        proxy = stack.enter_context(running_in_thread(_proxy_server(settings, proxy_port, proxy_metrics, store)))
     console.print(f"rlqopt API on {base} (engine: {settings.backend}); token: {shown}")
     if proxy is not None:
         console.print(f"rlqopt proxy on {settings.api_host}:{proxy.port}: psql -h {settings.api_host} -p {proxy.port}")

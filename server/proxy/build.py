@@ -8,7 +8,9 @@ statistics connection logs in with, in both).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from psycopg.conninfo import conninfo_to_dict
 
@@ -16,6 +18,10 @@ from server.proxy.config import ProxyConfig
 from server.proxy.metrics import ProxyMetrics
 from server.proxy.rewriter import PlanQueryRewriter, side_connector_factory
 from server.proxy.server import ProxyServer
+
+if TYPE_CHECKING:
+    from connectors import Connector
+    from server.active_model import PlannerChoice
 
 BACKENDS = ("postgres", "duckdb")
 
@@ -35,6 +41,7 @@ def build_proxy(
     min_relations: int = 3,
     planning_budget_s: float = 2.0,
     metrics: ProxyMetrics | None = None,
+    choose: Callable[[Connector], PlannerChoice | None] | None = None,
 ) -> ProxyServer:
     """The proxy in front of `backend`; ValueError names a bad setting, OSError/ssl.SSLError a bad TLS file.
 
@@ -69,5 +76,6 @@ def build_proxy(
             enumerator=enumerator,
             cost_model=cost_model,
             min_relations=min_relations,
+            choose=choose,
         )
     return ProxyServer(config, rewriter=rewriter, metrics=metrics)

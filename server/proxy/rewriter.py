@@ -19,10 +19,13 @@ from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from connectors import Connector
 from server.proxy.metrics import ProxyMetrics
+
+if TYPE_CHECKING:
+    from server.active_model import PlannerChoice
 
 log = logging.getLogger("rlqopt.proxy")
 
@@ -131,6 +134,7 @@ class PlanQueryRewriter:
         enumerator: str = "dpccp",
         cost_model: str = "cm1",
         min_relations: int = 3,
+        choose: Callable[[Connector], PlannerChoice | None] | None = None,
     ) -> None:
         from optimizer.api import plan_query  # the optimizer may be absent in a partial checkout
 
@@ -142,6 +146,7 @@ class PlanQueryRewriter:
         self.enumerator = enumerator
         self.cost_model = cost_model
         self.min_relations = min_relations
+        self._choose = choose  # e.g. server.active_model.ActiveModel(store).choice: the active learned model, if any
 
     def rewrite(self, sql: str, *, database: str) -> RewriteOutcome:
         start = time.perf_counter()
@@ -152,12 +157,13 @@ class PlanQueryRewriter:
                     connector = self._connectors[database] = self._connector_for(database)
         except Exception as exc:
             return RewriteOutcome(None, f"no statistics connection: {exc}", time.perf_counter() - start, True)
+        choice = self._choose(connector) if self._choose is not None else None
         result = self._plan_query(
             sql,
             dialect=self.dialect,
             connector=connector,
-            enumerator=self.enumerator,
-            cost_model=self.cost_model,
+            enumerator=choice.enumerator if choice else self.enumerator,
+            cost_model=choice.cost_model if choice else self.cost_model,
             min_relations=self.min_relations,
         )
         reason = result.reason or ""
