@@ -234,4 +234,4 @@ def plan(
         console.print("[yellow]nothing to reorder:[/yellow] " + "; ".join(str(r.get("reason")) for r in report))
         raise typer.Exit(1)
     console.print_json(json.dumps({"cost_model": learned.cost_model.name, "blocks": report}))
-    console.print(apply_plans(statement, planned, conn.dialect))
+    console.print(apply_plans(statement, planned, conn.dialect), soft_wrap=True, markup=False, highlight=False)
