@@ -20,20 +20,9 @@ from rich.syntax import Syntax
 from cleaning import CleaningError, clean_table, load_spec
 from cleaning.search import SearchProgress
 from connectors import Connector, ConnectorError, Settings, connect, quote_qualified
+from server.commands.engine_options import Backend, Database, Dsn, engine_overrides
 
 console = Console()
-
-
-def _connector(backend: str | None, database: Path | None, dsn: str | None) -> Connector:
-    overrides: dict[str, object] = {}
-    if backend:
-        overrides["backend"] = backend
-    if database:
-        overrides["duckdb_path"] = database
-    if dsn:
-        overrides["pg_dsn"] = dsn
-        overrides.setdefault("backend", "postgres")
-    return connect(Settings(**overrides))  # type: ignore[arg-type]
 
 
 def clean(
@@ -44,9 +33,9 @@ def clean(
     text: Annotated[bool, typer.Option(help="Read every CSV column as text (no type inference).")] = False,
     copy_to: Annotated[str | None, typer.Option(help="Clean a copy of the table made under this name.")] = None,
     dry_run: Annotated[bool, typer.Option(help="Search and compile, but do not change the table.")] = False,
-    backend: Annotated[str | None, typer.Option(help="postgres or duckdb (default: RLQOPT_BACKEND).")] = None,
-    database: Annotated[Path | None, typer.Option(help="DuckDB file (default: RLQOPT_DUCKDB_PATH).")] = None,
-    dsn: Annotated[str | None, typer.Option(help="PostgreSQL DSN (default: RLQOPT_PG_DSN).")] = None,
+    backend: Backend = None,
+    database: Database = None,
+    dsn: Dsn = None,
     max_sql_chars: Annotated[int, typer.Option(help="Truncate each printed statement to this many characters.")] = 2000,
 ) -> None:
     """Search for a cleaning program, print it with its SQL and quality, and apply it."""
@@ -66,7 +55,7 @@ def clean(
             name = table or spec.table or ""
             if not name:
                 raise CleaningError("no table given: pass --table, --csv, or set 'table' in the spec")
-            conn = _connector(backend, database, dsn)
+            conn = connect(Settings(**engine_overrides(backend, database, dsn)))  # type: ignore[arg-type]
             if copy_to:
                 conn.execute(f"CREATE TABLE {quote_qualified(copy_to)} AS SELECT * FROM {quote_qualified(name)}")
                 name = copy_to

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -11,32 +10,22 @@ from rich.console import Console
 from rich.table import Table
 
 from connectors import ConnectorError, Settings, connect
+from server.commands.engine_options import Backend, Database, Dsn, engine_overrides, require_duckdb_file
 
 console = Console()
 
 
 def query(
     sql_text: Annotated[str, typer.Argument(metavar="SQL", help="The statement to run.")],
-    backend: Annotated[str | None, typer.Option(help="postgres or duckdb (default: RLQOPT_BACKEND).")] = None,
-    database: Annotated[Path | None, typer.Option(help="DuckDB file (default: RLQOPT_DUCKDB_PATH).")] = None,
-    dsn: Annotated[str | None, typer.Option(help="PostgreSQL DSN (default: RLQOPT_PG_DSN).")] = None,
+    backend: Backend = None,
+    database: Database = None,
+    dsn: Dsn = None,
     max_rows: Annotated[int, typer.Option(help="Rows to print.")] = 20,
 ) -> None:
     """Run SQL and print the result and the wall time."""
-    overrides: dict[str, object] = {}
-    if backend:
-        overrides["backend"] = backend
-    if database:
-        overrides["duckdb_path"] = database
-    if dsn:
-        overrides["pg_dsn"] = dsn
-        overrides.setdefault("backend", "postgres")
     try:
-        settings = Settings(**overrides)  # type: ignore[arg-type]
-        if settings.backend == "duckdb" and not Path(settings.duckdb_path).exists():
-            raise ConnectorError(
-                f"DuckDB file {settings.duckdb_path} does not exist (run `make demo` or set RLQOPT_DUCKDB_PATH)"
-            )
+        settings = Settings(**engine_overrides(backend, database, dsn))  # type: ignore[arg-type]
+        require_duckdb_file(settings)
         conn = connect(settings)
         start = time.perf_counter()
         result = conn.fetch(sql_text)

@@ -21,14 +21,13 @@ from rich.console import Console
 
 from connectors import ConnectorError, Settings, connect
 from connectors.base import Connector
+from server.commands.engine_options import Backend, Database, require_duckdb_file
 from server.jobs.migrate import migrate as apply_migrations
 from server.jobs.store import JobStore, jobs_dsn
 from server.jobs.worker import Worker
 
 console = Console()
 
-Backend = Annotated[str | None, typer.Option(help="postgres or duckdb (default: RLQOPT_BACKEND).")]
-Database = Annotated[Path | None, typer.Option(help="DuckDB file (default: RLQOPT_DUCKDB_PATH).")]
 Dsn = Annotated[str | None, typer.Option(help="PostgreSQL DSN of the data (default: RLQOPT_PG_DSN).")]
 JobsDsn = Annotated[
     str | None,
@@ -60,10 +59,7 @@ def _open(settings: Settings) -> tuple[JobStore, Connector]:
         for m in applied:
             console.print(f"applied migration {m.version:04d}_{m.name}")
         store = JobStore(jobs_dsn(settings))
-        if settings.backend == "duckdb" and not Path(settings.duckdb_path).exists():
-            raise ConnectorError(
-                f"DuckDB file {settings.duckdb_path} does not exist (run `make demo` or set RLQOPT_DUCKDB_PATH)"
-            )
+        require_duckdb_file(settings)
         return store, connect(settings)
     except ConnectorError as exc:
         console.print(f"[red]error:[/red] {exc}")
