@@ -6,8 +6,9 @@
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
@@ -17,6 +18,9 @@ from connectors import Connector, ConnectorError, Settings
 from connectors.base import Dialect
 from connectors.duckdb import DuckDBConnector
 from connectors.postgres import PostgresConnector
+
+if TYPE_CHECKING:
+    from workloads.loading import LoadReport
 
 app = typer.Typer(help="Workloads: TPC-H and IMDB data, TPC-H query streams, JOB splits.", no_args_is_help=True)
 console = Console(stderr=True)
@@ -38,6 +42,24 @@ def _connect(engine: str, database: Path | None, dsn: str | None) -> Connector:
     if engine == "postgres":
         return PostgresConnector(dsn or settings.pg_dsn, connect_timeout_s=settings.connect_timeout_s)
     raise ConnectorError(f"unknown engine {engine!r}: expected duckdb or postgres")
+
+
+def _load_into(
+    engine: str, database: Path | None, dsn: str | None, load: Callable[[Connector], LoadReport]
+) -> LoadReport:
+    """Run one loader on a connection that is closed however the load ends."""
+    conn = _connect(engine, database, dsn)
+    try:
+        return load(conn)
+    finally:
+        conn.close()
+
+
+def _cache_dir(sf: float, data_dir: Path | None, name: str) -> Path:
+    """Where generated files for scale `sf` are cached; rejects a scale that is not positive."""
+    if not sf > 0:
+        raise ValueError(f"--sf must be > 0, got {sf}")
+    return (data_dir or Settings().data_dir) / name
 
 
 def _fail(exc: Exception) -> typer.Exit:
@@ -69,15 +91,8 @@ def tpch_data(
     from workloads import tpch
 
     try:
-        if not sf > 0:
-            raise ValueError(f"--sf must be > 0, got {sf}")
-        out = (data_dir or Settings().data_dir) / f"tpch-sf{_sf_label(sf)}"
-        files = tpch.generate(sf, out)
-        conn = _connect(engine, database, dsn)
-        try:
-            report = tpch.load_tpch(conn, files)
-        finally:
-            conn.close()
+        files = tpch.generate(sf, _cache_dir(sf, data_dir, f"tpch-sf{_sf_label(sf)}"))
+        report = _load_into(engine, database, dsn, lambda conn: tpch.load_tpch(conn, files))
     except (ConnectorError, ValueError) as exc:
         raise _fail(exc) from None
     _report(f"TPC-H sf={sf:g} on {engine}", report.rows, report.total_seconds)
@@ -139,15 +154,8 @@ def imdb_synth(
     from workloads.imdb import synth
 
     try:
-        if not sf > 0:
-            raise ValueError(f"--sf must be > 0, got {sf}")
-        out = (data_dir or Settings().data_dir) / f"imdb-synth-sf{_sf_label(sf)}-seed{seed}"
-        files = synth.generate_files(sf, seed, out)
-        conn = _connect(engine, database, dsn)
-        try:
-            report = synth.load_imdb_synth(conn, files)
-        finally:
-            conn.close()
+        files = synth.generate_files(sf, seed, _cache_dir(sf, data_dir, f"imdb-synth-sf{_sf_label(sf)}-seed{seed}"))
+        report = _load_into(engine, database, dsn, lambda conn: synth.load_imdb_synth(conn, files))
     except (ConnectorError, ValueError) as exc:
         raise _fail(exc) from None
     _report(f"synthetic IMDB sf={sf:g} seed={seed} on {engine}", report.rows, report.total_seconds)
@@ -167,11 +175,7 @@ def imdb_real(
 
     try:
         imdb_csv.csv_files(csv_dir)  # fail on a missing folder before connecting
-        conn = _connect(engine, database, dsn)
-        try:
-            report = imdb_csv.load_real_imdb(conn, csv_dir)
-        finally:
-            conn.close()
+        report = _load_into(engine, database, dsn, lambda conn: imdb_csv.load_real_imdb(conn, csv_dir))
     except ConnectorError as exc:
         raise _fail(exc) from None
     _report(f"IMDB on {engine}", report.rows, report.total_seconds)
