@@ -24,7 +24,6 @@ import statistics
 import time
 import uuid
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import Any
 
 import matplotlib
@@ -33,6 +32,7 @@ from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
 
+from bench.results import RESULTS, save_figure
 from cleaning import Program, compile_sql, compile_unfused, optimise, parse_spec, search
 from cleaning.search import search_block
 from cleaning.spec import BoundSpec
@@ -43,7 +43,6 @@ from connectors.duckdb import DuckDBConnector
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results"
 console = Console()
 
 
@@ -172,9 +171,7 @@ def bench_fusion(rows: int, sample_entities: int, reps: int, seed: int) -> None:
         ax.plot([r["steps"] for r in rs], [r["unfused_s"] for r in rs], "s--", label=f"{engine} one UPDATE per step")
     ax.set(xscale="log", yscale="log", xlabel="program steps", ylabel="seconds", title=f"{len(big.dirty):,} rows")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(RESULTS / "cleaning-fusion.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, RESULTS / "cleaning-fusion.png")
     md = [
         "# (a) Fused compiled program vs one UPDATE per transformation",
         "",
@@ -238,9 +235,7 @@ def bench_learned(entities: int, seed: int) -> None:
         ax.plot(range(n), series * 1000, label=label)
     ax.set(xlabel="block i", ylabel=f"ms per block (rolling mean of {window})", title="(b) per-block search time")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(RESULTS / "cleaning-learned.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, RESULTS / "cleaning-learned.png")
     from cleaning.evaluation import repair_scores
 
     f1 = {k: repair_scores(table.dirty, r.program.apply(table.dirty), table.clean)["all"].f1 for k, r in runs.items()}
@@ -297,9 +292,7 @@ def bench_strategies(sizes: Sequence[int], budget: int, seed: int) -> None:
     axes[0].set(xscale="log", yscale="log", xlabel="block rows", ylabel="seconds", title="search time (k=3)")
     axes[1].set(xscale="log", xlabel="block rows", ylabel="quality reached", title="quality")
     axes[0].legend()
-    fig.tight_layout()
-    fig.savefig(RESULTS / "cleaning-strategies.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, RESULTS / "cleaning-strategies.png")
     md = [
         "# (c) Best-first vs BFS vs DFS as the block grows",
         "",
@@ -345,9 +338,7 @@ def bench_sigma(attribute_counts: Sequence[int], entities: int, seed: int) -> No
         ax.plot([r["sigma_per_block"] for r in rs], [r["seconds"] for r in rs], "o-", label=label)
     ax.set(xlabel="|Sigma|: candidate transformations per block", ylabel="search seconds", title="(d) time vs |Sigma|")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(RESULTS / "cleaning-sigma.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, RESULTS / "cleaning-sigma.png")
     md = [
         "# (d) Search time against |Sigma|, with and without learning",
         "",

@@ -28,6 +28,7 @@ import pandas as pd
 from rich.console import Console
 from rich.table import Table
 
+from bench.results import RESULTS, save_figure
 from cleaning import Program, compile_sql, optimise, parse_spec, search
 from cleaning.compile import schedule
 from cleaning.evaluation import RepairScores, repair_scores
@@ -39,7 +40,6 @@ from connectors.duckdb import DuckDBConnector
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results"
 console = Console()
 
 FORMAT_CONSTRAINTS = [
@@ -215,9 +215,7 @@ def report(
     ax.set_ylim(0, 1.05)
     ax.set_title(f"hospital, variant {best.variant}: per-column repair precision and recall")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(RESULTS / "cleaning-hospital.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, RESULTS / "cleaning-hospital.png")
     lines = [
         "# Hospital: repair accuracy with no labelled data",
         "",

@@ -38,6 +38,7 @@ from rich.console import Console
 from rich.progress import Progress, track
 from rich.table import Table
 
+from bench.results import RESULTS, save_figure
 from connectors import Connector, Settings
 from connectors.duckdb import DuckDBConnector
 from connectors.postgres import PostgresConnector
@@ -52,7 +53,6 @@ from optimizer.rewrite import find_blocks
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results"
 WORKLOADS = ("job", "tpch")
 console = Console()
 
@@ -243,9 +243,7 @@ def plot(workload: str, rows: list[Row], models: Sequence[str], enumerators: Seq
         ax.axhline(1.0, color="grey", lw=0.8, ls="--")
     axes[0][0].set_ylabel("plan cost / DPccp cost (log)")
     fig.suptitle(f"{workload.upper()}: cost relative to exhaustive DP (whiskers: min-max)")
-    fig.tight_layout()
-    fig.savefig(cost_png, dpi=120)
-    plt.close(fig)
+    save_figure(fig, cost_png)
 
     time_png = out / f"plans-{workload}-planning.png"
     fig, ax = plt.subplots(figsize=(7, 4.5))
@@ -256,9 +254,7 @@ def plot(workload: str, rows: list[Row], models: Sequence[str], enumerators: Seq
     ax.set_ylabel("median planning time (ms, log)")
     ax.set_title(f"{workload.upper()}: planning time against relations")
     ax.legend(ncol=2, fontsize=8)
-    fig.tight_layout()
-    fig.savefig(time_png, dpi=120)
-    plt.close(fig)
+    save_figure(fig, time_png)
     return [cost_png, time_png]
 
 

@@ -45,11 +45,11 @@ from rich.console import Console
 from rich.progress import Progress, track
 from rich.table import Table
 
+from bench.results import RESULTS, save_figure
 from connectors import Settings
 from server.proxy.rewriter import fingerprint
 
 PG_BIN = Path("/usr/lib/postgresql/15/bin")
-RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results"
 console = Console()
 
 
@@ -431,9 +431,7 @@ def _write(
         ax.axhline(0, color="#999", lw=0.8)
         ax.set_ylabel("ms")
         ax.set_title(f"JOB through the proxy ({len(job)} queries)")
-    fig.tight_layout()
-    fig.savefig(out / "proxy.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, out / "proxy.png")
 
     lines = [
         "# Proxy overhead",

@@ -37,6 +37,7 @@ from rich.console import Console
 from rich.progress import track
 from rich.table import Table
 
+from bench.results import RESULTS, save_figure
 from connectors import Connector, QueryTimeout, Settings
 from connectors.duckdb import DuckDBConnector
 from connectors.postgres import PostgresConnector
@@ -49,7 +50,6 @@ from workloads.loading import LoadReport
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results"
 console = Console()
 
 
@@ -163,9 +163,7 @@ def plot_spread(spread: pd.DataFrame, path: Path) -> None:
         ax.set_ylabel("latency (ms, log scale)")
         ax.set_title(f"JOB on synthetic IMDB: {engine}")
         ax.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def markdown(
