@@ -18,7 +18,7 @@ from sqlglot import exp, parse
 from sqlglot.errors import SqlglotError
 from starlette.concurrency import run_in_threadpool
 
-from connectors.base import Connector, ConnectorError
+from connectors.base import Connector, ConnectorError, ExplainResult
 from optimizer.api import Rewrite, default_estimator, plan_query
 from optimizer.context import PlanningContext
 from optimizer.cost_models import COST_MODELS, plan_cost
@@ -180,22 +180,19 @@ def _explain(body: PlanOptions, state: ApiState) -> ExplainResponse:
         changed=rewrite.changed,
         reason=rewrite.reason,
         dialect=connector.dialect,
-        original=EngineExplain(
-            sql=body.sql,
-            forced_join_order=False,
-            rows=original.rows,
-            cost=original.cost,
-            join_tree=original.join_tree,
-            plan=original.raw,
-        ),
-        rewrite=EngineExplain(
-            sql=rewrite.sql,
-            forced_join_order=True,
-            rows=rewritten.rows,
-            cost=rewritten.cost,
-            join_tree=rewritten.join_tree,
-            plan=rewritten.raw,
-        ),
+        original=_engine_explain(body.sql, original, forced_join_order=False),
+        rewrite=_engine_explain(rewrite.sql, rewritten, forced_join_order=True),
+    )
+
+
+def _engine_explain(sql: str, result: ExplainResult, *, forced_join_order: bool) -> EngineExplain:
+    return EngineExplain(
+        sql=sql,
+        forced_join_order=forced_join_order,
+        rows=result.rows,
+        cost=result.cost,
+        join_tree=result.join_tree,
+        plan=result.raw,
     )
 
 
