@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import uuid
+from typing import Any
 
 from fastapi.responses import JSONResponse, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
-from server.api.problems import Problem
+from server.api.problems import Problem, responses
 from server.api.schemas.jobs import JobAccepted
 from server.api.sse import job_events
 from server.api.state import ApiState
-from server.jobs.store import Job, JobKind, JobStateError, JobStore
+from server.jobs.store import Job, JobKind, JobStateError
 
 
 async def get_job(state: ApiState, job_id: uuid.UUID, kind: JobKind) -> Job:
@@ -29,21 +30,34 @@ def accepted(job: Job, location: str) -> JSONResponse:
     return JSONResponse(body.model_dump(mode="json"), status_code=202, headers={"Location": location})
 
 
-def events_response(store: JobStore, job: Job, last_event_id: str | None) -> StreamingResponse:
+SSE_RESPONSES: dict[int | str, dict[str, Any]] = {
+    **responses(401, 404, 422),
+    200: {"content": {"text/event-stream": {}}, "description": "SSE"},
+}
+"""OpenAPI `responses=` of a job's events route."""
+
+
+async def events_response(
+    state: ApiState, job_id: uuid.UUID, kind: JobKind, last_event_id: str | None
+) -> StreamingResponse:
+    """The SSE stream of a `kind` job's events after `last_event_id` (404 for no such job, 422 for a bad id)."""
+    job = await get_job(state, job_id, kind)
     after = 0
     if last_event_id:
         if not last_event_id.isdigit():
             raise Problem(422, "Invalid request", "Last-Event-ID must be an event id", field="header.Last-Event-ID")
         after = int(last_event_id)
     return StreamingResponse(
-        job_events(store, job.id, after=after),
+        job_events(state.store, job.id, after=after),
         media_type="text/event-stream",
         headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
     )
 
 
-async def cancel_job(store: JobStore, job_id: uuid.UUID) -> Job:
+async def cancel_job(state: ApiState, job_id: uuid.UUID, kind: JobKind) -> Job:
+    """Cancel a `kind` job (404 for no such job, 409 for one already finished)."""
+    await get_job(state, job_id, kind)
     try:
-        return await run_in_threadpool(store.request_cancel, job_id)
+        return await run_in_threadpool(state.store.request_cancel, job_id)
     except JobStateError as exc:
         raise Problem(409, "Conflict", str(exc), field="job_id") from None

@@ -20,7 +20,7 @@ from connectors import quote_ident
 from connectors.base import Connector
 from server.api.auth import require_token
 from server.api.catalog import require_absent, require_columns, require_table
-from server.api.jobs_http import accepted, cancel_job, events_response, get_job
+from server.api.jobs_http import SSE_RESPONSES, accepted, cancel_job, events_response, get_job
 from server.api.problems import Problem, responses
 from server.api.schemas.cleaning import CleaningJobView, CleaningRequest, ProgramView
 from server.api.schemas.jobs import JobAccepted
@@ -94,14 +94,13 @@ async def status(job_id: uuid.UUID, request: Request) -> CleaningJobView:
 @router.get(
     "/{job_id}/events",
     response_class=StreamingResponse,
-    responses={**responses(401, 404, 422), 200: {"content": {"text/event-stream": {}}, "description": "SSE"}},
+    responses=SSE_RESPONSES,
 )
 async def events(
     job_id: uuid.UUID, request: Request, last_event_id: Annotated[str | None, Header()] = None
 ) -> StreamingResponse:
     """Server-sent events, one per progress step; the stream ends after the job's final event."""
-    state = get_state(request)
-    return events_response(state.store, await get_job(state, job_id, "cleaning"), last_event_id)
+    return await events_response(get_state(request), job_id, "cleaning", last_event_id)
 
 
 @router.get("/{job_id}/program", response_model=ProgramView, responses=responses(401, 404, 409))
@@ -127,9 +126,7 @@ async def program(job_id: uuid.UUID, request: Request) -> ProgramView:
 @router.post("/{job_id}/cancel", response_model=CleaningJobView, responses=responses(401, 404, 409))
 async def cancel(job_id: uuid.UUID, request: Request) -> CleaningJobView:
     """A queued job is cancelled at once; a running one stops at its search's next step and applies nothing."""
-    state = get_state(request)
-    await get_job(state, job_id, "cleaning")
-    return CleaningJobView.of_cleaning(await cancel_job(state.store, job_id))
+    return CleaningJobView.of_cleaning(await cancel_job(get_state(request), job_id, "cleaning"))
 
 
 def _acknowledge(job_id: uuid.UUID, connector: Connector, store: JobStore) -> CleaningJobView:

@@ -10,7 +10,7 @@ from fastapi.responses import JSONResponse, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
 from server.api.auth import require_token
-from server.api.jobs_http import accepted, cancel_job, events_response, get_job
+from server.api.jobs_http import SSE_RESPONSES, accepted, cancel_job, events_response, get_job
 from server.api.problems import Problem, responses
 from server.api.schemas.jobs import JobAccepted, JobView
 from server.api.schemas.models import ModelView, TrainRequest
@@ -54,17 +54,14 @@ async def training_job(job_id: uuid.UUID, request: Request) -> JobView:
 @router.get(
     "/jobs/{job_id}/events",
     response_class=StreamingResponse,
-    responses={**responses(401, 404, 422), 200: {"content": {"text/event-stream": {}}, "description": "SSE"}},
+    responses=SSE_RESPONSES,
 )
 async def training_events(
     job_id: uuid.UUID, request: Request, last_event_id: Annotated[str | None, Header()] = None
 ) -> StreamingResponse:
-    state = get_state(request)
-    return events_response(state.store, await get_job(state, job_id, "training"), last_event_id)
+    return await events_response(get_state(request), job_id, "training", last_event_id)
 
 
 @router.post("/jobs/{job_id}/cancel", response_model=JobView, responses=responses(401, 404, 409))
 async def cancel_training(job_id: uuid.UUID, request: Request) -> JobView:
-    state = get_state(request)
-    await get_job(state, job_id, "training")
-    return JobView.of(await cancel_job(state.store, job_id))
+    return JobView.of(await cancel_job(get_state(request), job_id, "training"))
