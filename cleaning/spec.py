@@ -162,7 +162,7 @@ class CleaningSpec:
             _check_constraint(c, kinds)
         templates = self.templates or ()
         if self.templates is None or self.derive_templates:
-            templates = _derived_templates(self.constraints, self.key) + templates
+            templates = _derived_templates(self.constraints) + templates
         for t in templates:
             _check_template(t, kinds)
         if self.config.block_by is not None and self.config.block_by not in kinds:
@@ -225,7 +225,7 @@ def _check_template(t: TemplateSpec, kinds: Mapping[str, Kind]) -> None:
         _need(t.where, tpl.attr, kinds, ("float",), "default with stat=mean")
 
 
-def _derived_templates(constraints: tuple[ConstraintSpec, ...], key: str | None) -> tuple[TemplateSpec, ...]:
+def _derived_templates(constraints: tuple[ConstraintSpec, ...]) -> tuple[TemplateSpec, ...]:
     """Templates implied by the constraints when the spec lists none: a repair for each kind of violation."""
     out: list[TemplateSpec] = []
     for c in constraints:

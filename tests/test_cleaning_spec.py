@@ -153,7 +153,7 @@ def test_cli_reports_bad_specs(tmp_path: Path) -> None:
     assert "constraints[0].fd: unknown column 'nowhere'" in result.output
 
 
-def test_clean_table_applies_in_the_engine(tmp_path: Path) -> None:
+def test_clean_table_applies_in_the_engine() -> None:
     table = dirty_table(entities=10, rows_per_entity=5, attributes=2, error_rate=0.1, seed=2)
     conn = DuckDBConnector(":memory:")
     conn.load_df("t", table.dirty)
