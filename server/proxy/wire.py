@@ -248,11 +248,6 @@ def error_response(message_text: str, *, code: str = "08P01", severity: str = "E
     return message(b"E", body)
 
 
-def notice_response(message_text: str, *, code: str = "00000", severity: str = "NOTICE") -> bytes:
-    body = b"S" + _cstr(severity) + b"V" + _cstr(severity) + b"C" + _cstr(code) + b"M" + _cstr(message_text) + b"\0"
-    return message(b"N", body)
-
-
 def ready_for_query(status: str) -> bytes:
     return message(b"Z", status.encode())
 
