@@ -30,10 +30,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import matplotlib
-import psycopg
 import sqlglot
-from psycopg import sql as pgsql
-from psycopg.conninfo import conninfo_to_dict, make_conninfo
 from rich.console import Console
 from rich.progress import Progress, track
 from rich.table import Table
@@ -41,6 +38,7 @@ from rich.table import Table
 from bench.results import RESULTS, save_figure
 from connectors import Connector, Settings
 from connectors.duckdb import DuckDBConnector
+from connectors.pg_databases import ensure_database
 from connectors.postgres import PostgresConnector
 from optimizer.cardinality import TextbookEstimator
 from optimizer.context import PlanningContext
@@ -178,12 +176,7 @@ def engine_rows(
 def postgres_database(workload: str, sf: float, server_dsn: str) -> PostgresConnector:
     """A database on `server_dsn` holding the workload at `sf`, created and loaded when missing."""
     name = f"rlqopt_bench_{workload}_sf{sf:g}".replace(".", "_")
-    with psycopg.connect(server_dsn, autocommit=True) as admin:
-        if admin.execute("SELECT 1 FROM pg_database WHERE datname = %s", [name]).fetchone() is None:
-            admin.execute(pgsql.SQL("CREATE DATABASE {}").format(pgsql.Identifier(name)))
-    info = conninfo_to_dict(server_dsn)
-    info["dbname"] = name
-    conn = PostgresConnector(make_conninfo(**info))  # type: ignore[arg-type]
+    conn = PostgresConnector(ensure_database(server_dsn, name))
     if not conn.tables():
         data = Settings().data_dir
         console.print(f"loading {workload} sf {sf:g} into PostgreSQL database {name} ...")

@@ -39,7 +39,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import psycopg
-from psycopg import sql
 from psycopg.conninfo import conninfo_to_dict, make_conninfo
 from rich.console import Console
 from rich.progress import Progress, track
@@ -47,6 +46,7 @@ from rich.table import Table
 
 from bench.results import RESULTS, save_figure
 from connectors import Settings
+from connectors.pg_databases import ensure_database
 from server.proxy.rewriter import fingerprint
 
 PG_BIN = Path("/usr/lib/postgresql/15/bin")
@@ -220,21 +220,11 @@ def _tps_run(target: str, dsn: str, port: int, pid: int | None, clients: int, th
     )
 
 
-def _ensure_database(server_dsn: str, name: str) -> str:
-    with psycopg.connect(server_dsn, autocommit=True) as conn:
-        exists = conn.execute("SELECT 1 FROM pg_database WHERE datname = %s", (name,)).fetchone()
-        if not exists:
-            conn.execute(sql.SQL("CREATE DATABASE {}").format(sql.Identifier(name)))
-    info = conninfo_to_dict(server_dsn)
-    info["dbname"] = name
-    return make_conninfo(**info)  # type: ignore[arg-type]
-
-
 def run_tps(
     server_dsn: str, *, clients: int, threads: int, seconds: int, rounds: int, scale: int, workdir: Path
 ) -> tuple[list[TpsRun], list[TpsRun], str]:
     """Each target gets `rounds` runs of `seconds`, interleaved, so load from elsewhere hits all three alike."""
-    dsn = _ensure_database(server_dsn, "rlqopt_bench_pgbench")
+    dsn = ensure_database(server_dsn, "rlqopt_bench_pgbench")
     info = conninfo_to_dict(dsn)
     direct_port = int(str(info.get("port") or 5432))
     console.print(f"pgbench -i -s {scale} on {info['dbname']}")
@@ -347,7 +337,7 @@ def _job_database(server_dsn: str, sf: float, workdir: Path) -> tuple[str, dict[
 
     with psycopg.connect(server_dsn, autocommit=True) as admin:
         admin.execute("DROP DATABASE IF EXISTS rlqopt_bench_imdb WITH (FORCE)")
-    dsn = _ensure_database(server_dsn, "rlqopt_bench_imdb")
+    dsn = ensure_database(server_dsn, "rlqopt_bench_imdb")
     console.print(f"synthetic IMDB sf={sf} into rlqopt_bench_imdb")
     files = synth.generate_files(sf, 0, workdir / "imdb", show_progress=True)
     target = PostgresConnector(dsn)

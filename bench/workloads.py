@@ -22,7 +22,6 @@ import argparse
 import statistics
 import tempfile
 import time
-import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
@@ -31,8 +30,6 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 import pandas as pd
-import psycopg
-from psycopg import sql
 from rich.console import Console
 from rich.progress import track
 from rich.table import Table
@@ -40,6 +37,7 @@ from rich.table import Table
 from bench.results import RESULTS, save_figure
 from connectors import Connector, QueryTimeout, Settings
 from connectors.duckdb import DuckDBConnector
+from connectors.pg_databases import scratch_database
 from connectors.postgres import PostgresConnector
 from workloads import tpch
 from workloads.imdb import synth
@@ -75,18 +73,12 @@ class OrderRun:
 @contextmanager
 def postgres_database(server_dsn: str) -> Iterator[PostgresConnector]:
     """A PostgresConnector on a database created for this run and dropped after it."""
-    name = f"rlqopt_bench_{uuid.uuid4().hex[:8]}"
-    with psycopg.connect(server_dsn, autocommit=True) as conn:
-        conn.execute(sql.SQL("CREATE DATABASE {}").format(sql.Identifier(name)))
-    info = psycopg.conninfo.conninfo_to_dict(server_dsn)
-    info["dbname"] = name
-    pg = PostgresConnector(psycopg.conninfo.make_conninfo(**info))  # type: ignore[arg-type]
-    try:
-        yield pg
-    finally:
-        pg.close()
-        with psycopg.connect(server_dsn, autocommit=True) as conn:
-            conn.execute(sql.SQL("DROP DATABASE IF EXISTS {} WITH (FORCE)").format(sql.Identifier(name)))
+    with scratch_database(server_dsn, "bench") as dsn:
+        pg = PostgresConnector(dsn)
+        try:
+            yield pg
+        finally:
+            pg.close()
 
 
 def timed_query(conn: Connector, text: str, repeats: int, timeout_s: float) -> tuple[int, bool, float]:

@@ -13,16 +13,15 @@ import glob
 import os
 import shutil
 import tempfile
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
 import psycopg
 import pytest
-from psycopg import sql
 
 from connectors import Settings
 from connectors.duckdb import DuckDBConnector
+from connectors.pg_databases import scratch_database
 from connectors.postgres import PostgresConnector
 
 pytest_plugins = ["tests.workload_fixtures"]
@@ -91,14 +90,8 @@ def pg_server_dsn() -> Iterator[str]:
 @pytest.fixture(scope="session")
 def pg_dsn(pg_server_dsn: str) -> Iterator[str]:
     """A DSN for a database created for this test session and dropped after it."""
-    name = f"rlqopt_test_{uuid.uuid4().hex[:10]}"
-    with psycopg.connect(pg_server_dsn, autocommit=True) as conn:
-        conn.execute(sql.SQL("CREATE DATABASE {}").format(sql.Identifier(name)))
-    info = psycopg.conninfo.conninfo_to_dict(pg_server_dsn)
-    info["dbname"] = name
-    yield psycopg.conninfo.make_conninfo(**info)  # type: ignore[arg-type]
-    with psycopg.connect(pg_server_dsn, autocommit=True) as conn:
-        conn.execute(sql.SQL("DROP DATABASE IF EXISTS {} WITH (FORCE)").format(sql.Identifier(name)))
+    with scratch_database(pg_server_dsn, "test") as dsn:
+        yield dsn
 
 
 @pytest.fixture(scope="session")

@@ -7,16 +7,14 @@ never collide with another fixture's or another session's; each DuckDB fixture i
 
 from __future__ import annotations
 
-import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-import psycopg
 import pytest
-from psycopg import sql
 
 from connectors.duckdb import DuckDBConnector
+from connectors.pg_databases import scratch_database
 from connectors.postgres import PostgresConnector
 from workloads import tpch
 from workloads.imdb import synth
@@ -31,22 +29,8 @@ TPCH_SF = 0.01
 
 
 @contextmanager
-def _fresh_database(server_dsn: str, prefix: str) -> Iterator[str]:
-    name = f"rlqopt_{prefix}_{uuid.uuid4().hex[:8]}"
-    with psycopg.connect(server_dsn, autocommit=True) as conn:
-        conn.execute(sql.SQL("CREATE DATABASE {}").format(sql.Identifier(name)))
-    info = psycopg.conninfo.conninfo_to_dict(server_dsn)
-    info["dbname"] = name
-    try:
-        yield psycopg.conninfo.make_conninfo(**info)  # type: ignore[arg-type]
-    finally:
-        with psycopg.connect(server_dsn, autocommit=True) as conn:
-            conn.execute(sql.SQL("DROP DATABASE IF EXISTS {} WITH (FORCE)").format(sql.Identifier(name)))
-
-
-@contextmanager
 def _postgres_with(server_dsn: str, prefix: str, files: dict[str, Path], loader: Loader) -> Iterator[PostgresConnector]:
-    with _fresh_database(server_dsn, prefix) as dsn:
+    with scratch_database(server_dsn, prefix) as dsn:
         conn = PostgresConnector(dsn)
         try:
             loader(conn, files, show_progress=False)
