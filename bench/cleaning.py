@@ -32,13 +32,13 @@ from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
 
+from bench.engines import available_engines
 from bench.results import RESULTS, save_figure
 from cleaning import Program, compile_sql, compile_unfused, optimise, parse_spec, search
 from cleaning.search import search_block
 from cleaning.spec import BoundSpec
 from cleaning.synthetic import DirtyTable, dirty_table
-from connectors import Connector, ConnectorError, Settings, quote_ident
-from connectors.duckdb import DuckDBConnector
+from connectors import Connector, quote_ident
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -128,15 +128,7 @@ def bench_fusion(rows: int, sample_entities: int, reps: int, seed: int) -> None:
     found = search(sample.dirty, bound.quality, bound.templates, bound.config)
     program = optimise(found.program, sample.dirty)
     console.print(f"(a) program: {len(program)} steps; table: {len(big.dirty)} rows")
-    conns: list[Connector] = [DuckDBConnector(":memory:")]
-    try:
-        from connectors.postgres import PostgresConnector
-
-        pg = PostgresConnector(Settings().pg_dsn)
-        pg.fetch("SELECT 1")
-        conns.append(pg)
-    except ConnectorError as exc:
-        console.print(f"[yellow]PostgreSQL unavailable, fusion measured on DuckDB only:[/yellow] {exc}")
+    conns = available_engines(console, "fusion measured")
     lengths = sorted({n for n in (1, 10, 50, len(program)) if n <= len(program)})
     results: list[dict[str, Any]] = []
     base = f"fusion_base_{uuid.uuid4().hex[:6]}"

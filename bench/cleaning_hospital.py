@@ -28,14 +28,14 @@ import pandas as pd
 from rich.console import Console
 from rich.table import Table
 
+from bench.engines import available_engines
 from bench.results import RESULTS, save_figure
 from cleaning import Program, compile_sql, optimise, parse_spec, search
 from cleaning.compile import schedule
 from cleaning.evaluation import RepairScores, repair_scores
 from cleaning.quality import CountingQuality, QualityFunction
 from cleaning.search import SearchResult
-from connectors import Connector, ConnectorError, Settings, quote_ident
-from connectors.duckdb import DuckDBConnector
+from connectors import Connector, Settings, quote_ident
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -111,19 +111,6 @@ def sql_matches(conn: Connector, program: Program, dirty: pd.DataFrame, repaired
     return bool((got.astype(str).to_numpy() == repaired.astype(str).to_numpy()).all())
 
 
-def engines() -> list[Connector]:
-    conns: list[Connector] = [DuckDBConnector(":memory:")]
-    try:
-        from connectors.postgres import PostgresConnector
-
-        pg = PostgresConnector(Settings().pg_dsn)
-        pg.fetch("SELECT 1")
-        conns.append(pg)
-    except ConnectorError as exc:
-        console.print(f"[yellow]PostgreSQL unavailable, SQL checked on DuckDB only:[/yellow] {exc}")
-    return conns
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--variant", action="append", help="run only these variants")
@@ -133,7 +120,7 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"hospital dataset not found at {hospital_dir} (set RLQOPT_SHARED_DIR)")
     dirty, clean = load(hospital_dir)
     specs = {k: v for k, v in variants(hospital_dir).items() if not args.variant or k in args.variant}
-    conns = engines()
+    conns = available_engines(console, "SQL checked")
     outcomes: list[Outcome] = []
     checks: dict[str, dict[str, bool]] = {}
     for name, spec in specs.items():
