@@ -21,6 +21,7 @@ from cleaning import CleaningError, clean_table, load_spec
 from cleaning.search import SearchProgress
 from connectors import Connector, ConnectorError, Settings, connect, quote_qualified
 from server.commands.engine_options import Backend, Database, Dsn, engine_overrides
+from server.commands.errors import cli_error
 
 console = Console()
 
@@ -77,8 +78,7 @@ def clean(
             console.print(f"cleaned CSV written to {target}")
         conn.close()
     except (CleaningError, ConnectorError) as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from None
+        raise cli_error(console, exc) from None
     console.rule("program")
     console.print(str(outcome.program), markup=False)
     console.rule(f"SQL ({len(outcome.statements)} statements)")

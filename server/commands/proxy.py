@@ -13,6 +13,7 @@ import typer
 from rich.console import Console
 
 from connectors import Settings
+from server.commands.errors import cli_error
 from server.proxy.build import build_proxy
 from server.proxy.server import new_event_loop
 
@@ -58,11 +59,9 @@ def proxy(
             planning_budget_s=planning_budget_s,
         )
     except (OSError, ssl.SSLError) as exc:  # unreadable or mismatched certificate/key
-        console.print(f"[red]error:[/red] cannot load TLS certificate {tls_cert} / key {tls_key}: {exc}")
-        raise typer.Exit(2) from None
+        raise cli_error(console, f"cannot load TLS certificate {tls_cert} / key {tls_key}: {exc}") from None
     except Exception as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from None
+        raise cli_error(console, exc) from None
     config = server.config
     target = f"DuckDB {database}" if config.backend == "duckdb" else f"{config.upstream_host}:{config.upstream_port}"
     console.print(f"rlqopt proxy on {host}:{port} -> {target}; connect with: psql -h {host} -p {port} -U postgres")
@@ -70,8 +69,7 @@ def proxy(
         with contextlib.suppress(KeyboardInterrupt), asyncio.Runner(loop_factory=new_event_loop) as runner:
             runner.run(server.serve_forever())
     except OSError as exc:  # typically: the port is taken
-        console.print(f"[red]error:[/red] cannot listen on {host}:{port}: {exc}")
-        raise typer.Exit(2) from None
+        raise cli_error(console, f"cannot listen on {host}:{port}: {exc}") from None
 
 
 if __name__ == "__main__":  # `python -m server.commands.proxy`: the same command without the rest of the CLI

@@ -11,6 +11,7 @@ from rich.table import Table
 
 from connectors import ConnectorError, Settings, connect
 from server.commands.engine_options import Backend, Database, Dsn, engine_overrides, require_duckdb_file
+from server.commands.errors import cli_error
 
 console = Console()
 
@@ -32,8 +33,7 @@ def query(
         elapsed = time.perf_counter() - start
         conn.close()
     except ConnectorError as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from None
+        raise cli_error(console, exc) from None
     table = Table(*result.columns)
     for row in result.rows[:max_rows]:
         table.add_row(*("NULL" if v is None else str(v) for v in row))

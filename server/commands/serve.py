@@ -22,6 +22,7 @@ from rich.console import Console
 from connectors import ConnectorError, Settings, connect
 from connectors.base import Connector
 from server.commands.engine_options import Backend, Database, require_duckdb_file
+from server.commands.errors import cli_error
 from server.jobs.migrate import migrate as apply_migrations
 from server.jobs.store import JobStore, jobs_dsn
 from server.jobs.worker import Worker
@@ -48,8 +49,7 @@ def _settings(**overrides: Any) -> Settings:
     try:
         return Settings(**given)
     except ValueError as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from None
+        raise cli_error(console, exc) from None
 
 
 def _open(settings: Settings) -> tuple[JobStore, Connector]:
@@ -62,8 +62,7 @@ def _open(settings: Settings) -> tuple[JobStore, Connector]:
         require_duckdb_file(settings)
         return store, connect(settings)
     except ConnectorError as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from None
+        raise cli_error(console, exc) from None
 
 
 def _worker(settings: Settings, store: JobStore, connector: Connector) -> Worker:
@@ -83,8 +82,7 @@ def migrate(jobs_dsn_opt: JobsDsn = None, dsn: Dsn = None) -> None:
     try:
         applied = apply_migrations(jobs_dsn(settings))
     except ConnectorError as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from None
+        raise cli_error(console, exc) from None
     names = ", ".join(f"{m.version:04d}_{m.name}" for m in applied) or "nothing (up to date)"
     console.print(f"migrations applied: {names}")
 

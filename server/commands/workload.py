@@ -18,6 +18,7 @@ from connectors import Connector, ConnectorError, Settings
 from connectors.base import Dialect
 from connectors.duckdb import DuckDBConnector
 from connectors.postgres import PostgresConnector
+from server.commands.errors import cli_error
 
 if TYPE_CHECKING:
     from workloads.loading import LoadReport
@@ -62,11 +63,6 @@ def _cache_dir(sf: float, data_dir: Path | None, name: str) -> Path:
     return (data_dir or Settings().data_dir) / name
 
 
-def _fail(exc: Exception) -> typer.Exit:
-    console.print(f"[red]error:[/red] {exc}")
-    return typer.Exit(2)
-
-
 def _report(title: str, rows: dict[str, int], seconds: float) -> None:
     table = Table("table", "rows", title=title)
     for name, n in rows.items():
@@ -94,7 +90,7 @@ def tpch_data(
         files = tpch.generate(sf, _cache_dir(sf, data_dir, f"tpch-sf{_sf_label(sf)}"))
         report = _load_into(engine, database, dsn, lambda conn: tpch.load_tpch(conn, files))
     except (ConnectorError, ValueError) as exc:
-        raise _fail(exc) from None
+        raise cli_error(console, exc) from None
     _report(f"TPC-H sf={sf:g} on {engine}", report.rows, report.total_seconds)
 
 
@@ -128,7 +124,7 @@ def tpch_queries(
         else:
             stream = list(tpch.generate_queries(queries, seed, sf=sf, dialect=target, templates_used=chosen))
     except (ValueError, tpch.ParameterError) as exc:
-        raise _fail(exc) from None
+        raise cli_error(console, exc) from None
     out = output.open("w") if output else sys.stdout
     try:
         for i, q in enumerate(stream):
@@ -157,7 +153,7 @@ def imdb_synth(
         files = synth.generate_files(sf, seed, _cache_dir(sf, data_dir, f"imdb-synth-sf{_sf_label(sf)}-seed{seed}"))
         report = _load_into(engine, database, dsn, lambda conn: synth.load_imdb_synth(conn, files))
     except (ConnectorError, ValueError) as exc:
-        raise _fail(exc) from None
+        raise cli_error(console, exc) from None
     _report(f"synthetic IMDB sf={sf:g} seed={seed} on {engine}", report.rows, report.total_seconds)
 
 
@@ -177,7 +173,7 @@ def imdb_real(
         imdb_csv.csv_files(csv_dir)  # fail on a missing folder before connecting
         report = _load_into(engine, database, dsn, lambda conn: imdb_csv.load_real_imdb(conn, csv_dir))
     except ConnectorError as exc:
-        raise _fail(exc) from None
+        raise cli_error(console, exc) from None
     _report(f"IMDB on {engine}", report.rows, report.total_seconds)
 
 
@@ -193,7 +189,7 @@ def job_splits(
     try:
         path = splits.write_splits(job_dir)
     except ConnectorError as exc:
-        raise _fail(exc) from None
+        raise cli_error(console, exc) from None
     console.print(f"wrote {path}")
 
 
@@ -210,5 +206,5 @@ def job_filters(
     try:
         path = harvest.write_filters(load_queries(job_dir))
     except ConnectorError as exc:
-        raise _fail(exc) from None
+        raise cli_error(console, exc) from None
     console.print(f"wrote {path}")
