@@ -166,10 +166,7 @@ class JobStore:
             [job_id],
         )
         if job is None:
-            current = self.get(job_id)
-            if current is None:
-                raise KeyError(job_id)
-            raise JobStateError(f"job {job_id} is already {current.status}")
+            raise self._refusal(job_id, "job {id} is already {status}")
         return job
 
     def acknowledge(self, job_id: uuid.UUID) -> Job:
@@ -179,11 +176,15 @@ class JobStore:
             [job_id],
         )
         if job is None:
-            current = self.get(job_id)
-            if current is None:
-                raise KeyError(job_id)
-            raise JobStateError(f"only a succeeded job can be acknowledged; job {job_id} is {current.status}")
+            raise self._refusal(job_id, "only a succeeded job can be acknowledged; job {id} is {status}")
         return job
+
+    def _refusal(self, job_id: uuid.UUID, why: str) -> Exception:
+        """Why a guarded UPDATE matched no row: KeyError for no such job, else `why` (with {id}, {status})."""
+        current = self.get(job_id)
+        if current is None:
+            return KeyError(job_id)
+        return JobStateError(why.format(id=job_id, status=current.status))
 
     # -- the worker's side ----------------------------------------------
 
