@@ -243,22 +243,22 @@ def _derived_templates(constraints: tuple[ConstraintSpec, ...]) -> tuple[Templat
 # -- parsing -----------------------------------------------------------------
 
 
-def _fd(body: Any, where: str) -> QualityFunction:
+def _parsed_text(body: Any, where: str, parse: Callable[[str], QualityFunction], expected: str) -> QualityFunction:
+    """A constraint written as text: the parser's ValueError becomes a SpecError naming `where`."""
     if not isinstance(body, str):
-        raise SpecError(where, f"expected an FD string like 'A ⇒ B', got {body!r}")
+        raise SpecError(where, f"expected {expected}, got {body!r}")
     try:
-        return parse_fd(body)
+        return parse(body)
     except ValueError as exc:
         raise SpecError(where, str(exc)) from None
+
+
+def _fd(body: Any, where: str) -> QualityFunction:
+    return _parsed_text(body, where, parse_fd, "an FD string like 'A ⇒ B'")
 
 
 def _dc(body: Any, where: str) -> QualityFunction:
-    if not isinstance(body, str):
-        raise SpecError(where, f"expected a denial constraint string, got {body!r}")
-    try:
-        return parse_dc(body)
-    except ValueError as exc:
-        raise SpecError(where, str(exc)) from None
+    return _parsed_text(body, where, parse_dc, "a denial constraint string")
 
 
 def _domain(body: Any, where: str) -> QualityFunction:
