@@ -52,10 +52,10 @@ def _check_workload(conn: Connector, queries: dict[str, str], min_relations: int
     return checked
 
 
-def _job(dialect: str) -> dict[str, str]:
+def _job(dialect: str, job_dir: Path) -> dict[str, str]:
     from workloads.job.queries import load_queries
 
-    return load_queries(dialect=dialect)  # type: ignore[arg-type]
+    return load_queries(job_dir, dialect=dialect)  # type: ignore[arg-type]
 
 
 def _tpch(dialect: str) -> dict[str, str]:
@@ -67,7 +67,7 @@ def _tpch(dialect: str) -> dict[str, str]:
 @pytest.mark.parametrize("engine", ["duckdb", "postgres"])
 def test_job_rewrites_keep_results(engine: str, request: pytest.FixtureRequest, job_dir: Path) -> None:
     conn: Connector = request.getfixturevalue("imdb_small_duck" if engine == "duckdb" else "imdb_small_pg")
-    queries = _job(engine)
+    queries = _job(engine, job_dir)
     assert len(queries) == 113
     # Every JOB query is rewritten under every enumerator.
     assert _check_workload(conn, queries, min_relations=3) == 113 * len(ENUMERATORS)
@@ -87,7 +87,7 @@ def test_every_job_query_has_a_connected_graph_of_all_its_relations(job_dir: Pat
     conn.execute((job_dir / "schema.sql").read_text())
     catalog = Catalog(conn)
     sizes = []
-    for name, sql in _job("postgres").items():
+    for name, sql in _job("postgres", job_dir).items():
         tree = sqlglot.parse_one(sql, read="postgres")
         assert isinstance(tree, exp.Select)
         (found,) = find_blocks(tree, catalog.columns)

@@ -12,6 +12,7 @@ import math
 from collections import Counter
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import psycopg
@@ -67,10 +68,12 @@ def _rewritten_by_plan_query(conn: PostgresConnector, queries: dict[str, str]) -
     return {name for name, text in queries.items() if plan_query(text, dialect="postgres", connector=conn).changed}
 
 
-def test_every_job_query_through_the_proxy(imdb_small_pg: PostgresConnector, caplog: pytest.LogCaptureFixture) -> None:
+def test_every_job_query_through_the_proxy(
+    imdb_small_pg: PostgresConnector, caplog: pytest.LogCaptureFixture, job_dir: Path
+) -> None:
     from workloads.job.queries import load_queries
 
-    queries = load_queries(dialect="postgres")
+    queries = load_queries(job_dir, dialect="postgres")
     assert len(queries) == 113
     rewritten = _run_all(imdb_small_pg, queries, caplog)
     assert rewritten == set(queries)  # every JOB query has 4 or more relations and is rewritten
