@@ -25,12 +25,11 @@ from optimizer.cardinality import TextbookEstimator
 from optimizer.context import PlanningContext
 from optimizer.cost_models import get_cost_model, plan_cost
 from optimizer.enumerators import enumerate_plan
-from optimizer.featurize import Featurizer, Schema
+from optimizer.featurize import Schema
 from optimizer.learned import (
     LearnedModel,
     LearnedPlanner,
     TrainConfig,
-    featurizer_config,
     featurizer_for,
     fit,
     geometric_mean,
@@ -39,9 +38,10 @@ from optimizer.learned import (
     relative_costs,
     sample_workload,
 )
+from optimizer.model_store import featurizer_of
 from optimizer.plan import Plan, render
 from optimizer.rewrite import apply_plans, find_blocks
-from rl import ModelLoadError, read_manifest
+from rl import ModelLoadError
 
 console = Console()
 
@@ -183,13 +183,6 @@ def train(
     console.print(f"model saved to {target}")
 
 
-def _model_featurizer(model_dir: Path, conn: Connector) -> Featurizer:
-    manifest = read_manifest(model_dir)
-    estimator = TextbookEstimator(conn)
-    schema = Schema.from_catalog(conn.tables(), estimator.catalog)
-    return Featurizer(schema, **featurizer_config(manifest["featurizer"]))
-
-
 def plan(
     sql_text: Annotated[str, typer.Argument(metavar="SQL", help="The query to plan.")],
     model_dir: Annotated[Path, typer.Option("--model", help="A directory written by `rlqopt train`.")],
@@ -201,7 +194,7 @@ def plan(
     """Plan every reorderable block of a query with a trained model; print the plan, its cost and the SQL."""
     try:
         conn = open_connector(backend, database, dsn)
-        featurizer = _model_featurizer(model_dir, conn)
+        featurizer = featurizer_of(model_dir, conn)
         learned = LearnedModel.load(model_dir, featurizer)
     except (ConnectorError, ModelLoadError, ValueError) as exc:
         console.print(f"[red]error:[/red] {exc}")
