@@ -156,30 +156,33 @@ class TextbookEstimator:
         return self._prepare(graph).rows[rel]
 
     def estimate(self, graph: QueryGraph, mask: int) -> Estimate:
+        """Union-find over the equality edges inside ``mask``, dividing as classes merge.
+
+        Merging two classes whose smallest NDVs are m_a and m_b divides by max(m_a, m_b): that turns
+        the parts' products of all but their smallest NDV into the merged class's (1/max(NDV) for
+        a single edge). So the
+        class rule costs one pass over the edges, with no per-class grouping or sorting; DP calls
+        this once per connected subset, hundreds of thousands of times at 17 relations.
+        """
         p = self._prepare(graph)
         rows = 1.0
         for i in bits(mask):
             rows *= p.rows[i]
-        parent: dict[int, int] = {}
-
-        def find(x: int) -> int:
-            while parent.get(x, x) != x:
-                x = parent[x]
-            return x
+        parent: dict[int, int] = {}  # column -> its parent; roots are absent
+        low: dict[int, float] = {}  # root -> the smallest NDV of its class, once it has merged
 
         for emask, a, b in p.equi:
-            if emask & mask == emask:
-                ra, rb = find(a), find(b)
-                parent.setdefault(a, a)
-                parent.setdefault(b, b)
-                if ra != rb:
-                    parent[ra] = rb
-        groups: dict[int, list[float]] = {}
-        for col in parent:
-            groups.setdefault(find(col), []).append(p.ndvs[col])
-        for group in groups.values():
-            for ndv in sorted(group, reverse=True)[:-1]:
-                rows /= ndv
+            if emask & mask != emask:
+                continue
+            while a in parent:
+                a = parent[a]
+            while b in parent:
+                b = parent[b]
+            if a != b:
+                ndv_a, ndv_b = low.get(a, p.ndvs[a]), low.get(b, p.ndvs[b])
+                rows /= max(ndv_a, ndv_b)
+                parent[a] = b
+                low[b] = min(ndv_a, ndv_b)
         for emask, sel in p.others:
             if emask & mask == emask:
                 rows *= sel

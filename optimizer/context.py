@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from optimizer.cardinality import Estimator
 from optimizer.graph import QueryGraph
 
@@ -18,15 +20,11 @@ class PlanningContext:
         self.graph = graph
         self.estimator = estimator
         estimator.prepare(graph)
-        self._rows: dict[int, float] = {}
+        # rows(mask): estimated rows of the sub-join over mask. The memo's own __getitem__, because cost
+        # models call it millions of times in a 17-relation DP and a hit is then one C-level dict lookup.
+        self.rows: Callable[[int], float] = _RowsMemo(graph, estimator).__getitem__
         self.probe_index = tuple(self._probe_index(i) for i in range(graph.n))
         self.base_rows = tuple(self._base_rows(i) for i in range(graph.n))
-
-    def rows(self, mask: int) -> float:
-        hit = self._rows.get(mask)
-        if hit is None:
-            hit = self._rows[mask] = self.estimator.estimate(self.graph, mask).rows
-        return hit
 
     def _base_rows(self, i: int) -> float:
         """Unfiltered rows of a base table; a derived table or fixed unit counts its own rows."""
@@ -50,3 +48,16 @@ class PlanningContext:
     def selection_factor(self, i: int) -> float:
         """δ_r: the fraction of relation i's rows its local predicates keep (the featuriser's scaling)."""
         return min(1.0, self.rows(1 << i) / max(1.0, self.base_rows[i]))
+
+
+class _RowsMemo(dict[int, float]):
+    """Sub-join rows by bitmask, asking the estimator only on a miss."""
+
+    def __init__(self, graph: QueryGraph, estimator: Estimator) -> None:
+        super().__init__()
+        self.graph = graph
+        self.estimator = estimator
+
+    def __missing__(self, mask: int) -> float:
+        rows = self[mask] = self.estimator.estimate(self.graph, mask).rows
+        return rows
