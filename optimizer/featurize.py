@@ -109,9 +109,10 @@ class QueryEncoding:
     rel_attrs: np.ndarray  # [n, |A|] delta-scaled one-hots of each relation's attributes
     rel_indexed: np.ndarray  # [n, |A|] 1 where the relation (a base table) has an index on the attribute
     base: np.ndarray  # [n] bool: the vertex is a plain base table
-    edge_masks: tuple[int, ...]  # bitmask of the two relations of each edge
-    edge_slots: tuple[np.ndarray, ...]  # [|A| + 4] V_cond slot of each edge
-    edge_order: tuple[tuple[int, int], ...]  # sort key of each edge's slot
+    # Edges in V_cond slot order (by their lowest, then highest attribute), sorted once per query
+    # rather than once per contraction step.
+    edge_masks: np.ndarray  # [E] int64 bitmask of the two relations of each edge
+    edge_slots: np.ndarray  # [E, |A| + 4] V_cond slot of each edge
     state: np.ndarray  # [|A|] A_G
 
 
@@ -216,13 +217,13 @@ class Featurizer:
                     table, column = self.attributes[hot].split(".", 1)
                     if table == rel.table.lower() and (table, column) in self.schema.indexed:
                         rel_indexed[r, hot] = 1.0
+        order = sorted(range(len(graph.edges)), key=lambda j: edge_order[j])
         return QueryEncoding(
             rel_attrs=rel_attrs,
             rel_indexed=rel_indexed,
             base=base,
-            edge_masks=tuple(e.mask for e in graph.edges),
-            edge_slots=tuple(edge_slots),
-            edge_order=tuple(edge_order),
+            edge_masks=np.array([graph.edges[j].mask for j in order], dtype=np.int64),
+            edge_slots=np.stack([edge_slots[j] for j in order]) if order else np.zeros((0, a + len(COND_OPS))),
             state=rel_attrs.max(axis=0) if graph.n else np.zeros(a, np.float32),
         )
 
@@ -251,14 +252,12 @@ class Featurizer:
         lefts = np.array([p[0] for p in pairs], dtype=np.int64)
         rights = np.array([p[1] for p in pairs], dtype=np.int64)
         vertices = sorted({m for pair in pairs for m in pair})  # each vertex's vector once per call
-        vectors = np.stack([_rows_max(enc.rel_attrs, m) for m in vertices])
+        vectors = _vertex_vectors(enc.rel_attrs, vertices)
         out[:, :a] = vectors[np.searchsorted(vertices, lefts)]
         out[:, a : 2 * a] = vectors[np.searchsorted(vertices, rights)]
         offset = 2 * a
-        if enc.edge_masks:
-            order = sorted(range(len(enc.edge_masks)), key=lambda j: enc.edge_order[j])
-            edge_masks = np.array([enc.edge_masks[j] for j in order], dtype=np.int64)
-            slot_rows = np.stack([enc.edge_slots[j] for j in order])
+        if enc.edge_masks.size:
+            edge_masks, slot_rows = enc.edge_masks, enc.edge_slots
             # An edge is binary, so touching both inputs means one end in each; columns are in slot order.
             between = ((edge_masks[None, :] & lefts[:, None]) != 0) & ((edge_masks[None, :] & rights[:, None]) != 0)
             rank = np.cumsum(between, axis=1) - 1
@@ -298,9 +297,14 @@ def max_predicates_of(graphs: Iterable[QueryGraph]) -> int:
     return most
 
 
-def _rows_max(matrix: np.ndarray, mask: int) -> np.ndarray:
-    rows = [i for i in range(mask.bit_length()) if mask >> i & 1]
-    out: np.ndarray = matrix[rows].max(axis=0)
+def _vertex_vectors(rel_attrs: np.ndarray, vertices: Sequence[int]) -> np.ndarray:
+    """[V, |A|]: per vertex mask, the element-wise max of its relations' rows, in one array operation.
+
+    Entries are deltas in [0, 1], so zeroing the rows outside a vertex leaves its max unchanged.
+    """
+    shifts = np.arange(rel_attrs.shape[0], dtype=np.int64)
+    member = ((np.asarray(vertices, dtype=np.int64)[:, None] >> shifts) & 1).astype(rel_attrs.dtype)
+    out: np.ndarray = (member[:, :, None] * rel_attrs[None, :, :]).max(axis=1)
     return out
 
 
