@@ -128,7 +128,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"--updates {args.updates}`"
     )
     intro = (
-        f"TPC-H on `{args.database.name}` (DuckDB, parameters for sf {args.sf}), textbook estimator, features "
+        f"TPC-H on `{args.database.name}` (DuckDB, built by `.venv/bin/rlqopt workload tpch-data --sf {args.sf} "
+        f"--engine duckdb --database {args.database}`; parameters for sf {args.sf}), textbook estimator, features "
         f"V_rel + V_cond + index block + cardinality block. Templates planned (largest reorderable block has >= 2 "
         f"relations): {templates}; relations per block: {sorted({g.n for g in graphs.values()})}. "
         f"{len(train)} training queries (seed 0), {len(test)} held-out (seed 1). Held-out kinds: `params` = same "
