@@ -14,9 +14,10 @@ regressed in log space relative to the query's own left-deep optimum (or,
 optionally, to the best candidate of the same state), so queries whose costs
 differ by orders of magnitude weigh alike.
 
-Planning (`LearnedPlanner`): featurise every candidate of the current state in
-one matrix, score it with one forward pass, contract the argmin, repeat. That
-is n - 1 batched inferences instead of a DP over every connected subset.
+Planning (`LearnedPlanner`): featurise the candidates of the current state that
+are new (those involving the vertex just formed; the rest keep their Q) in one
+matrix, score them with one forward pass, contract the argmin, repeat. That is
+n - 1 batched inferences instead of a DP over every connected subset.
 """
 
 from __future__ import annotations
@@ -426,7 +427,12 @@ class LearnedPlan:
 
 
 class LearnedPlanner:
-    """Greedy descent on predicted Q with one batched forward pass per contraction step."""
+    """Greedy descent on predicted Q with one batched forward pass per contraction step.
+
+    A candidate's features, and so its Q, depend only on its two input masks and the query (the state
+    vector A_G is fixed per query), so a pair that survives a contraction keeps its Q: each step
+    featurises and scores only the pairs that involve the vertex just formed.
+    """
 
     name = "learned"
 
@@ -443,10 +449,15 @@ class LearnedPlanner:
         state = torch.from_numpy(enc.state)
         plans: dict[int, Plan] = {1 << i: Leaf(i) for i in range(graph.n)}
         vertices = tuple(plans)
+        best = min if self.model.policy.sense == "min" else max  # first of equals: best_index's tie rule
+        q_of: dict[Pair, float] = {}
         while len(vertices) > 1:
             pairs = legal_pairs(graph, vertices)
-            q = self.model.policy.q_values(state, torch.from_numpy(_features(featurizer, enc, ctx, model, pairs)))
-            left, right = pairs[self.model.policy.best_index(q)]
+            new = [pair for pair in pairs if pair not in q_of]
+            if new:
+                q = self.model.policy.q_values(state, torch.from_numpy(_features(featurizer, enc, ctx, model, new)))
+                q_of.update(zip(new, q.tolist(), strict=True))
+            left, right = best(pairs, key=q_of.__getitem__)
             plans[left | right] = Join(plans.pop(left), plans.pop(right))
             vertices = contract(vertices, left, right)
         return LearnedPlan(plans[vertices[0]], time.perf_counter() - start_time)
