@@ -29,16 +29,18 @@ from optimizer.learned import (
     LearnedPlanner,
     LinearCompletion,
     TrainConfig,
+    contract,
     featurizer_config,
     featurizer_for,
     fit,
     legal_pairs,
+    policy_guide,
     q_targets,
     query_graph,
     refine,
     sample,
 )
-from optimizer.plan import render, validate
+from optimizer.plan import Join, Leaf, Plan, render, validate
 from rl import SchemaMismatchError, read_manifest
 from server.cli import app
 from workloads.job.queries import load_queries
@@ -190,6 +192,22 @@ def test_learned_plans_are_valid_for_every_job_query(job: JobSetup, trained: Lea
         result = planner.plan(ctx)
         validate(result.plan, ctx.graph)
         assert np.isfinite(plan_cost(result.plan, trained.cost_model, ctx)), name
+
+
+def test_scoring_only_new_pairs_plans_as_rescoring_every_pair_would(job: JobSetup, trained: LearnedModel) -> None:
+    """The planner reuses the Q of pairs that survive a contraction; greedy on a full rescoring must agree."""
+    planner, guide = LearnedPlanner(trained), policy_guide(trained.policy)
+    for name in ("29a", "28a", "33c", "17a"):
+        ctx = job.contexts[name]
+        enc = trained.featurizer.encode(ctx.graph, [ctx.selection_factor(i) for i in range(ctx.graph.n)])
+        plans: dict[int, Plan] = {1 << i: Leaf(i) for i in range(ctx.graph.n)}
+        vertices = tuple(plans)
+        while len(vertices) > 1:
+            pairs = legal_pairs(ctx.graph, vertices)
+            left, right = pairs[guide(enc.state, trained.featurizer.candidates(enc, pairs))]
+            plans[left | right] = Join(plans.pop(left), plans.pop(right))
+            vertices = contract(vertices, left, right)
+        assert planner.plan(ctx).plan == plans[vertices[0]], name
 
 
 def test_save_load_plan_round_trip_is_identical(job: JobSetup, trained: LearnedModel, tmp_path: Path) -> None:
