@@ -68,7 +68,8 @@ def test_generated_parameters_lie_in_their_domain_for_every_template() -> None:
 def test_generated_queries_run_on_both_engines(tpch_duck: Connector, tpch_pg: Connector) -> None:
     for conn in (tpch_duck, tpch_pg):
         for q in tpch.generate_queries(44, seed=3, sf=0.01, dialect=conn.dialect):
-            conn.fetch(q.sql)
+            assert tpch.violations(q.template, q.params, sf=0.01) == [], (q.template, q.params)
+            assert conn.fetch(q.sql).columns, f"template {q.template} returned no result set on {conn.dialect}"
 
 
 def test_generated_parameters_cover_their_domain() -> None:
