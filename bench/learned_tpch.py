@@ -34,25 +34,19 @@ from optimizer.cardinality import TextbookEstimator
 from optimizer.context import PlanningContext
 from optimizer.cost_models import get_cost_model
 from optimizer.enumerators import enumerate_plan
-from optimizer.extract import ColumnsOf
 from optimizer.featurize import Schema
-from optimizer.graph import QueryGraph
-from optimizer.learned import TrainConfig, featurizer_for, query_graph, sample_workload
-from workloads.tpch.queries import TEMPLATE_IDS, generate_queries
+from optimizer.learned import TrainConfig, featurizer_for, sample_workload
+from workloads.tpch.training import (
+    TEST_PER_TEMPLATE,
+    TEST_SEED,
+    TRAIN_PER_TEMPLATE,
+    TRAIN_SEED,
+    plannable_templates,
+    template_folds,
+    tpch_graphs,
+)
 
 console = Console()
-
-
-def tpch_graphs(
-    columns_of: ColumnsOf, templates: Sequence[int], per_template: int, seed: int, sf: float, prefix: str
-) -> dict[str, tuple[int, QueryGraph]]:
-    """name -> (template, graph) for ``per_template`` generated queries of each template."""
-    out: dict[str, tuple[int, QueryGraph]] = {}
-    seen: dict[int, int] = {}
-    for q in generate_queries(per_template * len(templates), seed, sf=sf, templates_used=tuple(templates)):
-        k = seen[q.template] = seen.get(q.template, -1) + 1
-        out[f"{prefix}-q{q.template:02d}-{k}"] = (q.template, query_graph(q.sql, "postgres", columns_of))
-    return out
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -60,8 +54,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--database", type=Path, required=True, help="DuckDB file from `rlqopt workload tpch-data`")
     parser.add_argument("--sf", type=float, default=0.01, help="scale factor the parameters are drawn for")
     parser.add_argument("--cost-models", default="cm1,cm2,cm3")
-    parser.add_argument("--train-per-template", type=int, default=6)
-    parser.add_argument("--test-per-template", type=int, default=2)
+    parser.add_argument("--train-per-template", type=int, default=TRAIN_PER_TEMPLATE)
+    parser.add_argument("--test-per-template", type=int, default=TEST_PER_TEMPLATE)
     parser.add_argument("--template-folds", type=int, default=2)
     parser.add_argument("--updates", type=int, default=TrainConfig.updates)
     parser.add_argument("--out", type=Path, default=RESULTS)
@@ -70,10 +64,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     conn = DuckDBConnector(args.database, read_only=True)
     estimator = TextbookEstimator(conn)
     columns_of = estimator.catalog.columns
-    probe = tpch_graphs(columns_of, TEMPLATE_IDS, 1, 0, args.sf, "probe")
-    templates = [t for t, g in probe.values() if g.n >= 2]
-    train = tpch_graphs(columns_of, templates, args.train_per_template, 0, args.sf, "train")
-    test = tpch_graphs(columns_of, templates, args.test_per_template, 1, args.sf, "test")
+    templates = plannable_templates(columns_of, args.sf)
+    train = tpch_graphs(columns_of, templates, args.train_per_template, TRAIN_SEED, args.sf, "train")
+    test = tpch_graphs(columns_of, templates, args.test_per_template, TEST_SEED, args.sf, "test")
     graphs = {n: g for n, (_, g) in {**train, **test}.items()}
     template_of = {n: t for n, (t, _) in {**train, **test}.items()}
     schema = Schema.from_catalog(conn.tables(), estimator.catalog)
@@ -81,7 +74,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     config = TrainConfig(updates=args.updates)
     contexts = {n: PlanningContext(g, estimator) for n, g in graphs.items()}
     bench = Bench(graphs, estimator, featurizer, config, contexts)
-    folds = [templates[k :: args.template_folds] for k in range(args.template_folds)]
+    folds = template_folds(templates, args.template_folds)
     splits = [("params", list(train), list(test))] + [
         (f"templates{k}", [n for n in train if template_of[n] not in fold], [n for n in test if template_of[n] in fold])
         for k, fold in enumerate(folds)

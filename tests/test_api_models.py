@@ -77,7 +77,7 @@ def test_training_job_registers_a_model_that_can_be_activated(
 def test_unsupported_training_options_are_rejected(imdb_client: TestClient) -> None:
     for body, field in (
         ({"objective": "latency"}, "body.objective"),
-        ({"workload": "tpch"}, "body.workload"),
+        ({"workload": "tpcds"}, "body.workload"),
         ({"updates": 1}, "body.updates"),
         ({"bogus": 1}, "body.bogus"),
     ):

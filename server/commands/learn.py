@@ -1,7 +1,8 @@
 """`rlqopt train` and `rlqopt plan`: train the DQ learned join optimizer on a workload, and plan with it.
 
-The data the model is trained against (the IMDB tables for JOB) must already
-be loaded: `rlqopt workload imdb-synth` or the real IMDB CSVs. The schema the
+The data the model is trained against must already be loaded: the IMDB tables
+for JOB (`rlqopt workload imdb-synth` or the real IMDB CSVs), the TPC-H tables
+for tpch (`rlqopt workload tpch-data`). The schema the
 featurizer uses is read from that database, so a model refuses to plan on a
 database with a different schema.
 """
@@ -9,6 +10,7 @@ database with a different schema.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
@@ -25,7 +27,9 @@ from optimizer.cardinality import TextbookEstimator
 from optimizer.context import PlanningContext
 from optimizer.cost_models import get_cost_model, plan_cost
 from optimizer.enumerators import enumerate_plan
+from optimizer.extract import ColumnsOf
 from optimizer.featurize import Schema
+from optimizer.graph import QueryGraph
 from optimizer.learned import (
     LearnedModel,
     LearnedPlanner,
@@ -44,6 +48,9 @@ from optimizer.rewrite import apply_plans, find_blocks
 from rl import ModelLoadError
 
 console = Console()
+
+WORKLOADS = ("job", "tpch")
+TPCH_FOLDS = 4  # as many as JOB's, so `--fold` (and the API's fold field) means the same range for both
 
 Backend = Annotated[str | None, typer.Option(help="postgres or duckdb (default: RLQOPT_BACKEND).")]
 Database = Annotated[Path | None, typer.Option(help="DuckDB file holding the workload's tables.")]
@@ -69,37 +76,77 @@ def open_connector(backend: str | None, database: Path | None, dsn: str | None) 
     return DuckDBConnector(settings.duckdb_path, read_only=True)  # planning only reads; others may hold the file
 
 
+@dataclass(frozen=True)
+class WorkloadSplit:
+    """A workload's query graphs (largest reorderable block of each query) and the names trained and held out."""
+
+    graphs: dict[str, QueryGraph]
+    train: list[str]
+    test: list[str]
+
+
 def _progress() -> Progress:
     return Progress(
         TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console
     )
 
 
-def _workload_queries(workload: str, split: str, fold: int) -> tuple[dict[str, str], list[str], list[str]]:
-    if workload != "job":
-        raise typer.BadParameter(
-            f"unknown workload {workload!r}; this command trains on 'job'", param_hint="--workload"
-        )
+def _fold_error(fold: int, folds: int) -> typer.BadParameter:
+    return typer.BadParameter(f"fold must lie in 0..{folds - 1}, got {fold}", param_hint="--fold")
+
+
+def _job_split(columns_of: ColumnsOf, split: str, fold: int) -> WorkloadSplit:
     from workloads.job.queries import load_queries
     from workloads.job.splits import standard_folds, standard_split
 
-    queries = load_queries()
     if split == "random":
         chosen = standard_split()
-    elif split == "cv":
+    else:
         folds = standard_folds()
         if not 0 <= fold < len(folds):
-            raise typer.BadParameter(f"fold must lie in 0..{len(folds) - 1}, got {fold}", param_hint="--fold")
+            raise _fold_error(fold, len(folds))
         chosen = folds[fold]
-    else:
-        raise typer.BadParameter(f"split must be 'random' or 'cv', got {split!r}", param_hint="--split")
-    return queries, chosen.train, chosen.test
+    graphs = {name: query_graph(sql, "postgres", columns_of) for name, sql in load_queries().items()}
+    return WorkloadSplit(graphs, chosen.train, chosen.test)
+
+
+def _tpch_split(columns_of: ColumnsOf, split: str, fold: int, sf: float) -> WorkloadSplit:
+    """random: the same templates with fresh parameters; cv: the held-out fold's templates are never trained on."""
+    from workloads.tpch.training import (
+        TEST_PER_TEMPLATE,
+        TEST_SEED,
+        TRAIN_PER_TEMPLATE,
+        TRAIN_SEED,
+        plannable_templates,
+        template_folds,
+        tpch_graphs,
+    )
+
+    if split == "cv" and not 0 <= fold < TPCH_FOLDS:
+        raise _fold_error(fold, TPCH_FOLDS)
+    templates = plannable_templates(columns_of, sf)
+    train = tpch_graphs(columns_of, templates, TRAIN_PER_TEMPLATE, TRAIN_SEED, sf, "train")
+    test = tpch_graphs(columns_of, templates, TEST_PER_TEMPLATE, TEST_SEED, sf, "test")
+    held_out = set(template_folds(templates, TPCH_FOLDS)[fold]) if split == "cv" else set()
+    train_names = [n for n, (t, _) in train.items() if t not in held_out]
+    test_names = [n for n, (t, _) in test.items() if split == "random" or t in held_out]
+    graphs = {n: g for n, (_, g) in {**train, **test}.items()}
+    return WorkloadSplit(graphs, train_names, test_names)
+
+
+def _workload_split(workload: str, columns_of: ColumnsOf, split: str, fold: int, sf: float) -> WorkloadSplit:
+    return _job_split(columns_of, split, fold) if workload == "job" else _tpch_split(columns_of, split, fold, sf)
 
 
 def train(
-    workload: Annotated[str, typer.Option(help="Workload to train on.")] = "job",
+    workload: Annotated[str, typer.Option(help="job (IMDB tables) or tpch (TPC-H tables).")] = "job",
     cost_model: Annotated[str, typer.Option(help="cm1, cm2 or cm3 (or cout).")] = "cm1",
-    split: Annotated[str, typer.Option(help="random (the 90/23 split) or cv (4-fold).")] = "random",
+    split: Annotated[
+        str,
+        typer.Option(
+            help="random (job: the 90/23 split; tpch: held-out parameters) or cv (4-fold; tpch: over templates)."
+        ),
+    ] = "random",
     fold: Annotated[int, typer.Option(help="CV fold to hold out (with --split cv).")] = 0,
     train_queries: Annotated[int | None, typer.Option(help="Use only the first N training queries.")] = None,
     epsilon: Annotated[float, typer.Option(help="Exploration rate of sample(G, epsilon).")] = 0.1,
@@ -115,6 +162,7 @@ def train(
     ] = True,
     hidden: Annotated[str, typer.Option(help="Hidden layer widths, comma-separated.")] = "128,64",
     seed: Annotated[int, typer.Option(help="Seed for sampling and training.")] = 0,
+    sf: Annotated[float, typer.Option(help="tpch: the scale factor the query parameters are drawn for.")] = 0.01,
     out: Annotated[Path | None, typer.Option(help="Model directory (default: data/models/dq-<workload>-<cm>).")] = None,
     backend: Backend = None,
     database: Database = None,
@@ -130,8 +178,13 @@ def train(
         )  # fmt: skip
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
-    queries, train_names, test_names = _workload_queries(workload, split, fold)
-    train_names = train_names[:train_queries] if train_queries else train_names
+    if workload not in WORKLOADS:
+        expected = ", ".join(WORKLOADS)
+        raise typer.BadParameter(f"unknown workload {workload!r}; expected one of {expected}", param_hint="--workload")
+    if split not in ("random", "cv"):
+        raise typer.BadParameter(f"split must be 'random' or 'cv', got {split!r}", param_hint="--split")
+    if sf <= 0:
+        raise typer.BadParameter(f"sf must be > 0, got {sf}", param_hint="--sf")
     try:
         conn = open_connector(backend, database, dsn)
     except ConnectorError as exc:
@@ -139,13 +192,20 @@ def train(
         raise typer.Exit(2) from None
     estimator = TextbookEstimator(conn)
     schema = Schema.from_catalog(conn.tables(), estimator.catalog)
-    graphs = {name: query_graph(sql, "postgres", estimator.catalog.columns) for name, sql in queries.items()}
+    try:
+        chosen = _workload_split(workload, estimator.catalog.columns, split, fold, sf)
+    except ValueError as exc:  # a query names a table or column the database lacks
+        console.print(f"[red]error:[/red] the database does not hold the {workload} tables: {exc}")
+        raise typer.Exit(2) from None
+    graphs, test_names = chosen.graphs, chosen.test
+    train_names = chosen.train[:train_queries] if train_queries else chosen.train
     featurizer = featurizer_for(schema, graphs.values(), cardinality_block=cardinality_features)
     with _progress() as progress:
-        task = progress.add_task("statistics", total=len(graphs))
+        used = [*train_names, *test_names]
+        task = progress.add_task("statistics", total=len(used))
         contexts = {}
-        for name, graph in graphs.items():
-            contexts[name] = PlanningContext(graph, estimator)
+        for name in used:
+            contexts[name] = PlanningContext(graphs[name], estimator)
             progress.advance(task)
         task = progress.add_task(f"sample(G, ε={epsilon})", total=len(train_names))
         samples = sample_workload(
@@ -174,6 +234,8 @@ def train(
         heldout_geomean_vs_dpccp=geometric_mean(values), heldout_max_vs_dpccp=max(values),
         heldout_median_vs_dpccp=float(np.median(values)),
     )  # fmt: skip
+    if workload == "tpch":
+        learned.metrics["sf"] = sf  # the query parameters depend on it
     target = out or Settings().data_dir / "models" / f"dq-{workload}-{model.name}-{split}"
     learned.save(target)
     table = Table("metric", "value", title=f"DQ on {workload}, {model.name}, split {split}")

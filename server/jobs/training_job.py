@@ -30,6 +30,8 @@ def train_args(payload: dict[str, Any], settings: Settings, out: Path) -> list[s
     args = ["train", "--workload", payload["workload"], "--cost-model", payload["objective"]]
     args += ["--split", payload["split"], "--fold", str(payload["fold"]), "--seed", str(payload["seed"])]
     args += ["--episodes", str(payload["episodes"]), "--updates", str(payload["updates"]), "--out", str(out)]
+    if payload["workload"] == "tpch":
+        args += ["--sf", str(payload["sf"])]
     if payload.get("train_queries"):
         args += ["--train-queries", str(payload["train_queries"])]
     if settings.backend == "postgres":

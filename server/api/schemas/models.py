@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from server.jobs.store import ModelRecord
 
 # What `rlqopt train` supports; training on measured latency is not implemented there yet.
-Workload = Literal["job"]
+Workload = Literal["job", "tpch"]
 Objective = Literal["cm1", "cm2", "cm3", "cout"]
 
 
@@ -22,12 +22,16 @@ class TrainRequest(BaseModel):
 
     workload: Workload = Field("job", description="Query workload (its tables must be loaded in the engine).")
     objective: Objective = Field("cm1", description="The cost model the learned planner minimises.")
-    split: Literal["random", "cv"] = Field("random", description="random: the fixed 90/23 split; cv: 4-fold.")
+    split: Literal["random", "cv"] = Field(
+        "random",
+        description="random: job's fixed 90/23 split, tpch's held-out parameters; cv: 4-fold (tpch: over templates).",
+    )
     fold: int = Field(0, ge=0, le=3, description="Held-out fold for split=cv.")
     train_queries: int | None = Field(None, ge=2, le=113, description="Use only the first N training queries.")
     episodes: int = Field(3, ge=1, le=50, description="Sampling walks per training query.")
     updates: int = Field(4000, ge=10, le=200_000, description="Gradient steps.")
     seed: int = Field(0, ge=0)
+    sf: float = Field(0.01, gt=0, le=1000, description="tpch: the scale factor the query parameters are drawn for.")
 
 
 class ModelView(BaseModel):

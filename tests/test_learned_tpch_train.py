@@ -1,0 +1,69 @@
+"""`rlqopt train --workload tpch`: a seeded TPC-H model trained by the CLI plans a query whose rewrite keeps its rows;
+and the training API accepts the tpch workload and hands the job's `rlqopt train` the scale factor."""
+
+from __future__ import annotations
+
+import shutil
+from decimal import Decimal
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from connectors import Settings
+from connectors.duckdb import DuckDBConnector
+from server.api.schemas.models import TrainRequest
+from server.cli import app
+from server.jobs.training_job import train_args
+from tests.workload_fixtures import TPCH_SF
+from workloads.tpch.queries import generate_queries
+
+TEMPLATE = 5  # six relations: customer, orders, lineitem, supplier, nation, region
+
+
+def _rows(conn: DuckDBConnector, sql: str) -> list[tuple[object, ...]]:
+    """Rows as a sorted multiset, floats rounded: a join reorder may change float summation order, nothing else."""
+
+    def norm(v: object) -> object:
+        return round(float(v), 6) if isinstance(v, float | Decimal) else v
+
+    return sorted((tuple(norm(v) for v in row) for row in conn.fetch(sql).rows), key=repr)
+
+
+def test_cli_trains_a_tpch_model_whose_plan_keeps_the_rows(tpch_duck: DuckDBConnector, tmp_path: Path) -> None:
+    tpch_duck.execute("CHECKPOINT")
+    database = tmp_path / "tpch.duckdb"
+    shutil.copy(tpch_duck.path, database)  # the CLI opens read-only; DuckDB refuses a second config in one process
+    model_dir = tmp_path / "model"
+    runner = CliRunner()
+    trained = runner.invoke(
+        app,
+        ["train", "--workload", "tpch", "--sf", str(TPCH_SF), "--train-queries", "12", "--updates", "150",
+         "--episodes", "1", "--refine-rounds", "0", "--hidden", "32", "--seed", "3",
+         "--database", str(database), "--out", str(model_dir)],
+    )  # fmt: skip
+    assert trained.exit_code == 0, trained.output
+    assert "heldout_geomean_vs_dpccp" in trained.output and (model_dir / "manifest.json").exists()
+
+    sql = next(generate_queries(1, 11, sf=TPCH_SF, dialect="duckdb", templates_used=(TEMPLATE,))).sql
+    planned = runner.invoke(app, ["plan", sql, "--model", str(model_dir), "--database", str(database)])
+    assert planned.exit_code == 0, planned.output
+    assert '"relations": 6' in planned.output
+    rewrite = planned.output.rsplit("\n}\n", 1)[1].strip()
+    assert rewrite != sql.strip() and "JOIN" in rewrite.upper()
+    original_rows = _rows(tpch_duck, sql)
+    assert original_rows and _rows(tpch_duck, rewrite) == original_rows
+
+
+def test_cli_names_an_unknown_workload() -> None:
+    refused = CliRunner().invoke(app, ["train", "--workload", "tpcds"])
+    assert refused.exit_code == 2
+    assert "--workload" in refused.output and "tpcds" in refused.output
+
+
+def test_training_api_accepts_tpch_and_passes_the_scale_factor(tmp_path: Path) -> None:
+    payload = TrainRequest.model_validate({"workload": "tpch", "split": "cv", "fold": 3, "sf": 0.1}).model_dump()
+    args = train_args(payload, Settings(backend="duckdb", duckdb_path=tmp_path / "t.duckdb"), tmp_path / "out")
+    assert args[args.index("--workload") + 1] == "tpch" and args[args.index("--sf") + 1] == "0.1"
+    assert args[args.index("--split") + 1] == "cv" and args[args.index("--fold") + 1] == "3"
+    job = train_args(TrainRequest().model_dump(), Settings(backend="duckdb"), tmp_path / "out")
+    assert "--sf" not in job  # the JOB queries have fixed constants

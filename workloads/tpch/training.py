@@ -1,0 +1,45 @@
+"""Seeded sets of generated TPC-H queries for the learned join optimizer, shared by `rlqopt train` and the bench.
+
+A TPC-H query trains on its largest reorderable block (as JOB queries do), so templates whose block has a single
+relation are left out: there is nothing to order. Training and held-out queries come from different seeds, so
+held-out queries always carry fresh substitution parameters; the template folds additionally hold out join graphs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from optimizer.extract import ColumnsOf
+from optimizer.graph import QueryGraph
+from optimizer.learned import query_graph
+from workloads.tpch.queries import TEMPLATE_IDS, generate_queries
+
+TRAIN_SEED = 0
+TEST_SEED = 1
+TRAIN_PER_TEMPLATE = 6
+TEST_PER_TEMPLATE = 2
+
+
+def tpch_graphs(
+    columns_of: ColumnsOf, templates: Sequence[int], per_template: int, seed: int, sf: float, prefix: str
+) -> dict[str, tuple[int, QueryGraph]]:
+    """name -> (template, graph) for ``per_template`` generated queries of each template."""
+    out: dict[str, tuple[int, QueryGraph]] = {}
+    seen: dict[int, int] = {}
+    for q in generate_queries(per_template * len(templates), seed, sf=sf, templates_used=tuple(templates)):
+        k = seen[q.template] = seen.get(q.template, -1) + 1
+        out[f"{prefix}-q{q.template:02d}-{k}"] = (q.template, query_graph(q.sql, "postgres", columns_of))
+    return out
+
+
+def plannable_templates(columns_of: ColumnsOf, sf: float) -> list[int]:
+    """Templates whose largest reorderable block joins at least two relations (the block's shape is seed-free)."""
+    probe = tpch_graphs(columns_of, TEMPLATE_IDS, 1, TRAIN_SEED, sf, "probe")
+    return [t for t, g in probe.values() if g.n >= 2]
+
+
+def template_folds(templates: Sequence[int], folds: int) -> list[list[int]]:
+    """``folds`` disjoint, interleaved groups of templates (every fold mixes small and large join graphs)."""
+    if folds < 2:
+        raise ValueError(f"template folds must be >= 2, got {folds}")
+    return [list(templates[k::folds]) for k in range(folds)]
