@@ -46,15 +46,14 @@ from optimizer.model_store import featurizer_of
 from optimizer.plan import Plan, render
 from optimizer.rewrite import apply_plans, find_blocks
 from rl import ModelLoadError
+from server.commands.engine_options import Backend, Dsn, require_duckdb_file
 
 console = Console()
 
 WORKLOADS = ("job", "tpch")
 TPCH_FOLDS = 4  # as many as JOB's, so `--fold` (and the API's fold field) means the same range for both
 
-Backend = Annotated[str | None, typer.Option(help="postgres or duckdb (default: RLQOPT_BACKEND).")]
 Database = Annotated[Path | None, typer.Option(help="DuckDB file holding the workload's tables.")]
-Dsn = Annotated[str | None, typer.Option(help="PostgreSQL DSN (default: RLQOPT_PG_DSN).")]
 
 
 def open_connector(backend: str | None, database: Path | None, dsn: str | None) -> Connector:
@@ -69,10 +68,7 @@ def open_connector(backend: str | None, database: Path | None, dsn: str | None) 
     settings = Settings(**overrides)  # type: ignore[arg-type]
     if settings.backend == "postgres":
         return connect(settings)
-    if not Path(settings.duckdb_path).exists():
-        raise ConnectorError(
-            f"DuckDB file {settings.duckdb_path} does not exist (load the workload first, or pass --database)"
-        )
+    require_duckdb_file(settings)
     return DuckDBConnector(settings.duckdb_path, read_only=True)  # planning only reads; others may hold the file
 
 
