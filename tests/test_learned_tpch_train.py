@@ -1,5 +1,5 @@
 """`rlqopt train --workload tpch`: a seeded TPC-H model trained by the CLI plans a query whose rewrite keeps its rows;
-and the training API accepts the tpch workload and hands the job's `rlqopt train` the scale factor."""
+the training API's tpch options are tested in tests/test_jobs_training.py."""
 
 from __future__ import annotations
 
@@ -9,11 +9,8 @@ from pathlib import Path
 
 from typer.testing import CliRunner
 
-from connectors import Settings
 from connectors.duckdb import DuckDBConnector
-from server.api.schemas.models import TrainRequest
 from server.cli import app
-from server.jobs.training_job import train_args
 from tests.workload_fixtures import TPCH_SF
 from workloads.tpch.queries import generate_queries
 
@@ -58,12 +55,3 @@ def test_cli_names_an_unknown_workload() -> None:
     refused = CliRunner().invoke(app, ["train", "--workload", "tpcds"])
     assert refused.exit_code == 2
     assert "--workload" in refused.output and "tpcds" in refused.output
-
-
-def test_training_api_accepts_tpch_and_passes_the_scale_factor(tmp_path: Path) -> None:
-    payload = TrainRequest.model_validate({"workload": "tpch", "split": "cv", "fold": 3, "sf": 0.1}).model_dump()
-    args = train_args(payload, Settings(backend="duckdb", duckdb_path=tmp_path / "t.duckdb"), tmp_path / "out")
-    assert args[args.index("--workload") + 1] == "tpch" and args[args.index("--sf") + 1] == "0.1"
-    assert args[args.index("--split") + 1] == "cv" and args[args.index("--fold") + 1] == "3"
-    job = train_args(TrainRequest().model_dump(), Settings(backend="duckdb"), tmp_path / "out")
-    assert "--sf" not in job  # the JOB queries have fixed constants

@@ -10,48 +10,31 @@ database with a different schema.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import sqlglot
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from connectors import Connector, ConnectorError, Settings, connect
 from connectors.duckdb import DuckDBConnector
 from optimizer.cardinality import TextbookEstimator
 from optimizer.context import PlanningContext
-from optimizer.cost_models import get_cost_model, plan_cost
+from optimizer.cost_models import plan_cost
 from optimizer.enumerators import enumerate_plan
-from optimizer.extract import ColumnsOf
-from optimizer.featurize import Schema
-from optimizer.graph import QueryGraph
-from optimizer.learned import (
-    LearnedModel,
-    LearnedPlanner,
-    TrainConfig,
-    featurizer_for,
-    fit,
-    geometric_mean,
-    query_graph,
-    refine,
-    relative_costs,
-    sample_workload,
-)
+from optimizer.latency import LatencyConfig
+from optimizer.learned import LearnedModel, LearnedPlanner, TrainConfig
 from optimizer.model_store import featurizer_of
 from optimizer.plan import Plan, render
 from optimizer.rewrite import apply_plans, find_blocks
 from rl import ModelLoadError
 from server.commands.engine_options import Backend, Dsn, require_duckdb_file
+from server.training import RequestError, TrainingRequest, train_model
 
 console = Console()
-
-WORKLOADS = ("job", "tpch")
-TPCH_FOLDS = 4  # as many as JOB's, so `--fold` (and the API's fold field) means the same range for both
 
 Database = Annotated[Path | None, typer.Option(help="DuckDB file holding the workload's tables.")]
 
@@ -72,71 +55,35 @@ def open_connector(backend: str | None, database: Path | None, dsn: str | None) 
     return DuckDBConnector(settings.duckdb_path, read_only=True)  # planning only reads; others may hold the file
 
 
-@dataclass(frozen=True)
-class WorkloadSplit:
-    """A workload's query graphs (largest reorderable block of each query) and the names trained and held out."""
-
-    graphs: dict[str, QueryGraph]
-    train: list[str]
-    test: list[str]
-
-
 def _progress() -> Progress:
     return Progress(
         TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console
     )
 
 
-def _fold_error(fold: int, folds: int) -> typer.BadParameter:
-    return typer.BadParameter(f"fold must lie in 0..{folds - 1}, got {fold}", param_hint="--fold")
+class BarProgress:
+    """`server.training.Progress` as rich progress bars, one per phase."""
 
+    def __init__(self, progress: Progress) -> None:
+        self.progress = progress
+        self.task: TaskID | None = None
 
-def _job_split(columns_of: ColumnsOf, split: str, fold: int) -> WorkloadSplit:
-    from workloads.job.queries import load_queries
-    from workloads.job.splits import standard_folds, standard_split
+    def phase(self, name: str, total: int) -> None:
+        self.task = self.progress.add_task(name, total=total)
 
-    if split == "random":
-        chosen = standard_split()
-    else:
-        folds = standard_folds()
-        if not 0 <= fold < len(folds):
-            raise _fold_error(fold, len(folds))
-        chosen = folds[fold]
-    graphs = {name: query_graph(sql, "postgres", columns_of) for name, sql in load_queries().items()}
-    return WorkloadSplit(graphs, chosen.train, chosen.test)
-
-
-def _tpch_split(columns_of: ColumnsOf, split: str, fold: int, sf: float) -> WorkloadSplit:
-    """random: the same templates with fresh parameters; cv: the held-out fold's templates are never trained on."""
-    from workloads.tpch.training import (
-        TEST_PER_TEMPLATE,
-        TEST_SEED,
-        TRAIN_PER_TEMPLATE,
-        TRAIN_SEED,
-        plannable_templates,
-        template_folds,
-        tpch_graphs,
-    )
-
-    if split == "cv" and not 0 <= fold < TPCH_FOLDS:
-        raise _fold_error(fold, TPCH_FOLDS)
-    templates = plannable_templates(columns_of, sf)
-    train = tpch_graphs(columns_of, templates, TRAIN_PER_TEMPLATE, TRAIN_SEED, sf, "train")
-    test = tpch_graphs(columns_of, templates, TEST_PER_TEMPLATE, TEST_SEED, sf, "test")
-    held_out = set(template_folds(templates, TPCH_FOLDS)[fold]) if split == "cv" else set()
-    train_names = [n for n, (t, _) in train.items() if t not in held_out]
-    test_names = [n for n, (t, _) in test.items() if split == "random" or t in held_out]
-    graphs = {n: g for n, (_, g) in {**train, **test}.items()}
-    return WorkloadSplit(graphs, train_names, test_names)
-
-
-def _workload_split(workload: str, columns_of: ColumnsOf, split: str, fold: int, sf: float) -> WorkloadSplit:
-    return _job_split(columns_of, split, fold) if workload == "job" else _tpch_split(columns_of, split, fold, sf)
+    def advance(self) -> None:
+        if self.task is not None:
+            self.progress.advance(self.task)
 
 
 def train(
     workload: Annotated[str, typer.Option(help="job (IMDB tables) or tpch (TPC-H tables).")] = "job",
-    cost_model: Annotated[str, typer.Option(help="cm1, cm2 or cm3 (or cout).")] = "cm1",
+    cost_model: Annotated[
+        str, typer.Option(help="cm1, cm2 or cm3 (or cout): minimised, or pre-trained on for --objective latency.")
+    ] = "cm1",
+    objective: Annotated[
+        str, typer.Option(help="cost (the cost model) or latency (pre-train on it, fine-tune on measured runs).")
+    ] = "cost",
     split: Annotated[
         str,
         typer.Option(
@@ -159,82 +106,59 @@ def train(
     hidden: Annotated[str, typer.Option(help="Hidden layer widths, comma-separated.")] = "128,64",
     seed: Annotated[int, typer.Option(help="Seed for sampling and training.")] = 0,
     sf: Annotated[float, typer.Option(help="tpch: the scale factor the query parameters are drawn for.")] = 0.01,
+    latency_rounds: Annotated[int, typer.Option(help="latency: rounds of executing plans and fine-tuning.")] = 1,
+    latency_plans: Annotated[
+        int, typer.Option(help="latency: walks of the model per training query and round (the first greedy).")
+    ] = 3,
+    latency_repeats: Annotated[int, typer.Option(help="latency: runs per plan (the median counts).")] = 3,
+    latency_timeout: Annotated[
+        float, typer.Option(help="latency: seconds per execution before it is cancelled.")
+    ] = 10.0,
+    latency_updates: Annotated[int, typer.Option(help="latency: gradient steps per fine-tuning round.")] = 500,
+    latency_queries: Annotated[
+        int | None, typer.Option(help="latency: execute plans of only the first N training queries.")
+    ] = None,
     out: Annotated[Path | None, typer.Option(help="Model directory (default: data/models/dq-<workload>-<cm>).")] = None,
     backend: Backend = None,
     database: Database = None,
     dsn: Dsn = None,
 ) -> None:
-    """Train a DQ model on the training split, report held-out cost against exhaustive DP, and save it."""
+    """Train a DQ model on the training split, report held-out cost (and latency) against DPccp, and save it."""
     try:
-        model = get_cost_model(cost_model)
-        widths = tuple(int(w) for w in hidden.split(","))
         config = TrainConfig(
-            gamma=gamma, epsilon=epsilon, episodes=episodes, hidden=widths, updates=updates,
-            refine_rounds=refine_rounds, seed=seed, completion=completion,  # type: ignore[arg-type]
+            gamma=gamma, epsilon=epsilon, episodes=episodes, hidden=tuple(int(w) for w in hidden.split(",")),
+            updates=updates, refine_rounds=refine_rounds, seed=seed, completion=completion,  # type: ignore[arg-type]
         )  # fmt: skip
+        latency = LatencyConfig(
+            rounds=latency_rounds, plans_per_query=latency_plans, repeats=latency_repeats,
+            timeout_s=latency_timeout, updates=latency_updates, seed=seed,
+        )  # fmt: skip
+        request = TrainingRequest(
+            workload=workload, cost_model=cost_model, objective=objective, split=split, fold=fold,  # type: ignore[arg-type]
+            train_queries=train_queries, sf=sf, cardinality_features=cardinality_features, train=config,
+            latency=latency, latency_queries=latency_queries,
+        )  # fmt: skip
+    except RequestError as exc:
+        raise typer.BadParameter(str(exc), param_hint=f"--{exc.option}") from None
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
-    if workload not in WORKLOADS:
-        expected = ", ".join(WORKLOADS)
-        raise typer.BadParameter(f"unknown workload {workload!r}; expected one of {expected}", param_hint="--workload")
-    if split not in ("random", "cv"):
-        raise typer.BadParameter(f"split must be 'random' or 'cv', got {split!r}", param_hint="--split")
-    if sf <= 0:
-        raise typer.BadParameter(f"sf must be > 0, got {sf}", param_hint="--sf")
     try:
         conn = open_connector(backend, database, dsn)
     except ConnectorError as exc:
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None
-    estimator = TextbookEstimator(conn)
-    schema = Schema.from_catalog(conn.tables(), estimator.catalog)
     try:
-        chosen = _workload_split(workload, estimator.catalog.columns, split, fold, sf)
-    except ValueError as exc:  # a query names a table or column the database lacks
-        console.print(f"[red]error:[/red] the database does not hold the {workload} tables: {exc}")
+        with _progress() as bars:
+            learned = train_model(conn, request, BarProgress(bars))
+    except RequestError as exc:
+        raise typer.BadParameter(str(exc), param_hint=f"--{exc.option}") from None
+    except (ValueError, ConnectorError) as exc:  # the tables are missing, or a plan could not be measured
+        console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None
-    graphs, test_names = chosen.graphs, chosen.test
-    train_names = chosen.train[:train_queries] if train_queries else chosen.train
-    featurizer = featurizer_for(schema, graphs.values(), cardinality_block=cardinality_features)
-    with _progress() as progress:
-        used = [*train_names, *test_names]
-        task = progress.add_task("statistics", total=len(used))
-        contexts = {}
-        for name in used:
-            contexts[name] = PlanningContext(graphs[name], estimator)
-            progress.advance(task)
-        task = progress.add_task(f"sample(G, ε={epsilon})", total=len(train_names))
-        samples = sample_workload(
-            {n: contexts[n] for n in train_names}, model, featurizer, epsilon, episodes, seed,
-            lambda _: progress.advance(task), completion=config.completion,
-        )  # fmt: skip
-        task = progress.add_task("training", total=updates)
-        learned = fit(samples.values(), featurizer, model, config, lambda _step, _loss: progress.advance(task))
-        if config.refine_rounds:
-            train_contexts = {n: contexts[n] for n in train_names}
-            label = progress.add_task("refine: label planner states", total=len(train_names) * config.refine_rounds)
-            task = progress.add_task("refine: training", total=(updates // 2) * config.refine_rounds)
-            learned, samples = refine(
-                learned, samples, train_contexts,
-                lambda _: progress.advance(label), lambda _step, _loss: progress.advance(task),
-            )  # fmt: skip
-        task = progress.add_task("held-out evaluation", total=len(test_names))
-        planner = LearnedPlanner(learned)
-        ratios = {}
-        for name in test_names:
-            ratios.update(relative_costs(planner, {name: contexts[name]}))
-            progress.advance(task)
-    values = list(ratios.values())
-    learned.metrics.update(
-        workload=workload, split=split, fold=fold if split == "cv" else None, test_queries=len(test_names),
-        heldout_geomean_vs_dpccp=geometric_mean(values), heldout_max_vs_dpccp=max(values),
-        heldout_median_vs_dpccp=float(np.median(values)),
-    )  # fmt: skip
-    if workload == "tpch":
-        learned.metrics["sf"] = sf  # the query parameters depend on it
-    target = out or Settings().data_dir / "models" / f"dq-{workload}-{model.name}-{split}"
+    name = learned.cost_model.name if objective == "cost" else f"latency-{learned.cost_model.name}"
+    target = out or Settings().data_dir / "models" / f"dq-{workload}-{name}-{split}"
     learned.save(target)
-    table = Table("metric", "value", title=f"DQ on {workload}, {model.name}, split {split}")
+    table = Table("metric", "value", title=f"DQ on {workload}, {name}, split {split}")
     for key, value in learned.metrics.items():
         table.add_row(key, f"{value:.4g}" if isinstance(value, float) else str(value))
     console.print(table)

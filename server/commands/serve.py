@@ -212,8 +212,6 @@ def serve(
     console.print("try:")
     for line in examples(base, shown):
         console.print(f"  {line}", highlight=False, soft_wrap=True)
-    if settings.backend == "duckdb":
-        console.print("  (a training job needs the JOB tables in PostgreSQL: on DuckDB it fails and says why)")
     try:
         # Ctrl-C: uvicorn shuts down gracefully and re-raises the signal; that is the normal way out.
         with stack, contextlib.suppress(KeyboardInterrupt):

@@ -15,5 +15,5 @@ from server.jobs.worker import Handler
 def build_handlers(connector: Connector, store: JobStore, settings: Settings) -> dict[str, Handler]:
     return {
         "cleaning": partial(run_cleaning, connector=connector),
-        "training": partial(run_training, store=store, settings=settings),
+        "training": partial(run_training, store=store, settings=settings, connector=connector),
     }

@@ -1,15 +1,22 @@
-"""The training job: run `rlqopt train` as a child process, then register the saved model.
+"""The training job: run `server.training.train_model` for a job payload, then register the saved model.
 
-The CLI command is the one public way to train (its sampling, fitting and held-out evaluation live
-there), so the job drives it rather than re-assembling those steps. A child process also means a
-cancel can stop training at once (terminate), and that torch's memory is returned when it ends.
-The model directory is named after the job, so a re-run after a worker crash finds a finished
-model and registers it instead of training twice.
+Where it runs depends on the data engine:
+
+* DuckDB: in the worker, on the worker's own connector. `rlqopt serve --backend duckdb` holds the
+  database file, and DuckDB lets no other process open it, so a child process could not read it.
+  A cancel is seen at the next step (a query sampled, a gradient step, an execution).
+* PostgreSQL: in a child process (`server.jobs.training_child`), so a cancel stops it at once
+  (terminate) and torch's memory is returned when it ends. The child asks the kernel to kill it
+  when the worker dies, so a SIGKILLed worker leaves no training behind it.
+
+Either way, progress arrives as "phase"/"progress" events. The model directory is named after the
+job, so a re-run after a worker crash finds a finished model and registers it instead of training twice.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -17,28 +24,39 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
+from connectors.base import Connector, ConnectorError
 from connectors.settings import REPO_ROOT, Settings
+from optimizer.latency import LatencyConfig
+from optimizer.learned import TrainConfig
 from server.jobs.store import Job, JobStore
-from server.jobs.worker import JobContext, JobFailed
+from server.jobs.worker import JobContext, JobFailed, JobInterrupted
+from server.training import ThrottledProgress, TrainingRequest, TrainingStopped, train_model
 
 MANIFEST = "manifest.json"
 _TAIL = 20
 
 
-def train_args(payload: dict[str, Any], settings: Settings, out: Path) -> list[str]:
-    """`rlqopt train` arguments for a job payload (validated by the API's TrainRequest)."""
-    args = ["train", "--workload", payload["workload"], "--cost-model", payload["objective"]]
-    args += ["--split", payload["split"], "--fold", str(payload["fold"]), "--seed", str(payload["seed"])]
-    args += ["--episodes", str(payload["episodes"]), "--updates", str(payload["updates"]), "--out", str(out)]
-    if payload["workload"] == "tpch":
-        args += ["--sf", str(payload["sf"])]
-    if payload.get("train_queries"):
-        args += ["--train-queries", str(payload["train_queries"])]
-    if settings.backend == "postgres":
-        args += ["--dsn", settings.pg_dsn]
-    else:
-        args += ["--database", str(settings.duckdb_path)]
-    return args
+def training_request(payload: dict[str, Any]) -> TrainingRequest:
+    """The `TrainingRequest` for a job payload (validated by the API's TrainRequest).
+
+    ``objective`` names the cost model the planner minimises, or "latency": pre-train on
+    ``cost_model`` (default cm1), then fine-tune on measured executions.
+    """
+    latency_objective = payload["objective"] == "latency"
+    latency = dict(payload.get("latency") or {})
+    queries = latency.pop("queries", None)
+    return TrainingRequest(
+        workload=payload["workload"],
+        cost_model=(payload.get("cost_model") or "cm1") if latency_objective else payload["objective"],
+        objective="latency" if latency_objective else "cost",
+        split=payload["split"],
+        fold=payload["fold"],
+        train_queries=payload.get("train_queries"),
+        sf=payload["sf"],
+        train=TrainConfig(episodes=payload["episodes"], updates=payload["updates"], seed=payload["seed"]),
+        latency=LatencyConfig(**latency, seed=payload["seed"]),
+        latency_queries=queries,
+    )
 
 
 def _metrics(out: Path) -> dict[str, Any]:
@@ -47,11 +65,17 @@ def _metrics(out: Path) -> dict[str, Any]:
     return metrics
 
 
-def run_training(job: Job, ctx: JobContext, store: JobStore, settings: Settings) -> dict[str, Any]:
+def run_training(
+    job: Job, ctx: JobContext, store: JobStore, settings: Settings, connector: Connector
+) -> dict[str, Any]:
     payload = job.payload
     out = Path(settings.models_dir) / f"dq-{job.id}"
     if not (out / MANIFEST).is_file():
-        _train(ctx, [sys.executable, "-m", "server.cli", *train_args(payload, settings, out)])
+        request = training_request(payload)
+        if settings.backend == "duckdb":
+            _train_in_process(ctx, connector, request, out)
+        else:
+            _train_in_child(ctx, request, settings, out)
     metrics = _metrics(out)
     model = store.add_model(
         model_id=job.id,
@@ -65,17 +89,46 @@ def run_training(job: Job, ctx: JobContext, store: JobStore, settings: Settings)
     return {"model_id": str(model.id), "path": str(out), "metrics": metrics}
 
 
-def _train(ctx: JobContext, command: list[str]) -> None:
-    ctx.report("phase", phase="training", command=" ".join(command[2:]))
+def _train_in_process(ctx: JobContext, connector: Connector, request: TrainingRequest, out: Path) -> None:
+    ctx.report("phase", phase="training", where="worker process")
+    progress = ThrottledProgress(lambda kind, data: ctx.report(kind, **data))
+    try:
+        learned = train_model(connector, request, progress, ctx.should_stop)
+    except TrainingStopped:
+        ctx.raise_if_stopped()
+        raise JobInterrupted("training stopped") from None
+    except (ValueError, ConnectorError) as exc:
+        raise JobFailed(str(exc)) from None
+    learned.save(out)
+
+
+def _train_in_child(ctx: JobContext, request: TrainingRequest, settings: Settings, out: Path) -> None:
+    spec = {
+        "request": request.to_dict(),
+        "dsn": settings.pg_dsn,  # on stdin, not in argv: `ps` shows argv to every user
+        "out": str(out),
+        "parent_pid": os.getpid(),
+    }
+    command = [sys.executable, "-m", "server.jobs.training_child"]
     proc = subprocess.Popen(
-        command, cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, errors="replace"
-    )
+        command, cwd=REPO_ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        text=True, errors="replace",
+    )  # fmt: skip
+    ctx.report("phase", phase="training", where="child process", pid=proc.pid)
+    assert proc.stdin is not None
+    proc.stdin.write(json.dumps(spec))
+    proc.stdin.close()
     tail: deque[str] = deque(maxlen=_TAIL)
 
     def read() -> None:
         assert proc.stdout is not None
         for line in proc.stdout:
-            if line.strip():
+            if not line.strip():
+                continue
+            try:
+                record = json.loads(line)
+                ctx.report(record["kind"], **record["data"])
+            except (ValueError, KeyError, TypeError):
                 tail.append(line.rstrip())
                 ctx.report("output", line=line.rstrip()[:500])
 
@@ -97,4 +150,4 @@ def _train(ctx: JobContext, command: list[str]) -> None:
             continue
     reader.join(timeout=5)
     if proc.returncode != 0:
-        raise JobFailed(f"rlqopt train exited with status {proc.returncode}: " + " | ".join(list(tail)[-5:]))
+        raise JobFailed(f"training exited with status {proc.returncode}: " + " | ".join(list(tail)[-5:]))

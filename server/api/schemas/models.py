@@ -6,13 +6,26 @@ import uuid
 from datetime import datetime
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from server.jobs.store import ModelRecord
 
-# What `rlqopt train` supports; training on measured latency is not implemented there yet.
 Workload = Literal["job", "tpch"]
-Objective = Literal["cm1", "cm2", "cm3", "cout"]
+CostModelName = Literal["cm1", "cm2", "cm3", "cout"]
+Objective = Literal["cm1", "cm2", "cm3", "cout", "latency"]
+
+
+class LatencyOptions(BaseModel):
+    """How objective latency executes plans (optimizer.latency.LatencyConfig; see docs/latency.md)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    rounds: int = Field(1, ge=1, le=10, description="Rounds of executing plans, then fine-tuning on them.")
+    plans_per_query: int = Field(3, ge=1, le=20, description="Walks of the model per training query and round.")
+    repeats: int = Field(3, ge=1, le=20, description="Runs per plan; the median counts.")
+    timeout_s: float = Field(10.0, gt=0, le=3600, description="Per execution; a timed-out run counts as this.")
+    updates: int = Field(500, ge=10, le=200_000, description="Gradient steps per fine-tuning round.")
+    queries: int | None = Field(None, ge=1, le=1000, description="Execute plans of only the first N training queries.")
 
 
 class TrainRequest(BaseModel):
@@ -21,7 +34,15 @@ class TrainRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     workload: Workload = Field("job", description="Query workload (its tables must be loaded in the engine).")
-    objective: Objective = Field("cm1", description="The cost model the learned planner minimises.")
+    objective: Objective = Field(
+        "cm1",
+        description="The cost model the learned planner minimises, or latency: pre-train on cost_model, "
+        "then fine-tune on measured executions of its plans.",
+    )
+    cost_model: CostModelName | None = Field(
+        None, description="objective latency: the cost model it is pre-trained on (default cm1)."
+    )
+    latency: LatencyOptions | None = Field(None, description="objective latency: how plans are executed.")
     split: Literal["random", "cv"] = Field(
         "random",
         description="random: job's fixed 90/23 split, tpch's held-out parameters; cv: 4-fold (tpch: over templates).",
@@ -32,6 +53,14 @@ class TrainRequest(BaseModel):
     updates: int = Field(4000, ge=10, le=200_000, description="Gradient steps.")
     seed: int = Field(0, ge=0)
     sf: float = Field(0.01, gt=0, le=1000, description="tpch: the scale factor the query parameters are drawn for.")
+
+    @field_validator("cost_model", "latency")
+    @classmethod
+    def _only_with_latency(cls, value: object, info: ValidationInfo) -> object:
+        """objective names the cost model itself unless it is latency; a second, different one would be ignored."""
+        if value is not None and info.data.get("objective") != "latency":
+            raise ValueError(f"{info.field_name} applies to objective latency only")
+        return value
 
 
 class ModelView(BaseModel):

@@ -1,0 +1,425 @@
+"""Fine-tuning a cost-model DQ model on measured execution latency, and measuring what it bought.
+
+A cost model is cheap to query but only an estimate; executing a plan tells the truth but costs
+real time. So, as DQ does, the Q-network is first trained on a cost model (`optimizer.learned`) and
+then corrected on a small number of executions:
+
+1. For every training query, walk the current model: its greedy plan, a few epsilon-greedy
+   variants of it, and the cost model's own DPccp optimum. Each distinct plan is rendered into the
+   query (`apply_plans`) and run with the engine's join reordering off
+   (`Connector.run_with_join_order`), ``repeats`` times under a per-execution timeout; the median
+   counts, and a timed-out run counts as the timeout.
+2. Every (state, contraction) on an executed plan is labelled with the cost model's Q for it
+   multiplied by ``best latency of an executed plan through it / latency of the reference plan``
+   (the cost-model-only model's greedy plan). The reference's own choices keep their cost-model
+   targets; choices on faster plans are pulled down, those on slower ones pushed up, in the same
+   units as every other training tuple, so the unlabelled candidates still anchor the network.
+3. The Q-network continues training (`fit(init=...)`) on the cost-model tuples with those
+   labels applied.
+
+`compare` measures held-out queries the same way: the engine's own plan (native), the
+cost-model-only model's plan and the fine-tuned model's plan, interleaved per repeat so drift in
+the machine's load hits all three alike. A forced-order run also pays for the connector switching
+join reordering off and back (two SET statements); results are checked to have the native row count.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+import zlib
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import sqlglot
+from sqlglot import exp
+
+from connectors.base import Connector, QueryTimeout
+from optimizer.context import PlanningContext
+from optimizer.enumerators import enumerate_plan
+from optimizer.extract import Block, ColumnsOf
+from optimizer.learned import (
+    LearnedModel,
+    LearnedPlanner,
+    QuerySamples,
+    StepSample,
+    contract,
+    fit,
+    geometric_mean,
+    legal_pairs,
+    policy_guide,
+    sample,
+)
+from optimizer.plan import Join, Leaf, Plan, validate
+from optimizer.rewrite import apply_plans, find_blocks
+
+Pair = tuple[int, int]
+Tick = Callable[[], None]
+
+
+class LatencyError(ValueError):
+    """A query cannot be measured: no reorderable block, or a forced plan returned a different row count."""
+
+
+@dataclass(frozen=True)
+class LatencyConfig:
+    """How much executing the fine-tuning and the held-out comparison may do."""
+
+    rounds: int = 1  # execute -> fine-tune rounds
+    plans_per_query: int = 3  # walks of the current model per training query and round (the first is greedy)
+    explore_epsilon: float = 0.3  # chance of a random contraction at each step of the non-greedy walks
+    repeats: int = 3  # executions per plan; the median counts
+    timeout_s: float = 10.0  # per execution; a timed-out run counts as this many seconds
+    updates: int = 500  # gradient steps per fine-tuning round
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.rounds < 1 or self.plans_per_query < 1 or self.repeats < 1 or self.updates < 1:
+            raise ValueError("latency rounds, plans_per_query, repeats and updates must be >= 1")
+        if not 0.0 <= self.explore_epsilon <= 1.0:
+            raise ValueError(f"explore_epsilon must lie in [0, 1], got {self.explore_epsilon}")
+        if not self.timeout_s > 0:
+            raise ValueError(f"timeout_s must be > 0, got {self.timeout_s}")
+
+
+@dataclass(frozen=True)
+class Measurement:
+    seconds: float  # median over the repeats; a timed-out run counts as the timeout
+    timeouts: int
+    rows: int | None  # None when every run timed out
+
+
+@dataclass(frozen=True)
+class LatencyQuery:
+    """A workload query prepared for execution: its SQL, the native text for the engine, and its planning context.
+
+    ``ctx`` plans the query's largest reorderable block, the one the DQ model is trained on.
+    """
+
+    name: str
+    sql: str
+    dialect: str  # of ``sql``
+    ctx: PlanningContext
+
+    def native_sql(self, engine_dialect: str) -> str:
+        return sqlglot.parse_one(self.sql, read=self.dialect).sql(engine_dialect)
+
+    def render(self, plan: Plan, columns_of: ColumnsOf, engine_dialect: str) -> str:
+        """The query with its block's joins in ``plan``'s order (parsed afresh: apply_plans mutates the tree)."""
+        statement = sqlglot.parse_one(self.sql, read=self.dialect)
+        block = largest_block(statement, columns_of)
+        if block.graph.n != self.ctx.graph.n:
+            raise LatencyError(f"query {self.name!r}: its block no longer has {self.ctx.graph.n} relations")
+        return apply_plans(statement, [(block, plan)], engine_dialect)
+
+
+def largest_block(statement: exp.Expr, columns_of: ColumnsOf) -> Block:
+    """The block `optimizer.learned.query_graph` trains on: the reorderable SELECT with the most relations."""
+    blocks = [f.block for f in find_blocks(statement, columns_of) if f.block is not None]
+    if not blocks:
+        raise LatencyError("no reorderable SELECT block")
+    return max(blocks, key=lambda b: b.graph.n)
+
+
+class Executor:
+    """Runs SQL on a connector under the config's timeout and repeats; counts what it ran."""
+
+    def __init__(self, connector: Connector, config: LatencyConfig, on_execution: Tick | None = None) -> None:
+        self.connector = connector
+        self.config = config
+        self.on_execution = on_execution
+        self.executions = 0
+        self.timeouts = 0
+
+    def run_once(self, sql: str, forced: bool) -> tuple[float, int | None]:
+        """Wall seconds (the timeout when it ran out) and the row count (None on timeout)."""
+        timeout = self.config.timeout_s
+        start = time.perf_counter()
+        rows: int | None
+        try:
+            if forced:
+                rows = len(self.connector.run_with_join_order(sql, timeout).rows)
+            else:
+                rows = self.connector.run_timed(sql, timeout).rows
+            seconds = time.perf_counter() - start
+        except QueryTimeout:
+            seconds, rows = timeout, None
+            self.timeouts += 1
+        self.executions += 1
+        if self.on_execution is not None:
+            self.on_execution()
+        return seconds, rows
+
+    def measure(self, sql: str, forced: bool) -> Measurement:
+        runs = [self.run_once(sql, forced) for _ in range(self.config.repeats)]
+        return summarise(runs)
+
+
+def summarise(runs: Sequence[tuple[float, int | None]]) -> Measurement:
+    rows = {r for _, r in runs if r is not None}
+    if len(rows) > 1:
+        raise LatencyError(f"one statement returned different row counts: {sorted(rows)}")
+    return Measurement(statistics.median(s for s, _ in runs), sum(r is None for _, r in runs), next(iter(rows), None))
+
+
+def _same_rows(query: LatencyQuery, measured: Iterable[Measurement]) -> None:
+    """Every join order of one query returns the same rows; a differing count means a broken rewrite."""
+    counts = {m.rows for m in measured if m.rows is not None}
+    if len(counts) > 1:
+        raise LatencyError(f"query {query.name!r}: its plans returned different row counts {sorted(counts)}")
+
+
+# ---------------------------------------------------------------- walks
+
+
+@dataclass(frozen=True)
+class Walk:
+    """One contraction sequence over a query, the plan it builds, and the visited states' training tuples."""
+
+    pairs: tuple[Pair, ...]
+    plan: Plan
+    samples: QuerySamples
+
+
+Chooser = Callable[[tuple[int, ...], list[Pair], np.ndarray, np.ndarray], int]
+
+
+def walk(query: LatencyQuery, learned: LearnedModel, choose: Chooser) -> Walk:
+    """Walk ``query`` with `optimizer.learned.sample`, letting ``choose`` pick each contraction.
+
+    `sample` offers a guide the state and the candidate matrix, whose rows follow `legal_pairs` of the
+    current vertices; the guide here tracks those vertices so it can record the pair it took.
+    """
+    graph = query.ctx.graph
+    vertices = tuple(1 << i for i in range(graph.n))
+    taken: list[Pair] = []
+
+    def guide(state: np.ndarray, candidates: np.ndarray) -> int:
+        nonlocal vertices
+        pairs = legal_pairs(graph, vertices)
+        if candidates.shape[0] != len(pairs):
+            raise LatencyError(f"query {query.name!r}: {candidates.shape[0]} candidate rows for {len(pairs)} pairs")
+        k = choose(vertices, pairs, state, candidates)
+        taken.append(pairs[k])
+        vertices = contract(vertices, *pairs[k])
+        return k
+
+    config = learned.config
+    rng = np.random.default_rng(0)  # unused: epsilon 0 leaves every choice to the guide
+    samples = sample(
+        query.name, query.ctx, learned.cost_model, learned.featurizer, 0.0, rng, 1, guide, completion=config.completion
+    )
+    plan = plan_of(taken, graph.n)
+    validate(plan, graph)
+    return Walk(tuple(taken), plan, samples)
+
+
+def plan_of(pairs: Iterable[Pair], n: int) -> Plan:
+    plans: dict[int, Plan] = {1 << i: Leaf(i) for i in range(n)}
+    for left, right in pairs:
+        plans[left | right] = Join(plans.pop(left), plans.pop(right))
+    if len(plans) != 1:
+        raise LatencyError(f"{len(plans)} sub-plans left after the walk")
+    return next(iter(plans.values()))
+
+
+def pairs_of(plan: Plan) -> list[Pair]:
+    """A contraction sequence building ``plan`` (post-order: both inputs before their join)."""
+    out: list[Pair] = []
+
+    def visit(node: Plan) -> int:
+        if isinstance(node, Leaf):
+            return 1 << node.rel
+        left, right = visit(node.left), visit(node.right)
+        out.append((left, right))
+        return left | right
+
+    visit(plan)
+    return out
+
+
+def greedy(learned: LearnedModel) -> Chooser:
+    guide = policy_guide(learned.policy)
+    return lambda _vertices, _pairs, state, candidates: guide(state, candidates)
+
+
+def explore(learned: LearnedModel, epsilon: float, rng: np.random.Generator) -> Chooser:
+    guide = policy_guide(learned.policy)
+
+    def choose(_vertices: tuple[int, ...], pairs: list[Pair], state: np.ndarray, candidates: np.ndarray) -> int:
+        return int(rng.integers(len(pairs))) if rng.random() < epsilon else guide(state, candidates)
+
+    return choose
+
+
+def replay(plan: Plan) -> Chooser:
+    remaining = pairs_of(plan)
+
+    def choose(_vertices: tuple[int, ...], pairs: list[Pair], _state: np.ndarray, _candidates: np.ndarray) -> int:
+        return pairs.index(remaining.pop(0))
+
+    return choose
+
+
+# ---------------------------------------------------------------- fine-tuning
+
+
+@dataclass
+class FineTuneStats:
+    plans_executed: int = 0
+    executions: int = 0
+    timeouts: int = 0
+    labelled_tuples: int = 0
+    per_round_train_geomean_vs_reference: list[float] = field(default_factory=list)
+
+
+def _state_key(step: StepSample) -> tuple[int, ...]:
+    return step.vertices
+
+
+def _relabel(
+    base: QuerySamples, extra: Iterable[QuerySamples], ratios: dict[tuple[tuple[int, ...], int], float]
+) -> QuerySamples:
+    """``base`` plus the states of ``extra`` it lacks, with the labelled candidates' Q scaled by their ratio."""
+    steps = {_state_key(s): s for s in base.steps}
+    for more in extra:
+        for s in more.steps:
+            steps.setdefault(_state_key(s), s)
+    out = []
+    for vertices, s in steps.items():
+        scale = np.ones(len(s.step_costs))
+        for k in range(len(scale)):
+            scale[k] = ratios.get((vertices, k), 1.0)
+        out.append(replace(s, step_costs=s.step_costs * scale, rest_costs=s.rest_costs * scale))
+    return replace(base, steps=tuple(out))
+
+
+def fine_tune(
+    learned: LearnedModel,
+    queries: Sequence[LatencyQuery],
+    base_samples: dict[str, QuerySamples],
+    connector: Connector,
+    columns_of: ColumnsOf,
+    config: LatencyConfig,
+    on_execution: Tick | None = None,
+    on_update: Callable[[int, float], None] | None = None,
+) -> tuple[LearnedModel, FineTuneStats]:
+    """``config.rounds`` rounds of executing plans of every training query and continuing training on them.
+
+    ``base_samples`` are the cost-model tuples the model was trained on (by query name); queries without
+    base samples are sampled afresh from the walks. Returns the fine-tuned model and what was executed.
+    """
+    executor = Executor(connector, config, on_execution)
+    stats = FineTuneStats()
+    reference: dict[str, Measurement] = {}
+    best: dict[str, dict[tuple[tuple[int, ...], int], float]] = {q.name: {} for q in queries}
+    walks: dict[str, list[QuerySamples]] = {q.name: [] for q in queries}
+    current = learned
+    for round_ in range(config.rounds):
+        ratios_this_round = []
+        for query in queries:
+            rng = np.random.default_rng([config.seed, round_, zlib.crc32(query.name.encode())])
+            chosen = [walk(query, current, greedy(current))]
+            chosen += [walk(query, current, explore(current, config.explore_epsilon, rng))
+                       for _ in range(config.plans_per_query - 1)]  # fmt: skip
+            if round_ == 0:  # the cost model's optimum: the plan a cost-only optimizer would run
+                dp = enumerate_plan("dpccp", query.ctx, learned.cost_model).plan
+                chosen.append(walk(query, current, replay(dp)))
+            measured: dict[Plan, Measurement] = {}
+            for w in chosen:
+                if w.plan not in measured:
+                    measured[w.plan] = executor.measure(query.render(w.plan, columns_of, connector.dialect), True)
+            _same_rows(query, measured.values())
+            stats.plans_executed += len(measured)
+            ref = reference.setdefault(query.name, measured[chosen[0].plan])
+            for w in chosen:
+                ratio = measured[w.plan].seconds / max(ref.seconds, 1e-9)
+                vertices = tuple(1 << i for i in range(query.ctx.graph.n))
+                for pair in w.pairs:
+                    key = (vertices, legal_pairs(query.ctx.graph, vertices).index(pair))
+                    best[query.name][key] = min(best[query.name].get(key, math.inf), ratio)
+                    vertices = contract(vertices, *pair)
+                walks[query.name].append(w.samples)
+            ratios_this_round.append(measured[chosen[0].plan].seconds / max(ref.seconds, 1e-9))
+        stats.per_round_train_geomean_vs_reference.append(geometric_mean(ratios_this_round))
+        merged = []
+        for query in queries:
+            base = base_samples.get(query.name) or walks[query.name][0]
+            merged.append(_relabel(base, walks[query.name], best[query.name]))
+        others = [s for name, s in base_samples.items() if name not in best]
+        current = fit(
+            [*merged, *others], current.featurizer, current.cost_model, current.config, on_update,
+            init=current.policy, updates=config.updates,
+        )  # fmt: skip
+    stats.executions, stats.timeouts = executor.executions, executor.timeouts
+    stats.labelled_tuples = sum(len(v) for v in best.values())
+    current.metrics = {**learned.metrics, "latency_final_loss": current.metrics["final_loss"]}
+    return current, stats
+
+
+# ---------------------------------------------------------------- held-out comparison
+
+
+@dataclass(frozen=True)
+class QueryLatency:
+    name: str
+    native: Measurement
+    planners: dict[str, Measurement]
+
+
+def compare(
+    planners: dict[str, LearnedPlanner],
+    queries: Sequence[LatencyQuery],
+    connector: Connector,
+    columns_of: ColumnsOf,
+    config: LatencyConfig,
+    on_query: Tick | None = None,
+) -> list[QueryLatency]:
+    """Per query: the engine's own plan and each planner's forced plan, run in turn ``repeats`` times."""
+    executor = Executor(connector, config)
+    out = []
+    for query in queries:
+        texts = {"native": query.native_sql(connector.dialect)}
+        for label, planner in planners.items():
+            texts[label] = query.render(planner.plan(query.ctx).plan, columns_of, connector.dialect)
+        runs: dict[str, list[tuple[float, int | None]]] = {label: [] for label in texts}
+        for _ in range(config.repeats):
+            for label, sql in texts.items():
+                runs[label].append(executor.run_once(sql, forced=label != "native"))
+        native = summarise(runs.pop("native"))
+        measured = {label: summarise(r) for label, r in runs.items()}
+        _same_rows(query, [native, *measured.values()])
+        out.append(QueryLatency(query.name, native, measured))
+        if on_query is not None:
+            on_query()
+    return out
+
+
+def latency_metrics(results: Sequence[QueryLatency], tuned: str, baseline: str) -> dict[str, Any]:
+    """Geometric means of the held-out latency ratios, and the totals they come from."""
+    if not results:
+        return {}
+    native = [r.native.seconds for r in results]
+    tuned_s = [r.planners[tuned].seconds for r in results]
+    base_s = [r.planners[baseline].seconds for r in results]
+    return {
+        "latency_test_queries": len(results),
+        "heldout_latency_geomean_vs_native": geometric_mean(
+            t / max(n, 1e-9) for t, n in zip(tuned_s, native, strict=True)
+        ),
+        f"heldout_latency_geomean_{baseline}_vs_native": geometric_mean(
+            b / max(n, 1e-9) for b, n in zip(base_s, native, strict=True)
+        ),
+        f"heldout_latency_geomean_vs_{baseline}": geometric_mean(
+            t / max(b, 1e-9) for t, b in zip(tuned_s, base_s, strict=True)
+        ),
+        "heldout_latency_total_s": sum(tuned_s),
+        f"heldout_latency_total_s_{baseline}": sum(base_s),
+        "heldout_latency_total_s_native": sum(native),
+        "heldout_latency_timeouts": sum(
+            r.native.timeouts + sum(m.timeouts for m in r.planners.values()) for r in results
+        ),
+    }

@@ -1,0 +1,102 @@
+"""The training job's parts: payload -> TrainingRequest, the request's checks, stopping between steps, and a
+training child that dies with its worker."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from connectors.duckdb import DuckDBConnector
+from connectors.settings import REPO_ROOT
+from optimizer.learned import TrainConfig
+from server.api.schemas.models import TrainRequest
+from server.jobs.training_job import training_request
+from server.training import RequestError, ThrottledProgress, TrainingRequest, TrainingStopped, train_model
+from tests.workload_fixtures import TPCH_SF
+
+
+def test_a_cost_objective_names_the_cost_model_and_latency_pretrains_on_one() -> None:
+    cost = training_request(
+        TrainRequest.model_validate({"workload": "tpch", "objective": "cm2", "sf": 0.1}).model_dump()
+    )
+    assert (cost.objective, cost.cost_model, cost.workload, cost.sf) == ("cost", "cm2", "tpch", 0.1)
+    body = {"objective": "latency", "cost_model": "cm3", "seed": 4, "latency": {"repeats": 2, "queries": 5}}
+    latency = training_request(TrainRequest.model_validate(body).model_dump())
+    assert (latency.objective, latency.cost_model, latency.latency_queries) == ("latency", "cm3", 5)
+    assert latency.latency.repeats == 2 and latency.latency.seed == 4 == latency.train.seed
+    assert training_request(TrainRequest(objective="latency").model_dump()).cost_model == "cm1"
+
+
+def test_a_request_survives_the_trip_to_the_child_and_names_its_bad_option() -> None:
+    request = TrainingRequest(workload="tpch", objective="latency", train=TrainConfig(hidden=(16, 8), updates=7))
+    assert TrainingRequest.from_dict(request.to_dict()) == request
+    for kwargs, option in (
+        ({"workload": "tpcds"}, "workload"),
+        ({"split": "odd"}, "split"),
+        ({"objective": "speed"}, "objective"),
+        ({"sf": 0}, "sf"),
+        ({"cost_model": "cm9"}, "cost-model"),
+    ):
+        with pytest.raises(RequestError) as caught:
+            TrainingRequest(**kwargs)  # type: ignore[arg-type]
+        assert caught.value.option == option
+
+
+def test_training_stops_at_the_next_step_when_asked(tpch_duck: DuckDBConnector) -> None:
+    steps: list[str] = []
+    progress = ThrottledProgress(lambda kind, data: steps.append(kind), interval_s=0.0)
+    request = TrainingRequest(workload="tpch", sf=TPCH_SF, train_queries=4, train=TrainConfig(updates=10_000))
+    with pytest.raises(TrainingStopped):
+        train_model(
+            tpch_duck, request, progress, should_stop=lambda: progress.name == "training" and progress.done >= 5
+        )
+    assert progress.name == "training" and progress.done == 5
+
+
+def _gone(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return True
+    return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads process states from /proc")
+def test_a_training_child_dies_when_its_worker_is_sigkilled() -> None:
+    """A parent that SIGKILL leaves no chance to clean up; the child, with no pipe to notice it by, still dies."""
+    child = textwrap.dedent(
+        """
+        import os, time
+        from server.jobs.training_child import exit_with_parent
+        exit_with_parent(int(os.environ["PARENT"]))
+        time.sleep(120)
+        """
+    )
+    parent = textwrap.dedent(
+        f"""
+        import os, subprocess, sys, time
+        env = {{**os.environ, "PARENT": str(os.getpid())}}
+        p = subprocess.Popen([sys.executable, "-c", {child!r}], env=env, stdout=subprocess.DEVNULL)
+        print(p.pid, flush=True)
+        time.sleep(120)
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", parent], cwd=REPO_ROOT, stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        pid = int(proc.stdout.readline())
+        time.sleep(1.0)  # let the child import and arm the death signal
+        assert not _gone(pid)
+        proc.kill()
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 10
+        while not _gone(pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _gone(pid), f"child {pid} outlived its SIGKILLed parent"
+    finally:
+        proc.kill()
