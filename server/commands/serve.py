@@ -2,8 +2,8 @@
 
 `serve` runs the API, the worker (as a thread) and the proxy in one process. That is the only
 way to serve an embedded DuckDB file: DuckDB lets one process open a file for writing, so the
-API and the worker must share one connection. `worker` runs a worker on its own, for a Postgres
-deployment with the API elsewhere (docker-compose.yml).
+API and the worker, training jobs included (server/jobs/training_job.py), share one connection.
+`worker` runs a worker on its own, for a Postgres deployment with the API elsewhere (docker-compose.yml).
 """
 
 from __future__ import annotations
@@ -146,7 +146,7 @@ def examples(base: str, token: str) -> list[str]:
         f"curl -s {auth} {base}/metrics",
         f'curl -s {auth} {json_h} {base}/v1/optimize -d \'{{"sql": "{q}", "compare": ["goo", "left_deep"]}}\'',
         f'curl -s {auth} {json_h} {base}/v1/explain -d \'{{"sql": "{q}"}}\'',
-        f'curl -s {auth} {json_h} {base}/v1/models -d \'{{"workload": "job", "objective": "cm2"}}\'',
+        f'curl -s {auth} {json_h} {base}/v1/models -d \'{{"workload": "tpch", "objective": "cm1", "updates": 500}}\'',
         f"curl -s {auth} {base}/v1/models",
         f"curl -s {auth} -X POST {base}/v1/models/MODEL_ID/activate",
         f"curl -s -i {auth} {json_h} {base}/v1/cleaning/jobs -d "
