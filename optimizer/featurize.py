@@ -103,6 +103,26 @@ class Schema:
 
 
 @dataclass(frozen=True)
+class CandidateLayout:
+    """Where each block of a candidate vector starts (offsets into the action vector; None when the block is off).
+
+    One definition for `Featurizer.candidates` and the planner's fast scorer, which splits the network's
+    first layer along these blocks instead of materialising the vectors.
+    """
+
+    n_attributes: int
+    left: int
+    right: int
+    cond: int
+    n_slots: int
+    slot_width: int
+    physical: int | None
+    indexed: int | None
+    cardinality: int | None
+    width: int
+
+
+@dataclass(frozen=True)
 class QueryEncoding:
     """Per-query arrays the featuriser reuses for every contraction of that query."""
 
@@ -145,14 +165,25 @@ class Featurizer:
 
     @property
     def action_dim(self) -> int:
+        return self.layout.width
+
+    @property
+    def layout(self) -> CandidateLayout:
         a = self.n_attributes
-        return (
-            2 * a
-            + self.max_predicates * (a + len(COND_OPS))
-            + (len(PHYSICAL_OPS) if self.physical_block else 0)
-            + (a if self.index_block else 0)
-            + (len(CARDINALITY_FEATURES) if self.cardinality_block else 0)
-        )
+        offset = 2 * a + self.max_predicates * (a + len(COND_OPS))
+        blocks: list[int | None] = []
+        for on, size in (
+            (self.physical_block, len(PHYSICAL_OPS)),
+            (self.index_block, a),
+            (self.cardinality_block, len(CARDINALITY_FEATURES)),
+        ):
+            blocks.append(offset if on else None)
+            offset += size if on else 0
+        physical, indexed, cardinality = blocks
+        return CandidateLayout(
+            n_attributes=a, left=0, right=a, cond=2 * a, n_slots=self.max_predicates, slot_width=a + len(COND_OPS),
+            physical=physical, indexed=indexed, cardinality=cardinality, width=offset,
+        )  # fmt: skip
 
     def describe(self) -> dict[str, Any]:
         """The layout, for the model manifest: any change here makes saved weights meaningless."""
@@ -244,40 +275,29 @@ class Featurizer:
             raise ValueError("physical operator labels must be given exactly when physical_block is on")
         if self.cardinality_block != (cardinalities is not None):
             raise ValueError("cardinalities must be given exactly when cardinality_block is on")
-        a, n_slots, width = self.n_attributes, self.max_predicates, self.n_attributes + len(COND_OPS)
+        lay = self.layout
+        a, n_slots, width = lay.n_attributes, lay.n_slots, lay.slot_width
         k = len(pairs)
-        out = np.zeros((k, self.action_dim), dtype=np.float32)
+        out = np.zeros((k, lay.width), dtype=np.float32)
         if k == 0:
             return out
         lefts = np.array([p[0] for p in pairs], dtype=np.int64)
         rights = np.array([p[1] for p in pairs], dtype=np.int64)
         vertices = sorted({m for pair in pairs for m in pair})  # each vertex's vector once per call
-        vectors = _vertex_vectors(enc.rel_attrs, vertices)
-        out[:, :a] = vectors[np.searchsorted(vertices, lefts)]
-        out[:, a : 2 * a] = vectors[np.searchsorted(vertices, rights)]
-        offset = 2 * a
-        if enc.edge_masks.size:
-            edge_masks, slot_rows = enc.edge_masks, enc.edge_slots
-            # An edge is binary, so touching both inputs means one end in each; columns are in slot order.
-            between = ((edge_masks[None, :] & lefts[:, None]) != 0) & ((edge_masks[None, :] & rights[:, None]) != 0)
-            rank = np.cumsum(between, axis=1) - 1
-            row, edge = np.nonzero(between & (rank < n_slots))
-            block = np.zeros((k, n_slots, width), dtype=np.float32)
-            block[row, rank[row, edge]] = slot_rows[edge]
-            out[:, offset : offset + n_slots * width] = block.reshape(k, -1)
-        offset += n_slots * width
-        if physical is not None:
-            out[np.arange(k), offset + np.asarray(physical, dtype=np.int64)] = 1.0
-            offset += len(PHYSICAL_OPS)
-        if self.index_block:
-            single = (rights & (rights - 1)) == 0
-            rel = np.where(single, np.log2(np.maximum(rights, 1)).astype(np.int64), 0)
-            usable = np.flatnonzero(single & enc.base[rel])
-            out[usable, offset : offset + a] = enc.rel_indexed[rel[usable]]
-            offset += a
-        if cardinalities is not None:
-            rows = np.asarray(cardinalities, dtype=np.float64).reshape(k, 3)
-            out[:, offset : offset + 3] = np.log10(np.maximum(rows, 1.0)) / CARDINALITY_SCALE
+        vectors = vertex_vectors(enc.rel_attrs, vertices)
+        out[:, lay.left : lay.left + a] = vectors[np.searchsorted(vertices, lefts)]
+        out[:, lay.right : lay.right + a] = vectors[np.searchsorted(vertices, rights)]
+        row, rank, edge = cond_slots(enc, lefts, rights, n_slots)
+        block = np.zeros((k, n_slots, width), dtype=np.float32)
+        block[row, rank] = enc.edge_slots[edge]
+        out[:, lay.cond : lay.cond + n_slots * width] = block.reshape(k, -1)
+        if lay.physical is not None and physical is not None:
+            out[np.arange(k), lay.physical + np.asarray(physical, dtype=np.int64)] = 1.0
+        if lay.indexed is not None:
+            usable, rel = indexed_rights(enc, rights)
+            out[usable, lay.indexed : lay.indexed + a] = enc.rel_indexed[rel]
+        if lay.cardinality is not None and cardinalities is not None:
+            out[:, lay.cardinality : lay.cardinality + 3] = cardinality_values(cardinalities, k)
         return out
 
 
@@ -297,7 +317,40 @@ def max_predicates_of(graphs: Iterable[QueryGraph]) -> int:
     return most
 
 
-def _vertex_vectors(rel_attrs: np.ndarray, vertices: Sequence[int]) -> np.ndarray:
+def cond_slots(
+    enc: QueryEncoding, lefts: np.ndarray, rights: np.ndarray, n_slots: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(pair row, V_cond slot, edge) for every join predicate between each pair's inputs that gets a slot.
+
+    An edge is binary, so touching both inputs means one end in each; edges are in slot order, and
+    a pair with more than ``n_slots`` predicates keeps the first ones.
+    """
+    if not enc.edge_masks.size:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, empty
+    masks = enc.edge_masks[None, :]
+    between = ((masks & lefts[:, None]) != 0) & ((masks & rights[:, None]) != 0)
+    rank = np.cumsum(between, axis=1) - 1
+    row, edge = np.nonzero(between & (rank < n_slots))
+    return row, rank[row, edge], edge
+
+
+def indexed_rights(enc: QueryEncoding, rights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(pair rows, relation) of the pairs whose right input is one base table: those get the index block."""
+    single = (rights & (rights - 1)) == 0
+    rel = np.where(single, np.log2(np.maximum(rights, 1)).astype(np.int64), 0)
+    usable = np.flatnonzero(single & enc.base[rel])
+    return usable, rel[usable]
+
+
+def cardinality_values(cardinalities: Sequence[tuple[float, float, float]] | np.ndarray, k: int) -> np.ndarray:
+    """The cardinality block's values: log10 of the rows of (L, R, L join R), scaled."""
+    rows = np.asarray(cardinalities, dtype=np.float64).reshape(k, 3)
+    out: np.ndarray = np.log10(np.maximum(rows, 1.0)) / CARDINALITY_SCALE
+    return out
+
+
+def vertex_vectors(rel_attrs: np.ndarray, vertices: Sequence[int]) -> np.ndarray:
     """[V, |A|]: per vertex mask, the element-wise max of its relations' rows, in one array operation.
 
     Entries are deltas in [0, 1], so zeroing the rows outside a vertex leaves its max unchanged.

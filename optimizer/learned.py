@@ -42,6 +42,7 @@ from optimizer.extract import ColumnsOf
 from optimizer.featurize import PHYSICAL_OPS, Featurizer, QueryEncoding, Schema, max_predicates_of
 from optimizer.graph import QueryGraph
 from optimizer.plan import Join, Leaf, Plan, validate
+from optimizer.q_scoring import NumpyMLP, QueryScorer
 from optimizer.rewrite import find_blocks
 from rl import (
     DQN,
@@ -160,14 +161,21 @@ def physical_labels(ctx: PlanningContext, model: CostModel, pairs: Sequence[Pair
     return labels
 
 
-def _features(
-    featurizer: Featurizer, enc: QueryEncoding, ctx: PlanningContext, model: CostModel, pairs: Sequence[Pair]
-) -> np.ndarray:
+def block_inputs(
+    featurizer: Featurizer, ctx: PlanningContext, model: CostModel, pairs: Sequence[Pair]
+) -> tuple[list[int] | None, list[tuple[float, float, float]] | None]:
+    """The physical labels and cardinalities `Featurizer.candidates` needs for ``pairs`` (None for a block off)."""
     labels = physical_labels(ctx, model, pairs) if featurizer.physical_block else None
     rows = (
         [(ctx.rows(lm), ctx.rows(rm), ctx.rows(lm | rm)) for lm, rm in pairs] if featurizer.cardinality_block else None
     )
-    return featurizer.candidates(enc, pairs, labels, rows)
+    return labels, rows
+
+
+def _features(
+    featurizer: Featurizer, enc: QueryEncoding, ctx: PlanningContext, model: CostModel, pairs: Sequence[Pair]
+) -> np.ndarray:
+    return featurizer.candidates(enc, pairs, *block_inputs(featurizer, ctx, model, pairs))
 
 
 def sample(
@@ -276,6 +284,7 @@ class TrainConfig:
     updates: int = 2000
     refine_rounds: int = 1
     seed: int = 0
+    beam_width: int = 1  # used at plan time, not in training: the planner's beams (1 = greedy)
 
     def __post_init__(self) -> None:
         if self.completion not in ("left_deep", "zigzag"):
@@ -284,8 +293,8 @@ class TrainConfig:
             raise ValueError(f"normalization must be 'state' or 'query', got {self.normalization!r}")
         if not 0.0 <= self.epsilon <= 1.0 or not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"epsilon and gamma must lie in [0, 1], got {self.epsilon} and {self.gamma}")
-        if self.episodes < 1 or self.updates < 1 or self.refine_rounds < 0 or not self.hidden:
-            raise ValueError("episodes and updates must be >= 1, refine_rounds >= 0, hidden non-empty")
+        if self.episodes < 1 or self.updates < 1 or self.refine_rounds < 0 or not self.hidden or self.beam_width < 1:
+            raise ValueError("episodes, updates and beam_width must be >= 1, refine_rounds >= 0, hidden non-empty")
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
@@ -426,19 +435,51 @@ class LearnedPlan:
     planning_s: float
 
 
+@dataclass(frozen=True)
+class _Beam:
+    """A partial plan: its vertices, their sub-plans, the legal pairs between them, and the cost of the joins done."""
+
+    vertices: tuple[int, ...]
+    plans: dict[int, Plan]
+    pairs: list[Pair]
+    cost: float
+
+    def child(self, graph: QueryGraph, left: int, right: int, join_cost: float) -> _Beam:
+        """The partial plan after contracting (left, right); its legal pairs are updated, not re-enumerated."""
+        joined = left | right
+        plans = dict(self.plans)
+        plans[joined] = Join(plans.pop(left), plans.pop(right))
+        reach = graph.neighbours(joined)
+        near = [v for v in self.vertices if v & reach and v != left and v != right]
+        pairs = [p for p in self.pairs if not (p[0] & joined or p[1] & joined)]
+        pairs += [(joined, v) for v in near] + [(v, joined) for v in near]
+        return _Beam(contract(self.vertices, left, right), plans, pairs, self.cost + join_cost)
+
+
 class LearnedPlanner:
-    """Greedy descent on predicted Q with one batched forward pass per contraction step.
+    """Greedy descent (or a beam search) on predicted Q, with one batched scoring pass per contraction step.
 
     A candidate's features, and so its Q, depend only on its two input masks and the query (the state
-    vector A_G is fixed per query), so a pair that survives a contraction keeps its Q: each step
-    featurises and scores only the pairs that involve the vertex just formed.
+    vector A_G is fixed per query), so a pair that survives a contraction keeps its Q, and every beam
+    shares one table of them: each step scores only the pairs that involve a vertex just formed.
+    Scoring runs the network's weights in numpy with the first layer split by feature block
+    (`optimizer.q_scoring`), which plans as the torch forward pass on the full vectors does.
+
+    ``beam_width`` (default: the model's ``config.beam_width``, stored in its manifest) > 1 keeps that
+    many partial plans per depth and returns the cheapest complete one, or the greedy plan when that is
+    cheaper, under the model's cost model.
     """
 
     name = "learned"
 
-    def __init__(self, model: LearnedModel) -> None:
+    def __init__(self, model: LearnedModel, beam_width: int | None = None) -> None:
         configure_torch_threads()
         self.model = model
+        self.beam_width = model.config.beam_width if beam_width is None else beam_width
+        if self.beam_width < 1:
+            raise ValueError(f"beam_width must be >= 1, got {self.beam_width}")
+        self._mlp = NumpyMLP.from_policy(model.policy)
+        self._sign = 1.0 if model.policy.sense == "min" else -1.0  # searches minimise sign * Q
 
     def plan(self, ctx: PlanningContext) -> LearnedPlan:
         start_time = time.perf_counter()
@@ -446,21 +487,57 @@ class LearnedPlanner:
         if len(graph.components()) != 1:
             raise ValueError("the join graph is disconnected; DQ plans one connected graph")
         enc = featurizer.encode(graph, [ctx.selection_factor(i) for i in range(graph.n)])
-        state = torch.from_numpy(enc.state)
-        plans: dict[int, Plan] = {1 << i: Leaf(i) for i in range(graph.n)}
-        vertices = tuple(plans)
-        best = min if self.model.policy.sense == "min" else max  # first of equals: best_index's tie rule
+        scorer = QueryScorer(featurizer, self._mlp, enc)
         q_of: dict[Pair, float] = {}
-        while len(vertices) > 1:
-            pairs = legal_pairs(graph, vertices)
-            new = [pair for pair in pairs if pair not in q_of]
+
+        def score(pairs: Iterable[Pair]) -> None:
+            new = list(dict.fromkeys(pair for pair in pairs if pair not in q_of))
             if new:
-                q = self.model.policy.q_values(state, torch.from_numpy(_features(featurizer, enc, ctx, model, new)))
-                q_of.update(zip(new, q.tolist(), strict=True))
-            left, right = best(pairs, key=q_of.__getitem__)
-            plans[left | right] = Join(plans.pop(left), plans.pop(right))
-            vertices = contract(vertices, left, right)
-        return LearnedPlan(plans[vertices[0]], time.perf_counter() - start_time)
+                scores = scorer.score(new, *block_inputs(featurizer, ctx, model, new))
+                q_of.update(zip(new, (self._sign * scores).tolist(), strict=True))
+
+        leaves = tuple(1 << i for i in range(graph.n))
+        start = _Beam(leaves, {v: Leaf(i) for i, v in enumerate(leaves)}, legal_pairs(graph, leaves), 0.0)
+        greedy, first_q, costed = start, math.nan, self.beam_width > 1
+        while len(greedy.vertices) > 1:
+            score(greedy.pairs)
+            left, right = min(greedy.pairs, key=q_of.__getitem__)  # first of equals: best_index's tie rule
+            first_q = q_of[left, right] if greedy is start else first_q
+            greedy = greedy.child(graph, left, right, model.join(ctx, left, right) if costed else 0.0)
+        best = greedy
+        if costed and graph.n > 2:
+            best = min(self._beam(ctx, start, score, q_of, greedy.cost / _exp(first_q)), greedy, key=_cost)
+        return LearnedPlan(best.plans[best.vertices[0]], time.perf_counter() - start_time)
+
+    def _beam(
+        self, ctx: PlanningContext, start: _Beam, score: Callable[[Iterable[Pair]], None], q_of: dict[Pair, float],
+        scale: float,
+    ) -> _Beam:  # fmt: skip
+        """The cheapest complete plan of a beam search ranking children by cost so far + predicted cost-to-go.
+
+        Q is log((J(c) + V(c(G))) / V(G_0)) for the query's start state G_0 (`q_targets`, "query"), so the
+        predicted total of taking c in a beam is its cost so far plus V(G_0) * exp(Q). V(G_0) is estimated
+        from the greedy plan (its cost over exp(Q) of its first step), which keeps the ranking in cost units.
+        Two children that reach the same set of vertices have the same future: only the first ranked is kept.
+        """
+        graph, model = ctx.graph, self.model.cost_model
+        beams = [start]
+        while len(beams[0].vertices) > 1:
+            score(pair for beam in beams for pair in beam.pairs)
+            owner = [k for k, beam in enumerate(beams) for _ in beam.pairs]
+            pairs = [pair for beam in beams for pair in beam.pairs]
+            q = np.clip(np.fromiter((q_of[p] for p in pairs), dtype=np.float64, count=len(pairs)), -700.0, 700.0)
+            keys = np.array([beam.cost for beam in beams])[owner] + scale * np.exp(q)
+            kept: dict[tuple[int, ...], _Beam] = {}
+            for k in np.argsort(keys, kind="stable").tolist():
+                (left, right), parent = pairs[k], beams[owner[k]]
+                vertices = contract(parent.vertices, left, right)
+                if vertices not in kept:
+                    kept[vertices] = parent.child(graph, left, right, model.join(ctx, left, right))
+                    if len(kept) == self.beam_width:
+                        break
+            beams = list(kept.values())
+        return min(beams, key=_cost)
 
     def enumerator(self) -> Enumerator:
         """This planner in the classical enumerators' calling convention (ctx, cost model, seed) -> Plan."""
@@ -473,6 +550,15 @@ class LearnedPlanner:
             return self.plan(ctx).plan
 
         return search
+
+
+def _cost(beam: _Beam) -> float:
+    return beam.cost
+
+
+def _exp(q: float) -> float:
+    """exp of a predicted log-cost, clipped so an untrained network's outputs cannot overflow."""
+    return math.exp(min(max(q, -700.0), 700.0))
 
 
 def featurizer_for(

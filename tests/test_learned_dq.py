@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sqlglot
+import torch
 from sqlglot import exp
 from typer.testing import CliRunner
 
@@ -29,6 +30,7 @@ from optimizer.learned import (
     LearnedPlanner,
     LinearCompletion,
     TrainConfig,
+    block_inputs,
     contract,
     featurizer_config,
     featurizer_for,
@@ -41,7 +43,8 @@ from optimizer.learned import (
     sample,
 )
 from optimizer.plan import Join, Leaf, Plan, render, validate
-from rl import SchemaMismatchError, read_manifest
+from optimizer.q_scoring import NumpyMLP, QueryScorer
+from rl import MLPConfig, QNetworkSpec, QPolicy, SchemaMismatchError, read_manifest
 from server.cli import app
 from workloads.job.queries import load_queries
 
@@ -208,6 +211,52 @@ def test_scoring_only_new_pairs_plans_as_rescoring_every_pair_would(job: JobSetu
             plans[left | right] = Join(plans.pop(left), plans.pop(right))
             vertices = contract(vertices, left, right)
         assert planner.plan(ctx).plan == plans[vertices[0]], name
+
+
+def test_numpy_scorer_gives_the_torch_networks_q_on_every_feature_block(job: JobSetup) -> None:
+    """The planner's block-split numpy forward pass against the torch network on the full candidate vectors."""
+    f = featurizer_for(job.schema, job.graphs.values(), cardinality_block=True)
+    f = Featurizer(job.schema, f.max_predicates, physical_block=True, index_block=True, cardinality_block=True)
+    policy = QPolicy(QNetworkSpec(f.state_dim, f.action_dim, MLPConfig(hidden=(32, 16))), sense="min", seed=3)
+    mlp, cm = NumpyMLP.from_policy(policy), get_cost_model("cm1")
+    for name in ("1a", "29a", "33c"):
+        ctx = job.contexts[name]
+        enc = f.encode(ctx.graph, [ctx.selection_factor(i) for i in range(ctx.graph.n)])
+        scorer, vertices = QueryScorer(f, mlp, enc), tuple(1 << i for i in range(ctx.graph.n))
+        while len(vertices) > 1:
+            pairs = legal_pairs(ctx.graph, vertices)
+            labels, rows = block_inputs(f, ctx, cm, pairs)
+            expected = policy.q_values(
+                torch.from_numpy(enc.state), torch.from_numpy(f.candidates(enc, pairs, labels, rows))
+            )
+            np.testing.assert_allclose(scorer.score(pairs, labels, rows), expected.numpy(), rtol=1e-5, atol=1e-5)
+            vertices = contract(vertices, *pairs[len(pairs) // 2])
+
+
+def test_beam_search_plans_validly_and_never_worse_than_greedy(job: JobSetup, trained: LearnedModel) -> None:
+    greedy, beam = LearnedPlanner(trained), LearnedPlanner(trained, beam_width=3)
+    cm, better = trained.cost_model, 0
+    for name, ctx in job.contexts.items():
+        plan = beam.plan(ctx).plan
+        validate(plan, ctx.graph)
+        beam_cost, greedy_cost = plan_cost(plan, cm, ctx), plan_cost(greedy.plan(ctx).plan, cm, ctx)
+        assert beam_cost <= greedy_cost * (1 + 1e-9), name
+        better += beam_cost < greedy_cost * (1 - 1e-9)
+    assert better > 0  # the beam does find cheaper plans than greedy on some queries
+    with pytest.raises(ValueError, match="beam_width must be >= 1"):
+        LearnedPlanner(trained, beam_width=0)
+
+
+def test_the_beam_width_travels_in_the_manifest(job: JobSetup, trained: LearnedModel, tmp_path: Path) -> None:
+    wide = LearnedModel(trained.policy, trained.featurizer, trained.cost_model, replace(trained.config, beam_width=3))
+    wide.save(tmp_path)
+    assert read_manifest(tmp_path)["train"]["beam_width"] == 3
+    loaded = LearnedModel.load(tmp_path, trained.featurizer)
+    planner = LearnedPlanner(loaded)
+    assert planner.beam_width == 3
+    for name in ("29a", "17a", "33c"):
+        ctx = job.contexts[name]
+        assert planner.plan(ctx).plan == LearnedPlanner(trained, beam_width=3).plan(ctx).plan, name
 
 
 def test_save_load_plan_round_trip_is_identical(job: JobSetup, trained: LearnedModel, tmp_path: Path) -> None:
