@@ -280,7 +280,7 @@ def _state_key(step: StepSample) -> tuple[int, ...]:
     return step.vertices
 
 
-def _relabel(
+def relabel(
     base: QuerySamples, extra: Iterable[QuerySamples], ratios: dict[tuple[tuple[int, ...], int], float]
 ) -> QuerySamples:
     """``base`` plus the states of ``extra`` it lacks, with the labelled candidates' Q scaled by their ratio."""
@@ -348,7 +348,7 @@ def fine_tune(
         merged = []
         for query in queries:
             base = base_samples.get(query.name) or walks[query.name][0]
-            merged.append(_relabel(base, walks[query.name], best[query.name]))
+            merged.append(relabel(base, walks[query.name], best[query.name]))
         others = [s for name, s in base_samples.items() if name not in best]
         current = fit(
             [*merged, *others], current.featurizer, current.cost_model, current.config, on_update,

@@ -202,3 +202,26 @@ def test_sigkilled_worker_takes_its_training_child_with_it(
         view = wait_for(reaped, timeout_s=15, what="the dead worker's job to be reaped", poll_s=0.5)
     assert view["status"] == "failed" and "stopped heartbeating" in view["error"], view
     assert not (tmp_path / "models" / f"dq-{job.id}" / "manifest.json").exists()
+
+
+def test_cancel_stops_an_in_process_duckdb_training_at_its_next_step(
+    tpch_duck: DuckDBConnector, api_store: JobStore, tmp_path: Path
+) -> None:
+    settings = Settings(backend="duckdb", duckdb_path=tpch_duck.path, api_token=TOKEN, models_dir=tmp_path)
+    worker, thread = _duck_worker(tpch_duck, api_store, settings)
+    try:
+        with TestClient(create_app(ApiState(settings=settings, connector=tpch_duck, store=api_store))) as client:
+            job_id = client.post("/v1/models", headers=AUTH, json={**SMALL_TPCH, "updates": 200_000}).json()["id"]
+
+            def training() -> bool:
+                events = api_store.events_after(uuid.UUID(job_id))
+                return any(e.kind == "progress" and e.data.get("phase") == "training" for e in events)
+
+            wait_for(training, timeout_s=120, what="gradient steps to start")
+            assert client.post(f"/v1/models/jobs/{job_id}/cancel", headers=AUTH).status_code == 200
+            job = wait_terminal(api_store, uuid.UUID(job_id), timeout_s=30)
+    finally:
+        worker.stop()
+        thread.join(timeout=30)
+    assert job.status == "cancelled" and job.error == "cancelled on request"
+    assert not (tmp_path / f"dq-{job_id}").exists()  # nothing is saved from a stopped training

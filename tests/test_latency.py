@@ -4,9 +4,10 @@ on measured latency, and the held-out comparison, on the sf 0.01 TPC-H fixture."
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, cast
 
+import numpy as np
 import pytest
 
 from connectors.base import Connector, QueryResult, QueryTimeout
@@ -25,10 +26,11 @@ from optimizer.latency import (
     latency_metrics,
     pairs_of,
     plan_of,
+    relabel,
     replay,
     walk,
 )
-from optimizer.learned import LearnedModel, LearnedPlanner, TrainConfig, sample_workload
+from optimizer.learned import LearnedModel, LearnedPlanner, QuerySamples, StepSample, TrainConfig, sample_workload
 from server.training import ThrottledProgress, TrainingRequest, train_model, workload_split
 from tests.workload_fixtures import TPCH_SF
 
@@ -147,3 +149,14 @@ def test_fine_tuning_on_measured_latency_moves_the_model_and_keeps_rows(
         sql = query.render(LearnedPlanner(tuned).plan(query.ctx).plan, columns, "duckdb")
         original = sorted(tpch_duck.fetch(query.native_sql("duckdb")).rows, key=repr)
         assert sorted(tpch_duck.run_with_join_order(sql).rows, key=repr) == original
+
+
+def test_labels_scale_only_the_executed_contractions_and_add_the_walked_states() -> None:
+    one = StepSample((1, 2, 4), np.zeros(2), np.zeros((3, 4)), np.array([1.0, 2.0, 3.0]), np.array([10.0, 20.0, 30.0]))
+    other = StepSample((3, 4), np.ones(2), np.ones((1, 4)), np.array([5.0]), np.array([0.0]))
+    base = QuerySamples("q", 3, 11.0, (one,))
+    walked = QuerySamples("q", 3, 11.0, (replace(one, step_costs=np.array([9.0, 9.0, 9.0])), other))
+    merged = relabel(base, [walked], {((1, 2, 4), 1): 0.5, ((3, 4), 0): 2.0})
+    first, second = merged.steps
+    assert first.step_costs.tolist() == [1.0, 1.0, 3.0] and first.rest_costs.tolist() == [10.0, 10.0, 30.0]
+    assert second.vertices == (3, 4) and second.step_costs.tolist() == [10.0] and merged.scale == 11.0
