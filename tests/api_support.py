@@ -103,6 +103,15 @@ def start_worker(pg_dsn: str, tmp_path: Path) -> Iterator[Callable[[], WorkerPro
         w.stop()
 
 
+def process_gone(pid: int) -> bool:
+    """No such process, or only its zombie (a container's init may be slow to reap an orphan). Reads /proc."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return True
+    return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
+
+
 def wait_for(predicate: Callable[[], Any], *, timeout_s: float, what: str, poll_s: float = 0.1) -> Any:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import threading
 import uuid
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +25,7 @@ from server.api.state import ApiState
 from server.jobs.handlers import build_handlers
 from server.jobs.store import JobStore
 from server.jobs.worker import Worker
-from tests.api_support import AUTH, TOKEN, WorkerProcess, api_store, wait_for, wait_terminal
+from tests.api_support import AUTH, TOKEN, WorkerProcess, api_store, process_gone, wait_for, wait_terminal
 from tests.workload_fixtures import (
     TPCH_SF,
     imdb_small_files,
@@ -113,61 +114,53 @@ def test_unsupported_training_options_are_rejected(imdb_client: TestClient) -> N
         assert field in [e["field"] for e in resp.json()["errors"]], resp.json()
 
 
-def _duck_worker(conn: DuckDBConnector, store: JobStore, settings: Settings) -> tuple[Worker, threading.Thread]:
-    """A worker thread sharing the API's DuckDB connector, as `rlqopt serve --backend duckdb` runs it."""
+@contextmanager
+def _duck_service(conn: DuckDBConnector, store: JobStore, models_dir: Path) -> Iterator[TestClient]:
+    """The API and a worker thread sharing one DuckDB connector, as `rlqopt serve --backend duckdb` runs them."""
+    settings = Settings(backend="duckdb", duckdb_path=conn.path, api_token=TOKEN, models_dir=models_dir)
     worker = Worker(store, build_handlers(conn, store, settings), heartbeat_s=0.2, stale_after_s=5.0, poll_s=0.1)
     thread = threading.Thread(target=worker.run_forever, daemon=True, name="test-worker")
     thread.start()
-    return worker, thread
+    try:
+        with TestClient(create_app(ApiState(settings=settings, connector=conn, store=store))) as client:
+            yield client
+    finally:
+        worker.stop()
+        thread.join(timeout=30)
 
 
 def test_tpch_latency_model_trained_on_duckdb_plans_optimize_requests(
     tpch_duck: DuckDBConnector, api_store: JobStore, tmp_path: Path
 ) -> None:
     """API -> in-process worker on DuckDB -> model registered with latency metrics -> activate -> /v1/optimize."""
-    settings = Settings(backend="duckdb", duckdb_path=tpch_duck.path, api_token=TOKEN, models_dir=tmp_path)
-    worker, thread = _duck_worker(tpch_duck, api_store, settings)
-    try:
-        with TestClient(create_app(ApiState(settings=settings, connector=tpch_duck, store=api_store))) as client:
-            latency = {"rounds": 1, "plans_per_query": 2, "repeats": 1, "updates": 50, "timeout_s": 5}
-            body = {**SMALL_TPCH, "objective": "latency", "cost_model": "cm1", "latency": latency}
-            resp = client.post("/v1/models", headers=AUTH, json=body)
-            assert resp.status_code == 202, resp.text
-            job_id = uuid.UUID(resp.json()["id"])
-            job = wait_terminal(api_store, job_id, timeout_s=240)
-            assert job.status == "succeeded", job.error
+    with _duck_service(tpch_duck, api_store, tmp_path) as client:
+        latency = {"rounds": 1, "plans_per_query": 2, "repeats": 1, "updates": 50, "timeout_s": 5}
+        body = {**SMALL_TPCH, "objective": "latency", "cost_model": "cm1", "latency": latency}
+        resp = client.post("/v1/models", headers=AUTH, json=body)
+        assert resp.status_code == 202, resp.text
+        job_id = uuid.UUID(resp.json()["id"])
+        job = wait_terminal(api_store, job_id, timeout_s=240)
+        assert job.status == "succeeded", job.error
 
-            listed = {m["id"]: m for m in client.get("/v1/models", headers=AUTH).json()}
-            model = listed[str(job_id)]
-            assert model["objective"] == "latency" and model["workload"] == "tpch"
-            metrics = model["metrics"]
-            assert metrics["latency_pretrain_cost_model"] == "cm1" and metrics["latency_plans_executed"] >= 12
-            assert metrics["latency_test_queries"] == metrics["test_queries"] > 0
-            for key in ("heldout_latency_geomean_vs_native", "heldout_latency_geomean_vs_cost_model"):
-                assert 0 < metrics[key] < float("inf")
-            phases = {e.data.get("phase") for e in api_store.events_after(job_id) if e.kind == "phase"}
-            assert {"latency: execute plans and fine-tune", "latency: held-out executions"} <= phases
+        listed = {m["id"]: m for m in client.get("/v1/models", headers=AUTH).json()}
+        model = listed[str(job_id)]
+        assert model["objective"] == "latency" and model["workload"] == "tpch"
+        metrics = model["metrics"]
+        assert metrics["latency_pretrain_cost_model"] == "cm1" and metrics["latency_plans_executed"] >= 12
+        assert metrics["latency_test_queries"] == metrics["test_queries"] > 0
+        for key in ("heldout_latency_geomean_vs_native", "heldout_latency_geomean_vs_cost_model"):
+            assert 0 < metrics[key] < float("inf")
+        phases = {e.data.get("phase") for e in api_store.events_after(job_id) if e.kind == "phase"}
+        assert {"latency: execute plans and fine-tune", "latency: held-out executions"} <= phases
 
-            assert client.post(f"/v1/models/{job_id}/activate", headers=AUTH).json()["active"] is True
-            sql = next(generate_queries(1, 11, sf=TPCH_SF, dialect="duckdb", templates_used=(5,))).sql
-            resp = client.post("/v1/optimize", headers=AUTH, json={"sql": sql, "model": "active"})
-            assert resp.status_code == 200, resp.text
-            planned = resp.json()
-            assert planned["planner"] == "learned" and planned["model_id"] == str(job_id) and planned["changed"]
-            original = sorted(tpch_duck.fetch(sql).rows, key=repr)
-            assert original and sorted(tpch_duck.run_with_join_order(planned["sql"]).rows, key=repr) == original
-    finally:
-        worker.stop()
-        thread.join(timeout=30)
-
-
-def _process_gone(pid: int) -> bool:
-    """No such process, or only its zombie (a container's init may be slow to reap the orphan)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except FileNotFoundError:
-        return True
-    return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
+        assert client.post(f"/v1/models/{job_id}/activate", headers=AUTH).json()["active"] is True
+        sql = next(generate_queries(1, 11, sf=TPCH_SF, dialect="duckdb", templates_used=(5,))).sql
+        resp = client.post("/v1/optimize", headers=AUTH, json={"sql": sql, "model": "active"})
+        assert resp.status_code == 200, resp.text
+        planned = resp.json()
+        assert planned["planner"] == "learned" and planned["model_id"] == str(job_id) and planned["changed"]
+        original = sorted(tpch_duck.fetch(sql).rows, key=repr)
+        assert original and sorted(tpch_duck.run_with_join_order(planned["sql"]).rows, key=repr) == original
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads process states from /proc")
@@ -187,9 +180,9 @@ def test_sigkilled_worker_takes_its_training_child_with_it(
             return pids[0] if pids and busy else None
 
         pid = wait_for(training_child, timeout_s=120, what="the training child to start its gradient steps")
-        assert not _process_gone(pid)
+        assert not process_gone(pid)
         worker.kill()
-        wait_for(lambda: _process_gone(pid), timeout_s=10, what=f"training child {pid} to die with its worker")
+        wait_for(lambda: process_gone(pid), timeout_s=10, what=f"training child {pid} to die with its worker")
     finally:
         worker.stop()
     settings = Settings(backend="postgres", pg_dsn=tpch_pg.dsn, api_token=TOKEN, jobs_stale_after_s=2.0)
@@ -207,21 +200,15 @@ def test_sigkilled_worker_takes_its_training_child_with_it(
 def test_cancel_stops_an_in_process_duckdb_training_at_its_next_step(
     tpch_duck: DuckDBConnector, api_store: JobStore, tmp_path: Path
 ) -> None:
-    settings = Settings(backend="duckdb", duckdb_path=tpch_duck.path, api_token=TOKEN, models_dir=tmp_path)
-    worker, thread = _duck_worker(tpch_duck, api_store, settings)
-    try:
-        with TestClient(create_app(ApiState(settings=settings, connector=tpch_duck, store=api_store))) as client:
-            job_id = client.post("/v1/models", headers=AUTH, json={**SMALL_TPCH, "updates": 200_000}).json()["id"]
+    with _duck_service(tpch_duck, api_store, tmp_path) as client:
+        job_id = client.post("/v1/models", headers=AUTH, json={**SMALL_TPCH, "updates": 200_000}).json()["id"]
 
-            def training() -> bool:
-                events = api_store.events_after(uuid.UUID(job_id))
-                return any(e.kind == "progress" and e.data.get("phase") == "training" for e in events)
+        def training() -> bool:
+            events = api_store.events_after(uuid.UUID(job_id))
+            return any(e.kind == "progress" and e.data.get("phase") == "training" for e in events)
 
-            wait_for(training, timeout_s=120, what="gradient steps to start")
-            assert client.post(f"/v1/models/jobs/{job_id}/cancel", headers=AUTH).status_code == 200
-            job = wait_terminal(api_store, uuid.UUID(job_id), timeout_s=30)
-    finally:
-        worker.stop()
-        thread.join(timeout=30)
+        wait_for(training, timeout_s=120, what="gradient steps to start")
+        assert client.post(f"/v1/models/jobs/{job_id}/cancel", headers=AUTH).status_code == 200
+        job = wait_terminal(api_store, uuid.UUID(job_id), timeout_s=30)
     assert job.status == "cancelled" and job.error == "cancelled on request"
     assert not (tmp_path / f"dq-{job_id}").exists()  # nothing is saved from a stopped training

@@ -17,6 +17,7 @@ from optimizer.learned import TrainConfig
 from server.api.schemas.models import TrainRequest
 from server.jobs.training_job import training_request
 from server.training import RequestError, ThrottledProgress, TrainingRequest, TrainingStopped, train_model
+from tests.api_support import process_gone
 from tests.workload_fixtures import TPCH_SF
 
 
@@ -58,14 +59,6 @@ def test_training_stops_at_the_next_step_when_asked(tpch_duck: DuckDBConnector) 
     assert progress.name == "training" and progress.done == 5
 
 
-def _gone(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except FileNotFoundError:
-        return True
-    return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")
-
-
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads process states from /proc")
 def test_a_training_child_dies_when_its_worker_is_sigkilled() -> None:
     """A parent that SIGKILL leaves no chance to clean up; the child, with no pipe to notice it by, still dies."""
@@ -91,12 +84,12 @@ def test_a_training_child_dies_when_its_worker_is_sigkilled() -> None:
         assert proc.stdout is not None
         pid = int(proc.stdout.readline())
         time.sleep(1.0)  # let the child import and arm the death signal
-        assert not _gone(pid)
+        assert not process_gone(pid)
         proc.kill()
         proc.wait(timeout=10)
         deadline = time.monotonic() + 10
-        while not _gone(pid) and time.monotonic() < deadline:
+        while not process_gone(pid) and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert _gone(pid), f"child {pid} outlived its SIGKILLed parent"
+        assert process_gone(pid), f"child {pid} outlived its SIGKILLed parent"
     finally:
         proc.kill()
