@@ -252,6 +252,8 @@ def test_session_switch_turns_interception_off(via: str, proxy: ProxyServer) -> 
         assert conn.execute("SHOW rlqopt.enabled").fetchone() == ("off",)
         conn.execute("RESET rlqopt.enabled")
         assert {r[3] for r in conn.execute(sql).fetchall()} == {"1"}
+        conn.execute("SET RLQOPT.Enabled TO off")  # setting names ignore case, in PostgreSQL and in the proxy
+        assert {r[3] for r in conn.execute(sql).fetchall()} == {"8"}
 
 
 class _Failing:

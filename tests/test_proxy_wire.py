@@ -9,6 +9,10 @@ from decimal import Decimal
 import pytest
 
 from server.proxy import duck_values, wire
+from server.proxy.cancel import CancelRegistry
+from server.proxy.conn import Conn
+from server.proxy.metrics import ProxyMetrics
+from server.proxy.pg_session import PostgresSession
 from server.proxy.rewriter import fingerprint, is_candidate, session_switch
 from server.proxy.wire import FrameBuffer, ProtocolViolation
 
@@ -150,13 +154,30 @@ class _Sink:
     def write(self, data: bytes) -> None:
         pass
 
+    def is_closing(self) -> bool:
+        return False
+
+
+def _session() -> PostgresSession:
+    """A relay session with no sockets: tests feed its callbacks and look at its state."""
+    session = PostgresSession(
+        Conn(),
+        b"",
+        {},
+        upstream=("127.0.0.1", 1),
+        metrics=ProxyMetrics(),
+        registry=CancelRegistry(),
+        interceptor=None,
+        max_message_bytes=1 << 20,
+        message_timeout_s=5,
+        connect_timeout_s=5,
+    )
+    session._client.transport = _Sink()  # type: ignore[assignment]
+    return session
+
 
 def test_fast_mode_scan_survives_any_split() -> None:
     """The relay's fast mode reads only headers; replies cut anywhere must still update status and counters."""
-    from server.proxy.cancel import CancelRegistry
-    from server.proxy.metrics import ProxyMetrics
-    from server.proxy.pg_session import PostgresSession
-
     reply = (
         wire.row_description([wire.Column("a", 23)])
         + wire.data_row([b"x" * 300])
@@ -166,21 +187,10 @@ def test_fast_mode_scan_survives_any_split() -> None:
         + wire.command_complete("DEALLOCATE ALL")
         + wire.ready_for_query("I")
     )
-    metrics = ProxyMetrics()
+    errors = 0
     for cut in range(len(reply) + 1):
         for cut2 in range(cut, len(reply) + 1, 13):
-            session = PostgresSession(
-                _Sink(),  # type: ignore[arg-type]
-                b"",
-                {},
-                upstream=("127.0.0.1", 1),
-                metrics=metrics,
-                registry=CancelRegistry(),
-                interceptor=None,
-                max_message_bytes=1 << 20,
-                message_timeout_s=5,
-                connect_timeout_s=5,
-            )
+            session = _session()
             session._syncs_out, session._helpers_ready = 2, True
             session._forced.add("s1")
             for part in (reply[:cut], reply[cut:cut2], reply[cut2:]):
@@ -193,7 +203,83 @@ def test_fast_mode_scan_survives_any_split() -> None:
                 set(),
             )
             assert not session._scan and session._skip == 0
-    assert metrics.server_errors == sum(1 for c in range(len(reply) + 1) for _ in range(c, len(reply) + 1, 13))
+            errors += session._metrics.server_errors
+    assert errors == sum(1 for c in range(len(reply) + 1) for _ in range(c, len(reply) + 1, 13))
+
+
+def _reply(value: bytes, status: str = "I", error: bool = False) -> bytes:
+    rows = wire.row_description([wire.Column("abalance", 23)]) + wire.data_row([value])
+    body = wire.error_response("boom") if error else rows + wire.command_complete("SELECT 1")
+    return body + wire.ready_for_query(status)
+
+
+def test_fast_mode_learnt_layouts_note_what_a_walk_notes() -> None:
+    """A reply layout seen twice is checked with one unpack afterwards; every note must equal the walk's.
+
+    Replies of the same length but other message boundaries, other types, an error or another
+    status must each be noted as a walk notes them, whichever layout was learnt first.
+    """
+    same_length = [
+        _reply(b"0"),
+        _reply(b"7"),  # same layout, other value: the learnt layout applies
+        _reply(b"1", "T"),  # same layout, other status: read from the chunk
+        # the same length with other boundaries: a shorter RowDescription, a longer DataRow
+        wire.row_description([wire.Column("abalanc", 23)])
+        + wire.data_row([b"00"])
+        + wire.command_complete("SELECT 1")
+        + wire.ready_for_query("I"),
+        wire.row_description([wire.Column("abalance", 23)])
+        + wire.data_row([b"000"])
+        + wire.message(b"C", b"SELECT\0")
+        + wire.ready_for_query("E"),
+        wire.error_response("b" * (len(_reply(b"0")) - len(wire.error_response("")) - 6)) + wire.ready_for_query("E"),
+    ]
+    assert len({len(r) for r in same_length}) == 1
+    for order in (same_length, same_length[::-1], same_length[1:] + same_length[:1]):
+        quick, walked = _session(), _session()
+        for reply in [order[0]] * 3 + order + order:
+            quick._syncs_out = walked._syncs_out = 1
+            quick._on_upstream_data(reply)
+            walked._shapes.clear()
+            walked._on_upstream_data(reply)
+            assert (quick.status, quick._syncs_out, quick._skip, bytes(quick._scan)) == (
+                walked.status,
+                walked._syncs_out,
+                0,
+                b"",
+            )
+            assert quick._metrics.server_errors == walked._metrics.server_errors
+        assert quick._shapes, "a repeated layout must be learnt"
+
+
+def test_fast_mode_learnt_layout_is_not_used_while_tags_matter() -> None:
+    """With a rewritten statement around, a DEALLOCATE must reach the tag check even in a learnt layout."""
+    session = _session()
+    deallocate = wire.command_complete("DEALLOCATE ALL") + wire.ready_for_query("I")
+    other = wire.command_complete("SELECT 1234567") + wire.ready_for_query("I")
+    assert len(deallocate) == len(other)
+    for _ in range(3):
+        session._on_upstream_data(other)
+    assert session._shapes
+    session._forced.add("s1")
+    session._helpers_ready = True
+    session._on_upstream_data(deallocate)
+    assert (session._forced, session._helpers_ready) == (set(), False)
+
+
+def test_hot_path_leaves_candidates_and_switches_to_the_general_way() -> None:
+    """Only a Query with no comma, no join and no rlqopt in any case skips the framing."""
+    session = _session()
+    sink = _Capture()
+    session._up.transport = sink  # type: ignore[assignment]
+    general: list[list[bytes]] = []
+    session._process = lambda frames: general.append([f.raw for f in frames])  # type: ignore[method-assign]
+    plain = wire.message(b"Q", b"SELECT abalance FROM pgbench_accounts WHERE aid = 7;\0")
+    session._on_client_data(plain)
+    assert bytes(sink.sent) == plain and not general
+    for text in (b"SELECT * FROM a, b", b"SELECT * FROM a JOIN b ON true", b"SET RLQOPT.Enabled = off"):
+        session._on_client_data(wire.message(b"Q", text + b"\0"))
+    assert [len(g) for g in general] == [1, 1, 1] and bytes(sink.sent) == plain
 
 
 class _Capture:
@@ -213,25 +299,10 @@ def test_client_queries_cut_anywhere_reach_upstream_whole() -> None:
     """The one-Query hot path must leave a Query cut at any byte (even "Q\\0\\0") to the general framing."""
     import asyncio
 
-    from server.proxy.cancel import CancelRegistry
-    from server.proxy.metrics import ProxyMetrics
-    from server.proxy.pg_session import PostgresSession
-
     stream = wire.message(b"Q", b"SELECT 1\0") + wire.message(b"Q", b"SELECT abalance FROM t WHERE aid = 7\0")
 
     async def feed(cut: int) -> tuple[bytes, object, int]:
-        session = PostgresSession(
-            _Sink(),  # type: ignore[arg-type]
-            b"",
-            {},
-            upstream=("127.0.0.1", 1),
-            metrics=ProxyMetrics(),
-            registry=CancelRegistry(),
-            interceptor=None,
-            max_message_bytes=1 << 20,
-            message_timeout_s=5,
-            connect_timeout_s=5,
-        )
+        session = _session()
         sink = _Capture()
         session._up.transport = sink  # type: ignore[assignment]
         session._ended = asyncio.get_running_loop().create_future()

@@ -71,6 +71,11 @@ class Conn(asyncio.Protocol):
             self._waiter.set_result(None)
 
     @property
+    def closing(self) -> bool:
+        """True once the transport is closing or gone (or was never made): writes to it are dropped."""
+        return self.transport is None or self.transport.is_closing()
+
+    @property
     def is_closed(self) -> bool:
         return self.closed is not None and self.closed.done()
 
@@ -119,8 +124,8 @@ class Conn(asyncio.Protocol):
     # -- writing and control ----------------------------------------------------------
 
     def write(self, data: bytes) -> None:
-        if self.transport is not None and not self.transport.is_closing():
-            self.transport.write(data)
+        if not self.closing:
+            self.transport.write(data)  # type: ignore[union-attr]
 
     async def drain(self) -> None:
         if self._writable is not None:

@@ -62,6 +62,14 @@ _INT32 = struct.Struct("!I")
 _Q, _Z, _C, _E = b"QZCE"
 
 
+# A reply layout the fast mode has seen: (headers, their values, ReadyForQuery count, ErrorResponse count, offset of
+# the last ReadyForQuery's status). `headers` unpacks each message's type and length and skips the bodies, so
+# one C call checks every header of a chunk; equal headers from the chunk's start mean the same message
+# boundaries. Learnt per chunk length, for replies of at most _SHAPE_MESSAGES messages, at most _SHAPES kept.
+_Shape = tuple[struct.Struct, tuple[int, ...], int, int, int]
+_SHAPE_MESSAGES = 16
+_SHAPES = 32
+
 _Finish = Callable[[str | None, list[bytes]], None]
 _OnError = Callable[[], None] | None
 
@@ -106,12 +114,15 @@ class PostgresSession:
         self._unsynced = False  # fast mode: extended-protocol messages sent since the last Sync
         self._scan = bytearray()  # fast mode: the unfinished tail of what upstream sent (headers only matter)
         self._skip = 0  # fast mode: bytes of a long message still to pass before the next header
+        self._shapes: dict[int, _Shape] = {}  # fast mode: reply layouts by chunk length
+        self._last_len = 0  # fast mode: the previous chunk's length (a layout is learnt when one repeats)
         self._forced: set[str] = set()  # prepared statements whose text was rewritten
         self._helpers_ready = False
         self._backlog: list[Frame] | None = None  # client messages held while the optimizer works
         self._tasks: set[asyncio.Task[None]] = set()
         self._stall: asyncio.TimerHandle | None = None
         self._ended: asyncio.Future[BaseException | None] | None = None
+        self._lean = True  # see `_update_lean`
         self.enabled = True
         self.status = "I"
         self.key: tuple[int, int] | None = None
@@ -134,6 +145,7 @@ class PostgresSession:
             self._ended = loop.create_future()
             self._client.peer, self._up.peer = self._up, self._client
             self._up.relay(self._on_upstream_data)
+            self._update_lean()  # authentication may have left part of a message in the buffer
             self._client.relay(self._on_client_data)
             assert self._client.closed is not None and self._up.closed is not None
             watched: list[asyncio.Future[Any]] = [self._client.closed, self._up.closed, self._ended]
@@ -219,9 +231,32 @@ class PostgresSession:
     # -- client -> upstream -------------------------------------------------------
 
     def _on_client_data(self, data: bytes) -> None:
+        """Bytes from the client. The hot path comes first: `data` is exactly one simple Query with no
+        comma, no ``join`` and no ``rlqopt`` in it, so it cannot be a candidate or the session switch,
+        and it goes upstream as is.
+
+        Every check on it is one C-level operation on the received bytes (no framing, no list, no
+        message object, no method call): the text is looked at as Latin-1, which cannot fail and
+        maps every ASCII byte to itself, so the filter needs no UTF-8 decode. Anything else (a
+        partial or several messages, a possible candidate, a held backlog, tracking mode) goes the
+        general way.
+        """
         try:
-            if self._one_plain_query(data):
-                return
+            if (
+                self._lean
+                and data[0] == _Q
+                and data[-1] == 0
+                and len(data) > 5
+                and _INT32.unpack_from(data, 1)[0] + 1 == len(data)
+            ):
+                text = data.decode("latin-1").lower()
+                if "," not in text and "join" not in text and "rlqopt" not in text:
+                    self._metrics.queries += 1
+                    self._syncs_out += 1  # fast-mode accounting, as `_expect(b"Q")` does outside tracking
+                    if self._forced:
+                        self._forced.discard("")  # a simple Query destroys the unnamed statement
+                    self._up.transport.write(data)  # type: ignore[union-attr]
+                    return
             buf = self._client_buf
             buf.feed(data)
             frames = buf.frames()
@@ -230,38 +265,19 @@ class PostgresSession:
                 self._backlog.extend(frames)
             else:
                 self._process(frames)
+            self._update_lean()
         except Exception as exc:
-            self._end(exc)
+            self._failed(exc)
 
-    def _one_plain_query(self, data: bytes) -> bool:
-        """The hot path: `data` is exactly one simple Query that needs nothing from the proxy; forward it as is.
+    def _update_lean(self) -> None:
+        """Whether the next client chunk may take the hot path: nothing buffered, held or tracked."""
+        self._lean = self._backlog is None and not self._tracking and not self._client_buf.partial
 
-        Every check here is one C-level operation on the received bytes (no framing, no
-        list, no message object); anything unusual (a switch, a NUL inside the text, a
-        candidate for rewriting, bytes that are not UTF-8) goes the general way instead.
-        """
-        if (
-            data[0] != _Q
-            or data[-1] != 0
-            or len(data) < 6  # the shortest Query: type, length, the text's NUL
-            or self._backlog is not None
-            or self._client_buf.partial
-            or _INT32.unpack_from(data, 1)[0] + 1 != len(data)
-        ):
-            return False
-        try:
-            sql = data[5:-1].decode()
-        except UnicodeDecodeError:
-            return False
-        if "\0" in sql or "rlqopt" in sql or self._wants(sql, allow_params=False):
-            return False
-        self._metrics.queries += 1
-        self._forced.discard("")
-        self._expect(b"Q")
-        self._up.write(data)
-        if self._stall is not None:
-            self._watch_stall(False)
-        return True
+    def _failed(self, exc: BaseException) -> None:
+        """A relay callback raised. A write that raced the end of the connection is not a failure of its own."""
+        if self._up.closing or self._client.closing:
+            return
+        self._end(exc)
 
     def _watch_stall(self, partial: bool) -> None:
         """A message left half-sent for longer than the timeout ends the session instead of holding it open."""
@@ -308,6 +324,7 @@ class PostgresSession:
             self._process(backlog)
             if self._backlog is None:
                 self._client.resume("optimizer")
+            self._update_lean()
         except Exception as exc:
             self._end(exc)
 
@@ -342,7 +359,7 @@ class PostgresSession:
             return True
         if self._syncs_out or self._unsynced or self._scan or self._skip:
             return False
-        self._tracking = True
+        self._tracking, self._lean = True, False
         return True
 
     def _wants(self, sql: str, *, allow_params: bool) -> bool:
@@ -363,7 +380,7 @@ class PostgresSession:
             except ProtocolViolation:
                 self._send(out, frame.raw, b"Q")  # let the server word the rejection
                 return None
-            if b"rlqopt" in frame.body:
+            if b"rlqopt" in frame.body.lower():  # GUC names ignore case
                 self._note_switch(sql)
             if not self._wants(sql, allow_params=False):
                 self._send(out, frame.raw, b"Q")
@@ -374,7 +391,7 @@ class PostgresSession:
         except ProtocolViolation:
             self._send(out, frame.raw, b"P")
             return None
-        if b"rlqopt" in frame.body:
+        if b"rlqopt" in frame.body.lower():  # GUC names ignore case
             self._note_switch(msg.sql)
         if not self._wants(msg.sql, allow_params=True):
             self._finish_parse(frame, msg, None, out)
@@ -485,7 +502,20 @@ class PostgresSession:
     def _on_upstream_data(self, data: bytes) -> None:
         try:
             if not self._tracking:
-                self._client.write(data)
+                self._client.transport.write(data)  # type: ignore[union-attr]
+                # A layout learnt for this length (see `_Shape`) replaces the walk with one unpack, at a
+                # boundary and while no tags need watching (no rewritten statement, no helpers).
+                shape = self._shapes.get(len(data))
+                if shape is not None and not (self._skip or self._scan or self._helpers_ready or self._forced):
+                    headers, expected, replies, errors, status_at = shape
+                    if headers.unpack_from(data) == expected:  # the same headers, so the same messages
+                        if replies:
+                            self.status = chr(data[status_at])
+                            left = self._syncs_out - replies
+                            self._syncs_out = left if left > 0 else 0
+                        if errors:
+                            self._metrics.server_errors += errors
+                        return
                 self._scan_fast(data)
                 return
             self._up_buf.feed(data)
@@ -494,11 +524,76 @@ class PostgresSession:
                 self._client.write(b"".join(out))
             if not self._pending and not self._up_buf.partial:
                 self._tracking, self._syncs_out, self._unsynced = False, 0, False
+                self._update_lean()
         except Exception as exc:
-            self._end(exc)
+            self._failed(exc)
 
     def _scan_fast(self, data: bytes) -> None:
-        """Fast mode: the bytes already went to the client; only note ReadyForQuery, errors and DEALLOCATEs."""
+        """Fast mode: the bytes already went to the client; only note ReadyForQuery, errors and DEALLOCATEs.
+
+        The usual chunk starts at a message boundary and ends with a complete message (a
+        whole reply, e.g. RowDescription, DataRow, CommandComplete, ReadyForQuery); when its
+        layout was not learnt already (see `_on_upstream_data`), it is walked here header by header, with
+        two comparisons for each message that needs no note. A chunk that starts or ends
+        inside a message goes on in `_scan_split`.
+        """
+        if self._skip or self._scan:
+            self._scan_split(data)
+            return
+        n = len(data)
+        watch_tags = self._helpers_ready or bool(self._forced)
+        pos = 0
+        while n - pos >= 5:
+            kind, length = _HEADER.unpack_from(data, pos)
+            end = pos + 1 + length
+            if end > n:
+                break
+            if kind == _Z:
+                self.status = chr(data[pos + 5])
+                if self._syncs_out:
+                    self._syncs_out -= 1
+            elif kind == _E or (kind == _C and watch_tags):
+                self._note(kind, data, pos)
+            pos = end
+        if pos < n:
+            self._skip = pos  # `_scan_split` resumes at the first incomplete message
+            self._scan_split(data)
+        elif n == self._last_len and not watch_tags:
+            self._learn_shape(data)
+        self._last_len = n
+
+    def _learn_shape(self, data: bytes) -> None:
+        """Remember the layout of `data` (whole messages only), seen at this length twice in a row."""
+        fmt = ["!"]
+        expected: list[int] = []
+        replies = errors = 0
+        status_at = pos = 0
+        while pos < len(data):
+            kind, length = _HEADER.unpack_from(data, pos)
+            fmt.append(f"BI{length - 4}x")
+            expected += (kind, length)
+            if kind == _Z:
+                replies, status_at = replies + 1, pos + 5
+            errors += kind == _E
+            pos += 1 + length
+            if len(expected) > 2 * _SHAPE_MESSAGES:
+                return  # a long reply: walking it costs little next to its size
+        if len(self._shapes) >= _SHAPES:
+            self._shapes.clear()
+        self._shapes[len(data)] = (struct.Struct("".join(fmt)), tuple(expected), replies, errors, status_at)
+
+    def _note(self, kind: int, buf: bytes | bytearray, pos: int) -> None:
+        """A CommandComplete (complete, at `pos`) or an ErrorResponse (its header at least) in fast mode."""
+        if kind == _E:
+            self._metrics.server_errors += 1
+        elif (self._helpers_ready or self._forced) and buf.startswith((b"DEALLOCATE", b"DISCARD"), pos + 5):
+            # Only a session that has had a statement rewritten has helpers or forced statements to forget.
+            self._helpers_ready = False
+            if buf.startswith((b"DEALLOCATE ALL\0", b"DISCARD ALL\0"), pos + 5):
+                self._forced.clear()
+
+    def _scan_split(self, data: bytes) -> None:
+        """`_scan_fast` for a chunk that starts inside a message or ends inside one (headers may be cut anywhere)."""
         if self._skip >= len(data):
             self._skip -= len(data)
             return
@@ -506,7 +601,7 @@ class PostgresSession:
             self._scan += memoryview(data)[self._skip :]
             buf: bytes | bytearray = self._scan
             start = 0
-        else:  # the usual case: scan the received bytes in place, without copying them
+        else:  # scan the received bytes in place, without copying them
             buf, start = data, self._skip
         self._skip = 0
         pos, n = start, len(buf)
@@ -522,12 +617,9 @@ class PostgresSession:
             elif kind == _C:
                 if end > n:
                     break
-                if buf.startswith((b"DEALLOCATE", b"DISCARD"), pos + 5):
-                    self._helpers_ready = False
-                    if buf.startswith((b"DEALLOCATE ALL\0", b"DISCARD ALL\0"), pos + 5):
-                        self._forced.clear()
+                self._note(kind, buf, pos)
             elif kind == _E:
-                self._metrics.server_errors += 1
+                self._note(kind, buf, pos)
             if end > n:  # a long message (a big DataRow): pass over its body without buffering it
                 self._skip = end - n
                 pos = n
