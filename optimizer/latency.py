@@ -30,7 +30,7 @@ import statistics
 import time
 import zlib
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -196,6 +196,7 @@ def walk(query: LatencyQuery, learned: LearnedModel, choose: Chooser) -> Walk:
     graph = query.ctx.graph
     vertices = tuple(1 << i for i in range(graph.n))
     taken: list[Pair] = []
+    visited: list[tuple[int, ...]] = []
 
     def guide(state: np.ndarray, candidates: np.ndarray) -> int:
         nonlocal vertices
@@ -203,6 +204,7 @@ def walk(query: LatencyQuery, learned: LearnedModel, choose: Chooser) -> Walk:
         if candidates.shape[0] != len(pairs):
             raise LatencyError(f"query {query.name!r}: {candidates.shape[0]} candidate rows for {len(pairs)} pairs")
         k = choose(vertices, pairs, state, candidates)
+        visited.append(vertices)
         taken.append(pairs[k])
         vertices = contract(vertices, *pairs[k])
         return k
@@ -212,6 +214,8 @@ def walk(query: LatencyQuery, learned: LearnedModel, choose: Chooser) -> Walk:
     samples = sample(
         query.name, query.ctx, learned.cost_model, learned.featurizer, 0.0, rng, 1, guide, completion=config.completion
     )
+    if [step.vertices for step in samples.steps] != visited:  # the rows were not in legal_pairs order
+        raise LatencyError(f"query {query.name!r}: the walk's states differ from the ones sample visited")
     plan = plan_of(taken, graph.n)
     validate(plan, graph)
     return Walk(tuple(taken), plan, samples)
@@ -273,7 +277,6 @@ class FineTuneStats:
     executions: int = 0
     timeouts: int = 0
     labelled_tuples: int = 0
-    per_round_train_geomean_vs_reference: list[float] = field(default_factory=list)
 
 
 def _state_key(step: StepSample) -> tuple[int, ...]:
@@ -319,7 +322,6 @@ def fine_tune(
     walks: dict[str, list[QuerySamples]] = {q.name: [] for q in queries}
     current = learned
     for round_ in range(config.rounds):
-        ratios_this_round = []
         for query in queries:
             rng = np.random.default_rng([config.seed, round_, zlib.crc32(query.name.encode())])
             chosen = [walk(query, current, greedy(current))]
@@ -343,8 +345,6 @@ def fine_tune(
                     best[query.name][key] = min(best[query.name].get(key, math.inf), ratio)
                     vertices = contract(vertices, *pair)
                 walks[query.name].append(w.samples)
-            ratios_this_round.append(measured[chosen[0].plan].seconds / max(ref.seconds, 1e-9))
-        stats.per_round_train_geomean_vs_reference.append(geometric_mean(ratios_this_round))
         merged = []
         for query in queries:
             base = base_samples.get(query.name) or walks[query.name][0]
