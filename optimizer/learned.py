@@ -51,6 +51,7 @@ from rl import (
     QNetworkSpec,
     QPolicy,
     ReplayBuffer,
+    configure_blas_threads,
     configure_torch_threads,
     load_policy,
     save_policy,
@@ -474,6 +475,7 @@ class LearnedPlanner:
 
     def __init__(self, model: LearnedModel, beam_width: int | None = None) -> None:
         configure_torch_threads()
+        configure_blas_threads()
         self.model = model
         self.beam_width = model.config.beam_width if beam_width is None else beam_width
         if self.beam_width < 1:

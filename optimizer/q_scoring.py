@@ -74,40 +74,55 @@ class NumpyMLP:
 
 
 class QueryScorer:
-    """Q of contractions (left mask, right mask) of one query, from block products cached per query and vertex."""
+    """Q of contractions (left mask, right mask) of one query, from block products cached per query and vertex.
+
+    The per-pair blocks that are sparse (V_cond slots, the index block of a base right input, the
+    physical one-hot, the three cardinalities) go through one small matmul: a [K, slots * E + n + 6]
+    matrix of their non-zeros against the matching products of W, stacked once per query.
+    """
 
     def __init__(self, featurizer: Featurizer, mlp: NumpyMLP, enc: QueryEncoding) -> None:
         lay = featurizer.layout
-        s, a = featurizer.state_dim, lay.n_attributes
+        s, a, n = featurizer.state_dim, lay.n_attributes, enc.rel_attrs.shape[0]
         w = mlp.weights[0]
         self.mlp, self.enc, self.n_slots = mlp, enc, lay.n_slots
         self._base = w[:, :s] @ enc.state + mlp.biases[0]
         self._w_left = w[:, s + lay.left : s + lay.left + a]
         self._w_right = w[:, s + lay.right : s + lay.right + a]
-        width, n_edges = lay.slot_width, enc.edge_slots.shape[0]
-        # [n_slots * E, H]: row (slot k, edge e) is W's slot-k columns times e's slot vector.
+        width, self._n_edges = lay.slot_width, enc.edge_slots.shape[0]
+        # Row (slot k, edge e) of the cond part: W's slot-k columns times e's slot vector.
         slots = w[:, s + lay.cond : s + lay.cond + lay.n_slots * width].reshape(-1, lay.n_slots, width)
         per_slot = np.matmul(slots.transpose(1, 0, 2), enc.edge_slots.astype(np.float32).T)  # [n_slots, H, E]
-        self._cond = np.ascontiguousarray(per_slot.transpose(0, 2, 1)).reshape(lay.n_slots * n_edges, -1)
-        self._n_edges = n_edges
-        self._physical = (
-            None if lay.physical is None else w[:, s + lay.physical : s + lay.physical + len(PHYSICAL_OPS)].T.copy()
-        )
-        self._indexed = None if lay.indexed is None else enc.rel_indexed @ w[:, s + lay.indexed : s + lay.indexed + a].T
-        n_card = len(CARDINALITY_FEATURES)
-        self._cardinality = (
-            None if lay.cardinality is None else w[:, s + lay.cardinality : s + lay.cardinality + n_card].T.copy()
-        )
-        self._sides: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        parts = [per_slot.transpose(0, 2, 1).reshape(lay.n_slots * self._n_edges, -1)]
+        self._indexed_at = self._physical_at = self._cardinality_at = -1
+        offset = parts[0].shape[0]
+        if lay.indexed is not None:  # row r: W's index columns times relation r's indexed attributes
+            parts.append(enc.rel_indexed @ w[:, s + lay.indexed : s + lay.indexed + a].T)
+            self._indexed_at, offset = offset, offset + n
+        if lay.physical is not None:
+            parts.append(w[:, s + lay.physical : s + lay.physical + len(PHYSICAL_OPS)].T)
+            self._physical_at, offset = offset, offset + len(PHYSICAL_OPS)
+        if lay.cardinality is not None:
+            parts.append(w[:, s + lay.cardinality : s + lay.cardinality + len(CARDINALITY_FEATURES)].T)
+            self._cardinality_at, offset = offset, offset + len(CARDINALITY_FEATURES)
+        self._w_sparse = np.ascontiguousarray(np.vstack(parts), dtype=np.float32)
+        # W_left · A_v and W_right · A_v per vertex v, rows in order of first use.
+        self._vertex_row: dict[int, int] = {}
+        self._left_h = np.empty((2 * n, w.shape[0]), dtype=np.float32)
+        self._right_h = np.empty_like(self._left_h)
 
-    def _side(self, mask: int) -> tuple[np.ndarray, np.ndarray]:
-        """(W_left · A_v, W_right · A_v) of a vertex, computed on first use."""
-        hit = self._sides.get(mask)
-        if hit is None:
+    def _vertex(self, mask: int) -> int:
+        row = self._vertex_row.get(mask)
+        if row is None:
+            row = self._vertex_row[mask] = len(self._vertex_row)
+            if row == self._left_h.shape[0]:
+                self._left_h = np.concatenate([self._left_h, np.empty_like(self._left_h)])
+                self._right_h = np.concatenate([self._right_h, np.empty_like(self._right_h)])
             members = [i for i in range(self.enc.rel_attrs.shape[0]) if mask >> i & 1]
-            vec = self.enc.rel_attrs[members].max(axis=0)  # = vertex_vectors: deltas are >= 0
-            hit = self._sides[mask] = (self._w_left @ vec, self._w_right @ vec)
-        return hit
+            vec = self.enc.rel_attrs[members].max(axis=0)  # = featurize.vertex_vectors: deltas are >= 0
+            self._left_h[row] = self._w_left @ vec
+            self._right_h[row] = self._w_right @ vec
+        return row
 
     def score(
         self,
@@ -119,20 +134,24 @@ class QueryScorer:
         k = len(pairs)
         if k == 0:
             return np.zeros(0, dtype=np.float32)
-        side = self._side
-        first = np.stack([side(left)[0] + side(right)[1] for left, right in pairs])
-        first += self._base
+        known, vertex = self._vertex_row, self._vertex
+        left_rows = [known[left] if left in known else vertex(left) for left, _ in pairs]
+        right_rows = [known[right] if right in known else vertex(right) for _, right in pairs]
         lefts = np.fromiter((p[0] for p in pairs), dtype=np.int64, count=k)
         rights = np.fromiter((p[1] for p in pairs), dtype=np.int64, count=k)
+        x = np.zeros((k, self._w_sparse.shape[0]), dtype=np.float32)
         row, rank, edge = cond_slots(self.enc, lefts, rights, self.n_slots)
-        if row.size:  # rows come sorted (np.nonzero is row-major), so each pair's slots are one run
-            starts = np.flatnonzero(np.r_[True, row[1:] != row[:-1]])
-            first[row[starts]] += np.add.reduceat(self._cond[rank * self._n_edges + edge], starts, axis=0)
-        if self._physical is not None and physical is not None:
-            first += self._physical[np.asarray(physical, dtype=np.int64)]
-        if self._indexed is not None:
+        x[row, rank * self._n_edges + edge] = 1.0
+        if self._indexed_at >= 0:
             usable, rel = indexed_rights(self.enc, rights)
-            first[usable] += self._indexed[rel]
-        if self._cardinality is not None and cardinalities is not None:
-            first += (cardinality_values(cardinalities, k) @ self._cardinality).astype(np.float32)
+            x[usable, self._indexed_at + rel] = 1.0
+        if self._physical_at >= 0 and physical is not None:
+            x[np.arange(k), self._physical_at + np.asarray(physical, dtype=np.int64)] = 1.0
+        if self._cardinality_at >= 0 and cardinalities is not None:
+            x[:, self._cardinality_at : self._cardinality_at + len(CARDINALITY_FEATURES)] = cardinality_values(
+                cardinalities, k
+            )
+        first = self._left_h[left_rows] + self._right_h[right_rows]
+        first += self._base
+        first += x @ self._w_sparse
         return self.mlp.rest(first)

@@ -10,7 +10,7 @@ from rl.persist import LoadedModel, ModelLoadError, SchemaMismatchError, load_po
 from rl.policy import QPolicy, Sense
 from rl.replay import ReplayBatch, ReplayBuffer
 from rl.schedule import ExponentialSchedule, LinearSchedule
-from rl.seeding import configure_torch_threads, seeded
+from rl.seeding import configure_blas_threads, configure_torch_threads, seeded
 
 __all__ = [
     "DQN",
@@ -27,6 +27,7 @@ __all__ = [
     "ReplayBuffer",
     "SchemaMismatchError",
     "Sense",
+    "configure_blas_threads",
     "configure_torch_threads",
     "load_policy",
     "one_hot_actions",

@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_info, threadpool_limits
 
 
 def configure_torch_threads(n_threads: int | None = None) -> int:
@@ -21,6 +22,23 @@ def configure_torch_threads(n_threads: int | None = None) -> int:
         raise ValueError(f"torch thread count must be >= 1, got {n_threads}")
     if torch.get_num_threads() != n_threads:
         torch.set_num_threads(n_threads)
+    return n_threads
+
+
+def configure_blas_threads(n_threads: int | None = None) -> int:
+    """Cap the BLAS library's threads numpy uses (default: RLQOPT_BLAS_THREADS, else 1), for the whole process.
+
+    The planner's numpy forward passes multiply [K, ~300] by [~300, 128] matrices. OpenBLAS splits
+    even those over every core, and on a loaded 2-core machine its spinning workers made a
+    17-relation plan 20x slower (80 ms instead of 4 ms). Checked first, so repeated calls are cheap.
+    """
+    if n_threads is None:
+        env = os.environ.get("RLQOPT_BLAS_THREADS")
+        n_threads = int(env) if env else 1
+    if n_threads < 1:
+        raise ValueError(f"BLAS thread count must be >= 1, got {n_threads}")
+    if any(pool["user_api"] == "blas" and pool["num_threads"] != n_threads for pool in threadpool_info()):
+        threadpool_limits(limits=n_threads, user_api="blas")
     return n_threads
 
 
