@@ -374,9 +374,14 @@ def _cpu_verdict(rl: TpsRun, pb: TpsRun, loop: str) -> str:
         f"{rl.proxy_sys_us_per_txn:.1f} system, on the {loop} event loop according to its start-up log), PgBouncer "
         f"{pb.proxy_cpu_us_per_txn:.1f} µs ({pb.proxy_user_us_per_txn:.1f} + {pb.proxy_sys_us_per_txn:.1f}): "
         f"{rl.proxy_cpu_us_per_txn / pb.proxy_cpu_us_per_txn:.2f}x PgBouncer's. Most of the difference is {where} "
-        f"time ({user_gap:+.1f} µs user, {sys_gap:+.1f} µs system): both relay the same bytes through the same "
-        "kernel, but each message rlqopt relays costs a Python callback from the event loop, which PgBouncer's C "
-        "does not pay."
+        f"time ({user_gap:+.1f} µs user, {sys_gap:+.1f} µs system): "
+        + (
+            "both relay the same bytes with the same system calls, but each chunk rlqopt relays costs a Python "
+            "callback from the event loop (uvloop and the interpreter), which PgBouncer's C does not pay."
+            if where == "user"
+            else "both make the same system calls per transaction (docs/proxy.md), so on a shared machine the "
+            "kernel's share moves with the load from elsewhere."
+        )
     )
 
 
