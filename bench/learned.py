@@ -4,9 +4,10 @@ Four experiments, each per cost model (CM1, CM2, CM3), all costs priced by that 
 estimator (exact filtered base counts, 1/max(NDV) joins), all ratios relative to exhaustive bushy DP (DPccp):
 
 (a) held-out cost ratio of learned, left-deep, right-deep, zig-zag, greedy (GOO), IK-KBZ and QuickPick on the
-    committed random 90/23 split and on 4-fold cross-validation (the thesis's Figure 5.1);
-(b) planning time against relations for learned, DPccp and left-deep DP: the median of 5 runs of each, side by
-    side per query, each run on a fresh planning context so no memoised cardinality carries over;
+    committed random 90/23 split and on 4-fold cross-validation (the thesis's Figure 5.1); "learned" plans with
+    the configured beam width, "learned_greedy" is the same model planning greedily (beam width 1);
+(b) planning time against relations for learned (beam and greedy), DPccp and left-deep DP: the median of 5 runs
+    of each, side by side per query, each run on a fresh planning context so no memoised cardinality carries over;
 (c) the learning curve: held-out geometric mean against the number of training queries (Figure 5.2);
 (d) sensitivity to the sampling epsilon and the discount gamma (Figure 5.4).
 
@@ -61,7 +62,7 @@ from workloads.job.splits import standard_folds, standard_split
 Row = tuple[Any, ...]  # one CSV line
 RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results"
 HEURISTICS = ("left_deep", "right_deep", "zigzag", "goo", "ikkbz", "quickpick")
-TIMED = ("learned", "dpccp", "left_deep")
+TIMED = ("learned", "learned_greedy", "dpccp", "left_deep")
 CURVE_SIZES = (10, 20, 30, 50, 70, 90)
 EPSILONS = (0.0, 0.1, 0.2, 0.5, 1.0)
 GAMMAS = (0.5, 0.8, 0.95, 1.0)
@@ -119,8 +120,29 @@ def _learned_ratios(
     reference: dict[str, dict[str, float]], config: TrainConfig,
 ) -> dict[str, float]:  # fmt: skip
     planner = LearnedPlanner(train_model(bench, model, samples, train, config))
+    return _ratios(bench, planner, test, reference)
+
+
+def _ratios(
+    bench: Bench, planner: LearnedPlanner, test: Sequence[str], reference: dict[str, dict[str, float]]
+) -> dict[str, float]:
+    """cost(planner's plan) / cost(DPccp's plan) per test query."""
+    model = planner.model.cost_model
     return {n: plan_cost(planner.plan(bench.contexts[n]).plan, model, bench.contexts[n]) / reference[n]["dpccp"]
             for n in test}  # fmt: skip
+
+
+def learned_rows(
+    bench: Bench, model: CostModel, samples: dict[str, QuerySamples], split_name: str, train: Sequence[str],
+    test: Sequence[str], reference: dict[str, dict[str, float]],
+) -> list[CostRow]:  # fmt: skip
+    """Train on ``train``; test ratios with the model's beam ("learned") and greedily ("learned_greedy")."""
+    trained = train_model(bench, model, samples, train, bench.config)
+    rows = []
+    for method, planner in (("learned", LearnedPlanner(trained)), ("learned_greedy", LearnedPlanner(trained, 1))):
+        ratios = _ratios(bench, planner, test, reference)
+        rows += [CostRow(model.name, split_name, n, bench.graphs[n].n, method, ratios[n]) for n in test]
+    return rows
 
 
 def part_a(
@@ -129,10 +151,9 @@ def part_a(
     splits = [("random", standard_split())] + [(f"cv{k}", s) for k, s in enumerate(standard_folds())]
     rows = []
     for split_name, split in splits:
-        learned = _learned_ratios(bench, model, samples, split.train, split.test, reference, bench.config)
+        rows += learned_rows(bench, model, samples, split_name, split.train, split.test, reference)
         for n in split.test:
             n_rel = bench.graphs[n].n
-            rows.append(CostRow(model.name, split_name, n, n_rel, "learned", learned[n]))
             for m in HEURISTICS:
                 rows.append(CostRow(model.name, split_name, n, n_rel, m, reference[n][m] / reference[n]["dpccp"]))
     return rows
@@ -140,11 +161,12 @@ def part_a(
 
 def part_b(bench: Bench, model: CostModel, planner: LearnedPlanner, repeats: int = 5) -> list[Row]:
     """Median planning seconds per query and method, runs interleaved so load affects all methods alike."""
+    learned = {"learned": planner, "learned_greedy": LearnedPlanner(planner.model, beam_width=1)}
 
     def run(method: str, name: str) -> float:
         ctx = bench.fresh_context(name)
-        if method == "learned":
-            return planner.plan(ctx).planning_s
+        if method in learned:
+            return learned[method].plan(ctx).planning_s
         return enumerate_plan(method, ctx, model).planning_s
 
     rows = []
@@ -199,7 +221,7 @@ def _summary(rows: Sequence[CostRow], cost_model: str, split_filter: Callable[[s
 def report_a(rows: list[CostRow], cost_models: Sequence[str], out: Path) -> list[str]:
     _write_csv(out / "learned-costs.csv", ["cost_model", "split", "query", "relations", "method", "ratio"],
                [(r.cost_model, r.split, r.query, r.relations, r.method, f"{r.ratio:.6g}") for r in rows])  # fmt: skip
-    methods = ("learned", *HEURISTICS)
+    methods = ("learned", "learned_greedy", *HEURISTICS)
     fig, axes = plt.subplots(1, len(cost_models), figsize=(5 * len(cost_models), 4.2), squeeze=False)
     lines = ["| cost model | split | method | geo-mean | median | max | queries |", "|---|---|---|---|---|---|---|"]
     for ax, cm in zip(axes[0], cost_models, strict=True):
@@ -237,13 +259,15 @@ def report_b(rows: list[Row], out: Path) -> list[str]:
     fig.savefig(out / "learned-planning-time.png", dpi=120)
     plt.close(fig)
     lines = [
-        "| relations | queries | learned ms | DPccp ms | left-deep DP ms | DPccp / learned | left-deep / learned |",
-        "|---|---|---|---|---|---|---|",
+        "| relations | queries | learned (beam) ms | learned greedy ms | DPccp ms | left-deep DP ms "
+        "| DPccp / beam | left-deep / beam | DPccp / greedy | left-deep / greedy |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for n in sizes:
-        med = [statistics.median(float(r[3 + k]) for r in by_n[n]) for k in range(len(TIMED))]
-        lines.append(f"| {n} | {len(by_n[n])} | {med[0] * 1e3:.2f} | {med[1] * 1e3:.2f} | {med[2] * 1e3:.2f} | "
-                     f"{med[1] / med[0]:.1f}x | {med[2] / med[0]:.1f}x |")  # fmt: skip
+        beam, greedy, dpccp, ld = (statistics.median(float(r[3 + k]) for r in by_n[n]) for k in range(len(TIMED)))
+        lines.append(f"| {n} | {len(by_n[n])} | {beam * 1e3:.2f} | {greedy * 1e3:.2f} | {dpccp * 1e3:.2f} | "
+                     f"{ld * 1e3:.2f} | {dpccp / beam:.1f}x | {ld / beam:.1f}x | {dpccp / greedy:.1f}x | "
+                     f"{ld / greedy:.1f}x |")  # fmt: skip
     return lines
 
 
@@ -297,6 +321,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--episodes", type=int, default=TrainConfig.episodes)
     parser.add_argument("--refine-rounds", type=int, default=TrainConfig.refine_rounds)
     parser.add_argument("--completion", choices=("left_deep", "zigzag"), default=TrainConfig.completion)
+    parser.add_argument("--beam-width", type=int, default=TrainConfig.beam_width, help="planner beams (1 = greedy)")
     parser.add_argument("--thesis-features", action="store_true", help="omit the cardinality block (thesis-exact)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
@@ -311,7 +336,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     featurizer = featurizer_for(schema, graphs.values(), cardinality_block=not args.thesis_features)
     config = TrainConfig(
         epsilon=args.epsilon, episodes=args.episodes, updates=args.updates, refine_rounds=args.refine_rounds,
-        completion=args.completion,
+        completion=args.completion, beam_width=args.beam_width,
     )  # fmt: skip
     with Progress(console=console, transient=True) as progress:
         task = progress.add_task("statistics", total=len(graphs))
@@ -327,10 +352,11 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"training: {config.updates} updates + {config.refine_rounds} refinement round(s) of {config.updates // 2}, "
         f"epsilon={config.epsilon}, episodes={config.episodes}, gamma={config.gamma}, "
         f"{config.completion} completion of the remainder, "
-        f"targets relative to the {config.normalization}, MLP {list(config.hidden)}, seed {config.seed}. Command: "
+        f"targets relative to the {config.normalization}, MLP {list(config.hidden)}, seed {config.seed}; "
+        f"planning: beam width {config.beam_width} (learned_greedy: the same models with width 1). Command: "
         f"`.venv/bin/python -m bench.learned --database {args.database} --cost-models {args.cost_models} "
         f"--parts {args.parts} --updates {args.updates} --refine-rounds {args.refine_rounds} --epsilon {args.epsilon} "
-        f"--completion {args.completion}{thesis_flag}`."
+        f"--completion {args.completion} --beam-width {args.beam_width}{thesis_flag}`."
     )
     cost_rows: list[CostRow] = []
     time_rows: list[Row] = []
@@ -364,15 +390,18 @@ def main(argv: Sequence[str] | None = None) -> None:
         lines = report_a(cost_rows, cost_models, args.out)
         _write_md(args.out / "learned-costs.md", "Learned vs classical: cost relative to exhaustive DP (held-out)",
                   setting, lines)  # fmt: skip
-        table = Table("cost model", "split", "learned geo-mean", "learned max", "best heuristic (geo-mean)")
-        headline += ["| cost model | split | learned geo-mean | learned max | best heuristic geo-mean |",
-                     "|---|---|---|---|---|"]  # fmt: skip
+        table = Table("cost model", "split", "learned geo-mean", "learned max", "greedy geo-mean", "greedy max",
+                      "best heuristic (geo-mean)")  # fmt: skip
+        headline += ["| cost model | split | learned geo-mean | learned max | learned greedy geo-mean "
+                     "| learned greedy max | best heuristic geo-mean |", "|---|---|---|---|---|---|---|"]  # fmt: skip
         for cm in cost_models:
             for split_name, keep in (("random", lambda s: s == "random"), ("4-fold CV", lambda s: s != "random")):
                 g, _, mx, _ = _summary(cost_rows, cm, keep, "learned")
+                gg, _, gmx, _ = _summary(cost_rows, cm, keep, "learned_greedy")
                 best = min((_summary(cost_rows, cm, keep, m)[0], m) for m in HEURISTICS)
-                table.add_row(cm, split_name, f"{g:.3f}", f"{mx:.2f}", f"{best[1]} {best[0]:.3f}")
-                headline.append(f"| {cm} | {split_name} | {g:.3f} | {mx:.2f} | {best[1]} {best[0]:.3f} |")
+                cells = (f"{g:.3f}", f"{mx:.2f}", f"{gg:.3f}", f"{gmx:.2f}", f"{best[1]} {best[0]:.3f}")
+                table.add_row(cm, split_name, *cells)
+                headline.append(f"| {cm} | {split_name} | " + " | ".join(cells) + " |")
         console.print(table)
     if time_rows:
         lines = report_b(time_rows, args.out)

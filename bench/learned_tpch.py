@@ -28,7 +28,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from rich.console import Console
 
-from bench.learned import HEURISTICS, RESULTS, Bench, CostRow, _learned_ratios, _summary, _write_csv, _write_md
+from bench.learned import HEURISTICS, RESULTS, Bench, CostRow, _summary, _write_csv, _write_md, learned_rows
 from connectors.duckdb import DuckDBConnector
 from optimizer.cardinality import TextbookEstimator
 from optimizer.context import PlanningContext
@@ -58,6 +58,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--test-per-template", type=int, default=TEST_PER_TEMPLATE)
     parser.add_argument("--template-folds", type=int, default=2)
     parser.add_argument("--updates", type=int, default=TrainConfig.updates)
+    parser.add_argument("--beam-width", type=int, default=TrainConfig.beam_width, help="planner beams (1 = greedy)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     cost_models = args.cost_models.split(",")
@@ -71,7 +72,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     template_of = {n: t for n, (t, _) in {**train, **test}.items()}
     schema = Schema.from_catalog(conn.tables(), estimator.catalog)
     featurizer = featurizer_for(schema, graphs.values(), cardinality_block=True)
-    config = TrainConfig(updates=args.updates)
+    config = TrainConfig(updates=args.updates, beam_width=args.beam_width)
     contexts = {n: PlanningContext(g, estimator) for n, g in graphs.items()}
     bench = Bench(graphs, estimator, featurizer, config, contexts)
     folds = template_folds(templates, args.template_folds)
@@ -88,16 +89,15 @@ def main(argv: Sequence[str] | None = None) -> None:
         samples = sample_workload(contexts, model, featurizer, config.epsilon, config.episodes, config.seed,
                                   completion=config.completion)  # fmt: skip
         for split_name, train_names, test_names in splits:
-            learned = _learned_ratios(bench, model, samples, train_names, test_names, reference, config)
+            rows += learned_rows(bench, model, samples, split_name, train_names, test_names, reference)
             for n in test_names:
-                rows.append(CostRow(cm_name, split_name, n, graphs[n].n, "learned", learned[n]))
                 rows += [CostRow(cm_name, split_name, n, graphs[n].n, m, reference[n][m] / reference[n]["dpccp"])
                          for m in HEURISTICS]  # fmt: skip
         console.print(f"{cm_name}: done in {time.perf_counter() - start:.0f}s")
     args.out.mkdir(parents=True, exist_ok=True)
     _write_csv(args.out / "learned-tpch.csv", ["cost_model", "split", "query", "relations", "method", "ratio"],
                [(r.cost_model, r.split, r.query, r.relations, r.method, f"{r.ratio:.6g}") for r in rows])  # fmt: skip
-    methods = ("learned", *HEURISTICS)
+    methods = ("learned", "learned_greedy", *HEURISTICS)
     split_kinds = (("params", lambda s: s == "params"), ("held-out templates", lambda s: s.startswith("templates")))
     lines = ["| cost model | held-out | method | geo-mean | median | max | queries |", "|---|---|---|---|---|---|---|"]
     fig, axes = plt.subplots(1, len(cost_models), figsize=(5 * len(cost_models), 4.2), squeeze=False)
@@ -118,7 +118,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"`.venv/bin/python -m bench.learned_tpch --database {args.database} --sf {args.sf} "
         f"--cost-models {args.cost_models} --train-per-template {args.train_per_template} "
         f"--test-per-template {args.test_per_template} --template-folds {args.template_folds} "
-        f"--updates {args.updates}`"
+        f"--updates {args.updates} --beam-width {args.beam_width}`"
     )
     intro = (
         f"TPC-H on `{args.database.name}` (DuckDB, built by `.venv/bin/rlqopt workload tpch-data --sf {args.sf} "
@@ -129,7 +129,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"templates, new constants; `held-out templates` = {args.template_folds} folds over the templates, each "
         f"model tested only on templates it never trained on. Training: {config.updates} updates + "
         f"{config.refine_rounds} refinement round(s), epsilon={config.epsilon}, episodes={config.episodes}, "
-        f"gamma={config.gamma}, {config.completion} completion, MLP {list(config.hidden)}, seed {config.seed}. "
+        f"gamma={config.gamma}, {config.completion} completion, MLP {list(config.hidden)}, seed {config.seed}; "
+        f"planning with beam width {config.beam_width} (`learned_greedy`: the same models with width 1). "
         f"Ratios are plan cost / DPccp cost under the same cost model. Command: {command}."
     )
     _write_md(args.out / "learned-tpch.md", "DQ on TPC-H: cost relative to exhaustive DP (held-out)", intro, lines)

@@ -285,7 +285,7 @@ class TrainConfig:
     updates: int = 2000
     refine_rounds: int = 1
     seed: int = 0
-    beam_width: int = 1  # used at plan time, not in training: the planner's beams (1 = greedy)
+    beam_width: int = 4  # used at plan time, not in training: the planner's beams (1 = greedy)
 
     def __post_init__(self) -> None:
         if self.completion not in ("left_deep", "zigzag"):

@@ -198,9 +198,10 @@ def test_learned_plans_are_valid_for_every_job_query(job: JobSetup, trained: Lea
 
 
 def test_scoring_only_new_pairs_plans_as_rescoring_every_pair_would(job: JobSetup, trained: LearnedModel) -> None:
-    """The planner reuses the Q of pairs that survive a contraction; greedy on a full rescoring must agree."""
-    planner, guide = LearnedPlanner(trained), policy_guide(trained.policy)
-    for name in ("29a", "28a", "33c", "17a"):
+    """The greedy planner (numpy scoring, Q reused for pairs that survive a contraction) against greedy on a
+    full torch rescoring of every legal pair at every step: the plans must be the same on every JOB query."""
+    planner, guide = LearnedPlanner(trained, beam_width=1), policy_guide(trained.policy)
+    for name in job.contexts:
         ctx = job.contexts[name]
         enc = trained.featurizer.encode(ctx.graph, [ctx.selection_factor(i) for i in range(ctx.graph.n)])
         plans: dict[int, Plan] = {1 << i: Leaf(i) for i in range(ctx.graph.n)}
@@ -234,7 +235,8 @@ def test_numpy_scorer_gives_the_torch_networks_q_on_every_feature_block(job: Job
 
 
 def test_beam_search_plans_validly_and_never_worse_than_greedy(job: JobSetup, trained: LearnedModel) -> None:
-    greedy, beam = LearnedPlanner(trained), LearnedPlanner(trained, beam_width=3)
+    greedy, beam = LearnedPlanner(trained, beam_width=1), LearnedPlanner(trained)
+    assert beam.beam_width == TrainConfig.beam_width > 1  # the default plans with a beam
     cm, better = trained.cost_model, 0
     for name, ctx in job.contexts.items():
         plan = beam.plan(ctx).plan
