@@ -1,11 +1,13 @@
 """What the proxy costs: pgbench -S throughput through rlqopt, directly, and through PgBouncer; JOB latency added.
 
 Part 1 runs ``pgbench -S`` (select-only, simple protocol) with the same clients and duration
-three ways, interleaved in rounds so that load from elsewhere on a shared machine hits all
-three alike: straight at PostgreSQL, through ``rlqopt proxy`` with interception on (a
-separate process, as deployed), and through PgBouncer in session mode (started here on
-loopback, installed with apt-get when missing). Each proxy is reported as a ratio of its
-TPS to direct TPS measured in the same run.
+four ways, interleaved in rounds so that load from elsewhere on a shared machine hits all
+alike: straight at PostgreSQL, through ``rlqopt proxy`` with interception on (a separate
+process, as deployed), through PgBouncer in session mode (started here on loopback,
+installed with apt-get when missing), and through a bare uvloop relay (`bench.relay_floor`:
+a one-line Python callback per chunk, nothing inspected), the reference for what the event
+loop and the interpreter cost before any work of rlqopt's own. Each is reported as a ratio
+of its TPS to direct TPS measured in the same run.
 
 Part 2 runs every JOB query (on the synthetic IMDB the workloads package builds) directly
 and through the proxy, which rewrites it. The proxy's first run of a text includes
@@ -50,6 +52,7 @@ from connectors.pg_databases import ensure_database
 from server.proxy.rewriter import fingerprint
 
 PG_BIN = Path("/usr/lib/postgresql/15/bin")
+BARE = "bare relay"  # bench.relay_floor's target name
 console = Console()
 
 
@@ -162,6 +165,16 @@ def _rlqopt(dsn: str, log: Path) -> Iterator[tuple[int, int]]:
         yield port, proc.pid
 
 
+@contextlib.contextmanager
+def _bare_relay(dsn: str, log: Path) -> Iterator[tuple[int, int]]:
+    info = conninfo_to_dict(dsn)
+    port = _free_port()
+    upstream = [str(info.get("host") or "127.0.0.1"), str(info.get("port") or 5432)]
+    cmd = [sys.executable, "-m", "bench.relay_floor", str(port), *upstream]
+    with _process(cmd, port, "bare uvloop relay", log, cwd=Path(__file__).resolve().parent.parent) as proc:
+        yield port, proc.pid
+
+
 # -- part 1: pgbench --------------------------------------------------------------
 
 
@@ -223,7 +236,7 @@ def _tps_run(target: str, dsn: str, port: int, pid: int | None, clients: int, th
 def run_tps(
     server_dsn: str, *, clients: int, threads: int, seconds: int, rounds: int, scale: int, workdir: Path
 ) -> tuple[list[TpsRun], list[TpsRun], str]:
-    """Each target gets `rounds` runs of `seconds`, interleaved, so load from elsewhere hits all three alike."""
+    """Each target gets `rounds` runs of `seconds`, interleaved, so load from elsewhere hits all of them alike."""
     dsn = ensure_database(server_dsn, "rlqopt_bench_pgbench")
     info = conninfo_to_dict(dsn)
     direct_port = int(str(info.get("port") or 5432))
@@ -233,23 +246,29 @@ def run_tps(
         conn.execute("CHECKPOINT")  # write out the load now rather than during a measured run
     runs: list[TpsRun] = []
     by_round: list[TpsRun] = []
-    with _rlqopt(dsn, workdir / "rlqopt-pgbench.log") as rl, _pgbouncer(dsn, workdir) as pb:
+    with (
+        _rlqopt(dsn, workdir / "rlqopt-pgbench.log") as rl,
+        _pgbouncer(dsn, workdir) as pb,
+        _bare_relay(dsn, workdir / "bare-relay.log") as br,
+    ):
         targets: list[tuple[str, int, int | None]] = [
             ("direct", direct_port, None),
             ("rlqopt", *rl),
             ("pgbouncer", *pb),
+            (BARE, *br),
         ]
         for target, port, pid in targets:  # warm-up, not recorded: caches, the proxies' first connections
             _tps_run(target, dsn, port, pid, clients, threads, 1)
-        # Each round runs the three in a rotated order, so no target always follows the same one.
-        schedule = [targets[k % 3 :] + targets[: k % 3] for k in range(rounds)]
+        # Each round runs the targets in a rotated order, so no target always follows the same one.
+        n = len(targets)
+        schedule = [targets[k % n :] + targets[: k % n] for k in range(rounds)]
         with Progress(console=console) as progress:
             task = progress.add_task(
-                f"pgbench -S, {clients} clients, {rounds} x {seconds}s per target", total=3 * rounds
+                f"pgbench -S, {clients} clients, {rounds} x {seconds}s per target", total=n * rounds
             )
             for order in schedule:
                 done = {t: _tps_run(t, dsn, port, pid, clients, threads, seconds) for t, port, pid in order}
-                progress.advance(task, 3)
+                progress.advance(task, n)
                 runs += done.values()
                 by_round += [
                     TpsRun(**{**asdict(r), "ratio_to_direct": r.tps / done["direct"].tps}) for r in done.values()
@@ -385,6 +404,20 @@ def _cpu_verdict(rl: TpsRun, pb: TpsRun, loop: str) -> str:
     )
 
 
+def _floor_note(rl: TpsRun, pb: TpsRun, bare: TpsRun) -> str:
+    """How much of rlqopt's CPU per transaction the bare uvloop relay pays too, from the measured figures."""
+    return (
+        f"The bare relay (`bench/relay_floor.py`: uvloop, a one-line Python callback per chunk, nothing framed or "
+        f"inspected; not a proxy, only the reference) spent {bare.proxy_cpu_us_per_txn:.1f} µs per transaction "
+        f"({bare.proxy_user_us_per_txn:.1f} user + {bare.proxy_sys_us_per_txn:.1f} system) at a ratio of "
+        f"{bare.ratio_to_direct:.2f}: that much any relay on this event loop and interpreter pays before doing any "
+        f"work. rlqopt's own work (framing, the candidate check, the bookkeeping for interception) is the "
+        f"{rl.proxy_cpu_us_per_txn - bare.proxy_cpu_us_per_txn:+.1f} µs above it "
+        f"({rl.proxy_user_us_per_txn - bare.proxy_user_us_per_txn:+.1f} user); the floor itself is "
+        f"{bare.proxy_user_us_per_txn - pb.proxy_user_us_per_txn:+.1f} µs of user time above PgBouncer's."
+    )
+
+
 def _write(
     tps: list[TpsRun], tps_rounds: list[TpsRun], job: list[JobRun], out: Path, command: str, load: float, loop: str
 ) -> None:
@@ -410,7 +443,7 @@ def _write(
 
     fig, axes = plt.subplots(1, 2 if job else 1, figsize=(11 if job else 5.5, 4), squeeze=False)
     ax = axes[0][0]
-    ax.bar([r.target for r in tps], [r.ratio_to_direct for r in tps], color=["#888", "#2a7", "#37c"])
+    ax.bar([r.target for r in tps], [r.ratio_to_direct for r in tps], color=["#888", "#2a7", "#37c", "#bbb"])
     for i, r in enumerate(tps):
         ax.text(i, r.ratio_to_direct, f"{r.ratio_to_direct:.2f}\n{r.tps:,.0f} tps", ha="center", va="bottom")
     ax.set_ylabel("TPS / direct TPS")
@@ -447,7 +480,7 @@ def _write(
         f"| {_us(r.proxy_cpu_us_per_txn)} | {_us(r.proxy_user_us_per_txn)} | {_us(r.proxy_sys_us_per_txn)} |"
         for r in tps
     ]
-    spread = {t: sorted(r.ratio_to_direct for r in tps_rounds if r.target == t) for t in ("rlqopt", "pgbouncer")}
+    spread = {t: sorted(r.ratio_to_direct for r in tps_rounds if r.target == t) for t in ("rlqopt", "pgbouncer", BARE)}
     lines += [
         "",
         "Ratio per round (each run over its own round's direct run): "
@@ -460,14 +493,16 @@ def _write(
     lines += [
         "",
         f"rlqopt (interception on) {verdict} the target of at least PgBouncer's ratio over the whole run "
-        f"({by['rlqopt'].ratio_to_direct:.2f} vs {by['pgbouncer'].ratio_to_direct:.2f}; median of the rounds "
-        f"{medians['rlqopt']:.2f} vs {medians['pgbouncer']:.2f}). "
+        f"({by['rlqopt'].ratio_to_direct:.3f} vs {by['pgbouncer'].ratio_to_direct:.3f}; median of the rounds "
+        f"{medians['rlqopt']:.3f} vs {medians['pgbouncer']:.3f}). "
         "pgbench's point queries have one relation, so the proxy's pre-filter passes them through "
         "without calling the optimizer; what is measured is the relay itself. On a machine shared with other "
         "work the TPS ratios move a lot from round to round; the CPU each proxy process spends per transaction "
         "(its user + system time from /proc over the transactions it relayed) is the steadier comparison.",
         "",
         _cpu_verdict(by["rlqopt"], by["pgbouncer"], loop),
+        "",
+        _floor_note(by["rlqopt"], by["pgbouncer"], by[BARE]),
         "",
     ]
     if job:
