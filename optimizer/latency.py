@@ -4,14 +4,14 @@ A cost model is cheap to query but only an estimate; executing a plan tells the 
 real time. So, as DQ does, the Q-network is first trained on a cost model (`optimizer.learned`) and
 then corrected on a small number of executions:
 
-1. For every training query, walk the current model: its greedy plan, a few epsilon-greedy
-   variants of it, and the cost model's own DPccp optimum. Each distinct plan is rendered into the
-   query (`apply_plans`) and run with the engine's join reordering off
-   (`Connector.run_with_join_order`), ``repeats`` times under a per-execution timeout; the median
-   counts, and a timed-out run counts as the timeout.
+1. For every training query, take the current model's plan (what `LearnedPlanner` returns, beam
+   search included), a few epsilon-greedy walks of its policy, and the cost model's own DPccp
+   optimum. Each distinct plan is rendered into the query (`apply_plans`) and run with the engine's
+   join reordering off (`Connector.run_with_join_order`), ``repeats`` times under a per-execution
+   timeout; the median counts, and a timed-out run counts as the timeout.
 2. Every (state, contraction) on an executed plan is labelled with the cost model's Q for it
    multiplied by ``best latency of an executed plan through it / latency of the reference plan``
-   (the cost-model-only model's greedy plan). The reference's own choices keep their cost-model
+   (the cost-model-only model's plan). The reference's own choices keep their cost-model
    targets; choices on faster plans are pulled down, those on slower ones pushed up, in the same
    units as every other training tuple, so the unlabelled candidates still anchor the network.
 3. The Q-network continues training (`fit(init=...)`) on the cost-model tuples with those
@@ -69,7 +69,7 @@ class LatencyConfig:
     """How much executing the fine-tuning and the held-out comparison may do."""
 
     rounds: int = 1  # execute -> fine-tune rounds
-    plans_per_query: int = 3  # walks of the current model per training query and round (the first is greedy)
+    plans_per_query: int = 3  # plans per training query and round: the model's own, then epsilon-greedy walks
     explore_epsilon: float = 0.3  # chance of a random contraction at each step of the non-greedy walks
     repeats: int = 3  # executions per plan; the median counts
     timeout_s: float = 10.0  # per execution; a timed-out run counts as this many seconds
@@ -245,12 +245,8 @@ def pairs_of(plan: Plan) -> list[Pair]:
     return out
 
 
-def greedy(learned: LearnedModel) -> Chooser:
-    guide = policy_guide(learned.policy)
-    return lambda _vertices, _pairs, state, candidates: guide(state, candidates)
-
-
 def explore(learned: LearnedModel, epsilon: float, rng: np.random.Generator) -> Chooser:
+    """The policy's greedy choice, or with probability ``epsilon`` a random contraction."""
     guide = policy_guide(learned.policy)
 
     def choose(_vertices: tuple[int, ...], pairs: list[Pair], state: np.ndarray, candidates: np.ndarray) -> int:
@@ -324,7 +320,8 @@ def fine_tune(
     for round_ in range(config.rounds):
         for query in queries:
             rng = np.random.default_rng([config.seed, round_, zlib.crc32(query.name.encode())])
-            chosen = [walk(query, current, greedy(current))]
+            # The plan the current model would run (its planner's, beam search included) comes first.
+            chosen = [walk(query, current, replay(LearnedPlanner(current).plan(query.ctx).plan))]
             chosen += [walk(query, current, explore(current, config.explore_epsilon, rng))
                        for _ in range(config.plans_per_query - 1)]  # fmt: skip
             if round_ == 0:  # the cost model's optimum: the plan a cost-only optimizer would run

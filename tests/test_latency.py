@@ -21,8 +21,8 @@ from optimizer.latency import (
     LatencyError,
     LatencyQuery,
     compare,
+    explore,
     fine_tune,
-    greedy,
     latency_metrics,
     pairs_of,
     plan_of,
@@ -63,11 +63,14 @@ def workload(tpch_duck: DuckDBConnector) -> Workload:
 
 
 def test_walks_replay_the_planner_and_any_plan(workload: Workload) -> None:
-    """The walk's recorded contractions are the ones `sample` took: greedy matches LearnedPlanner, replay matches DP."""
-    planner = LearnedPlanner(workload.model)
+    """The walk's recorded contractions are the ones `sample` took: epsilon 0 is the greedy planner, replay any plan."""
+    greedy, planner = LearnedPlanner(workload.model, beam_width=1), LearnedPlanner(workload.model)
+    rng = np.random.default_rng(0)
     for query in workload.train:
-        walked = walk(query, workload.model, greedy(workload.model))
-        assert walked.plan == planner.plan(query.ctx).plan
+        walked = walk(query, workload.model, explore(workload.model, 0.0, rng))
+        assert walked.plan == greedy.plan(query.ctx).plan
+        planned = planner.plan(query.ctx).plan  # a beam search by default
+        assert walk(query, workload.model, replay(planned)).plan == planned
         assert next(s.vertices for s in walked.samples.steps) == tuple(1 << i for i in range(query.ctx.graph.n))
         dp = enumerate_plan("dpccp", query.ctx, workload.model.cost_model).plan
         assert walk(query, workload.model, replay(dp)).plan == dp
@@ -125,7 +128,7 @@ def test_fine_tuning_on_measured_latency_moves_the_model_and_keeps_rows(
     tuned, stats = fine_tune(
         workload.model, workload.train, base, tpch_duck, columns, FAST, lambda: executions.append(None)
     )
-    # The greedy plan, one epsilon walk and DPccp's plan per query; plans the walks share run once.
+    # The model's plan, one epsilon walk and DPccp's plan per query; plans the walks share run once.
     assert len(workload.train) <= stats.plans_executed <= 3 * len(workload.train) == 24
     assert stats.executions == stats.plans_executed == len(executions) and stats.labelled_tuples > 0
     assert all(

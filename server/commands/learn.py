@@ -108,7 +108,7 @@ def train(
     sf: Annotated[float, typer.Option(help="tpch: the scale factor the query parameters are drawn for.")] = 0.01,
     latency_rounds: Annotated[int, typer.Option(help="latency: rounds of executing plans and fine-tuning.")] = 1,
     latency_plans: Annotated[
-        int, typer.Option(help="latency: walks of the model per training query and round (the first greedy).")
+        int, typer.Option(help="latency: plans per training query and round (the model's own, then epsilon walks).")
     ] = 3,
     latency_repeats: Annotated[int, typer.Option(help="latency: runs per plan (the median counts).")] = 3,
     latency_timeout: Annotated[

@@ -21,7 +21,9 @@ class LatencyOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     rounds: int = Field(1, ge=1, le=10, description="Rounds of executing plans, then fine-tuning on them.")
-    plans_per_query: int = Field(3, ge=1, le=20, description="Walks of the model per training query and round.")
+    plans_per_query: int = Field(
+        3, ge=1, le=20, description="Plans per training query and round: the model's own, then epsilon-greedy walks."
+    )
     repeats: int = Field(3, ge=1, le=20, description="Runs per plan; the median counts.")
     timeout_s: float = Field(10.0, gt=0, le=3600, description="Per execution; a timed-out run counts as this.")
     updates: int = Field(500, ge=10, le=200_000, description="Gradient steps per fine-tuning round.")
