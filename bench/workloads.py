@@ -9,8 +9,9 @@ What is timed, and nothing else:
   * query latency: `Connector.run_timed` (execute and fetch every row), median of `--repeats` runs after one
     warm-up run, on a warm engine;
   * join-order spread: for `--sample` JOB queries, the native plan against `--orders` random valid left-deep
-    orders (explicit JOINs the engine may not reorder, via `run_with_join_order`), one run each (the tables are
-    already cached by the native runs); a run past `--timeout` counts as the timeout (marked in the CSV).
+    orders (explicit JOINs the engine may not reorder, via `run_with_join_order`), each the faster of two runs,
+    against the native plan's fastest of `--repeats` (at least two) runs after a warm-up; a run past `--timeout`
+    is cancelled and counts as the timeout (marked in the CSV), so the slowdowns it reports are lower bounds.
 
 Writes docs/results/workloads.md, workloads-tables.csv, workloads-queries.csv, workloads-join-orders.csv and
 workloads-join-orders.png.
@@ -99,23 +100,39 @@ def run_queries(
     return out
 
 
-def join_order_spread(conn: Connector, names: list[str], orders: int, timeout_s: float, seed: int) -> list[OrderRun]:
+RUNS_PER_ORDER = 2  # the faster run counts, so a one-off stall of the shared machine does not pass for a bad order
+
+
+def forced_seconds(conn: Connector, sql_text: str, timeout_s: float) -> float | None:
+    """The fastest of `RUNS_PER_ORDER` runs of a forced join order, or None when its first run timed out."""
+    best = None
+    for _ in range(RUNS_PER_ORDER):
+        start = time.perf_counter()
+        try:
+            conn.run_with_join_order(sql_text, timeout_s)
+        except QueryTimeout:
+            break
+        seconds = time.perf_counter() - start
+        best = seconds if best is None else min(best, seconds)
+    return best
+
+
+def join_order_spread(
+    conn: Connector, names: list[str], orders: int, repeats: int, timeout_s: float, seed: int
+) -> list[OrderRun]:
     postgres_text = load_queries()
     native_text = load_queries(dialect=conn.dialect)
     rng = np.random.default_rng(seed)
     out = []
     for name in track(names, description=f"join orders on {conn.dialect}", console=console):
-        _, _, native = timed_query(conn, native_text[name], 1, timeout_s)
+        conn.fetch(native_text[name])  # warm-up
+        native = min(conn.run_timed(native_text[name], timeout_s).seconds for _ in range(max(repeats, RUNS_PER_ORDER)))
         out.append(OrderRun(conn.dialect, name, "native", native, False))
         graph = join_graph(postgres_text[name])
         for i in range(orders):
-            forced = with_join_order(graph, random_order(graph, rng), conn.dialect)
-            try:
-                start = time.perf_counter()
-                conn.run_with_join_order(forced, timeout_s)
-                out.append(OrderRun(conn.dialect, name, f"random-{i}", time.perf_counter() - start, False))
-            except QueryTimeout:
-                out.append(OrderRun(conn.dialect, name, f"random-{i}", timeout_s, True))
+            seconds = forced_seconds(conn, with_join_order(graph, random_order(graph, rng), conn.dialect), timeout_s)
+            out.append(OrderRun(conn.dialect, name, f"random-{i}", timeout_s if seconds is None else seconds,
+                                seconds is None))  # fmt: skip
     return out
 
 
@@ -137,6 +154,44 @@ def table_rows(workload: str, sf: float, report: LoadReport) -> list[dict[str, o
     return rows
 
 
+@dataclass(frozen=True)
+class Spread:
+    """One query's native plan against its random join orders on one engine (seconds; timeouts at the limit)."""
+
+    engine: str
+    query: str
+    native_s: float
+    best_s: float
+    median_s: float
+    worst_s: float
+    timeouts: int
+
+    @property
+    def median_x(self) -> float:
+        return self.median_s / self.native_s
+
+    @property
+    def worst_x(self) -> float:
+        return self.worst_s / self.native_s
+
+
+def times(ratio: float) -> str:
+    """A slowdown as text: one decimal below 10x, whole numbers above."""
+    return f"{ratio:.1f}x" if ratio < 10 else f"{ratio:.0f}x"
+
+
+def spread_summary(spread: pd.DataFrame) -> list[Spread]:
+    out = []
+    for (engine, name), part in spread.groupby(["engine", "query"], sort=False):
+        rand = part[part["plan"] != "native"]["seconds"]
+        native = float(part[part["plan"] == "native"]["seconds"].iloc[0])
+        out.append(
+            Spread(str(engine), str(name), native, float(rand.min()), float(rand.median()), float(rand.max()),
+                   int(part["timed_out"].sum()))
+        )  # fmt: skip
+    return out
+
+
 def plot_spread(spread: pd.DataFrame, path: Path) -> None:
     engines = sorted(spread["engine"].unique())
     fig, axes = plt.subplots(1, len(engines), figsize=(6 * len(engines), 4.5), squeeze=False)
@@ -145,16 +200,22 @@ def plot_spread(spread: pd.DataFrame, path: Path) -> None:
         names = list(dict.fromkeys(part["query"]))
         for x, name in enumerate(names):
             q = part[part["query"] == name]
+            native = float(q[q["plan"] == "native"]["seconds"].iloc[0]) * 1000
             rand = q[q["plan"] != "native"]
-            ax.scatter([x] * len(rand), rand["seconds"] * 1000, color="tab:orange", alpha=0.7, s=18,
-                       label="random valid order" if x == 0 else None)  # fmt: skip
-            ax.scatter([x], q[q["plan"] == "native"]["seconds"] * 1000, color="tab:blue", marker="_", s=300,
-                       label="native optimizer" if x == 0 else None)  # fmt: skip
+            kinds = ((False, "o", "random valid order"), (True, "x", "timed out (counted as the limit)"))
+            for timed_out, marker, text in kinds:
+                runs = rand[rand["timed_out"] == timed_out]
+                if len(runs):
+                    ax.scatter([x] * len(runs), runs["seconds"] * 1000, color="tab:orange", alpha=0.7, s=18,
+                               marker=marker, label=text)  # fmt: skip
+            ax.scatter([x], [native], color="tab:blue", marker="_", s=300, label="native optimizer")
+            ax.plot([x - 0.3, x + 0.3], [native * 100] * 2, color="tab:gray", linestyle=":", label="100x native")
         ax.set_yscale("log")
         ax.set_xticks(range(len(names)), names, rotation=45)
         ax.set_ylabel("latency (ms, log scale)")
         ax.set_title(f"JOB on synthetic IMDB: {engine}")
-        ax.legend(loc="upper left", fontsize=8)
+        legend = dict(zip(*reversed(ax.get_legend_handles_labels()), strict=True))  # each label once
+        ax.legend(legend.values(), legend.keys(), loc="upper left", fontsize=8)
     save_figure(fig, path)
 
 
@@ -222,26 +283,43 @@ def markdown(
                 ]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("")
+    spreads = spread_summary(spread)
     lines += [
         "## Join order matters",
         "",
         f"For {args.sample} JOB queries (a seeded sample of the non-empty ones), the native plan against "
-        f"{args.orders} random valid left-deep join orders, forced with explicit JOINs "
+        f"{args.orders} random valid left-deep join orders (no cross products), forced with explicit JOINs "
         "(PostgreSQL: `join_collapse_limit = 1`; DuckDB: join-order optimizer disabled). PostgreSQL still picks "
-        f"the join operator of each step. A run past {args.timeout:g} s counts as {args.timeout:g} s.",
+        "the join operator of each step. Each time is the fastest of repeated runs (each random order twice, the "
+        f"native plan {max(args.repeats, RUNS_PER_ORDER)} times after a warm-up, right before its random orders), "
+        "so that a one-off stall of the shared machine does not pass for a bad order. A run past "
+        f"{args.timeout:g} s is cancelled and **counted as {args.timeout:g} s**, so a slowdown with timeouts is a "
+        "lower bound.",
         "",
+    ]
+    for engine in dict.fromkeys(r.engine for r in spreads):
+        mine = [r for r in spreads if r.engine == engine]
+        lines += [
+            f"**{engine}**: the worst random order is ≥ 10x slower than the native plan on "
+            f"{sum(r.worst_x >= 10 for r in mine)}/{len(mine)} queries and ≥ 100x on "
+            f"{sum(r.worst_x >= 100 for r in mine)}/{len(mine)}; the median random order is ≥ 10x slower on "
+            f"{sum(r.median_x >= 10 for r in mine)}/{len(mine)}; the best random order beats the native plan on "
+            f"{sum(r.best_s < r.native_s for r in mine)}/{len(mine)}; {sum(r.timeouts for r in mine)} of "
+            f"{args.orders * len(mine)} random runs timed out.",
+            "",
+        ]
+    lines += [
         "![latency spread](workloads-join-orders.png)",
         "",
-        "| engine | query | native ms | best random ms | worst random ms | worst / native | timeouts |",
-        "|---|---|---:|---:|---:|---:|---:|",
+        "| engine | query | native ms | best random ms | median random ms | worst random ms | median / native "
+        "| worst / native | timeouts |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for (engine, name), part in spread.groupby(["engine", "query"], sort=False):
-        native = float(part[part["plan"] == "native"]["seconds"].iloc[0])
-        rand = part[part["plan"] != "native"]
-        worst = float(rand["seconds"].max())
+    for r in spreads:
         lines.append(
-            f"| {engine} | {name} | {native * 1000:.1f} | {rand['seconds'].min() * 1000:.1f} | {worst * 1000:.1f} | "
-            f"{worst / native:.0f}x | {int(rand['timed_out'].sum())} |"
+            f"| {r.engine} | {r.query} | {r.native_s * 1000:.1f} | {r.best_s * 1000:.1f} | {r.median_s * 1000:.1f} | "
+            f"{r.worst_s * 1000:.1f} | {times(r.median_x)} | {times(r.worst_x)}{'+' if r.timeouts else ''} | "
+            f"{r.timeouts} |"
         )
     lines.append("")
     return "\n".join(lines)
@@ -254,9 +332,9 @@ def main() -> None:
     parser.add_argument("--gen-sf", type=float, default=0.1, help="scale at which synthetic-IMDB generation is timed")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--sample", type=int, default=10)
-    parser.add_argument("--orders", type=int, default=8)
+    parser.add_argument("--orders", type=int, default=16, help="random join orders per sampled JOB query")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--timeout", type=float, default=20.0)
+    parser.add_argument("--timeout", type=float, default=10.0, help="seconds; a longer run counts as this")
     args = parser.parse_args()
     settings = Settings()
     generation: dict[str, float] = {}
@@ -296,7 +374,7 @@ def main() -> None:
             sample = sorted(np.random.default_rng(args.seed).choice(nonempty, args.sample, replace=False).tolist(),
                             key=list(job).index)  # fmt: skip
             for conn in (duck, pg):
-                order_runs += join_order_spread(conn, sample, args.orders, args.timeout, args.seed)
+                order_runs += join_order_spread(conn, sample, args.orders, args.repeats, args.timeout, args.seed)
 
     RESULTS.mkdir(parents=True, exist_ok=True)
     tables = pd.DataFrame(table_records)
@@ -318,10 +396,21 @@ def main() -> None:
             f"{part['median_s'].sum():.2f}",
         )
     console.print(summary)
-    spread_table = Table("engine", "query", "native ms", "worst random ms", title="join-order spread")
-    for (engine, name), part in spread.groupby(["engine", "query"], sort=False):
-        native = part[part["plan"] == "native"]["seconds"].iloc[0]
-        spread_table.add_row(str(engine), str(name), f"{native * 1000:.1f}", f"{part['seconds'].max() * 1000:.1f}")
+    spread_table = Table(
+        "engine",
+        "query",
+        "native ms",
+        "median random ms",
+        "worst random ms",
+        "worst / native",
+        "timeouts",
+        title=f"join-order spread (a timeout counts as {args.timeout:g} s)",
+    )
+    for r in spread_summary(spread):
+        spread_table.add_row(
+            str(r.engine), str(r.query), f"{r.native_s * 1000:.1f}", f"{r.median_s * 1000:.1f}",
+            f"{r.worst_s * 1000:.1f}", times(r.worst_x), str(r.timeouts),
+        )  # fmt: skip
     console.print(spread_table)
     console.print(f"wrote {RESULTS / 'workloads.md'}")
 

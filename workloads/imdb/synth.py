@@ -5,8 +5,12 @@ What makes join ordering matter on the real IMDB, and what this generator reprod
 * **Skew with a ceiling.** Every foreign key is Zipf-distributed over a popularity order (popular
   titles have many cast, info, keyword and company rows; popular people play in many titles), but
   each parent's fan-out is capped. The real data's fan-out runs to thousands; capping it keeps every
-  JOB query cheap at small scale even under a bad join order, while the skew still separates good
-  orders from bad ones by orders of magnitude.
+  JOB query cheap at small scale, good plans and bad join orders alike. The price is a narrower
+  spread than on the real data: at sf 0.01 the worst of 16 random valid orders is 2.5-16x slower than
+  DuckDB's plan and 3.5-28x slower than PostgreSQL's, not the orders of magnitude the real IMDB
+  shows. Higher caps do not buy that back: the popular titles the queries' literals select get the
+  extra fan-out too, so the good plans slow down about as much as the bad ones (docs/workloads.md
+  has the measurements).
 * **Correlation.** A title's kind drives its production year, popularity and kind of links; its main
   genre drives its keywords; its home country drives its countries, languages, release dates,
   company notes and companies. Independent columns would make every estimator look good.
