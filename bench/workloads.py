@@ -1,7 +1,7 @@
 """Workload report: TPC-H and the synthetic IMDB (JOB) on PostgreSQL and DuckDB with their native optimizers.
 
-    .venv/bin/python -m bench.workloads                       # TPC-H sf 0.1, IMDB sf 0.01 (about 5 minutes)
-    .venv/bin/python -m bench.workloads --tpch-sf 0.01 --imdb-sf 0.005 --orders 3
+    .venv/bin/python -m bench.workloads                       # TPC-H sf 0.1, IMDB sf 0.01 and 0.05 (about 20 minutes)
+    .venv/bin/python -m bench.workloads --tpch-sf 0.01 --imdb-sf 0.005 --orders 3 --spread-sf 0
 
 What is timed, and nothing else:
   * generation: `tpch.generate` (tpchgen-cli plus the Parquet rewrite) and `synth.generate` + `synth.write`;
@@ -11,15 +11,19 @@ What is timed, and nothing else:
   * join-order spread: for `--sample` JOB queries, the native plan against `--orders` random valid left-deep
     orders (explicit JOINs the engine may not reorder, via `run_with_join_order`), each the faster of two runs,
     against the native plan's fastest of `--repeats` (at least two) runs after a warm-up; a run past `--timeout`
-    is cancelled and counts as the timeout (marked in the CSV), so the slowdowns it reports are lower bounds.
+    is cancelled and counts as the timeout (marked in the CSV), so the slowdowns it reports are lower bounds;
+  * the same spread again, for the same sampled queries with `--spread-orders` random orders, on a second,
+    larger synthetic IMDB (`--spread-sf`, its own database on each engine, loaded after the first is dropped):
+    the gap between index nested-loop plans and whole fact-table scans grows with the tables.
 
-Writes docs/results/workloads.md, workloads-tables.csv, workloads-queries.csv, workloads-join-orders.csv and
-workloads-join-orders.png.
+Writes docs/results/workloads.md, workloads-tables.csv, workloads-queries.csv, workloads-join-orders.csv (one
+row per run, with its sf), workloads-join-orders.png and workloads-join-orders-sf<spread-sf>.png.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import tempfile
 import time
@@ -64,6 +68,7 @@ class QueryRun:
 
 @dataclass(frozen=True)
 class OrderRun:
+    sf: float
     engine: str
     query: str
     plan: str  # "native" or "random-<i>"
@@ -118,8 +123,9 @@ def forced_seconds(conn: Connector, sql_text: str, timeout_s: float) -> float | 
 
 
 def join_order_spread(
-    conn: Connector, names: list[str], orders: int, repeats: int, timeout_s: float, seed: int
+    conn: Connector, sf: float, names: list[str], orders: int, repeats: int, timeout_s: float, seed: int
 ) -> list[OrderRun]:
+    """The native plan and `orders` random left-deep orders for each of `names` on `conn`, loaded at `sf`."""
     postgres_text = load_queries()
     native_text = load_queries(dialect=conn.dialect)
     rng = np.random.default_rng(seed)
@@ -127,11 +133,11 @@ def join_order_spread(
     for name in track(names, description=f"join orders on {conn.dialect}", console=console):
         conn.fetch(native_text[name])  # warm-up
         native = min(conn.run_timed(native_text[name], timeout_s).seconds for _ in range(max(repeats, RUNS_PER_ORDER)))
-        out.append(OrderRun(conn.dialect, name, "native", native, False))
+        out.append(OrderRun(sf, conn.dialect, name, "native", native, False))
         graph = join_graph(postgres_text[name])
         for i in range(orders):
             seconds = forced_seconds(conn, with_join_order(graph, random_order(graph, rng), conn.dialect), timeout_s)
-            out.append(OrderRun(conn.dialect, name, f"random-{i}", timeout_s if seconds is None else seconds,
+            out.append(OrderRun(sf, conn.dialect, name, f"random-{i}", timeout_s if seconds is None else seconds,
                                 seconds is None))  # fmt: skip
     return out
 
@@ -156,8 +162,10 @@ def table_rows(workload: str, sf: float, report: LoadReport) -> list[dict[str, o
 
 @dataclass(frozen=True)
 class Spread:
-    """One query's native plan against its random join orders on one engine (seconds; timeouts at the limit)."""
+    """One query's native plan against its random join orders on one engine at one scale factor (seconds;
+    timeouts at the limit)."""
 
+    sf: float
     engine: str
     query: str
     native_s: float
@@ -182,17 +190,19 @@ def times(ratio: float) -> str:
 
 def spread_summary(spread: pd.DataFrame) -> list[Spread]:
     out = []
-    for (engine, name), part in spread.groupby(["engine", "query"], sort=False):
+    for (_, engine, name), part in spread.groupby(["sf", "engine", "query"], sort=False):
         rand = part[part["plan"] != "native"]["seconds"]
         native = float(part[part["plan"] == "native"]["seconds"].iloc[0])
         out.append(
-            Spread(str(engine), str(name), native, float(rand.min()), float(rand.median()), float(rand.max()),
-                   int(part["timed_out"].sum()))
+            Spread(float(part["sf"].iloc[0]), str(engine), str(name), native, float(rand.min()), float(rand.median()),
+                   float(rand.max()), int(part["timed_out"].sum()))
         )  # fmt: skip
     return out
 
 
 def plot_spread(spread: pd.DataFrame, path: Path) -> None:
+    """One panel per engine for the runs of one scale factor."""
+    sf = float(spread["sf"].iloc[0])
     engines = sorted(spread["engine"].unique())
     fig, axes = plt.subplots(1, len(engines), figsize=(6 * len(engines), 4.5), squeeze=False)
     for ax, engine in zip(axes[0], engines, strict=True):
@@ -213,7 +223,7 @@ def plot_spread(spread: pd.DataFrame, path: Path) -> None:
         ax.set_yscale("log")
         ax.set_xticks(range(len(names)), names, rotation=45)
         ax.set_ylabel("latency (ms, log scale)")
-        ax.set_title(f"JOB on synthetic IMDB: {engine}")
+        ax.set_title(f"JOB on synthetic IMDB sf {sf:g}: {engine}")
         legend = dict(zip(*reversed(ax.get_legend_handles_labels()), strict=True))  # each label once
         ax.legend(legend.values(), legend.keys(), loc="upper left", fontsize=8)
     save_figure(fig, path)
@@ -225,15 +235,18 @@ def markdown(
     tables: pd.DataFrame,
     queries: pd.DataFrame,
     spread: pd.DataFrame,
+    loads: dict[str, tuple[float, ...]],
 ) -> str:
+    load_text = "; ".join(f"{when}: {', '.join(f'{x:.1f}' for x in load)}" for when, load in loads.items())
     lines = [
         "# Workload report",
         "",
         "Produced by `.venv/bin/python -m bench.workloads "
         f"--tpch-sf {args.tpch_sf:g} --imdb-sf {args.imdb_sf:g} --seed {args.seed} --sample {args.sample} "
-        f"--orders {args.orders} --repeats {args.repeats}` on a shared 2-core machine (timings are noisy to "
+        f"--orders {args.orders} --repeats {args.repeats} --timeout {args.timeout:g} --spread-sf {args.spread_sf:g} "
+        f"--spread-orders {args.spread_orders}` on a shared {os.cpu_count()}-core machine (timings are noisy to "
         "tens of percent; compare orders of magnitude). Latency is execute + fetch, median of "
-        f"{args.repeats} runs after a warm-up.",
+        f"{args.repeats} runs after a warm-up. Load average (1/5/15 min) {load_text}.",
         "",
         "## Generation",
         "",
@@ -283,20 +296,49 @@ def markdown(
                 ]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("")
+    for sf in dict.fromkeys(spread["sf"]):
+        lines += spread_section(args, spread[spread["sf"] == sf], float(sf))
+    return "\n".join(lines)
+
+
+def spread_png(args: argparse.Namespace, sf: float) -> str:
+    """The plot's file name: the main IMDB scale keeps the report's first name, a larger one names its sf."""
+    if sf == args.imdb_sf:
+        return "workloads-join-orders.png"
+    return f"workloads-join-orders-sf{sf:g}.png".replace(".", "_", 1)
+
+
+def spread_section(args: argparse.Namespace, spread: pd.DataFrame, sf: float) -> list[str]:
+    """The report's join-order section for the runs at one scale factor: how they were measured, the 10x/100x
+    counts per engine, the plot and the per-query table."""
     spreads = spread_summary(spread)
-    lines += [
-        "## Join order matters",
-        "",
-        f"For {args.sample} JOB queries (a seeded sample of the non-empty ones), the native plan against "
-        f"{args.orders} random valid left-deep join orders (no cross products), forced with explicit JOINs "
-        "(PostgreSQL: `join_collapse_limit = 1`; DuckDB: join-order optimizer disabled). PostgreSQL still picks "
-        "the join operator of each step. Each time is the fastest of repeated runs (each random order twice, the "
-        f"native plan {max(args.repeats, RUNS_PER_ORDER)} times after a warm-up, right before its random orders), "
-        "so that a one-off stall of the shared machine does not pass for a bad order. A run past "
-        f"{args.timeout:g} s is cancelled and **counted as {args.timeout:g} s**, so a slowdown with timeouts is a "
-        "lower bound.",
-        "",
-    ]
+    orders = args.orders if sf == args.imdb_sf else args.spread_orders
+    if sf == args.imdb_sf:
+        lines = [
+            f"## Join order matters: sf {sf:g}",
+            "",
+            f"For {args.sample} JOB queries (a seeded sample of the non-empty ones), the native plan against "
+            f"{orders} random valid left-deep join orders (no cross products), forced with explicit JOINs "
+            "(PostgreSQL: `join_collapse_limit = 1`; DuckDB: join-order optimizer disabled). PostgreSQL still "
+            "picks the join operator of each step. Each time is the fastest of repeated runs (each random order "
+            f"twice, the native plan {max(args.repeats, RUNS_PER_ORDER)} times after a warm-up, right before its "
+            "random orders), so that a one-off stall of the shared machine does not pass for a bad order. A run "
+            f"past {args.timeout:g} s is cancelled and **counted as {args.timeout:g} s**, so a slowdown with "
+            "timeouts is a lower bound.",
+            "",
+        ]
+    else:
+        lines = [
+            f"## Join order matters: sf {sf:g}",
+            "",
+            f"The same {args.sample} queries on a second synthetic IMDB at sf {sf:g} ({sf / args.imdb_sf:g}x the "
+            f"rows of sf {args.imdb_sf:g}: the same generator and seed, loaded into its own database on each "
+            f"engine after the sf {args.imdb_sf:g} ones were dropped; rows per table above), the native plan "
+            f"against {orders} random valid left-deep orders each, measured as in the sf {args.imdb_sf:g} "
+            f"section. Again a run past {args.timeout:g} s is cancelled and **counted as {args.timeout:g} s**: "
+            "a slowdown marked + is a lower bound.",
+            "",
+        ]
     for engine in dict.fromkeys(r.engine for r in spreads):
         mine = [r for r in spreads if r.engine == engine]
         lines += [
@@ -305,11 +347,11 @@ def markdown(
             f"{sum(r.worst_x >= 100 for r in mine)}/{len(mine)}; the median random order is ≥ 10x slower on "
             f"{sum(r.median_x >= 10 for r in mine)}/{len(mine)}; the best random order beats the native plan on "
             f"{sum(r.best_s < r.native_s for r in mine)}/{len(mine)}; {sum(r.timeouts for r in mine)} of "
-            f"{args.orders * len(mine)} random runs timed out.",
+            f"{orders * len(mine)} random runs timed out.",
             "",
         ]
     lines += [
-        "![latency spread](workloads-join-orders.png)",
+        f"![latency spread at sf {sf:g}]({spread_png(args, sf)})",
         "",
         "| engine | query | native ms | best random ms | median random ms | worst random ms | median / native "
         "| worst / native | timeouts |",
@@ -322,7 +364,7 @@ def markdown(
             f"{r.timeouts} |"
         )
     lines.append("")
-    return "\n".join(lines)
+    return lines
 
 
 def main() -> None:
@@ -335,8 +377,14 @@ def main() -> None:
     parser.add_argument("--orders", type=int, default=16, help="random join orders per sampled JOB query")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--timeout", type=float, default=10.0, help="seconds; a longer run counts as this")
+    parser.add_argument("--spread-sf", type=float, default=0.05,
+                        help="a second, larger IMDB scale for the join-order spread alone (0: none)")  # fmt: skip
+    parser.add_argument("--spread-orders", type=int, default=8, help="random join orders per query at --spread-sf")
     args = parser.parse_args()
+    if args.spread_sf and args.spread_sf == args.imdb_sf:
+        parser.error("--spread-sf must differ from --imdb-sf (use 0 for no second scale)")
     settings = Settings()
+    loads: dict[str, tuple[float, ...]] = {"at the start": os.getloadavg()}
     generation: dict[str, float] = {}
     table_records: list[dict[str, object]] = []
     query_runs: list[QueryRun] = []
@@ -374,7 +422,20 @@ def main() -> None:
             sample = sorted(np.random.default_rng(args.seed).choice(nonempty, args.sample, replace=False).tolist(),
                             key=list(job).index)  # fmt: skip
             for conn in (duck, pg):
-                order_runs += join_order_spread(conn, sample, args.orders, args.repeats, args.timeout, args.seed)
+                order_runs += join_order_spread(conn, args.imdb_sf, sample, args.orders, args.repeats, args.timeout,
+                                                args.seed)  # fmt: skip
+        if args.spread_sf:
+            loads[f"before the sf {args.spread_sf:g} spread"] = os.getloadavg()
+            start = time.perf_counter()
+            spread_files = synth.write(synth.generate(args.spread_sf, args.seed), tmp / "imdb-spread")
+            generation[f"synthetic IMDB sf {args.spread_sf:g} (join-order spread only)"] = time.perf_counter() - start
+            with postgres_database(settings.pg_dsn) as pg, DuckDBConnector(tmp / "spread.duckdb") as duck:
+                for conn in (duck, pg):
+                    report = synth.load_imdb_synth(conn, spread_files)
+                    table_records += table_rows(f"synthetic IMDB sf {args.spread_sf:g}", args.spread_sf, report)
+                    order_runs += join_order_spread(conn, args.spread_sf, sample, args.spread_orders, args.repeats,
+                                                    args.timeout, args.seed)  # fmt: skip
+    loads["when written"] = os.getloadavg()
 
     RESULTS.mkdir(parents=True, exist_ok=True)
     tables = pd.DataFrame(table_records)
@@ -383,8 +444,9 @@ def main() -> None:
     tables.to_csv(RESULTS / "workloads-tables.csv", index=False)
     queries.to_csv(RESULTS / "workloads-queries.csv", index=False)
     spread.to_csv(RESULTS / "workloads-join-orders.csv", index=False)
-    plot_spread(spread, RESULTS / "workloads-join-orders.png")
-    (RESULTS / "workloads.md").write_text(markdown(args, generation, tables, queries, spread))
+    for sf in dict.fromkeys(spread["sf"]):
+        plot_spread(spread[spread["sf"] == sf], RESULTS / spread_png(args, float(sf)))
+    (RESULTS / "workloads.md").write_text(markdown(args, generation, tables, queries, spread, loads))
 
     summary = Table("workload", "engine", "queries", "non-empty", "total s", title="workload report")
     for (workload, engine), part in queries.groupby(["workload", "engine"], sort=False):
@@ -397,6 +459,7 @@ def main() -> None:
         )
     console.print(summary)
     spread_table = Table(
+        "sf",
         "engine",
         "query",
         "native ms",
@@ -408,7 +471,7 @@ def main() -> None:
     )
     for r in spread_summary(spread):
         spread_table.add_row(
-            str(r.engine), str(r.query), f"{r.native_s * 1000:.1f}", f"{r.median_s * 1000:.1f}",
+            f"{r.sf:g}", str(r.engine), str(r.query), f"{r.native_s * 1000:.1f}", f"{r.median_s * 1000:.1f}",
             f"{r.worst_s * 1000:.1f}", times(r.worst_x), str(r.timeouts),
         )  # fmt: skip
     console.print(spread_table)
