@@ -169,12 +169,12 @@ def _job_split(columns_of: ColumnsOf, split: str, fold: int) -> WorkloadSplit:
 
 def _tpch_split(columns_of: ColumnsOf, split: str, fold: int, sf: float) -> WorkloadSplit:
     """random: the same templates with fresh parameters; cv: the held-out fold's templates are never trained on."""
-    from workloads.tpch.queries import generate_queries
     from workloads.tpch.training import (
         TEST_PER_TEMPLATE,
         TEST_SEED,
         TRAIN_PER_TEMPLATE,
         TRAIN_SEED,
+        named_queries,
         plannable_templates,
         template_folds,
     )
@@ -183,23 +183,11 @@ def _tpch_split(columns_of: ColumnsOf, split: str, fold: int, sf: float) -> Work
         raise _fold_error(fold, TPCH_FOLDS)
     templates = plannable_templates(columns_of, sf)
     held_out = set(template_folds(templates, TPCH_FOLDS)[fold]) if split == "cv" else set()
-    sql: dict[str, str] = {}
-    train: list[str] = []
-    test: list[str] = []
-    # Named as workloads.tpch.training.tpch_graphs names them; the SQL is kept here for executing the queries.
-    for prefix, per_template, seed in (
-        ("train", TRAIN_PER_TEMPLATE, TRAIN_SEED),
-        ("test", TEST_PER_TEMPLATE, TEST_SEED),
-    ):
-        seen: dict[int, int] = {}
-        for q in generate_queries(per_template * len(templates), seed, sf=sf, templates_used=tuple(templates)):
-            k = seen[q.template] = seen.get(q.template, -1) + 1
-            name = f"{prefix}-q{q.template:02d}-{k}"
-            sql[name] = q.sql
-            if prefix == "train" and q.template not in held_out:
-                train.append(name)
-            elif prefix == "test" and (split == "random" or q.template in held_out):
-                test.append(name)
+    trained = named_queries(templates, TRAIN_PER_TEMPLATE, TRAIN_SEED, sf, "train")
+    tested = named_queries(templates, TEST_PER_TEMPLATE, TEST_SEED, sf, "test")
+    sql = {name: q.sql for name, q in (trained | tested).items()}
+    train = [name for name, q in trained.items() if q.template not in held_out]
+    test = [name for name, q in tested.items() if split == "random" or q.template in held_out]
     graphs = {name: query_graph(text, "postgres", columns_of) for name, text in sql.items()}
     return WorkloadSplit(sql, graphs, train, test)
 

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from optimizer.extract import ColumnsOf
 from optimizer.graph import QueryGraph
 from optimizer.learned import query_graph
-from workloads.tpch.queries import TEMPLATE_IDS, generate_queries
+from workloads.tpch.queries import TEMPLATE_IDS, TpchQuery, generate_queries
 
 TRAIN_SEED = 0
 TEST_SEED = 1
@@ -20,16 +20,29 @@ TRAIN_PER_TEMPLATE = 6
 TEST_PER_TEMPLATE = 2
 
 
+def named_queries(
+    templates: Sequence[int], per_template: int, seed: int, sf: float, prefix: str
+) -> dict[str, TpchQuery]:
+    """``per_template`` generated queries of each template, named ``<prefix>-q<template>-<k>``.
+
+    The names are how the trainer, the bench and a model's metrics refer to a query, so they are made in one place.
+    """
+    out: dict[str, TpchQuery] = {}
+    seen: dict[int, int] = {}
+    for q in generate_queries(per_template * len(templates), seed, sf=sf, templates_used=tuple(templates)):
+        k = seen[q.template] = seen.get(q.template, -1) + 1
+        out[f"{prefix}-q{q.template:02d}-{k}"] = q
+    return out
+
+
 def tpch_graphs(
     columns_of: ColumnsOf, templates: Sequence[int], per_template: int, seed: int, sf: float, prefix: str
 ) -> dict[str, tuple[int, QueryGraph]]:
     """name -> (template, graph) for ``per_template`` generated queries of each template."""
-    out: dict[str, tuple[int, QueryGraph]] = {}
-    seen: dict[int, int] = {}
-    for q in generate_queries(per_template * len(templates), seed, sf=sf, templates_used=tuple(templates)):
-        k = seen[q.template] = seen.get(q.template, -1) + 1
-        out[f"{prefix}-q{q.template:02d}-{k}"] = (q.template, query_graph(q.sql, "postgres", columns_of))
-    return out
+    return {
+        name: (q.template, query_graph(q.sql, "postgres", columns_of))
+        for name, q in named_queries(templates, per_template, seed, sf, prefix).items()
+    }
 
 
 def plannable_templates(columns_of: ColumnsOf, sf: float) -> list[int]:
