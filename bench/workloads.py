@@ -1,7 +1,7 @@
 """Workload report: TPC-H and the synthetic IMDB (JOB) on PostgreSQL and DuckDB with their native optimizers.
 
-    .venv/bin/python -m bench.workloads                       # TPC-H sf 0.1, IMDB sf 0.01 and 0.05 (about 20 minutes)
-    .venv/bin/python -m bench.workloads --tpch-sf 0.01 --imdb-sf 0.005 --orders 3 --spread-sf 0
+    .venv/bin/python -m bench.workloads                       # TPC-H sf 0.1; IMDB sf 0.01, 0.05, 0.1 (about 15 minutes)
+    .venv/bin/python -m bench.workloads --tpch-sf 0.01 --imdb-sf 0.005 --orders 3 --spread-sf
 
 What is timed, and nothing else:
   * generation: `tpch.generate` (tpchgen-cli plus the Parquet rewrite) and `synth.generate` + `synth.write`;
@@ -12,12 +12,12 @@ What is timed, and nothing else:
     orders (explicit JOINs the engine may not reorder, via `run_with_join_order`), each the faster of two runs,
     against the native plan's fastest of `--repeats` (at least two) runs after a warm-up; a run past `--timeout`
     is cancelled and counts as the timeout (marked in the CSV), so the slowdowns it reports are lower bounds;
-  * the same spread again, for the same sampled queries with `--spread-orders` random orders, on a second,
-    larger synthetic IMDB (`--spread-sf`, its own database on each engine, loaded after the first is dropped):
-    the gap between index nested-loop plans and whole fact-table scans grows with the tables.
+  * the same spread again, for the same sampled queries with `--spread-orders` random orders, on larger
+    synthetic IMDBs (each `--spread-sf`, its own database on each engine, loaded after the previous one is
+    dropped): the gap between index nested-loop plans and whole fact-table scans grows with the tables.
 
 Writes docs/results/workloads.md, workloads-tables.csv, workloads-queries.csv, workloads-join-orders.csv (one
-row per run, with its sf), workloads-join-orders.png and workloads-join-orders-sf<spread-sf>.png.
+row per run, with its sf), workloads-join-orders.png and one workloads-join-orders-sf<sf>.png per `--spread-sf`.
 """
 
 from __future__ import annotations
@@ -243,8 +243,9 @@ def markdown(
         "",
         "Produced by `.venv/bin/python -m bench.workloads "
         f"--tpch-sf {args.tpch_sf:g} --imdb-sf {args.imdb_sf:g} --seed {args.seed} --sample {args.sample} "
-        f"--orders {args.orders} --repeats {args.repeats} --timeout {args.timeout:g} --spread-sf {args.spread_sf:g} "
-        f"--spread-orders {args.spread_orders}` on a shared {os.cpu_count()}-core machine (timings are noisy to "
+        f"--orders {args.orders} --repeats {args.repeats} --timeout {args.timeout:g} "
+        f"--spread-sf {' '.join(f'{sf:g}' for sf in args.spread_sf)} --spread-orders {args.spread_orders}` "
+        f"on a shared {os.cpu_count()}-core machine (timings are noisy to "
         "tens of percent; compare orders of magnitude). Latency is execute + fetch, median of "
         f"{args.repeats} runs after a warm-up. Load average (1/5/15 min) {load_text}.",
         "",
@@ -331,9 +332,9 @@ def spread_section(args: argparse.Namespace, spread: pd.DataFrame, sf: float) ->
         lines = [
             f"## Join order matters: sf {sf:g}",
             "",
-            f"The same {args.sample} queries on a second synthetic IMDB at sf {sf:g} ({sf / args.imdb_sf:g}x the "
+            f"The same {args.sample} queries on a larger synthetic IMDB at sf {sf:g} ({sf / args.imdb_sf:g}x the "
             f"rows of sf {args.imdb_sf:g}: the same generator and seed, loaded into its own database on each "
-            f"engine after the sf {args.imdb_sf:g} ones were dropped; rows per table above), the native plan "
+            "engine after the previous scale's were dropped; rows per table above), the native plan "
             f"against {orders} random valid left-deep orders each, measured as in the sf {args.imdb_sf:g} "
             f"section. Again a run past {args.timeout:g} s is cancelled and **counted as {args.timeout:g} s**: "
             "a slowdown marked + is a lower bound.",
@@ -377,12 +378,16 @@ def main() -> None:
     parser.add_argument("--orders", type=int, default=16, help="random join orders per sampled JOB query")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--timeout", type=float, default=10.0, help="seconds; a longer run counts as this")
-    parser.add_argument("--spread-sf", type=float, default=0.05,
-                        help="a second, larger IMDB scale for the join-order spread alone (0: none)")  # fmt: skip
-    parser.add_argument("--spread-orders", type=int, default=8, help="random join orders per query at --spread-sf")
+    parser.add_argument("--spread-sf", type=float, nargs="*", default=[0.05, 0.1],
+                        help="larger IMDB scales for the join-order spread alone (none: only --imdb-sf)")  # fmt: skip
+    parser.add_argument(
+        "--spread-orders", type=int, help="random join orders per query at --spread-sf (default: --orders)"
+    )
     args = parser.parse_args()
-    if args.spread_sf and args.spread_sf == args.imdb_sf:
-        parser.error("--spread-sf must differ from --imdb-sf (use 0 for no second scale)")
+    if args.spread_orders is None:
+        args.spread_orders = args.orders
+    if args.imdb_sf in args.spread_sf or len(set(args.spread_sf)) < len(args.spread_sf):
+        parser.error("each --spread-sf must be new: not --imdb-sf, not given twice")
     settings = Settings()
     loads: dict[str, tuple[float, ...]] = {"at the start": os.getloadavg()}
     generation: dict[str, float] = {}
@@ -424,17 +429,17 @@ def main() -> None:
             for conn in (duck, pg):
                 order_runs += join_order_spread(conn, args.imdb_sf, sample, args.orders, args.repeats, args.timeout,
                                                 args.seed)  # fmt: skip
-        if args.spread_sf:
-            loads[f"before the sf {args.spread_sf:g} spread"] = os.getloadavg()
+        for sf in args.spread_sf:
+            loads[f"before the sf {sf:g} spread"] = os.getloadavg()
             start = time.perf_counter()
-            spread_files = synth.write(synth.generate(args.spread_sf, args.seed), tmp / "imdb-spread")
-            generation[f"synthetic IMDB sf {args.spread_sf:g} (join-order spread only)"] = time.perf_counter() - start
-            with postgres_database(settings.pg_dsn) as pg, DuckDBConnector(tmp / "spread.duckdb") as duck:
+            spread_files = synth.write(synth.generate(sf, args.seed), tmp / f"imdb-spread-{sf:g}")
+            generation[f"synthetic IMDB sf {sf:g} (join-order spread only)"] = time.perf_counter() - start
+            with postgres_database(settings.pg_dsn) as pg, DuckDBConnector(tmp / f"spread-{sf:g}.duckdb") as duck:
                 for conn in (duck, pg):
                     report = synth.load_imdb_synth(conn, spread_files)
-                    table_records += table_rows(f"synthetic IMDB sf {args.spread_sf:g}", args.spread_sf, report)
-                    order_runs += join_order_spread(conn, args.spread_sf, sample, args.spread_orders, args.repeats,
-                                                    args.timeout, args.seed)  # fmt: skip
+                    table_records += table_rows(f"synthetic IMDB sf {sf:g}", sf, report)
+                    order_runs += join_order_spread(conn, sf, sample, args.spread_orders, args.repeats, args.timeout,
+                                                    args.seed)  # fmt: skip
     loads["when written"] = os.getloadavg()
 
     RESULTS.mkdir(parents=True, exist_ok=True)
