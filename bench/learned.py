@@ -420,6 +420,10 @@ def main(argv: Sequence[str] | None = None) -> None:
         headline += ["", *lines]
         console.print("\n".join(lines))
     if cost_rows:  # the headline is part (a); runs of other parts alone leave it as it was
+        others = [f"`{name}`" for part, name in (("c", "learned-curve.md"), ("d", "learned-sensitivity.md"))
+                  if part not in parts]  # fmt: skip
+        if others:
+            headline += ["", f"Not run with this command; see {' and '.join(others)} for their own runs."]
         _write_md(args.out / "learned.md", "DQ learned optimizer: headline numbers", "", headline)
     conn.close()
 
