@@ -311,6 +311,24 @@ def _write_md(path: Path, title: str, intro: str, lines: list[str]) -> None:
     path.write_text(f"# {title}\n\n{intro}\n\n" + "\n".join(lines) + "\n")
 
 
+def _splice_planning_table(path: Path, lines: list[str], setting: str) -> None:
+    """Put a part (b) run's table into an existing headline in place of the old one, saying which run it is from.
+
+    A run of part (b) alone must not drop the headline's part (a) numbers, nor pass its table off as theirs.
+    """
+    old = path.read_text().splitlines()
+    start = next((k for k, line in enumerate(old) if line.startswith("| relations | queries |")), None)
+    if start is None:
+        return
+    end = start
+    while end < len(old) and old[end].startswith("|"):
+        end += 1
+    while end < len(old) and (not old[end] or old[end].startswith("Planning-time table from a separate run")):
+        end += 1
+    note = ["", f"Planning-time table from a separate run of part (b) alone: {setting}", ""]
+    path.write_text("\n".join(old[:start] + lines + note + old[end:]) + "\n")
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--database", type=Path, required=True, help="DuckDB file with the IMDB tables")
@@ -409,6 +427,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         _write_md(args.out / "learned-planning-time.md", "Planning time against relations", setting + note, lines)
         headline += ["", *lines]
         console.print("\n".join(lines))
+        if not cost_rows and (args.out / "learned.md").exists():
+            _splice_planning_table(args.out / "learned.md", lines, setting)
     if curve_rows:
         lines = report_c(curve_rows, cost_models, args.out)
         _write_md(args.out / "learned-curve.md", "Learning curve (random split, held-out 23)", setting, lines)

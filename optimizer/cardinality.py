@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import sqlite3
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -156,37 +157,16 @@ class TextbookEstimator:
         return self._prepare(graph).rows[rel]
 
     def estimate(self, graph: QueryGraph, mask: int) -> Estimate:
-        """Union-find over the equality edges inside ``mask``, dividing as classes merge.
+        """Union-find over the equality edges inside ``mask``, dividing as classes merge (`rows_function`)."""
+        return Estimate(self._prepare(graph).rows_of(mask), "textbook: exact filtered counts × 1/max(NDV)")
 
-        Merging two classes whose smallest NDVs are m_a and m_b divides by max(m_a, m_b): that turns
-        the parts' products of all but their smallest NDV into the merged class's (1/max(NDV) for
-        a single edge). So the
-        class rule costs one pass over the edges, with no per-class grouping or sorting; DP calls
-        this once per connected subset, hundreds of thousands of times at 17 relations.
+    def rows_function(self, graph: QueryGraph) -> Callable[[int], float]:
+        """``estimate(graph, mask).rows`` as a bare function of the mask, for `PlanningContext`'s memo.
+
+        DP asks for it once per connected subset (hundreds of thousands of times at 17 relations),
+        so the per-call graph lookup and the `Estimate` record are left out of that path.
         """
-        p = self._prepare(graph)
-        rows = 1.0
-        for i in bits(mask):
-            rows *= p.rows[i]
-        parent: dict[int, int] = {}  # column -> its parent; roots are absent
-        low: dict[int, float] = {}  # root -> the smallest NDV of its class, once it has merged
-
-        for emask, a, b in p.equi:
-            if emask & mask != emask:
-                continue
-            while a in parent:
-                a = parent[a]
-            while b in parent:
-                b = parent[b]
-            if a != b:
-                ndv_a, ndv_b = low.get(a, p.ndvs[a]), low.get(b, p.ndvs[b])
-                rows /= max(ndv_a, ndv_b)
-                parent[a] = b
-                low[b] = min(ndv_a, ndv_b)
-        for emask, sel in p.others:
-            if emask & mask == emask:
-                rows *= sel
-        return Estimate(max(1.0, rows), "textbook: exact filtered counts × 1/max(NDV)")
+        return self._prepare(graph).rows_of
 
 
 @dataclass
@@ -197,6 +177,46 @@ class _Prepared:
     equi: list[tuple[int, int, int]]
     others: list[tuple[int, float]]
     ndvs: list[float]
+
+    def rows_of(self, mask: int) -> float:
+        """The textbook estimate of the sub-join over ``mask``: one union-find pass over the equality edges.
+
+        Merging two classes whose smallest NDVs are m_a and m_b divides by max(m_a, m_b): that turns
+        the parts' products of all but their smallest NDV into the merged class's (1/max(NDV) for
+        a single edge). So the class rule costs one pass over the edges, with no per-class grouping
+        or sorting. Parents and class minima live in per-call copies of flat lists (a column is a
+        root when it is its own parent), which is cheaper in CPython than dictionaries.
+        """
+        base = self.rows
+        rows = 1.0
+        rest = mask
+        while rest:  # the product in ascending relation order, as `bits` yields them
+            low_bit = rest & -rest
+            rows *= base[low_bit.bit_length() - 1]
+            rest ^= low_bit
+        parent: list[int] | None = None
+        low: list[float] = self.ndvs  # copied before the first write
+        for emask, a, b in self.equi:
+            if emask & mask != emask:
+                continue
+            if parent is None:
+                parent, low = list(range(len(low))), list(low)
+            while parent[a] != a:
+                a = parent[a]
+            while parent[b] != b:
+                b = parent[b]
+            if a != b:  # divide by the larger class minimum, keep the smaller (NDVs are >= 1, never NaN)
+                ndv_a, ndv_b = low[a], low[b]
+                if ndv_a >= ndv_b:
+                    rows /= ndv_a
+                else:
+                    rows /= ndv_b
+                    low[b] = ndv_a
+                parent[a] = b
+        for emask, sel in self.others:
+            if emask & mask == emask:
+                rows *= sel
+        return max(1.0, rows)
 
 
 class EngineEstimator:

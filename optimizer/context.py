@@ -22,7 +22,11 @@ class PlanningContext:
         estimator.prepare(graph)
         # rows(mask): estimated rows of the sub-join over mask. The memo's own __getitem__, because cost
         # models call it millions of times in a 17-relation DP and a hit is then one C-level dict lookup.
-        self.rows: Callable[[int], float] = _RowsMemo(graph, estimator).__getitem__
+        fast = getattr(estimator, "rows_function", None)  # an estimator's own mask -> rows function, if it has one
+        estimate: Callable[[int], float] = (
+            fast(graph) if fast is not None else lambda mask: estimator.estimate(graph, mask).rows
+        )
+        self.rows: Callable[[int], float] = _RowsMemo(estimate).__getitem__
         self.probe_index = tuple(self._probe_index(i) for i in range(graph.n))
         self.base_rows = tuple(self._base_rows(i) for i in range(graph.n))
 
@@ -53,11 +57,10 @@ class PlanningContext:
 class _RowsMemo(dict[int, float]):
     """Sub-join rows by bitmask, asking the estimator only on a miss."""
 
-    def __init__(self, graph: QueryGraph, estimator: Estimator) -> None:
+    def __init__(self, estimate: Callable[[int], float]) -> None:
         super().__init__()
-        self.graph = graph
-        self.estimator = estimator
+        self.estimate = estimate
 
     def __missing__(self, mask: int) -> float:
-        rows = self[mask] = self.estimator.estimate(self.graph, mask).rows
+        rows = self[mask] = self.estimate(mask)
         return rows

@@ -445,8 +445,13 @@ class _Beam:
     pairs: list[Pair]
     cost: float
 
-    def child(self, graph: QueryGraph, left: int, right: int, join_cost: float) -> _Beam:
-        """The partial plan after contracting (left, right); its legal pairs are updated, not re-enumerated."""
+    def child(
+        self, graph: QueryGraph, left: int, right: int, join_cost: float, vertices: tuple[int, ...] | None = None
+    ) -> _Beam:
+        """The partial plan after contracting (left, right); its legal pairs are updated, not re-enumerated.
+
+        ``vertices`` is `contract` of this beam's vertices by the pair, when the caller has it already.
+        """
         joined = left | right
         plans = dict(self.plans)
         plans[joined] = Join(plans.pop(left), plans.pop(right))
@@ -454,7 +459,9 @@ class _Beam:
         near = [v for v in self.vertices if v & reach and v != left and v != right]
         pairs = [p for p in self.pairs if not (p[0] & joined or p[1] & joined)]
         pairs += [(joined, v) for v in near] + [(v, joined) for v in near]
-        return _Beam(contract(self.vertices, left, right), plans, pairs, self.cost + join_cost)
+        if vertices is None:
+            vertices = contract(self.vertices, left, right)
+        return _Beam(vertices, plans, pairs, self.cost + join_cost)
 
 
 class LearnedPlanner:
@@ -525,9 +532,9 @@ class LearnedPlanner:
         graph, model = ctx.graph, self.model.cost_model
         beams = [start]
         while len(beams[0].vertices) > 1:
-            score(pair for beam in beams for pair in beam.pairs)
-            owner = [k for k, beam in enumerate(beams) for _ in beam.pairs]
             pairs = [pair for beam in beams for pair in beam.pairs]
+            score(pairs)
+            owner = [k for k, beam in enumerate(beams) for _ in beam.pairs]
             q = np.clip(np.fromiter((q_of[p] for p in pairs), dtype=np.float64, count=len(pairs)), -700.0, 700.0)
             keys = np.array([beam.cost for beam in beams])[owner] + scale * np.exp(q)
             kept: dict[tuple[int, ...], _Beam] = {}
@@ -535,7 +542,7 @@ class LearnedPlanner:
                 (left, right), parent = pairs[k], beams[owner[k]]
                 vertices = contract(parent.vertices, left, right)
                 if vertices not in kept:
-                    kept[vertices] = parent.child(graph, left, right, model.join(ctx, left, right))
+                    kept[vertices] = parent.child(graph, left, right, model.join(ctx, left, right), vertices)
                     if len(kept) == self.beam_width:
                         break
             beams = list(kept.values())

@@ -30,7 +30,6 @@ from optimizer.featurize import (
     QueryEncoding,
     cardinality_values,
     cond_slots,
-    indexed_rights,
 )
 from rl import QPolicy
 
@@ -87,8 +86,11 @@ class QueryScorer:
         w = mlp.weights[0]
         self.mlp, self.enc, self.n_slots = mlp, enc, lay.n_slots
         self._base = w[:, :s] @ enc.state + mlp.biases[0]
-        self._w_left = w[:, s + lay.left : s + lay.left + a]
-        self._w_right = w[:, s + lay.right : s + lay.right + a]
+        # W_left over W_right: one matrix-vector product per vertex gives both of its rows.
+        self._w_sides = np.ascontiguousarray(
+            np.vstack([w[:, s + lay.left : s + lay.left + a], w[:, s + lay.right : s + lay.right + a]])
+        )
+        self._hidden = w.shape[0]
         width, self._n_edges = lay.slot_width, enc.edge_slots.shape[0]
         # Row (slot k, edge e) of the cond part: W's slot-k columns times e's slot vector.
         slots = w[:, s + lay.cond : s + lay.cond + lay.n_slots * width].reshape(-1, lay.n_slots, width)
@@ -110,6 +112,12 @@ class QueryScorer:
         self._vertex_row: dict[int, int] = {}
         self._left_h = np.empty((2 * n, w.shape[0]), dtype=np.float32)
         self._right_h = np.empty_like(self._left_h)
+        # Per vertex as a right input: the x column of its index-block row (`indexed_rights`), or -1.
+        self._index_column: dict[int, int] = {}
+        if self._indexed_at >= 0:
+            for r in range(n):
+                if enc.base[r]:
+                    self._index_column[1 << r] = self._indexed_at + r
 
     def _vertex(self, mask: int) -> int:
         row = self._vertex_row.get(mask)
@@ -120,8 +128,9 @@ class QueryScorer:
                 self._right_h = np.concatenate([self._right_h, np.empty_like(self._right_h)])
             members = [i for i in range(self.enc.rel_attrs.shape[0]) if mask >> i & 1]
             vec = self.enc.rel_attrs[members].max(axis=0)  # = featurize.vertex_vectors: deltas are >= 0
-            self._left_h[row] = self._w_left @ vec
-            self._right_h[row] = self._w_right @ vec
+            sides = self._w_sides @ vec
+            self._left_h[row] = sides[: self._hidden]
+            self._right_h[row] = sides[self._hidden :]
         return row
 
     def score(
@@ -142,11 +151,15 @@ class QueryScorer:
         x = np.zeros((k, self._w_sparse.shape[0]), dtype=np.float32)
         row, rank, edge = cond_slots(self.enc, lefts, rights, self.n_slots)
         x[row, rank * self._n_edges + edge] = 1.0
-        if self._indexed_at >= 0:
-            usable, rel = indexed_rights(self.enc, rights)
-            x[usable, self._indexed_at + rel] = 1.0
+        # The index block (for a base right input) and the physical one-hot: their ones, set in one assignment.
+        columns = self._index_column
+        one_rows = [j for j, (_, right) in enumerate(pairs) if right in columns]
+        one_columns = [columns[pairs[j][1]] for j in one_rows]
         if self._physical_at >= 0 and physical is not None:
-            x[np.arange(k), self._physical_at + np.asarray(physical, dtype=np.int64)] = 1.0
+            one_rows += range(k)
+            one_columns += [self._physical_at + label for label in physical]
+        if one_rows:
+            x[one_rows, one_columns] = 1.0
         if self._cardinality_at >= 0 and cardinalities is not None:
             x[:, self._cardinality_at : self._cardinality_at + len(CARDINALITY_FEATURES)] = cardinality_values(
                 cardinalities, k

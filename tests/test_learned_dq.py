@@ -107,6 +107,46 @@ def trained(job: JobSetup) -> LearnedModel:
     return fit(samples, job.featurizer, cm, TrainConfig(hidden=(64, 32), updates=300, seed=0))
 
 
+def _textbook_reference(est: TextbookEstimator, graph: QueryGraph, mask: int) -> float:
+    """The textbook estimate as first written (dict-based union-find), to pin the fast path's floats to it."""
+    rows = 1.0
+    for i in range(graph.n):
+        if mask >> i & 1:
+            rows *= est.filtered_rows(graph, i)
+    facts = est._prepare(graph)
+    parent: dict[int, int] = {}
+    low: dict[int, float] = {}
+    for emask, a, b in facts.equi:
+        if emask & mask != emask:
+            continue
+        while a in parent:
+            a = parent[a]
+        while b in parent:
+            b = parent[b]
+        if a != b:
+            ndv_a, ndv_b = low.get(a, facts.ndvs[a]), low.get(b, facts.ndvs[b])
+            rows /= max(ndv_a, ndv_b)
+            parent[a] = b
+            low[b] = min(ndv_a, ndv_b)
+    for emask, sel in facts.others:
+        if emask & mask == emask:
+            rows *= sel
+    return max(1.0, rows)
+
+
+@pytest.mark.parametrize("name", ["1a", "13a", "29a", "33c"])
+def test_textbook_fast_path_is_bit_identical_on_every_connected_subset(job: JobSetup, name: str) -> None:
+    graph = job.graphs[name]
+    est = job.contexts[name].estimator
+    assert isinstance(est, TextbookEstimator)
+    ctx = PlanningContext(graph, est)
+    enumerate_plan("dpccp", ctx, get_cost_model("cm1"))  # fills the memo with every connected subset
+    memo = dict(ctx.rows.__self__)  # type: ignore[attr-defined]
+    assert len(memo) > 2 * graph.n
+    for mask, rows in memo.items():
+        assert rows == _textbook_reference(est, graph, mask) == est.estimate(graph, mask).rows, mask
+
+
 def test_schema_from_the_database_matches_the_ddl(job: JobSetup, job_dir: Path) -> None:
     ddl = Schema.from_ddl((job_dir / "schema.sql").read_text(), (job_dir / "fkindexes.sql").read_text())
     assert dict(job.schema.columns) == dict(ddl.columns)
