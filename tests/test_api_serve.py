@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import duckdb
@@ -50,32 +51,46 @@ def _demo_db(path: Path) -> None:
     con.close()
 
 
-@pytest.fixture
-def served(pg_dsn: str, tmp_path: Path) -> Iterator[tuple[subprocess.Popen[str], list[str], Path]]:
-    if shutil.which("curl") is None:
-        pytest.skip("curl is not installed: the printed examples cannot be run")
+@contextmanager
+def _serving(
+    pg_dsn: str, tmp_path: Path, options: list[str], env: dict[str, str]
+) -> Iterator[tuple[subprocess.Popen[str], Path, int]]:
+    """`rlqopt serve` on a fresh demo database, once uvicorn reports start-up; stopped (Ctrl-C, then kill) after."""
     database = tmp_path / "demo.duckdb"
     _demo_db(database)
     port = _free_port()
     log = tmp_path / "serve.log"
     args = [sys.executable, "-m", "server.cli", "serve", "--backend", "duckdb", "--database", str(database)]
-    args += ["--jobs-dsn", pg_dsn, "--port", str(port), "--proxy-port", "0"]
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": "400", "RLQOPT_JOBS_HEARTBEAT_S": "0.2"}
-    env["RLQOPT_API_TOKEN"] = TOKEN
+    args += ["--jobs-dsn", pg_dsn, "--port", str(port), *options]
     with log.open("w") as fh:
-        proc = subprocess.Popen(args, cwd=REPO_ROOT, stdout=fh, stderr=subprocess.STDOUT, text=True, env=env)
+        proc = subprocess.Popen(
+            args, cwd=REPO_ROOT, stdout=fh, stderr=subprocess.STDOUT, text=True, env={**env, "COLUMNS": "400"}
+        )
     try:
         deadline = time.monotonic() + 90
         while "Uvicorn running" not in log.read_text() and "Application startup complete" not in log.read_text():
             assert proc.poll() is None, log.read_text()
             assert time.monotonic() < deadline, log.read_text()
             time.sleep(0.2)
-        curls = [line.strip() for line in log.read_text().splitlines() if line.strip().startswith("curl ")]
-        yield proc, curls, log
+        yield proc, log, port
     finally:
         if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+@pytest.fixture
+def served(pg_dsn: str, tmp_path: Path) -> Iterator[tuple[subprocess.Popen[str], list[str], Path]]:
+    if shutil.which("curl") is None:
+        pytest.skip("curl is not installed: the printed examples cannot be run")
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "RLQOPT_JOBS_HEARTBEAT_S": "0.2", "RLQOPT_API_TOKEN": TOKEN}
+    with _serving(pg_dsn, tmp_path, ["--proxy-port", "0"], env) as (proc, log, _):
+        curls = [line.strip() for line in log.read_text().splitlines() if line.strip().startswith("curl ")]
+        yield proc, curls, log
 
 
 def _run(line: str) -> str:
@@ -152,20 +167,8 @@ def test_serve_starts_everything_and_its_printed_examples_work(
 
 def test_serve_without_a_token_generates_one_and_prints_it(pg_dsn: str, tmp_path: Path) -> None:
     """What `make demo` relies on: no configuration, a random token, printed once, that works."""
-    database = tmp_path / "demo.duckdb"
-    _demo_db(database)
-    port = _free_port()
-    log = tmp_path / "serve.log"
-    args = [sys.executable, "-m", "server.cli", "serve", "--backend", "duckdb", "--database", str(database)]
-    args += ["--jobs-dsn", pg_dsn, "--port", str(port), "--no-worker", "--no-proxy"]
     env = {k: v for k, v in os.environ.items() if k != "RLQOPT_API_TOKEN"}
-    with log.open("w") as fh:
-        proc = subprocess.Popen(args, cwd=REPO_ROOT, stdout=fh, stderr=subprocess.STDOUT, env={**env, "COLUMNS": "400"})
-    try:
-        deadline = time.monotonic() + 90
-        while "Application startup complete" not in log.read_text() and "Uvicorn running" not in log.read_text():
-            assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
-            time.sleep(0.2)
+    with _serving(pg_dsn, tmp_path, ["--no-worker", "--no-proxy"], env) as (_, log, port):
         found = re.search(r"token: (\S+)", log.read_text())
         assert found is not None and len(found.group(1)) >= 24
         ok = subprocess.run(
@@ -175,6 +178,3 @@ def test_serve_without_a_token_generates_one_and_prints_it(pg_dsn: str, tmp_path
         )  # fmt: skip
         assert ok.stdout == "200"
         assert "rlqopt proxy on" not in log.read_text()
-    finally:
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=30)
