@@ -232,7 +232,8 @@ def train_model(
     model, config = get_cost_model(request.cost_model), request.train
     estimator = TextbookEstimator(connector)
     schema = Schema.from_catalog(connector.tables(), estimator.catalog)
-    chosen = workload_split(request, estimator.catalog.columns)
+    columns_of = estimator.catalog.columns
+    chosen = workload_split(request, columns_of)
     graphs, test_names = chosen.graphs, chosen.test
     train_names = chosen.train[: request.train_queries] if request.train_queries else chosen.train
     featurizer = featurizer_for(schema, graphs.values(), cardinality_block=request.cardinality_features)
@@ -256,7 +257,7 @@ def train_model(
     metrics: dict[str, Any] = {}
     if request.objective == "latency":
         learned, metrics = _fine_tune_on_latency(
-            connector, request, chosen, train_names, contexts, learned, samples, progress, tick
+            connector, columns_of, request, chosen, train_names, contexts, learned, samples, progress, tick
         )
     progress.phase("held-out evaluation", len(test_names))
     planner = LearnedPlanner(learned)
@@ -278,6 +279,7 @@ def train_model(
 
 def _fine_tune_on_latency(
     connector: Connector,
+    columns_of: ColumnsOf,
     request: TrainingRequest,
     chosen: WorkloadSplit,
     train_names: list[str],
@@ -287,9 +289,11 @@ def _fine_tune_on_latency(
     progress: Progress,
     tick: Callable[..., None],
 ) -> tuple[LearnedModel, dict[str, Any]]:
-    """Fine-tune ``pretrained`` on executions of the training queries; measure both models on the held-out ones."""
+    """Fine-tune ``pretrained`` on executions of the training queries; measure both models on the held-out ones.
+
+    ``columns_of`` is the catalog `train_model` already read, so rendering plans asks the database nothing again.
+    """
     config = request.latency
-    columns_of = TextbookEstimator(connector).catalog.columns
 
     def prepared(names: list[str]) -> list[LatencyQuery]:
         return [LatencyQuery(n, chosen.sql[n], chosen.dialect, contexts[n]) for n in names]
