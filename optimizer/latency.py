@@ -45,7 +45,6 @@ from optimizer.learned import (
     LearnedModel,
     LearnedPlanner,
     QuerySamples,
-    StepSample,
     contract,
     fit,
     geometric_mean,
@@ -177,9 +176,14 @@ def _same_rows(query: LatencyQuery, measured: Iterable[Measurement]) -> None:
 
 @dataclass(frozen=True)
 class Walk:
-    """One contraction sequence over a query, the plan it builds, and the visited states' training tuples."""
+    """One contraction sequence over a query, the plan it builds, and the visited states' training tuples.
+
+    ``choices[i]`` is the index of ``pairs[i]`` in `legal_pairs` of the state ``samples.steps[i]`` (one per
+    step: a single walk never revisits a state), so a (state, candidate) label needs no re-enumeration.
+    """
 
     pairs: tuple[Pair, ...]
+    choices: tuple[int, ...]
     plan: Plan
     samples: QuerySamples
 
@@ -196,6 +200,7 @@ def walk(query: LatencyQuery, learned: LearnedModel, choose: Chooser) -> Walk:
     graph = query.ctx.graph
     vertices = tuple(1 << i for i in range(graph.n))
     taken: list[Pair] = []
+    choices: list[int] = []
     visited: list[tuple[int, ...]] = []
 
     def guide(state: np.ndarray, candidates: np.ndarray) -> int:
@@ -206,6 +211,7 @@ def walk(query: LatencyQuery, learned: LearnedModel, choose: Chooser) -> Walk:
         k = choose(vertices, pairs, state, candidates)
         visited.append(vertices)
         taken.append(pairs[k])
+        choices.append(k)
         vertices = contract(vertices, *pairs[k])
         return k
 
@@ -218,7 +224,7 @@ def walk(query: LatencyQuery, learned: LearnedModel, choose: Chooser) -> Walk:
         raise LatencyError(f"query {query.name!r}: the walk's states differ from the ones sample visited")
     plan = plan_of(taken, graph.n)
     validate(plan, graph)
-    return Walk(tuple(taken), plan, samples)
+    return Walk(tuple(taken), tuple(choices), plan, samples)
 
 
 def plan_of(pairs: Iterable[Pair], n: int) -> Plan:
@@ -275,23 +281,17 @@ class FineTuneStats:
     labelled_tuples: int = 0
 
 
-def _state_key(step: StepSample) -> tuple[int, ...]:
-    return step.vertices
-
-
 def relabel(
     base: QuerySamples, extra: Iterable[QuerySamples], ratios: dict[tuple[tuple[int, ...], int], float]
 ) -> QuerySamples:
     """``base`` plus the states of ``extra`` it lacks, with the labelled candidates' Q scaled by their ratio."""
-    steps = {_state_key(s): s for s in base.steps}
+    steps = {s.vertices: s for s in base.steps}
     for more in extra:
         for s in more.steps:
-            steps.setdefault(_state_key(s), s)
+            steps.setdefault(s.vertices, s)
     out = []
     for vertices, s in steps.items():
-        scale = np.ones(len(s.step_costs))
-        for k in range(len(scale)):
-            scale[k] = ratios.get((vertices, k), 1.0)
+        scale = np.array([ratios.get((vertices, k), 1.0) for k in range(len(s.step_costs))])
         out.append(replace(s, step_costs=s.step_costs * scale, rest_costs=s.rest_costs * scale))
     return replace(base, steps=tuple(out))
 
@@ -318,10 +318,11 @@ def fine_tune(
     walks: dict[str, list[QuerySamples]] = {q.name: [] for q in queries}
     current = learned
     for round_ in range(config.rounds):
+        planner = LearnedPlanner(current)  # one per round: it copies the network's weights
         for query in queries:
             rng = np.random.default_rng([config.seed, round_, zlib.crc32(query.name.encode())])
             # The plan the current model would run (its planner's, beam search included) comes first.
-            chosen = [walk(query, current, replay(LearnedPlanner(current).plan(query.ctx).plan))]
+            chosen = [walk(query, current, replay(planner.plan(query.ctx).plan))]
             chosen += [walk(query, current, explore(current, config.explore_epsilon, rng))
                        for _ in range(config.plans_per_query - 1)]  # fmt: skip
             if round_ == 0:  # the cost model's optimum: the plan a cost-only optimizer would run
@@ -336,11 +337,9 @@ def fine_tune(
             ref = reference.setdefault(query.name, measured[chosen[0].plan])
             for w in chosen:
                 ratio = measured[w.plan].seconds / max(ref.seconds, 1e-9)
-                vertices = tuple(1 << i for i in range(query.ctx.graph.n))
-                for pair in w.pairs:
-                    key = (vertices, legal_pairs(query.ctx.graph, vertices).index(pair))
+                for step, k in zip(w.samples.steps, w.choices, strict=True):
+                    key = (step.vertices, k)
                     best[query.name][key] = min(best[query.name].get(key, math.inf), ratio)
-                    vertices = contract(vertices, *pair)
                 walks[query.name].append(w.samples)
         merged = []
         for query in queries:
