@@ -1,7 +1,9 @@
 # Image for every rlqopt service in docker-compose.yml. torch is pinned in pyproject.toml.
 FROM python:3.11-slim
 WORKDIR /app
-COPY pyproject.toml README.md ./
+# gcc builds the proxy's C relay (server/proxy/_relay.c, see setup.py).
+RUN apt-get update && apt-get install -y --no-install-recommends gcc libc6-dev && rm -rf /var/lib/apt/lists/*
+COPY pyproject.toml setup.py README.md ./
 COPY server server
 COPY optimizer optimizer
 COPY cleaning cleaning

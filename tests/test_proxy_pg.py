@@ -60,11 +60,15 @@ def schema_dsn(pg_dsn: str) -> str:
     return pg_dsn
 
 
-@pytest.fixture(scope="module")
-def proxy(schema_dsn: str) -> Iterator[ProxyServer]:
+@pytest.fixture(scope="module", params=[True, False], ids=["c-relay", "python-relay"])
+def proxy(schema_dsn: str, request: pytest.FixtureRequest) -> Iterator[ProxyServer]:
+    """The proxy twice: with quiet sessions relayed by the C thread, and with every byte through Python."""
     info = conninfo_to_dict(schema_dsn)
     config = ProxyConfig(
-        listen_port=0, upstream_host=str(info.get("host", "127.0.0.1")), upstream_port=int(info.get("port", 5432))
+        listen_port=0,
+        upstream_host=str(info.get("host", "127.0.0.1")),
+        upstream_port=int(info.get("port", 5432)),
+        c_relay=request.param,
     )
     rewriter = PlanQueryRewriter(
         side_connector_factory("postgres", stats_dsn=schema_dsn, duckdb_path=None), dialect="postgres"
@@ -315,7 +319,7 @@ def _pgbench(dsn: str, *args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([*cmd, *args, str(info["dbname"])], capture_output=True, text=True, timeout=120)
 
 
-def test_pgbench_through_the_proxy(via: str) -> None:
+def test_pgbench_through_the_proxy(via: str, proxy: ProxyServer) -> None:
     if not (PG_BIN / "pgbench").exists():
         pytest.skip(f"pgbench not found in {PG_BIN}")
     init = _pgbench(via, "-i", "-s", "1", "-q")
@@ -326,3 +330,7 @@ def test_pgbench_through_the_proxy(via: str) -> None:
         assert "number of failed transactions: 0 " in run.stdout, run.stdout
         processed = next(line for line in run.stdout.splitlines() if "transactions actually processed" in line)
         assert int(processed.split(":")[1].split("/")[0]) > 0
+    relay = proxy.metrics.snapshot().get("c_relay")
+    assert (relay is not None) == proxy.config.c_relay
+    if relay is not None:  # pgbench -S never needs Python: its sessions must have been relayed by the C thread
+        assert isinstance(relay, dict) and relay["attached"] >= 3 * 4

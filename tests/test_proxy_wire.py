@@ -9,12 +9,9 @@ from decimal import Decimal
 import pytest
 
 from server.proxy import duck_values, wire
-from server.proxy.cancel import CancelRegistry
-from server.proxy.conn import Conn
-from server.proxy.metrics import ProxyMetrics
-from server.proxy.pg_session import PostgresSession
 from server.proxy.rewriter import fingerprint, is_candidate, session_switch
 from server.proxy.wire import FrameBuffer, ProtocolViolation
+from tests.proxy_support import socketless_session
 
 
 def _bind(portal: str, stmt: str, params: list[bytes | None]) -> bytes:
@@ -150,32 +147,6 @@ def test_duck_params_and_oids() -> None:
     assert duck_values.type_oid("STRUCT(a INTEGER)") == duck_values.TEXT
 
 
-class _Sink:
-    def write(self, data: bytes) -> None:
-        pass
-
-    def is_closing(self) -> bool:
-        return False
-
-
-def _session() -> PostgresSession:
-    """A relay session with no sockets: tests feed its callbacks and look at its state."""
-    session = PostgresSession(
-        Conn(),
-        b"",
-        {},
-        upstream=("127.0.0.1", 1),
-        metrics=ProxyMetrics(),
-        registry=CancelRegistry(),
-        interceptor=None,
-        max_message_bytes=1 << 20,
-        message_timeout_s=5,
-        connect_timeout_s=5,
-    )
-    session._client.transport = _Sink()  # type: ignore[assignment]
-    return session
-
-
 def test_fast_mode_scan_survives_any_split() -> None:
     """The relay's fast mode reads only headers; replies cut anywhere must still update status and counters."""
     reply = (
@@ -190,7 +161,7 @@ def test_fast_mode_scan_survives_any_split() -> None:
     errors = 0
     for cut in range(len(reply) + 1):
         for cut2 in range(cut, len(reply) + 1, 13):
-            session = _session()
+            session = socketless_session()
             session._syncs_out, session._helpers_ready = 2, True
             session._forced.add("s1")
             for part in (reply[:cut], reply[cut:cut2], reply[cut2:]):
@@ -236,7 +207,7 @@ def test_fast_mode_learnt_layouts_note_what_a_walk_notes() -> None:
     ]
     assert len({len(r) for r in same_length}) == 1
     for order in (same_length, same_length[::-1], same_length[1:] + same_length[:1]):
-        quick, walked = _session(), _session()
+        quick, walked = socketless_session(), socketless_session()
         for reply in [order[0]] * 3 + order + order:
             quick._syncs_out = walked._syncs_out = 1
             quick._on_upstream_data(reply)
@@ -254,7 +225,7 @@ def test_fast_mode_learnt_layouts_note_what_a_walk_notes() -> None:
 
 def test_fast_mode_learnt_layout_is_not_used_while_tags_matter() -> None:
     """With a rewritten statement around, a DEALLOCATE must reach the tag check even in a learnt layout."""
-    session = _session()
+    session = socketless_session()
     deallocate = wire.command_complete("DEALLOCATE ALL") + wire.ready_for_query("I")
     other = wire.command_complete("SELECT 1234567") + wire.ready_for_query("I")
     assert len(deallocate) == len(other)
@@ -269,7 +240,7 @@ def test_fast_mode_learnt_layout_is_not_used_while_tags_matter() -> None:
 
 def test_hot_path_leaves_candidates_and_switches_to_the_general_way() -> None:
     """Only a Query with no comma, no join and no rlqopt in any case skips the framing."""
-    session = _session()
+    session = socketless_session()
     sink = _Capture()
     session._up.transport = sink  # type: ignore[assignment]
     general: list[list[bytes]] = []
@@ -302,7 +273,7 @@ def test_client_queries_cut_anywhere_reach_upstream_whole() -> None:
     stream = wire.message(b"Q", b"SELECT 1\0") + wire.message(b"Q", b"SELECT abalance FROM t WHERE aid = 7\0")
 
     async def feed(cut: int) -> tuple[bytes, object, int]:
-        session = _session()
+        session = socketless_session()
         sink = _Capture()
         session._up.transport = sink  # type: ignore[assignment]
         session._ended = asyncio.get_running_loop().create_future()

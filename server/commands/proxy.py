@@ -39,6 +39,9 @@ def proxy(
     cost_model: Annotated[str, typer.Option(help="Cost model used by plan_query.")] = "cm1",
     min_relations: Annotated[int, typer.Option(help="Smallest join worth rewriting.")] = 3,
     planning_budget_s: Annotated[float, typer.Option(help="Planning time after which the original runs.")] = 2.0,
+    c_relay: Annotated[
+        bool, typer.Option(help="Relay sessions that need no editing on the C thread (off: all in Python).")
+    ] = True,
     log_level: Annotated[str, typer.Option(help="DEBUG, INFO, WARNING.")] = "INFO",
 ) -> None:
     """Run the proxy until interrupted; clients connect with their usual driver."""
@@ -57,6 +60,7 @@ def proxy(
             cost_model=cost_model,
             min_relations=min_relations,
             planning_budget_s=planning_budget_s,
+            c_relay=c_relay,
         )
     except (OSError, ssl.SSLError) as exc:  # unreadable or mismatched certificate/key
         raise cli_error(console, f"cannot load TLS certificate {tls_cert} / key {tls_key}: {exc}") from None

@@ -40,6 +40,7 @@ def build_proxy(
     cost_model: str = "cm1",
     min_relations: int = 3,
     planning_budget_s: float = 2.0,
+    c_relay: bool = True,
     metrics: ProxyMetrics | None = None,
     choose: Callable[[Connector], PlannerChoice | None] | None = None,
 ) -> ProxyServer:
@@ -65,6 +66,7 @@ def build_proxy(
         tls_key=tls_key,
         intercept=intercept,
         planning_budget_s=planning_budget_s,
+        c_relay=c_relay,
     )
     rewriter = None
     if intercept:

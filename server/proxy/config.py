@@ -14,6 +14,9 @@ class ProxyConfig:
     `message_timeout_s` bounds how long a half-received message may stay incomplete, so a
     client that sends a truncated message and stalls gets an error instead of holding a
     session open forever; idle time between messages is not limited.
+
+    `c_relay` lets the C relay thread (offload.py) forward the traffic of sessions that need
+    no editing; off, every byte goes through the Python relay (same results, more CPU).
     """
 
     backend: Literal["postgres", "duckdb"] = "postgres"
@@ -30,6 +33,7 @@ class ProxyConfig:
     intercept: bool = True
     planning_budget_s: float = 2.0
     rewrite_cache_size: int = 1024
+    c_relay: bool = True
 
     def __post_init__(self) -> None:
         if (self.tls_cert is None) != (self.tls_key is None):

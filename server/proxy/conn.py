@@ -28,6 +28,7 @@ class Conn(asyncio.Protocol):
         self._pauses: set[str] = set()
         self._writable: asyncio.Event | None = None
         self.closed: asyncio.Future[None] | None = None
+        self.tls = False
 
     # -- asyncio.Protocol -----------------------------------------------------------
 
@@ -148,6 +149,21 @@ class Conn(asyncio.Protocol):
         if upgraded is None:
             raise ConnectionResetError("TLS handshake did not complete")
         self.transport = cast(asyncio.Transport, upgraded)
+        self.tls = True
+
+    def handoff_fd(self) -> int | None:
+        """The socket's descriptor if another thread may relay it raw now, else None.
+
+        That needs a plain socket (TLS bytes are the SSL object's), open, read by nobody
+        else (no pause of our own is active) and with nothing left in our write buffer.
+        """
+        transport = self.transport
+        if self.tls or self._pauses or transport is None or transport.is_closing():
+            return None
+        if transport.get_write_buffer_size():
+            return None
+        sock = transport.get_extra_info("socket")
+        return None if sock is None else int(sock.fileno())
 
     def close(self) -> None:
         if self.transport is not None and not self.transport.is_closing():

@@ -9,7 +9,12 @@ from __future__ import annotations
 
 import threading
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from server.proxy._relay import Counters
 
 
 @dataclass
@@ -24,6 +29,8 @@ class ProxyMetrics:
     cancels: int = 0
     planning_s_total: float = 0.0
     fallback_reasons: Counter[str] = field(default_factory=Counter)
+    # Live counters of the C relay (`RelayOffload.counters`): its queries and server errors are added in.
+    relay: Callable[[], Counters] | None = field(default=None, repr=False, compare=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
 
     def add(self, **deltas: float) -> None:
@@ -36,16 +43,20 @@ class ProxyMetrics:
             self.fallback_reasons[reason] += 1
 
     def snapshot(self) -> dict[str, object]:
+        relay = self.relay() if self.relay is not None else None
         with self._lock:
-            return {
-                "queries": self.queries,
+            snap: dict[str, object] = {
+                "queries": self.queries + (relay["queries"] if relay else 0),
                 "rewritten": self.rewritten,
                 "fallbacks": self.fallbacks,
                 "errors": self.errors,
-                "server_errors": self.server_errors,
+                "server_errors": self.server_errors + (relay["server_errors"] if relay else 0),
                 "sessions_opened": self.sessions_opened,
                 "sessions_active": self.sessions_active,
                 "cancels": self.cancels,
                 "planning_s_total": self.planning_s_total,
                 "fallback_reasons": dict(self.fallback_reasons),
             }
+        if relay is not None:
+            snap["c_relay"] = {"attached": relay["attached"], "handed_back": relay["handed_back"]}
+        return snap

@@ -38,6 +38,7 @@ from server.proxy import wire
 from server.proxy.cancel import CancelRegistry, upstream_cancel
 from server.proxy.conn import Conn
 from server.proxy.metrics import ProxyMetrics
+from server.proxy.offload import REASONS, Handback, RelayOffload
 from server.proxy.rewriter import Interceptor, is_candidate, session_switch
 from server.proxy.wire import Frame, FrameBuffer, ProtocolViolation
 
@@ -95,6 +96,7 @@ class PostgresSession:
         max_message_bytes: int,
         message_timeout_s: float,
         connect_timeout_s: float,
+        offload: RelayOffload | None = None,
     ) -> None:
         self._client = client
         self._startup_raw = startup_raw
@@ -123,6 +125,9 @@ class PostgresSession:
         self._stall: asyncio.TimerHandle | None = None
         self._ended: asyncio.Future[BaseException | None] | None = None
         self._lean = True  # see `_update_lean`
+        self._offload = offload
+        self._offload_key: int | None = None  # set while the C relay has this session's sockets
+        self._reclaimed: asyncio.Future[None] | None = None  # the session is ending: wait for its sockets
         self.enabled = True
         self.status = "I"
         self.key: tuple[int, int] | None = None
@@ -147,6 +152,8 @@ class PostgresSession:
             self._up.relay(self._on_upstream_data)
             self._update_lean()  # authentication may have left part of a message in the buffer
             self._client.relay(self._on_client_data)
+            if self._offload is not None:
+                self._maybe_offload()
             assert self._client.closed is not None and self._up.closed is not None
             watched: list[asyncio.Future[Any]] = [self._client.closed, self._up.closed, self._ended]
             await asyncio.wait(watched, return_when=asyncio.FIRST_COMPLETED)
@@ -160,6 +167,7 @@ class PostgresSession:
                 log.error("proxy session failed", exc_info=failure)
                 await self._fatal(f"rlqopt proxy internal error: {type(failure).__name__}: {failure}", "XX000")
         finally:
+            await self._reclaim()
             for task in self._tasks:
                 task.cancel()
             if self._stall is not None:
@@ -231,9 +239,10 @@ class PostgresSession:
     # -- client -> upstream -------------------------------------------------------
 
     def _on_client_data(self, data: bytes) -> None:
-        """Bytes from the client. The hot path comes first: `data` is exactly one simple Query with no
-        comma, no ``join`` and no ``rlqopt`` in it, so it cannot be a candidate or the session switch,
-        and it goes upstream as is.
+        """Bytes from the client. The hot path comes first: `data` is exactly one simple Query without
+        ``select`` and a comma or ``join`` (which `is_candidate` needs and more), and without ``rlqopt``,
+        so it cannot be a candidate or the session switch, and it goes upstream as is. `_relay.c`
+        applies the same filter to the sessions it relays.
 
         Every check on it is one C-level operation on the received bytes (no framing, no list, no
         message object, no method call): the text is looked at as Latin-1, which cannot fail and
@@ -250,7 +259,7 @@ class PostgresSession:
                 and _INT32.unpack_from(data, 1)[0] + 1 == len(data)
             ):
                 text = data.decode("latin-1").lower()
-                if "," not in text and "join" not in text and "rlqopt" not in text:
+                if "rlqopt" not in text and ("select" not in text or ("," not in text and "join" not in text)):
                     self._metrics.queries += 1
                     self._syncs_out += 1  # fast-mode accounting, as `_expect(b"Q")` does outside tracking
                     if self._forced:
@@ -266,8 +275,62 @@ class PostgresSession:
             else:
                 self._process(frames)
             self._update_lean()
+            if self._offload is not None:
+                self._maybe_offload()
         except Exception as exc:
             self._failed(exc)
+
+    # -- the C relay (offload.py) ----------------------------------------------------------
+
+    def _maybe_offload(self) -> None:
+        """Hand both sockets to the C relay if nothing here needs Python: fast mode, nothing buffered or held,
+        no rewritten prepared statement (its Binds need the helpers), and no server message half-scanned."""
+        if self._offload_key is not None or not self._lean or self._forced or self._scan or self._skip:
+            return
+        if self._ended is None or self._ended.done() or self._reclaimed is not None:
+            return
+        client_fd, up_fd = self._client.handoff_fd(), self._up.handoff_fd()
+        if client_fd is None or up_fd is None:
+            return
+        assert self._offload is not None
+        self._client.pause("c relay")
+        self._up.pause("c relay")
+        self._offload_key = self._offload.attach(
+            client_fd,
+            up_fd,
+            syncs_out=self._syncs_out,
+            unsynced=self._unsynced,
+            status=self.status,
+            on_handback=self._on_handback,
+        )
+
+    def _on_handback(self, back: Handback) -> None:
+        """Continue in Python from where the C relay stopped, with its bytes and fast-mode state."""
+        self._offload_key = None
+        self._syncs_out, self._unsynced, self.status = back.syncs_out, back.unsynced, back.status
+        self._scan, self._skip = bytearray(back.scan), back.skip
+        if back.helpers_gone:
+            self._helpers_ready = False
+        if self._reclaimed is not None:  # the session is ending: nothing more is relayed
+            self._reclaimed.set_result(None)
+            return
+        self._up.write(back.to_upstream)
+        self._client.write(back.to_client)
+        self._client.resume("c relay")
+        self._up.resume("c relay")
+        log.debug("C relay handed a session on %s back (%s)", self.database, REASONS[back.reason])
+        if back.client_bytes:
+            self._on_client_data(back.client_bytes)
+        else:
+            self._maybe_offload()
+
+    async def _reclaim(self) -> None:
+        """Take the sockets back before closing them: the relay thread must never use a closed descriptor."""
+        if self._offload_key is None or self._offload is None:
+            return
+        self._reclaimed = asyncio.get_running_loop().create_future()
+        self._offload.detach(self._offload_key)
+        await asyncio.wait_for(asyncio.shield(self._reclaimed), 5.0)
 
     def _update_lean(self) -> None:
         """Whether the next client chunk may take the hot path: nothing buffered, held or tracked."""
@@ -506,17 +569,20 @@ class PostgresSession:
                 # A layout learnt for this length (see `_Shape`) replaces the walk with one unpack, at a
                 # boundary and while no tags need watching (no rewritten statement, no helpers).
                 shape = self._shapes.get(len(data))
-                if shape is not None and not (self._skip or self._scan or self._helpers_ready or self._forced):
-                    headers, expected, replies, errors, status_at = shape
-                    if headers.unpack_from(data) == expected:  # the same headers, so the same messages
-                        if replies:
-                            self.status = chr(data[status_at])
-                            left = self._syncs_out - replies
-                            self._syncs_out = left if left > 0 else 0
-                        if errors:
-                            self._metrics.server_errors += errors
-                        return
-                self._scan_fast(data)
+                if shape is None or self._skip or self._scan or self._helpers_ready or self._forced:
+                    self._scan_fast(data)
+                elif shape[0].unpack_from(data) == shape[1]:  # the same headers, so the same messages
+                    _, _, replies, errors, status_at = shape
+                    if replies:
+                        self.status = chr(data[status_at])
+                        left = self._syncs_out - replies
+                        self._syncs_out = left if left > 0 else 0
+                    if errors:
+                        self._metrics.server_errors += errors
+                else:
+                    self._scan_fast(data)
+                if self._offload is not None:
+                    self._maybe_offload()
                 return
             self._up_buf.feed(data)
             out = [frame.raw for frame in self._up_buf.frames() if self._route(frame)]
@@ -525,6 +591,8 @@ class PostgresSession:
             if not self._pending and not self._up_buf.partial:
                 self._tracking, self._syncs_out, self._unsynced = False, 0, False
                 self._update_lean()
+                if self._offload is not None:
+                    self._maybe_offload()
         except Exception as exc:
             self._failed(exc)
 

@@ -20,6 +20,7 @@ from server.proxy.cancel import CancelRegistry
 from server.proxy.config import ProxyConfig
 from server.proxy.conn import Conn
 from server.proxy.metrics import ProxyMetrics
+from server.proxy.offload import RelayOffload
 from server.proxy.pg_session import PostgresSession
 from server.proxy.rewriter import Interceptor, Rewriter
 from server.proxy.wire import ProtocolViolation
@@ -57,6 +58,7 @@ class ProxyServer:
         self._server: asyncio.Server | None = None
         self._sessions: set[asyncio.Task[None]] = set()
         self._duck: DuckBackend | None = None  # the embedded backend, opened on start
+        self._offload: RelayOffload | None = None  # the C relay thread, started on start
 
     @staticmethod
     def _tls_context(config: ProxyConfig) -> ssl.SSLContext | None:
@@ -85,6 +87,10 @@ class ProxyServer:
                 message_timeout_s=self.config.message_timeout_s,
             )
         loop = asyncio.get_running_loop()
+        if self.config.backend == "postgres" and self.config.c_relay:
+            self._offload = RelayOffload(self.config.max_message_bytes)
+            self._offload.start(loop)
+            self.metrics.relay = self._offload.counters
         self._server = await loop.create_server(
             lambda: _ClientConn(self._accept), self.config.listen_host, self.config.listen_port
         )
@@ -106,6 +112,8 @@ class ProxyServer:
         if self._server is not None:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(self._server.wait_closed(), 5)
+        if self._offload is not None:
+            self._offload.stop()
         if self._interceptor is not None:
             self._interceptor.close()
         close = getattr(self._rewriter, "close", None)  # the Rewriter protocol does not require one
@@ -191,6 +199,7 @@ class ProxyServer:
                     max_message_bytes=self.config.max_message_bytes,
                     message_timeout_s=self.config.message_timeout_s,
                     connect_timeout_s=self.config.connect_timeout_s,
+                    offload=self._offload,
                 ).run()
         finally:
             self.metrics.add(sessions_active=-1)

@@ -1,0 +1,92 @@
+"""Quiet PostgreSQL sessions relayed by the C engine in `_relay.c`, off the event loop.
+
+A session that needs no editing spends its life forwarding small messages, and every
+Python callback on that path costs CPU the database needs on a small machine (a bare
+uvloop relay already costs more per transaction than PgBouncer). So `PostgresSession`
+hands such a session's two sockets to one C thread at a quiet point and gets it back,
+with every byte the thread did not forward, at the first message that needs Python.
+This module owns that thread and routes each hand-back to the session it belongs to.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import threading
+from collections.abc import Callable
+from typing import TYPE_CHECKING, NamedTuple
+
+from server.proxy import _relay
+
+if TYPE_CHECKING:
+    from server.proxy._relay import Counters
+
+REASONS = ("python", "partial", "closed", "detached")  # why the C relay handed a session back, by code
+
+
+class Handback(NamedTuple):
+    """A session returned by the C relay: its unforwarded bytes and the fast-mode state to continue from."""
+
+    key: int
+    reason: int  # an index into REASONS
+    client_bytes: bytes  # from the first client message the relay left to Python
+    to_upstream: bytes  # forwarded but not yet taken by the socket
+    to_client: bytes
+    scan: bytes  # `PostgresSession._scan`: the start of an incomplete server message
+    skip: int  # `PostgresSession._skip`
+    syncs_out: int
+    unsynced: bool
+    status: str
+    helpers_gone: bool  # a DEALLOCATE or DISCARD went by
+
+
+class RelayOffload:
+    """The C relay thread of one proxy, and who gets each session back."""
+
+    def __init__(self, max_message_bytes: int) -> None:
+        self._engine = _relay.Engine(max_message_bytes)
+        self._thread = threading.Thread(target=self._engine.run, name="rlqopt-relay", daemon=True)
+        self._owners: dict[int, Callable[[Handback], None]] = {}
+        self._keys = itertools.count(1)  # one key per attach, so a late detach never hits a later attach
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    def start(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._loop = loop
+        self._thread.start()
+        loop.add_reader(self._engine.fileno(), self._collect)
+
+    def stop(self) -> None:
+        """Stop the thread; sessions still attached are handed back first (normally there are none)."""
+        if self._loop is None:
+            return
+        self._engine.stop()
+        self._thread.join(5)
+        self._collect()
+        self._loop.remove_reader(self._engine.fileno())
+        self._loop = None
+
+    def attach(
+        self,
+        client_fd: int,
+        upstream_fd: int,
+        *,
+        syncs_out: int,
+        unsynced: bool,
+        status: str,
+        on_handback: Callable[[Handback], None],
+    ) -> int:
+        key = next(self._keys)
+        self._owners[key] = on_handback
+        self._engine.attach(key, client_fd, upstream_fd, syncs_out, unsynced, status)
+        return key
+
+    def detach(self, key: int) -> None:
+        self._engine.detach(key)
+
+    def counters(self) -> Counters:
+        return self._engine.counters()
+
+    def _collect(self) -> None:
+        for item in self._engine.collect():
+            back = Handback(*item)
+            self._owners.pop(back.key)(back)

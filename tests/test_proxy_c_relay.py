@@ -1,0 +1,215 @@
+"""The C relay (`server/proxy/_relay.c`) on socket pairs: what it forwards, what it hands back, and the state
+it hands back with, which must be exactly what the Python relay's fast mode would have reached."""
+
+from __future__ import annotations
+
+import select
+import socket
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import pytest
+
+from server.proxy import _relay, wire
+from server.proxy.offload import REASONS, Handback
+from tests.proxy_support import socketless_session
+
+_MAX_MESSAGE = 1 << 20
+
+
+@pytest.fixture
+def engine() -> Iterator[_relay.Engine]:
+    relay = _relay.Engine(_MAX_MESSAGE)
+    thread = threading.Thread(target=relay.run, daemon=True)
+    thread.start()
+    yield relay
+    relay.stop()
+    thread.join(5)
+    assert not thread.is_alive(), "the relay thread did not stop"
+
+
+@dataclass
+class _Wired:
+    """A session attached to the relay: `client` and `server` are the far ends a test speaks from."""
+
+    engine: _relay.Engine
+    key: int
+    client: socket.socket
+    server: socket.socket
+    kept: tuple[socket.socket, socket.socket]  # the relay's ends, kept open while it may use them
+
+    def handback(self, *, detach: bool = False) -> Handback:
+        if detach:
+            self.engine.detach(self.key)
+        ready, _, _ = select.select([self.engine.fileno()], [], [], 5)
+        assert ready, "the relay handed nothing back within 5 s"
+        items = self.engine.collect()
+        assert len(items) == 1
+        return Handback(*items[0])
+
+
+_keys = iter(range(1, 1 << 30))
+
+
+def _attach(engine: _relay.Engine, *, syncs_out: int = 0, status: str = "I") -> _Wired:
+    client, client_relay = socket.socketpair()
+    relay_up, server = socket.socketpair()
+    for end in (client_relay, relay_up):
+        end.setblocking(False)
+    key = next(_keys)
+    engine.attach(key, client_relay.fileno(), relay_up.fileno(), syncs_out, False, status)
+    return _Wired(engine, key, client, server, (client_relay, relay_up))
+
+
+def _receive(sock: socket.socket, n: int) -> bytes:
+    sock.settimeout(5)
+    data = bytearray()
+    while len(data) < n:
+        chunk = sock.recv(n - len(data))
+        assert chunk, f"closed after {len(data)} of {n} bytes"
+        data += chunk
+    return bytes(data)
+
+
+def _nothing_more(sock: socket.socket) -> bool:
+    return not select.select([sock], [], [], 0.05)[0]
+
+
+def _query(sql: str) -> bytes:
+    return wire.message(b"Q", sql.encode() + b"\0")
+
+
+def test_harmless_traffic_is_forwarded_byte_exact_and_counted(engine: _relay.Engine) -> None:
+    wired = _attach(engine)
+    simple = _query("SELECT abalance FROM pgbench_accounts WHERE aid = 7;")
+    # Commas without SELECT (an INSERT's values) cannot be a candidate: they stay in C.
+    extended = (
+        wire.parse("", "INSERT INTO t VALUES ($1, $2)")
+        + wire.bind("", "")
+        + wire.describe("P", "")
+        + wire.execute("")
+        + wire.SYNC
+    )
+    wired.client.sendall(simple + extended)
+    assert _receive(wired.server, len(simple + extended)) == simple + extended
+    reply = (
+        wire.row_description([wire.Column("abalance", 23)])
+        + wire.data_row([b"0"])
+        + wire.command_complete("SELECT 1")
+        + wire.ready_for_query("I")
+        + wire.message(b"1")
+        + wire.message(b"2")
+        + wire.message(b"n")
+        + wire.command_complete("INSERT 0 1")
+        + wire.ready_for_query("T")
+    )
+    wired.server.sendall(reply)
+    assert _receive(wired.client, len(reply)) == reply
+    back = wired.handback(detach=True)
+    assert REASONS[back.reason] == "detached"
+    assert (back.syncs_out, back.unsynced, back.status, back.helpers_gone) == (0, False, "T", False)
+    assert back.client_bytes == back.to_upstream == back.to_client == back.scan == b"" and back.skip == 0
+    counters = engine.counters()
+    assert counters["queries"] == 2 and counters["attached"] == 1  # the Query and the Execute
+
+
+@pytest.mark.parametrize(
+    "message",
+    [
+        _query("SELECT * FROM a, b WHERE a.id = b.id"),
+        _query("select 1 from a JOIN b on true"),
+        _query("SET rlqopt.enabled = off"),
+        wire.parse("s1", "SELECT $1::int FROM a, b"),
+        wire.message(b"d", b"1\t2\n"),  # COPY data: Python's
+        wire.message(b"X"),
+        wire.message(b"?", b"junk"),  # unknown: Python words the error
+    ],
+    ids=["comma-select", "join", "session-switch", "parse-candidate", "copy-data", "terminate", "unknown"],
+)
+def test_a_message_that_needs_python_goes_back_with_everything_after_it(
+    engine: _relay.Engine, message: bytes
+) -> None:
+    wired = _attach(engine)
+    before, after = _query("SELECT 1"), _query("SELECT 2")
+    wired.client.sendall(before + message + after)
+    assert _receive(wired.server, len(before)) == before
+    back = wired.handback()
+    assert REASONS[back.reason] == "python"
+    assert back.client_bytes == message + after
+    assert back.syncs_out == 1  # the first Query's answer is still owed
+    assert _nothing_more(wired.server)
+
+
+def test_half_a_message_goes_back_with_its_bytes(engine: _relay.Engine) -> None:
+    wired = _attach(engine)
+    whole = _query("SELECT 1")
+    half = _query("SELECT " + "x" * 80)[:20]
+    wired.client.sendall(whole + half)
+    assert _receive(wired.server, len(whole)) == whole
+    back = wired.handback()
+    assert (REASONS[back.reason], back.client_bytes) == ("partial", half)
+
+
+def test_a_length_over_the_limit_goes_back_unforwarded(engine: _relay.Engine) -> None:
+    wired = _attach(engine)
+    oversized = b"Q" + (_MAX_MESSAGE + 1).to_bytes(4, "big") + b"SELECT"
+    wired.client.sendall(oversized)
+    back = wired.handback()
+    assert (REASONS[back.reason], back.client_bytes) == ("python", oversized)
+    assert _nothing_more(wired.server)
+
+
+def test_a_closed_client_hands_the_session_back(engine: _relay.Engine) -> None:
+    wired = _attach(engine)
+    wired.client.close()
+    assert REASONS[wired.handback().reason] == "closed"
+
+
+_REPLY = (
+    wire.row_description([wire.Column("a", 23)])
+    + wire.data_row([b"x" * 300])
+    + wire.command_complete("SELECT 1")
+    + wire.error_response("boom")
+    + wire.ready_for_query("E")
+    + wire.command_complete("DEALLOCATE ALL")
+    + wire.ready_for_query("I")
+)
+
+
+@pytest.mark.parametrize("cut", range(0, len(_REPLY) + 1, 23))
+def test_server_scan_state_matches_the_python_fast_mode(engine: _relay.Engine, cut: int) -> None:
+    """Cut anywhere (twice), the relay hands back the state Python's `_scan_fast` reaches on the same reads."""
+    for cut2 in range(cut, len(_REPLY) + 1, 37):
+        parts = [p for p in (_REPLY[:cut], _REPLY[cut:cut2]) if p]  # stop before the rest: mid-message state
+        python = socketless_session()
+        python._syncs_out, python._helpers_ready = 2, True
+        errors_before = engine.counters()["server_errors"]
+        wired = _attach(engine, syncs_out=2)
+        for part in parts:
+            wired.server.sendall(part)  # one read each: the next part goes only after this one came through
+            assert _receive(wired.client, len(part)) == part
+            python._scan_fast(part)
+        back = wired.handback(detach=True)
+        assert (back.status, back.syncs_out, back.scan, back.skip, not back.helpers_gone) == (
+            python.status,
+            python._syncs_out,
+            bytes(python._scan),
+            python._skip,
+            python._helpers_ready,
+        ), (cut, cut2)
+        assert engine.counters()["server_errors"] - errors_before == python._metrics.server_errors
+
+
+def test_a_reply_bigger_than_the_socket_buffers_arrives_whole(engine: _relay.Engine) -> None:
+    """The client reads nothing for a while: the relay must keep what the socket refuses, in order."""
+    wired = _attach(engine)
+    rows = b"".join(wire.data_row([bytes([65 + i % 26]) * 1000]) for i in range(8000))
+    reply = rows + wire.command_complete("SELECT 8000") + wire.ready_for_query("I")
+    sender = threading.Thread(target=wired.server.sendall, args=(reply,))
+    sender.start()
+    select.select([], [], [], 0.3)  # let the relay fill the client socket and hold the rest
+    assert _receive(wired.client, len(reply)) == reply
+    sender.join(5)
+    back = wired.handback(detach=True)
+    assert (back.status, back.to_client, back.scan, back.skip) == ("I", b"", b"", 0)
