@@ -1,13 +1,14 @@
 """What the proxy costs: pgbench -S throughput through rlqopt, directly, and through PgBouncer; JOB latency added.
 
 Part 1 runs ``pgbench -S`` (select-only, simple protocol) with the same clients and duration
-four ways, interleaved in rounds so that load from elsewhere on a shared machine hits all
-alike: straight at PostgreSQL, through ``rlqopt proxy`` with interception on (a separate
-process, as deployed), through PgBouncer in session mode (started here on loopback,
-installed with apt-get when missing), and through a bare uvloop relay (`bench.relay_floor`:
-a one-line Python callback per chunk, nothing inspected), the reference for what the event
-loop and the interpreter cost before any work of rlqopt's own. Each is reported as a ratio
-of its TPS to direct TPS measured in the same run.
+five ways, interleaved in rounds so that load from elsewhere on a shared machine hits all
+alike: straight at PostgreSQL; through ``rlqopt proxy`` with interception on (a separate
+process, as deployed), once as shipped (quiet sessions relayed by the C thread,
+`server/proxy/_relay.c`) and once with ``--no-c-relay`` (every byte through the Python
+relay); through PgBouncer in session mode (started here on loopback, installed with
+apt-get when missing); and through a bare uvloop relay (`bench.relay_floor`: a one-line
+Python callback per chunk, nothing inspected), the floor of any relay written on the event
+loop. Each is reported as a ratio of its TPS to direct TPS measured in the same run.
 
 Part 2 runs every JOB query (on the synthetic IMDB the workloads package builds) directly
 and through the proxy, which rewrites it. The proxy's first run of a text includes
@@ -53,6 +54,7 @@ from server.proxy.rewriter import fingerprint
 
 PG_BIN = Path("/usr/lib/postgresql/15/bin")
 BARE = "bare relay"  # bench.relay_floor's target name
+PYTHON_RELAY = "rlqopt, Python relay"  # rlqopt proxy --no-c-relay
 console = Console()
 
 
@@ -158,9 +160,10 @@ def _pgbouncer(dsn: str, workdir: Path) -> Iterator[tuple[int, int]]:
 
 
 @contextlib.contextmanager
-def _rlqopt(dsn: str, log: Path) -> Iterator[tuple[int, int]]:
+def _rlqopt(dsn: str, log: Path, *, c_relay: bool = True) -> Iterator[tuple[int, int]]:
     port = _free_port()
     cmd = [sys.executable, "-m", "server.commands.proxy", "--port", str(port), "--dsn", dsn, "--log-level", "INFO"]
+    cmd.append("--c-relay" if c_relay else "--no-c-relay")
     with _process(cmd, port, "rlqopt proxy", log, cwd=Path(__file__).resolve().parent.parent) as proc:
         yield port, proc.pid
 
@@ -248,12 +251,14 @@ def run_tps(
     by_round: list[TpsRun] = []
     with (
         _rlqopt(dsn, workdir / "rlqopt-pgbench.log") as rl,
+        _rlqopt(dsn, workdir / "rlqopt-python-pgbench.log", c_relay=False) as rp,
         _pgbouncer(dsn, workdir) as pb,
         _bare_relay(dsn, workdir / "bare-relay.log") as br,
     ):
         targets: list[tuple[str, int, int | None]] = [
             ("direct", direct_port, None),
             ("rlqopt", *rl),
+            (PYTHON_RELAY, *rp),
             ("pgbouncer", *pb),
             (BARE, *br),
         ]
@@ -381,40 +386,34 @@ def _us(value: float) -> str:
     return "-" if math.isnan(value) else f"{value:.1f}"
 
 
-def _cpu_verdict(rl: TpsRun, pb: TpsRun, loop: str) -> str:
+def _cpu_verdict(rl: TpsRun, pb: TpsRun) -> str:
     """The CPU comparison in words, with where the difference lies (user or kernel time), from the measured split."""
     user_gap, sys_gap = (
         rl.proxy_user_us_per_txn - pb.proxy_user_us_per_txn,
         rl.proxy_sys_us_per_txn - pb.proxy_sys_us_per_txn,
     )
-    where = "user" if user_gap > sys_gap else "system"
     return (
         f"CPU per transaction: rlqopt {rl.proxy_cpu_us_per_txn:.1f} µs ({rl.proxy_user_us_per_txn:.1f} user + "
-        f"{rl.proxy_sys_us_per_txn:.1f} system, on the {loop} event loop according to its start-up log), PgBouncer "
-        f"{pb.proxy_cpu_us_per_txn:.1f} µs ({pb.proxy_user_us_per_txn:.1f} + {pb.proxy_sys_us_per_txn:.1f}): "
-        f"{rl.proxy_cpu_us_per_txn / pb.proxy_cpu_us_per_txn:.2f}x PgBouncer's. Most of the difference is {where} "
-        f"time ({user_gap:+.1f} µs user, {sys_gap:+.1f} µs system): "
-        + (
-            "both relay the same bytes with the same system calls, but each chunk rlqopt relays costs a Python "
-            "callback from the event loop (uvloop and the interpreter), which PgBouncer's C does not pay."
-            if where == "user"
-            else "both make the same system calls per transaction (docs/proxy.md), so on a shared machine the "
-            "kernel's share moves with the load from elsewhere."
-        )
+        f"{rl.proxy_sys_us_per_txn:.1f} system), PgBouncer {pb.proxy_cpu_us_per_txn:.1f} µs "
+        f"({pb.proxy_user_us_per_txn:.1f} + {pb.proxy_sys_us_per_txn:.1f}): "
+        f"{rl.proxy_cpu_us_per_txn / pb.proxy_cpu_us_per_txn:.2f}x PgBouncer's ({user_gap:+.1f} µs user, "
+        f"{sys_gap:+.1f} µs system). pgbench's sessions never need Python after start-up, so rlqopt relays them "
+        "on its C thread (one epoll loop over every quiet session, as PgBouncer's libevent loop is): the same "
+        "system calls per transaction, and a lexical check and a header walk per message in C."
     )
 
 
-def _floor_note(rl: TpsRun, pb: TpsRun, bare: TpsRun) -> str:
-    """How much of rlqopt's CPU per transaction the bare uvloop relay pays too, from the measured figures."""
+def _floor_note(py: TpsRun, pb: TpsRun, bare: TpsRun, loop: str) -> str:
+    """Why the relay is in C: what the Python relay and the bare event-loop relay cost, from the measured figures."""
     return (
-        f"The bare relay (`bench/relay_floor.py`: uvloop, a one-line Python callback per chunk, nothing framed or "
-        f"inspected; not a proxy, only the reference) spent {bare.proxy_cpu_us_per_txn:.1f} µs per transaction "
-        f"({bare.proxy_user_us_per_txn:.1f} user + {bare.proxy_sys_us_per_txn:.1f} system) at a ratio of "
-        f"{bare.ratio_to_direct:.2f}: that much any relay on this event loop and interpreter pays before doing any "
-        f"work. rlqopt's own work (framing, the candidate check, the bookkeeping for interception) is the "
-        f"{rl.proxy_cpu_us_per_txn - bare.proxy_cpu_us_per_txn:+.1f} µs above it "
-        f"({rl.proxy_user_us_per_txn - bare.proxy_user_us_per_txn:+.1f} user); the floor itself is "
-        f"{bare.proxy_user_us_per_txn - pb.proxy_user_us_per_txn:+.1f} µs of user time above PgBouncer's."
+        f"With the C relay off (`--no-c-relay`, every byte through Python on the {loop} event loop) rlqopt spent "
+        f"{py.proxy_cpu_us_per_txn:.1f} µs per transaction ({py.proxy_user_us_per_txn:.1f} user) at a ratio of "
+        f"{py.ratio_to_direct:.2f}. The bare relay (`bench/relay_floor.py`: uvloop, a one-line Python callback per "
+        f"chunk, nothing framed or inspected; not a proxy, only the reference) spent "
+        f"{bare.proxy_cpu_us_per_txn:.1f} µs ({bare.proxy_user_us_per_txn:.1f} user) at {bare.ratio_to_direct:.2f}: "
+        f"that much any relay on this event loop and interpreter pays before doing any work, "
+        f"{bare.proxy_user_us_per_txn - pb.proxy_user_us_per_txn:+.1f} µs of user time above PgBouncer's, which is "
+        "why the data plane for sessions that need no editing is compiled code."
     )
 
 
@@ -441,11 +440,12 @@ def _write(
             writer.writeheader()
             writer.writerows(asdict(r) for r in job)
 
-    fig, axes = plt.subplots(1, 2 if job else 1, figsize=(11 if job else 5.5, 4), squeeze=False)
+    fig, axes = plt.subplots(1, 2 if job else 1, figsize=(12 if job else 6.5, 4.5), squeeze=False)
     ax = axes[0][0]
-    ax.bar([r.target for r in tps], [r.ratio_to_direct for r in tps], color=["#888", "#2a7", "#37c", "#bbb"])
+    ax.bar([r.target for r in tps], [r.ratio_to_direct for r in tps], color=["#888", "#2a7", "#9d9", "#37c", "#bbb"])
     for i, r in enumerate(tps):
         ax.text(i, r.ratio_to_direct, f"{r.ratio_to_direct:.2f}\n{r.tps:,.0f} tps", ha="center", va="bottom")
+    ax.tick_params(axis="x", labelrotation=20)
     ax.set_ylabel("TPS / direct TPS")
     ax.set_ylim(0, 1.25)
     ax.set_title(f"pgbench -S, {tps[0].clients} clients, {tps[0].seconds}s per target")
@@ -480,7 +480,10 @@ def _write(
         f"| {_us(r.proxy_cpu_us_per_txn)} | {_us(r.proxy_user_us_per_txn)} | {_us(r.proxy_sys_us_per_txn)} |"
         for r in tps
     ]
-    spread = {t: sorted(r.ratio_to_direct for r in tps_rounds if r.target == t) for t in ("rlqopt", "pgbouncer", BARE)}
+    spread = {
+        t: sorted(r.ratio_to_direct for r in tps_rounds if r.target == t)
+        for t in ("rlqopt", PYTHON_RELAY, "pgbouncer", BARE)
+    }
     lines += [
         "",
         "Ratio per round (each run over its own round's direct run): "
@@ -500,9 +503,9 @@ def _write(
         "work the TPS ratios move a lot from round to round; the CPU each proxy process spends per transaction "
         "(its user + system time from /proc over the transactions it relayed) is the steadier comparison.",
         "",
-        _cpu_verdict(by["rlqopt"], by["pgbouncer"], loop),
+        _cpu_verdict(by["rlqopt"], by["pgbouncer"]),
         "",
-        _floor_note(by["rlqopt"], by["pgbouncer"], by[BARE]),
+        _floor_note(by[PYTHON_RELAY], by["pgbouncer"], by[BARE], loop),
         "",
     ]
     if job:
