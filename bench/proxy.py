@@ -457,7 +457,8 @@ def _write(
             tick_labels=["planning", "added (1st run)", "added (cached)"],
         )
         ax.axhline(0, color="#999", lw=0.8)
-        ax.set_ylabel("ms")
+        ax.set_yscale("symlog", linthresh=10)  # a few slow rewrites would flatten the rest on a linear axis
+        ax.set_ylabel("ms (linear to 10, logarithmic beyond)")
         ax.set_title(f"JOB through the proxy ({len(job)} queries)")
     save_figure(fig, out / "proxy.png")
 
