@@ -1,7 +1,8 @@
-"""A relay session without sockets, for tests that feed the Python relay's callbacks directly."""
+"""What the relay tests share: a session without sockets, and a server reply with every kind of note in it."""
 
 from __future__ import annotations
 
+from server.proxy import wire
 from server.proxy.cancel import CancelRegistry
 from server.proxy.conn import Conn
 from server.proxy.metrics import ProxyMetrics
@@ -32,3 +33,16 @@ def socketless_session() -> PostgresSession:
     )
     session._client.transport = _Sink()  # type: ignore[assignment]
     return session
+
+
+# Each message the fast-mode scan notes (ReadyForQuery in two states, an error, a DEALLOCATE ALL tag) and a
+# DataRow long enough to be cut inside its body: tests split it at every point.
+NOTED_REPLY = (
+    wire.row_description([wire.Column("a", 23)])
+    + wire.data_row([b"x" * 300])
+    + wire.command_complete("SELECT 1")
+    + wire.error_response("boom")
+    + wire.ready_for_query("E")
+    + wire.command_complete("DEALLOCATE ALL")
+    + wire.ready_for_query("I")
+)

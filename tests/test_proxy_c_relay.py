@@ -13,7 +13,7 @@ import pytest
 
 from server.proxy import _relay, wire
 from server.proxy.offload import REASONS, Handback
-from tests.proxy_support import socketless_session
+from tests.proxy_support import NOTED_REPLY, socketless_session
 
 _MAX_MESSAGE = 1 << 20
 
@@ -166,22 +166,11 @@ def test_a_closed_client_hands_the_session_back(engine: _relay.Engine) -> None:
     assert REASONS[wired.handback().reason] == "closed"
 
 
-_REPLY = (
-    wire.row_description([wire.Column("a", 23)])
-    + wire.data_row([b"x" * 300])
-    + wire.command_complete("SELECT 1")
-    + wire.error_response("boom")
-    + wire.ready_for_query("E")
-    + wire.command_complete("DEALLOCATE ALL")
-    + wire.ready_for_query("I")
-)
-
-
-@pytest.mark.parametrize("cut", range(0, len(_REPLY) + 1, 23))
+@pytest.mark.parametrize("cut", range(0, len(NOTED_REPLY) + 1, 23))
 def test_server_scan_state_matches_the_python_fast_mode(engine: _relay.Engine, cut: int) -> None:
     """Cut anywhere (twice), the relay hands back the state Python's `_scan_fast` reaches on the same reads."""
-    for cut2 in range(cut, len(_REPLY) + 1, 37):
-        parts = [p for p in (_REPLY[:cut], _REPLY[cut:cut2]) if p]  # stop before the rest: mid-message state
+    for cut2 in range(cut, len(NOTED_REPLY) + 1, 37):
+        parts = [p for p in (NOTED_REPLY[:cut], NOTED_REPLY[cut:cut2]) if p]  # stop before the rest: mid-message state
         python = socketless_session()
         python._syncs_out, python._helpers_ready = 2, True
         errors_before = engine.counters()["server_errors"]

@@ -11,7 +11,7 @@ import pytest
 from server.proxy import duck_values, wire
 from server.proxy.rewriter import fingerprint, is_candidate, session_switch
 from server.proxy.wire import FrameBuffer, ProtocolViolation
-from tests.proxy_support import socketless_session
+from tests.proxy_support import NOTED_REPLY, socketless_session
 
 
 def _bind(portal: str, stmt: str, params: list[bytes | None]) -> bytes:
@@ -149,15 +149,7 @@ def test_duck_params_and_oids() -> None:
 
 def test_fast_mode_scan_survives_any_split() -> None:
     """The relay's fast mode reads only headers; replies cut anywhere must still update status and counters."""
-    reply = (
-        wire.row_description([wire.Column("a", 23)])
-        + wire.data_row([b"x" * 300])
-        + wire.command_complete("SELECT 1")
-        + wire.error_response("boom")
-        + wire.ready_for_query("E")
-        + wire.command_complete("DEALLOCATE ALL")
-        + wire.ready_for_query("I")
-    )
+    reply = NOTED_REPLY
     errors = 0
     for cut in range(len(reply) + 1):
         for cut2 in range(cut, len(reply) + 1, 13):
