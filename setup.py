@@ -1,4 +1,4 @@
-"""The one compiled part of rlqopt: the proxy's C relay (server/proxy/_relay.c); everything else is in pyproject.toml."""
+"""The one compiled part of rlqopt, the proxy's C relay (server/proxy/_relay.c); the rest is in pyproject.toml."""
 
 from setuptools import Extension, setup
 

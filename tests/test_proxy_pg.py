@@ -18,6 +18,8 @@ import psycopg
 import pytest
 from psycopg.conninfo import conninfo_to_dict, make_conninfo
 
+from server.api.metrics import render
+from server.api.routers.ops import proxy_families
 from server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer, RewriteOutcome, running_in_thread
 from server.proxy.rewriter import side_connector_factory
 
@@ -330,7 +332,9 @@ def test_pgbench_through_the_proxy(via: str, proxy: ProxyServer) -> None:
         assert "number of failed transactions: 0 " in run.stdout, run.stdout
         processed = next(line for line in run.stdout.splitlines() if "transactions actually processed" in line)
         assert int(processed.split(":")[1].split("/")[0]) > 0
-    relay = proxy.metrics.snapshot().get("c_relay")
-    assert (relay is not None) == proxy.config.c_relay
-    if relay is not None:  # pgbench -S never needs Python: its sessions must have been relayed by the C thread
-        assert isinstance(relay, dict) and relay["attached"] >= 3 * 4
+    snapshot = proxy.metrics.snapshot()
+    assert ("c_relay_attached" in snapshot) == proxy.config.c_relay
+    if proxy.config.c_relay:  # pgbench never needs Python after start-up: its sessions go to the C thread
+        attached = snapshot["c_relay_attached"]
+        assert isinstance(attached, int) and attached >= 3 * 4
+        assert "rlqopt_proxy_c_relay_handbacks_total" in render(proxy_families(snapshot))

@@ -57,6 +57,7 @@ class ProxyMetrics:
                 "planning_s_total": self.planning_s_total,
                 "fallback_reasons": dict(self.fallback_reasons),
             }
-        if relay is not None:
-            snap["c_relay"] = {"attached": relay["attached"], "handed_back": relay["handed_back"]}
+        if relay is not None:  # flat, as /metrics wants: a number, or a mapping of numbers by label
+            snap["c_relay_attached"] = relay["attached"]
+            snap["c_relay_handbacks"] = relay["handed_back"]
         return snap
