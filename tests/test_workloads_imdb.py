@@ -53,13 +53,18 @@ def test_row_counts_are_proportional_to_the_real_database(imdb_duck: Connector) 
 
 
 def test_foreign_keys_are_skewed_but_bounded(imdb_duck: Connector) -> None:
+    famous = sum(len(f.cast) for fs in (*vocab.TITLE_FACTS.values(), *vocab.PERSON_FACTS.values()) for f in fs)
+    bound = synth.CAP["cast_info"] + famous
     per_movie = imdb_duck.fetch(
-        "SELECT max(n), sum(n) FILTER (WHERE r <= (SELECT count(*) FROM title) / 100) * 1.0 / sum(n) FROM "
+        f"SELECT max(n) FILTER (WHERE n <= {bound}), count(*) FILTER (WHERE n > {bound}), "
+        f"min(n) FILTER (WHERE n > {bound}), max(n), "
+        "sum(n) FILTER (WHERE r <= (SELECT count(*) FROM title) / 100) * 1.0 / sum(n) FROM "
         "(SELECT count(*) AS n, row_number() OVER (ORDER BY count(*) DESC) AS r FROM cast_info GROUP BY movie_id)"
     ).rows[0]
-    famous = sum(len(f.cast) for fs in (*vocab.TITLE_FACTS.values(), *vocab.PERSON_FACTS.values()) for f in fs)
-    assert per_movie[0] <= synth.CAP["cast_info"] + famous
-    assert per_movie[1] > 0.03  # the top 1% of titles hold well over 1% of the cast
+    # Only the heavy series pass the ceiling, each with exactly its fixed fan-out.
+    heavy = max(1, round(synth.rows_at(IMDB_SF)["title"] * synth.HEAVY_SHARE))
+    assert per_movie[1] == heavy and per_movie[2] == per_movie[3] == synth.HEAVY["cast_info"]
+    assert per_movie[4] > 0.03  # the top 1% of titles hold well over 1% of the cast
     per_person = _one(imdb_duck, "SELECT max(n) FROM (SELECT count(*) AS n FROM cast_info GROUP BY person_id)")
     assert per_person <= synth.CAP["person_cast"] + 10
     # every foreign key points at an existing row

@@ -4,13 +4,20 @@ What makes join ordering matter on the real IMDB, and what this generator reprod
 
 * **Skew with a ceiling.** Every foreign key is Zipf-distributed over a popularity order (popular
   titles have many cast, info, keyword and company rows; popular people play in many titles), but
-  each parent's fan-out is capped. The real data's fan-out runs to thousands; capping it keeps every
-  JOB query cheap at small scale, good plans and bad join orders alike. The price is a narrower
-  spread than on the real data: at sf 0.01 the worst of 16 random valid orders is 2.5-16x slower than
-  DuckDB's plan and 3.5-28x slower than PostgreSQL's, not the orders of magnitude the real IMDB
-  shows. Higher caps do not buy that back: the popular titles the queries' literals select get the
-  extra fan-out too, so the good plans slow down about as much as the bad ones (docs/workloads.md
-  has the measurements).
+  each parent's fan-out is capped (`CAP`), so the popular titles the queries' literals select stay
+  cheap to join. Raising the caps does not widen the join-order spread: those popular titles get the
+  extra fan-out too, so the good plans slow down about as much as the bad ones.
+* **A few heavy series** (`HEAVY`, `HEAVY_SHARE`). Where the real IMDB's fan-out runs to thousands is
+  long-running TV series, which most JOB filters exclude. A small share of obscure 'tv series' titles
+  (2 at sf 0.01, started 2000-2015, mostly animated, so their casts are voice credits) get thousands
+  of cast_info, movie_info, movie_keyword and movie_companies rows each, whatever the scale, drawn so
+  that no query literal selects them: keywords and companies no query names, companies from countries
+  no query names, company credits without notes, info rows past the leading genre/country/date rows
+  of free-text kinds (plot, trivia, quotes …). A plan that applies the filters first never touches
+  them; a join order that joins two of those fact tables on movie_id before the filter that excludes
+  the series pays the product of their fan-outs (docs/workloads.md has the measurements; DuckDB
+  pushes join keys from the later hash-join build sides into the first table's scan, which blunts
+  most bad orders there).
 * **Correlation.** A title's kind drives its production year, popularity and kind of links; its main
   genre drives its keywords; its home country drives its countries, languages, release dates,
   company notes and companies. Independent columns would make every estimator look good.
@@ -57,7 +64,7 @@ from workloads.job.imdb_csv import schema
 from workloads.loading import LoadReport, load
 
 # Bump when the generator changes, so cached files from an older version are not reused.
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 
 REAL_ROWS = {
     "aka_name": 901_343, "aka_title": 361_472, "cast_info": 36_244_344, "char_name": 3_140_339,
@@ -75,6 +82,10 @@ CAP = {
     "cast_info": 60, "movie_info": 30, "movie_keyword": 25, "movie_companies": 12, "aka_title": 4,
     "person_cast": 80, "person_info": 15, "aka_name": 4, "char_cast": 120, "company_mc": 150, "keyword_mk": 400,
 }  # fmt: skip
+# The long-running TV series (see the module docstring): this share of the titles, with this many rows each
+# in the fact tables, whatever the scale.
+HEAVY_SHARE = 0.00008
+HEAVY = {"cast_info": 15000, "movie_info": 6000, "movie_keyword": 1200, "movie_companies": 900}
 
 
 def rows_at(sf: float) -> dict[str, int]:
@@ -100,6 +111,17 @@ def _literals(filters: list[Filter], table: str, column: str, *, context: str | 
     return list(found)
 
 
+def _unmatched(values: pa.Array, filters: list[Filter], table: str, column: str) -> np.ndarray:
+    """Indices of the `values` that no JOB filter on table.column (=, IN or LIKE) selects."""
+    hit = np.zeros(len(values), dtype=bool)
+    for f in filters:
+        if f.table == table and f.column == column and f.op in ("=", "in", "like"):
+            for v in f.values:
+                match = pc.match_like(values, v) if f.op == "like" else pc.equal(values, v)
+                hit |= pc.fill_null(match, False).to_numpy(zero_copy_only=False)
+    return np.flatnonzero(~hit)
+
+
 # -- the generator -------------------------------------------------------------
 
 
@@ -115,6 +137,7 @@ class Titles:
     country: np.ndarray  # index into vocab.COUNTRIES
     title: pa.Array
     facts: dict[int, vocab.TitleFact]  # famous titles (by index) and what the real IMDB says about them
+    heavy: np.ndarray  # the long-running series with the big fan-out (sorted indices)
 
 
 @dataclass(frozen=True)
@@ -124,6 +147,16 @@ class People:
     surname: np.ndarray
     given: np.ndarray  # index into the gender's given-name list (NULL gender uses the male list)
     named: dict[str, int]  # famous people's names -> index
+
+
+def _fan_out(rng: np.random.Generator, t: Titles, n: int, table: str) -> np.ndarray:
+    """The 0-based title of each of about `n` rows of a fact table, sorted: `HEAVY[table]` for each heavy series,
+    the rest in proportion to popularity, at most `CAP[table]` per title."""
+    weight = t.weight.copy()
+    weight[t.heavy] = 0.0
+    counts = bounded_counts(weight, max(0, n - HEAVY[table] * len(t.heavy)), CAP[table], rng)
+    counts[t.heavy] = HEAVY[table]
+    return np.repeat(np.arange(len(t.kind)), counts)
 
 
 _COUNTRY_NAMES = list(vocab.COUNTRIES)
@@ -226,6 +259,13 @@ def _titles(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa
     title = pa.array(title_list, type=pa.string())
 
     series = np.flatnonzero(kind == vocab.KIND_ID["tv series"])
+    # The heavy series: away from the popular titles the literals name, started 2000-2015, mostly animated
+    # sitcoms (voice casts) and talk shows.
+    obscure = series[rank[series] >= n // 10]
+    heavy = np.sort(rng.choice(obscure, size=min(len(obscure), max(1, round(n * HEAVY_SHARE))), replace=False))
+    year[heavy] = rng.integers(2000, 2016, len(heavy))
+    heavy_genres = {"Animation": 3, "Comedy": 1, "Talk-Show": 1}
+    genre[heavy] = np.array([vocab.GENRES.index(g) for g in heavy_genres])[choice(rng, heavy_genres, len(heavy))]
     has_series = episode & (len(series) > 0)
     episode_of = series[rng.integers(0, max(len(series), 1), n) % max(len(series), 1)] + 1 if len(series) else None
     series_start = np.where(year > 0, year, 2000)
@@ -252,7 +292,7 @@ def _titles(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa
             "md5sum": hex32(rng, n),
         }
     )
-    return table, Titles(kind, year, weight, rank, genre, country, title, facts)
+    return table, Titles(kind, year, weight, rank, genre, country, title, facts, heavy)
 
 
 def _given_names(gender: np.ndarray, given: np.ndarray) -> pa.Array:
@@ -389,9 +429,11 @@ def _keywords(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[
     )
 
 
-def _movie_keyword(rng: np.random.Generator, n: int, t: Titles, keywords: list[str], sequels: np.ndarray) -> pa.Table:
+def _movie_keyword(
+    rng: np.random.Generator, n: int, t: Titles, keywords: list[str], sequels: np.ndarray, filters: list[Filter]
+) -> pa.Table:
     """Keywords per movie; `sequels` (0-based title indices in a follows link) also get 'sequel'."""
-    movie = np.repeat(np.arange(len(t.kind)), bounded_counts(t.weight, n, CAP["movie_keyword"], rng))
+    movie = _fan_out(rng, t, n, "movie_keyword")
     m = len(movie)
     kw_weight = zipf(np.arange(len(keywords)), 1.0)
     global_kw = foreign_keys(kw_weight, m, CAP["keyword_mk"], rng)
@@ -404,6 +446,11 @@ def _movie_keyword(rng: np.random.Generator, n: int, t: Titles, keywords: list[s
         if len(rows) and len(pool):
             genre_kw[rows] = pool[rng.integers(0, len(pool), len(rows))]
     keyword = np.where(rng.random(m) < 0.5, genre_kw, global_kw)
+    # The heavy series' keywords are ones no query names (distinct while there are enough of them).
+    generic = _unmatched(pa.array(keywords, type=pa.string()), filters, "keyword", "keyword")
+    for i in t.heavy:
+        start, stop = np.searchsorted(movie, [i, i + 1])
+        keyword[start:stop] = rng.choice(generic, size=stop - start, replace=stop - start > len(generic))
     if "sequel" in index:
         tagged = sequels[rng.random(len(sequels)) < 0.8]
         movie = np.concatenate([movie, tagged])
@@ -436,6 +483,9 @@ _INFO_BY_KIND: dict[str, dict[str, float]] = {
 }  # fmt: skip
 # A movie's first info rows are always these, so genre, country and language are known for most movies.
 _LEADING_INFO = ("genres", "countries", "release dates", "languages", "genres", "release dates")
+# The heavy series' other info rows: free text of the kinds an episode guide piles up.
+_CHATTER = {"plot": 5, "trivia": 4, "quotes": 3, "goofs": 2, "crazy credits": 1, "alternate versions": 1,
+            "soundtrack": 2, "taglines": 1}  # fmt: skip
 _TEXT = [
     f"{a} {b.lower()} {c.lower()}."
     for a in vocab.TITLE_WORDS[:20]
@@ -466,7 +516,7 @@ def _with_literals(
 
 
 def _movie_info(rng: np.random.Generator, n: int, t: Titles, filters: list[Filter]) -> pa.Table:
-    movie = np.repeat(np.arange(len(t.kind)), bounded_counts(t.weight, n, CAP["movie_info"], rng))
+    movie = _fan_out(rng, t, n, "movie_info")
     m = len(movie)
     pos = group_position(movie)
     names = np.array(list(_MOVIE_INFO_TYPES), dtype=object)
@@ -479,6 +529,8 @@ def _movie_info(rng: np.random.Generator, n: int, t: Titles, filters: list[Filte
         kind[rows] = names[choice(rng, weights, len(rows))]
     for k, label in enumerate(_LEADING_INFO):
         kind[pos == k] = label
+    chatter = np.flatnonzero(np.isin(movie, t.heavy) & (pos >= len(_LEADING_INFO)))
+    kind[chatter] = np.array(list(_CHATTER), dtype=object)[choice(rng, _CHATTER, len(chatter))]
     home = t.country[movie]
     other = choice(rng, _COUNTRY_SHARE, m)
     country = np.where((pos < 3) | (rng.random(m) < 0.4), home, other)
@@ -599,9 +651,10 @@ def _movie_companies(
     t: Titles,
     company_country: np.ndarray,
     company_weight: np.ndarray,
-    company_names: list[str],
+    companies: pa.Table,
+    filters: list[Filter],
 ) -> pa.Table:
-    movie = np.repeat(np.arange(len(t.kind)), bounded_counts(t.weight, n, CAP["movie_companies"], rng))
+    movie = _fan_out(rng, t, n, "movie_companies")
     m = len(movie)
     company = foreign_keys(company_weight, m, CAP["company_mc"], rng)
     # Most of a movie's companies come from its home country.
@@ -613,6 +666,14 @@ def _movie_companies(
         if len(pool) and len(rows):
             w = company_weight[pool]
             company[rows] = pool[rng.choice(len(pool), size=len(rows), p=w / w.sum())]
+    # The heavy series' companies are ones whose name and country no query names; their credits carry no note.
+    names, country_codes = (companies[c].combine_chunks() for c in ("name", "country_code"))
+    generic = np.intersect1d(
+        _unmatched(names, filters, "company_name", "name"),
+        _unmatched(country_codes, filters, "company_name", "country_code"),
+    )
+    heavy = np.isin(movie, t.heavy)
+    company[heavy] = generic[rng.integers(0, len(generic), int(heavy.sum()))]
     ctype = 1 + choice(rng, [0.45, 0.42, 0.04, 0.09], m)
     # Distributor-style notes: "(2006) (USA) (theatrical)", or "(worldwide) (all media)".
     # The release a note dates is mostly the production year or soon after, now and then the year before.
@@ -636,6 +697,7 @@ def _movie_companies(
     use_dated = np.where(ctype == 1, rng.random(m) < 0.9, np.where(producer, rng.random(m) < 0.4, False))
     note = pc.if_else(pa.array(use_dated), dated, pc.if_else(pa.array(producer), tags, other))
     null = np.where(ctype == 1, rng.random(m) < 0.15, np.where(producer, rng.random(m) < 0.35, rng.random(m) < 0.6))
+    null |= heavy
     table = pa.table(
         {
             "id": ints(np.arange(1, m + 1)),
@@ -645,7 +707,7 @@ def _movie_companies(
             "note": pc.if_else(pa.array(null), pa.nulls(m, pa.string()), note),
         }
     )
-    company_id = {name: i + 1 for i, name in reversed(list(enumerate(company_names)))}
+    company_id = {name: i + 1 for i, name in reversed(list(enumerate(names.to_pylist())))}
     famous = [
         {
             "movie_id": movie_idx + 1,
@@ -688,7 +750,7 @@ _CAST_NOTES: dict[str, dict[str | None, float]] = {
 
 def _cast_info(rng: np.random.Generator, n: int, t: Titles, p: People, characters: list[str]) -> pa.Table:
     n_chars = len(characters)
-    movie = np.repeat(np.arange(len(t.kind)), bounded_counts(t.weight, n, CAP["cast_info"], rng))
+    movie = _fan_out(rng, t, n, "cast_info")
     m = len(movie)
     person = assortative(movie, t.weight, foreign_keys(p.weight, m, CAP["person_cast"], rng), p.weight, 1.0, rng)
     gender = p.gender[person]
@@ -914,7 +976,7 @@ def generate(sf: float, seed: int = 0, *, show_progress: bool = True) -> dict[st
         )
         linked = np.concatenate([out["movie_link"][c].to_numpy()[follows] - 1 for c in ("movie_id", "linked_movie_id")])
         out["movie_keyword"] = _movie_keyword(
-            step("movie_keyword"), n["movie_keyword"], titles, keywords, np.unique(linked)
+            step("movie_keyword"), n["movie_keyword"], titles, keywords, np.unique(linked), filters
         )
         progress.advance(task)
         out["movie_info"] = _movie_info(step("movie_info"), n["movie_info"], titles, filters)
@@ -927,7 +989,8 @@ def generate(sf: float, seed: int = 0, *, show_progress: bool = True) -> dict[st
             titles,
             company_country,
             company_weight,
-            out["company_name"]["name"].to_pylist(),
+            out["company_name"],
+            filters,
         )
         progress.advance(task)
         out["cast_info"] = _cast_info(
