@@ -16,7 +16,7 @@ planning; later runs hit its rewrite cache. Added latency is proxy minus direct 
 time per query, reported separately from the planning time the proxy logged, and the
 query's own plan change is part of it (that is what a client would see).
 
-    .venv/bin/python -m bench.proxy                 # 6 x 5 s of pgbench per target, all JOB queries
+    .venv/bin/python -m bench.proxy                 # 10 x 3 s of pgbench per target, all JOB queries
     .venv/bin/python -m bench.proxy --seconds 3 --rounds 1 --job-limit 10   # a quick look
 
 Writes docs/results/proxy.md, proxy_tps.csv, proxy_job.csv and proxy.png.
@@ -417,6 +417,13 @@ def _floor_note(py: TpsRun, pb: TpsRun, bare: TpsRun, loop: str) -> str:
     )
 
 
+def _paired(rounds: list[TpsRun], a: str, b: str) -> list[float]:
+    """Per round, target a's TPS over target b's, sorted: rounds are consecutive groups of one run per target."""
+    tps_a = [r.tps for r in rounds if r.target == a]
+    tps_b = [r.tps for r in rounds if r.target == b]
+    return sorted(x / y for x, y in zip(tps_a, tps_b, strict=True))
+
+
 def _write(
     tps: list[TpsRun], tps_rounds: list[TpsRun], job: list[JobRun], out: Path, command: str, load: float, loop: str
 ) -> None:
@@ -494,11 +501,14 @@ def _write(
     by = {r.target: r for r in tps}
     verdict = "meets" if by["rlqopt"].ratio_to_direct >= by["pgbouncer"].ratio_to_direct else "falls short of"
     medians = {t: statistics.median(vals) for t, vals in spread.items()}
+    paired = _paired(tps_rounds, "rlqopt", "pgbouncer")
     lines += [
         "",
         f"rlqopt (interception on) {verdict} the target of at least PgBouncer's ratio over the whole run "
         f"({by['rlqopt'].ratio_to_direct:.3f} vs {by['pgbouncer'].ratio_to_direct:.3f}; median of the rounds "
-        f"{medians['rlqopt']:.3f} vs {medians['pgbouncer']:.3f}). "
+        f"{medians['rlqopt']:.3f} vs {medians['pgbouncer']:.3f}). Paired by round (both ran within the same "
+        f"round), rlqopt's TPS over PgBouncer's has median {statistics.median(paired):.3f} "
+        f"(range {paired[0]:.2f}-{paired[-1]:.2f}; above 1 in {sum(p > 1 for p in paired)} of {len(paired)} rounds). "
         "pgbench's point queries have one relation, so the proxy's pre-filter passes them through "
         "without calling the optimizer; what is measured is the relay itself. On a machine shared with other "
         "work the TPS ratios move a lot from round to round; the CPU each proxy process spends per transaction "
@@ -538,8 +548,8 @@ def _write(
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("--dsn", default=None, help="maintenance DSN of the PostgreSQL server (RLQOPT_PG_DSN)")
-    parser.add_argument("--seconds", type=int, default=5, help="length of one pgbench run")
-    parser.add_argument("--rounds", type=int, default=6, help="interleaved runs per target (30 s in all by default)")
+    parser.add_argument("--seconds", type=int, default=3, help="length of one pgbench run")
+    parser.add_argument("--rounds", type=int, default=10, help="interleaved runs per target (30 s in all by default)")
     parser.add_argument("--clients", type=int, default=8)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--scale", type=int, default=10, help="pgbench -i scale factor")
