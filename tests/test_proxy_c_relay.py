@@ -3,6 +3,7 @@ it hands back with, which must be exactly what the Python relay's fast mode woul
 
 from __future__ import annotations
 
+import contextlib
 import select
 import socket
 import threading
@@ -10,6 +11,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from server.proxy import _relay, wire
 from server.proxy.offload import REASONS, Handback
@@ -202,3 +205,90 @@ def test_a_reply_bigger_than_the_socket_buffers_arrives_whole(engine: _relay.Eng
     sender.join(5)
     back = wired.handback(detach=True)
     assert (back.status, back.to_client, back.scan, back.skip) == ("I", b"", b"", 0)
+
+
+def _needs_python(sql: str) -> bool:
+    """The lexical rule, restated from the docs: what may be a candidate or the session switch."""
+    text = sql.lower()
+    return "rlqopt" in text or ("select" in text and ("," in text or "join" in text))
+
+
+_STATEMENTS = [
+    "SELECT abalance FROM pgbench_accounts WHERE aid = 1",
+    "INSERT INTO t VALUES ($1, $2)",
+    "UPDATE t SET a = 1 WHERE b = 2",
+    "SELECT * FROM a, b",
+    "select x from a Join b on a.i = b.i",
+    "WITH c AS (SELECT 1) SELECT * FROM c",
+    "reset RLQOPT.enabled",
+    "SELECT 'jOiN', 1",
+    "BEGIN",
+]
+
+
+@st.composite
+def _stream(draw: st.DrawFn) -> tuple[bytes, list[tuple[bytes, bool, int, bool | None]]]:
+    """Client messages, each with (bytes, needs Python, answers owed after it, unsynced after it or None)."""
+    out = []
+    for _ in range(draw(st.integers(1, 12))):
+        kind = draw(st.sampled_from("QPBDESHCFXd"))
+        sql = draw(st.sampled_from(_STATEMENTS))
+        message = {
+            "Q": _query(sql),
+            "P": wire.parse(draw(st.sampled_from(["", "s1"])), sql),
+            "B": wire.bind("", ""),
+            "D": wire.describe("P", ""),
+            "E": wire.execute(""),
+            "S": wire.SYNC,
+            "H": wire.message(b"H"),
+            "C": wire.close("S", "s1"),
+            "F": wire.message(b"F", b"\0\0\0\1\0\0\0\0\0\0"),
+            "X": wire.message(b"X"),
+            "d": wire.message(b"d", b"row\n"),
+        }[kind]
+        needs = kind in "Xd" or (kind in "QP" and _needs_python(sql))
+        out.append((message, needs, int(kind in "QSF"), {"S": False, "Q": None, "F": None, "H": None}.get(kind, True)))
+    return b"".join(m for m, *_ in out), out
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(_stream())
+def test_any_client_stream_is_split_at_the_first_message_python_must_see(
+    engine: _relay.Engine, stream: tuple[bytes, list[tuple[bytes, bool, int, bool | None]]]
+) -> None:
+    """What goes upstream is whole messages Python need not see, up to the first one it must; the rest comes back
+    (from the hand-back, or still unread in the socket if the relay read the stream in parts), and the answers
+    owed and the unsynced flag are those of the messages forwarded."""
+    data, messages = stream
+    wired = _attach(engine)
+    wired.client.sendall(data)
+    harmless = next((i for i, m in enumerate(messages) if m[1]), len(messages))  # messages before the first
+    expected = b"".join(m[0] for m in messages[:harmless])
+    got = bytearray()
+    while len(got) < len(expected):  # until all of it came through, or the relay handed the session back early
+        ready, _, _ = select.select([wired.server.fileno(), engine.fileno()], [], [], 5)
+        assert ready, "neither forwarded nor handed back within 5 s"
+        if wired.server.fileno() not in ready:
+            break
+        got += wired.server.recv(1 << 20)
+    back = wired.handback(detach=harmless == len(messages) and len(got) == len(expected))
+    wired.server.setblocking(False)
+    with contextlib.suppress(BlockingIOError):
+        got += wired.server.recv(1 << 20)
+    client_relay = wired.kept[0]
+    unread = b""
+    with contextlib.suppress(BlockingIOError):
+        unread = client_relay.recv(1 << 20)
+    assert bytes(got) + back.client_bytes + unread == data
+    sent = 0
+    while sent < harmless and len(b"".join(m[0] for m in messages[: sent + 1])) <= len(got):
+        sent += 1
+    assert bytes(got) == b"".join(m[0] for m in messages[:sent]), "only whole messages go upstream"
+    assert sent == harmless or REASONS[back.reason] == "partial"
+    if sent < len(messages):
+        assert REASONS[back.reason] in ("python", "partial")
+    unsynced = False
+    for _, _, _, after in messages[:sent]:
+        unsynced = unsynced if after is None else after
+    assert back.syncs_out == sum(m[2] for m in messages[:sent])
+    assert back.unsynced == unsynced
