@@ -12,6 +12,7 @@ COPY workloads workloads
 COPY rl rl
 COPY sim sim
 COPY sql sql
-RUN pip install --no-cache-dir .
+# Editable: the code finds sql/ (migrations, schemas, TPC-H templates) beside its packages, as in a checkout.
+RUN pip install --no-cache-dir -e .
 ENV RLQOPT_DATA_DIR=/data RLQOPT_SHARED_DIR=/shared
 ENTRYPOINT ["rlqopt"]
