@@ -330,7 +330,10 @@ class PostgresSession:
             return
         self._reclaimed = asyncio.get_running_loop().create_future()
         self._offload.detach(self._offload_key)
-        await asyncio.wait_for(asyncio.shield(self._reclaimed), 5.0)
+        try:
+            await asyncio.wait_for(asyncio.shield(self._reclaimed), 5.0)
+        except TimeoutError:  # only a relay thread that is gone can miss it; close the session anyway
+            log.error("the C relay did not hand a session on %s back within 5 s", self.database)
 
     def _update_lean(self) -> None:
         """Whether the next client chunk may take the hot path: nothing buffered, held or tracked."""
