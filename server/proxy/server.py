@@ -95,10 +95,11 @@ class ProxyServer:
             lambda: _ClientConn(self._accept), self.config.listen_host, self.config.listen_port
         )
         log.info(
-            "rlqopt proxy listening on %s:%d (%s backend, %s event loop)",
+            "rlqopt proxy listening on %s:%d (%s backend, C relay %s, %s event loop)",
             self.config.listen_host,
             self.port,
             self.config.backend,
+            "on" if self._offload is not None else "off",
             type(loop).__module__.split(".")[0],  # "uvloop" or "asyncio": the relay's speed depends on it
         )
 
