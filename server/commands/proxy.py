@@ -68,10 +68,14 @@ def proxy(
         raise cli_error(console, exc) from None
     config = server.config
     target = f"DuckDB {database}" if config.backend == "duckdb" else f"{config.upstream_host}:{config.upstream_port}"
-    console.print(f"rlqopt proxy on {host}:{port} -> {target}; connect with: psql -h {host} -p {port} -U postgres")
+
+    def listening(bound: int) -> None:  # the real port, also when --port 0 let the system pick it
+        hint = f"psql -h {host} -p {bound} -U postgres"
+        console.print(f"rlqopt proxy on {host}:{bound} -> {target}; connect with: {hint}")
+
     try:
         with contextlib.suppress(KeyboardInterrupt), asyncio.Runner(loop_factory=new_event_loop) as runner:
-            runner.run(server.serve_forever())
+            runner.run(server.serve_forever(listening))
     except OSError as exc:  # typically: the port is taken
         raise cli_error(console, f"cannot listen on {host}:{port}: {exc}") from None
 

@@ -123,9 +123,12 @@ class ProxyServer:
         if self._duck is not None:
             self._duck.close()
 
-    async def serve_forever(self) -> None:
+    async def serve_forever(self, on_listening: Callable[[int], None] | None = None) -> None:
+        """Serve until cancelled; `on_listening` gets the bound port once it is known (`listen_port=0` picks one)."""
         await self.start()
         assert self._server is not None
+        if on_listening is not None:
+            on_listening(self.port)
         try:
             await self._server.serve_forever()
         finally:
