@@ -292,3 +292,25 @@ def test_any_client_stream_is_split_at_the_first_message_python_must_see(
         unsynced = unsynced if after is None else after
     assert back.syncs_out == sum(m[2] for m in messages[:sent])
     assert back.unsynced == unsynced
+
+
+def test_a_server_message_shorter_than_its_header_is_stepped_over(engine: _relay.Engine) -> None:
+    """PostgreSQL never sends one; a broken server must not make the scan read past what it received."""
+    wired = _attach(engine, syncs_out=1)
+    broken = b"C\0\0\0\2" + b"Z\0\0\0\4" + wire.ready_for_query("I")
+    wired.server.sendall(broken)
+    assert _receive(wired.client, len(broken)) == broken
+    back = wired.handback(detach=True)
+    assert (back.status, back.syncs_out, back.scan, back.skip) == ("I", 0, b"", 0)
+
+
+def test_a_stopped_engine_refuses_sessions_and_hands_back_those_it_had() -> None:
+    relay = _relay.Engine(_MAX_MESSAGE)
+    thread = threading.Thread(target=relay.run, daemon=True)
+    thread.start()
+    wired = _attach(relay)
+    relay.stop()
+    thread.join(5)
+    assert REASONS[wired.handback().reason] == "detached"
+    with pytest.raises(RuntimeError, match="stopped"):
+        _attach(relay)

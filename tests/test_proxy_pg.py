@@ -7,7 +7,9 @@ sees connected directly, or with what PostgreSQL itself must answer.
 from __future__ import annotations
 
 import logging
+import os
 import shutil
+import socket
 import subprocess
 import threading
 import time
@@ -161,6 +163,51 @@ def test_notice_is_relayed(via: str) -> None:
         conn.add_notice_handler(lambda d: notices.append(d.message_primary or ""))
         conn.execute("DO $$ BEGIN RAISE NOTICE 'hello from the server'; END $$")
     assert notices == ["hello from the server"]
+
+
+def _sessions_end(proxy: ProxyServer, active: int, timeout_s: float = 5.0) -> dict[str, object]:
+    """The counters once at most `active` sessions are left (fails if that takes over `timeout_s`)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        snapshot = proxy.metrics.snapshot()
+        assert isinstance(snapshot["sessions_active"], int)
+        if snapshot["sessions_active"] <= active:
+            return snapshot
+        assert time.monotonic() < deadline, f"{snapshot['sessions_active']} sessions still open after {timeout_s}s"
+        time.sleep(0.05)
+
+
+def _closed_handbacks(snapshot: dict[str, object]) -> int:
+    handbacks = snapshot.get("c_relay_handbacks", {})
+    assert isinstance(handbacks, dict)
+    return int(handbacks.get("closed", 0))
+
+
+def test_a_client_gone_without_terminate_ends_its_session(via: str, proxy: ProxyServer) -> None:
+    """A crashed client sends no Terminate: the relay sees EOF, and the session must end (not bounce on it)."""
+    before = _sessions_end(proxy, 0)
+    conn = psycopg.connect(via, autocommit=True)
+    assert conn.execute("SELECT 1").fetchone() == (1,)
+    time.sleep(0.1)  # quiet now: with the C relay on, the session is there
+    gone = socket.socket(fileno=os.dup(conn.pgconn.socket))
+    gone.shutdown(socket.SHUT_RDWR)
+    gone.close()
+    after = _sessions_end(proxy, 0)
+    assert _closed_handbacks(after) - _closed_handbacks(before) <= 1
+    conn.close()
+
+
+def test_a_backend_terminated_upstream_reaches_the_client(via: str, schema_dsn: str, proxy: ProxyServer) -> None:
+    before = _sessions_end(proxy, 0)
+    with psycopg.connect(via, autocommit=True) as conn:
+        pid = conn.execute("SELECT pg_backend_pid()").fetchone()
+        time.sleep(0.1)
+        with psycopg.connect(schema_dsn, autocommit=True) as admin:
+            admin.execute("SELECT pg_terminate_backend(%s)", pid)
+        with pytest.raises(psycopg.OperationalError, match="terminating connection"):
+            conn.execute("SELECT 1")
+    after = _sessions_end(proxy, 0)
+    assert _closed_handbacks(after) - _closed_handbacks(before) <= 1
 
 
 def test_cancel_reaches_the_right_backend(via: str, proxy: ProxyServer) -> None:

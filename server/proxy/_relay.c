@@ -98,6 +98,7 @@ typedef struct {
     size_t detach_len, detach_cap;
     int stop;
     int running;
+    int finished;
     /* written by the relay thread only, read by anyone (relaxed atomics) */
     long long queries, server_errors, attached, handed_back[N_REASONS];
 } Engine;
@@ -175,7 +176,8 @@ static void on_client_bytes(Engine *e, Session *s) {
     Buf *in = &s->client_in;
     size_t pos = 0;
     int stop = -1;
-    long long queries = 0;
+    long long queries = 0, syncs_before = s->syncs_out;
+    int unsynced_before = s->unsynced;
     while (in->len - pos >= 5) {
         char kind = in->data[pos];
         uint32_t length = be32(in->data + pos + 1);
@@ -216,11 +218,13 @@ static void on_client_bytes(Engine *e, Session *s) {
         if (stop >= 0) break;
         pos = end;
     }
-    if (queries) count(&e->queries, queries);
     if (pos && send_to(s, SIDE_UP, in->data, pos) < 0) {
+        /* nothing went through: Python gets these messages back and counts them itself */
+        s->syncs_out = syncs_before, s->unsynced = unsynced_before;
         s->reason = R_CLOSED;
         return;
     }
+    if (queries) count(&e->queries, queries);
     buf_consume(in, pos);
     if (stop >= 0) s->reason = stop;
     else if (in->len) s->reason = R_PARTIAL; /* Python times out a stalled half message, and bounds its size */
@@ -232,11 +236,12 @@ static void scan_walk(Engine *e, Session *s, const char *buf, size_t start, size
     while (n - pos >= 5) {
         char kind = buf[pos];
         uint32_t length = be32(buf + pos + 1);
+        if (length < 4) length = 4; /* malformed (PostgreSQL never sends it): step over the header, read nothing */
         size_t end = pos + 1 + (size_t)length;
         if (kind == 'Z' || kind == 'C') {
             if (end > n) break;
             if (kind == 'Z') {
-                s->status = (unsigned char)buf[pos + 5];
+                if (length >= 5) s->status = (unsigned char)buf[pos + 5];
                 if (s->syncs_out) s->syncs_out--;
             } else {
                 const char *tag = buf + pos + 5;
@@ -378,15 +383,16 @@ static void hand_back(Engine *e) {
     }
 }
 
-static void relay_loop(Engine *e) {
+/* Relay until stop() or a failure (its errno), then hand every session back, attached or still incoming. */
+static int relay_loop(Engine *e) {
     struct epoll_event events[MAX_EVENTS];
     char *chunk = malloc(READ_CHUNK);
-    if (chunk == NULL) return;
-    for (;;) {
+    int failure = chunk == NULL ? ENOMEM : 0;
+    while (!failure) {
         int n = epoll_wait(e->epoll_fd, events, MAX_EVENTS, -1);
         if (n < 0) {
-            if (errno == EINTR) continue;
-            break;
+            if (errno != EINTR) failure = errno;
+            continue;
         }
         int commands = 0;
         for (int i = 0; i < n; i++) {
@@ -412,14 +418,17 @@ static void relay_loop(Engine *e) {
         pthread_mutex_lock(&e->lock);
         int stop = e->stop;
         pthread_mutex_unlock(&e->lock);
-        if (stop) {
-            for (Session *s = e->active; s; s = s->next)
-                if (s->reason < 0) s->reason = R_DETACHED;
-            hand_back(e);
-            break;
-        }
+        if (stop) break;
     }
+    pthread_mutex_lock(&e->lock);
+    e->finished = 1; /* attach() refuses from now on */
+    pthread_mutex_unlock(&e->lock);
+    take_commands(e);
+    for (Session *s = e->active; s; s = s->next)
+        if (s->reason < 0) s->reason = R_DETACHED;
+    hand_back(e);
     free(chunk);
+    return failure;
 }
 
 /* -- Python interface ------------------------------------------------------------------------------ */
@@ -434,6 +443,10 @@ static int Engine_init(Engine *self, PyObject *args, PyObject *kwds) {
     static char *kwlist[] = {"max_message_bytes", NULL};
     Py_ssize_t max_message;
     if (!PyArg_ParseTupleAndKeywords(args, kwds, "n", kwlist, &max_message)) return -1;
+    if (self->epoll_fd > 0) {
+        PyErr_SetString(PyExc_RuntimeError, "the relay engine is already initialised");
+        return -1;
+    }
     self->max_message = max_message;
     self->epoll_fd = epoll_create1(EPOLL_CLOEXEC);
     self->command_fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
@@ -470,8 +483,15 @@ static PyObject *Engine_run(Engine *self, PyObject *Py_UNUSED(ignored)) {
         PyErr_SetString(PyExc_RuntimeError, "the relay engine is already running");
         return NULL;
     }
-    Py_BEGIN_ALLOW_THREADS relay_loop(self);
-    Py_END_ALLOW_THREADS Py_RETURN_NONE;
+    int failure;
+    Py_BEGIN_ALLOW_THREADS
+    failure = relay_loop(self);
+    Py_END_ALLOW_THREADS
+    if (failure) {
+        errno = failure;
+        return PyErr_SetFromErrno(PyExc_OSError);
+    }
+    Py_RETURN_NONE;
 }
 
 static PyObject *Engine_attach(Engine *self, PyObject *args) {
@@ -490,9 +510,17 @@ static PyObject *Engine_attach(Engine *self, PyObject *args) {
     s->status = status;
     s->reason = -1;
     pthread_mutex_lock(&self->lock);
-    s->next = self->incoming;
-    self->incoming = s;
+    int closed = self->stop || self->finished;
+    if (!closed) {
+        s->next = self->incoming;
+        self->incoming = s;
+    }
     pthread_mutex_unlock(&self->lock);
+    if (closed) {
+        free(s);
+        PyErr_SetString(PyExc_RuntimeError, "the relay engine has stopped");
+        return NULL;
+    }
     wake(self->command_fd);
     Py_RETURN_NONE;
 }

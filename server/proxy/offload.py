@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import logging
 import threading
 from collections.abc import Callable
 from typing import TYPE_CHECKING, NamedTuple
@@ -22,6 +23,9 @@ if TYPE_CHECKING:
     from server.proxy._relay import Counters
 
 REASONS = ("python", "partial", "closed", "detached")  # why the C relay handed a session back, by code
+FINAL = frozenset({2, 3})  # closed, detached: the session must not be attached again
+
+log = logging.getLogger("rlqopt.proxy")
 
 
 class Handback(NamedTuple):
@@ -45,7 +49,7 @@ class RelayOffload:
 
     def __init__(self, max_message_bytes: int) -> None:
         self._engine = _relay.Engine(max_message_bytes)
-        self._thread = threading.Thread(target=self._engine.run, name="rlqopt-relay", daemon=True)
+        self._thread = threading.Thread(target=self._run, name="rlqopt-relay", daemon=True)
         self._owners: dict[int, Callable[[Handback], None]] = {}
         self._keys = itertools.count(1)  # one key per attach, so a late detach never hits a later attach
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -54,6 +58,12 @@ class RelayOffload:
         self._loop = loop
         self._thread.start()
         loop.add_reader(self._engine.fileno(), self._collect)
+
+    def _run(self) -> None:
+        try:
+            self._engine.run()
+        except OSError:  # it handed every session back first; they carry on in Python
+            log.exception("the C relay thread failed; sessions continue on the Python relay")
 
     def stop(self) -> None:
         """Stop the thread; sessions still attached are handed back first (normally there are none)."""
@@ -74,10 +84,14 @@ class RelayOffload:
         unsynced: bool,
         status: str,
         on_handback: Callable[[Handback], None],
-    ) -> int:
+    ) -> int | None:
+        """A key for `detach`, or None when the thread has stopped (the session stays on the Python relay)."""
         key = next(self._keys)
+        try:
+            self._engine.attach(key, client_fd, upstream_fd, syncs_out, unsynced, status)
+        except RuntimeError:
+            return None
         self._owners[key] = on_handback
-        self._engine.attach(key, client_fd, upstream_fd, syncs_out, unsynced, status)
         return key
 
     def detach(self, key: int) -> None:
@@ -89,4 +103,7 @@ class RelayOffload:
     def _collect(self) -> None:
         for item in self._engine.collect():
             back = Handback(*item)
-            self._owners.pop(back.key)(back)
+            try:
+                self._owners.pop(back.key)(back)
+            except Exception:  # one session's failure must not strand the others handed back with it
+                log.exception("a session handed back by the C relay failed to resume")

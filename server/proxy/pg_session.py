@@ -38,7 +38,7 @@ from server.proxy import wire
 from server.proxy.cancel import CancelRegistry, upstream_cancel
 from server.proxy.conn import Conn
 from server.proxy.metrics import ProxyMetrics
-from server.proxy.offload import REASONS, Handback, RelayOffload
+from server.proxy.offload import FINAL, REASONS, Handback, RelayOffload
 from server.proxy.rewriter import Interceptor, is_candidate, session_switch
 from server.proxy.wire import Frame, FrameBuffer, ProtocolViolation
 
@@ -128,6 +128,7 @@ class PostgresSession:
         self._offload = offload
         self._offload_key: int | None = None  # set while the C relay has this session's sockets
         self._reclaimed: asyncio.Future[None] | None = None  # the session is ending: wait for its sockets
+        self._relay_done = False  # closed or detached: never attached again (EOF would just bounce back)
         self.enabled = True
         self.status = "I"
         self.key: tuple[int, int] | None = None
@@ -285,7 +286,9 @@ class PostgresSession:
     def _maybe_offload(self) -> None:
         """Hand both sockets to the C relay if nothing here needs Python: fast mode, nothing buffered or held,
         no rewritten prepared statement (its Binds need the helpers), and no server message half-scanned."""
-        if self._offload_key is not None or not self._lean or self._forced or self._scan or self._skip:
+        if self._offload_key is not None or self._relay_done or not self._lean or self._forced:
+            return
+        if self._scan or self._skip:
             return
         if self._ended is None or self._ended.done() or self._reclaimed is not None:
             return
@@ -293,9 +296,7 @@ class PostgresSession:
         if client_fd is None or up_fd is None:
             return
         assert self._offload is not None
-        self._client.pause("c relay")
-        self._up.pause("c relay")
-        self._offload_key = self._offload.attach(
+        key = self._offload.attach(
             client_fd,
             up_fd,
             syncs_out=self._syncs_out,
@@ -303,18 +304,26 @@ class PostgresSession:
             status=self.status,
             on_handback=self._on_handback,
         )
+        if key is None:  # the relay thread has stopped
+            self._relay_done = True
+            return
+        # The thread cannot hand the session back before this callback returns: the loop runs that.
+        self._offload_key = key
+        self._client.pause("c relay")
+        self._up.pause("c relay")
 
     def _on_handback(self, back: Handback) -> None:
         """Continue in Python from where the C relay stopped, with its bytes and fast-mode state."""
         self._offload_key = None
+        self._relay_done = back.reason in FINAL
         self._syncs_out, self._unsynced, self.status = back.syncs_out, back.unsynced, back.status
         self._scan, self._skip = bytearray(back.scan), back.skip
         if back.helpers_gone:
             self._helpers_ready = False
-        if self._reclaimed is not None:  # the session is ending: nothing more is relayed
+        self._up.write(back.to_upstream)  # the tails of whole messages: the server must get them whole
+        if self._reclaimed is not None:  # the session is ending: nothing more is relayed to the client
             self._reclaimed.set_result(None)
             return
-        self._up.write(back.to_upstream)
         self._client.write(back.to_client)
         self._client.resume("c relay")
         self._up.resume("c relay")
@@ -328,12 +337,16 @@ class PostgresSession:
         """Take the sockets back before closing them: the relay thread must never use a closed descriptor."""
         if self._offload_key is None or self._offload is None:
             return
-        self._reclaimed = asyncio.get_running_loop().create_future()
+        reclaimed = self._reclaimed = asyncio.get_running_loop().create_future()
         self._offload.detach(self._offload_key)
         try:
-            await asyncio.wait_for(asyncio.shield(self._reclaimed), 5.0)
+            await asyncio.wait_for(asyncio.shield(reclaimed), 5.0)
         except TimeoutError:  # only a relay thread that is gone can miss it; close the session anyway
             log.error("the C relay did not hand a session on %s back within 5 s", self.database)
+        except asyncio.CancelledError:  # cancelled again: still get the sockets back before they are closed
+            with contextlib.suppress(TimeoutError, asyncio.CancelledError):
+                await asyncio.wait_for(asyncio.shield(reclaimed), 5.0)
+            raise
 
     def _update_lean(self) -> None:
         """Whether the next client chunk may take the hot path: nothing buffered, held or tracked."""
