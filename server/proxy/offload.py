@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from server.proxy._relay import Counters
 
 REASONS = ("python", "partial", "closed", "detached")  # why the C relay handed a session back, by code
-FINAL = frozenset({2, 3})  # closed, detached: the session must not be attached again
+FINAL = frozenset(REASONS.index(r) for r in ("closed", "detached"))  # such a session is never attached again
 
 log = logging.getLogger("rlqopt.proxy")
 

@@ -153,8 +153,7 @@ class PostgresSession:
             self._up.relay(self._on_upstream_data)
             self._update_lean()  # authentication may have left part of a message in the buffer
             self._client.relay(self._on_client_data)
-            if self._offload is not None:
-                self._maybe_offload()
+            self._maybe_offload()
             assert self._client.closed is not None and self._up.closed is not None
             watched: list[asyncio.Future[Any]] = [self._client.closed, self._up.closed, self._ended]
             await asyncio.wait(watched, return_when=asyncio.FIRST_COMPLETED)
@@ -276,8 +275,7 @@ class PostgresSession:
             else:
                 self._process(frames)
             self._update_lean()
-            if self._offload is not None:
-                self._maybe_offload()
+            self._maybe_offload()
         except Exception as exc:
             self._failed(exc)
 
@@ -286,16 +284,15 @@ class PostgresSession:
     def _maybe_offload(self) -> None:
         """Hand both sockets to the C relay if nothing here needs Python: fast mode, nothing buffered or held,
         no rewritten prepared statement (its Binds need the helpers), and no server message half-scanned."""
-        if self._offload_key is not None or self._relay_done or not self._lean or self._forced:
+        if self._offload is None or self._offload_key is not None or self._relay_done or not self._lean:
             return
-        if self._scan or self._skip:
+        if self._forced or self._scan or self._skip:
             return
         if self._ended is None or self._ended.done() or self._reclaimed is not None:
             return
         client_fd, up_fd = self._client.handoff_fd(), self._up.handoff_fd()
         if client_fd is None or up_fd is None:
             return
-        assert self._offload is not None
         key = self._offload.attach(
             client_fd,
             up_fd,
@@ -597,8 +594,7 @@ class PostgresSession:
                         self._metrics.server_errors += errors
                 else:
                     self._scan_fast(data)
-                if self._offload is not None:
-                    self._maybe_offload()
+                self._maybe_offload()
                 return
             self._up_buf.feed(data)
             out = [frame.raw for frame in self._up_buf.frames() if self._route(frame)]
@@ -607,8 +603,7 @@ class PostgresSession:
             if not self._pending and not self._up_buf.partial:
                 self._tracking, self._syncs_out, self._unsynced = False, 0, False
                 self._update_lean()
-                if self._offload is not None:
-                    self._maybe_offload()
+                self._maybe_offload()
         except Exception as exc:
             self._failed(exc)
 
