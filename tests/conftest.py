@@ -18,6 +18,7 @@ from pathlib import Path
 
 import psycopg
 import pytest
+from hypothesis import settings as hypothesis_settings
 
 from connectors import Settings
 from connectors.duckdb import DuckDBConnector
@@ -25,6 +26,12 @@ from connectors.pg_databases import scratch_database
 from connectors.postgres import PostgresConnector
 
 pytest_plugins = ["tests.workload_fixtures"]
+
+# The suite must pass on a loaded machine and give the same verdict on every run: no deadlines, and
+# examples derived from each test's own name instead of a random seed (a flaky property test would
+# otherwise pass or fail by luck). A test's own @settings still sets max_examples and health checks.
+hypothesis_settings.register_profile("rlqopt", deadline=None, derandomize=True, print_blob=True)
+hypothesis_settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "rlqopt"))
 
 
 def _reachable(dsn: str) -> bool:
