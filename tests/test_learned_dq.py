@@ -42,8 +42,8 @@ from optimizer.learned import (
     refine,
     sample,
 )
+from optimizer.learned.scoring import NumpyMLP, QueryScorer
 from optimizer.plan import Join, Leaf, Plan, render, validate
-from optimizer.q_scoring import NumpyMLP, QueryScorer
 from rl import MLPConfig, QNetworkSpec, QPolicy, SchemaMismatchError, read_manifest
 from server.cli import app
 from workloads.job.queries import load_queries

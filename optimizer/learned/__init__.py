@@ -1,0 +1,55 @@
+"""DQ, the learned join optimizer: regress Q(G, c) from features, then plan greedily on it.
+
+The parts, one module each: contraction states and their exact linear completion (`states`),
+labelled training tuples (`sampling`), the trained model and its manifest (`model`), training and
+DAgger-style refinement (`train`), the Q scorer in numpy (`scoring`), the planner (`planner`), the
+join problem a workload query trains on (`queries`) and plan-cost comparisons (`evaluation`).
+The names below are the package's public surface; callers outside it import them from here.
+"""
+
+from optimizer.learned.evaluation import geometric_mean, relative_costs
+from optimizer.learned.model import LearnedModel, TrainConfig, featurizer_config, featurizer_for
+from optimizer.learned.planner import LearnedPlan, LearnedPlanner
+from optimizer.learned.queries import query_graph
+from optimizer.learned.sampling import (
+    Guide,
+    Normalization,
+    QuerySamples,
+    StepSample,
+    block_inputs,
+    physical_labels,
+    q_targets,
+    sample,
+    sample_workload,
+)
+from optimizer.learned.states import CompletionShape, LinearCompletion, Pair, contract, legal_pairs
+from optimizer.learned.train import fit, policy_guide, refine
+
+__all__ = [
+    "CompletionShape",
+    "Guide",
+    "LearnedModel",
+    "LearnedPlan",
+    "LearnedPlanner",
+    "LinearCompletion",
+    "Normalization",
+    "Pair",
+    "QuerySamples",
+    "StepSample",
+    "TrainConfig",
+    "block_inputs",
+    "contract",
+    "featurizer_config",
+    "featurizer_for",
+    "fit",
+    "geometric_mean",
+    "legal_pairs",
+    "physical_labels",
+    "policy_guide",
+    "q_targets",
+    "query_graph",
+    "refine",
+    "relative_costs",
+    "sample",
+    "sample_workload",
+]

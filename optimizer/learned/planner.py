@@ -1,0 +1,166 @@
+"""Planning with a trained DQ model: greedy descent on predicted Q, or a beam search ranked by it.
+
+Featurise the candidates of the current state that are new (those involving the vertex just
+formed; the rest keep their Q) in one matrix, score them with one forward pass, contract the
+argmin, repeat. That is n - 1 batched inferences instead of a DP over every connected subset.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from optimizer.context import PlanningContext
+from optimizer.cost_models import CostModel
+from optimizer.enumerators import Enumerator
+from optimizer.graph import QueryGraph
+from optimizer.learned.model import LearnedModel
+from optimizer.learned.sampling import block_inputs
+from optimizer.learned.scoring import NumpyMLP, QueryScorer
+from optimizer.learned.states import Pair, contract, legal_pairs
+from optimizer.plan import Join, Leaf, Plan
+from rl import configure_blas_threads, configure_torch_threads
+
+
+@dataclass(frozen=True)
+class LearnedPlan:
+    plan: Plan
+    planning_s: float
+
+
+@dataclass(frozen=True)
+class _Beam:
+    """A partial plan: its vertices, their sub-plans, the legal pairs between them, and the cost of the joins done."""
+
+    vertices: tuple[int, ...]
+    plans: dict[int, Plan]
+    pairs: list[Pair]
+    cost: float
+
+    def child(
+        self, graph: QueryGraph, left: int, right: int, join_cost: float, vertices: tuple[int, ...] | None = None
+    ) -> _Beam:
+        """The partial plan after contracting (left, right); its legal pairs are updated, not re-enumerated.
+
+        ``vertices`` is `contract` of this beam's vertices by the pair, when the caller has it already.
+        """
+        joined = left | right
+        plans = dict(self.plans)
+        plans[joined] = Join(plans.pop(left), plans.pop(right))
+        reach = graph.neighbours(joined)
+        near = [v for v in self.vertices if v & reach and v != left and v != right]
+        pairs = [p for p in self.pairs if not (p[0] & joined or p[1] & joined)]
+        pairs += [(joined, v) for v in near] + [(v, joined) for v in near]
+        if vertices is None:
+            vertices = contract(self.vertices, left, right)
+        return _Beam(vertices, plans, pairs, self.cost + join_cost)
+
+
+class LearnedPlanner:
+    """Greedy descent (or a beam search) on predicted Q, with one batched scoring pass per contraction step.
+
+    A candidate's features, and so its Q, depend only on its two input masks and the query (the state
+    vector A_G is fixed per query), so a pair that survives a contraction keeps its Q, and every beam
+    shares one table of them: each step scores only the pairs that involve a vertex just formed.
+    Scoring runs the network's weights in numpy with the first layer split by feature block
+    (`optimizer.learned.scoring`), which plans as the torch forward pass on the full vectors does.
+
+    ``beam_width`` (default: the model's ``config.beam_width``, stored in its manifest) > 1 keeps that
+    many partial plans per depth and returns the cheapest complete one, or the greedy plan when that is
+    cheaper, under the model's cost model.
+    """
+
+    name = "learned"
+
+    def __init__(self, model: LearnedModel, beam_width: int | None = None) -> None:
+        configure_torch_threads()
+        configure_blas_threads()
+        self.model = model
+        self.beam_width = model.config.beam_width if beam_width is None else beam_width
+        if self.beam_width < 1:
+            raise ValueError(f"beam_width must be >= 1, got {self.beam_width}")
+        self._mlp = NumpyMLP.from_policy(model.policy)
+        self._sign = 1.0 if model.policy.sense == "min" else -1.0  # searches minimise sign * Q
+
+    def plan(self, ctx: PlanningContext) -> LearnedPlan:
+        start_time = time.perf_counter()
+        graph, featurizer, model = ctx.graph, self.model.featurizer, self.model.cost_model
+        if len(graph.components()) != 1:
+            raise ValueError("the join graph is disconnected; DQ plans one connected graph")
+        enc = featurizer.encode(graph, [ctx.selection_factor(i) for i in range(graph.n)])
+        scorer = QueryScorer(featurizer, self._mlp, enc)
+        q_of: dict[Pair, float] = {}
+
+        def score(pairs: Iterable[Pair]) -> None:
+            new = list(dict.fromkeys(pair for pair in pairs if pair not in q_of))
+            if new:
+                scores = scorer.score(new, *block_inputs(featurizer, ctx, model, new))
+                q_of.update(zip(new, (self._sign * scores).tolist(), strict=True))
+
+        leaves = tuple(1 << i for i in range(graph.n))
+        start = _Beam(leaves, {v: Leaf(i) for i, v in enumerate(leaves)}, legal_pairs(graph, leaves), 0.0)
+        greedy, first_q, costed = start, math.nan, self.beam_width > 1
+        while len(greedy.vertices) > 1:
+            score(greedy.pairs)
+            left, right = min(greedy.pairs, key=q_of.__getitem__)  # first of equals: best_index's tie rule
+            first_q = q_of[left, right] if greedy is start else first_q
+            greedy = greedy.child(graph, left, right, model.join(ctx, left, right) if costed else 0.0)
+        best = greedy
+        if costed and graph.n > 2:
+            best = min(self._beam(ctx, start, score, q_of, greedy.cost / _exp(first_q)), greedy, key=_cost)
+        return LearnedPlan(best.plans[best.vertices[0]], time.perf_counter() - start_time)
+
+    def _beam(
+        self, ctx: PlanningContext, start: _Beam, score: Callable[[Iterable[Pair]], None], q_of: dict[Pair, float],
+        scale: float,
+    ) -> _Beam:  # fmt: skip
+        """The cheapest complete plan of a beam search ranking children by cost so far + predicted cost-to-go.
+
+        Q is log((J(c) + V(c(G))) / V(G_0)) for the query's start state G_0 (`q_targets`, "query"), so the
+        predicted total of taking c in a beam is its cost so far plus V(G_0) * exp(Q). V(G_0) is estimated
+        from the greedy plan (its cost over exp(Q) of its first step), which keeps the ranking in cost units.
+        Two children that reach the same set of vertices have the same future: only the first ranked is kept.
+        """
+        graph, model = ctx.graph, self.model.cost_model
+        beams = [start]
+        while len(beams[0].vertices) > 1:
+            pairs = [pair for beam in beams for pair in beam.pairs]
+            score(pairs)
+            owner = [k for k, beam in enumerate(beams) for _ in beam.pairs]
+            q = np.clip(np.fromiter((q_of[p] for p in pairs), dtype=np.float64, count=len(pairs)), -700.0, 700.0)
+            keys = np.array([beam.cost for beam in beams])[owner] + scale * np.exp(q)
+            kept: dict[tuple[int, ...], _Beam] = {}
+            for k in np.argsort(keys, kind="stable").tolist():
+                (left, right), parent = pairs[k], beams[owner[k]]
+                vertices = contract(parent.vertices, left, right)
+                if vertices not in kept:
+                    kept[vertices] = parent.child(graph, left, right, model.join(ctx, left, right), vertices)
+                    if len(kept) == self.beam_width:
+                        break
+            beams = list(kept.values())
+        return min(beams, key=_cost)
+
+    def enumerator(self) -> Enumerator:
+        """This planner in the classical enumerators' calling convention (ctx, cost model, seed) -> Plan."""
+
+        def search(ctx: PlanningContext, model: CostModel, seed: int = 0) -> Plan:
+            if model.name != self.model.cost_model.name:
+                raise ValueError(
+                    f"this model was trained for cost model {self.model.cost_model.name!r}, not {model.name!r}"
+                )
+            return self.plan(ctx).plan
+
+        return search
+
+
+def _cost(beam: _Beam) -> float:
+    return beam.cost
+
+
+def _exp(q: float) -> float:
+    """exp of a predicted log-cost, clipped so an untrained network's outputs cannot overflow."""
+    return math.exp(min(max(q, -700.0), 700.0))
