@@ -18,6 +18,7 @@ from pathlib import Path
 
 import psycopg
 import pytest
+import torch
 from hypothesis import settings as hypothesis_settings
 
 from connectors import Settings
@@ -32,6 +33,11 @@ pytest_plugins = ["tests.workload_fixtures"]
 # otherwise pass or fail by luck). A test's own @settings still sets max_examples and health checks.
 hypothesis_settings.register_profile("rlqopt", deadline=None, derandomize=True, print_blob=True)
 hypothesis_settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "rlqopt"))
+
+# Learned models must train to the same weights whichever tests ran before: the thread count changes how
+# float reductions are split (a toy DQN test passed alone at 2 threads and failed after one that set 1).
+torch.set_num_threads(1)
+torch.use_deterministic_algorithms(True)
 
 
 def _reachable(dsn: str) -> bool:

@@ -140,7 +140,7 @@ def test_variable_candidate_sets_learn_shortest_path_costs_to_go() -> None:
             done = not EDGES[u]
             nxt = None if done else pair_features(one_hot(u, N_NODES), dag_candidates(u)).numpy()
             buffer.add(pairs[k].numpy(), w, done, nxt)
-    algo.train(buffer, 3000, rng)
+    algo.train(buffer, 5000, rng)  # bootstrapped gamma=1 targets: 3000 steps left node 2 off by 0.11
     dist = dag_distance()
     for v, out in EDGES.items():
         if not out:
