@@ -19,10 +19,10 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from connectors.base import Connector, ConnectorError
 from connectors.quoting import quote_ident
 
-_KEY = re.compile(
-    r"^ALTER TABLE (?P<table>\w+) ADD (?P<constraint>(PRIMARY|FOREIGN) KEY .+)$", re.IGNORECASE | re.DOTALL
-)
-_CREATE = re.compile(r"^CREATE TABLE (?P<table>\w+) \((?P<body>.*)\)$", re.IGNORECASE | re.DOTALL)
+# A table as DDL names it: a bare word, or a quoted identifier (a generated user schema's "PostLinks").
+_TABLE = r'(?P<table>\w+|"(?:[^"]|"")+")'
+_KEY = re.compile(rf"^ALTER TABLE {_TABLE} ADD (?P<constraint>(PRIMARY|FOREIGN) KEY .+)$", re.IGNORECASE | re.DOTALL)
+_CREATE = re.compile(rf"^CREATE TABLE {_TABLE} \((?P<body>.*)\)$", re.IGNORECASE | re.DOTALL)
 
 
 def statements(path: Path) -> list[str]:
@@ -54,18 +54,22 @@ class Schema:
         return list(self.creates)
 
     def creates_with_keys(self) -> dict[str, str]:
-        """CREATE TABLE statements with every key of keys.sql folded in as a table constraint."""
+        """CREATE TABLE statements with every key of keys.sql folded in as a table constraint.
+
+        A key statement names its table as the CREATE statement writes it, which is not always the
+        catalog name `creates` is keyed by (a quoted ``"PostLinks"`` is stored ``PostLinks``)."""
+        written = {_CREATE.match(stmt)["table"]: table for table, stmt in self.creates.items()}  # type: ignore[index]
         extra: dict[str, list[str]] = {t: [] for t in self.creates}
         for stmt in self.keys:
             match = _KEY.match(stmt)
-            if match is None or match["table"] not in extra:
+            if match is None or match["table"] not in written:
                 raise ConnectorError(f"keys.sql: cannot fold into CREATE TABLE: {stmt[:80]!r}")
-            extra[match["table"]].append(match["constraint"])
+            extra[written[match["table"]]].append(match["constraint"])
         folded = {}
         for table, stmt in self.creates.items():
-            body = _CREATE.match(stmt)["body"].rstrip()  # type: ignore[index]
-            parts = ",\n    ".join([body, *extra[table]])
-            folded[table] = f"CREATE TABLE {table} ({parts}\n)"
+            create = _CREATE.match(stmt)
+            parts = ",\n    ".join([create["body"].rstrip(), *extra[table]])  # type: ignore[index]
+            folded[table] = f"CREATE TABLE {create['table']} ({parts}\n)"  # type: ignore[index]
         return folded
 
 

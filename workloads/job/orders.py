@@ -71,9 +71,11 @@ def with_join_order(graph: JoinGraph, order: list[str], dialect: Dialect = "post
     if sorted(order) != sorted(graph.relations):
         raise ValueError(f"order {order} does not list the query's relations {sorted(graph.relations)}")
 
+    # The FROM list's own table nodes, so a quoted name ("PostLinks") stays quoted.
+    sources = {t.alias_or_name: t for t in graph.select.find_all(exp.Table)}
+
     def table(alias: str) -> exp.Expr:
-        name = graph.relations[alias]
-        return exp.to_table(name).as_(alias) if alias != name else exp.to_table(name)
+        return sources[alias].copy()
 
     tree = graph.select.copy()
     tree.set("from_", exp.From(this=table(order[0])))
