@@ -8,15 +8,22 @@ so the cost of serialising is small for the analytic queries this backend is for
 
 Results are text format only; catalog queries get the small shims psql needs to
 connect and list tables (``\\dt``).
+
+Because statements queue behind each other, one that nobody waits for any more must
+stop: a statement whose client went away is interrupted, and so is one running past the
+session's ``statement_timeout`` (which DuckDB does not have, so the proxy keeps it) or
+one whose client sent a CancelRequest (see `_Statement`).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import re
 import threading
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -63,10 +70,95 @@ _SQLSTATE = {
 }
 
 
+# PostgreSQL's `statement_timeout`, kept by the proxy: SET [SESSION] ... =/TO value|DEFAULT, RESET, SHOW.
+_TIMEOUT_COMMAND = re.compile(
+    r"^\s*(?:SET\s+(?:SESSION\s+)?statement_timeout\s*(?:=|\bTO\b)\s*(?P<value>'(?:[^']|'')*'|[^\s;']+)"
+    r"|(?P<verb>RESET|SHOW)\s+statement_timeout)\s*;?\s*$",
+    re.I,
+)
+_TIME_VALUE = re.compile(r"\s*([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)\s*([a-zA-Z]*)\s*")
+_MS_PER_UNIT = {"us": 0.001, "ms": 1, "s": 1000, "min": 60_000, "h": 3_600_000, "d": 86_400_000}
+_TIMEOUT_MAX_MS = 2**31 - 1
+_TIMEOUT_COLUMN = Column("statement_timeout", duck_values.TEXT)
+# Why a statement was interrupted, worded as PostgreSQL words it (the last one no client reads).
+_STOPPED = {
+    "timeout": "canceling statement due to statement timeout",
+    "cancel": "canceling statement due to user request",
+    "closed": "canceling statement because its session ended",
+}
+_INTERRUPT_AGAIN_S = 0.1
+
+
 class SQLFailure(Exception):
     def __init__(self, message: str, code: str) -> None:
         super().__init__(message)
         self.code = code
+
+
+def _timeout_ms(value: str) -> int:
+    """A `statement_timeout` value as PostgreSQL reads it: milliseconds, or a number with a time unit, rounded."""
+    found = _TIME_VALUE.fullmatch(value)
+    if found is None or (found.group(2) and found.group(2) not in _MS_PER_UNIT):
+        raise SQLFailure(f'invalid value for parameter "statement_timeout": "{value}"', "22023")
+    exact = float(found.group(1)) * _MS_PER_UNIT[found.group(2) or "ms"]
+    if abs(exact) > 2**31:  # not an integer any more, as PostgreSQL puts it
+        raise SQLFailure(f'invalid value for parameter "statement_timeout": "{value}"', "22023")
+    ms = round(exact)
+    if not 0 <= ms <= _TIMEOUT_MAX_MS:
+        raise SQLFailure(
+            f'{ms} ms is outside the valid range for parameter "statement_timeout" (0 .. {_TIMEOUT_MAX_MS})', "22023"
+        )
+    return ms
+
+
+def _show_ms(ms: int) -> str:
+    """How PostgreSQL's SHOW prints a value in milliseconds: in the largest unit that divides it."""
+    if ms == 0:
+        return "0"
+    for unit in ("d", "h", "min", "s"):
+        if ms % _MS_PER_UNIT[unit] == 0:
+            return f"{ms // int(_MS_PER_UNIT[unit])}{unit}"
+    return f"{ms}ms"
+
+
+class _Statement:
+    """One session's statement in the worker thread, and the only way to interrupt it.
+
+    DuckDB's `interrupt()` acts on whatever the cursor is doing when it arrives: one that
+    lands before the query has started is forgotten (the flag is reset at each query's
+    start), and one that lands between queries would hit the next one, such as the restore
+    of a forced join order, whose failure would leave that global setting forced. So the
+    reason is recorded first, the cursor is interrupted only while the client's own query
+    runs (`running`), and the event loop repeats `stop` until the worker is done; a statement
+    stopped before it got the backend's lock never starts.
+    """
+
+    def __init__(self, cursor: duckdb.DuckDBPyConnection) -> None:
+        self.cursor = cursor
+        self._guard = threading.Lock()
+        self._running = False
+        self.stopped: str | None = None  # a key of _STOPPED
+
+    def stop(self, reason: str) -> None:
+        with self._guard:
+            if self.stopped is None:
+                self.stopped = reason
+            if self._running:
+                self.cursor.interrupt()
+
+    @contextlib.contextmanager
+    def running(self) -> Iterator[None]:
+        with self._guard:
+            if self.stopped is not None:
+                raise SQLFailure(_STOPPED[self.stopped], "57014")
+            self._running = True
+        try:
+            yield
+        except duckdb.InterruptException:
+            raise SQLFailure(_STOPPED[self.stopped or "cancel"], "57014") from None
+        finally:
+            with self._guard:
+                self._running = False
 
 
 @dataclass
@@ -77,13 +169,21 @@ class _Result:
 
 
 @dataclass(frozen=True)
+class _Local:
+    """A session command the proxy answers itself (DuckDB would reject it), applied when it is executed."""
+
+    run: Callable[[], _Result]
+    columns: list[Column] | None = None  # what Describe reports before it runs
+
+
+@dataclass(frozen=True)
 class _Plan:
-    """How to run one statement: `local_tag` marks session commands the proxy answers itself."""
+    """How to run one statement: in DuckDB, or answered by the proxy itself (`local`)."""
 
     sql: str
     kind: str
     forced: bool = False
-    local_tag: str | None = None
+    local: _Local | None = None
 
 
 @dataclass
@@ -106,6 +206,7 @@ class _SessionState:
     status: str = "I"
     skipping: bool = False  # after an error in the extended protocol, until Sync
     enabled: bool = True
+    statement_timeout_ms: int = 0  # per session and not transactional (SET LOCAL is not recognised)
 
 
 def _tag(kind: str, sql: str, rows: int) -> str:
@@ -153,11 +254,8 @@ class DuckBackend:
         cursor = self._conn.cursor()
         with contextlib.suppress(duckdb.Error):
             cursor.execute("CREATE TEMP MACRO pg_get_userbyid(role_oid) AS 'duckdb'")
-
-        async def cancel() -> None:
-            cursor.interrupt()
-
-        key = registry.register(cancel)
+        session = _DuckSession(self, cursor, client)
+        key = registry.register(session.cancel)
         try:
             user = params.get("user", "duckdb")
             out = [wire.authentication_ok()]
@@ -165,15 +263,16 @@ class DuckBackend:
             out += [wire.parameter_status("session_authorization", user), wire.backend_key_data(*key)]
             out.append(wire.ready_for_query("I"))
             client.write(b"".join(out))
-            await _DuckSession(self, cursor, client).run()
+            await session.run()
         finally:
             registry.drop(key)
             cursor.close()
 
     # -- statement execution (worker thread) --------------------------------------
 
-    def run(self, cursor: duckdb.DuckDBPyConnection, sql: str, kind: str, params: list[Any], forced: bool) -> _Result:
+    def run(self, statement: _Statement, sql: str, kind: str, params: list[Any], forced: bool) -> _Result:
         sql = _USERBYID.sub("pg_get_userbyid(", sql)
+        cursor = statement.cursor
         with self._lock:
             previous = None
             try:
@@ -181,15 +280,17 @@ class DuckBackend:
                     row = cursor.execute("SELECT current_setting('disabled_optimizers')").fetchone()
                     previous = str(row[0]) if row and row[0] else ""
                     cursor.execute(f"SET disabled_optimizers = '{_FORCED_OPTIMIZERS}'")
-                cur = cursor.execute(sql, params or None)
-                if cur.description is None or kind not in _ROWS:
-                    counted = cur.fetchall() if cur.description is not None else []
-                    count = int(counted[0][0]) if kind in _COUNTED and counted else 0
+                with statement.running():
+                    cur = cursor.execute(sql, params or None)
+                    description = cur.description
+                    fetched = cur.fetchall() if description is not None else []
+                if description is None or kind not in _ROWS:
+                    count = int(fetched[0][0]) if kind in _COUNTED and fetched else 0
                     return _Result(None, [], _tag(kind, sql, count))
                 columns = [
-                    Column(d[0], oid := duck_values.type_oid(d[1]), duck_values.type_size(oid)) for d in cur.description
+                    Column(d[0], oid := duck_values.type_oid(d[1]), duck_values.type_size(oid)) for d in description
                 ]
-                rows = [wire.data_row(duck_values.to_text(v) for v in r) for r in cur.fetchall()]
+                rows = [wire.data_row(duck_values.to_text(v) for v in r) for r in fetched]
                 return _Result(columns, rows, _tag(kind, sql, len(rows)))
             except duckdb.Error as exc:
                 raise _failure(exc) from None
@@ -199,7 +300,9 @@ class DuckBackend:
                         cursor.execute("SET disabled_optimizers = " + "'" + previous.replace("'", "''") + "'")
 
     def describe(self, cursor: duckdb.DuckDBPyConnection, plan: _Plan) -> list[Column] | None:
-        if plan.kind not in _ROWS or plan.local_tag is not None:
+        if plan.local is not None:
+            return plan.local.columns
+        if plan.kind not in _ROWS:
             return None
         count = max((int(n) for n in _PARAM.findall(plan.sql)), default=0)
         with self._lock:
@@ -216,6 +319,7 @@ class _DuckSession:
         self._cursor = cursor
         self._client = client
         self._s = _SessionState()
+        self._cancel_requested: asyncio.Future[None] | None = None  # while a statement runs in DuckDB
 
     async def run(self) -> None:
         buf = FrameBuffer(max_length=self._b._max, allowed=wire.FRONTEND_TYPES)
@@ -235,13 +339,42 @@ class _DuckSession:
                     self._client.write(b"".join(out))
             await self._client.drain()
 
+    async def cancel(self) -> None:
+        """The action for this session's cancel key: stop the statement running now, if any (PostgreSQL's rule)."""
+        if self._cancel_requested is not None and not self._cancel_requested.done():
+            self._cancel_requested.set_result(None)
+
     async def _execute(self, plan: _Plan, params: list[Any]) -> _Result:
         self._b._metrics.add(queries=1)
-        if plan.local_tag is not None:
-            return _Result(None, [], plan.local_tag)
-        return await asyncio.get_running_loop().run_in_executor(
-            None, self._b.run, self._cursor, plan.sql, plan.kind, params, plan.forced
-        )
+        if plan.local is not None:
+            return plan.local.run()
+        loop = asyncio.get_running_loop()
+        statement = _Statement(self._cursor)
+        work = loop.run_in_executor(None, self._b.run, statement, plan.sql, plan.kind, params, plan.forced)
+        requested = self._cancel_requested = loop.create_future()
+        assert self._client.closed is not None
+        timeout_ms = self._s.statement_timeout_ms
+        reason = "closed"  # unless the wait below says otherwise: the session is being torn down
+        try:
+            await asyncio.wait(
+                [work, requested, self._client.closed],
+                timeout=timeout_ms / 1000 if timeout_ms else None,
+                return_when=asyncio.FIRST_COMPLETED,
+            )
+            reason = "cancel" if requested.done() else "closed" if self._client.is_closed else "timeout"
+        finally:
+            self._cancel_requested = None
+            if not work.done():
+                if reason == "closed":
+                    self._b._metrics.add(disconnect_cancels=1)
+                    log.info("a DuckDB session ended with a statement running: interrupting it")
+                while not work.done():
+                    statement.stop(reason)
+                    await asyncio.wait([work], timeout=_INTERRUPT_AGAIN_S)
+        if self._client.is_closed:  # nobody is left to answer: the session ends here, before any pipelined rest
+            work.exception()  # retrieved, so asyncio does not report a failure no client will read
+            raise ConnectionResetError("the client went away during a statement")
+        return work.result()
 
     async def _plan(self, sql: str, *, allow_params: bool) -> _Plan:
         """How to run one statement's text: as is, rewritten with a forced join order, or answered here."""
@@ -266,17 +399,40 @@ class _DuckSession:
         """Session commands answered by the proxy itself (DuckDB would reject them)."""
         switch = session_switch(sql)
         if switch is not None:  # the switch is the proxy's own; DuckDB has no such setting
-            self._s.enabled = switch
-            return _Plan(sql, "SET", local_tag="SET")
+            return _Plan(sql, "SET", local=_Local(functools.partial(self._switch, switch)))
         deallocate = _DEALLOCATE.match(sql)
         if deallocate is not None:  # drivers (psycopg on rollback) send this; prepared statements live here
-            name = deallocate.group(1)
-            if name.upper() == "ALL":
-                self._s.statements.clear()
-            else:
-                self._s.statements.pop(name, None)
-            return _Plan(sql, "DEALLOCATE", local_tag="DEALLOCATE ALL" if name.upper() == "ALL" else "DEALLOCATE")
-        return None
+            return _Plan(sql, "DEALLOCATE", local=_Local(functools.partial(self._deallocate, deallocate.group(1))))
+        timeout = _TIMEOUT_COMMAND.match(sql)
+        if timeout is None:
+            return None
+        verb = (timeout.group("verb") or "SET").upper()
+        if verb == "SHOW":
+            return _Plan(sql, verb, local=_Local(self._show_timeout, [_TIMEOUT_COLUMN]))
+        return _Plan(sql, verb, local=_Local(functools.partial(self._set_timeout, verb, timeout.group("value"))))
+
+    def _switch(self, enabled: bool) -> _Result:
+        self._s.enabled = enabled
+        return _Result(None, [], "SET")
+
+    def _deallocate(self, name: str) -> _Result:
+        if name.upper() == "ALL":
+            self._s.statements.clear()
+            return _Result(None, [], "DEALLOCATE ALL")
+        self._s.statements.pop(name, None)
+        return _Result(None, [], "DEALLOCATE")
+
+    def _set_timeout(self, tag: str, value: str | None) -> _Result:
+        """SET (a number, a quoted string with a unit, or DEFAULT) or RESET (`value` None)."""
+        if value is None or value.upper() == "DEFAULT":
+            ms = 0
+        else:
+            ms = _timeout_ms(value[1:-1].replace("''", "'") if value.startswith("'") else value)
+        self._s.statement_timeout_ms = ms
+        return _Result(None, [], tag)
+
+    def _show_timeout(self) -> _Result:
+        return _Result([_TIMEOUT_COLUMN], [wire.data_row([_show_ms(self._s.statement_timeout_ms).encode()])], "SHOW")
 
     def _track_transaction(self, sql: str, kind: str, failed: bool) -> None:
         """ReadyForQuery status as PostgreSQL would report it: an error inside a transaction leaves it failed."""
@@ -369,7 +525,10 @@ class _DuckSession:
                     raise SQLFailure(f'prepared statement "{name}" does not exist', "26000")
                 count = max((int(n) for n in _PARAM.findall(prepared.plan.sql)), default=0)
                 oids = [prepared.param_oids[i] if i < len(prepared.param_oids) else 25 for i in range(count)]
-                columns = self._b.describe(self._cursor, prepared.plan)
+                # On a worker thread: the backend's lock may be held by another session's statement.
+                columns = await asyncio.get_running_loop().run_in_executor(
+                    None, self._b.describe, self._cursor, prepared.plan
+                )
                 return [wire.parameter_description(oids), wire.row_description(columns) if columns else wire.NO_DATA]
             portal = await self._run_portal(name)
             assert portal.result is not None

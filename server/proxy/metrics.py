@@ -27,6 +27,8 @@ class ProxyMetrics:
     sessions_opened: int = 0
     sessions_active: int = 0
     cancels: int = 0
+    # Statements cancelled (PostgreSQL) or interrupted (DuckDB) because their session ended mid-statement.
+    disconnect_cancels: int = 0
     planning_s_total: float = 0.0
     fallback_reasons: Counter[str] = field(default_factory=Counter)
     # Live counters of the C relay (`RelayOffload.counters`): its queries and server errors are added in.
@@ -54,6 +56,7 @@ class ProxyMetrics:
                 "sessions_opened": self.sessions_opened,
                 "sessions_active": self.sessions_active,
                 "cancels": self.cancels,
+                "disconnect_cancels": self.disconnect_cancels,
                 "planning_s_total": self.planning_s_total,
                 "fallback_reasons": dict(self.fallback_reasons),
             }

@@ -172,10 +172,36 @@ class PostgresSession:
                 task.cancel()
             if self._stall is not None:
                 self._stall.cancel()
-            self._registry.drop(self.key)
-            self._up.write(wire.message(b"X"))
-            self._up.close()
-            await self._up.wait_closed()
+            try:
+                await self._cancel_abandoned()
+            finally:
+                self._registry.drop(self.key)
+                self._up.write(wire.message(b"X"))
+                self._up.close()
+                await self._up.wait_closed()
+
+    async def _cancel_abandoned(self) -> None:
+        """Cancel what the upstream is still working on when the session ends without the client's Terminate.
+
+        PostgreSQL notices a closed client socket only when it next writes to it, so a statement
+        whose client died (or was cut off by the proxy) would otherwise run to completion
+        (a `pg_sleep`, a long report) while holding its locks. A Terminate is different: the
+        server runs everything sent before it, as it would without the proxy. The counters are
+        the fast mode's, the C relay's as handed back, or the tracking queue.
+        """
+        terminated = self._ended is not None and self._ended.done() and self._ended.result() is None
+        owed = self._pending or self._syncs_out or self._unsynced
+        if terminated or not owed or self.key is None or self._up.is_closed:
+            return
+        action = self._registry.lookup(*self.key)
+        if action is None:
+            return
+        self._metrics.add(disconnect_cancels=1)
+        log.info("a session on %s ended with a statement in flight: sent the backend its CancelRequest", self.database)
+        try:
+            await action()
+        except (OSError, TimeoutError) as exc:
+            log.warning("could not cancel the statement of a session on %s that ended: %s", self.database, exc)
 
     def _end(self, failure: BaseException | None = None) -> None:
         if self._ended is not None and not self._ended.done():
