@@ -206,7 +206,7 @@ class _SessionState:
     status: str = "I"
     skipping: bool = False  # after an error in the extended protocol, until Sync
     enabled: bool = True
-    statement_timeout_ms: int = 0  # per session and not transactional (SET LOCAL is not recognised)
+    statement_timeout_ms: int = 0  # per session and not transactional (DuckDB has no SET LOCAL)
 
 
 def _tag(kind: str, sql: str, rows: int) -> str:
