@@ -86,12 +86,32 @@ class ColumnStats:
     null_frac: float
 
 
+TableVersion = tuple[Any, ...]
+"""A cheap fingerprint of a table's state (sizes, analyse times): it differs once the table's statistics would."""
+
+
+@dataclass(frozen=True)
+class TableSample:
+    """A bounded sample of a table, kept by the engine under `relation` (an unqualified name) for estimators."""
+
+    relation: str
+    rows: int
+
+
 @dataclass(frozen=True)
 class TableStats:
+    """A table's row count, per-column NDV and null fraction (keyed by stored column name), and indexed columns.
+
+    `columns` may lack a column the engine keeps no statistics for. `version` is the table's
+    `Connector.table_version` when these were read; `sample` is set where the engine keeps one (DuckDB).
+    """
+
     table: str
     rows: int
     columns: dict[str, ColumnStats]
     indexed_columns: frozenset[str]
+    version: TableVersion = ()
+    sample: TableSample | None = None
 
 
 @runtime_checkable
@@ -99,7 +119,10 @@ class Connector(Protocol):
     """What rlqopt needs from a SQL engine.
 
     Methods take SQL text plus positional `params` (``%s`` placeholders on both
-    engines) so user values never get spliced into SQL.
+    engines) so user values never get spliced into SQL. Every call runs under a
+    statement timeout (the connector's `statement_timeout_s`, from
+    `Settings.statement_timeout_s`, or the `timeout_s` a method takes) and raises
+    `QueryTimeout` past it, with the statement cancelled and the connection usable.
     """
 
     dialect: Dialect
@@ -130,10 +153,29 @@ class Connector(Protocol):
 
     def run_with_join_order(self, sql: str, timeout_s: float | None = None) -> QueryResult: ...
 
-    def stats(self, table: str) -> TableStats: ...
+    def stats(self, table: str) -> TableStats:
+        """From the engine's own statistics and bounded samples: never a scan of the whole table."""
+        ...
+
+    def exact_stats(self, table: str) -> TableStats:
+        """Counted over every row (a full scan): for harnesses that need exact numbers, never for serving."""
+        ...
+
+    def table_version(self, table: str) -> TableVersion:
+        """One catalog query, no scan; compare two to learn whether `stats` would change."""
+        ...
 
     def tables(self) -> list[str]: ...
 
-    def columns(self, table: str) -> list[tuple[str, str]]: ...
+    def table_name(self, name: str) -> str | None:
+        """The stored name of the table or view that `name` binds to as a quoted identifier, else None.
+
+        `name` may be schema-qualified (``schema.table``); see `connectors.identifiers` for the rules.
+        """
+        ...
+
+    def columns(self, table: str) -> list[tuple[str, str]]:
+        """(stored name, type) of each column of the table `table` binds to as a quoted identifier."""
+        ...
 
     def close(self) -> None: ...

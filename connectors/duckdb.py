@@ -2,11 +2,30 @@
 
 A DuckDB connection is not safe to use from several threads at once, so every
 call holds one lock; `interrupt()` is the exception DuckDB makes for
-cancelling from another thread, which is how timeouts work here.
+cancelling from another thread, which is how every call's timeout works here.
+
+Statistics without a scan: `duckdb_tables().estimated_size` for rows (storage
+metadata; it still counts deleted rows until DuckDB compacts them), and a system
+sample of about `SAMPLE_ROWS` rows, kept as a temporary table for estimators,
+for null fractions and NDVs. System sampling reads only the vectors it picks;
+reservoir (``n ROWS``) and Bernoulli sampling read the whole table, and so does
+``count(DISTINCT ...)``. Measured on a 5,000,000-row table with EXPLAIN ANALYZE:
+a 1% system sample scans 59,392 rows, ``stats(col) ... LIMIT 1`` 2,048, a
+10,000-row reservoir sample and ``count(DISTINCT k)`` 5,000,000 each.
+
+NDVs: the sample's Haas-Stokes estimate (`sample_ndv`, what PostgreSQL's ANALYZE
+uses), unless the ``stats()`` scalar's ``approx_unique`` (a HyperLogLog DuckDB
+keeps per column as rows are written) finds more than twice as many. System
+sampling takes whole 2,048-row vectors, so a column whose values come in runs
+(``i // 100``) shows the sample a few values many times, and only the HLL sees
+the rest; elsewhere the HLL is the coarser of the two (measured on 2,000,000
+rows: 1,249 for 1,000 values, 346,146 for 199,987, where the sample gave 1,000
+and 189,333).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 import threading
@@ -28,14 +47,24 @@ from connectors.base import (
     QueryError,
     QueryResult,
     QueryTimeout,
+    TableSample,
     TableStats,
+    TableVersion,
     TimedRun,
     UnknownTableError,
 )
+from connectors.identifiers import Names
 from connectors.plan_tree import duckdb_estimates, duckdb_join_tree
 from connectors.quoting import quote_ident, quote_literal, quote_qualified
+from connectors.settings import get_settings
 
 _FORCED_OPTIMIZERS = ("join_order", "build_side_probe_side")
+# Rows a statistics sample aims for: enough to count a predicate's selectivity down to about 1e-4,
+# few enough that taking it costs a handful of vectors whatever the table's size.
+SAMPLE_ROWS = 20_000
+_SAMPLE_SEED = 7
+# The first column an index expression names, quoted ("...", quotes doubled) or not.
+_FIRST_NAME = re.compile(r'"((?:[^"]|"")+)"|([A-Za-z_][A-Za-z0-9_$]*)')
 
 
 def _placeholders(sql_text: str, params: Params) -> str:
@@ -43,10 +72,26 @@ def _placeholders(sql_text: str, params: Params) -> str:
     return sql_text.replace("%s", "?") if params else sql_text
 
 
+def sample_ndv(nonnull: int, distinct: int, once: int, total: float) -> int:
+    """Haas and Stokes' Duj1: NDV of `total` non-NULL values from a sample of `nonnull`, in which `distinct`
+    values occur and `once` of them exactly once. A sample of every value gives `distinct` itself."""
+    if nonnull == 0 or total <= nonnull:
+        return distinct
+    estimate = nonnull * distinct / (nonnull - once + once * nonnull / total)
+    return round(min(total, max(distinct, estimate)))
+
+
+def _sample_name(table: str) -> str:
+    """The temporary table holding `table`'s statistics sample (temporary tables are private to a connection)."""
+    return "__rlqopt_sample_" + hashlib.sha1(table.encode()).hexdigest()[:12]
+
+
 class DuckDBConnector:
     dialect: Dialect = "duckdb"
 
-    def __init__(self, path: str | Path = ":memory:", *, read_only: bool = False) -> None:
+    def __init__(
+        self, path: str | Path = ":memory:", *, read_only: bool = False, statement_timeout_s: float | None = None
+    ) -> None:
         target = str(path)
         if target != ":memory:":
             parent = Path(target).parent
@@ -59,6 +104,9 @@ class DuckDBConnector:
         except duckdb.Error as exc:
             raise ConfigError(f"cannot open DuckDB database {target!r}: {exc}") from None
         self.path = target
+        self.statement_timeout_s = (
+            get_settings().statement_timeout_s if statement_timeout_s is None else statement_timeout_s
+        )
         self._lock = threading.RLock()
 
     # -- plumbing ---------------------------------------------------------
@@ -69,25 +117,42 @@ class DuckDBConnector:
         except duckdb.Error as exc:
             raise QueryError(str(exc).strip(), sql_text) from exc
 
-    @staticmethod
-    def _result(cur: duckdb.DuckDBPyConnection) -> QueryResult:
+    def _query(self, sql_text: str, params: Params = None) -> QueryResult:
+        cur = self._run(sql_text, params)
         if cur.description is None:
             return QueryResult([], [])
-        return QueryResult([d[0] for d in cur.description], [tuple(r) for r in cur.fetchall()])
+        try:  # an interrupt can arrive while rows are fetched, too
+            rows = [tuple(r) for r in cur.fetchall()]
+        except duckdb.Error as exc:
+            raise QueryError(str(exc).strip(), sql_text) from exc
+        return QueryResult([d[0] for d in cur.description], rows)
+
+    def _one(self, sql_text: str, params: Params = None) -> tuple[Any, ...]:
+        rows = self._query(sql_text, params).rows
+        assert rows, sql_text
+        return rows[0]
 
     @contextmanager
-    def _deadline(self, sql_text: str, timeout_s: float | None) -> Iterator[None]:
-        """Interrupt the running statement after `timeout_s` and raise `QueryTimeout`."""
-        if timeout_s is None:
+    def _call(self, sql_text: str, timeout_s: float | None = None) -> Iterator[None]:
+        """Hold the connection for one call, interrupting it past `timeout_s` (default: the connector's)."""
+        with self._lock, self._deadline(sql_text, self.statement_timeout_s if timeout_s is None else timeout_s):
             yield
-            return
+
+    @contextmanager
+    def _deadline(self, sql_text: str, timeout_s: float) -> Iterator[None]:
+        """Interrupt the running statement after `timeout_s` and raise `QueryTimeout`."""
         fired = threading.Event()
+        finished = threading.Event()
+        guard = threading.Lock()  # a timer firing as the call ends must not interrupt the next call
 
         def fire() -> None:
-            fired.set()
-            self._conn.interrupt()
+            with guard:
+                if not finished.is_set():
+                    fired.set()
+                    self._conn.interrupt()
 
         timer = threading.Timer(timeout_s, fire)
+        timer.daemon = True
         timer.start()
         try:
             yield
@@ -96,6 +161,8 @@ class DuckDBConnector:
                 raise QueryTimeout(timeout_s, sql_text) from exc
             raise
         finally:
+            with guard:
+                finished.set()
             timer.cancel()
 
     @contextmanager
@@ -113,11 +180,11 @@ class DuckDBConnector:
     # -- statements -------------------------------------------------------
 
     def execute(self, sql_text: str, params: Params = None) -> None:
-        with self._lock:
+        with self._call(sql_text):
             self._run(sql_text, params)
 
     def execute_atomic(self, statements: Sequence[str]) -> None:
-        with self._lock:
+        with self._call("; ".join(statements)):
             self._conn.execute("BEGIN TRANSACTION")
             try:
                 for statement in statements:
@@ -128,24 +195,27 @@ class DuckDBConnector:
             self._conn.execute("COMMIT")
 
     def fetch(self, sql_text: str, params: Params = None) -> QueryResult:
-        with self._lock:
-            return self._result(self._run(sql_text, params))
+        with self._call(sql_text):
+            return self._query(sql_text, params)
 
     def fetch_df(self, sql_text: str, params: Params = None) -> pd.DataFrame:
-        with self._lock:
-            return self._run(sql_text, params).df()
+        with self._call(sql_text):
+            cur = self._run(sql_text, params)
+            try:
+                return cur.df()
+            except duckdb.Error as exc:
+                raise QueryError(str(exc).strip(), sql_text) from exc
 
     def run_timed(self, sql_text: str, timeout_s: float) -> TimedRun:
         """Wall time of running `sql_text` and fetching every row."""
-        with self._lock, self._deadline(sql_text, timeout_s):
+        with self._call(sql_text, timeout_s):
             start = time.perf_counter()
-            cur = self._run(sql_text)
-            rows = len(cur.fetchall()) if cur.description is not None else 0
+            rows = len(self._query(sql_text).rows)
             return TimedRun(time.perf_counter() - start, rows)
 
     def run_with_join_order(self, sql_text: str, timeout_s: float | None = None) -> QueryResult:
-        with self._lock, self._forced_join_order(), self._deadline(sql_text, timeout_s):
-            return self._result(self._run(sql_text))
+        with self._lock, self._forced_join_order(), self._call(sql_text, timeout_s):
+            return self._query(sql_text)
 
     def _explain(self, sql_text: str) -> ExplainResult:
         row = self._run("EXPLAIN (FORMAT JSON) " + sql_text).fetchone()
@@ -156,25 +226,26 @@ class DuckDBConnector:
         return ExplainResult(rows, cost, duckdb_join_tree(root), raw)
 
     def explain(self, sql_text: str) -> ExplainResult:
-        with self._lock:
+        with self._call(sql_text):
             return self._explain(sql_text)
 
     def explain_with_join_order(self, sql_text: str) -> ExplainResult:
-        with self._lock, self._forced_join_order():
+        with self._lock, self._forced_join_order(), self._call(sql_text):
             return self._explain(sql_text)
 
     # -- loading ----------------------------------------------------------
 
-    def _require_table(self, table: str) -> None:
-        if table.split(".")[-1] not in self.tables():
+    def _require_table(self, table: str) -> str:
+        stored = self._stored_name(table)
+        if stored is None:
             raise UnknownTableError(table)
+        return stored
 
     def _count(self, table: str) -> int:
-        row = self._run(f"SELECT count(*) FROM {quote_qualified(table)}").fetchone()
-        return int(row[0]) if row else 0
+        return int(self._one(f"SELECT count(*) FROM {quote_qualified(table)}")[0])
 
     def _insert_frame(self, table: str, df: pd.DataFrame, *, create: bool = False) -> int:
-        with self._lock:
+        with self._call(f"load {table}"):
             self._conn.register("__rlqopt_frame", df)
             try:
                 if create:
@@ -186,83 +257,189 @@ class DuckDBConnector:
         return len(df)
 
     def copy_in(self, table: str, columns: Sequence[str], rows: Iterable[Sequence[Any]]) -> int:
-        self._require_table(table)
+        with self._lock:
+            self._require_table(table)
         return self._insert_frame(table, pd.DataFrame(list(rows), columns=list(columns)))
 
     def load_df(self, table: str, df: pd.DataFrame) -> int:
         """Load a DataFrame, creating the table from its dtypes if it does not exist."""
-        return self._insert_frame(table, df, create=table.split(".")[-1] not in self.tables())
+        with self._lock:
+            create = self._stored_name(table) is None
+        return self._insert_frame(table, df, create=create)
 
     def load_csv(self, table: str, path: Path, *, header: bool = True, delimiter: str = ",") -> int:
         path = Path(path)
         if not path.is_file():
             raise ConfigError(f"CSV file not found: {path}")
-        self._require_table(table)
-        with self._lock:
+        statement = (
+            f"COPY {quote_qualified(table)} FROM {quote_literal(str(path))} "
+            f"(FORMAT csv, HEADER {'true' if header else 'false'}, DELIMITER {quote_literal(delimiter)})"
+        )
+        with self._call(statement):
+            self._require_table(table)
             before = self._count(table)
-            self._run(
-                f"COPY {quote_qualified(table)} FROM {quote_literal(str(path))} "
-                f"(FORMAT csv, HEADER {'true' if header else 'false'}, DELIMITER {quote_literal(delimiter)})"
-            )
+            self._run(statement)
             return self._count(table) - before
 
     def load_parquet(self, table: str, path: Path) -> int:
         path = Path(path)
         if not path.exists():
             raise ConfigError(f"Parquet file not found: {path}")
-        self._require_table(table)
-        with self._lock:
+        statement = (
+            f"INSERT INTO {quote_qualified(table)} BY NAME SELECT * FROM read_parquet({quote_literal(str(path))})"
+        )
+        with self._call(statement):
+            self._require_table(table)
             before = self._count(table)
-            self._run(
-                f"INSERT INTO {quote_qualified(table)} BY NAME SELECT * FROM read_parquet({quote_literal(str(path))})"
-            )
+            self._run(statement)
             return self._count(table) - before
 
     # -- catalog ----------------------------------------------------------
 
-    def tables(self) -> list[str]:
-        rows = self.fetch(
-            "SELECT table_name FROM duckdb_tables() WHERE schema_name = current_schema() "
-            "UNION SELECT view_name FROM duckdb_views() WHERE schema_name = current_schema() AND NOT internal "
+    def _tables(self) -> list[str]:
+        rows = self._query(
+            "SELECT table_name FROM duckdb_tables() "
+            "WHERE database_name = current_database() AND schema_name = current_schema() "
+            "UNION SELECT view_name FROM duckdb_views() "
+            "WHERE database_name = current_database() AND schema_name = current_schema() AND NOT internal "
             "ORDER BY 1"
         ).rows
         return [r[0] for r in rows]
 
-    def columns(self, table: str) -> list[tuple[str, str]]:
-        self._require_table(table)
-        rows = self.fetch(
+    def tables(self) -> list[str]:
+        """The current schema's tables and views (not this connection's temporary sample tables)."""
+        with self._call("tables()"):
+            return self._tables()
+
+    def _stored_name(self, name: str) -> str | None:
+        """DuckDB ignores ASCII case, quoted or not; a schema prefix is dropped (the current schema is used)."""
+        return Names("duckdb", self._tables()).find(name.split(".")[-1])
+
+    def table_name(self, name: str) -> str | None:
+        with self._call(f"table_name({name})"):
+            return self._stored_name(name)
+
+    def _columns(self, stored: str) -> list[tuple[str, str]]:
+        rows = self._query(
             "SELECT column_name, data_type FROM duckdb_columns() "
-            "WHERE schema_name = current_schema() AND table_name = %s ORDER BY column_index",
-            [table.split(".")[-1]],
+            "WHERE database_name = current_database() AND schema_name = current_schema() AND table_name = %s "
+            "ORDER BY column_index",
+            [stored],
         ).rows
         return [(r[0], r[1]) for r in rows]
 
-    def _indexed_columns(self, table: str) -> frozenset[str]:
-        name = table.split(".")[-1]
-        keyed = self.fetch(
+    def columns(self, table: str) -> list[tuple[str, str]]:
+        with self._call(f"columns({table})"):
+            return self._columns(self._require_table(table))
+
+    def _indexed_columns(self, stored: str) -> frozenset[str]:
+        """First columns of primary keys, unique constraints and indexes, as the table stores their names."""
+        names = Names("duckdb", [c for c, _ in self._columns(stored)])
+        written: list[tuple[str, bool]] = []
+        keyed = self._query(
             "SELECT constraint_column_names FROM duckdb_constraints() "
-            "WHERE table_name = %s AND constraint_type IN ('PRIMARY KEY', 'UNIQUE')",
-            [name],
+            "WHERE database_name = current_database() AND table_name = %s "
+            "AND constraint_type IN ('PRIMARY KEY', 'UNIQUE')",
+            [stored],
         ).rows
-        indexed = {cols[0] for (cols,) in keyed if cols}
-        for (expressions,) in self.fetch("SELECT expressions FROM duckdb_indexes() WHERE table_name = %s", [name]).rows:
-            first = re.findall(r"[A-Za-z_][A-Za-z0-9_]*", str(expressions))
+        written += [(cols[0], True) for (cols,) in keyed if cols]
+        indexes = self._query(
+            "SELECT expressions FROM duckdb_indexes() WHERE database_name = current_database() AND table_name = %s",
+            [stored],
+        ).rows
+        for (expressions,) in indexes:
+            first = _FIRST_NAME.search(str(expressions))
             if first:
-                indexed.add(first[0])
-        return frozenset(indexed)
+                quoted = first.group(1) is not None
+                written.append((first.group(1).replace('""', '"') if quoted else first.group(2), quoted))
+        return frozenset(hit for text, quoted in written if (hit := names.find(text, quoted=quoted)) is not None)
+
+    def _version(self, stored: str) -> TableVersion | None:
+        """(oid, estimated size, column and index counts) of a table; None for a view."""
+        rows = self._query(
+            "SELECT table_oid, estimated_size, column_count, index_count FROM duckdb_tables() "
+            "WHERE database_name = current_database() AND schema_name = current_schema() AND table_name = %s",
+            [stored],
+        ).rows
+        return tuple(rows[0]) if rows else None
+
+    def _view_rows(self, stored: str) -> int:
+        """DuckDB keeps no statistics for a view: its optimizer's estimate of the view's rows."""
+        return round(self._explain(f"SELECT * FROM {quote_qualified(stored)}").rows)
+
+    def table_version(self, table: str) -> TableVersion:
+        with self._call(f"table_version({table})"):
+            stored = self._require_table(table)
+            version = self._version(stored)
+            return ("view", self._view_rows(stored)) if version is None else version
 
     def stats(self, table: str) -> TableStats:
-        cols = self.columns(table)
-        parts = ["count(*)"] + [f"count(DISTINCT {quote_ident(c)}), count({quote_ident(c)})" for c, _ in cols]
-        with self._lock:
-            counts = self._run(f"SELECT {', '.join(parts)} FROM {quote_qualified(table)}").fetchone()
-        assert counts is not None
-        n = int(counts[0])
-        columns = {
-            name: ColumnStats(name, int(counts[1 + 2 * i]), (n - int(counts[2 + 2 * i])) / n if n else 0.0)
-            for i, (name, _) in enumerate(cols)
-        }
-        return TableStats(table, n, columns, self._indexed_columns(table))
+        with self._call(f"stats({table})"):
+            stored = self._require_table(table)
+            version = self._version(stored)
+            if version is None:
+                rows = self._view_rows(stored)
+                return TableStats(stored, rows, {}, frozenset(), ("view", rows))
+            names = [c for c, _ in self._columns(stored)]
+            size = int(version[1])
+            percent = 100.0 * SAMPLE_ROWS / max(1, size)
+            sample = _sample_name(stored)
+            source = quote_qualified(stored)
+            if percent < 100:
+                source += f" USING SAMPLE {percent:.6f} PERCENT (system, {_SAMPLE_SEED})"
+            self._run(f"CREATE OR REPLACE TEMP TABLE {quote_ident(sample)} AS SELECT * FROM {source}")
+            n = int(self._one(f"SELECT count(*) FROM {quote_ident(sample)}")[0])
+            whole = percent >= 100  # the sample is the table: its counts are exact
+            rows = n if whole else size
+            approx = {} if whole else self._approx_unique(stored, names)
+            columns = {}
+            for name, (nonnull, distinct, once) in zip(names, self._frequencies(sample, names), strict=True):
+                ndv = sample_ndv(nonnull, distinct, once, rows * nonnull / n if n else 0.0)
+                if approx.get(name, 0) > 2 * ndv:  # values in runs: whole vectors hid them from the sample
+                    ndv = min(rows, approx[name])
+                columns[name] = ColumnStats(name, ndv, (n - nonnull) / n if n else 0.0)
+            return TableStats(stored, rows, columns, self._indexed_columns(stored), version, TableSample(sample, n))
+
+    def _frequencies(self, sample: str, names: list[str]) -> list[tuple[int, int, int]]:
+        """Per column of the sample: (non-NULL values, distinct values, values occurring once), in one query."""
+        if not names:
+            return []
+        parts = [
+            f"SELECT {i} AS i, coalesce(sum(k), 0), count(*), count(*) FILTER (WHERE k = 1) FROM "
+            f"(SELECT count(*) AS k FROM {quote_ident(sample)} WHERE {quote_ident(c)} IS NOT NULL "
+            f"GROUP BY {quote_ident(c)})"
+            for i, c in enumerate(names)
+        ]
+        found = {int(r[0]): (int(r[1]), int(r[2]), int(r[3])) for r in self._query(" UNION ALL ".join(parts)).rows}
+        return [found[i] for i in range(len(names))]
+
+    def _approx_unique(self, stored: str, names: list[str]) -> dict[str, int]:
+        """DuckDB's per-column HyperLogLog estimate, read by the ``stats()`` scalar (it scans one vector)."""
+        if not names:
+            return {}
+        found = self._query(
+            f"SELECT {', '.join(f'stats({quote_ident(c)})' for c in names)} FROM {quote_qualified(stored)} LIMIT 1"
+        ).rows
+        out = {}
+        for name, value in zip(names, found[0] if found else (), strict=False):
+            unique = value.get("approx_unique") if isinstance(value, dict) else None
+            if unique is not None:
+                out[name] = int(unique)
+        return out
+
+    def exact_stats(self, table: str) -> TableStats:
+        with self._call(f"exact_stats({table})"):
+            stored = self._require_table(table)
+            version = self._version(stored) or ("view",)
+            cols = self._columns(stored)
+            parts = ["count(*)"] + [f"count(DISTINCT {quote_ident(c)}), count({quote_ident(c)})" for c, _ in cols]
+            counts = self._one(f"SELECT {', '.join(parts)} FROM {quote_qualified(stored)}")
+            n = int(counts[0])
+            columns = {
+                name: ColumnStats(name, int(counts[1 + 2 * i]), (n - int(counts[2 + 2 * i])) / n if n else 0.0)
+                for i, (name, _) in enumerate(cols)
+            }
+            return TableStats(stored, n, columns, self._indexed_columns(stored), version)
 
     def close(self) -> None:
         with self._lock:

@@ -12,8 +12,11 @@ def connect(settings: Settings | None = None) -> Connector:
         from connectors.postgres import PostgresConnector
 
         return PostgresConnector(
-            settings.pg_dsn, max_size=settings.pg_pool_max, connect_timeout_s=settings.connect_timeout_s
+            settings.pg_dsn,
+            max_size=settings.pg_pool_max,
+            connect_timeout_s=settings.connect_timeout_s,
+            statement_timeout_s=settings.statement_timeout_s,
         )
     from connectors.duckdb import DuckDBConnector
 
-    return DuckDBConnector(settings.duckdb_path)
+    return DuckDBConnector(settings.duckdb_path, statement_timeout_s=settings.statement_timeout_s)

@@ -1,13 +1,22 @@
 """PostgreSQL through psycopg 3 and a psycopg_pool connection pool.
 
-Pooled connections are in autocommit mode; anything that changes a planner or
-timeout setting does so with ``SET LOCAL`` inside an explicit transaction, so
-nothing leaks into the next user of the pooled session.
+Pooled connections are in autocommit mode; every call runs in a transaction of
+its own that sets ``statement_timeout`` (and, for forced join orders, the
+collapse limits) with ``SET LOCAL``, so nothing leaks into the next user of the
+pooled session and no statement outlives its limit on the server.
+
+Statistics come from the catalog the planner itself uses: the planner's row
+estimate (``pg_class.reltuples`` per page, scaled to the table's current size),
+``pg_stats`` for NDVs and null fractions. A table that was never analysed is
+analysed once (ANALYZE reads a bounded sample, 300 x ``default_statistics_target``
+rows), because pg_stats is empty until then and the planner's own estimates,
+which the optimizer also asks for, are guesses without it.
 """
 
 from __future__ import annotations
 
 import io
+import logging
 import time
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
@@ -33,20 +42,42 @@ from connectors.base import (
     QueryResult,
     QueryTimeout,
     TableStats,
+    TableVersion,
     TimedRun,
     UnknownTableError,
 )
 from connectors.plan_tree import postgres_join_tree
 from connectors.quoting import quote_qualified
+from connectors.settings import get_settings
+
+log = logging.getLogger("rlqopt.connectors")
 
 # Types without a btree equality operator: NDV is counted over their text form.
 _NO_EQUALITY = {"json", "xml", "point", "polygon", "box", "line", "lseg", "path", "circle"}
 
 _PANDAS_TO_PG = {"i": "bigint", "u": "bigint", "f": "double precision", "b": "boolean", "M": "timestamp"}
 
+# Relation kinds ANALYZE accepts: tables, materialised views, partitioned tables.
+_ANALYZABLE = {"r", "m", "p"}
+
+# The relation's oid, kind and never-analysed flag, then what its statistics depend on (its TableVersion):
+# reltuples and relpages as of the last ANALYZE or VACUUM, its current size, and when it was last analysed.
+_STATE_SQL = (
+    "SELECT c.oid, c.relkind, c.reltuples < 0, c.reltuples, c.relpages, c.relnatts, pg_relation_size(c.oid), "
+    "s.last_analyze, s.last_autoanalyze "
+    "FROM pg_class c LEFT JOIN pg_stat_all_tables s ON s.relid = c.oid WHERE c.oid = to_regclass(%s)"
+)
+
 
 def _ident(name: str) -> sql.Identifier:
     return sql.Identifier(*name.split("."))
+
+
+def _ndv(n_distinct: float, null_frac: float, rows: int) -> int:
+    """pg_stats' n_distinct as a count: a negative value is minus a fraction of the rows (it grows with them)."""
+    if null_frac >= 1:
+        return 0
+    return round(-n_distinct * rows) if n_distinct < 0 else round(n_distinct)
 
 
 def _check_dsn(dsn: str) -> None:
@@ -59,9 +90,19 @@ def _check_dsn(dsn: str) -> None:
 class PostgresConnector:
     dialect: Dialect = "postgres"
 
-    def __init__(self, dsn: str, *, max_size: int = 8, connect_timeout_s: float = 5.0) -> None:
+    def __init__(
+        self,
+        dsn: str,
+        *,
+        max_size: int = 8,
+        connect_timeout_s: float = 5.0,
+        statement_timeout_s: float | None = None,
+    ) -> None:
         _check_dsn(dsn)
         self.dsn = dsn
+        self.statement_timeout_s = (
+            get_settings().statement_timeout_s if statement_timeout_s is None else statement_timeout_s
+        )
         try:
             # A direct probe gives the server's own reason (auth, missing database) instead
             # of the pool's generic timeout.
@@ -77,12 +118,28 @@ class PostgresConnector:
     # -- plumbing ---------------------------------------------------------
 
     @contextmanager
-    def _cursor(self, *, settings: dict[str, str] | None = None) -> Iterator[psycopg.Cursor[Any]]:
-        """A cursor in its own transaction, with `settings` applied by SET LOCAL."""
+    def _cursor(
+        self, *, settings: dict[str, str] | None = None, timeout_s: float | None = None
+    ) -> Iterator[psycopg.Cursor[Any]]:
+        """A cursor in its own transaction, with the statement timeout and `settings` applied by SET LOCAL.
+
+        A statement the server cancels for running past the timeout raises `QueryTimeout`; the
+        transaction rolls back and the pooled connection goes back usable.
+        """
+        limit = self.statement_timeout_s if timeout_s is None else timeout_s
+        wanted = {"statement_timeout": str(max(1, int(limit * 1000))), **(settings or {})}
+        assignments = sql.SQL(", ").join(
+            sql.SQL("set_config({}, {}, true)").format(sql.Literal(name), sql.Literal(value))
+            for name, value in wanted.items()
+        )
         with self._pool.connection() as conn, conn.transaction(), conn.cursor() as cur:
-            for name, value in (settings or {}).items():
-                cur.execute(sql.SQL("SELECT set_config({}, {}, true)").format(sql.Literal(name), sql.Literal(value)))
-            yield cur
+            cur.execute(sql.SQL("SELECT {}").format(assignments))  # one round trip for every setting
+            try:
+                yield cur
+            except QueryError as exc:
+                if isinstance(exc.__cause__, psycopg.errors.QueryCanceled):
+                    raise QueryTimeout(limit, exc.sql) from None
+                raise
 
     def _run(self, cur: psycopg.Cursor[Any], query: str | sql.Composable, params: Params = None) -> None:
         try:
@@ -119,30 +176,17 @@ class PostgresConnector:
 
     def run_timed(self, sql_text: str, timeout_s: float) -> TimedRun:
         """Wall time of running `sql_text` and fetching every row."""
-        with self._cursor(settings={"statement_timeout": str(max(1, int(timeout_s * 1000)))}) as cur:
+        with self._cursor(timeout_s=timeout_s) as cur:
             start = time.perf_counter()
-            try:
-                cur.execute(sql_text.encode())
-            except psycopg.errors.QueryCanceled:
-                raise QueryTimeout(timeout_s, sql_text) from None
-            except psycopg.Error as exc:
-                raise QueryError(str(exc).strip(), sql_text) from exc
+            self._run(cur, sql_text)
             rows = len(cur.fetchall()) if cur.description is not None else 0
             return TimedRun(time.perf_counter() - start, rows)
 
     _FORCED: ClassVar[dict[str, str]] = {"join_collapse_limit": "1", "from_collapse_limit": "1"}
 
     def run_with_join_order(self, sql_text: str, timeout_s: float | None = None) -> QueryResult:
-        settings = dict(self._FORCED)
-        if timeout_s is not None:
-            settings["statement_timeout"] = str(max(1, int(timeout_s * 1000)))
-        with self._cursor(settings=settings) as cur:
-            try:
-                cur.execute(sql_text.encode())
-            except psycopg.errors.QueryCanceled:
-                raise QueryTimeout(timeout_s or 0.0, sql_text) from None
-            except psycopg.Error as exc:
-                raise QueryError(str(exc).strip(), sql_text) from exc
+        with self._cursor(settings=self._FORCED, timeout_s=timeout_s) as cur:
+            self._run(cur, sql_text)
             return self._result(cur)
 
     def _explain(self, sql_text: str, settings: dict[str, str] | None) -> ExplainResult:
@@ -253,6 +297,10 @@ class PostgresConnector:
         ).rows
         return [r[0] for r in rows]
 
+    def table_name(self, name: str) -> str | None:
+        """`name` itself when it names a relation: PostgreSQL compares quoted names exactly."""
+        return name if self._oid(name) is not None else None
+
     def columns(self, table: str) -> list[tuple[str, str]]:
         oid = self._oid(table)
         if oid is None:
@@ -264,9 +312,63 @@ class PostgresConnector:
         ).rows
         return [(r[0], r[1]) for r in rows]
 
+    def _state(self, table: str) -> tuple[int, str, bool, TableVersion]:
+        """The relation's oid, its kind, whether it was never analysed, and its `TableVersion`."""
+        rows = self.fetch(_STATE_SQL, [quote_qualified(table)]).rows
+        if not rows:
+            raise UnknownTableError(table)
+        oid, kind, never_analysed, *rest = rows[0]
+        return int(oid), str(kind), bool(never_analysed), (oid, *rest)  # a table created again has a new oid
+
+    def table_version(self, table: str) -> TableVersion:
+        _, kind, _, version = self._state(table)
+        if kind in _ANALYZABLE:
+            return version
+        # A view or foreign table has no statistics of its own: the planner's estimate is what changes.
+        return (*version, self._planner_rows(table))
+
+    def _planner_rows(self, table: str) -> int:
+        """The planner's row estimate for the whole relation: reltuples per page times its current pages."""
+        return round(self.explain(sql.SQL("SELECT * FROM {}").format(_ident(table)).as_string()).rows)
+
+    def _indexed(self, oid: int) -> frozenset[str]:
+        rows = self.fetch(
+            "SELECT DISTINCT a.attname FROM pg_index i JOIN pg_attribute a "
+            "ON a.attrelid = i.indrelid AND a.attnum = i.indkey[0] WHERE i.indrelid = %s",
+            [oid],
+        ).rows
+        return frozenset(r[0] for r in rows)
+
     def stats(self, table: str) -> TableStats:
+        oid, kind, never_analysed, version = self._state(table)
+        if never_analysed and kind in _ANALYZABLE:
+            try:
+                self.execute(sql.SQL("ANALYZE {}").format(_ident(table)).as_string())
+            except QueryError as exc:  # not the owner, or a read-only server: the planner guesses from the size
+                log.warning("cannot ANALYZE %s, so it has no NDVs: %s", table, exc)
+            oid, kind, _, version = self._state(table)
+        rows = self._planner_rows(table)
+        if kind not in _ANALYZABLE:
+            version = (*version, rows)
+        found = self.fetch(
+            "SELECT DISTINCT ON (s.attname) s.attname, s.n_distinct, s.null_frac "
+            "FROM pg_class c JOIN pg_namespace n ON n.oid = c.relnamespace "
+            "JOIN pg_stats s ON s.schemaname = n.nspname AND s.tablename = c.relname "
+            "WHERE c.oid = %s ORDER BY s.attname, s.inherited DESC",
+            [oid],
+        ).rows
+        columns = {
+            name: ColumnStats(name, _ndv(n_distinct, null_frac, rows), float(null_frac))
+            for name, n_distinct, null_frac in found
+            if n_distinct != 0 or null_frac >= 1  # n_distinct 0 means unknown, except for an all-NULL column
+        }
+        return TableStats(table, rows, columns, self._indexed(oid), version)
+
+    def exact_stats(self, table: str) -> TableStats:
+        version = self.table_version(table)
         cols = self.columns(table)
         oid = self._oid(table)
+        assert oid is not None  # columns() raised for an unknown table
         parts: list[sql.Composable] = [sql.SQL("count(*)")]
         for name, typ in cols:
             col: sql.Composable = sql.Identifier(name)
@@ -282,12 +384,7 @@ class PostgresConnector:
             name: ColumnStats(name, int(counts[1 + 2 * i]), (n - int(counts[2 + 2 * i])) / n if n else 0.0)
             for i, (name, _) in enumerate(cols)
         }
-        indexed = self.fetch(
-            "SELECT DISTINCT a.attname FROM pg_index i JOIN pg_attribute a "
-            "ON a.attrelid = i.indrelid AND a.attnum = i.indkey[0] WHERE i.indrelid = %s",
-            [oid],
-        ).rows
-        return TableStats(table, n, columns, frozenset(r[0] for r in indexed))
+        return TableStats(table, n, columns, self._indexed(oid), version)
 
     def close(self) -> None:
         self._pool.close()

@@ -26,6 +26,12 @@ class Settings(BaseSettings):
     data_dir: Path = REPO_ROOT / "data"
     shared_dir: Path = REPO_ROOT.parent / "shared"
     connect_timeout_s: float = Field(5.0, gt=0)
+    # Every connector call is cancelled after this long unless the call sets its own limit; a client
+    # that dies mid-query then leaves its statement running on the server for at most this long.
+    statement_timeout_s: float = Field(300.0, gt=0)
+    # How often the optimizer's catalog asks the engine (one catalog query, never a scan) whether a
+    # table changed since its statistics were read.
+    stats_refresh_s: float = Field(5.0, ge=0)
     # HTTP API and its durable job queue (server/api, server/jobs).
     api_token: str = ""  # bearer token; `rlqopt serve` generates and prints one when empty
     api_host: str = "127.0.0.1"

@@ -21,7 +21,7 @@ from sqlglot import exp
 from sqlglot.errors import ParseError
 
 from connectors import Connector
-from optimizer.cardinality import Estimator, TextbookEstimator
+from optimizer.cardinality import Estimator, StatisticsEstimator
 from optimizer.context import PlanningContext
 from optimizer.cost_models import CostModel, get_cost_model, plan_cost
 from optimizer.enumerators import Enumerator, enumerate_plan, get_enumerator
@@ -30,7 +30,7 @@ from optimizer.graph import QueryGraph
 from optimizer.plan import Plan, validate
 from optimizer.rewrite import PLACEHOLDER, apply_plans, find_blocks
 
-_DEFAULT_ESTIMATORS: weakref.WeakKeyDictionary[Connector, Estimator] = weakref.WeakKeyDictionary()
+_DEFAULT_ESTIMATORS: weakref.WeakKeyDictionary[Connector, StatisticsEstimator] = weakref.WeakKeyDictionary()
 
 
 @dataclass(frozen=True)
@@ -56,11 +56,16 @@ class Rewrite:
     blocks: tuple[BlockPlan, ...] = ()
 
 
-def default_estimator(connector: Connector) -> Estimator:
-    """One textbook estimator per connector, so its per-table counts are reused across queries."""
+def default_estimator(connector: Connector) -> StatisticsEstimator:
+    """One statistics estimator per connector, so its catalog is reused (and kept current) across queries.
+
+    Serving plans with it: it never scans a table. Harnesses that need exact counts pass a
+    `TextbookEstimator` to `plan_query` instead. `default_estimator(c).catalog.warm()` reads every
+    table's statistics in the background when a connection opens.
+    """
     est = _DEFAULT_ESTIMATORS.get(connector)
     if est is None:
-        est = _DEFAULT_ESTIMATORS[connector] = TextbookEstimator(connector)
+        est = _DEFAULT_ESTIMATORS[connector] = StatisticsEstimator(connector)
     return est
 
 

@@ -2,7 +2,10 @@
 
 - `TextbookEstimator` (a): exact filtered base-table counts, counted once and
   cached, times 1/max(NDV) per equi-join equivalence class — the thesis's
-  "perfect single-table selectivities" setting.
+  "perfect single-table selectivities" setting. Its catalog counts exact NDVs.
+- `StatisticsEstimator`: the same join rule over the engine's statistics and
+  estimated (never counted) filtered rows; nothing it asks scans a table, so it
+  is what serving plans with (`optimizer.api.default_estimator`).
 - `EngineEstimator` (b): the engine's own row estimate (EXPLAIN) of the sub-join.
 - `TrueCardinalityEstimator` (c): the true size, counted on the engine and
   cached on disk, for evaluating plans rather than for planning.
@@ -27,6 +30,7 @@ from typing import Protocol
 from sqlglot import exp
 
 from connectors import Connector, get_settings
+from connectors.base import TableSample
 from optimizer.catalog import Catalog, TableFacts
 from optimizer.graph import ColumnRef, QueryGraph, bits
 
@@ -70,23 +74,22 @@ def evaluable(node: exp.Expr) -> bool:
     return not any(isinstance(n, exp.Parameter | exp.Placeholder | exp.Anonymous) for n in node.walk())
 
 
+def _where(preds: list[exp.Expr], dialect: str) -> tuple[str, int]:
+    """A WHERE clause of the `evaluable` predicates, and how many it left out."""
+    kept = [p.sql(dialect) for p in preds if evaluable(p)]
+    return (" WHERE " + " AND ".join(f"({p})" for p in kept) if kept else ""), len(preds) - len(kept)
+
+
 def subjoin_sql(graph: QueryGraph, mask: int, dialect: str, select: str = "count(*)") -> tuple[str, int]:
     """SQL counting the sub-join over `mask`, and how many predicates it had to leave out (see `evaluable`)."""
     sources: list[str] = []
     preds: list[exp.Expr] = []
-    dropped = 0
     for i in bits(mask):
         rel = graph.relations[i]
         sources.append(rel.source.sql(dialect))
         preds += rel.predicates
     preds += [e.predicate for e in graph.edges_within(mask)]
-    kept = []
-    for p in preds:
-        if not evaluable(p):
-            dropped += 1
-        else:
-            kept.append(p.sql(dialect))
-    where = " WHERE " + " AND ".join(f"({p})" for p in kept) if kept else ""
+    where, dropped = _where(preds, dialect)
     return f"SELECT {select} FROM {', '.join(sources)}{where}", dropped
 
 
@@ -101,10 +104,11 @@ class TextbookEstimator:
     """
 
     name = "textbook"
+    source = "textbook: exact filtered counts × 1/max(NDV)"
 
     def __init__(self, connector: Connector, catalog: Catalog | None = None) -> None:
         self.connector = connector
-        self.catalog = catalog or Catalog(connector)
+        self.catalog = catalog or Catalog(connector, exact=True)
         self._counts: dict[str, float] = {}
         self._prepared: weakref.WeakKeyDictionary[QueryGraph, _Prepared] = weakref.WeakKeyDictionary()
 
@@ -116,14 +120,16 @@ class TextbookEstimator:
             self._counts[sql] = float(self.connector.fetch(sql).rows[0][0])
         return self._counts[sql]
 
+    def _filtered(self, graph: QueryGraph, rel: int) -> float:
+        """Rows of relation `rel` after its local predicates: counted exactly (parameterised ones estimated)."""
+        sql, dropped = subjoin_sql(graph, 1 << rel, self.connector.dialect)
+        return self._count(sql) * PARAM_SELECTIVITY**dropped
+
     def _prepare(self, graph: QueryGraph) -> _Prepared:
         prepared = self._prepared.get(graph)
         if prepared is not None:
             return prepared
-        rows = []
-        for i in range(graph.n):
-            sql, dropped = subjoin_sql(graph, 1 << i, self.connector.dialect)
-            rows.append(self._count(sql) * PARAM_SELECTIVITY**dropped)
+        rows = [self._filtered(graph, i) for i in range(graph.n)]
 
         def ndv(ref: ColumnRef) -> float:
             rel = graph.index(ref.alias)
@@ -153,12 +159,12 @@ class TextbookEstimator:
         return prepared
 
     def filtered_rows(self, graph: QueryGraph, rel: int) -> float:
-        """Exact rows of one relation after its local predicates (parameterised ones estimated)."""
+        """Rows of one relation after its local predicates, as `_filtered` found them."""
         return self._prepare(graph).rows[rel]
 
     def estimate(self, graph: QueryGraph, mask: int) -> Estimate:
         """Union-find over the equality edges inside ``mask``, dividing as classes merge (`rows_function`)."""
-        return Estimate(self._prepare(graph).rows_of(mask), "textbook: exact filtered counts × 1/max(NDV)")
+        return Estimate(self._prepare(graph).rows_of(mask), self.source)
 
     def rows_function(self, graph: QueryGraph) -> Callable[[int], float]:
         """``estimate(graph, mask).rows`` as a bare function of the mask, for `PlanningContext`'s memo.
@@ -167,6 +173,50 @@ class TextbookEstimator:
         so the per-call graph lookup and the `Estimate` record are left out of that path.
         """
         return self._prepare(graph).rows_of
+
+
+class StatisticsEstimator(TextbookEstimator):
+    """The textbook join rule over the engine's statistics, for serving: nothing it asks scans a table.
+
+    Rows and NDVs come from `Connector.stats` through a catalog that refreshes a table's statistics
+    when the table changes. A relation's rows after its local predicates are the engine's estimate:
+    on PostgreSQL the planner's (EXPLAIN of the relation with its predicates, which reads pg_stats'
+    histograms and most common values); on DuckDB, whose optimizer guesses a fixed selectivity per
+    filter, the predicates counted on the table's bounded sample (`TableStats.sample`) and scaled to
+    the table's rows. A relation without a sample (a view, a derived table, an outer-join unit) gets
+    EXPLAIN on either engine. Estimates are not kept across queries: a graph's are computed once,
+    when it is prepared, so a refreshed table is planned with its new statistics.
+    """
+
+    name = "statistics"
+    source = "statistics: engine estimates of filtered rows × 1/max(NDV)"
+
+    def __init__(self, connector: Connector, catalog: Catalog | None = None) -> None:
+        super().__init__(connector, catalog or Catalog(connector))
+
+    def _filtered(self, graph: QueryGraph, rel: int) -> float:
+        relation = graph.relations[rel]
+        dialect = self.connector.dialect
+        stats = self.catalog.stats(relation.table) if relation.table is not None else None
+        if stats is None or stats.sample is None:
+            sql, dropped = subjoin_sql(graph, 1 << rel, dialect, select="1")
+            return max(1.0, self.connector.explain(sql).rows) * PARAM_SELECTIVITY**dropped
+        where, dropped = _where(list(relation.predicates), dialect)
+        counted = self.connector.fetch(
+            f"SELECT count(*) FROM {_on_sample(relation.source, stats.sample).sql(dialect)}{where}"
+        )
+        share = float(counted.rows[0][0]) / stats.sample.rows if stats.sample.rows else 0.0
+        return share * stats.rows * PARAM_SELECTIVITY**dropped
+
+
+def _on_sample(source: exp.Expr, sample: TableSample) -> exp.Expr:
+    """The FROM item `source` (a table) reading `sample` instead, under the alias the predicates use."""
+    table = source.copy()
+    table.set("alias", table.args.get("alias") or exp.TableAlias(this=table.this.copy()))
+    table.set("this", exp.to_identifier(sample.relation, quoted=True))
+    table.set("db", None)
+    table.set("catalog", None)
+    return table
 
 
 @dataclass
@@ -226,7 +276,7 @@ class EngineEstimator:
 
     def __init__(self, connector: Connector, catalog: Catalog | None = None) -> None:
         self.connector = connector
-        self.catalog = catalog or Catalog(connector)
+        self.catalog = catalog or Catalog(connector, exact=True)
         self._memo: dict[str, float] = {}
 
     def prepare(self, graph: QueryGraph) -> None:
@@ -264,7 +314,7 @@ class TrueCardinalityEstimator:
         namespace: str | None = None,
     ) -> None:
         self.connector = connector
-        self.catalog = catalog or Catalog(connector)
+        self.catalog = catalog or Catalog(connector, exact=True)
         self.namespace = namespace or _namespace(connector)
         self.cache_path = cache_path or get_settings().data_dir / "cardinalities.sqlite"
         self.cache_path.parent.mkdir(parents=True, exist_ok=True)

@@ -45,7 +45,7 @@ class PlanningContext:
             if e.op != "=" or e.columns is None or not (e.mask >> i) & 1:
                 continue
             own, other = (e.columns[0], e.right) if e.left == i else (e.columns[1], e.left)
-            if own.column.lower() in indexed:
+            if own.column in indexed:  # both stored names
                 out |= 1 << other
         return out
 

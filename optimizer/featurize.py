@@ -88,15 +88,23 @@ class Schema:
 
     @classmethod
     def from_catalog(cls, tables: Iterable[str], catalog: Catalog) -> Schema:
-        """The schema of a live database: every column of ``tables``, indexed ones per the engine's stats."""
+        """The schema of a live database: every column of ``tables``, indexed ones per the engine's stats.
+
+        Each table is read under its stored name (``tables`` as `Connector.tables` lists them) and
+        entered in the featurizer's attribute space, which ignores case (``_attribute``) like `from_ddl`;
+        two tables, or two columns of a table, whose names differ only in case are refused, not merged.
+        """
         columns: dict[str, tuple[str, ...]] = {}
         indexed: set[tuple[str, str]] = set()
-        for table in sorted(t.lower() for t in tables):
+        for table in sorted(tables):
             cols = catalog.columns(table)
             if cols is None:
                 raise ValueError(f"table {table!r} does not exist in the database")
-            columns[table] = tuple(c.lower() for c in cols)
-            indexed.update((table, c) for c in catalog.indexed(table) if c in columns[table])
+            key, attrs = table.lower(), tuple(c.lower() for c in cols)
+            if key in columns or len(set(attrs)) < len(attrs):
+                raise ValueError(f"table {table!r}: names that differ only in case share one featurizer attribute")
+            columns[key] = attrs
+            indexed.update((key, c.lower()) for c in catalog.indexed(table))
         if not columns:
             raise ValueError("the database has no tables to build a featurizer schema from")
         return cls(columns, frozenset(indexed))

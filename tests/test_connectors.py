@@ -168,14 +168,18 @@ def test_forced_bushy_join_order_is_obeyed(four_tables: Connector) -> None:
 
 
 def test_forced_order_does_not_leak_into_pooled_session(pg_dsn: str) -> None:
-    with PostgresConnector(pg_dsn, max_size=1) as single:
+    with PostgresConnector(pg_dsn, max_size=1, statement_timeout_s=42) as single:
         single.run_with_join_order("SELECT 1")
         single.run_timed("SELECT 1", timeout_s=1)
         settings = single.fetch(
             "SELECT current_setting('join_collapse_limit'), current_setting('from_collapse_limit'), "
             "current_setting('statement_timeout')"
         ).rows
-    assert settings == [("8", "8", "0")]
+        # The session's own value once no call's SET LOCAL applies: nothing leaked into it.
+        with single._pool.connection() as raw:
+            session = raw.execute("SELECT current_setting('statement_timeout')").fetchall()
+    assert settings == [("8", "8", "42s")]  # each call runs under the connector's own limit
+    assert session == [("0",)]
 
 
 def test_duckdb_disabled_optimizers_restored(duck: DuckDBConnector) -> None:

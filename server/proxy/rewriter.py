@@ -136,9 +136,10 @@ class PlanQueryRewriter:
         min_relations: int = 3,
         choose: Callable[[Connector], PlannerChoice | None] | None = None,
     ) -> None:
-        from optimizer.api import plan_query  # the optimizer may be absent in a partial checkout
+        from optimizer.api import default_estimator, plan_query  # the optimizer may be absent in a partial checkout
 
         self._plan_query = plan_query
+        self._estimator_for = default_estimator
         self._connector_for = connector_for
         self._connectors: dict[str, Connector] = {}
         self._lock = threading.Lock()
@@ -155,6 +156,7 @@ class PlanQueryRewriter:
                 connector = self._connectors.get(database)
                 if connector is None:
                     connector = self._connectors[database] = self._connector_for(database)
+                    self._estimator_for(connector).catalog.warm()  # every table's statistics, off this path
         except Exception as exc:
             return RewriteOutcome(None, f"no statistics connection: {exc}", time.perf_counter() - start, True)
         choice = self._choose(connector) if self._choose is not None else None
