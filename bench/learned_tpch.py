@@ -34,19 +34,37 @@ from optimizer.cardinality import TextbookEstimator
 from optimizer.context import PlanningContext
 from optimizer.cost_models import get_cost_model
 from optimizer.enumerators import enumerate_plan
+from optimizer.extract import ColumnsOf
 from optimizer.featurize import Schema
-from optimizer.learned import TrainConfig, featurizer_for, sample_workload
+from optimizer.graph import QueryGraph
+from optimizer.learned import TrainConfig, featurizer_for, query_graph, sample_workload
+from workloads.tpch.queries import TEMPLATE_IDS
 from workloads.tpch.training import (
     TEST_PER_TEMPLATE,
     TEST_SEED,
     TRAIN_PER_TEMPLATE,
     TRAIN_SEED,
-    plannable_templates,
+    named_queries,
     template_folds,
-    tpch_graphs,
 )
 
 console = Console()
+
+
+def tpch_graphs(
+    columns_of: ColumnsOf, templates: Sequence[int], per_template: int, seed: int, sf: float, prefix: str
+) -> dict[str, tuple[int, QueryGraph]]:
+    """name -> (template, graph) for ``per_template`` generated queries of each template."""
+    return {
+        name: (q.template, query_graph(q.sql, "postgres", columns_of))
+        for name, q in named_queries(templates, per_template, seed, sf, prefix).items()
+    }
+
+
+def plannable_templates(columns_of: ColumnsOf, sf: float) -> list[int]:
+    """Templates whose largest reorderable block joins at least two relations (the block's shape is seed-free)."""
+    probe = tpch_graphs(columns_of, TEMPLATE_IDS, 1, TRAIN_SEED, sf, "probe")
+    return [t for t, g in probe.values() if g.n >= 2]
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import typer
 
-from server.commands import bench, clean, learn, proxy, query, serve, workload
+from server.commands import bench, clean, learn, proxy, query, serve, user_workloads, workload
 
 app = typer.Typer(
     help="rlqopt: a learned join-order optimizer and AlphaClean data cleaning for PostgreSQL and DuckDB.",
@@ -23,6 +23,10 @@ app.command("migrate")(serve.migrate)
 app.command("train")(learn.train)
 app.command("plan")(learn.plan)
 app.command("clean")(clean.clean)
+workload.app.command("import")(user_workloads.import_workload)
+workload.app.command("list")(user_workloads.list_workloads)
+workload.app.command("show")(user_workloads.show_workload)
+workload.app.command("delete")(user_workloads.delete_workload)
 app.add_typer(workload.app, name="workload")
 app.add_typer(bench.app, name="bench")
 

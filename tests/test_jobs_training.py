@@ -14,9 +14,10 @@ import pytest
 from connectors.duckdb import DuckDBConnector
 from connectors.settings import REPO_ROOT
 from optimizer.learned import TrainConfig
+from optimizer.training.pipeline import RequestError, ThrottledProgress, TrainingRequest, TrainingStopped, train_model
 from server.api.schemas.models import TrainRequest
 from server.jobs.training_job import training_request
-from server.training import RequestError, ThrottledProgress, TrainingRequest, TrainingStopped, train_model
+from server.workloads.resolve import UnknownWorkloadError, resolve_workload, tpch_workload
 from tests.api_support import process_gone
 from tests.workload_fixtures import TPCH_SF
 
@@ -25,7 +26,7 @@ def test_a_cost_objective_names_the_cost_model_and_latency_pretrains_on_one() ->
     cost = training_request(
         TrainRequest.model_validate({"workload": "tpch", "objective": "cm2", "sf": 0.1}).model_dump()
     )
-    assert (cost.objective, cost.cost_model, cost.workload, cost.sf) == ("cost", "cm2", "tpch", 0.1)
+    assert (cost.objective, cost.cost_model, cost.workload) == ("cost", "cm2", "tpch")
     body = {"objective": "latency", "cost_model": "cm3", "seed": 4, "latency": {"repeats": 2, "queries": 5}}
     latency = training_request(TrainRequest.model_validate(body).model_dump())
     assert (latency.objective, latency.cost_model, latency.latency_queries) == ("latency", "cm3", 5)
@@ -37,25 +38,27 @@ def test_a_request_survives_the_trip_to_the_child_and_names_its_bad_option() -> 
     request = TrainingRequest(workload="tpch", objective="latency", train=TrainConfig(hidden=(16, 8), updates=7))
     assert TrainingRequest.from_dict(request.to_dict()) == request
     for kwargs, option in (
-        ({"workload": "tpcds"}, "workload"),
         ({"split": "odd"}, "split"),
         ({"objective": "speed"}, "objective"),
-        ({"sf": 0}, "sf"),
+        ({"fold": -1}, "fold"),
         ({"cost_model": "cm9"}, "cost-model"),
     ):
         with pytest.raises(RequestError) as caught:
             TrainingRequest(**kwargs)  # type: ignore[arg-type]
         assert caught.value.option == option
+    with pytest.raises(UnknownWorkloadError, match="tpcds"):
+        resolve_workload("tpcds", None)
 
 
 def test_training_stops_at_the_next_step_when_asked(tpch_duck: DuckDBConnector) -> None:
     steps: list[str] = []
     progress = ThrottledProgress(lambda kind, data: steps.append(kind), interval_s=0.0)
-    request = TrainingRequest(workload="tpch", sf=TPCH_SF, train_queries=4, train=TrainConfig(updates=10_000))
+    request = TrainingRequest(workload="tpch", train_queries=4, train=TrainConfig(updates=10_000))
     with pytest.raises(TrainingStopped):
         train_model(
-            tpch_duck, request, progress, should_stop=lambda: progress.name == "training" and progress.done >= 5
-        )
+            tpch_duck, tpch_workload(TPCH_SF), request, progress,
+            should_stop=lambda: progress.name == "training" and progress.done >= 5,
+        )  # fmt: skip
     assert progress.name == "training" and progress.done == 5
 
 

@@ -31,7 +31,8 @@ from optimizer.latency import (
     walk,
 )
 from optimizer.learned import LearnedModel, LearnedPlanner, QuerySamples, StepSample, TrainConfig, sample_workload
-from server.training import ThrottledProgress, TrainingRequest, train_model, workload_split
+from optimizer.training.pipeline import ThrottledProgress, TrainingRequest, prepare, train_model
+from server.workloads.resolve import tpch_workload
 from tests.workload_fixtures import TPCH_SF
 
 FAST = LatencyConfig(rounds=1, plans_per_query=2, repeats=1, updates=30, timeout_s=5.0, seed=1)
@@ -48,23 +49,28 @@ class Workload:
 @pytest.fixture(scope="module")
 def workload(tpch_duck: DuckDBConnector) -> Workload:
     request = TrainingRequest(
-        workload="tpch", sf=TPCH_SF, train_queries=8, train=TrainConfig(updates=80, refine_rounds=0, hidden=(32,))
+        workload="tpch", train_queries=8, train=TrainConfig(updates=80, refine_rounds=0, hidden=(32,))
     )
-    model = train_model(tpch_duck, request, ThrottledProgress(lambda *_: None))
+    tpch = tpch_workload(TPCH_SF)
+    model = train_model(tpch_duck, tpch, request, ThrottledProgress(lambda *_: None))
     estimator = TextbookEstimator(tpch_duck)
-    split = workload_split(request, estimator.catalog.columns)
+    split = prepare(tpch, request, estimator.catalog.columns)
 
     def prepared(names: list[str]) -> list[LatencyQuery]:
         return [
-            LatencyQuery(n, split.sql[n], split.dialect, PlanningContext(split.graphs[n], estimator)) for n in names
+            LatencyQuery(n, tpch.queries[n], tpch.dialect, PlanningContext(split.graphs[n], estimator)) for n in names
         ]
 
     return Workload(model, prepared(split.train[:8]), prepared(split.test[::4]), estimator)
 
 
 def test_walks_replay_the_planner_and_any_plan(workload: Workload) -> None:
-    """The walk's recorded contractions are the ones `sample` took: epsilon 0 is the greedy planner, replay any plan."""
-    greedy, planner = LearnedPlanner(workload.model, beam_width=1), LearnedPlanner(workload.model)
+    """The walk's recorded contractions are the ones `sample` took: epsilon 0 is the greedy planner, replay any plan.
+
+    The greedy planner here is the Q-network's descent alone (no DP finish), which is what a walk follows.
+    """
+    greedy = LearnedPlanner(workload.model, beam_width=1, dp_threshold=0)
+    planner = LearnedPlanner(workload.model)
     rng = np.random.default_rng(0)
     for query in workload.train:
         walked = walk(query, workload.model, explore(workload.model, 0.0, rng))

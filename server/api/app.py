@@ -10,7 +10,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server.api import problems
 from server.api.limits import BodySizeLimit
-from server.api.routers import cleaning, models, ops, optimizer
+from server.api.routers import cleaning, models, ops, optimizer, workloads
 from server.api.state import ApiState
 
 
@@ -54,7 +54,7 @@ def create_app(state: ApiState) -> FastAPI:
     )
     app.state.rlqopt = state
     problems.install(app)
-    for module in (ops, optimizer, models, cleaning):
+    for module in (ops, optimizer, models, workloads, cleaning):
         app.include_router(module.router)
     base_openapi = app.openapi
 

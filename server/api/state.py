@@ -15,6 +15,7 @@ from connectors.base import Connector
 from connectors.settings import Settings
 from server.api.metrics import RequestMetrics
 from server.jobs.store import JobStore
+from server.workloads.store import WorkloadStore
 
 
 @dataclass
@@ -22,6 +23,8 @@ class ApiState:
     settings: Settings
     connector: Connector
     store: JobStore
+    # The user's workloads and the guard's statistics, in the same database as the jobs (built on first use).
+    workloads: WorkloadStore | None = None
     # The proxy's counters when it runs in the same process (`rlqopt serve`): `ProxyMetrics.snapshot`,
     # read on each /metrics scrape. Values are numbers, or a mapping label -> number (fallback reasons).
     proxy_counters: Callable[[], Mapping[str, object]] | None = None
@@ -31,3 +34,10 @@ class ApiState:
 def get_state(request: Request) -> ApiState:
     state: ApiState = request.app.state.rlqopt
     return state
+
+
+def get_workloads(state: ApiState) -> WorkloadStore:
+    """The workload store, opened on the job database the first time a request needs it."""
+    if state.workloads is None:
+        state.workloads = WorkloadStore(state.store.dsn)
+    return state.workloads

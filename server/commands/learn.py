@@ -1,10 +1,9 @@
 """`rlqopt train` and `rlqopt plan`: train the DQ learned join optimizer on a workload, and plan with it.
 
-The data the model is trained against must already be loaded: the IMDB tables
-for JOB (`rlqopt workload imdb-synth` or the real IMDB CSVs), the TPC-H tables
-for tpch (`rlqopt workload tpch-data`). The schema the
-featurizer uses is read from that database, so a model refuses to plan on a
-database with a different schema.
+A workload is the user's own (`rlqopt workload import`, or captured by the proxy) or a benchmark's: job
+(the IMDB tables, from `rlqopt workload imdb-synth` or the real IMDB CSVs) or tpch (`rlqopt workload
+tpch-data`). Its data must be loaded in the database trained against. The schema the featurizer uses is
+read from that database, so a model refuses to plan on a database with a different schema.
 """
 
 from __future__ import annotations
@@ -30,9 +29,11 @@ from optimizer.learned import LearnedModel, LearnedPlanner, TrainConfig
 from optimizer.model_store import featurizer_of
 from optimizer.plan import Plan, render
 from optimizer.rewrite import apply_plans, find_blocks
+from optimizer.training.pipeline import MissingTablesError, RequestError, TrainingRequest, train_model
+from optimizer.training.workload import Workload
 from rl import ModelLoadError
-from server.commands.engine_options import Backend, Dsn, require_duckdb_file
-from server.training import RequestError, TrainingRequest, train_model
+from server.commands.engine_options import Backend, Dsn, engine_overrides, require_duckdb_file
+from server.workloads.resolve import BUILTIN, UnknownWorkloadError, resolve_workload
 
 console = Console()
 
@@ -62,7 +63,7 @@ def _progress() -> Progress:
 
 
 class BarProgress:
-    """`server.training.Progress` as rich progress bars, one per phase."""
+    """`optimizer.training.pipeline.Progress` as rich progress bars, one per phase."""
 
     def __init__(self, progress: Progress) -> None:
         self.progress = progress
@@ -77,7 +78,9 @@ class BarProgress:
 
 
 def train(
-    workload: Annotated[str, typer.Option(help="job (IMDB tables) or tpch (TPC-H tables).")] = "job",
+    workload: Annotated[
+        str, typer.Option(help="A stored workload (`rlqopt workload list`), or job (IMDB tables) or tpch (TPC-H).")
+    ] = "job",
     cost_model: Annotated[
         str, typer.Option(help="cm1, cm2 or cm3 (or cout): minimised, or pre-trained on for --objective latency.")
     ] = "cm1",
@@ -87,7 +90,8 @@ def train(
     split: Annotated[
         str,
         typer.Option(
-            help="random (job: the 90/23 split; tpch: held-out parameters) or cv (4-fold; tpch: over templates)."
+            help="none (train on every query), random (a fifth of the templates held out; job: its 90/23 split; "
+            "tpch: held-out parameters) or cv (4 folds of templates)."
         ),
     ] = "random",
     fold: Annotated[int, typer.Option(help="CV fold to hold out (with --split cv).")] = 0,
@@ -118,7 +122,9 @@ def train(
     latency_queries: Annotated[
         int | None, typer.Option(help="latency: execute plans of only the first N training queries.")
     ] = None,
-    out: Annotated[Path | None, typer.Option(help="Model directory (default: data/models/dq-<workload>-<cm>).")] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Model directory (default: RLQOPT_MODELS_DIR/dq-<workload>-<cm>-<split>).")
+    ] = None,
     backend: Backend = None,
     database: Database = None,
     dsn: Dsn = None,
@@ -135,34 +141,71 @@ def train(
         )  # fmt: skip
         request = TrainingRequest(
             workload=workload, cost_model=cost_model, objective=objective, split=split, fold=fold,  # type: ignore[arg-type]
-            train_queries=train_queries, sf=sf, cardinality_features=cardinality_features, train=config,
+            train_queries=train_queries, cardinality_features=cardinality_features, train=config,
             latency=latency, latency_queries=latency_queries,
         )  # fmt: skip
     except RequestError as exc:
         raise typer.BadParameter(str(exc), param_hint=f"--{exc.option}") from None
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
+    settings = Settings(**engine_overrides(backend, database, dsn))  # type: ignore[arg-type]
     try:
-        conn = open_connector(backend, database, dsn)
+        chosen = _workload(workload, sf, settings)
+    except UnknownWorkloadError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--workload") from None
     except ConnectorError as exc:
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None
     try:
+        conn = open_connector(backend, database, dsn)
+        _check_schema(chosen, conn)
+    except (ConnectorError, MissingTablesError) as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+    try:
         with _progress() as bars:
-            learned = train_model(conn, request, BarProgress(bars))
+            learned = train_model(conn, chosen, request, BarProgress(bars))
     except RequestError as exc:
         raise typer.BadParameter(str(exc), param_hint=f"--{exc.option}") from None
     except (ValueError, ConnectorError) as exc:  # the tables are missing, or a plan could not be measured
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None
+    if workload == "tpch":
+        learned.metrics["sf"] = sf  # the query parameters depend on it
     name = learned.cost_model.name if objective == "cost" else f"latency-{learned.cost_model.name}"
-    target = out or Settings().data_dir / "models" / f"dq-{workload}-{name}-{split}"
+    target = out or Settings().models_dir / f"dq-{workload}-{name}-{split}"
     learned.save(target)
     table = Table("metric", "value", title=f"DQ on {workload}, {name}, split {split}")
     for key, value in learned.metrics.items():
         table.add_row(key, f"{value:.4g}" if isinstance(value, float) else str(value))
     console.print(table)
     console.print(f"model saved to {target}")
+
+
+def _workload(name: str, sf: float, settings: Settings) -> Workload:
+    """The workload called `name`: a benchmark, or one stored in rlqopt's tables in the job database of `settings`
+    (as `rlqopt workload import` with the same options wrote it)."""
+    if name in BUILTIN:
+        return resolve_workload(name, None, sf=sf)
+    from server.commands.user_workloads import open_store
+
+    store = open_store(settings)
+    try:
+        return resolve_workload(name, store)
+    finally:
+        store.close()
+
+
+def _check_schema(workload: Workload, conn: Connector) -> None:
+    """Refuse a database whose tables changed shape since the workload was taken on it."""
+    from server.workloads.importing import schema_fingerprint
+
+    here = schema_fingerprint(conn)
+    if workload.schema_fingerprint and workload.schema_fingerprint != here:
+        raise MissingTablesError(
+            f"workload {workload.name!r} was taken on a schema with fingerprint {workload.schema_fingerprint}, this "
+            f"database's is {here}: its tables changed shape; import it again (`rlqopt workload import --replace`)"
+        )
 
 
 def plan(

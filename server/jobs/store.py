@@ -11,15 +11,12 @@ import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any, Literal, cast
+from typing import Any, Literal
 
-import psycopg
-from psycopg.rows import dict_row
 from psycopg.types.json import Jsonb
-from psycopg_pool import ConnectionPool, PoolTimeout
 
-from connectors.base import ConfigError
 from connectors.settings import Settings
+from server.pg_store import PgStore
 
 JobKind = Literal["cleaning", "training"]
 JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
@@ -86,28 +83,9 @@ def jobs_dsn(settings: Settings) -> str:
     return settings.jobs_dsn or settings.pg_dsn
 
 
-class JobStore:
+class JobStore(PgStore):
     def __init__(self, dsn: str, *, max_size: int = 4, connect_timeout_s: float = 5.0) -> None:
-        self.dsn = dsn
-        try:
-            psycopg.connect(dsn, connect_timeout=max(1, int(connect_timeout_s))).close()
-        except psycopg.Error as exc:
-            raise ConfigError(f"cannot connect to the job database {dsn!r}: {str(exc).strip()}") from None
-        self._pool = ConnectionPool(
-            dsn, min_size=1, max_size=max_size, kwargs={"autocommit": True, "row_factory": dict_row}, open=False
-        )
-        try:
-            self._pool.open(wait=True, timeout=connect_timeout_s)
-        except PoolTimeout as exc:
-            raise ConfigError(f"cannot open a pool to the job database {dsn!r}: {exc}") from None
-
-    def close(self) -> None:
-        self._pool.close()
-
-    def _rows(self, query: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
-        with self._pool.connection() as conn:
-            cur = conn.execute(query.encode(), params)
-            return cast(list[dict[str, Any]], cur.fetchall()) if cur.description is not None else []
+        super().__init__(dsn, what="job", max_size=max_size, connect_timeout_s=connect_timeout_s)
 
     def _job(self, query: str, params: Sequence[Any] = ()) -> Job | None:
         rows = self._rows(query, params)

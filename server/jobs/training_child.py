@@ -53,18 +53,21 @@ def main() -> int:
     spec = json.loads(sys.stdin.read())
     exit_with_parent(int(spec["parent_pid"]))
     # Heavy imports after the parent check: torch takes seconds to load.
-    from server.training import ThrottledProgress, TrainingRequest, train_model
+    from optimizer.training.pipeline import ThrottledProgress, TrainingRequest, train_model
+    from optimizer.training.workload import Workload
 
     request = TrainingRequest.from_dict(spec["request"])
+    workload = Workload.from_dict(spec["workload"])
     try:
         connector = connect(Settings(backend="postgres", pg_dsn=spec["dsn"]))
         try:
-            learned = train_model(connector, request, ThrottledProgress(_emit))
+            learned = train_model(connector, workload, request, ThrottledProgress(_emit))
         finally:
             connector.close()
     except (ValueError, ConnectorError) as exc:
         print(f"error: {exc}", flush=True)
         return 2
+    learned.metrics.update(spec.get("metadata", {}))
     learned.save(Path(spec["out"]))
     return 0
 

@@ -1,4 +1,4 @@
-"""The training job: run `server.training.train_model` for a job payload, then register the saved model.
+"""The training job: run `optimizer.training.pipeline.train_model` for a job payload, then register the saved model.
 
 Where it runs depends on the data engine:
 
@@ -28,9 +28,12 @@ from connectors.base import Connector, ConnectorError
 from connectors.settings import REPO_ROOT, Settings
 from optimizer.latency import LatencyConfig
 from optimizer.learned import TrainConfig
-from server.jobs.store import Job, JobStore
+from optimizer.training.pipeline import ThrottledProgress, TrainingRequest, TrainingStopped, train_model
+from optimizer.training.workload import Workload
+from server.jobs.store import Job, JobStore, jobs_dsn
 from server.jobs.worker import JobContext, JobFailed, JobInterrupted
-from server.training import ThrottledProgress, TrainingRequest, TrainingStopped, train_model
+from server.workloads.resolve import BUILTIN, UnknownWorkloadError, resolve_workload
+from server.workloads.store import WorkloadStore
 
 MANIFEST = "manifest.json"
 _TAIL = 20
@@ -52,7 +55,6 @@ def training_request(payload: dict[str, Any]) -> TrainingRequest:
         split=payload["split"],
         fold=payload["fold"],
         train_queries=payload.get("train_queries"),
-        sf=payload["sf"],
         train=TrainConfig(episodes=payload["episodes"], updates=payload["updates"], seed=payload["seed"]),
         latency=LatencyConfig(**latency, seed=payload["seed"]),
         latency_queries=queries,
@@ -72,10 +74,11 @@ def run_training(
     out = Path(settings.models_dir) / f"dq-{job.id}"
     if not (out / MANIFEST).is_file():
         request = training_request(payload)
+        workload = _workload(payload, settings)
         if settings.backend == "duckdb":
-            _train_in_process(ctx, connector, request, out)
+            _train_in_process(ctx, connector, workload, request, out, payload)
         else:
-            _train_in_child(ctx, request, settings, out)
+            _train_in_child(ctx, workload, request, settings, out, payload)
     metrics = _metrics(out)
     model = store.add_model(
         model_id=job.id,
@@ -89,22 +92,51 @@ def run_training(
     return {"model_id": str(model.id), "path": str(out), "metrics": metrics}
 
 
-def _train_in_process(ctx: JobContext, connector: Connector, request: TrainingRequest, out: Path) -> None:
+def _workload(payload: dict[str, Any], settings: Settings) -> Workload:
+    """The payload's workload: a benchmark, or one read from the workload store in the job database."""
+    name = payload["workload"]
+    try:
+        if name in BUILTIN:
+            return resolve_workload(name, None, sf=payload["sf"])
+        store = WorkloadStore(jobs_dsn(settings))
+        try:
+            return resolve_workload(name, store)
+        finally:
+            store.close()
+    except (UnknownWorkloadError, ConnectorError) as exc:
+        raise JobFailed(str(exc)) from None
+
+
+def _metadata(payload: dict[str, Any]) -> dict[str, Any]:
+    """What the model's metrics record of the payload beyond the request: the scale a tpch workload was drawn for."""
+    return {"sf": payload["sf"]} if payload["workload"] == "tpch" else {}
+
+
+def _train_in_process(
+    ctx: JobContext, connector: Connector, workload: Workload, request: TrainingRequest, out: Path,
+    payload: dict[str, Any],
+) -> None:  # fmt: skip
     ctx.report("phase", phase="training", where="worker process")
     progress = ThrottledProgress(lambda kind, data: ctx.report(kind, **data))
     try:
-        learned = train_model(connector, request, progress, ctx.should_stop)
+        learned = train_model(connector, workload, request, progress, ctx.should_stop)
     except TrainingStopped:
         ctx.raise_if_stopped()
         raise JobInterrupted("training stopped") from None
     except (ValueError, ConnectorError) as exc:
         raise JobFailed(str(exc)) from None
+    learned.metrics.update(_metadata(payload))
     learned.save(out)
 
 
-def _train_in_child(ctx: JobContext, request: TrainingRequest, settings: Settings, out: Path) -> None:
+def _train_in_child(
+    ctx: JobContext, workload: Workload, request: TrainingRequest, settings: Settings, out: Path,
+    payload: dict[str, Any],
+) -> None:  # fmt: skip
     spec = {
         "request": request.to_dict(),
+        "workload": workload.to_dict(),
+        "metadata": _metadata(payload),
         "dsn": settings.pg_dsn,  # on stdin, not in argv: `ps` shows argv to every user
         "out": str(out),
         "parent_pid": os.getpid(),

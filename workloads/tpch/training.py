@@ -1,18 +1,15 @@
 """Seeded sets of generated TPC-H queries for the learned join optimizer, shared by `rlqopt train` and the bench.
 
-A TPC-H query trains on its largest reorderable block (as JOB queries do), so templates whose block has a single
-relation are left out: there is nothing to order. Training and held-out queries come from different seeds, so
-held-out queries always carry fresh substitution parameters; the template folds additionally hold out join graphs.
+Training and held-out queries come from different seeds, so held-out queries always carry fresh substitution
+parameters; the template folds additionally hold out join graphs. (Which templates have joins to order is the
+optimizer's business: the pipeline skips a query whose largest block has a single relation.)
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
-from optimizer.extract import ColumnsOf
-from optimizer.graph import QueryGraph
-from optimizer.learned import query_graph
-from workloads.tpch.queries import TEMPLATE_IDS, TpchQuery, generate_queries
+from workloads.tpch.queries import TpchQuery, generate_queries
 
 TRAIN_SEED = 0
 TEST_SEED = 1
@@ -33,22 +30,6 @@ def named_queries(
         k = seen[q.template] = seen.get(q.template, -1) + 1
         out[f"{prefix}-q{q.template:02d}-{k}"] = q
     return out
-
-
-def tpch_graphs(
-    columns_of: ColumnsOf, templates: Sequence[int], per_template: int, seed: int, sf: float, prefix: str
-) -> dict[str, tuple[int, QueryGraph]]:
-    """name -> (template, graph) for ``per_template`` generated queries of each template."""
-    return {
-        name: (q.template, query_graph(q.sql, "postgres", columns_of))
-        for name, q in named_queries(templates, per_template, seed, sf, prefix).items()
-    }
-
-
-def plannable_templates(columns_of: ColumnsOf, sf: float) -> list[int]:
-    """Templates whose largest reorderable block joins at least two relations (the block's shape is seed-free)."""
-    probe = tpch_graphs(columns_of, TEMPLATE_IDS, 1, TRAIN_SEED, sf, "probe")
-    return [t for t, g in probe.values() if g.n >= 2]
 
 
 def template_folds(templates: Sequence[int], folds: int) -> list[list[int]]:

@@ -14,7 +14,8 @@ from server.api.jobs_http import SSE_RESPONSES, accepted, cancel_job, events_res
 from server.api.problems import Problem, responses
 from server.api.schemas.jobs import JobAccepted, JobView
 from server.api.schemas.models import ModelView, TrainRequest
-from server.api.state import get_state
+from server.api.state import get_state, get_workloads
+from server.workloads.resolve import BUILTIN
 
 router = APIRouter(prefix="/v1/models", tags=["models"], dependencies=[Depends(require_token)])
 
@@ -23,6 +24,12 @@ router = APIRouter(prefix="/v1/models", tags=["models"], dependencies=[Depends(r
 async def train(body: TrainRequest, request: Request) -> JSONResponse:
     """Queue a training job; poll the Location, or follow its events, until it has produced a model."""
     state = get_state(request)
+    if body.workload not in BUILTIN:
+        record = await run_in_threadpool(get_workloads(state).get, body.workload)
+        if record is None:
+            known = " or ".join(BUILTIN)
+            detail = f"unknown workload {body.workload!r}: not {known} and not stored (GET /v1/workloads)"
+            raise Problem(422, "Invalid request", detail, field="body.workload")
     job = await run_in_threadpool(
         state.store.enqueue, "training", body.model_dump(), max_attempts=state.settings.jobs_max_attempts
     )

@@ -10,7 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validat
 
 from server.jobs.store import ModelRecord
 
-Workload = Literal["job", "tpch"]
+WORKLOAD_NAME = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,62}$"
 CostModelName = Literal["cm1", "cm2", "cm3", "cout"]
 Objective = Literal["cm1", "cm2", "cm3", "cout", "latency"]
 
@@ -35,7 +35,11 @@ class TrainRequest(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    workload: Workload = Field("job", description="Query workload (its tables must be loaded in the engine).")
+    workload: str = Field(
+        "job",
+        pattern=WORKLOAD_NAME,
+        description="A stored workload (GET /v1/workloads), or job or tpch; its tables must be loaded in the engine.",
+    )
     objective: Objective = Field(
         "cm1",
         description="The cost model the learned planner minimises, or latency: pre-train on cost_model, "
@@ -45,12 +49,13 @@ class TrainRequest(BaseModel):
         None, description="objective latency: the cost model it is pre-trained on (default cm1)."
     )
     latency: LatencyOptions | None = Field(None, description="objective latency: how plans are executed.")
-    split: Literal["random", "cv"] = Field(
+    split: Literal["none", "random", "cv"] = Field(
         "random",
-        description="random: job's fixed 90/23 split, tpch's held-out parameters; cv: 4-fold (tpch: over templates).",
+        description="none: train on every query; random: a fifth of the templates held out (job: its fixed 90/23 "
+        "split, tpch: held-out parameters); cv: 4 folds of templates.",
     )
     fold: int = Field(0, ge=0, le=3, description="Held-out fold for split=cv.")
-    train_queries: int | None = Field(None, ge=2, le=113, description="Use only the first N training queries.")
+    train_queries: int | None = Field(None, ge=2, le=100_000, description="Use only the first N training queries.")
     episodes: int = Field(3, ge=1, le=50, description="Sampling walks per training query.")
     updates: int = Field(4000, ge=10, le=200_000, description="Gradient steps.")
     seed: int = Field(0, ge=0)

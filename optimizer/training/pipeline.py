@@ -1,15 +1,20 @@
-"""The training pipeline of the DQ learned join optimizer, callable by `rlqopt train` and by the training job.
+"""The training pipeline of the DQ learned join optimizer, called by `rlqopt train`, the training job and the bench.
 
-One function, `train_model`, takes an open connector, a `TrainingRequest`, a progress sink and a
-stop predicate, and returns the trained model with its held-out metrics. The CLI shows the
-progress as bars; the job turns it into events, and its stop predicate is the job's cancel flag,
-checked between steps (every query sampled, every gradient step, every execution). Keeping the
-pipeline here rather than in the CLI command is what lets the worker train in-process on the
-connector it already holds, the only way under `rlqopt serve --backend duckdb`, where the serving
-process holds the DuckDB file.
+`train_model` takes an open connector, a `Workload` (any user's or benchmark's queries), a
+`TrainingRequest`, a progress sink and a stop predicate, and returns the trained model with its
+metrics. The CLI shows the progress as bars; the job turns it into events, and its stop predicate is
+the job's cancel flag, checked between steps (every query sampled, every gradient step, every
+execution), so the worker can train in-process on the connector it already holds (the only way under
+`rlqopt serve --backend duckdb`, where the serving process holds the DuckDB file).
 
-The data must already be loaded: the IMDB tables for job, the TPC-H tables for tpch. The schema the
-featurizer uses is read from that database, so a model refuses to plan on a different schema.
+Phases: statistics (a planning context per query, from the serving estimator, so a model sees at
+training the cardinalities it will see when it plans); for objective latency, observed cardinalities
+(EXPLAIN ANALYZE of the native plans) fit a correction of that estimator (`optimizer.correction`),
+and everything after plans on the corrected sizes; sampling and Q-network training on the cost
+model; refinement on the planner's own states; for objective latency, fine-tuning on measured
+executions (`optimizer.latency`) and, on PostgreSQL, the hint-set arms (`execution`); then the
+held-out evaluation. The schema the featurizer uses is read from the database, so a model refuses
+to plan on a database with a different schema.
 """
 
 from __future__ import annotations
@@ -22,10 +27,10 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from connectors import Connector
-from optimizer.cardinality import TextbookEstimator
+from optimizer.api import default_estimator
+from optimizer.cardinality import Estimator
 from optimizer.context import PlanningContext
 from optimizer.cost_models import get_cost_model
-from optimizer.extract import ColumnsOf
 from optimizer.featurize import Schema
 from optimizer.graph import QueryGraph
 from optimizer.latency import LatencyConfig, LatencyQuery, compare, fine_tune, latency_metrics
@@ -42,9 +47,8 @@ from optimizer.learned import (
     relative_costs,
     sample_workload,
 )
+from optimizer.training.workload import SPLITS, Split, SplitError, Workload, split_workload
 
-WORKLOADS = ("job", "tpch")
-TPCH_FOLDS = 4  # as many as JOB's, so a fold means the same range for both
 Objective = Literal["cost", "latency"]
 
 
@@ -57,7 +61,7 @@ class RequestError(ValueError):
 
 
 class MissingTablesError(ValueError):
-    """The workload's queries name a table or column the database lacks: its data is not loaded."""
+    """No query of the workload can be planned on this database: its tables are missing or named differently."""
 
 
 class TrainingStopped(Exception):
@@ -66,31 +70,26 @@ class TrainingStopped(Exception):
 
 @dataclass(frozen=True)
 class TrainingRequest:
-    """Everything `train_model` needs besides the database; the CLI flags and the API body map onto it."""
+    """Everything `train_model` needs besides the database and the workload; CLI flags and API body map onto it."""
 
-    workload: str = "job"
+    workload: str = "job"  # the workload's name, for the record (the caller resolves it to a `Workload`)
     cost_model: str = "cm1"  # what the planner minimises, or (objective latency) what it is pre-trained on
     objective: Objective = "cost"
     split: str = "random"
     fold: int = 0
     train_queries: int | None = None
-    sf: float = 0.01  # tpch: the scale factor the query parameters are drawn for
     cardinality_features: bool = True
     train: TrainConfig = field(default_factory=TrainConfig)
     latency: LatencyConfig = field(default_factory=LatencyConfig)
     latency_queries: int | None = None  # objective latency: execute plans of only the first N training queries
 
     def __post_init__(self) -> None:
-        if self.workload not in WORKLOADS:
-            raise RequestError(
-                "workload", f"unknown workload {self.workload!r}; expected one of {', '.join(WORKLOADS)}"
-            )
-        if self.split not in ("random", "cv"):
-            raise RequestError("split", f"split must be 'random' or 'cv', got {self.split!r}")
+        if self.split not in SPLITS:
+            raise RequestError("split", f"split must be one of {', '.join(SPLITS)}, got {self.split!r}")
         if self.objective not in ("cost", "latency"):
             raise RequestError("objective", f"objective must be 'cost' or 'latency', got {self.objective!r}")
-        if self.sf <= 0:
-            raise RequestError("sf", f"sf must be > 0, got {self.sf}")
+        if self.fold < 0:
+            raise RequestError("fold", f"fold must be >= 0, got {self.fold}")
         try:
             get_cost_model(self.cost_model)
         except ValueError as exc:
@@ -137,71 +136,43 @@ class ThrottledProgress:
 
 
 @dataclass(frozen=True)
-class WorkloadSplit:
-    """A workload's queries (SQL in ``dialect``) and graphs (largest reorderable block), trained and held out."""
+class PreparedWorkload:
+    """The workload's split with each plannable query's join graph; queries without one are listed with why."""
 
-    sql: dict[str, str]
+    workload: Workload
     graphs: dict[str, QueryGraph]
     train: list[str]
     test: list[str]
-    dialect: str = "postgres"
+    skipped: dict[str, str]
 
 
-def _fold_error(fold: int, folds: int) -> RequestError:
-    return RequestError("fold", f"fold must lie in 0..{folds - 1}, got {fold}")
-
-
-def _job_split(columns_of: ColumnsOf, split: str, fold: int) -> WorkloadSplit:
-    from workloads.job.queries import load_queries
-    from workloads.job.splits import standard_folds, standard_split
-
-    if split == "random":
-        chosen = standard_split()
-    else:
-        folds = standard_folds()
-        if not 0 <= fold < len(folds):
-            raise _fold_error(fold, len(folds))
-        chosen = folds[fold]
-    sql = load_queries()
-    graphs = {name: query_graph(text, "postgres", columns_of) for name, text in sql.items()}
-    return WorkloadSplit(sql, graphs, chosen.train, chosen.test)
-
-
-def _tpch_split(columns_of: ColumnsOf, split: str, fold: int, sf: float) -> WorkloadSplit:
-    """random: the same templates with fresh parameters; cv: the held-out fold's templates are never trained on."""
-    from workloads.tpch.training import (
-        TEST_PER_TEMPLATE,
-        TEST_SEED,
-        TRAIN_PER_TEMPLATE,
-        TRAIN_SEED,
-        named_queries,
-        plannable_templates,
-        template_folds,
-    )
-
-    if split == "cv" and not 0 <= fold < TPCH_FOLDS:
-        raise _fold_error(fold, TPCH_FOLDS)
-    templates = plannable_templates(columns_of, sf)
-    held_out = set(template_folds(templates, TPCH_FOLDS)[fold]) if split == "cv" else set()
-    trained = named_queries(templates, TRAIN_PER_TEMPLATE, TRAIN_SEED, sf, "train")
-    tested = named_queries(templates, TEST_PER_TEMPLATE, TEST_SEED, sf, "test")
-    sql = {name: q.sql for name, q in (trained | tested).items()}
-    train = [name for name, q in trained.items() if q.template not in held_out]
-    test = [name for name, q in tested.items() if split == "random" or q.template in held_out]
-    graphs = {name: query_graph(text, "postgres", columns_of) for name, text in sql.items()}
-    return WorkloadSplit(sql, graphs, train, test)
-
-
-def workload_split(request: TrainingRequest, columns_of: ColumnsOf) -> WorkloadSplit:
-    """The request's queries, planned against the database's catalog."""
+def prepare(workload: Workload, request: TrainingRequest, columns_of: Callable[[str], Any]) -> PreparedWorkload:
+    """Split the workload and find each query's largest reorderable block on this database."""
     try:
-        if request.workload == "job":
-            return _job_split(columns_of, request.split, request.fold)
-        return _tpch_split(columns_of, request.split, request.fold, request.sf)
-    except RequestError:
-        raise
-    except ValueError as exc:
-        raise MissingTablesError(f"the database does not hold the {request.workload} tables: {exc}") from None
+        split: Split = split_workload(workload, request.split, request.fold, request.train.seed)
+    except SplitError as exc:
+        raise RequestError("fold" if "fold" in str(exc) else "split", str(exc)) from None
+    graphs: dict[str, QueryGraph] = {}
+    skipped: dict[str, str] = {}
+    for name in (*split.train, *split.test):
+        try:
+            graph = query_graph(workload.queries[name], workload.dialect, columns_of)
+        except ValueError as exc:
+            skipped[name] = str(exc)
+            continue
+        if graph.n < 2 or len(graph.components()) != 1:
+            skipped[name] = f"{graph.n} relation(s)" if graph.n < 2 else "the join graph is disconnected"
+            continue
+        graphs[name] = graph
+    train = [n for n in split.train if n in graphs]
+    test = [n for n in split.test if n in graphs]
+    if not train:
+        reasons = "; ".join(dict.fromkeys(skipped.values()))
+        raise MissingTablesError(
+            f"no query of workload {workload.name!r} can be planned on this database: {reasons or 'it has none'}"
+        )
+    return PreparedWorkload(workload, graphs, train[: request.train_queries] if request.train_queries else train,
+                            test, skipped)  # fmt: skip
 
 
 def _ticker(progress: Progress, should_stop: Callable[[], bool]) -> Callable[..., None]:
@@ -215,34 +186,40 @@ def _ticker(progress: Progress, should_stop: Callable[[], bool]) -> Callable[...
     return tick
 
 
+def _contexts(
+    names: list[str], graphs: dict[str, QueryGraph], estimator: Estimator, progress: Progress, tick: Callable[..., None]
+) -> dict[str, PlanningContext]:
+    progress.phase("statistics", len(names))
+    out = {}
+    for name in names:
+        out[name] = PlanningContext(graphs[name], estimator)
+        tick()
+    return out
+
+
 def train_model(
     connector: Connector,
+    workload: Workload,
     request: TrainingRequest,
     progress: Progress,
     should_stop: Callable[[], bool] = lambda: False,
 ) -> LearnedModel:
-    """Train on the request's training split and evaluate on the held-out queries.
+    """Train on the workload's training split and evaluate on its held-out queries (see the module docstring).
 
-    Every model is trained on the cost model first; objective latency then fine-tunes it on measured
-    executions (`optimizer.latency`). The metrics (``model.metrics``) always hold the held-out cost
-    relative to DPccp, and for latency also the held-out measured latency against the engine's own
-    plans and against the cost-model-only model. Raises TrainingStopped when ``should_stop`` turns true.
+    The metrics (``model.metrics``) hold the held-out cost relative to DPccp (in-sample ones with split none),
+    and for latency also the held-out measured latency against the engine's own plans and against the
+    cost-model-only model. Raises TrainingStopped when ``should_stop`` turns true.
     """
     tick = _ticker(progress, should_stop)
     model, config = get_cost_model(request.cost_model), request.train
-    estimator = TextbookEstimator(connector)
+    estimator = default_estimator(connector)
     schema = Schema.from_catalog(connector.tables(), estimator.catalog)
     columns_of = estimator.catalog.columns
-    chosen = workload_split(request, columns_of)
-    graphs, test_names = chosen.graphs, chosen.test
-    train_names = chosen.train[: request.train_queries] if request.train_queries else chosen.train
-    featurizer = featurizer_for(schema, graphs.values(), cardinality_block=request.cardinality_features)
+    prepared = prepare(workload, request, columns_of)
+    train_names, test_names = prepared.train, prepared.test
+    featurizer = featurizer_for(schema, prepared.graphs.values(), cardinality_block=request.cardinality_features)
     used = [*train_names, *test_names]
-    progress.phase("statistics", len(used))
-    contexts = {}
-    for name in used:
-        contexts[name] = PlanningContext(graphs[name], estimator)
-        tick()
+    contexts = _contexts(used, prepared.graphs, estimator, progress, tick)
     progress.phase(f"sample(G, ε={config.epsilon})", len(train_names))
     train_contexts = {n: contexts[n] for n in train_names}
     samples = sample_workload(
@@ -257,32 +234,35 @@ def train_model(
     metrics: dict[str, Any] = {}
     if request.objective == "latency":
         learned, metrics = _fine_tune_on_latency(
-            connector, columns_of, request, chosen, train_names, contexts, learned, samples, progress, tick
+            connector, columns_of, request, prepared, contexts, learned, samples, progress, tick
         )
-    progress.phase("held-out evaluation", len(test_names))
+    evaluated = test_names or train_names
+    progress.phase("held-out evaluation" if test_names else "in-sample evaluation", len(evaluated))
     planner = LearnedPlanner(learned)
     ratios = {}
-    for name in test_names:
+    for name in evaluated:
         ratios.update(relative_costs(planner, {name: contexts[name]}))
         tick()
     values = list(ratios.values())
+    scope = "heldout" if test_names else "train"
     learned.metrics.update(
-        workload=request.workload, objective=request.objective, split=request.split,
-        fold=request.fold if request.split == "cv" else None, test_queries=len(test_names),
-        heldout_geomean_vs_dpccp=geometric_mean(values), heldout_max_vs_dpccp=max(values),
-        heldout_median_vs_dpccp=float(np.median(values)), **metrics,
+        {
+            "workload": request.workload, "objective": request.objective, "split": request.split,
+            "fold": request.fold if request.split == "cv" else None, "train_queries": len(train_names),
+            "test_queries": len(test_names), "skipped_queries": len(prepared.skipped),
+            "schema_fingerprint": workload.schema_fingerprint,
+            f"{scope}_geomean_vs_dpccp": geometric_mean(values), f"{scope}_max_vs_dpccp": max(values),
+            f"{scope}_median_vs_dpccp": float(np.median(values)), **metrics,
+        }
     )  # fmt: skip
-    if request.workload == "tpch":
-        learned.metrics["sf"] = request.sf  # the query parameters depend on it
     return learned
 
 
 def _fine_tune_on_latency(
     connector: Connector,
-    columns_of: ColumnsOf,
+    columns_of: Callable[[str], Any],
     request: TrainingRequest,
-    chosen: WorkloadSplit,
-    train_names: list[str],
+    prepared: PreparedWorkload,
     contexts: dict[str, PlanningContext],
     pretrained: LearnedModel,
     samples: dict[str, QuerySamples],
@@ -294,18 +274,20 @@ def _fine_tune_on_latency(
     ``columns_of`` is the catalog `train_model` already read, so rendering plans asks the database nothing again.
     """
     config = request.latency
+    queries, dialect = prepared.workload.queries, prepared.workload.dialect
 
-    def prepared(names: list[str]) -> list[LatencyQuery]:
-        return [LatencyQuery(n, chosen.sql[n], chosen.dialect, contexts[n]) for n in names]
+    def latency_queries(names: list[str]) -> list[LatencyQuery]:
+        return [LatencyQuery(n, queries[n], dialect, contexts[n]) for n in names]
 
-    executed = prepared(train_names[: request.latency_queries] if request.latency_queries else train_names)
+    train = prepared.train
+    executed = latency_queries(train[: request.latency_queries] if request.latency_queries else train)
     # Executions (an upper bound: a plan two walks share runs once) and gradient steps share one bar.
     steps = (
         len(executed) * (config.plans_per_query + 1) * config.repeats * config.rounds + config.updates * config.rounds
     )
     progress.phase("latency: execute plans and fine-tune", steps)
     tuned, stats = fine_tune(pretrained, executed, samples, connector, columns_of, config, tick, tick)
-    held_out = prepared(chosen.test)
+    held_out = latency_queries(prepared.test)
     progress.phase("latency: held-out executions", len(held_out))
     results = compare(
         {"tuned": LearnedPlanner(tuned), "cost_model": LearnedPlanner(pretrained)},

@@ -1,0 +1,29 @@
+"""Statement templates: a query's text with its literals taken out, so executions of one shape group together.
+
+A workload's queries are split into training and held-out sets by template (fresh parameters of a trained
+template are not unseen queries), and the serving guard keeps its latency statistics per template. Both need
+the grouping on every statement the proxy sees, so it is a few regular expressions, not a parse.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+
+_LITERALS = re.compile(r"'(?:[^']|'')*'|(?<![\w$.])\d+(?:\.\d+)?(?:e[+-]?\d+)?\b", re.I)
+_LISTS = re.compile(r"\?(?:\s*,\s*\?)+")  # IN-lists of any length are one shape
+_SPACE = re.compile(r"\s+")
+
+
+def normalise(sql: str) -> str:
+    """The text with string and number literals replaced by ``?``, spacing collapsed and lower-cased.
+
+    Positional parameters ($1) and digits inside names (t1) are kept: they are part of the shape.
+    """
+    text = _LISTS.sub("?, ...", _LITERALS.sub("?", sql))
+    return _SPACE.sub(" ", text).strip().rstrip(";").strip().lower()
+
+
+def template_id(sql: str) -> str:
+    """A short stable id of `sql`'s template."""
+    return hashlib.sha1(normalise(sql).encode()).hexdigest()[:12]
