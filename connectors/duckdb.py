@@ -5,13 +5,19 @@ call holds one lock; `interrupt()` is the exception DuckDB makes for
 cancelling from another thread, which is how every call's timeout works here.
 
 Statistics without a scan: `duckdb_tables().estimated_size` for rows (storage
-metadata; it still counts deleted rows until DuckDB compacts them), and a system
-sample of about `SAMPLE_ROWS` rows, kept as a temporary table for estimators,
-for null fractions and NDVs. System sampling reads only the vectors it picks;
-reservoir (``n ROWS``) and Bernoulli sampling read the whole table, and so does
+metadata; it still counts deleted rows until DuckDB compacts them), and a sample
+of `SAMPLE_ROWS` rows, kept as a temporary table for estimators, for null
+fractions and NDVs. System sampling reads only the vectors it picks; reservoir
+(``n ROWS``) and Bernoulli sampling read every row they are given, and so does
 ``count(DISTINCT ...)``. Measured on a 5,000,000-row table with EXPLAIN ANALYZE:
 a 1% system sample scans 59,392 rows, ``stats(col) ... LIMIT 1`` 2,048, a
-10,000-row reservoir sample and ``count(DISTINCT k)`` 5,000,000 each.
+10,000-row reservoir sample and ``count(DISTINCT k)`` 5,000,000 each. So a
+sample is drawn from `SAMPLE_VECTORS` vectors chosen by system sampling, thinned
+by Bernoulli sampling to `SAMPLE_ROWS`: a bounded read whatever the table's size.
+Whole vectors are what system sampling takes, and a column whose values come in
+runs varies from vector to vector; on 2,000,000 rows, a ``LIKE 'v1%'`` whose
+matches come in runs of 1,000 was estimated at 0.56-1.14 of the truth (8 seeds)
+from 10 vectors, 0.77-1.26 from 64.
 
 NDVs: the sample's Haas-Stokes estimate (`sample_ndv`, what PostgreSQL's ANALYZE
 uses), unless the ``stats()`` scalar's ``approx_unique`` (a HyperLogLog DuckDB
@@ -59,9 +65,11 @@ from connectors.quoting import quote_ident, quote_literal, quote_qualified
 from connectors.settings import get_settings
 
 _FORCED_OPTIMIZERS = ("join_order", "build_side_probe_side")
-# Rows a statistics sample aims for: enough to count a predicate's selectivity down to about 1e-4,
-# few enough that taking it costs a handful of vectors whatever the table's size.
-SAMPLE_ROWS = 20_000
+# Rows a statistics sample keeps (enough to count a selectivity down to about 1e-4), and the
+# vectors of 2,048 rows it keeps them from: at most SAMPLE_VECTORS * 2,048 rows are read.
+SAMPLE_ROWS = 32_768
+SAMPLE_VECTORS = 64
+_VECTOR_ROWS = 2048
 _SAMPLE_SEED = 7
 # The first column an index expression names, quoted ("...", quotes doubled) or not.
 _FIRST_NAME = re.compile(r'"((?:[^"]|"")+)"|([A-Za-z_][A-Za-z0-9_$]*)')
@@ -382,36 +390,38 @@ class DuckDBConnector:
                 return TableStats(stored, rows, {}, frozenset(), ("view", rows))
             names = [c for c, _ in self._columns(stored)]
             size = int(version[1])
-            percent = 100.0 * SAMPLE_ROWS / max(1, size)
-            sample = _sample_name(stored)
+            read = min(size, SAMPLE_VECTORS * _VECTOR_ROWS)
             source = quote_qualified(stored)
-            if percent < 100:
-                source += f" USING SAMPLE {percent:.6f} PERCENT (system, {_SAMPLE_SEED})"
+            if size > read:
+                source = (
+                    f"(SELECT * FROM {source} USING SAMPLE {100 * read / size:.6f} PERCENT (system, {_SAMPLE_SEED}))"
+                )
+            if read > SAMPLE_ROWS:
+                source += f" USING SAMPLE {100 * SAMPLE_ROWS / read:.6f} PERCENT (bernoulli, {_SAMPLE_SEED})"
+            sample = _sample_name(stored)
             self._run(f"CREATE OR REPLACE TEMP TABLE {quote_ident(sample)} AS SELECT * FROM {source}")
-            n = int(self._one(f"SELECT count(*) FROM {quote_ident(sample)}")[0])
-            whole = percent >= 100  # the sample is the table: its counts are exact
+            n, frequencies = self._frequencies(sample, names)
+            whole = size <= SAMPLE_ROWS  # the sample is the table: its counts are exact
             rows = n if whole else size
             approx = {} if whole else self._approx_unique(stored, names)
             columns = {}
-            for name, (nonnull, distinct, once) in zip(names, self._frequencies(sample, names), strict=True):
+            for name, (nonnull, distinct, once) in zip(names, frequencies, strict=True):
                 ndv = sample_ndv(nonnull, distinct, once, rows * nonnull / n if n else 0.0)
                 if approx.get(name, 0) > 2 * ndv:  # values in runs: whole vectors hid them from the sample
                     ndv = min(rows, approx[name])
                 columns[name] = ColumnStats(name, ndv, (n - nonnull) / n if n else 0.0)
             return TableStats(stored, rows, columns, self._indexed_columns(stored), version, TableSample(sample, n))
 
-    def _frequencies(self, sample: str, names: list[str]) -> list[tuple[int, int, int]]:
-        """Per column of the sample: (non-NULL values, distinct values, values occurring once), in one query."""
-        if not names:
-            return []
-        parts = [
-            f"SELECT {i} AS i, coalesce(sum(k), 0), count(*), count(*) FILTER (WHERE k = 1) FROM "
+    def _frequencies(self, sample: str, names: list[str]) -> tuple[int, list[tuple[int, int, int]]]:
+        """The sample's rows, and per column (non-NULL values, distinct values, values occurring once): one query."""
+        parts = [f"SELECT -1 AS i, count(*), 0, 0 FROM {quote_ident(sample)}"] + [
+            f"SELECT {i}, coalesce(sum(k), 0), count(*), count(*) FILTER (WHERE k = 1) FROM "
             f"(SELECT count(*) AS k FROM {quote_ident(sample)} WHERE {quote_ident(c)} IS NOT NULL "
             f"GROUP BY {quote_ident(c)})"
             for i, c in enumerate(names)
         ]
         found = {int(r[0]): (int(r[1]), int(r[2]), int(r[3])) for r in self._query(" UNION ALL ".join(parts)).rows}
-        return [found[i] for i in range(len(names))]
+        return found[-1][0], [found[i] for i in range(len(names))]
 
     def _approx_unique(self, stored: str, names: list[str]) -> dict[str, int]:
         """DuckDB's per-column HyperLogLog estimate, read by the ``stats()`` scalar (it scans one vector)."""

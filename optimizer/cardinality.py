@@ -198,6 +198,8 @@ class StatisticsEstimator(TextbookEstimator):
         relation = graph.relations[rel]
         dialect = self.connector.dialect
         stats = self.catalog.stats(relation.table) if relation.table is not None else None
+        if stats is not None and not relation.predicates:
+            return float(stats.rows)
         if stats is None or stats.sample is None:
             sql, dropped = subjoin_sql(graph, 1 << rel, dialect, select="1")
             return max(1.0, self.connector.explain(sql).rows) * PARAM_SELECTIVITY**dropped
@@ -205,7 +207,10 @@ class StatisticsEstimator(TextbookEstimator):
         counted = self.connector.fetch(
             f"SELECT count(*) FROM {_on_sample(relation.source, stats.sample).sql(dialect)}{where}"
         )
-        share = float(counted.rows[0][0]) / stats.sample.rows if stats.sample.rows else 0.0
+        matched = float(counted.rows[0][0])
+        if stats.sample.rows < stats.rows:  # none sampled passing is rarer than one in the sample, not impossible
+            matched = max(matched, 0.5)
+        share = matched / stats.sample.rows if stats.sample.rows else 0.0
         return share * stats.rows * PARAM_SELECTIVITY**dropped
 
 
