@@ -124,7 +124,9 @@ class PostgresConnector:
         """A cursor in its own transaction, with the statement timeout and `settings` applied by SET LOCAL.
 
         A statement the server cancels for running past the timeout raises `QueryTimeout`; the
-        transaction rolls back and the pooled connection goes back usable.
+        transaction rolls back and the pooled connection goes back usable. PostgreSQL reports a
+        timeout and a cancel request (pg_cancel_backend) alike, in the server's language, so a cancel
+        that arrives before the limit has passed is told apart by the clock and stays a `QueryError`.
         """
         limit = self.statement_timeout_s if timeout_s is None else timeout_s
         wanted = {"statement_timeout": str(max(1, int(limit * 1000))), **(settings or {})}
@@ -134,10 +136,11 @@ class PostgresConnector:
         )
         with self._pool.connection() as conn, conn.transaction(), conn.cursor() as cur:
             cur.execute(sql.SQL("SELECT {}").format(assignments))  # one round trip for every setting
+            start = time.monotonic()
             try:
                 yield cur
             except QueryError as exc:
-                if isinstance(exc.__cause__, psycopg.errors.QueryCanceled):
+                if isinstance(exc.__cause__, psycopg.errors.QueryCanceled) and time.monotonic() - start >= limit:
                     raise QueryTimeout(limit, exc.sql) from None
                 raise
 
