@@ -340,9 +340,9 @@ class DuckDBConnector:
         with self._call(f"columns({table})"):
             return self._columns(self._require_table(table))
 
-    def _indexed_columns(self, stored: str) -> frozenset[str]:
+    def _indexed_columns(self, stored: str, columns: list[str]) -> frozenset[str]:
         """First columns of primary keys, unique constraints and indexes, as the table stores their names."""
-        names = Names("duckdb", [c for c, _ in self._columns(stored)])
+        names = Names("duckdb", columns)
         written: list[tuple[str, bool]] = []
         keyed = self._query(
             "SELECT constraint_column_names FROM duckdb_constraints() "
@@ -410,7 +410,8 @@ class DuckDBConnector:
                 if approx.get(name, 0) > 2 * ndv:  # values in runs: whole vectors hid them from the sample
                     ndv = min(rows, approx[name])
                 columns[name] = ColumnStats(name, ndv, (n - nonnull) / n if n else 0.0)
-            return TableStats(stored, rows, columns, self._indexed_columns(stored), version, TableSample(sample, n))
+            indexed = self._indexed_columns(stored, names)
+            return TableStats(stored, rows, columns, indexed, version, TableSample(sample, n))
 
     def _frequencies(self, sample: str, names: list[str]) -> tuple[int, list[tuple[int, int, int]]]:
         """The sample's rows, and per column (non-NULL values, distinct values, values occurring once): one query."""
@@ -449,7 +450,7 @@ class DuckDBConnector:
                 name: ColumnStats(name, int(counts[1 + 2 * i]), (n - int(counts[2 + 2 * i])) / n if n else 0.0)
                 for i, (name, _) in enumerate(cols)
             }
-            return TableStats(stored, n, columns, self._indexed_columns(stored), version)
+            return TableStats(stored, n, columns, self._indexed_columns(stored, [c for c, _ in cols]), version)
 
     def close(self) -> None:
         with self._lock:
