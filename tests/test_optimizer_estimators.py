@@ -15,6 +15,7 @@ from connectors.postgres import PostgresConnector
 from optimizer.cardinality import (
     PARAM_SELECTIVITY,
     EngineEstimator,
+    StatisticsEstimator,
     TextbookEstimator,
     TrueCardinalityEstimator,
     subjoin_sql,
@@ -90,6 +91,26 @@ def test_engine_estimate_is_the_explain_estimate(small_pg: PostgresConnector) ->
     got = est.estimate(graph, graph.full_mask)
     assert got.rows == max(1.0, small_pg.explain(sql).rows)
     assert got.source == "postgres EXPLAIN"
+
+
+def test_statistics_estimator_counts_on_the_sample_or_asks_the_planner(
+    small_duck: DuckDBConnector, small_pg: PostgresConnector
+) -> None:
+    duck, exact = StatisticsEstimator(small_duck), TextbookEstimator(small_duck)
+    graph = graph_of(THREE_WAY, duck)
+    t = graph.index("t")
+    # These tables are smaller than a sample, so DuckDB samples them whole: the sample's count is exact.
+    assert duck.estimate(graph, 1 << t).rows == exact.estimate(graph_of(THREE_WAY, exact), 1 << t).rows
+    pg = StatisticsEstimator(small_pg)
+    pg_graph = graph_of(THREE_WAY, pg)
+    sql, _ = subjoin_sql(pg_graph, 1 << pg_graph.index("t"), "postgres", select="1")
+    assert pg.estimate(pg_graph, 1 << pg_graph.index("t")).rows == small_pg.explain(sql).rows  # the planner's
+    for est, g in ((duck, graph), (pg, pg_graph)):
+        assert "statistics" in est.estimate(g, g.full_mask).source
+        rows = est.rows_function(g)  # the fast path gives the same numbers
+        assert all(rows(m) == est.estimate(g, m).rows for m in range(1, g.full_mask + 1) if g.connected(m))
+    with_param = graph_of(THREE_WAY.replace("> 2000", "> $1"), duck)
+    assert duck.estimate(with_param, 1 << with_param.index("t")).rows == pytest.approx(300 * PARAM_SELECTIVITY)
 
 
 def test_true_cardinalities_are_counted_and_cached_on_disk(tmp_path: Path) -> None:
