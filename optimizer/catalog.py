@@ -15,6 +15,7 @@ every other method takes those stored names.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -102,13 +103,17 @@ class Catalog:
     """Statistics per stored table name; `exact` counts them with full scans (`Connector.exact_stats`).
 
     The exact catalog is for harnesses whose numbers must not move (`TextbookEstimator`); serving
-    uses the default, which reads the engine's own statistics and never scans a table.
+    uses the default, which reads the engine's own statistics and never scans a table. Unless told
+    otherwise the exact catalog never refreshes: a harness's data does not change under it, and each
+    refresh would be a full scan (an autoanalyze alone changes a PostgreSQL table's version).
     """
 
     def __init__(self, connector: Connector, *, exact: bool = False, refresh_s: float | None = None) -> None:
         self.connector = connector
         self.exact = exact
-        self.refresh_s = get_settings().stats_refresh_s if refresh_s is None else refresh_s
+        if refresh_s is None:
+            refresh_s = math.inf if exact else get_settings().stats_refresh_s
+        self.refresh_s = refresh_s
         self.columns = TableColumns(connector, self.refresh_s)
         self._entries: dict[str, _Entry] = {}
         self._locks: dict[str, threading.Lock] = {}
