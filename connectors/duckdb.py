@@ -376,7 +376,11 @@ class DuckDBConnector:
         return round(self._explain(f"SELECT * FROM {quote_qualified(stored)}").rows)
 
     def table_version(self, table: str) -> TableVersion:
+        """One catalog query for a table under its stored name (as the optimizer's catalog asks)."""
         with self._call(f"table_version({table})"):
+            version = self._version(table)
+            if version is not None:
+                return version
             stored = self._require_table(table)
             version = self._version(stored)
             return ("view", self._view_rows(stored)) if version is None else version
