@@ -37,7 +37,7 @@ Output = Literal["min", "count", "group"]
 
 MAX_RELATIONS = 10
 ROW_SHARE = 0.2  # an instance's joins may yield at most this share of its largest table's rows (or 1000)
-_TRIES = 25  # literal draws per instance before its template is given up
+_TRIES = 8  # literal draws per instance before its template is given up (most that need more never succeed)
 
 _FILTERS: dict[ColumnKind, dict[FilterKind, float]] = {
     "category": {"eq": 0.45, "eq_rare": 0.25, "in": 0.3},
@@ -167,10 +167,51 @@ def _template(rng: np.random.Generator, schema: Schema, number: int, max_relatio
 # -- literals -----------------------------------------------------------------------
 
 
-def _condition(rng: np.random.Generator, shape: FilterShape, values: pa.Array) -> Condition:
-    valid = values.drop_null()
-    if len(valid) == 0:
-        raise ValueError(f"column {shape.column!r} holds only NULLs")
+class _Columns:
+    """The generated tables' columns, each converted once however many literals and counts are drawn from it."""
+
+    def __init__(self, schema: Schema, data: dict[str, pa.Table]) -> None:
+        self._schema, self._data = schema, data
+        self._values: dict[tuple[str, str], pa.Array] = {}
+        self._non_null: dict[tuple[str, str], pa.Array] = {}
+        self._rare: dict[tuple[str, str], pa.Array] = {}
+        self._parent_rows: dict[tuple[str, str], np.ndarray] = {}
+
+    def rows(self, table: str) -> int:
+        return int(self._data[table].num_rows)
+
+    def values(self, table: str, column: str) -> pa.Array:
+        if (table, column) not in self._values:
+            name = self._schema.table(table).column(column).name.catalog("postgres")
+            self._values[table, column] = self._data[table][name].combine_chunks()
+        return self._values[table, column]
+
+    def non_null(self, table: str, column: str) -> pa.Array:
+        if (table, column) not in self._non_null:
+            valid = self.values(table, column).drop_null()
+            if len(valid) == 0:
+                raise ValueError(f"column {table}.{column} holds only NULLs")
+            self._non_null[table, column] = valid
+        return self._non_null[table, column]
+
+    def rare(self, table: str, column: str) -> pa.Array:
+        """The rarer half of the column's distinct values."""
+        if (table, column) not in self._rare:
+            counts = pc.value_counts(self.non_null(table, column))
+            order = np.argsort(counts.field("counts").to_numpy(), kind="stable")
+            self._rare[table, column] = counts.field("values").take(pa.array(order[: max(1, len(order) // 2)]))
+        return self._rare[table, column]
+
+    def parent_rows(self, table: str, column: str) -> np.ndarray:
+        """Per row, the 0-based row its foreign key `column` references (keys are 1..n), -1 for NULL."""
+        if (table, column) not in self._parent_rows:
+            keys = self.values(table, column).fill_null(0).to_numpy().astype(np.int64)
+            self._parent_rows[table, column] = keys - 1
+        return self._parent_rows[table, column]
+
+
+def _condition(rng: np.random.Generator, shape: FilterShape, table: str, columns: _Columns) -> Condition:
+    valid = columns.non_null(table, shape.column)
 
     def row_value() -> Any:
         return valid[int(rng.integers(len(valid)))].as_py()
@@ -178,10 +219,8 @@ def _condition(rng: np.random.Generator, shape: FilterShape, values: pa.Array) -
     if shape.kind == "eq":
         return Condition(shape, (row_value(),))
     if shape.kind == "eq_rare":
-        counts = pc.value_counts(valid)
-        order = np.argsort(counts.field("counts").to_numpy(), kind="stable")
-        rare = order[: max(1, len(order) // 2)]
-        return Condition(shape, (counts.field("values")[int(rare[int(rng.integers(len(rare)))])].as_py(),))
+        rare = columns.rare(table, shape.column)
+        return Condition(shape, (rare[int(rng.integers(len(rare)))].as_py(),))
     if shape.kind == "in":
         picked = list(dict.fromkeys(row_value() for _ in range(int(rng.integers(2, 6)))))
         return Condition(shape, tuple(picked))
@@ -263,26 +302,23 @@ def _render(schema: Schema, template: Template, conditions: list[Condition], exp
 
 
 def _instance(
-    rng: np.random.Generator, schema: Schema, data: dict[str, pa.Table], template: Template
+    rng: np.random.Generator, template: Template, columns: _Columns
 ) -> tuple[list[Condition], int] | None:
     """Literals for `template` whose joins yield between 1 and the row bound, or None after `_TRIES` draws."""
-    table_of = {r.alias: schema.table(r.table) for r in template.relations}
-
-    def values(alias: str, text: str) -> pa.Array:
-        return data[table_of[alias].name.text][table_of[alias].column(text).name.catalog("postgres")].combine_chunks()
+    table_of = {r.alias: r.table for r in template.relations}
 
     def reference(e: JoinEdge) -> Reference:
-        parent_rows = values(e.child, e.column).fill_null(0).to_numpy().astype(np.int64) - 1  # keys are 1..n
-        return Reference(e.child, e.parent, parent_rows)
+        parent_rows = columns.parent_rows(table_of[e.child], e.column)
+        return Reference(e.child, e.parent, parent_rows, columns.rows(table_of[e.parent]))
 
     tree = [reference(e) for e in template.edges if e.tree]
     closing = [reference(e) for e in template.edges if not e.tree]
-    bound = max(1000.0, ROW_SHARE * max(data[t.name.text].num_rows for t in table_of.values()))
+    bound = max(1000.0, ROW_SHARE * max(columns.rows(t) for t in table_of.values()))
     for _ in range(_TRIES):
-        conditions = [_condition(rng, f, values(f.alias, f.column)) for f in template.filters]
-        weights = {r.alias: np.ones(data[r.table].num_rows) for r in template.relations}
+        conditions = [_condition(rng, f, table_of[f.alias], columns) for f in template.filters]
+        weights = {r.alias: np.ones(columns.rows(r.table)) for r in template.relations}
         for c in conditions:
-            weights[c.shape.alias] = weights[c.shape.alias] * _mask(c, values(c.shape.alias, c.shape.column))
+            weights[c.shape.alias] *= _mask(c, columns.values(table_of[c.shape.alias], c.shape.column))
         rows = tree_rows(weights, tree)
         if 1 <= rows <= bound and closing:
             rows = cycle_rows(weights, tree, closing)
@@ -306,6 +342,7 @@ def generate_queries(
     A template that cannot be instantiated within the row bound is replaced by a fresh draw.
     """
     rng = rng_for(seed, "queries")
+    columns = _Columns(schema, data)
     out: dict[str, GeneratedQuery] = {}
     attempts = 0
     number = 1
@@ -316,7 +353,7 @@ def generate_queries(
         template = _template(rng, schema, number, max_relations)
         drawn: dict[str, GeneratedQuery] = {}
         for _ in range(per_template * 3):
-            found = _instance(rng, schema, data, template)
+            found = _instance(rng, template, columns)
             if found is None:
                 break
             conditions, rows = found
