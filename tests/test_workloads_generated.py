@@ -302,6 +302,9 @@ def test_cached_files_are_reused_until_the_stamp_changes(tmp_path: Path) -> None
     assert pq.read_table(paths[schema.tables[-1].name.text]).num_rows == schema.tables[-1].rows_at(0.003)
 
 
-def test_bad_scale_is_rejected() -> None:
+def test_bad_scale_and_table_count_are_rejected() -> None:
     with pytest.raises(ValueError, match="scale"):
         data.generate(random_schema(SEED), SEED, 0)
+    with pytest.raises(ValueError, match="tables"):
+        random_schema(SEED, tables=2)
+    assert len(random_schema(SEED, tables=3).tables) == 3

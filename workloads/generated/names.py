@@ -4,7 +4,7 @@ Column and table names are camelCase or PascalCase the way application schemas s
 folding (PostgreSQL lower-cases unquoted names) matters. Values are lower-case letters and digits only:
 their sort order is then the same under every collation (PostgreSQL's ``en_US`` ignores spaces and
 punctuation, the C collation does not), so MIN over a text column agrees across engines and databases.
-None of the words is an SQL keyword on PostgreSQL or DuckDB.
+No name is a reserved word on either engine (a few, like ``comments``, are unreserved keywords: legal names).
 """
 
 from __future__ import annotations

@@ -49,6 +49,7 @@ _FILTERS: dict[ColumnKind, dict[FilterKind, float]] = {
     "flag": {"eq": 1.0},
 }
 _CASES: dict[Case, float] = {"as_created": 0.6, "lower": 0.25, "upper": 0.15}
+_OUTPUTS: tuple[Output, ...] = ("min", "count", "group")
 
 
 @dataclass(frozen=True)
@@ -150,7 +151,7 @@ def _template(rng: np.random.Generator, schema: Schema, number: int, max_relatio
         rel = relations[int(rng.integers(len(relations)))]
         column = attributes(rel.table, {"category"})[0]
         filters.append(FilterShape(rel.alias, column.name.text, "eq"))
-    output: Output = ["min", "count", "group"][int(choice(rng, [0.6, 0.2, 0.2], 1)[0])]  # type: ignore[assignment]
+    output = _OUTPUTS[int(choice(rng, [0.6, 0.2, 0.2], 1)[0])]
     shown = {"category", "derived", "label", "count", "measure", "moment", "key"}
     candidates = [(r.alias, c.name.text) for r in relations for c in attributes(r.table, shown)]
     picks = rng.choice(len(candidates), size=min(len(candidates), int(rng.integers(1, 4))), replace=False)

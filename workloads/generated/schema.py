@@ -264,8 +264,8 @@ def random_schema(seed: int, tables: int | None = None) -> Schema:
     """A schema of `tables` tables (default: 5 to 12, drawn from `seed`)."""
     rng = rng_for(seed, "schema")
     n = int(rng.integers(MIN_TABLES, MAX_TABLES + 1)) if tables is None else tables
-    if not MIN_TABLES // 2 <= n <= len(names.ENTITIES):
-        raise ValueError(f"tables must be between {MIN_TABLES // 2} and {len(names.ENTITIES)}, got {n}")
+    if not 3 <= n <= len(names.ENTITIES):  # a query joins at least three tables
+        raise ValueError(f"tables must be between 3 and {len(names.ENTITIES)}, got {n}")
     entities = [names.ENTITIES[i] for i in rng.choice(len(names.ENTITIES), size=n, replace=False)]
     log_rows = np.clip(np.linspace(*LOG_ROWS, n) + rng.normal(0, 0.3, n), LOG_ROWS[0] - 0.1, LOG_ROWS[1])
     parents = _parents(rng, n)

@@ -20,8 +20,8 @@ from workloads.generated.queries import GeneratedQuery, generate_queries
 from workloads.generated.schema import Schema, random_schema
 from workloads.loading import LoadReport
 
-# The benchmark scale: a native pass over the default 42 queries takes roughly 10-60 s on PostgreSQL here
-# (docs/workloads.md has the measurements).
+# The benchmark scale: a native pass over the default 42 queries took 12 s (seed 1) and 44 s (seed 2) on
+# PostgreSQL on the shared 2-core machine; seed 0 has native plans past 300 s there (docs/workloads.md).
 BENCH_SCALE = 1.0
 
 
