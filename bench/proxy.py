@@ -50,7 +50,7 @@ from rich.table import Table
 from bench.results import RESULTS, save_figure
 from connectors import Settings
 from connectors.pg_databases import ensure_database
-from server.proxy.rewriter import fingerprint
+from optimizer.templates import template_id
 
 PG_BIN = Path("/usr/lib/postgresql/15/bin")
 BARE = "bare relay"  # bench.relay_floor's target name
@@ -337,7 +337,7 @@ def run_job(job_dsn: str, queries: dict[str, str], workdir: Path) -> list[JobRun
     planning = {m.group(1): float(m.group(2)) for m in _REWRITE_LINE.finditer(log.read_text())}
     runs = []
     for name, direct_ms, first_ms, cached_ms in results:
-        fp = fingerprint(queries[name])
+        fp = template_id(queries[name])
         runs.append(
             JobRun(
                 name,

@@ -21,3 +21,18 @@ def save_figure(fig: Figure, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def stamp() -> str:
+    """Which code and how busy the machine was: the commit (with "+changes" when the tree is dirty), the load."""
+    import os
+    import subprocess
+    from datetime import datetime
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], capture_output=True, text=True, cwd=RESULTS.parent.parent).stdout.strip()
+
+    commit = git("rev-parse", "--short", "HEAD") or "unknown"
+    dirty = "+changes" if git("status", "--porcelain", "--untracked-files=no") else ""
+    load = " ".join(f"{x:.1f}" for x in os.getloadavg())
+    return f"commit {commit}{dirty}, load average {load}, {datetime.now():%Y-%m-%d %H:%M}"

@@ -31,6 +31,7 @@ and 189,333).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import re
@@ -240,6 +241,17 @@ class DuckDBConnector:
     def explain_with_join_order(self, sql_text: str) -> ExplainResult:
         with self._lock, self._forced_join_order(), self._call(sql_text):
             return self._explain(sql_text)
+
+    def explain_analyze(self, sql_text: str, timeout_s: float | None = None, *, forced: bool = False) -> Any:
+        """The executed plan's profile with each operator's actual rows (``EXPLAIN (ANALYZE, FORMAT JSON)``)."""
+        with (
+            self._lock,
+            self._forced_join_order() if forced else contextlib.nullcontext(),
+            self._call(sql_text, timeout_s),
+        ):
+            row = self._run("EXPLAIN (ANALYZE, FORMAT JSON) " + sql_text).fetchone()
+        assert row is not None
+        return json.loads(row[1])
 
     # -- loading ----------------------------------------------------------
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import io
 import logging
 import time
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, ClassVar
@@ -134,15 +134,22 @@ class PostgresConnector:
             sql.SQL("set_config({}, {}, true)").format(sql.Literal(name), sql.Literal(value))
             for name, value in wanted.items()
         )
-        with self._pool.connection() as conn, conn.transaction(), conn.cursor() as cur:
-            cur.execute(sql.SQL("SELECT {}").format(assignments))  # one round trip for every setting
-            start = time.monotonic()
-            try:
-                yield cur
-            except QueryError as exc:
-                if isinstance(exc.__cause__, psycopg.errors.QueryCanceled) and time.monotonic() - start >= limit:
-                    raise QueryTimeout(limit, exc.sql) from None
-                raise
+        start = time.monotonic()
+        try:
+            with self._pool.connection() as conn, conn.transaction(), conn.cursor() as cur:
+                cur.execute(sql.SQL("SELECT {}").format(assignments))  # one round trip for every setting
+                start = time.monotonic()
+                try:
+                    yield cur
+                except QueryError as exc:
+                    if isinstance(exc.__cause__, psycopg.errors.QueryCanceled) and time.monotonic() - start >= limit:
+                        raise QueryTimeout(limit, exc.sql) from None
+                    raise
+        except psycopg.errors.QueryCanceled as exc:
+            # The timer fired as the statement finished; the server acted on it at the next check, the COMMIT.
+            if time.monotonic() - start >= limit:
+                raise QueryTimeout(limit, "COMMIT") from None
+            raise QueryError(str(exc).strip(), "COMMIT") from exc
 
     def _run(self, cur: psycopg.Cursor[Any], query: str | sql.Composable, params: Params = None) -> None:
         try:
@@ -177,9 +184,9 @@ class PostgresConnector:
         result = self.fetch(sql_text, params)
         return pd.DataFrame(result.rows, columns=result.columns)
 
-    def run_timed(self, sql_text: str, timeout_s: float) -> TimedRun:
-        """Wall time of running `sql_text` and fetching every row."""
-        with self._cursor(timeout_s=timeout_s) as cur:
+    def run_timed(self, sql_text: str, timeout_s: float, *, settings: Mapping[str, str] | None = None) -> TimedRun:
+        """Wall time of running `sql_text` and fetching every row, under per-statement planner `settings`."""
+        with self._cursor(settings=dict(settings or {}), timeout_s=timeout_s) as cur:
             start = time.perf_counter()
             self._run(cur, sql_text)
             rows = len(cur.fetchall()) if cur.description is not None else 0
@@ -199,8 +206,20 @@ class PostgresConnector:
         plan = raw[0]["Plan"]
         return ExplainResult(float(plan["Plan Rows"]), float(plan["Total Cost"]), postgres_join_tree(plan), raw)
 
-    def explain(self, sql_text: str) -> ExplainResult:
-        return self._explain(sql_text, None)
+    def explain(self, sql_text: str, *, settings: Mapping[str, str] | None = None) -> ExplainResult:
+        """The planner's estimate, under per-statement planner `settings` (a hint set) when given."""
+        return self._explain(sql_text, dict(settings) if settings else None)
+
+    def explain_analyze(self, sql_text: str, timeout_s: float | None = None, *, forced: bool = False) -> Any:
+        """The executed plan with actual row counts (``EXPLAIN (ANALYZE, TIMING OFF, FORMAT JSON)``'s "Plan").
+
+        Timing is off: only the counts are wanted, and per-node clock reads would slow the run down.
+        """
+        with self._cursor(settings=self._FORCED if forced else None, timeout_s=timeout_s) as cur:
+            self._run(cur, "EXPLAIN (ANALYZE, TIMING OFF, FORMAT JSON) " + sql_text)
+            row = cur.fetchone()
+        assert row is not None
+        return row[0][0]["Plan"]
 
     def explain_with_join_order(self, sql_text: str) -> ExplainResult:
         return self._explain(sql_text, self._FORCED)

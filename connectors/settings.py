@@ -42,6 +42,14 @@ class Settings(BaseSettings):
     jobs_stale_after_s: float = Field(30.0, gt=0)
     jobs_max_attempts: int = Field(2, ge=1)
     models_dir: Path = REPO_ROOT / "data" / "models"
+    # Serving (server/proxy): which model plans ("" the classical enumerator, "active" the job store's active
+    # model, a model id or a model directory), the guard that picks each template's arm by measured latency,
+    # and the opt-in capture of the statements clients run.
+    proxy_model: str = ""
+    guard: bool = True
+    guard_explore_share: float = Field(0.05, ge=0, le=1)
+    capture: bool = False
+    capture_sample: float = Field(0.1, ge=0, le=1)
 
     @property
     def job_dir(self) -> Path:

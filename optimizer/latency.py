@@ -25,12 +25,14 @@ join reordering off and back (two SET statements); results are checked to have t
 
 from __future__ import annotations
 
+import json
 import math
 import statistics
 import time
 import zlib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -70,14 +72,25 @@ class LatencyConfig:
     rounds: int = 1  # execute -> fine-tune rounds
     plans_per_query: int = 3  # plans per training query and round: the model's own, then epsilon-greedy walks
     explore_epsilon: float = 0.3  # chance of a random contraction at each step of the non-greedy walks
-    repeats: int = 3  # executions per plan; the median counts
+    repeats: int = 3  # executions per plan while learning; the median counts
+    heldout_repeats: int = 3  # executions per plan of the held-out comparisons, interleaved
     timeout_s: float = 10.0  # per execution; a timed-out run counts as this many seconds
     updates: int = 500  # gradient steps per fine-tuning round
     seed: int = 0
+    correct_cardinalities: bool = True  # fit a correction of the estimator from EXPLAIN ANALYZE of the native plans
+    arms: bool = True  # PostgreSQL: measure every query's hint-set arms and train the arm model on them
+    arm_timeout_factor: float = 2.0  # an arm is cancelled after this many times its query's native latency
+    arm_margin: float = 0.1  # the arm model's choice replaces native only when predicted this share faster
+    compare_orders: bool = True  # measure the held-out queries' join orders alone (native vs cost-only vs tuned)
+    time_budget_s: float | None = None  # executions while learning stop starting new queries after this long
 
     def __post_init__(self) -> None:
-        if self.rounds < 1 or self.plans_per_query < 1 or self.repeats < 1 or self.updates < 1:
-            raise ValueError("latency rounds, plans_per_query, repeats and updates must be >= 1")
+        if min(self.rounds, self.plans_per_query, self.repeats, self.heldout_repeats, self.updates) < 1:
+            raise ValueError("latency rounds, plans_per_query, repeats, heldout_repeats and updates must be >= 1")
+        if self.arm_timeout_factor <= 1.0 or not 0.0 <= self.arm_margin < 1.0:
+            raise ValueError("arm_timeout_factor must be > 1 and arm_margin in [0, 1)")
+        if self.time_budget_s is not None and self.time_budget_s <= 0:
+            raise ValueError(f"time_budget_s must be > 0, got {self.time_budget_s}")
         if not 0.0 <= self.explore_epsilon <= 1.0:
             raise ValueError(f"explore_epsilon must lie in [0, 1], got {self.explore_epsilon}")
         if not self.timeout_s > 0:
@@ -123,19 +136,77 @@ def largest_block(statement: exp.Expr, columns_of: ColumnsOf) -> Block:
     return max(blocks, key=lambda b: b.graph.n)
 
 
+Run = tuple[float, int | None]  # wall seconds (the limit when it ran out) and rows (None when it ran out)
+
+
+class RunCache:
+    """Measured runs of a statement, by (SQL text, how it was run, time limit), reused across training runs.
+
+    Training several models on one database (the folds of a cross-validation) executes the same statements
+    under the same settings again and again: the native plans, the arms of the native order, every plan two
+    folds' models agree on. A run measured once is a measurement; the cache hands it back instead of
+    running it again. Keyed by the limit too, so a run cut short at one limit never answers for a longer one.
+    """
+
+    def __init__(self) -> None:
+        self._runs: dict[tuple[str, str, float], list[Run]] = {}
+        self.analyzed: dict[tuple[str, float], Any] = {}  # EXPLAIN ANALYZE output by (SQL text, limit)
+        self.hits = 0
+
+    def take(self, sql: str, how: str, limit: float, k: int) -> Run | None:
+        """The k-th cached run of this statement (0-based), if that many were measured."""
+        runs = self._runs.get((sql, how, limit), [])
+        if k < len(runs):
+            self.hits += 1
+            return runs[k]
+        return None
+
+    def put(self, sql: str, how: str, limit: float, run: Run) -> None:
+        self._runs.setdefault((sql, how, limit), []).append(run)
+
+    def save(self, path: Path) -> None:
+        """Write the measurements to `path` (JSON), so a later run on the same data can reuse them."""
+        payload = {
+            "runs": [[sql, how, limit, [list(r) for r in runs]] for (sql, how, limit), runs in self._runs.items()],
+            "analyzed": [[sql, limit, plan] for (sql, limit), plan in self.analyzed.items()],
+        }
+        path.write_text(json.dumps(payload))
+
+    @classmethod
+    def load(cls, path: Path) -> RunCache:
+        """The measurements saved at `path`, or an empty cache when there is none yet."""
+        cache = cls()
+        if not path.is_file():
+            return cache
+        data = json.loads(path.read_text())
+        for sql, how, limit, runs in data["runs"]:
+            cache._runs[(sql, how, float(limit))] = [(float(s), None if r is None else int(r)) for s, r in runs]
+        for sql, limit, plan in data["analyzed"]:
+            cache.analyzed[(sql, float(limit))] = plan
+        return cache
+
+
 class Executor:
     """Runs SQL on a connector under the config's timeout and repeats; counts what it ran."""
 
-    def __init__(self, connector: Connector, config: LatencyConfig, on_execution: Tick | None = None) -> None:
+    def __init__(
+        self, connector: Connector, config: LatencyConfig, on_execution: Tick | None = None,
+        cache: RunCache | None = None,
+    ) -> None:  # fmt: skip
         self.connector = connector
         self.config = config
         self.on_execution = on_execution
+        self.cache = cache
         self.executions = 0
         self.timeouts = 0
 
-    def run_once(self, sql: str, forced: bool) -> tuple[float, int | None]:
-        """Wall seconds (the timeout when it ran out) and the row count (None on timeout)."""
+    def run_once(self, sql: str, forced: bool, k: int = 0) -> Run:
+        """Wall seconds (the timeout when it ran out) and the row count (None on timeout); the k-th such run."""
         timeout = self.config.timeout_s
+        how = "forced" if forced else "native"
+        cached = self.cache.take(sql, how, timeout, k) if self.cache is not None else None
+        if cached is not None:
+            return cached
         start = time.perf_counter()
         rows: int | None
         try:
@@ -148,16 +219,18 @@ class Executor:
             seconds, rows = timeout, None
             self.timeouts += 1
         self.executions += 1
+        if self.cache is not None:
+            self.cache.put(sql, how, timeout, (seconds, rows))
         if self.on_execution is not None:
             self.on_execution()
         return seconds, rows
 
     def measure(self, sql: str, forced: bool) -> Measurement:
-        runs = [self.run_once(sql, forced) for _ in range(self.config.repeats)]
+        runs = [self.run_once(sql, forced, k) for k in range(self.config.repeats)]
         return summarise(runs)
 
 
-def summarise(runs: Sequence[tuple[float, int | None]]) -> Measurement:
+def summarise(runs: Sequence[Run]) -> Measurement:
     rows = {r for _, r in runs if r is not None}
     if len(rows) > 1:
         raise LatencyError(f"one statement returned different row counts: {sorted(rows)}")
@@ -305,13 +378,16 @@ def fine_tune(
     config: LatencyConfig,
     on_execution: Tick | None = None,
     on_update: Callable[[int, float], None] | None = None,
+    cache: RunCache | None = None,
+    deadline: float | None = None,
 ) -> tuple[LearnedModel, FineTuneStats]:
     """``config.rounds`` rounds of executing plans of every training query and continuing training on them.
 
     ``base_samples`` are the cost-model tuples the model was trained on (by query name); queries without
     base samples are sampled afresh from the walks. Returns the fine-tuned model and what was executed.
+    Past ``deadline`` (a `time.monotonic` value) no further query is executed; those executed still count.
     """
-    executor = Executor(connector, config, on_execution)
+    executor = Executor(connector, config, on_execution, cache)
     stats = FineTuneStats()
     reference: dict[str, Measurement] = {}
     best: dict[str, dict[tuple[tuple[int, ...], int], float]] = {q.name: {} for q in queries}
@@ -320,6 +396,8 @@ def fine_tune(
     for round_ in range(config.rounds):
         planner = LearnedPlanner(current)  # one per round: it copies the network's weights
         for query in queries:
+            if deadline is not None and time.monotonic() > deadline:
+                break
             rng = np.random.default_rng([config.seed, round_, zlib.crc32(query.name.encode())])
             # The plan the current model would run (its planner's, beam search included) comes first.
             chosen = [walk(query, current, replay(planner.plan(query.ctx).plan))]
@@ -343,6 +421,8 @@ def fine_tune(
                 walks[query.name].append(w.samples)
         merged = []
         for query in queries:
+            if not walks[query.name]:  # not reached before the deadline
+                continue
             base = base_samples.get(query.name) or walks[query.name][0]
             merged.append(relabel(base, walks[query.name], best[query.name]))
         others = [s for name, s in base_samples.items() if name not in best]
@@ -382,9 +462,9 @@ def compare(
         for label, planner in planners.items():
             texts[label] = query.render(planner.plan(query.ctx).plan, columns_of, connector.dialect)
         runs: dict[str, list[tuple[float, int | None]]] = {label: [] for label in texts}
-        for _ in range(config.repeats):
+        for k in range(config.heldout_repeats):
             for label, sql in texts.items():
-                runs[label].append(executor.run_once(sql, forced=label != "native"))
+                runs[label].append(executor.run_once(sql, label != "native", k))
         native = summarise(runs.pop("native"))
         measured = {label: summarise(r) for label, r in runs.items()}
         _same_rows(query, [native, *measured.values()])

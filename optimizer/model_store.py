@@ -14,18 +14,33 @@ from __future__ import annotations
 
 import threading
 import weakref
+from dataclasses import dataclass
 from pathlib import Path
 
 from connectors import Connector
-from optimizer.cardinality import TextbookEstimator
+from optimizer.api import default_estimator
+from optimizer.arms.model import ArmModel
+from optimizer.correction import SelectivityCorrection
 from optimizer.featurize import Featurizer, Schema
-from optimizer.learned import LearnedModel, LearnedPlanner, featurizer_config
+from optimizer.learned import LearnedPlanner, featurizer_config
+from optimizer.trained import TrainedModel
 from rl import ModelLoadError, read_manifest
 from rl.persist import MANIFEST_NAME, WEIGHTS_NAME
 
 Stamp = tuple[int, int]  # (manifest mtime_ns, weights mtime_ns)
 
-Outcome = LearnedPlanner | ModelLoadError
+
+
+@dataclass(frozen=True)
+class ServedModel:
+    """A model ready to serve: its planner, and what latency training added (None for a cost-model model)."""
+
+    planner: LearnedPlanner
+    correction: SelectivityCorrection | None
+    arms: ArmModel | None
+
+
+Outcome = ServedModel | ModelLoadError
 _LOADED: weakref.WeakKeyDictionary[Connector, dict[Path, tuple[Stamp, Outcome]]] = weakref.WeakKeyDictionary()
 _LOCK = threading.Lock()  # the proxy plans on worker threads
 
@@ -48,14 +63,20 @@ def featurizer_of(directory: Path, connector: Connector) -> Featurizer:
     except (KeyError, TypeError, ValueError) as exc:
         raise ModelLoadError(f"{directory / MANIFEST_NAME} has no usable featurizer settings: {exc!r}") from None
     try:
-        schema = Schema.from_catalog(connector.tables(), TextbookEstimator(connector).catalog)
+        # The serving estimator's catalog, as training read it: the engine's statistics, never a scan.
+        schema = Schema.from_catalog(connector.tables(), default_estimator(connector).catalog)
     except ValueError as exc:  # e.g. an empty database: nothing to match the model's schema against
         raise ModelLoadError(f"cannot read the schema to load the model at {directory} against: {exc}") from None
     return Featurizer(schema, **settings)
 
 
 def load_planner(directory: Path, connector: Connector) -> LearnedPlanner:
-    """The model at `directory` as a planner for `connector`'s database; `planner.enumerator()` goes to plan_query.
+    """The model at `directory` as a planner for `connector`'s database; `planner.enumerator()` goes to plan_query."""
+    return load_served(directory, connector).planner
+
+
+def load_served(directory: Path, connector: Connector) -> ServedModel:
+    """The model at `directory` for `connector`'s database: planner, cardinality correction and arm model.
 
     Raises rl.ModelLoadError (its subclass SchemaMismatchError when the database's schema is not the one the
     model was trained on, naming the fields that differ). A refusal is remembered like a load, until the files
@@ -77,9 +98,9 @@ def load_planner(directory: Path, connector: Connector) -> LearnedPlanner:
 
 def _load(path: Path, connector: Connector) -> Outcome:
     try:
-        model = LearnedModel.load(path, featurizer_of(path, connector))
+        model = TrainedModel.load(path, featurizer_of(path, connector))
     except ModelLoadError as exc:
         return exc
-    except (KeyError, TypeError, RuntimeError, EOFError) as exc:  # a manifest or weights file of the wrong shape
+    except (KeyError, TypeError, ValueError, RuntimeError, EOFError) as exc:  # files of the wrong shape
         return ModelLoadError(f"model at {path} is corrupt: {type(exc).__name__}: {exc}")
-    return LearnedPlanner(model)
+    return ServedModel(LearnedPlanner(model.learned), model.correction, model.arms)

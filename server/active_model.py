@@ -21,8 +21,12 @@ from pathlib import Path
 import psycopg
 
 from connectors import Connector
+from optimizer.api import default_estimator
+from optimizer.arms.model import ArmModel
+from optimizer.cardinality import Estimator
+from optimizer.correction import CorrectedEstimator
 from optimizer.enumerators import Enumerator
-from optimizer.model_store import load_planner
+from optimizer.model_store import load_served
 from rl import ModelLoadError
 from server.jobs.store import JobStore, ModelRecord
 
@@ -31,15 +35,19 @@ log = logging.getLogger("rlqopt.models")
 
 @dataclass(frozen=True)
 class PlannerChoice:
-    """The `enumerator` and `cost_model` arguments for plan_query, and a label saying which planner they are.
+    """The `enumerator`, `cost_model` and `estimator` arguments for plan_query, and which planner they are.
 
-    A learned model was trained to minimise one cost model, so it brings that cost model with it.
+    A learned model was trained to minimise one cost model, so it brings that cost model with it; one trained on
+    measured latency also brings its cardinality correction (the estimator it plans with) and its arm model
+    (which the serving guard asks what each hint-set arm of a statement will cost).
     """
 
     enumerator: str | Enumerator
     cost_model: str
     planner: str  # "learned" or the classical enumerator's name
     model_id: uuid.UUID | None = None
+    estimator: Estimator | None = None  # None: plan_query's default (the serving statistics estimator)
+    arms: ArmModel | None = None
 
 
 def classical(enumerator: str, cost_model: str) -> PlannerChoice:
@@ -48,8 +56,22 @@ def classical(enumerator: str, cost_model: str) -> PlannerChoice:
 
 def model_choice(record: ModelRecord, connector: Connector) -> PlannerChoice:
     """Plan with this stored model on `connector`'s database; raises rl.ModelLoadError if it cannot."""
-    planner = load_planner(Path(record.path), connector)
-    return PlannerChoice(planner.enumerator(), planner.model.cost_model.name, planner.name, record.id)
+    return directory_choice(Path(record.path), connector, record.id)
+
+
+def directory_choice(path: Path, connector: Connector, model_id: uuid.UUID | None = None) -> PlannerChoice:
+    """Plan with the model saved at `path` (`rlqopt proxy --model PATH`); raises rl.ModelLoadError if it cannot."""
+    served = load_served(path, connector)
+    estimator: Estimator | None = None
+    if served.correction is not None:
+        try:
+            estimator = CorrectedEstimator(default_estimator(connector), served.correction)
+        except ValueError as exc:  # fitted for another estimator than the one this server plans with
+            raise ModelLoadError(f"model at {path}: {exc}") from None
+    planner = served.planner
+    return PlannerChoice(
+        planner.enumerator(), planner.model.cost_model.name, planner.name, model_id, estimator, served.arms
+    )
 
 
 def active_choice(record: ModelRecord | None, connector: Connector) -> tuple[PlannerChoice | None, str | None]:
@@ -108,3 +130,48 @@ class ActiveModel:
         if choice is None and record is not None and why is not None:
             self._log_once(record.id, why)
         return choice
+
+
+class DirectoryModel:
+    """A model directory as a `PlannerChoice` source (`rlqopt proxy --model PATH`), logging a refusal once."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._refused: set[str] = set()
+
+    def choice(self, connector: Connector) -> PlannerChoice | None:
+        try:
+            return directory_choice(self.path, connector)
+        except ModelLoadError as exc:
+            if str(exc) not in self._refused:
+                self._refused.add(str(exc))
+                log.warning("planning with the classical enumerator: %s", exc)
+            return None
+
+
+def model_source(spec: str, store: JobStore | None) -> Callable[[Connector], PlannerChoice | None] | None:
+    """What `--model` / RLQOPT_PROXY_MODEL names, as the proxy's `choose`: "" none, "active" the job store's
+    active model (following activations), a model id from the store, or a model directory."""
+    if not spec:
+        return None
+    if spec == "active" or _is_uuid(spec):
+        if store is None:
+            raise ValueError(f"--model {spec} needs the job database (RLQOPT_JOBS_DSN) to look the model up")
+        if spec == "active":
+            return ActiveModel(store).choice
+        record = store.get_model(uuid.UUID(spec))
+        if record is None:
+            raise ValueError(f"no model {spec} in the job database (see GET /v1/models)")
+        return DirectoryModel(Path(record.path)).choice
+    path = Path(spec)
+    if not path.is_dir():
+        raise ValueError(f"--model {spec}: not a model directory, a model id or 'active'")
+    return DirectoryModel(path).choice
+
+
+def _is_uuid(text: str) -> bool:
+    try:
+        uuid.UUID(text)
+    except ValueError:
+        return False
+    return True

@@ -52,7 +52,7 @@ def workload(tpch_duck: DuckDBConnector) -> Workload:
         workload="tpch", train_queries=8, train=TrainConfig(updates=80, refine_rounds=0, hidden=(32,))
     )
     tpch = tpch_workload(TPCH_SF)
-    model = train_model(tpch_duck, tpch, request, ThrottledProgress(lambda *_: None))
+    model = train_model(tpch_duck, tpch, request, ThrottledProgress(lambda *_: None)).learned
     estimator = TextbookEstimator(tpch_duck)
     split = prepare(tpch, request, estimator.catalog.columns)
 

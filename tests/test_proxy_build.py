@@ -35,7 +35,7 @@ def test_upstream_comes_from_the_dsn() -> None:
 def test_built_proxy_relays_and_rewrites(pg_dsn: str) -> None:
     metrics = ProxyMetrics()
     server = build_proxy(
-        backend="postgres", upstream_dsn=pg_dsn, listen_host="127.0.0.1", listen_port=0, metrics=metrics
+        backend="postgres", upstream_dsn=pg_dsn, listen_host="127.0.0.1", listen_port=0, metrics=metrics, guard=False
     )
     with running_in_thread(server):
         info = conninfo_to_dict(pg_dsn)

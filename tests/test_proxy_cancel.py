@@ -48,6 +48,7 @@ def pg_proxy(pg_dsn: str, request: pytest.FixtureRequest) -> Iterator[ProxyServe
         upstream_host=str(info.get("host", "127.0.0.1")),
         upstream_port=int(info.get("port", 5432)),
         c_relay=request.param,
+        guard=False,  # the tracked case needs its rewrite to run
     )
     with running_in_thread(ProxyServer(config, rewriter=_SameText())) as server:
         yield server

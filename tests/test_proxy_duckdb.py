@@ -44,7 +44,7 @@ def proxy(db_path: Path) -> Iterator[ProxyServer]:
     rewriter = PlanQueryRewriter(
         side_connector_factory("duckdb", stats_dsn="", duckdb_path=str(db_path)), dialect="duckdb"
     )
-    config = ProxyConfig(backend="duckdb", duckdb_path=db_path, listen_port=0)
+    config = ProxyConfig(backend="duckdb", duckdb_path=db_path, listen_port=0, guard=False)  # every rewrite runs
     with running_in_thread(ProxyServer(config, rewriter=rewriter)) as server:
         yield server
     rewriter.close()

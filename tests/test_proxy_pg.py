@@ -73,6 +73,7 @@ def proxy(schema_dsn: str, request: pytest.FixtureRequest) -> Iterator[ProxyServ
         upstream_host=str(info.get("host", "127.0.0.1")),
         upstream_port=int(info.get("port", 5432)),
         c_relay=request.param,
+        guard=False,  # these tests are about the rewrite machinery: every rewrite runs (the guard: test_proxy_guard)
     )
     rewriter = PlanQueryRewriter(
         side_connector_factory("postgres", stats_dsn=schema_dsn, duckdb_path=None), dialect="postgres"

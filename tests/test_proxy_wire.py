@@ -8,10 +8,16 @@ from decimal import Decimal
 
 import pytest
 
+from optimizer.arms.hints import Arm, Proposal
+from optimizer.templates import template_id
 from server.proxy import duck_values, wire
-from server.proxy.rewriter import fingerprint, is_candidate, session_switch
+from server.proxy.interceptor import Decision
+from server.proxy.statement_text import is_candidate, session_switch
 from server.proxy.wire import FrameBuffer, ProtocolViolation
 from tests.proxy_support import NOTED_REPLY, socketless_session
+
+# A prepared statement the interceptor decided to run as a rewrite (the state a rewritten Parse leaves).
+REWRITTEN = Decision(Proposal(Arm("learned"), "SELECT 1", ()), None, False, "t", "db", "SELECT 1")
 
 
 def _bind(portal: str, stmt: str, params: list[bytes | None]) -> bytes:
@@ -110,9 +116,9 @@ def test_session_switch(sql: str, value: bool | None) -> None:
 
 
 def test_fingerprint_ignores_literals_and_spacing_only() -> None:
-    a = fingerprint("SELECT * FROM t WHERE x = 1 AND y = 'a'")
-    assert a == fingerprint("select *  from t\nwhere x = 27 and y = 'it''s'")
-    assert a != fingerprint("SELECT * FROM t WHERE z = 1 AND y = 'a'")
+    a = template_id("SELECT * FROM t WHERE x = 1 AND y = 'a'")
+    assert a == template_id("select *  from t\nwhere x = 27 and y = 'it''s'")
+    assert a != template_id("SELECT * FROM t WHERE z = 1 AND y = 'a'")
 
 
 @pytest.mark.parametrize(
@@ -155,7 +161,7 @@ def test_fast_mode_scan_survives_any_split() -> None:
         for cut2 in range(cut, len(reply) + 1, 13):
             session = socketless_session()
             session._syncs_out, session._helpers_ready = 2, True
-            session._forced.add("s1")
+            session._forced["s1"] = REWRITTEN
             for part in (reply[:cut], reply[cut:cut2], reply[cut2:]):
                 if part:
                     session._scan_fast(part)
@@ -163,7 +169,7 @@ def test_fast_mode_scan_survives_any_split() -> None:
                 "I",
                 0,
                 False,
-                set(),
+                {},
             )
             assert not session._scan and session._skip == 0
             errors += session._metrics.server_errors
@@ -224,10 +230,10 @@ def test_fast_mode_learnt_layout_is_not_used_while_tags_matter() -> None:
     for _ in range(3):
         session._on_upstream_data(other)
     assert session._shapes
-    session._forced.add("s1")
+    session._forced["s1"] = REWRITTEN
     session._helpers_ready = True
     session._on_upstream_data(deallocate)
-    assert (session._forced, session._helpers_ready) == (set(), False)
+    assert (session._forced, session._helpers_ready) == ({}, False)
 
 
 def test_hot_path_leaves_candidates_and_switches_to_the_general_way() -> None:

@@ -22,14 +22,18 @@ from psycopg.conninfo import conninfo_to_dict, make_conninfo
 
 from connectors.postgres import PostgresConnector
 from optimizer.api import plan_query
+from optimizer.templates import template_id
 from server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer, running_in_thread
-from server.proxy.rewriter import fingerprint, side_connector_factory
+from server.proxy.rewriter import side_connector_factory
 
 
 @contextmanager
 def _proxy_for(conn: PostgresConnector) -> Iterator[str]:
     info = conninfo_to_dict(conn.dsn)
-    config = ProxyConfig(listen_port=0, upstream_port=int(info.get("port") or 5432), planning_budget_s=30.0)
+    # The guard off: every rewrite runs, so every rewrite's rows are checked against the original's.
+    config = ProxyConfig(
+        listen_port=0, upstream_port=int(info.get("port") or 5432), planning_budget_s=30.0, guard=False
+    )
     rewriter = PlanQueryRewriter(
         side_connector_factory("postgres", stats_dsn=conn.dsn, duckdb_path=None), dialect="postgres"
     )
@@ -61,7 +65,7 @@ def _run_all(conn: PostgresConnector, queries: dict[str, str], caplog: pytest.Lo
 
 
 def _rewrite_logged(caplog: pytest.LogCaptureFixture, text: str) -> bool:
-    return any(r.getMessage().startswith(f"rewrite original={fingerprint(text)} ") for r in caplog.records)
+    return any(r.getMessage().startswith(f"rewrite original={template_id(text)} ") for r in caplog.records)
 
 
 def _rewritten_by_plan_query(conn: PostgresConnector, queries: dict[str, str]) -> set[str]:

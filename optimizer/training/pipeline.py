@@ -28,12 +28,15 @@ import numpy as np
 
 from connectors import Connector
 from optimizer.api import default_estimator
+from optimizer.arms.hints import arms
+from optimizer.arms.model import ArmModel, fit_arms
 from optimizer.cardinality import Estimator
 from optimizer.context import PlanningContext
+from optimizer.correction import CorrectedEstimator, SelectivityCorrection, fit_correction
 from optimizer.cost_models import get_cost_model
 from optimizer.featurize import Schema
 from optimizer.graph import QueryGraph
-from optimizer.latency import LatencyConfig, LatencyQuery, compare, fine_tune, latency_metrics
+from optimizer.latency import LatencyConfig, LatencyQuery, RunCache, compare, fine_tune, latency_metrics
 from optimizer.learned import (
     LearnedModel,
     LearnedPlanner,
@@ -47,9 +50,12 @@ from optimizer.learned import (
     relative_costs,
     sample_workload,
 )
+from optimizer.trained import TrainedModel
+from optimizer.training.execution import ServedLatency, compare_served, measure_arms, observe_cardinalities
 from optimizer.training.workload import SPLITS, Split, SplitError, Workload, split_workload
 
 Objective = Literal["cost", "latency"]
+MIN_ARM_TIMEOUT_S = 0.05  # an arm of a query that takes microseconds still gets this long
 
 
 class RequestError(ValueError):
@@ -203,14 +209,18 @@ def train_model(
     request: TrainingRequest,
     progress: Progress,
     should_stop: Callable[[], bool] = lambda: False,
-) -> LearnedModel:
+    cache: RunCache | None = None,
+) -> TrainedModel:
     """Train on the workload's training split and evaluate on its held-out queries (see the module docstring).
 
     The metrics (``model.metrics``) hold the held-out cost relative to DPccp (in-sample ones with split none),
-    and for latency also the held-out measured latency against the engine's own plans and against the
-    cost-model-only model. Raises TrainingStopped when ``should_stop`` turns true.
+    and for latency also the held-out measured latency against the engine's own plans, against the
+    cost-model-only model and, on PostgreSQL, of the arms the arm model chooses. ``cache`` lets several
+    trainings on one database (cross-validation folds) share their executions. Raises TrainingStopped when
+    ``should_stop`` turns true.
     """
     tick = _ticker(progress, should_stop)
+    started = time.monotonic()
     model, config = get_cost_model(request.cost_model), request.train
     estimator = default_estimator(connector)
     schema = Schema.from_catalog(connector.tables(), estimator.catalog)
@@ -220,6 +230,17 @@ def train_model(
     featurizer = featurizer_for(schema, prepared.graphs.values(), cardinality_block=request.cardinality_features)
     used = [*train_names, *test_names]
     contexts = _contexts(used, prepared.graphs, estimator, progress, tick)
+    latency = request.objective == "latency"
+    executed = train_names[: request.latency_queries] if request.latency_queries else train_names
+    budget = request.latency.time_budget_s
+    deadline = time.monotonic() + budget if budget is not None else None
+    correction: SelectivityCorrection | None = None
+    metrics: dict[str, Any] = {}
+    if latency and request.latency.correct_cardinalities:
+        correction, metrics = _correct(connector, prepared, executed, contexts, estimator, request, progress, tick,
+                                       cache, deadline)  # fmt: skip
+        if correction.factors:
+            contexts = _contexts(used, prepared.graphs, CorrectedEstimator(estimator, correction), progress, tick)
     progress.phase(f"sample(G, ε={config.epsilon})", len(train_names))
     train_contexts = {n: contexts[n] for n in train_names}
     samples = sample_workload(
@@ -231,31 +252,69 @@ def train_model(
     if config.refine_rounds:
         progress.phase("refine", (len(train_names) + config.updates // 2) * config.refine_rounds)
         learned, samples = refine(learned, samples, train_contexts, tick, tick)
-    metrics: dict[str, Any] = {}
-    if request.objective == "latency":
-        learned, metrics = _fine_tune_on_latency(
-            connector, columns_of, request, prepared, contexts, learned, samples, progress, tick
+    trained = TrainedModel(learned, correction)
+    if latency:
+        trained.learned, tuned_metrics = _fine_tune_on_latency(
+            connector, columns_of, request, prepared, executed, contexts, learned, samples, progress, tick, cache,
+            deadline,
         )
+        metrics.update(tuned_metrics)
+        if request.latency.arms and connector.dialect == "postgres":
+            trained.arms, trained.heldout, arm_metrics = _train_arms(
+                connector, columns_of, request, prepared, executed, contexts, trained.learned, progress, tick, cache,
+                deadline,
+            )
+            metrics.update(arm_metrics)
+    if latency:  # what learning cost: every statement it ran (held-out measurements aside), and the wall time
+        metrics["learning_executions"] = sum(
+            metrics.get(k, 0) for k in ("correction_queries", "latency_train_executions", "arm_train_executions")
+        )
+    held_out_s = metrics.get("heldout_wall_s", 0.0) + metrics.get("heldout_arms_wall_s", 0.0)
+    metrics["learning_wall_s"] = time.monotonic() - started - held_out_s
     evaluated = test_names or train_names
     progress.phase("held-out evaluation" if test_names else "in-sample evaluation", len(evaluated))
-    planner = LearnedPlanner(learned)
+    planner = LearnedPlanner(trained.learned)
     ratios = {}
     for name in evaluated:
         ratios.update(relative_costs(planner, {name: contexts[name]}))
         tick()
     values = list(ratios.values())
     scope = "heldout" if test_names else "train"
-    learned.metrics.update(
+    trained.metrics.update(
         {
             "workload": request.workload, "objective": request.objective, "split": request.split,
             "fold": request.fold if request.split == "cv" else None, "train_queries": len(train_names),
             "test_queries": len(test_names), "skipped_queries": len(prepared.skipped),
-            "schema_fingerprint": workload.schema_fingerprint,
+            "schema_fingerprint": workload.schema_fingerprint, "estimator": estimator.name,
             f"{scope}_geomean_vs_dpccp": geometric_mean(values), f"{scope}_max_vs_dpccp": max(values),
             f"{scope}_median_vs_dpccp": float(np.median(values)), **metrics,
         }
     )  # fmt: skip
-    return learned
+    return trained
+
+
+def _latency_queries(
+    prepared: PreparedWorkload, names: list[str], contexts: dict[str, PlanningContext]
+) -> list[LatencyQuery]:
+    queries, dialect = prepared.workload.queries, prepared.workload.dialect
+    return [LatencyQuery(n, queries[n], dialect, contexts[n]) for n in names]
+
+
+def _correct(
+    connector: Connector, prepared: PreparedWorkload, executed: list[str], contexts: dict[str, PlanningContext],
+    estimator: Estimator, request: TrainingRequest, progress: Progress, tick: Callable[..., None],
+    cache: RunCache | None, deadline: float | None,
+) -> tuple[SelectivityCorrection, dict[str, Any]]:  # fmt: skip
+    """Observed sub-join sizes of the executed training queries' native plans, and the correction fitted on them."""
+    progress.phase("latency: observe cardinalities (EXPLAIN ANALYZE)", len(executed))
+    observed, timeouts = observe_cardinalities(
+        connector, _latency_queries(prepared, executed, contexts), request.latency.timeout_s, tick, cache, deadline
+    )
+    correction = fit_correction(observed, estimator.name)
+    return correction, {
+        "correction_queries": len(observed), "correction_timeouts": timeouts,
+        "correction_observations": correction.observations, "correction_factors": len(correction.factors),
+    }  # fmt: skip
 
 
 def _fine_tune_on_latency(
@@ -263,37 +322,38 @@ def _fine_tune_on_latency(
     columns_of: Callable[[str], Any],
     request: TrainingRequest,
     prepared: PreparedWorkload,
+    executed_names: list[str],
     contexts: dict[str, PlanningContext],
     pretrained: LearnedModel,
     samples: dict[str, QuerySamples],
     progress: Progress,
     tick: Callable[..., None],
+    cache: RunCache | None,
+    deadline: float | None,
 ) -> tuple[LearnedModel, dict[str, Any]]:
     """Fine-tune ``pretrained`` on executions of the training queries; measure both models on the held-out ones.
 
     ``columns_of`` is the catalog `train_model` already read, so rendering plans asks the database nothing again.
     """
     config = request.latency
-    queries, dialect = prepared.workload.queries, prepared.workload.dialect
-
-    def latency_queries(names: list[str]) -> list[LatencyQuery]:
-        return [LatencyQuery(n, queries[n], dialect, contexts[n]) for n in names]
-
-    train = prepared.train
-    executed = latency_queries(train[: request.latency_queries] if request.latency_queries else train)
+    executed = _latency_queries(prepared, executed_names, contexts)
     # Executions (an upper bound: a plan two walks share runs once) and gradient steps share one bar.
     steps = (
         len(executed) * (config.plans_per_query + 1) * config.repeats * config.rounds + config.updates * config.rounds
     )
     progress.phase("latency: execute plans and fine-tune", steps)
-    tuned, stats = fine_tune(pretrained, executed, samples, connector, columns_of, config, tick, tick)
-    held_out = latency_queries(prepared.test)
-    progress.phase("latency: held-out executions", len(held_out))
-    results = compare(
-        {"tuned": LearnedPlanner(tuned), "cost_model": LearnedPlanner(pretrained)},
-        held_out, connector, columns_of, config, tick,
-    )  # fmt: skip
-    metrics = latency_metrics(results, "tuned", "cost_model")
+    tuned, stats = fine_tune(pretrained, executed, samples, connector, columns_of, config, tick, tick, cache, deadline)
+    metrics: dict[str, Any] = {}
+    held_out = _latency_queries(prepared, prepared.test, contexts)
+    if config.compare_orders and held_out:
+        progress.phase("latency: held-out executions", len(held_out))
+        began = time.monotonic()
+        results = compare(
+            {"tuned": LearnedPlanner(tuned), "cost_model": LearnedPlanner(pretrained)},
+            held_out, connector, columns_of, config, tick,
+        )  # fmt: skip
+        metrics = latency_metrics(results, "tuned", "cost_model")
+        metrics["heldout_wall_s"] = time.monotonic() - began
     metrics.update(
         latency_train_queries=len(executed), latency_plans_executed=stats.plans_executed,
         latency_train_executions=stats.executions, latency_train_timeouts=stats.timeouts,
@@ -302,3 +362,58 @@ def _fine_tune_on_latency(
         latency_pretrain_cost_model=pretrained.cost_model.name,
     )  # fmt: skip
     return tuned, metrics
+
+
+def _train_arms(
+    connector: Connector,
+    columns_of: Callable[[str], Any],
+    request: TrainingRequest,
+    prepared: PreparedWorkload,
+    executed_names: list[str],
+    contexts: dict[str, PlanningContext],
+    tuned: LearnedModel,
+    progress: Progress,
+    tick: Callable[..., None],
+    cache: RunCache | None,
+    deadline: float | None,
+) -> tuple[ArmModel | None, list[ServedLatency], dict[str, Any]]:
+    """Measure every arm of the training queries, fit the arm model, and measure its choices on the held-out ones."""
+    config = request.latency
+    planner = LearnedPlanner(tuned)
+    executed = _latency_queries(prepared, executed_names, contexts)
+    n_arms = len(arms(connector.dialect))
+    progress.phase("latency: run every hint-set arm", len(executed) * n_arms)
+    samples, runs = measure_arms(
+        connector, executed, planner, columns_of, repeats=config.repeats, timeout_s=config.timeout_s,
+        timeout_factor=config.arm_timeout_factor, min_timeout_s=MIN_ARM_TIMEOUT_S, tick=tick, cache=cache,
+        deadline=deadline,
+    )  # fmt: skip
+    metrics: dict[str, Any] = {
+        "arm_samples": len(samples), "arm_train_executions": len(runs),
+        "arm_train_timeouts": sum(r.timed_out for r in runs),
+    }  # fmt: skip
+    if not samples:
+        return None, [], metrics
+    arm_model = fit_arms(samples, seed=config.seed)
+    metrics["arm_fit_rmse"] = arm_model.spread
+    held_out = _latency_queries(prepared, prepared.test, contexts)
+    served: list[ServedLatency] = []
+    if held_out:
+        progress.phase("latency: held-out arm choices", len(held_out))
+        began = time.monotonic()
+        served = compare_served(
+            connector, held_out, planner, arm_model, columns_of, repeats=config.heldout_repeats,
+            timeout_s=config.timeout_s,
+            margin=config.arm_margin, tick=tick,
+        )  # fmt: skip
+        native_total = sum(r.native_s for r in served)
+        served_total = sum(r.served_s for r in served)
+        metrics.update(
+            heldout_served_total_s=served_total, heldout_served_total_s_native=native_total,
+            heldout_served_vs_native=served_total / max(native_total, 1e-9),
+            heldout_served_geomean_vs_native=geometric_mean(r.served_s / max(r.native_s, 1e-9) for r in served),
+            heldout_served_worst_vs_native=max(r.served_s / max(r.native_s, 1e-9) for r in served),
+            heldout_served_variants=sum(r.arm != "native" for r in served),
+        )  # fmt: skip
+        metrics["heldout_arms_wall_s"] = time.monotonic() - began
+    return arm_model, served, metrics

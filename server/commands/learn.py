@@ -122,6 +122,15 @@ def train(
     latency_queries: Annotated[
         int | None, typer.Option(help="latency: execute plans of only the first N training queries.")
     ] = None,
+    latency_arms: Annotated[
+        bool, typer.Option(help="latency, PostgreSQL: run each hint-set arm of the training queries; learn which wins.")
+    ] = True,
+    correct_cardinalities: Annotated[
+        bool, typer.Option(help="latency: fit a cardinality correction from EXPLAIN ANALYZE of the native plans.")
+    ] = True,
+    time_budget: Annotated[
+        float | None, typer.Option(help="latency: seconds after which learning runs no further training query.")
+    ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Model directory (default: RLQOPT_MODELS_DIR/dq-<workload>-<cm>-<split>).")
     ] = None,
@@ -137,7 +146,8 @@ def train(
         )  # fmt: skip
         latency = LatencyConfig(
             rounds=latency_rounds, plans_per_query=latency_plans, repeats=latency_repeats,
-            timeout_s=latency_timeout, updates=latency_updates, seed=seed,
+            timeout_s=latency_timeout, updates=latency_updates, seed=seed, arms=latency_arms,
+            correct_cardinalities=correct_cardinalities, time_budget_s=time_budget,
         )  # fmt: skip
         request = TrainingRequest(
             workload=workload, cost_model=cost_model, objective=objective, split=split, fold=fold,  # type: ignore[arg-type]

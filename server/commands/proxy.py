@@ -12,12 +12,18 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from connectors import Settings
+from connectors import ConnectorError, Settings
+from server.active_model import model_source
 from server.commands.errors import cli_error
+from server.jobs.migrate import migrate
+from server.jobs.store import JobStore
 from server.proxy.build import build_proxy
+from server.proxy.recorder import CaptureConfig
 from server.proxy.server import new_event_loop
+from server.workloads.store import WorkloadStore
 
 console = Console(stderr=True)
+log = logging.getLogger("rlqopt.proxy")
 
 
 def proxy(
@@ -42,10 +48,47 @@ def proxy(
     c_relay: Annotated[
         bool, typer.Option(help="Relay sessions that need no editing on the C thread (off: all in Python).")
     ] = True,
+    model: Annotated[
+        str | None,
+        typer.Option(
+            help="The learned model that plans: a model directory, a model id, or 'active' (the job store's active "
+            "model, following activations). Default: RLQOPT_PROXY_MODEL, else the classical --enumerator."
+        ),
+    ] = None,
+    guard: Annotated[
+        bool | None,
+        typer.Option(
+            help="Choose each template's plan by measured latency, native first (off: always the rewrite). "
+            "Default: RLQOPT_GUARD (on)."
+        ),
+    ] = None,
+    explore_share: Annotated[
+        float | None, typer.Option(help="Guard: most share of executions spent exploring (RLQOPT_GUARD_EXPLORE_SHARE).")
+    ] = None,
+    capture: Annotated[
+        bool | None,
+        typer.Option(help="Record sampled reorderable statements into the job database (RLQOPT_CAPTURE, off).")
+    ] = None,
+    capture_sample: Annotated[
+        float | None, typer.Option(help="Capture: share of executions recorded (RLQOPT_CAPTURE_SAMPLE).")
+    ] = None,
+    jobs_dsn: Annotated[
+        str | None,
+        typer.Option(help="PostgreSQL of rlqopt's own tables: models, workloads, guard state (RLQOPT_JOBS_DSN)."),
+    ] = None,
     log_level: Annotated[str, typer.Option(help="DEBUG, INFO, WARNING.")] = "INFO",
 ) -> None:
     """Run the proxy until interrupted; clients connect with their usual driver."""
     logging.basicConfig(level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s %(message)s")
+    overrides = {
+        "proxy_model": model, "guard": guard, "guard_explore_share": explore_share, "capture": capture,
+        "capture_sample": capture_sample, "jobs_dsn": jobs_dsn,
+    }  # fmt: skip
+    try:
+        settings = Settings(**{k: v for k, v in overrides.items() if v is not None})  # type: ignore[arg-type]
+    except ValueError as exc:
+        raise cli_error(console, exc) from None
+    store, jobs = _stores(settings, dsn)
     try:
         server = build_proxy(
             backend=backend,
@@ -61,6 +104,11 @@ def proxy(
             min_relations=min_relations,
             planning_budget_s=planning_budget_s,
             c_relay=c_relay,
+            choose=model_source(settings.proxy_model, jobs),
+            guard=settings.guard,
+            guard_explore_share=settings.guard_explore_share,
+            store=store,
+            capture=CaptureConfig(enabled=settings.capture, sample=settings.capture_sample),
         )
     except (OSError, ssl.SSLError) as exc:  # unreadable or mismatched certificate/key
         raise cli_error(console, f"cannot load TLS certificate {tls_cert} / key {tls_key}: {exc}") from None
@@ -78,6 +126,26 @@ def proxy(
             runner.run(server.serve_forever(listening))
     except OSError as exc:  # typically: the port is taken
         raise cli_error(console, f"cannot listen on {host}:{port}: {exc}") from None
+    finally:
+        for open_store in (store, jobs):
+            if open_store is not None:
+                open_store.close()
+
+
+def _stores(settings: Settings, dsn: str | None) -> tuple[WorkloadStore | None, JobStore | None]:
+    """rlqopt's own tables (migrated first): where the guard keeps its state, captures go and models are found.
+
+    Without them the proxy still serves: the guard then keeps its statistics in memory only (a warning says so).
+    """
+    target = settings.jobs_dsn or dsn or settings.pg_dsn
+    try:
+        migrate(target)
+        return WorkloadStore(target), JobStore(target)
+    except ConnectorError as exc:
+        if settings.proxy_model in ("active",) or settings.capture:
+            raise cli_error(console, exc) from None
+        log.warning("no job database (%s): the guard's statistics will not survive a restart", exc)
+        return None, None
 
 
 if __name__ == "__main__":  # `python -m server.commands.proxy`: the same command without the rest of the CLI

@@ -26,6 +26,7 @@ from server.commands.errors import cli_error
 from server.jobs.migrate import migrate as apply_migrations
 from server.jobs.store import JobStore, jobs_dsn
 from server.jobs.worker import Worker
+from server.workloads.store import WorkloadStore
 
 console = Console()
 
@@ -117,10 +118,12 @@ def worker(
         connector.close()
 
 
-def _proxy_server(settings: Settings, port: int, metrics: Any, store: JobStore) -> Any:
-    """The proxy in front of the same engine as the API: the active learned model plans, else the default enumerator."""
-    from server.active_model import ActiveModel
+def _proxy_server(settings: Settings, port: int, metrics: Any, store: JobStore, workloads: Any) -> Any:
+    """The proxy in front of the same engine as the API: the active learned model plans (or RLQOPT_PROXY_MODEL's),
+    else the default enumerator; the guard keeps its state, and capture writes, in the workload store."""
+    from server.active_model import model_source
     from server.proxy.build import build_proxy
+    from server.proxy.recorder import CaptureConfig
 
     return build_proxy(
         backend=settings.backend,
@@ -129,7 +132,11 @@ def _proxy_server(settings: Settings, port: int, metrics: Any, store: JobStore) 
         listen_port=port,
         duckdb_path=Path(settings.duckdb_path) if settings.backend == "duckdb" else None,
         metrics=metrics,
-        choose=ActiveModel(store).choice,
+        choose=model_source(settings.proxy_model or "active", store),
+        guard=settings.guard,
+        guard_explore_share=settings.guard_explore_share,
+        store=workloads,
+        capture=CaptureConfig(enabled=settings.capture, sample=settings.capture_sample),
     )
 
 
@@ -194,7 +201,7 @@ def serve(
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     store, connector = _open(settings)
     proxy_metrics = ProxyMetrics()
-    state = ApiState(settings=settings, connector=connector, store=store)
+    state = ApiState(settings=settings, connector=connector, store=store, workloads=WorkloadStore(store.dsn))
     if run_proxy:
         state.proxy_counters = proxy_metrics.snapshot
     app = create_app(state)
@@ -205,7 +212,9 @@ def serve(
     base = f"http://{settings.api_host}:{settings.api_port}"
     stack, proxy = contextlib.ExitStack(), None
     if run_proxy:
-        proxy = stack.enter_context(running_in_thread(_proxy_server(settings, proxy_port, proxy_metrics, store)))
+        proxy = stack.enter_context(
+            running_in_thread(_proxy_server(settings, proxy_port, proxy_metrics, store, state.workloads))
+        )
     console.print(f"rlqopt API on {base} (engine: {settings.backend}); token: {shown}")
     if proxy is not None:
         console.print(f"rlqopt proxy on {settings.api_host}:{proxy.port}: psql -h {settings.api_host} -p {proxy.port}")
@@ -221,4 +230,6 @@ def serve(
             worker.stop()  # a running job stops at its next step and goes back to the queue
             thread.join(timeout=30)
         store.close()
+        if state.workloads is not None:
+            state.workloads.close()
         connector.close()

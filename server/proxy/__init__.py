@@ -6,8 +6,9 @@ its own DuckDB cursor); authentication is relayed, so the proxy never weakens it
 """
 
 from server.proxy.config import ProxyConfig
+from server.proxy.interceptor import Interceptor
 from server.proxy.metrics import ProxyMetrics
-from server.proxy.rewriter import Interceptor, PlanQueryRewriter, RewriteOutcome, Rewriter
+from server.proxy.rewriter import PlanQueryRewriter, RewriteOutcome, Rewriter
 from server.proxy.server import ProxyServer, running_in_thread
 
 __all__ = [

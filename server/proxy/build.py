@@ -15,13 +15,17 @@ from typing import TYPE_CHECKING
 from psycopg.conninfo import conninfo_to_dict
 
 from server.proxy.config import ProxyConfig
+from server.proxy.guard import Guard
 from server.proxy.metrics import ProxyMetrics
+from server.proxy.recorder import CaptureConfig, Recorder
 from server.proxy.rewriter import PlanQueryRewriter, side_connector_factory
 from server.proxy.server import ProxyServer
+from server.workloads.importing import schema_fingerprint
 
 if TYPE_CHECKING:
     from connectors import Connector
     from server.active_model import PlannerChoice
+    from server.workloads.store import WorkloadStore
 
 BACKENDS = ("postgres", "duckdb")
 
@@ -43,6 +47,10 @@ def build_proxy(
     c_relay: bool = True,
     metrics: ProxyMetrics | None = None,
     choose: Callable[[Connector], PlannerChoice | None] | None = None,
+    guard: bool = True,
+    guard_explore_share: float = 0.05,
+    store: WorkloadStore | None = None,
+    capture: CaptureConfig | None = None,
 ) -> ProxyServer:
     """The proxy in front of `backend`; ValueError names a bad setting, OSError/ssl.SSLError a bad TLS file.
 
@@ -67,6 +75,8 @@ def build_proxy(
         intercept=intercept,
         planning_budget_s=planning_budget_s,
         c_relay=c_relay,
+        guard=guard,
+        guard_explore_share=guard_explore_share,
     )
     rewriter = None
     if intercept:
@@ -80,4 +90,16 @@ def build_proxy(
             min_relations=min_relations,
             choose=choose,
         )
-    return ProxyServer(config, rewriter=rewriter, metrics=metrics)
+    recorder = None
+    if store is not None and rewriter is not None:
+        planner = rewriter
+
+        def recorder(guard: Guard | None) -> Recorder:
+            if guard is not None:
+                guard.load(store.load_arms())
+            return Recorder(
+                store, guard, capture or CaptureConfig(), dialect=config.backend,
+                fingerprint_of=lambda database: schema_fingerprint(planner.connector(database)),
+            )  # fmt: skip
+
+    return ProxyServer(config, rewriter=rewriter, metrics=metrics, recorder=recorder)

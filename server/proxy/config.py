@@ -17,6 +17,10 @@ class ProxyConfig:
 
     `c_relay` lets the C relay thread (offload.py) forward the traffic of sessions that need
     no editing; off, every byte goes through the Python relay (same results, more CPU).
+
+    `guard` puts the serving guard between planning and execution: a template runs natively
+    until a variant is measured (or confidently predicted) faster, and exploration stays under
+    `guard_explore_share` of all executions.
     """
 
     backend: Literal["postgres", "duckdb"] = "postgres"
@@ -34,6 +38,10 @@ class ProxyConfig:
     planning_budget_s: float = 2.0
     rewrite_cache_size: int = 1024
     c_relay: bool = True
+    # The serving guard (server/proxy/guard.py): choose each template's arm by measured latency, native first.
+    # Off, every statement the optimizer can reorder runs as its rewrite.
+    guard: bool = True
+    guard_explore_share: float = 0.05
 
     def __post_init__(self) -> None:
         if (self.tls_cert is None) != (self.tls_key is None):
@@ -42,6 +50,8 @@ class ProxyConfig:
             raise ValueError("the duckdb backend needs duckdb_path")
         if self.max_message_bytes < 1024:
             raise ValueError(f"max_message_bytes={self.max_message_bytes} is too small to carry a query")
+        if not 0.0 <= self.guard_explore_share <= 1.0:
+            raise ValueError(f"guard_explore_share must lie in [0, 1], got {self.guard_explore_share}")
         for name in ("message_timeout_s", "connect_timeout_s", "planning_budget_s"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive")

@@ -23,18 +23,21 @@ import functools
 import logging
 import re
 import threading
+import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import duckdb
 
+from optimizer.arms.hints import Arm, Proposal
 from server.proxy import duck_values, wire
 from server.proxy.cancel import CancelRegistry
 from server.proxy.conn import Conn
+from server.proxy.interceptor import Decision, Interceptor
 from server.proxy.metrics import ProxyMetrics
-from server.proxy.rewriter import Interceptor, session_switch
+from server.proxy.statement_text import session_switch
 from server.proxy.wire import Column, Frame, FrameBuffer, ProtocolViolation
 
 log = logging.getLogger("rlqopt.proxy")
@@ -83,10 +86,15 @@ _TIMEOUT_COLUMN = Column("statement_timeout", duck_values.TEXT)
 # Why a statement was interrupted, worded as PostgreSQL words it (the last one no client reads).
 _STOPPED = {
     "timeout": "canceling statement due to statement timeout",
+    "guard": "canceling a guarded try that ran out of time",  # never reaches a client: the native plan runs
     "cancel": "canceling statement due to user request",
     "closed": "canceling statement because its session ended",
 }
 _INTERRUPT_AGAIN_S = 0.1
+
+
+class _GuardTimeout(Exception):
+    """A guarded try ran past the guard's limit and was interrupted: the native plan runs instead."""
 
 
 class SQLFailure(Exception):
@@ -166,6 +174,7 @@ class _Result:
     columns: list[Column] | None  # None: the statement returns no rows (NoData)
     rows: list[bytes]  # encoded DataRow messages
     tag: str
+    seconds: float = 0.0  # how long DuckDB ran it (the backend's lock held: no wait for other sessions)
 
 
 @dataclass(frozen=True)
@@ -184,6 +193,7 @@ class _Plan:
     kind: str
     forced: bool = False
     local: _Local | None = None
+    decision: Decision | None = None  # the interceptor's: timed, reported, and re-run natively past its limit
 
 
 @dataclass
@@ -281,17 +291,19 @@ class DuckBackend:
                     previous = str(row[0]) if row and row[0] else ""
                     cursor.execute(f"SET disabled_optimizers = '{_FORCED_OPTIMIZERS}'")
                 with statement.running():
+                    start = time.perf_counter()
                     cur = cursor.execute(sql, params or None)
                     description = cur.description
                     fetched = cur.fetchall() if description is not None else []
+                    seconds = time.perf_counter() - start
                 if description is None or kind not in _ROWS:
                     count = int(fetched[0][0]) if kind in _COUNTED and fetched else 0
-                    return _Result(None, [], _tag(kind, sql, count))
+                    return _Result(None, [], _tag(kind, sql, count), seconds)
                 columns = [
                     Column(d[0], oid := duck_values.type_oid(d[1]), duck_values.type_size(oid)) for d in description
                 ]
                 rows = [wire.data_row(duck_values.to_text(v) for v in r) for r in fetched]
-                return _Result(columns, rows, _tag(kind, sql, len(rows)))
+                return _Result(columns, rows, _tag(kind, sql, len(rows)), seconds)
             except duckdb.Error as exc:
                 raise _failure(exc) from None
             finally:
@@ -348,20 +360,39 @@ class _DuckSession:
         self._b._metrics.add(queries=1)
         if plan.local is not None:
             return plan.local.run()
+        decision, interceptor = plan.decision, self._b._interceptor
+        if decision is None or interceptor is None:
+            return await self._run(plan, params)
+        interceptor.started(decision)
+        try:
+            result = await self._run(plan, params, decision.timeout_s)
+        except _GuardTimeout:
+            interceptor.finished(decision, None)
+            native = replace(decision, proposal=Proposal(Arm("native"), decision.original, ()))
+            result = await self._run(_Plan(decision.original, plan.kind), params)
+            interceptor.finished(native, result.seconds)
+            return result
+        interceptor.finished(decision, result.seconds)
+        return result
+
+    async def _run(self, plan: _Plan, params: list[Any], guard_limit_s: float | None = None) -> _Result:
+        """Run in DuckDB until done, cancelled, past the session's timeout, or past `guard_limit_s` (_GuardTimeout)."""
         loop = asyncio.get_running_loop()
         statement = _Statement(self._cursor)
         work = loop.run_in_executor(None, self._b.run, statement, plan.sql, plan.kind, params, plan.forced)
         requested = self._cancel_requested = loop.create_future()
         assert self._client.closed is not None
         timeout_ms = self._s.statement_timeout_ms
+        limits = [t for t in (timeout_ms / 1000 if timeout_ms else None, guard_limit_s) if t is not None]
         reason = "closed"  # unless the wait below says otherwise: the session is being torn down
         try:
             await asyncio.wait(
                 [work, requested, self._client.closed],
-                timeout=timeout_ms / 1000 if timeout_ms else None,
+                timeout=min(limits) if limits else None,
                 return_when=asyncio.FIRST_COMPLETED,
             )
-            reason = "cancel" if requested.done() else "closed" if self._client.is_closed else "timeout"
+            timed_out = "guard" if guard_limit_s is not None and min(limits) == guard_limit_s else "timeout"
+            reason = "cancel" if requested.done() else "closed" if self._client.is_closed else timed_out
         finally:
             self._cancel_requested = None
             if not work.done():
@@ -374,6 +405,8 @@ class _DuckSession:
         if self._client.is_closed:  # nobody is left to answer: the session ends here, before any pipelined rest
             work.exception()  # retrieved, so asyncio does not report a failure no client will read
             raise ConnectionResetError("the client went away during a statement")
+        if statement.stopped == "guard" and work.exception() is not None:
+            raise _GuardTimeout
         return work.result()
 
     async def _plan(self, sql: str, *, allow_params: bool) -> _Plan:
@@ -390,9 +423,13 @@ class _DuckSession:
         kind = statements[0].type.name
         interceptor = self._b._interceptor
         if kind == "SELECT" and interceptor is not None and self._s.enabled:
-            new_sql = await interceptor.rewrite(sql, database=str(self._b.path), allow_params=allow_params)
-            if new_sql is not None:
-                return _Plan(new_sql, kind, forced=True)
+            # An interrupted statement inside a transaction block would abort it: only outside one is a try re-run.
+            decision = await interceptor.decide(
+                sql, database=str(self._b.path), allow_params=allow_params, can_retry=self._s.status == "I"
+            )
+            if decision is not None:
+                text = sql if decision.untouched else decision.proposal.sql
+                return _Plan(text, kind, forced=decision.forced, decision=decision)
         return _Plan(sql, kind)
 
     def _local_plan(self, sql: str) -> _Plan | None:

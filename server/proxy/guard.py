@@ -14,7 +14,9 @@ prior, and each of its runs pulls it toward what was measured:
   exploration stays within ``explore_share`` of all executions, and only where a failed try can be retried
   with the native plan (see `Choice.timeout_s`).
 * **timeouts**: a variant runs under a timeout of ``timeout_factor`` x native's latency; one that times out
-  is banned for good, and the caller re-runs the statement natively.
+  is banned for good, and the caller re-runs the statement natively. Where the caller cannot re-run a
+  statement (a prepared statement, a transaction block), no limit is set, so only a variant that already
+  ran (and was measured faster) is chosen there: an unmeasured one could be slower without bound.
 
 The guard itself is pure bookkeeping (no I/O); `server.proxy.recorder` persists its statistics, so its
 choices survive restarts.
@@ -143,7 +145,9 @@ class Guard:
             if not live:
                 return Choice(NATIVE, None, False, "no variant left")
             posts = self._posteriors(native, {v.arm: v.predicted for v in live}, state)
-            exploit, _ = self._exploit(native, posts)
+            # Without a retry an arm's run is not bounded by a limit: only arms that ran before may be exploited.
+            trusted = posts if can_retry else {a: p for a, p in posts.items() if state.stats(a).runs}
+            exploit, _ = self._exploit(native, trusted)
             timeout = max(cfg.min_timeout_s, cfg.timeout_factor * math.exp(native.mean))
             if can_retry and self.explorations < cfg.explore_share * self.executions:
                 draws = {arm: self._rng.gauss(p.mean, math.sqrt(p.var)) for arm, p in posts.items()}

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from server.proxy._relay import Counters
+    from server.proxy.guard import TemplateReport
 
 
 @dataclass
@@ -30,9 +31,14 @@ class ProxyMetrics:
     # Statements cancelled (PostgreSQL) or interrupted (DuckDB) because their session ended mid-statement.
     disconnect_cancels: int = 0
     planning_s_total: float = 0.0
+    # The serving guard: executions it spent exploring, and variants that ran out of time (then ran natively).
+    guard_explorations: int = 0
+    guard_timeouts: int = 0
     fallback_reasons: Counter[str] = field(default_factory=Counter)
     # Live counters of the C relay (`RelayOffload.counters`): its queries and server errors are added in.
     relay: Callable[[], Counters] | None = field(default=None, repr=False, compare=False)
+    # The guard's per-template latencies (`Guard.report`), read on a scrape.
+    guard: Callable[[], dict[str, TemplateReport]] | None = field(default=None, repr=False, compare=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
 
     def add(self, **deltas: float) -> None:
@@ -58,9 +64,13 @@ class ProxyMetrics:
                 "cancels": self.cancels,
                 "disconnect_cancels": self.disconnect_cancels,
                 "planning_s_total": self.planning_s_total,
+                "guard_explorations": self.guard_explorations,
+                "guard_timeouts": self.guard_timeouts,
                 "fallback_reasons": dict(self.fallback_reasons),
             }
         if relay is not None:  # flat, as /metrics wants: a number, or a mapping of numbers by label
             snap["c_relay_attached"] = relay["attached"]
             snap["c_relay_handbacks"] = relay["handed_back"]
+        if self.guard is not None:
+            snap["guard_templates"] = self.guard()
         return snap

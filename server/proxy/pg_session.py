@@ -29,17 +29,20 @@ import contextlib
 import functools
 import logging
 import struct
+import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
+from optimizer.arms.hints import ARM_GUCS, Arm, Proposal
 from server.proxy import wire
 from server.proxy.cancel import CancelRegistry, upstream_cancel
 from server.proxy.conn import Conn
+from server.proxy.interceptor import Decision, Interceptor
 from server.proxy.metrics import ProxyMetrics
 from server.proxy.offload import FINAL, REASONS, Handback, RelayOffload
-from server.proxy.rewriter import Interceptor, is_candidate, session_switch
+from server.proxy.statement_text import is_candidate, session_switch
 from server.proxy.wire import Frame, FrameBuffer, ProtocolViolation
 
 log = logging.getLogger("rlqopt.proxy")
@@ -47,12 +50,15 @@ log = logging.getLogger("rlqopt.proxy")
 _PORTAL = "__rlqopt_portal"
 _FORCE = "__rlqopt_force"
 _RESTORE = "__rlqopt_restore"
-_LIMITS = ("join_collapse_limit", "from_collapse_limit")
+# Every planner setting an arm may change, and the time limit a guarded try runs under: the force helper saves
+# each and sets those given as parameters (NULL keeps the current value); the restore helper puts them back.
+_GUCS = (*ARM_GUCS, "statement_timeout")
 _FORCE_SQL = "SELECT " + ", ".join(
-    [f"set_config('rlqopt.saved_{g}', current_setting('{g}'), true)" for g in _LIMITS]
-    + [f"set_config('{g}', '1', true)" for g in _LIMITS]
+    [f"set_config('rlqopt.saved_{g}', current_setting('{g}'), true)" for g in _GUCS]
+    + [f"set_config('{g}', coalesce(${k}::text, current_setting('{g}')), true)" for k, g in enumerate(_GUCS, 1)]
 )
-_RESTORE_SQL = "SELECT " + ", ".join(f"set_config('{g}', current_setting('rlqopt.saved_{g}'), true)" for g in _LIMITS)
+_RESTORE_SQL = "SELECT " + ", ".join(f"set_config('{g}', current_setting('rlqopt.saved_{g}'), true)" for g in _GUCS)
+_HELD_MAX = 8 * 1024 * 1024  # a guarded try's answer held back (to re-run it natively if it runs out of time)
 # Responses that end the server's answer to each kind of client message.
 _ENDS = {b"P": b"1", b"B": b"2", b"C": b"3", b"D": b"Tn", b"E": b"CIs"}
 _ASYNC = b"NSA"  # NoticeResponse, ParameterStatus, NotificationResponse: may arrive at any time
@@ -71,8 +77,11 @@ _Shape = tuple[struct.Struct, tuple[int, ...], int, int, int]
 _SHAPE_MESSAGES = 16
 _SHAPES = 32
 
-_Finish = Callable[[str | None, list[bytes]], None]
+_Finish = Callable[["Decision | None", list[bytes]], None]
 _OnError = Callable[[], None] | None
+# Called when a message's answer is complete, with the SQLSTATE of the batch's error (None: it succeeded);
+# returns True when it has re-sent the statement itself, so the answer (and its ReadyForQuery) is swallowed.
+_OnDone = Callable[[str | None], bool] | None
 
 
 @dataclass(slots=True)
@@ -80,6 +89,8 @@ class _Pending:
     kind: bytes
     relay: bool = True
     on_error: _OnError = None
+    on_done: _OnDone = None
+    hold: bool = False  # keep its answer back until the batch ends (see `_held`)
 
 
 class PostgresSession:
@@ -118,7 +129,12 @@ class PostgresSession:
         self._skip = 0  # fast mode: bytes of a long message still to pass before the next header
         self._shapes: dict[int, _Shape] = {}  # fast mode: reply layouts by chunk length
         self._last_len = 0  # fast mode: the previous chunk's length (a layout is learnt when one repeats)
-        self._forced: set[str] = set()  # prepared statements whose text was rewritten
+        # Prepared statements the interceptor decided on: their Binds get the arm's settings (and are timed).
+        self._forced: dict[str, Decision] = {}
+        self._portals: dict[str, tuple[Decision, float]] = {}  # bound portals of those, with when Bind went out
+        self._held: list[bytes] | None = None  # a guarded try's answer, until its batch ends
+        self._held_bytes = 0
+        self._batch_error: str | None = None  # SQLSTATE of the first error since the last ReadyForQuery
         self._helpers_ready = False
         self._backlog: list[Frame] | None = None  # client messages held while the optimizer works
         self._tasks: set[asyncio.Task[None]] = set()
@@ -289,7 +305,7 @@ class PostgresSession:
                     self._metrics.queries += 1
                     self._syncs_out += 1  # fast-mode accounting, as `_expect(b"Q")` does outside tracking
                     if self._forced:
-                        self._forced.discard("")  # a simple Query destroys the unnamed statement
+                        self._forced.pop("", None)  # a simple Query destroys the unnamed statement
                     self._up.transport.write(data)  # type: ignore[union-attr]
                     return
             buf = self._client_buf
@@ -418,9 +434,13 @@ class PostgresSession:
     async def _rewrite_then_continue(self, sql: str, allow_params: bool, finish: _Finish) -> None:
         try:
             assert self._interceptor is not None
-            new_sql = await self._interceptor.rewrite(sql, database=self.database, allow_params=allow_params)
+            # A simple Query outside a transaction block can be run again if a guarded try runs out of time.
+            can_retry = not allow_params and self.status == "I"
+            decision = await self._interceptor.decide(
+                sql, database=self.database, allow_params=allow_params, can_retry=can_retry
+            )
             out: list[bytes] = []
-            finish(new_sql, out)
+            finish(decision, out)
             self._flush(out)
             backlog, self._backlog = self._backlog or [], None
             self._process(backlog)
@@ -431,19 +451,22 @@ class PostgresSession:
             self._end(exc)
 
     def _send(
-        self, out: list[bytes], raw: bytes, kind: bytes | None, *, relay: bool = True, on_error: _OnError = None
-    ) -> None:
+        self, out: list[bytes], raw: bytes, kind: bytes | None, *, relay: bool = True, on_error: _OnError = None,
+        on_done: _OnDone = None, hold: bool = False,
+    ) -> None:  # fmt: skip
         out.append(raw)
         if kind is not None:
-            self._expect(kind, relay, on_error)
+            self._expect(kind, relay, on_error, on_done, hold)
 
-    def _expect(self, kind: bytes, relay: bool = True, on_error: _OnError = None) -> None:
+    def _expect(
+        self, kind: bytes, relay: bool = True, on_error: _OnError = None, on_done: _OnDone = None, hold: bool = False
+    ) -> None:
         """Account for one message the server will answer (kind: the client message type, b"Q" for a FunctionCall).
 
         Positional, with defaults: the hot path calls it once per query, without a kwargs dict.
         """
         if self._tracking:
-            self._pending.append(_Pending(kind, relay, on_error))
+            self._pending.append(_Pending(kind, relay, on_error, on_done, hold))
         elif kind in _SYNC_POINTS:
             self._syncs_out += 1
             self._unsynced = self._unsynced and kind != b"S"
@@ -476,7 +499,7 @@ class PostgresSession:
         """Handle a Query or Parse; when the optimizer must be asked first, return (sql, allow_params, finish)."""
         if frame.type == b"Q":
             self._metrics.queries += 1
-            self._forced.discard("")  # a simple Query destroys the unnamed statement
+            self._forced.pop("", None)  # a simple Query destroys the unnamed statement
             try:
                 sql = wire.query_text(frame.body)
             except ProtocolViolation:
@@ -500,11 +523,27 @@ class PostgresSession:
             return None
         return msg.sql, True, functools.partial(self._finish_parse, frame, msg)
 
-    def _finish_query(self, frame: Frame, new_sql: str | None, out: list[bytes]) -> None:
-        if new_sql is not None and self._editable():
-            self._simple_as_extended(new_sql, out)
-        else:
+    def _finish_query(self, frame: Frame, decision: Decision | None, out: list[bytes]) -> None:
+        if decision is None or not self._editable():
             self._send(out, frame.raw, b"Q")
+            return
+        assert self._interceptor is not None
+        self._interceptor.started(decision)
+        if decision.untouched:
+            self._send(out, frame.raw, b"Q", on_done=self._timer(decision))
+        else:
+            self._simple_as_extended(decision, frame, out)
+
+    def _timer(self, decision: Decision) -> _OnDone:
+        """Report the statement's latency to the interceptor when its answer is complete (an error: unmeasured)."""
+        start = time.monotonic()
+
+        def done(code: str | None) -> bool:
+            if code is None and self._interceptor is not None:
+                self._interceptor.finished(decision, time.monotonic() - start)
+            return False
+
+        return done
 
     def _editable(self) -> bool:
         if self._can_edit():
@@ -513,18 +552,22 @@ class PostgresSession:
         log.warning("fallback: a rewrite arrived while the client's pipeline was busy; the original runs")
         return False
 
-    def _finish_parse(self, frame: Frame, msg: wire.ParseMsg, new_sql: str | None, out: list[bytes]) -> None:
-        was_forced = msg.name in self._forced
+    def _finish_parse(self, frame: Frame, msg: wire.ParseMsg, decision: Decision | None, out: list[bytes]) -> None:
+        previous = self._forced.get(msg.name)
 
         def revert() -> None:  # a failed Parse leaves the old statement (if any) in place
-            (self._forced.add if was_forced else self._forced.discard)(msg.name)
+            if previous is None:
+                self._forced.pop(msg.name, None)
+            else:
+                self._forced[msg.name] = previous
 
-        if new_sql is None or not self._editable():
-            self._forced.discard(msg.name)
+        if decision is None or not self._editable():
+            self._forced.pop(msg.name, None)
             self._send(out, frame.raw, b"P", on_error=revert)
-        else:
-            self._forced.add(msg.name)
-            self._send(out, wire.parse(msg.name, new_sql, msg.param_oids), b"P", on_error=revert)
+            return
+        self._forced[msg.name] = decision
+        sql = msg.sql if decision.untouched else decision.proposal.sql
+        self._send(out, wire.parse(msg.name, sql, msg.param_oids), b"P", on_error=revert)
 
     def _on_client(self, frame: Frame, out: list[bytes]) -> bool:
         """Queue what to send upstream for one client message other than Query/Parse; True on Terminate."""
@@ -533,12 +576,12 @@ class PostgresSession:
             self._on_bind(frame, out)
         elif kind == b"E":
             self._metrics.queries += 1
-            self._send(out, frame.raw, b"E")
+            self._on_execute(frame, out)
         elif kind == b"C":
             with contextlib.suppress(ProtocolViolation):
                 target, name = wire.parse_target(frame.body)
                 if target == "S":
-                    self._forced.discard(name)
+                    self._forced.pop(name, None)
             self._send(out, frame.raw, b"C")
         elif kind in (b"D", b"S"):
             self._send(out, frame.raw, kind)
@@ -559,32 +602,80 @@ class PostgresSession:
 
     def _on_bind(self, frame: Frame, out: list[bytes]) -> None:
         try:
-            _, statement = wire.bind_names(frame.body)
+            portal, statement = wire.bind_names(frame.body)
         except ProtocolViolation:
-            statement = None
-        if statement is None or statement not in self._forced or not self._editable():
+            portal, statement = "", None
+        decision = self._forced.get(statement) if statement is not None else None
+        if decision is None or not self._editable():
             self._send(out, frame.raw, b"B")
             return
-        self._helper(_FORCE, out)
-        self._send(out, frame.raw, b"B")  # PostgreSQL plans at Bind, under the forced limits
+        assert self._interceptor is not None
+        self._interceptor.started(decision)
+        self._portals[portal] = (decision, time.monotonic())
+        if decision.untouched:
+            self._send(out, frame.raw, b"B")
+            return
+        self._helper(_FORCE, out, _force_params(decision.proposal, None))
+        self._send(out, frame.raw, b"B")  # PostgreSQL plans at Bind, under the arm's settings
         self._helper(_RESTORE, out)
 
-    def _simple_as_extended(self, sql: str, out: list[bytes]) -> None:
-        """Run a rewritten simple Query as Parse/Bind/Describe/Execute/Sync on the unnamed statement.
+    def _on_execute(self, frame: Frame, out: list[bytes]) -> None:
+        """An Execute of a portal bound from a decided statement is timed from its Bind to its completion."""
+        try:
+            portal, _ = wire.parse_execute(frame.body)
+        except ProtocolViolation:
+            portal = None
+        bound = self._portals.pop(portal, None) if portal is not None and self._tracking else None
+        if bound is None:
+            self._send(out, frame.raw, b"E")
+            return
+        decision, start = bound
+
+        def done(code: str | None) -> bool:
+            if code is None and self._interceptor is not None:
+                self._interceptor.finished(decision, time.monotonic() - start)
+            return False
+
+        self._send(out, frame.raw, b"E", on_done=done)
+
+    def _simple_as_extended(self, decision: Decision, frame: Frame, out: list[bytes]) -> None:
+        """Run a simple Query as its decided arm: Parse/Bind/Describe/Execute/Sync on the unnamed statement.
 
         The client sees RowDescription, DataRows, CommandComplete and ReadyForQuery, the
         same messages a simple Query yields; Parse/BindComplete and the helpers are swallowed.
-        The limits stay forced until the statement has run, as SET LOCAL would for a statement.
-        """
-        self._helper(_FORCE, out)
-        self._send(out, wire.parse("", sql), b"P", relay=False)
-        self._send(out, wire.bind("", ""), b"B", relay=False)
-        self._send(out, wire.describe("P", ""), b"D")
-        self._send(out, wire.execute(""), b"E")
-        self._helper(_RESTORE, out)
-        self._send(out, wire.SYNC, b"S")
+        The arm's settings hold until the statement has run, as SET LOCAL would for a statement.
 
-    def _helper(self, name: str, out: list[bytes]) -> None:
+        A guarded try (a time limit set) is held back until its batch ends: if it ran out of time, the
+        client's own Query (`frame`) runs instead and the client sees only that; the arm is banned.
+        """
+        limit = decision.timeout_s
+        hold = limit is not None
+        self._helper(_FORCE, out, _force_params(decision.proposal, limit))
+        self._send(out, wire.parse("", decision.proposal.sql), b"P", relay=False)
+        self._send(out, wire.bind("", ""), b"B", relay=False)
+        self._send(out, wire.describe("P", ""), b"D", hold=hold)
+        self._send(out, wire.execute(""), b"E", hold=hold)
+        self._helper(_RESTORE, out)
+        start = time.monotonic()
+
+        def done(code: str | None) -> bool:
+            assert self._interceptor is not None
+            if code is None:
+                self._interceptor.finished(decision, time.monotonic() - start)
+                return False
+            if code != "57014" or not hold or self._held is None:
+                return False  # the client's own error, or an answer already passed on: the client sees it
+            self._interceptor.finished(decision, None)
+            native = replace(decision, proposal=Proposal(Arm("native"), decision.original, ()))
+            self._up.write(frame.raw)
+            self._expect(b"Q", True, None, self._timer(native))
+            return True
+
+        if hold:
+            self._held, self._held_bytes = [], 0
+        self._send(out, wire.SYNC, b"S", on_done=done)
+
+    def _helper(self, name: str, out: list[bytes], params: tuple[str | None, ...] = ()) -> None:
         if not self._helpers_ready:
             self._helpers_ready = True
 
@@ -595,7 +686,7 @@ class PostgresSession:
                 # Close first: a helper left over from before a DEALLOCATE we could not attribute is harmless.
                 self._send(out, wire.close("S", helper), b"C", relay=False, on_error=not_ready)
                 self._send(out, wire.parse(helper, sql), b"P", relay=False, on_error=not_ready)
-        self._send(out, wire.bind(_PORTAL, name), b"B", relay=False)
+        self._send(out, wire.bind(_PORTAL, name, params), b"B", relay=False)
         self._send(out, wire.execute(_PORTAL), b"E", relay=False)
         self._send(out, wire.close("P", _PORTAL), b"C", relay=False)
 
@@ -623,7 +714,9 @@ class PostgresSession:
                 self._maybe_offload()
                 return
             self._up_buf.feed(data)
-            out = [frame.raw for frame in self._up_buf.frames() if self._route(frame)]
+            out: list[bytes] = []
+            for frame in self._up_buf.frames():
+                self._route(frame, out)
             if out:
                 self._client.write(b"".join(out))
             if not self._pending and not self._up_buf.partial:
@@ -735,34 +828,53 @@ class PostgresSession:
         elif pos < n:
             self._scan += memoryview(buf)[pos:]
 
-    def _route(self, frame: Frame) -> bool:
-        """Advance the pending queue past one server message; True if the client should see it."""
+    def _route(self, frame: Frame, out: list[bytes]) -> None:
+        """Advance the pending queue past one server message; put what the client should see into `out`."""
         kind = frame.type
         if kind in _ASYNC:
-            return True
+            out.append(frame.raw)
+            return
         pending = self._pending
         if kind == b"Z":
             self.status = frame.body[:1].decode()
-            relay = True
+            code, self._batch_error = self._batch_error, None
+            relay = swallow = False
             while pending:
                 entry = pending.popleft()
+                swallow = bool(entry.on_done is not None and entry.on_done(code)) or swallow
                 if entry.kind in (b"Q", b"S"):
                     relay = entry.relay
                     break
-            return relay
+            else:
+                relay = True
+            held, self._held = self._held, None
+            if swallow:  # the statement was sent again: this answer and its ReadyForQuery are not the client's
+                return
+            out.extend(held or ())
+            if relay:
+                out.append(frame.raw)
+            return
         if not pending:
-            return True
+            out.append(frame.raw)
+            return
         head = pending[0]
         if kind == b"E":
             self._metrics.server_errors += 1
+            if self._batch_error is None:
+                self._batch_error = wire.error_fields(frame.body).get("C", "")
             if head.kind == b"Q":
-                return True
+                self._emit(frame.raw, head.hold, out)
+                return
             # Extended protocol: the server now discards everything up to Sync.
             while pending and pending[0].kind != b"S":
                 entry = pending.popleft()
                 if entry.on_error is not None:
                     entry.on_error()
-            return True  # an error in a helper aborts the client's batch too, so the client must see it
+                if entry.on_done is not None:
+                    entry.on_done(self._batch_error)
+            # An error in a helper aborts the client's batch too, so the client must see it (after a held try: then).
+            self._emit(frame.raw, self._held is not None, out)
+            return
         if kind == b"C":
             tag = wire.command_tag(frame.body)
             if tag.startswith(("DEALLOCATE", "DISCARD")):
@@ -772,4 +884,27 @@ class PostgresSession:
         ends = _ENDS.get(head.kind)
         if ends is not None and kind in ends:
             pending.popleft()
-        return head.relay
+            if head.on_done is not None:
+                head.on_done(None)
+        if head.relay:
+            self._emit(frame.raw, head.hold, out)
+
+    def _emit(self, raw: bytes, hold: bool, out: list[bytes]) -> None:
+        """Pass a message to the client now, or keep it with a guarded try's answer (until that grows too large)."""
+        held = self._held
+        if not hold or held is None:
+            out.append(raw)
+            return
+        held.append(raw)
+        self._held_bytes += len(raw)
+        if self._held_bytes > _HELD_MAX:  # too large to hold: pass it on; the try can no longer be re-run
+            out.extend(held)
+            self._held = None
+
+
+def _force_params(proposal: Proposal, limit_s: float | None) -> tuple[str | None, ...]:
+    """The force helper's parameters: the arm's value for each of `_GUCS`, None (keep the session's) for the rest."""
+    settings = dict(proposal.settings)
+    if limit_s is not None:
+        settings["statement_timeout"] = str(max(1, int(limit_s * 1000)))
+    return tuple(settings.get(g) for g in _GUCS)

@@ -1,30 +1,27 @@
-"""What the proxy asks of an optimizer, and the bookkeeping around each ask.
+"""What the proxy asks of an optimizer: a statement's rewrite and its arms.
 
 The protocol layer depends only on the small `Rewriter` protocol below, so it can be
-tested with any rewriter; `PlanQueryRewriter` adapts `optimizer.api.plan_query` to it.
-`Interceptor` adds what a proxy needs on top: a cheap pre-filter so the hot path
-(pgbench-style point queries) never pays for SQL parsing, a cache, a planning-time
-budget, counters, and one log line per decision.
+tested with any rewriter; `PlanQueryRewriter` adapts `optimizer.api.plan_query` to it,
+and offers the guard every arm of the statement (`optimizer.arms`) with the model's
+predicted latency for each, when the planning model has an arm model. What a proxy
+needs on top (a cache, a budget, the guard) is `server.proxy.interceptor`.
 """
 
 from __future__ import annotations
 
-import asyncio
-import hashlib
 import logging
 import re
 import threading
 import time
-from collections import OrderedDict
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
 from connectors import Connector
-from server.proxy.metrics import ProxyMetrics
+from optimizer.arms.hints import Proposal, proposals
 
 if TYPE_CHECKING:
+    from optimizer.api import Rewrite
     from server.active_model import PlannerChoice
 
 log = logging.getLogger("rlqopt.proxy")
@@ -42,70 +39,12 @@ class RewriteOutcome:
     reason: str
     planning_s: float
     fallback: bool = False
+    # Every arm of the statement, native first (empty: native and `sql` forced, the interceptor's default).
+    proposals: tuple[Proposal, ...] = ()
 
 
 class Rewriter(Protocol):
     def rewrite(self, sql: str, *, database: str) -> RewriteOutcome: ...
-
-
-# -- cheap text checks ---------------------------------------------------------
-
-_LEADING_COMMENTS = re.compile(r"^(?:\s+|--[^\n]*\n?|/\*.*?\*/|\()*", re.S)
-_POSITIONAL = re.compile(r"\$\d")
-
-
-def is_candidate(sql: str, *, allow_params: bool) -> bool:
-    """Could this be a SELECT over several relations? False negatives are fine, false positives cost a parse.
-
-    It runs on every statement the proxy relays, so it sticks to C-speed string methods
-    (a regular expression only when the text starts with a comment). Simple-protocol text
-    never legitimately holds ``$n`` parameters, so those are left to the server to reject
-    exactly as it would without the proxy.
-    """
-    text = sql.lower()
-    if "," not in text and "join" not in text:  # no second relation anywhere: most statements stop here
-        return False
-    text = text.lstrip(" \t\r\n(")
-    if text.startswith(("--", "/*")):
-        text = _LEADING_COMMENTS.sub("", text, count=1)
-    if not text.startswith(("select", "with")):
-        return False
-    at = text.find("from")
-    if at < 0 or (text.find(",", at) < 0 and text.find("join", at) < 0):
-        return False
-    if ";" in text.rstrip().rstrip(";") or "pg_catalog." in text or "information_schema." in text:
-        return False  # one statement only; catalog queries (psql's \d commands) are never worth planning
-    return allow_params or _POSITIONAL.search(text) is None
-
-
-_SWITCH = re.compile(
-    r"^\s*(?:SET\s+(?:SESSION\s+)?rlqopt\.enabled\s*(?:=|\bTO\b)\s*'?(\w+)'?|RESET\s+rlqopt\.enabled)\s*;?\s*$", re.I
-)
-_TRUE = {"on", "true", "yes", "1", "default"}
-_FALSE = {"off", "false", "no", "0"}
-
-
-def session_switch(sql: str) -> bool | None:
-    """The new value of the per-session ``rlqopt.enabled`` switch if `sql` sets it, else None."""
-    found = _SWITCH.match(sql)
-    if found is None:
-        return None
-    value = (found.group(1) or "default").lower()
-    if value in _TRUE:
-        return True
-    if value in _FALSE:
-        return False
-    return None
-
-
-_LITERALS = re.compile(r"'(?:[^']|'')*'|\b\d+(?:\.\d+)?\b")
-_SPACE = re.compile(r"\s+")
-
-
-def fingerprint(sql: str) -> str:
-    """A short id for a statement's shape: literals and spacing do not change it, structure does."""
-    normal = _SPACE.sub(" ", _LITERALS.sub("?", sql)).strip().lower()
-    return hashlib.sha1(normal.encode()).hexdigest()[:12]
 
 
 # -- the adapter for optimizer.api.plan_query -----------------------------------
@@ -149,14 +88,19 @@ class PlanQueryRewriter:
         self.min_relations = min_relations
         self._choose = choose  # e.g. server.active_model.ActiveModel(store).choice: the active learned model, if any
 
+    def connector(self, database: str) -> Connector:
+        """The proxy's own connection to `database`, opened (and its statistics warmed) on first use."""
+        with self._lock:  # planning runs on worker threads; open each database's connection once
+            connector = self._connectors.get(database)
+            if connector is None:
+                connector = self._connectors[database] = self._connector_for(database)
+                self._estimator_for(connector).catalog.warm()  # every table's statistics, off this path
+        return connector
+
     def rewrite(self, sql: str, *, database: str) -> RewriteOutcome:
         start = time.perf_counter()
         try:
-            with self._lock:  # planning runs on worker threads; open each database's connection once
-                connector = self._connectors.get(database)
-                if connector is None:
-                    connector = self._connectors[database] = self._connector_for(database)
-                    self._estimator_for(connector).catalog.warm()  # every table's statistics, off this path
+            connector = self.connector(database)
         except Exception as exc:
             return RewriteOutcome(None, f"no statistics connection: {exc}", time.perf_counter() - start, True)
         choice = self._choose(connector) if self._choose is not None else None
@@ -167,100 +111,41 @@ class PlanQueryRewriter:
             enumerator=choice.enumerator if choice else self.enumerator,
             cost_model=choice.cost_model if choice else self.cost_model,
             min_relations=self.min_relations,
+            estimator=choice.estimator if choice else None,
         )
         reason = result.reason or ""
-        if result.changed:
-            return RewriteOutcome(result.sql, reason or f"{result.relations} relations reordered", result.planning_s)
-        return RewriteOutcome(None, reason, result.planning_s, fallback=not _nothing_to_do(reason))
+        if not result.changed:
+            return RewriteOutcome(None, reason, result.planning_s, fallback=not _nothing_to_do(reason))
+        offered = proposals(connector.dialect, sql, result.sql)
+        if choice is not None and choice.arms is not None:
+            offered, why = self._predicted(connector, offered, result, choice)
+            reason = reason or why
+        return RewriteOutcome(
+            result.sql, reason or f"{result.relations} relations reordered", time.perf_counter() - start,
+            proposals=tuple(offered),
+        )  # fmt: skip
+
+    def _predicted(
+        self, connector: Connector, offered: list[Proposal], result: Rewrite, choice: PlannerChoice
+    ) -> tuple[list[Proposal], str]:
+        """The arms with the arm model's predictions (one EXPLAIN each), or as they were if the engine refuses one."""
+        largest = max((b for b in result.blocks if b.graph is not None), key=lambda b: b.relations, default=None)
+        if largest is None or largest.graph is None or choice.arms is None:
+            return offered, ""
+        from optimizer.arms.predict import with_predictions  # numpy and torch: only once a model has arms
+        from optimizer.context import PlanningContext
+
+        ctx = PlanningContext(largest.graph, choice.estimator or self._estimator_for(connector))
+        try:
+            return with_predictions(connector, offered, ctx, choice.arms), ""
+        except Exception as exc:  # an arm the engine cannot plan must not stop the statement from being served
+            log.warning("arm predictions failed, the guard explores without them: %s: %s", type(exc).__name__, exc)
+            return offered, f"no arm predictions ({type(exc).__name__})"
 
     def close(self) -> None:
         for connector in self._connectors.values():
             connector.close()
         self._connectors.clear()
-
-
-# -- the proxy's side of each decision ------------------------------------------
-
-
-class Interceptor:
-    """Decides, per statement, whether to run a rewrite; never raises into the protocol layer."""
-
-    def __init__(
-        self,
-        rewriter: Rewriter,
-        metrics: ProxyMetrics,
-        *,
-        budget_s: float,
-        cache_size: int = 1024,
-        workers: int = 2,
-    ) -> None:
-        self._rewriter = rewriter
-        self._metrics = metrics
-        self._budget_s = budget_s
-        self._cache: OrderedDict[tuple[str, str], RewriteOutcome] = OrderedDict()
-        self._cache_size = cache_size
-        self._cache_lock = threading.Lock()  # late planning results arrive on a worker thread
-        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="rlqopt-plan")
-
-    def _remember(self, key: tuple[str, str], job: Future[RewriteOutcome]) -> None:
-        if job.cancelled():
-            return
-        with self._cache_lock:
-            self._cache[key] = job.result()
-            while len(self._cache) > self._cache_size:
-                self._cache.popitem(last=False)
-
-    def _plan(self, sql: str, database: str) -> RewriteOutcome:
-        try:
-            return self._rewriter.rewrite(sql, database=database)
-        except Exception as exc:  # a rewriter bug must never reach a client
-            return RewriteOutcome(None, f"optimizer error: {type(exc).__name__}: {exc}", 0.0, fallback=True)
-
-    async def rewrite(self, sql: str, *, database: str, allow_params: bool) -> str | None:
-        """The SQL to run instead of `sql`, or None to forward the original bytes."""
-        if not is_candidate(sql, allow_params=allow_params):
-            return None
-        key = (database, sql)
-        with self._cache_lock:
-            outcome = self._cache.get(key)
-        cached = outcome is not None
-        if outcome is None:
-            job: Future[RewriteOutcome] = self._pool.submit(self._plan, sql, database)
-            # A late answer is still worth keeping: the next run of the same text gets it.
-            job.add_done_callback(lambda f: self._remember(key, f))
-            try:
-                outcome = await asyncio.wait_for(asyncio.wrap_future(job), self._budget_s)
-            except TimeoutError:
-                outcome = RewriteOutcome(None, f"planning over budget: {self._budget_s:g}s", self._budget_s, True)
-        self._record(sql, outcome, cached)
-        return outcome.sql
-
-    def _record(self, sql: str, outcome: RewriteOutcome, cached: bool) -> None:
-        planning_ms = 0.0 if cached else outcome.planning_s * 1000
-        if outcome.sql is not None:
-            self._metrics.add(rewritten=1, planning_s_total=0.0 if cached else outcome.planning_s)
-            log.info(
-                "rewrite original=%s rewritten=%s planning_ms=%.2f cached=%s reason=%s",
-                fingerprint(sql),
-                fingerprint(outcome.sql),
-                planning_ms,
-                cached,
-                outcome.reason,
-            )
-        elif outcome.fallback:
-            self._metrics.fallback(outcome.reason.split(":")[0])
-            log.warning(
-                "fallback original=%s planning_ms=%.2f cached=%s reason=%s",
-                fingerprint(sql),
-                planning_ms,
-                cached,
-                outcome.reason,
-            )
-        else:
-            log.debug("unchanged original=%s reason=%s", fingerprint(sql), outcome.reason)
-
-    def close(self) -> None:
-        self._pool.shutdown(wait=False, cancel_futures=True)
 
 
 def side_connector_factory(backend: str, *, stats_dsn: str, duckdb_path: str | None) -> Callable[[str], Connector]:

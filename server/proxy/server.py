@@ -19,10 +19,13 @@ from server.proxy import wire
 from server.proxy.cancel import CancelRegistry
 from server.proxy.config import ProxyConfig
 from server.proxy.conn import Conn
+from server.proxy.guard import Guard, GuardConfig
+from server.proxy.interceptor import Interceptor
 from server.proxy.metrics import ProxyMetrics
 from server.proxy.offload import RelayOffload
 from server.proxy.pg_session import PostgresSession
-from server.proxy.rewriter import Interceptor, Rewriter
+from server.proxy.recorder import Recorder
+from server.proxy.rewriter import Rewriter
 from server.proxy.wire import ProtocolViolation
 
 if TYPE_CHECKING:
@@ -44,16 +47,30 @@ class _ClientConn(Conn):
 
 
 class ProxyServer:
-    def __init__(self, config: ProxyConfig, *, rewriter: Rewriter | None = None, metrics: ProxyMetrics | None = None):
+    def __init__(
+        self,
+        config: ProxyConfig,
+        *,
+        rewriter: Rewriter | None = None,
+        metrics: ProxyMetrics | None = None,
+        recorder: Callable[[Guard | None], Recorder] | None = None,
+    ):
+        """`recorder` builds the capture and guard-state writer for this server's guard (none: kept in memory)."""
         self.config = config
         self.metrics = metrics or ProxyMetrics()
         self.registry = CancelRegistry()
         self._rewriter = rewriter
-        self._interceptor = (
-            Interceptor(rewriter, self.metrics, budget_s=config.planning_budget_s, cache_size=config.rewrite_cache_size)
-            if rewriter is not None and config.intercept
-            else None
-        )
+        self._interceptor: Interceptor | None = None
+        self.guard: Guard | None = None
+        if rewriter is not None and config.intercept:
+            if config.guard:
+                self.guard = Guard(GuardConfig(explore_share=config.guard_explore_share))
+                self.metrics.guard = self.guard.report
+            self._interceptor = Interceptor(
+                rewriter, self.metrics, budget_s=config.planning_budget_s, dialect=config.backend,
+                cache_size=config.rewrite_cache_size, guard=self.guard,
+                recorder=recorder(self.guard) if recorder is not None else None,
+            )  # fmt: skip
         self._tls = self._tls_context(config)
         self._server: asyncio.Server | None = None
         self._sessions: set[asyncio.Task[None]] = set()

@@ -307,9 +307,13 @@ def parse(name: str, sql: str, param_oids: Sequence[int] = ()) -> bytes:
     return message(b"P", _cstr(name) + _cstr(sql) + oids)
 
 
-def bind(portal: str, statement: str) -> bytes:
-    """A Bind with no parameters and text results (all the proxy's own statements need)."""
-    return message(b"B", _cstr(portal) + _cstr(statement) + struct.pack("!hhh", 0, 0, 0))
+def bind(portal: str, statement: str, params: Sequence[str | None] = ()) -> bytes:
+    """A Bind with text parameters (None: NULL) and text results (all the proxy's own statements need)."""
+    values = b"".join(
+        _INT32.pack(0xFFFFFFFF) if v is None else _INT32.pack(len(b := v.encode())) + b for v in params
+    )
+    return message(b"B", _cstr(portal) + _cstr(statement) + struct.pack("!hh", 0, len(params)) + values
+                   + struct.pack("!h", 0))  # fmt: skip
 
 
 def execute(portal: str, max_rows: int = 0) -> bytes:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import sqlglot
+from sqlglot import exp
 from sqlglot.errors import TokenError
 from sqlglot.tokens import TokenType
 
@@ -101,3 +102,19 @@ def database_label(connector: Connector) -> str:
 
         return str(conninfo_to_dict(dsn).get("dbname") or "postgres")
     return str(getattr(connector, "path", "") or "")
+
+
+def inline_params(sql: str, params: list[str | None], dialect: str) -> str:
+    """A captured statement with its ``$n`` parameters written in as literals, so it can be planned and trained on.
+
+    Text-format values go in as string literals (NULL for None): both engines coerce an untyped string
+    literal to the column's type, as they do a bound text parameter.
+    """
+    tree = sqlglot.parse_one(sql, read=dialect)
+    for node in list(tree.find_all(exp.Parameter)):
+        index = int(str(node.this.this if isinstance(node.this, exp.Literal) else node.this)) - 1
+        if not 0 <= index < len(params):
+            raise ValueError(f"parameter ${index + 1} has no value ({len(params)} given)")
+        value = params[index]
+        node.replace(exp.null() if value is None else exp.Literal.string(value))
+    return tree.sql(dialect)

@@ -32,7 +32,8 @@ def job_workload() -> Workload:
     )  # fmt: skip
 
 
-def tpch_workload(sf: float, folds: int = 4) -> Workload:
+def tpch_workload(sf: float, folds: int = 4, *, train_per_template: int | None = None,
+                  test_per_template: int | None = None) -> Workload:  # fmt: skip
     """Generated TPC-H queries: random holds out fresh parameters of every template, cv whole templates."""
     from workloads.tpch.queries import TEMPLATE_IDS
     from workloads.tpch.training import (
@@ -44,8 +45,8 @@ def tpch_workload(sf: float, folds: int = 4) -> Workload:
         template_folds,
     )
 
-    trained = named_queries(TEMPLATE_IDS, TRAIN_PER_TEMPLATE, TRAIN_SEED, sf, "train")
-    tested = named_queries(TEMPLATE_IDS, TEST_PER_TEMPLATE, TEST_SEED, sf, "test")
+    trained = named_queries(TEMPLATE_IDS, train_per_template or TRAIN_PER_TEMPLATE, TRAIN_SEED, sf, "train")
+    tested = named_queries(TEMPLATE_IDS, test_per_template or TEST_PER_TEMPLATE, TEST_SEED, sf, "test")
     every = trained | tested
     template = {name: f"q{q.template:02d}" for name, q in every.items()}
     cv = []

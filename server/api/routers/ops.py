@@ -13,6 +13,7 @@ from server.api.auth import require_token
 from server.api.metrics import Family, metric_name, render
 from server.api.problems import responses
 from server.api.state import ApiState, get_state
+from server.proxy.guard import TemplateReport
 
 router = APIRouter(tags=["operations"])
 
@@ -63,10 +64,34 @@ def _families(state: ApiState) -> list[Family]:
     return families
 
 
+GUARD_TEMPLATES_SHOWN = 200  # the most-run templates on /metrics: labels per template must stay bounded
+
+
+def guard_families(report: Mapping[str, TemplateReport]) -> list[Family]:
+    """Per template: native's and the served arm's geometric-mean latency, and which arm is served."""
+    top = sorted(report.items(), key=lambda kv: -kv[1].runs)[:GUARD_TEMPLATES_SHOWN]
+    latency = []
+    for template, r in top:
+        if r.native_s is not None and r.chosen_s is not None:
+            latency += [({"template": template, "arm": "native"}, r.native_s),
+                        ({"template": template, "arm": "served"}, r.chosen_s)]  # fmt: skip
+    return [
+        Family("rlqopt_guard_latency_seconds", "gauge",
+               "Geometric-mean latency per template: the native plan's and the arm the guard serves.", latency),
+        Family("rlqopt_guard_served", "gauge", "The arm the guard serves per template (1 on its label).",
+               [({"template": t, "arm": r.chosen}, 1.0) for t, r in top]),
+        Family("rlqopt_guard_runs_total", "counter", "Measured executions per template.",
+               [({"template": t}, float(r.runs)) for t, r in top]),
+    ]  # fmt: skip
+
+
 def proxy_families(snapshot: Mapping[str, object]) -> list[Family]:
     """The proxy's counters; `*_active` values are gauges, a mapping becomes one labelled counter family."""
     out = []
     for name, value in sorted(snapshot.items()):
+        if name == "guard_templates" and isinstance(value, Mapping):
+            out += guard_families(value)
+            continue
         metric = f"rlqopt_proxy_{metric_name(name)}"
         if isinstance(value, Mapping):
             samples = [({"reason": k}, float(v)) for k, v in sorted(value.items())]

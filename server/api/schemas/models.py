@@ -27,7 +27,10 @@ class LatencyOptions(BaseModel):
     repeats: int = Field(3, ge=1, le=20, description="Runs per plan; the median counts.")
     timeout_s: float = Field(10.0, gt=0, le=3600, description="Per execution; a timed-out run counts as this.")
     updates: int = Field(500, ge=10, le=200_000, description="Gradient steps per fine-tuning round.")
-    queries: int | None = Field(None, ge=1, le=1000, description="Execute plans of only the first N training queries.")
+    queries: int | None = Field(None, ge=1, le=100_000, description="Execute plans of the first N training queries.")
+    arms: bool = Field(True, description="PostgreSQL: run each hint-set arm of the training queries, learn which wins.")
+    correct_cardinalities: bool = Field(True, description="Fit a cardinality correction from EXPLAIN ANALYZE.")
+    time_budget_s: float | None = Field(None, gt=0, description="Learning runs no further training query after this.")
 
 
 class TrainRequest(BaseModel):

@@ -1,0 +1,454 @@
+"""The learned optimizer on workloads by measured latency on PostgreSQL: the oracle, held-out folds, the guard.
+
+Workloads: ``job`` (the 113 JOB queries on the synthetic IMDB at ``--job-sf``) and ``generated`` (a random
+user schema with skewed, correlated data and its join queries, `workloads.generated`, seed ``--gen-seed``),
+plus TPC-H at ``--tpch-sf`` for the ``tpch`` part. Parts (``--parts``, all by default):
+
+* ``oracle``: per query the best of native, DPccp forced and ``--random-orders`` random valid orders, each
+  under every hint set (`bench.latency_oracle`): how much saving there is to find.
+* ``cv``: 4-fold cross-validation over templates (JOB: its committed folds). Each fold trains with objective
+  latency (`optimizer.training`: cardinality correction from EXPLAIN ANALYZE, cost-model pre-training,
+  latency fine-tuning, the hint-set arm model) on 3 folds and serves the 4th: native and the model's chosen
+  arm, ``--repeats`` interleaved runs each, medians. Executions are shared across folds (`RunCache`, kept in
+  ``--cache-dir``), as a user's measured plans are.
+* ``guard``: a model trained on the whole workload (split none) behind the proxy with the guard on; the
+  workload replayed ``--passes`` times, each query run directly (native) and through the proxy in turn.
+* ``tpch``: trained on 2 parameter sets per template, then 22 templates x 5 fresh parameter sets replayed
+  through the guard ``--tpch-passes`` times.
+* ``planning``: planning time by relation count: the model's hybrid planner, DPccp and left-deep DP.
+
+    .venv/bin/python -m bench.latency_workload --pg-dsn postgresql://postgres@127.0.0.1:5432/postgres
+    .venv/bin/python -m bench.latency_workload --parts oracle,cv --workloads job   # one workload, two parts
+
+Writes docs/results/latency-workload.{md,csv,png}, stamped with the commit and the load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import statistics
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import psycopg
+from psycopg.conninfo import conninfo_to_dict, make_conninfo
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from bench.latency_oracle import OracleResult, oracle
+from bench.results import RESULTS, save_figure, stamp
+from connectors.pg_databases import ensure_database
+from connectors.postgres import PostgresConnector
+from optimizer.api import default_estimator
+from optimizer.context import PlanningContext
+from optimizer.enumerators import enumerate_plan
+from optimizer.latency import LatencyConfig, LatencyQuery, RunCache
+from optimizer.learned import LearnedPlanner, TrainConfig
+from optimizer.trained import TrainedModel
+from optimizer.training.pipeline import TrainingRequest, prepare, train_model
+from optimizer.training.workload import Workload
+from server.active_model import DirectoryModel
+from server.commands.learn import BarProgress
+from server.proxy import running_in_thread
+from server.proxy.build import build_proxy
+from server.workloads.resolve import job_workload, tpch_workload
+
+console = Console()
+PARTS = ("oracle", "cv", "guard", "tpch", "planning")
+
+
+@dataclass
+class Bench:
+    """One workload on its database, each query with its planning context on the serving estimator."""
+
+    name: str
+    conn: PostgresConnector
+    workload: Workload
+    queries: dict[str, LatencyQuery]
+    columns_of: Any
+
+
+@dataclass
+class Results:
+    oracle: dict[str, list[OracleResult]] = field(default_factory=dict)
+    cv: dict[str, list[dict[str, Any]]] = field(default_factory=dict)  # per held-out query
+    learning: dict[str, list[dict[str, Any]]] = field(default_factory=dict)  # per fold: what learning cost
+    guard: dict[str, list[dict[str, Any]]] = field(default_factory=dict)  # per pass and query
+    planning: list[dict[str, Any]] = field(default_factory=list)
+
+
+# ---------------------------------------------------------------- databases
+
+
+def _loaded(dsn: str, probe: str) -> bool:
+    with psycopg.connect(dsn, autocommit=True) as conn:
+        return conn.execute("SELECT to_regclass(%s) IS NOT NULL", [probe]).fetchone() == (True,)
+
+
+def job_bench(server_dsn: str, sf: float, data_dir: Path) -> Bench:
+    from workloads.imdb import synth
+
+    label = f"{sf:g}".replace(".", "_")
+    dsn = ensure_database(server_dsn, f"bench_job_sf{label}")
+    conn = PostgresConnector(dsn)
+    if not _loaded(dsn, "title"):
+        console.print(f"loading the synthetic IMDB at sf {sf:g} into {dsn}")
+        synth.load_imdb_synth(conn, synth.generate_files(sf, 0, data_dir / f"imdb-synth-sf{label}-seed0"))
+    return _bench("job", conn, job_workload())
+
+
+def generated_bench(server_dsn: str, seed: int, scale: float) -> Bench:
+    from workloads.generated import generate_database
+
+    dsn = ensure_database(server_dsn, f"bench_generated_s{seed}")
+    conn = PostgresConnector(dsn)
+    generated = generate_database(conn, seed, scale, show_progress=True)
+    workload = Workload(
+        f"generated-s{seed}", "postgres", {n: q.sql for n, q in generated.queries.items()},
+        {n: str(q.template) for n, q in generated.queries.items()},
+    )  # fmt: skip
+    return _bench("generated", conn, workload)
+
+
+def tpch_bench(server_dsn: str, sf: float, data_dir: Path) -> Bench:
+    from workloads import tpch
+
+    label = f"{sf:g}".replace(".", "_")
+    dsn = ensure_database(server_dsn, f"bench_tpch_sf{label}")
+    conn = PostgresConnector(dsn, statement_timeout_s=3600)
+    if not _loaded(dsn, "lineitem"):
+        console.print(f"loading TPC-H sf {sf:g} into {dsn}")
+        tpch.load_tpch(conn, tpch.generate(sf, data_dir / f"tpch-sf{label}"))
+    return _bench("tpch", conn, tpch_workload(sf, train_per_template=2, test_per_template=5))
+
+
+def _bench(name: str, conn: PostgresConnector, workload: Workload) -> Bench:
+    estimator = default_estimator(conn)
+    request = TrainingRequest(workload=name, split="none")
+    prepared = prepare(workload, request, estimator.catalog.columns)
+    queries = {
+        n: LatencyQuery(n, workload.queries[n], workload.dialect, PlanningContext(prepared.graphs[n], estimator))
+        for n in prepared.train
+    }
+    if prepared.skipped:
+        console.print(f"[yellow]{name}: {len(prepared.skipped)} queries have nothing to reorder, left out[/yellow]")
+    return Bench(name, conn, workload, queries, estimator.catalog.columns)
+
+
+# ---------------------------------------------------------------- parts
+
+
+def _bars() -> Progress:
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    console=console)  # fmt: skip
+
+
+def run_oracle(b: Bench, args: argparse.Namespace) -> list[OracleResult]:
+    out = []
+    with _bars() as bars:
+        task = bars.add_task(f"{b.name}: oracle", total=len(b.queries))
+        for q in b.queries.values():
+            out.append(oracle(b.conn, q, b.columns_of, random_orders=args.random_orders, repeats=args.repeats,
+                              timeout_s=args.timeout))  # fmt: skip
+            bars.advance(task)
+    return out
+
+
+def _request(b: Bench, args: argparse.Namespace, split: str, fold: int = 0) -> TrainingRequest:
+    return TrainingRequest(
+        workload=b.name, objective="latency", split=split, fold=fold,
+        train=TrainConfig(updates=args.updates, seed=args.seed),
+        latency=LatencyConfig(
+            repeats=1, heldout_repeats=args.repeats, plans_per_query=2, timeout_s=args.timeout,
+            updates=args.latency_updates, compare_orders=False, seed=args.seed,
+        ),
+    )  # fmt: skip
+
+
+def _train(b: Bench, request: TrainingRequest, cache: RunCache, cache_path: Path) -> tuple[TrainedModel, float]:
+    started = time.perf_counter()
+    with _bars() as bars:
+        trained = train_model(b.conn, b.workload, request, BarProgress(bars), cache=cache)
+    cache.save(cache_path)
+    return trained, time.perf_counter() - started
+
+
+def run_cv(b: Bench, args: argparse.Namespace, cache: RunCache, cache_path: Path) -> tuple[list[dict], list[dict]]:
+    rows, learning = [], []
+    folds = len(b.workload.predefined.get("cv", ())) or 4
+    for fold in range(folds):
+        trained, wall = _train(b, _request(b, args, "cv", fold), cache, cache_path)
+        m = trained.metrics
+        learning.append({"fold": fold, "train_queries": m["train_queries"], "executions": m.get("learning_executions"),
+                         "learning_wall_s": m["learning_wall_s"], "total_wall_s": wall,
+                         "arm_fit_rmse": m.get("arm_fit_rmse")})  # fmt: skip
+        rows += [{"fold": fold, **asdict(r)} for r in trained.heldout]
+        console.print(f"{b.name} fold {fold}: served/native {m.get('heldout_served_vs_native', float('nan')):.3f}")
+    return rows, learning
+
+
+def _timed(conn: psycopg.Connection[Any], sql: str) -> float:
+    start = time.perf_counter()
+    conn.execute(sql).fetchall()
+    return time.perf_counter() - start
+
+
+def _simple(dsn: str, timeout_s: float) -> psycopg.Connection[Any]:
+    """A client on the simple protocol (client-side binding): the guard may try an arm there and re-run it natively."""
+    options = f"-c statement_timeout={int(timeout_s * 1000)}"
+    return psycopg.connect(dsn, autocommit=True, options=options, cursor_factory=psycopg.ClientCursor)
+
+
+def replay(
+    b: Bench, model_dir: Path, names: Sequence[str], passes: int, timeout_s: float
+) -> list[dict[str, Any]]:
+    """`passes` rounds of each query directly (native) and through the guarded proxy, in turn (client-side time)."""
+    server = build_proxy(backend="postgres", upstream_dsn=b.conn.dsn, listen_host="127.0.0.1", listen_port=0,
+                         choose=DirectoryModel(model_dir).choice, guard=True, planning_budget_s=30.0)  # fmt: skip
+    info = conninfo_to_dict(b.conn.dsn)
+    out = []
+    with running_in_thread(server):
+        via = make_conninfo(**{**info, "host": "127.0.0.1", "port": server.port})  # type: ignore[arg-type]
+        with _simple(b.conn.dsn, timeout_s) as direct, _simple(via, timeout_s) as proxied, _bars() as bars:
+            task = bars.add_task(f"{b.name}: replay through the guard", total=passes * len(names))
+            for k in range(passes):
+                for name in names:
+                    sql = b.workload.queries[name]
+                    out.append({"pass": k, "query": name, "native_s": _timed(direct, sql),
+                                "proxied_s": _timed(proxied, sql)})  # fmt: skip
+                    bars.advance(task)
+        snapshot = server.metrics.snapshot()
+    console.print(f"{b.name}: guard explorations {snapshot['guard_explorations']}, "
+                  f"timeouts {snapshot['guard_timeouts']}")  # fmt: skip
+    return out
+
+
+def run_guard(b: Bench, args: argparse.Namespace, cache: RunCache, cache_path: Path) -> tuple[list[dict], dict]:
+    trained, wall = _train(b, _request(b, args, "none"), cache, cache_path)
+    model_dir = args.cache_dir / f"model-{b.name}"
+    trained.save(model_dir)
+    learning = {"executions": trained.metrics.get("learning_executions"), "learning_wall_s": wall}
+    return replay(b, model_dir, list(b.queries), args.passes, args.timeout), learning
+
+
+def run_tpch(args: argparse.Namespace, cache_path: Path) -> tuple[list[dict], dict]:
+    b = tpch_bench(args.pg_dsn, args.tpch_sf, args.data_dir)
+    cache = RunCache.load(cache_path)
+    request = _request(b, args, "random")
+    trained, wall = _train(b, request, cache, cache_path)
+    model_dir = args.cache_dir / "model-tpch"
+    trained.save(model_dir)
+    tested = [n for n in b.queries if n.startswith("test-")]
+    learning = {"executions": trained.metrics.get("learning_executions"), "learning_wall_s": wall}
+    return replay(b, model_dir, tested, args.tpch_passes, args.timeout), learning
+
+
+def run_planning(b: Bench, model_dir: Path, repeats: int = 5) -> list[dict[str, Any]]:
+    """Planning time per query (median of `repeats`, fresh contexts): the model's hybrid, DPccp and left-deep DP."""
+    from optimizer.model_store import load_planner
+
+    planner: LearnedPlanner = load_planner(model_dir, b.conn)
+    model = planner.model.cost_model
+    out = []
+    for name, q in b.queries.items():
+        times: dict[str, list[float]] = {"hybrid": [], "dpccp": [], "left_deep": []}
+        for _ in range(repeats):
+            ctx = PlanningContext(q.ctx.graph, q.ctx.estimator)
+            times["hybrid"].append(planner.plan(ctx).planning_s)
+            for method in ("dpccp", "left_deep"):
+                times[method].append(enumerate_plan(method, PlanningContext(q.ctx.graph, q.ctx.estimator), model)
+                                     .planning_s)  # fmt: skip
+        out.append({"query": name, "relations": q.ctx.graph.n, **{m: statistics.median(t) for m, t in times.items()}})
+    return out
+
+
+# ---------------------------------------------------------------- report
+
+
+def _cv_summary(name: str, cv_rows: list[dict], oracle_rows: list[OracleResult]) -> dict[str, Any]:
+    best = {o.query: o for o in oracle_rows}
+    rows = [r for r in cv_rows if r["query"] in best]
+    native = sum(r["native_s"] for r in rows)
+    served = sum(r["served_s"] for r in rows)
+    oracle_total = sum(best[r["query"]].best_s * r["native_s"] / best[r["query"]].native_s for r in rows)
+    room = [r for r in rows if best[r["query"]].best_s <= 0.6 * best[r["query"]].native_s]
+    ratios = [r["served_s"] / r["native_s"] for r in rows]
+    return {
+        "workload": name, "queries": len(rows), "native_s": native, "served_s": served, "oracle_s": oracle_total,
+        "capture": (native - served) / (native - oracle_total) if native > oracle_total else float("nan"),
+        "oracle_room": len(room), "reached_0_6": sum(r["served_s"] <= 0.6 * r["native_s"] for r in room),
+        "worst": max(ratios, default=float("nan")), "over_1_2": sum(x > 1.2 for x in ratios),
+    }  # fmt: skip
+
+
+def _replay_summary(name: str, rows: list[dict]) -> dict[str, Any]:
+    passes = sorted({r["pass"] for r in rows})
+    cum_native = cum_proxy = 0.0
+    by_pass = []
+    for k in passes:
+        cum_native += sum(r["native_s"] for r in rows if r["pass"] == k)
+        cum_proxy += sum(r["proxied_s"] for r in rows if r["pass"] == k)
+        by_pass.append((k, cum_native, cum_proxy))
+    last = [r for r in rows if r["pass"] == passes[-1]]
+    ratios = {r["query"]: r["proxied_s"] / max(r["native_s"], 1e-9) for r in last}
+    return {
+        "workload": name, "by_pass": by_pass, "last_native_s": sum(r["native_s"] for r in last),
+        "last_proxied_s": sum(r["proxied_s"] for r in last), "worst_last": max(ratios.values()),
+        "over_1_1_last": sum(x > 1.1 for x in ratios.values()),
+        "at_or_below_by_pass_2": len(by_pass) > 1 and by_pass[1][2] <= by_pass[1][1],
+    }  # fmt: skip
+
+
+def write_report(results: Results, args: argparse.Namespace, learning_extra: dict[str, dict], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / "latency-workload.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["workload", "part", "query", "fold_or_pass", "native_s", "value_s", "arm_or_best"])
+        for name, found in results.oracle.items():
+            w.writerows([name, "oracle", o.query, "", o.native_s, o.best_s, o.best] for o in found)
+        for name, held in results.cv.items():
+            w.writerows([name, "cv", r["query"], r["fold"], r["native_s"], r["served_s"], r["arm"]] for r in held)
+        for name, replayed in results.guard.items():
+            w.writerows([name, "guard", r["query"], r["pass"], r["native_s"], r["proxied_s"], ""] for r in replayed)
+    lines = [f"# The learned optimizer by measured latency ({stamp()})", "",
+             f"Command: `python -m bench.latency_workload {' '.join(args.argv)}`. PostgreSQL "
+             f"{_pg_version(args.pg_dsn)}; medians of {args.repeats} interleaved runs.", ""]  # fmt: skip
+    cv_summaries = [_cv_summary(n, results.cv[n], results.oracle[n]) for n in results.cv if n in results.oracle]
+    if results.oracle:
+        lines += ["## The oracle: how much there is to find", "", "| workload | queries | native s | oracle s | "
+                  "oracle / native | queries the oracle takes to <= 0.6 x native |", "|---|---:|---:|---:|---:|---:|"]
+        for name, found in results.oracle.items():
+            n, o = sum(r.native_s for r in found), sum(r.best_s for r in found)
+            room = sum(r.best_s <= 0.6 * r.native_s for r in found)
+            lines.append(f"| {name} | {len(found)} | {n:.1f} | {o:.1f} | {o / n:.3f} | {room} |")
+        lines.append("")
+    if cv_summaries:
+        lines += ["## Held-out folds (4-fold CV): the model's choice against native and the oracle", "",
+                  "Targets: capture >= 70% of the oracle's saving; <= 0.6 x native wherever the oracle reaches it; "
+                  "no query > 1.2 x native.", "",
+                  "| workload | queries | native s | served s | oracle s | saving captured | oracle <= 0.6x | "
+                  "reached <= 0.6x | worst | > 1.2x |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+        for s in cv_summaries:
+            lines.append(
+                f"| {s['workload']} | {s['queries']} | {s['native_s']:.1f} | {s['served_s']:.1f} | {s['oracle_s']:.1f} "
+                f"| {100 * s['capture']:.0f}% | {s['oracle_room']} | {s['reached_0_6']} | {s['worst']:.2f} "
+                f"| {s['over_1_2']} |"
+            )
+        lines.append("")
+    if results.learning or learning_extra:
+        lines += ["## What learning cost", "", "| workload | fold | training queries | executions | wall s |",
+                  "|---|---|---:|---:|---:|"]  # fmt: skip
+        for name, folds in results.learning.items():
+            for f in folds:
+                lines.append(f"| {name} | {f['fold']} | {f['train_queries']} | {f['executions']} | "
+                             f"{f['learning_wall_s']:.0f} |")  # fmt: skip
+        for name, extra in learning_extra.items():
+            lines.append(f"| {name} | all | | {extra['executions']} | {extra['learning_wall_s']:.0f} |")
+        lines += ["", "Executions repeated across folds were measured once (a shared `RunCache`), so later folds "
+                  "cost less than the first.", ""]  # fmt: skip
+    replays = [_replay_summary(n, rows) for n, rows in results.guard.items()]
+    if replays:
+        lines += ["## The guard: the workload replayed through the proxy", "",
+                  "Targets: cumulative time at or below native's by the second pass; no template slower than "
+                  "1.1 x native in the last pass (TPC-H: total <= native, worst <= 1.1 x).", "",
+                  "| workload | cumulative native / proxied by pass | last pass native s | last pass proxied s | "
+                  "worst in last pass | > 1.1x in last pass |", "|---|---|---:|---:|---:|---:|"]  # fmt: skip
+        for r in replays:
+            cum = ", ".join(f"{k + 1}: {a:.1f} / {b:.1f}" for k, a, b in r["by_pass"])
+            lines.append(f"| {r['workload']} | {cum} | {r['last_native_s']:.1f} | {r['last_proxied_s']:.1f} | "
+                         f"{r['worst_last']:.2f} | {r['over_1_1_last']} |")  # fmt: skip
+        lines.append("")
+    if results.planning:
+        lines += ["## Planning time by relations (median ms)", "",
+                  "| relations | queries | hybrid | DPccp | left-deep |", "|---:|---:|---:|---:|---:|"]  # fmt: skip
+        for n in sorted({p["relations"] for p in results.planning}):
+            same = [p for p in results.planning if p["relations"] == n]
+            med = {m: 1000 * statistics.median(p[m] for p in same) for m in ("hybrid", "dpccp", "left_deep")}
+            lines.append(f"| {n} | {len(same)} | {med['hybrid']:.2f} | {med['dpccp']:.2f} | {med['left_deep']:.2f} |")
+        lines.append("")
+    (out / "latency-workload.md").write_text("\n".join(lines) + "\n")
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for s in cv_summaries:
+        axes[0].bar([f"{s['workload']}\nnative", f"{s['workload']}\nlearned", f"{s['workload']}\noracle"],
+                    [s["native_s"], s["served_s"], s["oracle_s"]], color=["grey", "tab:blue", "tab:green"])  # fmt: skip
+    axes[0].set_ylabel("held-out total latency, s")
+    axes[0].set_title("Held-out folds: native, learned, oracle")
+    for r in replays:
+        ks = [k + 1 for k, _, _ in r["by_pass"]]
+        axes[1].plot(ks, [a for _, a, _ in r["by_pass"]], "--", label=f"{r['workload']} native")
+        axes[1].plot(ks, [b for _, _, b in r["by_pass"]], "-o", label=f"{r['workload']} through the guard")
+    axes[1].set_xlabel("pass")
+    axes[1].set_ylabel("cumulative latency, s")
+    axes[1].set_title("Replay through the guard (Bao's plot)")
+    if replays:
+        axes[1].legend(fontsize=8)
+    save_figure(fig, out / "latency-workload.png")
+
+
+def _pg_version(dsn: str) -> str:
+    with psycopg.connect(dsn) as conn:
+        row = conn.execute("SHOW server_version").fetchone()
+    return str(row[0]) if row else "?"
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--pg-dsn", default="postgresql://postgres@127.0.0.1:5432/postgres", help="server to use")
+    parser.add_argument("--parts", default=",".join(PARTS))
+    parser.add_argument("--workloads", default="job,generated")
+    parser.add_argument("--job-sf", type=float, default=0.1)
+    parser.add_argument("--gen-seed", type=int, default=2)
+    parser.add_argument("--gen-scale", type=float, default=1.0)
+    parser.add_argument("--tpch-sf", type=float, default=1.0)
+    parser.add_argument("--random-orders", type=int, default=10)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--passes", type=int, default=5)
+    parser.add_argument("--tpch-passes", type=int, default=3)
+    parser.add_argument("--timeout", type=float, default=60.0, help="per execution, seconds")
+    parser.add_argument("--updates", type=int, default=2000)
+    parser.add_argument("--latency-updates", type=int, default=500)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--cache-dir", type=Path, default=Path("data/bench-latency"))
+    parser.add_argument("--data-dir", type=Path, default=Path("data"))
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args(argv)
+    args.argv = list(argv) if argv is not None else __import__("sys").argv[1:]
+    parts = set(args.parts.split(","))
+    args.cache_dir.mkdir(parents=True, exist_ok=True)
+    results, extra = Results(), {}
+    for name in args.workloads.split(","):
+        b = job_bench(args.pg_dsn, args.job_sf, args.data_dir) if name == "job" else generated_bench(
+            args.pg_dsn, args.gen_seed, args.gen_scale
+        )  # fmt: skip
+        cache_path = args.cache_dir / f"runs-{b.name}.json"
+        cache = RunCache.load(cache_path)
+        if "oracle" in parts:
+            results.oracle[name] = run_oracle(b, args)
+        if "cv" in parts:
+            results.cv[name], results.learning[name] = run_cv(b, args, cache, cache_path)
+        if "guard" in parts:
+            results.guard[name], extra[f"{name} (split none)"] = run_guard(b, args, cache, cache_path)
+            if "planning" in parts and name == "job":
+                results.planning = run_planning(b, args.cache_dir / f"model-{b.name}")
+    if "tpch" in parts:
+        results.guard["tpch"], extra["tpch"] = run_tpch(args, args.cache_dir / "runs-tpch.json")
+    write_report(results, args, extra, args.out)
+    table = Table("file")
+    for f in ("latency-workload.md", "latency-workload.csv", "latency-workload.png"):
+        table.add_row(str(args.out / f))
+    console.print(table)
+
+
+if __name__ == "__main__":
+    main()

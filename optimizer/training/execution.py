@@ -1,0 +1,195 @@
+"""The pipeline phases that run queries on the engine: observed cardinalities, and the arms of each query.
+
+* `observe_cardinalities`: EXPLAIN ANALYZE of each training query's native plan; every join and scan that
+  ran to completion is a true sub-join size, and `optimizer.correction` fits the estimator's correction on
+  them (sim-to-real: the cost model the Q-network is pre-trained on is the corrected one).
+* `measure_arms` (PostgreSQL): each training query's arms (`optimizer.arms`: the native and the learned
+  order, each under every hint set) run once each, native `repeats` times, each variant under a timeout of
+  `timeout_factor` x native's latency, as Balsa bounds its explorations; the measured log ratios train the
+  arm model.
+* `compare_served`: the held-out queries run natively and as the arm the model would choose, interleaved.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from connectors import Connector, QueryTimeout
+from optimizer.arms.features import arm_features
+from optimizer.arms.hints import Proposal, proposals
+from optimizer.arms.model import ArmModel, ArmSample
+from optimizer.arms.predict import plan_costs, with_predictions
+from optimizer.correction import Observation, duckdb_observations, postgres_observations
+from optimizer.extract import ColumnsOf
+from optimizer.graph import QueryGraph
+from optimizer.latency import LatencyError, LatencyQuery, RunCache
+from optimizer.learned import LearnedPlanner
+
+Tick = Callable[[], None]
+ObservedQuery = tuple[QueryGraph, list[Observation], Callable[[int], float]]
+
+
+def observe_cardinalities(
+    connector: Connector, queries: Sequence[LatencyQuery], timeout_s: float, tick: Tick, cache: RunCache | None = None,
+    deadline: float | None = None,
+) -> tuple[list[ObservedQuery], int]:
+    """Per query, the true sizes its native plan showed; and how many queries ran past `timeout_s` (skipped).
+
+    Past `deadline` (a `time.monotonic` value) no further query is run.
+    """
+    out: list[ObservedQuery] = []
+    timeouts = 0
+    analyzed = cache.analyzed if cache is not None else {}
+    for query in queries:
+        if deadline is not None and time.monotonic() > deadline:
+            break
+        sql = query.native_sql(connector.dialect)
+        try:
+            raw = analyzed.get((sql, timeout_s))
+            if raw is None:
+                raw = analyzed[(sql, timeout_s)] = connector.explain_analyze(sql, timeout_s)
+        except QueryTimeout:
+            timeouts += 1
+        else:
+            graph = query.ctx.graph
+            observed = postgres_observations(graph, raw) if connector.dialect == "postgres" else (
+                duckdb_observations(graph, raw)
+            )  # fmt: skip
+            out.append((graph, observed, query.ctx.rows))
+        tick()
+    return out, timeouts
+
+
+@dataclass(frozen=True)
+class ArmRun:
+    query: str
+    arm: str
+    seconds: float  # median for native; the limit when it timed out
+    timed_out: bool
+
+
+def _run(
+    connector: Connector, p: Proposal, timeout_s: float, cache: RunCache | None = None, k: int = 0
+) -> tuple[float | None, int | None]:
+    """Seconds and rows of the k-th run of an arm, or (None, None) past the limit."""
+    from connectors.postgres import PostgresConnector
+
+    if not isinstance(connector, PostgresConnector):
+        raise ValueError("arms with planner settings run on PostgreSQL only")
+    how = repr(p.settings)
+    cached = cache.take(p.sql, how, timeout_s, k) if cache is not None else None
+    if cached is not None:
+        return (None, None) if cached[1] is None else cached
+    try:
+        run = connector.run_timed(p.sql, timeout_s, settings=dict(p.settings))
+        result: tuple[float | None, int | None] = (run.seconds, run.rows)
+    except QueryTimeout:
+        result = (None, None)
+    if cache is not None:
+        cache.put(p.sql, how, timeout_s, (timeout_s if result[0] is None else result[0], result[1]))
+    return result
+
+
+def _limit(native_s: float, config_timeout_s: float, timeout_factor: float, min_timeout_s: float) -> float:
+    return min(config_timeout_s, max(min_timeout_s, timeout_factor * native_s))
+
+
+def measure_arms(
+    connector: Connector,
+    queries: Sequence[LatencyQuery],
+    planner: LearnedPlanner,
+    columns_of: ColumnsOf,
+    *,
+    repeats: int,
+    timeout_s: float,
+    timeout_factor: float,
+    min_timeout_s: float,
+    tick: Tick,
+    cache: RunCache | None = None,
+    deadline: float | None = None,
+) -> tuple[list[ArmSample], list[ArmRun]]:
+    """Run every arm of every query (see the module docstring); the training tuples and what was measured.
+
+    Past `deadline` (a `time.monotonic` value) no further query is run.
+    """
+    samples: list[ArmSample] = []
+    runs: list[ArmRun] = []
+    dialect = connector.dialect
+    for query in queries:
+        if deadline is not None and time.monotonic() > deadline:
+            break
+        learned_sql = query.render(planner.plan(query.ctx).plan, columns_of, dialect)
+        offered = proposals(dialect, query.native_sql(dialect), learned_sql)
+        costs = plan_costs(connector, offered, query.ctx)
+        native = [_run(connector, offered[0], timeout_s, cache, k) for k in range(repeats)]
+        finished = [s for s, _ in native if s is not None]
+        tick()
+        if not finished:  # the native plan itself ran past the limit: nothing to compare against
+            runs.append(ArmRun(query.name, offered[0].label, timeout_s, True))
+            continue
+        native_s = statistics.median(finished)
+        rows = {r for _, r in native if r is not None}
+        runs.append(ArmRun(query.name, offered[0].label, native_s, False))
+        limit = _limit(native_s, timeout_s, timeout_factor, min_timeout_s)
+        for p, c in zip(offered[1:], costs[1:], strict=True):
+            seconds, got = _run(connector, p, limit, cache)
+            tick()
+            if got is not None and got not in rows:
+                raise LatencyError(f"query {query.name!r}: arm {p.label} returned {got} rows, native {sorted(rows)}")
+            measured = limit if seconds is None else seconds
+            runs.append(ArmRun(query.name, p.label, measured, seconds is None))
+            target = math.log(max(measured, 1e-6) / max(native_s, 1e-6))
+            samples.append(ArmSample(arm_features(p.arm, c, costs[0], query.ctx.graph.n), target))
+    return samples, runs
+
+
+def choose(offered: Sequence[Proposal], margin: float) -> Proposal:
+    """The arm predicted fastest, if it is predicted faster than native by more than `margin` (a share); else native."""
+    best = min(offered, key=lambda p: p.predicted if p.predicted is not None else 0.0)
+    if best.predicted is not None and best.predicted < math.log(1.0 - margin):
+        return best
+    return offered[0]
+
+
+@dataclass(frozen=True)
+class ServedLatency:
+    query: str
+    arm: str
+    native_s: float
+    served_s: float
+
+
+def compare_served(
+    connector: Connector,
+    queries: Sequence[LatencyQuery],
+    planner: LearnedPlanner,
+    model: ArmModel,
+    columns_of: ColumnsOf,
+    *,
+    repeats: int,
+    timeout_s: float,
+    margin: float,
+    tick: Tick,
+) -> list[ServedLatency]:
+    """Per held-out query: native and the model's chosen arm, run in turn `repeats` times (medians)."""
+    out = []
+    dialect = connector.dialect
+    for query in queries:
+        learned_sql = query.render(planner.plan(query.ctx).plan, columns_of, dialect)
+        offered = with_predictions(connector, proposals(dialect, query.native_sql(dialect), learned_sql),
+                                   query.ctx, model)  # fmt: skip
+        chosen = choose(offered, margin)
+        native_runs, served_runs = [], []
+        for _ in range(repeats):
+            native_runs.append(_run(connector, offered[0], timeout_s)[0] or timeout_s)
+            served_runs.append(
+                native_runs[-1] if chosen is offered[0] else (_run(connector, chosen, timeout_s)[0] or timeout_s)
+            )
+        out.append(ServedLatency(query.name, chosen.label, statistics.median(native_runs),
+                                 statistics.median(served_runs)))  # fmt: skip
+        tick()
+    return out
