@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import statistics
 import time
 from collections.abc import Sequence
@@ -149,14 +150,18 @@ def _bars() -> Progress:
 
 
 def run_oracle(b: Bench, args: argparse.Namespace) -> list[OracleResult]:
-    out = []
+    """The oracle of every query, each kept in ``--cache-dir`` as it is found (a rerun measures only the rest)."""
+    path = args.cache_dir / f"oracle-{b.name}-{args.random_orders}orders-{args.repeats}repeats.json"
+    done = {r["query"]: OracleResult(**r) for r in (json.loads(path.read_text()) if path.is_file() else [])}
     with _bars() as bars:
         task = bars.add_task(f"{b.name}: oracle", total=len(b.queries))
         for q in b.queries.values():
-            out.append(oracle(b.conn, q, b.columns_of, random_orders=args.random_orders, repeats=args.repeats,
-                              timeout_s=args.timeout))  # fmt: skip
+            if q.name not in done:
+                done[q.name] = oracle(b.conn, q, b.columns_of, random_orders=args.random_orders,
+                                      repeats=args.repeats, timeout_s=args.timeout)  # fmt: skip
+                path.write_text(json.dumps([asdict(r) for r in done.values()]))
             bars.advance(task)
-    return out
+    return [done[n] for n in b.queries]
 
 
 def _request(b: Bench, args: argparse.Namespace, split: str, fold: int = 0) -> TrainingRequest:
@@ -433,10 +438,10 @@ def main(argv: Sequence[str] | None = None) -> None:
         )  # fmt: skip
         cache_path = args.cache_dir / f"runs-{b.name}.json"
         cache = RunCache.load(cache_path)
-        if "oracle" in parts:
-            results.oracle[name] = run_oracle(b, args)
         if "cv" in parts:
             results.cv[name], results.learning[name] = run_cv(b, args, cache, cache_path)
+        if "oracle" in parts:
+            results.oracle[name] = run_oracle(b, args)
         if "guard" in parts:
             results.guard[name], extra[f"{name} (split none)"] = run_guard(b, args, cache, cache_path)
             if "planning" in parts and name == "job":

@@ -129,7 +129,10 @@ class PostgresConnector:
         that arrives before the limit has passed is told apart by the clock and stays a `QueryError`.
         """
         limit = self.statement_timeout_s if timeout_s is None else timeout_s
-        wanted = {"statement_timeout": str(max(1, int(limit * 1000))), **(settings or {})}
+        limit_ms = max(1, int(limit * 1000))  # what the server gets: whole milliseconds
+        wanted = {"statement_timeout": str(limit_ms), **(settings or {})}
+        # A cancel by the timer comes no sooner than its whole milliseconds (less the clocks' disagreement).
+        fired_by_timer = limit_ms / 1000 - 0.002
         assignments = sql.SQL(", ").join(
             sql.SQL("set_config({}, {}, true)").format(sql.Literal(name), sql.Literal(value))
             for name, value in wanted.items()
@@ -142,12 +145,13 @@ class PostgresConnector:
                 try:
                     yield cur
                 except QueryError as exc:
-                    if isinstance(exc.__cause__, psycopg.errors.QueryCanceled) and time.monotonic() - start >= limit:
+                    timed_out = time.monotonic() - start >= fired_by_timer
+                    if isinstance(exc.__cause__, psycopg.errors.QueryCanceled) and timed_out:
                         raise QueryTimeout(limit, exc.sql) from None
                     raise
         except psycopg.errors.QueryCanceled as exc:
             # The timer fired as the statement finished; the server acted on it at the next check, the COMMIT.
-            if time.monotonic() - start >= limit:
+            if time.monotonic() - start >= fired_by_timer:
                 raise QueryTimeout(limit, "COMMIT") from None
             raise QueryError(str(exc).strip(), "COMMIT") from exc
 

@@ -20,18 +20,19 @@ from rich.table import Table
 
 from connectors import Connector, ConnectorError, Settings, connect
 from connectors.duckdb import DuckDBConnector
-from optimizer.cardinality import TextbookEstimator
+from optimizer.api import default_estimator
 from optimizer.context import PlanningContext
 from optimizer.cost_models import plan_cost
 from optimizer.enumerators import enumerate_plan
 from optimizer.latency import LatencyConfig
-from optimizer.learned import LearnedModel, LearnedPlanner, TrainConfig
-from optimizer.model_store import featurizer_of
+from optimizer.learned import TrainConfig
+from optimizer.model_store import load_served
 from optimizer.plan import Plan, render
 from optimizer.rewrite import apply_plans, find_blocks
 from optimizer.training.pipeline import MissingTablesError, RequestError, TrainingRequest, train_model
 from optimizer.training.workload import Workload
 from rl import ModelLoadError
+from server.active_model import directory_choice
 from server.commands.engine_options import Backend, Dsn, engine_overrides, require_duckdb_file
 from server.workloads.resolve import BUILTIN, UnknownWorkloadError, resolve_workload
 
@@ -137,6 +138,9 @@ def train(
     backend: Backend = None,
     database: Database = None,
     dsn: Dsn = None,
+    jobs_dsn: Annotated[
+        str | None, typer.Option("--jobs-dsn", help="PostgreSQL of rlqopt's tables, where stored workloads are.")
+    ] = None,
 ) -> None:
     """Train a DQ model on the training split, report held-out cost (and latency) against DPccp, and save it."""
     try:
@@ -158,7 +162,8 @@ def train(
         raise typer.BadParameter(str(exc), param_hint=f"--{exc.option}") from None
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
-    settings = Settings(**engine_overrides(backend, database, dsn))  # type: ignore[arg-type]
+    overrides = engine_overrides(backend, database, dsn) | ({"jobs_dsn": jobs_dsn} if jobs_dsn else {})
+    settings = Settings(**overrides)  # type: ignore[arg-type]
     try:
         chosen = _workload(workload, sf, settings)
     except UnknownWorkloadError as exc:
@@ -183,7 +188,7 @@ def train(
     if workload == "tpch":
         learned.metrics["sf"] = sf  # the query parameters depend on it
     name = learned.cost_model.name if objective == "cost" else f"latency-{learned.cost_model.name}"
-    target = out or Settings().models_dir / f"dq-{workload}-{name}-{split}"
+    target = out or settings.models_dir / f"dq-{workload}-{name}-{split}"
     learned.save(target)
     table = Table("metric", "value", title=f"DQ on {workload}, {name}, split {split}")
     for key, value in learned.metrics.items():
@@ -229,8 +234,8 @@ def plan(
     """Plan every reorderable block of a query with a trained model; print the plan, its cost and the SQL."""
     try:
         conn = open_connector(backend, database, dsn)
-        featurizer = featurizer_of(model_dir, conn)
-        learned = LearnedModel.load(model_dir, featurizer)
+        choice = directory_choice(model_dir, conn)
+        served = load_served(model_dir, conn)
     except (ConnectorError, ModelLoadError, ValueError) as exc:
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None
@@ -240,8 +245,9 @@ def plan(
     except (sqlglot.errors.ParseError, ValueError) as exc:
         console.print(f"[red]error:[/red] cannot parse the query: {str(exc).splitlines()[0]}")
         raise typer.Exit(2) from None
-    estimator = TextbookEstimator(conn)
-    planner = LearnedPlanner(learned)
+    estimator = choice.estimator or default_estimator(conn)  # as the proxy plans: corrected sizes if it has them
+    planner = served.planner
+    learned = planner.model
     planned, report = [], []
     for found in find_blocks(statement, estimator.catalog.columns):
         block = found.block

@@ -19,6 +19,7 @@ from sqlglot.errors import SqlglotError
 from starlette.concurrency import run_in_threadpool
 
 from connectors.base import Connector, ConnectorError, ExplainResult
+from connectors.identifiers import Names
 from optimizer.api import Rewrite, default_estimator, plan_query
 from optimizer.context import PlanningContext
 from optimizer.cost_models import COST_MODELS, plan_cost
@@ -53,9 +54,10 @@ def check_select(sql: str, connector: Connector) -> None:
         raise Problem(422, "Invalid SQL", f"expected one SELECT statement, got {kinds}", field="body.sql")
     statement = statements[0]
     ctes = {cte.alias_or_name for cte in statement.find_all(exp.CTE)}
-    known = set(connector.tables())
+    known = Names(connector.dialect, connector.tables())  # bound as the engine binds: unquoted names fold
     for table in statement.find_all(exp.Table):
-        if table.name not in ctes and table.name not in known:
+        quoted = isinstance(table.this, exp.Identifier) and bool(table.this.quoted)
+        if table.name not in ctes and known.find(table.name, quoted=quoted) is None:
             raise Problem(422, "Unknown table", f"table {table.name!r} does not exist", field="body.sql")
 
 
@@ -117,6 +119,7 @@ def _plan(body: PlanOptions, connector: Connector, choice: PlannerChoice) -> Rew
         enumerator=choice.enumerator,
         cost_model=choice.cost_model,
         min_relations=body.min_relations,
+        estimator=choice.estimator,  # a latency-trained model's corrected cardinalities
     )
 
 
