@@ -191,3 +191,44 @@ def test_duckdb_guard_measures_native_first_and_serves_correct_rows(duck_file: P
     rewriter.close()
     assert arms[NATIVE].runs >= 1 and "learned" in arms  # measured native, then tried the learned order
     assert sum(r.runs for r in arms.values()) == 30
+
+
+def test_capture_records_executions_and_the_guard_state_survives_the_proxy(
+    guard_dsn: str, pg_dsn: str, tmp_path: Path
+) -> None:
+    """Capture on (every execution sampled): the store gets the executions, a captured workload with each distinct
+    statement once, and the guard's arms, which a new proxy on the same store starts from."""
+    from server.proxy.build import build_proxy
+    from server.proxy.recorder import CaptureConfig
+
+    migrate(pg_dsn)
+    store = WorkloadStore(pg_dsn)
+    database = str(conninfo_to_dict(guard_dsn).get("dbname"))
+    store.forget_arms(database)
+    store.delete(f"captured-{database}")
+    queries = [BIG_JOIN, BIG_JOIN.replace("count(*)", "max(a.k)")]
+    try:
+        for round_ in range(2):
+            server = build_proxy(
+                backend="postgres", upstream_dsn=guard_dsn, listen_host="127.0.0.1", listen_port=0, store=store,
+                capture=CaptureConfig(enabled=True, sample=1.0, flush_interval_s=0.2),
+            )  # fmt: skip
+            with running_in_thread(server):
+                info = conninfo_to_dict(guard_dsn)
+                via = make_conninfo(**{**info, "host": "127.0.0.1", "port": server.port})  # type: ignore[arg-type]
+                with psycopg.connect(via, autocommit=True, cursor_factory=psycopg.ClientCursor) as conn:
+                    for sql in queries * 3:
+                        conn.execute(sql).fetchall()
+            assert server.guard is not None
+            if round_ == 0:
+                first = {(r.template, r.arm): r.runs for r in server.guard.rows() if r.runs}
+        saved = {(r.template, r.arm): r.runs for r in store.load_arms(database)}
+        assert saved and all(saved[k] == 2 * n for k, n in first.items())  # the second proxy went on from the first
+        executions = store.executions(database)
+        assert len(executions) == 2 * len(queries) * 3 and all(e.latency_s and e.latency_s > 0 for e in executions)
+        captured = store.queries(f"captured-{database}")
+        assert sorted(q.sql for q in captured) == sorted(queries)
+    finally:
+        store.forget_arms(database)
+        store.delete(f"captured-{database}")
+        store.close()

@@ -208,3 +208,38 @@ def job_filters(
     except ConnectorError as exc:
         raise cli_error(console, exc) from None
     console.print(f"wrote {path}")
+
+
+@app.command("generate")
+def generate(
+    seed: Annotated[
+        int, typer.Option(help="Generator seed: the same seed gives the same schema, data and queries.")
+    ] = 2,
+    scale: Annotated[
+        float, typer.Option(help="Table sizes relative to the bench scale (1: up to millions of rows).")
+    ] = 1.0,
+    engine: EngineOpt = "duckdb",
+    database: DatabaseOpt = None,
+    dsn: DsnOpt = None,
+    out: Annotated[
+        Path, typer.Option(help="Where to write the queries (;-separated), for `rlqopt workload import`.")
+    ] = Path("generated-queries.sql"),
+) -> None:
+    """Generate a random user database (mixed-case schema, skewed and correlated data) and its join queries."""
+    from workloads.generated import generate_database
+
+    try:
+        if not scale > 0:
+            raise ValueError(f"--scale must be > 0, got {scale}")
+        conn = _connect(engine, database, dsn)
+        try:
+            generated = generate_database(conn, seed, scale, show_progress=True)
+        finally:
+            conn.close()
+    except (ConnectorError, ValueError) as exc:
+        raise cli_error(console, exc) from None
+    out.write_text(generated.statements())
+    _report(
+        f"generated database seed={seed} scale={scale:g} on {engine}", generated.load.rows, generated.load.total_seconds
+    )
+    console.print(f"wrote {len(generated.queries)} queries to {out} (fingerprint {generated.fingerprint})")

@@ -149,7 +149,7 @@ class Guard:
             trusted = posts if can_retry else {a: p for a, p in posts.items() if state.stats(a).runs}
             exploit, _ = self._exploit(native, trusted)
             timeout = max(cfg.min_timeout_s, cfg.timeout_factor * math.exp(native.mean))
-            if can_retry and self.explorations < cfg.explore_share * self.executions:
+            if can_retry and self.explorations + 1 <= cfg.explore_share * self.executions:  # stays within budget
                 draws = {arm: self._rng.gauss(p.mean, math.sqrt(p.var)) for arm, p in posts.items()}
                 draws[NATIVE] = self._rng.gauss(native.mean, self._noise(native) / math.sqrt(native.runs))
                 pick = min(draws, key=draws.__getitem__)
