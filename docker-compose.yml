@@ -46,13 +46,18 @@ services:
     volumes: ["rlqopt-data:/data", "../shared:/shared:ro"]
 
   # Clients connect here instead of to postgres: psql -h localhost -p 6432 -U postgres
+  # It plans with the active model (POST /v1/models/{id}/activate), following activations, and keeps the guard's
+  # per-template latencies in the job tables, so a restart does not forget which plans won.
   proxy:
     build: .
     command: ["proxy", "--backend", "postgres", "--dsn", "postgresql://postgres@postgres:5432/postgres",
-              "--host", "0.0.0.0", "--port", "6432"]
+              "--host", "0.0.0.0", "--port", "6432", "--model", "active"]
+    environment:
+      RLQOPT_MODELS_DIR: /data/models
     ports: ["6432:6432"]
     depends_on:
-      postgres: {condition: service_healthy}
+      migrate: {condition: service_completed_successfully}
+    volumes: ["rlqopt-data:/data"]
 
   worker:
     build: .

@@ -43,6 +43,9 @@ def test_compose_runs_the_services_the_issue_asks_for() -> None:
     assert commands["api"] == "serve" and commands["proxy"] == "proxy" and commands["worker"] == "worker"
     # One process per concern in compose: the api service must not also start a worker or a proxy.
     assert {"--no-worker", "--no-proxy"} <= set(_rlqopt_services()["api"])
+    # The compose proxy plans with the active model, the one POST /v1/models/{id}/activate picked.
+    proxy = _parse(_rlqopt_services()["proxy"])
+    assert proxy.params["model"] == "active"
 
 
 @pytest.mark.parametrize("service", sorted(_rlqopt_services()))
