@@ -188,6 +188,7 @@ def run_cv(b: Bench, args: argparse.Namespace, cache: RunCache, cache_path: Path
     folds = len(b.workload.predefined.get("cv", ())) or 4
     for fold in range(folds):
         trained, wall = _train(b, _request(b, args, "cv", fold), cache, cache_path)
+        trained.save(args.cache_dir / f"model-{b.name}-fold{fold}")
         m = trained.metrics
         learning.append({"fold": fold, "train_queries": m["train_queries"], "executions": m.get("learning_executions"),
                          "learning_wall_s": m["learning_wall_s"], "total_wall_s": wall,

@@ -137,6 +137,7 @@ def largest_block(statement: exp.Expr, columns_of: ColumnsOf) -> Block:
 
 
 Run = tuple[float, int | None]  # wall seconds (the limit when it ran out) and rows (None when it ran out)
+_MIN_EXPLORE_S = 0.05  # an exploratory plan of a query that takes microseconds still gets this long
 
 
 class RunCache:
@@ -200,9 +201,12 @@ class Executor:
         self.executions = 0
         self.timeouts = 0
 
-    def run_once(self, sql: str, forced: bool, k: int = 0) -> Run:
-        """Wall seconds (the timeout when it ran out) and the row count (None on timeout); the k-th such run."""
-        timeout = self.config.timeout_s
+    def run_once(self, sql: str, forced: bool, k: int = 0, timeout_s: float | None = None) -> Run:
+        """Wall seconds (the limit when it ran out) and the row count (None on timeout); the k-th such run.
+
+        `timeout_s` (default the config's) bounds this run: an exploratory plan gets a multiple of a known one.
+        """
+        timeout = self.config.timeout_s if timeout_s is None else min(timeout_s, self.config.timeout_s)
         how = "forced" if forced else "native"
         cached = self.cache.take(sql, how, timeout, k) if self.cache is not None else None
         if cached is not None:
@@ -225,8 +229,8 @@ class Executor:
             self.on_execution()
         return seconds, rows
 
-    def measure(self, sql: str, forced: bool) -> Measurement:
-        runs = [self.run_once(sql, forced, k) for k in range(self.config.repeats)]
+    def measure(self, sql: str, forced: bool, timeout_s: float | None = None) -> Measurement:
+        runs = [self.run_once(sql, forced, k, timeout_s) for k in range(self.config.repeats)]
         return summarise(runs)
 
 
@@ -407,9 +411,13 @@ def fine_tune(
                 dp = enumerate_plan("dpccp", query.ctx, learned.cost_model).plan
                 chosen.append(walk(query, current, replay(dp)))
             measured: dict[Plan, Measurement] = {}
+            limit: float | None = None  # the model's own plan first, then the others within a multiple of it
             for w in chosen:
                 if w.plan not in measured:
-                    measured[w.plan] = executor.measure(query.render(w.plan, columns_of, connector.dialect), True)
+                    sql = query.render(w.plan, columns_of, connector.dialect)
+                    measured[w.plan] = executor.measure(sql, True, limit)
+                    if limit is None:
+                        limit = max(_MIN_EXPLORE_S, config.arm_timeout_factor * measured[w.plan].seconds)
             _same_rows(query, measured.values())
             stats.plans_executed += len(measured)
             ref = reference.setdefault(query.name, measured[chosen[0].plan])
