@@ -79,7 +79,7 @@ def test_the_arm_model_learns_a_relation_and_survives_a_round_trip(tmp_path: Pat
         x = rng.normal(size=len(FEATURE_NAMES))
         samples.append(ArmSample(x, 0.8 * x[0] - 0.5 * x[4]))  # the recost ratio and the nested loops matter
     model = fit_arms(samples, updates=1500, seed=1)
-    assert model.spread < 0.15
+    assert model.rmse < 0.15
     probe = rng.normal(size=(20, len(FEATURE_NAMES)))
     truth = 0.8 * probe[:, 0] - 0.5 * probe[:, 4]
     assert float(np.sqrt(np.mean((model.predict(probe) - truth) ** 2))) < 0.25

@@ -1,10 +1,14 @@
-"""The arm model: a Q-network (the shared rl core) regressing an arm's log latency relative to the native plan.
+"""The arm model: Q-networks (the shared rl core) regressing an arm's log latency relative to the native plan.
 
 Each executed arm of a training query is one terminal tuple: its features (`features.arm_features`) and the
 target log(latency / native latency), a timed-out run counting at its limit (a lower bound, which is all
 that matters: such an arm is never chosen). Features are standardised with the training set's means and
-spreads, stored in the manifest. `spread` is the root-mean-square error of the predictions on the training
-tuples: the serving guard widens its prior around each prediction by it (never below its own floor).
+spreads, stored in the manifest.
+
+A handful of networks, each fitted on a bootstrap resample of the tuples from its own seed, make an
+ensemble: their mean is the prediction and their disagreement (`spread`) says how far to trust it. A
+query unlike the training ones makes the members disagree, so `choose` and the serving guard can stay
+with native exactly where the model is guessing.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from rl import (
     seeded,
 )
 
-ARMS_DIR = "arms"  # the arm model's folder inside a DQ model's directory
+ARMS_DIR = "arms"  # the arm model's folder inside a DQ model's directory, one sub-folder per member
 _FEATURIZER = {"kind": "arm-features", "version": 1, "names": list(FEATURE_NAMES)}
 
 
@@ -42,56 +46,75 @@ class ArmSample:
 
 @dataclass
 class ArmModel:
-    policy: QPolicy
+    members: list[QPolicy]
     mean: np.ndarray
     scale: np.ndarray
-    spread: float
+    rmse: float  # of the ensemble's mean on its own training tuples
     samples: int
 
-    def predict(self, features: np.ndarray) -> np.ndarray:
-        """Predicted log(latency / native latency) of each row of `features` ([K, F] -> [K])."""
-        x = (np.atleast_2d(features) - self.mean) / self.scale
+    def _each(self, features: np.ndarray) -> np.ndarray:
+        x = torch.from_numpy(((np.atleast_2d(features) - self.mean) / self.scale).astype(np.float32))
         with torch.no_grad():
-            return self.policy.q_net(torch.from_numpy(x.astype(np.float32))).numpy().astype(np.float64)
+            return np.stack([m.q_net(x).numpy().astype(np.float64) for m in self.members])
+
+    def predict(self, features: np.ndarray) -> np.ndarray:
+        """Predicted log(latency / native latency) of each row of `features` ([K, F] -> [K]): the members' mean."""
+        return self._each(features).mean(axis=0)
+
+    def spread(self, features: np.ndarray) -> np.ndarray:
+        """How much the members disagree on each row: their standard deviation, in log-latency."""
+        return self._each(features).std(axis=0)
 
     def save(self, directory: Path) -> Path:
-        return save_policy(
-            Path(directory) / ARMS_DIR, self.policy, _FEATURIZER,
-            extra={"mean": self.mean.tolist(), "scale": self.scale.tolist(), "spread": self.spread,
-                   "samples": self.samples},
-        )  # fmt: skip
+        folder = Path(directory) / ARMS_DIR
+        extra = {"mean": self.mean.tolist(), "scale": self.scale.tolist(), "rmse": self.rmse, "samples": self.samples}
+        for k, member in enumerate(self.members):
+            save_policy(folder / str(k), member, _FEATURIZER, extra={**extra, "members": len(self.members)})
+        return folder
 
     @classmethod
     def load(cls, directory: Path) -> ArmModel | None:
         """The arm model saved beside a DQ model, or None when it has none (cost objective, DuckDB)."""
         folder = Path(directory) / ARMS_DIR
-        if not folder.is_dir():
+        if not (folder / "0").is_dir():
             return None
-        loaded = load_policy(folder, _FEATURIZER)
-        m = loaded.manifest
-        return cls(loaded.policy, np.array(m["mean"]), np.array(m["scale"]), float(m["spread"]), int(m["samples"]))
+        first = load_policy(folder / "0", _FEATURIZER)
+        m = first.manifest
+        members = [first.policy] + [load_policy(folder / str(k), _FEATURIZER).policy for k in range(1, m["members"])]
+        return cls(members, np.array(m["mean"]), np.array(m["scale"]), float(m["rmse"]), int(m["samples"]))
 
 
 def fit_arms(
-    samples: Sequence[ArmSample], *, hidden: tuple[int, ...] = (64, 32), updates: int = 3000, seed: int = 0
+    samples: Sequence[ArmSample],
+    *,
+    members: int = 5,
+    hidden: tuple[int, ...] = (64, 32),
+    updates: int = 3000,
+    seed: int = 0,
 ) -> ArmModel:
-    """Regress the targets on the standardised features (Huber loss, through the rl core's DQN with gamma 0)."""
+    """Fit `members` networks, each on a bootstrap resample (Huber loss, the rl core's DQN with gamma 0)."""
     if not samples:
         raise ValueError("no arm samples: no training query was executed")
+    if members < 1:
+        raise ValueError(f"members must be >= 1, got {members}")
     configure_torch_threads()
     x = np.stack([s.features for s in samples])
     y = np.array([s.target for s in samples])
     mean, scale = x.mean(axis=0), x.std(axis=0)
     scale[scale < 1e-9] = 1.0
-    z = (x - mean) / scale
+    z = ((x - mean) / scale).astype(np.float32)
     spec = QNetworkSpec(0, x.shape[1], MLPConfig(hidden=hidden))
-    policy = QPolicy(spec, sense="min", seed=seed)
-    buffer = ReplayBuffer(capacity=len(samples), feature_dim=spec.input_dim)
-    for row, target in zip(z, y, strict=True):
-        buffer.add(row.astype(np.float32), float(target), done=True)
-    DQN(policy, DQNConfig(gamma=0.0, learning_rate=1e-3, batch_size=min(64, len(samples)))).train(
-        buffer, updates, seeded(seed)
-    )
-    model = ArmModel(policy, mean, scale, 0.0, len(samples))
-    model.spread = float(np.sqrt(np.mean((model.predict(x) - y) ** 2)))
+    fitted = []
+    for k in range(members):
+        rng = seeded(seed * 1000 + k)
+        rows = rng.integers(len(samples), size=len(samples)) if members > 1 else np.arange(len(samples))
+        policy = QPolicy(spec, sense="min", seed=seed * 1000 + k)
+        buffer = ReplayBuffer(capacity=len(rows), feature_dim=spec.input_dim)
+        for i in rows:
+            buffer.add(z[i], float(y[i]), done=True)
+        config = DQNConfig(gamma=0.0, learning_rate=1e-3, batch_size=min(64, len(rows)), weight_decay=1e-4)
+        DQN(policy, config).train(buffer, updates, rng)
+        fitted.append(policy)
+    model = ArmModel(fitted, mean, scale, 0.0, len(samples))
+    model.rmse = float(np.sqrt(np.mean((model.predict(x) - y) ** 2)))
     return model

@@ -148,11 +148,14 @@ def measure_arms(
 
 
 def choose(offered: Sequence[Proposal], margin: float) -> Proposal:
-    """The arm predicted fastest, if it is predicted faster than native by more than `margin` (a share); else native."""
-    best = min(offered, key=lambda p: p.predicted if p.predicted is not None else 0.0)
-    if best.predicted is not None and best.predicted < math.log(1.0 - margin):
-        return best
-    return offered[0]
+    """The arm predicted fastest, if even a pessimistic prediction (plus its uncertainty) is more than `margin`
+    (a share) faster than native; else native."""
+
+    def pessimistic(p: Proposal) -> float:
+        return (p.predicted or 0.0) + (p.uncertainty or 0.0) if p.predicted is not None else 0.0
+
+    best = min(offered, key=pessimistic)
+    return best if pessimistic(best) < math.log(1.0 - margin) else offered[0]
 
 
 @dataclass(frozen=True)

@@ -395,7 +395,7 @@ def _train_arms(
     if not samples:
         return None, [], metrics
     arm_model = fit_arms(samples, seed=config.seed)
-    metrics["arm_fit_rmse"] = arm_model.spread
+    metrics["arm_fit_rmse"] = arm_model.rmse
     held_out = _latency_queries(prepared, prepared.test, contexts)
     served: list[ServedLatency] = []
     if held_out:

@@ -40,7 +40,8 @@ class GuardConfig:
     explore_share: float = 0.05  # at most this share of all executions explore
     timeout_factor: float = 2.0  # a variant is cancelled after this many times native's latency...
     min_timeout_s: float = 0.05  # ...but never sooner than this
-    prior_sd: float = 0.7  # how far a prediction may be off, in log-latency
+    prior_sd: float = 0.7  # how far a prediction may be off, in log-latency, when the model does not say
+    min_prior_sd: float = 0.3  # the narrowest prior a model's own uncertainty may give
     noise_sd: float = 0.15  # one execution's log-latency noise, the floor of the measured one
     confidence: float = 1.0  # standard deviations a variant must be faster by to replace native
     max_templates: int = 10_000  # templates beyond this run natively, unmeasured
@@ -84,10 +85,12 @@ class ArmStats:
 
 @dataclass(frozen=True)
 class Variant:
-    """An arm the caller can run for this statement, and the model's predicted log(latency / native latency)."""
+    """An arm the caller can run for this statement, the model's predicted log(latency / native latency), and how
+    far that may be off (None: the guard's default prior width)."""
 
     arm: str
     predicted: float | None = None
+    uncertainty: float | None = None
 
 
 @dataclass(frozen=True)
@@ -144,7 +147,7 @@ class Guard:
             live = [v for v in variants if not state.stats(v.arm).banned]
             if not live:
                 return Choice(NATIVE, None, False, "no variant left")
-            posts = self._posteriors(native, {v.arm: v.predicted for v in live}, state)
+            posts = self._posteriors(native, {v.arm: (v.predicted, v.uncertainty) for v in live}, state)
             # Without a retry an arm's run is not bounded by a limit: only arms that ran before may be exploited.
             trusted = posts if can_retry else {a: p for a, p in posts.items() if state.stats(a).runs}
             exploit, _ = self._exploit(native, trusted)
@@ -165,16 +168,20 @@ class Guard:
         return max(self.config.noise_sd, spread if spread is not None else 0.0)
 
     def _posteriors(
-        self, native: ArmStats, predicted: dict[str, float | None], state: _Template
+        self, native: ArmStats, predicted: dict[str, tuple[float | None, float | None]], state: _Template
     ) -> dict[str, _Posterior]:
-        """Each variant's normal prior at native's mean plus its prediction, updated by its runs (known noise)."""
+        """Each variant's normal prior at native's mean plus its prediction (as wide as the prediction's uncertainty),
+        updated by its runs (known noise)."""
         noise = self._noise(native)
         out = {}
-        for arm, guess in predicted.items():
+        for arm, (guess, uncertainty) in predicted.items():
             stats = state.stats(arm)
             prior_mean = native.mean + (guess or 0.0)
-            precision = 1.0 / self.config.prior_sd**2 + stats.runs / noise**2
-            mean = (prior_mean / self.config.prior_sd**2 + stats.log_sum / noise**2) / precision
+            sd = self.config.prior_sd if uncertainty is None or guess is None else max(
+                self.config.min_prior_sd, uncertainty
+            )  # fmt: skip
+            precision = 1.0 / sd**2 + stats.runs / noise**2
+            mean = (prior_mean / sd**2 + stats.log_sum / noise**2) / precision
             out[arm] = _Posterior(mean, 1.0 / precision)
         return out
 
@@ -233,8 +240,8 @@ class Guard:
                 if native is None or native.runs == 0:
                     out[template] = TemplateReport(None, NATIVE, None, runs, banned)
                     continue
-                measured: dict[str, float | None] = {
-                    arm: None for arm, a in state.arms.items() if arm != NATIVE and a.runs and not a.banned
+                measured: dict[str, tuple[float | None, float | None]] = {
+                    arm: (None, None) for arm, a in state.arms.items() if arm != NATIVE and a.runs and not a.banned
                 }
                 chosen, mean = self._exploit(native, self._posteriors(native, measured, state))
                 out[template] = TemplateReport(math.exp(native.mean), chosen, math.exp(mean), runs, banned)

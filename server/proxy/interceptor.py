@@ -137,7 +137,7 @@ class Interceptor:
             rewrite = next((p for p in arms if p.arm == Arm("learned")), None)
             return None if rewrite is None else Decision(rewrite, None, False, template, database, sql)
         choice = self.guard.choose(
-            database, template, [Variant(p.label, p.predicted) for p in arms[1:]], can_retry=can_retry
+            database, template, [Variant(p.label, p.predicted, p.uncertainty) for p in arms[1:]], can_retry=can_retry
         )
         chosen = next(p for p in arms if p.label == choice.arm)
         if choice.explore:
