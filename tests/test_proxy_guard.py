@@ -225,7 +225,8 @@ def test_capture_records_executions_and_the_guard_state_survives_the_proxy(
         saved = {(r.template, r.arm): r.runs for r in store.load_arms(database)}
         assert saved and all(saved[k] == 2 * n for k, n in first.items())  # the second proxy went on from the first
         executions = store.executions(database)
-        assert len(executions) == 2 * len(queries) * 3 and all(e.latency_s and e.latency_s > 0 for e in executions)
+        assert len(executions) == 2 * len(queries) * 3
+        assert all(e.latency_s and e.latency_s > 0 and e.rows == 1 for e in executions)  # one aggregate row each
         captured = store.queries(f"captured-{database}")
         assert sorted(q.sql for q in captured) == sorted(queries)
     finally:

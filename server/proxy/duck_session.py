@@ -364,15 +364,16 @@ class _DuckSession:
         if decision is None or interceptor is None:
             return await self._run(plan, params)
         interceptor.started(decision)
+        texts = [None if v is None else str(v) for v in params] if params else None  # for capture
         try:
             result = await self._run(plan, params, decision.timeout_s)
         except _GuardTimeout:
-            interceptor.finished(decision, None)
+            interceptor.finished(decision, None, params=texts)
             native = replace(decision, proposal=Proposal(Arm("native"), decision.original, ()))
             result = await self._run(_Plan(decision.original, plan.kind), params)
-            interceptor.finished(native, result.seconds)
+            interceptor.finished(native, result.seconds, rows=len(result.rows), params=texts)
             return result
-        interceptor.finished(decision, result.seconds)
+        interceptor.finished(decision, result.seconds, rows=len(result.rows), params=texts)
         return result
 
     async def _run(self, plan: _Plan, params: list[Any], guard_limit_s: float | None = None) -> _Result:

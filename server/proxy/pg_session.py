@@ -131,7 +131,9 @@ class PostgresSession:
         self._last_len = 0  # fast mode: the previous chunk's length (a layout is learnt when one repeats)
         # Prepared statements the interceptor decided on: their Binds get the arm's settings (and are timed).
         self._forced: dict[str, Decision] = {}
-        self._portals: dict[str, tuple[Decision, float]] = {}  # bound portals of those, with when Bind went out
+        # Bound portals of those: the decision, when Bind went out, its text-format parameters (for capture).
+        self._portals: dict[str, tuple[Decision, float, list[str | None] | None]] = {}
+        self._data_rows = 0  # DataRows seen in tracking mode: a measured statement's row count is a difference
         self._held: list[bytes] | None = None  # a guarded try's answer, until its batch ends
         self._held_bytes = 0
         self._batch_error: str | None = None  # SQLSTATE of the first error since the last ReadyForQuery
@@ -534,13 +536,19 @@ class PostgresSession:
         else:
             self._simple_as_extended(decision, frame, out)
 
-    def _timer(self, decision: Decision) -> _OnDone:
-        """Report the statement's latency to the interceptor when its answer is complete (an error: unmeasured)."""
-        start = time.monotonic()
+    def _timer(
+        self, decision: Decision, start: float | None = None, params: list[str | None] | None = None
+    ) -> _OnDone:
+        """Report the statement's latency (from `start`, default now), rows and parameters to the interceptor when
+        its answer is complete; an error leaves it unmeasured."""
+        began = time.monotonic() if start is None else start
+        rows_before = self._data_rows
 
         def done(code: str | None) -> bool:
             if code is None and self._interceptor is not None:
-                self._interceptor.finished(decision, time.monotonic() - start)
+                self._interceptor.finished(
+                    decision, time.monotonic() - began, rows=self._data_rows - rows_before, params=params
+                )
             return False
 
         return done
@@ -611,7 +619,7 @@ class PostgresSession:
             return
         assert self._interceptor is not None
         self._interceptor.started(decision)
-        self._portals[portal] = (decision, time.monotonic())
+        self._portals[portal] = (decision, time.monotonic(), _text_params(frame.body))
         if decision.untouched:
             self._send(out, frame.raw, b"B")
             return
@@ -629,14 +637,8 @@ class PostgresSession:
         if bound is None:
             self._send(out, frame.raw, b"E")
             return
-        decision, start = bound
-
-        def done(code: str | None) -> bool:
-            if code is None and self._interceptor is not None:
-                self._interceptor.finished(decision, time.monotonic() - start)
-            return False
-
-        self._send(out, frame.raw, b"E", on_done=done)
+        decision, start, params = bound
+        self._send(out, frame.raw, b"E", on_done=self._timer(decision, start, params))
 
     def _simple_as_extended(self, decision: Decision, frame: Frame, out: list[bytes]) -> None:
         """Run a simple Query as its decided arm: Parse/Bind/Describe/Execute/Sync on the unnamed statement.
@@ -656,13 +658,12 @@ class PostgresSession:
         self._send(out, wire.describe("P", ""), b"D", hold=hold)
         self._send(out, wire.execute(""), b"E", hold=hold)
         self._helper(_RESTORE, out)
-        start = time.monotonic()
+        measured = self._timer(decision)
 
         def done(code: str | None) -> bool:
-            assert self._interceptor is not None
+            assert self._interceptor is not None and measured is not None
             if code is None:
-                self._interceptor.finished(decision, time.monotonic() - start)
-                return False
+                return measured(None)
             if code != "57014" or not hold or self._held is None:
                 return False  # the client's own error, or an answer already passed on: the client sees it
             self._interceptor.finished(decision, None)
@@ -854,6 +855,8 @@ class PostgresSession:
             if relay:
                 out.append(frame.raw)
             return
+        if kind == b"D":
+            self._data_rows += 1
         if not pending:
             out.append(frame.raw)
             return
@@ -908,3 +911,14 @@ def _force_params(proposal: Proposal, limit_s: float | None) -> tuple[str | None
     if limit_s is not None:
         settings["statement_timeout"] = str(max(1, int(limit_s * 1000)))
     return tuple(settings.get(g) for g in _GUCS)
+
+
+def _text_params(bind_body: bytes) -> list[str | None] | None:
+    """A Bind's parameter values when they are all text (what capture can write back into the statement), else None."""
+    try:
+        msg = wire.parse_bind(bind_body)
+        if any(f != 0 for f in msg.param_formats):
+            return None
+        return [None if v is None else v.decode() for v in msg.params]
+    except (ProtocolViolation, UnicodeDecodeError):
+        return None
