@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import psycopg
@@ -49,3 +50,23 @@ def test_built_proxy_relays_and_rewrites(pg_dsn: str) -> None:
             row = conn.execute("SELECT count(*) FROM b1, b2, b3 WHERE b1.k = b2.k AND b2.k = b3.k").fetchone()
     assert row == (1,)
     assert metrics.rewritten == 1  # the shared builder wires the optimizer in, not just the relay
+
+
+def test_without_the_c_relay_extension_the_proxy_relays_in_python(
+    pg_dsn: str, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """An install without a compiler (or off Linux) has no `_relay`: the proxy says so once and relays in Python."""
+    from server.proxy import offload
+
+    monkeypatch.setattr(offload, "UNAVAILABLE", "the C relay extension is not built (simulated)")
+    caplog.set_level(logging.WARNING, logger="rlqopt.proxy")
+    metrics = ProxyMetrics()
+    server = build_proxy(backend="postgres", upstream_dsn=pg_dsn, listen_host="127.0.0.1", listen_port=0,
+                         metrics=metrics, c_relay=True)  # fmt: skip
+    with running_in_thread(server):
+        info = conninfo_to_dict(pg_dsn)
+        info["port"] = server.port
+        with psycopg.connect(make_conninfo(**info), autocommit=True) as conn:  # type: ignore[arg-type]
+            assert [conn.execute("SELECT %s::int", [k]).fetchone() for k in range(3)] == [(0,), (1,), (2,)]
+    assert "c_relay_attached" not in metrics.snapshot()
+    assert sum("not built (simulated)" in r.getMessage() for r in caplog.records) == 1

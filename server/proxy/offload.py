@@ -17,7 +17,13 @@ import threading
 from collections.abc import Callable
 from typing import TYPE_CHECKING, NamedTuple
 
-from server.proxy import _relay
+try:
+    from server.proxy import _relay
+except ImportError as exc:  # not built: no compiler at install time, or not Linux (setup.py)
+    _relay = None  # type: ignore[assignment]
+    UNAVAILABLE: str | None = f"the C relay extension is not built ({exc})"
+else:
+    UNAVAILABLE = None
 
 if TYPE_CHECKING:
     from server.proxy._relay import Counters
@@ -48,6 +54,8 @@ class RelayOffload:
     """The C relay thread of one proxy, and who gets each session back."""
 
     def __init__(self, max_message_bytes: int) -> None:
+        if _relay is None:
+            raise RuntimeError(UNAVAILABLE)
         self._engine = _relay.Engine(max_message_bytes)
         self._thread = threading.Thread(target=self._run, name="rlqopt-relay", daemon=True)
         self._owners: dict[int, Callable[[Handback], None]] = {}

@@ -15,7 +15,7 @@ import threading
 from collections.abc import Callable, Coroutine, Iterator
 from typing import TYPE_CHECKING, Any
 
-from server.proxy import wire
+from server.proxy import offload, wire
 from server.proxy.cancel import CancelRegistry
 from server.proxy.config import ProxyConfig
 from server.proxy.conn import Conn
@@ -105,9 +105,12 @@ class ProxyServer:
             )
         loop = asyncio.get_running_loop()
         if self.config.backend == "postgres" and self.config.c_relay:
-            self._offload = RelayOffload(self.config.max_message_bytes)
-            self._offload.start(loop)
-            self.metrics.relay = self._offload.counters
+            if offload.UNAVAILABLE is not None:
+                log.warning("%s: every session is relayed in Python (same results, more CPU)", offload.UNAVAILABLE)
+            else:
+                self._offload = offload.RelayOffload(self.config.max_message_bytes)
+                self._offload.start(loop)
+                self.metrics.relay = self._offload.counters
         self._server = await loop.create_server(
             lambda: _ClientConn(self._accept), self.config.listen_host, self.config.listen_port
         )
