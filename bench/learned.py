@@ -3,18 +3,21 @@
 Four experiments, each per cost model (CM1, CM2, CM3), all costs priced by that model with the textbook
 estimator (exact filtered base counts, 1/max(NDV) joins), all ratios relative to exhaustive bushy DP (DPccp):
 
-(a) held-out cost ratio of learned, left-deep, right-deep, zig-zag, greedy (GOO), IK-KBZ and QuickPick on the
-    committed random 90/23 split and on 4-fold cross-validation (the thesis's Figure 5.1); "learned" plans with
-    the configured beam width, "learned_greedy" is the same model planning greedily (beam width 1);
-(b) planning time against relations for learned (beam and greedy), DPccp and left-deep DP: the median of 5 runs
-    of each, side by side per query, each run on a fresh planning context so no memoised cardinality carries over;
+(a) held-out cost ratio of hybrid, learned, left-deep, right-deep, zig-zag, greedy (GOO), IK-KBZ and QuickPick on
+    the committed random 90/23 split and on 4-fold cross-validation (the thesis's Figure 5.1); "hybrid" is the
+    planner as served (DPccp below the DP threshold, the learned beam and a DP finish above it), "learned" the
+    same model with the DP off (the configured beam width), "learned_greedy" with the DP off and beam width 1;
+(b) planning time against relations for hybrid, learned (beam and greedy), DPccp and left-deep DP: the median of
+    5 runs of each, interleaved per query, each run on a fresh planning context so no memoised cardinality
+    carries over;
 (c) the learning curve: held-out geometric mean against the number of training queries (Figure 5.2);
 (d) sensitivity to the sampling epsilon and the discount gamma (Figure 5.4).
 
     .venv/bin/python -m bench.learned --database data/imdb.duckdb
     .venv/bin/python -m bench.learned --database data/imdb.duckdb --cost-models cm1 --parts a --updates 500  # quick
 
-Writes docs/results/learned-{costs,planning-time,curve,sensitivity}.{md,csv,png} and learned.md (headlines).
+Writes docs/results/learned-{costs,planning-time,curve,sensitivity}.{md,csv,png}, and learned.md (headlines) when
+part (a) runs; every report names the command, the commit and the load average it was measured at.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import csv
 import statistics
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,8 +38,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from rich.console import Console
 from rich.progress import Progress
-from rich.table import Table
 
+from bench.results import RESULTS, save_figure, stamp
 from connectors.duckdb import DuckDBConnector
 from optimizer.cardinality import TextbookEstimator
 from optimizer.context import PlanningContext
@@ -60,9 +63,9 @@ from workloads.job.queries import load_queries
 from workloads.job.splits import standard_folds, standard_split
 
 Row = tuple[Any, ...]  # one CSV line
-RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results"
 HEURISTICS = ("left_deep", "right_deep", "zigzag", "goo", "ikkbz", "quickpick")
-TIMED = ("learned", "learned_greedy", "dpccp", "left_deep")
+LEARNED = ("hybrid", "learned", "learned_greedy")
+TIMED = (*LEARNED, "dpccp", "left_deep")
 CURVE_SIZES = (10, 20, 30, 50, 70, 90)
 EPSILONS = (0.0, 0.1, 0.2, 0.5, 1.0)
 GAMMAS = (0.5, 0.8, 0.95, 1.0)
@@ -76,6 +79,8 @@ class Bench:
     featurizer: Featurizer
     config: TrainConfig
     contexts: dict[str, PlanningContext]
+    # Part (a)'s models by (cost model, split): part (b) times the random split's instead of training it again.
+    trained: dict[tuple[str, str], LearnedModel] = field(default_factory=dict)
 
     def fresh_context(self, name: str) -> PlanningContext:
         return PlanningContext(self.graphs[name], self.estimator)
@@ -115,6 +120,15 @@ def train_model(
     return learned
 
 
+def planners(trained: LearnedModel) -> dict[str, LearnedPlanner]:
+    """The model as served (its manifest's beam width and DP settings), and its learned search alone."""
+    return {
+        "hybrid": LearnedPlanner(trained),
+        "learned": LearnedPlanner(trained, dp_threshold=0, dp_finish=1),
+        "learned_greedy": LearnedPlanner(trained, beam_width=1, dp_threshold=0, dp_finish=1),
+    }
+
+
 def _learned_ratios(
     bench: Bench, model: CostModel, samples: dict[str, QuerySamples], train: Sequence[str], test: Sequence[str],
     reference: dict[str, dict[str, float]], config: TrainConfig,
@@ -136,10 +150,10 @@ def learned_rows(
     bench: Bench, model: CostModel, samples: dict[str, QuerySamples], split_name: str, train: Sequence[str],
     test: Sequence[str], reference: dict[str, dict[str, float]],
 ) -> list[CostRow]:  # fmt: skip
-    """Train on ``train``; test ratios with the model's beam ("learned") and greedily ("learned_greedy")."""
-    trained = train_model(bench, model, samples, train, bench.config)
+    """Train on ``train``; test ratios of the three `planners` of the model."""
+    trained = bench.trained[model.name, split_name] = train_model(bench, model, samples, train, bench.config)
     rows = []
-    for method, planner in (("learned", LearnedPlanner(trained)), ("learned_greedy", LearnedPlanner(trained, 1))):
+    for method, planner in planners(trained).items():
         ratios = _ratios(bench, planner, test, reference)
         rows += [CostRow(model.name, split_name, n, bench.graphs[n].n, method, ratios[n]) for n in test]
     return rows
@@ -159,9 +173,9 @@ def part_a(
     return rows
 
 
-def part_b(bench: Bench, model: CostModel, planner: LearnedPlanner, repeats: int = 5) -> list[Row]:
+def part_b(bench: Bench, model: CostModel, trained: LearnedModel, repeats: int = 5) -> list[Row]:
     """Median planning seconds per query and method, runs interleaved so load affects all methods alike."""
-    learned = {"learned": planner, "learned_greedy": LearnedPlanner(planner.model, beam_width=1)}
+    learned = planners(trained)
 
     def run(method: str, name: str) -> float:
         ctx = bench.fresh_context(name)
@@ -221,7 +235,7 @@ def _summary(rows: Sequence[CostRow], cost_model: str, split_filter: Callable[[s
 def report_a(rows: list[CostRow], cost_models: Sequence[str], out: Path) -> list[str]:
     _write_csv(out / "learned-costs.csv", ["cost_model", "split", "query", "relations", "method", "ratio"],
                [(r.cost_model, r.split, r.query, r.relations, r.method, f"{r.ratio:.6g}") for r in rows])  # fmt: skip
-    methods = ("learned", "learned_greedy", *HEURISTICS)
+    methods = (*LEARNED, *HEURISTICS)
     fig, axes = plt.subplots(1, len(cost_models), figsize=(5 * len(cost_models), 4.2), squeeze=False)
     lines = ["| cost model | split | method | geo-mean | median | max | queries |", "|---|---|---|---|---|---|---|"]
     for ax, cm in zip(axes[0], cost_models, strict=True):
@@ -235,9 +249,7 @@ def report_a(rows: list[CostRow], cost_models: Sequence[str], out: Path) -> list
             for m in methods:
                 g, med, mx, k = _summary(rows, cm, keep, m)
                 lines.append(f"| {cm} | {split_name} | {m} | {g:.3f} | {med:.3f} | {mx:.2f} | {k} |")
-    fig.tight_layout()
-    fig.savefig(out / "learned-costs.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, out / "learned-costs.png")
     return lines
 
 
@@ -255,19 +267,18 @@ def report_b(rows: list[Row], out: Path) -> list[str]:
     ax.set_xlabel("relations")
     ax.set_ylabel("planning time, ms (median over queries of the median of 5 runs)")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "learned-planning-time.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, out / "learned-planning-time.png")
     lines = [
-        "| relations | queries | learned (beam) ms | learned greedy ms | DPccp ms | left-deep DP ms "
-        "| DPccp / beam | left-deep / beam | DPccp / greedy | left-deep / greedy |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| relations | queries | hybrid ms | learned (beam) ms | learned greedy ms | DPccp ms | left-deep DP ms "
+        "| DPccp / hybrid | left-deep / hybrid | DPccp / beam | DPccp / greedy |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for n in sizes:
-        beam, greedy, dpccp, ld = (statistics.median(float(r[3 + k]) for r in by_n[n]) for k in range(len(TIMED)))
-        lines.append(f"| {n} | {len(by_n[n])} | {beam * 1e3:.2f} | {greedy * 1e3:.2f} | {dpccp * 1e3:.2f} | "
-                     f"{ld * 1e3:.2f} | {dpccp / beam:.1f}x | {ld / beam:.1f}x | {dpccp / greedy:.1f}x | "
-                     f"{ld / greedy:.1f}x |")  # fmt: skip
+        hybrid, beam, greedy, dpccp, ld = (statistics.median(float(r[3 + k]) for r in by_n[n])
+                                           for k in range(len(TIMED)))  # fmt: skip
+        lines.append(f"| {n} | {len(by_n[n])} | {hybrid * 1e3:.2f} | {beam * 1e3:.2f} | {greedy * 1e3:.2f} | "
+                     f"{dpccp * 1e3:.2f} | {ld * 1e3:.2f} | {dpccp / hybrid:.1f}x | {ld / hybrid:.1f}x | "
+                     f"{dpccp / beam:.1f}x | {dpccp / greedy:.1f}x |")  # fmt: skip
     return lines
 
 
@@ -281,9 +292,7 @@ def report_c(rows: list[Row], cost_models: Sequence[str], out: Path) -> list[str
     ax.set_xlabel("training queries")
     ax.set_ylabel("held-out geo-mean cost / DPccp")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "learned-curve.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, out / "learned-curve.png")
     lines = ["| cost model | training queries | geo-mean | median | max |", "|---|---|---|---|---|"]
     lines += [f"| {r[0]} | {r[1]} | {r[2]:.3f} | {r[3]:.3f} | {r[4]:.2f} |" for r in rows]
     return lines
@@ -299,34 +308,36 @@ def report_d(rows: list[Row], cost_models: Sequence[str], out: Path) -> list[str
         ax.set_xlabel(param)
         ax.set_ylabel("held-out geo-mean cost / DPccp")
         ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "learned-sensitivity.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, out / "learned-sensitivity.png")
     lines = ["| cost model | parameter | value | geo-mean | max |", "|---|---|---|---|---|"]
     lines += [f"| {r[0]} | {r[1]} | {r[2]:g} | {r[3]:.3f} | {r[4]:.2f} |" for r in rows]
     return lines
 
 
+def headline_a(rows: Sequence[CostRow], cost_models: Sequence[str], threshold: int) -> list[str]:
+    """Held-out geo-means (max) per cost model and split: all queries, those the hybrid plans with the network
+    (>= ``threshold`` relations), and the 17-relation ones (held out only in the CV folds)."""
+    methods = (*LEARNED, "left_deep", "goo")
+    lines = ["| cost model | split | queries | " + " | ".join(methods) + " |", "|---|---|---|" + "---|" * len(methods)]
+    subsets = (("all", lambda n: True), (f">= {threshold} relations", lambda n: n >= threshold),
+               ("17 relations", lambda n: n == 17))  # fmt: skip
+    for cm in cost_models:
+        for split_name, keep in (("random", lambda s: s == "random"), ("4-fold CV", lambda s: s != "random")):
+            for subset, size in subsets:
+                chosen = [r for r in rows if r.cost_model == cm and keep(r.split) and size(r.relations)]
+                if not chosen:
+                    continue
+                cells = []
+                for m in methods:
+                    values = [r.ratio for r in chosen if r.method == m]
+                    cells.append(f"{geometric_mean(values):.3f} ({max(values):.2f})")
+                count = len({(r.split, r.query) for r in chosen})
+                lines.append(f"| {cm} | {split_name} | {subset}: {count} | " + " | ".join(cells) + " |")
+    return ["Held-out cost / DPccp, geo-mean (max):", "", *lines]
+
+
 def _write_md(path: Path, title: str, intro: str, lines: list[str]) -> None:
     path.write_text(f"# {title}\n\n{intro}\n\n" + "\n".join(lines) + "\n")
-
-
-def _splice_planning_table(path: Path, lines: list[str], setting: str) -> None:
-    """Put a part (b) run's table into an existing headline in place of the old one, saying which run it is from.
-
-    A run of part (b) alone must not drop the headline's part (a) numbers, nor pass its table off as theirs.
-    """
-    old = path.read_text().splitlines()
-    start = next((k for k, line in enumerate(old) if line.startswith("| relations | queries |")), None)
-    if start is None:
-        return
-    end = start
-    while end < len(old) and old[end].startswith("|"):
-        end += 1
-    while end < len(old) and (not old[end] or old[end].startswith("Planning-time table from a separate run")):
-        end += 1
-    note = ["", f"Planning-time table from a separate run of part (b) alone: {setting}", ""]
-    path.write_text("\n".join(old[:start] + lines + note + old[end:]) + "\n")
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -340,6 +351,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--refine-rounds", type=int, default=TrainConfig.refine_rounds)
     parser.add_argument("--completion", choices=("left_deep", "zigzag"), default=TrainConfig.completion)
     parser.add_argument("--beam-width", type=int, default=TrainConfig.beam_width, help="planner beams (1 = greedy)")
+    parser.add_argument("--dp-threshold", type=int, default=TrainConfig.dp_threshold,
+                        help="hybrid: DPccp for queries of fewer relations (0 = never)")  # fmt: skip
+    parser.add_argument("--dp-finish", type=int, default=TrainConfig.dp_finish,
+                        help="hybrid: DPccp finishes each candidate at this many vertices (1 = no finish)")  # fmt: skip
     parser.add_argument("--thesis-features", action="store_true", help="omit the cardinality block (thesis-exact)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
@@ -354,7 +369,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     featurizer = featurizer_for(schema, graphs.values(), cardinality_block=not args.thesis_features)
     config = TrainConfig(
         epsilon=args.epsilon, episodes=args.episodes, updates=args.updates, refine_rounds=args.refine_rounds,
-        completion=args.completion, beam_width=args.beam_width,
+        completion=args.completion, beam_width=args.beam_width, dp_threshold=args.dp_threshold,
+        dp_finish=args.dp_finish,
     )  # fmt: skip
     with Progress(console=console, transient=True) as progress:
         task = progress.add_task("statistics", total=len(graphs))
@@ -371,10 +387,14 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"epsilon={config.epsilon}, episodes={config.episodes}, gamma={config.gamma}, "
         f"{config.completion} completion of the remainder, "
         f"targets relative to the {config.normalization}, MLP {list(config.hidden)}, seed {config.seed}; "
-        f"planning: beam width {config.beam_width} (learned_greedy: the same models with width 1). Command: "
+        f"planning: hybrid = DPccp below {config.dp_threshold} relations, above it beam width {config.beam_width} "
+        f"until {config.dp_finish} vertices remain, each candidate finished by DPccp over those; learned = the same "
+        f"models with no DP, learned_greedy = no DP and width 1. Command: "
         f"`.venv/bin/python -m bench.learned --database {args.database} --cost-models {args.cost_models} "
         f"--parts {args.parts} --updates {args.updates} --refine-rounds {args.refine_rounds} --epsilon {args.epsilon} "
-        f"--completion {args.completion} --beam-width {args.beam_width}{thesis_flag}`."
+        f"--completion {args.completion} --beam-width {args.beam_width} --dp-threshold {args.dp_threshold} "
+        f"--dp-finish {args.dp_finish}"
+        f"{thesis_flag}`; at the start: {stamp()}."
     )
     cost_rows: list[CostRow] = []
     time_rows: list[Row] = []
@@ -392,9 +412,10 @@ def main(argv: Sequence[str] | None = None) -> None:
             cost_rows += part_a(bench, model, samples, reference)
             console.print(f"{cm_name}: (a) done at {time.perf_counter() - start:.0f}s")
         if "b" in parts and cm_name == cost_models[0]:
-            split = standard_split()
-            planner = LearnedPlanner(train_model(bench, model, samples, split.train, config))
-            time_rows += part_b(bench, model, planner)
+            trained = bench.trained.get((cm_name, "random"))
+            if trained is None:
+                trained = train_model(bench, model, samples, standard_split().train, config)
+            time_rows += part_b(bench, model, trained)
             console.print(f"{cm_name}: (b) done at {time.perf_counter() - start:.0f}s")
         if "c" in parts:
             curve_rows += part_c(bench, model, samples, reference)
@@ -408,27 +429,14 @@ def main(argv: Sequence[str] | None = None) -> None:
         lines = report_a(cost_rows, cost_models, args.out)
         _write_md(args.out / "learned-costs.md", "Learned vs classical: cost relative to exhaustive DP (held-out)",
                   setting, lines)  # fmt: skip
-        table = Table("cost model", "split", "learned geo-mean", "learned max", "greedy geo-mean", "greedy max",
-                      "best heuristic (geo-mean)")  # fmt: skip
-        headline += ["| cost model | split | learned geo-mean | learned max | learned greedy geo-mean "
-                     "| learned greedy max | best heuristic geo-mean |", "|---|---|---|---|---|---|---|"]  # fmt: skip
-        for cm in cost_models:
-            for split_name, keep in (("random", lambda s: s == "random"), ("4-fold CV", lambda s: s != "random")):
-                g, _, mx, _ = _summary(cost_rows, cm, keep, "learned")
-                gg, _, gmx, _ = _summary(cost_rows, cm, keep, "learned_greedy")
-                best = min((_summary(cost_rows, cm, keep, m)[0], m) for m in HEURISTICS)
-                cells = (f"{g:.3f}", f"{mx:.2f}", f"{gg:.3f}", f"{gmx:.2f}", f"{best[1]} {best[0]:.3f}")
-                table.add_row(cm, split_name, *cells)
-                headline.append(f"| {cm} | {split_name} | " + " | ".join(cells) + " |")
-        console.print(table)
+        headline += headline_a(cost_rows, cost_models, config.dp_threshold)
+        console.print("\n".join(headline[2:]))
     if time_rows:
         lines = report_b(time_rows, args.out)
         note = " Median of 5 interleaved runs per query and method, fresh context per run."
         _write_md(args.out / "learned-planning-time.md", "Planning time against relations", setting + note, lines)
         headline += ["", *lines]
         console.print("\n".join(lines))
-        if not cost_rows and (args.out / "learned.md").exists():
-            _splice_planning_table(args.out / "learned.md", lines, setting)
     if curve_rows:
         lines = report_c(curve_rows, cost_models, args.out)
         _write_md(args.out / "learned-curve.md", "Learning curve (random split, held-out 23)", setting, lines)

@@ -229,18 +229,31 @@ def test_sample_emits_bellman_targets_for_every_candidate(job: JobSetup) -> None
 
 
 def test_learned_plans_are_valid_for_every_job_query(job: JobSetup, trained: LearnedModel) -> None:
-    planner = LearnedPlanner(trained)
-    assert len(job.graphs) == 113
+    """The hybrid as served: DPccp's plan below the threshold; above it valid, and never dearer than the
+    learned descent alone (its greedy plan, DP-finished, is among its candidates)."""
+    hybrid, learned, greedy = (
+        LearnedPlanner(trained),
+        LearnedPlanner(trained, dp_threshold=0, dp_finish=1),
+        LearnedPlanner(trained, 1, 0, 1),
+    )
+    assert len(job.graphs) == 113 and hybrid.dp_threshold == TrainConfig.dp_threshold > 2
+    cm, above = trained.cost_model, 0
     for name, ctx in job.contexts.items():
-        result = planner.plan(ctx)
-        validate(result.plan, ctx.graph)
-        assert np.isfinite(plan_cost(result.plan, trained.cost_model, ctx)), name
+        plan = hybrid.plan(ctx).plan
+        validate(plan, ctx.graph)
+        validate(learned.plan(ctx).plan, ctx.graph)
+        if ctx.graph.n < hybrid.dp_threshold:
+            assert plan == enumerate_plan("dpccp", ctx, cm).plan, name
+        else:
+            above += 1
+            assert plan_cost(plan, cm, ctx) <= plan_cost(greedy.plan(ctx).plan, cm, ctx) * (1 + 1e-9), name
+    assert above > 0
 
 
 def test_scoring_only_new_pairs_plans_as_rescoring_every_pair_would(job: JobSetup, trained: LearnedModel) -> None:
     """The greedy planner (numpy scoring, Q reused for pairs that survive a contraction) against greedy on a
     full torch rescoring of every legal pair at every step: the plans must be the same on every JOB query."""
-    planner, guide = LearnedPlanner(trained, beam_width=1), policy_guide(trained.policy)
+    planner, guide = LearnedPlanner(trained, beam_width=1, dp_threshold=0, dp_finish=1), policy_guide(trained.policy)
     for name in job.contexts:
         ctx = job.contexts[name]
         enc = trained.featurizer.encode(ctx.graph, [ctx.selection_factor(i) for i in range(ctx.graph.n)])
@@ -275,7 +288,7 @@ def test_numpy_scorer_gives_the_torch_networks_q_on_every_feature_block(job: Job
 
 
 def test_beam_search_plans_validly_and_never_worse_than_greedy(job: JobSetup, trained: LearnedModel) -> None:
-    greedy, beam = LearnedPlanner(trained, beam_width=1), LearnedPlanner(trained)
+    greedy, beam = LearnedPlanner(trained, 1, 0, 1), LearnedPlanner(trained, dp_threshold=0, dp_finish=1)
     assert beam.beam_width == TrainConfig.beam_width > 1  # the default plans with a beam
     cm, better = trained.cost_model, 0
     for name, ctx in job.contexts.items():

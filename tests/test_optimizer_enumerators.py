@@ -1,41 +1,22 @@
-"""Enumerators on synthetic problems: validity, exactness of the DPs against brute force, seeded determinism."""
+"""Enumerators on synthetic problems: validity, exactness of the DPs against brute force, seeded determinism,
+and DPccp against the committed golden optima (`tests/enumerator_golden.py`)."""
 
 from __future__ import annotations
 
 import random
-from functools import cache
+from typing import Any
 
 import pytest
 
 from optimizer.context import PlanningContext
-from optimizer.cost_models import COST_MODELS, CostModel, plan_cost
+from optimizer.cost_models import COST_MODELS, plan_cost
 from optimizer.enumerators import ENUMERATORS, enumerate_plan
-from optimizer.enumerators.dpccp import csg_cmp_pairs
+from optimizer.enumerators.dpccp import csg_cmp_pairs, dp_table
 from optimizer.graph import QueryGraph
+from optimizer.learned import contract, legal_pairs
 from optimizer.plan import Join, Leaf, Plan, is_left_deep, is_right_deep, is_zigzag, validate
 from optimizer.synthetic import random_problem
-
-
-def brute_force(ctx: PlanningContext, model: CostModel, shape: str = "bushy") -> float:
-    """Cheapest cross-product-free plan of the given shape, by enumerating every split of every set."""
-    graph = ctx.graph
-
-    @cache
-    def best(mask: int) -> float:
-        if mask & (mask - 1) == 0:
-            return 0.0
-        out = float("inf")
-        sub = (mask - 1) & mask
-        while sub:
-            rest = mask ^ sub
-            if graph.connected(sub) and graph.connected(rest) and graph.neighbours(sub) & rest:
-                leafy = {"bushy": True, "left": rest & (rest - 1) == 0, "right": sub & (sub - 1) == 0}[shape]
-                if leafy:
-                    out = min(out, best(sub) + best(rest) + model.join(ctx, sub, rest))
-            sub = (sub - 1) & mask
-        return out
-
-    return best(graph.full_mask)
+from tests.enumerator_golden import brute_force, load_golden, problem_of
 
 
 def _pairs_brute(graph: QueryGraph) -> set[frozenset[int]]:
@@ -102,3 +83,30 @@ def test_single_relation_and_pair() -> None:
     for name in ENUMERATORS:
         plan: Plan = enumerate_plan(name, ctx, COST_MODELS["cout"]).plan
         assert isinstance(plan, Join) and {plan.left, plan.right} == {Leaf(0), Leaf(1)}
+
+
+@pytest.mark.parametrize("case", load_golden(), ids=lambda c: c["name"])
+def test_dpccp_reproduces_the_golden_optima(case: dict[str, Any]) -> None:
+    """DPccp's plan costs the brute-force optimum stored in the fixture, under every cost model."""
+    graph, est = problem_of(case)
+    assert set(case["optimum"]) == set(COST_MODELS)
+    for name, expected in case["optimum"].items():
+        ctx = PlanningContext(graph, est)
+        result = enumerate_plan("dpccp", ctx, COST_MODELS[name])
+        validate(result.plan, graph)
+        assert result.cost == pytest.approx(expected, rel=1e-12, abs=0.0), name  # summation order only
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("model_name", sorted(COST_MODELS))
+def test_dp_table_finishes_a_partly_contracted_problem_exactly(seed: int, model_name: str) -> None:
+    """DP over fixed sub-plans (the hybrid planner's finish) against brute force over the same vertices."""
+    rng = random.Random(seed)
+    graph, est = random_problem(8, rng, extra_edges=seed)
+    ctx, model = PlanningContext(graph, est), COST_MODELS[model_name]
+    vertices = tuple(1 << i for i in range(graph.n))
+    for _ in range(3):  # three random contractions: some vertices are now sub-plans of several relations
+        vertices = contract(vertices, *rng.choice(legal_pairs(graph, vertices)))
+    table = dp_table(ctx, model, vertices)
+    assert table[graph.full_mask][0] == pytest.approx(brute_force(ctx, model, vertices=vertices), rel=1e-12)
+    assert all(table[v] == (0.0, 0, 0) for v in vertices)  # a vertex is a fixed input, never re-planned

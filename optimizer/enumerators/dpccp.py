@@ -8,6 +8,8 @@ each pair is costed in both orientations because CM1-CM3 are asymmetric.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from optimizer.context import PlanningContext
 from optimizer.cost_models import CostModel
 from optimizer.plan import Plan, from_masks
@@ -73,9 +75,31 @@ def csg_cmp_pairs(adjacency: tuple[int, ...]) -> list[list[tuple[int, int]]]:
 
 def dpccp(ctx: PlanningContext, model: CostModel, seed: int = 0) -> Plan:
     n = ctx.graph.n
-    best: dict[int, tuple[float, int, int]] = {1 << i: (0.0, 0, 0) for i in range(n)}
-    join = model.join
-    for bucket in csg_cmp_pairs(ctx.graph.adjacency):
+    full = (1 << n) - 1
+    best = dp_table(ctx, model, tuple(1 << i for i in range(n)))
+    if full not in best:
+        raise ValueError("the join graph is not connected")
+    return from_masks(best, full)
+
+
+def dp_table(ctx: PlanningContext, model: CostModel, vertices: Sequence[int]) -> dict[int, tuple[float, int, int]]:
+    """DPccp over ``vertices`` (disjoint relation masks, each a fixed sub-plan): union mask -> (cost, left, right).
+
+    The search runs on the quotient graph (vertex k adjacent to vertex j when an edge joins their masks),
+    so finishing a partly contracted query is the same exact DP over its few remaining vertices. A
+    vertex's own cost is left out (0 here): it is the same in every completion.
+    """
+    graph, join = ctx.graph, model.join
+    best: dict[int, tuple[float, int, int]] = {v: (0.0, 0, 0) for v in vertices}
+    reach = [graph.neighbours(v) for v in vertices]
+    adjacency = tuple(sum(1 << j for j, w in enumerate(vertices) if w & r) for r in reach)
+    buckets = csg_cmp_pairs(adjacency)
+    if any(v != 1 << k for k, v in enumerate(vertices)):  # local masks over the quotient -> relation masks
+        relations = [0] * (1 << len(vertices))
+        for local in range(1, len(relations)):
+            relations[local] = relations[local & (local - 1)] | vertices[(local & -local).bit_length() - 1]
+        buckets = [[(relations[s1], relations[s2]) for s1, s2 in bucket] for bucket in buckets]
+    for bucket in buckets:
         for s1, s2 in bucket:
             base = best[s1][0] + best[s2][0]
             a = base + join(ctx, s1, s2)
@@ -85,7 +109,4 @@ def dpccp(ctx: PlanningContext, model: CostModel, seed: int = 0) -> Plan:
             cur = best.get(union)
             if cur is None or cost < cur[0]:
                 best[union] = (cost, left, right)
-    full = (1 << n) - 1
-    if full not in best:
-        raise ValueError("the join graph is not connected")
-    return from_masks(best, full)
+    return best

@@ -33,7 +33,10 @@ class TrainConfig:
     updates: int = 2000
     refine_rounds: int = 1
     seed: int = 0
-    beam_width: int = 4  # used at plan time, not in training: the planner's beams (1 = greedy)
+    # Plan-time settings, stored with the model (`LearnedPlanner` reads them; training does not):
+    beam_width: int = 2  # partial plans kept per depth (1 = greedy)
+    dp_threshold: int = 11  # queries of fewer relations are planned by DPccp (0 = never)
+    dp_finish: int = 7  # DPccp finishes each candidate once this many vertices remain (1 = no finish)
 
     def __post_init__(self) -> None:
         if self.completion not in ("left_deep", "zigzag"):
@@ -44,6 +47,8 @@ class TrainConfig:
             raise ValueError(f"epsilon and gamma must lie in [0, 1], got {self.epsilon} and {self.gamma}")
         if self.episodes < 1 or self.updates < 1 or self.refine_rounds < 0 or not self.hidden or self.beam_width < 1:
             raise ValueError("episodes, updates and beam_width must be >= 1, refine_rounds >= 0, hidden non-empty")
+        if self.dp_threshold < 0 or self.dp_finish < 1:
+            raise ValueError(f"dp_threshold must be >= 0 and dp_finish >= 1, got {self.dp_threshold}, {self.dp_finish}")
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)

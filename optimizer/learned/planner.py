@@ -10,13 +10,14 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from optimizer.context import PlanningContext
 from optimizer.cost_models import CostModel
 from optimizer.enumerators import Enumerator
+from optimizer.enumerators.dpccp import dp_table, dpccp
 from optimizer.graph import QueryGraph
 from optimizer.learned.model import LearnedModel
 from optimizer.learned.sampling import block_inputs
@@ -61,7 +62,8 @@ class _Beam:
 
 
 class LearnedPlanner:
-    """Greedy descent (or a beam search) on predicted Q, with one batched scoring pass per contraction step.
+    """Greedy descent (or a beam search) on predicted Q, with one batched scoring pass per contraction step,
+    handing the last few vertices to exact DP.
 
     A candidate's features, and so its Q, depend only on its two input masks and the query (the state
     vector A_G is fixed per query), so a pair that survives a contraction keeps its Q, and every beam
@@ -69,20 +71,38 @@ class LearnedPlanner:
     Scoring runs the network's weights in numpy with the first layer split by feature block
     (`optimizer.learned.scoring`), which plans as the torch forward pass on the full vectors does.
 
-    ``beam_width`` (default: the model's ``config.beam_width``, stored in its manifest) > 1 keeps that
-    many partial plans per depth and returns the cheapest complete one, or the greedy plan when that is
-    cheaper, under the model's cost model.
+    Two exact steps bracket the network (settings default to the model's `TrainConfig`, stored in its
+    manifest). ``dp_threshold`` works as PostgreSQL's geqo_threshold: a query of fewer relations is
+    planned by DPccp, which is exact and, that small, no slower than the network (0: never). A larger
+    one descends on Q until ``dp_finish`` vertices remain, and DPccp over those vertices (each a fixed
+    sub-plan) finishes every candidate exactly (1: no finish): the network makes the many early choices
+    an exhaustive search cannot afford, the DP the last ones, which it can. The two differ because a
+    finish runs once per candidate (the greedy plan and every beam) and its cost doubles with each vertex.
+
+    ``beam_width`` > 1 keeps that many partial plans per depth and returns the cheapest finished one, or
+    the finished greedy plan when that is cheaper, under the model's cost model.
     """
 
     name = "learned"
 
-    def __init__(self, model: LearnedModel, beam_width: int | None = None) -> None:
+    def __init__(
+        self,
+        model: LearnedModel,
+        beam_width: int | None = None,
+        dp_threshold: int | None = None,
+        dp_finish: int | None = None,
+    ) -> None:
         configure_torch_threads()
         configure_blas_threads()
         self.model = model
-        self.beam_width = model.config.beam_width if beam_width is None else beam_width
-        if self.beam_width < 1:
-            raise ValueError(f"beam_width must be >= 1, got {self.beam_width}")
+        config = model.config
+        config = replace(  # TrainConfig checks the values
+            config,
+            beam_width=config.beam_width if beam_width is None else beam_width,
+            dp_threshold=config.dp_threshold if dp_threshold is None else dp_threshold,
+            dp_finish=config.dp_finish if dp_finish is None else dp_finish,
+        )
+        self.beam_width, self.dp_threshold, self.dp_finish = config.beam_width, config.dp_threshold, config.dp_finish
         self._mlp = NumpyMLP.from_policy(model.policy)
         self._sign = 1.0 if model.policy.sense == "min" else -1.0  # searches minimise sign * Q
 
@@ -91,6 +111,8 @@ class LearnedPlanner:
         graph, featurizer, model = ctx.graph, self.model.featurizer, self.model.cost_model
         if len(graph.components()) != 1:
             raise ValueError("the join graph is disconnected; DQ plans one connected graph")
+        if graph.n < self.dp_threshold:
+            return LearnedPlan(dpccp(ctx, model), time.perf_counter() - start_time)
         enc = featurizer.encode(graph, [ctx.selection_factor(i) for i in range(graph.n)])
         scorer = QueryScorer(featurizer, self._mlp, enc)
         q_of: dict[Pair, float] = {}
@@ -101,33 +123,64 @@ class LearnedPlanner:
                 scores = scorer.score(new, *block_inputs(featurizer, ctx, model, new))
                 q_of.update(zip(new, (self._sign * scores).tolist(), strict=True))
 
+        rest = self.dp_finish  # vertices left to the DP
         leaves = tuple(1 << i for i in range(graph.n))
         start = _Beam(leaves, {v: Leaf(i) for i, v in enumerate(leaves)}, legal_pairs(graph, leaves), 0.0)
-        greedy, first_q, costed = start, math.nan, self.beam_width > 1
-        while len(greedy.vertices) > 1:
+        greedy, costed = start, self.beam_width > 1
+        before_last, last_q = 0.0, math.nan  # the greedy's cost before its last learned step, and that step's Q
+        while len(greedy.vertices) > rest:
             score(greedy.pairs)
             left, right = min(greedy.pairs, key=q_of.__getitem__)  # first of equals: best_index's tie rule
-            first_q = q_of[left, right] if greedy is start else first_q
+            before_last, last_q = greedy.cost, q_of[left, right]
             greedy = greedy.child(graph, left, right, model.join(ctx, left, right) if costed else 0.0)
-        best = greedy
+        tables: dict[tuple[int, ...], dict[int, tuple[float, int, int]]] = {}
+        best = greedy = self._finish(ctx, greedy, tables)
         if costed and graph.n > 2:
-            best = min(self._beam(ctx, start, score, q_of, greedy.cost / _exp(first_q)), greedy, key=_cost)
+            scale = (greedy.cost - before_last) / _exp(last_q)
+            beams = [self._finish(ctx, beam, tables) for beam in self._beam(ctx, start, score, q_of, scale, rest)]
+            best = min([*beams, greedy], key=_cost)
         return LearnedPlan(best.plans[best.vertices[0]], time.perf_counter() - start_time)
+
+    def _finish(
+        self, ctx: PlanningContext, beam: _Beam, tables: dict[tuple[int, ...], dict[int, tuple[float, int, int]]]
+    ) -> _Beam:
+        """``beam`` completed by exact DP over its vertices, each a fixed sub-plan (itself when it is complete).
+
+        The DP depends only on the vertex masks, not on how each was built, so partial plans that reach the
+        same vertices (the greedy one and a beam, often) share one table through ``tables``.
+        """
+        if len(beam.vertices) == 1:
+            return beam
+        table = tables.get(beam.vertices)
+        if table is None:
+            table = tables[beam.vertices] = dp_table(ctx, self.model.cost_model, beam.vertices)
+
+        def build(mask: int) -> Plan:
+            fixed = beam.plans.get(mask)
+            return fixed if fixed is not None else Join(build(table[mask][1]), build(table[mask][2]))
+
+        full = sum(beam.vertices)
+        return _Beam((full,), {full: build(full)}, [], beam.cost + table[full][0])
 
     def _beam(
         self, ctx: PlanningContext, start: _Beam, score: Callable[[Iterable[Pair]], None], q_of: dict[Pair, float],
-        scale: float,
-    ) -> _Beam:  # fmt: skip
-        """The cheapest complete plan of a beam search ranking children by cost so far + predicted cost-to-go.
+        scale: float, rest: int,
+    ) -> list[_Beam]:  # fmt: skip
+        """The partial plans of ``rest`` vertices a beam search reaches, ranking children by cost so far + predicted
+        cost-to-go.
 
         Q is log((J(c) + V(c(G))) / V(G_0)) for the query's start state G_0 (`q_targets`, "query"), so the
-        predicted total of taking c in a beam is its cost so far plus V(G_0) * exp(Q). V(G_0) is estimated
-        from the greedy plan (its cost over exp(Q) of its first step), which keeps the ranking in cost units.
+        predicted total of taking c in a beam is its cost so far plus V(G_0) * exp(Q). ``scale`` estimates
+        V(G_0) from the greedy pass: what its last learned step actually cost to go (that join plus the exact
+        DP finish) over exp(Q) of that step. That cost-to-go is optimal from there on, as Q's target is; the
+        first step's (the whole greedy plan) also carries every later greedy mistake, and an overstated
+        V(G_0) lets the predicted cost-to-go swamp the exact cost so far (29c of JOB: 1.6x DPccp vs 1.03x
+        with beam width 2 under CM1).
         Two children that reach the same set of vertices have the same future: only the first ranked is kept.
         """
         graph, model = ctx.graph, self.model.cost_model
         beams = [start]
-        while len(beams[0].vertices) > 1:
+        while len(beams[0].vertices) > rest:
             pairs = [pair for beam in beams for pair in beam.pairs]
             score(pairs)
             owner = [k for k, beam in enumerate(beams) for _ in beam.pairs]
@@ -142,7 +195,7 @@ class LearnedPlanner:
                     if len(kept) == self.beam_width:
                         break
             beams = list(kept.values())
-        return min(beams, key=_cost)
+        return beams
 
     def enumerator(self) -> Enumerator:
         """This planner in the classical enumerators' calling convention (ctx, cost model, seed) -> Plan."""

@@ -29,7 +29,7 @@ from optimizer.featurize import (
     Featurizer,
     QueryEncoding,
     cardinality_values,
-    cond_slots,
+    vertex_vectors,
 )
 from rl import QPolicy
 
@@ -75,9 +75,13 @@ class NumpyMLP:
 class QueryScorer:
     """Q of contractions (left mask, right mask) of one query, from block products cached per query and vertex.
 
-    The per-pair blocks that are sparse (V_cond slots, the index block of a base right input, the
-    physical one-hot, the three cardinalities) go through one small matmul: a [K, slots * E + n + 6]
-    matrix of their non-zeros against the matching products of W, stacked once per query.
+    The per-pair blocks that are one-hot (V_cond slots, the index block of a base right input, the
+    physical label) are sums of rows of W's products, stacked once per query: a pair's pre-activation
+    gathers its few rows (one `np.add.reduceat` for all pairs) instead of multiplying a mostly-zero
+    [K, slots * E + n + 3] matrix. Which edges fill a pair's slots is found from per-relation edge lists,
+    walking the smaller side's relations: a planning step's pairs are mostly (sub-plan, relation), so
+    that is one relation's few edges, where a vectorised test of every edge against every pair costs
+    more than the whole Python loop. The cardinality block is dense (three values) and stays a matmul.
     """
 
     def __init__(self, featurizer: Featurizer, mlp: NumpyMLP, enc: QueryEncoding) -> None:
@@ -96,42 +100,79 @@ class QueryScorer:
         slots = w[:, s + lay.cond : s + lay.cond + lay.n_slots * width].reshape(-1, lay.n_slots, width)
         per_slot = np.matmul(slots.transpose(1, 0, 2), enc.edge_slots.astype(np.float32).T)  # [n_slots, H, E]
         parts = [per_slot.transpose(0, 2, 1).reshape(lay.n_slots * self._n_edges, -1)]
-        self._indexed_at = self._physical_at = self._cardinality_at = -1
-        offset = parts[0].shape[0]
+        self._physical_at = -1
+        indexed_at = offset = parts[0].shape[0]
         if lay.indexed is not None:  # row r: W's index columns times relation r's indexed attributes
             parts.append(enc.rel_indexed @ w[:, s + lay.indexed : s + lay.indexed + a].T)
-            self._indexed_at, offset = offset, offset + n
+            offset += n
         if lay.physical is not None:
             parts.append(w[:, s + lay.physical : s + lay.physical + len(PHYSICAL_OPS)].T)
             self._physical_at, offset = offset, offset + len(PHYSICAL_OPS)
-        if lay.cardinality is not None:
-            parts.append(w[:, s + lay.cardinality : s + lay.cardinality + len(CARDINALITY_FEATURES)].T)
-            self._cardinality_at, offset = offset, offset + len(CARDINALITY_FEATURES)
+        parts.append(np.zeros((1, w.shape[0]), dtype=np.float32))  # every pair gathers it: no empty reduceat segment
+        self._zero_row = offset
         self._w_sparse = np.ascontiguousarray(np.vstack(parts), dtype=np.float32)
-        # W_left · A_v and W_right · A_v per vertex v, rows in order of first use.
-        self._vertex_row: dict[int, int] = {}
+        self._w_cardinality = (
+            np.ascontiguousarray(w[:, s + lay.cardinality : s + lay.cardinality + len(CARDINALITY_FEATURES)].T)
+            if lay.cardinality is not None
+            else None
+        )
+        # Per relation: (slot-order position, the other end's mask) of each edge it is an end of.
+        self._edges_of: list[list[tuple[int, int]]] = [[] for _ in range(n)]
+        for e, edge_mask in enumerate(enc.edge_masks.tolist()):
+            for r in range(n):
+                if edge_mask >> r & 1:
+                    self._edges_of[r].append((e, edge_mask & ~(1 << r)))
+        # W_left · A_v and W_right · A_v per vertex v: rows 0..n-1 are the relations, joined vertices follow.
+        sides = enc.rel_attrs @ self._w_sides.T  # [n, 2H]
+        self._vertex_row: dict[int, int] = {1 << r: r for r in range(n)}
         self._left_h = np.empty((2 * n, w.shape[0]), dtype=np.float32)
         self._right_h = np.empty_like(self._left_h)
-        # Per vertex as a right input: the x column of its index-block row (`indexed_rights`), or -1.
-        self._index_column: dict[int, int] = {}
-        if self._indexed_at >= 0:
-            for r in range(n):
-                if enc.base[r]:
-                    self._index_column[1 << r] = self._indexed_at + r
+        self._left_h[:n], self._right_h[:n] = sides[:, : self._hidden], sides[:, self._hidden :]
+        # Per vertex as a right input: the row of its index-block product (`indexed_rights`).
+        self._index_row: dict[int, int] = (
+            {1 << r: indexed_at + r for r in range(n) if enc.base[r]} if lay.indexed is not None else {}
+        )
 
-    def _vertex(self, mask: int) -> int:
-        row = self._vertex_row.get(mask)
-        if row is None:
-            row = self._vertex_row[mask] = len(self._vertex_row)
-            if row == self._left_h.shape[0]:
-                self._left_h = np.concatenate([self._left_h, np.empty_like(self._left_h)])
-                self._right_h = np.concatenate([self._right_h, np.empty_like(self._right_h)])
-            members = [i for i in range(self.enc.rel_attrs.shape[0]) if mask >> i & 1]
-            vec = self.enc.rel_attrs[members].max(axis=0)  # = featurize.vertex_vectors: deltas are >= 0
-            sides = self._w_sides @ vec
-            self._left_h[row] = sides[: self._hidden]
-            self._right_h[row] = sides[self._hidden :]
-        return row
+    def _add_vertices(self, masks: Sequence[int]) -> None:
+        """Rows of W_left · A_v and W_right · A_v for vertices not seen yet, in one product for all of them."""
+        first = len(self._vertex_row)
+        while first + len(masks) > self._left_h.shape[0]:
+            self._left_h = np.concatenate([self._left_h, np.empty_like(self._left_h)])
+            self._right_h = np.concatenate([self._right_h, np.empty_like(self._right_h)])
+        sides = vertex_vectors(self.enc.rel_attrs, masks) @ self._w_sides.T  # [V, 2H]
+        self._left_h[first : first + len(masks)] = sides[:, : self._hidden]
+        self._right_h[first : first + len(masks)] = sides[:, self._hidden :]
+        self._vertex_row.update(zip(masks, range(first, first + len(masks)), strict=True))
+
+    def _sparse_rows(
+        self, pairs: Sequence[tuple[int, int]], physical: Sequence[int] | None
+    ) -> tuple[list[int], list[int]]:
+        """The `_w_sparse` rows each pair sums (all pairs' rows in one list) and where each pair's rows start.
+
+        A pair's V_cond slots are its join predicates in slot order, the first ``n_slots`` of them
+        (`featurize.cond_slots`): slot-order positions sorted, as that function's cumulative count ranks them.
+        """
+        rows: list[int] = []
+        starts: list[int] = []
+        edges_of, n_edges, n_slots, index_row = self._edges_of, self._n_edges, self.n_slots, self._index_row
+        labels = physical if self._physical_at >= 0 else None
+        for j, (left, right) in enumerate(pairs):
+            starts.append(len(rows))
+            side, other = (left, right) if left.bit_count() <= right.bit_count() else (right, left)
+            between: list[int] = []
+            while side:
+                low = side & -side
+                side ^= low
+                between += [e for e, end in edges_of[low.bit_length() - 1] if end & other]
+            between.sort()
+            rows += [rank * n_edges + e for rank, e in enumerate(between[:n_slots])]
+            hit = index_row.get(right)
+            if hit is not None:
+                rows.append(hit)
+            if labels is not None:
+                rows.append(self._physical_at + labels[j])
+            rows.append(self._zero_row)
+        return rows, starts
 
     def score(
         self,
@@ -143,28 +184,16 @@ class QueryScorer:
         k = len(pairs)
         if k == 0:
             return np.zeros(0, dtype=np.float32)
-        known, vertex = self._vertex_row, self._vertex
-        left_rows = [known[left] if left in known else vertex(left) for left, _ in pairs]
-        right_rows = [known[right] if right in known else vertex(right) for _, right in pairs]
-        lefts = np.fromiter((p[0] for p in pairs), dtype=np.int64, count=k)
-        rights = np.fromiter((p[1] for p in pairs), dtype=np.int64, count=k)
-        x = np.zeros((k, self._w_sparse.shape[0]), dtype=np.float32)
-        row, rank, edge = cond_slots(self.enc, lefts, rights, self.n_slots)
-        x[row, rank * self._n_edges + edge] = 1.0
-        # The index block (for a base right input) and the physical one-hot: their ones, set in one assignment.
-        columns = self._index_column
-        one_rows = [j for j, (_, right) in enumerate(pairs) if right in columns]
-        one_columns = [columns[pairs[j][1]] for j in one_rows]
-        if self._physical_at >= 0 and physical is not None:
-            one_rows += range(k)
-            one_columns += [self._physical_at + label for label in physical]
-        if one_rows:
-            x[one_rows, one_columns] = 1.0
-        if self._cardinality_at >= 0 and cardinalities is not None:
-            x[:, self._cardinality_at : self._cardinality_at + len(CARDINALITY_FEATURES)] = cardinality_values(
-                cardinalities, k
-            )
+        known = self._vertex_row
+        new = [mask for mask in dict.fromkeys(mask for pair in pairs for mask in pair) if mask not in known]
+        if new:
+            self._add_vertices(new)
+        left_rows = [known[left] for left, _ in pairs]
+        right_rows = [known[right] for _, right in pairs]
+        rows, starts = self._sparse_rows(pairs, physical)
         first = self._left_h[left_rows] + self._right_h[right_rows]
         first += self._base
-        first += x @ self._w_sparse
+        first += np.add.reduceat(self._w_sparse[rows], starts)
+        if self._w_cardinality is not None and cardinalities is not None:
+            first += cardinality_values(cardinalities, k).astype(np.float32) @ self._w_cardinality
         return self.mlp.rest(first)
