@@ -36,7 +36,7 @@ class TrainConfig:
     # Plan-time settings, stored with the model (`LearnedPlanner` reads them; training does not):
     beam_width: int = 2  # partial plans kept per depth (1 = greedy)
     dp_threshold: int = 11  # queries of fewer relations are planned by DPccp (0 = never)
-    dp_finish: int = 7  # DPccp finishes each candidate once this many vertices remain (1 = no finish)
+    dp_finish: int = 6  # DPccp finishes each candidate once this many vertices remain (1 = no finish)
 
     def __post_init__(self) -> None:
         if self.completion not in ("left_deep", "zigzag"):
