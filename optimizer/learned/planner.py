@@ -77,7 +77,7 @@ class LearnedPlanner:
     one descends on Q until ``dp_finish`` vertices remain, and DPccp over those vertices (each a fixed
     sub-plan) finishes every candidate exactly (1: no finish): the network makes the many early choices
     an exhaustive search cannot afford, the DP the last ones, which it can. The two differ because a
-    finish runs once per candidate (the greedy plan and every beam) and its cost doubles with each vertex.
+    finish runs once per candidate (the greedy plan and every beam) and its cost about doubles per vertex.
 
     ``beam_width`` > 1 keeps that many partial plans per depth and returns the cheapest finished one, or
     the finished greedy plan when that is cheaper, under the model's cost model.
@@ -123,7 +123,7 @@ class LearnedPlanner:
                 scores = scorer.score(new, *block_inputs(featurizer, ctx, model, new))
                 q_of.update(zip(new, (self._sign * scores).tolist(), strict=True))
 
-        rest = self.dp_finish  # vertices left to the DP
+        rest = self.dp_finish  # vertices left to the DP finish
         leaves = tuple(1 << i for i in range(graph.n))
         start = _Beam(leaves, {v: Leaf(i) for i, v in enumerate(leaves)}, legal_pairs(graph, leaves), 0.0)
         greedy, costed = start, self.beam_width > 1
@@ -135,7 +135,7 @@ class LearnedPlanner:
             greedy = greedy.child(graph, left, right, model.join(ctx, left, right) if costed else 0.0)
         tables: dict[tuple[int, ...], dict[int, tuple[float, int, int]]] = {}
         best = greedy = self._finish(ctx, greedy, tables)
-        if costed and graph.n > 2:
+        if costed and graph.n > max(rest, 2):  # a beam has choices to make
             scale = (greedy.cost - before_last) / _exp(last_q)
             beams = [self._finish(ctx, beam, tables) for beam in self._beam(ctx, start, score, q_of, scale, rest)]
             best = min([*beams, greedy], key=_cost)
@@ -174,8 +174,7 @@ class LearnedPlanner:
         V(G_0) from the greedy pass: what its last learned step actually cost to go (that join plus the exact
         DP finish) over exp(Q) of that step. That cost-to-go is optimal from there on, as Q's target is; the
         first step's (the whole greedy plan) also carries every later greedy mistake, and an overstated
-        V(G_0) lets the predicted cost-to-go swamp the exact cost so far (29c of JOB: 1.6x DPccp vs 1.03x
-        with beam width 2 under CM1).
+        V(G_0) lets the predicted cost-to-go swamp the exact cost so far (docs/rl.md has a measured case).
         Two children that reach the same set of vertices have the same future: only the first ranked is kept.
         """
         graph, model = ctx.graph, self.model.cost_model
