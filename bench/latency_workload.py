@@ -20,7 +20,9 @@ plus TPC-H at ``--tpch-sf`` for the ``tpch`` part. Parts (``--parts``, all by de
     .venv/bin/python -m bench.latency_workload --pg-dsn postgresql://postgres@127.0.0.1:5432/postgres
     .venv/bin/python -m bench.latency_workload --parts oracle,cv --workloads job   # one workload, two parts
 
-Writes docs/results/latency-workload.{md,csv,png}, stamped with the commit and the load.
+Each part's measurements are kept in ``--cache-dir`` with their stamp (commit, load, command), and the report
+is written from every part measured so far (``--parts ''`` writes it without measuring):
+docs/results/latency-workload.{md,csv,png}.
 """
 
 from __future__ import annotations
@@ -80,7 +82,41 @@ class Results:
     cv: dict[str, list[dict[str, Any]]] = field(default_factory=dict)  # per held-out query
     learning: dict[str, list[dict[str, Any]]] = field(default_factory=dict)  # per fold: what learning cost
     guard: dict[str, list[dict[str, Any]]] = field(default_factory=dict)  # per pass and query
+    guard_learning: dict[str, dict[str, Any]] = field(default_factory=dict)  # the split-none model's cost
     planning: list[dict[str, Any]] = field(default_factory=list)
+    stamps: dict[str, str] = field(default_factory=dict)  # part -> which code, load and command measured it
+
+
+def _part_path(cache_dir: Path, part: str) -> Path:
+    return cache_dir / f"part-{part}.json"
+
+
+def save_part(cache_dir: Path, part: str, data: Any, command: list[str]) -> str:
+    """Keep one part's measurements (e.g. "job-cv") with their stamp, so the report can be written from every part
+    measured so far; each part is measured in one run, its comparisons side by side."""
+    stamped = f"{stamp()}; `python -m bench.latency_workload {' '.join(command)}`"
+    _part_path(cache_dir, part).write_text(json.dumps({"stamp": stamped, "data": data}))
+    return stamped
+
+
+def load_parts(cache_dir: Path) -> Results:
+    """Every part measured so far (the report's sources)."""
+    results = Results()
+    for path in sorted(cache_dir.glob("part-*.json")):
+        part = path.stem.removeprefix("part-")
+        saved = json.loads(path.read_text())
+        workload, _, kind = part.rpartition("-")
+        data = saved["data"]
+        results.stamps[part] = saved["stamp"]
+        if kind == "oracle":
+            results.oracle[workload] = [OracleResult(**r) for r in data]
+        elif kind == "cv":
+            results.cv[workload], results.learning[workload] = data["rows"], data["learning"]
+        elif kind == "guard":
+            results.guard[workload], results.guard_learning[workload] = data["rows"], data["learning"]
+        elif kind == "planning":
+            results.planning = data
+    return results
 
 
 # ---------------------------------------------------------------- databases
@@ -310,7 +346,7 @@ def _replay_summary(name: str, rows: list[dict]) -> dict[str, Any]:
     }  # fmt: skip
 
 
-def write_report(results: Results, args: argparse.Namespace, learning_extra: dict[str, dict], out: Path) -> None:
+def write_report(results: Results, args: argparse.Namespace, out: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -326,9 +362,10 @@ def write_report(results: Results, args: argparse.Namespace, learning_extra: dic
             w.writerows([name, "cv", r["query"], r["fold"], r["native_s"], r["served_s"], r["arm"]] for r in held)
         for name, replayed in results.guard.items():
             w.writerows([name, "guard", r["query"], r["pass"], r["native_s"], r["proxied_s"], ""] for r in replayed)
-    lines = [f"# The learned optimizer by measured latency ({stamp()})", "",
-             f"Command: `python -m bench.latency_workload {' '.join(args.argv)}`. PostgreSQL "
-             f"{_pg_version(args.pg_dsn)}; medians of {args.repeats} interleaved runs.", ""]  # fmt: skip
+    lines = [f"# The learned optimizer by measured latency (written {stamp()})", "",
+             f"PostgreSQL {_pg_version(args.pg_dsn)}, 2 cores. Each part below was measured in one run, its "
+             "comparisons side by side (medians of interleaved runs); the parts were measured as listed:", ""]
+    lines += [f"- {part}: {how}" for part, how in sorted(results.stamps.items())] + [""]  # fmt: skip
     cv_summaries = [_cv_summary(n, results.cv[n], results.oracle[n]) for n in results.cv if n in results.oracle]
     if results.oracle:
         lines += ["## The oracle: how much there is to find", "", "| workload | queries | native s | oracle s | "
@@ -352,15 +389,16 @@ def write_report(results: Results, args: argparse.Namespace, learning_extra: dic
                 f"| {s['over_1_2']} |"
             )
         lines.append("")
-    if results.learning or learning_extra:
+    if results.learning or results.guard_learning:
         lines += ["## What learning cost", "", "| workload | fold | training queries | executions | wall s |",
                   "|---|---|---:|---:|---:|"]  # fmt: skip
         for name, folds in results.learning.items():
             for f in folds:
                 lines.append(f"| {name} | {f['fold']} | {f['train_queries']} | {f['executions']} | "
                              f"{f['learning_wall_s']:.0f} |")  # fmt: skip
-        for name, extra in learning_extra.items():
-            lines.append(f"| {name} | all | | {extra['executions']} | {extra['learning_wall_s']:.0f} |")
+        for name, extra in results.guard_learning.items():
+            lines.append(f"| {name} (the guard's model) | none | | {extra['executions']} | "
+                         f"{extra['learning_wall_s']:.0f} |")  # fmt: skip
         lines += ["", "Executions repeated across folds were measured once (a shared `RunCache`), so later folds "
                   "cost less than the first.", ""]  # fmt: skip
     replays = [_replay_summary(n, rows) for n, rows in results.guard.items()]
@@ -411,7 +449,7 @@ def _pg_version(dsn: str) -> str:
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--pg-dsn", default="postgresql://postgres@127.0.0.1:5432/postgres", help="server to use")
-    parser.add_argument("--parts", default=",".join(PARTS))
+    parser.add_argument("--parts", default=",".join(PARTS), help="'' writes the report from the parts measured so far")
     parser.add_argument("--workloads", default="job,generated")
     parser.add_argument("--job-sf", type=float, default=0.1)
     parser.add_argument("--gen-seed", type=int, default=2)
@@ -430,26 +468,28 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     args.argv = list(argv) if argv is not None else __import__("sys").argv[1:]
-    parts = set(args.parts.split(","))
+    parts = set(args.parts.split(",")) if args.parts else set()
     args.cache_dir.mkdir(parents=True, exist_ok=True)
-    results, extra = Results(), {}
-    for name in args.workloads.split(","):
+    for name in args.workloads.split(",") if parts - {"tpch"} else []:
         b = job_bench(args.pg_dsn, args.job_sf, args.data_dir) if name == "job" else generated_bench(
             args.pg_dsn, args.gen_seed, args.gen_scale
         )  # fmt: skip
         cache_path = args.cache_dir / f"runs-{b.name}.json"
         cache = RunCache.load(cache_path)
         if "cv" in parts:
-            results.cv[name], results.learning[name] = run_cv(b, args, cache, cache_path)
+            rows, learning = run_cv(b, args, cache, cache_path)
+            save_part(args.cache_dir, f"{name}-cv", {"rows": rows, "learning": learning}, args.argv)
         if "oracle" in parts:
-            results.oracle[name] = run_oracle(b, args)
+            save_part(args.cache_dir, f"{name}-oracle", [asdict(r) for r in run_oracle(b, args)], args.argv)
         if "guard" in parts:
-            results.guard[name], extra[f"{name} (split none)"] = run_guard(b, args, cache, cache_path)
-            if "planning" in parts and name == "job":
-                results.planning = run_planning(b, args.cache_dir / f"model-{b.name}")
+            rows, guard_learning = run_guard(b, args, cache, cache_path)
+            save_part(args.cache_dir, f"{name}-guard", {"rows": rows, "learning": guard_learning}, args.argv)
+        if "planning" in parts and name == "job":
+            save_part(args.cache_dir, "job-planning", run_planning(b, args.cache_dir / f"model-{b.name}"), args.argv)
     if "tpch" in parts:
-        results.guard["tpch"], extra["tpch"] = run_tpch(args, args.cache_dir / "runs-tpch.json")
-    write_report(results, args, extra, args.out)
+        rows, tpch_learning = run_tpch(args, args.cache_dir / "runs-tpch.json")
+        save_part(args.cache_dir, "tpch-guard", {"rows": rows, "learning": tpch_learning}, args.argv)
+    write_report(load_parts(args.cache_dir), args, args.out)
     table = Table("file")
     for f in ("latency-workload.md", "latency-workload.csv", "latency-workload.png"):
         table.add_row(str(args.out / f))
