@@ -53,7 +53,8 @@ from optimizer.enumerators import enumerate_plan
 from optimizer.latency import LatencyConfig, LatencyQuery, RunCache
 from optimizer.learned import LearnedPlanner, TrainConfig
 from optimizer.trained import TrainedModel
-from optimizer.training.pipeline import TrainingRequest, prepare, train_model
+from optimizer.training.pipeline import prepare, train_model
+from optimizer.training.request import TrainingRequest
 from optimizer.training.workload import Workload
 from server.active_model import DirectoryModel
 from server.commands.learn import BarProgress

@@ -14,7 +14,8 @@ import pytest
 from connectors.duckdb import DuckDBConnector
 from connectors.settings import REPO_ROOT
 from optimizer.learned import TrainConfig
-from optimizer.training.pipeline import RequestError, ThrottledProgress, TrainingRequest, TrainingStopped, train_model
+from optimizer.training.pipeline import train_model
+from optimizer.training.request import RequestError, ThrottledProgress, TrainingRequest, TrainingStopped
 from server.api.schemas.models import TrainRequest
 from server.jobs.training_job import training_request
 from server.workloads.resolve import UnknownWorkloadError, resolve_workload, tpch_workload

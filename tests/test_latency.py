@@ -31,7 +31,8 @@ from optimizer.latency import (
     walk,
 )
 from optimizer.learned import LearnedModel, LearnedPlanner, QuerySamples, StepSample, TrainConfig, sample_workload
-from optimizer.training.pipeline import ThrottledProgress, TrainingRequest, prepare, train_model
+from optimizer.training.pipeline import prepare, train_model
+from optimizer.training.request import ThrottledProgress, TrainingRequest
 from server.workloads.resolve import tpch_workload
 from tests.workload_fixtures import TPCH_SF
 
@@ -69,7 +70,7 @@ def test_walks_replay_the_planner_and_any_plan(workload: Workload) -> None:
 
     The greedy planner here is the Q-network's descent alone (no DP finish), which is what a walk follows.
     """
-    greedy = LearnedPlanner(workload.model, beam_width=1, dp_threshold=0)
+    greedy = LearnedPlanner(workload.model, beam_width=1, dp_threshold=0, dp_finish=1)
     planner = LearnedPlanner(workload.model)
     rng = np.random.default_rng(0)
     for query in workload.train:

@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
-from typing import Any, Literal, Protocol
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -36,12 +36,11 @@ from optimizer.correction import CorrectedEstimator, SelectivityCorrection, fit_
 from optimizer.cost_models import get_cost_model
 from optimizer.featurize import Schema
 from optimizer.graph import QueryGraph
-from optimizer.latency import LatencyConfig, LatencyQuery, RunCache, compare, fine_tune, latency_metrics
+from optimizer.latency import LatencyQuery, RunCache, compare, fine_tune, latency_metrics
 from optimizer.learned import (
     LearnedModel,
     LearnedPlanner,
     QuerySamples,
-    TrainConfig,
     featurizer_for,
     fit,
     geometric_mean,
@@ -52,93 +51,10 @@ from optimizer.learned import (
 )
 from optimizer.trained import TrainedModel
 from optimizer.training.execution import ServedLatency, compare_served, measure_arms, observe_cardinalities
-from optimizer.training.workload import SPLITS, Split, SplitError, Workload, split_workload
+from optimizer.training.request import MissingTablesError, Progress, RequestError, TrainingRequest, TrainingStopped
+from optimizer.training.workload import Split, SplitError, Workload, split_workload
 
-Objective = Literal["cost", "latency"]
 MIN_ARM_TIMEOUT_S = 0.05  # an arm of a query that takes microseconds still gets this long
-
-
-class RequestError(ValueError):
-    """A training option is invalid; ``option`` names it (the CLI's flag without dashes, the API's field)."""
-
-    def __init__(self, option: str, message: str) -> None:
-        super().__init__(message)
-        self.option = option
-
-
-class MissingTablesError(ValueError):
-    """No query of the workload can be planned on this database: its tables are missing or named differently."""
-
-
-class TrainingStopped(Exception):
-    """The stop predicate said stop; raised between steps, nothing is saved."""
-
-
-@dataclass(frozen=True)
-class TrainingRequest:
-    """Everything `train_model` needs besides the database and the workload; CLI flags and API body map onto it."""
-
-    workload: str = "job"  # the workload's name, for the record (the caller resolves it to a `Workload`)
-    cost_model: str = "cm1"  # what the planner minimises, or (objective latency) what it is pre-trained on
-    objective: Objective = "cost"
-    split: str = "random"
-    fold: int = 0
-    train_queries: int | None = None
-    cardinality_features: bool = True
-    train: TrainConfig = field(default_factory=TrainConfig)
-    latency: LatencyConfig = field(default_factory=LatencyConfig)
-    latency_queries: int | None = None  # objective latency: execute plans of only the first N training queries
-
-    def __post_init__(self) -> None:
-        if self.split not in SPLITS:
-            raise RequestError("split", f"split must be one of {', '.join(SPLITS)}, got {self.split!r}")
-        if self.objective not in ("cost", "latency"):
-            raise RequestError("objective", f"objective must be 'cost' or 'latency', got {self.objective!r}")
-        if self.fold < 0:
-            raise RequestError("fold", f"fold must be >= 0, got {self.fold}")
-        try:
-            get_cost_model(self.cost_model)
-        except ValueError as exc:
-            raise RequestError("cost-model", str(exc)) from None
-
-    def to_dict(self) -> dict[str, Any]:
-        data = asdict(self)
-        data["train"] = self.train.to_dict()
-        return data
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> TrainingRequest:
-        train = dict(data["train"])
-        train["hidden"] = tuple(train["hidden"])
-        return cls(**{**data, "train": TrainConfig(**train), "latency": LatencyConfig(**data["latency"])})
-
-
-class Progress(Protocol):
-    """Where `train_model` reports: a phase with the number of steps it has, then one call per step."""
-
-    def phase(self, name: str, total: int) -> None: ...
-
-    def advance(self) -> None: ...
-
-
-class ThrottledProgress:
-    """A `Progress` that emits (kind, data) records: each phase start, then at most one "progress" per interval."""
-
-    def __init__(self, emit: Callable[[str, dict[str, Any]], None], interval_s: float = 1.0) -> None:
-        self.emit = emit
-        self.interval_s = interval_s
-        self.name, self.total, self.done, self._last = "", 0, 0, 0.0
-
-    def phase(self, name: str, total: int) -> None:
-        self.name, self.total, self.done, self._last = name, total, 0, time.monotonic()
-        self.emit("phase", {"phase": name, "total": total})
-
-    def advance(self) -> None:
-        self.done += 1
-        now = time.monotonic()
-        if self.done == self.total or now - self._last >= self.interval_s:
-            self._last = now
-            self.emit("progress", {"phase": self.name, "done": self.done, "total": self.total})
 
 
 @dataclass(frozen=True)
@@ -234,13 +150,14 @@ def train_model(
     executed = train_names[: request.latency_queries] if request.latency_queries else train_names
     budget = request.latency.time_budget_s
     deadline = time.monotonic() + budget if budget is not None else None
+    run = _Executing(connector, columns_of, request, prepared, executed, contexts, progress, tick, cache, deadline)
     correction: SelectivityCorrection | None = None
     metrics: dict[str, Any] = {}
     if latency and request.latency.correct_cardinalities:
-        correction, metrics = _correct(connector, prepared, executed, contexts, estimator, request, progress, tick,
-                                       cache, deadline)  # fmt: skip
+        correction, metrics = _correct(run, estimator)
         if correction.factors:
             contexts = _contexts(used, prepared.graphs, CorrectedEstimator(estimator, correction), progress, tick)
+            run.contexts = contexts
     progress.phase(f"sample(G, ε={config.epsilon})", len(train_names))
     train_contexts = {n: contexts[n] for n in train_names}
     samples = sample_workload(
@@ -254,16 +171,10 @@ def train_model(
         learned, samples = refine(learned, samples, train_contexts, tick, tick)
     trained = TrainedModel(learned, correction)
     if latency:
-        trained.learned, tuned_metrics = _fine_tune_on_latency(
-            connector, columns_of, request, prepared, executed, contexts, learned, samples, progress, tick, cache,
-            deadline,
-        )
+        trained.learned, tuned_metrics = _fine_tune_on_latency(run, learned, samples)
         metrics.update(tuned_metrics)
         if request.latency.arms and connector.dialect == "postgres":
-            trained.arms, trained.heldout, arm_metrics = _train_arms(
-                connector, columns_of, request, prepared, executed, contexts, trained.learned, progress, tick, cache,
-                deadline,
-            )
+            trained.arms, trained.heldout, arm_metrics = _train_arms(run, trained.learned)
             metrics.update(arm_metrics)
     if latency:  # what learning cost: every statement it ran (held-out measurements aside), and the wall time
         metrics["learning_executions"] = sum(
@@ -293,22 +204,32 @@ def train_model(
     return trained
 
 
-def _latency_queries(
-    prepared: PreparedWorkload, names: list[str], contexts: dict[str, PlanningContext]
-) -> list[LatencyQuery]:
-    queries, dialect = prepared.workload.queries, prepared.workload.dialect
-    return [LatencyQuery(n, queries[n], dialect, contexts[n]) for n in names]
+@dataclass
+class _Executing:
+    """What the phases that run queries share: the engine and its catalog, the request, which training queries
+    run, their planning contexts (corrected once the correction is fitted), progress, the cache and the deadline."""
+
+    connector: Connector
+    columns_of: Callable[[str], Any]
+    request: TrainingRequest
+    prepared: PreparedWorkload
+    executed: list[str]
+    contexts: dict[str, PlanningContext]
+    progress: Progress
+    tick: Callable[..., None]
+    cache: RunCache | None
+    deadline: float | None
+
+    def queries(self, names: list[str]) -> list[LatencyQuery]:
+        queries, dialect = self.prepared.workload.queries, self.prepared.workload.dialect
+        return [LatencyQuery(n, queries[n], dialect, self.contexts[n]) for n in names]
 
 
-def _correct(
-    connector: Connector, prepared: PreparedWorkload, executed: list[str], contexts: dict[str, PlanningContext],
-    estimator: Estimator, request: TrainingRequest, progress: Progress, tick: Callable[..., None],
-    cache: RunCache | None, deadline: float | None,
-) -> tuple[SelectivityCorrection, dict[str, Any]]:  # fmt: skip
+def _correct(run: _Executing, estimator: Estimator) -> tuple[SelectivityCorrection, dict[str, Any]]:
     """Observed sub-join sizes of the executed training queries' native plans, and the correction fitted on them."""
-    progress.phase("latency: observe cardinalities (EXPLAIN ANALYZE)", len(executed))
+    run.progress.phase("latency: observe cardinalities (EXPLAIN ANALYZE)", len(run.executed))
     observed, timeouts = observe_cardinalities(
-        connector, _latency_queries(prepared, executed, contexts), request.latency.timeout_s, tick, cache, deadline
+        run.connector, run.queries(run.executed), run.request.latency.timeout_s, run.tick, run.cache, run.deadline
     )
     correction = fit_correction(observed, estimator.name)
     return correction, {
@@ -318,33 +239,25 @@ def _correct(
 
 
 def _fine_tune_on_latency(
-    connector: Connector,
-    columns_of: Callable[[str], Any],
-    request: TrainingRequest,
-    prepared: PreparedWorkload,
-    executed_names: list[str],
-    contexts: dict[str, PlanningContext],
-    pretrained: LearnedModel,
-    samples: dict[str, QuerySamples],
-    progress: Progress,
-    tick: Callable[..., None],
-    cache: RunCache | None,
-    deadline: float | None,
+    run: _Executing, pretrained: LearnedModel, samples: dict[str, QuerySamples]
 ) -> tuple[LearnedModel, dict[str, Any]]:
     """Fine-tune ``pretrained`` on executions of the training queries; measure both models on the held-out ones.
 
-    ``columns_of`` is the catalog `train_model` already read, so rendering plans asks the database nothing again.
+    Rendering plans reads the catalog `train_model` already read, so it asks the database nothing again.
     """
-    config = request.latency
-    executed = _latency_queries(prepared, executed_names, contexts)
+    config, progress, tick = run.request.latency, run.progress, run.tick
+    connector, columns_of = run.connector, run.columns_of
+    executed = run.queries(run.executed)
     # Executions (an upper bound: a plan two walks share runs once) and gradient steps share one bar.
     steps = (
         len(executed) * (config.plans_per_query + 1) * config.repeats * config.rounds + config.updates * config.rounds
     )
     progress.phase("latency: execute plans and fine-tune", steps)
-    tuned, stats = fine_tune(pretrained, executed, samples, connector, columns_of, config, tick, tick, cache, deadline)
+    tuned, stats = fine_tune(
+        pretrained, executed, samples, connector, columns_of, config, tick, tick, run.cache, run.deadline
+    )
     metrics: dict[str, Any] = {}
-    held_out = _latency_queries(prepared, prepared.test, contexts)
+    held_out = run.queries(run.prepared.test)
     if config.compare_orders and held_out:
         progress.phase("latency: held-out executions", len(held_out))
         began = time.monotonic()
@@ -364,29 +277,18 @@ def _fine_tune_on_latency(
     return tuned, metrics
 
 
-def _train_arms(
-    connector: Connector,
-    columns_of: Callable[[str], Any],
-    request: TrainingRequest,
-    prepared: PreparedWorkload,
-    executed_names: list[str],
-    contexts: dict[str, PlanningContext],
-    tuned: LearnedModel,
-    progress: Progress,
-    tick: Callable[..., None],
-    cache: RunCache | None,
-    deadline: float | None,
-) -> tuple[ArmModel | None, list[ServedLatency], dict[str, Any]]:
+def _train_arms(run: _Executing, tuned: LearnedModel) -> tuple[ArmModel | None, list[ServedLatency], dict[str, Any]]:
     """Measure every arm of the training queries, fit the arm model, and measure its choices on the held-out ones."""
-    config = request.latency
+    config, progress, tick = run.request.latency, run.progress, run.tick
+    connector, columns_of = run.connector, run.columns_of
     planner = LearnedPlanner(tuned)
-    executed = _latency_queries(prepared, executed_names, contexts)
+    executed = run.queries(run.executed)
     n_arms = len(arms(connector.dialect))
     progress.phase("latency: run every hint-set arm", len(executed) * n_arms)
     samples, runs = measure_arms(
         connector, executed, planner, columns_of, repeats=config.repeats, timeout_s=config.timeout_s,
-        timeout_factor=config.arm_timeout_factor, min_timeout_s=MIN_ARM_TIMEOUT_S, tick=tick, cache=cache,
-        deadline=deadline,
+        timeout_factor=config.arm_timeout_factor, min_timeout_s=MIN_ARM_TIMEOUT_S, tick=tick, cache=run.cache,
+        deadline=run.deadline,
     )  # fmt: skip
     metrics: dict[str, Any] = {
         "arm_samples": len(samples), "arm_train_executions": len(runs),
@@ -396,7 +298,7 @@ def _train_arms(
         return None, [], metrics
     arm_model = fit_arms(samples, seed=config.seed)
     metrics["arm_fit_rmse"] = arm_model.rmse
-    held_out = _latency_queries(prepared, prepared.test, contexts)
+    held_out = run.queries(run.prepared.test)
     served: list[ServedLatency] = []
     if held_out:
         progress.phase("latency: held-out arm choices", len(held_out))

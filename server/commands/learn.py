@@ -29,7 +29,8 @@ from optimizer.learned import TrainConfig
 from optimizer.model_store import load_served
 from optimizer.plan import Plan, render
 from optimizer.rewrite import apply_plans, find_blocks
-from optimizer.training.pipeline import MissingTablesError, RequestError, TrainingRequest, train_model
+from optimizer.training.pipeline import train_model
+from optimizer.training.request import MissingTablesError, RequestError, TrainingRequest
 from optimizer.training.workload import Workload
 from rl import ModelLoadError
 from server.active_model import directory_choice

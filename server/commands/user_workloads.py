@@ -7,6 +7,8 @@ refuses a database whose tables changed shape.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
@@ -47,6 +49,19 @@ def open_store(settings: Settings) -> WorkloadStore:
     return WorkloadStore(jobs_dsn(settings))
 
 
+@contextmanager
+def _store(settings: Settings) -> Iterator[WorkloadStore]:
+    """The workload store for one command; an unreachable job database is the command's error (exit 2)."""
+    try:
+        store = open_store(settings)
+    except ConnectorError as exc:
+        raise cli_error(console, exc) from None
+    try:
+        yield store
+    finally:
+        store.close()
+
+
 def _data(settings: Settings) -> Connector:
     require_duckdb_file(settings)
     return connect(settings)
@@ -75,14 +90,11 @@ def import_workload(
     try:
         read = read_queries(queries, conn.dialect, encoding=encoding)
         check = check_queries(read, conn)
-        store = open_store(settings)
-        try:
+        with _store(settings) as store:
             record = store.import_workload(
                 name, read, dialect=conn.dialect, database=database_label(conn),
                 schema_fingerprint=schema_fingerprint(conn), replace=replace,
             )  # fmt: skip
-        finally:
-            store.close()
     except (WorkloadFileError, WorkloadExistsError, ConnectorError) as exc:
         raise cli_error(console, exc) from None
     finally:
@@ -97,15 +109,8 @@ def import_workload(
 
 def list_workloads(dsn: Dsn = None, jobs_dsn_opt: JobsDsn = None) -> None:
     """The stored workloads, imported and captured."""
-    settings = _settings(None, None, dsn, jobs_dsn_opt)
-    try:
-        store = open_store(settings)
-        try:
-            records = store.list_workloads()
-        finally:
-            store.close()
-    except ConnectorError as exc:
-        raise cli_error(console, exc) from None
+    with _store(_settings(None, None, dsn, jobs_dsn_opt)) as store:
+        records = store.list_workloads()
     table = Table("name", "source", "queries", "templates", "dialect", "database", "schema", "updated")
     for r in records:
         table.add_row(
@@ -123,17 +128,10 @@ def show_workload(
     """A workload's queries, and per template what the serving guard measured: native against the chosen arm."""
     from server.proxy.guard import template_report
 
-    settings = _settings(None, None, dsn, jobs_dsn_opt)
-    try:
-        store = open_store(settings)
-        try:
-            record = store.get(name)
-            queries = store.queries(name) if record else []
-            arms = store.load_arms(record.database) if record else []
-        finally:
-            store.close()
-    except ConnectorError as exc:
-        raise cli_error(console, exc) from None
+    with _store(_settings(None, None, dsn, jobs_dsn_opt)) as store:
+        record = store.get(name)
+        queries = store.queries(name) if record else []
+        arms = store.load_arms(record.database) if record else []
     if record is None:
         raise cli_error(console, f"no workload {name!r} (see `rlqopt workload list`)")
     out.print(
@@ -159,15 +157,8 @@ def delete_workload(
     jobs_dsn_opt: JobsDsn = None,
 ) -> None:
     """Delete a stored workload and its queries (models trained on it stay)."""
-    settings = _settings(None, None, dsn, jobs_dsn_opt)
-    try:
-        store = open_store(settings)
-        try:
-            gone = store.delete(name)
-        finally:
-            store.close()
-    except ConnectorError as exc:
-        raise cli_error(console, exc) from None
+    with _store(_settings(None, None, dsn, jobs_dsn_opt)) as store:
+        gone = store.delete(name)
     if not gone:
         raise cli_error(console, f"no workload {name!r}")
     out.print(f"deleted workload {name!r}")

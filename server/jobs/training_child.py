@@ -53,7 +53,8 @@ def main() -> int:
     spec = json.loads(sys.stdin.read())
     exit_with_parent(int(spec["parent_pid"]))
     # Heavy imports after the parent check: torch takes seconds to load.
-    from optimizer.training.pipeline import ThrottledProgress, TrainingRequest, train_model
+    from optimizer.training.pipeline import train_model
+    from optimizer.training.request import ThrottledProgress, TrainingRequest
     from optimizer.training.workload import Workload
 
     request = TrainingRequest.from_dict(spec["request"])

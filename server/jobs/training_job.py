@@ -28,7 +28,8 @@ from connectors.base import Connector, ConnectorError
 from connectors.settings import REPO_ROOT, Settings
 from optimizer.latency import LatencyConfig
 from optimizer.learned import TrainConfig
-from optimizer.training.pipeline import ThrottledProgress, TrainingRequest, TrainingStopped, train_model
+from optimizer.training.pipeline import train_model
+from optimizer.training.request import ThrottledProgress, TrainingRequest, TrainingStopped
 from optimizer.training.workload import Workload
 from server.jobs.store import Job, JobStore, jobs_dsn
 from server.jobs.worker import JobContext, JobFailed, JobInterrupted
