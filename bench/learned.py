@@ -53,10 +53,9 @@ from optimizer.learned import (
     QuerySamples,
     TrainConfig,
     featurizer_for,
-    fit,
+    fit_and_refine,
     geometric_mean,
     query_graph,
-    refine,
     sample_workload,
 )
 from workloads.job.queries import load_queries
@@ -114,9 +113,8 @@ def exhaustive_costs(bench: Bench, model: CostModel) -> dict[str, dict[str, floa
 def train_model(
     bench: Bench, model: CostModel, samples: dict[str, QuerySamples], train: Sequence[str], config: TrainConfig
 ) -> LearnedModel:
-    """fit on the training queries' samples, then the configured refinement rounds on those queries."""
-    learned = fit([samples[n] for n in train], bench.featurizer, model, config)
-    learned, _ = refine(learned, {n: samples[n] for n in train}, {n: bench.contexts[n] for n in train})
+    """The server's pre-training (`fit_and_refine`) on the training queries' samples."""
+    learned, _ = fit_and_refine(samples, {n: bench.contexts[n] for n in train}, bench.featurizer, model, config)
     return learned
 
 

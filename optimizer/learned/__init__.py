@@ -23,7 +23,7 @@ from optimizer.learned.sampling import (
     sample_workload,
 )
 from optimizer.learned.states import CompletionShape, LinearCompletion, Pair, contract, legal_pairs
-from optimizer.learned.train import fit, policy_guide, refine
+from optimizer.learned.train import fit, fit_and_refine, policy_guide, refine, training_steps
 
 __all__ = [
     "CompletionShape",
@@ -42,6 +42,7 @@ __all__ = [
     "featurizer_config",
     "featurizer_for",
     "fit",
+    "fit_and_refine",
     "geometric_mean",
     "legal_pairs",
     "physical_labels",
@@ -52,4 +53,5 @@ __all__ = [
     "relative_costs",
     "sample",
     "sample_workload",
+    "training_steps",
 ]

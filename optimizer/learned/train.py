@@ -97,3 +97,25 @@ def refine(
         )  # fmt: skip
         learned.metrics["refine_rounds"] = round_ + 1
     return learned, samples
+
+
+def fit_and_refine(
+    samples: dict[str, QuerySamples],
+    contexts: dict[str, PlanningContext],
+    featurizer: Featurizer,
+    cost_model: CostModel,
+    config: TrainConfig,
+    on_step: Callable[..., None] | None = None,
+) -> tuple[LearnedModel, dict[str, QuerySamples]]:
+    """Cost-model training on the queries of ``contexts``: `fit` on their samples, then `refine`.
+
+    The one pre-training both the server's pipeline and the benchmarks run, so a benchmark measures the
+    model a user gets. ``on_step`` is called per update and per refined query (`training_steps` of them).
+    """
+    learned = fit([samples[n] for n in contexts], featurizer, cost_model, config, on_step)
+    return refine(learned, samples, contexts, on_step, on_step)
+
+
+def training_steps(config: TrainConfig, queries: int) -> int:
+    """How many times `fit_and_refine` calls ``on_step`` on ``queries`` queries (a progress bar's total)."""
+    return config.updates + (queries + config.updates // 2) * config.refine_rounds

@@ -42,12 +42,12 @@ from optimizer.learned import (
     LearnedPlanner,
     QuerySamples,
     featurizer_for,
-    fit,
+    fit_and_refine,
     geometric_mean,
     query_graph,
-    refine,
     relative_costs,
     sample_workload,
+    training_steps,
 )
 from optimizer.trained import TrainedModel
 from optimizer.training.execution import ServedLatency, compare_served, measure_arms, observe_cardinalities
@@ -164,11 +164,8 @@ def train_model(
         train_contexts, model, featurizer, config.epsilon, config.episodes, config.seed, tick,
         completion=config.completion,
     )  # fmt: skip
-    progress.phase("training", config.updates)
-    learned = fit(samples.values(), featurizer, model, config, tick)
-    if config.refine_rounds:
-        progress.phase("refine", (len(train_names) + config.updates // 2) * config.refine_rounds)
-        learned, samples = refine(learned, samples, train_contexts, tick, tick)
+    progress.phase("training", training_steps(config, len(train_names)))
+    learned, samples = fit_and_refine(samples, train_contexts, featurizer, model, config, tick)
     trained = TrainedModel(learned, correction)
     if latency:
         trained.learned, tuned_metrics = _fine_tune_on_latency(run, learned, samples)
