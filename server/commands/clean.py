@@ -2,7 +2,9 @@
 
 A CSV is loaded into an in-memory DuckDB table and cleaned by the same compiled
 SQL as an engine table, then written back out, so every path runs the program
-the user is shown.
+the user is shown. A file that does not parse as one table is refused before
+anything runs (`cleaning.csvfile`), and errors go to stderr so that a script
+reading the report on stdout still sees them.
 """
 
 from __future__ import annotations
@@ -11,19 +13,20 @@ import time
 from pathlib import Path
 from typing import Annotated
 
-import pandas as pd
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.syntax import Syntax
 
 from cleaning import CleaningError, clean_table, load_spec
+from cleaning.csvfile import LoadedCsv, read_csv
 from cleaning.search import SearchProgress
 from connectors import Connector, ConnectorError, Settings, connect, quote_qualified
 from server.commands.engine_options import Backend, Database, Dsn, engine_overrides
 from server.commands.errors import cli_error
 
 console = Console()
+errors = Console(stderr=True)
 
 
 def clean(
@@ -32,6 +35,9 @@ def clean(
     csv: Annotated[Path | None, typer.Option(help="Clean this CSV instead of an engine table.")] = None,
     out: Annotated[Path | None, typer.Option(help="Where to write the cleaned CSV (default: <csv>.clean.csv).")] = None,
     text: Annotated[bool, typer.Option(help="Read every CSV column as text (no type inference).")] = False,
+    encoding: Annotated[
+        str, typer.Option(help="The CSV's text encoding, for reading it and writing it back (e.g. latin-1).")
+    ] = "utf-8",
     copy_to: Annotated[str | None, typer.Option(help="Clean a copy of the table made under this name.")] = None,
     dry_run: Annotated[bool, typer.Option(help="Search and compile, but do not change the table.")] = False,
     backend: Backend = None,
@@ -43,15 +49,14 @@ def clean(
     started = time.perf_counter()
     try:
         spec = load_spec(spec_path)
+        loaded: LoadedCsv | None = None
         if csv is not None:
             from connectors.duckdb import DuckDBConnector
 
-            if not csv.is_file():
-                raise ConnectorError(f"CSV file not found: {csv}")
-            frame = pd.read_csv(csv, dtype=str, keep_default_na=False) if text else pd.read_csv(csv)
+            source = read_csv(csv, encoding)
             conn: Connector = DuckDBConnector(":memory:")
             name = table or spec.table or "data"
-            conn.load_df(name, frame)
+            loaded = LoadedCsv.load(conn, name, source, infer_types=not text)
         else:
             name = table or spec.table or ""
             if not name:
@@ -72,13 +77,13 @@ def clean(
                 )
 
             outcome = clean_table(conn, name, spec, apply=not dry_run, on_progress=progress)
-        if csv is not None and not dry_run:
-            target = out or csv.with_suffix(".clean.csv")
-            conn.fetch_df(f"SELECT * FROM {quote_qualified(name)}").to_csv(target, index=False)
+        if loaded is not None and not dry_run:
+            target = out or loaded.source.path.with_suffix(".clean.csv")
+            loaded.write(conn, target)
             console.print(f"cleaned CSV written to {target}")
         conn.close()
     except (CleaningError, ConnectorError) as exc:
-        raise cli_error(console, exc) from None
+        raise cli_error(errors, exc) from None
     console.rule("program")
     console.print(str(outcome.program), markup=False)
     console.rule(f"SQL ({len(outcome.statements)} statements)")
