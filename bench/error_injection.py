@@ -162,8 +162,11 @@ def inject(
     hit: dict[str, set[int]] = {c: set() for c in clean.columns}
     errors: dict[tuple[int, str], str] = {}
 
+    def was(row: int, column: str) -> str:
+        return str(clean.at[row, column])
+
     def put(row: int, column: str, value: str, kind: str) -> None:
-        if value != clean.at[row, column]:
+        if value != was(row, column):
             dirty.at[row, column] = value
             errors[row, column] = kind
             hit[column].add(row)
@@ -175,14 +178,14 @@ def inject(
             continue
         alone = set(np.flatnonzero(clean.groupby(fd.lhs, sort=False)[fd.rhs].transform("size") < 2).tolist())
         for row in _cells(n, mix.rates["fd"], hit[fd.rhs] | alone, rng):  # a group of one shows no violation
-            others = groups[groups != clean.at[row, fd.rhs]]
+            others = groups[groups != was(row, fd.rhs)]
             if len(others):
                 put(row, fd.rhs, str(others.iloc[int(rng.integers(len(others)))]), "fd")
     for column in targets:
         for row in _cells(n, mix.rates.get("typo", 0.0), hit[column], rng):
-            put(row, column, typo(clean.at[row, column], rng), "typo")
+            put(row, column, typo(was(row, column), rng), "typo")
         for row in _cells(n, mix.rates.get("format", 0.0), hit[column], rng):
-            changed = reformat(clean.at[row, column], rng)
+            changed = reformat(was(row, column), rng)
             if changed is not None:
                 put(row, column, changed, "format")
         for row in _cells(n, mix.rates.get("missing", 0.0), hit[column], rng):
@@ -190,10 +193,10 @@ def inject(
     if mix.rates.get("swap") and len(targets) > 1:
         for row in _cells(n, mix.rates["swap"], set(), rng):
             a, b = (str(c) for c in rng.choice(targets, size=2, replace=False))
-            if row in hit[a] or row in hit[b] or clean.at[row, a] == clean.at[row, b]:
+            if row in hit[a] or row in hit[b] or was(row, a) == was(row, b):
                 continue
-            put(row, a, clean.at[row, b], "swap")
-            put(row, b, clean.at[row, a], "swap")
+            put(row, a, was(row, b), "swap")
+            put(row, b, was(row, a), "swap")
     return InjectedTable(clean, dirty, fds, errors)
 
 
