@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from cleaning.expr import And, Cond, Eq, In, Lit, Stat, Value
+from cleaning.expr import And, Cond, Eq, In, Lit, Present, Stat, Value
 from cleaning.program import Program
 from cleaning.transformations import Transformation, UpdateRule, stat_reads
 from connectors import quote_ident, quote_qualified
@@ -38,14 +38,28 @@ def _cond_of(step: Transformation) -> Cond | None:
     return rule.cond if rule is not None else step.delete_cond()
 
 
+def _keeps_present(rule: UpdateRule, column: str) -> bool:
+    """Whether every cell of `column` that `rule` writes held a value before and holds one after."""
+    if not isinstance(rule.value, Lit) or rule.value.value in (None, ""):
+        return False
+    parts = rule.cond.parts if isinstance(rule.cond, And) else (rule.cond,)
+    return any(
+        p.column == column and (isinstance(p, Present) or (isinstance(p, Eq) and p.value not in (None, "")))
+        for p in parts
+        if isinstance(p, Present | Eq)
+    )
+
+
 def _observes(later: Transformation, earlier: Transformation, column: str) -> bool:
     """Whether `later` could see `earlier`'s write to `column`.
 
-    The one case proven not to: `earlier` sets ``column`` from ``a`` to a
-    literal ``w``, and `later` only looks at it through ``column = v`` with
-    ``v`` different from both, so the rows `earlier` changed match `later`
-    neither before nor after the change. This lets chains of find-replaces on
-    one column share an UPDATE.
+    Two cases are proven not to, when `earlier` writes a literal ``w``. If
+    `later` tests ``column = v``, `earlier` changes only rows where ``column =
+    a``, and ``v`` differs from both ``a`` and ``w``, the rows it changed match
+    `later` neither before nor after. If `later` tests that ``column`` is
+    present, and `earlier` writes a present value only where one was, that
+    test reads the same before and after. These let chains of find-replaces on
+    one column, and conditional assignments to one target, share an UPDATE.
     """
     first = earlier.rule()
     cond = _cond_of(later)
@@ -55,8 +69,13 @@ def _observes(later: Transformation, earlier: Transformation, column: str) -> bo
     if later_rule is not None and column in later_rule.value.columns():
         return True
     parts = cond.parts if isinstance(cond, And) else (cond,)
-    if any(column in part.columns() and not isinstance(part, Eq) for part in parts):
+    on_column = [part for part in parts if column in part.columns()]
+    if any(not isinstance(part, Eq | Present) for part in on_column):
         return True
+    if any(isinstance(part, Present) for part in on_column) and not _keeps_present(first, column):
+        return True
+    if not any(isinstance(part, Eq) for part in on_column):
+        return False
     wanted = _eq_literal(cond, column)
     was = _eq_literal(first.cond, column)
     if wanted is _MISSING or was is _MISSING:

@@ -6,12 +6,10 @@ rows, no header, bytes that are not in the given encoding) would otherwise be
 the search. Every such file is refused with a `CsvError` naming the file and
 the line, before anything is loaded or written.
 
-Each record keeps the exact text it was read from, so the cleaned file can
-give back the original bytes for every row the program did not change, and
-the original field text for every unchanged cell of a row it did change
-(only that row is re-quoted). An empty cell is a missing value (SQL NULL in
-the engine), and a missing value the program leaves alone is written back
-empty.
+Each record keeps the exact text it was read from, so the cleaned file gives
+back the original bytes everywhere except in the cells the program changed:
+a changed cell's text is replaced where it lies in its record, quoted only
+if it must be. An empty cell is a missing value (SQL NULL in the engine).
 
 Type inference (`frame(infer_types=True)`) turns a column into integers only
 when every present value is written as Python writes that integer, and into
@@ -71,12 +69,52 @@ class CsvFile:
             data[name] = _typed(texts) if infer_types else _text(texts)
         return pd.DataFrame(data)
 
-    def row_text(self, fields: Sequence[str], like: str) -> str:
-        """One record written with minimal quoting and the line ending of `like` (its original text)."""
-        buffer = io.StringIO()
-        ending = like[len(like.rstrip("\r\n")) :]
-        csv.writer(buffer, lineterminator=ending).writerow(fields)
-        return buffer.getvalue()
+
+def field_spans(raw: str) -> list[tuple[int, int]]:
+    """Where each field of one record lies in the record's text, quotes included.
+
+    The record has already been parsed strictly in the csv module's default
+    dialect, so a field is either quoted (to its closing quote, ``""`` being
+    an escaped quote) or runs to the next comma.
+    """
+    body = raw.rstrip("\r\n")
+    spans: list[tuple[int, int]] = []
+    i, n = 0, len(body)
+    while True:
+        start = i
+        if i < n and body[i] == '"':
+            i += 1
+            while True:
+                j = body.index('"', i)
+                if body.startswith('""', j):
+                    i = j + 2
+                    continue
+                i = j + 1
+                break
+        else:
+            comma = body.find(",", i)
+            i = n if comma < 0 else comma
+        spans.append((start, i))
+        if i >= n:
+            return spans
+        i += 1
+
+
+def _quoted(text: str, alone: bool) -> str:
+    """`text` as one field, quoted only when it must be (an empty field alone on its line would be a blank line)."""
+    if any(c in text for c in ',"\r\n') or (alone and not text):
+        return '"' + text.replace('"', '""') + '"'
+    return text
+
+
+def _rewritten(raw: str, changes: dict[int, str]) -> str:
+    """`raw` with the fields at the positions in `changes` replaced, every other byte kept."""
+    spans = field_spans(raw)
+    out = raw
+    for j in sorted(changes, reverse=True):
+        start, end = spans[j]
+        out = out[:start] + _quoted(changes[j], len(spans) == 1) + out[end:]
+    return out
 
 
 def _text(texts: list[str]) -> pd.api.extensions.ExtensionArray:
@@ -216,14 +254,10 @@ class LoadedCsv:
         parts = [src.raw[0]]
         for pos in sorted(after):
             now, was, raw = after[pos], self.before[pos], src.raw[pos + 1]
-            if now == was:
-                parts.append(raw)
-            else:
-                fields = [
-                    text if new == old else ("" if new is None else new)
-                    for text, old, new in zip(src.cells[pos], was, now, strict=True)
-                ]
-                parts.append(src.row_text(fields, raw))
+            changes = {
+                j: "" if new is None else new for j, (old, new) in enumerate(zip(was, now, strict=True)) if new != old
+            }
+            parts.append(_rewritten(raw, changes) if changes else raw)
         parts.append(src.trailer)
         try:
             data = "".join(parts).encode(src.encoding)

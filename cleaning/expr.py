@@ -6,7 +6,12 @@ SQL meaning. Keeping one definition is what lets the equivalence tests compare
 the two executors rather than two hand-written copies of each rule.
 
 NULL semantics follow SQL: a comparison with NULL is not true, so a NULL cell
-never satisfies a condition unless the condition is `IsNull`.
+never satisfies a condition unless the condition asks for NULL (``Eq(c, None)``).
+
+A cell is *missing* when it is NULL or the empty string: a CSV cannot tell the
+two apart, and a table loaded from one may hold either. `missing` and
+`present_sql` are the one definition of that, for pandas and for SQL, so the
+quality functions, templates and statistics all skip the same cells.
 """
 
 from __future__ import annotations
@@ -30,6 +35,23 @@ def plain(value: Any) -> Any:
     if isinstance(value, float) and np.isnan(value):
         return None
     return value
+
+
+def missing(series: pd.Series) -> np.ndarray:
+    """Cells with no value: NULL, or the empty string in a column that is not numeric."""
+    if series.dtype.kind in "biufcmM":
+        return np.asarray(series.isna(), dtype=bool)
+    values = series.to_numpy(dtype=object)
+    out = np.asarray(pd.isna(values), dtype=bool)
+    if out.any():
+        values = values.copy()  # `to_numpy` may share the column's memory
+        values[out] = None  # pd.NA compares to nothing, not to False
+    return out | np.asarray(values == "", dtype=bool)
+
+
+def present_sql(column_sql: str) -> str:
+    """The SQL twin of ``~missing``; the cast lets one spelling serve text and non-text columns."""
+    return f"{column_sql} IS NOT NULL AND CAST({column_sql} AS TEXT) <> ''"
 
 
 def _bool(series: pd.Series) -> np.ndarray:
@@ -94,7 +116,7 @@ class RegexRewrite:
 
 @dataclass(frozen=True)
 class Stat:
-    """A whole-column statistic (mean or mode) over the rows whose value is not `exclude`.
+    """A whole-column statistic (mean or mode) over the rows whose value is present and not `exclude`.
 
     In SQL it is a scalar subquery, so it reads the table as the statement
     started; the compiler schedules it accordingly. Mode ties break to the
@@ -111,7 +133,9 @@ class Stat:
 
     def evaluate(self, df: pd.DataFrame) -> Any:
         s = df[self.column]
-        keep = s.notna() if self.exclude is None else (s.notna() & (s != self.exclude))
+        keep = ~missing(s)
+        if self.exclude is not None:
+            keep &= _bool(s != self.exclude)
         s = s[keep]
         if s.empty:
             return None
@@ -128,7 +152,7 @@ class Stat:
         from connectors import quote_qualified
 
         col = quote_ident(self.column)
-        where = f"{col} IS NOT NULL" + ("" if self.exclude is None else f" AND {col} <> {quote_literal(self.exclude)}")
+        where = present_sql(col) + ("" if self.exclude is None else f" AND {col} <> {quote_literal(self.exclude)}")
         src = quote_qualified(self.table)
         if self.stat == "mean":
             return f"(SELECT avg({col}) FROM {src} WHERE {where})"
@@ -214,6 +238,22 @@ class FullMatch:
 
 
 @dataclass(frozen=True)
+class Present:
+    """The cell holds a value (it is not `missing`)."""
+
+    column: str
+
+    def columns(self) -> frozenset[str]:
+        return frozenset({self.column})
+
+    def evaluate(self, df: pd.DataFrame) -> np.ndarray:
+        return ~missing(df[self.column])
+
+    def to_sql(self, dialect: Dialect) -> str:
+        return present_sql(quote_ident(self.column))
+
+
+@dataclass(frozen=True)
 class And:
     parts: tuple[Cond, ...]
 
@@ -230,7 +270,7 @@ class And:
         return " AND ".join(f"({p.to_sql(dialect)})" for p in self.parts) if self.parts else "TRUE"
 
 
-Cond = Eq | In | Cmp | FullMatch | And
+Cond = Eq | In | Cmp | FullMatch | Present | And
 
 
 def conjunction(pairs: tuple[tuple[str, Any], ...]) -> Cond:

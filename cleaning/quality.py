@@ -9,8 +9,11 @@ table's quality can be measured inside the engine without pulling it out.
 Functional dependencies count, per left-hand-side group, the rows outside the
 group's most common right-hand value: the fewest cells that must change for
 the FD to hold. This count falls by one for every minority cell repaired,
-which gives greedy search a smooth signal. NULL is treated as a value of its
-own in groups, as SQL's GROUP BY does.
+which gives greedy search a smooth signal.
+
+A missing cell (NULL or empty, `cleaning.expr.missing`) is no evidence: a row
+with a missing cell in an FD's or denial constraint's attributes forms no
+group and takes part in no violation, and the per-cell checks exempt it.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
-from cleaning.expr import FullMatch, plain
+from cleaning.expr import FullMatch, missing, plain, present_sql
 from cleaning.textdist import edit_cost
 from connectors import quote_ident, quote_literal, quote_qualified
 from connectors.base import Connector, Dialect
@@ -43,12 +46,12 @@ def union(masks: Sequence[CellMask]) -> CellMask:
     return out
 
 
-def _codes(df: pd.DataFrame, columns: Sequence[str]) -> tuple[np.ndarray, int]:
-    """One integer per row identifying its combination of values in `columns` (NULL is a value)."""
-    codes = np.zeros(len(df), dtype=np.int64)
+def _codes(columns: Sequence[np.ndarray]) -> tuple[np.ndarray, int]:
+    """One integer per row identifying its combination of values in `columns` (equal-length arrays)."""
+    codes = np.zeros(len(columns[0]), dtype=np.int64)
     size = 1
-    for col in columns:
-        c, uniques = pd.factorize(df[col].to_numpy(), use_na_sentinel=False)
+    for values in columns:
+        c, uniques = pd.factorize(values, use_na_sentinel=False)
         codes = codes * (len(uniques) + 1) + c
         size *= len(uniques) + 1
         if size > 2**40:
@@ -134,46 +137,59 @@ class FunctionalDependency(CountingQuality):
     def attributes(self) -> tuple[str, ...]:
         return (*self.lhs, self.rhs)
 
-    def _groups(self, df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        keys, n_keys = _codes(df, self.lhs)
-        y, ys = pd.factorize(df[self.rhs].to_numpy(), use_na_sentinel=False)
+    def _groups(self, df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Over the rows with every attribute present: their positions, group keys, each (key, value)'s
+        key and count, and each key's number of distinct right-hand values."""
+        series = {col: df[col] for col in self.attributes()}
+        known = np.ones(len(df), dtype=bool)
+        for s in series.values():
+            known &= ~missing(s)
+        rows = np.flatnonzero(known)
+        every = len(rows) == len(df)
+        values = {col: s.to_numpy() if every else s.to_numpy()[rows] for col, s in series.items()}
+        keys, n_keys = _codes([values[col] for col in self.lhs])
+        y, ys = pd.factorize(values[self.rhs], use_na_sentinel=False)
         pair = keys * (len(ys) + 1) + y
         uniq, counts = np.unique(pair, return_counts=True)
         key_of = uniq // (len(ys) + 1)
-        return keys, key_of, counts, np.bincount(key_of, minlength=n_keys)
+        return rows, keys, key_of, counts, np.bincount(key_of, minlength=n_keys)
 
     def count(self, df: pd.DataFrame) -> float:
-        if len(df) == 0:
+        rows, keys, key_of, counts, _ = self._groups(df)
+        if len(rows) == 0:
             return 0.0
-        keys, key_of, counts, _ = self._groups(df)
         top = np.zeros(int(keys.max()) + 1, dtype=np.int64)
         np.maximum.at(top, key_of, counts)
-        return float(len(df) - top.sum())
+        return float(len(rows) - top.sum())
 
     def violations(self, df: pd.DataFrame) -> CellMask:
-        if len(df) == 0:
+        rows, keys, _, _, distinct = self._groups(df)
+        if len(rows) == 0:
             return {}
-        keys, _, _, distinct = self._groups(df)
-        rows = distinct[keys] > 1
-        return {col: rows for col in self.attributes()}
+        bad = np.zeros(len(df), dtype=bool)
+        bad[rows] = distinct[keys] > 1
+        return {col: bad for col in self.attributes()}
 
     def violating_groups(self, df: pd.DataFrame) -> list[np.ndarray]:
         """Row positions of each left-hand-side group that holds more than one right-hand value."""
-        if len(df) == 0:
+        rows, keys, _, _, distinct = self._groups(df)
+        if len(rows) == 0:
             return []
-        keys, _, _, distinct = self._groups(df)
         bad = np.flatnonzero(distinct > 1)
         order = np.argsort(keys, kind="stable")
         sorted_keys = keys[order]
-        return [order[np.searchsorted(sorted_keys, k) : np.searchsorted(sorted_keys, k, side="right")] for k in bad]
+        return [
+            rows[order[np.searchsorted(sorted_keys, k) : np.searchsorted(sorted_keys, k, side="right")]] for k in bad
+        ]
 
     def count_sql(self, table: str, dialect: Dialect) -> str:
         lhs = ", ".join(quote_ident(c) for c in self.lhs)
         rhs = quote_ident(self.rhs)
+        known = " AND ".join(present_sql(quote_ident(c)) for c in self.attributes())
         return (
             f"SELECT coalesce(sum(n - m), 0) FROM (SELECT sum(c) AS n, max(c) AS m FROM "
-            f"(SELECT {lhs}, {rhs}, count(*) AS c FROM {quote_qualified(table)} GROUP BY {lhs}, {rhs}) g "
-            f"GROUP BY {lhs}) h"
+            f"(SELECT {lhs}, {rhs}, count(*) AS c FROM {quote_qualified(table)} WHERE {known} "
+            f"GROUP BY {lhs}, {rhs}) g GROUP BY {lhs}) h"
         )
 
 
@@ -219,15 +235,16 @@ class DenialConstraint(CountingQuality):
         return tuple(dict.fromkeys([a for p in self.predicates for a in (p.left, p.right)]))
 
     def violating_pairs(self, df: pd.DataFrame) -> pd.DataFrame:
+        """Violating (t1, t2) pairs; a row takes no part on a side where a predicate's attribute is missing."""
         eq = [p for p in self.predicates if p.op == "EQ"]
         rest = [p for p in self.predicates if p.op != "EQ"]
         left = df[list(self.attributes())].reset_index(drop=True).rename(columns=lambda c: f"l_{c}")
         right = df[list(self.attributes())].reset_index(drop=True).rename(columns=lambda c: f"r_{c}")
         left["l__pos"] = np.arange(len(df))
         right["r__pos"] = np.arange(len(df))
+        left = left[self._present(df, {p.left for p in self.predicates})]
+        right = right[self._present(df, {p.right for p in self.predicates})]
         if eq:
-            left = left.dropna(subset=[f"l_{p.left}" for p in eq])
-            right = right.dropna(subset=[f"r_{p.right}" for p in eq])
             pairs = left.merge(right, left_on=[f"l_{p.left}" for p in eq], right_on=[f"r_{p.right}" for p in eq])
         else:
             pairs = left.merge(right, how="cross")
@@ -238,6 +255,13 @@ class DenialConstraint(CountingQuality):
             ops = {"IQ": a != b, "LT": a < b, "GT": a > b, "LTE": a <= b, "GTE": a >= b}
             keep &= known & np.asarray(ops[p.op].fillna(False), dtype=bool)
         return pairs[keep]
+
+    @staticmethod
+    def _present(df: pd.DataFrame, columns: set[str]) -> np.ndarray:
+        keep = np.ones(len(df), dtype=bool)
+        for col in columns:
+            keep &= ~missing(df[col])
+        return keep
 
     def count(self, df: pd.DataFrame) -> float:
         fd = self.as_fd()
@@ -261,7 +285,12 @@ class DenialConstraint(CountingQuality):
         conds = " AND ".join(
             f"t1.{quote_ident(p.left)} {_DC_OPS[p.op]} t2.{quote_ident(p.right)}" for p in self.predicates
         )
-        return f"SELECT count(*) FROM {src} t1, {src} t2 WHERE {conds}"
+        known = " AND ".join(
+            present_sql(f"{side}.{quote_ident(col)}")
+            for side, cols in (("t1", {p.left for p in self.predicates}), ("t2", {p.right for p in self.predicates}))
+            for col in sorted(cols)
+        )
+        return f"SELECT count(*) FROM {src} t1, {src} t2 WHERE {conds} AND {known}"
 
 
 _DC_ATOM = re.compile(r"^(EQ|IQ|LT|GT|LTE|GTE)\(t1\.([^,()]+),t2\.([^,()]+)\)$")
@@ -328,25 +357,25 @@ class CellPredicate(CountingQuality):
         return f"SELECT count(*) FROM {quote_qualified(table)} WHERE {self.bad_sql(table, dialect)}"
 
 
-def _not_null(df: pd.DataFrame, attr: str) -> np.ndarray:
-    return np.asarray(df[attr].notna(), dtype=bool)
+def _present(df: pd.DataFrame, attr: str) -> np.ndarray:
+    return ~missing(df[attr])
 
 
 @dataclass(frozen=True, eq=False)
 class Domain(CellPredicate):
-    """A codebook: non-NULL values must come from `values`."""
+    """A codebook: present values must come from `values` (a missing one is not a wrong one)."""
 
     values: tuple[Any, ...] = ()
     name: str = "domain"
 
     def bad(self, df: pd.DataFrame) -> np.ndarray:
-        return _not_null(df, self.attr) & ~np.asarray(df[self.attr].isin(list(self.values)), dtype=bool)
+        return _present(df, self.attr) & ~np.asarray(df[self.attr].isin(list(self.values)), dtype=bool)
 
     def bad_sql(self, table: str, dialect: Dialect) -> str:
         col = quote_ident(self.attr)
         if not self.values:
-            return f"{col} IS NOT NULL"
-        return f"{col} IS NOT NULL AND {col} NOT IN ({', '.join(quote_literal(plain(v)) for v in self.values)})"
+            return present_sql(col)
+        return f"{present_sql(col)} AND {col} NOT IN ({', '.join(quote_literal(plain(v)) for v in self.values)})"
 
 
 _TYPE_PATTERNS = {
@@ -358,7 +387,8 @@ _TYPE_PATTERNS = {
 
 @dataclass(frozen=True, eq=False)
 class Pattern(CellPredicate):
-    """Text values must fully match `regex` (values in `ignore`, such as a missing-value marker, are exempt)."""
+    """Present text values must fully match `regex` (values in `ignore`, such as a missing-value marker, are
+    exempt too)."""
 
     regex: str = ""
     ignore: tuple[str, ...] = ()
@@ -367,14 +397,14 @@ class Pattern(CellPredicate):
     def bad(self, df: pd.DataFrame) -> np.ndarray:
         s = df[self.attr]
         ok = FullMatch(self.attr, self.regex).evaluate(df) | np.asarray(s.isin(list(self.ignore)), dtype=bool)
-        return _not_null(df, self.attr) & ~ok
+        return _present(df, self.attr) & ~ok
 
     def bad_sql(self, table: str, dialect: Dialect) -> str:
         col = quote_ident(self.attr)
         ok = FullMatch(self.attr, self.regex).to_sql(dialect)
         if self.ignore:
             ok = f"({ok}) OR {col} IN ({', '.join(quote_literal(v) for v in self.ignore)})"
-        return f"{col} IS NOT NULL AND NOT ({ok})"
+        return f"{present_sql(col)} AND NOT ({ok})"
 
 
 def type_check(attr: str, type_name: str, ignore: tuple[str, ...] = ()) -> Pattern:
@@ -523,7 +553,7 @@ class ModelAccuracy(QualityFunction):
         from sklearn.model_selection import KFold, cross_val_predict
         from sklearn.tree import DecisionTreeClassifier
 
-        known = df[self.label].notna()
+        known = _present(df, self.label)
         data = df[known]
         if len(data) < 2 * self.folds or data[self.label].nunique() < 2:
             return None

@@ -4,6 +4,11 @@ A template's parameters are attributes (fixed by the spec) and values drawn
 from the active domain of the rows being searched. `candidates` only proposes
 transformations that touch a cell in `focus`: with dynamic pruning, focus is
 the set of currently violating cells; without it, every cell.
+
+No template proposes to fill a missing cell (NULL or empty) or to write one:
+a missing value is never a repair, and nothing in a spec yet says that a
+value is required. The one exception is a `default` template whose spec
+names ``badval: null``, which asks for exactly that.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
-from cleaning.expr import FullMatch, plain
+from cleaning.expr import FullMatch, missing, plain
 from cleaning.quality import CellMask
 from cleaning.transformations import (
     Clip,
@@ -46,8 +51,8 @@ def _focus_rows(df: pd.DataFrame, focus: CellMask, columns: Sequence[str]) -> np
 
 
 def _distinct(values: pd.Series) -> list[Any]:
-    """Distinct values, most frequent first, ties in first-seen order (deterministic)."""
-    counts = values.value_counts(dropna=False, sort=False)
+    """Distinct present values, most frequent first, ties in first-seen order (deterministic)."""
+    counts = values[~missing(values)].value_counts(sort=False)
     order = np.argsort(-counts.to_numpy(), kind="stable")
     return [plain(v) for v in counts.index[order]]
 
@@ -84,7 +89,7 @@ class FindReplaceTemplate(Template):
         olds = _distinct(df[self.attr][rows])
         table_values = domain.get(self.attr, ()) if domain else ()
         news = list(dict.fromkeys([*_distinct(df[self.attr]), *table_values]))[: self.max_values]
-        return [FindReplace(self.attr, a, b) for a in olds for b in news if a != b and a is not None]
+        return [FindReplace(self.attr, a, b) for a in olds for b in news if a != b]
 
 
 @dataclass(frozen=True)
@@ -105,7 +110,10 @@ class ConditionalAssignTemplate(Template):
             return []
         out: list[Transformation] = []
         cols = [*self.when, self.target]
-        for key, group in df[cols].groupby(list(self.when), sort=False, dropna=False):
+        known = np.ones(len(df), dtype=bool)
+        for col in self.when:
+            known &= ~missing(df[col])
+        for key, group in df.loc[known, cols].groupby(list(self.when), sort=False):
             if not rows[df.index.get_indexer(group.index)].any():
                 continue
             values = _distinct(group[self.target])
@@ -113,7 +121,7 @@ class ConditionalAssignTemplate(Template):
                 continue
             key_values = key if isinstance(key, tuple) else (key,)
             pairs = tuple((a, plain(v)) for a, v in zip(self.when, key_values, strict=True))
-            out.extend(ConditionalAssign(pairs, self.target, v) for v in values if v is not None)
+            out.extend(ConditionalAssign(pairs, self.target, v) for v in values)
         return out
 
 
@@ -150,7 +158,7 @@ class ClipTemplate(Template):
 
 @dataclass(frozen=True)
 class DefaultTemplate(Template):
-    """default(attr, badval): set `badval` (given, or each focus value) to the column's mean or mode."""
+    """default(attr, badval): set `badval` (given, or each present focus value) to the column's mean or mode."""
 
     attr: str
     stat: Literal["mean", "mode"]

@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from cleaning.errors import CompileError, SpecError
-from cleaning.expr import Cmp, Cond, Eq, FullMatch, In, Lit, RegexRewrite, Stat, Value, conjunction, plain
+from cleaning.expr import And, Cmp, Cond, Eq, FullMatch, In, Lit, Present, RegexRewrite, Stat, Value, conjunction, plain
 from cleaning.textdist import similarity
 
 Pairs = tuple[tuple[str, Any], ...]
@@ -149,16 +149,24 @@ class FindReplace(Transformation):
 
 @dataclass(frozen=True)
 class ConditionalAssign(Transformation):
+    """``if when: target := value`` on the rows whose `target` holds a value.
+
+    A missing target is left missing: nothing says the value is required, and
+    the group's value is a guess for it, not a repair.
+    """
+
     op: ClassVar[str] = "conditional_assign"
     when: Pairs
     target: str
     value: Any
 
     def rule(self) -> UpdateRule:
-        return UpdateRule(self.target, conjunction(self.when), Lit(self.value))
+        cond = conjunction(self.when)
+        parts = cond.parts if isinstance(cond, And) else (cond,)
+        return UpdateRule(self.target, And((*parts, Present(self.target))), Lit(self.value))
 
     def describe(self) -> str:
-        return f"if {_where(self.when)}: {self.target} := {_fmt(self.value)}"
+        return f"if {_where(self.when)}: {self.target} := {_fmt(self.value)} (where present)"
 
 
 @dataclass(frozen=True)

@@ -43,7 +43,7 @@ def test_program_prints_and_round_trips_through_json() -> None:
     )
     text = str(program)
     assert text.splitlines()[0] == "  1. find_replace(city: 'nyx' -> 'nyc')"
-    assert "if name = 'bob' AND n = 3: city := 'la'" in text
+    assert "if name = 'bob' AND n = 3: city := 'la' (where present)" in text
     assert Program.from_json(program.to_json()) == program
 
 

@@ -1,7 +1,8 @@
 """The compiled SQL, on PostgreSQL and DuckDB, leaves the same table as the pandas executor.
 
 Random programs come from hypothesis over a small table with text, integer and
-float columns and NULLs; every transformation kind appears, including
+float columns and missing cells (NULL, and empty text, which the engines must
+keep apart from NULL); every transformation kind appears, including
 statistics (compiled as subqueries, or inlined by the optimiser) and merges
 (inlined to key deletes).
 """
@@ -19,6 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cleaning import Program, compile_sql, optimise
+from cleaning.expr import plain
 from cleaning.transformations import (
     Clip,
     ConditionalAssign,
@@ -39,7 +41,7 @@ PATTERNS = [(r"([a-z])(\d+)", r"\2\1"), (r"a(.)", r"A\1"), (r"(\d+)", r"n\1")]
 
 def _frame(draw: st.DrawFn) -> pd.DataFrame:
     n = draw(st.integers(3, 12))
-    text = st.one_of(st.none(), st.sampled_from(TEXT))
+    text = st.one_of(st.none(), st.just(""), st.sampled_from(TEXT))
     return pd.DataFrame(
         {
             "id": list(range(1, n + 1)),
@@ -54,12 +56,13 @@ def _frame(draw: st.DrawFn) -> pd.DataFrame:
 @st.composite
 def steps(draw: st.DrawFn) -> Transformation:
     text = st.sampled_from(TEXT)
+    absent = st.sampled_from([None, ""])
     kind = draw(st.sampled_from(["fr", "ca", "clip", "default", "regex", "delete", "merge"]))
     if kind == "fr":
-        return FindReplace(draw(st.sampled_from("ab")), draw(text), draw(st.one_of(st.none(), text)))
+        return FindReplace(draw(st.sampled_from("ab")), draw(st.one_of(absent, text)), draw(st.one_of(absent, text)))
     if kind == "ca":
         attrs = draw(st.lists(st.sampled_from(["a", "b", "n"]), min_size=1, max_size=3, unique=True))
-        pairs = tuple((c, draw(st.integers(0, 4)) if c == "n" else draw(st.one_of(st.none(), text))) for c in attrs)
+        pairs = tuple((c, draw(st.integers(0, 4)) if c == "n" else draw(st.one_of(absent, text))) for c in attrs)
         target = draw(st.sampled_from([c for c in ("a", "b", "n", "x") if c not in attrs]))
         value: Any = {"n": draw(st.integers(0, 9)), "x": draw(st.sampled_from([1.0, 3.25]))}.get(target, draw(text))
         return ConditionalAssign(pairs, target, value)
@@ -70,7 +73,7 @@ def steps(draw: st.DrawFn) -> Transformation:
     if kind == "default":
         if draw(st.booleans()):
             return Default("x", draw(st.sampled_from([None, 0.5, 8.0])), "mean")
-        return Default(draw(st.sampled_from("ab")), draw(st.one_of(st.none(), text)), "mode")
+        return Default(draw(st.sampled_from("ab")), draw(st.one_of(absent, text)), "mode")
     if kind == "regex":
         pattern, repl = draw(st.sampled_from(PATTERNS))
         return RegexNormalise(draw(st.sampled_from("ab")), pattern, repl)
@@ -102,10 +105,12 @@ COLUMN_TYPES = {"id": "bigint", "a": "text", "b": "text", "n": "bigint", "x": "d
 
 
 def run_sql(conn: Connector, df: pd.DataFrame, statements: list[str], table: str) -> pd.DataFrame:
-    """Load `df` into a typed table (an all-NULL column must still be text), run `statements`, read it back."""
+    """Load `df` into a typed table (an all-NULL column must still be text), run `statements`, read it back.
+
+    Rows go in by COPY of values, not of CSV text, so an empty string stays apart from NULL on PostgreSQL."""
     columns = ", ".join(f"{quote_ident(c)} {COLUMN_TYPES[c]}" for c in df.columns)
     conn.execute(f"CREATE TABLE {quote_ident(table)} ({columns})")
-    conn.load_df(table, df)
+    conn.copy_in(table, list(df.columns), [tuple(plain(v) for v in row) for row in df.itertuples(index=False)])
     try:
         for statement in statements:
             conn.execute(statement)

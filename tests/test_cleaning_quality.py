@@ -45,7 +45,7 @@ def frame() -> pd.DataFrame:
 
 def test_fd_counts_minority_rows_and_blames_whole_groups(frame: pd.DataFrame) -> None:
     fd = parse_fd("zip ⇒ city")
-    # zip 1: a,a,b -> 1 minority; zip 2: c,d -> 1; NULL group: e,e -> 0 (NULL is a value of its own)
+    # zip 1: a,a,b -> 1 minority; zip 2: c,d -> 1; rows with a NULL zip form no group and are never blamed
     assert fd.count(frame) == 2
     assert fd.score(frame) == pytest.approx(1 - 2 / 7)
     assert fd.violations(frame)["city"].tolist() == [True, True, True, True, True, False, False]
