@@ -1,8 +1,13 @@
 # Image for every rlqopt service in docker-compose.yml. torch is pinned in pyproject.toml.
-FROM python:3.11-slim
+#
+# Two stages: the build stage has gcc for the proxy's optional C relay (server/proxy/_relay.c, see setup.py)
+# and installs into a virtual environment; the final stage copies that environment and the source, with no
+# compiler, and runs as an unprivileged user.
+FROM python:3.11-slim AS build
 WORKDIR /app
-# gcc builds the proxy's C relay (server/proxy/_relay.c, see setup.py).
 RUN apt-get update && apt-get install -y --no-install-recommends gcc libc6-dev && rm -rf /var/lib/apt/lists/*
+RUN python -m venv /opt/rlqopt
+ENV PATH=/opt/rlqopt/bin:$PATH
 COPY pyproject.toml setup.py README.md ./
 COPY server server
 COPY optimizer optimizer
@@ -11,8 +16,17 @@ COPY connectors connectors
 COPY workloads workloads
 COPY rl rl
 COPY sim sim
+COPY bench bench
 COPY sql sql
-# Editable: the code finds sql/ (migrations, schemas, TPC-H templates) beside its packages, as in a checkout.
-RUN pip install --no-cache-dir -e .
-ENV RLQOPT_DATA_DIR=/data RLQOPT_SHARED_DIR=/shared
+# Editable: the code finds sql/ (migrations, schemas, TPC-H templates) beside its packages, as in a checkout;
+# `build_ext --inplace` leaves the C relay beside its Python module in /app, which the final stage copies.
+RUN pip install --no-cache-dir -e '.[bench]' && python setup.py build_ext --inplace
+
+FROM python:3.11-slim
+RUN useradd --create-home --uid 10001 rlqopt && mkdir -p /data && chown rlqopt /data
+COPY --from=build /opt/rlqopt /opt/rlqopt
+COPY --from=build --chown=rlqopt /app /app
+WORKDIR /app
+ENV PATH=/opt/rlqopt/bin:$PATH RLQOPT_DATA_DIR=/data RLQOPT_SHARED_DIR=/shared
+USER rlqopt
 ENTRYPOINT ["rlqopt"]

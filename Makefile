@@ -5,14 +5,14 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 SF ?= 0.1
 
-.PHONY: venv test lint typecheck pytest demo clean
+.PHONY: venv test lint typecheck imports pytest demo clean
 
 venv: $(STAMP)
 
 $(STAMP): pyproject.toml setup.py server/proxy/_relay.c
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q -e '.[dev,bench]'
 	touch $(STAMP)
 
 lint: venv
@@ -21,12 +21,16 @@ lint: venv
 typecheck: venv
 	$(BIN)/mypy
 
+# The import directions of docs/architecture.md (contracts in .importlinter).
+imports: venv
+	$(BIN)/lint-imports
+
 # pytest exits 5 when it collects no tests; that must fail, never pass as green.
 pytest: venv
 	$(BIN)/pytest -q; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing"; exit 1; fi; exit $$rc
 
-test: lint typecheck pytest
+test: lint typecheck imports pytest
 
 # The main job on the embedded default: TPC-H in DuckDB, one query, then the HTTP service and the
 # PG-wire proxy in the foreground (Ctrl-C stops them). The job queue lives in PostgreSQL (RLQOPT_PG_DSN).

@@ -68,3 +68,34 @@ def test_the_checker_rejects_what_the_cli_would(args: list[str]) -> None:
         or "Option" in type(info.value).__name__
         or "Parameter" in type(info.value).__name__
     )
+
+
+def test_postgres_needs_a_password_and_nothing_is_published_beyond_loopback() -> None:
+    services = yaml.safe_load(COMPOSE.read_text())["services"]
+    postgres = services["postgres"]
+    assert "POSTGRES_HOST_AUTH_METHOD" not in postgres["environment"]  # no trust auth
+    password = postgres["environment"]["POSTGRES_PASSWORD"]
+    assert password.startswith("${POSTGRES_PASSWORD:?")  # from the environment, required
+    assert "ports" not in postgres
+    for name in _rlqopt_services():  # every client of it gets the password through libpq, not a DSN
+        assert services[name]["environment"]["PGPASSWORD"] == password, name
+    published = [p for svc in services.values() for p in svc.get("ports", [])]
+    assert published and all(str(p).startswith("127.0.0.1:") for p in published)
+
+
+def test_the_long_running_services_have_healthchecks() -> None:
+    services = yaml.safe_load(COMPOSE.read_text())["services"]
+    for name in ("postgres", "api", "proxy"):
+        assert services[name]["healthcheck"]["test"][0] == "CMD", name
+
+
+def test_the_image_runs_without_a_compiler_as_an_unprivileged_user() -> None:
+    stages = (REPO_ROOT / "Dockerfile").read_text().split("\nFROM ")
+    assert len(stages) >= 2, "a build stage and a final stage"
+    final = stages[-1]
+    assert "gcc" not in final and "apt-get" not in final
+    users = [line.split()[1] for line in final.splitlines() if line.startswith("USER ")]
+    assert users and users[-1] not in {"root", "0"}
+    assert "COPY bench bench" in stages[-2]  # `rlqopt bench` works in the image
+    ignored = (REPO_ROOT / ".dockerignore").read_text().split()
+    assert {".git", ".venv", "data"} <= set(ignored)

@@ -7,9 +7,11 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.console import Console
 
 from optimizer.cost_models import COST_MODELS
 from optimizer.enumerators import ENUMERATORS
+from server.commands.errors import cli_error
 
 app = typer.Typer(help="Benchmarks: each prints a table and writes Markdown, CSV and PNG under docs/results/.")
 
@@ -40,7 +42,10 @@ def plans(
     ] = None,
 ) -> None:
     """Classical enumerators against exhaustive DP: relative plan cost and planning time (bench/plans.py)."""
-    from bench import plans as bench_plans
+    try:
+        from bench import plans as bench_plans
+    except ModuleNotFoundError as e:  # the reports' plotting comes with the [bench] extra
+        raise cli_error(Console(stderr=True), f"{e.name} is missing: pip install 'rlqopt[bench]'") from None
 
     argv = ["--workload", workload.value, "--sf", str(sf), "--repeats", str(repeats)]
     for name in cost_model or []:
