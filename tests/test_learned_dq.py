@@ -381,3 +381,25 @@ def test_plan_command_plans_with_a_saved_model_and_refuses_another_schema(
     )
     assert refused.exit_code == 2
     assert "refusing to load" in refused.output and "n_attributes" in refused.output
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_training_beats_an_untrained_network_on_held_out_queries(
+    job: JobSetup, trained: LearnedModel, seed: int
+) -> None:
+    """What training buys, measured where it was not trained: the network alone (greedy, no DP) plans the
+    held-out JOB queries cheaper than the same network with seeded random weights, for each of three seeds."""
+    spec = QNetworkSpec(job.featurizer.state_dim, job.featurizer.action_dim, MLPConfig(hidden=trained.config.hidden))
+    untrained = LearnedModel(QPolicy(spec, sense="min", seed=seed), job.featurizer, trained.cost_model, trained.config)
+    cm, held_out = trained.cost_model, [n for n in job.contexts if n not in TRAIN]
+
+    def geomean_vs_dpccp(model: LearnedModel) -> float:
+        planner = LearnedPlanner(model, 1, 0, 1)  # beam 1, no exact DP: the network decides every step
+        ratios = [
+            plan_cost(planner.plan(job.contexts[n]).plan, cm, job.contexts[n])
+            / enumerate_plan("dpccp", job.contexts[n], cm).cost
+            for n in held_out
+        ]
+        return float(np.exp(np.mean(np.log(ratios))))
+
+    assert geomean_vs_dpccp(trained) < geomean_vs_dpccp(untrained)
