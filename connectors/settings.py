@@ -32,6 +32,9 @@ class Settings(BaseSettings):
     # How often the optimizer's catalog asks the engine (one catalog query, never a scan) whether a
     # table changed since its statistics were read.
     stats_refresh_s: float = Field(5.0, ge=0)
+    # Threads for torch and for numpy's BLAS in training and planning (rl.configure_*_threads says why 1).
+    torch_threads: int = Field(1, ge=1)
+    blas_threads: int = Field(1, ge=1)
     # HTTP API and its durable job queue (server/api, server/jobs).
     api_token: str = ""  # bearer token; `rlqopt serve` generates and prints one when empty
     api_host: str = "127.0.0.1"

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from optimizer.arms.features import FEATURE_NAMES
+from optimizer.threads import configure_threads
 from rl import (
     DQN,
     DQNConfig,
@@ -28,7 +29,6 @@ from rl import (
     QNetworkSpec,
     QPolicy,
     ReplayBuffer,
-    configure_torch_threads,
     load_policy,
     save_policy,
     seeded,
@@ -97,7 +97,7 @@ def fit_arms(
         raise ValueError("no arm samples: no training query was executed")
     if members < 1:
         raise ValueError(f"members must be >= 1, got {members}")
-    configure_torch_threads()
+    configure_threads()
     x = np.stack([s.features for s in samples])
     y = np.array([s.target for s in samples])
     mean, scale = x.mean(axis=0), x.std(axis=0)

@@ -24,7 +24,7 @@ from optimizer.learned.sampling import block_inputs
 from optimizer.learned.scoring import NumpyMLP, QueryScorer
 from optimizer.learned.states import Pair, contract, legal_pairs
 from optimizer.plan import Join, Leaf, Plan
-from rl import configure_blas_threads, configure_torch_threads
+from optimizer.threads import configure_threads
 
 
 @dataclass(frozen=True)
@@ -92,8 +92,7 @@ class LearnedPlanner:
         dp_threshold: int | None = None,
         dp_finish: int | None = None,
     ) -> None:
-        configure_torch_threads()
-        configure_blas_threads()
+        configure_threads()
         self.model = model
         config = model.config
         config = replace(  # TrainConfig checks the values

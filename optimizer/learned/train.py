@@ -15,7 +15,8 @@ from optimizer.cost_models import CostModel
 from optimizer.featurize import Featurizer
 from optimizer.learned.model import LearnedModel, TrainConfig
 from optimizer.learned.sampling import Guide, QuerySamples, q_targets, sample
-from rl import DQN, DQNConfig, MLPConfig, QNetworkSpec, QPolicy, ReplayBuffer, configure_torch_threads, seeded
+from optimizer.threads import configure_threads
+from rl import DQN, DQNConfig, MLPConfig, QNetworkSpec, QPolicy, ReplayBuffer, seeded
 
 
 def fit(
@@ -32,7 +33,7 @@ def fit(
     With ``init``, training continues from a copy of that policy's weights (a refinement round)
     for ``updates`` steps (default ``config.updates``); ``init`` itself is left as it was.
     """
-    configure_torch_threads()
+    configure_threads()
     data = list(samples)
     n_tuples = sum(s.n_tuples for s in data)
     if n_tuples == 0:
