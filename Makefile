@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 SF ?= 0.1
 
-.PHONY: venv test lint typecheck imports pytest demo clean
+.PHONY: venv test lint typecheck imports pytest demo bench clean
 
 venv: $(STAMP)
 
@@ -44,6 +44,21 @@ demo: venv
 	     AND r_name = 'ASIA' AND o_orderdate >= DATE '1994-01-01' AND o_orderdate < DATE '1995-01-01' \
 	   GROUP BY n_name ORDER BY revenue DESC"
 	$(BIN)/rlqopt serve --backend duckdb --database data/tpch.duckdb
+
+# Every report under docs/results/, each from its own script with its defaults (README "Benchmarks and reports").
+# Hours on 2 cores; the PostgreSQL parts need RLQOPT_PG_DSN's server, and PgBouncer comes from apt-get.
+bench: venv
+	test -f data/imdb-sf0.01.duckdb || $(BIN)/rlqopt workload imdb-synth --sf 0.01 --database data/imdb-sf0.01.duckdb
+	test -f data/learned-tpch-sf0.01.duckdb || \
+	  $(BIN)/rlqopt workload tpch-data --sf 0.01 --engine duckdb --database data/learned-tpch-sf0.01.duckdb
+	$(BIN)/python -m bench.workloads
+	$(BIN)/python -m bench.plans
+	$(BIN)/python -m bench.learned --database data/imdb-sf0.01.duckdb
+	$(BIN)/python -m bench.learned_tpch --database data/learned-tpch-sf0.01.duckdb
+	$(BIN)/python -m bench.proxy
+	$(BIN)/python -m bench.latency_workload
+	$(BIN)/python -m bench.cleaning_hospital
+	$(BIN)/python -m bench.cleaning
 
 clean:
 	rm -rf $(VENV) data/*.duckdb

@@ -24,7 +24,8 @@ def save_figure(fig: Figure, path: Path) -> None:
 
 
 def stamp() -> str:
-    """Which code and how busy the machine was: the commit (with "+changes" when the tree is dirty), the load."""
+    """Which code, which data and how busy the machine was: the commit (with "+changes" when the tree is dirty),
+    the data generators' versions (a report measured on older data says so), the load."""
     import os
     import subprocess
     from datetime import datetime
@@ -32,7 +33,11 @@ def stamp() -> str:
     def git(*args: str) -> str:
         return subprocess.run(["git", *args], capture_output=True, text=True, cwd=RESULTS.parent.parent).stdout.strip()
 
+    from workloads.generated.data import GENERATOR_VERSION as GENERATED
+    from workloads.imdb.synth import GENERATOR_VERSION as IMDB
+
     commit = git("rev-parse", "--short", "HEAD") or "unknown"
     dirty = "+changes" if git("status", "--porcelain", "--untracked-files=no") else ""
     load = " ".join(f"{x:.1f}" for x in os.getloadavg())
-    return f"commit {commit}{dirty}, load average {load}, {datetime.now():%Y-%m-%d %H:%M}"
+    generators = f"data generators imdb-synth v{IMDB}, generated schemas v{GENERATED}"
+    return f"commit {commit}{dirty}, {generators}, load average {load}, {datetime.now():%Y-%m-%d %H:%M}"
