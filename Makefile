@@ -51,6 +51,7 @@ bench: venv
 	test -f data/imdb-sf0.01.duckdb || $(BIN)/rlqopt workload imdb-synth --sf 0.01 --database data/imdb-sf0.01.duckdb
 	test -f data/learned-tpch-sf0.01.duckdb || \
 	  $(BIN)/rlqopt workload tpch-data --sf 0.01 --engine duckdb --database data/learned-tpch-sf0.01.duckdb
+	$(BIN)/python -m bench.architecture
 	$(BIN)/python -m bench.workloads
 	$(BIN)/python -m bench.plans
 	$(BIN)/python -m bench.learned --database data/imdb-sf0.01.duckdb
