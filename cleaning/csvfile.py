@@ -183,10 +183,17 @@ def _records(path: Path, text: str) -> list[tuple[int, list[str], str]]:
     return out
 
 
+def _unused(name: str, taken: set[str]) -> str:
+    while name.lower() in taken:
+        name += "_"
+    return name
+
+
 def read_csv(path: Path, encoding: str = "utf-8") -> CsvFile:
     """Parse `path` strictly: one header, then rows of exactly as many fields (CsvError otherwise).
 
-    A file with a header and no rows is a table with no rows, not an error.
+    A file with a header and no rows is a table with no rows, not an error. A header field with no name
+    names its column ``column<i>`` (0-based, as DuckDB names it); the header is written back as it was.
     Blank lines after the last row are kept as they are; a blank line between
     rows is a row with no fields, and refused like any short row (in a
     one-column file it is an empty cell).
@@ -205,9 +212,11 @@ def read_csv(path: Path, encoding: str = "utf-8") -> CsvFile:
     header = list(records[0][1])
     header[0] = header[0].removeprefix("\ufeff")
     seen: set[str] = set()
+    named = {name.lower() for name in header}
     for number, name in enumerate(header, 1):
-        if not name:
-            raise CsvError(path, 1, f"column {number} of the header has no name")
+        if not name:  # an exported index often has no name (pandas' to_csv): DuckDB calls such a column columnN
+            name = header[number - 1] = _unused(f"column{number - 1}", named)
+            named.add(name.lower())
         if name.lower() in seen:
             raise CsvError(path, 1, f"column name {name!r} appears twice (names are compared ignoring case)")
         seen.add(name.lower())

@@ -46,7 +46,6 @@ def _refused(result: Result, out: Path, *fragments: str) -> str:
         (b'k,v,n\na,"x"y,1\n', ("line 2:", "malformed CSV")),
         (b"", ("line 1:", "empty file")),
         (b"\n\n", ("line 1:", "empty file")),
-        (b"k,,n\na,x,1\n", ("line 1:", "column 2 of the header has no name")),
         (b"k,v,K\na,x,1\n", ("line 1:", "'K' appears twice")),
         ("k,v,n\na,x,1\nb,caf\u00e9,2\n".encode("latin-1"), ("line 3:", "byte 0xe9 is not valid utf-8", "--encoding")),
     ],
@@ -58,7 +57,6 @@ def _refused(result: Result, out: Path, *fragments: str) -> str:
         "bad-quote",
         "empty",
         "blank",
-        "no-name",
         "twice",
         "latin-1",
     ],
@@ -114,3 +112,11 @@ def test_reader_keeps_each_record_exact_and_counts_physical_lines(tmp_path: Path
     path.write_bytes((body.removesuffix("\r\n") + "d\r\n").encode("utf-8"))
     with pytest.raises(CsvError, match=r"line 5: short row: 1 fields"):
         read_csv(path)
+
+
+def test_an_unnamed_header_column_is_named_and_written_back_as_it_was(tmp_path: Path) -> None:
+    """An index column exported without a name (pandas' to_csv) is data like any other, not a bad file."""
+    body = b",k,v\n0,a,x\n1,a,x\n2,a,y\n3,a,x\n"
+    result, out = _clean(tmp_path, body, "--text")
+    assert result.exit_code == 0, result.output
+    assert out.read_bytes() == body.replace(b"2,a,y", b"2,a,x")  # the header's empty name and every other byte kept
