@@ -33,7 +33,7 @@ from bench.results import RESULTS, save_figure
 from cleaning import Program, compile_sql, optimise, parse_spec, search
 from cleaning.compile import schedule
 from cleaning.evaluation import RepairScores, repair_scores
-from cleaning.quality import CountingQuality, QualityFunction
+from cleaning.quality.base import CountingQuality, QualityFunction
 from cleaning.search import SearchResult
 from connectors import Connector, Settings, quote_ident
 

@@ -12,7 +12,7 @@ from cleaning.compile import compile_sql, compile_unfused
 from cleaning.errors import CleaningError, CompileError, SpecError
 from cleaning.optimise import optimise
 from cleaning.program import Program
-from cleaning.quality import QualityFunction
+from cleaning.quality.base import QualityFunction
 from cleaning.run import CleaningOutcome, clean_table
 from cleaning.search import SearchConfig, SearchProgress, SearchResult, search
 from cleaning.spec import CleaningSpec, load_spec, parse_spec

@@ -18,7 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from cleaning.quality import DenialConstraint, FunctionalDependency, QualityFunction
+from cleaning.quality.base import QualityFunction
+from cleaning.quality.denial import DenialConstraint
+from cleaning.quality.fd import FunctionalDependency
 
 
 @dataclass(frozen=True)

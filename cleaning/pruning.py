@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from cleaning.expr import Lit, plain
-from cleaning.quality import CellMask
+from cleaning.quality.base import CellMask
 from cleaning.textdist import edit_cost
 from cleaning.transformations import Clip, ConditionalAssign, FindReplace, Transformation
 

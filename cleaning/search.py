@@ -30,7 +30,7 @@ import pandas as pd
 from cleaning.blocks import partition
 from cleaning.program import Program
 from cleaning.pruning import LearnedPruner, featurise, statically_pruned
-from cleaning.quality import CellMask, QualityFunction
+from cleaning.quality.base import CellMask, QualityFunction
 from cleaning.templates import ActiveDomain, Template, active_domain
 from cleaning.transformations import Transformation
 

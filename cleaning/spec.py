@@ -23,24 +23,14 @@ import pandas as pd
 import yaml
 
 from cleaning.errors import SpecError
-from cleaning.quality import (
-    Correlation,
-    DenialConstraint,
-    Domain,
-    EditPenalty,
-    FunctionalDependency,
-    MADOutlier,
-    ModelAccuracy,
-    NumericRange,
-    Pattern,
-    Product,
-    QualityFunction,
-    WeightedSum,
-    ZScoreOutlier,
-    parse_dc,
-    parse_fd,
-    type_check,
-)
+from cleaning.quality.base import QualityFunction
+from cleaning.quality.cells import Domain, NumericRange, Pattern, type_check
+from cleaning.quality.combine import Product, WeightedSum
+from cleaning.quality.denial import DenialConstraint, parse_dc
+from cleaning.quality.edit import EditPenalty
+from cleaning.quality.fd import FunctionalDependency, parse_fd
+from cleaning.quality.model import ModelAccuracy
+from cleaning.quality.stats import Correlation, MADOutlier, ZScoreOutlier
 from cleaning.search import SearchConfig
 from cleaning.templates import (
     ClipTemplate,

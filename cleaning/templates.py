@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from cleaning.expr import FullMatch, missing, plain
-from cleaning.quality import CellMask
+from cleaning.quality.base import CellMask
 from cleaning.transformations import (
     Clip,
     ConditionalAssign,

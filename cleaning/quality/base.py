@@ -1,0 +1,119 @@
+"""The shared base of every quality function: the interface search, blocks and pruning see.
+
+Search needs more than a score: it needs the cells that currently violate a
+function (dynamic pruning and block-wise search start from them) and how the
+function decomposes (`Separability`). Counting functions score ``1 - count /
+rows`` and can count in one SQL aggregate, so a table's quality can be
+measured inside the engine without pulling it out.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import pandas as pd
+
+from connectors import quote_qualified
+from connectors.base import Connector, Dialect
+
+Separability = Literal["cell", "row", "pair", "table"]
+"""How a function decomposes: per cell, per row, per pair of rows (FDs, DCs: what block-wise search uses),
+or only over the whole table (correlation, model accuracy)."""
+CellMask = dict[str, np.ndarray]
+
+
+def union(masks: Sequence[CellMask]) -> CellMask:
+    out: CellMask = {}
+    for mask in masks:
+        for col, rows in mask.items():
+            out[col] = out[col] | rows if col in out else rows.copy()
+    return out
+
+
+class QualityFunction(ABC):
+    """A quality function Q(R) in [0, 1]."""
+
+    name: str = ""
+    separability: Separability = "cell"
+
+    @abstractmethod
+    def attributes(self) -> tuple[str, ...]: ...
+
+    @abstractmethod
+    def score(self, df: pd.DataFrame) -> float: ...
+
+    @abstractmethod
+    def violations(self, df: pd.DataFrame) -> CellMask:
+        """The cells currently violating this function (absent columns: none)."""
+
+    def score_sql(self, table: str, dialect: Dialect) -> str | None:
+        """A SELECT giving this function's score in the engine, or None when it cannot be expressed in SQL."""
+        return None
+
+    def restrict(self, index: pd.Index) -> QualityFunction:
+        """This function as seen by a block of rows; only reference-bound functions need to change."""
+        return self
+
+    def terms(self) -> list[QualityFunction]:
+        return [self]
+
+    def measure(self, conn: Connector, table: str) -> float | None:
+        """The score computed inside the engine (None where SQL cannot express it)."""
+        query = self.score_sql(table, conn.dialect)
+        if query is None:
+            return None
+        value = conn.fetch(query).rows[0][0]
+        return float(value)
+
+
+class CountingQuality(QualityFunction):
+    """A function that counts violating rows or cells; scores ``1 - count / rows``."""
+
+    @abstractmethod
+    def count(self, df: pd.DataFrame) -> float: ...
+
+    def count_sql(self, table: str, dialect: Dialect) -> str | None:
+        return None
+
+    def score(self, df: pd.DataFrame) -> float:
+        return 1.0 - min(1.0, self.count(df) / max(len(df), 1))
+
+    def score_sql(self, table: str, dialect: Dialect) -> str | None:
+        inner = self.count_sql(table, dialect)
+        if inner is None:
+            return None
+        rows = f"(SELECT count(*) FROM {quote_qualified(table)})"
+        return f"SELECT 1.0 - LEAST(1.0, ({inner}) * 1.0 / GREATEST({rows}, 1))"
+
+    def count_in(self, conn: Connector, table: str) -> float | None:
+        query = self.count_sql(table, conn.dialect)
+        return None if query is None else float(conn.fetch(query).rows[0][0])
+
+
+@dataclass(frozen=True, eq=False)
+class CellPredicate(CountingQuality):
+    """Base for per-cell checks: one attribute, a vectorised `bad` mask, a matching SQL WHERE."""
+
+    attr: str
+
+    def attributes(self) -> tuple[str, ...]:
+        return (self.attr,)
+
+    @abstractmethod
+    def bad(self, df: pd.DataFrame) -> np.ndarray: ...
+
+    @abstractmethod
+    def bad_sql(self, table: str, dialect: Dialect) -> str: ...
+
+    def count(self, df: pd.DataFrame) -> float:
+        return float(self.bad(df).sum())
+
+    def violations(self, df: pd.DataFrame) -> CellMask:
+        return {self.attr: self.bad(df)}
+
+    def count_sql(self, table: str, dialect: Dialect) -> str:
+        return f"SELECT count(*) FROM {quote_qualified(table)} WHERE {self.bad_sql(table, dialect)}"

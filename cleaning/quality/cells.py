@@ -1,0 +1,100 @@
+"""Per-cell checks of a value on its own: a codebook, a pattern or type, a numeric range.
+
+A missing cell (NULL or empty) is exempt from the codebook and the pattern:
+a value that is not there is not a wrong value.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from cleaning.expr import FullMatch, missing, plain, present_sql
+from cleaning.quality.base import CellPredicate
+from connectors import quote_ident, quote_literal
+from connectors.base import Dialect
+
+
+def _present(df: pd.DataFrame, attr: str) -> np.ndarray:
+    return ~missing(df[attr])
+
+
+@dataclass(frozen=True, eq=False)
+class Domain(CellPredicate):
+    """A codebook: present values must come from `values` (a missing one is not a wrong one)."""
+
+    values: tuple[Any, ...] = ()
+    name: str = "domain"
+
+    def bad(self, df: pd.DataFrame) -> np.ndarray:
+        return _present(df, self.attr) & ~np.asarray(df[self.attr].isin(list(self.values)), dtype=bool)
+
+    def bad_sql(self, table: str, dialect: Dialect) -> str:
+        col = quote_ident(self.attr)
+        if not self.values:
+            return present_sql(col)
+        return f"{present_sql(col)} AND {col} NOT IN ({', '.join(quote_literal(plain(v)) for v in self.values)})"
+
+
+_TYPE_PATTERNS = {
+    "int": r"[+-]?\d+",
+    "float": r"[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?",
+    "date": r"\d{4}-\d{2}-\d{2}",
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Pattern(CellPredicate):
+    """Present text values must fully match `regex` (values in `ignore`, such as a missing-value marker, are
+    exempt too)."""
+
+    regex: str = ""
+    ignore: tuple[str, ...] = ()
+    name: str = "pattern"
+
+    def bad(self, df: pd.DataFrame) -> np.ndarray:
+        s = df[self.attr]
+        ok = FullMatch(self.attr, self.regex).evaluate(df) | np.asarray(s.isin(list(self.ignore)), dtype=bool)
+        return _present(df, self.attr) & ~ok
+
+    def bad_sql(self, table: str, dialect: Dialect) -> str:
+        col = quote_ident(self.attr)
+        ok = FullMatch(self.attr, self.regex).to_sql(dialect)
+        if self.ignore:
+            ok = f"({ok}) OR {col} IN ({', '.join(quote_literal(v) for v in self.ignore)})"
+        return f"{present_sql(col)} AND NOT ({ok})"
+
+
+def type_check(attr: str, type_name: str, ignore: tuple[str, ...] = ()) -> Pattern:
+    """Values of a text column must parse as `type_name` (int, float or date)."""
+    if type_name not in _TYPE_PATTERNS:
+        raise ValueError(f"unknown type {type_name!r} (known: {', '.join(_TYPE_PATTERNS)})")
+    return Pattern(attr, _TYPE_PATTERNS[type_name], ignore, name=f"type:{type_name}")
+
+
+@dataclass(frozen=True, eq=False)
+class NumericRange(CellPredicate):
+    low: float | None = None
+    high: float | None = None
+    name: str = "range"
+
+    def bad(self, df: pd.DataFrame) -> np.ndarray:
+        s = df[self.attr]
+        out = np.zeros(len(df), dtype=bool)
+        if self.low is not None:
+            out |= np.asarray((s < self.low).fillna(False), dtype=bool)
+        if self.high is not None:
+            out |= np.asarray((s > self.high).fillna(False), dtype=bool)
+        return out
+
+    def bad_sql(self, table: str, dialect: Dialect) -> str:
+        col = quote_ident(self.attr)
+        parts = []
+        if self.low is not None:
+            parts.append(f"{col} < {quote_literal(float(self.low))}")
+        if self.high is not None:
+            parts.append(f"{col} > {quote_literal(float(self.high))}")
+        return " OR ".join(parts) or "FALSE"
