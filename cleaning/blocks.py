@@ -19,8 +19,7 @@ import numpy as np
 import pandas as pd
 
 from cleaning.quality.base import QualityFunction
-from cleaning.quality.denial import DenialConstraint
-from cleaning.quality.fd import FunctionalDependency
+from cleaning.quality.denial import DenialConstraint, fd_of
 
 
 @dataclass(frozen=True)
@@ -42,8 +41,8 @@ def _components(n: int, left: np.ndarray, right: np.ndarray) -> list[np.ndarray]
 
 
 def _term_blocks(df: pd.DataFrame, term: QualityFunction) -> list[np.ndarray]:
-    fd = term.as_fd() if isinstance(term, DenialConstraint) else term
-    if isinstance(fd, FunctionalDependency):
+    fd = fd_of(term)
+    if fd is not None:
         return fd.violating_groups(df)
     if isinstance(term, DenialConstraint):
         pairs = term.violating_pairs(df)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import pandas as pd
 
 from cleaning.compile import compile_sql
+from cleaning.confidence import RuleConfidence
 from cleaning.optimise import optimise
 from cleaning.program import Program
 from cleaning.search import SearchProgress, SearchResult, search
@@ -36,6 +37,7 @@ class CleaningOutcome:
     sql_constraints_after: float | None
     search_seconds: float
     apply_seconds: float
+    soft_rules: tuple[RuleConfidence, ...]  # the FDs the table does not support as written
 
 
 def read_table(conn: Connector, table: str) -> pd.DataFrame:
@@ -77,4 +79,5 @@ def clean_table(
         bound.constraints.measure(conn, table) if apply else None,
         search_seconds,
         apply_seconds,
+        bound.soft_rules,
     )

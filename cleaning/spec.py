@@ -22,13 +22,14 @@ from typing import Any, Literal
 import pandas as pd
 import yaml
 
+from cleaning.confidence import RuleConfidence, rule_confidence
 from cleaning.errors import SpecError
 from cleaning.quality.base import QualityFunction
 from cleaning.quality.cells import Domain, NumericRange, Pattern, type_check
 from cleaning.quality.combine import Product, WeightedSum
-from cleaning.quality.denial import DenialConstraint, parse_dc
+from cleaning.quality.denial import fd_of, parse_dc
 from cleaning.quality.edit import EditPenalty
-from cleaning.quality.fd import FunctionalDependency, parse_fd
+from cleaning.quality.fd import parse_fd
 from cleaning.quality.model import ModelAccuracy
 from cleaning.quality.stats import Correlation, MADOutlier, ZScoreOutlier
 from cleaning.search import SearchConfig
@@ -132,6 +133,12 @@ class BoundSpec:
     templates: tuple[Template, ...]
     config: SearchConfig
     constraints: QualityFunction
+    rules: tuple[RuleConfidence, ...] = ()  # every FD's confidence on this table (`cleaning.confidence`)
+
+    @property
+    def soft_rules(self) -> tuple[RuleConfidence, ...]:
+        """The rules the table does not support well enough to obey as written: what the user is told."""
+        return tuple(r for r in self.rules if r.soft)
 
 
 @dataclass(frozen=True)
@@ -144,22 +151,26 @@ class CleaningSpec:
     table: str | None = None
     key: str | None = None
     derive_templates: bool = False
+    soft_below: float = 0.9
+    drop_below: float = 0.5
 
     def bind(self, df: pd.DataFrame) -> BoundSpec:
         """Check the spec against `df` and build the quality function and templates for it."""
         kinds = column_kinds(df)
         for c in self.constraints:
             _check_constraint(c, kinds)
+        rules = [rule_confidence(c.where, c.quality, df, self.soft_below, self.drop_below) for c in self.constraints]
+        kept = [(c, r) for c, r in zip(self.constraints, rules, strict=True) if r is None or not r.dropped]
         templates = self.templates or ()
         if self.templates is None or self.derive_templates:
-            templates = _derived_templates(self.constraints) + templates
+            templates = _derived_templates(tuple(c for c, _ in kept)) + templates
         for t in templates:
             _check_template(t, kinds)
         if self.config.block_by is not None and self.config.block_by not in kinds:
             raise SpecError("search.block_by", _unknown(self.config.block_by, kinds))
         if self.key is not None and self.key not in kinds:
             raise SpecError("key", _unknown(self.key, kinds))
-        parts = tuple((c.weight, c.quality) for c in self.constraints)
+        parts = tuple((c.weight * (r.support.share if r is not None and r.soft else 1.0), c.quality) for c, r in kept)
         base: QualityFunction
         if self.combine == "product":
             base = Product(tuple(q for _, q in parts))
@@ -174,7 +185,8 @@ class CleaningSpec:
                 quality = WeightedSum((*base.parts, (weight, EditPenalty(df))))
             else:
                 quality = WeightedSum(((1.0, base), (self.edit_penalty, EditPenalty(df))))
-        return BoundSpec(quality, tuple(t.template for t in templates), self.config, base)
+        found = tuple(r for r in rules if r is not None)
+        return BoundSpec(quality, tuple(t.template for t in templates), self.config, base, found)
 
 
 def _unknown(column: str, kinds: Mapping[str, Kind]) -> str:
@@ -220,8 +232,8 @@ def _derived_templates(constraints: tuple[ConstraintSpec, ...]) -> tuple[Templat
     out: list[TemplateSpec] = []
     for c in constraints:
         q = c.quality
-        fd = q.as_fd() if isinstance(q, DenialConstraint) else q
-        if isinstance(fd, FunctionalDependency):
+        fd = fd_of(q)
+        if fd is not None:
             out.append(TemplateSpec(c.where, ConditionalAssignTemplate(fd.rhs, fd.lhs)))
         elif isinstance(q, Domain):
             out.append(TemplateSpec(c.where, FindReplaceTemplate(q.attr)))
@@ -416,6 +428,24 @@ def _search_config(raw: Any) -> SearchConfig:
         raise SpecError("search", str(exc)) from None
 
 
+def _confidence(raw: Any) -> tuple[float, float]:
+    """(soft_below, drop_below): the FD confidences under which a rule is soft, and drives no repairs."""
+    raw = _mapping({} if raw is None else raw, "confidence")
+    defaults = {"soft_below": CleaningSpec.soft_below, "drop_below": CleaningSpec.drop_below}
+    for key in raw:
+        if key not in defaults:
+            raise SpecError(f"confidence.{key}", f"unknown option (known: {', '.join(defaults)})")
+    values: dict[str, float] = {}
+    for key, default in defaults.items():
+        value = _num(raw, key, "confidence", default)
+        if value is None or not 0 <= value <= 1:
+            raise SpecError(f"confidence.{key}", f"must be a share between 0 and 1, got {value!r}")
+        values[key] = value
+    if values["drop_below"] > values["soft_below"]:
+        raise SpecError("confidence", "impossible: drop_below is above soft_below")
+    return values["soft_below"], values["drop_below"]
+
+
 def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None) -> CleaningSpec:
     """Validate the structure of a spec dict (as loaded from YAML/JSON) and parse its constraints."""
     data = _mapping(data, "spec")
@@ -430,6 +460,7 @@ def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None) -> Clea
         "search",
         "edit_penalty",
         "combine",
+        "confidence",
     }
     for key in data:
         if key not in known:
@@ -481,7 +512,10 @@ def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None) -> Clea
     if not isinstance(derive, bool):
         raise SpecError("derive_templates", f"expected true or false, got {derive!r}")
     config = _search_config(data.get("search"))
-    return CleaningSpec(tuple(constraints), templates, config, edit, combine, table, row_key, derive)
+    soft_below, drop_below = _confidence(data.get("confidence"))
+    return CleaningSpec(
+        tuple(constraints), templates, config, edit, combine, table, row_key, derive, soft_below, drop_below
+    )
 
 
 def load_spec(path: Path) -> CleaningSpec:

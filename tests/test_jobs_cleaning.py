@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Iterator
+from typing import Any
 
 import psycopg
 import pytest
@@ -21,6 +22,7 @@ from server.jobs.cleaning_job import apply_statements, reserved_names, run_clean
 from server.jobs.migrate import migrate
 from server.jobs.store import Job, JobStore
 from server.jobs.worker import JobContext, Worker
+from tests.test_cleaning_confidence import false_rule_table
 
 ROWS = [("a", "c1", "k1"), ("b", "c1", "k1"), ("c", "c1", "k2"), ("d", "c2", "k3"), ("e", "c2", "k3")]
 SPEC = {"constraints": [{"fd": "city ⇒ county"}]}
@@ -43,12 +45,12 @@ def _people(conn: Connector, table: str) -> None:
     )
 
 
-def _claimed(store: JobStore, table: str, mode: str = "new_table") -> Job:
+def _claimed(store: JobStore, table: str, mode: str = "new_table", spec: dict[str, Any] = SPEC) -> Job:
     job_id = uuid.uuid4()
     output, backup = reserved_names(table, job_id, None)
     payload = {
         "table": table,
-        "spec": SPEC,
+        "spec": spec,
         "k": 2,
         "gamma": None,
         "block_by": None,
@@ -151,3 +153,18 @@ def test_the_same_handler_cleans_a_duckdb_table(store: JobStore, pg_dsn: str) ->
         assert _counties(duck, "people_d") == ["k1", "k1", "k2", "k3", "k3"]
     finally:
         duck.close()
+
+
+def test_a_soft_rule_is_an_event_and_part_of_the_result(store: JobStore) -> None:
+    _, dirty = false_rule_table()
+    duck = DuckDBConnector(":memory:")
+    try:
+        duck.load_df("soft_rules", dirty)
+        job = _claimed(store, "soft_rules", spec={"constraints": [{"fd": "A ⇒ B"}, {"fd": "C ⇒ D"}]})
+        result = run_cleaning(job, JobContext(store, job, "test-worker"), duck)
+    finally:
+        duck.close()
+    events = [e.data for e in store.events_after(job.id) if e.kind == "soft_rule"]
+    assert [(e["rule"], e["dropped"]) for e in events] == [("C ⇒ D", True)]
+    assert result["soft_rules"] == [events[0]["message"]]
+    assert events[0]["message"].startswith("rule C ⇒ D holds on ")

@@ -15,7 +15,7 @@ group and takes part in no violation, and the per-cell checks exempt it.
 from cleaning.quality.base import CellMask, CellPredicate, CountingQuality, QualityFunction, Separability, union
 from cleaning.quality.cells import Domain, NumericRange, Pattern, type_check
 from cleaning.quality.combine import Product, WeightedSum
-from cleaning.quality.denial import DenialConstraint, Predicate, parse_dc
+from cleaning.quality.denial import DenialConstraint, Predicate, fd_of, parse_dc
 from cleaning.quality.edit import EditPenalty
 from cleaning.quality.fd import FunctionalDependency, parse_fd
 from cleaning.quality.model import ModelAccuracy
@@ -40,6 +40,7 @@ __all__ = [
     "Separability",
     "WeightedSum",
     "ZScoreOutlier",
+    "fd_of",
     "parse_dc",
     "parse_fd",
     "type_check",

@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from cleaning.expr import missing, present_sql
-from cleaning.quality.base import CellMask, CountingQuality, Separability
+from cleaning.quality.base import CellMask, CountingQuality, QualityFunction, Separability
 from cleaning.quality.fd import FunctionalDependency
 from connectors import quote_ident, quote_qualified
 from connectors.base import Dialect
@@ -140,3 +140,10 @@ def parse_dc(text: str) -> DenialConstraint:
     if not any(p.op in _STRICT for p in predicates):
         raise ValueError(f"denial constraint {text!r} needs at least one IQ, LT or GT predicate")
     return DenialConstraint(tuple(predicates))
+
+
+def fd_of(quality: QualityFunction) -> FunctionalDependency | None:
+    """The FD a constraint is, in either spelling (an FD, or a DC shaped like one), or None."""
+    if isinstance(quality, DenialConstraint):
+        return quality.as_fd()
+    return quality if isinstance(quality, FunctionalDependency) else None

@@ -38,6 +38,19 @@ def _codes(columns: Sequence[np.ndarray]) -> tuple[np.ndarray, int]:
     return codes, size
 
 
+@dataclass(frozen=True)
+class Groups:
+    """An FD's left-hand-side groups, as integer codes: what its count, its violations and the estimate of
+    how far the data supports it (`cleaning.confidence`) are all read from."""
+
+    rows: np.ndarray  # positions in the frame of the rows with every attribute present
+    keys: np.ndarray  # each such row's group
+    pair_key: np.ndarray  # one entry per distinct (group, right-hand value): the group
+    pair_value: np.ndarray  # ... the right-hand value's code
+    pair_count: np.ndarray  # ... how many rows hold it
+    distinct: np.ndarray  # per group: its number of distinct right-hand values
+
+
 @dataclass(frozen=True, eq=False)
 class FunctionalDependency(CountingQuality):
     lhs: tuple[str, ...]
@@ -52,9 +65,8 @@ class FunctionalDependency(CountingQuality):
     def attributes(self) -> tuple[str, ...]:
         return (*self.lhs, self.rhs)
 
-    def _groups(self, df: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Over the rows with every attribute present: their positions, group keys, each (key, value)'s
-        key and count, and each key's number of distinct right-hand values."""
+    def groups(self, df: pd.DataFrame) -> Groups:
+        """The FD's left-hand-side groups over the rows with every attribute present."""
         series = {col: df[col] for col in self.attributes()}
         known = np.ones(len(df), dtype=bool)
         for s in series.values():
@@ -67,34 +79,34 @@ class FunctionalDependency(CountingQuality):
         pair = keys * (len(ys) + 1) + y
         uniq, counts = np.unique(pair, return_counts=True)
         key_of = uniq // (len(ys) + 1)
-        return rows, keys, key_of, counts, np.bincount(key_of, minlength=n_keys)
+        return Groups(rows, keys, key_of, uniq % (len(ys) + 1), counts, np.bincount(key_of, minlength=n_keys))
 
     def count(self, df: pd.DataFrame) -> float:
-        rows, keys, key_of, counts, _ = self._groups(df)
-        if len(rows) == 0:
+        g = self.groups(df)
+        if len(g.rows) == 0:
             return 0.0
-        top = np.zeros(int(keys.max()) + 1, dtype=np.int64)
-        np.maximum.at(top, key_of, counts)
-        return float(len(rows) - top.sum())
+        top = np.zeros(int(g.keys.max()) + 1, dtype=np.int64)
+        np.maximum.at(top, g.pair_key, g.pair_count)
+        return float(len(g.rows) - top.sum())
 
     def violations(self, df: pd.DataFrame) -> CellMask:
-        rows, keys, _, _, distinct = self._groups(df)
-        if len(rows) == 0:
+        g = self.groups(df)
+        if len(g.rows) == 0:
             return {}
         bad = np.zeros(len(df), dtype=bool)
-        bad[rows] = distinct[keys] > 1
+        bad[g.rows] = g.distinct[g.keys] > 1
         return {col: bad for col in self.attributes()}
 
     def violating_groups(self, df: pd.DataFrame) -> list[np.ndarray]:
         """Row positions of each left-hand-side group that holds more than one right-hand value."""
-        rows, keys, _, _, distinct = self._groups(df)
-        if len(rows) == 0:
+        g = self.groups(df)
+        if len(g.rows) == 0:
             return []
-        bad = np.flatnonzero(distinct > 1)
-        order = np.argsort(keys, kind="stable")
-        sorted_keys = keys[order]
+        bad = np.flatnonzero(g.distinct > 1)
+        order = np.argsort(g.keys, kind="stable")
+        sorted_keys = g.keys[order]
         return [
-            rows[order[np.searchsorted(sorted_keys, k) : np.searchsorted(sorted_keys, k, side="right")]] for k in bad
+            g.rows[order[np.searchsorted(sorted_keys, k) : np.searchsorted(sorted_keys, k, side="right")]] for k in bad
         ]
 
     def count_sql(self, table: str, dialect: Dialect) -> str:

@@ -84,6 +84,10 @@ def clean(
         conn.close()
     except (CleaningError, ConnectorError) as exc:
         raise cli_error(errors, exc) from None
+    if outcome.soft_rules:
+        console.rule("rules")
+        for rule in outcome.soft_rules:
+            console.print(rule.message(), markup=False)
     console.rule("program")
     console.print(str(outcome.program), markup=False)
     console.rule(f"SQL ({len(outcome.statements)} statements)")

@@ -118,6 +118,8 @@ def run_cleaning(job: Job, ctx: JobContext, connector: Connector) -> dict[str, A
             score=p.score,
         )
 
+    for rule in bound.soft_rules:
+        ctx.report("soft_rule", rule=rule.rule, share=rule.support.share, dropped=rule.dropped, message=rule.message())
     ctx.report("phase", phase="searching", rows=len(df))
     found = search(df, bound.quality, bound.templates, bound.config, on_progress=progress, should_stop=ctx.should_stop)
     program = optimise(found.program, df)
@@ -129,6 +131,7 @@ def run_cleaning(job: Job, ctx: JobContext, connector: Connector) -> dict[str, A
         "evaluations": found.evaluations,
         "search_s": found.seconds,
         "blocks": len(found.blocks),
+        "soft_rules": [rule.message() for rule in bound.soft_rules],
     }
     ctx.raise_if_stopped({**summary, "applied": False, "sql": []})  # stopped early: apply nothing
     program_sql = compile_sql(program, connector.dialect, table=target_table(payload))

@@ -54,6 +54,10 @@ class CleaningJobView(JobView):
     engine_scores_after: dict[str, float] | None = Field(
         description="The same, measured on the table the program wrote."
     )
+    soft_rules: list[str] | None = Field(
+        description="One line per FD the table does not support as written, e.g. 'rule A ⇒ B holds on 61% of "
+        "its groups: treated as soft' (docs/cleaning.md, soft constraints)."
+    )
 
     @classmethod
     def of_cleaning(cls, job: Job) -> CleaningJobView:
@@ -69,6 +73,7 @@ class CleaningJobView(JobView):
             quality_after=result.get("quality_after"),
             engine_scores_before=result.get("engine_scores_before"),
             engine_scores_after=result.get("engine_scores_after"),
+            soft_rules=result.get("soft_rules"),
         )
 
 

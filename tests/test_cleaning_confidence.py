@@ -1,0 +1,128 @@
+"""Soft constraints: the confidence of an FD from its groups, and a false rule down-weighted, not obeyed."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from bench.error_injection import FD, ErrorMix, inject
+from cleaning import SpecError, parse_spec, search
+from cleaning.confidence import Support, estimate_support
+from server.cli import app
+
+
+def support(groups: list[dict[int, int]]) -> Support:
+    """The estimate for groups given as {right-hand value code: rows}."""
+    triples = [(g, v, n) for g, counts in enumerate(groups) for v, n in counts.items()]
+    key, value, count = (np.array(column) for column in zip(*triples, strict=True))
+    return estimate_support(key, value, count)
+
+
+def test_pure_groups_and_sparse_deviations_hold() -> None:
+    assert support([{i: 10} for i in range(50)]).share == pytest.approx(1.0)
+    noisy = support([{i: 9, (i + 1) % 50: 1} for i in range(50)])
+    assert noisy.share == pytest.approx(1.0) and noisy.error_rate == pytest.approx(0.1)
+
+
+def test_balanced_splits_do_not_hold() -> None:
+    balanced = support([{i % 10: 5, (i + 3) % 10: 5} for i in range(50)])
+    assert balanced.share < 0.05 and balanced.majority == 0.0
+
+
+def test_share_counts_the_groups_that_hold() -> None:
+    # 30 groups with one value and 20 balanced splits: the MAP share with one pseudo-group of support, 31/51
+    groups = [{i: 10} for i in range(30)] + [{30 + i % 10: 5, 30 + (i + 3) % 10: 5} for i in range(20)]
+    assert support(groups).share == pytest.approx(31 / 51, abs=0.01)
+
+
+def test_independent_values_do_not_hold_even_when_chance_gives_majorities() -> None:
+    rng = np.random.default_rng(0)
+    # two equally common values in groups of four: chance alone gives a majority in 5/8 of the groups
+    groups = [dict(zip(*np.unique(rng.integers(0, 2, 4), return_counts=True), strict=True)) for _ in range(200)]
+    estimate = support(groups)
+    assert estimate.chance == pytest.approx(0.625, abs=0.02) and estimate.majority > 0.6
+    assert estimate.share < 0.5  # below the default drop_below: the rule drives no repairs
+
+
+def test_a_common_value_with_a_few_broken_pairs_still_holds() -> None:
+    # chance gives a majority almost everywhere, so a count beyond chance would call this rule false
+    groups = [{0: 14, 1: 1}] * 20 + [{0: 15}] * 60 + [{0: 1, 1: 1}] * 3 + [{1: 2}] * 3
+    estimate = support(groups)
+    assert estimate.chance > 0.99 and estimate.share > 0.8
+
+
+def test_groups_of_one_are_no_evidence() -> None:
+    estimate = support([{i: 1} for i in range(20)])
+    assert estimate.groups == 0 and estimate.share == 1.0
+
+
+def false_rule_table(rows: int = 600) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(clean, dirty): A ⇒ B holds with 3% injected violations; D is drawn independently of C."""
+    rng = np.random.default_rng(7)
+    a = rng.integers(0, 30, rows)
+    clean = pd.DataFrame(
+        {
+            "A": [f"a{v}" for v in a],
+            "B": [f"b{(v * 7) % 30}" for v in a],
+            "C": [f"c{v}" for v in rng.integers(0, 40, rows)],
+            "D": [f"d{v}" for v in rng.integers(0, 5, rows)],
+        }
+    )
+    injected = inject(clean, ErrorMix({"fd": 0.03}), fds=[FD("A", "B")], seed=3)
+    assert injected.by_type()["fd"] == 18
+    return injected.clean, injected.dirty
+
+
+def test_a_false_rule_is_soft_and_drives_no_repairs() -> None:
+    _, dirty = false_rule_table()
+    bound = parse_spec({"constraints": [{"fd": "A ⇒ B"}, {"fd": "C ⇒ D"}]}).bind(dirty)
+    by_rule = {r.rule: r for r in bound.rules}
+    assert by_rule["A ⇒ B"].support.share > 0.9 and not by_rule["A ⇒ B"].soft
+    assert by_rule["C ⇒ D"].dropped and by_rule["C ⇒ D"].support.share < 0.5
+    assert [t.name for t in bound.constraints.terms()] == ["A ⇒ B"]
+    assert [t.attributes() for t in bound.templates] == [("A", "B")]
+
+
+def test_clean_repairs_the_true_rule_changes_no_cell_of_the_false_one(tmp_path: Path) -> None:
+    clean, dirty = false_rule_table()
+    data, out, spec = tmp_path / "data.csv", tmp_path / "out.csv", tmp_path / "rules.txt"
+    dirty.to_csv(data, index=False)
+    spec.write_text("A ⇒ B\nC ⇒ D\n", encoding="utf-8")
+    result = CliRunner().invoke(app, ["clean", str(spec), "--csv", str(data), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    lines = [line for line in result.output.splitlines() if "treated as soft" in line]
+    assert len(lines) == 1 and lines[0].startswith("rule C ⇒ D holds on ")
+    assert lines[0].endswith("% of its groups: treated as soft (it drives no repairs)")
+    with out.open(newline="", encoding="utf-8") as f:
+        cleaned = pd.DataFrame(list(csv.DictReader(f)))
+    assert (cleaned["D"] == dirty["D"]).all()
+    assert (cleaned["B"] == clean["B"]).all()
+
+
+def test_obeying_every_rule_would_rewrite_the_false_rules_column() -> None:
+    """The contrast that makes the test above mean something: with soft rules off, C ⇒ D drives repairs."""
+    _, dirty = false_rule_table()
+    spec = {"constraints": [{"fd": "A ⇒ B"}, {"fd": "C ⇒ D"}], "confidence": {"soft_below": 0, "drop_below": 0}}
+    bound = parse_spec(spec).bind(dirty)
+    assert bound.soft_rules == ()
+    repaired = search(dirty, bound.quality, bound.templates, bound.config).program.apply(dirty)
+    assert (repaired["D"] != dirty["D"]).any()
+
+
+@pytest.mark.parametrize(
+    ("confidence", "where"),
+    [
+        ({"soft_below": 0.5, "drop_below": 0.8}, "confidence"),
+        ({"soft_below": 1.5}, "confidence.soft_below"),
+        ({"drop": 0.5}, "confidence.drop"),
+    ],
+)
+def test_confidence_options_are_checked(confidence: dict[str, float], where: str) -> None:
+    with pytest.raises(SpecError) as err:
+        parse_spec({"constraints": [{"fd": "A ⇒ B"}], "confidence": confidence})
+    assert err.value.where == where
