@@ -210,12 +210,19 @@ def _rules(fds: Sequence[FD], path: Path) -> Path:
 def generated_cases(args: argparse.Namespace, work: Path) -> list[Case]:
     cases = []
     rng = np.random.default_rng(args.seed)
-    for table, clean in _clean_tables(args).items():
+    tables = _clean_tables(args)
+    for table in args.tables.split(",") if args.tables else []:
+        if table not in tables:
+            raise SystemExit(f"error: no generated table {table!r}; there are {', '.join(tables)}")
+    for table, clean in tables.items():
+        if args.tables and table not in args.tables.split(","):
+            continue
         found = exact_fds(clean)
         fds = [found[i] for i in sorted(rng.choice(len(found), size=min(args.max_rules, len(found)), replace=False))]
         clean_path = work / f"{table}.clean.csv"
         clean.to_csv(clean_path, index=False)
-        for mix_name, mix in MIXES.items():
+        for mix_name in args.mixes.split(","):
+            mix = MIXES[mix_name]
             injected = inject(clean, mix, fds=fds, seed=args.seed)
             stem = work / f"{table}-{mix_name}"
             injected.dirty.to_csv(f"{stem}.dirty.csv", index=False)
@@ -291,7 +298,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--tpch-sf", type=float, default=0.1)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--timeout", type=float, default=900.0, help="per run, seconds")
+    parser.add_argument("--tables", default="", help="generated tables to use (default all), e.g. tpch-part,imdb-title")
+    parser.add_argument("--mixes", default=",".join(MIXES), help="error mixes of the generated cases")
     parser.add_argument("--no-baran", action="store_true")
+    parser.add_argument("--baran-cases", default="", help="cases Baran runs on (default all); it is slow")
     parser.add_argument("--baran-labels", type=int, default=20)
     parser.add_argument("--baran-timeout", type=float, default=900.0)
     parser.add_argument("--baran-venv", type=Path, default=Path("data/baran-venv"))
@@ -301,6 +311,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     args.argv = list(argv) if argv is not None else sys.argv[1:]
     wanted = set(args.cases.split(","))
+    unknown = set(args.mixes.split(",")) - set(MIXES)
+    if unknown:
+        raise SystemExit(f"error: unknown error mixes {sorted(unknown)}; there are {', '.join(MIXES)}")
     work = args.data_dir / "cleaning-benchmarks"
     work.mkdir(parents=True, exist_ok=True)
     cases = [c for c in shipped_cases(args) if c.name in wanted]
@@ -311,7 +324,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     table = Table("case", "system", "P", "R", "F1", "s", "RSS MB", "status")
     for case in cases:
         runs = run_rlqopt(case, work, args.timeout)
-        if python is not None:
+        if python is not None and (not args.baran_cases or case.name in args.baran_cases.split(",")):
             runs += run_baran(case, work, python, args.baran_labels, args.baran_timeout)
         rows += runs
         for r in (r for r in runs if r.scope == "all"):
