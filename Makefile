@@ -34,6 +34,8 @@ test: lint typecheck imports pytest
 
 # The main job on the embedded default: TPC-H in DuckDB, one query, then the HTTP service and the
 # PG-wire proxy in the foreground (Ctrl-C stops them). The job queue lives in PostgreSQL (RLQOPT_PG_DSN).
+# The proxy authenticates (SCRAM-SHA-256): serve makes a password for user postgres for this run and prints
+# it in a `PGPASSWORD=... psql` line (RLQOPT_DUCK_USERS sets your own logins, RLQOPT_DUCK_TRUST=true trusts loopback).
 demo: venv
 	$(BIN)/rlqopt workload tpch-data --sf $(SF) --engine duckdb --database data/tpch.duckdb
 	$(BIN)/rlqopt query --backend duckdb --database data/tpch.duckdb \

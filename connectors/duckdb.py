@@ -95,12 +95,31 @@ def _sample_name(table: str) -> str:
     return "__rlqopt_sample_" + hashlib.sha1(table.encode()).hexdigest()[:12]
 
 
+def sealed_config(external_access: bool) -> dict[str, str | bool | int | float | list[str]]:
+    """DuckDB's start-up options for a database served to clients: no file system, no extensions.
+
+    One definition, because DuckDB shares one database instance among the connections a
+    process opens on a file and refuses a second connection whose options differ: the
+    proxy's backend, its statistics connection and `rlqopt serve`'s API must all ask for
+    the same. `enable_external_access` cannot be turned back on while the database runs.
+    """
+    if external_access:
+        return {}
+    return {"enable_external_access": False, "autoinstall_known_extensions": False, "autoload_known_extensions": False}
+
+
 class DuckDBConnector:
     dialect: Dialect = "duckdb"
 
     def __init__(
-        self, path: str | Path = ":memory:", *, read_only: bool = False, statement_timeout_s: float | None = None
+        self,
+        path: str | Path = ":memory:",
+        *,
+        read_only: bool = False,
+        statement_timeout_s: float | None = None,
+        external_access: bool = True,
     ) -> None:
+        """`external_access=False` opens the file as a served database (`sealed_config`): loads need it on."""
         target = str(path)
         if target != ":memory:":
             parent = Path(target).parent
@@ -109,7 +128,7 @@ class DuckDBConnector:
             if read_only and not Path(target).exists():
                 raise ConfigError(f"DuckDB file does not exist: {target}")
         try:
-            self._conn = duckdb.connect(target, read_only=read_only)
+            self._conn = duckdb.connect(target, read_only=read_only, config=sealed_config(external_access))
         except duckdb.Error as exc:
             raise ConfigError(f"cannot open DuckDB database {target!r}: {exc}") from None
         self.path = target

@@ -10,7 +10,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -53,6 +53,14 @@ class Settings(BaseSettings):
     guard_explore_share: float = Field(0.05, ge=0, le=1)
     capture: bool = False
     capture_sample: float = Field(0.1, ge=0, le=1)
+    # The embedded DuckDB backend's logins (server/proxy/duck_auth.py): "user:secret,..." where a secret is a
+    # password or a PostgreSQL SCRAM verifier (SCRAM-SHA-256$<iterations>:<salt>$<StoredKey>:<ServerKey>).
+    # Empty: `rlqopt proxy`/`serve` generate a password for user postgres and print it. `duck_trust` lets
+    # anyone in without a password, and only on a loopback address. `duck_external_access` lets clients
+    # read and write the host's files and install extensions through SQL (off: DuckDB refuses them).
+    duck_users: SecretStr = SecretStr("")
+    duck_trust: bool = False
+    duck_external_access: bool = False
 
     @property
     def job_dir(self) -> Path:

@@ -22,6 +22,7 @@ import pytest
 from psycopg.conninfo import conninfo_to_dict, make_conninfo
 
 from server.proxy import ProxyConfig, ProxyServer, RewriteOutcome, running_in_thread, wire
+from server.proxy.duck_auth import DuckAuth
 from tests.api_support import wait_for
 from tests.test_proxy_pg import _closed_handbacks, _sessions_end
 
@@ -58,7 +59,7 @@ def pg_proxy(pg_dsn: str, request: pytest.FixtureRequest) -> Iterator[ProxyServe
 def duck_proxy(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ProxyServer]:
     path: Path = tmp_path_factory.mktemp("duck") / "cancel.duckdb"
     duckdb.connect(str(path)).close()
-    config = ProxyConfig(backend="duckdb", duckdb_path=path, listen_port=0)
+    config = ProxyConfig(backend="duckdb", duckdb_path=path, listen_port=0, duck_auth=DuckAuth(trust=True))
     with running_in_thread(ProxyServer(config)) as server:
         yield server
 

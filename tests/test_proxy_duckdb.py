@@ -13,6 +13,7 @@ import psycopg
 import pytest
 
 from server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer, running_in_thread
+from server.proxy.duck_auth import DuckAuth
 from server.proxy.rewriter import side_connector_factory
 
 PSQL = Path("/usr/lib/postgresql/15/bin/psql")
@@ -44,7 +45,9 @@ def proxy(db_path: Path) -> Iterator[ProxyServer]:
     rewriter = PlanQueryRewriter(
         side_connector_factory("duckdb", stats_dsn="", duckdb_path=str(db_path)), dialect="duckdb"
     )
-    config = ProxyConfig(backend="duckdb", duckdb_path=db_path, listen_port=0, guard=False)  # every rewrite runs
+    config = ProxyConfig(
+        backend="duckdb", duckdb_path=db_path, listen_port=0, guard=False, duck_auth=DuckAuth(trust=True)
+    )  # every rewrite runs
     with running_in_thread(ProxyServer(config, rewriter=rewriter)) as server:
         yield server
     rewriter.close()

@@ -20,6 +20,7 @@ from psycopg.conninfo import conninfo_to_dict, make_conninfo
 from optimizer.arms.hints import Arm, HintSet, Proposal
 from server.jobs.migrate import migrate
 from server.proxy import ProxyConfig, ProxyServer, RewriteOutcome, running_in_thread
+from server.proxy.duck_auth import DuckAuth
 from server.proxy.guard import NATIVE, Guard, GuardConfig, Variant, template_report
 from server.workloads.store import WorkloadStore
 
@@ -177,7 +178,10 @@ def test_duckdb_guard_measures_native_first_and_serves_correct_rows(duck_file: P
 
     rewriter = PlanQueryRewriter(side_connector_factory("duckdb", stats_dsn="", duckdb_path=str(duck_file)),
                                  dialect="duckdb")  # fmt: skip
-    config = ProxyConfig(backend="duckdb", duckdb_path=duck_file, listen_port=0, guard_explore_share=1.0)
+    config = ProxyConfig(
+        backend="duckdb", duckdb_path=duck_file, listen_port=0, guard_explore_share=1.0,
+        duck_auth=DuckAuth(trust=True),
+    )  # fmt: skip
     sql = "SELECT g, count(*) FROM r, s, t WHERE r.k = s.k AND s.k = t.k AND h < 5 GROUP BY g ORDER BY g"
     with duckdb.connect(str(duck_file), read_only=True) as direct:
         expected = direct.execute(sql).fetchall()

@@ -14,6 +14,7 @@ from rich.console import Console
 
 from connectors import ConnectorError, Settings
 from server.active_model import model_source
+from server.commands.duck_logins import DuckLogins, duck_logins, psql_line
 from server.commands.errors import cli_error
 from server.jobs.migrate import migrate
 from server.jobs.store import JobStore
@@ -67,7 +68,7 @@ def proxy(
     ] = None,
     capture: Annotated[
         bool | None,
-        typer.Option(help="Record sampled reorderable statements into the job database (RLQOPT_CAPTURE, off).")
+        typer.Option(help="Record sampled reorderable statements into the job database (RLQOPT_CAPTURE, off)."),
     ] = None,
     capture_sample: Annotated[
         float | None, typer.Option(help="Capture: share of executions recorded (RLQOPT_CAPTURE_SAMPLE).")
@@ -88,6 +89,11 @@ def proxy(
         settings = Settings(**{k: v for k, v in overrides.items() if v is not None})  # type: ignore[arg-type]
     except ValueError as exc:
         raise cli_error(console, exc) from None
+    logins: DuckLogins | None = None
+    try:
+        logins = duck_logins(settings) if backend == "duckdb" else None
+    except ValueError as exc:
+        raise cli_error(console, f"RLQOPT_DUCK_USERS: {exc}") from None
     store, jobs = _stores(settings, dsn)
     try:
         server = build_proxy(
@@ -96,6 +102,8 @@ def proxy(
             listen_host=host,
             listen_port=port,
             duckdb_path=database,
+            duck_auth=logins.auth if logins is not None else None,
+            duck_external_access=settings.duck_external_access,
             tls_cert=tls_cert,
             tls_key=tls_key,
             intercept=intercept,
@@ -118,7 +126,7 @@ def proxy(
     target = f"DuckDB {database}" if config.backend == "duckdb" else f"{config.upstream_host}:{config.upstream_port}"
 
     def listening(bound: int) -> None:  # the real port, also when --port 0 let the system pick it
-        hint = f"psql -h {host} -p {bound} -U postgres"
+        hint = psql_line(host, bound, logins)
         console.print(f"rlqopt proxy on {host}:{bound} -> {target}; connect with: {hint}")
 
     try:

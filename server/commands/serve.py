@@ -21,6 +21,7 @@ from rich.console import Console
 
 from connectors import ConnectorError, Settings, connect
 from connectors.base import Connector
+from server.commands.duck_logins import DuckLogins, duck_logins, psql_line
 from server.commands.engine_options import Backend, Database, require_duckdb_file
 from server.commands.errors import cli_error
 from server.jobs.migrate import migrate as apply_migrations
@@ -61,6 +62,14 @@ def _open(settings: Settings) -> tuple[JobStore, Connector]:
             console.print(f"applied migration {m.version:04d}_{m.name}")
         store = JobStore(jobs_dsn(settings))
         require_duckdb_file(settings)
+        if settings.backend == "duckdb":  # the file the proxy serves: opened with the options it opens it with
+            from connectors.duckdb import DuckDBConnector
+
+            return store, DuckDBConnector(
+                settings.duckdb_path,
+                statement_timeout_s=settings.statement_timeout_s,
+                external_access=settings.duck_external_access,
+            )
         return store, connect(settings)
     except ConnectorError as exc:
         raise cli_error(console, exc) from None
@@ -118,7 +127,9 @@ def worker(
         connector.close()
 
 
-def _proxy_server(settings: Settings, port: int, metrics: Any, store: JobStore, workloads: Any) -> Any:
+def _proxy_server(
+    settings: Settings, port: int, metrics: Any, store: JobStore, workloads: Any, logins: DuckLogins | None
+) -> Any:
     """The proxy in front of the same engine as the API: the active learned model plans (or RLQOPT_PROXY_MODEL's),
     else the default enumerator; the guard keeps its state, and capture writes, in the workload store."""
     from server.active_model import model_source
@@ -131,6 +142,8 @@ def _proxy_server(settings: Settings, port: int, metrics: Any, store: JobStore, 
         listen_host=settings.api_host,
         listen_port=port,
         duckdb_path=Path(settings.duckdb_path) if settings.backend == "duckdb" else None,
+        duck_auth=logins.auth if logins is not None else None,
+        duck_external_access=settings.duck_external_access,
         metrics=metrics,
         choose=model_source(settings.proxy_model or "active", store),
         guard=settings.guard,
@@ -198,6 +211,10 @@ def serve(
     if not from_env:
         settings = settings.model_copy(update={"api_token": token or secrets.token_urlsafe(24)})
     shown = "$RLQOPT_API_TOKEN" if from_env else settings.api_token
+    try:
+        logins = duck_logins(settings) if run_proxy and settings.backend == "duckdb" else None
+    except ValueError as exc:
+        raise cli_error(console, f"RLQOPT_DUCK_USERS: {exc}") from None
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     store, connector = _open(settings)
     proxy_metrics = ProxyMetrics()
@@ -213,11 +230,12 @@ def serve(
     stack, proxy = contextlib.ExitStack(), None
     if run_proxy:
         proxy = stack.enter_context(
-            running_in_thread(_proxy_server(settings, proxy_port, proxy_metrics, store, state.workloads))
+            running_in_thread(_proxy_server(settings, proxy_port, proxy_metrics, store, state.workloads, logins))
         )
     console.print(f"rlqopt API on {base} (engine: {settings.backend}); token: {shown}")
     if proxy is not None:
-        console.print(f"rlqopt proxy on {settings.api_host}:{proxy.port}: psql -h {settings.api_host} -p {proxy.port}")
+        hint = psql_line(settings.api_host, proxy.port, logins)
+        console.print(f"rlqopt proxy on {settings.api_host}:{proxy.port}: {hint}", highlight=False, soft_wrap=True)
     console.print("try:")
     for line in examples(base, shown):
         console.print(f"  {line}", highlight=False, soft_wrap=True)

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 from psycopg.conninfo import conninfo_to_dict
 
 from server.proxy.config import ProxyConfig
+from server.proxy.duck_auth import DuckAuth
 from server.proxy.guard import Guard
 from server.proxy.metrics import ProxyMetrics
 from server.proxy.recorder import CaptureConfig, Recorder
@@ -37,6 +38,8 @@ def build_proxy(
     listen_host: str,
     listen_port: int,
     duckdb_path: Path | None = None,
+    duck_auth: DuckAuth | None = None,
+    duck_external_access: bool = False,
     tls_cert: Path | None = None,
     tls_key: Path | None = None,
     intercept: bool = True,
@@ -54,9 +57,10 @@ def build_proxy(
 ) -> ProxyServer:
     """The proxy in front of `backend`; ValueError names a bad setting, OSError/ssl.SSLError a bad TLS file.
 
-    With the duckdb backend `duckdb_path` is the served file and `upstream_dsn` is not
-    used; with postgres, client sessions go to the DSN's host and port. The server owns
-    the rewriter it is given and closes it when it stops.
+    With the duckdb backend `duckdb_path` is the served file, `duck_auth` says who may
+    log in (required) and `upstream_dsn` is not used; with postgres, client sessions go
+    to the DSN's host and port. The server owns the rewriter it is given and closes it
+    when it stops.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be postgres or duckdb, got {backend!r}")
@@ -70,6 +74,8 @@ def build_proxy(
         upstream_host=str(info.get("host") or "127.0.0.1"),
         upstream_port=int(info.get("port") or 5432),
         duckdb_path=duckdb_path if backend == "duckdb" else None,
+        duck_auth=duck_auth or DuckAuth(),
+        duck_external_access=duck_external_access,
         tls_cert=tls_cert,
         tls_key=tls_key,
         intercept=intercept,
@@ -82,7 +88,10 @@ def build_proxy(
     if intercept:
         rewriter = PlanQueryRewriter(
             side_connector_factory(
-                config.backend, stats_dsn=upstream_dsn, duckdb_path=str(duckdb_path) if duckdb_path else None
+                config.backend,
+                stats_dsn=upstream_dsn,
+                duckdb_path=str(duckdb_path) if duckdb_path else None,
+                external_access=duck_external_access,
             ),
             dialect=config.backend,
             enumerator=enumerator,

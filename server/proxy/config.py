@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
+
+from server.proxy.duck_auth import DuckAuth
 
 
 @dataclass(frozen=True)
@@ -18,6 +20,10 @@ class ProxyConfig:
     `c_relay` lets the C relay thread (offload.py) forward the traffic of sessions that need
     no editing; off, every byte goes through the Python relay (same results, more CPU).
 
+    `duck_auth` holds the embedded backend's logins (trust only on loopback, checked here so a
+    bad combination fails at start, not at the first client); `duck_external_access` lets its
+    clients reach the host's files and extensions through SQL.
+
     `guard` puts the serving guard between planning and execution: a template runs natively
     until a variant is measured (or confidently predicted) faster, and exploration stays under
     `guard_explore_share` of all executions.
@@ -29,6 +35,8 @@ class ProxyConfig:
     upstream_host: str = "127.0.0.1"
     upstream_port: int = 5432
     duckdb_path: Path | None = None
+    duck_auth: DuckAuth = field(default_factory=DuckAuth)
+    duck_external_access: bool = False
     tls_cert: Path | None = None
     tls_key: Path | None = None
     max_message_bytes: int = 64 * 1024 * 1024
@@ -48,6 +56,8 @@ class ProxyConfig:
             raise ValueError("TLS needs both tls_cert and tls_key (got only one)")
         if self.backend == "duckdb" and self.duckdb_path is None:
             raise ValueError("the duckdb backend needs duckdb_path")
+        if self.backend == "duckdb":
+            self.duck_auth.check_listen(self.listen_host)
         if self.max_message_bytes < 1024:
             raise ValueError(f"max_message_bytes={self.max_message_bytes} is too small to carry a query")
         if not 0.0 <= self.guard_explore_share <= 1.0:

@@ -31,10 +31,14 @@ from typing import Any
 
 import duckdb
 
+from connectors.duckdb import sealed_config
 from optimizer.arms.hints import Arm, Proposal
 from server.proxy import duck_values, wire
 from server.proxy.cancel import CancelRegistry
 from server.proxy.conn import Conn
+from server.proxy.duck_auth import DuckAuth, LoginRefused, authenticate
+from server.proxy.duck_dialect import to_duckdb, to_duckdb_one
+from server.proxy.duck_errors import pg_error
 from server.proxy.interceptor import Decision, Interceptor
 from server.proxy.metrics import ProxyMetrics
 from server.proxy.statement_text import session_switch
@@ -59,18 +63,24 @@ _SESSION_PARAMS = {
     "TimeZone": "UTC",
     "is_superuser": "on",
 }
-# DuckDB's exception classes, mapped to the SQLSTATE a PostgreSQL client would see for the same mistake.
-_SQLSTATE = {
-    "ParserException": "42601",
-    "CatalogException": "42P01",
-    "BinderException": "42703",
-    "ConstraintException": "23505",
-    "ConversionException": "22P02",
-    "InvalidInputException": "22023",
-    "InterruptException": "57014",
-    "TransactionException": "25P02",
-    "OutOfRangeException": "22003",
-}
+# Errors a translation to DuckDB's dialect may cure (duck_dialect.py): nothing has run when they are raised.
+_TRANSLATABLE = (duckdb.ParserException, duckdb.BinderException, duckdb.CatalogException)
+# The configuration a client may change. Most of DuckDB's settings (threads, memory_limit, disabled_optimizers,
+# ieee_floating_point_ops ...) hold for every session and for the proxy's own forced join orders, and some print
+# on the proxy's own stdout (profiling), so a client's SET of a DuckDB setting other than these session ones is
+# refused, as PostgreSQL refuses a superuser-only setting; a name DuckDB does not know goes on for DuckDB to
+# refuse. Of the PRAGMAs (which set settings too) only the read-only ones run.
+_SESSION_SETTINGS = frozenset({"search_path", "schema", "timezone"})
+_SETTING = re.compile(
+    r"^\s*(?:(?:SET|RESET)\s+(?:(?P<scope>SESSION|LOCAL|GLOBAL)\s+)?(?P<variable>VARIABLE\s+)?|PRAGMA\s+)"
+    r'"?(?P<name>[A-Za-z_][A-Za-z0-9_]*)"?\s*(?:=|\bTO\b|\(|;|$)',
+    re.I,
+)
+_READ_PRAGMAS = frozenset({
+    "table_info", "show", "show_tables", "show_tables_expanded", "show_databases", "database_list",
+    "database_size", "storage_info", "version", "platform", "functions", "collations", "metadata_info",
+    "user_agent",
+})  # fmt: skip
 
 
 # PostgreSQL's `statement_timeout`, kept by the proxy: SET [SESSION] ... =/TO value|DEFAULT, RESET, SHOW.
@@ -231,8 +241,28 @@ def _tag(kind: str, sql: str, rows: int) -> str:
 
 
 def _failure(exc: duckdb.Error) -> SQLFailure:
-    name = type(exc).__name__
-    return SQLFailure(str(exc).strip(), _SQLSTATE.get(name, "XX000"))
+    error = pg_error(exc)
+    return SQLFailure(error.message, error.code)
+
+
+def _configuration_refused(sql: str, kind: str, duckdb_settings: frozenset[str]) -> SQLFailure | None:
+    """Why a client's SET/RESET/PRAGMA may not run (see `_SETTING`); None when it only touches its own session.
+
+    A statement whose setting the pattern cannot read is refused: what is not understood is not allowed.
+    """
+    if kind not in ("SET", "PRAGMA"):
+        return None
+    found = _SETTING.match(sql)
+    name = found.group("name").lower() if found else "?"
+    if found is None:
+        allowed = False
+    elif kind == "PRAGMA":
+        allowed = name in _READ_PRAGMAS
+    elif (found.group("scope") or "").upper() == "GLOBAL":
+        allowed = False
+    else:
+        allowed = found.group("variable") is not None or name in _SESSION_SETTINGS or name not in duckdb_settings
+    return None if allowed else SQLFailure(f'permission denied to set parameter "{name}"', "42501")
 
 
 class DuckBackend:
@@ -242,15 +272,31 @@ class DuckBackend:
         *,
         interceptor: Interceptor | None,
         metrics: ProxyMetrics,
+        auth: DuckAuth,
+        external_access: bool = False,
         max_message_bytes: int = 64 * 1024 * 1024,
         message_timeout_s: float = 30.0,
     ) -> None:
+        """Open the file sealed (no file system, no extensions) unless `external_access`, with PostgreSQL's arithmetic.
+
+        DuckDB's own `lock_configuration` is not used: it would refuse the proxy's own
+        `SET disabled_optimizers` (a forced join order) as well, since it spares only
+        `schema` and `search_path`. The proxy refuses clients' global settings instead
+        (`_configuration_refused`), and `enable_external_access` cannot be turned back on.
+        """
         if not Path(path).exists():
             raise FileNotFoundError(
                 f"DuckDB database {path} does not exist (build it with `rlqopt workload tpch-data`)"
             )
         self.path = Path(path)
-        self._conn = duckdb.connect(str(path))
+        self._conn = duckdb.connect(str(path), config=sealed_config(external_access))
+        # Division by zero (integer or float) is an error, as in PostgreSQL, not Infinity; so is sqrt(-1).
+        # GLOBAL: a plain SET would hold for this connection only, not the sessions' cursors.
+        self._conn.execute("SET GLOBAL ieee_floating_point_ops = false")
+        self._settings = frozenset(
+            str(r[0]).lower() for r in self._conn.execute("SELECT name FROM duckdb_settings()").fetchall()
+        )
+        self._auth = auth
         self._lock = threading.Lock()
         self._interceptor = interceptor
         self._metrics = metrics
@@ -267,7 +313,13 @@ class DuckBackend:
         session = _DuckSession(self, cursor, client)
         key = registry.register(session.cancel)
         try:
-            user = params.get("user", "duckdb")
+            user = params.get("user", "")
+            try:
+                await authenticate(client, user, self._auth, self._timeout)
+            except LoginRefused as exc:
+                log.info("login refused for user %r: %s", user, exc)
+                client.write(wire.error_response(str(exc), code=exc.code, severity="FATAL"))
+                return
             out = [wire.authentication_ok()]
             out += [wire.parameter_status(k, v) for k, v in _SESSION_PARAMS.items()]
             out += [wire.parameter_status("session_authorization", user), wire.backend_key_data(*key)]
@@ -280,7 +332,10 @@ class DuckBackend:
 
     # -- statement execution (worker thread) --------------------------------------
 
-    def run(self, statement: _Statement, sql: str, kind: str, params: list[Any], forced: bool) -> _Result:
+    def run(
+        self, statement: _Statement, sql: str, kind: str, params: list[Any], forced: bool, translate: bool = False
+    ) -> _Result:
+        """Run one statement; `translate`: on an error a translation may cure, run its DuckDB translation instead."""
         sql = _USERBYID.sub("pg_get_userbyid(", sql)
         cursor = statement.cursor
         with self._lock:
@@ -292,7 +347,16 @@ class DuckBackend:
                     cursor.execute(f"SET disabled_optimizers = '{_FORCED_OPTIMIZERS}'")
                 with statement.running():
                     start = time.perf_counter()
-                    cur = cursor.execute(sql, params or None)
+                    try:
+                        cur = cursor.execute(sql, params or None)
+                    except _TRANSLATABLE as exc:
+                        translated = to_duckdb_one(sql) if translate else None
+                        if translated is None:
+                            raise
+                        try:
+                            cur = cursor.execute(translated, params or None)
+                        except _TRANSLATABLE:
+                            raise exc from None  # the client's own text and DuckDB's reason for refusing it
                     description = cur.description
                     fetched = cur.fetchall() if description is not None else []
                     seconds = time.perf_counter() - start
@@ -380,7 +444,9 @@ class _DuckSession:
         """Run in DuckDB until done, cancelled, past the session's timeout, or past `guard_limit_s` (_GuardTimeout)."""
         loop = asyncio.get_running_loop()
         statement = _Statement(self._cursor)
-        work = loop.run_in_executor(None, self._b.run, statement, plan.sql, plan.kind, params, plan.forced)
+        # Outside a transaction block a refused statement has changed nothing, so its translation may run instead.
+        translate = self._s.status == "I" and plan.decision is None
+        work = loop.run_in_executor(None, self._b.run, statement, plan.sql, plan.kind, params, plan.forced, translate)
         requested = self._cancel_requested = loop.create_future()
         assert self._client.closed is not None
         timeout_ms = self._s.statement_timeout_ms
@@ -415,13 +481,13 @@ class _DuckSession:
         local = self._local_plan(sql)
         if local is not None:
             return local
-        try:
-            statements = self._cursor.extract_statements(sql)
-        except duckdb.Error as exc:
-            raise _failure(exc) from None
+        statements, sql = self._statements(sql)
         if len(statements) != 1:
             raise SQLFailure("cannot insert multiple commands into a prepared statement", "42601")
         kind = statements[0].type.name
+        refused = _configuration_refused(sql, kind, self._b._settings)
+        if refused is not None:
+            raise refused
         interceptor = self._b._interceptor
         if kind == "SELECT" and interceptor is not None and self._s.enabled:
             # An interrupted statement inside a transaction block would abort it: only outside one is a try re-run.
@@ -432,6 +498,20 @@ class _DuckSession:
                 text = sql if decision.untouched else decision.proposal.sql
                 return _Plan(text, kind, forced=decision.forced, decision=decision)
         return _Plan(sql, kind)
+
+    def _statements(self, sql: str) -> tuple[list[duckdb.Statement], str]:
+        """DuckDB's parse of `sql` and the text it parsed: `sql`, or its translation when DuckDB's parser refuses it."""
+        try:
+            return self._cursor.extract_statements(sql), sql
+        except duckdb.ParserException as exc:
+            translated = to_duckdb(sql)
+            if translated is not None:
+                text = ";\n".join(translated)
+                with contextlib.suppress(duckdb.Error):
+                    return self._cursor.extract_statements(text), text
+            raise _failure(exc) from None
+        except duckdb.Error as exc:
+            raise _failure(exc) from None
 
     def _local_plan(self, sql: str) -> _Plan | None:
         """Session commands answered by the proxy itself (DuckDB would reject them)."""
@@ -509,9 +589,9 @@ class _DuckSession:
             texts = [text]
         else:
             try:
-                texts = [statement.query for statement in self._cursor.extract_statements(text)]
-            except duckdb.Error as exc:
-                out.append(self._error(_failure(exc)))
+                texts = [statement.query for statement in self._statements(text)[0]]
+            except SQLFailure as exc:
+                out.append(self._error(exc))
         if not texts and not out:
             out.append(wire.EMPTY_QUERY)
         for sql in texts:

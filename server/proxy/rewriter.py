@@ -148,11 +148,15 @@ class PlanQueryRewriter:
         self._connectors.clear()
 
 
-def side_connector_factory(backend: str, *, stats_dsn: str, duckdb_path: str | None) -> Callable[[str], Connector]:
+def side_connector_factory(
+    backend: str, *, stats_dsn: str, duckdb_path: str | None, external_access: bool = False
+) -> Callable[[str], Connector]:
     """How the proxy opens its own statistics connection for a client's database.
 
     PostgreSQL: the configured DSN with the client's database name swapped in (the
-    proxy's own credentials, never the client's). DuckDB: the served file itself.
+    proxy's own credentials, never the client's). DuckDB: the served file itself, with
+    the served database's options (`external_access` as the backend's), which DuckDB
+    requires of every connection to a file the process has open.
     """
 
     def for_postgres(database: str) -> Connector:
@@ -169,6 +173,6 @@ def side_connector_factory(backend: str, *, stats_dsn: str, duckdb_path: str | N
         from connectors.duckdb import DuckDBConnector
 
         assert duckdb_path is not None
-        return DuckDBConnector(duckdb_path)
+        return DuckDBConnector(duckdb_path, external_access=external_access)
 
     return for_duckdb if backend == "duckdb" else for_postgres

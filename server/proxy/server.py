@@ -100,6 +100,8 @@ class ProxyServer:
                 self.config.duckdb_path,
                 interceptor=self._interceptor,
                 metrics=self.metrics,
+                auth=self.config.duck_auth,
+                external_access=self.config.duck_external_access,
                 max_message_bytes=self.config.max_message_bytes,
                 message_timeout_s=self.config.message_timeout_s,
             )
