@@ -42,32 +42,20 @@ import matplotlib.pyplot as plt
 
 console = Console()
 
-FORMAT_CONSTRAINTS = [
-    {"pattern": {"attr": "Score", "regex": r"\d+%", "ignore": ["empty"]}},
-    {"pattern": {"attr": "Sample", "regex": r"\d+ patients", "ignore": ["empty"]}},
-]
-FORMAT_TEMPLATES = [
-    {"regex_normalise": {"attr": "Score", "pattern": r"(\d+)[^\d%]+", "replacement": r"\1%"}},
-    {"regex_normalise": {"attr": "Sample", "pattern": r"(\d+) ?[a-z]+", "replacement": r"\1 patients"}},
-]
 SEARCH = {"k": 3, "gamma": 1.0, "rounds": 4, "learned_pruning": True, "seed": 0}
 
 
 def variants(hospital_dir: Path) -> dict[str, dict[str, Any]]:
-    """The specs compared: the dataset's FD rules as given, its denial constraints, and those plus formats."""
+    """The specs compared: the dataset's FD rules as given, its denial constraints, and each of those with
+    the formats learned from the columns themselves (`formats: true`; no pattern is written for hospital)."""
     fds = str(hospital_dir / "fd_rules.txt")
     dcs = str(hospital_dir / "dc_rules_holoclean.txt")
     return {
         "fd_rules": {"fd_file": fds, "search": SEARCH},
         "dcs": {"dc_file": dcs, "search": SEARCH},
         "dcs_no_learning": {"dc_file": dcs, "search": {**SEARCH, "learned_pruning": False}},
-        "dcs_formats": {
-            "dc_file": dcs,
-            "constraints": FORMAT_CONSTRAINTS,
-            "templates": FORMAT_TEMPLATES,
-            "derive_templates": True,
-            "search": SEARCH,
-        },
+        "fd_rules_formats": {"fd_file": fds, "formats": True, "search": SEARCH},
+        "dcs_formats": {"dc_file": dcs, "formats": True, "search": SEARCH},
     }
 
 
@@ -220,7 +208,8 @@ def report(
         "fd_rules": "fd_rules.txt as given (13 FDs)",
         "dcs": "dc_rules_holoclean.txt (the 13 FDs + 2 composite-key DCs)",
         "dcs_no_learning": "as dcs, learned pruning off",
-        "dcs_formats": "the DCs + Score/Sample format patterns with regex normalisation templates",
+        "fd_rules_formats": "fd_rules.txt + formats learned from every column (no hand-written pattern)",
+        "dcs_formats": "the DCs + formats learned from every column (no hand-written pattern)",
     }
     for o in outcomes:
         s = o.scores["all"]

@@ -114,6 +114,95 @@ class RegexRewrite:
         )
 
 
+_UPPER, _LOWER = "ABCDEFGHIJKLMNOPQRSTUVWXYZ", "abcdefghijklmnopqrstuvwxyz"
+
+
+@dataclass(frozen=True)
+class AsciiCase:
+    """The value with its ASCII letters in one case and every other character as it is.
+
+    `translate` rather than lower/upper: those follow each engine's locale (and
+    Python's Unicode rules) for other letters, so the executors could differ.
+    """
+
+    column: str
+    upper: bool
+
+    def columns(self) -> frozenset[str]:
+        return frozenset({self.column})
+
+    def evaluate(self, df: pd.DataFrame) -> pd.Series:
+        table = str.maketrans(_LOWER, _UPPER) if self.upper else str.maketrans(_UPPER, _LOWER)
+        return df[self.column].str.translate(table)
+
+    def to_sql(self, dialect: Dialect) -> str:
+        src, dst = (_LOWER, _UPPER) if self.upper else (_UPPER, _LOWER)
+        return f"translate({quote_ident(self.column)}, {quote_literal(src)}, {quote_literal(dst)})"
+
+
+@dataclass(frozen=True)
+class ZeroPad:
+    """The value with '0's in front up to `width` characters; a longer value is left whole (SQL's bare
+    lpad would cut it)."""
+
+    column: str
+    width: int
+
+    def columns(self) -> frozenset[str]:
+        return frozenset({self.column})
+
+    def evaluate(self, df: pd.DataFrame) -> pd.Series:
+        return df[self.column].str.pad(self.width, side="left", fillchar="0")
+
+    def to_sql(self, dialect: Dialect) -> str:
+        col = quote_ident(self.column)
+        return f"lpad({col}, CAST(GREATEST(length({col}), {int(self.width)}) AS INTEGER), '0')"
+
+
+CLOCK12 = r"(0?[1-9]|1[0-2]):([0-5][0-9]) ?([AaPp][Mm])"
+"""A 12-hour time: hour, minutes, AM/PM (groups 1-3)."""
+
+
+@dataclass(frozen=True)
+class Clock24:
+    """A 12-hour time (`CLOCK12`) as a 24-hour ``H:MM``, the hour padded to `width` digits; any other value
+    as it is. The arithmetic sits under a CASE so that no engine casts a value that is not a time."""
+
+    column: str
+    width: int
+
+    def columns(self) -> frozenset[str]:
+        return frozenset({self.column})
+
+    def evaluate(self, df: pd.DataFrame) -> pd.Series:
+        s = df[self.column]
+        parts = s.astype(object).where(s.notna(), "").str.extract(f"^(?:{CLOCK12})$")
+        ok = parts[0].notna().to_numpy()
+        if not ok.any():
+            return s
+        hour = parts.loc[ok, 0].astype(int) % 12 + np.where(parts.loc[ok, 2].str.upper() == "PM", 12, 0)
+        out = s.astype(object).copy()
+        out[ok] = hour.astype(str).str.pad(self.width, side="left", fillchar="0") + ":" + parts.loc[ok, 1]
+        return out
+
+    def to_sql(self, dialect: Dialect) -> str:
+        col = quote_ident(self.column)
+        anchored = quote_literal(f"^(?:{CLOCK12})$")
+
+        def group(i: int) -> str:
+            return f"regexp_replace({col}, {anchored}, {quote_literal(chr(92) + str(i))})"
+
+        hour = f"CAST({group(1)} AS INTEGER) % 12 + CASE WHEN upper({group(3)}) = 'PM' THEN 12 ELSE 0 END"
+        text = f"CAST({hour} AS TEXT)"
+        if self.width > 1:
+            text = f"lpad({text}, {int(self.width)}, '0')"
+        return f"CASE WHEN {_full_match_sql(col, CLOCK12, dialect)} THEN {text} || ':' || {group(2)} ELSE {col} END"
+
+
+Rewrite = RegexRewrite | AsciiCase | ZeroPad | Clock24
+"""A value computed from the cell itself: what a learned format change writes."""
+
+
 @dataclass(frozen=True)
 class Stat:
     """A whole-column statistic (mean or mode) over the rows whose value is present and not `exclude`.
@@ -160,7 +249,7 @@ class Stat:
         return f"(SELECT {col} FROM {src} WHERE {where} GROUP BY {col} ORDER BY count(*) DESC, {order} LIMIT 1)"
 
 
-Value = Col | Lit | RegexRewrite | Stat
+Value = Col | Lit | Rewrite | Stat
 
 
 @dataclass(frozen=True)
@@ -227,14 +316,20 @@ class FullMatch:
         return frozenset({self.column})
 
     def evaluate(self, df: pd.DataFrame) -> np.ndarray:
-        s = df[self.column]
-        return _bool(s.str.fullmatch(self.pattern)) & np.asarray(s.notna(), dtype=bool)
+        return _full_match(df[self.column], self.pattern)
 
     def to_sql(self, dialect: Dialect) -> str:
-        col = quote_ident(self.column)
-        if dialect == "duckdb":
-            return f"regexp_full_match({col}, {quote_literal(self.pattern)})"
-        return f"{col} ~ {quote_literal(f'^(?:{self.pattern})$')}"
+        return _full_match_sql(quote_ident(self.column), self.pattern, dialect)
+
+
+def _full_match(s: pd.Series, pattern: str) -> np.ndarray:
+    return _bool(s.str.fullmatch(pattern)) & np.asarray(s.notna(), dtype=bool)
+
+
+def _full_match_sql(expr_sql: str, pattern: str, dialect: Dialect) -> str:
+    if dialect == "duckdb":
+        return f"regexp_full_match({expr_sql}, {quote_literal(pattern)})"
+    return f"{expr_sql} ~ {quote_literal(f'^(?:{pattern})$')}"
 
 
 @dataclass(frozen=True)
@@ -254,6 +349,37 @@ class Present:
 
 
 @dataclass(frozen=True)
+class Reformable:
+    """The cell is present, outside the column's learned format `conform`, not fully matching `keep` (when
+    given), and inside the format once `rewrite` is applied: the only cells a format change may touch."""
+
+    column: str
+    conform: str
+    rewrite: Rewrite
+    keep: str = ""
+
+    def columns(self) -> frozenset[str]:
+        return frozenset({self.column})
+
+    def evaluate(self, df: pd.DataFrame) -> np.ndarray:
+        s = df[self.column]
+        out = ~missing(s) & ~_full_match(s, self.conform)
+        if self.keep:
+            out &= ~_full_match(s, self.keep)
+        if not out.any():
+            return out
+        return out & _full_match(self.rewrite.evaluate(df), self.conform)
+
+    def to_sql(self, dialect: Dialect) -> str:
+        col = quote_ident(self.column)
+        parts = [present_sql(col), f"NOT ({_full_match_sql(col, self.conform, dialect)})"]
+        if self.keep:
+            parts.append(f"NOT ({_full_match_sql(col, self.keep, dialect)})")
+        parts.append(_full_match_sql(f"({self.rewrite.to_sql(dialect)})", self.conform, dialect))
+        return " AND ".join(f"({p})" for p in parts)
+
+
+@dataclass(frozen=True)
 class And:
     parts: tuple[Cond, ...]
 
@@ -270,7 +396,7 @@ class And:
         return " AND ".join(f"({p.to_sql(dialect)})" for p in self.parts) if self.parts else "TRUE"
 
 
-Cond = Eq | In | Cmp | FullMatch | Present | And
+Cond = Eq | In | Cmp | FullMatch | Present | Reformable | And
 
 
 def conjunction(pairs: tuple[tuple[str, Any], ...]) -> Cond:

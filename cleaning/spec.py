@@ -24,12 +24,15 @@ import yaml
 
 from cleaning.confidence import RuleConfidence, rule_confidence
 from cleaning.errors import SpecError
+from cleaning.formats import format_template
+from cleaning.profile import profile_column
 from cleaning.quality.base import QualityFunction
 from cleaning.quality.cells import Domain, NumericRange, Pattern, type_check
 from cleaning.quality.combine import Product, WeightedSum
 from cleaning.quality.denial import fd_of, parse_dc
 from cleaning.quality.edit import EditPenalty
 from cleaning.quality.fd import parse_fd
+from cleaning.quality.formats import FormatConformance
 from cleaning.quality.model import ModelAccuracy
 from cleaning.quality.stats import Correlation, MADOutlier, ZScoreOutlier
 from cleaning.search import SearchConfig
@@ -142,6 +145,39 @@ class BoundSpec:
 
 
 @dataclass(frozen=True)
+class FormatsSpec:
+    """Learn each text column's format from its own values (`cleaning.profile`): a conformance constraint
+    of `weight` and the format changes it admits (`cleaning.formats`), for each column where some change
+    applies. A column whose deviations no format change can bring into its format gets neither: those are
+    typos or rare legitimate values, and a conformance term would only push other repairs onto them."""
+
+    attrs: tuple[str, ...] | None = None  # None: every text column
+    min_share: float = 0.05
+    coverage: float = 0.9
+    weight: float = 1.0
+
+    def learn(self, df: pd.DataFrame, kinds: Mapping[str, Kind]) -> tuple[list[ConstraintSpec], list[TemplateSpec]]:
+        if self.attrs is not None:
+            _check_columns("formats.attrs", self.attrs, kinds)
+            for attr in self.attrs:
+                _need("formats.attrs", attr, kinds, ("text",), "a learned format")
+        attrs = self.attrs if self.attrs is not None else tuple(c for c, k in kinds.items() if k == "text")
+        constraints: list[ConstraintSpec] = []
+        templates: list[TemplateSpec] = []
+        for attr in attrs:
+            profile = profile_column(df[attr], self.min_share, self.coverage)
+            if profile is None or profile.conform is None:
+                continue
+            template = format_template(attr, df[attr], profile)
+            if template is None or not any(c.touched_rows(df).any() for c in template.changes):
+                continue  # deviations no format change explains are typos or rare values, not format errors
+            where = f"formats.{attr}"
+            constraints.append(ConstraintSpec(where, "format", FormatConformance(attr, profile.conform), self.weight))
+            templates.append(TemplateSpec(where, template))
+        return constraints, templates
+
+
+@dataclass(frozen=True)
 class CleaningSpec:
     constraints: tuple[ConstraintSpec, ...]
     templates: tuple[TemplateSpec, ...] | None
@@ -153,6 +189,7 @@ class CleaningSpec:
     derive_templates: bool = False
     soft_below: float = 0.9
     drop_below: float = 0.5
+    formats: FormatsSpec | None = None
 
     def bind(self, df: pd.DataFrame) -> BoundSpec:
         """Check the spec against `df` and build the quality function and templates for it."""
@@ -164,6 +201,10 @@ class CleaningSpec:
         templates = self.templates or ()
         if self.templates is None or self.derive_templates:
             templates = _derived_templates(tuple(c for c, _ in kept)) + templates
+        if self.formats is not None:
+            learned, learned_templates = self.formats.learn(df, kinds)
+            kept += [(c, None) for c in learned]
+            templates = (*templates, *learned_templates)
         for t in templates:
             _check_template(t, kinds)
         if self.config.block_by is not None and self.config.block_by not in kinds:
@@ -446,6 +487,28 @@ def _confidence(raw: Any) -> tuple[float, float]:
     return values["soft_below"], values["drop_below"]
 
 
+def _formats(raw: Any) -> FormatsSpec | None:
+    """``formats: true`` learns every text column's format; a mapping picks `attrs` and tunes the profiler."""
+    if isinstance(raw, bool):
+        return FormatsSpec() if raw else None
+    raw = _mapping(raw, "formats")
+    known = {"attrs", "min_share", "coverage", "weight"}
+    for key in raw:
+        if key not in known:
+            raise SpecError(f"formats.{key}", f"unknown option (known: {', '.join(sorted(known))})")
+    attrs = _strs(raw, "attrs", "formats") if "attrs" in raw else None
+    shares = {}
+    for key, default in (("min_share", FormatsSpec.min_share), ("coverage", FormatsSpec.coverage)):
+        value = _num(raw, key, "formats", default)
+        if value is None or not 0 < value <= 1:
+            raise SpecError(f"formats.{key}", f"must be a share in (0, 1], got {value!r}")
+        shares[key] = value
+    weight = _num(raw, "weight", "formats", FormatsSpec.weight)
+    if weight is None or weight <= 0:
+        raise SpecError("formats.weight", f"must be positive, got {weight!r}")
+    return FormatsSpec(attrs, shares["min_share"], shares["coverage"], weight)
+
+
 def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None) -> CleaningSpec:
     """Validate the structure of a spec dict (as loaded from YAML/JSON) and parse its constraints."""
     data = _mapping(data, "spec")
@@ -461,6 +524,7 @@ def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None) -> Clea
         "edit_penalty",
         "combine",
         "confidence",
+        "formats",
     }
     for key in data:
         if key not in known:
@@ -483,8 +547,11 @@ def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None) -> Clea
             for n, line in enumerate(_lines(data[field_name], field_name, base_dir), 1):
                 where = f"{field_name} line {n}"
                 constraints.append(ConstraintSpec(where, kind, _CONSTRAINTS[kind](line, where), 1.0))
-    if not constraints:
-        raise SpecError("constraints", "a spec needs at least one constraint (constraints, fd_file or dc_file)")
+    formats = _formats(data.get("formats", False))
+    if not constraints and formats is None:
+        raise SpecError(
+            "constraints", "a spec needs at least one constraint (constraints, fd_file, dc_file or formats)"
+        )
     templates: tuple[TemplateSpec, ...] | None = None
     row_key = data.get("key")
     if row_key is not None and (not isinstance(row_key, str) or not row_key):
@@ -514,7 +581,17 @@ def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None) -> Clea
     config = _search_config(data.get("search"))
     soft_below, drop_below = _confidence(data.get("confidence"))
     return CleaningSpec(
-        tuple(constraints), templates, config, edit, combine, table, row_key, derive, soft_below, drop_below
+        tuple(constraints),
+        templates,
+        config,
+        edit,
+        combine,
+        table,
+        row_key,
+        derive,
+        soft_below,
+        drop_below,
+        formats,
     )
 
 

@@ -30,6 +30,7 @@ from cleaning.transformations import (
     DeleteRows,
     FindReplace,
     MergeDuplicates,
+    Reformat,
     RegexNormalise,
     Transformation,
 )
@@ -239,3 +240,22 @@ class MergeTemplate(Template):
         if not _focus_rows(df, focus, (self.block_on, *self.compare)).any():
             return []
         return [MergeDuplicates(self.key, self.block_on, self.compare, t) for t in self.thresholds]
+
+
+@dataclass(frozen=True)
+class FormatTemplate(Template):
+    """The format changes learned for `attr` from its profile (`cleaning.formats`), each proposed where it
+    would bring a focus cell into the column's format."""
+
+    attr: str
+    changes: tuple[Reformat, ...]
+    name: str = "format"
+
+    def attributes(self) -> tuple[str, ...]:
+        return (self.attr,)
+
+    def candidates(self, df: pd.DataFrame, focus: CellMask, domain: ActiveDomain | None = None) -> list[Transformation]:
+        rows = _focus_rows(df, focus, (self.attr,))
+        if not rows.any():
+            return []
+        return [c for c in self.changes if (c.touched_rows(df) & rows).any()]

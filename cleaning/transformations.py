@@ -17,7 +17,26 @@ import numpy as np
 import pandas as pd
 
 from cleaning.errors import CompileError, SpecError
-from cleaning.expr import And, Cmp, Cond, Eq, FullMatch, In, Lit, Present, RegexRewrite, Stat, Value, conjunction, plain
+from cleaning.expr import (
+    And,
+    AsciiCase,
+    Clock24,
+    Cmp,
+    Cond,
+    Eq,
+    FullMatch,
+    In,
+    Lit,
+    Present,
+    Reformable,
+    RegexRewrite,
+    Rewrite,
+    Stat,
+    Value,
+    ZeroPad,
+    conjunction,
+    plain,
+)
 from cleaning.textdist import similarity
 
 Pairs = tuple[tuple[str, Any], ...]
@@ -217,6 +236,51 @@ class RegexNormalise(Transformation):
         return f"regex_normalise({self.attr}: /{self.pattern}/ -> {self.replacement!r})"
 
 
+FormatChange = Literal["unit", "number", "date", "trim", "pad", "lower", "upper", "clock"]
+
+
+@dataclass(frozen=True)
+class Reformat(Transformation):
+    """A learned format change (`cleaning.formats`): rewrite the cells of `attr` outside its format `conform`
+    that the rewrite brings inside it, and no other cell (see `Reformable`).
+
+    `change` says which rewrite: unit, number, date and trim rewrite `pattern` into `replacement` (``\\1``
+    groups); pad puts zeros in front up to `width`; lower and upper set the ASCII case; clock turns a
+    12-hour time into a 24-hour one with a `width`-digit hour. Cells fully matching `keep` are left alone.
+    """
+
+    op: ClassVar[str] = "reformat"
+    attr: str
+    change: FormatChange
+    conform: str
+    pattern: str = ""
+    replacement: str = ""
+    width: int = 0
+    keep: str = ""
+
+    def rewrite(self) -> Rewrite:
+        if self.change in ("lower", "upper"):
+            return AsciiCase(self.attr, self.change == "upper")
+        if self.change == "pad":
+            return ZeroPad(self.attr, self.width)
+        if self.change == "clock":
+            return Clock24(self.attr, self.width)
+        return RegexRewrite(self.attr, self.pattern, self.replacement)
+
+    def rule(self) -> UpdateRule:
+        rewrite = self.rewrite()
+        return UpdateRule(self.attr, Reformable(self.attr, self.conform, rewrite, self.keep), rewrite)
+
+    def describe(self) -> str:
+        how = {
+            "pad": f"pad to {self.width} digits",
+            "lower": "lower case",
+            "upper": "upper case",
+            "clock": "12-hour to 24-hour time",
+        }.get(self.change, f"/{self.pattern}/ -> {self.replacement!r}")
+        return f"reformat({self.attr}, {self.change}: {how}, where not /{self.conform}/)"
+
+
 @dataclass(frozen=True)
 class DeleteRows(Transformation):
     op: ClassVar[str] = "delete_rows"
@@ -301,6 +365,7 @@ __all__ = [
     "DeleteRows",
     "FindReplace",
     "MergeDuplicates",
+    "Reformat",
     "RegexNormalise",
     "Transformation",
     "UpdateRule",

@@ -79,15 +79,21 @@ class CountingQuality(QualityFunction):
     def count_sql(self, table: str, dialect: Dialect) -> str | None:
         return None
 
+    def rows(self, df: pd.DataFrame) -> int:
+        """What the count is a share of: every row, unless a function counts over fewer."""
+        return len(df)
+
+    def rows_sql(self, table: str, dialect: Dialect) -> str:
+        return f"SELECT count(*) FROM {quote_qualified(table)}"
+
     def score(self, df: pd.DataFrame) -> float:
-        return 1.0 - min(1.0, self.count(df) / max(len(df), 1))
+        return 1.0 - min(1.0, self.count(df) / max(self.rows(df), 1))
 
     def score_sql(self, table: str, dialect: Dialect) -> str | None:
         inner = self.count_sql(table, dialect)
         if inner is None:
             return None
-        rows = f"(SELECT count(*) FROM {quote_qualified(table)})"
-        return f"SELECT 1.0 - LEAST(1.0, ({inner}) * 1.0 / GREATEST({rows}, 1))"
+        return f"SELECT 1.0 - LEAST(1.0, ({inner}) * 1.0 / GREATEST(({self.rows_sql(table, dialect)}), 1))"
 
     def count_in(self, conn: Connector, table: str) -> float | None:
         query = self.count_sql(table, conn.dialect)
