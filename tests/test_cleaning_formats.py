@@ -215,8 +215,8 @@ def _cases(draw: st.DrawFn) -> tuple[pd.DataFrame, Program]:
 @given(case=_cases())
 def test_format_changes_sql_equals_pandas(
     case: tuple[pd.DataFrame, Program],
-    duck_module: Any,
-    pg: PostgresConnector,  # noqa: F811
+    duck_module: Any,  # noqa: F811  (the imported fixture)
+    pg: PostgresConnector,
 ) -> None:
     df, program = case
     expected = rows(program.apply(df))
