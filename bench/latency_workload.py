@@ -389,6 +389,13 @@ def write_report(results: Results, args: argparse.Namespace, out: Path) -> None:
                 f"| {100 * s['capture']:.0f}% | {s['oracle_room']} | {s['reached_0_6']} | {s['worst']:.2f} "
                 f"| {s['over_1_2']} |"
             )
+        for s in cv_summaries:
+            if s["queries"] < len(results.cv[s["workload"]]):
+                lines.append(f"\n{s['workload']}: the oracle was measured on {s['queries']} of "
+                             f"{len(results.cv[s['workload']])} held-out queries (its run was stopped); this row "
+                             "covers those queries only. Over every held-out query: native "
+                             f"{sum(r['native_s'] for r in results.cv[s['workload']]):.1f} s, served "
+                             f"{sum(r['served_s'] for r in results.cv[s['workload']]):.1f} s.")  # fmt: skip
         lines.append("")
     if results.learning or results.guard_learning:
         lines += ["## What learning cost", "", "| workload | fold | training queries | executions | wall s |",
@@ -416,11 +423,13 @@ def write_report(results: Results, args: argparse.Namespace, out: Path) -> None:
         lines.append("")
     if results.planning:
         lines += ["## Planning time by relations (median ms)", "",
-                  "| relations | queries | hybrid | DPccp | left-deep |", "|---:|---:|---:|---:|---:|"]  # fmt: skip
+                  "| relations | queries | hybrid | DPccp | left-deep | DPccp / hybrid |",
+                  "|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
         for n in sorted({p["relations"] for p in results.planning}):
             same = [p for p in results.planning if p["relations"] == n]
             med = {m: 1000 * statistics.median(p[m] for p in same) for m in ("hybrid", "dpccp", "left_deep")}
-            lines.append(f"| {n} | {len(same)} | {med['hybrid']:.2f} | {med['dpccp']:.2f} | {med['left_deep']:.2f} |")
+            lines.append(f"| {n} | {len(same)} | {med['hybrid']:.2f} | {med['dpccp']:.2f} | {med['left_deep']:.2f} "
+                         f"| {med['dpccp'] / med['hybrid']:.1f} |")  # fmt: skip
         lines.append("")
     (out / "latency-workload.md").write_text("\n".join(lines) + "\n")
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
