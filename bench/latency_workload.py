@@ -190,6 +190,8 @@ def run_oracle(b: Bench, args: argparse.Namespace) -> list[OracleResult]:
     """The oracle of every query, each kept in ``--cache-dir`` as it is found (a rerun measures only the rest)."""
     path = args.cache_dir / f"oracle-{b.name}-{args.random_orders}orders-{args.repeats}repeats.json"
     done = {r["query"]: OracleResult(**r) for r in (json.loads(path.read_text()) if path.is_file() else [])}
+    if args.oracle_measured_only:  # a stopped run's queries, the rest left unmeasured (the report says how many)
+        return [done[n] for n in b.queries if n in done]
     with _bars() as bars:
         task = bars.add_task(f"{b.name}: oracle", total=len(b.queries))
         for q in b.queries.values():
@@ -467,6 +469,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--tpch-sf", type=float, default=1.0)
     parser.add_argument("--random-orders", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--oracle-measured-only", action="store_true",
+                        help="the oracle part from the queries a stopped run measured, measuring no more")  # fmt: skip
     parser.add_argument("--passes", type=int, default=5)
     parser.add_argument("--tpch-passes", type=int, default=3)
     parser.add_argument("--timeout", type=float, default=60.0, help="per execution, seconds")
