@@ -58,6 +58,14 @@ _DEFAULT = {
 _MESSAGE = {"22012": "division by zero"}
 
 
+class SQLFailure(Exception):
+    """An error to send the client as an ErrorResponse with this SQLSTATE; the session goes on."""
+
+    def __init__(self, message: str, code: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
 @dataclass(frozen=True)
 class PgError:
     message: str

@@ -1,10 +1,10 @@
 """The embedded backend: an in-process DuckDB database served over the PostgreSQL v3 frontend.
 
-Each client session gets its own DuckDB cursor on one shared database. Statements run
-one at a time across sessions, because DuckDB's ``disabled_optimizers`` (how a forced
-join order is expressed) is a global setting: serialising is what keeps one session's
-forced order out of another session's query. DuckDB parallelises each statement itself,
-so the cost of serialising is small for the analytic queries this backend is for.
+Each client session gets its own DuckDB cursor on one shared database, and sessions'
+statements run side by side (DuckDB settles concurrent writers with its own conflict
+rules). A statement with a forced join order runs alone, because DuckDB's
+``disabled_optimizers`` (how a forced order is expressed) is a global setting: holding
+the others off is what keeps one session's forced order out of another's query.
 
 Results are text format only; catalog queries get the small shims psql needs to
 connect and list tables (``\\dt``).
@@ -24,23 +24,25 @@ import logging
 import re
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import duckdb
 
 from connectors.duckdb import sealed_config
 from optimizer.arms.hints import Arm, Proposal
-from server.proxy import duck_values, wire
+from server.proxy import copy_format, duck_values, wire
 from server.proxy.cancel import CancelRegistry
 from server.proxy.conn import Conn
+from server.proxy.copy_command import CopyCommand, is_copy, parse_copy
 from server.proxy.duck_auth import DuckAuth, LoginRefused, authenticate
 from server.proxy.duck_dialect import to_duckdb, to_duckdb_one
-from server.proxy.duck_errors import pg_error
+from server.proxy.duck_errors import SQLFailure, pg_error
 from server.proxy.interceptor import Decision, Interceptor
 from server.proxy.metrics import ProxyMetrics
+from server.proxy.shared_lock import SharedLock
 from server.proxy.statement_text import session_switch
 from server.proxy.wire import Column, Frame, FrameBuffer, ProtocolViolation
 
@@ -101,16 +103,18 @@ _STOPPED = {
     "closed": "canceling statement because its session ended",
 }
 _INTERRUPT_AGAIN_S = 0.1
+_T = TypeVar("_T")
+_COPY_OUT_ROWS = 4096  # CopyData messages sent between waits for the client to take them
+_COPY_ROWS = "__rlqopt_copy_rows"  # the view a COPY FROM batch is inserted from, on the session's own cursor
+# What PostgreSQL answers a role without pg_read/write_server_files or pg_execute_server_program.
+_COPY_FILE_REFUSED = {  # by COPY's direction: into the table (FROM a file) or out of it
+    True: "must be superuser or have privileges of the pg_read_server_files role to COPY from a file",
+    False: "must be superuser or have privileges of the pg_write_server_files role to COPY to a file",
+}
 
 
 class _GuardTimeout(Exception):
     """A guarded try ran past the guard's limit and was interrupted: the native plan runs instead."""
-
-
-class SQLFailure(Exception):
-    def __init__(self, message: str, code: str) -> None:
-        super().__init__(message)
-        self.code = code
 
 
 def _timeout_ms(value: str) -> int:
@@ -204,6 +208,7 @@ class _Plan:
     forced: bool = False
     local: _Local | None = None
     decision: Decision | None = None  # the interceptor's: timed, reported, and re-run natively past its limit
+    copy: CopyCommand | None = None  # COPY FROM STDIN / TO STDOUT, served by the session over the wire
 
 
 @dataclass
@@ -227,6 +232,7 @@ class _SessionState:
     skipping: bool = False  # after an error in the extended protocol, until Sync
     enabled: bool = True
     statement_timeout_ms: int = 0  # per session and not transactional (DuckDB has no SET LOCAL)
+    implicit: bool = False  # inside the transaction the proxy opened for one simple Query (status stays I)
 
 
 def _tag(kind: str, sql: str, rows: int) -> str:
@@ -297,7 +303,8 @@ class DuckBackend:
             str(r[0]).lower() for r in self._conn.execute("SELECT name FROM duckdb_settings()").fetchall()
         )
         self._auth = auth
-        self._lock = threading.Lock()
+        self._lock = SharedLock()
+        self._external = external_access
         self._interceptor = interceptor
         self._metrics = metrics
         self._max = max_message_bytes
@@ -333,12 +340,22 @@ class DuckBackend:
     # -- statement execution (worker thread) --------------------------------------
 
     def run(
-        self, statement: _Statement, sql: str, kind: str, params: list[Any], forced: bool, translate: bool = False
+        self,
+        statement: _Statement,
+        sql: str,
+        kind: str,
+        params: list[Any],
+        forced: bool,
+        translate: bool = False,
+        encode: Callable[[Iterable[bytes | None]], bytes] = wire.data_row,
     ) -> _Result:
-        """Run one statement; `translate`: on an error a translation may cure, run its DuckDB translation instead."""
+        """Run one statement, its rows encoded by `encode` (DataRow, or CopyData for COPY TO).
+
+        `translate`: on an error a translation may cure, run its DuckDB translation instead.
+        """
         sql = _USERBYID.sub("pg_get_userbyid(", sql)
         cursor = statement.cursor
-        with self._lock:
+        with self._lock.exclusive() if forced else self._lock.shared():
             previous = None
             try:
                 if forced:
@@ -366,7 +383,7 @@ class DuckBackend:
                 columns = [
                     Column(d[0], oid := duck_values.type_oid(d[1]), duck_values.type_size(oid)) for d in description
                 ]
-                rows = [wire.data_row(duck_values.to_text(v) for v in r) for r in fetched]
+                rows = [encode(duck_values.to_text(v) for v in r) for r in fetched]
                 return _Result(columns, rows, _tag(kind, sql, len(rows)), seconds)
             except duckdb.Error as exc:
                 raise _failure(exc) from None
@@ -381,12 +398,38 @@ class DuckBackend:
         if plan.kind not in _ROWS:
             return None
         count = max((int(n) for n in _PARAM.findall(plan.sql)), default=0)
-        with self._lock:
+        with self._lock.shared():
             try:
                 rows = cursor.execute("DESCRIBE " + plan.sql, [None] * count or None).fetchall()
             except duckdb.Error as exc:
                 raise _failure(exc) from None
         return [Column(r[0], oid := duck_values.type_oid(r[1]), duck_values.type_size(oid)) for r in rows]
+
+    def copy_columns(self, statement: _Statement, command: CopyCommand) -> int:
+        """How many columns a COPY FROM fills; a missing table or column fails here, before CopyInResponse."""
+        return len(self.run(statement, command.rows_sql + " LIMIT 0", "SELECT", [], forced=False).columns or [])
+
+    def copy_batch(
+        self, statement: _Statement, command: CopyCommand, columns: int, data: bytes, first: bool
+    ) -> tuple[int, bool]:
+        """Parse one batch of COPY FROM rows and insert it; (rows inserted, end-of-data marker seen)."""
+        cursor = statement.cursor
+        batch, ended = copy_format.parse_batch(command.format, data, columns, first=first)
+        if batch.num_rows == 0:
+            return 0, ended
+        target = f"{command.table} ({', '.join(command.columns)})" if command.columns else str(command.table)
+        with self._lock.shared():
+            try:
+                with statement.running():
+                    cursor.register(_COPY_ROWS, batch)
+                    try:
+                        cursor.execute(f"INSERT INTO {target} SELECT * FROM {_COPY_ROWS}")
+                    finally:  # in a transaction the failure aborted, this fails too; the rollback drops the view
+                        with contextlib.suppress(duckdb.Error):
+                            cursor.unregister(_COPY_ROWS)
+            except duckdb.Error as exc:
+                raise _failure(exc) from None
+        return batch.num_rows, ended
 
 
 class _DuckSession:
@@ -396,24 +439,41 @@ class _DuckSession:
         self._client = client
         self._s = _SessionState()
         self._cancel_requested: asyncio.Future[None] | None = None  # while a statement runs in DuckDB
+        self._buf = FrameBuffer(max_length=backend._max, allowed=wire.FRONTEND_TYPES)
+        self._frames: list[Frame] = []  # received and not yet handled
 
     async def run(self) -> None:
-        buf = FrameBuffer(max_length=self._b._max, allowed=wire.FRONTEND_TYPES)
-        while True:
+        while (frame := await self._next_frame()) is not None:
+            out = await self._on_frame(frame)
+            if out:
+                self._client.write(b"".join(out))
+            if not self._frames:
+                await self._client.drain()
+
+    async def _next_frame(self) -> Frame | None:
+        """The client's next message; None once it has gone (EOF or Terminate). COPY FROM reads its data here too."""
+        while not self._frames:
             try:
-                data = await self._client.read_some(self._b._timeout if buf.partial else None)
+                data = await self._client.read_some(self._b._timeout if self._buf.partial else None)
             except TimeoutError:
                 raise ProtocolViolation(f"incomplete message: nothing more arrived in {self._b._timeout:g}s") from None
             if not data:
-                return
-            buf.feed(data)
-            for frame in buf.frames():
-                if frame.type == b"X":
-                    return
-                out = await self._on_frame(frame)
-                if out:
-                    self._client.write(b"".join(out))
-            await self._client.drain()
+                return None
+            self._buf.feed(data)
+            self._frames = self._buf.frames()
+        frame = self._frames.pop(0)
+        return None if frame.type == b"X" else frame
+
+    async def _flush(self, out: list[bytes]) -> None:
+        """Send what is ready now and wait for the client to take it (a COPY's rows, or before waiting on its data)."""
+        self._client.write(b"".join(out))
+        out.clear()
+        await self._client.drain()
+
+    @property
+    def _in_block(self) -> bool:
+        """Inside a transaction, the client's or the proxy's implicit one: a failed statement aborts it."""
+        return self._s.status != "I" or self._s.implicit
 
     async def cancel(self) -> None:
         """The action for this session's cancel key: stop the statement running now, if any (PostgreSQL's rule)."""
@@ -440,13 +500,32 @@ class _DuckSession:
         interceptor.finished(decision, result.seconds, rows=len(result.rows), params=texts)
         return result
 
-    async def _run(self, plan: _Plan, params: list[Any], guard_limit_s: float | None = None) -> _Result:
+    async def _run(
+        self,
+        plan: _Plan,
+        params: list[Any],
+        guard_limit_s: float | None = None,
+        encode: Callable[[Iterable[bytes | None]], bytes] = wire.data_row,
+    ) -> _Result:
         """Run in DuckDB until done, cancelled, past the session's timeout, or past `guard_limit_s` (_GuardTimeout)."""
+        # Outside a transaction block a refused statement has changed nothing, so its translation may run instead.
+        translate = not self._in_block and plan.decision is None
+        run = functools.partial(
+            self._b.run,
+            sql=plan.sql,
+            kind=plan.kind,
+            params=params,
+            forced=plan.forced,
+            translate=translate,
+            encode=encode,
+        )
+        return await self._in_worker(run, guard_limit_s)
+
+    async def _in_worker(self, job: Callable[[_Statement], _T], guard_limit_s: float | None = None) -> _T:
+        """Run `job` on a worker thread, stopping it when the client cancels, goes, or a time limit passes."""
         loop = asyncio.get_running_loop()
         statement = _Statement(self._cursor)
-        # Outside a transaction block a refused statement has changed nothing, so its translation may run instead.
-        translate = self._s.status == "I" and plan.decision is None
-        work = loop.run_in_executor(None, self._b.run, statement, plan.sql, plan.kind, params, plan.forced, translate)
+        work = loop.run_in_executor(None, job, statement)
         requested = self._cancel_requested = loop.create_future()
         assert self._client.closed is not None
         timeout_ms = self._s.statement_timeout_ms
@@ -488,11 +567,17 @@ class _DuckSession:
         refused = _configuration_refused(sql, kind, self._b._settings)
         if refused is not None:
             raise refused
+        if kind == "COPY" and is_copy(sql):
+            command = parse_copy(sql)
+            if command.stdio:
+                return _Plan(sql, kind, copy=command)
+            if not self._b._external:  # DuckDB would refuse it too, in its own words
+                raise SQLFailure(_COPY_FILE_REFUSED[command.into], "42501")
         interceptor = self._b._interceptor
         if kind == "SELECT" and interceptor is not None and self._s.enabled:
             # An interrupted statement inside a transaction block would abort it: only outside one is a try re-run.
             decision = await interceptor.decide(
-                sql, database=str(self._b.path), allow_params=allow_params, can_retry=self._s.status == "I"
+                sql, database=str(self._b.path), allow_params=allow_params, can_retry=not self._in_block
             )
             if decision is not None:
                 text = sql if decision.untouched else decision.proposal.sql
@@ -573,7 +658,7 @@ class _DuckSession:
             self._s.skipping = False
             return [wire.ready_for_query(self._s.status)]
         if self._s.skipping or kind in b"Hdcfp":
-            return []  # Flush needs nothing (answers are written at once); no COPY or password exchange here
+            return []  # Flush needs nothing (answers are written at once); COPY data after a failed COPY is dropped
         try:
             return await self._extended(frame)
         except (SQLFailure, ValueError, ProtocolViolation) as exc:
@@ -594,31 +679,108 @@ class _DuckSession:
                 out.append(self._error(exc))
         if not texts and not out:
             out.append(wire.EMPTY_QUERY)
+        failed = False
         for sql in texts:
             if self._s.status == "E" and not sql.lstrip().upper().startswith(("ROLLBACK", "ABORT", "COMMIT", "END")):
                 out.append(wire.error_response("current transaction is aborted, commands ignored", code="25P02"))
                 break
+            opens = sql.lstrip()[:5].upper().startswith(("BEGIN", "START"))
             try:
+                # Several statements run as one transaction, as in PostgreSQL; opened before planning, so the
+                # guard and the translation know a failure would abort it. The client's own BEGIN takes it over.
+                if len(texts) > 1 and not self._in_block and not opens:
+                    await self._begin_implicit()
                 plan = await self._plan(sql, allow_params=False)
-                result = await self._execute(plan, [])
+                if opens and self._s.implicit and plan.kind == "TRANSACTION":
+                    self._s.implicit = False
+                    result = _Result(None, [], "BEGIN")
+                elif plan.copy is not None:
+                    result = await self._copy(plan.copy, out)
+                else:
+                    result = await self._execute(plan, [])
+                if plan.kind == "TRANSACTION" and not opens:  # the client's COMMIT/ROLLBACK ended the implicit one
+                    self._s.implicit = False
             except SQLFailure as exc:
                 self._b._metrics.add(server_errors=1)
                 self._track_transaction(sql, "", failed=True)
                 out.append(self._error(exc))
+                failed = True
                 break
             self._track_transaction(sql, plan.kind, failed=False)
             if result.columns is not None:
                 out.append(wire.row_description(result.columns))
             out.extend(result.rows)
             out.append(wire.command_complete(result.tag))
+        if self._s.implicit:
+            self._s.implicit = False
+            try:
+                await self._run(_Plan("ROLLBACK" if failed else "COMMIT", "TRANSACTION"), [])
+            except SQLFailure as exc:  # a commit DuckDB refuses (a write conflict) rolls back: the client hears of it
+                self._b._metrics.add(server_errors=1)
+                out.append(self._error(exc))
         out.append(wire.ready_for_query(self._s.status))
         return out
+
+    async def _begin_implicit(self) -> None:
+        await self._run(_Plan("BEGIN", "TRANSACTION"), [])
+        self._s.implicit = True
+
+    async def _copy(self, command: CopyCommand, out: list[bytes]) -> _Result:
+        """COPY FROM STDIN or TO STDOUT, over the wire; `out` (the Query's answers so far) is sent on the way."""
+        self._b._metrics.add(queries=1)
+        return await (self._copy_in(command, out) if command.into else self._copy_out(command, out))
+
+    async def _copy_out(self, command: CopyCommand, out: list[bytes]) -> _Result:
+        writer = copy_format.RowWriter(command.format)
+        result = await self._run(_Plan(command.rows_sql, "SELECT"), [], encode=writer.row)
+        columns = result.columns or []
+        out.append(copy_format.copy_out_response(len(columns)))
+        if command.format.header:
+            out.append(writer.header([c.name for c in columns]))
+        for start in range(0, len(result.rows), _COPY_OUT_ROWS):
+            out.extend(result.rows[start : start + _COPY_OUT_ROWS])
+            await self._flush(out)
+        out.append(copy_format.COPY_DONE)
+        return _Result(None, [], f"COPY {len(result.rows)}")
+
+    async def _copy_in(self, command: CopyCommand, out: list[bytes]) -> _Result:
+        """Insert the client's rows batch by batch, in one transaction: a CopyFail or an error leaves none.
+
+        No lock is held while the client's data is awaited, so a slow client holds up no other session.
+        """
+        columns = await self._in_worker(functools.partial(self._b.copy_columns, command=command))
+        if not self._in_block:
+            await self._begin_implicit()  # committed or rolled back with the rest of the Query
+        out.append(copy_format.copy_in_response(columns))
+        await self._flush(out)
+        batcher = copy_format.Batcher(command.format)
+        rows, first, ended = 0, True, False
+        while True:
+            frame = await self._next_frame()
+            if frame is None:
+                raise ConnectionResetError("the client went away during COPY FROM STDIN")
+            if frame.type == b"f":
+                raise SQLFailure(f"COPY from stdin failed: {wire.query_text(frame.body)}", "57014")
+            if frame.type in b"HS":
+                continue  # PostgreSQL ignores Flush and Sync during COPY
+            if frame.type not in b"dc":
+                raise SQLFailure(f"unexpected message type 0x{frame.type[0]:02X} during COPY from stdin", "08P01")
+            batch = batcher.feed(frame.body) if frame.type == b"d" else batcher.finish()
+            if batch and not ended:
+                job = functools.partial(self._b.copy_batch, command=command, columns=columns, data=batch, first=first)
+                inserted, ended = await self._in_worker(job)
+                rows, first = rows + inserted, False
+            if frame.type == b"c":
+                return _Result(None, [], f"COPY {rows}")
 
     async def _extended(self, frame: Frame) -> list[bytes]:
         kind, s = frame.type, self._s
         if kind == b"P":
             msg = wire.parse_parse(frame.body)
-            s.statements[msg.name] = _Prepared(await self._plan(msg.sql, allow_params=True), msg.param_oids)
+            plan = await self._plan(msg.sql, allow_params=True)
+            if plan.copy is not None:
+                raise SQLFailure("COPY FROM STDIN and TO STDOUT need the simple query protocol here", "0A000")
+            s.statements[msg.name] = _Prepared(plan, msg.param_oids)
             return [wire.PARSE_COMPLETE]
         if kind == b"B":
             bind = wire.parse_bind(frame.body)
