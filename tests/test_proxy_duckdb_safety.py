@@ -73,7 +73,9 @@ def test_wrong_password_or_unknown_user_is_refused_with_28P01(proxy: ProxyServer
     assert f'password authentication failed for user "{user}"' in str(caught.value)  # same text: no user probing
 
 
-def _scram_login(port: int, user: str, password: str) -> dict[str, str] | None:
+def _scram_login(
+    port: int, user: str, password: str, seen: list[dict[str, str]] | None = None
+) -> dict[str, str] | None:
     """A SCRAM-SHA-256 client on a raw socket (libpq hides a login failure's SQLSTATE): the ErrorResponse's
     fields, or None when the server answered AuthenticationOk after verifying itself."""
     with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
@@ -94,6 +96,8 @@ def _scram_login(port: int, user: str, password: str) -> dict[str, str] | None:
         server_first = body[4:].decode()
         attrs = dict(part.split("=", 1) for part in server_first.split(","))
         assert attrs["r"].startswith("clientnonce123")
+        if seen is not None:
+            seen.append(attrs)
         salted = hashlib.pbkdf2_hmac("sha256", password.encode(), base64.b64decode(attrs["s"]), int(attrs["i"]))
         client_key = hmac.digest(salted, b"Client Key", "sha256")
         without_proof = f"c=biws,r={attrs['r']}"
@@ -116,6 +120,17 @@ def test_raw_scram_exchange_and_28P01(proxy: ProxyServer) -> None:
     for user in ("alice", "nobody"):
         refused = _scram_login(proxy.port, user, "wrong")
         assert refused is not None and refused["C"] == "28P01" and refused["S"] == "FATAL"
+
+
+def test_an_unknown_user_sees_a_stable_salt_as_a_real_user_does(proxy: ProxyServer) -> None:
+    """A fresh salt per attempt for unknown names only would tell which user names exist."""
+    seen: list[dict[str, str]] = []
+    for user in ("nobody", "nobody", "alice", "alice"):
+        _scram_login(proxy.port, user, "wrong", seen)
+    nobody, again, alice, alice_again = seen
+    assert (nobody["s"], nobody["i"]) == (again["s"], again["i"])
+    assert (alice["s"], alice["i"]) == (alice_again["s"], alice_again["i"])
+    assert nobody["s"] != alice["s"]
 
 
 def test_no_password_is_refused(proxy: ProxyServer) -> None:

@@ -123,6 +123,20 @@ def verifier(password: str, *, salt: bytes | None = None, iterations: int = ITER
     return f"{MECHANISM}${c.iterations}:{b64[0]}${b64[1]}:{b64[2]}"
 
 
+_MOCK_SECRET = secrets.token_bytes(32)  # per process: an unknown user's salt is stable, as a real user's is
+
+
+def _mock_credential(user: str) -> Credential:
+    """A made-up verifier for a user that does not exist, as PostgreSQL's scram_mock_salt makes one.
+
+    Its salt depends on the name only, so two attempts see the same salt as they would for a real user
+    (a fresh salt each time would tell which names exist), and no PBKDF2 runs: the login is refused anyway,
+    and hashing on the event loop for every unknown name would let anyone stall every session.
+    """
+    salt = hmac.digest(_MOCK_SECRET, user.encode(), "sha256")[:16]
+    return Credential(ITERATIONS, salt, secrets.token_bytes(32), secrets.token_bytes(32))
+
+
 async def authenticate(client: Conn, user: str, auth: DuckAuth, timeout_s: float) -> None:
     """Run the exchange up to (not including) AuthenticationOk; LoginRefused if the client did not prove `user`.
 
@@ -135,7 +149,7 @@ async def authenticate(client: Conn, user: str, auth: DuckAuth, timeout_s: float
     credential = auth.users.get(user)
     known = credential is not None
     if credential is None:
-        credential = Credential.from_password(secrets.token_urlsafe(16))
+        credential = _mock_credential(user)
     client.write(wire.message(b"R", struct.pack("!I", _SASL) + MECHANISM.encode() + b"\0\0"))
     initial = await _read_sasl(client, timeout_s)
     mechanism, data = _initial_response(initial)
