@@ -120,8 +120,8 @@ def format_changes(attr: str, values: pd.Series, profile: ColumnProfile) -> tupl
             out.extend(_number_changes(attr, conform, form))
         out.extend(_date_changes(attr, conform, form, present))
         out.extend(_clock_changes(attr, conform, form, present))
-    if profile.padded:
-        out.append(Reformat(attr, "pad", conform, width=profile.forms[0].widths[0]))
+    if profile.pad_width:  # the all-digit form's width, which need not be the most common form's
+        out.append(Reformat(attr, "pad", conform, width=profile.pad_width))
     if profile.case:
         out.append(Reformat(attr, profile.case, conform))
     if profile.trimmed:

@@ -135,7 +135,7 @@ class ColumnProfile:
     forms: tuple[Form, ...]
     case: Literal["lower", "upper"] | None
     trimmed: bool
-    padded: bool  # a fixed-width all-digit form with leading zeros: codes, not numbers
+    pad_width: int  # the width of a fixed-width all-digit form with leading zeros (codes, not numbers); 0: none
 
     @property
     def conform(self) -> str | None:
@@ -208,10 +208,9 @@ def profile_column(values: pd.Series, min_share: float = 0.05, coverage: float =
         case = "upper"
     trimmed = _share(counted, lambda v: v == v.strip(" ")) >= 1 - min_share
     conform_forms = [f for f in forms if f.key == ("D",) and f.widths[0] > 1]
-    padded = bool(conform_forms) and any(
-        v.startswith("0") and len(v) == conform_forms[0].widths[0] and v.isdigit() for v, _ in counted
-    )
-    profile = ColumnProfile(tuple(forms), case, trimmed, padded)
+    width = conform_forms[0].widths[0] if conform_forms else 0
+    padded = width > 0 and any(v.startswith("0") and len(v) == width and v.isdigit() for v, _ in counted)
+    profile = ColumnProfile(tuple(forms), case, trimmed, width if padded else 0)
     return profile if profile.conform is not None else None
 
 

@@ -100,15 +100,23 @@ def test_number_text_normalised_to_the_columns_decimals() -> None:
 def test_profile_of_constructed_columns() -> None:
     codes = pd.Series(["00123", "04567", "12345", "99999"] * 10 + [None, ""])
     profile = profile_column(codes)
-    assert profile is not None and profile.conform == "(?:[0-9]{5})" and profile.padded
+    assert profile is not None and profile.conform == "(?:[0-9]{5})" and profile.pad_width == 5
     zips = profile_column(pd.Series(["35233", "36049", "12345"] * 10))
-    assert zips is not None and not zips.padded  # fixed width, but nothing shows padding zeros
+    assert zips is not None and not zips.pad_width  # fixed width, but nothing shows padding zeros
     rng = np.random.default_rng(1)
     words = ["alpha", "beta", "gamma", "delta", "(see", "note)", "no.", "4b"]
     free = [" ".join(rng.choice(words, int(rng.integers(1, 12)))) for _ in range(200)]
     text = profile_column(pd.Series(free))
     assert text is not None and text.forms == () and text.case == "lower" and text.trimmed
     assert profile_column(pd.Series([None, "", None])) is None
+
+
+def test_padding_uses_the_code_forms_width_when_another_form_is_more_common() -> None:
+    values = pd.Series([f"AB-{i}" for i in range(60)] + [f"{i:05d}" for i in range(1, 41)])
+    profile = profile_column(values)
+    assert profile is not None and profile.pad_width == 5
+    pads = [c for c in format_changes("v", values, profile) if c.change == "pad"]
+    assert [c.width for c in pads] == [5]
 
 
 def test_missing_cells_do_not_shape_the_profile() -> None:
