@@ -26,6 +26,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -79,20 +80,22 @@ def _read(path: Path) -> pd.DataFrame:
 
 def _run(cmd: Sequence[str], timeout_s: float) -> Run:
     """Wall seconds, the process's peak RSS in MB, and a status: one process per run, so its RSS is its own."""
-    started = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = started + timeout_s
-    while True:
-        pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
-        if pid:
-            break
-        if time.perf_counter() > deadline:
-            proc.kill()
-            _, status, usage = os.wait4(proc.pid, 0)
-            return Run(time.perf_counter() - started, usage.ru_maxrss / 1024, "timeout")
-        time.sleep(0.05)
-    seconds = time.perf_counter() - started
-    err = proc.stderr.read().decode(errors="replace").strip().splitlines() if proc.stderr else []
+    with tempfile.TemporaryFile() as stderr:  # a pipe read only at the end would block a chatty child
+        started = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr)
+        deadline = started + timeout_s
+        while True:
+            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+            if pid:
+                break
+            if time.perf_counter() > deadline:
+                proc.kill()
+                _, status, usage = os.wait4(proc.pid, 0)
+                return Run(time.perf_counter() - started, usage.ru_maxrss / 1024, "timeout")
+            time.sleep(0.05)
+        seconds = time.perf_counter() - started
+        stderr.seek(0)
+        err = stderr.read().decode(errors="replace").strip().splitlines()
     code = os.waitstatus_to_exitcode(status)
     return Run(seconds, usage.ru_maxrss / 1024, "ok" if code == 0 else f"failed ({code}): {err[-1] if err else ''}")
 
@@ -197,7 +200,7 @@ def _clean_tables(args: argparse.Namespace) -> dict[str, pd.DataFrame]:
               "s": str(tpch["supplier"]), "t": str(imdb["title"])}  # fmt: skip
     for name, sql in queries.items():
         used = {k: v for k, v in params.items() if f"${k}" in sql}
-        tables[name] = con.execute(sql, used).df().astype(str).replace({"None": "", "nan": "", "<NA>": ""})
+        tables[name] = con.execute(sql, used).df().astype(object).fillna("").astype(str)  # NULL: missing
     return {n: t.sample(min(len(t), args.rows), random_state=args.seed).reset_index(drop=True) if len(t) > args.rows
             else t for n, t in tables.items()}  # fmt: skip
 

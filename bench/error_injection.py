@@ -31,7 +31,7 @@ import pandas as pd
 ERROR_TYPES = ("typo", "format", "fd", "missing", "swap")
 UNITS = ("kg", "cm", "%", "min", "USD")  # generic unit words: any number may get one
 _DATE = re.compile(r"^(\d{4})-(\d{2})-(\d{2})$")
-_TIME = re.compile(r"^(\d{1,2}):(\d{2})(?::\d{2})?$")
+_TIME = re.compile(r"^(\d{1,2}):(\d{2})$")  # with seconds, a 12-hour h:MM AM would lose them
 _INT = re.compile(r"^-?\d+$")
 _NUMBER = re.compile(r"^-?\d+(\.\d+)?$")
 
@@ -173,11 +173,15 @@ def inject(
 
     n = len(clean)
     for fd in fds if mix.rates.get("fd") else []:
-        groups = clean.groupby(fd.lhs, sort=False)[fd.rhs].first()
+        groups = clean[clean[fd.rhs] != ""].groupby(fd.lhs, sort=False)[fd.rhs].first()
         if len(groups) < 2:
             continue
-        alone = set(np.flatnonzero(clean.groupby(fd.lhs, sort=False)[fd.rhs].transform("size") < 2).tolist())
-        for row in _cells(n, mix.rates["fd"], hit[fd.rhs] | alone, rng):  # a group of one shows no violation
+        # A violation must be findable: in a group of 3 or more (in 2, one change is a tie), both sides present
+        # (a missing cell is no evidence).
+        small = clean.groupby(fd.lhs, sort=False)[fd.rhs].transform("size") < 3
+        absent = (clean[fd.lhs] == "") | (clean[fd.rhs] == "")
+        unusable = set(np.flatnonzero((small | absent).to_numpy()).tolist())
+        for row in _cells(n, mix.rates["fd"], hit[fd.rhs] | unusable, rng):
             others = groups[groups != was(row, fd.rhs)]
             if len(others):
                 put(row, fd.rhs, str(others.iloc[int(rng.integers(len(others)))]), "fd")
