@@ -4,7 +4,8 @@ With a partition attribute, each of its groups that holds a violating cell is
 a block. Otherwise blocks come from how violations link records, one
 constraint at a time: each violating left-hand-side group of an FD (or an
 FD-shaped denial constraint), each connected component of a general denial
-constraint's violating pairs, and the violating rows of a per-cell check.
+constraint's violating pairs, each row whose FD key is wrong with both its
+groups (`Misplaced`), and the violating rows of a per-cell check.
 Functions scored on the whole table (correlation, model accuracy) cannot be
 decomposed and contribute one block of all their violating rows. Linking
 records across all constraints at once tends to give one component holding
@@ -20,6 +21,7 @@ import pandas as pd
 
 from cleaning.quality.base import QualityFunction
 from cleaning.quality.denial import DenialConstraint, fd_of
+from cleaning.quality.misplaced import Misplaced
 
 
 @dataclass(frozen=True)
@@ -44,6 +46,8 @@ def _term_blocks(df: pd.DataFrame, term: QualityFunction) -> list[np.ndarray]:
     fd = fd_of(term)
     if fd is not None:
         return fd.violating_groups(df)
+    if isinstance(term, Misplaced):
+        return term.blocks(df)
     if isinstance(term, DenialConstraint):
         pairs = term.violating_pairs(df)
         if pairs.empty:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Literal
@@ -23,7 +23,9 @@ import pandas as pd
 import yaml
 
 from cleaning.confidence import RuleConfidence, rule_confidence
+from cleaning.determinants import LhsRepairs, lhs_repairs
 from cleaning.errors import SpecError
+from cleaning.expr import Cond, conjunction
 from cleaning.formats import format_template
 from cleaning.profile import profile_column
 from cleaning.quality.base import QualityFunction
@@ -33,6 +35,7 @@ from cleaning.quality.denial import fd_of, parse_dc
 from cleaning.quality.edit import EditPenalty
 from cleaning.quality.fd import parse_fd
 from cleaning.quality.formats import FormatConformance
+from cleaning.quality.misplaced import Misplaced
 from cleaning.quality.model import ModelAccuracy
 from cleaning.quality.stats import Correlation, MADOutlier, ZScoreOutlier
 from cleaning.search import SearchConfig
@@ -42,10 +45,12 @@ from cleaning.templates import (
     DefaultTemplate,
     DeleteRowTemplate,
     FindReplaceTemplate,
+    LhsRepairTemplate,
     MergeTemplate,
     RegexNormaliseTemplate,
     Template,
 )
+from cleaning.transformations import ConditionalAssign
 
 Kind = Literal["text", "int", "float", "other"]
 
@@ -178,6 +183,22 @@ class FormatsSpec:
 
 
 @dataclass(frozen=True)
+class LhsRepairSpec:
+    """Repair an FD's left-hand side where the row fits another group better (`cleaning.determinants`): a
+    `Misplaced` constraint of `weight` and the key repairs, and the FD repairs told to leave those rows'
+    right-hand values alone. Off by default for now: on hospital with the DCs it sends the block search down
+    a path with 62 more false changes (F1 0.925 -> 0.839), though every key repair it finds there is right."""
+
+    min_similarity: float = 0.5
+    significance: float = 0.05
+    weight: float = 1.0
+
+    def learn(self, df: pd.DataFrame, constraints: list[ConstraintSpec]) -> list[LhsRepairs]:
+        fds = [fd for c in constraints if (fd := fd_of(c.quality)) is not None]
+        return lhs_repairs(df, fds, self.min_similarity, self.significance)
+
+
+@dataclass(frozen=True)
 class CleaningSpec:
     constraints: tuple[ConstraintSpec, ...]
     templates: tuple[TemplateSpec, ...] | None
@@ -190,6 +211,7 @@ class CleaningSpec:
     soft_below: float = 0.9
     drop_below: float = 0.5
     formats: FormatsSpec | None = None
+    lhs_repair: LhsRepairSpec | None = None
 
     def bind(self, df: pd.DataFrame) -> BoundSpec:
         """Check the spec against `df` and build the quality function and templates for it."""
@@ -198,9 +220,17 @@ class CleaningSpec:
             _check_constraint(c, kinds)
         rules = [rule_confidence(c.where, c.quality, df, self.soft_below, self.drop_below) for c in self.constraints]
         kept = [(c, r) for c, r in zip(self.constraints, rules, strict=True) if r is None or not r.dropped]
+        misplaced = self.lhs_repair.learn(df, [c for c, _ in kept]) if self.lhs_repair is not None else []
         templates = self.templates or ()
         if self.templates is None or self.derive_templates:
-            templates = _derived_templates(tuple(c for c, _ in kept)) + templates
+            templates = _derived_templates(tuple(c for c, _ in kept), misplaced) + templates
+        for f in misplaced:
+            where = f"lhs_repair.{','.join(f.lhs)}"
+            conds = tuple(r.rule().cond for r in f.repairs)
+            weight = self.lhs_repair.weight if self.lhs_repair is not None else 1.0
+            misfit = Misplaced(f.lhs, conds, tuple(_both_groups(r, len(f.lhs)) for r in f.repairs))
+            kept.append((ConstraintSpec(where, "misplaced", misfit, weight), None))
+            templates = (*templates, TemplateSpec(where, LhsRepairTemplate(f.lhs, f.repairs)))
         if self.formats is not None:
             learned, learned_templates = self.formats.learn(df, kinds)
             kept += [(c, None) for c in learned]
@@ -228,6 +258,14 @@ class CleaningSpec:
                 quality = WeightedSum(((1.0, base), (self.edit_penalty, EditPenalty(df))))
         found = tuple(r for r in rules if r is not None)
         return BoundSpec(quality, tuple(t.template for t in templates), self.config, base, found)
+
+
+def _both_groups(repair: ConditionalAssign, width: int) -> tuple[Cond, Cond]:
+    """The group a left-hand-side repair moves its row out of and the one it moves it into (`width`: how many
+    of its `when` pairs are the key)."""
+    key = repair.when[:width]
+    moved = tuple((a, repair.value if a == repair.target else v) for a, v in key)
+    return conjunction(key), conjunction(moved)
 
 
 def _unknown(column: str, kinds: Mapping[str, Kind]) -> str:
@@ -268,14 +306,18 @@ def _check_template(t: TemplateSpec, kinds: Mapping[str, Kind]) -> None:
         _need(t.where, tpl.attr, kinds, ("float",), "default with stat=mean")
 
 
-def _derived_templates(constraints: tuple[ConstraintSpec, ...]) -> tuple[TemplateSpec, ...]:
-    """Templates implied by the constraints when the spec lists none: a repair for each kind of violation."""
+def _derived_templates(
+    constraints: tuple[ConstraintSpec, ...], misplaced: Sequence[LhsRepairs] = ()
+) -> tuple[TemplateSpec, ...]:
+    """Templates implied by the constraints when the spec lists none: a repair for each kind of violation.
+    An FD's repair leaves alone the rows whose left-hand side is to be repaired instead (`misplaced`)."""
     out: list[TemplateSpec] = []
     for c in constraints:
         q = c.quality
         fd = fd_of(q)
         if fd is not None:
-            out.append(TemplateSpec(c.where, ConditionalAssignTemplate(fd.rhs, fd.lhs)))
+            protect = tuple(r.rule().cond for m in misplaced if m.lhs == fd.lhs and fd.rhs in m.rhs for r in m.repairs)
+            out.append(TemplateSpec(c.where, ConditionalAssignTemplate(fd.rhs, fd.lhs, protect)))
         elif isinstance(q, Domain):
             out.append(TemplateSpec(c.where, FindReplaceTemplate(q.attr)))
         elif isinstance(q, NumericRange | ZScoreOutlier | MADOutlier):
@@ -509,6 +551,25 @@ def _formats(raw: Any) -> FormatsSpec | None:
     return FormatsSpec(attrs, shares["min_share"], shares["coverage"], weight)
 
 
+def _lhs_repair(raw: Any) -> LhsRepairSpec | None:
+    """``lhs_repair: true`` turns the left-hand-side repair on; a mapping turns it on and tunes it."""
+    if isinstance(raw, bool):
+        return LhsRepairSpec() if raw else None
+    raw = _mapping(raw, "lhs_repair")
+    defaults = {f.name: getattr(LhsRepairSpec, f.name) for f in fields(LhsRepairSpec)}
+    values: dict[str, float] = {}
+    for key in raw:
+        if key not in defaults:
+            raise SpecError(f"lhs_repair.{key}", f"unknown option (known: {', '.join(sorted(defaults))})")
+    for key, default in defaults.items():
+        value = _num(raw, key, "lhs_repair", default)
+        if value is None or not (value > 0 if key == "weight" else 0 < value <= 1):
+            what = "positive" if key == "weight" else "in (0, 1]"
+            raise SpecError(f"lhs_repair.{key}", f"must be {what}, got {value!r}")
+        values[key] = value
+    return LhsRepairSpec(**values)
+
+
 def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None) -> CleaningSpec:
     """Validate the structure of a spec dict (as loaded from YAML/JSON) and parse its constraints."""
     data = _mapping(data, "spec")
@@ -525,6 +586,7 @@ def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None) -> Clea
         "combine",
         "confidence",
         "formats",
+        "lhs_repair",
     }
     for key in data:
         if key not in known:
@@ -592,6 +654,7 @@ def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None) -> Clea
         soft_below,
         drop_below,
         formats,
+        _lhs_repair(data.get("lhs_repair", False)),
     )
 
 

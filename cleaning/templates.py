@@ -21,7 +21,7 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
-from cleaning.expr import FullMatch, missing, plain
+from cleaning.expr import Cond, FullMatch, missing, plain
 from cleaning.quality.base import CellMask
 from cleaning.transformations import (
     Clip,
@@ -96,10 +96,15 @@ class FindReplaceTemplate(Template):
 @dataclass(frozen=True)
 class ConditionalAssignTemplate(Template):
     """``if when_1 = v_1 and ... : target := value`` with the predicate values taken from a focus row and
-    the value from the target's values among the rows the predicate selects."""
+    the value from the target's values among the rows the predicate selects.
+
+    A row matching one of `protect` keeps its target: those are rows whose left-hand side is wrong
+    (`cleaning.determinants`), and writing their group's value would spread the key's error to a correct
+    cell. A value that would change such a row is not proposed."""
 
     target: str
     when: tuple[str, ...]
+    protect: tuple[Cond, ...] = ()
     name: str = "conditional_assign"
 
     def attributes(self) -> tuple[str, ...]:
@@ -114,12 +119,18 @@ class ConditionalAssignTemplate(Template):
         known = np.ones(len(df), dtype=bool)
         for col in self.when:
             known &= ~missing(df[col])
+        guarded = np.zeros(len(df), dtype=bool)
+        for cond in self.protect:
+            guarded |= cond.evaluate(df)
         for key, group in df.loc[known, cols].groupby(list(self.when), sort=False):
-            if not rows[df.index.get_indexer(group.index)].any():
+            at = df.index.get_indexer(group.index)
+            if not rows[at].any():
                 continue
+            kept = {plain(v) for v in group[self.target][guarded[at]]}
             values = _distinct(group[self.target])
             if len(values) < 2:
                 continue
+            values = [v for v in values if kept <= {v}]
             key_values = key if isinstance(key, tuple) else (key,)
             pairs = tuple((a, plain(v)) for a, v in zip(self.when, key_values, strict=True))
             out.extend(ConditionalAssign(pairs, self.target, v) for v in values)
@@ -240,6 +251,25 @@ class MergeTemplate(Template):
         if not _focus_rows(df, focus, (self.block_on, *self.compare)).any():
             return []
         return [MergeDuplicates(self.key, self.block_on, self.compare, t) for t in self.thresholds]
+
+
+@dataclass(frozen=True)
+class LhsRepairTemplate(Template):
+    """The left-hand-side repairs found on the table (`cleaning.determinants`), each proposed where it
+    touches a focus cell of its key column."""
+
+    keys: tuple[str, ...]
+    repairs: tuple[ConditionalAssign, ...]
+    name: str = "lhs_repair"
+
+    def attributes(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(a for r in self.repairs for a, _ in r.when))
+
+    def candidates(self, df: pd.DataFrame, focus: CellMask, domain: ActiveDomain | None = None) -> list[Transformation]:
+        rows = _focus_rows(df, focus, self.keys)
+        if not rows.any():
+            return []
+        return [r for r in self.repairs if (r.touched_rows(df) & rows).any()]
 
 
 @dataclass(frozen=True)

@@ -3,9 +3,9 @@
 One module per kind, so that a new kind of constraint is a new room rather
 than more of one: `base` (the interface search sees), `fd` and `denial`
 (rules over pairs of rows), `cells` (codebooks, patterns, ranges), `stats`
-(outliers, correlation), `model` (classifier accuracy), `edit` (the edit
-penalty) and `combine` (weighted sum, product). This package's names are the
-ones callers outside it use.
+(outliers, correlation), `model` (classifier accuracy), `misplaced` (rows
+whose FD key is wrong), `edit` (the edit penalty) and `combine` (weighted
+sum, product). This package's names are the ones callers outside it use.
 
 A missing cell (NULL or empty, `cleaning.expr.missing`) is no evidence: a row
 with a missing cell in an FD's or denial constraint's attributes forms no
@@ -18,6 +18,7 @@ from cleaning.quality.combine import Product, WeightedSum
 from cleaning.quality.denial import DenialConstraint, Predicate, fd_of, parse_dc
 from cleaning.quality.edit import EditPenalty
 from cleaning.quality.fd import FunctionalDependency, parse_fd
+from cleaning.quality.misplaced import Misplaced
 from cleaning.quality.model import ModelAccuracy
 from cleaning.quality.stats import Correlation, MADOutlier, ZScoreOutlier
 
@@ -31,6 +32,7 @@ __all__ = [
     "EditPenalty",
     "FunctionalDependency",
     "MADOutlier",
+    "Misplaced",
     "ModelAccuracy",
     "NumericRange",
     "Pattern",

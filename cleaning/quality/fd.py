@@ -113,9 +113,12 @@ class FunctionalDependency(CountingQuality):
         lhs = ", ".join(quote_ident(c) for c in self.lhs)
         rhs = quote_ident(self.rhs)
         known = " AND ".join(present_sql(quote_ident(c)) for c in self.attributes())
+        # the count's alias must not be an attribute's name: DuckDB compares names ignoring case
+        taken = {a.lower() for a in self.attributes()}
+        c = next(f"c{'_' * i}" for i in range(len(taken) + 1) if f"c{'_' * i}" not in taken)
         return (
-            f"SELECT coalesce(sum(n - m), 0) FROM (SELECT sum(c) AS n, max(c) AS m FROM "
-            f"(SELECT {lhs}, {rhs}, count(*) AS c FROM {quote_qualified(table)} WHERE {known} "
+            f"SELECT coalesce(sum(n - m), 0) FROM (SELECT sum({c}) AS n, max({c}) AS m FROM "
+            f"(SELECT {lhs}, {rhs}, count(*) AS {c} FROM {quote_qualified(table)} WHERE {known} "
             f"GROUP BY {lhs}, {rhs}) g GROUP BY {lhs}) h"
         )
 

@@ -1,0 +1,65 @@
+"""Rows whose left-hand side names another group than the one their values fit (`cleaning.determinants`).
+
+The rows are found once, on the table as given, and each is stated as a
+condition on its own values; a row stops counting once its key is repaired
+(or anything else in the condition changes). The blame is on the key column
+alone, so only the key's repair is proposed for it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from cleaning.expr import Cond
+from cleaning.quality.base import CellMask, CountingQuality
+from connectors import quote_qualified
+from connectors.base import Dialect
+
+
+@dataclass(frozen=True, eq=False)
+class Misplaced(CountingQuality):
+    """The rows matching one of `conds` (conditions on the key and right-hand values), blamed on `keys`."""
+
+    keys: tuple[str, ...]
+    conds: tuple[Cond, ...]
+    groups: tuple[tuple[Cond, ...], ...] = ()  # per condition: the groups its rows are in and would join
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            object.__setattr__(self, "name", f"misplaced({','.join(self.keys)})")
+
+    def attributes(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(c for cond in self.conds for c in sorted(cond.columns())))
+
+    def matching(self, df: pd.DataFrame) -> np.ndarray:
+        out = np.zeros(len(df), dtype=bool)
+        for cond in self.conds:
+            out |= cond.evaluate(df)
+        return out
+
+    def count(self, df: pd.DataFrame) -> float:
+        return float(self.matching(df).sum())
+
+    def violations(self, df: pd.DataFrame) -> CellMask:
+        bad = self.matching(df)
+        return {k: bad for k in self.keys}
+
+    def blocks(self, df: pd.DataFrame) -> list[np.ndarray]:
+        """Per misplaced row still matching, its rows with the whole of both groups: searched alone, the rows
+        would be scattered members of other FDs' groups, whose repairs would read a few rows as a group."""
+        out = []
+        for cond, groups in zip(self.conds, self.groups, strict=True):
+            rows = cond.evaluate(df)
+            if rows.any():
+                for group in groups:
+                    rows |= group.evaluate(df)
+                out.append(np.flatnonzero(rows))
+        return out
+
+    def count_sql(self, table: str, dialect: Dialect) -> str:
+        where = " OR ".join(f"({cond.to_sql(dialect)})" for cond in self.conds) or "FALSE"
+        return f"SELECT count(*) FROM {quote_qualified(table)} WHERE {where}"
