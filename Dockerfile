@@ -2,7 +2,7 @@
 #
 # Two stages: the build stage has gcc for the proxy's optional C relay (server/proxy/_relay.c, see setup.py)
 # and installs into a virtual environment; the final stage copies that environment and the source, with no
-# compiler, and runs as an unprivileged user.
+# compiler, and runs as an unprivileged user who can write /data only (the code stays root's).
 FROM python:3.11-slim AS build
 WORKDIR /app
 RUN apt-get update && apt-get install -y --no-install-recommends gcc libc6-dev && rm -rf /var/lib/apt/lists/*
@@ -25,7 +25,7 @@ RUN pip install --no-cache-dir -e '.[bench]' && python setup.py build_ext --inpl
 FROM python:3.11-slim
 RUN useradd --create-home --uid 10001 rlqopt && mkdir -p /data && chown rlqopt /data
 COPY --from=build /opt/rlqopt /opt/rlqopt
-COPY --from=build --chown=rlqopt /app /app
+COPY --from=build /app /app
 WORKDIR /app
 ENV PATH=/opt/rlqopt/bin:$PATH RLQOPT_DATA_DIR=/data RLQOPT_SHARED_DIR=/shared
 USER rlqopt

@@ -1,6 +1,7 @@
 """The configured thread counts applied to torch and BLAS before the optimizer trains or plans.
 
-rl/ sits below connectors/ and cannot read `Settings`; the optimizer can, so it passes the counts down.
+rl/ and connectors/ are independent layers (.importlinter), so rl/ cannot read `Settings`; the optimizer
+can, so it passes the counts down.
 """
 
 from __future__ import annotations

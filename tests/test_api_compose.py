@@ -96,6 +96,7 @@ def test_the_image_runs_without_a_compiler_as_an_unprivileged_user() -> None:
     assert "gcc" not in final and "apt-get" not in final
     users = [line.split()[1] for line in final.splitlines() if line.startswith("USER ")]
     assert users and users[-1] not in {"root", "0"}
+    assert not any(line.startswith("COPY") and "--chown" in line and "/app" in line for line in final.splitlines())
     assert "COPY bench bench" in stages[-2]  # `rlqopt bench` works in the image
     ignored = (REPO_ROOT / ".dockerignore").read_text().split()
     assert {".git", ".venv", "data"} <= set(ignored)
