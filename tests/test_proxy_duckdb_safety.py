@@ -324,3 +324,13 @@ def test_psql_prints_postgresql_errors(proxy: ProxyServer) -> None:
     assert "ERROR:  22012: division by zero" in run.stderr
     assert "ERROR:  42P01:" in run.stderr
     assert "10 |        1 | A" in run.stdout  # the alias `at`, translated
+
+
+def test_the_printed_psql_line_names_a_user_that_can_log_in() -> None:
+    from server.commands.duck_logins import DuckLogins, psql_line
+    from server.proxy.duck_auth import DuckAuth
+
+    configured = DuckLogins(DuckAuth.from_text("alice:alice-pw"), None)
+    assert psql_line("127.0.0.1", 6432, configured) == "psql -h 127.0.0.1 -p 6432 -U alice"
+    generated = DuckLogins(DuckAuth.from_text("postgres:s3cret"), "s3cret")
+    assert psql_line("127.0.0.1", 6432, generated) == "PGPASSWORD=s3cret psql -h 127.0.0.1 -p 6432 -U postgres"

@@ -35,4 +35,5 @@ def psql_line(host: str, port: int, logins: DuckLogins | None) -> str:
     """The command that connects to the proxy, with the generated password when there is one."""
     if logins is not None and logins.generated_password is not None:
         return f"PGPASSWORD={logins.generated_password} psql -h {host} -p {port} -U {GENERATED_USER}"
-    return f"psql -h {host} -p {port} -U postgres"
+    user = next(iter(logins.auth.users), GENERATED_USER) if logins is not None else GENERATED_USER
+    return f"psql -h {host} -p {port} -U {user}"  # a configured user's password is the user's to give
