@@ -164,7 +164,8 @@ def test_a_client_gone_while_idle_costs_no_cancel(pg_proxy: ProxyServer, pg_dsn:
 
 
 def test_a_duckdb_client_gone_mid_statement_frees_the_backend(duck_proxy: ProxyServer) -> None:
-    """Statements run one at a time on this backend, so an abandoned one would hold every other session."""
+    """A client that vanishes mid-statement has its statement interrupted and its session ended, as on
+    PostgreSQL; other sessions are served meanwhile (reads run side by side on this backend)."""
     before = _sessions_end(duck_proxy, 0)
     client = _RawClient.connect(duck_proxy.port, {"user": "a", "database": "cancel"})
     client.send_query(DUCK_LONG)
@@ -173,23 +174,10 @@ def test_a_duckdb_client_gone_mid_statement_frees_the_backend(duck_proxy: ProxyS
         timeout_s=GONE_WITHIN_S,
         what="the long statement to start",
     )
-    answers: list[object] = []
-
-    def second_client() -> None:
-        try:
-            with psycopg.connect(_duck_dsn(duck_proxy), autocommit=True) as conn:
-                answers.append(conn.execute("SELECT 6 * 7").fetchone())
-        except Exception as exc:
-            answers.append(exc)
-
-    waiter = threading.Thread(target=second_client, daemon=True)
-    waiter.start()
-    waiter.join(0.5)
-    assert waiter.is_alive(), f"the second session did not queue behind the long statement: {answers}"
+    with psycopg.connect(_duck_dsn(duck_proxy), autocommit=True) as conn:
+        assert conn.execute("SELECT 6 * 7").fetchone() == (42,)  # not queued behind the long statement
     client.die("reset")
-    waiter.join(GONE_WITHIN_S)
-    assert answers == [(42,)]
-    after = _sessions_end(duck_proxy, 0)
+    after = _sessions_end(duck_proxy, 0)  # the abandoned session ends: its statement was interrupted
     assert after["disconnect_cancels"] == before["disconnect_cancels"] + 1  # type: ignore[operator]
 
 
