@@ -149,9 +149,13 @@ def test_serve_starts_everything_and_its_printed_examples_work(
     assert json.loads(_run(_one(with_id, ends="/acknowledge")))["acknowledged_at"]
     assert json.loads(_run(_one(curls, ends="}", has="/v1/models")))["status"] == "queued"
 
-    proxy = re.search(r"rlqopt proxy on 127\.0\.0\.1:(\d+)", log.read_text())
-    assert proxy is not None, log.read_text()
-    with psycopg.connect(host="127.0.0.1", port=int(proxy.group(1)), user="postgres", autocommit=True) as conn:
+    # The printed psql line carries the password generated for this run (no logins are configured here).
+    psql = re.search(r"PGPASSWORD=(\S+) psql -h 127\.0\.0\.1 -p (\d+) -U (\S+)", log.read_text())
+    assert psql is not None, log.read_text()
+    password, port, user = psql.group(1), int(psql.group(2)), psql.group(3)
+    with pytest.raises(psycopg.OperationalError, match="no password supplied"):
+        psycopg.connect(host="127.0.0.1", port=port, user=user, connect_timeout=10).close()
+    with psycopg.connect(host="127.0.0.1", port=port, user=user, password=password, autocommit=True) as conn:
         typos = conn.execute("SELECT count(*) FROM customer WHERE c_mktsegment = 'TYPO'").fetchone()
         cleaned = conn.execute(f"SELECT count(*) FROM {status['output_table']} WHERE c_mktsegment = 'TYPO'").fetchone()
     assert typos == (8,) and cleaned == (0,)  # the source is untouched; the job wrote a cleaned copy
