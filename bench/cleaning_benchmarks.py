@@ -128,8 +128,7 @@ def _scores(case: Case, system: str, repaired: pd.DataFrame | None, run: Run) ->
         wrong = int((dirty != clean).to_numpy().sum())
         return [Row(scope="all", errors=wrong, changed=0, correct=0, precision=nan, recall=nan, f1=nan, **base)]
     s = repair_scores(dirty, repaired, clean)["all"]
-    out = [Row(scope="all", errors=s.errors, changed=s.changed, correct=s.correct, precision=s.precision,
-               recall=s.recall, f1=s.f1, **base)]  # fmt: skip
+    out = [Row(scope="all", **asdict(s), **base)]  # RepairScores' fields are Row's score columns
     d, rep, c = dirty.to_numpy(), repaired.to_numpy(), clean.to_numpy()
     for kind, mask in _type_masks(case, dirty).items():  # recall on this type; precision is over every change
         errors, fixed = int(mask.sum()), int((mask & (rep == c) & (rep != d)).sum())
