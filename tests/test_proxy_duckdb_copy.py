@@ -62,6 +62,14 @@ def _rows(conn: psycopg.Connection[tuple[object, ...]], name: str) -> list[tuple
     return conn.execute(f"SELECT * FROM {name} ORDER BY id").fetchall()
 
 
+def _psql(dsn: str, commands: list[str]) -> subprocess.CompletedProcess[str]:
+    """psql running `commands` in turn, stopping at the first error."""
+    args = [a for c in commands for a in ("-c", c)]
+    return subprocess.run(
+        [str(PSQL), "-X", "-v", "ON_ERROR_STOP=1", "-d", dsn, *args], capture_output=True, text=True, timeout=60
+    )
+
+
 def test_psql_copy_to_and_from_a_client_file(
     dsn: str, conn: psycopg.Connection[tuple[object, ...]], tmp_path: Path
 ) -> None:
@@ -69,12 +77,7 @@ def test_psql_copy_to_and_from_a_client_file(
     _fresh(conn, "from_psql")
     out = tmp_path / "src.csv"
     commands = [rf"\copy src to '{out}' with csv header", rf"\copy from_psql from '{out}' with csv header"]
-    run = subprocess.run(
-        [str(PSQL), "-X", "-v", "ON_ERROR_STOP=1", "-d", dsn, *[a for c in commands for a in ("-c", c)]],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    run = _psql(dsn, commands)
     assert run.returncode == 0, run.stderr
     assert run.stdout.splitlines() == ["COPY 4", "COPY 4"]
     text = out.read_text()
@@ -89,12 +92,7 @@ def test_psql_text_copy_round_trips_escapes(
     _fresh(conn, "from_psql_text")
     out = tmp_path / "src.txt"
     commands = [rf"\copy src to '{out}'", rf"\copy from_psql_text from '{out}'"]
-    run = subprocess.run(
-        [str(PSQL), "-X", "-v", "ON_ERROR_STOP=1", "-d", dsn, *[a for c in commands for a in ("-c", c)]],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    run = _psql(dsn, commands)
     assert run.returncode == 0, run.stderr
     assert "3\ttab\\there\\nnewline and back\\\\slash\t-2.25\tf\n" in out.read_text()
     assert "1\tplain\t1.5\t\\N\n" in out.read_text()
