@@ -33,7 +33,7 @@ import duckdb
 
 from connectors.duckdb import sealed_config
 from optimizer.arms.hints import Arm, Proposal
-from server.proxy import copy_format, duck_values, wire
+from server.proxy import copy_format, duck_catalog, duck_settings, duck_values, wire
 from server.proxy.cancel import CancelRegistry
 from server.proxy.conn import Conn
 from server.proxy.copy_command import CopyCommand, is_copy, parse_copy
@@ -49,22 +49,10 @@ from server.proxy.wire import Column, Frame, FrameBuffer, ProtocolViolation
 log = logging.getLogger("rlqopt.proxy")
 
 _FORCED_OPTIMIZERS = "join_order,build_side_probe_side"
-_USERBYID = re.compile(r"\bpg_catalog\.pg_get_userbyid\s*\(", re.I)
 _PARAM = re.compile(r"\$(\d+)")
 _DEALLOCATE = re.compile(r"^\s*DEALLOCATE\s+(?:PREPARE\s+)?(\w+)\s*;?\s*$", re.I)
 _ROWS = frozenset({"SELECT", "EXPLAIN", "PRAGMA", "CALL", "RELATION", "LOGICAL_PLAN"})
 _COUNTED = {"INSERT": "INSERT 0 {}", "UPDATE": "UPDATE {}", "DELETE": "DELETE {}"}
-_SESSION_PARAMS = {
-    "server_version": "15.0 (rlqopt embedded DuckDB)",
-    "server_encoding": "UTF8",
-    "client_encoding": "UTF8",
-    "DateStyle": "ISO, MDY",
-    "IntervalStyle": "postgres",
-    "integer_datetimes": "on",
-    "standard_conforming_strings": "on",
-    "TimeZone": "UTC",
-    "is_superuser": "on",
-}
 # Errors a translation to DuckDB's dialect may cure (duck_dialect.py): nothing has run when they are raised.
 _TRANSLATABLE = (duckdb.ParserException, duckdb.BinderException, duckdb.CatalogException)
 # The configuration a client may change. Most of DuckDB's settings (threads, memory_limit, disabled_optimizers,
@@ -299,6 +287,7 @@ class DuckBackend:
         # Division by zero (integer or float) is an error, as in PostgreSQL, not Infinity; so is sqrt(-1).
         # GLOBAL: a plain SET would hold for this connection only, not the sessions' cursors.
         self._conn.execute("SET GLOBAL ieee_floating_point_ops = false")
+        duck_catalog.install(self._conn)  # PostgreSQL's catalog, for psql's \d, pgjdbc, SQLAlchemy (duck_catalog.py)
         self._settings = frozenset(
             str(r[0]).lower() for r in self._conn.execute("SELECT name FROM duckdb_settings()").fetchall()
         )
@@ -315,12 +304,13 @@ class DuckBackend:
 
     async def serve(self, client: Conn, params: dict[str, str], registry: CancelRegistry) -> None:
         cursor = self._conn.cursor()
-        with contextlib.suppress(duckdb.Error):
-            cursor.execute("CREATE TEMP MACRO pg_get_userbyid(role_oid) AS 'duckdb'")
+        user = params.get("user", "")
+        duck_catalog.begin_session(
+            cursor, database=params.get("database") or user, user=user, settings=duck_settings.initial(params)
+        )
         session = _DuckSession(self, cursor, client)
         key = registry.register(session.cancel)
         try:
-            user = params.get("user", "")
             try:
                 await authenticate(client, user, self._auth, self._timeout)
             except LoginRefused as exc:
@@ -328,7 +318,8 @@ class DuckBackend:
                 client.write(wire.error_response(str(exc), code=exc.code, severity="FATAL"))
                 return
             out = [wire.authentication_ok()]
-            out += [wire.parameter_status(k, v) for k, v in _SESSION_PARAMS.items()]
+            out += [wire.parameter_status(k, v) for k, v in duck_settings.reported(params)]
+            out.append(wire.parameter_status("TimeZone", "UTC"))
             out += [wire.parameter_status("session_authorization", user), wire.backend_key_data(*key)]
             out.append(wire.ready_for_query("I"))
             client.write(b"".join(out))
@@ -353,7 +344,6 @@ class DuckBackend:
 
         `translate`: on an error a translation may cure, run its DuckDB translation instead.
         """
-        sql = _USERBYID.sub("pg_get_userbyid(", sql)
         cursor = statement.cursor
         with self._lock.exclusive() if forced else self._lock.shared():
             previous = None
@@ -574,7 +564,7 @@ class _DuckSession:
             if not self._b._external:  # DuckDB would refuse it too, in its own words
                 raise SQLFailure(_COPY_FILE_REFUSED[command.into], "42501")
         interceptor = self._b._interceptor
-        if kind == "SELECT" and interceptor is not None and self._s.enabled:
+        if kind == "SELECT" and interceptor is not None and self._s.enabled and not duck_catalog.reads_catalog(sql):
             # An interrupted statement inside a transaction block would abort it: only outside one is a try re-run.
             decision = await interceptor.decide(
                 sql, database=str(self._b.path), allow_params=allow_params, can_retry=not self._in_block
@@ -585,7 +575,11 @@ class _DuckSession:
         return _Plan(sql, kind)
 
     def _statements(self, sql: str) -> tuple[list[duckdb.Statement], str]:
-        """DuckDB's parse of `sql` and the text it parsed: `sql`, or its translation when DuckDB's parser refuses it."""
+        """DuckDB's parse of `sql` and the text it parsed: `sql`, or its translation when DuckDB's parser refuses it.
+
+        A PostgreSQL setting or catalog query is first put in the terms DuckDB runs (duck_settings, duck_catalog).
+        """
+        sql = duck_settings.command(sql) or duck_catalog.rewrite(sql) or sql
         try:
             return self._cursor.extract_statements(sql), sql
         except duckdb.ParserException as exc:

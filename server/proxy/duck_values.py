@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import datetime as dt
 import math
+import re
 import struct
 import uuid
 from decimal import Decimal
@@ -45,12 +46,17 @@ _BY_NAME = {
     "UUID": UUID,
     "JSON": JSON,
 }
+# Array types by element type (pg_type.dat's typarray): a DuckDB LIST of one of these is sent as that array.
+_ARRAYS = {BOOL: 1000, INT2: 1005, INT4: 1007, INT8: 1016, TEXT: 1009, VARCHAR: 1015, FLOAT4: 1021, FLOAT8: 1022,
+           OID: 1028, NUMERIC: 1231, DATE: 1182, TIMESTAMP: 1115, TIMESTAMPTZ: 1185, UUID: 2951}  # fmt: skip
 _SIZES = {BOOL: 1, INT2: 2, INT4: 4, INT8: 8, FLOAT4: 4, FLOAT8: 8, DATE: 4, TIME: 8, TIMESTAMP: 8, TIMESTAMPTZ: 8}
 
 
 def type_oid(duck_type: object) -> int:
     """PostgreSQL OID for a DuckDB column type; anything without a counterpart is sent as text."""
     name = str(duck_type).upper()
+    if name.endswith("[]") and not name.endswith("[][]"):
+        return _ARRAYS.get(type_oid(name[:-2]), TEXT)
     if name.startswith("DECIMAL"):
         return NUMERIC
     return _BY_NAME.get(name, TEXT)
@@ -94,8 +100,21 @@ def to_text(value: Any) -> bytes | None:
     if isinstance(value, dt.timedelta):
         return _interval(value).encode()
     if isinstance(value, list | tuple):
-        return ("{" + ",".join("NULL" if v is None else (to_text(v) or b"").decode() for v in value) + "}").encode()
+        return ("{" + ",".join(_element(v) for v in value) + "}").encode()
     return str(value).encode()
+
+
+_PLAIN_ELEMENT = re.compile(r'[^{}",\\\s]+')
+
+
+def _element(value: Any) -> str:
+    """One array element as PostgreSQL's array output writes it: quoted when it could be misread."""
+    if value is None:
+        return "NULL"
+    text = (to_text(value) or b"").decode()
+    if _PLAIN_ELEMENT.fullmatch(text) and text.upper() != "NULL":
+        return text
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
 def from_param(raw: bytes | None, oid: int, binary: bool) -> Any:
