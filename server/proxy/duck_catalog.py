@@ -455,7 +455,7 @@ def begin_session(cursor: duckdb.DuckDBPyConnection, *, database: str, user: str
 # A statement is rewritten when it names something emulated here, or spells PostgreSQL syntax DuckDB lacks.
 _NEEDS = re.compile(
     r"\b(?:"
-    + "|".join(sorted(TABLES | FUNCTIONS | {"current_setting", "current_user", "session_user"}))
+    + "|".join(sorted(TABLES | FUNCTIONS | {"current_setting"}))
     + r")\b|\bjson_build_object\b|pg_catalog\s*\.|\bOPERATOR\s*\(|\bCOLLATE\b|\breg(?:class|type|namespace|proc)\b",
     re.I,
 )
@@ -469,10 +469,12 @@ _TABLE_FUNCTIONS = {"pg_partition_ancestors": "__rlqopt_partition_ancestors"}
 # int2vector and oidvector columns: PostgreSQL prints them as numbers separated by spaces, and drivers parse that.
 _VECTORS = frozenset({"indkey", "indclass", "indcollation", "indoption", "proargtypes"})
 _RENAMED = {"json_build_object": "json_object"}  # PostgreSQL's functions DuckDB has under another name
-_TYPED_FUNCTIONS = {
+_TYPED_FUNCTIONS = {  # what sqlglot reads into a node of its own rather than a call by name
     exp.CurrentVersion: "version",
     exp.CurrentUser: "current_user",
+    exp.SessionUser: "session_user",
     exp.CurrentDatabase: "current_database",
+    exp.CurrentCatalog: "current_catalog",
 }
 
 
@@ -622,7 +624,7 @@ def rewrite(sql: str) -> str | None:
 
     A statement sqlglot cannot read is left to DuckDB (None), which then words the error.
     """
-    if _NEEDS.search(sql) is None or CATALOG in sql:  # the latter: rewritten already
+    if _NEEDS.search(sql) is None or CATALOG in sql.lower():  # the latter: rewritten already
         return None
     try:
         statements = sqlglot.parse(sql, read="postgres")
