@@ -98,8 +98,9 @@ def _inspected(url: str) -> dict[str, Any]:
         shape: dict[str, Any] = {"tables": tables, "views": sorted(inspector.get_view_names())}
         for table in tables:
             shape[table] = {
-                "columns": [(c["name"], str(c["type"]), c["nullable"], c["default"])
-                            for c in inspector.get_columns(table)],  # fmt: skip
+                "columns": [
+                    (c["name"], str(c["type"]), c["nullable"], c["default"]) for c in inspector.get_columns(table)
+                ],
                 "pk": inspector.get_pk_constraint(table),
                 "fk": inspector.get_foreign_keys(table),
                 "indexes": inspector.get_indexes(table),
@@ -120,7 +121,6 @@ def test_sqlalchemy_inspects_the_same_schema_as_on_postgresql(dsn: str, proxy: P
     )
     on_duck = _inspected(f"postgresql+psycopg2://demo@127.0.0.1:{proxy.port}/shop")
     assert on_duck["tables"] == ["nation", "pair", "region"]
-    # DuckDB keeps a default as its own expression text: PostgreSQL's '0' is '0' here too, but say so if not.
     assert on_duck == on_pg
 
 
