@@ -16,6 +16,7 @@ import psycopg
 import pytest
 import sqlalchemy as sa
 
+from connectors.pg_databases import scratch_database
 from server.proxy import ProxyConfig, ProxyServer, duck_catalog, running_in_thread
 from server.proxy.duck_auth import DuckAuth
 
@@ -90,7 +91,7 @@ def test_psql_describes_a_table_as_postgresql_does(dsn: str) -> None:
     assert 'TABLE "nation" CONSTRAINT "nation_n_region_fkey" FOREIGN KEY (n_region) REFERENCES region(r_id)' in out
 
 
-def _inspected(url: str) -> dict[str, Any]:
+def _inspected(url: sa.engine.URL) -> dict[str, Any]:
     engine = sa.create_engine(url)
     try:
         inspector = sa.inspect(engine)
@@ -111,15 +112,19 @@ def _inspected(url: str) -> dict[str, Any]:
         engine.dispose()
 
 
-def test_sqlalchemy_inspects_the_same_schema_as_on_postgresql(dsn: str, proxy: ProxyServer, pg_dsn: str) -> None:
-    with psycopg.connect(pg_dsn, autocommit=True) as conn:
-        conn.execute(SCHEMA)
-    pg = psycopg.conninfo.conninfo_to_dict(pg_dsn)
-    on_pg = _inspected(
-        f"postgresql+psycopg2://{pg.get('user', 'postgres')}@{pg.get('host', '127.0.0.1')}:{pg.get('port', 5432)}"
-        f"/{pg['dbname']}"
-    )
-    on_duck = _inspected(f"postgresql+psycopg2://demo@127.0.0.1:{proxy.port}/shop")
+def test_sqlalchemy_inspects_the_same_schema_as_on_postgresql(proxy: ProxyServer, pg_server_dsn: str) -> None:
+    with scratch_database(pg_server_dsn, "duckcat") as pg_dsn:  # its own database: other tests use these names
+        with psycopg.connect(pg_dsn, autocommit=True) as conn:
+            conn.execute(SCHEMA)
+        pg = psycopg.conninfo.conninfo_to_dict(pg_dsn)
+        on_pg = _inspected(
+            sa.engine.URL.create(
+                "postgresql+psycopg2", username=pg.get("user", "postgres"), password=pg.get("password"),
+                host=pg.get("host", "127.0.0.1"), port=int(pg.get("port", 5432)), database=pg["dbname"],
+            )
+        )  # fmt: skip
+    on_duck = _inspected(sa.engine.URL.create("postgresql+psycopg2", username="demo", host="127.0.0.1",
+                                              port=proxy.port, database="shop"))  # fmt: skip
     assert on_duck["tables"] == ["nation", "pair", "region"]
     assert on_duck == on_pg
 
