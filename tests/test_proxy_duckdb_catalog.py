@@ -116,7 +116,7 @@ def test_sqlalchemy_inspects_the_same_schema_as_on_postgresql(proxy: ProxyServer
     with scratch_database(pg_server_dsn, "duckcat") as pg_dsn:  # its own database: other tests use these names
         with psycopg.connect(pg_dsn, autocommit=True) as conn:
             conn.execute(SCHEMA)
-        pg = psycopg.conninfo.conninfo_to_dict(pg_dsn)
+        pg = {k: str(v) for k, v in psycopg.conninfo.conninfo_to_dict(pg_dsn).items() if v is not None}
         on_pg = _inspected(
             sa.engine.URL.create(
                 "postgresql+psycopg2", username=pg.get("user", "postgres"), password=pg.get("password"),
