@@ -8,10 +8,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from connectors.settings import checkout_root
+
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results"
+# The checkout's reports; run from an installed wheel, the working directory's docs/results (never site-packages).
+RESULTS = (checkout_root() or Path.cwd()) / "docs" / "results"
 
 
 def save_figure(fig: Figure, path: Path) -> None:

@@ -2,18 +2,51 @@
 
 Kept in the bottom layer so every package can read the same settings without
 importing the server.
+
+Where data and models go by default depends on how rlqopt is installed: in a source checkout (a
+development install) under ``<checkout>/data``, so ``make demo``, the tests and the benches share it
+whatever the working directory; in an installed wheel under the user data directory
+(``platformdirs.user_data_dir("rlqopt")``, e.g. ``~/.local/share/rlqopt``), never inside site-packages.
 """
 
 from __future__ import annotations
 
+import tomllib
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
 
+import platformdirs
 from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+# The folder the top-level packages were imported from: the checkout in a development install, site-packages
+# in a wheel. Only `checkout_root` decides what it is.
 REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def checkout_root(package_root: Path = REPO_ROOT) -> Path | None:
+    """`package_root` when it is rlqopt's source checkout (its pyproject.toml builds rlqopt), else None."""
+    try:
+        project = tomllib.loads((package_root / "pyproject.toml").read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return None
+    return package_root if project.get("project", {}).get("name") == "rlqopt" else None
+
+
+def default_data_dir(package_root: Path = REPO_ROOT) -> Path:
+    """``<checkout>/data`` in a checkout; the user data directory in an installed wheel."""
+    checkout = checkout_root(package_root)
+    return checkout / "data" if checkout is not None else Path(platformdirs.user_data_dir("rlqopt"))
+
+
+def default_shared_dir(package_root: Path = REPO_ROOT) -> Path:
+    """The checkout's sibling ``shared/`` (JOB queries, datasets), or ``shared/`` in the user data directory."""
+    checkout = checkout_root(package_root)
+    return checkout.parent / "shared" if checkout is not None else default_data_dir(package_root) / "shared"
+
+
+_DATA_DIR = default_data_dir()
 
 
 class Settings(BaseSettings):
@@ -22,9 +55,9 @@ class Settings(BaseSettings):
     backend: Literal["postgres", "duckdb"] = "duckdb"
     pg_dsn: str = "postgresql://postgres@127.0.0.1:5432/postgres"
     pg_pool_max: int = Field(8, ge=1)
-    duckdb_path: Path = REPO_ROOT / "data" / "tpch.duckdb"
-    data_dir: Path = REPO_ROOT / "data"
-    shared_dir: Path = REPO_ROOT.parent / "shared"
+    duckdb_path: Path = _DATA_DIR / "tpch.duckdb"
+    data_dir: Path = _DATA_DIR
+    shared_dir: Path = default_shared_dir()
     connect_timeout_s: float = Field(5.0, gt=0)
     # Every connector call is cancelled after this long unless the call sets its own limit; a client
     # that dies mid-query then leaves its statement running on the server for at most this long.
@@ -44,7 +77,7 @@ class Settings(BaseSettings):
     jobs_heartbeat_s: float = Field(1.0, gt=0)
     jobs_stale_after_s: float = Field(30.0, gt=0)
     jobs_max_attempts: int = Field(2, ge=1)
-    models_dir: Path = REPO_ROOT / "data" / "models"
+    models_dir: Path = _DATA_DIR / "models"
     # Serving (server/proxy): which model plans ("" the classical enumerator, "active" the job store's active
     # model, a model id or a model directory), the guard that picks each template's arm by measured latency,
     # and the opt-in capture of the statements clients run.

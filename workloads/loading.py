@@ -12,6 +12,7 @@ import re
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
+from importlib.resources.abc import Traversable
 from pathlib import Path
 
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -25,7 +26,7 @@ _KEY = re.compile(rf"^ALTER TABLE {_TABLE} ADD (?P<constraint>(PRIMARY|FOREIGN) 
 _CREATE = re.compile(rf"^CREATE TABLE {_TABLE} \((?P<body>.*)\)$", re.IGNORECASE | re.DOTALL)
 
 
-def statements(path: Path) -> list[str]:
+def statements(path: Traversable) -> list[str]:
     """The statements of a DDL file: comments dropped, split on semicolons (our files hold no string literals)."""
     text = "\n".join(line.split("--", 1)[0] for line in path.read_text().splitlines())
     return [s.strip() for s in text.split(";") if s.strip()]
@@ -40,7 +41,7 @@ class Schema:
     indexes: list[str]
 
     @classmethod
-    def from_dir(cls, directory: Path) -> Schema:
+    def from_dir(cls, directory: Traversable) -> Schema:
         creates: dict[str, str] = {}
         for stmt in statements(directory / "schema.sql"):
             match = _CREATE.match(stmt)

@@ -1,8 +1,10 @@
-"""Versioned, idempotent schema migrations from ``sql/migrations/NNNN_name.sql``.
+"""Versioned, idempotent schema migrations from ``sql/migrations/NNNN_name.sql`` (package data of `sql`).
 
 Every start-up runs them; an advisory lock serialises concurrent starters (API and workers
 booting together), and a checksum per applied file refuses to run against a schema whose
-migration text was edited after it was applied, instead of silently diverging.
+migration text was edited after it was applied, instead of silently diverging. Finding no migration
+at all is an error too: it means an install without its package data, and "applying" nothing would
+leave every job-table query to fail later.
 """
 
 from __future__ import annotations
@@ -10,14 +12,14 @@ from __future__ import annotations
 import hashlib
 import re
 from dataclasses import dataclass
-from pathlib import Path
+from importlib.resources.abc import Traversable
 
 import psycopg
 
 from connectors.base import ConfigError
-from connectors.settings import REPO_ROOT
+from sql import asset
 
-MIGRATIONS_DIR = REPO_ROOT / "sql" / "migrations"
+MIGRATIONS_DIR = asset("migrations")
 _NAME = re.compile(r"^(\d{4})_([a-z0-9_]+)\.sql$")
 _LOCK_KEY = 0x726C716F7074  # "rlqopt"
 
@@ -33,9 +35,16 @@ class Migration:
         return hashlib.sha256(self.sql.encode()).hexdigest()
 
 
-def load_migrations(directory: Path = MIGRATIONS_DIR) -> list[Migration]:
+def load_migrations(directory: Traversable = MIGRATIONS_DIR) -> list[Migration]:
+    files = (
+        sorted((f for f in directory.iterdir() if f.name.endswith(".sql")), key=lambda f: f.name)
+        if directory.is_dir()
+        else []
+    )
+    if not files:
+        raise ConfigError(f"no migrations (NNNN_name.sql) found in {directory}: the install lacks sql/migrations")
     migrations = []
-    for path in sorted(directory.glob("*.sql")):
+    for path in files:
         match = _NAME.match(path.name)
         if match is None:
             raise ConfigError(f"migration file {path.name!r} is not named NNNN_name.sql")
@@ -46,7 +55,7 @@ def load_migrations(directory: Path = MIGRATIONS_DIR) -> list[Migration]:
     return migrations
 
 
-def migrate(dsn: str, directory: Path = MIGRATIONS_DIR) -> list[Migration]:
+def migrate(dsn: str, directory: Traversable = MIGRATIONS_DIR) -> list[Migration]:
     """Apply the migrations not yet applied, all in one transaction; return the ones applied now."""
     migrations = load_migrations(directory)
     try:

@@ -143,9 +143,12 @@ def _train_in_child(
         "parent_pid": os.getpid(),
     }
     command = [sys.executable, "-m", "server.jobs.training_child"]
+    # The child imports the tree this worker runs (REPO_ROOT: the checkout or site-packages), from the worker's
+    # working directory, so relative settings mean the same in both.
+    path = os.pathsep.join(p for p in (str(REPO_ROOT), os.environ.get("PYTHONPATH", "")) if p)
     proc = subprocess.Popen(
-        command, cwd=REPO_ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-        text=True, errors="replace",
+        command, env={**os.environ, "PYTHONPATH": path}, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, errors="replace",
     )  # fmt: skip
     ctx.report("phase", phase="training", where="child process", pid=proc.pid)
     assert proc.stdin is not None

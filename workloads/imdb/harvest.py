@@ -13,12 +13,16 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass
+from importlib.resources import files
+from importlib.resources.abc import Traversable
 from pathlib import Path
 
 import sqlglot
 from sqlglot import exp
 
-FILTERS_FILE = Path(__file__).with_name("job_filters.json")
+# Read as package data, wherever the package is installed; `write_filters` rewrites the checkout's copy.
+FILTERS_FILE = files("workloads.imdb") / "job_filters.json"
+_CHECKOUT_FILE = Path(__file__).with_name("job_filters.json")
 
 # Fact table -> (its type column, the lookup table, the lookup's label column).
 TYPED_BY = {
@@ -97,10 +101,11 @@ def harvest(queries: dict[str, str]) -> list[Filter]:
     return [f for name, sql_text in queries.items() for f in harvest_query(name, sql_text)]
 
 
-def load_filters(path: Path = FILTERS_FILE) -> list[Filter]:
+def load_filters(path: Traversable = FILTERS_FILE) -> list[Filter]:
     return [Filter(**f) for f in json.loads(path.read_text())]
 
 
-def write_filters(queries: dict[str, str], path: Path = FILTERS_FILE) -> Path:
+def write_filters(queries: dict[str, str], path: Path = _CHECKOUT_FILE) -> Path:
+    """Harvest `queries` into `path`, by default the checkout's committed file."""
     path.write_text(json.dumps([asdict(f) for f in harvest(queries)], indent=None).replace("}, {", "},\n{") + "\n")
     return path

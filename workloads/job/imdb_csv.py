@@ -14,10 +14,11 @@ from rich.progress import track
 
 from connectors.base import ConfigError, Connector
 from connectors.quoting import quote_literal
-from connectors.settings import REPO_ROOT, Settings
+from connectors.settings import Settings
+from sql import asset
 from workloads.loading import LoadReport, Schema, load
 
-SCHEMA_DIR = REPO_ROOT / "sql" / "job"
+SCHEMA_DIR = asset("job")
 
 
 def schema() -> Schema:

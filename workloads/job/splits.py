@@ -8,13 +8,16 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass
+from importlib.resources import files
 from pathlib import Path
 
 import numpy as np
 
 from workloads.job.queries import load_queries, sort_key
 
-SPLITS_FILE = Path(__file__).with_name("splits.json")
+# Read as package data, wherever the package is installed; `write_splits` rewrites the checkout's copy.
+SPLITS_FILE = files("workloads.job") / "splits.json"
+_CHECKOUT_FILE = Path(__file__).with_name("splits.json")
 SEED = 0
 N_TEST = 23
 FOLDS = 4
@@ -66,7 +69,7 @@ def standard_folds() -> list[Split]:
     return [Split(**s) for s in json.loads(SPLITS_FILE.read_text())["cv"]]
 
 
-def write_splits(directory: Path | None = None, path: Path = SPLITS_FILE) -> Path:
-    """Recompute the splits from the query files in `directory` and save them to `path`."""
+def write_splits(directory: Path | None = None, path: Path = _CHECKOUT_FILE) -> Path:
+    """Recompute the splits from the query files in `directory` and save them to `path` (the checkout's file)."""
     path.write_text(json.dumps(compute(list(load_queries(directory))), indent=1) + "\n")
     return path

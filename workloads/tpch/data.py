@@ -8,10 +8,10 @@ import sys
 from pathlib import Path
 
 from connectors.base import ConfigError, Connector
-from connectors.settings import REPO_ROOT
+from sql import asset
 from workloads.loading import LoadReport, Schema, load
 
-SCHEMA_DIR = REPO_ROOT / "sql" / "tpch"
+SCHEMA_DIR = asset("tpch")
 
 
 def schema() -> Schema:

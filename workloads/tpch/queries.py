@@ -18,10 +18,10 @@ import numpy as np
 
 from connectors.base import Dialect
 from connectors.quoting import quote_literal
-from connectors.settings import REPO_ROOT
+from sql import asset
 from workloads.tpch import params as tpch_params
 
-QUERY_DIR = REPO_ROOT / "sql" / "tpch" / "queries"
+QUERY_DIR = asset("tpch", "queries")
 TEMPLATE_IDS = tuple(range(1, 23))
 
 # Slots that are not a parameter as is: LIKE patterns built from one or two parameters, and Q1's

@@ -1,0 +1,97 @@
+"""What an installed wheel needs that a checkout has for free: its assets as package data, and data defaults
+outside site-packages. `.ci/wheel_smoke.sh` checks the same on a real wheel in a fresh venv."""
+
+from __future__ import annotations
+
+import subprocess
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from connectors.base import ConfigError
+from connectors.settings import REPO_ROOT, Settings, checkout_root, default_data_dir, default_shared_dir
+from server.jobs.migrate import MIGRATIONS_DIR, load_migrations, migrate
+from workloads.imdb.harvest import FILTERS_FILE
+from workloads.job.splits import SPLITS_FILE
+from workloads.tpch.queries import QUERY_DIR
+
+SETUPTOOLS = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+PACKAGE_DATA: dict[str, list[str]] = SETUPTOOLS["package-data"]
+TOP_LEVEL = {pattern.rstrip("*") for pattern in SETUPTOOLS["packages"]["find"]["include"]}
+
+
+def _pyproject(root: Path, name: str) -> Path:
+    root.mkdir(parents=True)
+    (root / "pyproject.toml").write_text(f'[project]\nname = "{name}"\n')
+    return root
+
+
+def test_a_checkout_keeps_its_data_in_its_own_data_folder(tmp_path: Path) -> None:
+    checkout = _pyproject(tmp_path / "rlqopt", "rlqopt")
+    assert checkout_root(checkout) == checkout
+    assert default_data_dir(checkout) == checkout / "data"
+    assert default_shared_dir(checkout) == tmp_path / "shared"
+
+
+@pytest.mark.parametrize("foreign", [False, True], ids=["bare", "another-project's-pyproject"])
+def test_an_installed_wheel_keeps_its_data_in_the_user_data_directory(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, foreign: bool
+) -> None:
+    site = _pyproject(tmp_path / "site-packages", "something-else") if foreign else tmp_path / "site-packages"
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "xdg"))
+    assert checkout_root(site) is None
+    assert default_data_dir(site) == tmp_path / "xdg" / "rlqopt"
+    assert default_shared_dir(site) == tmp_path / "xdg" / "rlqopt" / "shared"
+
+
+def test_these_tests_run_from_a_checkout_whose_data_stays_where_make_demo_puts_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    for name in ("DATA_DIR", "MODELS_DIR", "DUCKDB_PATH"):
+        monkeypatch.delenv(f"RLQOPT_{name}", raising=False)
+    settings = Settings(_env_file=None)
+    assert checkout_root() == REPO_ROOT
+    assert settings.data_dir == REPO_ROOT / "data"
+    assert settings.models_dir == REPO_ROOT / "data" / "models"
+    assert settings.duckdb_path == REPO_ROOT / "data" / "tpch.duckdb"
+
+
+def test_migrations_that_are_not_there_are_an_error_not_nothing_to_apply(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="no migrations"):
+        load_migrations(tmp_path)
+    with pytest.raises(ConfigError, match="no migrations"):
+        load_migrations(tmp_path / "missing")
+    # before any connection is tried: the DSN is never used
+    with pytest.raises(ConfigError, match="no migrations"):
+        migrate("postgresql://nobody@127.0.0.1:1/none", tmp_path)
+
+
+def test_the_assets_resolve_to_the_tree_the_code_was_imported_from() -> None:
+    """Read through importlib.resources, they are this checkout's files (in a wheel: site-packages' copies)."""
+    assert Path(str(MIGRATIONS_DIR)) == REPO_ROOT / "sql" / "migrations"
+    assert [f"{m.version:04d}_{m.name}.sql" for m in load_migrations()] == sorted(
+        p.name for p in (REPO_ROOT / "sql" / "migrations").glob("*.sql")
+    )
+    assert sorted(f.name for f in QUERY_DIR.iterdir()) == [f"{n:02d}.sql" for n in range(1, 23)]
+    assert Path(str(SPLITS_FILE)) == REPO_ROOT / "workloads" / "job" / "splits.json"
+    assert Path(str(FILTERS_FILE)) == REPO_ROOT / "workloads" / "imdb" / "job_filters.json"
+
+
+def test_every_asset_in_a_package_is_declared_package_data() -> None:
+    """A new asset the code reads but pyproject does not ship would work in the checkout and fail in a wheel."""
+    listed = subprocess.run(["git", "ls-files"], cwd=REPO_ROOT, capture_output=True, text=True, check=True)
+    # code ships by itself: modules, the relay's stub (setuptools ships .pyi) and its C source (built, not read)
+    assets = {
+        REPO_ROOT / f
+        for f in listed.stdout.split()
+        if f.split("/")[0] in TOP_LEVEL and not f.endswith((".py", ".pyi", ".c"))
+    }
+    shipped = {
+        path
+        for package, patterns in PACKAGE_DATA.items()
+        for pattern in patterns
+        for path in (REPO_ROOT / package.replace(".", "/")).glob(pattern)
+    }
+    assert assets, "no assets found: the listing is wrong"
+    assert assets <= shipped, sorted(str(p.relative_to(REPO_ROOT)) for p in assets - shipped)
