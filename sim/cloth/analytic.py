@@ -29,7 +29,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.linalg import cho_solve_banded
 
-from sim.cloth.env import ClothEnv, MOVES, encode_action
+from sim.cloth.env import MOVES, ClothEnv, encode_action
 from sim.cloth.geometry import stroke_crossings
 from sim.cloth.sheet import Sheet, banded_system, pinned_rhs
 
@@ -70,7 +70,9 @@ def equilibrium(sheet: Sheet, rest: np.ndarray, alive: np.ndarray, pinches: tupl
     for node in pinches:
         unit = np.zeros((sheet.n, 1))
         unit[node] = 1.0
-        columns.append(cho_solve_banded((factor, False), pinned_rhs(np.zeros((sheet.n, 1)), unit, i, j, k, 1.0, pinned)))
+        columns.append(
+            cho_solve_banded((factor, False), pinned_rhs(np.zeros((sheet.n, 1)), unit, i, j, k, 1.0, pinned))
+        )
     free = np.flatnonzero(~pinned)
     C = np.hstack(columns)[free] if columns else np.zeros((free.size, 0))
     return Equilibrium(free=free, C=C, D=base[free])

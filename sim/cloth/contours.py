@@ -82,7 +82,9 @@ CONTOURS: tuple[Contour, ...] = (
     Contour("corner arc", False, _corner_arc),
     Contour("ellipse", True, _polar(lambda t: 0.3 * 0.18 / np.hypot(0.18 * np.cos(t - 0.5), 0.3 * np.sin(t - 0.5)))),
     Contour("wave", False, _graph(lambda s: 0.5 + 0.12 * np.sin(2 * np.pi * s))),
-    Contour("rounded square", True, _polar(lambda t: 0.25 / (np.abs(np.cos(t)) ** 6 + np.abs(np.sin(t)) ** 6) ** (1 / 6))),
+    Contour(
+        "rounded square", True, _polar(lambda t: 0.25 / (np.abs(np.cos(t)) ** 6 + np.abs(np.sin(t)) ** 6) ** (1 / 6))
+    ),
     Contour("egg", True, _polar(lambda t: 0.22 + 0.06 * np.cos(t))),
     Contour("double wave", False, _graph(lambda s: 0.5 + 0.14 * np.sin(4 * np.pi * s))),
     Contour("triangle", True, _polar(lambda t: 0.16 / np.cos(((t + np.pi / 2) % (2 * np.pi / 3)) - np.pi / 3))),

@@ -109,7 +109,9 @@ class ClothEnv(gym.Env[np.ndarray, np.int64]):
         self.desired = region(self.path[:-1] if self.shape.closed else self.path, self.shape.closed, p.width, p.height)
         reference = Sheet(p)
         reference.settle()
-        self.pinches = cfg.pinches if cfg.pinches is not None else default_pinches(self.shape, reference, cfg.arms, cfg.steps)
+        self.pinches = (
+            cfg.pinches if cfg.pinches is not None else default_pinches(self.shape, reference, cfg.arms, cfg.steps)
+        )
         fiducial_rng = np.random.default_rng(cfg.fiducial_seed)
         movable = np.setdiff1d(np.arange(reference.n), reference.corner_nodes())
         self.fiducials = fiducial_rng.choice(movable, cfg.fiducials, replace=False)
@@ -122,7 +124,9 @@ class ClothEnv(gym.Env[np.ndarray, np.int64]):
 
     # --- the episode ---
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         self.sheet = Sheet(self.config.sheet, self.np_random)
         self.sheet.settle()

@@ -44,7 +44,9 @@ class SheetParams:
 
     def __post_init__(self) -> None:
         if self.rows < 2 or self.cols < 2 or self.spacing <= 0 or self.mass <= 0 or self.stiffness <= 0:
-            raise ValueError(f"SheetParams needs a grid of at least 2 x 2 and positive spacing, mass, stiffness: {self}")
+            raise ValueError(
+                f"SheetParams needs a grid of at least 2 x 2 and positive spacing, mass, stiffness: {self}"
+            )
         if not 0.0 <= self.prestretch < 1.0 or not 0.0 <= self.heterogeneity < 1.0:
             raise ValueError(f"SheetParams.prestretch and heterogeneity must lie in [0, 1): {self}")
         if self.dt <= 0 or self.iterations < 1 or self.drag < 0 or self.spring_damping < 0:
