@@ -93,7 +93,7 @@ def default_pinches(shape: Contour, sheet: Sheet, arms: int, steps: int) -> tupl
 
 
 class ClothEnv(gym.Env[np.ndarray, np.int64]):
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata = {"render_modes": []}  # noqa: RUF012 (gymnasium declares it a plain attribute)
 
     def __init__(self, config: ClothConfig | None = None) -> None:
         configure_blas_threads(1)  # the banded solves are tiny; BLAS threads only contend (rl/seeding.py)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -110,7 +110,7 @@ def run_episode(env: ClothEnv, policy: Policy, seed: int) -> Episode:
     start = time.perf_counter()
     observation, _ = env.reset(seed=seed)
     policy.reset(env)
-    total, done, info = 0.0, False, {}
+    total, done, info = 0.0, False, dict[str, Any]()
     offsets = [env.offsets.copy()]
     while not done:
         observation, reward, terminated, truncated, info = env.step(policy.act(env, observation))
@@ -142,8 +142,10 @@ def search_fixed(config: ClothConfig, candidates: int, seed: int, tuning_seed: i
     pool = np.flatnonzero(inside)
     best: FixedChoice | None = None
     for n in range(candidates):
+        # the first candidate is the default grasp held still; the rest pull up to a quarter of the limit
         pinches = probe.pinches if n == 0 else tuple(int(v) for v in rng.choice(pool, config.arms, replace=False))
-        targets = np.round(rng.uniform(-config.pinch_limit, config.pinch_limit, (config.arms, 2)))
+        reach = 0.0 if n == 0 else config.pinch_limit / 4
+        targets = np.round(rng.uniform(-reach, reach, (config.arms, 2)))
         trial = replace(config, pinches=tuple(pinches))
         policy = Fixed(targets)
         error = run_episode(ClothEnv(trial), policy, tuning_seed).error

@@ -1,0 +1,135 @@
+"""sim/cloth: the physics against closed forms, the analytic equilibrium against the simulator, the error, the env."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from itertools import pairwise
+from typing import Any
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from sim.cloth.analytic import equilibrium
+from sim.cloth.contours import CONTOURS
+from sim.cloth.env import ClothConfig, ClothEnv
+from sim.cloth.geometry import area, region, symmetric_difference
+from sim.cloth.sheet import Sheet, SheetParams
+
+SMALL = SheetParams(rows=6, cols=6, spacing=4.0, heterogeneity=0.0)
+
+
+def test_sheet_at_rest_stays_at_rest() -> None:
+    sheet = Sheet(replace(SMALL, prestretch=0.0))  # rest lengths = grid distances: zero force everywhere
+    for _ in range(50):
+        sheet.step()
+    assert np.abs(sheet.x - sheet.grid).max() < 1e-9
+    assert np.abs(sheet.v).max() < 1e-9
+
+
+def test_energy_decays_with_damping() -> None:
+    def energies(drag: float) -> list[float]:
+        sheet = Sheet(replace(SMALL, prestretch=0.0, drag=drag, dt=0.002, iterations=10))
+        sheet.x[14] += [1.5, -1.0]  # pluck an interior node
+        out = []
+        for _ in range(300):
+            sheet.step()
+            out.append(sheet.energy())
+        return out
+
+    damped, light = energies(200.0), energies(0.0)
+    assert damped[-1] < 0.01 * damped[0]
+    assert all(b <= a * (1 + 1e-9) for a, b in pairwise(damped))
+    assert damped[-1] < light[-1]  # the drag, not only backward Euler's own dissipation, removes it
+
+
+def test_single_spring_period_matches_theory() -> None:
+    """Two masses, one clipped: the free one oscillates with period 2 pi sqrt(m / k)."""
+    m, k = 1.0, 400.0
+    period = 2 * np.pi * np.sqrt(m / k)
+    params = SheetParams(rows=2, cols=2, spacing=10.0, mass=m, stiffness=k, shear_ratio=1e-9, prestretch=0.0,
+                         drag=0.0, heterogeneity=0.0, dt=period / 400, iterations=20)  # fmt: skip
+    sheet = Sheet(params)
+    sheet.pinned[:] = True
+    sheet.pinned[1] = False  # node 1 hangs on node 0 by the horizontal spring (shear springs ~0)
+    sheet.alive[:] = False
+    sheet.alive[0] = True  # the spring 0-1
+    sheet.x[1, 0] += 1.0
+    xs = []
+    for _ in range(1200):
+        sheet.step()
+        xs.append(sheet.x[1, 0] - 10.0)
+    signs = np.sign(xs)
+    upward = np.flatnonzero((signs[:-1] < 0) & (signs[1:] >= 0))
+    measured = np.mean(np.diff(upward)) * params.dt
+    assert measured == pytest.approx(period, rel=0.02)
+
+
+@pytest.mark.parametrize("prestretch", [0.0, 0.02])
+def test_analytic_equilibrium_matches_the_settled_sheet(prestretch: float) -> None:
+    """Cut a block of springs, move the pinch 1 mm: the linear model predicts where the sheet settles.
+
+    The thesis' model is isotropic (each spring pulls x_j - x_i toward a fixed vector r_e, so it resists
+    turning as much as stretching), a real spring only resists stretching; the model is therefore right to
+    about a quarter of the largest displacement, not exactly. The no-model guess (nothing moves) is off by
+    the whole displacement.
+    """
+    tolerance = 0.35
+    params = replace(SMALL, rows=8, cols=8, prestretch=prestretch)
+    sheet = Sheet(params)
+    sheet.settle(2000, 1e-9)
+    rest = sheet.x.copy()
+    pinch = 27
+    sheet.pin(pinch, rest[pinch])
+    cut = np.flatnonzero((sheet.i == 44) | (sheet.j == 44) | (sheet.i == 45) | (sheet.j == 45))
+    sheet.cut(cut)
+    offset = np.array([1.0, -0.5])
+    sheet.pin(pinch, rest[pinch] + offset)
+    sheet.settle(4000, 1e-10)
+    eq = equilibrium(sheet, rest, sheet.alive, (pinch,))
+    predicted = eq.positions((rest[pinch] + offset)[None, :])
+    moved = np.abs(sheet.x[eq.free] - rest[eq.free]).max()
+    assert moved > 0.3  # the test has something to predict
+    assert np.abs(predicted - sheet.x[eq.free]).max() < tolerance * moved
+
+
+def test_equilibrium_of_the_uncut_sheet_is_its_settled_state() -> None:
+    sheet = Sheet(SMALL)
+    sheet.settle(2000, 1e-10)
+    eq = equilibrium(sheet, sheet.x, sheet.alive, (14,))
+    assert np.abs(eq.positions(sheet.x[[14]]) - sheet.x[eq.free]).max() < 1e-5
+
+
+@pytest.mark.parametrize("number", [2, 5])
+def test_symmetric_difference_is_zero_for_a_perfect_cut_and_positive_otherwise(number: int) -> None:
+    shape = CONTOURS[number - 1]
+    pts = shape.points(96.0, 96.0, 200)
+    desired = region(pts, shape.closed, 96.0, 96.0)
+    assert symmetric_difference(desired, desired.copy(), 96.0) == 0.0
+    shifted = region(pts + np.array([0.0, 1.0]), shape.closed, 96.0, 96.0)
+    assert symmetric_difference(desired, shifted, 96.0) > 10.0
+
+
+def test_symmetric_difference_of_two_squares_is_exact() -> None:
+    a = np.array([[10, 10], [30, 10], [30, 30], [10, 30]], dtype=float)
+    b = a + np.array([5.0, 0.0])
+    assert area(a) == pytest.approx(400.0)
+    assert symmetric_difference(a, b, 50.0) == pytest.approx(200.0, rel=1e-6)
+
+
+def test_env_follows_the_gymnasium_api() -> None:
+    env = ClothEnv(ClothConfig(contour=2, steps=8, sheet=replace(SMALL, rows=8, cols=8)))
+    check_env(env, skip_render_check=True)
+
+
+def test_env_return_is_minus_the_final_error() -> None:
+    env = ClothEnv(ClothConfig(contour=9, steps=20, sheet=SheetParams(rows=10, cols=10, spacing=96 / 9)))
+    env.reset(seed=3)
+    total, done, info = 0.0, False, dict[str, Any]()
+    rng = np.random.default_rng(0)
+    while not done:
+        _, reward, terminated, truncated, info = env.step(int(rng.integers(5)))
+        total += reward
+        done = terminated or truncated
+    assert info["error"] > 0
+    assert total == pytest.approx(-info["error"], rel=1e-9)
