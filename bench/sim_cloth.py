@@ -15,7 +15,8 @@ achieved cut, per method) and sim-cloth-contours.png (the 17 contours).
   first evaluation at or below it.
 * arms (Fig. 6.3): the uninitialised DQN with 1-4 arms on ``--arms-contour``: episodes and wall time until
   its greedy error crosses below the analytic policy's with as many arms.
-* robust: the policies tuned on the nominal sheet, evaluated with the spring constant and the mass x0.8 / x1.2.
+* robust: the policies tuned on the nominal sheet, evaluated with the spring constant and the mass x0.8 / x1.2
+  (on the curve contours, ``--robust-trials`` sheets each).
 * speed: CPU seconds of one 200-step episode on a 25 x 25 sheet (the hold policy, one core).
 """
 
@@ -133,10 +134,10 @@ def part_arms(args: argparse.Namespace, base: ClothConfig, learn: LearnConfig) -
 
 def part_robust(args: argparse.Namespace, prepared: dict[int, dict[str, Prepared]]) -> list[Row]:
     rows = []
-    seeds = list(range(args.trials))
+    seeds = list(range(args.robust_trials))
     for label, k, m in (("k x0.8", 0.8, 1.0), ("k x1.2", 1.2, 1.0), ("m x0.8", 1.0, 0.8), ("m x1.2", 1.0, 1.2)):
         per_method: dict[str, list[float]] = {meth: [] for meth in TENSIONED}
-        for methods in prepared.values():
+        for methods in (prepared[c] for c in args.curve_contours if c in prepared):
             sheet = methods["none"].config.sheet.scaled(stiffness=k, mass=m)
             baseline = [e.error for e in evaluate(methods["none"], seeds, sheet)]
             for meth in TENSIONED:
@@ -270,6 +271,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--trials", type=int, default=10)
     parser.add_argument("--episodes", type=int, default=30, help="DQN training episodes per contour")
     parser.add_argument("--eval-every", type=int, default=5)
+    parser.add_argument("--robust-trials", type=int, default=3, help="sheets per perturbation (curve contours)")
     parser.add_argument("--fixed-candidates", type=int, default=8)
     parser.add_argument("--curve-contours", type=ints, default=[2, 9, 13])
     parser.add_argument("--arms", type=ints, default=[1, 2, 3, 4])
