@@ -1,7 +1,6 @@
 """Companion simulations on the shared DQN core in `rl/` (DESIGN.md §1.3).
 
-This package will hold the cloth-tensioning environment (a mass-spring sheet cut along a contour while a
-tensioning arm moves a pinch point, with its analytic prior and baselines) and the robot options work
-(DDO options augmenting DQN, TSC + SWIRL), each as Gymnasium-style environments. No issue has asked for
-them yet, so nothing lives here.
+`sim.cloth`: surgical cloth tensioning (thesis ch. 6), a mass-spring sheet cut along a contour while
+tensioning arms move pinch points, with its analytic prior, baselines and DQN policies (docs/sim.md).
+The robot options work (DDO, TSC + SWIRL) has no issue yet, so nothing else lives here.
 """
