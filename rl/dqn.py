@@ -1,26 +1,36 @@
-"""Deep Q-learning over variable candidate sets: TD targets, the update step, the training loop.
+"""Deep Q-learning over variable candidate sets: TD targets, the update step, and the online loop `learn`.
 
 Algorithm (Mnih et al. 2015, with van Hasselt et al.'s double-DQN target):
-    y = r                                   if the transition ended the episode
-    y = r + gamma * Q_target(s', a*)        otherwise, with
+    y = r                                   if s' is terminal (the episode *terminated*)
+    y = r + gamma * Q_target(s', a*)        otherwise, a truncated episode's last step included, with
     a* = best_a' Q_online(s', a')  (double)  or  best_a' Q_target(s', a')  (plain)
     loss = Huber(Q_online(s, a), y);  clip the gradient norm;  step Adam;
     every ``target_update_interval`` updates, Polyak-average the target toward the online net.
 "best" is argmax for a return and argmin for a cost, per the policy's sense.
+
+`DQN.learn(env, total_steps)` collects that data online from a Gymnasium env (epsilon-greedy, one
+replay buffer, ``train_freq`` / ``gradient_steps`` / ``learning_starts`` as in Stable-Baselines3).
+`DQN.train(buffer, steps)` is its update phase alone: the optimizer fills a buffer with DP-labelled
+terminal transitions (gamma 0: y = r, a regression) and calls it directly.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from itertools import islice
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
 
+from rl.callbacks import Callback, CallbackList
+from rl.env import Choice, EpisodeStats, network_dims, transitions
 from rl.policy import QPolicy
 from rl.replay import ReplayBatch, ReplayBuffer
+from rl.schedule import ExponentialSchedule, LinearSchedule
 
 
 @dataclass(frozen=True)
@@ -34,6 +44,12 @@ class DQNConfig:
     huber_delta: float = 1.0
     max_grad_norm: float = 10.0
     weight_decay: float = 0.0
+    # learn() only (the online loop); train() on a filled buffer ignores them:
+    buffer_size: int = 50_000
+    learning_starts: int = 1_000  # env steps before the first update
+    train_freq: int = 4  # env steps between update phases
+    gradient_steps: int = 1  # updates per phase
+    exploration: LinearSchedule | ExponentialSchedule = field(default_factory=lambda: LinearSchedule(1.0, 0.05, 10_000))
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.gamma <= 1.0:
@@ -44,6 +60,10 @@ class DQNConfig:
             raise ValueError(f"DQNConfig.tau must lie in (0, 1], got {self.tau}")
         if self.huber_delta <= 0 or self.max_grad_norm <= 0:
             raise ValueError(f"DQNConfig.huber_delta and max_grad_norm must be > 0: {asdict(self)}")
+        if self.buffer_size < 1 or self.learning_starts < 0 or self.train_freq < 1 or self.gradient_steps < 0:
+            raise ValueError(
+                f"DQNConfig needs buffer_size, train_freq >= 1 and learning_starts, gradient_steps >= 0: {self}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -72,7 +92,10 @@ class DQN:
             policy.q_net.parameters(), lr=self.config.learning_rate, weight_decay=self.config.weight_decay
         )
         self.loss_fn = nn.HuberLoss(delta=self.config.huber_delta)
-        self.updates = 0
+        self.updates = 0  # gradient steps, all calls together
+        self.num_steps = 0  # env steps taken by learn(), all calls together (epsilon continues from here)
+        self.num_episodes = 0
+        self.buffer: ReplayBuffer | None = None  # learn()'s, kept across calls
 
     @torch.no_grad()
     def td_targets(self, batch: ReplayBatch) -> torch.Tensor:
@@ -85,7 +108,7 @@ class DQN:
             chosen = segment_best(selector, batch.next_owner, n_rows, policy.sense)
             has_next = chosen >= 0
             next_value[has_next] = target_q[chosen[has_next]]
-        return batch.rewards + cfg.gamma * (1.0 - batch.dones) * next_value
+        return batch.rewards + cfg.gamma * (1.0 - batch.terminated) * next_value
 
     def update(self, batch: ReplayBatch) -> float:
         """One gradient step on a minibatch; returns the Huber loss before the step."""
@@ -115,3 +138,54 @@ class DQN:
             if on_step is not None:
                 on_step(step, losses[-1])
         return losses
+
+    def learn(
+        self,
+        env: gym.Env[Any, Any],
+        total_steps: int,
+        callback: Callback | Sequence[Callback] | None = None,
+        seed: int | None = 0,
+    ) -> DQN:
+        """Train online for ``total_steps`` env steps (Stable-Baselines3's ``learn``); returns ``self``.
+
+        ``seed`` seeds the first reset, epsilon's draws and the replay sampling; the network's own
+        initialisation was seeded when the policy was built. A callback's ``on_step`` returning False
+        stops early.
+        """
+        cfg, policy = self.config, self.policy
+        if policy.sense != "max":
+            raise ValueError("learn() maximises the env's return: build the policy with sense='max'")
+        if network_dims(env) != (policy.spec.state_dim, policy.spec.action_dim):
+            raise ValueError(f"the env's (state, action) dims {network_dims(env)} differ from the network's")
+        if self.buffer is None:
+            self.buffer = ReplayBuffer(cfg.buffer_size, policy.spec.input_dim)
+        callbacks = CallbackList([] if callback is None else [callback] if isinstance(callback, Callback) else callback)
+        rng = np.random.default_rng(seed)
+        epsilon = cfg.exploration(self.num_steps)
+
+        def choose(c: Choice) -> int:
+            return policy.act(torch.from_numpy(c.state), torch.from_numpy(c.candidates), epsilon, rng)
+
+        callbacks.on_start(self, total_steps)
+        episode_return, length, losses = 0.0, 0, []
+        for t in islice(transitions(env, choose, seed), total_steps):
+            # -- the algorithm: store the transition; every train_freq steps past learning_starts, learn --
+            nxt = None if t.terminated else t.after.state_actions()  # truncated: bootstrap from s'
+            self.buffer.add(t.before.state_actions()[t.row], t.reward, t.terminated, nxt)
+            self.num_steps += 1
+            if self.num_steps > cfg.learning_starts and self.num_steps % cfg.train_freq == 0:
+                losses += self.train(self.buffer, cfg.gradient_steps, rng)
+            # -- the plumbing: episode statistics, callbacks, the next epsilon --
+            episode_return, length = episode_return + t.reward, length + 1
+            if t.done:
+                loss = float(np.mean(losses)) if losses else float("nan")
+                stats = EpisodeStats(self.num_episodes, self.num_steps, episode_return, length, t.terminated,
+                                     epsilon, loss)  # fmt: skip
+                self.num_episodes += 1
+                callbacks.on_episode(stats)
+                episode_return, length, losses = 0.0, 0, []
+            epsilon = cfg.exploration(self.num_steps)
+            if not callbacks.on_step(self.num_steps, t, epsilon):
+                break
+        callbacks.on_end()
+        return self

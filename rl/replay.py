@@ -5,8 +5,10 @@ optimizer can fill it with DP-labelled tuples and the simulators with online
 transitions, and both train through the same update.
 
 A transition stores the concatenated (state, taken action) vector, the reward,
-whether the episode ended, and the full candidate matrix of the next state,
-which may have a different number of rows for every transition.
+whether the episode *terminated* (a terminal state, worth 0), and the full
+candidate matrix of the next state, which may have a different number of rows
+for every transition. A truncated episode's last transition is not terminated:
+it keeps its next candidates, and the TD target bootstraps from them.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ class ReplayBatch(NamedTuple):
 
     state_actions: torch.Tensor  # [B, D] float32
     rewards: torch.Tensor  # [B] float32
-    dones: torch.Tensor  # [B] float32, 1.0 where the episode ended (the target is the reward alone)
+    terminated: torch.Tensor  # [B] float32, 1.0 where the next state is terminal (the target is the reward alone)
     next_state_actions: torch.Tensor  # [M, D] float32
     next_owner: torch.Tensor  # [M] int64, values in [0, B)
 
@@ -43,7 +45,7 @@ class ReplayBuffer:
         self.feature_dim = feature_dim
         self._state_actions = np.zeros((capacity, feature_dim), dtype=np.float32)
         self._rewards = np.zeros(capacity, dtype=np.float32)
-        self._dones = np.zeros(capacity, dtype=np.float32)
+        self._terminated = np.zeros(capacity, dtype=np.float32)
         self._next: list[np.ndarray] = [np.zeros((0, feature_dim), dtype=np.float32)] * capacity
         self._cursor = 0
         self._size = 0
@@ -55,10 +57,10 @@ class ReplayBuffer:
         self,
         state_action: np.ndarray,
         reward: float,
-        done: bool,
+        terminated: bool,
         next_state_actions: np.ndarray | None = None,
     ) -> None:
-        """Store one transition. A non-terminal transition must list its next state's candidates."""
+        """Store one transition. A non-terminal one (truncated ones included) must list its next state's candidates."""
         state_action = np.asarray(state_action, dtype=np.float32)
         if state_action.shape != (self.feature_dim,):
             raise ValueError(f"state_action must have shape ({self.feature_dim},), got {state_action.shape}")
@@ -69,15 +71,15 @@ class ReplayBuffer:
         )
         if nxt.ndim != 2 or nxt.shape[1] != self.feature_dim:
             raise ValueError(f"next_state_actions must have shape (K, {self.feature_dim}), got {nxt.shape}")
-        if not done and nxt.shape[0] == 0:
+        if not terminated and nxt.shape[0] == 0:
             raise ValueError("a non-terminal transition needs at least one next candidate")
         if not np.isfinite(reward):
             raise ValueError(f"reward must be finite, got {reward}")
         i = self._cursor
         self._state_actions[i] = state_action
         self._rewards[i] = reward
-        self._dones[i] = 1.0 if done else 0.0
-        self._next[i] = nxt if not done else np.zeros((0, self.feature_dim), dtype=np.float32)
+        self._terminated[i] = 1.0 if terminated else 0.0
+        self._next[i] = nxt if not terminated else np.zeros((0, self.feature_dim), dtype=np.float32)
         self._cursor = (i + 1) % self.capacity
         self._size = min(self._size + 1, self.capacity)
 
@@ -95,7 +97,7 @@ class ReplayBuffer:
         return ReplayBatch(
             state_actions=torch.from_numpy(self._state_actions[indices]),
             rewards=torch.from_numpy(self._rewards[indices]),
-            dones=torch.from_numpy(self._dones[indices]),
+            terminated=torch.from_numpy(self._terminated[indices]),
             next_state_actions=torch.from_numpy(flat),
             next_owner=torch.from_numpy(np.repeat(np.arange(len(indices), dtype=np.int64), counts)),
         )

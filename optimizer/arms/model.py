@@ -111,7 +111,7 @@ def fit_arms(
         policy = QPolicy(spec, sense="min", seed=seed * 1000 + k)
         buffer = ReplayBuffer(capacity=len(rows), feature_dim=spec.input_dim)
         for i in rows:
-            buffer.add(z[i], float(y[i]), done=True)
+            buffer.add(z[i], float(y[i]), terminated=True)
         config = DQNConfig(gamma=0.0, learning_rate=1e-3, batch_size=min(64, len(rows)), weight_decay=1e-4)
         DQN(policy, config).train(buffer, updates, rng)
         fitted.append(policy)

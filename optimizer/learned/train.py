@@ -46,7 +46,7 @@ def fit(
         targets = iter(q_targets(query, config.gamma, config.normalization))
         for step in query.steps:
             for row in step.candidates:
-                buffer.add(np.concatenate([step.state, row]), float(next(targets)), done=True)
+                buffer.add(np.concatenate([step.state, row]), float(next(targets)), terminated=True)
     # Terminal transitions: the DP label is the whole target, so gamma enters through q_targets, not the TD step.
     algo = DQN(policy, DQNConfig(gamma=0.0, learning_rate=config.learning_rate, batch_size=config.batch_size))
     losses = algo.train(buffer, config.updates if updates is None else updates, rng, on_update)
