@@ -18,7 +18,7 @@ an episode ends. `rl.dqn.DQN.learn`, `evaluate` and the optimizer's sampling wal
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import islice
 from typing import Any
 
@@ -40,6 +40,7 @@ class Choice:
     state: np.ndarray  # [S] float32
     candidates: np.ndarray  # [K, A] float32
     actions: np.ndarray  # [K] int64
+    info: dict[str, Any] = field(default_factory=dict)  # the env's info that came with the observation
 
     def state_actions(self) -> np.ndarray:
         """[K, S + A]: the network's input for every candidate (what the replay buffer stores)."""
@@ -52,14 +53,14 @@ def choice(obs: Any, info: dict[str, Any], action_space: gym.Space[Any]) -> Choi
     """Read an observation (and its info's action mask) as a `Choice`."""
     if isinstance(obs, dict) and CANDIDATES in obs:
         candidates = np.asarray(obs[CANDIDATES], dtype=np.float32)
-        return Choice(np.asarray(obs[STATE], np.float32), candidates, np.arange(len(candidates), dtype=np.int64))
+        return Choice(np.asarray(obs[STATE], np.float32), candidates, np.arange(len(candidates), dtype=np.int64), info)
     if not isinstance(action_space, spaces.Discrete):
         raise TypeError(f"rl reads Discrete action spaces or candidate observations, not {action_space}")
     n = int(action_space.n)
     mask = np.asarray(info.get(ACTION_MASK, np.ones(n, dtype=bool)), dtype=bool)
     legal = np.flatnonzero(mask)
     state = np.asarray(obs, dtype=np.float32).reshape(-1)
-    return Choice(state, np.eye(n, dtype=np.float32)[legal], legal + int(action_space.start))
+    return Choice(state, np.eye(n, dtype=np.float32)[legal], legal + int(action_space.start), info)
 
 
 def network_dims(env: gym.Env[Any, Any]) -> tuple[int, int]:

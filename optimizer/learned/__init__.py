@@ -1,12 +1,14 @@
 """DQ, the learned join optimizer: regress Q(G, c) from features, then plan greedily on it.
 
-The parts, one module each: contraction states and their exact linear completion (`states`),
+The contraction states themselves are the join-order env's (`optimizer.env`). The parts here, one
+module each: the exact linear completion of a state (`states`),
 labelled training tuples (`sampling`), the trained model and its manifest (`model`), training and
 DAgger-style refinement (`train`), the Q scorer in numpy (`scoring`), the planner (`planner`), the
 join problem a workload query trains on (`queries`) and plan-cost comparisons (`evaluation`).
 The names below are the package's public surface; callers outside it import them from here.
 """
 
+from optimizer.env import Pair, block_inputs, contract, legal_pairs, physical_labels
 from optimizer.learned.evaluation import geometric_mean, relative_costs
 from optimizer.learned.model import LearnedModel, TrainConfig, featurizer_config, featurizer_for
 from optimizer.learned.planner import LearnedPlan, LearnedPlanner
@@ -16,13 +18,11 @@ from optimizer.learned.sampling import (
     Normalization,
     QuerySamples,
     StepSample,
-    block_inputs,
-    physical_labels,
     q_targets,
     sample,
     sample_workload,
 )
-from optimizer.learned.states import CompletionShape, LinearCompletion, Pair, contract, legal_pairs
+from optimizer.learned.states import CompletionShape, LinearCompletion
 from optimizer.learned.train import fit, fit_and_refine, policy_guide, refine, training_steps
 
 __all__ = [

@@ -18,11 +18,10 @@ from optimizer.context import PlanningContext
 from optimizer.cost_models import CostModel
 from optimizer.enumerators import Enumerator
 from optimizer.enumerators.dpccp import dp_table, dpccp
+from optimizer.env import Pair, block_inputs, contract, encode, legal_pairs
 from optimizer.graph import QueryGraph
 from optimizer.learned.model import LearnedModel
-from optimizer.learned.sampling import block_inputs
 from optimizer.learned.scoring import NumpyMLP, QueryScorer
-from optimizer.learned.states import Pair, contract, legal_pairs
 from optimizer.plan import Join, Leaf, Plan
 from optimizer.threads import configure_threads
 
@@ -112,7 +111,7 @@ class LearnedPlanner:
             raise ValueError("the join graph is disconnected; DQ plans one connected graph")
         if graph.n < self.dp_threshold:
             return LearnedPlan(dpccp(ctx, model), time.perf_counter() - start_time)
-        enc = featurizer.encode(graph, [ctx.selection_factor(i) for i in range(graph.n)])
+        enc = encode(featurizer, ctx)
         scorer = QueryScorer(featurizer, self._mlp, enc)
         q_of: dict[Pair, float] = {}
 

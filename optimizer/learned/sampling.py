@@ -1,4 +1,4 @@
-"""Training tuples for DQ: epsilon-greedy walks over a query's contraction states, each candidate labelled.
+"""Training tuples for DQ: epsilon-greedy walks of the join-order env (`optimizer.env`), each candidate labelled.
 
 At each step every legal contraction c = (L, R) is scored by its own cost J(c) plus the best
 linear completion V_ld(c(G)) of what remains (`LinearCompletion`). With probability 1 - epsilon
@@ -14,7 +14,7 @@ candidate of the same state), so queries whose costs differ by orders of magnitu
 from __future__ import annotations
 
 import zlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -22,8 +22,10 @@ import numpy as np
 
 from optimizer.context import PlanningContext
 from optimizer.cost_models import CostModel
-from optimizer.featurize import PHYSICAL_OPS, Featurizer, QueryEncoding
-from optimizer.learned.states import CompletionShape, LinearCompletion, Pair, contract, legal_pairs
+from optimizer.env import JoinOrderEnv, contract
+from optimizer.featurize import Featurizer
+from optimizer.learned.states import CompletionShape, LinearCompletion
+from rl import Choice, episode
 
 Guide = Callable[[np.ndarray, np.ndarray], int]  # (state features, candidate matrix) -> chosen row
 
@@ -51,32 +53,6 @@ class QuerySamples:
         return sum(s.candidates.shape[0] for s in self.steps)
 
 
-def physical_labels(ctx: PlanningContext, model: CostModel, pairs: Sequence[Pair]) -> list[int]:
-    """The operator the cost model's formula implies: index-NL where CM1 would probe an index, else hash."""
-    labels = []
-    for left, right in pairs:
-        inl = model.name == "cm1" and right & (right - 1) == 0 and ctx.probe_index[right.bit_length() - 1] & left
-        labels.append(PHYSICAL_OPS.index("index_nl") if inl else PHYSICAL_OPS.index("hash"))
-    return labels
-
-
-def block_inputs(
-    featurizer: Featurizer, ctx: PlanningContext, model: CostModel, pairs: Sequence[Pair]
-) -> tuple[list[int] | None, list[tuple[float, float, float]] | None]:
-    """The physical labels and cardinalities `Featurizer.candidates` needs for ``pairs`` (None for a block off)."""
-    labels = physical_labels(ctx, model, pairs) if featurizer.physical_block else None
-    rows = (
-        [(ctx.rows(lm), ctx.rows(rm), ctx.rows(lm | rm)) for lm, rm in pairs] if featurizer.cardinality_block else None
-    )
-    return labels, rows
-
-
-def _features(
-    featurizer: Featurizer, enc: QueryEncoding, ctx: PlanningContext, model: CostModel, pairs: Sequence[Pair]
-) -> np.ndarray:
-    return featurizer.candidates(enc, pairs, *block_inputs(featurizer, ctx, model, pairs))
-
-
 def sample(
     name: str,
     ctx: PlanningContext,
@@ -96,30 +72,26 @@ def sample(
     """
     if not 0.0 <= epsilon <= 1.0:
         raise ValueError(f"epsilon must lie in [0, 1], got {epsilon}")
-    graph = ctx.graph
-    if len(graph.components()) != 1:
-        raise ValueError(f"query {name!r}: the join graph is disconnected; DQ plans one connected graph")
-    enc = featurizer.encode(graph, [ctx.selection_factor(i) for i in range(graph.n)])
+    env = JoinOrderEnv({name: ctx}, model, featurizer)  # refuses a disconnected graph
     completion_cost = LinearCompletion(ctx, model, completion)
-    start = tuple(1 << i for i in range(graph.n))
     seen: dict[tuple[int, ...], StepSample] = {}
+
+    def choose(c: Choice) -> int:
+        vertices, pairs = c.info["vertices"], c.info["pairs"]
+        step = np.array([model.join(ctx, left, right) for left, right in pairs])
+        rest = np.array([completion_cost.cost(contract(vertices, left, right)) for left, right in pairs])
+        if vertices not in seen:
+            seen[vertices] = StepSample(vertices, c.state, c.candidates, step, rest)
+        if rng.random() < epsilon:
+            return int(rng.integers(len(pairs)))
+        if guide is not None:
+            return guide(c.state, c.candidates)
+        return int(np.argmin(step + rest))
+
     for _ in range(episodes):
-        vertices = start
-        while len(vertices) > 1:
-            pairs = legal_pairs(graph, vertices)
-            step = np.array([model.join(ctx, left, right) for left, right in pairs])
-            rest = np.array([completion_cost.cost(contract(vertices, left, right)) for left, right in pairs])
-            if vertices not in seen:
-                features = _features(featurizer, enc, ctx, model, pairs)
-                seen[vertices] = StepSample(vertices, enc.state, features, step, rest)
-            if rng.random() < epsilon:
-                k = int(rng.integers(len(pairs)))
-            elif guide is not None:
-                k = guide(seen[vertices].state, seen[vertices].candidates)
-            else:
-                k = int(np.argmin(step + rest))
-            vertices = contract(vertices, *pairs[k])
-    return QuerySamples(name, graph.n, completion_cost.cost(start), tuple(seen.values()))
+        episode(env, choose, options={"query": name})
+    start = tuple(1 << i for i in range(ctx.graph.n))
+    return QuerySamples(name, ctx.graph.n, completion_cost.cost(start), tuple(seen.values()))
 
 
 def sample_workload(

@@ -1,35 +1,17 @@
-"""Contraction states of a join problem: the vertices still to join, their legal pairs, and their exact completion.
+"""The exact completion of a contraction state: the best linear plan over its vertices, memoised per query.
 
-A state is a sorted tuple of disjoint vertex masks (each vertex a fixed sub-plan). Sampling labels
-every candidate contraction by the best linear completion of the state it leads to, so that cost
-lives here, next to the state operations, memoised per query.
+A state is a sorted tuple of disjoint vertex masks (each vertex a fixed sub-plan); its transitions
+(`legal_pairs`, `contract`) are the join-order env's, `optimizer.env`. Sampling labels every
+candidate contraction by the best linear completion of the state it leads to.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import Literal
 
 from optimizer.context import PlanningContext
 from optimizer.cost_models import CostModel
-from optimizer.graph import QueryGraph
-
-Pair = tuple[int, int]  # (left vertex mask, right vertex mask)
-
-
-def legal_pairs(graph: QueryGraph, vertices: Sequence[int]) -> list[Pair]:
-    """Ordered pairs of distinct vertices joined by at least one edge (both orders: J is asymmetric)."""
-    out: list[Pair] = []
-    for a in vertices:
-        reach = graph.neighbours(a)
-        out.extend((a, b) for b in vertices if b != a and reach & b)
-    return out
-
-
-def contract(vertices: tuple[int, ...], left: int, right: int) -> tuple[int, ...]:
-    return tuple(sorted([v for v in vertices if v not in (left, right)] + [left | right]))
-
 
 CompletionShape = Literal["left_deep", "zigzag"]
 
