@@ -32,7 +32,8 @@ class Callback:
         """Before the first step of a `learn` call."""
 
     def on_step(self, step: int, transition: Transition, epsilon: float) -> bool:
-        """After env step ``step`` (1-based, all `learn` calls together) was stored and trained on."""
+        """After env step ``step`` (1-based, all `learn` calls together) was stored and trained on, before
+        `on_episode` if it ended one; ``epsilon`` is the rate it was chosen with."""
         return True
 
     def on_episode(self, stats: EpisodeStats) -> None:

@@ -175,8 +175,9 @@ class DQN:
             self.num_steps += 1
             if self.num_steps > cfg.learning_starts and self.num_steps % cfg.train_freq == 0:
                 losses += self.train(self.buffer, cfg.gradient_steps, rng)
-            # -- the plumbing: episode statistics, callbacks, the next epsilon --
+            # -- the plumbing: callbacks (the step, then the episode it ended), the next epsilon --
             episode_return, length = episode_return + t.reward, length + 1
+            keep_going = callbacks.on_step(self.num_steps, t, epsilon)
             if t.done:
                 loss = float(np.mean(losses)) if losses else float("nan")
                 stats = EpisodeStats(self.num_episodes, self.num_steps, episode_return, length, t.terminated,
@@ -185,7 +186,7 @@ class DQN:
                 callbacks.on_episode(stats)
                 episode_return, length, losses = 0.0, 0, []
             epsilon = cfg.exploration(self.num_steps)
-            if not callbacks.on_step(self.num_steps, t, epsilon):
+            if not keep_going:
                 break
         callbacks.on_end()
         return self

@@ -18,6 +18,7 @@ an episode ends. `rl.dqn.DQN.learn`, `evaluate` and the optimizer's sampling wal
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from copy import deepcopy
 from dataclasses import dataclass, field
 from itertools import islice
 from typing import Any
@@ -189,6 +190,7 @@ def check_candidate_env(env: gym.Env[Any, Any], seed: int = 0, episodes: int = 2
     states. This runs its reset checks as they are and its step checks on legal actions instead.
     """
     from gymnasium.utils import env_checker as ec
+    from gymnasium.utils.env_checker import data_equivalence
     from gymnasium.utils.passive_env_checker import data_shares_objects, env_reset_passive_checker
 
     ec.check_reset_return_type(env)
@@ -201,6 +203,7 @@ def check_candidate_env(env: gym.Env[Any, Any], seed: int = 0, episodes: int = 2
         returned: list[Any] = []
         obs, info = env.reset(seed=seed)
         returned += [obs, info]
+        trace: list[tuple[Any, float, bool]] = [(deepcopy(obs), 0.0, False)]
         for _ in range(episodes):
             done = False
             while not done:
@@ -216,14 +219,17 @@ def check_candidate_env(env: gym.Env[Any, Any], seed: int = 0, episodes: int = 2
                 assert isinstance(terminated, bool) and isinstance(truncated, bool), (terminated, truncated)
                 assert isinstance(info, dict)
                 returned += [obs, info]
-                if run == 0:
-                    first.append((c.actions.tolist(), float(reward), terminated))
-                else:
-                    expected = first.pop(0)
-                    assert (c.actions.tolist(), float(reward), terminated) == expected, "same seed, other steps"
+                trace.append((deepcopy(obs), float(reward), terminated))
                 done = terminated or truncated
             obs, info = env.reset()
             returned += [obs, info]
+            trace.append((deepcopy(obs), 0.0, False))
+        if run == 0:
+            first = trace
+        else:
+            assert len(trace) == len(first), "the same seed and actions gave episodes of other lengths"
+            for (obs_a, r_a, t_a), (obs_b, r_b, t_b) in zip(first, trace, strict=True):
+                assert data_equivalence(obs_a, obs_b) and (r_a, t_a) == (r_b, t_b), "same seed, other steps"
         for i, a in enumerate(returned):
             for b in returned[i + 1 :]:
                 assert not data_shares_objects(a, b), "two observations or infos share an object"

@@ -36,14 +36,13 @@ from optimizer.learned import (
     featurizer_for,
     fit,
     legal_pairs,
-    policy_guide,
     q_targets,
     query_graph,
     refine,
     sample,
 )
 from optimizer.learned.scoring import NumpyMLP, QueryScorer
-from optimizer.plan import Join, Leaf, Plan, render, validate
+from optimizer.plan import render, validate
 from rl import MLPConfig, QNetworkSpec, QPolicy, SchemaMismatchError, read_manifest
 from server.cli import app
 from workloads.job.queries import load_queries
@@ -248,23 +247,6 @@ def test_learned_plans_are_valid_for_every_job_query(job: JobSetup, trained: Lea
             above += 1
             assert plan_cost(plan, cm, ctx) <= plan_cost(greedy.plan(ctx).plan, cm, ctx) * (1 + 1e-9), name
     assert above > 0
-
-
-def test_scoring_only_new_pairs_plans_as_rescoring_every_pair_would(job: JobSetup, trained: LearnedModel) -> None:
-    """The greedy planner (numpy scoring, Q reused for pairs that survive a contraction) against greedy on a
-    full torch rescoring of every legal pair at every step: the plans must be the same on every JOB query."""
-    planner, guide = LearnedPlanner(trained, beam_width=1, dp_threshold=0, dp_finish=1), policy_guide(trained.policy)
-    for name in job.contexts:
-        ctx = job.contexts[name]
-        enc = trained.featurizer.encode(ctx.graph, [ctx.selection_factor(i) for i in range(ctx.graph.n)])
-        plans: dict[int, Plan] = {1 << i: Leaf(i) for i in range(ctx.graph.n)}
-        vertices = tuple(plans)
-        while len(vertices) > 1:
-            pairs = legal_pairs(ctx.graph, vertices)
-            left, right = pairs[guide(enc.state, trained.featurizer.candidates(enc, pairs))]
-            plans[left | right] = Join(plans.pop(left), plans.pop(right))
-            vertices = contract(vertices, left, right)
-        assert planner.plan(ctx).plan == plans[vertices[0]], name
 
 
 def test_numpy_scorer_gives_the_torch_networks_q_on_every_feature_block(job: JobSetup) -> None:

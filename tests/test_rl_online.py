@@ -138,9 +138,12 @@ def test_learn_finds_the_shortest_path_over_variable_candidate_sets() -> None:
 
 def test_check_candidate_env_rejects_an_env_whose_seeded_reset_is_not_reproducible() -> None:
     class Unseeded(ShortestPath):
+        resets = 0
+
         def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
             super().reset(seed=seed)
-            self.node = int(np.random.default_rng().integers(3))  # ignores the seed
+            self.resets += 1
+            self.node = 1 + self.resets % 2  # another start on every reset, whatever the seed
             return self._obs(), self._info()
 
     with pytest.raises(AssertionError):
