@@ -10,7 +10,7 @@ import pytest
 
 from optimizer.arms.hints import Arm, Proposal
 from optimizer.templates import template_id
-from server.proxy import duck_values, wire
+from server.proxy import duck_params, duck_types, duck_values, wire
 from server.proxy.interceptor import Decision
 from server.proxy.statement_text import is_candidate, session_switch
 from server.proxy.wire import FrameBuffer, ProtocolViolation
@@ -142,15 +142,16 @@ def test_duck_text_format(value: object, text: bytes | None) -> None:
 
 
 def test_duck_params_and_oids() -> None:
-    assert duck_values.from_param(b"42", duck_values.INT8, False) == 42
-    assert duck_values.from_param(struct.pack("!i", -7), duck_values.INT4, True) == -7
-    assert duck_values.from_param(b"2.50", duck_values.NUMERIC, False) == Decimal("2.50")
-    assert duck_values.from_param(b"x", 0, False) == "x"
-    with pytest.raises(ValueError, match="OID 1082"):
-        duck_values.from_param(b"\0\0\0\0", duck_values.DATE, True)
-    assert duck_values.type_oid("DECIMAL(15,2)") == duck_values.NUMERIC
-    assert duck_values.type_oid("INTEGER") == duck_values.INT4
-    assert duck_values.type_oid("STRUCT(a INTEGER)") == duck_values.TEXT
+    assert duck_params.from_param(b"42", duck_types.INT8, False) == 42
+    assert duck_params.from_param(struct.pack("!i", -7), duck_types.INT4, True) == -7
+    assert duck_params.from_param(b"2.50", duck_types.NUMERIC, False) == Decimal("2.50")
+    assert duck_params.from_param(b"x", 0, False) == "x"
+    assert duck_params.from_param(b"\0\0\0\0", duck_types.DATE, True) == dt.date(2000, 1, 1)
+    with pytest.raises(ValueError, match="OID 600"):  # point: no binary form here
+        duck_params.from_param(b"\0" * 16, 600, True)
+    assert duck_types.type_oid("DECIMAL(15,2)") == duck_types.NUMERIC
+    assert duck_types.type_oid("INTEGER") == duck_types.INT4
+    assert duck_types.type_oid("STRUCT(a INTEGER)") == duck_types.TEXT
 
 
 def test_fast_mode_scan_survives_any_split() -> None:

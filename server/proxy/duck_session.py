@@ -6,8 +6,9 @@ rules). A statement with a forced join order runs alone, because DuckDB's
 ``disabled_optimizers`` (how a forced order is expressed) is a global setting: holding
 the others off is what keeps one session's forced order out of another's query.
 
-Results are text format only; catalog queries get the small shims psql needs to
-connect and list tables (``\\dt``).
+Results and parameters are in text or binary format, as each Bind asks (`duck_results`,
+`duck_params`); DECLARE/FETCH/CLOSE cursors are kept here (`duck_cursors`); catalog
+queries get the small shims psql needs to connect and list tables (``\\dt``).
 
 Because statements queue behind each other, one that nobody waits for any more must
 stop: a statement whose client went away is interrupted, and so is one running past the
@@ -24,7 +25,7 @@ import logging
 import re
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TypeVar
@@ -33,13 +34,15 @@ import duckdb
 
 from connectors.duckdb import sealed_config
 from optimizer.arms.hints import Arm, Proposal
-from server.proxy import copy_format, duck_values, wire
+from server.proxy import copy_format, duck_cursors, duck_params, duck_results, wire
 from server.proxy.cancel import CancelRegistry
 from server.proxy.conn import Conn
 from server.proxy.copy_command import CopyCommand, is_copy, parse_copy
 from server.proxy.duck_auth import DuckAuth, LoginRefused, authenticate
 from server.proxy.duck_dialect import to_duckdb, to_duckdb_one
 from server.proxy.duck_errors import SQLFailure, pg_error
+from server.proxy.duck_results import ResultEncoder
+from server.proxy.duck_types import TEXT
 from server.proxy.interceptor import Decision, Interceptor
 from server.proxy.metrics import ProxyMetrics
 from server.proxy.shared_lock import SharedLock
@@ -50,7 +53,7 @@ log = logging.getLogger("rlqopt.proxy")
 
 _FORCED_OPTIMIZERS = "join_order,build_side_probe_side"
 _USERBYID = re.compile(r"\bpg_catalog\.pg_get_userbyid\s*\(", re.I)
-_PARAM = re.compile(r"\$(\d+)")
+_LAST_COUNT = re.compile(r"\d+$")  # the row count in a command tag (`SELECT 5`, `FETCH 5`)
 _DEALLOCATE = re.compile(r"^\s*DEALLOCATE\s+(?:PREPARE\s+)?(\w+)\s*;?\s*$", re.I)
 _ROWS = frozenset({"SELECT", "EXPLAIN", "PRAGMA", "CALL", "RELATION", "LOGICAL_PLAN"})
 _COUNTED = {"INSERT": "INSERT 0 {}", "UPDATE": "UPDATE {}", "DELETE": "DELETE {}"}
@@ -94,7 +97,7 @@ _TIMEOUT_COMMAND = re.compile(
 _TIME_VALUE = re.compile(r"\s*([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)\s*([a-zA-Z]*)\s*")
 _MS_PER_UNIT = {"us": 0.001, "ms": 1, "s": 1000, "min": 60_000, "h": 3_600_000, "d": 86_400_000}
 _TIMEOUT_MAX_MS = 2**31 - 1
-_TIMEOUT_COLUMN = Column("statement_timeout", duck_values.TEXT)
+_TIMEOUT_COLUMN = Column("statement_timeout", TEXT)
 # Why a statement was interrupted, worded as PostgreSQL words it (the last one no client reads).
 _STOPPED = {
     "timeout": "canceling statement due to statement timeout",
@@ -209,19 +212,23 @@ class _Plan:
     local: _Local | None = None
     decision: Decision | None = None  # the interceptor's: timed, reported, and re-run natively past its limit
     copy: CopyCommand | None = None  # COPY FROM STDIN / TO STDOUT, served by the session over the wire
+    cursor: duck_cursors.Command | None = None  # DECLARE/FETCH/MOVE/CLOSE, served by the session
 
 
 @dataclass
 class _Portal:
     plan: _Plan
     params: list[Any]
+    encode: ResultEncoder
     result: _Result | None = None
+    sent: int = 0  # rows sent so far, by Executes with a row limit
 
 
 @dataclass
 class _Prepared:
     plan: _Plan
     param_oids: tuple[int, ...]
+    inferred: tuple[int, ...] | None = None  # every parameter's type, as DuckDB's plan gives it (duck_params)
 
 
 @dataclass
@@ -233,6 +240,7 @@ class _SessionState:
     enabled: bool = True
     statement_timeout_ms: int = 0  # per session and not transactional (DuckDB has no SET LOCAL)
     implicit: bool = False  # inside the transaction the proxy opened for one simple Query (status stays I)
+    cursors: duck_cursors.Cursors = field(default_factory=duck_cursors.Cursors)
 
 
 def _tag(kind: str, sql: str, rows: int) -> str:
@@ -347,9 +355,9 @@ class DuckBackend:
         params: list[Any],
         forced: bool,
         translate: bool = False,
-        encode: Callable[[Iterable[bytes | None]], bytes] = wire.data_row,
+        encode: ResultEncoder = duck_results.TEXT,
     ) -> _Result:
-        """Run one statement, its rows encoded by `encode` (DataRow, or CopyData for COPY TO).
+        """Run one statement, its columns and rows made by `encode` (DataRows in the Bind's formats, CopyData ...).
 
         `translate`: on an error a translation may cure, run its DuckDB translation instead.
         """
@@ -380,11 +388,8 @@ class DuckBackend:
                 if description is None or kind not in _ROWS:
                     count = int(fetched[0][0]) if kind in _COUNTED and fetched else 0
                     return _Result(None, [], _tag(kind, sql, count), seconds)
-                columns = [
-                    Column(d[0], oid := duck_values.type_oid(d[1]), duck_values.type_size(oid)) for d in description
-                ]
-                rows = [encode(duck_values.to_text(v) for v in r) for r in fetched]
-                return _Result(columns, rows, _tag(kind, sql, len(rows)), seconds)
+                columns, rows = encode(description, fetched)
+                return _Result(columns, rows, _tag(kind, sql, len(fetched)), seconds)
             except duckdb.Error as exc:
                 raise _failure(exc) from None
             finally:
@@ -397,13 +402,26 @@ class DuckBackend:
             return plan.local.columns
         if plan.kind not in _ROWS:
             return None
-        count = max((int(n) for n in _PARAM.findall(plan.sql)), default=0)
+        count = duck_params.count(plan.sql)
         with self._lock.shared():
             try:
                 rows = cursor.execute("DESCRIBE " + plan.sql, [None] * count or None).fetchall()
             except duckdb.Error as exc:
                 raise _failure(exc) from None
-        return [Column(r[0], oid := duck_values.type_oid(r[1]), duck_values.type_size(oid)) for r in rows]
+        return duck_results.columns(rows)
+
+    def parameter_types(self, statement: _Statement, sql: str) -> tuple[int, ...]:
+        """Each of `sql`'s parameters' OIDs, as DuckDB's binder types them (duck_params.infer); plans, runs nothing."""
+        cursor = statement.cursor
+
+        def serialize(text: str) -> str:
+            with contextlib.suppress(duckdb.Error):  # DuckDB reports a statement it cannot plan in the JSON
+                row = cursor.execute("SELECT json_serialize_plan(?)", [_USERBYID.sub("pg_get_userbyid(", text)])
+                return str(row.fetchone()[0])  # type: ignore[index]
+            return "{}"
+
+        with self._lock.shared():
+            return duck_params.infer(sql, duck_params.count(sql), serialize)
 
     def copy_columns(self, statement: _Statement, command: CopyCommand) -> int:
         """How many columns a COPY FROM fills; a missing table or column fails here, before CopyInResponse."""
@@ -480,32 +498,68 @@ class _DuckSession:
         if self._cancel_requested is not None and not self._cancel_requested.done():
             self._cancel_requested.set_result(None)
 
-    async def _execute(self, plan: _Plan, params: list[Any]) -> _Result:
+    async def _execute(self, plan: _Plan, params: list[Any], encode: ResultEncoder | None = None) -> _Result:
+        """Run a planned statement; `encode` is the Bind's result formats (None: a simple Query's)."""
         self._b._metrics.add(queries=1)
         if plan.local is not None:
             return plan.local.run()
+        if plan.cursor is not None:
+            return await self._cursor_command(plan.cursor, params, encode)
+        encode = encode or duck_results.TEXT
         decision, interceptor = plan.decision, self._b._interceptor
         if decision is None or interceptor is None:
-            return await self._run(plan, params)
+            return await self._run(plan, params, encode=encode)
         interceptor.started(decision)
         texts = [None if v is None else str(v) for v in params] if params else None  # for capture
         try:
-            result = await self._run(plan, params, decision.timeout_s)
+            result = await self._run(plan, params, decision.timeout_s, encode)
         except _GuardTimeout:
             interceptor.finished(decision, None, params=texts)
             native = replace(decision, proposal=Proposal(Arm("native"), decision.original, ()))
-            result = await self._run(_Plan(decision.original, plan.kind), params)
+            result = await self._run(_Plan(decision.original, plan.kind), params, encode=encode)
             interceptor.finished(native, result.seconds, rows=len(result.rows), params=texts)
             return result
         interceptor.finished(decision, result.seconds, rows=len(result.rows), params=texts)
         return result
+
+    async def _cursor_command(
+        self, command: duck_cursors.Command, params: list[Any], encode: ResultEncoder | None
+    ) -> _Result:
+        """DECLARE runs its query now and keeps the rows; FETCH and MOVE read them, CLOSE drops them."""
+        cursors = self._s.cursors
+        if isinstance(command, duck_cursors.Close):
+            return _Result(None, [], cursors.close(command))
+        if isinstance(command, duck_cursors.Declare):
+            cursors.check(command, self._in_block)
+            plan = await self._plan(command.query, allow_params=True)
+            if plan.kind not in _ROWS or plan.local is not None or plan.copy is not None or plan.cursor is not None:
+                raise SQLFailure("DECLARE CURSOR needs a query that returns rows", "42601")
+            kept: list[tuple[duck_results.Description, list[tuple[Any, ...]]]] = []
+
+            def keep(
+                description: duck_results.Description, rows: list[tuple[Any, ...]]
+            ) -> tuple[list[Column], list[bytes]]:
+                kept.append((description, rows))
+                return duck_results.columns(description), []
+
+            await self._execute(plan, params, keep)
+            cursors.declare(command, *kept[0], in_block=self._in_block)
+            return _Result(None, [], "DECLARE CURSOR")
+        cursor = cursors.get(command.name)
+        rows = cursor.fetch(command)
+        if command.move:
+            return _Result(None, [], f"MOVE {len(rows)}")
+        # A simple Query's FETCH from a BINARY cursor sends binary rows; a Bind's formats hold otherwise.
+        encode = encode or (duck_results.Encoding((1,)) if cursor.declared.binary else duck_results.TEXT)
+        columns, encoded = encode(cursor.description, rows)
+        return _Result(columns, encoded, f"FETCH {len(rows)}")
 
     async def _run(
         self,
         plan: _Plan,
         params: list[Any],
         guard_limit_s: float | None = None,
-        encode: Callable[[Iterable[bytes | None]], bytes] = wire.data_row,
+        encode: ResultEncoder = duck_results.TEXT,
     ) -> _Result:
         """Run in DuckDB until done, cancelled, past the session's timeout, or past `guard_limit_s` (_GuardTimeout)."""
         # Outside a transaction block a refused statement has changed nothing, so its translation may run instead.
@@ -600,6 +654,9 @@ class _DuckSession:
 
     def _local_plan(self, sql: str) -> _Plan | None:
         """Session commands answered by the proxy itself (DuckDB would reject them)."""
+        cursor = duck_cursors.parse(sql)
+        if cursor is not None:
+            return _Plan(sql, cursor.kind, cursor=cursor)
         switch = session_switch(sql)
         if switch is not None:  # the switch is the proxy's own; DuckDB has no such setting
             return _Plan(sql, "SET", local=_Local(functools.partial(self._switch, switch)))
@@ -643,7 +700,9 @@ class _DuckSession:
             self._s.status = "E" if self._s.status != "I" else "I"
         elif kind == "TRANSACTION":
             first = sql.lstrip().split(None, 1)[0].upper().rstrip(";") if sql.strip() else ""
-            self._s.status = "T" if first in ("BEGIN", "START") else "I"
+            before, self._s.status = self._s.status, "T" if first in ("BEGIN", "START") else "I"
+            if self._s.status == "I" and not self._s.implicit:
+                self._s.cursors.transaction_ended(committed=before == "T" and first in ("COMMIT", "END"))
 
     @staticmethod
     def _error(exc: SQLFailure | ValueError | ProtocolViolation) -> bytes:
@@ -718,6 +777,8 @@ class _DuckSession:
             except SQLFailure as exc:  # a commit DuckDB refuses (a write conflict) rolls back: the client hears of it
                 self._b._metrics.add(server_errors=1)
                 out.append(self._error(exc))
+                failed = True
+            self._s.cursors.transaction_ended(committed=not failed)
         out.append(wire.ready_for_query(self._s.status))
         return out
 
@@ -732,7 +793,7 @@ class _DuckSession:
 
     async def _copy_out(self, command: CopyCommand, out: list[bytes]) -> _Result:
         writer = copy_format.RowWriter(command.format)
-        result = await self._run(_Plan(command.rows_sql, "SELECT"), [], encode=writer.row)
+        result = await self._run(_Plan(command.rows_sql, "SELECT"), [], encode=duck_results.Encoding(cells=writer.row))
         columns = result.columns or []
         out.append(copy_format.copy_out_response(len(columns)))
         if command.format.header:
@@ -787,15 +848,18 @@ class _DuckSession:
             prepared = s.statements.get(bind.statement)
             if prepared is None:
                 raise SQLFailure(f'prepared statement "{bind.statement}" does not exist', "26000")
-            if any(f != 0 for f in bind.result_formats):
-                raise SQLFailure("the embedded DuckDB backend returns text-format results only", "0A000")
-            formats = bind.param_formats or (0,)
-            values = []
-            for i, raw in enumerate(bind.params):
-                oid = prepared.param_oids[i] if i < len(prepared.param_oids) else 0
-                binary = (formats[i] if len(formats) > 1 else formats[0]) == 1
-                values.append(duck_values.from_param(raw, oid, binary))
-            s.portals[bind.portal] = _Portal(prepared.plan, values)
+            codes = duck_results.formats(bind.param_formats, len(bind.params), "parameter formats", "parameters")
+            binary = [code == 1 for code in codes]
+            declared = prepared.param_oids
+            oids = list(declared)
+            if duck_params.needs_types(declared, bind.params, binary):
+                oids = await self._parameter_oids(prepared)
+            oids += [0] * (len(bind.params) - len(oids))
+            values = [
+                duck_params.from_param(raw, oid, b) for raw, oid, b in zip(bind.params, oids, binary, strict=False)
+            ]
+            encode = duck_results.Encoding(bind.result_formats)
+            s.portals[bind.portal] = _Portal(prepared.plan, values, encode)
             return [wire.BIND_COMPLETE]
         if kind == b"D":
             target, name = wire.parse_target(frame.body)
@@ -803,22 +867,33 @@ class _DuckSession:
                 prepared = s.statements.get(name)
                 if prepared is None:
                     raise SQLFailure(f'prepared statement "{name}" does not exist', "26000")
-                count = max((int(n) for n in _PARAM.findall(prepared.plan.sql)), default=0)
-                oids = [prepared.param_oids[i] if i < len(prepared.param_oids) else 25 for i in range(count)]
-                # On a worker thread: the backend's lock may be held by another session's statement.
-                columns = await asyncio.get_running_loop().run_in_executor(
-                    None, self._b.describe, self._cursor, prepared.plan
-                )
+                oids = await self._parameter_oids(prepared)
+                plan = prepared.plan
+                if isinstance(plan.cursor, duck_cursors.Fetch) and plan.cursor.name in s.cursors.open:
+                    columns: list[Column] | None = duck_results.columns(s.cursors.open[plan.cursor.name].description)
+                else:  # on a worker thread: the backend's lock may be held by another session's statement
+                    loop = asyncio.get_running_loop()
+                    columns = await loop.run_in_executor(None, self._b.describe, self._cursor, plan)
                 return [wire.parameter_description(oids), wire.row_description(columns) if columns else wire.NO_DATA]
+            if name not in s.portals and name in s.cursors.open:  # a declared cursor is a portal too (psycopg 3)
+                return [wire.row_description(s.cursors.open[name].columns())]
             portal = await self._run_portal(name)
             assert portal.result is not None
             cols = portal.result.columns
             return [wire.row_description(cols) if cols is not None else wire.NO_DATA]
         if kind == b"E":
-            name, _ = wire.parse_execute(frame.body)
+            name, limit = wire.parse_execute(frame.body)
             portal = await self._run_portal(name)
-            assert portal.result is not None
-            return [*portal.result.rows, wire.command_complete(portal.result.tag)]
+            result = portal.result
+            assert result is not None
+            if limit <= 0 or result.columns is None:
+                start, portal.sent = portal.sent, len(result.rows)
+            else:  # a row limit: as PostgreSQL, a full batch suspends the portal, the next Execute goes on from there
+                start, portal.sent = portal.sent, min(portal.sent + limit, len(result.rows))
+                if portal.sent - start == limit:
+                    return [*result.rows[start : portal.sent], wire.PORTAL_SUSPENDED]
+            tag = result.tag if start == 0 else _LAST_COUNT.sub(str(portal.sent - start), result.tag)
+            return [*result.rows[start : portal.sent], wire.command_complete(tag)]
         if kind == b"C":
             target, name = wire.parse_target(frame.body)
             if target == "S":
@@ -828,6 +903,17 @@ class _DuckSession:
             return [wire.CLOSE_COMPLETE]
         raise ProtocolViolation(f"message type {kind!r} is not supported by the embedded DuckDB backend")
 
+    async def _parameter_oids(self, prepared: _Prepared) -> list[int]:
+        """Each parameter's type: the one Parse gave, else DuckDB's (looked up once per prepared statement)."""
+        plan, declared = prepared.plan, prepared.param_oids
+        if prepared.inferred is None and plan.local is not None:
+            prepared.inferred = (TEXT,) * duck_params.count(plan.sql)
+        elif prepared.inferred is None:
+            sql = plan.cursor.query if isinstance(plan.cursor, duck_cursors.Declare) else plan.sql
+            prepared.inferred = await self._in_worker(functools.partial(self._b.parameter_types, sql=sql))
+        inferred = prepared.inferred + (TEXT,) * (len(declared) - len(prepared.inferred))
+        return [declared[i] if i < len(declared) and declared[i] else oid for i, oid in enumerate(inferred)]
+
     async def _run_portal(self, name: str) -> _Portal:
         portal = self._s.portals.get(name)
         if portal is None:
@@ -835,6 +921,6 @@ class _DuckSession:
         if portal.result is None:
             if self._s.status == "E" and portal.plan.kind != "TRANSACTION":
                 raise SQLFailure("current transaction is aborted, commands ignored", "25P02")
-            portal.result = await self._execute(portal.plan, portal.params)
+            portal.result = await self._execute(portal.plan, portal.params, portal.encode)
             self._track_transaction(portal.plan.sql, portal.plan.kind, failed=False)
         return portal

@@ -269,11 +269,14 @@ class Column:
     name: str
     type_oid: int
     type_size: int = -1
+    type_modifier: int = -1
+    format: int = 0  # 0 text, 1 binary
 
 
 def row_description(columns: Sequence[Column]) -> bytes:
     body = struct.pack("!h", len(columns)) + b"".join(
-        _cstr(c.name) + struct.pack("!IhIhih", 0, 0, c.type_oid, c.type_size, -1, 0) for c in columns
+        _cstr(c.name) + struct.pack("!IhIhih", 0, 0, c.type_oid, c.type_size, c.type_modifier, c.format)
+        for c in columns
     )
     return message(b"T", body)
 
@@ -299,6 +302,7 @@ PARSE_COMPLETE = message(b"1")
 BIND_COMPLETE = message(b"2")
 CLOSE_COMPLETE = message(b"3")
 NO_DATA = message(b"n")
+PORTAL_SUSPENDED = message(b"s")
 SYNC = message(b"S")
 
 
@@ -309,9 +313,7 @@ def parse(name: str, sql: str, param_oids: Sequence[int] = ()) -> bytes:
 
 def bind(portal: str, statement: str, params: Sequence[str | None] = ()) -> bytes:
     """A Bind with text parameters (None: NULL) and text results (all the proxy's own statements need)."""
-    values = b"".join(
-        _INT32.pack(0xFFFFFFFF) if v is None else _INT32.pack(len(b := v.encode())) + b for v in params
-    )
+    values = b"".join(_INT32.pack(0xFFFFFFFF) if v is None else _INT32.pack(len(b := v.encode())) + b for v in params)
     return message(b"B", _cstr(portal) + _cstr(statement) + struct.pack("!hh", 0, len(params)) + values
                    + struct.pack("!h", 0))  # fmt: skip
 
