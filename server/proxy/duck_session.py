@@ -34,7 +34,7 @@ import duckdb
 
 from connectors.duckdb import sealed_config
 from optimizer.arms.hints import Arm, Proposal
-from server.proxy import copy_format, duck_cursors, duck_params, duck_results, wire
+from server.proxy import copy_format, duck_cursors, duck_params, duck_results, duck_typeinfo, wire
 from server.proxy.cancel import CancelRegistry
 from server.proxy.conn import Conn
 from server.proxy.copy_command import CopyCommand, is_copy, parse_copy
@@ -213,6 +213,7 @@ class _Plan:
     decision: Decision | None = None  # the interceptor's: timed, reported, and re-run natively past its limit
     copy: CopyCommand | None = None  # COPY FROM STDIN / TO STDOUT, served by the session over the wire
     cursor: duck_cursors.Command | None = None  # DECLARE/FETCH/MOVE/CLOSE, served by the session
+    param_oids: tuple[int, ...] = ()  # the parameters' types, where the proxy's own statement fixes them
 
 
 @dataclass
@@ -416,7 +417,7 @@ class DuckBackend:
 
         def serialize(text: str) -> str:
             with contextlib.suppress(duckdb.Error):  # DuckDB reports a statement it cannot plan in the JSON
-                row = cursor.execute("SELECT json_serialize_plan(?)", [_USERBYID.sub("pg_get_userbyid(", text)])
+                row = cursor.execute("SELECT json_serialize_plan(?)", [text])
                 return str(row.fetchone()[0])  # type: ignore[index]
             return "{}"
 
@@ -614,6 +615,8 @@ class _DuckSession:
         local = self._local_plan(sql)
         if local is not None:
             return local
+        if duck_typeinfo.is_lookup(sql):  # asyncpg's type introspection, answered from duck_types
+            return _Plan(duck_typeinfo.ANSWER, "SELECT", param_oids=(duck_typeinfo.OID_ARRAY,))
         statements, sql = self._statements(sql)
         if len(statements) != 1:
             raise SQLFailure("cannot insert multiple commands into a prepared statement", "42601")
@@ -906,8 +909,8 @@ class _DuckSession:
     async def _parameter_oids(self, prepared: _Prepared) -> list[int]:
         """Each parameter's type: the one Parse gave, else DuckDB's (looked up once per prepared statement)."""
         plan, declared = prepared.plan, prepared.param_oids
-        if prepared.inferred is None and plan.local is not None:
-            prepared.inferred = (TEXT,) * duck_params.count(plan.sql)
+        if prepared.inferred is None and (plan.local is not None or plan.param_oids):
+            prepared.inferred = plan.param_oids or (TEXT,) * duck_params.count(plan.sql)
         elif prepared.inferred is None:
             sql = plan.cursor.query if isinstance(plan.cursor, duck_cursors.Declare) else plan.sql
             prepared.inferred = await self._in_worker(functools.partial(self._b.parameter_types, sql=sql))

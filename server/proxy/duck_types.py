@@ -22,6 +22,12 @@ ARRAY_OF = {
     INTERVAL: 1187, TIMETZ: 1270, NUMERIC: 1231, UUID: 2951,
 }  # fmt: skip
 ELEMENT_OF = {array: element for element, array in ARRAY_OF.items()}
+# pg_type.typname of each scalar type (an array type's is `_` and its element's).
+NAMES = {
+    BOOL: "bool", BYTEA: "bytea", INT8: "int8", INT2: "int2", INT4: "int4", TEXT: "text", OID: "oid", JSON: "json",
+    FLOAT4: "float4", FLOAT8: "float8", VARCHAR: "varchar", DATE: "date", TIME: "time", TIMESTAMP: "timestamp",
+    TIMESTAMPTZ: "timestamptz", INTERVAL: "interval", TIMETZ: "timetz", NUMERIC: "numeric", UUID: "uuid",
+}  # fmt: skip
 
 _BY_NAME = {
     "BOOLEAN": BOOL,

@@ -1,6 +1,7 @@
 """DuckDB values in PostgreSQL's text format, both ways: result cells out, bound parameters in.
 
-Pure functions, so each type's form can be checked value by value against what
+The type mapping lives in `duck_types`; `TEXT` and `type_oid` are re-exported here for the
+modules that read them from this one. Pure functions, so each type's form can be checked value by value against what
 PostgreSQL itself prints (`tests/test_proxy_duckdb_binary.py`). A parameter's text is
 converted here only where PostgreSQL reads it differently from DuckDB's own cast (a date
 with a zone, a PostgreSQL array literal, `\\x` hex bytea, `on`/`off`); anything else is
@@ -36,6 +37,8 @@ from server.proxy.duck_types import (
     UUID,
     PgType,
 )
+from server.proxy.duck_types import TEXT as TEXT
+from server.proxy.duck_types import type_oid as type_oid
 
 TextEncoder = Callable[[Any], bytes]
 

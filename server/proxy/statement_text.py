@@ -55,4 +55,3 @@ def session_switch(sql: str) -> bool | None:
     if value in _FALSE:
         return False
     return None
-
