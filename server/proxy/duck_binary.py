@@ -81,14 +81,14 @@ def encode_numeric(value: Decimal | int | str) -> bytes:
     number = value if isinstance(value, Decimal) else Decimal(value)
     if number.is_nan():
         return _NUMERIC_HEAD.pack(0, 0, _NUMERIC_NAN, 0)
-    if number.is_infinite():
-        return _NUMERIC_HEAD.pack(0, 0, _NUMERIC_PINF if number > 0 else _NUMERIC_NINF, 0)
+    if number.is_infinite():  # PostgreSQL sends 32 as the scale of ±Infinity (its header's bits read as a scale)
+        return _NUMERIC_HEAD.pack(0, 0, _NUMERIC_PINF if number > 0 else _NUMERIC_NINF, 32)
     negative, digit_tuple, exponent = number.as_tuple()
     assert isinstance(exponent, int)
     digits = "".join(map(str, digit_tuple)) + "0" * max(exponent, 0)
     scale = max(-exponent, 0)
-    whole = digits[: len(digits) - scale].lstrip("0") if scale < len(digits) else ""
-    fraction = digits[len(digits) - scale :].rjust(scale, "0") if scale else ""
+    padded = digits.rjust(scale + 1, "0")  # at least one digit before the point
+    whole, fraction = padded[: len(padded) - scale].lstrip("0"), padded[len(padded) - scale :]
     whole = whole.rjust(-(-len(whole) // 4) * 4, "0")
     fraction = fraction.ljust(-(-len(fraction) // 4) * 4, "0")
     groups = [int(whole[i : i + 4]) for i in range(0, len(whole), 4)]

@@ -46,13 +46,42 @@ TextEncoder = Callable[[Any], bytes]
 _FIXED_BELOW = {FLOAT4: 6, FLOAT8: 15}
 
 
+def _shortest(value: float, oid: int) -> str:
+    """The shortest digits that read back as `value`, as PostgreSQL's Ryu picks them.
+
+    Python's (and numpy's) shortest digits may lie exactly halfway to a neighbouring float
+    (they read back by round-half-even); for integers past the mantissa's reach (2^53, float4
+    2^24) PostgreSQL's Ryu does not take that bound, and prints the shortest digits strictly
+    between the halfway points instead.
+    """
+    single = oid == FLOAT4
+    if single:
+        value = float(np.float32(value))
+    text = str(np.float32(value)) if single else repr(value)
+    if not value.is_integer() or abs(value) < (2**24 if single else 2**53):
+        return text
+    exact = Decimal(value)
+    if single:
+        sides = [float(np.nextafter(np.float32(value), np.float32(side))) for side in (math.inf, -math.inf)]
+    else:
+        sides = [math.nextafter(value, side) for side in (math.inf, -math.inf)]
+    high, low = ((Decimal(side) - exact) / 2 for side in sides)
+    if Decimal(text) - exact not in (high, low):
+        return text
+    for digits in range(1, 18):
+        candidate = f"{exact:.{digits - 1}e}"
+        if low < Decimal(candidate) - exact < high:
+            return candidate
+    return text
+
+
 def pg_float(value: float, oid: int = FLOAT8) -> str:
     """A float as PostgreSQL 12+ prints it: the shortest exact digits, fixed for exponents -4 ... 5 / 14."""
     if math.isnan(value):
         return "NaN"
     if math.isinf(value):
         return "Infinity" if value > 0 else "-Infinity"
-    shortest = str(np.float32(value)) if oid == FLOAT4 else repr(value)
+    shortest = _shortest(value, oid)
     sign, body = ("-", shortest[1:]) if shortest.startswith("-") else ("", shortest)
     mantissa, _, exponent = body.partition("e")
     whole, _, fraction = mantissa.partition(".")
@@ -116,7 +145,7 @@ def _interval(value: dt.timedelta) -> str:
 
 def _numeric(value: Decimal | int | str) -> str:
     if isinstance(value, Decimal):
-        return "NaN" if value.is_nan() else format(value, "f")
+        return "NaN" if value.is_nan() else format(value.copy_abs() if value.is_zero() else value, "f")
     return str(value)
 
 
@@ -191,7 +220,7 @@ _AFTER_DATE = re.compile(
     r"(?:[\sT]+\d{1,2}:\d{2}(?::\d{2}(?:\.\d+)?)?)?\s*(?:[+-]\d{1,2}(?::?\d{2}(?::?\d{2})?)?|Z|UTC|GMT)?\s*",
     re.I,
 )
-_CLOCK = re.compile(r"[\sT]+(\d{1,2}):(\d{2})(?::(\d{2})(?:\.(\d{1,6})\d*)?)?")
+_CLOCK = re.compile(r"[\sT]+(\d{1,2}):(\d{2})(?::(\d{2})(\.\d+)?)?")
 _TRUE = ("true", "yes", "on", "1")
 _FALSE = ("false", "no", "off", "0")
 
@@ -225,8 +254,8 @@ def _parse_timestamp(text: str) -> dt.datetime | str:
     if clock is None:
         return dt.datetime(day.year, day.month, day.day)
     hour, minute, second = int(clock.group(1)), int(clock.group(2)), int(clock.group(3) or 0)
-    micros = int((clock.group(4) or "0").ljust(6, "0"))
-    return dt.datetime(day.year, day.month, day.day, hour, minute, second, micros)
+    micros = round(float(clock.group(4) or 0) * 1_000_000)  # rounded to microseconds as PostgreSQL's rint()
+    return dt.datetime(day.year, day.month, day.day, hour, minute, second) + dt.timedelta(microseconds=micros)
 
 
 def _parse_bytea(text: str) -> bytes:
