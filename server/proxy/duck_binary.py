@@ -15,6 +15,7 @@ text) is its text form in UTF-8, which is what PostgreSQL's `textsend` sends.
 from __future__ import annotations
 
 import datetime as dt
+import decimal
 import functools
 import struct
 import uuid
@@ -76,32 +77,43 @@ def _clock_micros(value: dt.time) -> int:
 # -- numeric ---------------------------------------------------------------------------------------
 
 
-def encode_numeric(value: Decimal | int | str) -> bytes:
-    """numeric_send: base-10000 digits, no leading or trailing zero groups, and the value's display scale."""
-    number = value if isinstance(value, Decimal) else Decimal(value)
-    if number.is_nan():
-        return _NUMERIC_HEAD.pack(0, 0, _NUMERIC_NAN, 0)
-    if number.is_infinite():  # PostgreSQL sends 32 as the scale of ±Infinity (its header's bits read as a scale)
-        return _NUMERIC_HEAD.pack(0, 0, _NUMERIC_PINF if number > 0 else _NUMERIC_NINF, 32)
-    negative, digit_tuple, exponent = number.as_tuple()
-    assert isinstance(exponent, int)
-    digits = "".join(map(str, digit_tuple)) + "0" * max(exponent, 0)
-    scale = max(-exponent, 0)
-    padded = digits.rjust(scale + 1, "0")  # at least one digit before the point
-    whole, fraction = padded[: len(padded) - scale].lstrip("0"), padded[len(padded) - scale :]
-    whole = whole.rjust(-(-len(whole) // 4) * 4, "0")
-    fraction = fraction.ljust(-(-len(fraction) // 4) * 4, "0")
-    groups = [int(whole[i : i + 4]) for i in range(0, len(whole), 4)]
-    weight = len(groups) - 1
-    groups += [int(fraction[i : i + 4]) for i in range(0, len(fraction), 4)]
-    lead = next((i for i, g in enumerate(groups) if g), len(groups))
-    groups, weight = groups[lead:], weight - lead
-    while groups and groups[-1] == 0:
-        groups.pop()
+_WIDE = decimal.Context(prec=200_000)  # exact for any numeric PostgreSQL can hold
+_GROUPS: dict[int, struct.Struct] = {}
+
+
+def encode_numeric(value: Decimal | int | str, scale: int | None = None) -> bytes:
+    """numeric_send: base-10000 digits, no leading or trailing zero groups, and the value's display scale.
+
+    `scale`: the column's (numeric(p,s)), which every value of a DuckDB DECIMAL column has, so
+    it need not be read off each value.
+    """
+    if isinstance(value, int):
+        whole, negative, scale, aligned = abs(value), value < 0, 0, 0
+    else:
+        number = value if isinstance(value, Decimal) else Decimal(value)
+        if not number.is_finite():
+            if number.is_nan():
+                return _NUMERIC_HEAD.pack(0, 0, _NUMERIC_NAN, 0)
+            # PostgreSQL sends 32 as the scale of ±Infinity (its header's bits read as a scale)
+            return _NUMERIC_HEAD.pack(0, 0, _NUMERIC_PINF if number > 0 else _NUMERIC_NINF, 32)
+        if scale is None:
+            exponent = number.as_tuple().exponent
+            assert isinstance(exponent, int)
+            scale = max(-exponent, 0)
+        aligned = -(-scale // 4) * 4  # the fraction padded to whole base-10000 digits
+        whole, negative = abs(int(_WIDE.scaleb(number, aligned))), number.is_signed()  # value x 10^aligned
+    groups: list[int] = []
+    while whole:
+        whole, group = divmod(whole, 10_000)
+        groups.append(group)
     if not groups:
         return _NUMERIC_HEAD.pack(0, 0, _NUMERIC_POS, scale)
+    weight = len(groups) - 1 - aligned // 4
+    trailing = next(i for i, g in enumerate(groups) if g)
+    groups = groups[: trailing - 1 : -1] if trailing else groups[::-1]
+    packer = _GROUPS.get(len(groups)) or _GROUPS.setdefault(len(groups), struct.Struct(f"!{len(groups)}H"))
     sign = _NUMERIC_NEG if negative else _NUMERIC_POS
-    return _NUMERIC_HEAD.pack(len(groups), weight, sign, scale) + struct.pack(f"!{len(groups)}H", *groups)
+    return _NUMERIC_HEAD.pack(len(groups), weight, sign, scale) + packer.pack(*groups)
 
 
 def decode_numeric(raw: bytes) -> Decimal:
@@ -217,6 +229,8 @@ def encoder(pg: PgType) -> Encoder:
     """The binary encoder of one column's non-NULL values; a type sent as text is its text form."""
     if pg.element:
         return _array_encoder(pg)
+    if pg.oid == NUMERIC and pg.typmod >= 4:  # numeric(p,s): typmod is ((p << 16) | s) + 4
+        return functools.partial(encode_numeric, scale=(pg.typmod - 4) & 0xFFFF)
     return _ENCODERS.get(pg.oid) or duck_values.text_encoder(pg)
 
 

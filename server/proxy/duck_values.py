@@ -194,14 +194,14 @@ _ENCODERS: dict[int, TextEncoder] = {
     FLOAT4: lambda v: pg_float(v, FLOAT4).encode(),
     FLOAT8: lambda v: pg_float(v).encode(),
     NUMERIC: lambda v: _numeric(v).encode(),
-    DATE: lambda v: _date(v).encode(),
+    DATE: lambda v: v.isoformat().encode(),  # years are four digits, as in PostgreSQL's ISO style
     TIMESTAMP: lambda v: _timestamp(v).encode(),
     TIMESTAMPTZ: lambda v: _timestamptz(v).encode(),
 }
 
 
 def _text_cell(value: Any) -> bytes:
-    return to_text(value) or b""
+    return value.encode() if type(value) is str else to_text(value) or b""
 
 
 def text_encoder(pg: PgType) -> TextEncoder:
