@@ -536,7 +536,9 @@ class PostgresSession:
         else:
             self._simple_as_extended(decision, frame, out)
 
-    def _timer(self, decision: Decision, start: float | None = None, params: list[str | None] | None = None) -> _OnDone:
+    def _timer(
+        self, decision: Decision, start: float | None = None, params: list[str | None] | None = None
+    ) -> _OnDone:
         """Report the statement's latency (from `start`, default now), rows and parameters to the interceptor when
         its answer is complete; an error leaves it unmeasured."""
         began = time.monotonic() if start is None else start

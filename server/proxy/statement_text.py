@@ -55,3 +55,4 @@ def session_switch(sql: str) -> bool | None:
     if value in _FALSE:
         return False
     return None
+
