@@ -84,11 +84,11 @@ def validate(plan: Plan, graph: QueryGraph) -> None:
             raise ValueError(f"cross product between {j.left.mask:#b} and {j.right.mask:#b}")
 
 
-def render(plan: Plan, graph: QueryGraph) -> str:
-    """A compact text form by alias, e.g. ``((t ⋈ mc) ⋈ ct)``."""
+def render(plan: Plan, graph: QueryGraph, join: str = "⋈") -> str:
+    """A compact text form by alias, e.g. ``((t ⋈ mc) ⋈ ct)`` (`join`: the operator's spelling)."""
     if isinstance(plan, Leaf):
         return graph.relations[plan.rel].alias
-    return f"({render(plan.left, graph)} ⋈ {render(plan.right, graph)})"
+    return f"({render(plan.left, graph, join)} {join} {render(plan.right, graph, join)})"
 
 
 def from_masks(best: dict[int, tuple[float, int, int]], mask: int) -> Plan:

@@ -22,6 +22,8 @@ FORCED_ORDER: dict[str, Settings] = {
     # DuckDB's connector and proxy force the written order themselves (disabled_optimizers is global state).
     "duckdb": (),
 }
+# The DuckDB optimizers the proxy turns off (`disabled_optimizers`) to run a forced order as written.
+DUCKDB_FORCED_OPTIMIZERS = ("join_order", "build_side_probe_side")
 
 
 @dataclass(frozen=True)

@@ -452,10 +452,12 @@ def begin_session(cursor: duckdb.DuckDBPyConnection, *, database: str, user: str
 
 # -- rewriting a statement's text --------------------------------------------------
 
+# SQL's user keywords that sqlglot reads as a column (DuckDB's own answer "duckdb"): PostgreSQL's current_user.
+_USER_KEYWORDS = frozenset({"current_role", "user"})
 # A statement is rewritten when it names something emulated here, or spells PostgreSQL syntax DuckDB lacks.
 _NEEDS = re.compile(
     r"\b(?:"
-    + "|".join(sorted(TABLES | FUNCTIONS | {"current_setting"}))
+    + "|".join(sorted(TABLES | FUNCTIONS | _USER_KEYWORDS | {"current_setting"}))
     + r")\b|\bjson_build_object\b|pg_catalog\s*\.|\bOPERATOR\s*\(|\bCOLLATE\b|\breg(?:class|type|namespace|proc)\b",
     re.I,
 )
@@ -577,18 +579,42 @@ def _function(node: exp.Func, at: exp.Expr) -> exp.Expr | None:
     return replaced
 
 
+# Statements that write to their target table (`this`, or `tables` / `expressions` for DROP and TRUNCATE).
+_WRITES = (exp.Insert, exp.Update, exp.Delete, exp.Merge, exp.Create, exp.Drop, exp.Alter, exp.TruncateTable,
+           exp.Comment)  # fmt: skip
+
+
+def _written(table: exp.Table) -> bool:
+    """Whether `table` is what its statement writes to: never redirected to the emulation, which is only read
+    (DuckDB's own pg_catalog views refuse the write; `catalog_writes` refuses one that names the emulation)."""
+    target = table.parent if isinstance(table.parent, exp.Schema) else table
+    statement = target.parent
+    if isinstance(statement, exp.Copy):
+        return bool(statement.args.get("kind"))  # COPY ... FROM
+    return isinstance(statement, _WRITES) and target.arg_key in ("this", "tables", "expressions")
+
+
+def _user_keyword(column: exp.Column) -> bool:
+    """``user`` or ``current_role`` (unqualified, unquoted): in PostgreSQL the session's user, never a column."""
+    return not column.table and not column.this.quoted and column.name.lower() in _USER_KEYWORDS
+
+
 def _transform(node: exp.Expr) -> exp.Expr:
     if isinstance(node, exp.Table) and isinstance(node.this, exp.Anonymous) and node.this.name in _TABLE_FUNCTIONS:
         node.set("this", _call(_TABLE_FUNCTIONS[node.this.name], node.this.expressions))
         node.set("db", None)
         node.set("ordinality", None)
-    elif isinstance(node, exp.Table) and not node.args.get("catalog"):
+    elif isinstance(node, exp.Table) and not node.args.get("catalog") and not _written(node):
         schema = node.db.lower()
         if schema in ("", "pg_catalog") and node.name.lower() in TABLES:
             node.set("catalog", exp.to_identifier(CATALOG))
             node.set("db", exp.to_identifier("main"))
         elif schema == "pg_catalog":  # DuckDB's own table function (generate_series) or view of the same name
             node.set("db", None)
+    elif isinstance(node, exp.Column) and _user_keyword(node):
+        user = _call("current_user", [])
+        item = isinstance(node.parent, exp.Select) and node.arg_key == "expressions"  # PostgreSQL's column name
+        return exp.alias_(user, node.name.lower(), quoted=True) if item else user
     elif isinstance(node, exp.Column):
         if node.args.get("db") is not None and node.db.lower() == "pg_catalog":
             node.set("db", None)

@@ -25,6 +25,7 @@ _BY_MESSAGE: dict[str, tuple[tuple[re.Pattern[str], str], ...]] = {
     ),
     "BinderException": (
         (re.compile(r"\bReferenced column .* not found|\bcolumn .* (not found|does not exist)", re.I), "42703"),
+        (re.compile(r"\bReferenced table .* not found", re.I), "42P01"),  # PostgreSQL: missing FROM-clause entry
         (re.compile(r"\bNo function matches the given name and argument types", re.I), "42883"),
         (re.compile(r"\bCould not choose a best candidate function", re.I), "42725"),
         (re.compile(r"\bmust appear in the GROUP BY clause", re.I), "42803"),

@@ -32,8 +32,8 @@ from typing import Any, TypeVar
 import duckdb
 
 from connectors.duckdb import sealed_config
-from optimizer.arms.hints import Arm, Proposal
-from server.proxy import copy_format, duck_catalog, duck_settings, duck_values, wire
+from optimizer.arms.hints import DUCKDB_FORCED_OPTIMIZERS, Arm, Proposal
+from server.proxy import catalog_writes, copy_format, duck_catalog, duck_settings, duck_values, explain, wire
 from server.proxy.cancel import CancelRegistry
 from server.proxy.conn import Conn
 from server.proxy.copy_command import CopyCommand, is_copy, parse_copy
@@ -48,7 +48,7 @@ from server.proxy.wire import Column, Frame, FrameBuffer, ProtocolViolation
 
 log = logging.getLogger("rlqopt.proxy")
 
-_FORCED_OPTIMIZERS = "join_order,build_side_probe_side"
+_FORCED_OPTIMIZERS = ",".join(DUCKDB_FORCED_OPTIMIZERS)
 _PARAM = re.compile(r"\$(\d+)")
 _DEALLOCATE = re.compile(r"^\s*DEALLOCATE\s+(?:PREPARE\s+)?(\w+)\s*;?\s*$", re.I)
 _ROWS = frozenset({"SELECT", "EXPLAIN", "PRAGMA", "CALL", "RELATION", "LOGICAL_PLAN"})
@@ -564,7 +564,8 @@ class _DuckSession:
             if not self._b._external:  # DuckDB would refuse it too, in its own words
                 raise SQLFailure(_COPY_FILE_REFUSED[command.into], "42501")
         interceptor = self._b._interceptor
-        if kind == "SELECT" and interceptor is not None and self._s.enabled and not duck_catalog.reads_catalog(sql):
+        planned = kind in ("SELECT", "EXPLAIN")  # an EXPLAIN shows the plan of the arm it would run (explain.py)
+        if planned and interceptor is not None and self._s.enabled and not duck_catalog.reads_catalog(sql):
             # An interrupted statement inside a transaction block would abort it: only outside one is a try re-run.
             decision = await interceptor.decide(
                 sql, database=str(self._b.path), allow_params=allow_params, can_retry=not self._in_block
@@ -668,6 +669,7 @@ class _DuckSession:
             texts = [text]
         else:
             try:
+                catalog_writes.check(self._cursor, text)
                 texts = [statement.query for statement in self._statements(text)[0]]
             except SQLFailure as exc:
                 out.append(self._error(exc))
@@ -685,6 +687,7 @@ class _DuckSession:
                 if len(texts) > 1 and not self._in_block and not opens:
                     await self._begin_implicit()
                 plan = await self._plan(sql, allow_params=False)
+                out += explain.notices(plan.decision)
                 if opens and self._s.implicit and plan.kind == "TRANSACTION":
                     self._s.implicit = False
                     result = _Result(None, [], "BEGIN")
@@ -771,11 +774,12 @@ class _DuckSession:
         kind, s = frame.type, self._s
         if kind == b"P":
             msg = wire.parse_parse(frame.body)
+            catalog_writes.check(self._cursor, msg.sql)
             plan = await self._plan(msg.sql, allow_params=True)
             if plan.copy is not None:
                 raise SQLFailure("COPY FROM STDIN and TO STDOUT need the simple query protocol here", "0A000")
             s.statements[msg.name] = _Prepared(plan, msg.param_oids)
-            return [wire.PARSE_COMPLETE]
+            return [*explain.notices(plan.decision), wire.PARSE_COMPLETE]
         if kind == b"B":
             bind = wire.parse_bind(frame.body)
             prepared = s.statements.get(bind.statement)

@@ -131,13 +131,22 @@ class Guard:
 
     # -- choosing -----------------------------------------------------------------
 
-    def choose(self, database: str, template: str, variants: Sequence[Variant], *, can_retry: bool) -> Choice:
-        """The arm to run for one execution of `template`; `can_retry`: a timed-out variant can be re-run natively."""
+    def choose(
+        self, database: str, template: str, variants: Sequence[Variant], *, can_retry: bool, preview: bool = False
+    ) -> Choice:
+        """The arm to run for one execution of `template`; `can_retry`: a timed-out variant can be re-run natively.
+
+        `preview`: the arm an execution would exploit now, for an EXPLAIN, which is no execution: nothing is
+        counted, nothing explored, no template added (the exploration budget is a share of real executions).
+        """
         cfg = self.config
         with self._lock:
-            self.executions += 1
+            if not preview:
+                self.executions += 1
             state = self._templates.get((database, template))
             if state is None:
+                if preview:
+                    return Choice(NATIVE, None, False, "native is measured first")
                 if len(self._templates) >= cfg.max_templates:
                     return Choice(NATIVE, None, False, "too many templates tracked")
                 state = self._templates[(database, template)] = _Template()
@@ -152,7 +161,7 @@ class Guard:
             trusted = posts if can_retry else {a: p for a, p in posts.items() if state.stats(a).runs}
             exploit, _ = self._exploit(native, trusted)
             timeout = max(cfg.min_timeout_s, cfg.timeout_factor * math.exp(native.mean))
-            if can_retry and self.explorations + 1 <= cfg.explore_share * self.executions:  # stays within budget
+            if not preview and can_retry and self.explorations + 1 <= cfg.explore_share * self.executions:
                 draws = {arm: self._rng.gauss(p.mean, math.sqrt(p.var)) for arm, p in posts.items()}
                 draws[NATIVE] = self._rng.gauss(native.mean, self._noise(native) / math.sqrt(native.runs))
                 pick = min(draws, key=draws.__getitem__)

@@ -14,10 +14,11 @@ import logging
 import threading
 from collections import OrderedDict
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from optimizer.arms.hints import FORCED_ORDER, Arm, Proposal
 from optimizer.templates import template_id
+from server.proxy import explain
 from server.proxy.guard import Guard, Variant
 from server.proxy.metrics import ProxyMetrics
 from server.proxy.recorder import Recorder
@@ -38,6 +39,8 @@ class Decision:
     template: str
     database: str
     original: str  # the client's text
+    # An EXPLAIN's (`server.proxy.explain`): the notice the client gets; the statement is neither counted nor measured.
+    explain: explain.Note | None = None
 
     @property
     def arm(self) -> str:
@@ -124,29 +127,43 @@ class Interceptor:
 
         `can_retry`: the session can re-run the client's text if a variant runs out of time (a simple Query
         outside a transaction block), so the guard may try variants it has not measured yet.
+
+        An EXPLAIN of a statement is decided as that statement would be now, and runs as the chosen arm with
+        the client's EXPLAIN in front (`server.proxy.explain`).
         """
-        if not is_candidate(sql, allow_params=allow_params):
+        wrapped = explain.split(sql)
+        statement = sql if wrapped is None else wrapped.statement
+        if not is_candidate(statement, allow_params=allow_params):
             return None
-        outcome, cached = await self._outcome(sql, database)
-        self._log(sql, outcome, cached)
-        arms = offered(sql, outcome, self._dialect)
+        outcome, cached = await self._outcome(statement, database)
+        self._log(statement, outcome, cached)
+        arms = offered(statement, outcome, self._dialect)
         if len(arms) == 1:
             return None
-        template = template_id(sql)
+        template = template_id(statement)
         if self.guard is None:  # every statement runs as the planner's rewrite (forced, no hints), as before the guard
-            rewrite = next((p for p in arms if p.arm == Arm("learned")), None)
-            return None if rewrite is None else Decision(rewrite, None, False, template, database, sql)
-        choice = self.guard.choose(
-            database, template, [Variant(p.label, p.predicted, p.uncertainty) for p in arms[1:]], can_retry=can_retry
-        )
-        chosen = next(p for p in arms if p.label == choice.arm)
-        if choice.explore:
+            chosen = next((p for p in arms if p.arm == Arm("learned")), None)
+            if chosen is None:
+                return None
+            timeout_s, explore, reason = None, False, ""
+        else:
+            choice = self.guard.choose(
+                database, template, [Variant(p.label, p.predicted, p.uncertainty) for p in arms[1:]],
+                can_retry=can_retry, preview=wrapped is not None,
+            )  # fmt: skip
+            chosen = next(p for p in arms if p.label == choice.arm)
+            timeout_s, explore, reason = choice.timeout_s, choice.explore, choice.reason
+        if explore:
             self._metrics.add(guard_explorations=1)
-        return Decision(chosen, choice.timeout_s, choice.explore, template, database, sql)
+        if wrapped is None:
+            return Decision(chosen, timeout_s, explore, template, database, sql)
+        note = explain.note(chosen, dialect=self._dialect, join_order=outcome.join_order, reason=reason)
+        shown = replace(chosen, sql=wrapped.prefix + chosen.sql)  # no time limit: an EXPLAIN is not re-run
+        return Decision(shown, None, False, template, database, sql, note)
 
     def started(self, decision: Decision) -> None:
         """The session runs `decision` now (counted here, where both backends pass)."""
-        if not decision.untouched:
+        if not decision.untouched and decision.explain is None:
             self._metrics.add(rewritten=1)
 
     def finished(
@@ -154,6 +171,8 @@ class Interceptor:
         params: list[str | None] | None = None,
     ) -> None:  # fmt: skip
         """`decision` ran in `seconds` (None: it ran out of time and the client's text ran instead)."""
+        if decision.explain is not None:  # an EXPLAIN (even ANALYZE) is no sample of the statement's latency
+            return
         if seconds is None:
             self._metrics.add(guard_timeouts=1)
             log.warning("guard: arm %s of template %s ran out of time; banned, the native plan ran",

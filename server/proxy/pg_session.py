@@ -36,7 +36,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from optimizer.arms.hints import ARM_GUCS, Arm, Proposal
-from server.proxy import wire
+from server.proxy import explain, wire
 from server.proxy.cancel import CancelRegistry, upstream_cancel
 from server.proxy.conn import Conn
 from server.proxy.interceptor import Decision, Interceptor
@@ -91,6 +91,7 @@ class _Pending:
     on_error: _OnError = None
     on_done: _OnDone = None
     hold: bool = False  # keep its answer back until the batch ends (see `_held`)
+    notice: bytes = b""  # kind N: no message of the client's, a NoticeResponse of the proxy's due here (`_route`)
 
 
 class PostgresSession:
@@ -494,7 +495,7 @@ class PostgresSession:
             self._interceptor is not None
             and self.enabled
             and self.status != "E"
-            and is_candidate(sql, allow_params=allow_params)
+            and is_candidate(explain.explained(sql), allow_params=allow_params)
         )
 
     def _query_or_parse(self, frame: Frame, out: list[bytes]) -> tuple[str, bool, _Finish] | None:
@@ -531,6 +532,7 @@ class PostgresSession:
             return
         assert self._interceptor is not None
         self._interceptor.started(decision)
+        self._notify(decision)
         if decision.untouched:
             self._send(out, frame.raw, b"Q", on_done=self._timer(decision))
         else:
@@ -553,6 +555,11 @@ class PostgresSession:
 
         return done
 
+    def _notify(self, decision: Decision) -> None:
+        """An EXPLAIN's notice, due to the client just before the answers to what is sent next (tracking mode)."""
+        for notice in explain.notices(decision):
+            self._pending.append(_Pending(b"N", notice=notice))
+
     def _editable(self) -> bool:
         if self._can_edit():
             return True
@@ -574,6 +581,7 @@ class PostgresSession:
             self._send(out, frame.raw, b"P", on_error=revert)
             return
         self._forced[msg.name] = decision
+        self._notify(decision)
         sql = msg.sql if decision.untouched else decision.proposal.sql
         self._send(out, wire.parse(msg.name, sql, msg.param_oids), b"P", on_error=revert)
 
@@ -836,6 +844,8 @@ class PostgresSession:
             out.append(frame.raw)
             return
         pending = self._pending
+        while pending and pending[0].kind == b"N":  # a notice of the proxy's own, due before this answer
+            out.append(pending.popleft().notice)
         if kind == b"Z":
             self.status = frame.body[:1].decode()
             code, self._batch_error = self._batch_error, None

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Protocol
 
 from connectors import Connector
 from optimizer.arms.hints import Proposal, proposals
+from optimizer.plan import render
 
 if TYPE_CHECKING:
     from optimizer.api import Rewrite
@@ -41,6 +42,7 @@ class RewriteOutcome:
     fallback: bool = False
     # Every arm of the statement, native first (empty: native and `sql` forced, the interceptor's default).
     proposals: tuple[Proposal, ...] = ()
+    join_order: str = ""  # the rewrite's join tree by alias, e.g. "(c JOIN (n JOIN r))" (what EXPLAIN's notice says)
 
 
 class Rewriter(Protocol):
@@ -120,9 +122,10 @@ class PlanQueryRewriter:
         if choice is not None and choice.arms is not None:
             offered, why = self._predicted(connector, offered, result, choice)
             reason = reason or why
+        order = "; ".join(render(b.plan, b.graph, "JOIN") for b in result.blocks if b.plan and b.graph)
         return RewriteOutcome(
             result.sql, reason or f"{result.relations} relations reordered", time.perf_counter() - start,
-            proposals=tuple(offered),
+            proposals=tuple(offered), join_order=order,
         )  # fmt: skip
 
     def _predicted(

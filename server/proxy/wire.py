@@ -248,6 +248,12 @@ def error_response(message_text: str, *, code: str = "08P01", severity: str = "E
     return message(b"E", body)
 
 
+def notice_response(message_text: str, *, detail: str = "", code: str = "00000") -> bytes:
+    """A NoticeResponse of severity NOTICE, as PostgreSQL sends one (psql prints it as ``NOTICE:`` and ``DETAIL:``)."""
+    body = b"SNOTICE\0VNOTICE\0C" + _cstr(code) + b"M" + _cstr(message_text)
+    return message(b"N", body + (b"D" + _cstr(detail) if detail else b"") + b"\0")
+
+
 def ready_for_query(status: str) -> bytes:
     return message(b"Z", status.encode())
 
