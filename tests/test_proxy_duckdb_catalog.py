@@ -200,3 +200,50 @@ def test_the_catalog_is_never_written_to_the_database_file(proxy: ProxyServer, d
 def proxy_rows(dsn: str, sql: str) -> list[tuple[Any, ...]]:
     with psycopg.connect(dsn, autocommit=True) as conn:
         return conn.execute(sql).fetchall()
+
+
+@pytest.mark.parametrize("simple", [True, False], ids=["simple", "extended"])
+def test_clients_cannot_write_to_the_catalog_database(dsn: str, simple: bool) -> None:
+    refused = [
+        "CREATE TABLE rlqopt_catalog.main.mine (a INTEGER)",
+        "CREATE TABLE rlqopt_catalog.mine (a INTEGER)",
+        "INSERT INTO rlqopt_catalog.main.pg_class DEFAULT VALUES",
+        "DROP VIEW rlqopt_catalog.main.pg_class",
+        'ALTER VIEW "RLQOPT_CATALOG".main.pg_type RENAME TO mine',
+        "CREATE OR REPLACE MACRO rlqopt_catalog.main.version() AS 'mine'",
+        "EXPLAIN ANALYZE CREATE TABLE rlqopt_catalog.main.mine AS SELECT 1",
+        "SET search_path = 'rlqopt_catalog.main'",  # an unqualified CREATE would land there
+        "SET schema = 'rlqopt_catalog.main'",
+        "USE rlqopt_catalog",
+        "ATTACH OR REPLACE ':memory:' AS rlqopt_catalog",
+        "DETACH rlqopt_catalog",
+    ]
+    with psycopg.connect(dsn, autocommit=True) as conn:  # psycopg: simple Query without parameters, else prepared
+        for sql in refused + (["SELECT 1; DROP VIEW rlqopt_catalog.main.pg_namespace"] if simple else []):
+            with pytest.raises(psycopg.errors.InsufficientPrivilege, match="permission denied for database rlqopt_cat"):
+                conn.execute(sql, prepare=not simple)
+        for target in ("pg_class", "pg_catalog.pg_namespace"):  # PostgreSQL's names: DuckDB's own views refuse it
+            with pytest.raises(psycopg.errors.UndefinedTable):
+                conn.execute(f"DROP VIEW {target}", prepare=not simple)
+        # Reads of it are the client's, a write that reads it too; every view is still there.
+        conn.execute("CREATE TEMP TABLE seen AS SELECT current_user AS who, (SELECT count(*) FROM pg_class) AS n",
+                     prepare=not simple)  # fmt: skip
+        assert conn.execute("SELECT who, n > 0 FROM seen").fetchone() == ("demo", True)
+        conn.execute("DROP TABLE seen")
+        listed = conn.execute("SELECT count(*) FROM rlqopt_catalog.main.pg_class WHERE relname = 'nation'").fetchone()
+        assert listed == (1,)
+    assert "nation" in _psql(dsn, r"\dt")  # another session's catalog is whole
+
+
+def test_the_user_keywords_are_the_sessions_user(dsn: str) -> None:
+    with psycopg.connect(dsn, autocommit=True) as conn:
+        cur = conn.execute("SELECT current_user, session_user, user, current_role, "
+                           "pg_catalog.current_user(), pg_catalog.session_user()")  # fmt: skip
+        assert cur.fetchone() == ("demo",) * 6  # DuckDB's own user and current_role say "duckdb"
+        assert cur.description is not None
+        assert [d.name for d in cur.description] == [
+            "current_user", "session_user", "user", "current_role", "current_user", "session_user",
+        ]  # fmt: skip
+        assert conn.execute("SELECT 1 WHERE user = 'demo' AND current_role = current_user").fetchone() == (1,)
+        with pytest.raises(psycopg.errors.UndefinedTable):  # PostgreSQL: missing FROM-clause entry for "pg_catalog"
+            conn.execute("SELECT pg_catalog.current_user")
