@@ -25,9 +25,11 @@ from psycopg.conninfo import conninfo_to_dict, make_conninfo
 from connectors.base import Dialect
 from connectors.pg_databases import scratch_database
 from optimizer.arms.hints import DEFAULT_HINTS, DUCKDB_FORCED_OPTIMIZERS, POSTGRES_HINT_SETS, Arm, HintSet, Proposal
+from optimizer.templates import template_id
 from server.proxy import ProxyConfig, ProxyServer, RewriteOutcome, explain, running_in_thread
 from server.proxy.duck_auth import DuckAuth
 from server.proxy.guard import NATIVE, Guard, GuardConfig, Variant
+from server.workloads.store import ArmRow
 
 PSQL = Path("/usr/lib/postgresql/15/bin/psql")
 NO_HASHJOIN = next(h for h in POSTGRES_HINT_SETS if h.name == "no_hashjoin")
@@ -195,9 +197,8 @@ def test_postgres_explain_shows_the_served_arm_under_its_settings(
     assert (notice.severity, notice.severity_nonlocalized, notice.sqlstate) == ("NOTICE", "NOTICE", "00000")
     assert "rlqopt rewrote the explained statement" in notice.message_primary
     assert "arm learned+no_hashjoin" in notice.message_primary
-    assert notice.message_detail == (
-        f"join order {ORDER}, kept by join_collapse_limit=1, from_collapse_limit=1; with enable_hashjoin=off"
-    )
+    detail = f"join order {ORDER}, kept by join_collapse_limit=1, from_collapse_limit=1; with enable_hashjoin=off"
+    assert notice.message_detail == detail
     # The extended protocol cannot re-run a try that runs out of time, so an unmeasured variant never runs
     # there: its EXPLAIN shows the native plan, as its execution would run, and says so.
     with _Client(via, simple=False) as conn:
@@ -205,9 +206,18 @@ def test_postgres_explain_shows_the_served_arm_under_its_settings(
         (notice,) = conn.notices
     assert notice.message_primary.startswith("rlqopt did not rewrite the explained statement")
     assert proxy.guard is not None
-    runs = {r.arm: r.runs for r in proxy.guard.rows()}
-    assert runs.get(NATIVE) == 1 and not runs.get("learned+no_hashjoin")  # the EXPLAINs were no samples
-    assert proxy.metrics.snapshot()["rewritten"] == 0  # nor rewritten executions
+    runs = {r.arm: r.runs for r in proxy.guard.rows() if r.runs}
+    assert runs == {NATIVE: 1} and proxy.metrics.snapshot()["rewritten"] == 0  # the EXPLAINs were no executions
+    # Once the variant is measured faster, a prepared EXPLAIN shows it too: its settings hold at its Execute,
+    # where PostgreSQL plans an EXPLAIN's statement (a SELECT's are at its Bind).
+    database = str(conninfo_to_dict(explain_dsn)["dbname"])
+    proxy.guard.load([ArmRow(database, template_id(PG_JOIN), "learned+no_hashjoin", 5, 5 * math.log(1e-5),
+                             5 * math.log(1e-5) ** 2, 0, False)])  # fmt: skip
+    with _Client(via, simple=False) as conn:
+        assert conn.plan(shown + PG_JOIN) == forced
+        analyzed = "EXPLAIN (ANALYZE, COSTS OFF, TIMING OFF, SUMMARY OFF, SETTINGS) "
+        assert conn.plan(analyzed + PG_JOIN) == _pg_forced(explain_dsn, analyzed + PG_FORCED)
+        assert [n.message_detail for n in conn.notices] == [detail] * 2
 
 
 def test_psql_prints_the_notice(pg_proxy: tuple[ProxyServer, str]) -> None:

@@ -628,7 +628,7 @@ class PostgresSession:
         assert self._interceptor is not None
         self._interceptor.started(decision)
         self._portals[portal] = (decision, time.monotonic(), _text_params(frame.body))
-        if decision.untouched:
+        if decision.untouched or decision.explain is not None:  # an EXPLAIN plans at its Execute: `_on_execute`
             self._send(out, frame.raw, b"B")
             return
         self._helper(_FORCE, out, _force_params(decision.proposal, None))
@@ -641,6 +641,15 @@ class PostgresSession:
             portal, _ = wire.parse_execute(frame.body)
         except ProtocolViolation:
             portal = None
+        explained = self._portals.get(portal) if portal is not None else None
+        if portal is not None and explained is not None and explained[0].explain is not None:
+            # EXPLAIN is a utility statement: PostgreSQL plans the explained statement when it runs, not at Bind.
+            del self._portals[portal]
+            if not explained[0].untouched and self._editable():
+                self._helper(_FORCE, out, _force_params(explained[0].proposal, None))
+                self._send(out, frame.raw, b"E")
+                self._helper(_RESTORE, out)
+                return
         bound = self._portals.pop(portal, None) if portal is not None and self._tracking else None
         if bound is None:
             self._send(out, frame.raw, b"E")
