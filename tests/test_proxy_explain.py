@@ -20,6 +20,7 @@ from typing import Any
 import duckdb
 import psycopg
 import pytest
+from psycopg import generators, pq, waiting
 from psycopg.conninfo import conninfo_to_dict, make_conninfo
 
 from connectors.base import Dialect
@@ -388,3 +389,20 @@ def test_duckdb_explain_of_anything_else_passes_through_untouched(
             assert [conn.plan(s) for s in statements] == [duck_plans[s] for s in statements]
             assert off == duck_plans["EXPLAIN " + DUCK_JOIN]
             assert conn.notices == []
+
+
+def test_duckdb_describes_a_prepared_explain(duck_proxy: tuple[ProxyServer, str]) -> None:
+    """libpq's PQsendPrepare + PQsendDescribePrepared (pgjdbc describes its statements too): Describe of a statement.
+
+    Sent without blocking, as psycopg sends its own (a blocking libpq call would hold up the proxy's thread)."""
+    _, via = duck_proxy
+    with psycopg.connect(via, autocommit=True) as conn:
+        pgconn = conn.pgconn
+        pgconn.send_prepare(b"shown", ("EXPLAIN ANALYZE " + DUCK_JOIN).encode())
+        (prepared,) = waiting.wait(generators.execute(pgconn), pgconn.socket)
+        assert prepared.status == pq.ExecStatus.COMMAND_OK, prepared.error_message
+        pgconn.send_describe_prepared(b"shown")
+        (described,) = waiting.wait(generators.execute(pgconn), pgconn.socket)
+        assert described.status == pq.ExecStatus.COMMAND_OK, described.error_message
+        assert [described.fname(i) for i in range(described.nfields)] == [b"explain_key", b"explain_value"]
+        assert [described.ftype(i) for i in range(described.nfields)] == [25, 25]

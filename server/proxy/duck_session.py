@@ -387,6 +387,8 @@ class DuckBackend:
             return plan.local.columns
         if plan.kind not in _ROWS:
             return None
+        if plan.kind == "EXPLAIN":  # DuckDB cannot DESCRIBE an EXPLAIN; its columns are always these two
+            return [Column("explain_key", duck_values.TEXT), Column("explain_value", duck_values.TEXT)]
         count = max((int(n) for n in _PARAM.findall(plan.sql)), default=0)
         with self._lock.shared():
             try:
