@@ -7,7 +7,9 @@ So the interceptor treats ``EXPLAIN [options] <statement>`` as the statement its
 is not an execution, so it is not counted, does not explore, and is not measured, not even with ANALYZE,
 whose instrumented run and unsent rows are not the statement's latency). The session then runs the
 client's EXPLAIN prefix on that arm's text, the way it runs the statement: on PostgreSQL with the arm's
-settings set around its Bind, on DuckDB with the forced order's optimizers off under the exclusive lock.
+settings set by the same helpers (around a prepared EXPLAIN's Execute rather than its Bind: PostgreSQL plans
+an EXPLAIN's statement when the EXPLAIN runs), on DuckDB with the forced order's optimizers off under the
+exclusive lock.
 
 The client hears of it in a NoticeResponse (NOTICE, SQLSTATE 00000) ahead of the plan: which arm, its
 join order and settings, or that the guard serves the native plan and the text ran as written. An
