@@ -33,8 +33,9 @@ from typing import Any, TypeVar
 import duckdb
 
 from connectors.duckdb import sealed_config
-from optimizer.arms.hints import Arm, Proposal
+from optimizer.arms.hints import DUCKDB_FORCED_OPTIMIZERS, Arm, Proposal
 from server.proxy import (
+    catalog_writes,
     copy_format,
     duck_catalog,
     duck_cursors,
@@ -42,6 +43,8 @@ from server.proxy import (
     duck_results,
     duck_settings,
     duck_typeinfo,
+    duck_values,
+    explain,
     wire,
 )
 from server.proxy.cancel import CancelRegistry
@@ -60,7 +63,7 @@ from server.proxy.wire import Column, Frame, FrameBuffer, ProtocolViolation
 
 log = logging.getLogger("rlqopt.proxy")
 
-_FORCED_OPTIMIZERS = "join_order,build_side_probe_side"
+_FORCED_OPTIMIZERS = ",".join(DUCKDB_FORCED_OPTIMIZERS)
 _LAST_COUNT = re.compile(r"\d+$")  # the row count in a command tag (`SELECT 5`, `FETCH 5`)
 _DEALLOCATE = re.compile(r"^\s*DEALLOCATE\s+(?:PREPARE\s+)?(\w+)\s*;?\s*$", re.I)
 _ROWS = frozenset({"SELECT", "EXPLAIN", "PRAGMA", "CALL", "RELATION", "LOGICAL_PLAN"})
@@ -402,6 +405,8 @@ class DuckBackend:
             return plan.local.columns
         if plan.kind not in _ROWS:
             return None
+        if plan.kind == "EXPLAIN":  # DuckDB cannot DESCRIBE an EXPLAIN; its columns are always these two
+            return [Column("explain_key", duck_values.TEXT), Column("explain_value", duck_values.TEXT)]
         count = duck_params.count(plan.sql)
         with self._lock.shared():
             try:
@@ -630,7 +635,8 @@ class _DuckSession:
             if not self._b._external:  # DuckDB would refuse it too, in its own words
                 raise SQLFailure(_COPY_FILE_REFUSED[command.into], "42501")
         interceptor = self._b._interceptor
-        if kind == "SELECT" and interceptor is not None and self._s.enabled and not duck_catalog.reads_catalog(sql):
+        planned = kind in ("SELECT", "EXPLAIN")  # an EXPLAIN shows the plan of the arm it would run (explain.py)
+        if planned and interceptor is not None and self._s.enabled and not duck_catalog.reads_catalog(sql):
             # An interrupted statement inside a transaction block would abort it: only outside one is a try re-run.
             decision = await interceptor.decide(
                 sql, database=str(self._b.path), allow_params=allow_params, can_retry=not self._in_block
@@ -739,6 +745,7 @@ class _DuckSession:
             texts = [text]
         else:
             try:
+                catalog_writes.check(self._cursor, text)
                 texts = [statement.query for statement in self._statements(text)[0]]
             except SQLFailure as exc:
                 out.append(self._error(exc))
@@ -756,6 +763,7 @@ class _DuckSession:
                 if len(texts) > 1 and not self._in_block and not opens:
                     await self._begin_implicit()
                 plan = await self._plan(sql, allow_params=False)
+                out += explain.notices(plan.decision)
                 if opens and self._s.implicit and plan.kind == "TRANSACTION":
                     self._s.implicit = False
                     result = _Result(None, [], "BEGIN")
@@ -844,11 +852,12 @@ class _DuckSession:
         kind, s = frame.type, self._s
         if kind == b"P":
             msg = wire.parse_parse(frame.body)
+            catalog_writes.check(self._cursor, msg.sql)
             plan = await self._plan(msg.sql, allow_params=True)
             if plan.copy is not None:
                 raise SQLFailure("COPY FROM STDIN and TO STDOUT need the simple query protocol here", "0A000")
             s.statements[msg.name] = _Prepared(plan, msg.param_oids)
-            return [wire.PARSE_COMPLETE]
+            return [*explain.notices(plan.decision), wire.PARSE_COMPLETE]
         if kind == b"B":
             bind = wire.parse_bind(frame.body)
             prepared = s.statements.get(bind.statement)
