@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 SF ?= 0.1
 
-.PHONY: venv test lint typecheck imports pytest demo bench clean
+.PHONY: venv clients client-packages test lint typecheck imports pytest demo bench clean
 
 venv: $(STAMP)
 
@@ -14,6 +14,28 @@ $(STAMP): pyproject.toml setup.py server/proxy/_relay.c
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[dev,bench]'
 	touch $(STAMP)
+
+# The real clients of the client matrix (tests/test_clients.py, bench/duckdb_backend.py). From Debian, only what is
+# missing (apt runs only then): pgjdbc, a JDK to compile its test program, psql, pgbench (in the server package on
+# Debian) and npm; node-postgres from npm into tests/clients/node, at the versions its package-lock.json pins.
+NODE_MODULES := tests/clients/node/node_modules/.package-lock.json
+
+clients: client-packages $(NODE_MODULES)
+
+client-packages:
+	@missing=""; \
+	test -f /usr/share/java/postgresql.jar || missing="$$missing libpostgresql-jdbc-java"; \
+	command -v javac >/dev/null 2>&1 || missing="$$missing default-jdk-headless"; \
+	ls /usr/lib/postgresql/*/bin/psql >/dev/null 2>&1 || missing="$$missing postgresql-client"; \
+	ls /usr/lib/postgresql/*/bin/pgbench >/dev/null 2>&1 || missing="$$missing postgresql"; \
+	command -v npm >/dev/null 2>&1 || missing="$$missing npm"; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing the client matrix's packages:$$missing"; \
+	  apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends $$missing; \
+	fi
+
+$(NODE_MODULES): tests/clients/node/package.json tests/clients/node/package-lock.json | client-packages
+	cd tests/clients/node && npm ci --no-audit --no-fund
 
 lint: venv
 	$(BIN)/ruff check .
@@ -26,7 +48,7 @@ imports: venv
 	$(BIN)/lint-imports
 
 # pytest exits 5 when it collects no tests; that must fail, never pass as green.
-pytest: venv
+pytest: venv clients
 	$(BIN)/pytest -q; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing"; exit 1; fi; exit $$rc
 
