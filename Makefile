@@ -81,6 +81,7 @@ bench: venv
 	$(BIN)/python -m bench.learned --database data/imdb-sf0.01.duckdb
 	$(BIN)/python -m bench.learned_tpch --database data/learned-tpch-sf0.01.duckdb
 	$(BIN)/python -m bench.proxy
+	$(BIN)/python -m bench.duckdb_backend
 	$(BIN)/python -m bench.latency_workload
 	$(BIN)/python -m bench.cleaning_hospital
 	$(BIN)/python -m bench.cleaning
