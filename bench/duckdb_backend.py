@@ -113,6 +113,7 @@ def install(anchor: Anchor) -> Install:
         lines = [line.strip() for line in run.stderr.splitlines() if line.strip() and not line.startswith("WARNING:")]
         telling = ("No matching distribution", "failed to resolve", "not found", "error:")
         reason = next((line for key in telling for line in lines if key in line), lines[-1] if lines else "?")
+        reason = re.sub(r"\b[\w-]+(\.[\w-]+)*\.(com|org|io|net)\b", "<host>", reason)  # no host names in reports
         return Install(anchor.name, None, f"pip install {anchor.requirements[0]} failed: {reason}")
     stamp_file.write_text(wanted)
     return Install(anchor.name, python, "ok")
