@@ -36,28 +36,14 @@ from server.proxy.duck_auth import DuckAuth
 USER, PASSWORD = "matrix", "matrix-secret"
 
 # Why a DuckDB cell fails today: the feature of issue #15 it waits for (the first one it meets).
-PGJDBC = (
-    "#15: SET of PostgreSQL settings: pgjdbc's start-up extra_float_digits is refused, so no pgjdbc connection "
-    "opens (binary parameters/results past the 5th execution and DatabaseMetaData's catalog queries come next)"
-)
-ASYNCPG = "#15: binary result format (asyncpg asks for binary results on every fetch)"
-SQLALCHEMY = "#15: version() and the catalog queries SQLAlchemy's dialect runs at connect (select pg_catalog.version())"
-CURSORS = "#15: DECLARE/FETCH cursors"
 DUCK_FAILS: dict[tuple[str, str], str] = {
-    **{("pgjdbc", check): PGJDBC for check in checks_of("pgjdbc")},
-    **{("asyncpg", check): ASYNCPG for check in checks_of("asyncpg") if check not in ("copy_out", "prepared_join")},
-    ("asyncpg", "prepared_join"): "#15: type OIDs in ParameterDescription ($2 is described as text: a date is refused)",
     **{
-        (client, check): SQLALCHEMY
-        for client in ("sqlalchemy-psycopg", "sqlalchemy-psycopg2")
-        for check in checks_of(client)
+        ("sqlalchemy-psycopg", check): "#15: SAVEPOINT (SQLAlchemy's psycopg 3 dialect opens one at connect)"
+        for check in checks_of("sqlalchemy-psycopg")
     },
-    ("psycopg2", "cursor"): CURSORS,
-    ("psql", "metadata"): "#15: catalog emulation (psql's \\d orders: collation pg_catalog.default)",
     ("psql", "prepared_join"): (
         "#15: dialect translation (PREPARE with a type list); then EXECUTE returns no rows on this backend"
     ),
-    ("psql", "cursor"): CURSORS + " (psql's FETCH_COUNT)",
     ("pgbench", "init"): (
         "#15: dialect translation (pgbench -i: DROP TABLE of four tables, WITH (fillfactor=100), COPY ... (freeze on))"
     ),
