@@ -1,0 +1,166 @@
+"""Fig. 2.23 of the thesis: Four Rooms reward curves of DQN with atomic actions (A) and with DDO options
+(H1u, H2u, H1s, H2s), options found from the supervisor ("supervised") or from the atomic agent's own
+greedy trajectories after `--exploration-episodes` ("exploration"). Means over trials with 95% CIs.
+
+    .venv/bin/python -m bench.sim_ddo                      # the reduced run in docs/results/sim-ddo.md
+    .venv/bin/python -m bench.sim_ddo --trials 15 --horizon 100 --atomic-episodes 5000 \\
+        --option-episodes 5000 --exploration-episodes 2000  # the thesis' scale (hours of CPU)
+
+The goal: H2u's reward after 1000 episodes >= A's after 5000, and the ratio of episodes A needs to
+H2u's to reach A's final reward.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+from scipy import stats
+
+from bench.results import RESULTS, save_figure, stamp
+from sim.options.ddo import DDOConfig
+from sim.options.experiment import OPTION_METHODS, TrialConfig, run_trial
+
+METHODS = ("A", *OPTION_METHODS)
+SETTINGS = ("supervised", "exploration")
+
+
+def _trial(args: tuple[int, TrialConfig]) -> dict[tuple[str, str], list[float]]:
+    from rl import configure_torch_threads
+
+    configure_torch_threads(1)
+    seed, cfg = args
+    started = time.time()
+    curves = run_trial(seed, cfg, progress=lambda m: print(f"  trial {seed}: {m} ({time.time() - started:.0f} s)"))
+    return curves
+
+
+def blocks(returns: Sequence[float], block: int) -> np.ndarray:
+    """Mean reward per episode over consecutive blocks of `block` episodes."""
+    r = np.asarray(returns, dtype=float)
+    return r[: len(r) // block * block].reshape(-1, block).mean(axis=1)
+
+
+def mean_ci(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean over axis 0 and the half-width of its 95% t-interval (0 for one trial)."""
+    mean = values.mean(axis=0)
+    if len(values) < 2:
+        return mean, np.zeros_like(mean)
+    return mean, stats.t.ppf(0.975, len(values) - 1) * values.std(axis=0, ddof=1) / np.sqrt(len(values))
+
+
+def trailing(curve: np.ndarray, width: int) -> np.ndarray:
+    """The mean of the last `width` blocks at each block (fewer at the start): one block is too noisy."""
+    sums = np.cumsum(np.concatenate([[0.0], curve]))
+    ends = np.arange(1, len(curve) + 1)
+    starts = np.maximum(ends - width, 0)
+    return (sums[ends] - sums[starts]) / (ends - starts)
+
+
+def episodes_to_reach(curve: np.ndarray, level: float, block: int) -> int | None:
+    """The first block end at which `curve` reaches `level`."""
+    hit = np.flatnonzero(curve >= level)
+    return int((hit[0] + 1) * block) if len(hit) else None
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--trials", type=int, default=3)
+    parser.add_argument("--horizon", type=int, default=50)
+    parser.add_argument("--atomic-episodes", type=int, default=2500)
+    parser.add_argument("--option-episodes", type=int, default=500)
+    parser.add_argument("--exploration-episodes", type=int, default=500)
+    parser.add_argument("--compare-at", type=int, default=500, help="H2u's episode count in the goal")
+    parser.add_argument("--block", type=int, default=50)
+    parser.add_argument("--window", type=int, default=250, help="episodes averaged into 'reward after N episodes'")
+    parser.add_argument("--ddo-iterations", type=int, default=8)
+    parser.add_argument("--ddo-gradient-steps", type=int, default=20)
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args(argv)
+    cfg = TrialConfig(
+        horizon=args.horizon, atomic_episodes=args.atomic_episodes, option_episodes=args.option_episodes,
+        exploration_episodes=args.exploration_episodes,
+        ddo=replace(DDOConfig(), iterations=args.ddo_iterations, gradient_steps=args.ddo_gradient_steps),
+    )  # fmt: skip
+    started = time.time()
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        trials = list(pool.map(_trial, [(seed, cfg) for seed in range(args.trials)]))
+    wall = time.time() - started
+    curves = {key: np.array([blocks(t[key], args.block) for t in trials]) for key in trials[0]}
+    write(curves, cfg, args, wall, argv)
+
+
+def write(curves: dict[tuple[str, str], np.ndarray], cfg: TrialConfig, args: argparse.Namespace,
+          wall: float, argv: Sequence[str] | None) -> None:  # fmt: skip
+    import matplotlib.pyplot as plt
+
+    out, block = args.out, args.block
+    with (out / "sim-ddo.csv").open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["setting", "method", "trial", "episodes", "mean_reward_per_episode"])
+        for (setting, method), values in curves.items():
+            for trial, row in enumerate(values):
+                writer.writerows([setting, method, trial, (i + 1) * block, f"{v:.4f}"] for i, v in enumerate(row))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
+    width = max(1, args.window // block)
+    smooth = {key: np.array([trailing(row, width) for row in values]) for key, values in curves.items()}
+    a_final = float(mean_ci(smooth["supervised", "A"])[0][-1])
+    table = Table("setting", "method", "episodes", "final reward (95% CI)", f"at {args.compare_at}",
+                  "episodes to A's final", "A's episodes / those")  # fmt: skip
+    rows = []
+    for ax, setting in zip(axes, SETTINGS, strict=True):
+        for method in METHODS:
+            mean, ci = mean_ci(curves[setting, method])
+            x = (np.arange(len(mean)) + 1) * block
+            ax.plot(x, mean, label=method)
+            ax.fill_between(x, mean - ci, mean + ci, alpha=0.2)
+            smoothed, smoothed_ci = mean_ci(smooth[setting, method])
+            reach = episodes_to_reach(smoothed, a_final, block)
+            at = smoothed[min(args.compare_at // block, len(mean)) - 1]
+            ratio = f"{cfg.atomic_episodes / reach:.1f}x" if reach and method != "A" else "-"
+            final = f"{smoothed[-1]:.3f} +- {smoothed_ci[-1]:.3f}"
+            rows.append((setting, method, len(mean) * block, final, f"{at:.3f}",
+                         str(reach) if reach else f"not within {len(mean) * block}", ratio))  # fmt: skip
+            table.add_row(*map(str, rows[-1]))
+        ax.set_title(f"Four Rooms, {setting} options")
+        ax.set_xlabel("episodes")
+        ax.set_xscale("log")
+        ax.legend()
+    axes[0].set_ylabel(f"reward per {cfg.horizon}-step episode (block means of {block})")
+    save_figure(fig, out / "sim-ddo.png")
+    Console().print(table)
+    h2u_at = float(mean_ci(smooth["supervised", "H2u"])[0][args.compare_at // block - 1])
+    command = " ".join(["python -m bench.sim_ddo", *(argv or [])])
+    lines = [
+        "# DDO options in Four Rooms (thesis Fig. 2.23)", "",
+        f"Measured: {stamp()}; `{command}`; {args.trials} trials ({wall / 60:.0f} min wall, {args.jobs} processes).",
+        "", "![curves](sim-ddo.png)", "",
+        f"Episodes of {cfg.horizon} steps; DQN with epsilon {cfg.dqn.epsilon}, gamma {cfg.dqn.gamma}, an MLP "
+        f"{cfg.dqn.hidden} over one-hot agent and apple cells; A trained {cfg.atomic_episodes} episodes, each "
+        f"option variant {cfg.option_episodes}. DDO: {cfg.demonstrations} demonstrations of "
+        f"{cfg.demonstration_length} steps, 4 options per level, {cfg.ddo.iterations} E-steps of "
+        f"{cfg.ddo.gradient_steps} Adam steps. Exploration setting: options from {cfg.demonstrations} greedy "
+        f"trajectories of A's policy after {cfg.exploration_episodes} episodes; its option curves start from "
+        "scratch after discovery (the atomic episodes spent first are not on their x-axis).", "",
+        "| setting | method | episodes | final reward (95% CI) | at " + str(args.compare_at)
+        + " | episodes to reach A's final | A's episodes / those |", "|---|---|---|---|---|---|---|",
+        *("| " + " | ".join(map(str, r)) + " |" for r in rows), "",
+        f"**Goal** (reduced here: H2u after {args.compare_at} episodes against A after {cfg.atomic_episodes}): "
+        f"H2u {h2u_at:.3f} vs A {a_final:.3f}: " + ("met." if h2u_at >= a_final else "not met.")
+        + f" Rewards are means over the last {width * block} episodes at each point (the curves plot "
+        f"{block}-episode blocks), across trials; CIs are 95% t-intervals over trials.", "",
+    ]  # fmt: skip
+    (out / "sim-ddo.md").write_text("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,97 @@
+"""One trial of the thesis' Fig. 2.23 experiment: DQN with atomic actions (A) against DQN whose actions
+are augmented by DDO options (H1u, H2u: one or two levels, uniform meta-control; H1s, H2s: MLP
+meta-control), with options discovered from the supervisor's demonstrations ("supervised") or from a
+partially trained atomic agent's greedy trajectories ("exploration").
+
+A one-level variant is the first level of the two-level fit with the same meta-control (DDO fits the
+levels bottom-up, so that level is exactly what a one-level fit would give), which halves the fitting.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+
+from sim.options.ddo import DDOConfig, Hierarchy, MetaControl, fit_hierarchy
+from sim.options.dqn_options import OptionsDQNConfig, greedy_demonstrations, learn
+from sim.options.fourrooms import FourRoomsEnv, Supervisor, coordinate_features, demonstrate, one_hot_features
+from sim.options.hierarchy import OptionsWrapper
+
+Setting = Literal["supervised", "exploration"]
+OPTION_METHODS = ("H1u", "H2u", "H1s", "H2s")
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    horizon: int = 100  # steps per DQN episode
+    atomic_episodes: int = 5000
+    option_episodes: int = 5000
+    demonstrations: int = 50
+    demonstration_length: int = 1000
+    exploration_episodes: int = 2000  # atomic training before the exploration setting's discovery
+    ddo: DDOConfig = field(default_factory=DDOConfig)
+    dqn: OptionsDQNConfig = field(default_factory=OptionsDQNConfig)
+    max_option_duration: int = 50
+
+
+def _features(observations: np.ndarray) -> np.ndarray:
+    n, T = observations.shape[:2]
+    return np.stack([coordinate_features(o) for o in observations.reshape(n * T, -1)]).reshape(n, T, -1)
+
+
+def discover(observations: np.ndarray, actions: np.ndarray, cfg: TrialConfig, seed: int) -> dict[str, Hierarchy]:
+    """The four option sets from one data set: {H1u, H2u, H1s, H2s}."""
+    x = _features(observations)
+    found: dict[str, Hierarchy] = {}
+    metas: tuple[tuple[MetaControl, str], ...] = (("uniform", "u"), ("mlp", "s"))
+    for meta, tag in metas:
+        two = fit_hierarchy(x, actions, 4, 2, replace(cfg.ddo, meta=meta), seed=seed)
+        found[f"H2{tag}"] = two
+        found[f"H1{tag}"] = Hierarchy(two.levels[:1])
+    return found
+
+
+def run_trial(
+    seed: int,
+    cfg: TrialConfig,
+    settings: tuple[Setting, ...] = ("supervised", "exploration"),
+    progress: Callable[[str], None] | None = None,
+) -> dict[tuple[str, str], list[float]]:
+    """Per-episode rewards of every (setting, method) in one seeded trial. A is trained once: its
+    snapshot after `exploration_episodes` is the partially trained agent of the exploration setting,
+    and its curve is reported under both settings."""
+    say = progress or (lambda _m: None)
+    say("A")
+    atomic = learn(
+        FourRoomsEnv(cfg.horizon), one_hot_features, replace(cfg.dqn, episodes=cfg.atomic_episodes), seed,
+        snapshot_at=cfg.exploration_episodes if "exploration" in settings else None,
+    )  # fmt: skip
+    curves: dict[tuple[str, str], list[float]] = {}
+    for setting in settings:
+        curves[setting, "A"] = atomic.returns
+        say(f"{setting}: data")
+        if setting == "supervised":
+            data = demonstrate(Supervisor.solve(), cfg.demonstrations, cfg.demonstration_length, seed=seed * 1000)
+            observations, actions = data.observations, data.actions
+        else:
+            if atomic.snapshot is None:
+                raise ValueError("the exploration setting needs exploration_episodes < atomic_episodes")
+            observations, actions = greedy_demonstrations(
+                FourRoomsEnv(cfg.demonstration_length), atomic.snapshot, one_hot_features,
+                cfg.demonstrations, cfg.demonstration_length, seed * 1000,
+            )  # fmt: skip
+        say(f"{setting}: DDO")
+        hierarchies = discover(observations, actions, cfg, seed)
+        for method in OPTION_METHODS:
+            say(f"{setting}: {method}")
+            env = OptionsWrapper(
+                FourRoomsEnv(cfg.horizon), hierarchies[method], coordinate_features, cfg.dqn.gamma,
+                cfg.max_option_duration, seed,
+            )  # fmt: skip
+            curves[setting, method] = learn(
+                env, one_hot_features, replace(cfg.dqn, episodes=cfg.option_episodes), seed
+            ).returns
+    return curves
