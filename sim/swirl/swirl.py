@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, Protocol
 
 import gymnasium as gym
@@ -144,10 +145,19 @@ class Grid:
     def size(self) -> int:
         return int(np.prod(self.bins))
 
+    @cached_property
+    def _axes(self) -> list[tuple[float, float, int]]:
+        return [
+            (float(lo), float(n) / float(hi - lo), n) for lo, hi, n in zip(self.low, self.high, self.bins, strict=True)
+        ]
+
     def index(self, state: np.ndarray) -> int:
-        frac = (np.asarray(state, dtype=float) - self.low) / (self.high - self.low)
-        cell = np.clip((frac * np.array(self.bins)).astype(int), 0, np.array(self.bins) - 1)
-        return int(np.ravel_multi_index(tuple(cell), self.bins))
+        """The row-major cell index (as np.ravel_multi_index), in plain Python: it runs twice per step."""
+        flat = 0
+        for value, (lo, per_unit, n) in zip(state.tolist(), self._axes, strict=True):
+            cell = int((value - lo) * per_unit)
+            flat = flat * n + (0 if cell < 0 else n - 1 if cell >= n else cell)
+        return flat
 
 
 @dataclass(frozen=True)
@@ -173,7 +183,10 @@ class QLearner:
         self.table = np.zeros((self.grid.size, self.n_segments + 1, self.n_actions))
 
     def greedy(self, state: np.ndarray, k: int) -> int:
-        return int(np.argmax(self.table[self.grid.index(state), k]))
+        return self.greedy_in(self.grid.index(state), k)
+
+    def greedy_in(self, cell: int, k: int) -> int:
+        return int(np.argmax(self.table[cell, k]))
 
 
 @dataclass(frozen=True)
@@ -196,13 +209,14 @@ def rollout(
     environment's reward with a single segment (the sparse baseline)."""
     cfg = learner.config
     state, _ = env.reset(seed=seed)
+    cell = learner.grid.index(state)
     k, env_return, steps = 0, 0.0, 0
     for steps in range(1, cfg.max_steps + 1):  # noqa: B007 (steps is reported)
         if learn and rng.random() < cfg.epsilon:
             explore_cloned = cloned is not None and rng.random() < cfg.clone_share
             action = cloned.act(k, state) if explore_cloned and cloned else int(rng.integers(learner.n_actions))
         else:
-            action = learner.greedy(state, k)
+            action = learner.greedy_in(cell, k)
         next_state, env_reward, terminated, truncated, _ = env.step(action)
         env_return += float(env_reward)
         if reward is None:
@@ -211,11 +225,11 @@ def rollout(
         else:
             r, k_next = reward.step(k, next_state)
             finished = terminated or k_next == reward.n_segments
+        next_cell = learner.grid.index(next_state)
         if learn:
-            cell, next_cell = learner.grid.index(state), learner.grid.index(next_state)
             target = r if finished else r + cfg.gamma * learner.table[next_cell, k_next].max()
             learner.table[cell, k, action] += cfg.alpha * (target - learner.table[cell, k, action])
-        state, k = next_state, k_next
+        state, cell, k = next_state, next_cell, k_next
         if finished or truncated:
             break
     return Rollout(env_return, k, steps)
