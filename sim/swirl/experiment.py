@@ -60,27 +60,37 @@ TASKS = {task.name: task for task in (PARKING, ACROBOT)}
 
 
 @dataclass(frozen=True)
+class Score:
+    success: float  # the share of starts that reached the goal
+    steps: float  # mean episode length, max_steps for a failure: acrobot's Gymnasium return is minus this
+
+
+@dataclass(frozen=True)
 class Curve:
     rollouts: list[int]
     success: list[float]
+    steps: list[float]
 
 
 def evaluate(task: Task, act: Callable[[np.ndarray, int], int], episodes: int, seed: int,
-             reward: SequentialReward | None = None) -> float:  # fmt: skip
-    """Success rate of a policy act(state, segment) from `episodes` fresh starts."""
+             reward: SequentialReward | None = None) -> Score:  # fmt: skip
+    """A policy act(state, segment) from `episodes` fresh starts."""
     env = task.make_env()
-    wins = 0.0
+    wins, lengths = 0.0, []
     for i in range(episodes):
         state, _ = env.reset(seed=seed + i)
-        k = 0
-        for _ in range(task.max_steps):
+        k, won, steps = 0, False, task.max_steps
+        for step in range(1, task.max_steps + 1):
             state, r, terminated, truncated, _ = env.step(np.int64(act(state, k)))
             if reward is not None and k < reward.n_segments:
                 k = reward.step(k, state)[1]
             if terminated or truncated:
-                wins += float(float(r) > 0)
+                won = float(r) > 0
+                steps = step if won else task.max_steps
                 break
-    return wins / episodes
+        wins += float(won)
+        lengths.append(steps)
+    return Score(wins / episodes, float(np.mean(lengths)))
 
 
 def swirl_model(task: Task, demos: list[Demonstration], tsc: TSCConfig) -> tuple[SequentialReward, ClonedPolicy]:
@@ -101,16 +111,16 @@ def q_curve(task: Task, reward: SequentialReward | None, cloned: ClonedPolicy | 
     segments = 1 if reward is None else reward.n_segments
     learner = QLearner(task.grid, segments, task.n_actions, QLearningConfig(max_steps=task.max_steps))
     rng = np.random.default_rng(seed)
-    xs, ys = [], []
+    xs, scores = [], []
     for episode in range(1, rollouts + 1):
         rollout(env, learner, reward, rng, seed=seed * 1_000_003 + episode, cloned=cloned)
         if episode % eval_every == 0:
             xs.append(episode)
-            ys.append(evaluate(task, lambda s, k: learner.greedy(s, k), eval_episodes, 10_000 + seed * 997, reward))
-    return Curve(xs, ys)
+            scores.append(evaluate(task, learner.greedy, eval_episodes, 10_000 + seed * 997, reward))
+    return Curve(xs, [s.success for s in scores], [s.steps for s in scores])
 
 
-def bc_success(task: Task, demos: list[Demonstration], eval_episodes: int, seed: int) -> float:
+def bc_score(task: Task, demos: list[Demonstration], eval_episodes: int, seed: int) -> Score:
     """Behavioural cloning of all the demonstrations with the task's SVM, one policy for the whole task."""
     policy = clone_segments([d.states for d in demos], [d.actions for d in demos], [[] for _ in demos], task.classifier)
     return evaluate(task, lambda s, _k: policy.act(0, s), eval_episodes, 10_000 + seed * 997)
