@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import typer
 
-from server.commands import bench, clean, learn, proxy, query, serve, user_workloads, workload
+from server.commands import bench, clean, learn, proxy, query, serve, sim_options, user_workloads, workload
 
 app = typer.Typer(
     help="rlqopt: a learned join-order optimizer and AlphaClean data cleaning for PostgreSQL and DuckDB.",
@@ -29,6 +29,7 @@ workload.app.command("show")(user_workloads.show_workload)
 workload.app.command("delete")(user_workloads.delete_workload)
 app.add_typer(workload.app, name="workload")
 app.add_typer(bench.app, name="bench")
+app.add_typer(sim_options.app, name="sim")
 
 
 if __name__ == "__main__":
