@@ -1,7 +1,6 @@
-"""Companion simulations on the shared DQN core in `rl/` (DESIGN.md §1.3).
+"""Companion simulations on the shared DQN core in `rl/` (DESIGN.md §1.3), as Gymnasium environments.
 
-This package will hold the cloth-tensioning environment (a mass-spring sheet cut along a contour while a
-tensioning arm moves a pinch point, with its analytic prior and baselines) and the robot options work
-(DDO options augmenting DQN, TSC + SWIRL), each as Gymnasium-style environments. No issue has asked for
-them yet, so nothing lives here.
+`sim.options`: options from demonstrations (thesis ch. 2): Four Rooms, Deep Discovery of Options, DQN whose
+actions are augmented by the options. `sim.swirl`: sub-task rewards from demonstrations (ch. 3): Transition
+State Clustering, SWIRL, parallel parking and acrobot. docs/sim-options.md describes both.
 """
