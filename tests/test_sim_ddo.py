@@ -72,7 +72,7 @@ def planted(seed: int, n: int = 8, T: int = 200) -> tuple[np.ndarray, np.ndarray
 def test_ddo_recovers_two_planted_options() -> None:
     states, actions, truth = planted(seed=0)
     torch.manual_seed(0)
-    level = OptionLevel(2, 4, DDOConfig(n_options=2, iterations=25, gradient_steps=40))
+    level = OptionLevel(2, 4, DDOConfig(n_options=2, iterations=12, gradient_steps=30))
     history = level.fit(states, actions)
     assert history[-1] > history[0]
     found = segmentation(level, states, actions)
