@@ -137,6 +137,7 @@ def write(by_task: dict[str, list[dict]], plans: dict[str, dict], segmentation: 
                 [name, label, n, int(r), trial, s] for trial, v in enumerate(values) for r, s in zip(x, v, strict=True)
             ]
         ax.axhline(float(np.mean([t["bc"][n] for t in trials])), ls="--", color="gray", label=f"BC ({n} demos)")
+        ax.set_ylim(-0.05, 1.05)  # a 2-trial t-interval runs far outside the rate's range
         ax.set_title(f"{name}: success against rollouts")
         ax.set_xlabel("rollouts")
         ax.set_ylabel("success rate")
