@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from rich.console import Console
@@ -27,7 +28,7 @@ from scipy import stats
 
 from bench.results import RESULTS, save_figure, stamp
 from sim.options.ddo import DDOConfig
-from sim.options.experiment import OPTION_METHODS, TrialConfig, run_trial
+from sim.options.experiment import OPTION_METHODS, TrialConfig, discover, run_trial
 
 METHODS = ("A", *OPTION_METHODS)
 SETTINGS = ("supervised", "exploration")
@@ -71,6 +72,45 @@ def episodes_to_reach(curve: np.ndarray, level: float, block: int) -> int | None
     return int((hit[0] + 1) * block) if len(hit) else None
 
 
+def draw_options(cfg: TrialConfig, path: Path, seed: int = 0, starts: int = 6) -> None:
+    """Fig. 2.22: where each first-level option discovered from the supervisor goes, from a few starts.
+
+    Each option runs alone (its control policy until its termination fires) without slips, from the same
+    start cells, so the paths show what the option does rather than the noise."""
+    import gymnasium as gym
+    import matplotlib.pyplot as plt
+
+    from sim.options import fourrooms as fr
+    from sim.options.hierarchy import OptionsWrapper
+
+    class Trace(gym.Wrapper[Any, Any, Any, Any]):
+        def step(self, action: Any) -> Any:
+            out = self.env.step(action)
+            cells.append((int(out[0][0]), int(out[0][1])))
+            return out
+
+    data = fr.demonstrate(fr.Supervisor.solve(), cfg.demonstrations, cfg.demonstration_length, seed=seed * 1000)
+    hierarchy = discover(data.observations, data.actions, cfg, seed)["H1u"]
+    k = hierarchy.levels[0].n_options
+    env = OptionsWrapper(Trace(fr.FourRoomsEnv(cfg.max_option_duration, slip=0.0)), hierarchy,
+                         fr.coordinate_features, cfg.dqn.gamma, cfg.max_option_duration, seed)  # fmt: skip
+    chosen = np.random.default_rng(seed).choice(len(fr.CELLS), starts, replace=False)
+    fig, axes = plt.subplots(1, k, figsize=(4 * k, 3.4))
+    for option, ax in enumerate(axes):
+        ax.imshow(~fr.FREE, cmap="Greys", origin="upper")
+        for i in chosen:
+            cells = [fr.CELLS[int(i)]]
+            env.reset(seed=seed, options={"agent": cells[0]})
+            env.step(env.n_atomic + option)
+            ys, xs = zip(*cells, strict=True)
+            ax.plot(xs, ys, marker=".", ms=3)
+            ax.plot(xs[0], ys[0], "ko", ms=4)
+        ax.set_title(f"option {option}")
+        ax.set_xticks([])
+        ax.set_yticks([])
+    save_figure(fig, path)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--trials", type=int, default=3)
@@ -85,18 +125,23 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--ddo-gradient-steps", type=int, default=20)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--options-figure-only", action="store_true", help="only Fig. 2.22: sim-ddo-options.png")
     args = parser.parse_args(argv)
     cfg = TrialConfig(
         horizon=args.horizon, atomic_episodes=args.atomic_episodes, option_episodes=args.option_episodes,
         exploration_episodes=args.exploration_episodes,
         ddo=replace(DDOConfig(), iterations=args.ddo_iterations, gradient_steps=args.ddo_gradient_steps),
     )  # fmt: skip
+    if args.options_figure_only:
+        draw_options(cfg, args.out / "sim-ddo-options.png")
+        return
     started = time.time()
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         trials = list(pool.map(_trial, [(seed, cfg) for seed in range(args.trials)]))
     wall = time.time() - started
     curves = {key: np.array([blocks(t[key], args.block) for t in trials]) for key in trials[0]}
     write(curves, cfg, args, wall, argv)
+    draw_options(cfg, args.out / "sim-ddo-options.png")
 
 
 def write(curves: dict[tuple[str, str], np.ndarray], cfg: TrialConfig, args: argparse.Namespace,

@@ -69,8 +69,8 @@ def transition_matrix() -> np.ndarray:
 class FourRoomsEnv(gym.Env[np.ndarray, np.int64]):
     """An apple-collecting episode of `horizon` steps; it never ends early, the apple just respawns."""
 
-    def __init__(self, horizon: int = 1000) -> None:
-        self.horizon = horizon
+    def __init__(self, horizon: int = 1000, slip: float = SLIP) -> None:
+        self.horizon, self.slip = horizon, slip
         self.observation_space = gym.spaces.Box(0, max(ROWS, COLS) - 1, shape=(4,), dtype=np.int64)
         self.action_space = gym.spaces.Discrete(4)
         self.agent: tuple[int, int] = CELLS[0]
@@ -87,14 +87,15 @@ class FourRoomsEnv(gym.Env[np.ndarray, np.int64]):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
-        self.agent = CELLS[int(self.np_random.integers(len(CELLS)))]
+        start = (options or {}).get("agent")  # a chosen start cell, else a random one
+        self.agent = tuple(start) if start is not None else CELLS[int(self.np_random.integers(len(CELLS)))]
         self.apple = self._spawn_apple()
         self.steps = 0
         return self._obs(), {}
 
     def step(self, action: np.int64 | int) -> tuple[np.ndarray, float, bool, bool, dict]:
         move = int(action)
-        if self.np_random.random() < SLIP:
+        if self.np_random.random() < self.slip:
             move = int(self.np_random.integers(4))
         self.agent = moved(self.agent, move)
         reward = 0.0
