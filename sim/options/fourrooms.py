@@ -13,6 +13,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 ROWS, COLS = 11, 15
 WALL_ROW, WALL_COL = 5, 7
@@ -128,19 +129,19 @@ class Supervisor:
 
     @classmethod
     def solve(cls, gamma: float = 0.95, sweeps: int = 200) -> Supervisor:
+        """Value iteration for every apple cell at once: V[i, g] is the value of cell i with the apple at g."""
         P = transition_matrix()
         n = len(CELLS)
-        policy = np.zeros((n, n), dtype=np.int64)
-        for goal in range(n):
-            reward = P[:, :, goal]  # the expected pay of a move is the chance it lands on the apple
-            V = np.zeros(n)
-            continuing = V.copy()
+        # the expected pay of a move toward apple g is the chance it lands on g: P[a, i, g] itself
+        V = np.zeros((n, n))
+        Q = P.copy()
+        with threadpool_limits(1, user_api="blas"):  # 144 x 144 products: BLAS threads only contend
             for _ in range(sweeps):
                 continuing = V.copy()
-                continuing[goal] = 0.0  # taking the apple ends this sub-problem
-                V = (reward + gamma * P @ continuing).max(axis=0)
-            policy[goal] = (reward + gamma * P @ continuing).argmax(axis=0)
-        return cls(policy)
+                np.fill_diagonal(continuing, 0.0)  # taking the apple ends that sub-problem
+                Q = P + gamma * P @ continuing
+                V = Q.max(axis=0)
+        return cls(np.ascontiguousarray(Q.argmax(axis=0).T))
 
     def act(self, obs: np.ndarray) -> int:
         agent, apple = CELL_INDEX[(int(obs[0]), int(obs[1]))], CELL_INDEX[(int(obs[2]), int(obs[3]))]
