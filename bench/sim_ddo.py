@@ -27,8 +27,8 @@ from rich.table import Table
 from scipy import stats
 
 from bench.results import RESULTS, save_figure, stamp
-from sim.options.ddo import DDOConfig
-from sim.options.experiment import OPTION_METHODS, TrialConfig, discover, run_trial
+from sim.options.ddo import DDOConfig, fit_hierarchy
+from sim.options.experiment import OPTION_METHODS, TrialConfig, run_trial
 
 METHODS = ("A", *OPTION_METHODS)
 SETTINGS = ("supervised", "exploration")
@@ -90,7 +90,9 @@ def draw_options(cfg: TrialConfig, path: Path, seed: int = 0, starts: int = 6) -
             return out
 
     data = fr.demonstrate(fr.Supervisor.solve(), cfg.demonstrations, cfg.demonstration_length, seed=seed * 1000)
-    hierarchy = discover(data.observations, data.actions, cfg, seed)["H1u"]
+    x = np.stack([fr.coordinate_features(o) for o in data.observations.reshape(-1, 4)])
+    x = x.reshape(*data.actions.shape, -1)
+    hierarchy = fit_hierarchy(x, data.actions, 4, 1, cfg.ddo, seed=seed)  # H1u: H2u's first level, alone
     k = hierarchy.levels[0].n_options
     env = OptionsWrapper(Trace(fr.FourRoomsEnv(cfg.max_option_duration, slip=0.0)), hierarchy,
                          fr.coordinate_features, cfg.dqn.gamma, cfg.max_option_duration, seed)  # fmt: skip
