@@ -1,7 +1,11 @@
 """AlphaClean as a user runs it, on data it was not built on, beside Baran: cell-level P/R/F1, time, peak RSS.
 
-Every rlqopt run is the real command, ``rlqopt clean RULES --csv DIRTY --text``, in its own process, given
-only the FD rules (no labels, no patterns); its peak RSS is that process's. The cases:
+Every rlqopt run is the real command, ``rlqopt clean SPEC --csv DIRTY --text [--labels FILE]``, in its own
+process (this checkout's code, ``python -m server.cli``); its peak RSS is that process's. SPEC names the FD
+rules and turns on what is learned from the data alone: ``fd_file: RULES``, ``formats: true`` (learned
+formats) and ``value_model: true`` (`cleaning.valuemodel`); no patterns are written. With ``--labels N`` each
+case runs once more with N labelled tuples drawn from the clean table (seeded), as ``rlqopt (N labels)``. The
+cases:
 
 * ``hospital`` and ``adult`` (``--shared-dir``/datasets): their dirty file and published FD rules;
 * generated: clean tables made dirty by `bench.error_injection` under each error mix of ``MIXES`` (5% of
@@ -44,7 +48,7 @@ from cleaning.evaluation import repair_scores
 
 console = Console()
 BARAN_PINS = ("raha==1.26", "pandas==2.1.4", "numpy==1.26.4", "scikit-learn==1.3.2", "scipy==1.11.4")
-RLQOPT = Path(sys.executable).with_name("rlqopt")
+REPO = Path(__file__).resolve().parents[1]
 
 
 @dataclass(frozen=True)
@@ -82,7 +86,7 @@ def _run(cmd: Sequence[str], timeout_s: float) -> Run:
     """Wall seconds, the process's peak RSS in MB, and a status: one process per run, so its RSS is its own."""
     with tempfile.TemporaryFile() as stderr:  # a pipe read only at the end would block a chatty child
         started = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr)
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr, cwd=REPO)
         deadline = started + timeout_s
         while True:
             pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
@@ -139,12 +143,33 @@ def _scores(case: Case, system: str, repaired: pd.DataFrame | None, run: Run) ->
     return out
 
 
-def run_rlqopt(case: Case, work: Path, timeout_s: float) -> list[Row]:
-    out = work / f"{case.name.replace('/', '-')}.rlqopt.csv"
-    cmd = [str(RLQOPT), "clean", str(case.rules), "--csv", str(case.dirty), "--out", str(out), "--text"]
+def _spec(case: Case, work: Path) -> Path:
+    """The spec the bench runs: the case's FD rules, and the learned formats and value model."""
+    path = work / f"{case.name.replace('/', '-')}.spec.json"
+    path.write_text(json.dumps({"fd_file": str(case.rules.resolve()), "formats": True, "value_model": True}))
+    return path
+
+
+def write_labels(case: Case, n: int, seed: int, path: Path) -> Path:
+    """`n` tuples of the clean table, drawn with `seed`, as a labels file (``row`` and every column)."""
+    clean = _read(case.clean)
+    rows = np.sort(np.random.default_rng(seed).choice(len(clean), size=min(n, len(clean)), replace=False))
+    labelled = clean.iloc[rows].copy()
+    labelled.insert(0, "row", rows)
+    labelled.to_csv(path, index=False)
+    return path
+
+
+def run_rlqopt(case: Case, work: Path, timeout_s: float, labels: int = 0, seed: int = 0) -> list[Row]:
+    stem = work / f"{case.name.replace('/', '-')}.rlqopt{labels}"
+    out = Path(f"{stem}.csv")
+    cmd = [sys.executable, "-m", "server.cli", "clean", str(_spec(case, work).resolve()), "--csv",
+           str(case.dirty.resolve()), "--out", str(out.resolve()), "--text"]  # fmt: skip
+    if labels:
+        cmd += ["--labels", str(write_labels(case, labels, seed, Path(f"{stem}.labels.csv")).resolve())]
     run = _run(cmd, timeout_s)
     repaired = _read(out) if run.status == "ok" and out.is_file() else None
-    return _scores(case, "rlqopt", repaired, run)
+    return _scores(case, f"rlqopt ({labels} labels)" if labels else "rlqopt", repaired, run)
 
 
 def baran_python(venv: Path) -> Path:
@@ -256,8 +281,9 @@ def write_report(rows: list[Row], args: argparse.Namespace) -> None:
     overall = [r for r in rows if r.scope == "all"]
     lines = ["# Cleaning on data it was not built on", "",
              f"Measured: {stamp()}; `python -m bench.cleaning_benchmarks {' '.join(args.argv)}`.", "",
-             "Cell-level precision/recall/F1 against the clean table; rlqopt gets the FD rules only (0 labels), "
-             "Baran 20 labelled tuples. Time and peak RSS per run (its own process).", "",
+             "Cell-level precision/recall/F1 against the clean table. rlqopt gets the FD rules and learns formats "
+             "and a value model from the table (0 labels, or the labelled tuples named); Baran 20 labelled tuples. "
+             "Time and peak RSS per run (its own process).", "",
              "| case | system | rows × cols | P | R | F1 | s | peak RSS MB | status |",
              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     lines += [f"| {r.case} | {r.system} | {r.rows} × {r.columns} | {r.precision:.2f} | {r.recall:.2f} | {r.f1:.2f} | "
@@ -302,6 +328,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--timeout", type=float, default=900.0, help="per run, seconds")
     parser.add_argument("--tables", default="", help="generated tables to use (default all), e.g. tpch-part,imdb-title")
     parser.add_argument("--mixes", default=",".join(MIXES), help="error mixes of the generated cases")
+    parser.add_argument("--labels", type=int, default=0, help="also run rlqopt with this many labelled tuples")
     parser.add_argument("--no-baran", action="store_true")
     parser.add_argument("--baran-cases", default="", help="cases Baran runs on (default all); it is slow")
     parser.add_argument("--baran-labels", type=int, default=20)
@@ -326,6 +353,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     table = Table("case", "system", "P", "R", "F1", "s", "RSS MB", "status")
     for case in cases:
         runs = run_rlqopt(case, work, args.timeout)
+        if args.labels:
+            runs += run_rlqopt(case, work, args.timeout, args.labels, args.seed)
         if python is not None and (not args.baran_cases or case.name in args.baran_cases.split(",")):
             runs += run_baran(case, work, python, args.baran_labels, args.baran_timeout)
         rows += runs

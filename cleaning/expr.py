@@ -403,3 +403,70 @@ def conjunction(pairs: tuple[tuple[str, Any], ...]) -> Cond:
     """The condition ``a1 = v1 AND a2 = v2 ...`` used by conditional assignment and deletion."""
     parts = tuple(Eq(a, v) for a, v in pairs)
     return parts[0] if len(parts) == 1 else And(parts)
+
+
+@dataclass(frozen=True, eq=False)
+class Screen:
+    """Many conditions evaluated together, fast: each is screened by its first equality (one `isin` per
+    column for all of them), and only those whose screen some row passes are evaluated, on those rows.
+    Repairs found on the table (one condition per misfit row) number in the hundreds, and the search
+    evaluates them at every step."""
+
+    conds: tuple[Cond, ...]
+
+    def __post_init__(self) -> None:
+        by_column: dict[str, dict[Any, list[int]]] = {}
+        rest: list[int] = []
+        for i, cond in enumerate(self.conds):
+            first = cond.parts[0] if isinstance(cond, And) and cond.parts else cond
+            if isinstance(first, Eq) and first.value is not None:
+                by_column.setdefault(first.column, {}).setdefault(first.value, []).append(i)
+            else:
+                rest.append(i)
+        object.__setattr__(self, "_by_column", by_column)
+        object.__setattr__(self, "_rest", rest)
+
+    def each(self, df: pd.DataFrame) -> dict[int, np.ndarray]:
+        """Per condition that some row of `df` meets, its row mask."""
+        out: dict[int, np.ndarray] = {}
+        by_column: dict[str, dict[Any, list[int]]] = self._by_column  # type: ignore[attr-defined]
+        cells: dict[str, np.ndarray] = {}
+        for column, by_value in by_column.items():
+            values = df[column]
+            for r in np.flatnonzero(_bool(values.isin(list(by_value)))):
+                for i in by_value.get(plain(values.iat[int(r)]), ()):
+                    if _holds(self.conds[i], df, int(r), cells):
+                        out.setdefault(i, np.zeros(len(df), dtype=bool))[r] = True
+        for i in self._rest:  # type: ignore[attr-defined]
+            mask = self.conds[i].evaluate(df)
+            if mask.any():
+                out[i] = mask
+        return out
+
+    def any(self, df: pd.DataFrame) -> np.ndarray:
+        out = np.zeros(len(df), dtype=bool)
+        for mask in self.each(df).values():
+            out |= mask
+        return out
+
+
+def _holds(cond: Cond, df: pd.DataFrame, row: int, cells: dict[str, np.ndarray]) -> bool:
+    """`cond` on one row: equalities and presence read the cell (`cells` caches the columns read), anything
+    else evaluates on the row."""
+
+    def cell(column: str) -> Any:
+        if column not in cells:
+            cells[column] = df[column].to_numpy(dtype=object)
+        return plain(cells[column][row])
+
+    for part in cond.parts if isinstance(cond, And) else (cond,):
+        if isinstance(part, Eq) and part.value is not None:
+            if cell(part.column) != part.value:
+                return False
+        elif isinstance(part, Present):
+            value = cell(part.column)
+            if value is None or (value == "" and df[part.column].dtype.kind not in "biufcmM"):
+                return False
+        elif not part.evaluate(df.iloc[row : row + 1])[0]:
+            return False
+    return True

@@ -38,6 +38,7 @@ class CleaningOutcome:
     search_seconds: float
     apply_seconds: float
     soft_rules: tuple[RuleConfidence, ...]  # the FDs the table does not support as written
+    calibration: tuple[str, ...] = ()  # what the labels set, one line each
 
 
 def read_table(conn: Connector, table: str) -> pd.DataFrame:
@@ -80,4 +81,5 @@ def clean_table(
         search_seconds,
         apply_seconds,
         bound.soft_rules,
+        bound.calibration,
     )

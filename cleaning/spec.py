@@ -14,26 +14,29 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, fields
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
 import pandas as pd
 import yaml
 
+from cleaning.calibrate import rule_verdict, value_thresholds
 from cleaning.confidence import RuleConfidence, rule_confidence
-from cleaning.determinants import LhsRepairs, lhs_repairs
+from cleaning.determinants import LhsRepairs, lhs_repairs, reliability
 from cleaning.errors import SpecError
 from cleaning.expr import Cond, conjunction
 from cleaning.formats import format_template
+from cleaning.labels import Labels, parse_labels
 from cleaning.profile import profile_column
 from cleaning.quality.base import QualityFunction
 from cleaning.quality.cells import Domain, NumericRange, Pattern, type_check
 from cleaning.quality.combine import Product, WeightedSum
 from cleaning.quality.denial import fd_of, parse_dc
 from cleaning.quality.edit import EditPenalty
-from cleaning.quality.fd import parse_fd
+from cleaning.quality.fd import FunctionalDependency, parse_fd
 from cleaning.quality.formats import FormatConformance
 from cleaning.quality.misplaced import Misplaced
 from cleaning.quality.model import ModelAccuracy
@@ -45,12 +48,15 @@ from cleaning.templates import (
     DefaultTemplate,
     DeleteRowTemplate,
     FindReplaceTemplate,
-    LhsRepairTemplate,
+    FoundRepairTemplate,
     MergeTemplate,
     RegexNormaliseTemplate,
+    RowWeights,
     Template,
+    group_truth,
 )
 from cleaning.transformations import ConditionalAssign
+from cleaning.valuemodel import ValueRepairs, chosen, suspects, value_repairs
 
 Kind = Literal["text", "int", "float", "other"]
 
@@ -142,6 +148,7 @@ class BoundSpec:
     config: SearchConfig
     constraints: QualityFunction
     rules: tuple[RuleConfidence, ...] = ()  # every FD's confidence on this table (`cleaning.confidence`)
+    calibration: tuple[str, ...] = ()  # what the labels set (`cleaning.calibrate`), one line each
 
     @property
     def soft_rules(self) -> tuple[RuleConfidence, ...]:
@@ -194,8 +201,21 @@ class LhsRepairSpec:
     weight: float = 1.0
 
     def learn(self, df: pd.DataFrame, constraints: list[ConstraintSpec]) -> list[LhsRepairs]:
-        fds = [fd for c in constraints if (fd := fd_of(c.quality)) is not None]
-        return lhs_repairs(df, fds, self.min_similarity, self.significance)
+        return lhs_repairs(df, _fds(constraints), self.min_similarity, self.significance)
+
+
+@dataclass(frozen=True)
+class ValueModelSpec:
+    """Repair rare values that the rest of their tuple identifies (`cleaning.valuemodel`): per column with
+    such cells, a `Misplaced`-style term of `weight` counting the rows still holding them, and their
+    repairs as a template. In an FD's block the search weighs them against the group's values."""
+
+    min_posterior: float = 0.99
+    min_similarity: float = 0.5
+    weight: float = 1.0
+
+    def learn(self, df: pd.DataFrame, weight: np.ndarray) -> list[ValueRepairs]:
+        return value_repairs(df, chosen(suspects(df, weight), self.min_posterior, self.min_similarity), weight)
 
 
 @dataclass(frozen=True)
@@ -212,25 +232,40 @@ class CleaningSpec:
     drop_below: float = 0.5
     formats: FormatsSpec | None = None
     lhs_repair: LhsRepairSpec | None = None
+    value_model: ValueModelSpec | None = None
+    labels: Labels | None = None
 
     def bind(self, df: pd.DataFrame) -> BoundSpec:
         """Check the spec against `df` and build the quality function and templates for it."""
         kinds = column_kinds(df)
         for c in self.constraints:
             _check_constraint(c, kinds)
+        if self.labels is not None:
+            calibrated, notes = self._calibrated(df)
+            return replace(calibrated.bind(df), calibration=notes)
         rules = [rule_confidence(c.where, c.quality, df, self.soft_below, self.drop_below) for c in self.constraints]
         kept = [(c, r) for c, r in zip(self.constraints, rules, strict=True) if r is None or not r.dropped]
         misplaced = self.lhs_repair.learn(df, [c for c, _ in kept]) if self.lhs_repair is not None else []
+        trust = reliability(df, _fds(c for c, _ in kept))  # each row's, for truth discovery
         templates = self.templates or ()
         if self.templates is None or self.derive_templates:
-            templates = _derived_templates(tuple(c for c, _ in kept), misplaced) + templates
+            rows = RowWeights(pd.Series(trust, index=df.index))
+            templates = _derived_templates(tuple(c for c, _ in kept), misplaced, rows, df) + templates
         for f in misplaced:
             where = f"lhs_repair.{','.join(f.lhs)}"
             conds = tuple(r.rule().cond for r in f.repairs)
             weight = self.lhs_repair.weight if self.lhs_repair is not None else 1.0
             misfit = Misplaced(f.lhs, conds, tuple(_both_groups(r, len(f.lhs)) for r in f.repairs))
             kept.append((ConstraintSpec(where, "misplaced", misfit, weight), None))
-            templates = (*templates, TemplateSpec(where, LhsRepairTemplate(f.lhs, f.repairs)))
+            templates = (*templates, TemplateSpec(where, FoundRepairTemplate(f.lhs, f.repairs)))
+        modelled = self.value_model.learn(df, trust) if self.value_model is not None else []
+        if modelled and self.value_model is not None:
+            repairs = tuple(r for v in modelled for r in v.repairs)
+            conds = tuple(r.rule().cond for r in repairs)
+            attrs = tuple(v.attr for v in modelled)
+            implausible = Misplaced(attrs, conds, (), "implausible", tuple(r.target for r in repairs))
+            kept.append((ConstraintSpec("value_model", "value_model", implausible, self.value_model.weight), None))
+            templates = (*templates, TemplateSpec("value_model", FoundRepairTemplate(attrs, repairs, "value_model")))
         if self.formats is not None:
             learned, learned_templates = self.formats.learn(df, kinds)
             kept += [(c, None) for c in learned]
@@ -258,6 +293,36 @@ class CleaningSpec:
                 quality = WeightedSum(((1.0, base), (self.edit_penalty, EditPenalty(df))))
         found = tuple(r for r in rules if r is not None)
         return BoundSpec(quality, tuple(t.template for t in templates), self.config, base, found)
+
+    def _calibrated(self, df: pd.DataFrame) -> tuple[CleaningSpec, tuple[str, ...]]:
+        """This spec with what the labels say (`cleaning.calibrate`): the rules whose repairs they find
+        mostly wrong left out, and the value model's thresholds (and whether it runs) set by them."""
+        assert self.labels is not None
+        cells = self.labels.cells(df)
+        fds = [(c, fd) for c in self.constraints if (fd := fd_of(c.quality)) is not None]
+        weight = reliability(df, [fd for _, fd in fds])
+        verdicts = [rule_verdict(c.where, fd, df, cells, weight) for c, fd in fds]
+        dropped = {v.where for v in verdicts if v.dropped}
+        notes = [v.message() for v in verdicts if v.right + v.wrong]
+        model = self.value_model or ValueModelSpec()
+        start = (model.min_posterior, model.min_similarity)
+        p, s, net = value_thresholds(suspects(df, weight), cells, start)
+        use = self.value_model is not None or net > 0
+        if use:
+            notes.append(f"labels: value model min_posterior {p:g}, min_similarity {s:g} ({net:+d} net right repairs)")
+        return (
+            replace(
+                self,
+                constraints=tuple(c for c in self.constraints if c.where not in dropped),
+                value_model=replace(model, min_posterior=p, min_similarity=s) if use else None,
+                labels=None,
+            ),
+            tuple(notes),
+        )
+
+
+def _fds(constraints: Iterable[ConstraintSpec]) -> list[FunctionalDependency]:
+    return [fd for c in constraints if (fd := fd_of(c.quality)) is not None]
 
 
 def _both_groups(repair: ConditionalAssign, width: int) -> tuple[Cond, Cond]:
@@ -307,17 +372,23 @@ def _check_template(t: TemplateSpec, kinds: Mapping[str, Kind]) -> None:
 
 
 def _derived_templates(
-    constraints: tuple[ConstraintSpec, ...], misplaced: Sequence[LhsRepairs] = ()
+    constraints: tuple[ConstraintSpec, ...],
+    misplaced: Sequence[LhsRepairs] = (),
+    rows: RowWeights | None = None,
+    frame: pd.DataFrame | None = None,
 ) -> tuple[TemplateSpec, ...]:
     """Templates implied by the constraints when the spec lists none: a repair for each kind of violation.
-    An FD's repair leaves alone the rows whose left-hand side is to be repaired instead (`misplaced`)."""
+    An FD's repair leaves alone the rows whose left-hand side is to be repaired instead (`misplaced`), and
+    proposes its group's values in the order of the rows' reliability-weighted votes (`rows`), only the
+    group's weighted majority over the table (`frame`) where the block holds it."""
     out: list[TemplateSpec] = []
     for c in constraints:
         q = c.quality
         fd = fd_of(q)
         if fd is not None:
             protect = tuple(r.rule().cond for m in misplaced if m.lhs == fd.lhs and fd.rhs in m.rhs for r in m.repairs)
-            out.append(TemplateSpec(c.where, ConditionalAssignTemplate(fd.rhs, fd.lhs, protect)))
+            truth = group_truth(frame, fd.lhs, fd.rhs, rows) if rows is not None and frame is not None else None
+            out.append(TemplateSpec(c.where, ConditionalAssignTemplate(fd.rhs, fd.lhs, protect, rows, truth)))
         elif isinstance(q, Domain):
             out.append(TemplateSpec(c.where, FindReplaceTemplate(q.attr)))
         elif isinstance(q, NumericRange | ZScoreOutlier | MADOutlier):
@@ -570,6 +641,25 @@ def _lhs_repair(raw: Any) -> LhsRepairSpec | None:
     return LhsRepairSpec(**values)
 
 
+def _value_model(raw: Any) -> ValueModelSpec | None:
+    """``value_model: true`` repairs rare values from their tuples (`cleaning.valuemodel`); a mapping tunes it."""
+    if isinstance(raw, bool):
+        return ValueModelSpec() if raw else None
+    raw = _mapping(raw, "value_model")
+    defaults = {f.name: getattr(ValueModelSpec, f.name) for f in fields(ValueModelSpec)}
+    values: dict[str, float] = {}
+    for key in raw:
+        if key not in defaults:
+            raise SpecError(f"value_model.{key}", f"unknown option (known: {', '.join(sorted(defaults))})")
+    for key, default in defaults.items():
+        value = _num(raw, key, "value_model", default)
+        if value is None or not (value > 0 if key == "weight" else 0 <= value <= 1):
+            what = "positive" if key == "weight" else "in [0, 1]"
+            raise SpecError(f"value_model.{key}", f"must be {what}, got {value!r}")
+        values[key] = value
+    return ValueModelSpec(**values)
+
+
 def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None) -> CleaningSpec:
     """Validate the structure of a spec dict (as loaded from YAML/JSON) and parse its constraints."""
     data = _mapping(data, "spec")
@@ -587,6 +677,8 @@ def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None) -> Clea
         "confidence",
         "formats",
         "lhs_repair",
+        "value_model",
+        "labels",
     }
     for key in data:
         if key not in known:
@@ -655,6 +747,8 @@ def parse_spec(data: Mapping[str, Any], *, base_dir: Path | None = None) -> Clea
         drop_below,
         formats,
         _lhs_repair(data.get("lhs_repair", False)),
+        _value_model(data.get("value_model", False)),
+        parse_labels(data["labels"], row_key) if "labels" in data else None,
     )
 
 

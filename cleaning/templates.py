@@ -16,12 +16,13 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
 
-from cleaning.expr import Cond, FullMatch, missing, plain
+from cleaning.expr import Cond, FullMatch, Screen, missing, plain
 from cleaning.quality.base import CellMask
 from cleaning.transformations import (
     Clip,
@@ -37,6 +38,45 @@ from cleaning.transformations import (
 
 ActiveDomain = Mapping[str, Sequence[Any]]
 """Each column's distinct values in the whole table, most frequent first: parameters a block alone lacks."""
+
+
+@dataclass(frozen=True, eq=False)
+class RowWeights:
+    """A weight per row of the table, by its index label (rows keep their labels through search)."""
+
+    weights: pd.Series
+
+    def votes(self, values: pd.Series) -> dict[Any, float]:
+        """Each present value's total weight among the rows of `values`."""
+        known = ~missing(values)
+        w = self.weights.reindex(values.index[known]).fillna(0.0).to_numpy()
+        out: dict[Any, float] = {}
+        for v, x in zip(values[known], w, strict=True):
+            out[plain(v)] = out.get(plain(v), 0.0) + float(x)
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class GroupTruth:
+    """Per left-hand-side key (a tuple of plain values), the right-hand values with the most weight."""
+
+    best: dict[tuple[Any, ...], frozenset[Any]]
+
+
+def group_truth(df: pd.DataFrame, lhs: Sequence[str], rhs: str, weights: RowWeights) -> GroupTruth:
+    """Each group's reliability-weighted majority (all the values tied for it) over `df`."""
+    known = ~missing(df[rhs])
+    for col in lhs:
+        known &= ~missing(df[col])
+    frame = df.loc[known, [*lhs, rhs]].copy()
+    frame["__w"] = weights.weights.reindex(frame.index).fillna(0.0).to_numpy()
+    votes = frame.groupby([*lhs, rhs], sort=False)["__w"].sum().reset_index()
+    top = votes.groupby(list(lhs), sort=False)["__w"].transform("max")
+    winners = votes[votes["__w"] >= top - 1e-12]
+    best: dict[tuple[Any, ...], set[Any]] = {}
+    for row in winners.itertuples(index=False, name=None):
+        best.setdefault(tuple(plain(v) for v in row[: len(lhs)]), set()).add(plain(row[len(lhs)]))
+    return GroupTruth({k: frozenset(v) for k, v in best.items()})
 
 
 def active_domain(df: pd.DataFrame, columns: Sequence[str], limit: int = 64) -> dict[str, list[Any]]:
@@ -100,11 +140,20 @@ class ConditionalAssignTemplate(Template):
 
     A row matching one of `protect` keeps its target: those are rows whose left-hand side is wrong
     (`cleaning.determinants`), and writing their group's value would spread the key's error to a correct
-    cell. A value that would change such a row is not proposed."""
+    cell. A value that would change such a row is not proposed.
+
+    Given row `reliability` (truth discovery), a group's values are proposed in the order of their
+    reliability-weighted votes: the search keeps the first of equally good programs, so where the count
+    leaves the group's truth open (a tie) the value held by the more reliable rows wins. Given the groups'
+    `truth` (their weighted majorities over the whole table as given), a group whose truth is among its
+    values in the block proposes only that: a block holds a fragment of a group (the rows another rule
+    linked), whose own majority may be a typo that the assignment would write over the whole group."""
 
     target: str
     when: tuple[str, ...]
     protect: tuple[Cond, ...] = ()
+    reliability: RowWeights | None = None
+    truth: GroupTruth | None = None
     name: str = "conditional_assign"
 
     def attributes(self) -> tuple[str, ...]:
@@ -131,7 +180,13 @@ class ConditionalAssignTemplate(Template):
             if len(values) < 2:
                 continue
             values = [v for v in values if kept <= {v}]
+            if self.reliability is not None:
+                votes = self.reliability.votes(group[self.target])
+                values.sort(key=lambda v: -votes.get(v, 0.0))  # stable: ties keep the frequency order
             key_values = key if isinstance(key, tuple) else (key,)
+            best = self.truth.best.get(tuple(plain(v) for v in key_values), ()) if self.truth else ()
+            if any(v in best for v in values):
+                values = [v for v in values if v in best]
             pairs = tuple((a, plain(v)) for a, v in zip(self.when, key_values, strict=True))
             out.extend(ConditionalAssign(pairs, self.target, v) for v in values)
         return out
@@ -254,9 +309,9 @@ class MergeTemplate(Template):
 
 
 @dataclass(frozen=True)
-class LhsRepairTemplate(Template):
-    """The left-hand-side repairs found on the table (`cleaning.determinants`), each proposed where it
-    touches a focus cell of its key column."""
+class FoundRepairTemplate(Template):
+    """Repairs found once on the table as given, each proposed where it touches a focus cell of its
+    column: the left-hand-side repairs (`cleaning.determinants`) and the value model's (`cleaning.valuemodel`)."""
 
     keys: tuple[str, ...]
     repairs: tuple[ConditionalAssign, ...]
@@ -265,11 +320,15 @@ class LhsRepairTemplate(Template):
     def attributes(self) -> tuple[str, ...]:
         return tuple(dict.fromkeys(a for r in self.repairs for a, _ in r.when))
 
+    @cached_property
+    def _screen(self) -> Screen:
+        return Screen(tuple(r.rule().cond for r in self.repairs))
+
     def candidates(self, df: pd.DataFrame, focus: CellMask, domain: ActiveDomain | None = None) -> list[Transformation]:
         rows = _focus_rows(df, focus, self.keys)
         if not rows.any():
             return []
-        return [r for r in self.repairs if (r.touched_rows(df) & rows).any()]
+        return [self.repairs[i] for i, touched in sorted(self._screen.each(df).items()) if (touched & rows).any()]
 
 
 @dataclass(frozen=True)

@@ -9,11 +9,12 @@ alone, so only the key's repair is proposed for it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import pandas as pd
 
-from cleaning.expr import Cond
+from cleaning.expr import Cond, Screen
 from cleaning.quality.base import CellMask, CountingQuality
 from connectors import quote_qualified
 from connectors.base import Dialect
@@ -27,6 +28,7 @@ class Misplaced(CountingQuality):
     conds: tuple[Cond, ...]
     groups: tuple[tuple[Cond, ...], ...] = ()  # per condition: the groups its rows are in and would join
     name: str = ""
+    blame: tuple[str, ...] = ()  # per condition, the one column it blames (default: every key)
 
     def __post_init__(self) -> None:
         if not self.name:
@@ -35,29 +37,33 @@ class Misplaced(CountingQuality):
     def attributes(self) -> tuple[str, ...]:
         return tuple(dict.fromkeys(c for cond in self.conds for c in sorted(cond.columns())))
 
+    @cached_property
+    def _screen(self) -> Screen:
+        return Screen(self.conds)
+
     def matching(self, df: pd.DataFrame) -> np.ndarray:
-        out = np.zeros(len(df), dtype=bool)
-        for cond in self.conds:
-            out |= cond.evaluate(df)
-        return out
+        return self._screen.any(df)
 
     def count(self, df: pd.DataFrame) -> float:
         return float(self.matching(df).sum())
 
     def violations(self, df: pd.DataFrame) -> CellMask:
-        bad = self.matching(df)
-        return {k: bad for k in self.keys}
+        if not self.blame:
+            bad = self.matching(df)
+            return {k: bad for k in self.keys}
+        out = {k: np.zeros(len(df), dtype=bool) for k in self.keys}
+        for i, rows in self._screen.each(df).items():
+            out[self.blame[i]] |= rows
+        return out
 
     def blocks(self, df: pd.DataFrame) -> list[np.ndarray]:
         """Per misplaced row still matching, its rows with the whole of both groups: searched alone, the rows
         would be scattered members of other FDs' groups, whose repairs would read a few rows as a group."""
         out = []
-        for cond, groups in zip(self.conds, self.groups, strict=True):
-            rows = cond.evaluate(df)
-            if rows.any():
-                for group in groups:
-                    rows |= group.evaluate(df)
-                out.append(np.flatnonzero(rows))
+        for i, rows in sorted(self._screen.each(df).items()):
+            for group in self.groups[i] if self.groups else ():
+                rows = rows | group.evaluate(df)
+            out.append(np.flatnonzero(rows))
         return out
 
     def count_sql(self, table: str, dialect: Dialect) -> str:

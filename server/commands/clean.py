@@ -10,6 +10,7 @@ reading the report on stdout still sees them.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
@@ -20,6 +21,7 @@ from rich.syntax import Syntax
 
 from cleaning import CleaningError, clean_table, load_spec
 from cleaning.csvfile import LoadedCsv, read_csv
+from cleaning.labels import read_labels
 from cleaning.search import SearchProgress
 from connectors import Connector, ConnectorError, Settings, connect, quote_qualified
 from server.commands.engine_options import Backend, Database, Dsn, engine_overrides
@@ -38,6 +40,10 @@ def clean(
     encoding: Annotated[
         str, typer.Option(help="The CSV's text encoding, for reading it and writing it back (e.g. latin-1).")
     ] = "utf-8",
+    labels: Annotated[
+        Path | None,
+        typer.Option(help="A CSV of labelled tuples: 'row' (or the spec's key) and their correct values."),
+    ] = None,
     copy_to: Annotated[str | None, typer.Option(help="Clean a copy of the table made under this name.")] = None,
     dry_run: Annotated[bool, typer.Option(help="Search and compile, but do not change the table.")] = False,
     backend: Backend = None,
@@ -49,6 +55,8 @@ def clean(
     started = time.perf_counter()
     try:
         spec = load_spec(spec_path)
+        if labels is not None:
+            spec = replace(spec, labels=read_labels(labels, spec.key, encoding))
         loaded: LoadedCsv | None = None
         if csv is not None:
             from connectors.duckdb import DuckDBConnector
@@ -84,10 +92,12 @@ def clean(
         conn.close()
     except (CleaningError, ConnectorError) as exc:
         raise cli_error(errors, exc) from None
-    if outcome.soft_rules:
+    if outcome.soft_rules or outcome.calibration:
         console.rule("rules")
         for rule in outcome.soft_rules:
             console.print(rule.message(), markup=False)
+        for line in outcome.calibration:
+            console.print(line, markup=False)
     console.rule("program")
     console.print(str(outcome.program), markup=False)
     console.rule(f"SQL ({len(outcome.statements)} statements)")

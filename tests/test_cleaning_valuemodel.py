@@ -1,0 +1,155 @@
+"""Candidate repairs from truth discovery and a value model, and their calibration by labels (issue 14 items 3
+and 5): a rare value that the rest of its tuple identifies is repaired where no FD group can; a row that
+disagrees with its groups counts less; labels move the thresholds the way they demand; the repairs compile to
+SQL that leaves what the pandas executor leaves, on DuckDB and PostgreSQL."""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from cleaning import Program, SpecError, compile_sql, optimise, parse_spec, search
+from cleaning.calibrate import value_thresholds
+from cleaning.determinants import reliability
+from cleaning.labels import parse_labels
+from cleaning.quality.fd import FunctionalDependency
+from cleaning.templates import ConditionalAssignTemplate, RowWeights
+from cleaning.transformations import ConditionalAssign
+from cleaning.valuemodel import Suspect, chosen, suspects
+from connectors.duckdb import DuckDBConnector
+from connectors.postgres import PostgresConnector
+from tests.test_cleaning_equivalence import rows, run_sql
+
+CITIES = {"z1": ("springfield", "north"), "z2": ("shelbyville", "south"), "z3": ("ogdenville", "east"),
+          "z4": ("capital city", "west")}  # fmt: skip
+
+
+def towns(per_zip: int = 15) -> pd.DataFrame:
+    """zip ⇒ city ⇒ county ⇒ area, with a unique `code` per row: ``code ⇒ city`` has a group of one per row."""
+    out = [(f"c{i:03d}", z, city, county, county[:2]) for i, (z, (city, county)) in
+           enumerate((z, v) for z, v in CITIES.items() for _ in range(per_zip))]  # fmt: skip
+    return pd.DataFrame(out, columns=["code", "zip", "city", "county", "area"]).astype(object)
+
+
+def cleaned(df: pd.DataFrame, spec: Mapping[str, Any]) -> pd.DataFrame:
+    bound = parse_spec(spec).bind(df)
+    return search(df, bound.quality, bound.templates, bound.config).program.apply(df)
+
+
+def test_value_model_repairs_a_typo_no_fd_group_reaches() -> None:
+    df = towns()
+    df.loc[7, "city"] = "springfxeld"  # its only rule groups it alone: code ⇒ city
+    rule = {"constraints": [{"fd": "code ⇒ city"}]}
+    assert cleaned(df, rule).equals(df), "the FD alone has nothing to repair"
+    out = cleaned(df, {**rule, "value_model": True})
+    assert out.loc[7, "city"] == "springfield"
+    assert (out != df).to_numpy().sum() == 1, "nothing else changes"
+
+
+def test_value_model_leaves_a_common_value_and_a_far_one() -> None:
+    df = towns()
+    df.loc[3, "city"] = "shelbyville"  # a common value out of context: may be a legitimate rare combination
+    df.loc[9, "city"] = "qqqqqqqqqqq"  # a rare value near nothing the context names
+    assert not chosen(suspects(df), 0.99, 0.5)
+
+
+def test_truth_discovery_down_weights_a_row_that_disagrees_elsewhere() -> None:
+    """Rows 0 and 1 tie in A ⇒ B's group k; row 1 also breaks A ⇒ C's and A ⇒ D's majorities, so it is less
+    reliable, and its B value is proposed after row 0's (the search keeps the first of equal programs)."""
+    data = [("k", "v", "x", "y"), ("k", "u", "c", "d")] + [("k", None, "c", "d")] * 3 + [("j", "b", "c", "d")] * 4
+    df = pd.DataFrame(data, columns=list("ABCD")).astype(object)
+    weight = reliability(df, [FunctionalDependency(("A",), c) for c in "BCD"])
+    assert weight[0] < weight[1], weight
+    focus = {"B": np.ones(len(df), dtype=bool)}
+    plain = ConditionalAssignTemplate("B", ("A",))
+    assert _first_value(plain, df, focus) == "v", "without weights, a tie goes to the first seen"
+    weighted = ConditionalAssignTemplate("B", ("A",), reliability=RowWeights(pd.Series(weight, index=df.index)))
+    assert _first_value(weighted, df, focus) == "u"
+    bound = parse_spec({"constraints": [{"fd": f"A ⇒ {c}"} for c in "BCD"], "edit_penalty": 0}).bind(df)
+    out = search(df, bound.quality, bound.templates, bound.config).program.apply(df)
+    assert out.loc[0, "B"] == "u" and out.loc[1, "B"] == "u"
+
+
+def _first_value(template: ConditionalAssignTemplate, df: pd.DataFrame, focus: dict[str, np.ndarray]) -> object:
+    first = template.candidates(df, focus)[0]
+    assert isinstance(first, ConditionalAssign)
+    return first.value
+
+
+def _suspect(row: int, posterior: float, new: str = "right") -> Suspect:
+    return Suspect(row, "a", "wrnog", new, posterior, 0.6, 0.0)
+
+
+def test_labels_move_the_posterior_threshold_the_way_they_demand() -> None:
+    found = [_suspect(0, 0.995), _suspect(1, 0.995), _suspect(2, 0.95)]
+    start = (0.99, 0.5)
+    # no labelled suspect: the default stays
+    assert value_thresholds(found, {(9, "a"): "x"}, start)[:2] == start
+    # the labels say the default's repairs are wrong: a threshold rises until they are not made
+    p, s, net = value_thresholds(found, {(0, "a"): "wrnog", (1, "a"): "wrnog"}, start)
+    assert (p > 0.995 or s > 0.6) and p >= 0.99 and s >= 0.5 and net == 0 and not chosen(found[:2], p, s)
+    # the labels say a repair below the default is right: the threshold falls to take it
+    p, _, net = value_thresholds(found, {(2, "a"): "right"}, start)
+    assert p <= 0.95 and net == 1
+
+
+def test_labels_drop_a_rule_whose_repairs_they_find_wrong_and_turn_on_the_value_model() -> None:
+    df = towns()
+    df["city"] = df["city"].astype(object)
+    df.loc[[0, 1], "county"] = "south"  # city ⇒ county's majority says north for rows 0, 1: and it is right
+    df.loc[30:39, "county"] = "west"  # ... and says west for the other ogdenville rows, where the labels say east
+    df.loc[7, "city"] = "springfxeld"
+    spec = {
+        "constraints": [{"fd": "city ⇒ county"}, {"fd": "code ⇒ city"}],
+        "confidence": {"soft_below": 0, "drop_below": 0},
+    }
+    labels = [{"row": r, "county": "east"} for r in (40, 41, 42)] + [{"row": 7, "city": "springfield"}]
+    bound = parse_spec({**spec, "labels": labels}).bind(df)
+    assert any("city ⇒ county" in line and "dropped" in line for line in bound.calibration), bound.calibration
+    assert "city ⇒ county" not in {t.name for t in bound.constraints.terms()}
+    assert any("value model" in line for line in bound.calibration)
+    assert "implausible" in {t.name for t in bound.constraints.terms()}
+
+
+def test_labels_are_checked() -> None:
+    with pytest.raises(SpecError, match="labels"):
+        parse_spec({"constraints": [{"fd": "a ⇒ b"}], "labels": [{"city": "x"}]})
+    labels = parse_labels([{"row": 99, "city": "x"}], None)
+    with pytest.raises(SpecError, match="no row"):
+        labels.cells(towns())
+
+
+def test_value_model_repairs_compile_to_sql_that_matches_pandas(pg: PostgresConnector) -> None:
+    """Named as the equivalence tests type them: a (text) ⇐ b (text), n (bigint); a typo and a missing cell."""
+    df = towns(30).rename(columns={"city": "a", "county": "b"}).drop(columns=["code", "area"])
+    df = df.assign(n=df["zip"].str[1:].astype(int), id=range(1, len(df) + 1)).drop(columns=["zip"])
+    df.loc[7, "a"] = "springfxeld"
+    df.loc[40, "a"] = "shelbyvile"
+    df.loc[21, "b"] = None
+    df.loc[22, "a"] = ""
+    bound = parse_spec({"constraints": [{"fd": "id ⇒ a"}], "value_model": {"min_posterior": 0.9}}).bind(df)
+    program = optimise(search(df, bound.quality, bound.templates, bound.config).program, df)
+    expected = program.apply(df)
+    assert expected.loc[7, "a"] == "springfield" and expected.loc[40, "a"] == "shelbyville"
+    assert expected.loc[22, "a"] == "", "a missing cell is not a value to repair"
+    duck = DuckDBConnector(":memory:")
+    try:
+        for conn in (duck, pg):
+            table = f"vm_{uuid.uuid4().hex[:8]}"
+            got = run_sql(conn, df, compile_sql(program, conn.dialect, table=table), table)
+            assert rows(got) == rows(expected), conn.dialect
+    finally:
+        duck.close()
+
+
+def test_program_round_trips() -> None:
+    df = towns()
+    df.loc[7, "city"] = "springfxeld"
+    bound = parse_spec({"constraints": [{"fd": "code ⇒ city"}], "value_model": True}).bind(df)
+    program = search(df, bound.quality, bound.templates, bound.config).program
+    assert Program.from_json(program.to_json()).steps == program.steps
