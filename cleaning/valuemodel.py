@@ -15,7 +15,8 @@ FD groups: the truth-discovery weight), so rows that disagree with their groups 
 Only *categorical* columns take part, as targets and as features: those whose present values mostly repeat
 (a value seen in a handful of rows says little about another row). Missing cells are neither evidence nor targets.
 
-A cell is repaired when its value is *rare* (fewer than `MIN_SUPPORT` other rows hold it), another value v
+A cell is repaired when its value is *rare* (fewer than `MIN_SUPPORT` other rows hold it, or fewer than a
+`RARE` share of those holding v), another value v
 has posterior at least ``min_posterior``, and v is near the cell's own value (normalised edit similarity at
 least ``min_similarity``): the noise that makes a new wrong value out of a right one is mostly a typo or a
 variant. A common value that the context disfavours is as often a rare but legitimate combination as an
@@ -44,6 +45,7 @@ from cleaning.transformations import ConditionalAssign
 ALPHA = 1.0  # Laplace smoothing: one pseudo-row per value
 _CHUNK_CELLS = 1 << 21  # posterior rows are computed in chunks of at most this many (row, value) cells
 MIN_SUPPORT = 5  # rows a value needs for its co-occurrences to be estimated at all
+RARE = 0.05  # a value held by fewer rows than this share of the value the context names is rare too
 MAX_VALUES = 2048  # a column with more distinct values is not modelled (the posterior is rows x values)
 _CONTEXT = 2  # features naming a repair's rows, besides the cell's own value
 
@@ -60,6 +62,7 @@ class Suspect:
     posterior: float
     similarity: float
     support: float  # the weight of the other rows holding the old value
+    rival: float = 0.0  # the weight of the rows holding the new value
 
 
 @dataclass(frozen=True)
@@ -182,14 +185,16 @@ def _column_suspects(
             float(best_p[i]),
             similarity(values[own[i]], values[best[i]]),
             float(count[own[i]] - wr[i]),
+            float(count[best[i]]),
         )
         for i in hit
     ]
 
 
 def chosen(found: Sequence[Suspect], min_posterior: float, min_similarity: float) -> list[Suspect]:
-    """The suspects to repair: a rare value (fewer than `MIN_SUPPORT` other rows hold it), near a value the
-    rest of the tuple makes at least `min_posterior` likely. A common value the context disfavours is as
+    """The suspects to repair: a rare value (fewer than `MIN_SUPPORT` other rows hold it, or fewer than
+    `RARE` times as many as hold the new value: a typo repeated), near a value the rest of the tuple makes at
+    least `min_posterior` likely. A common value the context disfavours is as
     likely a legitimate rare combination as an error, and the model leaves it to the rules."""
     return [
         s for s in found if s.support < MIN_SUPPORT and s.posterior >= min_posterior and s.similarity >= min_similarity
