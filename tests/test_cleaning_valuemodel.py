@@ -7,11 +7,13 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 import pytest
+from typer.testing import CliRunner
 
 from cleaning import Program, SpecError, compile_sql, optimise, parse_spec, search
 from cleaning.calibrate import value_thresholds
@@ -23,6 +25,7 @@ from cleaning.transformations import ConditionalAssign
 from cleaning.valuemodel import Suspect, chosen, suspects
 from connectors.duckdb import DuckDBConnector
 from connectors.postgres import PostgresConnector
+from server.cli import app
 from tests.test_cleaning_equivalence import rows, run_sql
 
 CITIES = {"z1": ("springfield", "north"), "z2": ("shelbyville", "south"), "z3": ("ogdenville", "east"),
@@ -153,3 +156,17 @@ def test_program_round_trips() -> None:
     bound = parse_spec({"constraints": [{"fd": "code ⇒ city"}], "value_model": True}).bind(df)
     program = search(df, bound.quality, bound.templates, bound.config).program
     assert Program.from_json(program.to_json()).steps == program.steps
+
+
+def test_clean_command_takes_a_labels_file(tmp_path: Path) -> None:
+    df = towns()
+    df.loc[7, "city"] = "springfxeld"
+    data, spec, labels, out = (tmp_path / n for n in ("towns.csv", "spec.yaml", "labels.csv", "out.csv"))
+    df.to_csv(data, index=False)
+    spec.write_text("constraints:\n  - fd: code ⇒ city\n")
+    labels.write_text("row,city,county\n7,springfield,north\n3,springfield,north\n")
+    result = CliRunner().invoke(app, ["clean", str(spec), "--csv", str(data), "--text", "--out", str(out),
+                                      "--labels", str(labels)])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert "labels: value model" in result.output, "the labels turn the value model on"
+    assert pd.read_csv(out, dtype=str).loc[7, "city"] == "springfield"
