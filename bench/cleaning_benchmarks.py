@@ -151,10 +151,13 @@ def _spec(case: Case, work: Path) -> Path:
 
 
 def write_labels(case: Case, n: int, seed: int, path: Path) -> Path:
-    """`n` tuples of the clean table, drawn with `seed`, as a labels file (``row`` and every column)."""
+    """`n` tuples of the clean table, drawn with `seed`, as a labels file (``row`` and every named column: an
+    unnamed one, such as an exported index, has no name a label could use)."""
     clean = _read(case.clean)
+    with case.clean.open(newline="") as fh:
+        header = next(csv.reader(fh))
     rows = np.sort(np.random.default_rng(seed).choice(len(clean), size=min(n, len(clean)), replace=False))
-    labelled = clean.iloc[rows].copy()
+    labelled = clean.iloc[rows, [i for i, name in enumerate(header) if name]].copy()
     labelled.insert(0, "row", rows)
     labelled.to_csv(path, index=False)
     return path
