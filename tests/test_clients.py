@@ -37,10 +37,6 @@ USER, PASSWORD = "matrix", "matrix-secret"
 
 # Why a DuckDB cell fails today: the feature of issue #15 it waits for (the first one it meets).
 DUCK_FAILS: dict[tuple[str, str], str] = {
-    **{
-        ("sqlalchemy-psycopg", check): "#15: SAVEPOINT (SQLAlchemy's psycopg 3 dialect opens one at connect)"
-        for check in checks_of("sqlalchemy-psycopg")
-    },
     ("psql", "prepared_join"): (
         "#15: dialect translation (PREPARE with a type list); then EXECUTE returns no rows on this backend"
     ),

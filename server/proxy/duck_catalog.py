@@ -309,6 +309,9 @@ _MACROS = (
     + _case("lower(m_relation)", {_literal(k): str(v) for k, v in _CATALOG_OIDS.items()}, "NULL")
     + ", (SELECT min(oid) FROM pg_class WHERE relname = trim(regexp_replace(m_relation, '^.*\\.', ''), '\"'))) END",
     "__rlqopt_typname(m_type) AS format_type(m_type, NULL)",
+    # A type's oid by its name (`int4`, `integer`, `pg_catalog.hstore`), NULL for none: psycopg's TypeInfo.fetch.
+    "to_regtype(m_type) AS (SELECT min(oid) FROM pg_type WHERE typname = lower(regexp_replace(m_type, '^.*\\.', '')) "
+    "OR format_type(oid, NULL) = lower(m_type))",
     "__rlqopt_nspname(m_namespace) AS (SELECT nspname FROM pg_namespace WHERE oid = m_namespace)",
     "__rlqopt_proname(m_function) AS (SELECT proname FROM pg_proc WHERE oid = m_function)",
     "pg_partition_ancestors(m_rel) AS __rlqopt_relation_oid(CAST(m_rel AS VARCHAR))",

@@ -21,7 +21,15 @@ from typing import Any, TypeVar
 import duckdb
 
 from optimizer.arms.hints import Arm, Proposal
-from server.proxy import duck_catalog, duck_cursors, duck_results, duck_settings, duck_typeinfo, wire
+from server.proxy import (
+    duck_catalog,
+    duck_cursors,
+    duck_results,
+    duck_savepoints,
+    duck_settings,
+    duck_typeinfo,
+    wire,
+)
 from server.proxy.conn import Conn
 from server.proxy.copy_command import is_copy, parse_copy
 from server.proxy.duck_dialect import to_duckdb
@@ -43,8 +51,10 @@ from server.proxy.wire import Column, Frame, FrameBuffer, ProtocolViolation
 
 log = logging.getLogger("rlqopt.proxy")
 
+_ENDS = re.compile(r"^\s*(?:COMMIT|END)\b", re.I)
 _DEALLOCATE = re.compile(r"^\s*DEALLOCATE\s+(?:PREPARE\s+)?(\w+)\s*;?\s*$", re.I)
 _T = TypeVar("_T")
+_SAVEPOINT = "SAVEPOINT"  # the kind of SAVEPOINT, RELEASE and ROLLBACK TO, answered by the proxy (duck_savepoints)
 # What PostgreSQL answers a role without pg_read/write_server_files or pg_execute_server_program.
 _COPY_FILE_REFUSED = {  # by COPY's direction: into the table (FROM a file) or out of it
     True: "must be superuser or have privileges of the pg_read_server_files role to COPY from a file",
@@ -97,6 +107,8 @@ class SessionExecution:
         self._b._metrics.add(queries=1)
         if plan.local is not None:
             return plan.local.run()
+        if plan.kind == "TRANSACTION" and self._s.status == "E" and _ENDS.match(plan.sql):
+            plan = Plan("ROLLBACK", "TRANSACTION")  # PostgreSQL's COMMIT of a failed transaction rolls it back
         if plan.cursor is not None:
             return await self._cursor_command(plan.cursor, params, encode)
         encode = encode or duck_results.TEXT
@@ -258,6 +270,9 @@ class SessionExecution:
         cursor = duck_cursors.parse(sql)
         if cursor is not None:
             return Plan(sql, cursor.kind, cursor=cursor)
+        savepoint = duck_savepoints.parse(sql)
+        if savepoint is not None:
+            return Plan(sql, _SAVEPOINT, local=Local(functools.partial(self._savepoint, savepoint)))
         switch = session_switch(sql)
         if switch is not None:  # the switch is the proxy's own; DuckDB has no such setting
             return Plan(sql, "SET", local=Local(functools.partial(self._switch, switch)))
@@ -271,6 +286,10 @@ class SessionExecution:
         if verb == "SHOW":
             return Plan(sql, verb, local=Local(self._show_timeout, [TIMEOUT_COLUMN]))
         return Plan(sql, verb, local=Local(functools.partial(self._set_timeout, verb, timeout.group("value"))))
+
+    def _savepoint(self, command: duck_savepoints.Command) -> Result:
+        self._s.savepoints.apply(command, in_block=self._s.status != "I", executed=self._s.executed)
+        return Result(None, [], command.verb)
 
     def _switch(self, enabled: bool) -> Result:
         self._s.enabled = enabled
@@ -297,6 +316,8 @@ class SessionExecution:
 
     def _track_transaction(self, sql: str, kind: str, failed: bool) -> None:
         """ReadyForQuery status as PostgreSQL would report it: an error inside a transaction leaves it failed."""
+        if failed or kind != _SAVEPOINT:
+            self._s.executed += 1
         if failed:
             self._s.status = "E" if self._s.status != "I" else "I"
         elif kind == "TRANSACTION":
@@ -304,6 +325,7 @@ class SessionExecution:
             before, self._s.status = self._s.status, "T" if first in ("BEGIN", "START") else "I"
             if self._s.status == "I" and not self._s.implicit:
                 self._s.cursors.transaction_ended(committed=before == "T" and first in ("COMMIT", "END"))
+                self._s.savepoints.clear()
 
     @staticmethod
     def _error(exc: SQLFailure | ValueError | ProtocolViolation) -> bytes:

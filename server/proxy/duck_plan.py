@@ -12,7 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from server.proxy import duck_cursors
+from server.proxy import duck_cursors, duck_savepoints
 from server.proxy.copy_command import CopyCommand
 from server.proxy.duck_errors import SQLFailure
 from server.proxy.duck_results import ResultEncoder
@@ -94,6 +94,8 @@ class SessionState:
     statement_timeout_ms: int = 0  # per session and not transactional (DuckDB has no SET LOCAL)
     implicit: bool = False  # inside the transaction the proxy opened for one simple Query (status stays I)
     cursors: duck_cursors.Cursors = field(default_factory=duck_cursors.Cursors)
+    savepoints: duck_savepoints.Savepoints = field(default_factory=duck_savepoints.Savepoints)
+    executed: int = 0  # statements run or failed, savepoint commands aside: what a ROLLBACK TO would have to undo
 
 
 def configuration_refused(sql: str, kind: str, duckdb_settings: frozenset[str]) -> SQLFailure | None:
