@@ -36,14 +36,7 @@ from server.proxy.duck_auth import DuckAuth
 USER, PASSWORD = "matrix", "matrix-secret"
 
 # Why a DuckDB cell fails today: the feature of issue #15 it waits for (the first one it meets).
-DUCK_FAILS: dict[tuple[str, str], str] = {
-    ("psql", "prepared_join"): (
-        "#15: dialect translation (PREPARE with a type list); then EXECUTE returns no rows on this backend"
-    ),
-    ("pgbench", "init"): (
-        "#15: dialect translation (pgbench -i: DROP TABLE of four tables, WITH (fillfactor=100), COPY ... (freeze on))"
-    ),
-}
+DUCK_FAILS: dict[tuple[str, str], str] = {}
 
 
 def _cases() -> Iterator[object]:

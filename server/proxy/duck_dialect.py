@@ -8,6 +8,9 @@ already runs is never translated, so a translation cannot change what a working
 statement returns, and statements DuckDB takes cost no sqlglot parse. sqlglot keeps
 `/` as DuckDB's division (it does not turn integer division into PostgreSQL's).
 
+Before sqlglot, the rules of `duck_pg_syntax` are tried: PostgreSQL statement forms sqlglot
+passes through unchanged (a DROP of several tables, a PREPARE with a type list, ...).
+
 Translations are cached per statement text in a bounded LRU: drivers repeat their
 texts, and a sqlglot parse costs a millisecond or more.
 """
@@ -19,12 +22,17 @@ import functools
 import sqlglot
 from sqlglot.errors import SqlglotError
 
+from server.proxy import duck_pg_syntax
+
 CACHE_SIZE = 1024
 
 
 @functools.lru_cache(maxsize=CACHE_SIZE)
 def to_duckdb(sql: str) -> tuple[str, ...] | None:
     """The statements of `sql` in DuckDB's dialect, or None when sqlglot cannot read it or changes nothing."""
+    rewritten = duck_pg_syntax.rewrite(sql)
+    if rewritten is not None:
+        return rewritten
     try:
         translated = tuple(sqlglot.transpile(sql, read="postgres", write="duckdb"))
     except SqlglotError:

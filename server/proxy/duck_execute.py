@@ -52,6 +52,9 @@ from server.proxy.wire import Column, Frame, FrameBuffer, ProtocolViolation
 log = logging.getLogger("rlqopt.proxy")
 
 _ENDS = re.compile(r"^\s*(?:COMMIT|END)\b", re.I)
+# SQL-level prepared statements (names unquoted: DuckDB's are case-insensitive); their kinds are kept per session.
+_PREPARE = re.compile(r"^\s*PREPARE\s+(?P<name>\w+)\s+AS\s+(?P<body>.*)$", re.I | re.S)
+_EXECUTE = re.compile(r"^\s*EXECUTE\s+(?P<name>\w+)\b", re.I)
 _DEALLOCATE = re.compile(r"^\s*DEALLOCATE\s+(?:PREPARE\s+)?(\w+)\s*;?\s*$", re.I)
 _T = TypeVar("_T")
 _SAVEPOINT = "SAVEPOINT"  # the kind of SAVEPOINT, RELEASE and ROLLBACK TO, answered by the proxy (duck_savepoints)
@@ -226,6 +229,10 @@ class SessionExecution:
         if len(statements) != 1:
             raise SQLFailure("cannot insert multiple commands into a prepared statement", "42601")
         kind = statements[0].type.name
+        if kind in ("PREPARE", "EXECUTE"):
+            executed = self._sql_prepared(sql, kind)
+            if executed is not None:  # EXECUTE answers as the prepared statement would: rows, or its count
+                return Plan(sql, executed)
         refused = configuration_refused(sql, kind, self._b._settings)
         if refused is not None:
             raise refused
@@ -255,7 +262,7 @@ class SessionExecution:
         sql = duck_settings.command(sql) or duck_catalog.rewrite(sql) or sql
         try:
             return self._cursor.extract_statements(sql), sql
-        except duckdb.ParserException as exc:
+        except (duckdb.ParserException, duckdb.NotImplementedException) as exc:
             translated = to_duckdb(sql)
             if translated is not None:
                 text = ";\n".join(translated)
@@ -264,6 +271,18 @@ class SessionExecution:
             raise failure(exc) from None
         except duckdb.Error as exc:
             raise failure(exc) from None
+
+    def _sql_prepared(self, sql: str, kind: str) -> str | None:
+        """Keep a PREPARE's statement kind by name; the kind an EXECUTE runs (None: not one prepared here)."""
+        found = _PREPARE.match(sql) if kind == "PREPARE" else _EXECUTE.match(sql)
+        if found is None:
+            return None
+        name = found.group("name").lower()
+        if kind == "EXECUTE":
+            return self._s.sql_prepared.get(name)
+        with contextlib.suppress(duckdb.Error, IndexError):  # DuckDB's PREPARE will refuse what does not parse
+            self._s.sql_prepared[name] = self._cursor.extract_statements(found.group("body"))[0].type.name
+        return None
 
     def _local_plan(self, sql: str) -> Plan | None:
         """Session commands answered by the proxy itself (DuckDB would reject them)."""

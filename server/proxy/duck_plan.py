@@ -87,6 +87,7 @@ class Prepared:
 @dataclass
 class SessionState:
     statements: dict[str, Prepared] = field(default_factory=dict)
+    sql_prepared: dict[str, str] = field(default_factory=dict)  # PREPARE's names: the kind of statement each holds
     portals: dict[str, Portal] = field(default_factory=dict)
     status: str = "I"
     skipping: bool = False  # after an error in the extended protocol, until Sync
