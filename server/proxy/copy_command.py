@@ -25,8 +25,10 @@ _TOKEN = re.compile(
     re.S,
 )
 _E_ESCAPES = {"t": "\t", "n": "\n", "r": "\r", "b": "\b", "f": "\f", "\\": "\\", "'": "'"}
-# The options implemented here; PostgreSQL's others (FORCE_QUOTE, FREEZE, ENCODING, ...) are refused, not ignored.
-_KNOWN = frozenset({"format", "delimiter", "null", "header", "quote", "escape"})
+# The options implemented here; PostgreSQL's others (FORCE_QUOTE, ENCODING, ...) are refused, not ignored.
+# FREEZE is read and has no effect: it is a hint for PostgreSQL's vacuum (rows written frozen), DuckDB has none.
+_KNOWN = frozenset({"format", "delimiter", "null", "header", "quote", "escape", "freeze"})
+_BOOLEAN = ("true", "on", "1", "false", "off", "0")
 
 
 @dataclass(frozen=True)
@@ -219,8 +221,10 @@ def _format(given: dict[str, str]) -> CopyFormat:
     delimiter = given.get("delimiter", "," if csv else "\t")
     quote = given.get("quote", '"')
     header = given.get("header", "false").lower()
-    if header not in ("true", "on", "1", "false", "off", "0"):
+    if header not in _BOOLEAN:
         raise SQLFailure(f'header requires a Boolean value or "match" (got "{header}")', "22023")
+    if given.get("freeze", "true").lower() not in _BOOLEAN:
+        raise SQLFailure(f'freeze requires a Boolean value (got "{given["freeze"]}")', "22023")
     if len(delimiter) != 1 or len(quote) != 1 or len(given.get("escape", quote)) != 1:
         raise SQLFailure("COPY delimiter, quote and escape must be a single one-byte character", "0A000")
     if not csv and ("quote" in given or "escape" in given):

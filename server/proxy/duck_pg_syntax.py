@@ -9,7 +9,8 @@ None when the statement is not its construct. They are tried, like the sqlglot t
 - `TRUNCATE [TABLE] a, b, ...`: one TRUNCATE per table, the same way.
 - `CREATE TABLE ... WITH (storage_parameter = value, ...)` (fillfactor, autovacuum_*): the list
   is dropped. Storage parameters tune PostgreSQL's heap pages and vacuum; DuckDB has neither.
-- COPY's `FREEZE` option: dropped, as the hint it is (rows written frozen, for PostgreSQL's vacuum).
+- COPY's `FREEZE` option: dropped, as the hint it is (rows written frozen, for PostgreSQL's vacuum);
+  `copy_command` ignores it too where DuckDB's parser takes it (`freeze true`).
 - `PREPARE name (type, ...) AS statement` (DuckDB has no type list): the list is dropped and
   each `$n` of the statement cast to its declared type, which is what the list means.
 
@@ -142,12 +143,18 @@ def without_storage_parameters(sql: str) -> tuple[str, ...] | None:
 
 
 def copy_without_freeze(sql: str) -> tuple[str, ...] | None:
-    """`COPY ... WITH (..., FREEZE [boolean], ...)` without the FREEZE option."""
+    """`COPY ... FROM|TO source [WITH] (..., FREEZE [boolean], ...)` without the FREEZE option."""
     t = _Tokens(sql)
     if not t.words(0, "copy"):
         return None
-    opening = next((i for i in range(len(t.items) - 1) if t.words(i, "with", "(")), -1) + 1
-    if opening <= 0:
+    depth, direction = 0, -1
+    for i, (_, text, _, _) in enumerate(t.items):  # FROM or TO outside `COPY (query)`'s parentheses
+        depth += {"(": 1, ")": -1}.get(text, 0)
+        if depth == 0 and text.lower() in ("from", "to"):
+            direction = i
+            break
+    opening = direction + 2 + (1 if t.words(direction + 2, "with") else 0)
+    if direction < 0 or not t.words(opening, "("):
         return None
     closing = t.closing(opening)
     if closing < 0:
@@ -156,9 +163,9 @@ def copy_without_freeze(sql: str) -> tuple[str, ...] | None:
     kept = [t.text(a, b) for a, b in options if not t.words(a, "freeze")]
     if len(kept) == len(options):
         return None
-    listed = f" WITH ({', '.join(kept)})" if kept else ""
+    listed = f" ({', '.join(kept)})" if kept else ""
     rest = t.text(closing + 1) if closing + 1 < len(t.items) else ""
-    return (t.text(0, opening - 1) + listed + (" " + rest if rest else ""),)
+    return (t.text(0, direction + 2) + listed + (" " + rest if rest else ""),)
 
 
 def prepare_with_types(sql: str) -> tuple[str, ...] | None:
