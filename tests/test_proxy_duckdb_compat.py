@@ -65,6 +65,11 @@ def test_prepare_type_list_becomes_casts() -> None:
     assert duck_pg_syntax.prepare_with_types("PREPARE q AS SELECT $1") is None
 
 
+def test_split_cuts_only_at_top_level_semicolons() -> None:
+    text = "SELECT ';'; SELECT $$a;b$$; SELECT \"x;y\" FROM t; -- c;d\nSELECT (1);"
+    assert duck_pg_syntax.split(text) == ["SELECT ';'", "SELECT $$a;b$$", 'SELECT "x;y" FROM t', "-- c;d\nSELECT (1)"]
+
+
 # -- savepoints, the model ----------------------------------------------------------------------------
 
 
@@ -123,6 +128,14 @@ def test_savepoints_through_the_proxy(dsn: str) -> None:
             conn.execute("SELECT 1")
         assert conn.execute("COMMIT").statusmessage == "ROLLBACK"  # as PostgreSQL ends a failed transaction
         assert conn.execute("SELECT count(*) FROM t").fetchone() == (1,)
+
+
+def test_savepoints_among_other_statements_in_one_query(dsn: str) -> None:
+    with psycopg.connect(dsn, autocommit=True) as conn:
+        conn.execute("BEGIN; SAVEPOINT a; ROLLBACK TO a; INSERT INTO t VALUES (9); RELEASE a; COMMIT")
+        assert conn.execute("SELECT count(*) FROM t WHERE k = 9").fetchone() == (1,)
+        with pytest.raises(psycopg.errors.NoActiveSqlTransaction):  # an implicit transaction is no block
+            conn.execute("SELECT 1; SAVEPOINT a")
 
 
 def test_translated_statements_through_the_proxy(dsn: str) -> None:

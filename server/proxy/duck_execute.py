@@ -24,6 +24,7 @@ from optimizer.arms.hints import Arm, Proposal
 from server.proxy import (
     duck_catalog,
     duck_cursors,
+    duck_pg_syntax,
     duck_results,
     duck_savepoints,
     duck_settings,
@@ -253,6 +254,26 @@ class SessionExecution:
                 text = sql if decision.untouched else decision.proposal.sql
                 return Plan(text, kind, forced=decision.forced, decision=decision)
         return Plan(sql, kind)
+
+    def _texts(self, sql: str) -> list[str]:
+        """A simple Query's statements, one text each, the proxy's own commands (SAVEPOINT ...) among them.
+
+        When DuckDB cannot read the whole text, each statement is read alone: one statement's refusal
+        (a SAVEPOINT, a DROP of several tables) then does not make its neighbours unreadable.
+        """
+        try:
+            return [statement.query for statement in self._statements(sql)[0]]
+        except SQLFailure:
+            pieces = duck_pg_syntax.split(sql)
+            if len(pieces) < 2:
+                raise
+        texts: list[str] = []
+        for piece in pieces:
+            if self._local_plan(piece) is not None:
+                texts.append(piece)
+            else:
+                texts += [statement.query for statement in self._statements(piece)[0]]
+        return texts
 
     def _statements(self, sql: str) -> tuple[list[duckdb.Statement], str]:
         """DuckDB's parse of `sql` and the text it parsed: `sql`, or its translation when DuckDB's parser refuses it.

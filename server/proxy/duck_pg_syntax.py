@@ -25,7 +25,7 @@ from collections.abc import Callable
 
 _TOKEN = re.compile(
     r"""(?P<space>\s+|--[^\n]*|/\*.*?\*/)|(?P<ident>"(?:[^"]|"")*")|(?P<string>[Ee]?'(?:[^'\\]|''|\\.)*')"""
-    r"""|(?P<dollar>\$\d+)|(?P<word>[A-Za-z_][A-Za-z0-9_$]*)|(?P<punct>[(),;=.])|(?P<other>.)""",
+    r"""|(?P<quoted>\$(?P<tag>[A-Za-z_][A-Za-z0-9_]*)?\$.*?\$(?P=tag)?\$)|(?P<dollar>\$\d+)|(?P<word>[A-Za-z_][A-Za-z0-9_$]*)|(?P<punct>[(),;=.])|(?P<other>.)""",
     re.S,
 )
 _DROPPABLE = frozenset({"table", "view", "sequence", "index"})
@@ -73,6 +73,23 @@ class _Tokens:
                 first = i + 1
         spans.append((first, end))
         return spans
+
+
+def split(sql: str) -> list[str]:
+    """A Query's text as its statements, cut at the semicolons outside strings, quoted names and comments.
+
+    For a Query DuckDB cannot parse whole because one statement in it needs a rule or the proxy's own answer.
+    """
+    pieces, start, depth = [], 0, 0
+    for m in _TOKEN.finditer(sql):
+        text = m.group()
+        if m.lastgroup == "punct":
+            depth += {"(": 1, ")": -1}.get(text, 0)
+            if text == ";" and depth == 0:
+                pieces.append(sql[start : m.start()])
+                start = m.end()
+    pieces.append(sql[start:])
+    return [piece.strip() for piece in pieces if piece.strip()]
 
 
 def _names(tokens: _Tokens, start: int, end: int) -> list[str] | None:

@@ -56,7 +56,7 @@ class DuckSession(CopyHandling):
         else:
             try:
                 catalog_writes.check(self._cursor, text)
-                texts = [statement.query for statement in self._statements(text)[0]]
+                texts = self._texts(text)
             except SQLFailure as exc:
                 out.append(self._error(exc))
         if not texts and not out:
