@@ -21,7 +21,16 @@ from typing import Any, TypeVar
 import duckdb
 
 from optimizer.arms.hints import Arm, Proposal
-from server.proxy import duck_catalog, duck_cursors, duck_results, duck_settings, duck_typeinfo, wire
+from server.proxy import (
+    duck_catalog,
+    duck_cursors,
+    duck_pg_syntax,
+    duck_results,
+    duck_savepoints,
+    duck_settings,
+    duck_typeinfo,
+    wire,
+)
 from server.proxy.conn import Conn
 from server.proxy.copy_command import is_copy, parse_copy
 from server.proxy.duck_dialect import to_duckdb
@@ -43,8 +52,13 @@ from server.proxy.wire import Column, Frame, FrameBuffer, ProtocolViolation
 
 log = logging.getLogger("rlqopt.proxy")
 
+_ENDS = re.compile(r"^\s*(?:COMMIT|END)\b", re.I)
+# SQL-level prepared statements (names unquoted: DuckDB's are case-insensitive); their kinds are kept per session.
+_PREPARE = re.compile(r"^\s*PREPARE\s+(?P<name>\w+)\s+AS\s+(?P<body>.*)$", re.I | re.S)
+_EXECUTE = re.compile(r"^\s*EXECUTE\s+(?P<name>\w+)\b", re.I)
 _DEALLOCATE = re.compile(r"^\s*DEALLOCATE\s+(?:PREPARE\s+)?(\w+)\s*;?\s*$", re.I)
 _T = TypeVar("_T")
+_SAVEPOINT = "SAVEPOINT"  # the kind of SAVEPOINT, RELEASE and ROLLBACK TO, answered by the proxy (duck_savepoints)
 # What PostgreSQL answers a role without pg_read/write_server_files or pg_execute_server_program.
 _COPY_FILE_REFUSED = {  # by COPY's direction: into the table (FROM a file) or out of it
     True: "must be superuser or have privileges of the pg_read_server_files role to COPY from a file",
@@ -97,6 +111,8 @@ class SessionExecution:
         self._b._metrics.add(queries=1)
         if plan.local is not None:
             return plan.local.run()
+        if plan.kind == "TRANSACTION" and self._s.status == "E" and _ENDS.match(plan.sql):
+            plan = Plan("ROLLBACK", "TRANSACTION")  # PostgreSQL's COMMIT of a failed transaction rolls it back
         if plan.cursor is not None:
             return await self._cursor_command(plan.cursor, params, encode)
         encode = encode or duck_results.TEXT
@@ -214,6 +230,10 @@ class SessionExecution:
         if len(statements) != 1:
             raise SQLFailure("cannot insert multiple commands into a prepared statement", "42601")
         kind = statements[0].type.name
+        if kind in ("PREPARE", "EXECUTE"):
+            executed = self._sql_prepared(sql, kind)
+            if executed is not None:  # EXECUTE answers as the prepared statement would: rows, or its count
+                return Plan(sql, executed)
         refused = configuration_refused(sql, kind, self._b._settings)
         if refused is not None:
             raise refused
@@ -235,6 +255,26 @@ class SessionExecution:
                 return Plan(text, kind, forced=decision.forced, decision=decision)
         return Plan(sql, kind)
 
+    def _texts(self, sql: str) -> list[str]:
+        """A simple Query's statements, one text each, the proxy's own commands (SAVEPOINT ...) among them.
+
+        When DuckDB cannot read the whole text, each statement is read alone: one statement's refusal
+        (a SAVEPOINT, a DROP of several tables) then does not make its neighbours unreadable.
+        """
+        try:
+            return [statement.query for statement in self._statements(sql)[0]]
+        except SQLFailure:
+            pieces = duck_pg_syntax.split(sql)
+            if len(pieces) < 2:
+                raise
+        texts: list[str] = []
+        for piece in pieces:
+            if self._local_plan(piece) is not None:
+                texts.append(piece)
+            else:
+                texts += [statement.query for statement in self._statements(piece)[0]]
+        return texts
+
     def _statements(self, sql: str) -> tuple[list[duckdb.Statement], str]:
         """DuckDB's parse of `sql` and the text it parsed: `sql`, or its translation when DuckDB's parser refuses it.
 
@@ -243,7 +283,7 @@ class SessionExecution:
         sql = duck_settings.command(sql) or duck_catalog.rewrite(sql) or sql
         try:
             return self._cursor.extract_statements(sql), sql
-        except duckdb.ParserException as exc:
+        except (duckdb.ParserException, duckdb.NotImplementedException) as exc:
             translated = to_duckdb(sql)
             if translated is not None:
                 text = ";\n".join(translated)
@@ -253,11 +293,26 @@ class SessionExecution:
         except duckdb.Error as exc:
             raise failure(exc) from None
 
+    def _sql_prepared(self, sql: str, kind: str) -> str | None:
+        """Keep a PREPARE's statement kind by name; the kind an EXECUTE runs (None: not one prepared here)."""
+        found = _PREPARE.match(sql) if kind == "PREPARE" else _EXECUTE.match(sql)
+        if found is None:
+            return None
+        name = found.group("name").lower()
+        if kind == "EXECUTE":
+            return self._s.sql_prepared.get(name)
+        with contextlib.suppress(duckdb.Error, IndexError):  # DuckDB's PREPARE will refuse what does not parse
+            self._s.sql_prepared[name] = self._cursor.extract_statements(found.group("body"))[0].type.name
+        return None
+
     def _local_plan(self, sql: str) -> Plan | None:
         """Session commands answered by the proxy itself (DuckDB would reject them)."""
         cursor = duck_cursors.parse(sql)
         if cursor is not None:
             return Plan(sql, cursor.kind, cursor=cursor)
+        savepoint = duck_savepoints.parse(sql)
+        if savepoint is not None:
+            return Plan(sql, _SAVEPOINT, local=Local(functools.partial(self._savepoint, savepoint)))
         switch = session_switch(sql)
         if switch is not None:  # the switch is the proxy's own; DuckDB has no such setting
             return Plan(sql, "SET", local=Local(functools.partial(self._switch, switch)))
@@ -271,6 +326,10 @@ class SessionExecution:
         if verb == "SHOW":
             return Plan(sql, verb, local=Local(self._show_timeout, [TIMEOUT_COLUMN]))
         return Plan(sql, verb, local=Local(functools.partial(self._set_timeout, verb, timeout.group("value"))))
+
+    def _savepoint(self, command: duck_savepoints.Command) -> Result:
+        self._s.savepoints.apply(command, in_block=self._s.status != "I", executed=self._s.executed)
+        return Result(None, [], command.verb)
 
     def _switch(self, enabled: bool) -> Result:
         self._s.enabled = enabled
@@ -297,6 +356,8 @@ class SessionExecution:
 
     def _track_transaction(self, sql: str, kind: str, failed: bool) -> None:
         """ReadyForQuery status as PostgreSQL would report it: an error inside a transaction leaves it failed."""
+        if failed or kind != _SAVEPOINT:
+            self._s.executed += 1
         if failed:
             self._s.status = "E" if self._s.status != "I" else "I"
         elif kind == "TRANSACTION":
@@ -304,6 +365,7 @@ class SessionExecution:
             before, self._s.status = self._s.status, "T" if first in ("BEGIN", "START") else "I"
             if self._s.status == "I" and not self._s.implicit:
                 self._s.cursors.transaction_ended(committed=before == "T" and first in ("COMMIT", "END"))
+                self._s.savepoints.clear()
 
     @staticmethod
     def _error(exc: SQLFailure | ValueError | ProtocolViolation) -> bytes:

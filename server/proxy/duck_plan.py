@@ -12,7 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from server.proxy import duck_cursors
+from server.proxy import duck_cursors, duck_savepoints
 from server.proxy.copy_command import CopyCommand
 from server.proxy.duck_errors import SQLFailure
 from server.proxy.duck_results import ResultEncoder
@@ -87,6 +87,7 @@ class Prepared:
 @dataclass
 class SessionState:
     statements: dict[str, Prepared] = field(default_factory=dict)
+    sql_prepared: dict[str, str] = field(default_factory=dict)  # PREPARE's names: the kind of statement each holds
     portals: dict[str, Portal] = field(default_factory=dict)
     status: str = "I"
     skipping: bool = False  # after an error in the extended protocol, until Sync
@@ -94,6 +95,8 @@ class SessionState:
     statement_timeout_ms: int = 0  # per session and not transactional (DuckDB has no SET LOCAL)
     implicit: bool = False  # inside the transaction the proxy opened for one simple Query (status stays I)
     cursors: duck_cursors.Cursors = field(default_factory=duck_cursors.Cursors)
+    savepoints: duck_savepoints.Savepoints = field(default_factory=duck_savepoints.Savepoints)
+    executed: int = 0  # statements run or failed, savepoint commands aside: what a ROLLBACK TO would have to undo
 
 
 def configuration_refused(sql: str, kind: str, duckdb_settings: frozenset[str]) -> SQLFailure | None:
