@@ -3,9 +3,8 @@
 Each client (pgjdbc, node-postgres, asyncpg, SQLAlchemy 2 on psycopg 3 and psycopg2, psycopg2,
 psql, pgbench) runs its checks once per backend, against a proxy started once per backend;
 each test is one cell of that row. A client that is not installed fails its cells (`make
-clients` installs them all). On PostgreSQL every cell must pass. On the embedded DuckDB
-backend, the cells that wait on features of issue #15 not built yet are strict xfails: the
-mark has to go when the feature lands, since the cell then passes and the mark fails it.
+clients` installs them all). Every cell must pass on both backends: the embedded DuckDB one
+is held to what PostgreSQL does.
 """
 
 from __future__ import annotations
@@ -35,17 +34,11 @@ from server.proxy.duck_auth import DuckAuth
 
 USER, PASSWORD = "matrix", "matrix-secret"
 
-# Why a DuckDB cell fails today: the feature of issue #15 it waits for (the first one it meets).
-DUCK_FAILS: dict[tuple[str, str], str] = {}
-
-
 def _cases() -> Iterator[object]:
     for backend in ("postgres", "duckdb"):
         for client in CLIENTS:
             for check in checks_of(client):
-                reason = DUCK_FAILS.get((client, check)) if backend == "duckdb" else None
-                marks = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
-                yield pytest.param(backend, client, check, marks=marks, id=f"{backend}-{client}-{check}")
+                yield pytest.param(backend, client, check, id=f"{backend}-{client}-{check}")
 
 
 @pytest.fixture(scope="module")
