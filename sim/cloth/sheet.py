@@ -24,7 +24,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.linalg import cho_solve_banded, cholesky_banded
+from scipy.linalg import cholesky_banded
+from scipy.linalg.lapack import dpbtrs
 
 
 @dataclass(frozen=True)
@@ -208,7 +209,8 @@ class Sheet:
             for axis in (0, 1):
                 rhs[:, axis] += np.bincount(j, d[:, axis], self.n) - np.bincount(i, d[:, axis], self.n)
             rhs[self.pinned] = x[self.pinned]
-            x = cho_solve_banded((factor, False), rhs, check_finite=False)
+            x, info = dpbtrs(factor, rhs)  # LAPACK directly: cho_solve_banded's checks cost a third of a step
+            assert info == 0, f"dpbtrs failed ({info})"
         self.v = (x - x_old) / p.dt
         self.x = x
 
