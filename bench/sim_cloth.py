@@ -37,13 +37,12 @@ from scipy import stats
 from bench.results import RESULTS, save_figure, stamp
 from sim.cloth.contours import CONTOURS, contour
 from sim.cloth.env import ClothConfig, ClothEnv
-from sim.cloth.learning import LearnConfig, train
+from sim.cloth.learning import EVAL_SEED, LearnConfig, train
 from sim.cloth.methods import METHODS, Prepared, prepare
 from sim.cloth.policies import Analytic, Episode, Hold, run_episode
 from sim.cloth.sheet import SheetParams
 
 TENSIONED = [m for m in METHODS if m != "none"]
-EVAL_SEED = 10_000  # the learning curves' held-out sheet (sim.cloth.learning.train's default)
 
 
 @dataclass(frozen=True)

@@ -6,8 +6,10 @@ or offline on a filled replay buffer (`DQN.train`). It depends on nothing else i
 """
 
 from rl.callbacks import Callback, CallbackList, CSVLogger, EvalCallback, Evaluation, ProgressBar
+from rl.demonstrations import margin_targets
 from rl.dqn import DQN, DQNConfig, segment_best
 from rl.env import (
+    ActionSubset,
     Choice,
     Chooser,
     EpisodeStats,
@@ -30,6 +32,7 @@ from rl.seeding import configure_blas_threads, configure_torch_threads, seeded
 
 __all__ = [
     "DQN",
+    "ActionSubset",
     "CSVLogger",
     "Callback",
     "CallbackList",
@@ -61,6 +64,7 @@ __all__ = [
     "evaluate",
     "greedy_chooser",
     "load_policy",
+    "margin_targets",
     "network_dims",
     "one_hot_actions",
     "pair_features",

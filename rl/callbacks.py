@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import math
+import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
@@ -128,6 +129,7 @@ class Evaluation:
     mean_return: float
     returns: tuple[float, ...]
     lengths: tuple[int, ...]
+    seconds: float  # wall time since this learn() call started, evaluations excluded
 
 
 class EvalCallback(Callback):
@@ -135,24 +137,45 @@ class EvalCallback(Callback):
 
     Each evaluation reseeds ``env`` with ``seed``, so successive ones see the same episodes and
     differ only by the policy. With ``stop_at``, training stops once the mean return reaches it.
+    With ``initial``, the policy is also evaluated before the first step (where a learning curve
+    starts; for a pre-trained policy, what pre-training alone reached). ``seconds`` leaves the
+    evaluations' own time out, so it is the training time a learning curve is plotted against.
     """
 
     def __init__(
-        self, env: gym.Env[Any, Any], every: int, episodes: int = 5, seed: int = 0, stop_at: float | None = None
+        self,
+        env: gym.Env[Any, Any],
+        every: int,
+        episodes: int = 5,
+        seed: int = 0,
+        stop_at: float | None = None,
+        initial: bool = False,
     ) -> None:
         if every < 1 or episodes < 1:
             raise ValueError(f"EvalCallback needs every >= 1 and episodes >= 1, got {every}, {episodes}")
         self.env, self.every, self.episodes, self.seed, self.stop_at = env, every, episodes, seed, stop_at
+        self.initial = initial
         self.history: list[Evaluation] = []
         self._algo: DQN | None = None
+        self._start, self._evaluating = 0.0, 0.0
 
     def on_start(self, algo: DQN, total_steps: int) -> None:
         self._algo = algo
+        self._start, self._evaluating = time.perf_counter(), 0.0
+        if self.initial:
+            self._evaluate(algo.num_steps)
 
     def on_step(self, step: int, transition: Transition, epsilon: float) -> bool:
         if self._algo is None or step % self.every:
             return True
-        done = evaluate(self.env, self._algo.policy, self.episodes, self.seed)
-        returns = tuple(s.episode_return for s in done)
-        self.history.append(Evaluation(step, sum(returns) / len(returns), returns, tuple(s.length for s in done)))
+        self._evaluate(step)
         return self.stop_at is None or self.history[-1].mean_return < self.stop_at
+
+    def _evaluate(self, step: int) -> None:
+        assert self._algo is not None
+        began = time.perf_counter()
+        done = evaluate(self.env, self._algo.policy, self.episodes, self.seed)
+        returns, lengths = tuple(s.episode_return for s in done), tuple(s.length for s in done)
+        seconds = began - self._start - self._evaluating
+        self.history.append(Evaluation(step, sum(returns) / len(returns), returns, lengths, seconds))
+        self._evaluating += time.perf_counter() - began

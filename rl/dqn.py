@@ -27,7 +27,7 @@ import torch
 from torch import nn
 
 from rl.callbacks import Callback, CallbackList
-from rl.env import Choice, EpisodeStats, network_dims, transitions
+from rl.env import Choice, EpisodeStats, Transition, network_dims, transitions
 from rl.policy import QPolicy
 from rl.replay import ReplayBatch, ReplayBuffer
 from rl.schedule import ExponentialSchedule, LinearSchedule
@@ -139,26 +139,41 @@ class DQN:
                 on_step(step, losses[-1])
         return losses
 
+    def remember(self, t: Transition) -> None:
+        """Store one transition in `learn`'s replay buffer, as `learn` does; before `learn`, this pre-fills it
+        (with demonstrations, say), and ``learning_starts`` still counts only `learn`'s own steps."""
+        if self.buffer is None:
+            self.buffer = ReplayBuffer(self.config.buffer_size, self.policy.spec.input_dim)
+        nxt = None if t.terminated else t.after.state_actions()  # truncated: bootstrap from s'
+        self.buffer.add(t.before.state_actions()[t.row], t.reward, t.terminated, nxt)
+
     def learn(
         self,
         env: gym.Env[Any, Any],
         total_steps: int,
         callback: Callback | Sequence[Callback] | None = None,
         seed: int | None = 0,
+        demonstrations: ReplayBuffer | None = None,
     ) -> DQN:
         """Train online for ``total_steps`` env steps (Stable-Baselines3's ``learn``); returns ``self``.
 
         ``seed`` seeds the first reset, epsilon's draws and the replay sampling; the network's own
         initialisation was seeded when the policy was built. A callback's ``on_step`` returning False
-        stops early.
+        stops early. ``demonstrations`` (a buffer of fixed targets, e.g. `rl.margin_targets`) gets as
+        many updates as the replay buffer in every update phase, so what they teach stays in the loss
+        while the policy explores (DQfD's mixed loss, taken as alternating updates).
         """
         cfg, policy = self.config, self.policy
         if policy.sense != "max":
             raise ValueError("learn() maximises the env's return: build the policy with sense='max'")
         if network_dims(env) != (policy.spec.state_dim, policy.spec.action_dim):
             raise ValueError(f"the env's (state, action) dims {network_dims(env)} differ from the network's")
+        if demonstrations is not None and demonstrations.feature_dim != policy.spec.input_dim:
+            raise ValueError(f"demonstrations hold {demonstrations.feature_dim} features, the network reads "
+                             f"{policy.spec.input_dim}")  # fmt: skip
         if self.buffer is None:
             self.buffer = ReplayBuffer(cfg.buffer_size, policy.spec.input_dim)
+        buffer = self.buffer
         callbacks = CallbackList([] if callback is None else [callback] if isinstance(callback, Callback) else callback)
         rng = np.random.default_rng(seed)
         epsilon = cfg.exploration(self.num_steps)
@@ -170,11 +185,12 @@ class DQN:
         episode_return, length, losses = 0.0, 0, []
         for t in islice(transitions(env, choose, seed), total_steps):
             # -- the algorithm: store the transition; every train_freq steps past learning_starts, learn --
-            nxt = None if t.terminated else t.after.state_actions()  # truncated: bootstrap from s'
-            self.buffer.add(t.before.state_actions()[t.row], t.reward, t.terminated, nxt)
+            self.remember(t)
             self.num_steps += 1
             if self.num_steps > cfg.learning_starts and self.num_steps % cfg.train_freq == 0:
-                losses += self.train(self.buffer, cfg.gradient_steps, rng)
+                losses += self.train(buffer, cfg.gradient_steps, rng)
+                if demonstrations is not None:
+                    self.train(demonstrations, cfg.gradient_steps, rng)
             # -- the plumbing: callbacks (the step, then the episode it ended), the next epsilon --
             episode_return, length = episode_return + t.reward, length + 1
             keep_going = callbacks.on_step(self.num_steps, t, epsilon)

@@ -11,17 +11,19 @@ and a matrix of candidate actions (`Choice`). Two shapes of environment are unde
   The candidates are one-hot actions (``one_hot_actions``), so Q(s, a) is the MLP over
   [obs, one_hot(a)]; ``info["action_mask"]`` (bool [n]), when present, keeps only the legal ones.
 
+`ActionSubset` wraps a ``Discrete`` env so the learner sees only some of its actions (through the mask).
+
 `transitions` is the loop: reset, step on what ``choose`` picks, yield each `Transition`, reset when
 an episode ends. `rl.dqn.DQN.learn`, `evaluate` and the optimizer's sampling walks all run it.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from copy import deepcopy
 from dataclasses import dataclass, field
 from itertools import islice
-from typing import Any
+from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -61,7 +63,41 @@ def choice(obs: Any, info: dict[str, Any], action_space: gym.Space[Any]) -> Choi
     mask = np.asarray(info.get(ACTION_MASK, np.ones(n, dtype=bool)), dtype=bool)
     legal = np.flatnonzero(mask)
     state = np.asarray(obs, dtype=np.float32).reshape(-1)
-    return Choice(state, np.eye(n, dtype=np.float32)[legal], legal + int(action_space.start), info)
+    rows = np.zeros((len(legal), n), dtype=np.float32)  # one-hot rows of the legal actions (no n x n eye per step)
+    rows[np.arange(len(legal)), legal] = 1.0
+    return Choice(state, rows, legal + int(action_space.start), info)
+
+
+class ActionSubset(gym.Wrapper[Any, Any, Any, Any]):
+    """Offer the learner only ``actions`` of a ``Discrete`` env, through ``info["action_mask"]``.
+
+    For product action spaces too large to explore (several arms, 5^arms joint moves) where a small
+    subset suffices; the env itself still accepts every action (baselines may use them), and a mask
+    the env already gives is intersected, not replaced.
+    """
+
+    def __init__(self, env: gym.Env[Any, Any], actions: Sequence[int]) -> None:
+        super().__init__(env)
+        space = env.action_space
+        if not isinstance(space, spaces.Discrete):
+            raise TypeError(f"ActionSubset needs a Discrete action space, not {space}")
+        index = np.asarray(actions, dtype=np.int64) - int(space.start)
+        if index.size == 0 or index.min() < 0 or index.max() >= int(space.n):
+            raise ValueError(f"ActionSubset: actions {list(actions)} are not all in {space}")
+        self.mask = np.zeros(int(space.n), dtype=bool)
+        self.mask[index] = True
+
+    def _masked(self, info: dict[str, Any]) -> dict[str, Any]:
+        inner = np.asarray(info.get(ACTION_MASK, self.mask), dtype=bool)
+        return {**info, ACTION_MASK: inner & self.mask}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        return obs, self._masked(info)
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, self._masked(info)
 
 
 def network_dims(env: gym.Env[Any, Any]) -> tuple[int, int]:

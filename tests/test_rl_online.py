@@ -17,6 +17,7 @@ from rich.console import Console
 
 from rl import (
     DQN,
+    ActionSubset,
     Callback,
     CSVLogger,
     DQNConfig,
@@ -31,7 +32,9 @@ from rl import (
     Transition,
     check_candidate_env,
     configure_torch_threads,
+    episode,
     evaluate,
+    margin_targets,
     policy_for,
 )
 
@@ -215,7 +218,7 @@ def test_callbacks_receive_episode_statistics(tmp_path: Path) -> None:
     recorder, log = Recorder(), CSVLogger(tmp_path / "episodes.csv")
     out = io.StringIO()
     bar = ProgressBar(console=Console(file=out, force_terminal=False, width=100))
-    evaluation = EvalCallback(Chain(), every=100, episodes=2)
+    evaluation = EvalCallback(Chain(), every=100, episodes=2, initial=True)
     algo = DQN(policy_for(env, seed=0), chain_config())
     algo.learn(env, 400, [recorder, log, bar, evaluation], seed=0)
     assert recorder.started == 400 and recorder.ended and [s for s, _ in recorder.steps] == list(range(1, 401))
@@ -239,8 +242,10 @@ def test_callbacks_receive_episode_statistics(tmp_path: Path) -> None:
     assert [int(r["step"]) for r in rows] == [s.step for s in recorder.episodes]
     assert [float(r["episode_return"]) for r in rows] == pytest.approx([s.episode_return for s in recorder.episodes])
     assert "400/400" in out.getvalue()
-    assert [e.step for e in evaluation.history] == [100, 200, 300, 400]
+    assert [e.step for e in evaluation.history] == [0, 100, 200, 300, 400]  # initial: once before training
     assert all(len(e.returns) == 2 for e in evaluation.history)
+    seconds = [e.seconds for e in evaluation.history]
+    assert seconds[0] >= 0 and seconds == sorted(seconds)
 
 
 def test_eval_callback_stops_training_at_its_threshold() -> None:
@@ -270,3 +275,78 @@ def test_learn_refuses_a_cost_policy_and_a_misshapen_network() -> None:
         DQN(QPolicy(QNetworkSpec(7, 2), sense="min")).learn(env, 10)
     with pytest.raises(ValueError, match="dims"):
         DQN(QPolicy(QNetworkSpec(6, 2))).learn(env, 10)
+
+
+class Pick(gym.Env[np.ndarray, Any]):
+    """A one-step bandit: action a pays VALUES[a]; the env's own mask forbids the last action."""
+
+    VALUES = (0.1, 1.0, 0.3, 0.5)
+
+    def __init__(self) -> None:
+        self.observation_space = spaces.Box(0.0, 1.0, (1,), np.float32)
+        self.action_space = spaces.Discrete(4)
+        self.taken: list[int] = []
+
+    def _info(self) -> dict[str, Any]:
+        return {"action_mask": np.array([True, True, True, False])}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        return np.ones(1, np.float32), self._info()
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        self.taken.append(int(action))
+        return np.ones(1, np.float32), self.VALUES[action], True, False, self._info()
+
+
+def test_action_subset_restricts_what_learn_explores_and_picks() -> None:
+    inner = Pick()
+    env = ActionSubset(inner, [0, 2, 3])  # hides the best action (1); the env's own mask hides 3
+    config = chain_config(gamma=0.0, learning_starts=20, exploration=LinearSchedule(1.0, 0.05, 150))
+    algo = DQN(policy_for(env, MLPConfig(hidden=(16,)), seed=0), config)
+    algo.learn(env, 300, seed=0)
+    assert set(inner.taken) == {0, 2}  # explored only the subset's legal actions, both of them
+    (best,) = evaluate(env, algo.policy, 1)
+    assert best.episode_return == pytest.approx(0.3)
+    with pytest.raises(ValueError, match="not all in"):
+        ActionSubset(Pick(), [0, 4])
+
+
+def walker(direction: int) -> Any:
+    return lambda c: int(np.flatnonzero(c.actions == direction)[0])
+
+
+def test_margin_targets_value_the_demonstrated_row_by_its_return_to_go() -> None:
+    (demo,) = [episode(Chain(), walker(1), seed=0)]  # right from 1: four steps of -0.01, then +1
+    targets = margin_targets([demo], gamma=0.9, margin=0.2)
+    batch = targets.gather(np.arange(len(targets)))
+    assert len(targets) == 2 * len(demo) == 10 and float(batch.terminated.min()) == 1.0
+    rewards = [-0.01, -0.01, -0.01, -0.01, 1.0]
+    to_go = [sum(r * 0.9 ** (k - n) for k, r in enumerate(rewards) if k >= n) for n in range(5)]
+    for slot, expected in enumerate(reversed(to_go)):  # the buffer holds the episode backwards
+        demonstrated = 2 * slot + 1  # row 1 (right) of each state; row 0 (left) is margin worse
+        assert float(batch.rewards[demonstrated]) == pytest.approx(expected, abs=1e-6)
+        assert float(batch.rewards[demonstrated - 1]) == pytest.approx(expected - 0.2, abs=1e-6)
+
+
+@pytest.mark.parametrize(("direction", "expected"), [(1, 0.96), (0, 0.1)])
+def test_pretraining_on_a_demonstrator_reproduces_it_and_learn_fine_tunes_from_a_prefilled_buffer(
+    direction: int, expected: float
+) -> None:
+    demos = [episode(Chain(), walker(direction), seed=0) for _ in range(2)]
+    targets = margin_targets(demos, gamma=0.99, margin=0.1)
+    policy = policy_for(Chain(), MLPConfig(hidden=(32, 32)), seed=0)
+    DQN(policy, chain_config()).train(targets, 400, np.random.default_rng(0))
+    (greedy,) = evaluate(Chain(), policy, 1)
+    assert greedy.episode_return == pytest.approx(expected)  # the demonstrator's return, optimal or not
+    algo = DQN(policy, chain_config(learning_starts=0, train_freq=2, exploration=LinearSchedule(0.0, 0.0, 1)))
+    for t in (t for demo in demos for t in demo):
+        algo.remember(t)
+    algo.learn(Chain(), 40, seed=0, demonstrations=targets)
+    assert algo.buffer is not None and len(algo.buffer) == sum(map(len, demos)) + 40
+    assert algo.updates == 2 * (40 // 2)  # no learning_starts wait; every phase one replay + one demo update
+    (after,) = evaluate(Chain(), algo.policy, 1)
+    assert after.episode_return == pytest.approx(expected)  # the margins held the prior through fine-tuning
+    with pytest.raises(ValueError, match="demonstrations hold"):
+        DQN(policy_for(Chain(), seed=0)).learn(Chain(), 1, demonstrations=margin_targets(
+            [episode(Pick(), lambda c: 0, seed=0)], 0.9, 0.1))  # fmt: skip

@@ -1,34 +1,52 @@
-"""DQN tensioning policies on the shared core (`rl/`), uninitialised or initialised from the analytic prior.
+"""DQN tensioning policies: the shared core's online `learn()` on the cloth env, uninitialised or from the prior.
 
-The thesis fine-tuned a TRPO policy; we use the project's one DQN core instead, so the optimizer and the
-simulators share a learner. The loop below is deliberately thin (epsilon-greedy acting, a replay buffer,
-one `DQN.update` every ``train_freq`` steps): when this was written the core had no online ``learn()``.
+The thesis fine-tuned a TRPO policy; we train the project's one DQN (`rl.DQN.learn`, the loop the join
+optimizer's env runs too), so this module only says what the cloth learner sees and how it starts:
 
-Actions: with several arms the environment's action is the product of per-arm moves (5^arms). The
-Q-network scores only the 1 + 4 x arms actions in which at most one arm moves (hold, or one arm's +-x/+-y),
-so four arms give 17 candidates, not 625; every step still moves whichever arm matters most.
-
-Initialisation from the analytic policy (Q pre-training on its rollouts): the analytic plan is rolled out
-with ``demo_epsilon`` random moves for coverage, those transitions fill the replay buffer, and the
-network takes ``pretrain_steps`` TD updates on them before it acts; fine-tuning then starts from that
-network and that buffer with a low epsilon, so it begins near the prior instead of a random walk.
+* the env is `ClothEnv` with its rewards scaled by ``REWARD_SCALE`` and, through `rl.ActionSubset`, only
+  the 1 + 4 x arms actions in which at most one arm moves (hold, or one arm's +-x/+-y): four arms give 17
+  candidates, not 625, and every step still moves whichever arm matters most;
+* the learning curve is an `rl.EvalCallback` on a held-out sheet (greedy; its return is minus the error);
+* initialisation from the analytic policy (Q pre-training on its rollouts): the analytic plan is rolled out
+  (once exactly, then with ``demo_epsilon`` random moves for coverage) through `rl.episode`; those episodes
+  become `rl.margin_targets` (DQfD's large margin) for ``pretrain_steps`` updates before the network acts,
+  and pre-fill the fine-tuning learner's replay buffer (`DQN.remember`); fine-tuning starts at a low
+  epsilon and a lower learning rate and keeps the margin targets in every update phase.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
+import gymnasium as gym
 import numpy as np
-import torch
+from gymnasium.wrappers import TransformReward
 
-from rl import DQN, DQNConfig, LinearSchedule, MLPConfig, QNetworkSpec, QPolicy, ReplayBuffer, configure_torch_threads
-from rl.network import pair_features
+from rl import (
+    DQN,
+    ActionSubset,
+    Choice,
+    Chooser,
+    DQNConfig,
+    EvalCallback,
+    LinearSchedule,
+    MLPConfig,
+    QPolicy,
+    choice,
+    configure_torch_threads,
+    episode,
+    greedy_chooser,
+    margin_targets,
+    policy_for,
+)
+from rl.env import ACTION_MASK
 from sim.cloth.env import ClothConfig, ClothEnv, encode_action
-from sim.cloth.policies import Analytic, Policy, run_episode
+from sim.cloth.policies import Analytic, Policy
 
 REWARD_SCALE = 0.05  # errors are tens to hundreds of mm^2; the Huber loss and Adam prefer targets near 1
+EVAL_SEED = 10_000  # the learning curve's held-out sheet, apart from every training and evaluation seed
 
 
 def candidate_actions(arms: int) -> list[int]:
@@ -42,15 +60,21 @@ def candidate_actions(arms: int) -> list[int]:
     return actions
 
 
+def learner_env(config: ClothConfig) -> gym.Env[Any, Any]:
+    """The cloth env as the learner sees it: scaled rewards, single-arm moves."""
+    scaled = TransformReward(ClothEnv(config), lambda r: REWARD_SCALE * float(r))
+    return ActionSubset(scaled, candidate_actions(config.arms))
+
+
 @dataclass(frozen=True)
 class LearnConfig:
-    episodes: int = 30
+    episodes: int = 100
     gamma: float = 0.95
     learning_rate: float = 1e-3
     batch_size: int = 64
     train_freq: int = 2
     learning_starts: int = 400
-    target_update_interval: int = 200
+    target_update_interval: int = 200  # gradient steps
     epsilon_start: float = 1.0
     epsilon_end: float = 0.05
     explore_fraction: float = 0.5  # of all steps, over which epsilon falls
@@ -65,12 +89,23 @@ class LearnConfig:
     finetune_learning_rate: float = 1e-4
     buffer: int = 100_000
 
+    def dqn(self, steps: int, pretrained: bool = False) -> DQNConfig:
+        """`learn()`'s settings for ``steps`` env steps; a pre-trained network fine-tunes gently from step one
+        (its buffer is pre-filled, so no ``learning_starts``)."""
+        eps = self.finetune_epsilon if pretrained else self.epsilon_start
+        return DQNConfig(
+            gamma=self.gamma, learning_rate=self.finetune_learning_rate if pretrained else self.learning_rate,
+            batch_size=self.batch_size, target_update_interval=self.target_update_interval, buffer_size=self.buffer,
+            learning_starts=0 if pretrained else self.learning_starts, train_freq=self.train_freq,
+            exploration=LinearSchedule(eps, min(self.epsilon_end, eps), max(1, int(self.explore_fraction * steps))),
+        )  # fmt: skip
+
 
 @dataclass
 class CurvePoint:
     episode: int
     error: float
-    seconds: float
+    seconds: float  # training wall time (pre-training included), evaluations excluded
 
 
 @dataclass
@@ -80,136 +115,65 @@ class Learned:
 
 
 class Greedy:
-    """A trained Q-network acting greedily over the candidate actions, on the observation alone."""
+    """A trained Q-network acting greedily over the single-arm moves, on the observation alone."""
 
     def __init__(self, policy: QPolicy, arms: int) -> None:
-        self.policy = policy
-        self.actions = candidate_actions(arms)
-        self.onehots = torch.eye(len(self.actions))
+        self.choose = greedy_chooser(policy)
+        self.info = {ACTION_MASK: np.isin(np.arange(5**arms), candidate_actions(arms))}
 
     def reset(self, env: ClothEnv) -> None:
         pass
 
     def act(self, env: ClothEnv, observation: np.ndarray) -> int:
-        index = self.policy.greedy(torch.as_tensor(observation, dtype=torch.float32), self.onehots)
-        return self.actions[index]
+        c = choice(observation, self.info, env.action_space)
+        return int(c.actions[self.choose(c)])
 
 
-def _rollout(
-    env: ClothEnv,
-    choose: Callable[[np.ndarray], int],
-    buffer: ReplayBuffer,
-    onehots: torch.Tensor,
-    seed: int,
-    prior: Policy | None = None,
-) -> list[tuple[torch.Tensor, int, float]]:
-    """One episode into ``buffer``; ``choose`` maps an observation to a candidate index. Returns the
-    (state, candidate index, scaled reward) trace.
+def demonstrator(prior: Policy, env: ClothEnv, noise: float, rng: np.random.Generator) -> Chooser:
+    """``prior`` as an `rl` chooser on ``env``'s candidates, with ``noise`` random moves; a move outside the
+    candidates (several arms at once) becomes hold. The prior is reset at each episode's first step."""
 
-    ``prior``, if given, is reset on the fresh episode first (the analytic policy plans at reset).
-    """
-    observation, _ = env.reset(seed=seed)
-    if prior is not None:
-        prior.reset(env)
-    done = False
-    actions = candidate_actions(env.config.arms)
-    trace: list[tuple[torch.Tensor, int, float]] = []
-    while not done:
-        index = choose(observation)
-        state = torch.as_tensor(observation, dtype=torch.float32)
-        observation, reward, terminated, truncated, _ = env.step(actions[index])
-        reward *= REWARD_SCALE
-        done = terminated or truncated
-        pair = pair_features(state, onehots)[index].numpy()
-        following = None if terminated else pair_features(torch.as_tensor(observation, dtype=torch.float32), onehots)
-        buffer.add(pair, reward, terminated, None if following is None else following.numpy())
-        trace.append((state, index, reward))
-    return trace
+    def choose(c: Choice) -> int:
+        if env.t == 0:
+            prior.reset(env)
+        if rng.random() < noise:
+            return int(rng.integers(len(c.actions)))
+        rows = np.flatnonzero(c.actions == prior.act(env, c.state))
+        return int(rows[0]) if rows.size else int(np.flatnonzero(c.actions == 0)[0])
 
-
-def _margin_targets(
-    trace: list[tuple[torch.Tensor, int, float]], onehots: torch.Tensor, gamma: float, margin: float, into: ReplayBuffer
-) -> None:
-    """Regression targets from one demonstration: the demonstrated action is worth its discounted return to go,
-    every other action ``margin`` less (a large-margin pre-training, as in DQfD, written as terminal targets
-    so it goes through the core's own update)."""
-    to_go = 0.0
-    for state, index, reward in reversed(trace):
-        to_go = reward + gamma * to_go
-        pairs = pair_features(state, onehots).numpy()
-        for other in range(onehots.shape[0]):
-            into.add(pairs[other], to_go - (0.0 if other == index else margin), True)
+    return choose
 
 
 def train(
-    config: ClothConfig,
-    learn: LearnConfig,
-    seed: int,
-    init_from_analytic: bool = False,
-    eval_seed: int = 10_000,
-    on_point: Callable[[CurvePoint], None] | None = None,
+    config: ClothConfig, learn: LearnConfig, seed: int, init_from_analytic: bool = False, eval_seed: int = EVAL_SEED
 ) -> Learned:
     """Train a DQN tensioning policy for one contour; its curve is the greedy error every ``eval_every`` episodes."""
     configure_torch_threads(1)
-    rng = np.random.default_rng(seed)
-    torch.manual_seed(seed)
-    env = ClothEnv(config)
-    actions = candidate_actions(config.arms)
-    onehots = torch.eye(len(actions))
-    obs_dim = env.observation_space.shape[0]  # type: ignore[index]
-    spec = QNetworkSpec(state_dim=obs_dim, action_dim=len(actions), mlp=MLPConfig(hidden=learn.hidden))
-    policy = QPolicy(spec, sense="max", seed=seed)
-    algo = DQN(policy, DQNConfig(gamma=learn.gamma, learning_rate=learn.learning_rate, batch_size=learn.batch_size,
-                                 target_update_interval=learn.target_update_interval))  # fmt: skip
-    buffer = ReplayBuffer(learn.buffer, obs_dim + len(actions))
     start = time.perf_counter()
-    learned = Learned(policy)
-
-    def evaluate(episode: int) -> None:
-        point = CurvePoint(episode, run_episode(env, Greedy(policy, config.arms), eval_seed).error,
-                           time.perf_counter() - start)  # fmt: skip
-        learned.curve.append(point)
-        if on_point is not None:
-            on_point(point)
-
-    eps_start = learn.epsilon_start
-    demos: ReplayBuffer | None = None
+    env = learner_env(config)
+    policy = policy_for(env, MLPConfig(hidden=learn.hidden), seed=seed)
+    steps = learn.episodes * config.steps
+    curve = EvalCallback(learner_env(config), learn.eval_every * config.steps, 1, eval_seed, initial=True)
+    demonstrations = None
     if init_from_analytic:
-        prior = Analytic()
-        demos = ReplayBuffer(learn.buffer, obs_dim + len(actions))
-        for n in range(learn.demo_episodes):
-            noise = 0.0 if n == 0 else learn.demo_epsilon
-
-            def demo(observation: np.ndarray, prior: Policy = prior, noise: float = noise) -> int:
-                if rng.random() < noise:
-                    return int(rng.integers(len(actions)))
-                action = prior.act(env, observation)
-                return actions.index(action) if action in actions else 0
-
-            trace = _rollout(env, demo, buffer, onehots, seed * 1000 + n, prior)
-            _margin_targets(trace, onehots, learn.gamma, learn.margin, demos)
-        algo.train(demos, learn.pretrain_steps, rng)
+        rng = np.random.default_rng(seed)
+        cloth = env.unwrapped
+        assert isinstance(cloth, ClothEnv)
+        demos = [
+            episode(env, demonstrator(Analytic(), cloth, 0.0 if n == 0 else learn.demo_epsilon, rng), seed * 1000 + n)
+            for n in range(learn.demo_episodes)
+        ]
+        demonstrations = margin_targets(demos, learn.gamma, learn.margin)
+        DQN(policy, learn.dqn(steps)).train(demonstrations, learn.pretrain_steps, rng)
         policy.sync_target()
-        eps_start = learn.finetune_epsilon
-        for group in algo.optimizer.param_groups:
-            group["lr"] = learn.finetune_learning_rate
-    evaluate(0)
-    total = learn.episodes * config.steps
-    schedule = LinearSchedule(eps_start, min(learn.epsilon_end, eps_start), max(1, int(learn.explore_fraction * total)))
-    step = 0
-    for episode in range(1, learn.episodes + 1):
-
-        def explore(observation: np.ndarray) -> int:
-            nonlocal step
-            step += 1
-            index = policy.act(torch.as_tensor(observation, dtype=torch.float32), onehots, schedule(step), rng)
-            if len(buffer) >= learn.learning_starts and step % learn.train_freq == 0:
-                algo.update(buffer.sample(learn.batch_size, rng))
-                if demos is not None:  # keep the prior's margins in the loss while fine-tuning (DQfD)
-                    algo.update(demos.sample(learn.batch_size, rng))
-            return index
-
-        _rollout(env, explore, buffer, onehots, seed * 1000 + 100 + episode)
-        if episode % learn.eval_every == 0 or episode == learn.episodes:
-            evaluate(episode)
-    return learned
+        algo = DQN(policy, learn.dqn(steps, pretrained=True))
+        for t in (t for demo in demos for t in demo):
+            algo.remember(t)
+    else:
+        algo = DQN(policy, learn.dqn(steps))
+    before = time.perf_counter() - start
+    algo.learn(env, steps, curve, seed=seed * 1000 + 100, demonstrations=demonstrations)
+    points = [
+        CurvePoint(e.step // config.steps, -e.mean_return / REWARD_SCALE, before + e.seconds) for e in curve.history
+    ]
+    return Learned(policy, points)
