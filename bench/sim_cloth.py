@@ -10,6 +10,9 @@ achieved cut, per method) and sim-cloth-contours.png (the 17 contours).
   evaluation sheet (the same seeds for every method), mean and 95% t-interval over ``--trials`` sheets, and
   the mean over the contours. The fixed policy is searched and the DQNs trained once per contour on their
   own seeds; the evaluation sheets differ in their springs' stiffness (heterogeneity) and are never trained on.
+  The uninitialised DQN (``--episodes``) can be restricted to ``--dqn-contours`` when its training does not
+  fit the budget; the analytic-initialised one fine-tunes ``--finetune-episodes``. Where a method did not run
+  on every contour, the means of all methods over the contours it ran on are reported too.
 * curves (Fig. 6.2): the DQNs' greedy error on one held-out sheet every ``--eval-every`` episodes, on the
   ``--curve-contours``, against the analytic policy's error on that sheet; "episodes to analytic" is the
   first evaluation at or below it.
@@ -84,11 +87,16 @@ def part_table(args: argparse.Namespace, base: ClothConfig, learn: LearnConfig, 
     for number in args.contours:
         config = replace(base, contour=number)
         start = time.perf_counter()
-        prepared = {m: prepare(m, config, seed=0, learn=learn, fixed_candidates=args.fixed_candidates) for m in METHODS}
+        budgets = {"dqn": learn, "dqn-analytic": replace(learn, episodes=args.finetune_episodes)}
+        run = [m for m in METHODS if m != "dqn" or number in args.dqn_contours]
+        prepared = {
+            m: prepare(m, config, seed=0, learn=budgets.get(m, learn), fixed_candidates=args.fixed_candidates)
+            for m in run
+        }  # fmt: skip
         episodes = {m: evaluate(p, seeds) for m, p in prepared.items()}
         baseline = [e.error for e in episodes["none"]]
         rows.append(Row("table", number, "none", "error mm^2", *interval(baseline), len(seeds)))
-        for m in TENSIONED:
+        for m in (m for m in TENSIONED if m in episodes):
             gains = improvement([e.error for e in episodes[m]], baseline)
             rows.append(Row("table", number, m, "improvement %", *interval(gains), len(seeds)))
         prepared_all[number] = prepared
@@ -101,10 +109,18 @@ def part_table(args: argparse.Namespace, base: ClothConfig, learn: LearnConfig, 
         rows.append(Row("curve", number, "analytic", "eval sheet", analytic_eval, float("nan"), 1))
         summary = ", ".join(f"{r.method} {r.mean:.1f}" for r in rows if r.contour == number and r.part == "table")
         console.print(f"contour {number} ({contour(number).name}): {time.perf_counter() - start:.0f} s, {summary}")
+    ran = [r for r in rows if r.part == "table" and r.method in TENSIONED]
+    everywhere = set(args.contours)
     for m in TENSIONED:
-        means = [r.mean for r in rows if r.part == "table" and r.method == m]
+        everywhere &= {r.contour for r in ran if r.method == m}
+    for m in TENSIONED:
+        means = [r.mean for r in ran if r.method == m]
         label = "improvement % (mean over contours)"
         rows.append(Row("table", 0, m, label, float(np.mean(means)), float("nan"), len(means)))
+        if everywhere != set(args.contours):
+            shared = [r.mean for r in ran if r.method == m and r.contour in everywhere]
+            label = f"improvement % (mean over contours {','.join(map(str, sorted(everywhere)))})"
+            rows.append(Row("table", -1, m, label, float(np.mean(shared)), float("nan"), len(shared)))
     return rows, prepared_all, shown
 
 
@@ -139,10 +155,10 @@ def part_robust(args: argparse.Namespace, prepared: dict[int, dict[str, Prepared
         for methods in (prepared[c] for c in args.curve_contours if c in prepared):
             sheet = methods["none"].config.sheet.scaled(stiffness=k, mass=m)
             baseline = [e.error for e in evaluate(methods["none"], seeds, sheet)]
-            for meth in TENSIONED:
+            for meth in (meth for meth in TENSIONED if meth in methods):
                 gains = improvement([e.error for e in evaluate(methods[meth], seeds, sheet)], baseline)
                 per_method[meth].append(float(np.mean(gains)))
-        for meth, values in per_method.items():
+        for meth, values in ((meth, v) for meth, v in per_method.items() if v):
             setting = f"{label}: improvement % (mean over contours)"
             rows.append(Row("robust", 0, meth, setting, float(np.mean(values)), float("nan"), len(values)))
     return rows
@@ -242,10 +258,15 @@ def write(rows: list[Row], args: argparse.Namespace, out: Path) -> None:
     for c in sorted({r.contour for r in table if r.contour > 0}):
         cells = {r.method: r for r in table if r.contour == c}
         lines.append(f"| {c}. {contour(c).name} | {cells['none'].mean:.1f} ± {cells['none'].ci:.1f} | "
-                     + " | ".join(f"{cells[m].mean:.1f} ± {cells[m].ci:.1f}" for m in TENSIONED) + " |")  # fmt: skip
-    means = {r.method: r.mean for r in table if r.contour == 0}
-    if means:
-        lines.append("| **mean** | | " + " | ".join(f"**{means[m]:.1f}**" for m in TENSIONED) + " |")
+                     + " | ".join(f"{cells[m].mean:.1f} ± {cells[m].ci:.1f}" if m in cells else "not run"
+                                  for m in TENSIONED) + " |")  # fmt: skip
+    for key in (0, -1):  # the mean over all contours (n per method), then over those every method ran on
+        means = {r.method: r for r in table if r.contour == key}
+        if means:
+            label = "mean" if key == 0 else next(iter(means.values())).setting.split("(")[1].rstrip(")")
+            summary = [f"**{means[m].mean:.1f}**" + ("" if key or means[m].n == len(args.contours) else
+                     f" ({means[m].n} contours)") for m in TENSIONED]  # fmt: skip
+            lines.append(f"| **{label}** | | " + " | ".join(summary) + " |")
     sections = (("curve", "Fig. 6.2: greedy error on the held-out sheet while training"),
                 ("arms", "Fig. 6.3: arms"), ("robust", "Robustness"), ("speed", "Simulator speed"))  # fmt: skip
     for part, title in sections:
@@ -268,7 +289,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     ints = lambda s: [int(v) for v in s.split(",") if v]  # noqa: E731
     parser.add_argument("--contours", type=ints, default=list(range(1, len(CONTOURS) + 1)))
     parser.add_argument("--trials", type=int, default=10)
-    parser.add_argument("--episodes", type=int, default=30, help="DQN training episodes per contour")
+    parser.add_argument("--episodes", type=int, default=100, help="uninitialised DQN: training episodes")
+    parser.add_argument("--finetune-episodes", type=int, default=30, help="analytic-initialised DQN: fine-tuning")
+    parser.add_argument("--dqn-contours", type=ints, default=None, help="uninitialised DQN only here (default all)")
     parser.add_argument("--eval-every", type=int, default=5)
     parser.add_argument("--robust-trials", type=int, default=3, help="sheets per perturbation (curve contours)")
     parser.add_argument("--fixed-candidates", type=int, default=8)
@@ -281,6 +304,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     args.argv = list(argv) if argv is not None else __import__("sys").argv[1:]
+    args.dqn_contours = args.contours if args.dqn_contours is None else args.dqn_contours
     parts = set(args.parts.split(","))
     console = Console()
     spacing = 96.0 / (args.rows - 1)
@@ -302,6 +326,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     for r in rows:
         out.add_row(r.part, str(r.contour), r.method, r.setting, f"{r.mean:.4g}", f"{r.ci:.3g}")
     console.print(out)
+    args.out.mkdir(parents=True, exist_ok=True)
     write(rows, args, args.out)
     draw(rows, shown, base, args.out)
 

@@ -7,6 +7,7 @@ is what an evaluation runs), ``on_episode`` an `EpisodeStats` for every finished
 
 from __future__ import annotations
 
+import copy
 import csv
 import math
 import time
@@ -140,6 +141,9 @@ class EvalCallback(Callback):
     With ``initial``, the policy is also evaluated before the first step (where a learning curve
     starts; for a pre-trained policy, what pre-training alone reached). ``seconds`` leaves the
     evaluations' own time out, so it is the training time a learning curve is plotted against.
+    With ``keep_best``, the online network's weights at the best evaluation so far are kept in
+    ``best_weights`` (Stable-Baselines3's best model): model selection on the evaluation env, which
+    must then be held out from whatever the policy is finally measured on.
     """
 
     def __init__(
@@ -150,12 +154,15 @@ class EvalCallback(Callback):
         seed: int = 0,
         stop_at: float | None = None,
         initial: bool = False,
+        keep_best: bool = False,
     ) -> None:
         if every < 1 or episodes < 1:
             raise ValueError(f"EvalCallback needs every >= 1 and episodes >= 1, got {every}, {episodes}")
         self.env, self.every, self.episodes, self.seed, self.stop_at = env, every, episodes, seed, stop_at
-        self.initial = initial
+        self.initial, self.keep_best = initial, keep_best
         self.history: list[Evaluation] = []
+        self.best: Evaluation | None = None
+        self.best_weights: dict[str, Any] | None = None
         self._algo: DQN | None = None
         self._start, self._evaluating = 0.0, 0.0
 
@@ -178,4 +185,8 @@ class EvalCallback(Callback):
         returns, lengths = tuple(s.episode_return for s in done), tuple(s.length for s in done)
         seconds = began - self._start - self._evaluating
         self.history.append(Evaluation(step, sum(returns) / len(returns), returns, lengths, seconds))
+        if self.best is None or self.history[-1].mean_return > self.best.mean_return:
+            self.best = self.history[-1]
+            if self.keep_best:
+                self.best_weights = copy.deepcopy(self._algo.policy.q_net.state_dict())
         self._evaluating += time.perf_counter() - began

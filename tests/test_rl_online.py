@@ -257,6 +257,19 @@ def test_eval_callback_stops_training_at_its_threshold() -> None:
     assert algo.num_steps == stop.history[-1].step < 5000
 
 
+def test_eval_callback_keeps_the_best_weights() -> None:
+    env = Chain()
+    keep = EvalCallback(Chain(), every=50, episodes=1, initial=True, keep_best=True)
+    algo = DQN(policy_for(env, MLPConfig(hidden=(32, 32)), seed=0), chain_config())
+    algo.learn(env, 600, keep, seed=0)
+    returns = [e.mean_return for e in keep.history]
+    assert keep.best is not None and keep.best.mean_return == max(returns) and keep.best_weights is not None
+    assert min(returns) < max(returns)  # the curve moved, so which weights were kept matters
+    algo.policy.q_net.load_state_dict(keep.best_weights)
+    (again,) = evaluate(Chain(), algo.policy, 1, seed=0)
+    assert again.episode_return == pytest.approx(max(returns))
+
+
 def test_learn_is_deterministic_for_a_seed() -> None:
     def weights(seed: int) -> list[torch.Tensor]:
         env = Chain()

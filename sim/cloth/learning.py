@@ -6,7 +6,9 @@ optimizer's env runs too), so this module only says what the cloth learner sees 
 * the env is `ClothEnv` with its rewards scaled by ``REWARD_SCALE`` and, through `rl.ActionSubset`, only
   the 1 + 4 x arms actions in which at most one arm moves (hold, or one arm's +-x/+-y): four arms give 17
   candidates, not 625, and every step still moves whichever arm matters most;
-* the learning curve is an `rl.EvalCallback` on a held-out sheet (greedy; its return is minus the error);
+* the learning curve is an `rl.EvalCallback` on a held-out sheet (greedy; its return is minus the error),
+  which also keeps the weights of its best point: the policy returned is the one that cut the held-out sheet
+  best (model selection on a sheet no evaluation uses; DQN's greedy error is noisy between evaluations);
 * initialisation from the analytic policy (Q pre-training on its rollouts): the analytic plan is rolled out
   (once exactly, then with ``demo_epsilon`` random moves for coverage) through `rl.episode`; those episodes
   become `rl.margin_targets` (DQfD's large margin) for ``pretrain_steps`` updates before the network acts,
@@ -69,7 +71,7 @@ def learner_env(config: ClothConfig) -> gym.Env[Any, Any]:
 @dataclass(frozen=True)
 class LearnConfig:
     episodes: int = 100
-    gamma: float = 0.95
+    gamma: float = 0.9  # horizon ~10 steps: an offset's cost shows within a few steps of the move
     learning_rate: float = 1e-3
     batch_size: int = 64
     train_freq: int = 2
@@ -77,14 +79,14 @@ class LearnConfig:
     target_update_interval: int = 200  # gradient steps
     epsilon_start: float = 1.0
     epsilon_end: float = 0.05
-    explore_fraction: float = 0.5  # of all steps, over which epsilon falls
+    explore_fraction: float = 0.2  # of all steps, over which epsilon falls
     hidden: tuple[int, ...] = (64, 64)
     eval_every: int = 5  # episodes between greedy evaluations (the learning curve)
     # analytic initialisation
     demo_episodes: int = 4
     demo_epsilon: float = 0.3
     margin: float = 0.05  # in scaled reward units: how much worse a non-demonstrated action is taken to be
-    pretrain_steps: int = 1500
+    pretrain_steps: int = 500
     finetune_epsilon: float = 0.1
     finetune_learning_rate: float = 1e-4
     buffer: int = 100_000
@@ -110,8 +112,9 @@ class CurvePoint:
 
 @dataclass
 class Learned:
-    policy: QPolicy
+    policy: QPolicy  # with the weights of the curve's best point (`kept`)
     curve: list[CurvePoint] = field(default_factory=list)
+    kept: int = 0  # the episode whose weights were kept: the lowest error on the held-out sheet
 
 
 class Greedy:
@@ -149,12 +152,13 @@ def train(
 ) -> Learned:
     """Train a DQN tensioning policy for one contour; its curve is the greedy error every ``eval_every`` episodes."""
     configure_torch_threads(1)
-    start = time.perf_counter()
     env = learner_env(config)
     policy = policy_for(env, MLPConfig(hidden=learn.hidden), seed=seed)
     steps = learn.episodes * config.steps
-    curve = EvalCallback(learner_env(config), learn.eval_every * config.steps, 1, eval_seed, initial=True)
-    demonstrations = None
+    every = learn.eval_every * config.steps
+    curve = EvalCallback(learner_env(config), every, 1, eval_seed, initial=True, keep_best=True)
+    demonstrations, algo = None, DQN(policy, learn.dqn(steps))
+    start = time.perf_counter()  # the clock counts demonstrations, pre-training and training, not set-up
     if init_from_analytic:
         rng = np.random.default_rng(seed)
         cloth = env.unwrapped
@@ -164,16 +168,16 @@ def train(
             for n in range(learn.demo_episodes)
         ]
         demonstrations = margin_targets(demos, learn.gamma, learn.margin)
-        DQN(policy, learn.dqn(steps)).train(demonstrations, learn.pretrain_steps, rng)
+        algo.train(demonstrations, learn.pretrain_steps, rng)
         policy.sync_target()
         algo = DQN(policy, learn.dqn(steps, pretrained=True))
         for t in (t for demo in demos for t in demo):
             algo.remember(t)
-    else:
-        algo = DQN(policy, learn.dqn(steps))
     before = time.perf_counter() - start
     algo.learn(env, steps, curve, seed=seed * 1000 + 100, demonstrations=demonstrations)
     points = [
         CurvePoint(e.step // config.steps, -e.mean_return / REWARD_SCALE, before + e.seconds) for e in curve.history
     ]
-    return Learned(policy, points)
+    assert curve.best is not None and curve.best_weights is not None
+    policy.q_net.load_state_dict(curve.best_weights)  # the best greedy policy on the held-out sheet
+    return Learned(policy, points, kept=curve.best.step // config.steps)
