@@ -14,6 +14,8 @@ from sim.cloth.analytic import equilibrium
 from sim.cloth.contours import CONTOURS
 from sim.cloth.env import ClothConfig, ClothEnv
 from sim.cloth.geometry import area, region, symmetric_difference
+from sim.cloth.learning import EVAL_SEED, Greedy, LearnConfig, candidate_actions, learner_env, train
+from sim.cloth.policies import Analytic, run_episode
 from sim.cloth.sheet import Sheet, SheetParams
 
 SMALL = SheetParams(rows=6, cols=6, spacing=4.0, heterogeneity=0.0)
@@ -133,3 +135,25 @@ def test_env_return_is_minus_the_final_error() -> None:
         done = terminated or truncated
     assert info["error"] > 0
     assert total == pytest.approx(-info["error"], rel=1e-9)
+
+
+@pytest.mark.parametrize("init_from_analytic", [False, True])
+def test_dqn_trains_through_learn_and_keeps_its_best_held_out_policy(init_from_analytic: bool) -> None:
+    config = ClothConfig(contour=2, steps=20, sheet=SheetParams(rows=8, cols=8, spacing=96 / 7))
+    learn = LearnConfig(episodes=3, eval_every=1, learning_starts=20, pretrain_steps=300)
+    learned = train(config, learn, seed=0, init_from_analytic=init_from_analytic)
+    assert [p.episode for p in learned.curve] == [0, 1, 2, 3]
+    errors = [p.error for p in learned.curve]
+    assert learned.kept == int(np.argmin(errors))
+    again = run_episode(ClothEnv(config), Greedy(learned.policy, config.arms), EVAL_SEED).error
+    assert again == pytest.approx(min(errors), rel=1e-9)  # the curve's errors are the held-out sheet's, unscaled
+    if init_from_analytic:  # pre-training on the analytic rollouts alone reproduces the analytic policy
+        analytic = run_episode(ClothEnv(config), Analytic(), EVAL_SEED).error
+        assert errors[0] == pytest.approx(analytic, rel=1e-9)
+
+
+def test_learner_env_offers_single_arm_moves_only() -> None:
+    env = learner_env(ClothConfig(contour=2, arms=2, steps=4, sheet=SMALL))
+    _, info = env.reset(seed=0)
+    assert sorted(np.flatnonzero(info["action_mask"])) == sorted(candidate_actions(2))
+    assert candidate_actions(2) == [0, 1, 2, 3, 4, 5, 10, 15, 20]  # hold, arm 0's moves, arm 1's (base 5)
