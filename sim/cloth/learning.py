@@ -86,7 +86,7 @@ class LearnConfig:
     demo_episodes: int = 4
     demo_epsilon: float = 0.3
     margin: float = 0.05  # in scaled reward units: how much worse a non-demonstrated action is taken to be
-    pretrain_steps: int = 500
+    pretrain_steps: int = 1500  # 500 did not reproduce the analytic policy on contours 9 and 13
     finetune_epsilon: float = 0.1
     finetune_learning_rate: float = 1e-4
     buffer: int = 100_000
