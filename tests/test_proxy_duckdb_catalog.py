@@ -235,6 +235,28 @@ def test_clients_cannot_write_to_the_catalog_database(dsn: str, simple: bool) ->
     assert "nation" in _psql(dsn, r"\dt")  # another session's catalog is whole
 
 
+@pytest.mark.parametrize(
+    "sql",
+    [
+        "SET schema = concat('rlqopt', '_catalog.main')",  # spells the catalog without naming it
+        "SET search_path = 'rlqopt_' || 'catalog'",
+        "SET SESSION schema = getvariable('target')",
+    ],
+)
+def test_a_computed_schema_is_refused(dsn: str, sql: str) -> None:
+    with psycopg.connect(dsn, autocommit=True) as conn:
+        conn.execute("SET VARIABLE target = 'rlqopt_' || 'catalog.main'")
+        with pytest.raises(psycopg.errors.InsufficientPrivilege, match="take names, not expressions"):
+            conn.execute(sql)
+        assert conn.execute("SELECT current_database() <> 'rlqopt_catalog'").fetchone() == (True,)
+        conn.execute("SET schema = 'main'")  # names are still taken
+        conn.execute("BEGIN")
+        with pytest.raises(psycopg.errors.InsufficientPrivilege):  # a cursor's query is checked too
+            conn.execute("DECLARE c CURSOR FOR EXPLAIN ANALYZE CREATE TABLE rlqopt_catalog.main.x AS SELECT 1")
+        conn.execute("ROLLBACK")
+        assert conn.execute("SELECT count(*) FROM rlqopt_catalog.main.pg_class WHERE relname = 'x'").fetchone() == (0,)
+
+
 def test_the_user_keywords_are_the_sessions_user(dsn: str) -> None:
     with psycopg.connect(dsn, autocommit=True) as conn:
         cur = conn.execute("SELECT current_user, session_user, user, current_role, "

@@ -21,6 +21,10 @@ from server.proxy.duck_catalog import CATALOG
 from server.proxy.duck_errors import SQLFailure
 
 _NAMED = re.compile(CATALOG, re.I)
+# A SET of where unqualified names land: its value must be names, never an expression that could spell the
+# catalog's name without naming it (`concat('rlqopt', '_catalog')`, `getvariable('v')`).
+_PATH_SET = re.compile(r"^\s*SET\s+(?:(?:SESSION|LOCAL|GLOBAL)\s+)?(?:schema|search_path)\b", re.I)
+_NAME_PUNCTUATION = frozenset({"=", ",", "."})
 
 
 def check(cursor: duckdb.DuckDBPyConnection, sql: str) -> None:
@@ -28,15 +32,28 @@ def check(cursor: duckdb.DuckDBPyConnection, sql: str) -> None:
 
     Text DuckDB cannot parse (PostgreSQL syntax it translates later) counts as a write if it names the catalog.
     """
-    if _NAMED.search(sql) is None:  # nearly every statement: one search
+    named, path_set = _NAMED.search(sql) is not None, re.search(r"schema|search_path", sql, re.I) is not None
+    if not named and not path_set:  # nearly every statement: two searches
         return
     try:
         statements = [(s.type.name, s.query) for s in cursor.extract_statements(sql)]
     except duckdb.Error:
         statements = [("?", sql)]
     for kind, text in statements:
-        if kind != "SELECT" and _names_catalog(text, strings=kind in ("SET", "?")):
+        if kind != "SELECT" and named and _names_catalog(text, strings=kind in ("SET", "?")):
             raise SQLFailure(f"permission denied for database {CATALOG}", "42501")
+        if kind in ("SET", "?") and _PATH_SET.match(text) and _computed(text):
+            raise SQLFailure("permission denied: SET schema and search_path take names, not expressions", "42501")
+
+
+def _computed(sql: str) -> bool:
+    """Whether a SET's text holds an operator other than the punctuation of a list of (qualified) names."""
+    tokens = duckdb.tokenize(sql)
+    ends = [at for at, _ in tokens[1:]] + [len(sql)]
+    return any(
+        kind == duckdb.token_type.operator and sql[at:end].strip() not in _NAME_PUNCTUATION
+        for (at, kind), end in zip(tokens, ends, strict=True)
+    )
 
 
 def _names_catalog(sql: str, *, strings: bool) -> bool:

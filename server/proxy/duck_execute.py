@@ -22,6 +22,7 @@ import duckdb
 
 from optimizer.arms.hints import Arm, Proposal
 from server.proxy import (
+    catalog_writes,
     duck_catalog,
     duck_cursors,
     duck_pg_syntax,
@@ -141,6 +142,7 @@ class SessionExecution:
             return Result(None, [], cursors.close(command))
         if isinstance(command, duck_cursors.Declare):
             cursors.check(command, self._in_block)
+            catalog_writes.check(self._cursor, command.query)
             plan = await self._plan(command.query, allow_params=True)
             if plan.kind not in ROWS or plan.local is not None or plan.copy is not None or plan.cursor is not None:
                 raise SQLFailure("DECLARE CURSOR needs a query that returns rows", "42601")
