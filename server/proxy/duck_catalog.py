@@ -40,6 +40,7 @@ import sqlglot
 from sqlglot import exp
 from sqlglot.errors import SqlglotError
 
+from connectors.quoting import quote_literal
 from server.proxy import duck_settings, duck_values
 
 CACHE_SIZE = 1024
@@ -95,20 +96,16 @@ def _case(subject: str, cases: dict[str, str], default: str) -> str:
     return f"CASE {subject} " + " ".join(f"WHEN {k} THEN {v}" for k, v in cases.items()) + f" ELSE {default} END"
 
 
-def _literal(value: str) -> str:
-    return "'" + value.replace("'", "''") + "'"
-
-
 _TYPE_OID = (
     "CASE WHEN data_type LIKE 'DECIMAL%' THEN 1700 "
-    + " ".join(f"WHEN data_type = {_literal(t)} THEN {duck_values.type_oid(t)}" for t in _DUCK_TYPES)
+    + " ".join(f"WHEN data_type = {quote_literal(t)} THEN {duck_values.type_oid(t)}" for t in _DUCK_TYPES)
     + f" ELSE {duck_values.TEXT} END"
 )
 _TYPE_ROWS = ", ".join(
-    f"({oid}, {_literal(name)}, {length}, {_literal(category)}, {_literal(name + 'in')})"
+    f"({oid}, {quote_literal(name)}, {length}, {quote_literal(category)}, {quote_literal(name + 'in')})"
     for oid, (name, _, length, category) in _PG_TYPES.items()
 )
-_FORMAT_NAMES = {str(oid): _literal(shown) for oid, (_, shown, _, _) in _PG_TYPES.items()}
+_FORMAT_NAMES = {str(oid): quote_literal(shown) for oid, (_, shown, _, _) in _PG_TYPES.items()}
 
 # Columns of the constraint-backed indexes and of explicit ones, one row per key column: an explicit index's
 # element is a column (attnum > 0) or an expression (attnum 0), as in pg_index.indkey.
@@ -258,7 +255,7 @@ _INDEXDEF = (  # pg_get_indexdef: the whole definition (column 0) or one key col
 )
 # Functions (TEMP macros): DuckDB's own of the same name are shadowed for this session only.
 _MACROS = (
-    f"version() AS {_literal(VERSION)}",
+    f"version() AS {quote_literal(VERSION)}",
     f"current_database() AS getvariable('{DATABASE_VARIABLE}')",
     f"current_catalog() AS getvariable('{DATABASE_VARIABLE}')",
     f"current_user() AS getvariable('{USER_VARIABLE}')",
@@ -306,7 +303,7 @@ _MACROS = (
     "__rlqopt_relation_oid(m_relation) AS CASE WHEN regexp_full_match(m_relation, '\\d+') "
     "THEN CAST(m_relation AS BIGINT) "
     "ELSE coalesce("
-    + _case("lower(m_relation)", {_literal(k): str(v) for k, v in _CATALOG_OIDS.items()}, "NULL")
+    + _case("lower(m_relation)", {quote_literal(k): str(v) for k, v in _CATALOG_OIDS.items()}, "NULL")
     + ", (SELECT min(oid) FROM pg_class WHERE relname = trim(regexp_replace(m_relation, '^.*\\.', ''), '\"'))) END",
     "__rlqopt_typname(m_type) AS format_type(m_type, NULL)",
     # A type's oid by its name (`int4`, `integer`, `pg_catalog.hstore`), NULL for none: psycopg's TypeInfo.fetch.
