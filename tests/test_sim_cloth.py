@@ -157,3 +157,16 @@ def test_learner_env_offers_single_arm_moves_only() -> None:
     _, info = env.reset(seed=0)
     assert sorted(np.flatnonzero(info["action_mask"])) == sorted(candidate_actions(2))
     assert candidate_actions(2) == [0, 1, 2, 3, 4, 5, 10, 15, 20]  # hold, arm 0's moves, arm 1's (base 5)
+
+
+def test_cli_cuts_a_contour_and_refuses_an_unknown_method() -> None:
+    from typer.testing import CliRunner
+
+    from server.cli import app
+
+    done = CliRunner().invoke(app, ["sim", "cloth", "--contour", "2", "--method", "analytic", "--trials", "1"])
+    assert done.exit_code == 0, done.output
+    assert "analytic improves on no tension by" in done.output
+    refused = CliRunner().invoke(app, ["sim", "cloth", "--method", "nope"])
+    assert refused.exit_code == 2
+    assert "choose one of none, fixed, centroid, analytic" in refused.output

@@ -18,7 +18,9 @@ def cloth(
     method: Annotated[str, typer.Option(help="none, fixed, centroid, analytic, dqn or dqn-analytic.")] = "analytic",
     trials: Annotated[int, typer.Option(help="Evaluation sheets (seeds 0..N-1).")] = 3,
     arms: Annotated[int, typer.Option(help="Tensioning arms (1-4).")] = 1,
-    episodes: Annotated[int, typer.Option(help="DQN methods: training episodes.")] = 30,
+    episodes: Annotated[
+        int | None, typer.Option(help="DQN methods: training episodes (default: the learner's own, LearnConfig).")
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the fixed policy's search and of DQN training.")] = 0,
 ) -> None:
     """Prepare METHOD for the contour (search or train it), cut TRIALS sheets, print the errors."""
@@ -36,7 +38,7 @@ def cloth(
     names = [method] if method == "none" else [method, "none"]
     errors = {}
     for name in names:
-        prepared = prepare(name, config, seed, LearnConfig(episodes=episodes))
+        prepared = prepare(name, config, seed, LearnConfig() if episodes is None else LearnConfig(episodes=episodes))
         env = ClothEnv(prepared.config)
         errors[name] = [run_episode(env, prepared.policy, s).error for s in range(trials)]
         console.print(f"{name}: symmetric difference {np.mean(errors[name]):.1f} mm^2 over {trials} sheets "
