@@ -15,7 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sim.swirl.parking import Demonstration
+from sim.swirl.demonstrations import Demonstration, record
 
 TORQUE_NOISE = 0.2
 
@@ -53,19 +53,11 @@ def expert_action(state: np.ndarray) -> int:
 
 def demonstrate(n: int, seed: int = 0, second_link: float = 1.0) -> list[Demonstration]:
     """`n` demonstrations; the phase is 0 until the tip first rises above the first joint, then 1."""
-    env = AcrobotEnv(second_link=second_link)
-    out = []
-    for i in range(n):
-        state, _ = env.reset(seed=seed + i)
-        states, actions, phases, phase = [state], [], [], 0
-        while True:
-            action = expert_action(state)
-            state, _, terminated, truncated, _ = env.step(action)
-            phase = max(phase, int(-np.cos(state[0]) - np.cos(state[0] + state[1]) > 0.0))
-            states.append(state)
-            actions.append(action)
-            phases.append(phase)
-            if terminated or truncated:
-                break
-        out.append(Demonstration(np.array(states), np.array(actions), np.array(phases)))
-    return out
+
+    def act(state: np.ndarray, phase: int) -> tuple[int, int]:
+        return expert_action(state), phase
+
+    def reached(state: np.ndarray, phase: int) -> int:
+        return max(phase, int(-np.cos(state[0]) - np.cos(state[0] + state[1]) > 0.0))
+
+    return record(AcrobotEnv(second_link=second_link), n, seed, act, reached)

@@ -18,7 +18,8 @@ from sklearn.svm import SVC, LinearSVC
 
 from sim.swirl.acrobot import AcrobotEnv
 from sim.swirl.acrobot import demonstrate as acrobot_demos
-from sim.swirl.parking import Demonstration, ParkingEnv
+from sim.swirl.demonstrations import Demonstration
+from sim.swirl.parking import ParkingEnv
 from sim.swirl.parking import demonstrate as parking_demos
 from sim.swirl.swirl import (
     Classifier,

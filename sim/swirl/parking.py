@@ -10,11 +10,12 @@ reaching the slot straight (|x| < 1, |y| < 0.4, |heading| < 0.2) pays 1 and ends
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+
+from sim.swirl.demonstrations import Demonstration, record
 
 WHEELBASE, SPEED, STEER, DT = 2.5, 1.0, 0.5, 0.5
 OBSTACLES = ((-10.0, -4.5), (4.5, 10.0))  # x ranges, both with |y| < 1
@@ -22,15 +23,6 @@ HALF_WIDTH = 0.8
 LANE_Y = 2.5
 TURN = 0.7
 ACTIONS = [(v, s) for v in (SPEED, -SPEED) for s in (STEER, 0.0, -STEER)]  # (speed, steering angle)
-
-
-@dataclass(frozen=True)
-class Demonstration:
-    """States [T + 1, D] (the last one after the last action), actions [T], the demonstrator's phase [T]."""
-
-    states: np.ndarray
-    actions: np.ndarray
-    phases: np.ndarray
 
 
 def parked(state: np.ndarray) -> bool:
@@ -92,18 +84,4 @@ def expert_action(state: np.ndarray, phase: int) -> tuple[int, int]:
 
 def demonstrate(n: int, seed: int = 0, coupling: float = 0.0) -> list[Demonstration]:
     """`n` expert demonstrations; their phases are the known sub-task boundaries TSC is scored against."""
-    env = ParkingEnv(coupling=coupling)
-    out = []
-    for i in range(n):
-        state, _ = env.reset(seed=seed + i)
-        states, actions, phases, phase = [state], [], [], 0
-        for _ in range(env.horizon):
-            action, phase = expert_action(state, phase)
-            state, _, terminated, truncated, _ = env.step(action)
-            states.append(state)
-            actions.append(action)
-            phases.append(phase)
-            if terminated or truncated:
-                break
-        out.append(Demonstration(np.array(states), np.array(actions), np.array(phases)))
-    return out
+    return record(ParkingEnv(coupling=coupling), n, seed, expert_action)
