@@ -31,6 +31,7 @@ from server.proxy import ProxyConfig, ProxyServer, RewriteOutcome, explain, runn
 from server.proxy.duck_auth import DuckAuth
 from server.proxy.guard import NATIVE, Guard, GuardConfig, Variant
 from server.workloads.store import ArmRow
+from tests.pg_star_schema import STAR_SCHEMA
 
 PSQL = Path("/usr/lib/postgresql/15/bin/psql")
 NO_HASHJOIN = next(h for h in POSTGRES_HINT_SETS if h.name == "no_hashjoin")
@@ -46,18 +47,7 @@ PG_COUNTING = f"SELECT count(nextval('explain_seq')) FROM orders o, cust c, nati
 PG_COUNTING_FORCED = f"SELECT count(nextval('explain_seq')) FROM {JOINS} WHERE c.c_score < 5"
 ORDER = "(((r JOIN n) JOIN c) JOIN o)"
 
-_PG_SCHEMA = """
-CREATE TABLE region (r_id int PRIMARY KEY, r_name text NOT NULL);
-CREATE TABLE nation (n_id int PRIMARY KEY, n_region int NOT NULL REFERENCES region, n_name text NOT NULL);
-CREATE TABLE cust (c_id int PRIMARY KEY, c_nation int NOT NULL REFERENCES nation, c_score int NOT NULL);
-CREATE TABLE orders (o_id int PRIMARY KEY, o_cust int NOT NULL REFERENCES cust, o_total numeric(10,2) NOT NULL);
-INSERT INTO region SELECT i, 'r' || i FROM generate_series(1, 5) i;
-INSERT INTO nation SELECT i, 1 + i % 5, 'n' || i FROM generate_series(1, 25) i;
-INSERT INTO cust SELECT i, 1 + i % 25, i % 100 FROM generate_series(1, 2000) i;
-INSERT INTO orders SELECT i, 1 + i % 2000, (i % 997) / 10.0 FROM generate_series(1, 20000) i;
-CREATE SEQUENCE explain_seq;
-ANALYZE;
-"""
+_PG_SCHEMA = STAR_SCHEMA + "CREATE SEQUENCE explain_seq;\n"
 
 
 class _FixedArms:

@@ -24,22 +24,13 @@ from server.api.metrics import render
 from server.api.routers.ops import proxy_families
 from server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer, RewriteOutcome, running_in_thread
 from server.proxy.rewriter import side_connector_factory
+from tests.pg_star_schema import STAR_SCHEMA
 
 PG_BIN = Path("/usr/lib/postgresql/15/bin")
 
 # A plpgsql IMMUTABLE function with no arguments is folded into a constant while the
 # statement is planned, so selecting it reveals the join_collapse_limit the planner saw.
-_SCHEMA = """
-CREATE TABLE region (r_id int PRIMARY KEY, r_name text NOT NULL);
-CREATE TABLE nation (n_id int PRIMARY KEY, n_region int NOT NULL REFERENCES region, n_name text NOT NULL);
-CREATE TABLE cust (c_id int PRIMARY KEY, c_nation int NOT NULL REFERENCES nation, c_score int NOT NULL);
-CREATE TABLE orders (o_id int PRIMARY KEY, o_cust int NOT NULL REFERENCES cust, o_total numeric(10,2) NOT NULL);
-INSERT INTO region SELECT i, 'r' || i FROM generate_series(1, 5) i;
-INSERT INTO nation SELECT i, 1 + i % 5, 'n' || i FROM generate_series(1, 25) i;
-INSERT INTO cust SELECT i, 1 + i % 25, i % 100 FROM generate_series(1, 2000) i;
-INSERT INTO orders SELECT i, 1 + i % 2000, (i % 997) / 10.0 FROM generate_series(1, 20000) i;
-ANALYZE;
-CREATE FUNCTION planned_join_collapse_limit() RETURNS text LANGUAGE plpgsql IMMUTABLE
+_SCHEMA = STAR_SCHEMA + """CREATE FUNCTION planned_join_collapse_limit() RETURNS text LANGUAGE plpgsql IMMUTABLE
   AS $$ BEGIN RETURN current_setting('join_collapse_limit'); END $$;
 """
 
