@@ -85,6 +85,10 @@ bench: venv
 	$(BIN)/python -m bench.latency_workload
 	$(BIN)/python -m bench.cleaning_hospital
 	$(BIN)/python -m bench.cleaning
+	$(BIN)/python -m bench.cleaning_benchmarks
+	$(BIN)/python -m bench.sim_cloth
+	$(BIN)/python -m bench.sim_ddo
+	$(BIN)/python -m bench.sim_swirl
 
 clean:
 	rm -rf $(VENV) data/*.duckdb

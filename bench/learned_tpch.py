@@ -29,6 +29,7 @@ import matplotlib.pyplot as plt
 from rich.console import Console
 
 from bench.learned import HEURISTICS, RESULTS, Bench, CostRow, _summary, _write_csv, _write_md, learned_rows
+from bench.results import stamp
 from connectors.duckdb import DuckDBConnector
 from optimizer.cardinality import TextbookEstimator
 from optimizer.context import PlanningContext
@@ -149,7 +150,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"{config.refine_rounds} refinement round(s), epsilon={config.epsilon}, episodes={config.episodes}, "
         f"gamma={config.gamma}, {config.completion} completion, MLP {list(config.hidden)}, seed {config.seed}; "
         f"planning with beam width {config.beam_width} (`learned_greedy`: the same models with width 1). "
-        f"Ratios are plan cost / DPccp cost under the same cost model. Command: {command}."
+        f"Ratios are plan cost / DPccp cost under the same cost model. Command: {command}. Measured: {stamp()}."
     )
     _write_md(args.out / "learned-tpch.md", "DQ on TPC-H: cost relative to exhaustive DP (held-out)", intro, lines)
     console.print("\n".join(lines))

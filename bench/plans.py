@@ -21,9 +21,10 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import os
+import platform
 import statistics
 import sys
-import time
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -35,7 +36,7 @@ from rich.console import Console
 from rich.progress import Progress, track
 from rich.table import Table
 
-from bench.results import RESULTS, save_figure
+from bench.results import RESULTS, save_figure, stamp
 from connectors import Connector, Settings
 from connectors.duckdb import DuckDBConnector
 from connectors.pg_databases import ensure_database
@@ -273,7 +274,7 @@ def report(workload: str, rows: list[Row], summary: list[Summary], argv: Sequenc
             if any(r.cost_model == "engine" for r in rows)
             else []
         ),
-        f"- Machine: {_machine()}; run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
+        f"- Measured: {stamp()}; {os.cpu_count()} cores, Python {platform.python_version()}.",
         "",
         "## Relative cost",
         "",
@@ -308,15 +309,6 @@ def report(workload: str, rows: list[Row], summary: list[Summary], argv: Sequenc
     path = out / f"plans-{workload}.md"
     path.write_text("\n".join(lines))
     return path
-
-
-def _machine() -> str:
-    """The machine and its load: planning times are wall times, so other work on the cores inflates them."""
-    import os
-    import platform
-
-    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
-    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, load average {load}"
 
 
 def print_summary(workload: str, summary: list[Summary]) -> None:

@@ -47,7 +47,7 @@ from rich.console import Console
 from rich.progress import Progress, track
 from rich.table import Table
 
-from bench.results import RESULTS, save_figure
+from bench.results import RESULTS, save_figure, stamp
 from connectors import Settings
 from connectors.pg_databases import ensure_database
 from optimizer.templates import template_id
@@ -318,7 +318,9 @@ def _timed(conn: psycopg.Connection[tuple[object, ...]], text: str) -> tuple[flo
 _REWRITE_LINE = re.compile(r"rewrite original=(\w+) rewritten=\w+ planning_ms=([\d.]+) cached=False")
 
 
-def run_job(job_dsn: str, queries: dict[str, str], workdir: Path) -> list[JobRun]:
+def run_job(job_dsn: str, queries: dict[str, str], workdir: Path, repeats: int) -> list[JobRun]:
+    """A query's first run through the proxy plans it, so it happens once; direct and cached runs alternate
+    `repeats` times and their medians are kept, so one noisy run on a shared machine does not make a figure."""
     log = workdir / "rlqopt-job.log"
     info = conninfo_to_dict(job_dsn)
     results: list[tuple[str, float, float, float]] = []
@@ -326,13 +328,20 @@ def run_job(job_dsn: str, queries: dict[str, str], workdir: Path) -> list[JobRun
         via = make_conninfo(**{**info, "host": "127.0.0.1", "port": port})  # type: ignore[arg-type]
         with psycopg.connect(job_dsn, autocommit=True) as direct, psycopg.connect(via, autocommit=True) as proxied:
             for name, text in track(list(queries.items()), description="JOB direct vs proxy", console=console):
-                _timed(direct, text)  # warm the buffer cache so both sides read the same pages
-                direct_ms, expected = _timed(direct, text)
+                _, expected = _timed(direct, text)  # warm the buffer cache so both sides read the same pages
                 first_ms, got = _timed(proxied, text)
-                cached_ms, again = _timed(proxied, text)
-                if sorted(map(repr, got)) != sorted(map(repr, expected)) or got != again:
+                direct_runs: list[float] = []
+                cached_runs: list[float] = []
+                for _ in range(repeats):
+                    direct_ms, _ = _timed(direct, text)
+                    cached_ms, again = _timed(proxied, text)
+                    direct_runs.append(direct_ms)
+                    cached_runs.append(cached_ms)
+                    if got != again:
+                        raise SystemExit(f"JOB {name}: the proxy's cached rewrite returned a different result")
+                if sorted(map(repr, got)) != sorted(map(repr, expected)):
                     raise SystemExit(f"JOB {name}: the proxy returned a different result")
-                results.append((name, direct_ms, first_ms, cached_ms))
+                results.append((name, statistics.median(direct_runs), first_ms, statistics.median(cached_runs)))
         time.sleep(0.5)  # let the proxy flush its log
     planning = {m.group(1): float(m.group(2)) for m in _REWRITE_LINE.finditer(log.read_text())}
     runs = []
@@ -425,7 +434,14 @@ def _paired(rounds: list[TpsRun], a: str, b: str) -> list[float]:
 
 
 def _write(
-    tps: list[TpsRun], tps_rounds: list[TpsRun], job: list[JobRun], out: Path, command: str, load: float, loop: str
+    tps: list[TpsRun],
+    tps_rounds: list[TpsRun],
+    job: list[JobRun],
+    out: Path,
+    command: str,
+    load: float,
+    loop: str,
+    job_repeats: int,
 ) -> None:
     import matplotlib
 
@@ -471,6 +487,8 @@ def _write(
 
     lines = [
         "# Proxy overhead",
+        "",
+        f"Measured: {stamp()}.",
         "",
         f"Produced by `{command}` on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
         f"{os.cpu_count()} cores shared by the clients, the proxies and PostgreSQL (and, on the development "
@@ -525,7 +543,8 @@ def _write(
             "## JOB latency added by interception",
             "",
             f"{len(job)} queries, {len(rewritten)} rewritten. Added = proxy wall time minus direct wall time "
-            "for the same text (it includes the effect of the forced join order on execution).",
+            "for the same text (it includes the effect of the forced join order on execution). Direct and cached "
+            f"runs: medians of {job_repeats} interleaved runs per query; the first run happens once (it plans).",
             "",
             "| measure | p50 (ms) | p95 (ms) |",
             "|---|---:|---:|",
@@ -554,6 +573,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--scale", type=int, default=10, help="pgbench -i scale factor")
     parser.add_argument("--job-limit", type=int, default=0, help="run only the first N JOB queries (0: all)")
+    parser.add_argument("--job-repeats", type=int, default=3, help="direct and cached runs per query (medians kept)")
     parser.add_argument("--imdb-sf", type=float, default=0.01, help="scale of the synthetic IMDB for the JOB part")
     parser.add_argument("--skip-job", action="store_true")
     parser.add_argument("--out", type=Path, default=RESULTS)
@@ -579,7 +599,7 @@ def main(argv: list[str] | None = None) -> None:
             dsn, queries = _job_database(server_dsn, args.imdb_sf, workdir)
             if args.job_limit:
                 queries = dict(list(queries.items())[: args.job_limit])
-            job = run_job(dsn, queries, workdir)
+            job = run_job(dsn, queries, workdir, args.job_repeats)
     table = Table("target", "TPS", "ratio", "latency ms", "failed", "proxy CPU µs/txn", "user", "system")
     for r in tps:
         table.add_row(
@@ -603,7 +623,7 @@ def main(argv: list[str] | None = None) -> None:
             jt.add_row(label, f"{_pct(values, 0.5):.2f}", f"{_pct(values, 0.95):.2f}")
         console.print(jt)
         console.print(f"median direct JOB time {statistics.median(r.direct_ms for r in job):.1f} ms")
-    _write(tps, tps_rounds, job, args.out, command, load_before, loop)
+    _write(tps, tps_rounds, job, args.out, command, load_before, loop, args.job_repeats)
     console.print(f"wrote {args.out / 'proxy.md'}")
 
 

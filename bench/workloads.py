@@ -39,7 +39,7 @@ from rich.console import Console
 from rich.progress import track
 from rich.table import Table
 
-from bench.results import RESULTS, save_figure
+from bench.results import RESULTS, save_figure, stamp
 from connectors import Connector, QueryTimeout, Settings
 from connectors.duckdb import DuckDBConnector
 from connectors.pg_databases import scratch_database
@@ -240,6 +240,8 @@ def markdown(
     load_text = "; ".join(f"{when}: {', '.join(f'{x:.1f}' for x in load)}" for when, load in loads.items())
     lines = [
         "# Workload report",
+        "",
+        f"Measured: {stamp()}.",
         "",
         "Produced by `.venv/bin/python -m bench.workloads "
         f"--tpch-sf {args.tpch_sf:g} --imdb-sf {args.imdb_sf:g} --seed {args.seed} --sample {args.sample} "
