@@ -40,7 +40,8 @@ def stamp() -> str:
     from workloads.imdb.synth import GENERATOR_VERSION as IMDB
 
     commit = git("rev-parse", "--short", "HEAD") or "unknown"
-    dirty = "+changes" if git("status", "--porcelain", "--untracked-files=no") else ""
+    # the reports a run has already written (its CSV and PNG come before its Markdown) are not changes to the code
+    dirty = "+changes" if git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!docs/results") else ""
     load = " ".join(f"{x:.1f}" for x in os.getloadavg())
     generators = f"data generators imdb-synth v{IMDB}, generated schemas v{GENERATED}"
     return f"commit {commit}{dirty}, {generators}, load average {load}, {datetime.now():%Y-%m-%d %H:%M}"
