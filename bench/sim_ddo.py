@@ -4,10 +4,11 @@ greedy trajectories after `--exploration-episodes` ("exploration"). Means over t
 
     .venv/bin/python -m bench.sim_ddo                      # the reduced run in docs/results/sim-ddo.md
     .venv/bin/python -m bench.sim_ddo --trials 15 --horizon 100 --atomic-episodes 5000 \\
-        --option-episodes 5000 --exploration-episodes 2000  # the thesis' scale (hours of CPU)
+        --option-episodes 5000 --exploration-episodes 2000 --compare-at 1000  # the thesis' scale (hours of CPU)
 
 The goal: H2u's reward after 1000 episodes >= A's after 5000, and the ratio of episodes A needs to
-H2u's to reach A's final reward.
+H2u's to reach A's final reward. Both are only evidence when A learned, so the report sets A against a
+random walk and the value-iteration supervisor and calls the goal undecidable when A stayed at chance.
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ from scipy import stats
 
 from bench.results import RESULTS, save_figure, stamp
 from sim.options.ddo import DDOConfig, fit_hierarchy
-from sim.options.experiment import OPTION_METHODS, TrialConfig, run_trial
+from sim.options.dqn_options import OptionsDQNConfig
+from sim.options.experiment import OPTION_METHODS, TrialConfig, references, run_trial
 
 METHODS = ("A", *OPTION_METHODS)
 SETTINGS = ("supervised", "exploration")
@@ -70,6 +72,21 @@ def episodes_to_reach(curve: np.ndarray, level: float, block: int) -> int | None
     """The first block end at which `curve` reaches `level`."""
     hit = np.flatnonzero(curve >= level)
     return int((hit[0] + 1) * block) if len(hit) else None
+
+
+def learned(final_low: float, random: float) -> bool:
+    """A curve learned when the lower end of its final interval clears the random walk."""
+    return final_low > random
+
+
+def goal_verdict(h2u_at: float, a_final: float, a_low: float, random: float) -> str:
+    """The issue's goal (H2u early >= A late) is only evidence when A learned: beating an A that stayed at
+    chance says the options beat a random walk, which is not the claim."""
+    if not learned(a_low, random):
+        return (f"**not decidable: A did not learn** (its final {a_final:.3f} +- {a_final - a_low:.3f} does not "
+                f"clear the random walk's {random:.3f}), so H2u's {h2u_at:.3f} is compared with chance, not with "
+                "a learned A.")  # fmt: skip
+    return f"H2u {h2u_at:.3f} vs A {a_final:.3f}: " + ("**met**." if h2u_at >= a_final else "**not met**.")
 
 
 def draw_options(cfg: TrialConfig, path: Path, seed: int = 0, starts: int = 6) -> None:
@@ -115,12 +132,13 @@ def draw_options(cfg: TrialConfig, path: Path, seed: int = 0, starts: int = 6) -
 
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--trials", type=int, default=3)
+    parser.add_argument("--trials", type=int, default=2)
     parser.add_argument("--horizon", type=int, default=50)
-    parser.add_argument("--atomic-episodes", type=int, default=2500)
-    parser.add_argument("--option-episodes", type=int, default=500)
-    parser.add_argument("--exploration-episodes", type=int, default=500)
-    parser.add_argument("--compare-at", type=int, default=500, help="H2u's episode count in the goal")
+    parser.add_argument("--atomic-episodes", type=int, default=1500)
+    parser.add_argument("--option-episodes", type=int, default=300)
+    parser.add_argument("--exploration-episodes", type=int, default=1200)
+    parser.add_argument("--explore-episodes", type=int, default=300, help="epsilon falls from 1 to 0.2 over these")
+    parser.add_argument("--compare-at", type=int, default=300, help="H2u's episode count in the goal")
     parser.add_argument("--block", type=int, default=50)
     parser.add_argument("--window", type=int, default=250, help="episodes averaged into 'reward after N episodes'")
     parser.add_argument("--ddo-iterations", type=int, default=8)
@@ -128,10 +146,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--options-figure-only", action="store_true", help="only Fig. 2.22: sim-ddo-options.png")
+    parser.add_argument("--no-options-figure", action="store_true", help="keep sim-ddo-options.png as it is")
     args = parser.parse_args(argv)
     cfg = TrialConfig(
         horizon=args.horizon, atomic_episodes=args.atomic_episodes, option_episodes=args.option_episodes,
         exploration_episodes=args.exploration_episodes,
+        dqn=replace(OptionsDQNConfig(), explore_episodes=args.explore_episodes),
         ddo=replace(DDOConfig(), iterations=args.ddo_iterations, gradient_steps=args.ddo_gradient_steps),
     )  # fmt: skip
     if args.options_figure_only:
@@ -143,7 +163,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     wall = time.time() - started
     curves = {key: np.array([blocks(t[key], args.block) for t in trials]) for key in trials[0]}
     write(curves, cfg, args, wall, argv)
-    draw_options(cfg, args.out / "sim-ddo-options.png")
+    if not args.no_options_figure:
+        draw_options(cfg, args.out / "sim-ddo-options.png")
 
 
 def write(curves: dict[tuple[str, str], np.ndarray], cfg: TrialConfig, args: argparse.Namespace,
@@ -157,10 +178,14 @@ def write(curves: dict[tuple[str, str], np.ndarray], cfg: TrialConfig, args: arg
         for (setting, method), values in curves.items():
             for trial, row in enumerate(values):
                 writer.writerows([setting, method, trial, (i + 1) * block, f"{v:.4f}"] for i, v in enumerate(row))
+    refs = references(cfg.horizon, cfg.dqn.epsilon)
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
     width = max(1, args.window // block)
     smooth = {key: np.array([trailing(row, width) for row in values]) for key, values in curves.items()}
-    a_final = float(mean_ci(smooth["supervised", "A"])[0][-1])
+    a_curve, a_ci = mean_ci(smooth["supervised", "A"])
+    a_final, a_low = float(a_curve[-1]), float(a_curve[-1] - a_ci[-1])
+    a_learned = learned(a_low, refs.random)
+    a_reach = episodes_to_reach(a_curve, a_final, block)
     table = Table("setting", "method", "episodes", "final reward (95% CI)", f"at {args.compare_at}",
                   "episodes to A's final", "A's episodes / those")  # fmt: skip
     rows = []
@@ -173,11 +198,13 @@ def write(curves: dict[tuple[str, str], np.ndarray], cfg: TrialConfig, args: arg
             smoothed, smoothed_ci = mean_ci(smooth[setting, method])
             reach = episodes_to_reach(smoothed, a_final, block)
             at = smoothed[min(args.compare_at // block, len(mean)) - 1]
-            ratio = f"{cfg.atomic_episodes / reach:.1f}x" if reach and method != "A" else "-"
+            ratio = f"{a_reach / reach:.1f}x" if a_learned and a_reach and reach and method != "A" else "-"
             final = f"{smoothed[-1]:.3f} +- {smoothed_ci[-1]:.3f}"
             rows.append((setting, method, len(mean) * block, final, f"{at:.3f}",
                          str(reach) if reach else f"not within {len(mean) * block}", ratio))  # fmt: skip
             table.add_row(*map(str, rows[-1]))
+        for level, name, style in ((refs.random, "random", ":"), (refs.supervisor_epsilon, "supervisor, eps", "--")):
+            ax.axhline(level, color="grey", ls=style, lw=1, label=name)
         ax.set_title(f"Four Rooms, {setting} options")
         ax.set_xlabel("episodes")
         ax.set_xscale("log")
@@ -187,23 +214,34 @@ def write(curves: dict[tuple[str, str], np.ndarray], cfg: TrialConfig, args: arg
     Console().print(table)
     h2u_at = float(mean_ci(smooth["supervised", "H2u"])[0][args.compare_at // block - 1])
     command = " ".join(["python -m bench.sim_ddo", *(argv or [])])
+    goal = f"H2u after {args.compare_at} episodes >= A after {cfg.atomic_episodes}" + (
+        "" if (args.compare_at, cfg.atomic_episodes) == (1000, 5000) else " (the issue: 1000 against 5000)"
+    )
+    verdict = goal_verdict(h2u_at, a_final, a_low, refs.random)
+    gap = (a_final - refs.random) / max(refs.supervisor_epsilon - refs.random, 1e-9)
     lines = [
         "# DDO options in Four Rooms (thesis Fig. 2.23)", "",
         f"Measured: {stamp()}; `{command}`; {args.trials} trials ({wall / 60:.0f} min wall, {args.jobs} processes).",
         "", "![curves](sim-ddo.png)", "",
-        f"Episodes of {cfg.horizon} steps; DQN with epsilon {cfg.dqn.epsilon}, gamma {cfg.dqn.gamma}, an MLP "
-        f"{cfg.dqn.hidden} over one-hot agent and apple cells; A trained {cfg.atomic_episodes} episodes, each "
-        f"option variant {cfg.option_episodes}. DDO: {cfg.demonstrations} demonstrations of "
-        f"{cfg.demonstration_length} steps, 4 options per level, {cfg.ddo.iterations} E-steps of "
-        f"{cfg.ddo.gradient_steps} Adam steps. Exploration setting: options from {cfg.demonstrations} greedy "
+        f"Episodes of {cfg.horizon} steps; DQN with epsilon {cfg.dqn.epsilon} (falling to it from 1 over the first "
+        f"{cfg.dqn.explore_episodes} episodes of every learner), gamma {cfg.dqn.gamma}, an MLP "
+        f"{cfg.dqn.hidden} over the agent and apple cells (one-hot, and their coordinates); A trained "
+        f"{cfg.atomic_episodes} episodes, each option variant {cfg.option_episodes}. DDO: {cfg.demonstrations} "
+        f"demonstrations of {cfg.demonstration_length} steps, 4 options per level, {cfg.ddo.iterations} E-steps "
+        f"of {cfg.ddo.gradient_steps} Adam steps. Exploration setting: options from {cfg.demonstrations} greedy "
         f"trajectories of A's policy after {cfg.exploration_episodes} episodes; its option curves start from "
         "scratch after discovery (the atomic episodes spent first are not on their x-axis).", "",
+        f"References per {cfg.horizon}-step episode (200 seeded episodes each): a random walk {refs.random:.3f}; "
+        f"the value-iteration supervisor {refs.supervisor:.3f}, and {refs.supervisor_epsilon:.3f} with "
+        f"{cfg.dqn.epsilon:.0%} random moves (the ceiling of an epsilon-greedy curve). A's final reward closes "
+        f"{gap:.0%} of the gap from the random walk to that ceiling; A "
+        + ("learned (its interval's lower end clears the random walk)." if a_learned else "**did not learn**."), "",
         "| setting | method | episodes | final reward (95% CI) | at " + str(args.compare_at)
         + " | episodes to reach A's final | A's episodes / those |", "|---|---|---|---|---|---|---|",
         *("| " + " | ".join(map(str, r)) + " |" for r in rows), "",
-        f"**Goal** (reduced here: H2u after {args.compare_at} episodes against A after {cfg.atomic_episodes}): "
-        f"H2u {h2u_at:.3f} vs A {a_final:.3f}: " + ("met." if h2u_at >= a_final else "not met.")
-        + f" Rewards are means over the last {width * block} episodes at each point (the curves plot "
+        f"**Goal** ({goal}): {verdict} The last column is the ratio of the episodes A needs to reach its own final "
+        "reward to those each option variant needs (only where A learned). "
+        f"Rewards are means over the last {width * block} episodes at each point (the curves plot "
         f"{block}-episode blocks), across trials; CIs are 95% t-intervals over trials.", "",
     ]  # fmt: skip
     (out / "sim-ddo.md").write_text("\n".join(lines))

@@ -59,7 +59,7 @@ def ddo(
     from sim.options.ddo import DDOConfig
     from sim.options.dqn_options import OptionsDQNConfig, learn
     from sim.options.experiment import TrialConfig, discover
-    from sim.options.fourrooms import FourRoomsEnv, Supervisor, coordinate_features, demonstrate, one_hot_features
+    from sim.options.fourrooms import FourRoomsEnv, Supervisor, coordinate_features, demonstrate, q_features
     from sim.options.hierarchy import OptionsWrapper
 
     cfg = TrialConfig(horizon=horizon, demonstrations=demonstrations, demonstration_length=length,
@@ -71,7 +71,7 @@ def ddo(
         hierarchy = discover(data.observations, data.actions, cfg, seed)[method.value]
         env = OptionsWrapper(env, hierarchy, coordinate_features, cfg.dqn.gamma, cfg.max_option_duration, seed)
     console.print(f"DQN ({method.value}) for {episodes} episodes ...")
-    returns = learn(env, one_hot_features, replace(OptionsDQNConfig(), episodes=episodes), seed).returns
+    returns = learn(env, q_features, replace(OptionsDQNConfig(), episodes=episodes), seed).returns
     table = Table("episodes", f"mean reward per {horizon}-step episode")
     for start in range(0, len(returns), block):
         table.add_row(

@@ -19,7 +19,17 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from rl import DQN, DQNConfig, MLPConfig, QNetworkSpec, QPolicy, ReplayBatch, ReplayBuffer, one_hot_actions
+from rl import (
+    DQN,
+    DQNConfig,
+    LinearSchedule,
+    MLPConfig,
+    QNetworkSpec,
+    QPolicy,
+    ReplayBatch,
+    ReplayBuffer,
+    one_hot_actions,
+)
 
 
 class SMDPDQN(DQN):
@@ -52,15 +62,18 @@ class Trained:
 @dataclass(frozen=True)
 class OptionsDQNConfig:
     episodes: int = 1000
-    epsilon: float = 0.2
+    epsilon: float = 0.2  # after the first `explore_episodes`, over which it falls linearly from 1
+    explore_episodes: int = 0
     gamma: float = 0.9
     hidden: tuple[int, ...] = (64,)
     learning_rate: float = 1e-3
-    batch_size: int = 32
+    batch_size: int = 128
     buffer_size: int = 50_000
     learning_starts: int = 500  # decisions before the first update
     train_freq: int = 8  # decisions between updates
-    target_update_interval: int = 250
+    # updates between target syncs: the reward travels about one step back per sync, and 250 (a sync per
+    # 2000 decisions, 40 episodes of 50 steps) left the far cells of Four Rooms at zero for hundreds of episodes
+    target_update_interval: int = 50
 
 
 def learn(
@@ -95,7 +108,9 @@ def learn(
     durations = np.ones(config.buffer_size)
     candidates = one_hot_actions(n_actions)
     decisions, returns, snapshot = 0, [], None
+    exploration = LinearSchedule(1.0, config.epsilon, max(config.explore_episodes, 1))
     for episode in range(config.episodes):
+        epsilon = exploration(episode) if config.explore_episodes else config.epsilon
         if episode == snapshot_at:
             snapshot = copy.deepcopy(policy)
         if episode:
@@ -103,7 +118,7 @@ def learn(
         state = torch.from_numpy(features(obs))
         total, done = 0.0, False
         while not done:
-            action = policy.act(state, candidates, config.epsilon, rng)
+            action = policy.act(state, candidates, epsilon, rng)
             obs, reward, terminated, truncated, info = env.step(action)
             tau = int(info.get("duration", 1))
             total += float(info.get("undiscounted", reward))

@@ -17,7 +17,7 @@ import numpy as np
 
 from sim.options.ddo import DDOConfig, Hierarchy, MetaControl, fit_hierarchy
 from sim.options.dqn_options import OptionsDQNConfig, greedy_demonstrations, learn
-from sim.options.fourrooms import FourRoomsEnv, Supervisor, coordinate_features, demonstrate, one_hot_features
+from sim.options.fourrooms import FourRoomsEnv, Supervisor, coordinate_features, demonstrate, q_features
 from sim.options.hierarchy import OptionsWrapper
 
 Setting = Literal["supervised", "exploration"]
@@ -35,6 +35,35 @@ class TrialConfig:
     ddo: DDOConfig = field(default_factory=DDOConfig)
     dqn: OptionsDQNConfig = field(default_factory=OptionsDQNConfig)
     max_option_duration: int = 50
+
+
+@dataclass(frozen=True)
+class References:
+    """Apples per episode of fixed policies at a learner's horizon: the floor a learner starts from (a uniformly
+    random walk) and the ceiling (the value-iteration supervisor, alone and with the learner's epsilon of
+    random moves, which bounds what an epsilon-greedy learning curve can show). A learner whose curve stays
+    at the floor has not learned, and no comparison against it says anything."""
+
+    random: float
+    supervisor: float
+    supervisor_epsilon: float
+
+
+def references(horizon: int, epsilon: float, episodes: int = 200, seed: int = 0) -> References:
+    supervisor = Supervisor.solve()
+    rng = np.random.default_rng(seed)
+
+    def mean_return(explore: float) -> float:
+        env, total = FourRoomsEnv(horizon), 0.0
+        for episode in range(episodes):
+            obs, _ = env.reset(seed=seed + episode)
+            for _ in range(horizon):
+                action = int(rng.integers(4)) if rng.random() < explore else supervisor.act(obs)
+                obs, reward, *_ = env.step(action)
+                total += float(reward)
+        return total / episodes
+
+    return References(mean_return(1.0), mean_return(0.0), mean_return(epsilon))
 
 
 def _features(observations: np.ndarray) -> np.ndarray:
@@ -66,7 +95,7 @@ def run_trial(
     say = progress or (lambda _m: None)
     say("A")
     atomic = learn(
-        FourRoomsEnv(cfg.horizon), one_hot_features, replace(cfg.dqn, episodes=cfg.atomic_episodes), seed,
+        FourRoomsEnv(cfg.horizon), q_features, replace(cfg.dqn, episodes=cfg.atomic_episodes), seed,
         snapshot_at=cfg.exploration_episodes if "exploration" in settings else None,
     )  # fmt: skip
     curves: dict[tuple[str, str], list[float]] = {}
@@ -80,7 +109,7 @@ def run_trial(
             if atomic.snapshot is None:
                 raise ValueError("the exploration setting needs exploration_episodes < atomic_episodes")
             observations, actions = greedy_demonstrations(
-                FourRoomsEnv(cfg.demonstration_length), atomic.snapshot, one_hot_features,
+                FourRoomsEnv(cfg.demonstration_length), atomic.snapshot, q_features,
                 cfg.demonstrations, cfg.demonstration_length, seed * 1000,
             )  # fmt: skip
         say(f"{setting}: DDO")
@@ -92,6 +121,6 @@ def run_trial(
                 cfg.max_option_duration, seed,
             )  # fmt: skip
             curves[setting, method] = learn(
-                env, one_hot_features, replace(cfg.dqn, episodes=cfg.option_episodes), seed
+                env, q_features, replace(cfg.dqn, episodes=cfg.option_episodes), seed
             ).returns
     return curves

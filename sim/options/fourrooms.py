@@ -68,10 +68,16 @@ def transition_matrix() -> np.ndarray:
 
 
 class FourRoomsEnv(gym.Env[np.ndarray, np.int64]):
-    """An apple-collecting episode of `horizon` steps; it never ends early, the apple just respawns."""
+    """An apple-collecting episode of `horizon` steps; it never ends early, the apple just respawns.
 
-    def __init__(self, horizon: int = 1000, slip: float = SLIP) -> None:
-        self.horizon, self.slip = horizon, slip
+    `rooms` narrows where the apple spawns and the agent starts (the walls stay): one room is the small
+    task on which a learner is checked before the four, as its apples are never more than a room away."""
+
+    def __init__(self, horizon: int = 1000, slip: float = SLIP, rooms: tuple[int, ...] = (0, 1, 2, 3)) -> None:
+        if not rooms or any(room not in range(4) for room in rooms):
+            raise ValueError(f"rooms must be a non-empty subset of 0..3, got {rooms}")
+        self.horizon, self.slip, self.rooms = horizon, slip, tuple(rooms)
+        self._starts = CELLS if len(set(rooms)) == 4 else [cell for room in rooms for cell in ROOM_CELLS[room]]
         self.observation_space = gym.spaces.Box(0, max(ROWS, COLS) - 1, shape=(4,), dtype=np.int64)
         self.action_space = gym.spaces.Discrete(4)
         self.agent: tuple[int, int] = CELLS[0]
@@ -79,7 +85,7 @@ class FourRoomsEnv(gym.Env[np.ndarray, np.int64]):
         self.steps = 0
 
     def _spawn_apple(self) -> tuple[int, int]:
-        room = ROOM_CELLS[int(self.np_random.integers(4))]
+        room = ROOM_CELLS[self.rooms[int(self.np_random.integers(len(self.rooms)))]]
         choices = [cell for cell in room if cell != self.agent]
         return choices[int(self.np_random.integers(len(choices)))]
 
@@ -89,7 +95,9 @@ class FourRoomsEnv(gym.Env[np.ndarray, np.int64]):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         start = (options or {}).get("agent")  # a chosen start cell, else a random one
-        self.agent = tuple(start) if start is not None else CELLS[int(self.np_random.integers(len(CELLS)))]
+        if start is None:
+            start = self._starts[int(self.np_random.integers(len(self._starts)))]
+        self.agent = tuple(start)
         self.apple = self._spawn_apple()
         self.steps = 0
         return self._obs(), {}
@@ -114,11 +122,22 @@ def coordinate_features(obs: np.ndarray) -> np.ndarray:
 
 
 def one_hot_features(obs: np.ndarray) -> np.ndarray:
-    """Agent cell and apple cell as two one-hots: what DQN's Q-network reads, so it need not learn geometry."""
+    """Agent cell and apple cell as two one-hots."""
     out = np.zeros(2 * len(CELLS), dtype=np.float32)
     out[CELL_INDEX[(int(obs[0]), int(obs[1]))]] = 1.0
     out[len(CELLS) + CELL_INDEX[(int(obs[2]), int(obs[3]))]] = 1.0
     return out
+
+
+def q_features(obs: np.ndarray) -> np.ndarray:
+    """What DQN's Q-network reads: both cells as one-hots (which tell cells apart, walls and doors included)
+    and as scaled coordinates with the apple's offset from the agent (which say where the apple lies).
+
+    From one-hots alone the network must learn every (agent cell, apple cell) pair on its own, 144 x 144
+    of them, from an apple every few episodes: a DQN on them stayed at chance for 2500 episodes of the four
+    rooms. The offset is the same in every pair with the same geometry, so what one apple teaches carries."""
+    coords = coordinate_features(obs)
+    return np.concatenate([one_hot_features(obs), coords, coords[2:] - coords[:2]])
 
 
 @dataclass(frozen=True)
