@@ -46,6 +46,7 @@ def ddo(
         ),
     ] = OptionsMethod.H2u,
     episodes: Annotated[int, typer.Option(help="DQN episodes.")] = 200,
+    explore_episodes: Annotated[int, typer.Option(help="Episodes over which epsilon falls from 1 to 0.2.")] = 0,
     horizon: Annotated[int, typer.Option(help="Steps per episode.")] = 50,
     demonstrations: Annotated[int, typer.Option(help="Supervisor trajectories for DDO.")] = 50,
     length: Annotated[int, typer.Option(help="Steps per supervisor trajectory.")] = 1000,
@@ -71,7 +72,8 @@ def ddo(
         hierarchy = discover(data.observations, data.actions, cfg, seed)[method.value]
         env = OptionsWrapper(env, hierarchy, coordinate_features, cfg.dqn.gamma, cfg.max_option_duration, seed)
     console.print(f"DQN ({method.value}) for {episodes} episodes ...")
-    returns = learn(env, q_features, replace(OptionsDQNConfig(), episodes=episodes), seed).returns
+    dqn = replace(OptionsDQNConfig(), episodes=episodes, explore_episodes=explore_episodes)
+    returns = learn(env, q_features, dqn, seed).returns
     table = Table("episodes", f"mean reward per {horizon}-step episode")
     for start in range(0, len(returns), block):
         table.add_row(
