@@ -11,14 +11,6 @@ from sim.options.experiment import references
 from sim.options.fourrooms import ROOM_CELLS, FourRoomsEnv, q_features
 
 
-def _random_walk(env: FourRoomsEnv, episodes: int, seed: int) -> float:
-    rng, total = np.random.default_rng(seed), 0.0
-    for episode in range(episodes):
-        env.reset(seed=seed + episode)
-        total += sum(float(env.step(int(rng.integers(4)))[1]) for _ in range(env.horizon))
-    return total / episodes
-
-
 def test_one_room_keeps_the_agent_and_its_apples_in_that_room() -> None:
     env = FourRoomsEnv(horizon=30, rooms=(2,))
     for seed in range(20):
@@ -34,7 +26,7 @@ def test_references_order_chance_below_the_noisy_and_the_clean_supervisor() -> N
 def test_a_primitive_dqn_beats_a_random_walk_in_one_room() -> None:
     env = FourRoomsEnv(horizon=50, rooms=(0,))
     returns = learn(env, q_features, OptionsDQNConfig(episodes=250), seed=0).returns
-    chance = _random_walk(FourRoomsEnv(horizon=50, rooms=(0,)), 100, seed=1)
+    chance = references(horizon=50, epsilon=0.2, episodes=100, seed=1, rooms=(0,)).random
     assert np.mean(returns[:50]) < 2 * chance  # it starts near chance ...
     assert np.mean(returns[-50:]) > 2 * chance  # ... and learns
 

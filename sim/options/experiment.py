@@ -49,12 +49,14 @@ class References:
     supervisor_epsilon: float
 
 
-def references(horizon: int, epsilon: float, episodes: int = 200, seed: int = 0) -> References:
+def references(
+    horizon: int, epsilon: float, episodes: int = 200, seed: int = 0, rooms: tuple[int, ...] = (0, 1, 2, 3)
+) -> References:
     supervisor = Supervisor.solve()
     rng = np.random.default_rng(seed)
 
     def mean_return(explore: float) -> float:
-        env, total = FourRoomsEnv(horizon), 0.0
+        env, total = FourRoomsEnv(horizon, rooms=rooms), 0.0
         for episode in range(episodes):
             obs, _ = env.reset(seed=seed + episode)
             for _ in range(horizon):
