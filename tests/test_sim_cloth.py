@@ -14,15 +14,7 @@ from sim.cloth.analytic import equilibrium
 from sim.cloth.contours import CONTOURS
 from sim.cloth.env import ClothConfig, ClothEnv
 from sim.cloth.geometry import area, region, symmetric_difference
-from sim.cloth.learning import (
-    EVAL_SEED,
-    Greedy,
-    LearnConfig,
-    candidate_actions,
-    learner_config,
-    learner_env,
-    train,
-)
+from sim.cloth.learning import EVAL_SEED, Greedy, LearnConfig, candidate_actions, learner_env, train
 from sim.cloth.policies import Analytic, run_episode
 from sim.cloth.sheet import Sheet, SheetParams
 
@@ -153,7 +145,7 @@ def test_dqn_trains_through_learn_and_keeps_its_best_held_out_policy(init_from_a
     assert [p.episode for p in learned.curve] == [0, 1, 2, 3]
     errors = [p.error for p in learned.curve]
     assert learned.kept == int(np.argmin(errors))
-    again = run_episode(ClothEnv(learner_config(config)), Greedy(learned.policy, config.arms), EVAL_SEED).error
+    again = run_episode(ClothEnv(config), Greedy(learned.policy, config.arms), EVAL_SEED).error
     assert again == pytest.approx(min(errors), rel=1e-9)  # the curve's errors are the held-out sheet's, unscaled
     if init_from_analytic:  # pre-training on the analytic rollouts alone reproduces the analytic policy
         analytic = run_episode(ClothEnv(config), Analytic(), EVAL_SEED).error
@@ -161,7 +153,7 @@ def test_dqn_trains_through_learn_and_keeps_its_best_held_out_policy(init_from_a
 
 
 def test_learner_env_offers_single_arm_moves_only() -> None:
-    env = learner_env(ClothConfig(contour=2, arms=2, steps=4, sheet=SMALL), 1.0)
+    env = learner_env(ClothConfig(contour=2, arms=2, steps=4, sheet=SMALL))
     _, info = env.reset(seed=0)
     assert sorted(np.flatnonzero(info["action_mask"])) == sorted(candidate_actions(2))
     assert candidate_actions(2) == [0, 1, 2, 3, 4, 5, 10, 15, 20]  # hold, arm 0's moves, arm 1's (base 5)

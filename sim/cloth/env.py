@@ -8,11 +8,7 @@ arms the action is their product, ``Discrete(5 ** arms)``, arm 0 the least signi
 With ``arms=0`` nothing is grasped: the no-tension baseline.
 
 Observation (the thesis' choice): the time index t / T, each pinch's displacement over its limit, and the
-displacement of 12 random fiducial nodes (fixed per ``fiducial_seed``) in grid spacings. With
-``tool_features`` (what the learners see), also the material's displacement where the tool cuts next and
-``tool_lookahead`` strokes later (grid spacings), and the next stroke's direction: the cut misses by about
-that displacement's component across the stroke, so a pinch move's effect on the error is a function of
-these features, not of twelve random nodes that may lie far from the tool.
+displacement of 12 random fiducial nodes (fixed per ``fiducial_seed``) in grid spacings.
 
 Reward: minus the error increment, so an episode's return is minus its final error. Each step is charged
 the area its new cut points sweep away from the desired contour (distance times the arc they add, the
@@ -34,7 +30,6 @@ from sim.cloth.contours import Contour, contour
 from sim.cloth.geometry import area, contains, distance_to_polyline, region, stroke_crossings, symmetric_difference
 from sim.cloth.sheet import Sheet, SheetParams
 
-TOOL_FEATURES = 6  # displacement at the next cut point and at the lookahead one, the stroke's direction
 MOVES = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])  # hold, +x, -x, +y, -y (mm)
 
 
@@ -50,16 +45,11 @@ class ClothConfig:
     pinches: tuple[int, ...] | None = None  # grasped nodes; None: `default_pinches`
     tool_drag: float = 0.05  # the blades' push along the stroke, x stiffness x spacing, spread over nearby nodes
     tool_radius: float = 1.5  # grid spacings: the Gaussian width of that push
-    tool_features: bool = False  # add the displacement at the tool and the stroke direction (see the docstring)
-    tool_lookahead: int = 4  # strokes ahead of the next one where the displacement is read too
 
     def __post_init__(self) -> None:
         contour(self.contour)
-        bad = self.steps < 2 or self.pinch_limit <= 0 or self.fiducials < 1 or self.tool_lookahead < 1
-        if not 0 <= self.arms <= 4 or bad:
-            raise ValueError(
-                f"ClothConfig needs 0-4 arms, >= 2 steps, a positive pinch limit, fiducials, lookahead: {self}"
-            )
+        if not 0 <= self.arms <= 4 or self.steps < 2 or self.pinch_limit <= 0 or self.fiducials < 1:
+            raise ValueError(f"ClothConfig needs 0-4 arms, >= 2 steps, a positive pinch limit, fiducials: {self}")
         if self.pinches is not None and len(self.pinches) != self.arms:
             raise ValueError(f"ClothConfig.pinches names {len(self.pinches)} nodes for {self.arms} arms")
 
@@ -110,7 +100,7 @@ class ClothEnv(gym.Env[np.ndarray, np.int64]):
         self.config = cfg = config or ClothConfig()
         self.shape = contour(cfg.contour)
         self.action_space = spaces.Discrete(5**cfg.arms)
-        obs_dim = 1 + 2 * cfg.arms + 2 * cfg.fiducials + (TOOL_FEATURES if cfg.tool_features else 0)
+        obs_dim = 1 + 2 * cfg.arms + 2 * cfg.fiducials
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float64)
         p = cfg.sheet
         self.path = self.shape.points(p.width, p.height, cfg.steps)
@@ -223,29 +213,7 @@ class ClothEnv(gym.Env[np.ndarray, np.int64]):
     def tool(self) -> np.ndarray:
         return self.path[min(self.t, self.config.steps)]
 
-    def displacement(self, points: np.ndarray) -> np.ndarray:
-        """[P, 2] how far the material at time-0 ``points`` [P, 2] has moved: the displacement of the four
-        nearest time-0 nodes, weighted by inverse distance (the nodes themselves get their own exactly)."""
-        gap = np.linalg.norm(self.rest[None] - points[:, None], axis=2)  # [P, n]
-        near = np.argpartition(gap, 3, axis=1)[:, :4]
-        d = np.take_along_axis(gap, near, axis=1)
-        weight = 1.0 / np.maximum(d, 1e-9)
-        weight /= weight.sum(axis=1, keepdims=True)
-        moved = self.sheet.x[near] - self.rest[near]  # [P, 4, 2]
-        return np.einsum("pk,pkc->pc", weight, moved)
-
-    def _tool_features(self) -> np.ndarray:
-        cfg = self.config
-        t = min(self.t, cfg.steps - 1)
-        ahead = self.path[[t + 1, min(t + 1 + cfg.tool_lookahead, cfg.steps)]]
-        stroke = self.path[t + 1] - self.path[t]
-        direction = stroke / max(float(np.linalg.norm(stroke)), 1e-12)
-        return np.concatenate([(self.displacement(ahead) / cfg.sheet.spacing).ravel(), direction])
-
     def _observation(self) -> np.ndarray:
         cfg = self.config
         fiducial = (self.sheet.x[self.fiducials] - self.rest[self.fiducials]) / cfg.sheet.spacing
-        parts = [[self.t / cfg.steps], (self.offsets / cfg.pinch_limit).ravel(), fiducial.ravel()]
-        if cfg.tool_features:
-            parts.append(self._tool_features())
-        return np.concatenate(parts)
+        return np.concatenate([[self.t / cfg.steps], (self.offsets / cfg.pinch_limit).ravel(), fiducial.ravel()])

@@ -3,12 +3,9 @@
 The thesis fine-tuned a TRPO policy; we train the project's one DQN (`rl.DQN.learn`, the loop the join
 optimizer's env runs too), so this module only says what the cloth learner sees and how it starts:
 
-* the env is `ClothEnv` with its tool features on (the displacement where the tool cuts next: what a pinch
-  move changes and what the step's error follows), its rewards divided by the per-step error of holding
-  still on a training sheet (`reward_scale`: a step costs about 1 on every contour, whether the contour's
-  errors are tens or hundreds of mm^2, so one learning rate and one margin fit all), and, through
-  `rl.ActionSubset`, only the 1 + 4 x arms actions in which at most one arm moves (hold, or one arm's
-  +-x/+-y): four arms give 17 candidates, not 625, and every step still moves whichever arm matters most;
+* the env is `ClothEnv` with its rewards scaled by ``REWARD_SCALE`` and, through `rl.ActionSubset`, only
+  the 1 + 4 x arms actions in which at most one arm moves (hold, or one arm's +-x/+-y): four arms give 17
+  candidates, not 625, and every step still moves whichever arm matters most;
 * the learning curve is an `rl.EvalCallback` on a held-out sheet (greedy; its return is minus the error),
   which also keeps the weights of its best point: the policy returned is the one that cut the held-out sheet
   best (model selection on a sheet no evaluation uses; DQN's greedy error is noisy between evaluations);
@@ -16,16 +13,13 @@ optimizer's env runs too), so this module only says what the cloth learner sees 
   (once exactly, then with ``demo_epsilon`` random moves for coverage) through `rl.episode`; those episodes
   become `rl.margin_targets` (DQfD's large margin) for ``pretrain_steps`` updates before the network acts,
   and pre-fill the fine-tuning learner's replay buffer (`DQN.remember`); fine-tuning starts at a low
-  epsilon and a lower learning rate. The margin targets are regression targets (a non-demonstrated move is
-  worth *exactly* ``margin`` less), so keeping them in every fine-tuning update (``keep_margin``) pins the
-  policy to the prior: the analytic plan is nearly "hold", and a move that TD finds better is pulled back
-  to "margin worse" at every phase. By default fine-tuning is TD alone on the pre-filled buffer.
+  epsilon and a lower learning rate and keeps the margin targets in every update phase.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -51,9 +45,9 @@ from rl import (
 )
 from rl.env import ACTION_MASK
 from sim.cloth.env import ClothConfig, ClothEnv, encode_action
-from sim.cloth.policies import Analytic, Hold, Policy, run_episode
+from sim.cloth.policies import Analytic, Policy
 
-SCALE_SEED = 20_000  # the training sheet `reward_scale` holds still on, apart from every other seed
+REWARD_SCALE = 0.05  # errors are tens to hundreds of mm^2; the Huber loss and Adam prefer targets near 1
 EVAL_SEED = 10_000  # the learning curve's held-out sheet, apart from every training and evaluation seed
 
 
@@ -68,20 +62,9 @@ def candidate_actions(arms: int) -> list[int]:
     return actions
 
 
-def learner_config(config: ClothConfig) -> ClothConfig:
-    """The env a learned policy trains and acts in: ``config`` with the tool features observed."""
-    return replace(config, tool_features=True)
-
-
-def reward_scale(config: ClothConfig) -> float:
-    """1 / the mean per-step error of holding the pinches still on a training sheet: scaled, a step costs ~1."""
-    held = run_episode(ClothEnv(config), Hold(), SCALE_SEED).error
-    return config.steps / max(held, 1e-9)
-
-
-def learner_env(config: ClothConfig, scale: float) -> gym.Env[Any, Any]:
-    """The cloth env as the learner sees it: tool features, rewards times ``scale``, single-arm moves."""
-    scaled = TransformReward(ClothEnv(learner_config(config)), lambda r: scale * float(r))
+def learner_env(config: ClothConfig) -> gym.Env[Any, Any]:
+    """The cloth env as the learner sees it: scaled rewards, single-arm moves."""
+    scaled = TransformReward(ClothEnv(config), lambda r: REWARD_SCALE * float(r))
     return ActionSubset(scaled, candidate_actions(config.arms))
 
 
@@ -102,8 +85,7 @@ class LearnConfig:
     # analytic initialisation
     demo_episodes: int = 4
     demo_epsilon: float = 0.3
-    margin: float = 0.5  # in scaled reward units (a step's cost ~1): how much worse a non-demonstrated action is
-    keep_margin: bool = False  # keep the margin targets during fine-tuning (see the module docstring)
+    margin: float = 0.05  # in scaled reward units: how much worse a non-demonstrated action is taken to be
     pretrain_steps: int = 1500  # 500 did not reproduce the analytic policy on contours 9 and 13
     finetune_epsilon: float = 0.1
     finetune_learning_rate: float = 1e-4
@@ -170,14 +152,13 @@ def train(
 ) -> Learned:
     """Train a DQN tensioning policy for one contour; its curve is the greedy error every ``eval_every`` episodes."""
     configure_torch_threads(1)
-    start = time.perf_counter()  # the clock counts the scale, demonstrations, pre-training and training
-    scale = reward_scale(config)
-    env = learner_env(config, scale)
+    env = learner_env(config)
     policy = policy_for(env, MLPConfig(hidden=learn.hidden), seed=seed)
     steps = learn.episodes * config.steps
     every = learn.eval_every * config.steps
-    curve = EvalCallback(learner_env(config, scale), every, 1, eval_seed, initial=True, keep_best=True)
+    curve = EvalCallback(learner_env(config), every, 1, eval_seed, initial=True, keep_best=True)
     demonstrations, algo = None, DQN(policy, learn.dqn(steps))
+    start = time.perf_counter()  # the clock counts demonstrations, pre-training and training, not set-up
     if init_from_analytic:
         rng = np.random.default_rng(seed)
         cloth = env.unwrapped
@@ -193,9 +174,10 @@ def train(
         for t in (t for demo in demos for t in demo):
             algo.remember(t)
     before = time.perf_counter() - start
-    kept = demonstrations if learn.keep_margin else None
-    algo.learn(env, steps, curve, seed=seed * 1000 + 100, demonstrations=kept)
-    points = [CurvePoint(e.step // config.steps, -e.mean_return / scale, before + e.seconds) for e in curve.history]
+    algo.learn(env, steps, curve, seed=seed * 1000 + 100, demonstrations=demonstrations)
+    points = [
+        CurvePoint(e.step // config.steps, -e.mean_return / REWARD_SCALE, before + e.seconds) for e in curve.history
+    ]
     assert curve.best is not None and curve.best_weights is not None
     policy.q_net.load_state_dict(curve.best_weights)  # the best greedy policy on the held-out sheet
     return Learned(policy, points, kept=curve.best.step // config.steps)

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from sim.cloth.env import ClothConfig
-from sim.cloth.learning import Greedy, LearnConfig, Learned, learner_config, train
+from sim.cloth.learning import Greedy, LearnConfig, Learned, train
 from sim.cloth.policies import Analytic, Centroid, Hold, Policy, search_fixed
 
 METHODS = ("none", "fixed", "centroid", "analytic", "dqn", "dqn-analytic")
@@ -39,5 +39,5 @@ def prepare(
         return Prepared(method, config, Analytic())
     if method in ("dqn", "dqn-analytic"):
         learned = train(config, learn or LearnConfig(), seed, init_from_analytic=method == "dqn-analytic")
-        return Prepared(method, learner_config(config), Greedy(learned.policy, config.arms), learned)
+        return Prepared(method, config, Greedy(learned.policy, config.arms), learned)
     raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
