@@ -86,6 +86,14 @@ def _map_share(holds: np.ndarray, free: np.ndarray) -> float:
     return (low + high) / 2
 
 
+def _error_rate(size: np.ndarray, top: np.ndarray) -> float:
+    """The share of minority cells in the groups (of two or more rows) that show a majority; half a wrong
+    cell in the table when none is seen."""
+    shows = 2 * top > size
+    minority = float((size - top)[shows].sum()) / max(float(size[shows].sum()), 1.0)
+    return max(0.5 / float(size.sum()), minority)
+
+
 def estimate_support(key: np.ndarray, value: np.ndarray, count: np.ndarray) -> Support:
     """The support of an FD from its (group, right-hand value, rows) triples: integer group and value codes,
     one entry per distinct pair (`FunctionalDependency.groups`)."""
@@ -102,11 +110,31 @@ def estimate_support(key: np.ndarray, value: np.ndarray, count: np.ndarray) -> S
     sizes, which = np.unique(size, return_inverse=True)
     chance = np.clip(binom.sf(sizes[:, None] // 2, sizes[:, None], q[None, :]).sum(axis=1), 0.0, 1.0)[which]
     shows = 2 * top > size
-    minority = float((size - top)[shows].sum()) / max(float(size[shows].sum()), 1.0)
-    error = max(0.5 / float(size.sum()), minority)  # half a wrong cell in the table when none is seen
+    error = _error_rate(size, top)
     kept = binom.sf(size // 2, size, 1.0 - error)
     share = _map_share(np.where(shows, kept, 1.0 - kept), np.where(shows, chance, 1.0 - chance))
     return Support(share, len(size), float(shows.mean()), float(chance.mean()), error)
+
+
+def undecided(size: np.ndarray, top: np.ndarray, runner: np.ndarray, significance: float = 0.05) -> np.ndarray:
+    """Which groups of one FD do not say which value is true: their runner-up value is held by more rows than
+    the rule's scattered errors would put there, so the group holds two populations (a systematic error, or
+    keys that are themselves wrong) and its majority is not evidence of the truth.
+
+    Per group of `size` present rows whose most common value has `top` of them and the next `runner`, the
+    runner-up is tested against Bin(size, ε), ε being the rule's error rate (the share of minority cells in
+    the groups that show a majority, as in `estimate_support`): even if every error of the group landed on
+    one value it would rarely reach `runner`. The test is one-sided at `significance` over the groups of
+    two or more rows (Bonferroni), so on a table whose errors are scattered almost no group is undecided.
+    Abstaining on such a group costs recall, and guessing in it costs precision at the same rate."""
+    size, top, runner = (np.asarray(a, dtype=np.int64) for a in (size, top, runner))
+    informative = size >= 2
+    out = np.zeros(len(size), dtype=bool)
+    if not informative.any():
+        return out
+    error = _error_rate(size[informative], top[informative])
+    tail = binom.sf(runner - 1, size, error)  # P(Bin(size, ε) >= runner)
+    return informative & (runner > 0) & (tail < significance / int(informative.sum()))
 
 
 def rule_confidence(

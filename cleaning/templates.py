@@ -22,6 +22,7 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
+from cleaning.confidence import undecided
 from cleaning.expr import Cond, FullMatch, Screen, missing, plain
 from cleaning.quality.base import CellMask
 from cleaning.transformations import (
@@ -58,9 +59,12 @@ class RowWeights:
 
 @dataclass(frozen=True, eq=False)
 class GroupTruth:
-    """Per left-hand-side key (a tuple of plain values), the right-hand values with the most weight."""
+    """Per left-hand-side key (a tuple of plain values), the right-hand values with the most weight, and the
+    keys whose groups do not say which value is true (`cleaning.confidence.undecided`): no value is
+    proposed for those."""
 
     best: dict[tuple[Any, ...], frozenset[Any]]
+    undecided: frozenset[tuple[Any, ...]] = frozenset()
 
 
 def group_truth(df: pd.DataFrame, lhs: Sequence[str], rhs: str, weights: RowWeights) -> GroupTruth:
@@ -76,7 +80,19 @@ def group_truth(df: pd.DataFrame, lhs: Sequence[str], rhs: str, weights: RowWeig
     best: dict[tuple[Any, ...], set[Any]] = {}
     for row in winners.itertuples(index=False, name=None):
         best.setdefault(tuple(plain(v) for v in row[: len(lhs)]), set()).add(plain(row[len(lhs)]))
-    return GroupTruth({k: frozenset(v) for k, v in best.items()})
+    return GroupTruth({k: frozenset(v) for k, v in best.items()}, _undecided(frame, list(lhs), rhs))
+
+
+def _undecided(frame: pd.DataFrame, lhs: list[str], rhs: str) -> frozenset[tuple[Any, ...]]:
+    """The keys of the groups whose runner-up value is too common for scattered errors (row counts, not
+    weights: the test is binomial)."""
+    counts = frame.groupby([*lhs, rhs], sort=False).size().rename("n").reset_index()
+    counts = counts.sort_values("n", ascending=False, kind="stable")
+    rank = counts.groupby(lhs, sort=False).cumcount()
+    per = counts.groupby(lhs, sort=False)["n"].agg(["sum", "max"])
+    runner = counts[rank == 1].set_index(lhs)["n"].reindex(per.index).fillna(0)
+    flagged = undecided(per["sum"].to_numpy(), per["max"].to_numpy(), runner.to_numpy())
+    return frozenset(tuple(plain(v) for v in (k if isinstance(k, tuple) else (k,))) for k in per.index[flagged])
 
 
 def active_domain(df: pd.DataFrame, columns: Sequence[str], limit: int = 64) -> dict[str, list[Any]]:
@@ -184,6 +200,8 @@ class ConditionalAssignTemplate(Template):
                 votes = self.reliability.votes(group[self.target])
                 values.sort(key=lambda v: -votes.get(v, 0.0))  # stable: ties keep the frequency order
             key_values = key if isinstance(key, tuple) else (key,)
+            if self.truth is not None and tuple(plain(v) for v in key_values) in self.truth.undecided:
+                continue  # the group does not say which value is true: abstain
             best = self.truth.best.get(tuple(plain(v) for v in key_values), ()) if self.truth else ()
             if any(v in best for v in values):
                 values = [v for v in values if v in best]

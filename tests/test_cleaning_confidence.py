@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from bench.error_injection import FD, ErrorMix, inject
 from cleaning import SpecError, parse_spec, search
-from cleaning.confidence import Support, estimate_support
+from cleaning.confidence import Support, estimate_support, undecided
 from server.cli import app
 
 
@@ -104,14 +104,52 @@ def test_clean_repairs_the_true_rule_changes_no_cell_of_the_false_one(tmp_path: 
     assert (cleaned["B"] == clean["B"]).all()
 
 
-def test_obeying_every_rule_would_rewrite_the_false_rules_column() -> None:
-    """The contrast that makes the test above mean something: with soft rules off, C ⇒ D drives repairs."""
+def test_obeying_every_rule_keeps_the_false_rule_but_its_groups_are_undecided() -> None:
+    """The contrast that makes the test above mean something: with soft rules off, C ⇒ D stays in the quality
+    function and derives a repair; each of its groups holds several values about equally, so the repair
+    abstains in every one of them (a second line of defence) and D is still unchanged."""
     _, dirty = false_rule_table()
     spec = {"constraints": [{"fd": "A ⇒ B"}, {"fd": "C ⇒ D"}], "confidence": {"soft_below": 0, "drop_below": 0}}
     bound = parse_spec(spec).bind(dirty)
     assert bound.soft_rules == ()
+    assert [t.name for t in bound.constraints.terms()] == ["A ⇒ B", "C ⇒ D"]
+    (repair,) = [t for t in bound.templates if t.attributes() == ("C", "D")]
+    assert repair.truth is not None and len(repair.truth.undecided) == dirty["C"].nunique()
     repaired = search(dirty, bound.quality, bound.templates, bound.config).program.apply(dirty)
-    assert (repaired["D"] != dirty["D"]).any()
+    assert (repaired["D"] == dirty["D"]).all()
+
+
+def test_a_group_with_a_second_population_is_undecided_and_scattered_errors_are_not() -> None:
+    # 50 groups of 20 with one stray cell each (ε = 5%); group 0 instead holds 12 against 8
+    size = np.full(50, 20)
+    top = np.array([12] + [19] * 49)
+    runner = np.array([8] + [1] * 49)
+    assert undecided(size, top, runner).tolist() == [True] + [False] * 49
+    assert not undecided(np.full(50, 20), np.full(50, 19), np.ones(50)).any()
+    assert not undecided(np.array([1, 1]), np.array([1, 1]), np.array([0, 0])).any()  # groups of one say nothing
+
+
+def two_population_table(rows: int = 900) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(clean, dirty): A ⇒ B with 3% scattered violations, and 40% of group a0's rows holding group a1's B
+    (a systematic error: its majority is still right, but nothing in the group tells it from a second truth)."""
+    rng = np.random.default_rng(11)
+    a = rng.integers(0, 30, rows)
+    clean = pd.DataFrame({"A": [f"a{v}" for v in a], "B": [f"b{v}" for v in a]})
+    dirty = inject(clean, ErrorMix({"fd": 0.03}), fds=[FD("A", "B")], seed=5).dirty
+    in_a0 = np.flatnonzero((dirty["A"] == "a0").to_numpy())
+    dirty.loc[dirty.index[in_a0[: int(0.4 * len(in_a0))]], "B"] = "b1"
+    return clean, dirty
+
+
+def test_search_abstains_on_an_undecided_group_and_repairs_the_rest() -> None:
+    clean, dirty = two_population_table()
+    bound = parse_spec({"constraints": [{"fd": "A ⇒ B"}]}).bind(dirty)
+    repaired = search(dirty, bound.quality, bound.templates, bound.config).program.apply(dirty)
+    changed = repaired["B"] != dirty["B"]
+    in_a0 = dirty["A"] == "a0"
+    assert not changed[in_a0].any()  # abstained: no value of a0's group is written
+    assert (repaired.loc[~in_a0, "B"] == clean.loc[~in_a0, "B"]).mean() > 0.99  # the scattered errors repaired
+    assert (repaired.loc[changed, "B"] == clean.loc[changed, "B"]).all()
 
 
 @pytest.mark.parametrize(
