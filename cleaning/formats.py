@@ -16,7 +16,8 @@ quality function, as for every other template.
 - date: a date in another layout (ISO, ``M/D/Y``, ``D.M.Y``, ``YYYYMMDD``,
   ``Y/M/D``) rewritten into the dominant one, only when its month and day are valid;
 - clock: a 12-hour time as the column's 24-hour ``H:MM``;
-- lower / upper, trim: the column's letter case and no outer spaces.
+- lower / upper, trim: the column's letter case (only for a value written wholly in the other case:
+  one that mixes both is content, ``Tiresias`` in lower-case text) and no outer spaces.
 """
 
 from __future__ import annotations
@@ -122,8 +123,9 @@ def format_changes(attr: str, values: pd.Series, profile: ColumnProfile) -> tupl
         out.extend(_clock_changes(attr, conform, form, present))
     if profile.pad_width:  # the all-digit form's width, which need not be the most common form's
         out.append(Reformat(attr, "pad", conform, width=profile.pad_width))
-    if profile.case:
-        out.append(Reformat(attr, profile.case, conform))
+    if profile.case:  # a case error writes the whole value in the other case: a mixed-case value is content
+        same = "a-z" if profile.case == "lower" else "A-Z"  # a value holding a letter of the column's own case
+        out.append(Reformat(attr, profile.case, conform, keep=f"[^{same}]*[{same}](?:[{same}]|[^{same}])*"))
     if profile.trimmed:
         out.append(Reformat(attr, "trim", conform, " *([^ ]+(?: +[^ ]+)*) *", r"\1"))
     return tuple(dict.fromkeys(out))

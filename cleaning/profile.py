@@ -4,6 +4,8 @@ A format error (a unit suffix where the column has none, a code that lost its
 padding zeros, a date in another layout, another case, stray outer spaces) is
 visible only against how the *rest* of the column is written, so the profile
 is read from the data and nothing is assumed about any particular dataset.
+Outer spaces count as stray only where the column's content puts spaces at its
+ends at another rate than inside (`_ends_differ`).
 
 A value is cut into tokens: runs of digits, runs of ASCII letters, runs of
 spaces, and single other characters. A *form* is a token sequence with the
@@ -31,6 +33,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import pandas as pd
+from scipy.stats import binom
 
 from cleaning.expr import missing
 
@@ -184,6 +187,30 @@ def _share(values: list[tuple[str, int]], test: Callable[[str], bool]) -> float:
     return sum(n for v, n in values if test(v)) / total if total else 0.0
 
 
+def _ends_differ(values: list[tuple[str, int]], significance: float = 0.01) -> bool:
+    """Whether a value's first and last characters are spaces at another rate than its inner characters.
+
+    Stray outer spaces are an error only where the column's content does not put spaces at its ends by
+    itself: in free text of random characters (an address, a comment) a value starts or ends with a space
+    as often as any position holds one, and trimming it would change content. So the outer positions'
+    space count is tested against the rate of the inner ones (binomial, two-sided): a column of words
+    (many inner spaces, next to no outer ones) or of codes (no inner spaces, a few outer ones) differs;
+    a column whose spaces fall anywhere does not, and gets no trim. A column with no outer space at all
+    has nothing to trim and keeps the no-outer-spaces format; one with no inner space has no spaces in its
+    content, so its outer ones are stray however few."""
+    long = [(v, n) for v, n in values if len(v) > 2]
+    outer = sum(n * ((v[0] == " ") + (v[-1] == " ")) for v, n in long)
+    if outer == 0:
+        return True
+    inner = sum(n * v[1:-1].count(" ") for v, n in long)
+    if inner == 0:
+        return True  # no value holds a space inside: spaces are not this column's content
+    ends, middles = 2 * sum(n for _, n in long), sum(n * (len(v) - 2) for v, n in long)
+    rate = (outer + inner) / (ends + middles)
+    tail = min(binom.cdf(outer, ends, rate), binom.sf(outer - 1, ends, rate))
+    return bool(2 * tail < significance)
+
+
 def profile_column(values: pd.Series, min_share: float = 0.05, coverage: float = 0.9) -> ColumnProfile | None:
     """The profile of a text column's present values, or None when nothing about their format is usual."""
     present = values[~missing(values)]
@@ -206,7 +233,7 @@ def profile_column(values: pd.Series, min_share: float = 0.05, coverage: float =
         case = "lower"
     elif lettered and _share(lettered, lambda v: not any("a" <= c <= "z" for c in v)) >= 1 - min_share:
         case = "upper"
-    trimmed = _share(counted, lambda v: v == v.strip(" ")) >= 1 - min_share
+    trimmed = _share(counted, lambda v: v == v.strip(" ")) >= 1 - min_share and _ends_differ(counted)
     conform_forms = [f for f in forms if f.key == ("D",) and f.widths[0] > 1]
     width = conform_forms[0].widths[0] if conform_forms else 0
     padded = width > 0 and any(v.startswith("0") and len(v) == width and v.isdigit() for v, _ in counted)

@@ -111,6 +111,31 @@ def test_profile_of_constructed_columns() -> None:
     assert profile_column(pd.Series([None, "", None])) is None
 
 
+def test_outer_spaces_are_content_where_spaces_fall_anywhere() -> None:
+    """Random characters with spaces among them start or end with one as often as any position holds one:
+    no trim is learned. Words (inner spaces, next to no outer ones) and codes (no inner ones) get one."""
+    rng = np.random.default_rng(3)
+    alphabet = list("abcdefghijklmnopqrstuvwxyz0123456789,. ")
+    noise = pd.Series(["".join(rng.choice(alphabet, int(rng.integers(10, 40)))) for _ in range(1000)])
+    assert (noise.str.strip() != noise).mean() > 0.02  # content that does start or end with a space
+    profile = profile_column(noise)
+    assert profile is None or not profile.trimmed
+    words = pd.Series([" ".join(rng.choice(["red", "dark", "grey"], 3)) for _ in range(500)] + [" red", "grey "])
+    codes = pd.Series([f"k{int(v)}" for v in rng.integers(0, 900, 500)] + [" k12", "k7 "])
+    for column in (words, codes):
+        learned = profile_column(column)
+        assert learned is not None and learned.trimmed
+
+
+def test_case_change_rewrites_only_values_written_wholly_in_the_other_case() -> None:
+    text = pd.Series([f"the {w} fox" for w in ["quick", "brown", "lazy", "red", "old"] * 30])
+    profile = profile_column(text)
+    assert profile is not None and profile.case == "lower"
+    df = pd.DataFrame({"v": ["THE RED FOX", "the Red fox", "the red fox"]})
+    out = Program(format_changes("v", text, profile)).apply(df)["v"].tolist()
+    assert out == ["the red fox", "the Red fox", "the red fox"]  # a capital inside lower-case text is content
+
+
 def test_padding_uses_the_code_forms_width_when_another_form_is_more_common() -> None:
     values = pd.Series([f"AB-{i}" for i in range(60)] + [f"{i:05d}" for i in range(1, 41)])
     profile = profile_column(values)
@@ -174,7 +199,7 @@ def test_formats_spec_errors() -> None:
 POOL = [
     "00123", "123", "12345", "1234567", "12.0", "7.00", "3.5", "12 kg", "95x", "9x%", "95%", "empty",
     "2020-01-31", "01/31/2020", "31.01.2020", "20200131", "13/45/2020", "2020/01/31", "09:05", "9:05 PM",
-    "12:30 am", "13:61", "Yes", " yes", "yes ", "YES", "ÉCOLE", "a  b", "x", "-4.0",
+    "12:30 am", "13:61", "Yes", " yes", "yes ", "YES", "no", "ÉCOLE", "a  b", "x", "-4.0",
 ]  # fmt: skip
 
 
