@@ -365,8 +365,8 @@ def main(argv: Sequence[str] | None = None) -> None:
             table.add_row(r.case, r.system, f"{r.precision:.2f}", f"{r.recall:.2f}", f"{r.f1:.2f}",
                           f"{r.seconds:.1f}", f"{r.peak_rss_mb:.0f}", r.status)  # fmt: skip
             console.print(f"{r.case} {r.system}: F1 {r.f1:.2f} in {r.seconds:.1f} s ({r.status})")
+        write_report(rows, args)  # after every case: a run cut short still leaves the cases it finished
     console.print(table)
-    write_report(rows, args)
 
 
 if __name__ == "__main__":
