@@ -53,6 +53,7 @@ from cleaning.templates import (
     RegexNormaliseTemplate,
     RowWeights,
     Template,
+    ambiguous_pairs,
     group_truth,
 )
 from cleaning.transformations import ConditionalAssign
@@ -382,12 +383,17 @@ def _derived_templates(
     proposes its group's values in the order of the rows' reliability-weighted votes (`rows`), only the
     group's weighted majority over the table (`frame`) where the block holds it."""
     out: list[TemplateSpec] = []
+    fds = [f for f in (fd_of(c.quality) for c in constraints) if f is not None]
     for c in constraints:
         q = c.quality
         fd = fd_of(q)
         if fd is not None:
             protect = tuple(r.rule().cond for m in misplaced if m.lhs == fd.lhs and fd.rhs in m.rhs for r in m.repairs)
             truth = group_truth(frame, fd.lhs, fd.rhs, rows) if rows is not None and frame is not None else None
+            converse = [g for g in fds if g.lhs == (fd.rhs,) and (g.rhs,) == fd.lhs]
+            if truth is not None and converse and rows is not None and frame is not None:
+                reverse = group_truth(frame, converse[0].lhs, converse[0].rhs, rows)
+                truth = replace(truth, ambiguous=ambiguous_pairs(frame, fd.lhs[0], fd.rhs, truth, reverse))
             out.append(TemplateSpec(c.where, ConditionalAssignTemplate(fd.rhs, fd.lhs, protect, rows, truth)))
         elif isinstance(q, Domain):
             out.append(TemplateSpec(c.where, FindReplaceTemplate(q.attr)))

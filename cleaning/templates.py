@@ -65,6 +65,24 @@ class GroupTruth:
 
     best: dict[tuple[Any, ...], frozenset[Any]]
     undecided: frozenset[tuple[Any, ...]] = frozenset()
+    ambiguous: frozenset[tuple[tuple[Any, ...], Any]] = frozenset()  # (key, value) pairs: see `ambiguous_pairs`
+
+
+def ambiguous_pairs(
+    df: pd.DataFrame, a: str, b: str, forward: GroupTruth, reverse: GroupTruth
+) -> frozenset[tuple[tuple[Any, ...], Any]]:
+    """For an FD ``a ⇒ b`` whose converse ``b ⇒ a`` is also a rule: the (a, b) pairs of `df` where a's group
+    decides on another b and b's group decides on another a. Such a row is two other groups' values with one
+    of its cells wrong, and which one nothing in the two rules says: the one is as minimal a repair as the
+    other, so neither rule repairs it (abstaining, rather than a coin toss at half precision)."""
+    pairs = df.loc[~missing(df[a]) & ~missing(df[b]), [a, b]].drop_duplicates()
+    out = set()
+    for x, y in ((plain(x), plain(y)) for x, y in pairs.itertuples(index=False, name=None)):
+        if (x,) in forward.undecided or (y,) in reverse.undecided:
+            continue
+        if y not in forward.best.get((x,), {y}) and x not in reverse.best.get((y,), {x}):
+            out.add(((x,), y))
+    return frozenset(out)
 
 
 def group_truth(df: pd.DataFrame, lhs: Sequence[str], rhs: str, weights: RowWeights) -> GroupTruth:
@@ -199,14 +217,25 @@ class ConditionalAssignTemplate(Template):
             if self.reliability is not None:
                 votes = self.reliability.votes(group[self.target])
                 values.sort(key=lambda v: -votes.get(v, 0.0))  # stable: ties keep the frequency order
-            key_values = key if isinstance(key, tuple) else (key,)
-            if self.truth is not None and tuple(plain(v) for v in key_values) in self.truth.undecided:
+            key_values = tuple(plain(v) for v in (key if isinstance(key, tuple) else (key,)))
+            if self.truth is not None and key_values in self.truth.undecided:
                 continue  # the group does not say which value is true: abstain
-            best = self.truth.best.get(tuple(plain(v) for v in key_values), ()) if self.truth else ()
+            best = self.truth.best.get(key_values, ()) if self.truth else ()
             if any(v in best for v in values):
                 values = [v for v in values if v in best]
-            pairs = tuple((a, plain(v)) for a, v in zip(self.when, key_values, strict=True))
-            out.extend(ConditionalAssign(pairs, self.target, v) for v in values)
+            pairs = tuple(zip(self.when, key_values, strict=True))
+            held = _distinct(group[self.target])
+            if self.truth is not None and any((key_values, v) in self.truth.ambiguous for v in held):
+                # leave the ambiguous rows alone: assign value by value to the group's other rows
+                olds = [w for w in held if (key_values, w) not in self.truth.ambiguous]
+                out.extend(
+                    ConditionalAssign((*pairs, (self.target, w)), self.target, v)
+                    for v in values
+                    for w in olds
+                    if w != v
+                )
+            else:
+                out.extend(ConditionalAssign(pairs, self.target, v) for v in values)
         return out
 
 

@@ -164,3 +164,24 @@ def test_confidence_options_are_checked(confidence: dict[str, float], where: str
     with pytest.raises(SpecError) as err:
         parse_spec({"constraints": [{"fd": "A ⇒ B"}], "confidence": confidence})
     assert err.value.where == where
+
+
+def test_a_row_holding_two_other_groups_values_is_left_alone_under_an_fd_and_its_converse() -> None:
+    """A ⇔ B (a code and its name): a row (a1, b2) is as likely a wrong a as a wrong b, and neither rule
+    says which; it is left alone, while a typo (a value no other group holds) is still repaired."""
+    rng = np.random.default_rng(5)
+    a = rng.integers(0, 20, 800)
+    clean = pd.DataFrame({"A": [f"a{v}" for v in a], "B": [f"name{v}" for v in a]})
+    injected = inject(clean, ErrorMix({"fd": 0.03, "typo": 0.02}), fds=[FD("A", "B"), FD("B", "A")], seed=2)
+    dirty = injected.dirty
+    bound = parse_spec({"constraints": [{"fd": "A ⇒ B"}, {"fd": "B ⇒ A"}]}).bind(dirty)
+    ambiguous = {pair for t in bound.templates if t.truth is not None for pair in t.truth.ambiguous}
+    assert ambiguous, "the injected violations must include rows holding two other groups' values"
+    repaired = search(dirty, bound.quality, bound.templates, bound.config).program.apply(dirty)
+    changed = (repaired != dirty).to_numpy()
+    assert changed.any()
+    assert (repaired.to_numpy()[changed] == clean.to_numpy()[changed]).all()  # every change is right
+    pairs = set(zip(dirty["A"], dirty["B"], strict=True))
+    for (x,), y in ambiguous & {((x,), y) for x, y in pairs}:
+        rows = (dirty["A"] == x) & (dirty["B"] == y)
+        assert (repaired[rows] == dirty[rows]).all().all()
