@@ -22,6 +22,7 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
+from cleaning.confidence import undecided
 from cleaning.expr import Cond, FullMatch, Screen, missing, plain
 from cleaning.quality.base import CellMask
 from cleaning.transformations import (
@@ -58,9 +59,30 @@ class RowWeights:
 
 @dataclass(frozen=True, eq=False)
 class GroupTruth:
-    """Per left-hand-side key (a tuple of plain values), the right-hand values with the most weight."""
+    """Per left-hand-side key (a tuple of plain values), the right-hand values with the most weight, and the
+    keys whose groups do not say which value is true (`cleaning.confidence.undecided`): no value is
+    proposed for those."""
 
     best: dict[tuple[Any, ...], frozenset[Any]]
+    undecided: frozenset[tuple[Any, ...]] = frozenset()
+    ambiguous: frozenset[tuple[tuple[Any, ...], Any]] = frozenset()  # (key, value) pairs: see `ambiguous_pairs`
+
+
+def ambiguous_pairs(
+    df: pd.DataFrame, a: str, b: str, forward: GroupTruth, reverse: GroupTruth
+) -> frozenset[tuple[tuple[Any, ...], Any]]:
+    """For an FD ``a ⇒ b`` whose converse ``b ⇒ a`` is also a rule: the (a, b) pairs of `df` where a's group
+    decides on another b and b's group decides on another a. Such a row is two other groups' values with one
+    of its cells wrong, and which one nothing in the two rules says: the one is as minimal a repair as the
+    other, so neither rule repairs it (abstaining, rather than a coin toss at half precision)."""
+    pairs = df.loc[~missing(df[a]) & ~missing(df[b]), [a, b]].drop_duplicates()
+    out = set()
+    for x, y in ((plain(x), plain(y)) for x, y in pairs.itertuples(index=False, name=None)):
+        if (x,) in forward.undecided or (y,) in reverse.undecided:
+            continue
+        if y not in forward.best.get((x,), {y}) and x not in reverse.best.get((y,), {x}):
+            out.add(((x,), y))
+    return frozenset(out)
 
 
 def group_truth(df: pd.DataFrame, lhs: Sequence[str], rhs: str, weights: RowWeights) -> GroupTruth:
@@ -76,7 +98,19 @@ def group_truth(df: pd.DataFrame, lhs: Sequence[str], rhs: str, weights: RowWeig
     best: dict[tuple[Any, ...], set[Any]] = {}
     for row in winners.itertuples(index=False, name=None):
         best.setdefault(tuple(plain(v) for v in row[: len(lhs)]), set()).add(plain(row[len(lhs)]))
-    return GroupTruth({k: frozenset(v) for k, v in best.items()})
+    return GroupTruth({k: frozenset(v) for k, v in best.items()}, _undecided(frame, list(lhs), rhs))
+
+
+def _undecided(frame: pd.DataFrame, lhs: list[str], rhs: str) -> frozenset[tuple[Any, ...]]:
+    """The keys of the groups whose runner-up value is too common for scattered errors (row counts, not
+    weights: the test is binomial)."""
+    counts = frame.groupby([*lhs, rhs], sort=False).size().rename("n").reset_index()
+    counts = counts.sort_values("n", ascending=False, kind="stable")
+    rank = counts.groupby(lhs, sort=False).cumcount()
+    per = counts.groupby(lhs, sort=False)["n"].agg(["sum", "max"])
+    runner = counts[rank == 1].set_index(lhs)["n"].reindex(per.index).fillna(0)
+    flagged = undecided(per["sum"].to_numpy(), per["max"].to_numpy(), runner.to_numpy())
+    return frozenset(tuple(plain(v) for v in (k if isinstance(k, tuple) else (k,))) for k in per.index[flagged])
 
 
 def active_domain(df: pd.DataFrame, columns: Sequence[str], limit: int = 64) -> dict[str, list[Any]]:
@@ -183,12 +217,25 @@ class ConditionalAssignTemplate(Template):
             if self.reliability is not None:
                 votes = self.reliability.votes(group[self.target])
                 values.sort(key=lambda v: -votes.get(v, 0.0))  # stable: ties keep the frequency order
-            key_values = key if isinstance(key, tuple) else (key,)
-            best = self.truth.best.get(tuple(plain(v) for v in key_values), ()) if self.truth else ()
+            key_values = tuple(plain(v) for v in (key if isinstance(key, tuple) else (key,)))
+            if self.truth is not None and key_values in self.truth.undecided:
+                continue  # the group does not say which value is true: abstain
+            best = self.truth.best.get(key_values, ()) if self.truth else ()
             if any(v in best for v in values):
                 values = [v for v in values if v in best]
-            pairs = tuple((a, plain(v)) for a, v in zip(self.when, key_values, strict=True))
-            out.extend(ConditionalAssign(pairs, self.target, v) for v in values)
+            pairs = tuple(zip(self.when, key_values, strict=True))
+            held = _distinct(group[self.target])
+            if self.truth is not None and any((key_values, v) in self.truth.ambiguous for v in held):
+                # leave the ambiguous rows alone: assign value by value to the group's other rows
+                olds = [w for w in held if (key_values, w) not in self.truth.ambiguous]
+                out.extend(
+                    ConditionalAssign((*pairs, (self.target, w)), self.target, v)
+                    for v in values
+                    for w in olds
+                    if w != v
+                )
+            else:
+                out.extend(ConditionalAssign(pairs, self.target, v) for v in values)
         return out
 
 
