@@ -52,6 +52,7 @@ from optimizer.context import PlanningContext
 from optimizer.enumerators import enumerate_plan
 from optimizer.latency import LatencyConfig, LatencyQuery, RunCache
 from optimizer.learned import LearnedPlanner, TrainConfig
+from optimizer.templates import template_id
 from optimizer.trained import TrainedModel
 from optimizer.training.pipeline import prepare, train_model
 from optimizer.training.request import TrainingRequest
@@ -60,6 +61,7 @@ from server.active_model import DirectoryModel
 from server.commands.learn import BarProgress
 from server.proxy import running_in_thread
 from server.proxy.build import build_proxy
+from server.proxy.guard import Guard
 from server.workloads.resolve import job_workload, tpch_workload
 
 console = Console()
@@ -128,11 +130,11 @@ def _loaded(dsn: str, probe: str) -> bool:
         return conn.execute("SELECT to_regclass(%s) IS NOT NULL", [probe]).fetchone() == (True,)
 
 
-def job_bench(server_dsn: str, sf: float, data_dir: Path) -> Bench:
+def job_bench(server_dsn: str, sf: float, data_dir: Path, prefix: str = "bench") -> Bench:
     from workloads.imdb import synth
 
     label = f"{sf:g}".replace(".", "_")
-    dsn = ensure_database(server_dsn, f"bench_job_sf{label}")
+    dsn = ensure_database(server_dsn, f"{prefix}_job_sf{label}")
     conn = PostgresConnector(dsn)
     if not _loaded(dsn, "title"):
         console.print(f"loading the synthetic IMDB at sf {sf:g} into {dsn}")
@@ -140,10 +142,10 @@ def job_bench(server_dsn: str, sf: float, data_dir: Path) -> Bench:
     return _bench("job", conn, job_workload())
 
 
-def generated_bench(server_dsn: str, seed: int, scale: float) -> Bench:
+def generated_bench(server_dsn: str, seed: int, scale: float, prefix: str = "bench") -> Bench:
     from workloads.generated import generate_database
 
-    dsn = ensure_database(server_dsn, f"bench_generated_s{seed}")
+    dsn = ensure_database(server_dsn, f"{prefix}_generated_s{seed}")
     conn = PostgresConnector(dsn)
     generated = generate_database(conn, seed, scale, show_progress=True)
     workload = Workload(
@@ -153,11 +155,11 @@ def generated_bench(server_dsn: str, seed: int, scale: float) -> Bench:
     return _bench("generated", conn, workload)
 
 
-def tpch_bench(server_dsn: str, sf: float, data_dir: Path) -> Bench:
+def tpch_bench(server_dsn: str, sf: float, data_dir: Path, prefix: str = "bench") -> Bench:
     from workloads import tpch
 
     label = f"{sf:g}".replace(".", "_")
-    dsn = ensure_database(server_dsn, f"bench_tpch_sf{label}")
+    dsn = ensure_database(server_dsn, f"{prefix}_tpch_sf{label}")
     conn = PostgresConnector(dsn, statement_timeout_s=3600)
     if not _loaded(dsn, "lineitem"):
         console.print(f"loading TPC-H sf {sf:g} into {dsn}")
@@ -209,7 +211,7 @@ def _request(b: Bench, args: argparse.Namespace, split: str, fold: int = 0) -> T
         train=TrainConfig(updates=args.updates, seed=args.seed),
         latency=LatencyConfig(
             repeats=1, heldout_repeats=args.repeats, plans_per_query=2, timeout_s=args.timeout,
-            updates=args.latency_updates, compare_orders=False, seed=args.seed,
+            updates=args.latency_updates, compare_orders=False, seed=args.seed, time_budget_s=args.time_budget,
         ),
     )  # fmt: skip
 
@@ -250,27 +252,62 @@ def _simple(dsn: str, timeout_s: float) -> psycopg.Connection[Any]:
 
 
 def replay(
-    b: Bench, model_dir: Path, names: Sequence[str], passes: int, timeout_s: float
+    b: Bench, model_dir: Path, names: Sequence[str], passes: int, timeout_s: float, last_samples: int
 ) -> list[dict[str, Any]]:
-    """`passes` rounds of each query directly (native) and through the guarded proxy, in turn (client-side time)."""
+    """`passes` rounds of each query directly (native) and through the guarded proxy, in turn (client-side time).
+
+    The last pass runs each query `last_samples` times each way, interleaved (the order alternating, so neither
+    side always finds the other's warm cache), and keeps the medians. Every proxied execution records what the
+    guard ran and why (`Guard.last_choice`): the arm, whether it explored, whether it ran out of time.
+    """
     server = build_proxy(backend="postgres", upstream_dsn=b.conn.dsn, listen_host="127.0.0.1", listen_port=0,
                          choose=DirectoryModel(model_dir).choice, guard=True, planning_budget_s=30.0)  # fmt: skip
     info = conninfo_to_dict(b.conn.dsn)
+    database = str(info.get("dbname"))
+    guard = server.guard
+    assert guard is not None
     out = []
     with running_in_thread(server):
         via = make_conninfo(**{**info, "host": "127.0.0.1", "port": server.port})  # type: ignore[arg-type]
         with _simple(b.conn.dsn, timeout_s) as direct, _simple(via, timeout_s) as proxied, _bars() as bars:
-            task = bars.add_task(f"{b.name}: replay through the guard", total=passes * len(names))
+            total = (passes - 1 + last_samples) * len(names)
+            task = bars.add_task(f"{b.name}: replay through the guard", total=total)
             for k in range(passes):
+                samples = last_samples if k == passes - 1 else 1
                 for name in names:
                     sql = b.workload.queries[name]
-                    out.append({"pass": k, "query": name, "native_s": _timed(direct, sql),
-                                "proxied_s": _timed(proxied, sql)})  # fmt: skip
-                    bars.advance(task)
+                    template = template_id(sql)
+                    native: list[float] = []
+                    served: list[float] = []
+                    ran: list[dict[str, Any]] = []
+                    for i in range(samples):
+                        if i % 2:
+                            served.append(_guarded(guard, proxied, sql, database, template, ran))
+                            native.append(_timed(direct, sql))
+                        else:
+                            native.append(_timed(direct, sql))
+                            served.append(_guarded(guard, proxied, sql, database, template, ran))
+                        bars.advance(task)
+                    out.append({"pass": k, "query": name, "native_s": statistics.median(native),
+                                "proxied_s": statistics.median(served), "native_samples": native,
+                                "proxied_samples": served, "ran": ran})  # fmt: skip
         snapshot = server.metrics.snapshot()
     console.print(f"{b.name}: guard explorations {snapshot['guard_explorations']}, "
                   f"timeouts {snapshot['guard_timeouts']}")  # fmt: skip
     return out
+
+
+def _guarded(
+    guard: Guard, conn: psycopg.Connection[Any], sql: str, database: str, template: str, ran: list[dict[str, Any]]
+) -> float:
+    """One execution through the proxy; what the guard chose for it goes to `ran` (relayed: the guard was not asked,
+    the statement had nothing to reorder or its planning fell back)."""
+    executions, timeouts = guard.executions, guard.timeouts
+    seconds = _timed(conn, sql)
+    choice = guard.last_choice(database, template) if guard.executions > executions else None
+    ran.append({"arm": choice.arm if choice else "relayed", "explore": bool(choice and choice.explore),
+                "reason": choice.reason if choice else "", "timed_out": guard.timeouts > timeouts})  # fmt: skip
+    return seconds
 
 
 def run_guard(b: Bench, args: argparse.Namespace, cache: RunCache, cache_path: Path) -> tuple[list[dict], dict]:
@@ -278,11 +315,11 @@ def run_guard(b: Bench, args: argparse.Namespace, cache: RunCache, cache_path: P
     model_dir = args.cache_dir / f"model-{b.name}"
     trained.save(model_dir)
     learning = {"executions": trained.metrics.get("learning_executions"), "learning_wall_s": wall}
-    return replay(b, model_dir, list(b.queries), args.passes, args.timeout), learning
+    return replay(b, model_dir, list(b.queries), args.passes, args.timeout, args.last_samples), learning
 
 
 def run_tpch(args: argparse.Namespace, cache_path: Path) -> tuple[list[dict], dict]:
-    b = tpch_bench(args.pg_dsn, args.tpch_sf, args.data_dir)
+    b = tpch_bench(args.pg_dsn, args.tpch_sf, args.data_dir, args.db_prefix)
     cache = RunCache.load(cache_path)
     request = _request(b, args, "random")
     trained, wall = _train(b, request, cache, cache_path)
@@ -290,7 +327,7 @@ def run_tpch(args: argparse.Namespace, cache_path: Path) -> tuple[list[dict], di
     trained.save(model_dir)
     tested = [n for n in b.queries if n.startswith("test-")]
     learning = {"executions": trained.metrics.get("learning_executions"), "learning_wall_s": wall}
-    return replay(b, model_dir, tested, args.tpch_passes, args.timeout), learning
+    return replay(b, model_dir, tested, args.tpch_passes, args.timeout, args.last_samples), learning
 
 
 def run_planning(b: Bench, model_dir: Path, repeats: int = 5) -> list[dict[str, Any]]:
@@ -331,6 +368,22 @@ def _cv_summary(name: str, cv_rows: list[dict], oracle_rows: list[OracleResult])
     }  # fmt: skip
 
 
+def _ran_label(run: dict[str, Any]) -> str:
+    """One proxied execution as the report writes it: the arm, `*` when it explored, `!` when it ran out of time."""
+    return run["arm"] + ("*" if run["explore"] else "") + ("!" if run["timed_out"] else "")
+
+
+def _pass_breakdown(rows: list[dict]) -> dict[str, int]:
+    """What the guard ran in one pass's proxied executions (rows measured before the instrumentation count none)."""
+    ran = [r for row in rows for r in row.get("ran", [])]
+    return {
+        "executions": len(ran), "native": sum(r["arm"] == "native" for r in ran),
+        "variant": sum(r["arm"] not in ("native", "relayed") and not r["explore"] for r in ran),
+        "explored": sum(r["explore"] for r in ran), "timed_out": sum(r["timed_out"] for r in ran),
+        "relayed": sum(r["arm"] == "relayed" for r in ran),
+    }  # fmt: skip
+
+
 def _replay_summary(name: str, rows: list[dict]) -> dict[str, Any]:
     passes = sorted({r["pass"] for r in rows})
     cum_native = cum_proxy = 0.0
@@ -341,11 +394,15 @@ def _replay_summary(name: str, rows: list[dict]) -> dict[str, Any]:
         by_pass.append((k, cum_native, cum_proxy))
     last = [r for r in rows if r["pass"] == passes[-1]]
     ratios = {r["query"]: r["proxied_s"] / max(r["native_s"], 1e-9) for r in last}
+    slower = sorted((r for r in last if ratios[r["query"]] > 1.1), key=lambda r: -ratios[r["query"]])
     return {
         "workload": name, "by_pass": by_pass, "last_native_s": sum(r["native_s"] for r in last),
         "last_proxied_s": sum(r["proxied_s"] for r in last), "worst_last": max(ratios.values()),
-        "over_1_1_last": sum(x > 1.1 for x in ratios.values()),
+        "over_1_1_last": len(slower), "samples_last": min(len(r.get("native_samples", [0])) for r in last),
         "at_or_below_by_pass_2": len(by_pass) > 1 and by_pass[1][2] <= by_pass[1][1],
+        "breakdown": [_pass_breakdown([r for r in rows if r["pass"] == k]) for k in passes],
+        "slower": [(r["query"], ratios[r["query"]], r["native_s"], " ".join(_ran_label(x) for x in r.get("ran", [])))
+                   for r in slower],
     }  # fmt: skip
 
 
@@ -364,7 +421,8 @@ def write_report(results: Results, args: argparse.Namespace, out: Path) -> None:
         for name, held in results.cv.items():
             w.writerows([name, "cv", r["query"], r["fold"], r["native_s"], r["served_s"], r["arm"]] for r in held)
         for name, replayed in results.guard.items():
-            w.writerows([name, "guard", r["query"], r["pass"], r["native_s"], r["proxied_s"], ""] for r in replayed)
+            w.writerows([name, "guard", r["query"], r["pass"], r["native_s"], r["proxied_s"],
+                         " ".join(_ran_label(x) for x in r.get("ran", []))] for r in replayed)  # fmt: skip
     lines = [f"# The learned optimizer by measured latency (written {stamp()})", "",
              f"PostgreSQL {_pg_version(args.pg_dsn)}, 2 cores. Each part below was measured in one run, its "
              "comparisons side by side (medians of interleaved runs); the parts were measured as listed:", ""]
@@ -417,11 +475,26 @@ def write_report(results: Results, args: argparse.Namespace, out: Path) -> None:
                   "Targets: cumulative time at or below native's by the second pass; no template slower than "
                   "1.1 x native in the last pass (TPC-H: total <= native, worst <= 1.1 x).", "",
                   "| workload | cumulative native / proxied by pass | last pass native s | last pass proxied s | "
-                  "worst in last pass | > 1.1x in last pass |", "|---|---|---:|---:|---:|---:|"]  # fmt: skip
+                  "worst in last pass | > 1.1x in last pass | samples per template in last pass |",
+                  "|---|---|---:|---:|---:|---:|---:|"]  # fmt: skip
         for r in replays:
             cum = ", ".join(f"{k + 1}: {a:.1f} / {b:.1f}" for k, a, b in r["by_pass"])
             lines.append(f"| {r['workload']} | {cum} | {r['last_native_s']:.1f} | {r['last_proxied_s']:.1f} | "
-                         f"{r['worst_last']:.2f} | {r['over_1_1_last']} |")  # fmt: skip
+                         f"{r['worst_last']:.2f} | {r['over_1_1_last']} | {r['samples_last']} |")  # fmt: skip
+        lines += ["", "What the guard ran through the proxy, per pass: the native plan, a variant it served as "
+                  "measured faster, an exploration (5% budget), a variant that ran out of time (then ran natively), "
+                  "or the statement relayed without asking it (nothing to reorder, or planning fell back).", "",
+                  "| workload | pass | proxied executions | native | variant | explored | timed out | relayed |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+        for r in replays:
+            for k, n in enumerate(r["breakdown"]):
+                lines.append(f"| {r['workload']} | {k + 1} | {n['executions']} | {n['native']} | {n['variant']} | "
+                             f"{n['explored']} | {n['timed_out']} | {n['relayed']} |")  # fmt: skip
+        for r in replays:
+            if r["slower"]:
+                worst = "; ".join(f"{q} {x:.2f}x of {1000 * n:.1f} ms ({ran})" for q, x, n, ran in r["slower"])
+                lines += ["", f"{r['workload']}, last pass, templates > 1.1 x native (median ratio, native's median, "
+                          f"what the proxy ran: `*` explored, `!` timed out): {worst}."]  # fmt: skip
         lines.append("")
     if results.planning:
         lines += ["## Planning time by relations (median ms)", "",
@@ -473,7 +546,12 @@ def main(argv: Sequence[str] | None = None) -> None:
                         help="the oracle part from the queries a stopped run measured, measuring no more")  # fmt: skip
     parser.add_argument("--passes", type=int, default=5)
     parser.add_argument("--tpch-passes", type=int, default=3)
+    parser.add_argument("--last-samples", type=int, default=3,
+                        help="runs of each query each way in the replay's last pass (medians)")  # fmt: skip
+    parser.add_argument("--db-prefix", default="bench", help="the bench's databases are PREFIX_job_sf0_1, ...")
     parser.add_argument("--timeout", type=float, default=60.0, help="per execution, seconds")
+    parser.add_argument("--time-budget", type=float, default=None,
+                        help="seconds of learning executions per training (then no new training query starts)")
     parser.add_argument("--updates", type=int, default=2000)
     parser.add_argument("--latency-updates", type=int, default=500)
     parser.add_argument("--seed", type=int, default=0)
@@ -485,8 +563,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     parts = set(args.parts.split(",")) if args.parts else set()
     args.cache_dir.mkdir(parents=True, exist_ok=True)
     for name in args.workloads.split(",") if parts - {"tpch"} else []:
-        b = job_bench(args.pg_dsn, args.job_sf, args.data_dir) if name == "job" else generated_bench(
-            args.pg_dsn, args.gen_seed, args.gen_scale
+        b = job_bench(args.pg_dsn, args.job_sf, args.data_dir, args.db_prefix) if name == "job" else generated_bench(
+            args.pg_dsn, args.gen_seed, args.gen_scale, args.db_prefix
         )  # fmt: skip
         cache_path = args.cache_dir / f"runs-{b.name}.json"
         cache = RunCache.load(cache_path)

@@ -433,7 +433,7 @@ def fine_tune(
                 continue
             base = base_samples.get(query.name) or walks[query.name][0]
             merged.append(relabel(base, walks[query.name], best[query.name]))
-        others = [s for name, s in base_samples.items() if name not in best]
+        others = [s for name, s in base_samples.items() if not walks.get(name)]  # not executed (or past the deadline)
         current = fit(
             [*merged, *others], current.featurizer, current.cost_model, current.config, on_update,
             init=current.policy, updates=config.updates,

@@ -66,6 +66,16 @@ class _FixedArms:
         return RewriteOutcome(forced, "test", 0.0, proposals=arms, join_order=self._order)
 
 
+def _measured_faster(proxy: ProxyServer, sql: str, arm: str) -> None:
+    """Give the guard measured evidence that `arm` of `sql` (its native plan already measured) is faster: five runs
+    of 10 us each. A claimed win alone is never served."""
+    assert proxy.guard is not None
+    template = template_id(sql)
+    (database,) = {r.database for r in proxy.guard.rows() if r.template == template and r.arm == NATIVE}
+    x = math.log(1e-5)
+    proxy.guard.load([ArmRow(database, template, arm, 5, 5 * x, 5 * x * x, 0, False)])
+
+
 @dataclass(frozen=True)
 class _Notice:
     severity: str | None
@@ -137,9 +147,11 @@ def test_a_preview_counts_nothing_explores_nothing_and_adds_no_template() -> Non
     assert guard.rows() == [] and guard.executions == 0  # an EXPLAIN of a template never run adds nothing
     guard.choose("db", "t", variants, can_retry=True)
     guard.record("db", "t", NATIVE, 1.0)
+    assert guard.choose("db", "t", variants, can_retry=True, preview=True).arm == NATIVE  # claimed, not measured
+    guard.load([ArmRow("db", "t", "fast", 3, 3 * math.log(0.2), 3 * math.log(0.2) ** 2, 0, False)])
     counted = guard.executions
     previews = {guard.choose("db", "t", variants, can_retry=True, preview=True).arm for _ in range(50)}
-    assert previews == {"fast"}  # the arm it exploits, every time: never an exploration
+    assert previews == {"fast"}  # the arm it serves, every time: never an exploration, never a native re-check
     assert guard.executions == counted and guard.explorations == 0
 
 
@@ -181,29 +193,28 @@ def test_postgres_explain_shows_the_served_arm_under_its_settings(
     forced = _pg_forced(explain_dsn, shown + PG_FORCED)
     assert forced != native and "Hash Join" not in "\n".join(forced)
     assert any("join_collapse_limit = '1'" in line and "enable_hashjoin = 'off'" in line for line in forced)
+    # Native measured, the variant only claimed faster: it is not served, on either protocol, and its EXPLAIN
+    # shows the native plan, as its execution would run, and says so.
+    for simple in (True, False):
+        with _Client(via, simple=simple) as conn:
+            conn.rows(PG_JOIN)
+            assert conn.plan(shown + PG_JOIN) == native
+            (notice,) = conn.notices
+        assert notice.message_primary.startswith("rlqopt did not rewrite the explained statement")
+    assert proxy.guard is not None
+    runs = {r.arm: r.runs for r in proxy.guard.rows() if r.runs}
+    assert runs == {NATIVE: 2} and proxy.metrics.snapshot()["rewritten"] == 0  # the EXPLAINs were no executions
+    # Once the variant is measured faster, its EXPLAIN shows it; a prepared one too: its settings hold at its
+    # Execute, where PostgreSQL plans an EXPLAIN's statement (a SELECT's are at its Bind).
+    _measured_faster(proxy, PG_JOIN, "learned+no_hashjoin")
+    detail = f"join order {ORDER}, kept by join_collapse_limit=1, from_collapse_limit=1; with enable_hashjoin=off"
     with _Client(via, simple=True) as conn:
-        conn.rows(PG_JOIN)  # native is measured first; from then on the guard serves the variant
         assert conn.plan(shown + PG_JOIN) == forced
         (notice,) = conn.notices
     assert (notice.severity, notice.severity_nonlocalized, notice.sqlstate) == ("NOTICE", "NOTICE", "00000")
     assert "rlqopt rewrote the explained statement" in notice.message_primary
     assert "arm learned+no_hashjoin" in notice.message_primary
-    detail = f"join order {ORDER}, kept by join_collapse_limit=1, from_collapse_limit=1; with enable_hashjoin=off"
     assert notice.message_detail == detail
-    # The extended protocol cannot re-run a try that runs out of time, so an unmeasured variant never runs
-    # there: its EXPLAIN shows the native plan, as its execution would run, and says so.
-    with _Client(via, simple=False) as conn:
-        assert conn.plan(shown + PG_JOIN) == native
-        (notice,) = conn.notices
-    assert notice.message_primary.startswith("rlqopt did not rewrite the explained statement")
-    assert proxy.guard is not None
-    runs = {r.arm: r.runs for r in proxy.guard.rows() if r.runs}
-    assert runs == {NATIVE: 1} and proxy.metrics.snapshot()["rewritten"] == 0  # the EXPLAINs were no executions
-    # Once the variant is measured faster, a prepared EXPLAIN shows it too: its settings hold at its Execute,
-    # where PostgreSQL plans an EXPLAIN's statement (a SELECT's are at its Bind).
-    database = str(conninfo_to_dict(explain_dsn)["dbname"])
-    proxy.guard.load([ArmRow(database, template_id(PG_JOIN), "learned+no_hashjoin", 5, 5 * math.log(1e-5),
-                             5 * math.log(1e-5) ** 2, 0, False)])  # fmt: skip
     with _Client(via, simple=False) as conn:
         assert conn.plan(shown + PG_JOIN) == forced
         analyzed = "EXPLAIN (ANALYZE, COSTS OFF, TIMING OFF, SUMMARY OFF, SETTINGS) "
@@ -214,9 +225,10 @@ def test_postgres_explain_shows_the_served_arm_under_its_settings(
 def test_psql_prints_the_notice(pg_proxy: tuple[ProxyServer, str]) -> None:
     if not PSQL.exists():
         pytest.fail(f"psql not found at {PSQL}")
-    _, via = pg_proxy
+    proxy, via = pg_proxy
     with _Client(via, simple=True) as conn:
         conn.rows(PG_JOIN)  # native measured
+    _measured_faster(proxy, PG_JOIN, "learned+no_hashjoin")
     run = subprocess.run([str(PSQL), "-X", "-d", via, "-c", "EXPLAIN (COSTS OFF) " + PG_JOIN],
                          capture_output=True, text=True, timeout=30)  # fmt: skip
     assert run.returncode == 0, run.stderr
@@ -233,8 +245,11 @@ def test_postgres_explain_analyze_runs_the_served_arm_once(
 ) -> None:
     """Each joined row takes one value of a sequence, so the sequence tells how often the statement ran."""
     proxy, via = pg_proxy
+    assert proxy.guard is not None
     with _Client(via, simple=simple) as conn:
         (rows,) = conn.rows(PG_COUNTING)[0]  # measured natively (and counted by the sequence)
+        _measured_faster(proxy, PG_COUNTING, "learned+no_hashjoin")
+        measured = {r.arm: r.runs for r in proxy.guard.rows()}
         before = conn.rows("SELECT last_value FROM explain_seq")[0]
         (doc,) = conn.rows("EXPLAIN (ANALYZE, BUFFERS, FORMAT JSON) " + PG_COUNTING)[0]
         after = conn.rows("SELECT last_value FROM explain_seq")[0]
@@ -247,14 +262,9 @@ def test_postgres_explain_analyze_runs_the_served_arm_once(
         return [node["Node Type"], *(n for child in node.get("Plans", ()) for n in nodes(child))]
 
     assert "Shared Hit Blocks" in plan and "Actual Rows" in plan  # the client's options held
-    assert proxy.guard is not None
-    runs = {r.arm: r.runs for r in proxy.guard.rows()}
-    assert runs.get(NATIVE) == 1 and not runs.get("learned+no_hashjoin")  # EXPLAIN ANALYZE is no latency sample
-    assert len(notices) == 1
-    if simple:  # the variant ran: no hash join anywhere in the plan it reports
-        assert "Hash Join" not in nodes(plan) and "arm learned+no_hashjoin" in notices[0].message_primary
-    else:
-        assert notices[0].message_primary.startswith("rlqopt did not rewrite")
+    assert {r.arm: r.runs for r in proxy.guard.rows()} == measured  # EXPLAIN ANALYZE is no latency sample
+    assert len(notices) == 1  # the served variant ran: no hash join anywhere in the plan it reports
+    assert "Hash Join" not in nodes(plan) and "arm learned+no_hashjoin" in notices[0].message_primary
 
 
 def test_postgres_explain_of_anything_else_passes_through_untouched(
@@ -354,6 +364,7 @@ def test_duckdb_explain_analyze_runs_the_served_arm_once(duck_proxy: tuple[Proxy
     assert proxy.guard is not None
     with _Client(via, simple=simple) as conn:
         (rows,) = conn.rows(DUCK_COUNTING)[0]  # native first (the guard is on here)
+        _measured_faster(proxy, DUCK_COUNTING, "learned")
         (before,) = conn.rows("SELECT currval('explain_seq')")[0]
         runs = {r.arm: r.runs for r in proxy.guard.rows() if r.runs}
         analyzed = conn.rows("EXPLAIN ANALYZE " + DUCK_COUNTING)
@@ -361,8 +372,8 @@ def test_duckdb_explain_analyze_runs_the_served_arm_once(duck_proxy: tuple[Proxy
         (notice,) = conn.notices
     assert rows > 0 and after - before == rows  # the statement ran exactly once
     assert analyzed[0][0] == "analyzed_plan"
-    assert "arm learned" in notice.message_primary  # native measured, the variant predicted faster: it is served
-    assert runs == {NATIVE: 1}
+    assert "arm learned" in notice.message_primary  # native measured, the variant measured faster: it is served
+    assert runs[NATIVE] == 1
     assert {r.arm: r.runs for r in proxy.guard.rows() if r.runs} == runs  # EXPLAIN ANALYZE is no latency sample
 
 

@@ -9,7 +9,8 @@ gets the original rows; on DuckDB the guard measures the learned order and keeps
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+import random
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import duckdb
@@ -21,65 +22,129 @@ from optimizer.arms.hints import Arm, HintSet, Proposal
 from server.jobs.migrate import migrate
 from server.proxy import ProxyConfig, ProxyServer, RewriteOutcome, running_in_thread
 from server.proxy.duck_auth import DuckAuth
-from server.proxy.guard import NATIVE, Guard, GuardConfig, Variant, template_report
+from server.proxy.guard import NATIVE, Choice, Guard, GuardConfig, Variant, template_report
 from server.workloads.store import WorkloadStore
 
 FAST, SLOW = Variant("fast", None), Variant("slow", None)
+Latency = Callable[[str, int], float]  # (arm, execution index) -> seconds
 
 
-def _run(guard: Guard, variants: list[Variant], latency: dict[str, float], n: int, *, retry: bool = True) -> list[str]:
-    """`n` executions of one template; each arm takes its fixed latency. Returns the arms run, in order."""
+def _fixed(latency: dict[str, float]) -> Latency:
+    return lambda arm, _: latency[arm]
+
+
+def _noisy(latency: dict[str, float], sd: float, seed: int) -> Latency:
+    """Each run log-normal around the arm's latency: the noise a loaded machine adds."""
+    rng = random.Random(seed)
+    return lambda arm, _: latency[arm] * math.exp(rng.gauss(0.0, sd))
+
+
+def _run(guard: Guard, variants: list[Variant], latency: Latency, n: int, *, retry: bool = True) -> list[Choice]:
+    """`n` executions of one template (a timed-out try re-runs natively, as the proxy does); the choices, in order."""
     ran = []
-    for _ in range(n):
+    for i in range(n):
         choice = guard.choose("db", "t", variants, can_retry=retry)
-        seconds = latency[choice.arm]
+        seconds = latency(choice.arm, i)
         timed_out = choice.timeout_s is not None and seconds > choice.timeout_s
         guard.record("db", "t", choice.arm, None if timed_out else seconds)
         if timed_out:
-            guard.record("db", "t", NATIVE, latency[NATIVE])
-        ran.append(choice.arm)
+            guard.record("db", "t", NATIVE, latency(NATIVE, i))
+        ran.append(choice)
     return ran
 
 
-def test_native_runs_first_and_a_confident_prediction_is_tried_then_kept() -> None:
-    guard = Guard(GuardConfig(explore_share=0.0))
-    predicted = Variant("fast", math.log(0.2))
-    ran = _run(guard, [predicted], {NATIVE: 1.0, "fast": 0.3}, 6)
-    assert ran[0] == NATIVE  # the baseline is measured before anything else runs
-    assert ran[1:] == ["fast"] * 5
+def _arms(choices: list[Choice]) -> list[str]:
+    return [c.arm for c in choices]
 
 
-def test_a_variant_measured_slower_falls_back_to_native_on_its_own() -> None:
-    guard = Guard(GuardConfig(explore_share=0.0))
-    wrong = Variant("slow", math.log(0.2))  # the model says 5x faster; it is 1.5x slower
-    ran = _run(guard, [wrong], {NATIVE: 1.0, "slow": 1.5}, 10)
-    assert ran[:2] == [NATIVE, "slow"] and set(ran[2:]) == {NATIVE}
+def test_native_runs_first_and_a_prediction_alone_never_serves_a_variant() -> None:
+    guard = Guard(GuardConfig(explore_share=0.0))  # no budget: nothing unproven may run
+    ran = _run(guard, [Variant("fast", math.log(0.2), 0.05)], _fixed({NATIVE: 1.0, "fast": 0.3}), 20)
+    assert _arms(ran) == [NATIVE] * 20 and guard.explorations == 0
+
+
+def test_a_predicted_win_is_explored_then_served_once_measured_faster() -> None:
+    guard = Guard(GuardConfig(explore_share=0.1))
+    ran = _run(guard, [Variant("fast", math.log(0.2))], _fixed({NATIVE: 1.0, "fast": 0.3}), 300)
+    assert ran[0].arm == NATIVE  # the baseline is measured before anything else runs
+    first = next(i for i, c in enumerate(ran) if c.arm == "fast")
+    assert ran[first].explore  # the first try is an exploration, paid from the budget
+    served = [c for c in ran[first + 1 :] if c.arm == "fast"]
+    assert served and not any(c.explore for c in served)
+    late = _arms(ran[-100:])  # native is still re-measured, about a tenth of the runs, so drift would be seen
+    assert late.count("fast") >= 85 and late.count(NATIVE) >= 9
+
+
+def test_a_served_variant_that_turns_slower_falls_back_to_native_within_a_few_runs() -> None:
+    guard = Guard(GuardConfig(explore_share=0.1))
+    drift = 30  # from here the variant takes 1.5x native (the data changed under its plan)
+    ran = _run(guard, [FAST], lambda arm, i: 1.0 if arm == NATIVE else (0.3 if i < drift else 1.5), 80)
+    assert "fast" in _arms(ran[:drift])  # found and served while it was faster
+    served = [i for i, c in enumerate(ran[drift:]) if c.arm == "fast" and not c.explore]
+    assert len(served) <= 5 and max(served) < 8  # off within 5 slow runs (native re-measured between), then explored
 
 
 def test_a_variant_that_times_out_is_banned_for_good() -> None:
     guard = Guard(GuardConfig(explore_share=1.0))  # exploring as much as it likes
-    ran = _run(guard, [SLOW], {NATIVE: 1.0, "slow": 50.0}, 40)
-    assert ran.count("slow") == 1  # tried once, under a limit of 2x native, then never again
+    ran = _run(guard, [SLOW], _fixed({NATIVE: 1.0, "slow": 50.0}), 40)
+    assert _arms(ran).count("slow") == 1  # tried once, under a limit of 2x native, then never again
     report = template_report(guard.rows())["t"]
     assert report.banned == 1 and report.chosen == NATIVE
 
 
-def test_exploration_stays_within_its_budget_and_finds_a_faster_arm() -> None:
+def test_exploration_never_exceeds_its_budget_and_finds_a_faster_arm() -> None:
     guard = Guard(GuardConfig(explore_share=0.05, seed=3))
-    ran = _run(guard, [FAST, SLOW], {NATIVE: 1.0, "fast": 0.4, "slow": 1.6}, 400)
-    explored = guard.explorations
-    assert 0 < explored <= 0.05 * 400
-    assert ran[-50:].count("fast") == 50  # found without any prediction, then exploited
+    ran = _run(guard, [FAST, SLOW], _noisy({NATIVE: 1.0, "fast": 0.4, "slow": 1.6}, 0.3, seed=1), 400)
+    explored = [c.explore for c in ran]
+    assert all(sum(explored[: i + 1]) <= 0.05 * (i + 1) for i in range(len(ran)))  # at every point, not just the end
+    assert 0 < guard.explorations == sum(explored)
+    assert _arms(ran[-50:]).count("fast") >= 40  # found without any prediction, then served (native re-measured)
     assert template_report(guard.rows())["t"].chosen == "fast"
 
 
-def test_without_a_retry_only_measured_or_predicted_wins_run_and_without_a_time_limit() -> None:
+def test_under_noise_a_slightly_slower_variant_is_almost_never_served() -> None:
+    """A variant 1.2x slower, on 0.4 log-sd noise, predicted 3x faster: a lucky run must not make it the default."""
+    for seed in range(5):
+        guard = Guard(GuardConfig(explore_share=0.05, seed=seed))
+        ran = _run(guard, [Variant("slower", math.log(1 / 3), 0.1)], _noisy({NATIVE: 1.0, "slower": 1.2}, 0.4, seed),
+                   600)  # fmt: skip
+        served = sum(c.arm == "slower" and not c.explore for c in ran)
+        assert served <= 0.02 * len(ran), seed
+
+
+def test_exploration_goes_where_the_time_is() -> None:
+    """Two templates, equally often run, each with a variant as fast as native (worth trying: noise hides which is
+    faster): the one 100x slower gets most of the budget."""
+    guard = Guard(GuardConfig(explore_share=0.05, seed=2))
+    rng = random.Random(0)
+    explored = {"short": 0, "long": 0}
+    for i in range(2000):
+        template = ("short", "long")[i % 2]
+        choice = guard.choose("db", template, [Variant("same")], can_retry=True)
+        explored[template] += choice.explore
+        guard.record("db", template, choice.arm, (0.01 if template == "short" else 1.0) * math.exp(rng.gauss(0, 0.3)))
+    assert explored["long"] > 3 * explored["short"]
+
+
+def test_without_a_retry_only_measured_wins_run_and_without_a_time_limit() -> None:
     guard = Guard(GuardConfig(explore_share=1.0))
     for _ in range(20):
-        choice = guard.choose("db", "t", [FAST], can_retry=False)
-        assert not choice.explore and choice.timeout_s is None
+        choice = guard.choose("db", "t", [Variant("fast", math.log(0.2))], can_retry=False)
+        assert choice.arm == NATIVE and not choice.explore and choice.timeout_s is None
         guard.record("db", "t", choice.arm, 1.0)
     assert guard.explorations == 0
+    _run(guard, [FAST], _fixed({NATIVE: 1.0, "fast": 0.3}), 20)  # measured faster where a retry is possible...
+    choice = guard.choose("db", "t", [FAST], can_retry=False)
+    assert choice.arm == "fast" and choice.timeout_s is None  # ...then served where none is
+
+
+def test_statistics_fade_past_their_memory() -> None:
+    guard = Guard(GuardConfig(explore_share=0.0, memory=10))
+    for seconds in [1.0] * 10 + [4.0] * 10:
+        guard.choose("db", "t", [FAST], can_retry=True)
+        guard.record("db", "t", NATIVE, seconds)
+    (native,) = [r for r in guard.rows() if r.arm == NATIVE]
+    assert native.runs <= 10 and math.exp(native.log_sum / native.runs) > 2.5  # the recent runs outweigh the old
 
 
 def test_the_state_survives_a_round_trip_through_the_store(pg_dsn: str) -> None:
@@ -87,15 +152,15 @@ def test_the_state_survives_a_round_trip_through_the_store(pg_dsn: str) -> None:
     store = WorkloadStore(pg_dsn)
     try:
         store.forget_arms("round-trip")
-        guard = Guard(GuardConfig(explore_share=0.0))
-        for _ in range(3):
-            arm = guard.choose("round-trip", "t", [Variant("fast", math.log(0.2))], can_retry=True).arm
+        guard = Guard(GuardConfig(explore_share=0.5))
+        for _ in range(6):
+            arm = guard.choose("round-trip", "t", [FAST], can_retry=True).arm
             guard.record("round-trip", "t", arm, 1.0 if arm == NATIVE else 0.3)
         store.save_arms(guard.take_dirty())
         restarted = Guard(GuardConfig(explore_share=0.0))
         restarted.load(store.load_arms("round-trip"))
         assert sorted(restarted.rows(), key=repr) == sorted(guard.rows(), key=repr)
-        choice = restarted.choose("round-trip", "t", [Variant("fast", None)], can_retry=True)
+        choice = restarted.choose("round-trip", "t", [FAST], can_retry=True)
         assert choice.arm == "fast"  # measured faster before the restart, served after it
     finally:
         store.forget_arms("round-trip")
@@ -129,7 +194,8 @@ def guard_dsn(pg_dsn: str) -> str:
 @pytest.fixture
 def pg_guarded(guard_dsn: str) -> Iterator[tuple[ProxyServer, str]]:
     info = conninfo_to_dict(guard_dsn)
-    config = ProxyConfig(listen_port=0, upstream_port=int(info.get("port") or 5432), guard_explore_share=0.0)
+    # Every execution may explore: the bad arm is tried at the first chance, so how fast it is abandoned is what counts.
+    config = ProxyConfig(listen_port=0, upstream_port=int(info.get("port") or 5432), guard_explore_share=1.0)
     with running_in_thread(ProxyServer(config, rewriter=_BadArmRewriter())) as server:
         yield server, make_conninfo(**{**info, "host": "127.0.0.1", "port": server.port})  # type: ignore[arg-type]
 

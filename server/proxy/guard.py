@@ -1,22 +1,28 @@
 """The serving guard: per query template, run the native plan or a variant (a learned join order, a hint set,
 or both), chosen by *measured* latency, so that no template stays slower than the engine's own plan.
 
-Each arm's log-latency has a normal posterior. Native's comes from its own runs only; it is the default, and
-the first run of every template is native, so every comparison has a measured baseline. A variant starts
-from the model's prediction (its predicted log(latency / native latency); 0 without a model) with a wide
-prior, and each of its runs pulls it toward what was measured:
+Per template the guard keeps each arm's log-latency statistics. Native is the default, and the first run of
+every template is native, so every comparison has a measured baseline. Then:
 
-* **exploit**: a variant replaces native only while it is faster with confidence: its posterior mean plus
-  ``confidence`` standard deviations (its own and native's) lies below native's mean. So a strong
-  prediction is tried once native is known, a measured win is kept, and a variant measured slower falls
-  back to native on its own (its mean moves above native's).
-* **explore**: Thompson sampling over the arms proposes a different arm now and then; it runs only while
-  exploration stays within ``explore_share`` of all executions, and only where a failed try can be retried
-  with the native plan (see `Choice.timeout_s`).
+* **serve** a variant only on measured evidence that it is faster: the posterior of its log-latency ratio to
+  native (the difference of the two measured means, with the template's pooled noise, under a prior centred on
+  no difference) must lie below 0 with ``confidence`` standard deviations to spare. A model's prediction never
+  counts here: the held-out worst cases are arms a model predicted faster. A variant measured slower, or one
+  whose further runs pull its mean up, falls back to native on its own.
+* **re-measure native**: while a variant is served, one execution in 1 / ``recheck_share`` runs natively, so the
+  comparison is against native as it is now (drift), not one old run.
+* **forget**: an arm's statistics are halved once they hold ``memory`` runs, and before a run that is a surprise
+  (``surprise`` noise deviations from the arm's mean): old measurements fade, and a change (new data under a
+  plan) moves the mean within a few runs, so a served variant that turns slower falls back quickly.
+* **explore** only within the budget: at most ``explore_share`` of all executions run an arm not proven faster,
+  and only where a failed try can be retried natively (see `Choice.timeout_s`). Thompson sampling picks the arm
+  (a prior at the model's prediction, then its measured runs), and the budget goes where the time is: a template
+  explores with probability its native latency over the typical execution's, so a 5 ms query does not spend the
+  budget a 5 s query could save from.
 * **timeouts**: a variant runs under a timeout of ``timeout_factor`` x native's latency; one that times out
   is banned for good, and the caller re-runs the statement natively. Where the caller cannot re-run a
-  statement (a prepared statement, a transaction block), no limit is set, so only a variant that already
-  ran (and was measured faster) is chosen there: an unmeasured one could be slower without bound.
+  statement (a prepared statement, a transaction block), no limit is set, so only a variant already proven
+  faster is chosen there.
 
 The guard itself is pure bookkeeping (no I/O); `server.proxy.recorder` persists its statistics, so its
 choices survive restarts.
@@ -40,21 +46,29 @@ class GuardConfig:
     explore_share: float = 0.05  # at most this share of all executions explore
     timeout_factor: float = 2.0  # a variant is cancelled after this many times native's latency...
     min_timeout_s: float = 0.05  # ...but never sooner than this
-    prior_sd: float = 0.7  # how far a prediction may be off, in log-latency, when the model does not say
-    min_prior_sd: float = 0.3  # the narrowest prior a model's own uncertainty may give
-    noise_sd: float = 0.15  # one execution's log-latency noise, the floor of the measured one
-    confidence: float = 1.0  # standard deviations a variant must be faster by to replace native
+    prior_sd: float = 0.7  # exploration: how far a prediction may be off, in log-latency, when the model does not say
+    min_prior_sd: float = 0.3  # exploration: the narrowest prior a model's own uncertainty may give
+    skeptic_sd: float = 0.5  # serving: the prior on log(variant / native), centred on no difference
+    noise_sd: float = 0.25  # one execution's log-latency noise before a template's own runs say otherwise...
+    noise_dof: float = 4.0  # ...worth this many degrees of freedom against the template's measured spread
+    confidence: float = 1.645  # serving: standard deviations of evidence (one-sided 95%)
+    recheck_share: float = 0.1  # while a variant is served, native keeps at least this share of the runs
+    memory: int = 200  # an arm's statistics are halved once they hold this many runs...
+    surprise: float = 3.0  # ...and before a run this many noise standard deviations from the arm's mean
     max_templates: int = 10_000  # templates beyond this run natively, unmeasured
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.explore_share <= 1.0:
-            raise ValueError(f"explore_share must lie in [0, 1], got {self.explore_share}")
+        if not 0.0 <= self.explore_share <= 1.0 or not 0.0 <= self.recheck_share < 1.0:
+            raise ValueError(f"explore_share must lie in [0, 1] and recheck_share in [0, 1), got "
+                             f"{self.explore_share}, {self.recheck_share}")  # fmt: skip
         if self.timeout_factor <= 1.0:
             raise ValueError(f"timeout_factor must be > 1 (a variant must get at least native's time), got "
                              f"{self.timeout_factor}")  # fmt: skip
-        if min(self.min_timeout_s, self.prior_sd, self.noise_sd) <= 0 or self.confidence < 0:
-            raise ValueError("min_timeout_s, prior_sd and noise_sd must be > 0, confidence >= 0")
+        if min(self.min_timeout_s, self.prior_sd, self.skeptic_sd, self.noise_sd, self.noise_dof) <= 0:
+            raise ValueError("min_timeout_s, prior_sd, skeptic_sd, noise_sd and noise_dof must be > 0")
+        if self.confidence < 0 or self.memory < 4 or self.surprise <= 0:
+            raise ValueError("confidence must be >= 0, memory >= 4 and surprise > 0")
 
 
 @dataclass
@@ -65,8 +79,17 @@ class ArmStats:
     timeouts: int = 0
     banned: bool = False
 
-    def add(self, seconds: float) -> None:
+    def add(self, seconds: float, memory: int, surprise_var: float) -> None:
+        """One measured run. The sums are halved first (mean and spread kept, weight halved) at `memory` runs, and
+        when the run is a surprise: further from the mean than `surprise_var` (a squared distance) allows, as when
+        the data changed under a plan, so the arm's mean follows it within a few runs instead of its whole past."""
         x = math.log(max(seconds, 1e-6))
+        surprised = self.runs >= 2 and (x - self.mean) ** 2 > surprise_var * (1.0 + 1.0 / self.runs)
+        if self.runs >= memory or surprised:
+            keep = self.runs // 2
+            self.log_sum *= keep / self.runs
+            self.log_sq_sum *= keep / self.runs
+            self.runs = keep
         self.runs += 1
         self.log_sum += x
         self.log_sq_sum += x * x
@@ -75,12 +98,11 @@ class ArmStats:
     def mean(self) -> float:
         return self.log_sum / self.runs
 
-    def spread(self) -> float | None:
-        """Sample standard deviation of the log-latencies (None below two runs)."""
+    def squared_deviations(self) -> float:
+        """Sum of squared deviations of the log-latencies from their mean (0 below two runs)."""
         if self.runs < 2:
-            return None
-        var = (self.log_sq_sum - self.log_sum**2 / self.runs) / (self.runs - 1)
-        return math.sqrt(max(var, 0.0))
+            return 0.0
+        return max(self.log_sq_sum - self.log_sum**2 / self.runs, 0.0)
 
 
 @dataclass(frozen=True)
@@ -104,6 +126,7 @@ class Choice:
 @dataclass
 class _Template:
     arms: dict[str, ArmStats] = field(default_factory=dict)
+    served_since_native: int = 0  # executions served by a variant since native last ran (in memory only)
 
     def stats(self, arm: str) -> ArmStats:
         found = self.arms.get(arm)
@@ -114,8 +137,13 @@ class _Template:
 
 @dataclass(frozen=True)
 class _Posterior:
+    """Of log(variant latency / native latency)."""
+
     mean: float
     var: float
+
+    def upper(self, z: float) -> float:
+        return self.mean + z * math.sqrt(self.var)
 
 
 class Guard:
@@ -125,6 +153,9 @@ class Guard:
         self._lock = threading.Lock()  # choices come from the event loop, results from planning threads too
         self._rng = random.Random(self.config.seed)
         self._dirty: set[tuple[str, str, str]] = set()
+        self._last: dict[tuple[str, str], Choice] = {}
+        self._typical_log_s: float | None = None  # running mean log-latency of native executions (all templates)
+        self._native_seen = 0
         self.executions = 0
         self.explorations = 0
         self.timeouts = 0
@@ -136,72 +167,100 @@ class Guard:
     ) -> Choice:
         """The arm to run for one execution of `template`; `can_retry`: a timed-out variant can be re-run natively.
 
-        `preview`: the arm an execution would exploit now, for an EXPLAIN, which is no execution: nothing is
+        `preview`: the arm an execution would serve now, for an EXPLAIN, which is no execution: nothing is
         counted, nothing explored, no template added (the exploration budget is a share of real executions).
         """
-        cfg = self.config
         with self._lock:
-            if not preview:
-                self.executions += 1
-            state = self._templates.get((database, template))
-            if state is None:
-                if preview:
-                    return Choice(NATIVE, None, False, "native is measured first")
-                if len(self._templates) >= cfg.max_templates:
-                    return Choice(NATIVE, None, False, "too many templates tracked")
-                state = self._templates[(database, template)] = _Template()
-            native = state.stats(NATIVE)
-            if native.runs == 0:
+            choice = self._choose((database, template), variants, can_retry=can_retry, preview=preview)
+            if not preview and (database, template) in self._templates:
+                self._last[(database, template)] = choice
+            return choice
+
+    def last_choice(self, database: str, template: str) -> Choice | None:
+        """What the latest execution of `template` ran, and why (a replay's record of arms and explorations)."""
+        with self._lock:
+            return self._last.get((database, template))
+
+    def _choose(self, key: tuple[str, str], variants: Sequence[Variant], *, can_retry: bool, preview: bool) -> Choice:
+        cfg = self.config
+        if not preview:
+            self.executions += 1
+        state = self._templates.get(key)
+        if state is None:
+            if preview:
                 return Choice(NATIVE, None, False, "native is measured first")
-            live = [v for v in variants if not state.stats(v.arm).banned]
-            if not live:
-                return Choice(NATIVE, None, False, "no variant left")
-            posts = self._posteriors(native, {v.arm: (v.predicted, v.uncertainty) for v in live}, state)
-            # Without a retry an arm's run is not bounded by a limit: only arms that ran before may be exploited.
-            trusted = posts if can_retry else {a: p for a, p in posts.items() if state.stats(a).runs}
-            exploit, _ = self._exploit(native, trusted)
-            timeout = max(cfg.min_timeout_s, cfg.timeout_factor * math.exp(native.mean))
-            if not preview and can_retry and self.explorations + 1 <= cfg.explore_share * self.executions:
-                draws = {arm: self._rng.gauss(p.mean, math.sqrt(p.var)) for arm, p in posts.items()}
-                draws[NATIVE] = self._rng.gauss(native.mean, self._noise(native) / math.sqrt(native.runs))
-                pick = min(draws, key=draws.__getitem__)
-                if pick != exploit and pick != NATIVE:
-                    self.explorations += 1
-                    return Choice(pick, timeout, True, "exploring")
-            if exploit == NATIVE:
-                return Choice(NATIVE, None, False, "no variant is faster with confidence")
-            return Choice(exploit, timeout if can_retry else None, False, "faster with confidence")
+            if len(self._templates) >= cfg.max_templates:
+                return Choice(NATIVE, None, False, "too many templates tracked")
+            state = self._templates[key] = _Template()
+        native = state.stats(NATIVE)
+        if native.runs == 0:
+            return Choice(NATIVE, None, False, "native is measured first")
+        live = [v for v in variants if not state.stats(v.arm).banned]
+        if not live:
+            return Choice(NATIVE, None, False, "no variant left")
+        timeout = max(cfg.min_timeout_s, cfg.timeout_factor * math.exp(native.mean))
+        served, served_mean = self._serve(state, [v.arm for v in live])
+        if not preview and can_retry and self._may_explore(native):
+            pick = self._thompson(state, live)
+            if pick is not None and pick[0] != served and pick[1] < served_mean:
+                self.explorations += 1
+                return Choice(pick[0], timeout, True, "exploring")
+        if served == NATIVE:
+            return Choice(NATIVE, None, False, "no variant is measured faster with confidence")
+        if preview:
+            return Choice(served, None, False, "measured faster with confidence")
+        if (state.served_since_native + 1) * cfg.recheck_share >= 1.0:
+            state.served_since_native = 0
+            return Choice(NATIVE, None, False, "native re-measured")
+        state.served_since_native += 1
+        return Choice(served, timeout if can_retry else None, False, "measured faster with confidence")
 
-    def _noise(self, native: ArmStats) -> float:
-        spread = native.spread()
-        return max(self.config.noise_sd, spread if spread is not None else 0.0)
+    def _noise_var(self, state: _Template) -> float:
+        """One execution's log-latency variance in this template: its arms' pooled spread, shrunk to the prior."""
+        cfg = self.config
+        dof = cfg.noise_dof + sum(max(a.runs - 1, 0) for a in state.arms.values())
+        return (cfg.noise_dof * cfg.noise_sd**2 + sum(a.squared_deviations() for a in state.arms.values())) / dof
 
-    def _posteriors(
-        self, native: ArmStats, predicted: dict[str, tuple[float | None, float | None]], state: _Template
-    ) -> dict[str, _Posterior]:
-        """Each variant's normal prior at native's mean plus its prediction (as wide as the prediction's uncertainty),
-        updated by its runs (known noise)."""
-        noise = self._noise(native)
-        out = {}
-        for arm, (guess, uncertainty) in predicted.items():
-            stats = state.stats(arm)
-            prior_mean = native.mean + (guess or 0.0)
-            sd = self.config.prior_sd if uncertainty is None or guess is None else max(
-                self.config.min_prior_sd, uncertainty
-            )  # fmt: skip
-            precision = 1.0 / sd**2 + stats.runs / noise**2
-            mean = (prior_mean / sd**2 + stats.log_sum / noise**2) / precision
-            out[arm] = _Posterior(mean, 1.0 / precision)
-        return out
+    def _measured(self, state: _Template, arm: str, prior_mean: float, prior_sd: float) -> _Posterior:
+        """log(arm / native) under a normal prior, updated by the difference of the measured means."""
+        native, stats = state.stats(NATIVE), state.stats(arm)
+        precision, weighted = 1.0 / prior_sd**2, prior_mean / prior_sd**2
+        if stats.runs:
+            var = self._noise_var(state) * (1.0 / stats.runs + 1.0 / native.runs)
+            precision += 1.0 / var
+            weighted += (stats.mean - native.mean) / var
+        return _Posterior(weighted / precision, 1.0 / precision)
 
-    def _exploit(self, native: ArmStats, posts: dict[str, _Posterior]) -> tuple[str, float]:
-        """The fastest variant that beats native with confidence (its sd and native's), else native; and its mean."""
-        base_var = self._noise(native) ** 2 / native.runs
-        chosen, best = NATIVE, native.mean
-        for arm, post in posts.items():
-            if post.mean + self.config.confidence * math.sqrt(post.var + base_var) < native.mean and post.mean < best:
+    def _serve(self, state: _Template, arms: Iterable[str]) -> tuple[str, float]:
+        """The measured arm with the lowest mean whose evidence puts it below native with confidence, else native;
+        and its posterior mean log-ratio (0 for native)."""
+        chosen, best = NATIVE, 0.0
+        for arm in arms:
+            if state.stats(arm).runs == 0:
+                continue
+            post = self._measured(state, arm, 0.0, self.config.skeptic_sd)
+            if post.upper(self.config.confidence) < 0.0 and post.mean < best:
                 chosen, best = arm, post.mean
         return chosen, best
+
+    def _may_explore(self, native: ArmStats) -> bool:
+        """Within the budget, and (a coin weighted by native's latency over the typical execution's) worth it here."""
+        if self.explorations + 1 > self.config.explore_share * self.executions:
+            return False
+        typical = self._typical_log_s if self._typical_log_s is not None else native.mean
+        return self._rng.random() < min(1.0, math.exp(native.mean - typical))
+
+    def _thompson(self, state: _Template, live: Sequence[Variant]) -> tuple[str, float] | None:
+        """The arm with the lowest draw of its log-ratio to native (prior at the model's prediction), and the draw."""
+        cfg = self.config
+        best: tuple[str, float] | None = None
+        for v in live:
+            sd = cfg.prior_sd if v.uncertainty is None or v.predicted is None else max(cfg.min_prior_sd, v.uncertainty)
+            post = self._measured(state, v.arm, v.predicted or 0.0, sd)
+            draw = self._rng.gauss(post.mean, math.sqrt(post.var))
+            if best is None or draw < best[1]:
+                best = (v.arm, draw)
+        return best
 
     # -- learning -----------------------------------------------------------------
 
@@ -217,7 +276,12 @@ class Guard:
                 stats.banned = True
                 self.timeouts += 1
             else:
-                stats.add(seconds)
+                stats.add(seconds, self.config.memory, self.config.surprise**2 * self._noise_var(state))
+                if arm == NATIVE:  # the typical execution: a running mean over the latest thousand or so
+                    x = math.log(max(seconds, 1e-6))
+                    self._native_seen = min(self._native_seen + 1, 1000)
+                    t = self._typical_log_s
+                    self._typical_log_s = x if t is None else t + (x - t) / self._native_seen
             self._dirty.add((database, template, arm))
 
     # -- persistence and reporting --------------------------------------------------
@@ -249,11 +313,10 @@ class Guard:
                 if native is None or native.runs == 0:
                     out[template] = TemplateReport(None, NATIVE, None, runs, banned)
                     continue
-                measured: dict[str, tuple[float | None, float | None]] = {
-                    arm: (None, None) for arm, a in state.arms.items() if arm != NATIVE and a.runs and not a.banned
-                }
-                chosen, mean = self._exploit(native, self._posteriors(native, measured, state))
-                out[template] = TemplateReport(math.exp(native.mean), chosen, math.exp(mean), runs, banned)
+                live = [arm for arm, a in state.arms.items() if arm != NATIVE and not a.banned]
+                chosen, _ = self._serve(state, live)
+                served = state.arms[chosen]
+                out[template] = TemplateReport(math.exp(native.mean), chosen, math.exp(served.mean), runs, banned)
             return out
 
     def rows(self) -> list[ArmRow]:
@@ -279,8 +342,8 @@ class TemplateReport:
 def template_report(rows: Iterable[ArmRow], config: GuardConfig | None = None) -> dict[str, TemplateReport]:
     """Per template: native's latency and the arm a guard holding these statistics would exploit, measured alone.
 
-    Without the model's predictions (they live with the plans, not in the store), an arm counts only through
-    its own runs; the prior still keeps a single lucky run from counting as a win.
+    The serving test needs no prediction (it weighs measurements only), so the store's statistics are enough; its
+    sceptical prior keeps a single lucky run from counting as a win.
     """
     guard = Guard(config)
     guard.load(rows)
