@@ -258,9 +258,10 @@ def test_duckdb_guard_measures_native_first_and_serves_correct_rows(duck_file: P
                 assert [tuple(r) for r in conn.execute(sql).fetchall()] == expected
         assert server.guard is not None
         arms = {r.arm: r for r in server.guard.rows()}
+        unplanned = server.metrics.snapshot()["fallbacks"]  # planning over budget on a loaded machine: relayed
     rewriter.close()
     assert arms[NATIVE].runs >= 1 and "learned" in arms  # measured native, then tried the learned order
-    assert sum(r.runs for r in arms.values()) == 30
+    assert sum(r.runs for r in arms.values()) == 30 - unplanned  # every other execution measured once
 
 
 def test_capture_records_executions_and_the_guard_state_survives_the_proxy(

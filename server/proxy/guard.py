@@ -176,6 +176,15 @@ class Guard:
                 self._last[(database, template)] = choice
             return choice
 
+    def unmeasured(self, database: str, template: str) -> bool:
+        """Whether the next execution of `template` runs natively to measure it (so needs no arms to choose from)."""
+        with self._lock:
+            state = self._templates.get((database, template))
+            if state is None:
+                return len(self._templates) < self.config.max_templates
+            native = state.arms.get(NATIVE)
+            return native is None or native.runs == 0
+
     def last_choice(self, database: str, template: str) -> Choice | None:
         """What the latest execution of `template` ran, and why (a replay's record of arms and explorations)."""
         with self._lock:

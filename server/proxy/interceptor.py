@@ -107,6 +107,20 @@ class Interceptor:
         except Exception as exc:  # a rewriter bug must never reach a client
             return RewriteOutcome(None, f"optimizer error: {type(exc).__name__}: {exc}", 0.0, fallback=True)
 
+    def _prefetch(self, sql: str, database: str) -> None:
+        """Plan `sql` off the request path (unless cached), logged and counted as planning is when it ends."""
+        key = (database, sql)
+        with self._cache_lock:
+            if key in self._cache:
+                return
+
+        def done(job: Future[RewriteOutcome]) -> None:
+            self._remember(key, job)
+            if not job.cancelled():
+                self._log(sql, job.result(), False)
+
+        self._pool.submit(self._plan, sql, database).add_done_callback(done)
+
     async def _outcome(self, sql: str, database: str) -> tuple[RewriteOutcome, bool]:
         """The planning outcome of `sql` (and whether it was cached); over budget, a fallback to the original."""
         key = (database, sql)
@@ -135,12 +149,18 @@ class Interceptor:
         statement = sql if wrapped is None else wrapped.statement
         if not is_candidate(statement, allow_params=allow_params):
             return None
+        template = template_id(statement)
+        if wrapped is None and self.guard is not None and self.guard.unmeasured(database, template):
+            # Native runs first whatever the planner offers, so this execution need not wait for planning: it
+            # plans in the background, and the next execution of the statement finds the arms cached.
+            self._prefetch(statement, database)
+            self.guard.choose(database, template, (), can_retry=can_retry)
+            return Decision(Proposal(Arm("native"), statement, ()), None, False, template, database, sql)
         outcome, cached = await self._outcome(statement, database)
         self._log(statement, outcome, cached)
         arms = offered(statement, outcome, self._dialect)
         if len(arms) == 1:
             return None
-        template = template_id(statement)
         if self.guard is None:  # every statement runs as the planner's rewrite (forced, no hints), as before the guard
             chosen = next((p for p in arms if p.arm == Arm("learned")), None)
             if chosen is None:
