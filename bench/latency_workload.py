@@ -94,10 +94,10 @@ def _part_path(cache_dir: Path, part: str) -> Path:
     return cache_dir / f"part-{part}.json"
 
 
-def save_part(cache_dir: Path, part: str, data: Any, command: list[str]) -> str:
+def save_part(cache_dir: Path, part: str, data: Any, command: list[str], started: str) -> str:
     """Keep one part's measurements (e.g. "job-cv") with their stamp, so the report can be written from every part
     measured so far; each part is measured in one run, its comparisons side by side."""
-    stamped = f"{stamp()}; `python -m bench.latency_workload {' '.join(command)}`"
+    stamped = f"started {started}, saved {stamp()}; `python -m bench.latency_workload {' '.join(command)}`"
     _part_path(cache_dir, part).write_text(json.dumps({"stamp": stamped, "data": data}))
     return stamped
 
@@ -561,6 +561,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     args.argv = list(argv) if argv is not None else __import__("sys").argv[1:]
     parts = set(args.parts.split(",")) if args.parts else set()
+    started = stamp()  # the code that measures is the code at the start: a commit made meanwhile is not in it
     args.cache_dir.mkdir(parents=True, exist_ok=True)
     for name in args.workloads.split(",") if parts - {"tpch"} else []:
         b = job_bench(args.pg_dsn, args.job_sf, args.data_dir, args.db_prefix) if name == "job" else generated_bench(
@@ -570,17 +571,18 @@ def main(argv: Sequence[str] | None = None) -> None:
         cache = RunCache.load(cache_path)
         if "cv" in parts:
             rows, learning = run_cv(b, args, cache, cache_path)
-            save_part(args.cache_dir, f"{name}-cv", {"rows": rows, "learning": learning}, args.argv)
+            save_part(args.cache_dir, f"{name}-cv", {"rows": rows, "learning": learning}, args.argv, started)
         if "oracle" in parts:
-            save_part(args.cache_dir, f"{name}-oracle", [asdict(r) for r in run_oracle(b, args)], args.argv)
+            save_part(args.cache_dir, f"{name}-oracle", [asdict(r) for r in run_oracle(b, args)], args.argv, started)
         if "guard" in parts:
             rows, guard_learning = run_guard(b, args, cache, cache_path)
-            save_part(args.cache_dir, f"{name}-guard", {"rows": rows, "learning": guard_learning}, args.argv)
+            save_part(args.cache_dir, f"{name}-guard", {"rows": rows, "learning": guard_learning}, args.argv, started)
         if "planning" in parts and name == "job":
-            save_part(args.cache_dir, "job-planning", run_planning(b, args.cache_dir / f"model-{b.name}"), args.argv)
+            planned = run_planning(b, args.cache_dir / f"model-{b.name}")
+            save_part(args.cache_dir, "job-planning", planned, args.argv, started)
     if "tpch" in parts:
         rows, tpch_learning = run_tpch(args, args.cache_dir / "runs-tpch.json")
-        save_part(args.cache_dir, "tpch-guard", {"rows": rows, "learning": tpch_learning}, args.argv)
+        save_part(args.cache_dir, "tpch-guard", {"rows": rows, "learning": tpch_learning}, args.argv, started)
     write_report(load_parts(args.cache_dir), args, args.out)
     table = Table("file")
     for f in ("latency-workload.md", "latency-workload.csv", "latency-workload.png"):

@@ -25,7 +25,7 @@ class ProxyConfig:
     clients reach the host's files and extensions through SQL.
 
     `guard` puts the serving guard between planning and execution: a template runs natively
-    until a variant is measured (or confidently predicted) faster, and exploration stays under
+    until a variant is measured faster with confidence, and exploration stays under
     `guard_explore_share` of all executions.
     """
 
