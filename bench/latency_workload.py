@@ -401,8 +401,8 @@ def _replay_summary(name: str, rows: list[dict]) -> dict[str, Any]:
         "over_1_1_last": len(slower), "samples_last": min(len(r.get("native_samples", [0])) for r in last),
         "at_or_below_by_pass_2": len(by_pass) > 1 and by_pass[1][2] <= by_pass[1][1],
         "breakdown": [_pass_breakdown([r for r in rows if r["pass"] == k]) for k in passes],
-        "slower": [(r["query"], ratios[r["query"]], r["native_s"], " ".join(_ran_label(x) for x in r.get("ran", [])))
-                   for r in slower],
+        "slower": [(r["query"], ratios[r["query"]], r["native_s"],
+                    " ".join(_ran_label(x) for x in r["ran"]) if "ran" in r else "not recorded") for r in slower],
     }  # fmt: skip
 
 
@@ -487,7 +487,7 @@ def write_report(results: Results, args: argparse.Namespace, out: Path) -> None:
                   "| workload | pass | proxied executions | native | variant | explored | timed out | relayed |",
                   "|---|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
         for r in replays:
-            for k, n in enumerate(r["breakdown"]):
+            for k, n in enumerate(r["breakdown"] if any(b["executions"] for b in r["breakdown"]) else []):
                 lines.append(f"| {r['workload']} | {k + 1} | {n['executions']} | {n['native']} | {n['variant']} | "
                              f"{n['explored']} | {n['timed_out']} | {n['relayed']} |")  # fmt: skip
         for r in replays:
