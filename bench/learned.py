@@ -122,8 +122,8 @@ def planners(trained: LearnedModel) -> dict[str, LearnedPlanner]:
     """The model as served (its manifest's beam width and DP settings), and its learned search alone."""
     return {
         "hybrid": LearnedPlanner(trained),
-        "learned": LearnedPlanner(trained, dp_threshold=0, dp_finish=1),
-        "learned_greedy": LearnedPlanner(trained, beam_width=1, dp_threshold=0, dp_finish=1),
+        "learned": LearnedPlanner(trained, dp_threshold=0, dp_finish=1, window=1, rival=""),
+        "learned_greedy": LearnedPlanner(trained, beam_width=1, dp_threshold=0, dp_finish=1, window=1, rival=""),
     }
 
 

@@ -60,7 +60,8 @@ def test_the_dp_finish_only_improves_the_learned_descent(seed: int, model_name: 
 
     def cost(beam_width: int, dp_finish: int) -> float:
         ctx = PlanningContext(graph, est)
-        plan = LearnedPlanner(model, beam_width, dp_threshold=0, dp_finish=dp_finish).plan(ctx).plan
+        planner = LearnedPlanner(model, beam_width, dp_threshold=0, dp_finish=dp_finish, window=1, rival="")
+        plan = planner.plan(ctx).plan
         validate(plan, graph)  # every relation once, no cross product
         return plan_cost(plan, cm, ctx)
 
@@ -79,9 +80,33 @@ def test_dp_settings_that_leave_nothing_to_a_dp_plan_as_the_learned_search_alone
     """A finish of one vertex is no finish, and below a threshold of 0, 1 or 2 no query of 2+ relations falls."""
     graph, est = random_problem(9, random.Random(5), extra_edges=3)
     model = untrained(graph, est, "cm1")
-    plans = [LearnedPlanner(model, 2, t, 1).plan(PlanningContext(graph, est)).plan for t in (0, 1, 2)]
+    plans = [LearnedPlanner(model, 2, t, 1, 1, "").plan(PlanningContext(graph, est)).plan for t in (0, 1, 2)]
     assert plans[0] == plans[1] == plans[2]
-    assert plans[0] != LearnedPlanner(model, 2, 0, 5).plan(PlanningContext(graph, est)).plan  # the finish acts
+    assert plans[0] != LearnedPlanner(model, 2, 0, 5, 1, "").plan(PlanningContext(graph, est)).plan  # the finish acts
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("model_name", sorted(COST_MODELS))
+def test_the_polish_never_serves_a_plan_dearer_than_the_learned_one_or_the_rivals(seed: int, model_name: str) -> None:
+    """Window re-optimisation and the rival only ever lower the cost; with neither, the learned plan is served."""
+    graph, est = random_problem(12, random.Random(100 + seed), extra_edges=seed)
+    model, cm = untrained(graph, est, model_name), COST_MODELS[model_name]
+
+    def served(**polish: Any) -> float:
+        ctx = PlanningContext(graph, est)
+        plan = LearnedPlanner(model, 2, dp_threshold=0, dp_finish=4, **polish).plan(ctx).plan
+        validate(plan, graph)
+        return plan_cost(plan, cm, ctx)
+
+    learned = served(window=1, rival="")
+    optimum = enumerate_plan("dpccp", PlanningContext(graph, est), cm).cost
+    goo = enumerate_plan("goo", PlanningContext(graph, est), cm).cost
+    windowed = served(window=4, rival="")
+    assert optimum * (1 - 1e-12) <= windowed <= learned * (1 + 1e-12)
+    both = served(window=4, rival="goo")
+    assert optimum * (1 - 1e-12) <= both <= min(windowed, goo) * (1 + 1e-12)
+    assert served(window=1, rival="goo") == pytest.approx(min(learned, goo), rel=1e-12)
+    assert served(window=graph.n, rival="") == pytest.approx(optimum, rel=1e-12)  # one window spans the query
 
 
 def test_the_dp_settings_travel_in_the_manifest_and_can_be_overridden(tmp_path: Path) -> None:
@@ -104,3 +129,7 @@ def test_the_dp_settings_travel_in_the_manifest_and_can_be_overridden(tmp_path: 
             LearnedPlanner(loaded, **bad)
         with pytest.raises(ValueError, match="dp_threshold must be >= 0 and dp_finish >= 1"):
             replace(model.config, **bad)
+    with pytest.raises(ValueError, match="window must be >= 1"):
+        LearnedPlanner(loaded, window=0)
+    with pytest.raises(ValueError, match="rival must be one of"):
+        LearnedPlanner(loaded, rival="nope")

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from optimizer.cost_models import CostModel, get_cost_model
+from optimizer.enumerators import ENUMERATORS
 from optimizer.featurize import Featurizer, Schema, max_predicates_of
 from optimizer.graph import QueryGraph
 from optimizer.learned.sampling import Normalization
@@ -37,6 +38,8 @@ class TrainConfig:
     beam_width: int = 2  # partial plans kept per depth (1 = greedy)
     dp_threshold: int = 11  # queries of fewer relations are planned by DPccp (0 = never)
     dp_finish: int = 6  # DPccp finishes each candidate once this many vertices remain (1 = no finish)
+    window: int = 4  # above the threshold, DP re-optimises windows of this many fragments of each plan (1 = off)
+    rival: str = "goo"  # a classical enumerator whose plan, polished the same way, is served when cheaper ("" = none)
 
     def __post_init__(self) -> None:
         if self.completion not in ("left_deep", "zigzag"):
@@ -49,6 +52,10 @@ class TrainConfig:
             raise ValueError("episodes, updates and beam_width must be >= 1, refine_rounds >= 0, hidden non-empty")
         if self.dp_threshold < 0 or self.dp_finish < 1:
             raise ValueError(f"dp_threshold must be >= 0 and dp_finish >= 1, got {self.dp_threshold}, {self.dp_finish}")
+        if self.window < 1:
+            raise ValueError(f"window must be >= 1, got {self.window}")
+        if self.rival and self.rival not in ENUMERATORS:
+            raise ValueError(f"rival must be one of {', '.join(ENUMERATORS)} or empty, got {self.rival!r}")
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)

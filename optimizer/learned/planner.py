@@ -15,9 +15,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from optimizer.context import PlanningContext
-from optimizer.cost_models import CostModel
-from optimizer.enumerators import Enumerator
+from optimizer.cost_models import CostModel, plan_cost
+from optimizer.enumerators import Enumerator, get_enumerator
 from optimizer.enumerators.dpccp import dp_table, dpccp
+from optimizer.enumerators.windows import reoptimize_windows
 from optimizer.env import Pair, block_inputs, contract, encode, legal_pairs
 from optimizer.graph import QueryGraph
 from optimizer.learned.model import LearnedModel
@@ -80,6 +81,13 @@ class LearnedPlanner:
 
     ``beam_width`` > 1 keeps that many partial plans per depth and returns the cheapest finished one, or
     the finished greedy plan when that is cheaper, under the model's cost model.
+
+    Above the threshold the learned plan is then polished by exact DP over windows of ``window``
+    fragments (`reoptimize_windows`; 1: off), which only ever lowers its cost: the descent's early
+    choices are the network's, but no small group of adjacent joins is left in a worse order than DP
+    would give it. The ``rival`` enumerator's plan (GOO by default, "": none), polished the same way,
+    is served instead when the cost model prices it lower: a greedy on the cost model itself costs a
+    fraction of the descent and, where the network errs, often errs elsewhere.
     """
 
     name = "learned"
@@ -90,6 +98,8 @@ class LearnedPlanner:
         beam_width: int | None = None,
         dp_threshold: int | None = None,
         dp_finish: int | None = None,
+        window: int | None = None,
+        rival: str | None = None,
     ) -> None:
         configure_threads()
         self.model = model
@@ -99,8 +109,11 @@ class LearnedPlanner:
             beam_width=config.beam_width if beam_width is None else beam_width,
             dp_threshold=config.dp_threshold if dp_threshold is None else dp_threshold,
             dp_finish=config.dp_finish if dp_finish is None else dp_finish,
+            window=config.window if window is None else window,
+            rival=config.rival if rival is None else rival,
         )
         self.beam_width, self.dp_threshold, self.dp_finish = config.beam_width, config.dp_threshold, config.dp_finish
+        self.window, self._rival = config.window, get_enumerator(config.rival) if config.rival else None
         self._mlp = NumpyMLP.from_policy(model.policy)
         self._sign = 1.0 if model.policy.sense == "min" else -1.0  # searches minimise sign * Q
 
@@ -137,7 +150,15 @@ class LearnedPlanner:
             scale = (greedy.cost - before_last) / _exp(last_q)
             beams = [self._finish(ctx, beam, tables) for beam in self._beam(ctx, start, score, q_of, scale, rest)]
             best = min([*beams, greedy], key=_cost)
-        return LearnedPlan(best.plans[best.vertices[0]], time.perf_counter() - start_time)
+        return LearnedPlan(self._polished(ctx, best.plans[best.vertices[0]]), time.perf_counter() - start_time)
+
+    def _polished(self, ctx: PlanningContext, learned: Plan) -> Plan:
+        """The cheaper of the learned plan and the rival's, each after window re-optimisation (learned on ties)."""
+        model = self.model.cost_model
+        plans = [learned] if self._rival is None else [learned, self._rival(ctx, model, 0)]
+        if self.window > 1:
+            plans = [reoptimize_windows(ctx, model, plan, self.window) for plan in plans]
+        return min(plans, key=lambda plan: plan_cost(plan, model, ctx)) if len(plans) > 1 else plans[0]
 
     def _finish(
         self, ctx: PlanningContext, beam: _Beam, tables: dict[tuple[int, ...], dict[int, tuple[float, int, int]]]
