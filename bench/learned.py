@@ -24,10 +24,13 @@ from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
+import json
 import statistics
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from functools import cache, partial
 from pathlib import Path
 from typing import Any
 
@@ -62,8 +65,11 @@ from workloads.job.queries import load_queries
 from workloads.job.splits import standard_folds, standard_split
 
 Row = tuple[Any, ...]  # one CSV line
+Samples = Callable[
+    [], dict[str, QuerySamples]
+]  # the workload's samples, drawn on first use (a cached model needs none)
 HEURISTICS = ("left_deep", "right_deep", "zigzag", "goo", "ikkbz", "quickpick")
-LEARNED = ("hybrid", "learned", "learned_greedy")
+LEARNED = ("hybrid", "hybrid_polished", "learned", "learned_greedy")
 TIMED = (*LEARNED, "dpccp", "left_deep")
 CURVE_SIZES = (10, 20, 30, 50, 70, 90)
 EPSILONS = (0.0, 0.1, 0.2, 0.5, 1.0)
@@ -80,6 +86,7 @@ class Bench:
     contexts: dict[str, PlanningContext]
     # Part (a)'s models by (cost model, split): part (b) times the random split's instead of training it again.
     trained: dict[tuple[str, str], LearnedModel] = field(default_factory=dict)
+    model_dir: Path | None = None  # trained models kept across runs, by cost model, training queries and settings
 
     def fresh_context(self, name: str) -> PlanningContext:
         return PlanningContext(self.graphs[name], self.estimator)
@@ -110,11 +117,31 @@ def exhaustive_costs(bench: Bench, model: CostModel) -> dict[str, dict[str, floa
     return out
 
 
+def model_path(bench: Bench, model: CostModel, train: Sequence[str], config: TrainConfig) -> Path | None:
+    """Where ``bench.model_dir`` keeps the model of these training queries and training settings (None: no dir)."""
+    if bench.model_dir is None:
+        return None
+    plan_time = ("beam_width", "dp_threshold", "dp_finish", "window", "rival")
+    trained_with = {k: v for k, v in config.to_dict().items() if k not in plan_time}
+    key = json.dumps([model.name, sorted(train), trained_with, bench.featurizer.describe()], sort_keys=True)
+    return bench.model_dir / f"{model.name}-{hashlib.sha256(key.encode()).hexdigest()[:16]}"
+
+
 def train_model(
-    bench: Bench, model: CostModel, samples: dict[str, QuerySamples], train: Sequence[str], config: TrainConfig
+    bench: Bench, model: CostModel, samples: Samples, train: Sequence[str], config: TrainConfig
 ) -> LearnedModel:
-    """The server's pre-training (`fit_and_refine`) on the training queries' samples."""
-    learned, _ = fit_and_refine(samples, {n: bench.contexts[n] for n in train}, bench.featurizer, model, config)
+    """The server's pre-training (`fit_and_refine`) on the training queries' samples, or the same model kept in
+    ``bench.model_dir`` by an earlier run (training is deterministic: same queries, settings and seed).
+
+    The key leaves out the plan-time settings, which do not change the network; a loaded model plans with
+    this run's (``config``).
+    """
+    path = model_path(bench, model, train, config)
+    if path is not None and path.is_dir():
+        return replace(LearnedModel.load(path, bench.featurizer), config=config)
+    learned, _ = fit_and_refine(samples(), {n: bench.contexts[n] for n in train}, bench.featurizer, model, config)
+    if path is not None:
+        learned.save(path)
     return learned
 
 
@@ -122,13 +149,14 @@ def planners(trained: LearnedModel) -> dict[str, LearnedPlanner]:
     """The model as served (its manifest's beam width and DP settings), and its learned search alone."""
     return {
         "hybrid": LearnedPlanner(trained),
+        "hybrid_polished": LearnedPlanner(trained, window=4, rival="goo"),
         "learned": LearnedPlanner(trained, dp_threshold=0, dp_finish=1, window=1, rival=""),
         "learned_greedy": LearnedPlanner(trained, beam_width=1, dp_threshold=0, dp_finish=1, window=1, rival=""),
     }
 
 
 def _learned_ratios(
-    bench: Bench, model: CostModel, samples: dict[str, QuerySamples], train: Sequence[str], test: Sequence[str],
+    bench: Bench, model: CostModel, samples: Samples, train: Sequence[str], test: Sequence[str],
     reference: dict[str, dict[str, float]], config: TrainConfig,
 ) -> dict[str, float]:  # fmt: skip
     planner = LearnedPlanner(train_model(bench, model, samples, train, config))
@@ -145,7 +173,7 @@ def _ratios(
 
 
 def learned_rows(
-    bench: Bench, model: CostModel, samples: dict[str, QuerySamples], split_name: str, train: Sequence[str],
+    bench: Bench, model: CostModel, samples: Samples, split_name: str, train: Sequence[str],
     test: Sequence[str], reference: dict[str, dict[str, float]],
 ) -> list[CostRow]:  # fmt: skip
     """Train on ``train``; test ratios of the three `planners` of the model."""
@@ -157,9 +185,7 @@ def learned_rows(
     return rows
 
 
-def part_a(
-    bench: Bench, model: CostModel, samples: dict[str, QuerySamples], reference: dict[str, dict[str, float]]
-) -> list[CostRow]:
+def part_a(bench: Bench, model: CostModel, samples: Samples, reference: dict[str, dict[str, float]]) -> list[CostRow]:
     splits = [("random", standard_split())] + [(f"cv{k}", s) for k, s in enumerate(standard_folds())]
     rows = []
     for split_name, split in splits:
@@ -191,9 +217,7 @@ def part_b(bench: Bench, model: CostModel, trained: LearnedModel, repeats: int =
     return rows
 
 
-def part_c(
-    bench: Bench, model: CostModel, samples: dict[str, QuerySamples], reference: dict[str, dict[str, float]]
-) -> list[Row]:
+def part_c(bench: Bench, model: CostModel, samples: Samples, reference: dict[str, dict[str, float]]) -> list[Row]:
     split = standard_split()
     order = np.random.default_rng(bench.config.seed).permutation(split.train).tolist()
     rows: list[Row] = []
@@ -204,9 +228,7 @@ def part_c(
     return rows
 
 
-def part_d(
-    bench: Bench, model: CostModel, samples: dict[str, QuerySamples], reference: dict[str, dict[str, float]]
-) -> list[Row]:
+def part_d(bench: Bench, model: CostModel, samples: Samples, reference: dict[str, dict[str, float]]) -> list[Row]:
     split = standard_split()
     train = {n: bench.contexts[n] for n in split.train}
     rows: list[Row] = []
@@ -216,7 +238,8 @@ def part_d(
             completion=bench.config.completion,
         )  # fmt: skip
         config = replace(bench.config, epsilon=eps)
-        values = list(_learned_ratios(bench, model, resampled, split.train, split.test, reference, config).values())
+        drawn = partial(dict, resampled)
+        values = list(_learned_ratios(bench, model, drawn, split.train, split.test, reference, config).values())
         rows.append((model.name, "epsilon", eps, geometric_mean(values), max(values)))
     for gamma in GAMMAS:
         config = replace(bench.config, gamma=gamma)
@@ -267,16 +290,19 @@ def report_b(rows: list[Row], out: Path) -> list[str]:
     ax.legend()
     save_figure(fig, out / "learned-planning-time.png")
     lines = [
-        "| relations | queries | hybrid ms | learned (beam) ms | learned greedy ms | DPccp ms | left-deep DP ms "
-        "| DPccp / hybrid | left-deep / hybrid | DPccp / beam | DPccp / greedy |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| relations | queries | hybrid ms | hybrid polished ms | learned (beam) ms | learned greedy ms | DPccp ms "
+        "| left-deep DP ms | DPccp / hybrid | DPccp / polished | left-deep / hybrid | DPccp / beam | DPccp / greedy |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for n in sizes:
-        hybrid, beam, greedy, dpccp, ld = (statistics.median(float(r[3 + k]) for r in by_n[n])
-                                           for k in range(len(TIMED)))  # fmt: skip
-        lines.append(f"| {n} | {len(by_n[n])} | {hybrid * 1e3:.2f} | {beam * 1e3:.2f} | {greedy * 1e3:.2f} | "
-                     f"{dpccp * 1e3:.2f} | {ld * 1e3:.2f} | {dpccp / hybrid:.1f}x | {ld / hybrid:.1f}x | "
-                     f"{dpccp / beam:.1f}x | {dpccp / greedy:.1f}x |")  # fmt: skip
+        hybrid, polished, beam, greedy, dpccp, ld = (
+            statistics.median(float(r[3 + k]) for r in by_n[n]) for k in range(len(TIMED))
+        )
+        lines.append(
+            f"| {n} | {len(by_n[n])} | {hybrid * 1e3:.2f} | {polished * 1e3:.2f} | {beam * 1e3:.2f} | "
+            f"{greedy * 1e3:.2f} | {dpccp * 1e3:.2f} | {ld * 1e3:.2f} | {dpccp / hybrid:.1f}x | "
+            f"{dpccp / polished:.1f}x | {ld / hybrid:.1f}x | {dpccp / beam:.1f}x | {dpccp / greedy:.1f}x |"
+        )
     return lines
 
 
@@ -354,6 +380,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--dp-finish", type=int, default=TrainConfig.dp_finish,
                         help="hybrid: DPccp finishes each candidate at this many vertices (1 = no finish)")  # fmt: skip
     parser.add_argument("--thesis-features", action="store_true", help="omit the cardinality block (thesis-exact)")
+    parser.add_argument("--model-dir", type=Path, help="keep trained models here and reuse them in later runs")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     parts = set(args.parts.split(","))
@@ -376,7 +403,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         for n, g in graphs.items():
             contexts[n] = PlanningContext(g, estimator)
             progress.advance(task)
-    bench = Bench(graphs, estimator, featurizer, config, contexts)
+    bench = Bench(graphs, estimator, featurizer, config, contexts, model_dir=args.model_dir)
     features = "V_rel + V_cond + index block" + ("" if args.thesis_features else " + cardinality block (ours)")
     thesis_flag = " --thesis-features" if args.thesis_features else ""
     setting = (
@@ -386,8 +413,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"{config.completion} completion of the remainder, "
         f"targets relative to the {config.normalization}, MLP {list(config.hidden)}, seed {config.seed}; "
         f"planning: hybrid = DPccp below {config.dp_threshold} relations, above it beam width {config.beam_width} "
-        f"until {config.dp_finish} vertices remain, each candidate finished by DPccp over those; learned = the same "
-        f"models with no DP, learned_greedy = no DP and width 1. Command: "
+        f"until {config.dp_finish} vertices remain, each candidate finished by DPccp over those; hybrid_polished = "
+        "the hybrid's plan and GOO's, each re-optimised by DP over windows of 4 fragments, the cheaper; "
+        f"learned = the same models with no DP, learned_greedy = no DP and width 1. Command: "
         f"`.venv/bin/python -m bench.learned --database {args.database} --cost-models {args.cost_models} "
         f"--parts {args.parts} --updates {args.updates} --refine-rounds {args.refine_rounds} --epsilon {args.epsilon} "
         f"--completion {args.completion} --beam-width {args.beam_width} --dp-threshold {args.dp_threshold} "
@@ -402,10 +430,11 @@ def main(argv: Sequence[str] | None = None) -> None:
         model = get_cost_model(cm_name)
         start = time.perf_counter()
         reference = exhaustive_costs(bench, model)
-        samples = sample_workload(
-            contexts, model, featurizer, config.epsilon, config.episodes, config.seed, completion=config.completion
-        )
-        console.print(f"{cm_name}: baselines + sampling {time.perf_counter() - start:.0f}s")
+        samples = cache(partial(
+            sample_workload, contexts, model, featurizer, config.epsilon, config.episodes, config.seed,
+            completion=config.completion,
+        ))  # fmt: skip
+        console.print(f"{cm_name}: baselines {time.perf_counter() - start:.0f}s")
         if "a" in parts:
             cost_rows += part_a(bench, model, samples, reference)
             console.print(f"{cm_name}: (a) done at {time.perf_counter() - start:.0f}s")

@@ -38,8 +38,8 @@ class TrainConfig:
     beam_width: int = 2  # partial plans kept per depth (1 = greedy)
     dp_threshold: int = 11  # queries of fewer relations are planned by DPccp (0 = never)
     dp_finish: int = 6  # DPccp finishes each candidate once this many vertices remain (1 = no finish)
-    window: int = 4  # above the threshold, DP re-optimises windows of this many fragments of each plan (1 = off)
-    rival: str = "goo"  # a classical enumerator whose plan, polished the same way, is served when cheaper ("" = none)
+    window: int = 1  # above the threshold, DP re-optimises windows of this many fragments of the plan (1 = off)
+    rival: str = ""  # a classical enumerator whose plan, polished the same way, is served when cheaper ("" = none)
 
     def __post_init__(self) -> None:
         if self.completion not in ("left_deep", "zigzag"):

@@ -82,12 +82,12 @@ class LearnedPlanner:
     ``beam_width`` > 1 keeps that many partial plans per depth and returns the cheapest finished one, or
     the finished greedy plan when that is cheaper, under the model's cost model.
 
-    Above the threshold the learned plan is then polished by exact DP over windows of ``window``
-    fragments (`reoptimize_windows`; 1: off), which only ever lowers its cost: the descent's early
-    choices are the network's, but no small group of adjacent joins is left in a worse order than DP
-    would give it. The ``rival`` enumerator's plan (GOO by default, "": none), polished the same way,
-    is served instead when the cost model prices it lower: a greedy on the cost model itself costs a
-    fraction of the descent and, where the network errs, often errs elsewhere.
+    Optionally (both off by default: on held-out JOB folds they bought little for their time, see
+    docs/results/learned-planning-time.md) the learned plan is then polished by exact DP over windows of
+    ``window`` fragments (`reoptimize_windows`; 1: off), which only ever lowers its cost, and the
+    ``rival`` enumerator's plan (e.g. "goo"; "": none), polished the same way, is served instead when the
+    cost model prices it lower: a greedy on the cost model itself costs a fraction of the descent and,
+    where the network errs, often errs elsewhere.
     """
 
     name = "learned"
