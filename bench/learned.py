@@ -238,7 +238,7 @@ def part_d(bench: Bench, model: CostModel, samples: Samples, reference: dict[str
             completion=bench.config.completion,
         )  # fmt: skip
         config = replace(bench.config, epsilon=eps)
-        drawn = partial(dict, resampled)
+        drawn: Samples = partial(dict, resampled)
         values = list(_learned_ratios(bench, model, drawn, split.train, split.test, reference, config).values())
         rows.append((model.name, "epsilon", eps, geometric_mean(values), max(values)))
     for gamma in GAMMAS:
