@@ -12,7 +12,7 @@ venv: $(STAMP)
 $(STAMP): pyproject.toml setup.py server/proxy/_relay.c
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev,bench]'
+	$(BIN)/pip install -q -e '.[dev,bench,distributed]'
 	touch $(STAMP)
 
 # The real clients of the client matrix (tests/test_clients.py, bench/duckdb_backend.py). From Debian, only what is

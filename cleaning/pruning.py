@@ -13,7 +13,7 @@ would reject is still evaluated so that it keeps seeing fresh labels.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
@@ -125,6 +125,21 @@ class LearnedPruner:
     @property
     def trained(self) -> bool:
         return self._weights is not None
+
+    @property
+    def fitted_on(self) -> int:
+        """How many outcomes the current weights were fitted on: changes exactly when the weights do."""
+        return self._fitted_on
+
+    def reseed(self, key: str) -> None:
+        """Draw this block's exploration from (seed, block content) rather than from one stream across blocks,
+        so a block's search depends on the block and the weights alone, not on how many draws earlier blocks
+        took: what lets blocks be searched on other workers and still give the serial program."""
+        self._rng = np.random.default_rng([self.seed, int(key[:15], 16)])
+
+    def fresh(self) -> LearnedPruner:
+        """A copy with these weights and no recorded outcomes: what a block searched elsewhere starts from."""
+        return replace(self, features=[], labels=[])
 
     def probability(self, x: np.ndarray) -> np.ndarray:
         if self._weights is None:

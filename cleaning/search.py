@@ -259,6 +259,8 @@ def search(
                 continue
             searched.add(sig)
             block_quality = quality.restrict(view.index)
+            if pruner is not None:
+                pruner.reseed(sig)
             runner = _BlockSearch(block_quality, templates, config, pruner, stop, domain)
             t0 = time.perf_counter()
             root = _Node((), view, block_quality.score(view))

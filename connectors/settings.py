@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Literal
 
 import platformdirs
-from pydantic import Field, SecretStr
+from pydantic import AliasChoices, Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 # The folder the top-level packages were imported from: the checkout in a development install, site-packages
@@ -94,6 +94,16 @@ class Settings(BaseSettings):
     duck_users: SecretStr = SecretStr("")
     duck_trust: bool = False
     duck_external_access: bool = False
+    # Scale-out on Ray (scaleout/, docs/scale-out.md). An address joins that Ray cluster (Ray's own RAY_ADDRESS
+    # is read too); empty starts a local instance sized to the job's workers. Jobs with fewer rows than
+    # `parallel_min_rows` search serially: below it Ray's start and per-task costs outweigh what two
+    # workers save (docs/results/scale-out.md measures both). `replica_dsns` lists PostgreSQL databases
+    # holding the same data, one executor actor each, for latency training rounds.
+    ray_address: str = Field("", validation_alias=AliasChoices("RLQOPT_RAY_ADDRESS", "RAY_ADDRESS"))
+    parallel_workers: int = Field(0, ge=0)
+    parallel_min_rows: int = Field(20_000, ge=0)
+    parallel_task_retries: int = Field(3, ge=0)
+    replica_dsns: str = ""
 
     @property
     def job_dir(self) -> Path:

@@ -1,0 +1,254 @@
+"""Block-parallel AlphaClean search that returns the serial search's program, whatever the worker count.
+
+The serial search (`cleaning.search`) visits a round's blocks in order, and each block sees two things
+the blocks before it changed: the table (their programs are applied to all of it) and the learned pruner
+(refitted between blocks). This search speculates. It sends a window of the pending blocks to workers at
+once, each searched against the table and the pruner weights as they stand when the window is sent, and
+accepts the results strictly in block order, at the point where the serial search would reach each block:
+a result stands when the block's rows still hash as they did when it was sent (no earlier program touched
+them) and the pruner has not been refitted since; the first that fails sends a new window from there.
+Accepting replays the serial bookkeeping in the same order (apply to the table, hand the pruner the
+block's outcomes, refit, report progress), so the program is the serial one by construction, not by luck
+of scheduling. A block's exploration draws come from its own content (`LearnedPruner.reseed`), which is
+what makes its search independent of where it runs.
+
+The window grows while whole windows are accepted and shrinks after a miss, so early blocks, after which
+the pruner refits often, waste little, and later ones run many to a task. Each task gets only its blocks'
+rows; the quality function, templates and domain go to the object store once per search. Cancellation
+is honoured between blocks (a block already sent finishes), and small tables never pay Ray's start-up:
+below `min_rows` (setting ``parallel_min_rows``) this is the serial search.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from cleaning.blocks import Block, partition
+from cleaning.program import Program
+from cleaning.pruning import LearnedPruner
+from cleaning.quality.base import QualityFunction
+from cleaning.search import (
+    BlockReport,
+    SearchConfig,
+    SearchProgress,
+    SearchResult,
+    _BlockSearch,
+    _Counters,
+    _Node,
+    _signature,
+    _working_copy,
+    search,
+)
+from cleaning.templates import ActiveDomain, Template, active_domain
+from cleaning.transformations import Transformation
+from connectors.settings import get_settings
+from scaleout import Pool, Task, pool
+
+_TASKS_PER_WORKER = 2
+_MAX_WINDOW_PER_WORKER = 256
+
+
+@dataclass(frozen=True)
+class BlockOutcome:
+    """What searching one block produced: its program, scores, counters and the pruner's new outcomes."""
+
+    steps: tuple[Transformation, ...]
+    score_before: float
+    score_after: float
+    counters: _Counters
+    features: list[np.ndarray]
+    labels: list[bool]
+    seconds: float
+
+
+@dataclass(frozen=True)
+class _Shared:
+    quality: QualityFunction
+    templates: Sequence[Template]
+    config: SearchConfig
+    domain: ActiveDomain
+
+
+def search_blocks(
+    frame: pd.DataFrame, blocks: Sequence[tuple[np.ndarray, str]], shared: _Shared, pruner: LearnedPruner | None
+) -> list[BlockOutcome]:
+    """Search each block of `frame` (positions into it, and the block's signature) as the serial search would
+    at that point: a pure function of its arguments, so a retried task returns the same outcomes."""
+    out = []
+    for rows, sig in blocks:
+        t0 = time.perf_counter()
+        view = frame.iloc[rows]
+        quality = shared.quality.restrict(view.index)
+        local = pruner.fresh() if pruner is not None else None
+        if local is not None:
+            local.reseed(sig)
+        runner = _BlockSearch(quality, shared.templates, shared.config, local, lambda: False, shared.domain)
+        root = _Node((), view, quality.score(view))
+        best = runner.run(root)
+        features, labels = (local.features, local.labels) if local is not None else ([], [])
+        out.append(
+            BlockOutcome(
+                best.steps, root.score, best.score, runner.counters, features, labels, time.perf_counter() - t0
+            )
+        )
+    return out
+
+
+@dataclass
+class _Sent:
+    """A speculated block: the signature and pruner state it was searched with, and where its outcome is."""
+
+    sig: str
+    fitted_on: int
+    task: Task[list[BlockOutcome]]
+    position: int
+
+
+def _chunks(sizes: Sequence[int], parts: int) -> list[range]:
+    """Contiguous ranges of `sizes`' indices with about equal totals (at most `parts` of them)."""
+    total, bounds, acc = max(sum(sizes), 1), [0], 0
+    for i, size in enumerate(sizes):
+        acc += size
+        if acc * parts >= total * len(bounds) and i + 1 < len(sizes):
+            bounds.append(i + 1)
+    bounds.append(len(sizes))
+    return [range(a, b) for a, b in itertools.pairwise(bounds) if b > a]
+
+
+@dataclass
+class _Speculator:
+    pool: Pool
+    shared: Any  # the object-store handle of a `_Shared`
+    pruner: LearnedPruner | None
+
+    def send(self, current: pd.DataFrame, blocks: Sequence[Block], start: int, count: int) -> dict[int, _Sent]:
+        """Search blocks[start:start+count] on the workers against `current` and the pruner as they are now."""
+        chosen = list(range(start, min(start + count, len(blocks))))
+        fitted_on = self.pruner.fitted_on if self.pruner is not None else 0
+        snapshot = self.pruner.fresh() if self.pruner is not None else None
+        sent: dict[int, _Sent] = {}
+        for part in _chunks([len(blocks[i].rows) for i in chosen], self.pool.workers * _TASKS_PER_WORKER):
+            members = [chosen[j] for j in part]
+            rows = np.unique(np.concatenate([blocks[i].rows for i in members]))
+            frame = current.iloc[rows]
+            work = []
+            for i in members:
+                relative = np.searchsorted(rows, blocks[i].rows)
+                work.append((relative, _signature(frame.iloc[relative])))
+            task = self.pool.submit(search_blocks, frame, work, self.shared, snapshot)
+            for position, (i, (_, sig)) in enumerate(zip(members, work, strict=True)):
+                sent[i] = _Sent(sig, fitted_on, task, position)
+        return sent
+
+
+def _cancel(sent: dict[int, _Sent]) -> None:
+    for task in {id(s.task): s.task for s in sent.values()}.values():
+        task.cancel()
+
+
+def search_parallel(
+    df: pd.DataFrame,
+    quality: QualityFunction,
+    templates: Sequence[Template],
+    config: SearchConfig | None = None,
+    *,
+    workers: int,
+    min_rows: int | None = None,
+    on_progress: Callable[[SearchProgress], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    executor: Pool | None = None,
+) -> SearchResult:
+    """`cleaning.search`'s result, with each round's blocks searched on `workers` Ray workers.
+
+    Serial below `min_rows` rows (default: the ``parallel_min_rows`` setting), with one worker, or
+    without Ray. `executor` replaces the Ray pool (an in-process pool runs the speculative schedule
+    without Ray, which the tests use to check the schedule itself).
+    """
+    config = config or SearchConfig()
+    threshold = get_settings().parallel_min_rows if min_rows is None else min_rows
+    chosen = executor or (pool(workers) if len(df) >= threshold else None)
+    if chosen is None or (executor is None and chosen.workers <= 1):
+        return search(df, quality, templates, config, on_progress=on_progress, should_stop=should_stop)
+    if not df.index.is_unique:
+        raise ValueError("search needs a DataFrame with a unique index (blocks and the edit penalty align rows by it)")
+    stop = should_stop or (lambda: False)
+    started = time.perf_counter()
+    pruner = LearnedPruner(config.prune_threshold, config.explore, seed=config.seed) if config.learned_pruning else None
+    current = _working_copy(df)
+    program = Program()
+    result = SearchResult(program, quality.score(df), 0.0)
+    domain = active_domain(df, sorted({a for t in templates for a in t.attributes()}))
+    speculator = _Speculator(chosen, chosen.put(_Shared(quality, templates, config, domain)), pruner)
+    base_window = chosen.workers * _TASKS_PER_WORKER
+    window = base_window
+    searched: set[str] = set()
+    for round_no in range(config.rounds):
+        blocks = partition(current, quality, config.block_by)
+        changed = False
+        sent: dict[int, _Sent] = {}
+        i = 0
+        while i < len(blocks):
+            block = blocks[i]
+            sig = _signature(current.iloc[block.rows])
+            if sig in searched:
+                sent.pop(i, None)
+                i += 1
+                continue
+            entry = sent.get(i)
+            fitted_on = pruner.fitted_on if pruner is not None else 0
+            if entry is None or entry.sig != sig or entry.fitted_on != fitted_on:
+                if sent:  # a miss: what was sent after this block saw a table or pruner it will not see
+                    _cancel(sent)
+                    window = max(base_window, window // 2)
+                sent = speculator.send(current, blocks, i, window)
+                continue
+            outcome = entry.task.result()[entry.position]
+            del sent[i]
+            if not sent:
+                window = min(window * 2, chosen.workers * _MAX_WINDOW_PER_WORKER)
+            searched.add(sig)
+            for step in outcome.steps:
+                current = step.apply(current)
+            program = Program(program.steps + outcome.steps)
+            changed |= bool(outcome.steps)
+            if pruner is not None:
+                pruner.features.extend(outcome.features)
+                pruner.labels.extend(outcome.labels)
+                pruner.fit()
+            c = outcome.counters
+            result.blocks.append(
+                BlockReport(
+                    len(result.blocks),
+                    round_no,
+                    block.source,
+                    len(block.rows),
+                    c.candidates,
+                    c.evaluated,
+                    c.static,
+                    c.learned,
+                    outcome.seconds,
+                    outcome.score_before,
+                    outcome.score_after,
+                    len(outcome.steps),
+                )
+            )
+            if on_progress is not None:
+                on_progress(SearchProgress(round_no, i + 1, len(blocks), len(program), outcome.score_after))
+            i += 1
+            if stop():
+                result.stopped = True
+                break
+        _cancel(sent)
+        if result.stopped or not changed:
+            break
+    result.program = program
+    result.score_after = quality.score(current)
+    result.seconds = time.perf_counter() - started
+    return result
