@@ -24,6 +24,7 @@ from connectors.settings import REPO_ROOT, get_settings
 T = TypeVar("T")
 T_co = TypeVar("T_co", covariant=True)
 _lock = threading.Lock()
+_START_ATTEMPTS = 3
 _remote: dict[tuple[Callable[..., Any], int], Any] = {}
 
 
@@ -118,12 +119,19 @@ def start(workers: int) -> None:
         if ray.is_initialized():
             return
         address = get_settings().ray_address
-        common: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+        options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
         if address:
-            ray.init(address=address, **common)
+            options["address"] = address
         else:  # workers import the packages from where this process did (a checkout is not on their path)
-            env = {"env_vars": {"PYTHONPATH": str(REPO_ROOT)}}
-            ray.init(address="local", num_cpus=workers, runtime_env=env, **common)
+            options.update(address="local", num_cpus=workers, runtime_env={"env_vars": {"PYTHONPATH": str(REPO_ROOT)}})
+        for attempt in range(_START_ATTEMPTS):
+            try:
+                ray.init(**options)
+                return
+            except Exception:  # Ray gives a raylet 30 s to register, a bound a loaded machine can miss
+                ray.shutdown()
+                if attempt + 1 == _START_ATTEMPTS:
+                    raise
 
 
 def pool(workers: int) -> Pool:

@@ -21,10 +21,12 @@ import pandas as pd
 from cleaning.compile import compile_sql
 from cleaning.errors import SpecError
 from cleaning.optimise import optimise
-from cleaning.search import SearchProgress, search
+from cleaning.parallel_search import search_parallel
+from cleaning.search import SearchProgress
 from cleaning.spec import BoundSpec, CleaningSpec, parse_spec
 from connectors import quote_ident
 from connectors.base import Connector
+from connectors.settings import get_settings
 from server.jobs.store import Job
 from server.jobs.worker import JobContext, JobFailed
 
@@ -120,8 +122,12 @@ def run_cleaning(job: Job, ctx: JobContext, connector: Connector) -> dict[str, A
 
     for rule in bound.soft_rules:
         ctx.report("soft_rule", rule=rule.rule, share=rule.support.share, dropped=rule.dropped, message=rule.message())
-    ctx.report("phase", phase="searching", rows=len(df))
-    found = search(df, bound.quality, bound.templates, bound.config, on_progress=progress, should_stop=ctx.should_stop)
+    workers = (payload.get("parallel") or {}).get("workers") or get_settings().parallel_workers
+    ctx.report("phase", phase="searching", rows=len(df), workers=max(workers, 1))
+    found = search_parallel(
+        df, bound.quality, bound.templates, bound.config, workers=workers, on_progress=progress,
+        should_stop=ctx.should_stop,
+    )  # fmt: skip
     program = optimise(found.program, df)
     summary = {
         "program": json.loads(program.to_json()),

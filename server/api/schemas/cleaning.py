@@ -22,6 +22,18 @@ class OutputSpec(BaseModel):
     )
 
 
+class ParallelSpec(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    workers: int = Field(
+        ge=1,
+        le=512,
+        description="Ray workers searching blocks at once (docs/scale-out.md): the program is the serial one; "
+        "tables below the server's parallel_min_rows setting are searched serially, and without Ray installed "
+        "every job is.",
+    )
+
+
 class CleaningRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -39,6 +51,7 @@ class CleaningRequest(BaseModel):
         None, description="Partition attribute for block-wise search (default: by violations)."
     )
     output: OutputSpec = Field(default_factory=lambda: OutputSpec())
+    parallel: ParallelSpec | None = Field(None, description="Search on Ray workers (default: the server's setting).")
 
 
 class CleaningJobView(JobView):

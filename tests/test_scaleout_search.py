@@ -1,0 +1,129 @@
+"""The block-parallel search finds the serial search's program: in-process (the speculative schedule alone),
+on Ray with 2 local CPUs (a generated table and hospital), and when a Ray worker is killed mid-search."""
+
+from __future__ import annotations
+
+import os
+import signal
+from collections.abc import Iterator
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from cleaning import parse_spec, search
+from cleaning.parallel_search import search_parallel
+from cleaning.quality.base import CellMask, QualityFunction
+from cleaning.search import SearchProgress, SearchResult
+from cleaning.spec import BoundSpec
+from cleaning.synthetic import DirtyTable, dirty_table
+from scaleout import ray_available
+from scaleout.runtime import LocalPool, start
+
+needs_ray = pytest.mark.skipif(not ray_available(), reason="ray is not installed (the `distributed` extra)")
+
+
+@pytest.fixture(scope="module")
+def table() -> DirtyTable:
+    return dirty_table(entities=60, rows_per_entity=6, attributes=3, error_rate=0.05, seed=11)
+
+
+def _bound(df: pd.DataFrame, table: DirtyTable) -> BoundSpec:
+    spec = {"constraints": [{"fd": f} for f in table.fds()], "derive_templates": True}
+    return parse_spec(spec).bind(df)
+
+
+@pytest.fixture(scope="module")
+def serial(table: DirtyTable) -> SearchResult:
+    bound = _bound(table.dirty, table)
+    return search(table.dirty, bound.quality, bound.templates, bound.config)
+
+
+@pytest.fixture(scope="module")
+def ray_local() -> Iterator[None]:
+    if not ray_available():
+        pytest.skip("ray is not installed (the `distributed` extra)")
+    import ray
+
+    start(2)
+    yield
+    ray.shutdown()
+
+
+def _same(a: SearchResult, b: SearchResult) -> None:
+    assert len(a.program) > 0
+    assert a.program == b.program
+    assert a.score_after == b.score_after
+    assert [r.evaluated for r in a.blocks] == [r.evaluated for r in b.blocks]
+
+
+def test_speculative_schedule_in_process_is_the_serial_program(table: DirtyTable, serial: SearchResult) -> None:
+    bound = _bound(table.dirty, table)
+    progress: list[SearchProgress] = []
+    found = search_parallel(
+        table.dirty, bound.quality, bound.templates, bound.config, workers=2, executor=LocalPool(2),
+        on_progress=progress.append,
+    )  # fmt: skip
+    _same(found, serial)
+    assert len(progress) == len(found.blocks)
+
+
+def test_below_the_size_threshold_the_search_is_serial(table: DirtyTable, serial: SearchResult) -> None:
+    bound = _bound(table.dirty, table)
+    found = search_parallel(table.dirty, bound.quality, bound.templates, bound.config, workers=2, min_rows=10**9)
+    _same(found, serial)
+
+
+@needs_ray
+def test_ray_two_workers_find_the_serial_program(table: DirtyTable, serial: SearchResult, ray_local: None) -> None:
+    bound = _bound(table.dirty, table)
+    found = search_parallel(table.dirty, bound.quality, bound.templates, bound.config, workers=2, min_rows=0)
+    _same(found, serial)
+
+
+@needs_ray
+def test_ray_on_hospital_finds_the_serial_program(hospital_dir: Path, ray_local: None) -> None:
+    dirty = pd.read_csv(hospital_dir / "dirty.csv", dtype=str, keep_default_na=False)
+    bound = parse_spec({"fd_file": str(hospital_dir / "fd_rules.txt")}).bind(dirty)
+    expected = search(dirty, bound.quality, bound.templates, bound.config)
+    found = search_parallel(dirty, bound.quality, bound.templates, bound.config, workers=2, min_rows=0)
+    _same(found, expected)
+
+
+class _KillsItsWorkerOnce(QualityFunction):
+    """The wrapped function, except that the first score computed outside the test process SIGKILLs the
+    Ray worker computing it (a marker file makes it once per test): the task must be re-run elsewhere."""
+
+    def __init__(self, inner: QualityFunction, marker: Path, driver: int) -> None:
+        self.inner, self.marker, self.driver = inner, marker, driver
+        self.name, self.separability = inner.name, inner.separability
+
+    def attributes(self) -> tuple[str, ...]:
+        return self.inner.attributes()
+
+    def score(self, df: pd.DataFrame) -> float:
+        if os.getpid() != self.driver and not self.marker.exists():
+            self.marker.write_text(str(os.getpid()))
+            os.kill(os.getpid(), signal.SIGKILL)
+        return self.inner.score(df)
+
+    def violations(self, df: pd.DataFrame) -> CellMask:
+        return self.inner.violations(df)
+
+    def restrict(self, index: pd.Index) -> QualityFunction:
+        return _KillsItsWorkerOnce(self.inner.restrict(index), self.marker, self.driver)
+
+    def terms(self) -> list[QualityFunction]:
+        return self.inner.terms()
+
+
+@needs_ray
+def test_a_worker_killed_mid_search_gives_the_same_program(
+    table: DirtyTable, serial: SearchResult, ray_local: None, tmp_path: Path
+) -> None:
+    bound = _bound(table.dirty, table)
+    marker = tmp_path / "killed"
+    quality = _KillsItsWorkerOnce(bound.quality, marker, os.getpid())
+    found = search_parallel(table.dirty, quality, bound.templates, bound.config, workers=2, min_rows=0)
+    assert marker.exists() and int(marker.read_text()) != os.getpid()  # a worker did die
+    _same(found, serial)
