@@ -19,7 +19,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from connectors import Connector, QueryTimeout
-from optimizer.arms.features import arm_features
+from optimizer.arms.features import PlanCost, arm_features
 from optimizer.arms.hints import Proposal, proposals
 from optimizer.arms.model import ArmModel, ArmSample
 from optimizer.arms.predict import plan_costs, with_predictions
@@ -28,13 +28,18 @@ from optimizer.extract import ColumnsOf
 from optimizer.graph import QueryGraph
 from optimizer.latency import LatencyError, LatencyQuery, RunCache
 from optimizer.learned import LearnedPlanner
+from scaleout.replicas import Replicas
 
 Tick = Callable[[], None]
 ObservedQuery = tuple[QueryGraph, list[Observation], Callable[[int], float]]
 
 
 def observe_cardinalities(
-    connector: Connector, queries: Sequence[LatencyQuery], timeout_s: float, tick: Tick, cache: RunCache | None = None,
+    connector: Connector,
+    queries: Sequence[LatencyQuery],
+    timeout_s: float,
+    tick: Tick,
+    cache: RunCache | None = None,
     deadline: float | None = None,
 ) -> tuple[list[ObservedQuery], int]:
     """Per query, the true sizes its native plan showed; and how many queries ran past `timeout_s` (skipped).
@@ -98,6 +103,66 @@ def _limit(native_s: float, config_timeout_s: float, timeout_factor: float, min_
     return min(config_timeout_s, max(min_timeout_s, timeout_factor * native_s))
 
 
+@dataclass(frozen=True)
+class QueryRuns:
+    """One query's executions in a training round: native `repeats` times, then each other arm once under
+    `limit` (None where native itself never finished). Seconds and rows are None past a timeout."""
+
+    native: list[tuple[float | None, int | None]]
+    arms: list[tuple[float | None, int | None]] | None
+    limit: float
+
+
+def execute_arms(
+    connector: Connector,
+    name: str,
+    offered: Sequence[Proposal],
+    repeats: int,
+    timeout_s: float,
+    timeout_factor: float,
+    min_timeout_s: float,
+    cache: RunCache | None = None,
+    tick: Tick | None = None,
+) -> QueryRuns:
+    """Run one query's arms on `connector`, each under its own timeout, checking every arm returns native's rows.
+
+    Everything a round executes goes through here, on the training connector or on a replica's actor
+    (`scaleout.replicas`), so the timeouts and the row-count check are the same either way."""
+    native = [_run(connector, offered[0], timeout_s, cache, k) for k in range(repeats)]
+    if tick is not None:
+        tick()
+    finished = [s for s, _ in native if s is not None]
+    if not finished:  # the native plan itself ran past the limit: nothing to compare against
+        return QueryRuns(native, None, timeout_s)
+    rows = {r for _, r in native if r is not None}
+    limit = _limit(statistics.median(finished), timeout_s, timeout_factor, min_timeout_s)
+    runs = []
+    for p in offered[1:]:
+        seconds, got = _run(connector, p, limit, cache)
+        if tick is not None:
+            tick()
+        if got is not None and got not in rows:
+            raise LatencyError(f"query {name!r}: arm {p.label} returned {got} rows, native {sorted(rows)}")
+        runs.append((seconds, got))
+    return QueryRuns(native, runs, limit)
+
+
+def _labelled(
+    name: str, offered: Sequence[Proposal], costs: Sequence[PlanCost], ctx_n: int, executed: QueryRuns, timeout_s: float
+) -> tuple[list[ArmSample], list[ArmRun]]:
+    """The training tuples of one query's executions: each arm's log latency ratio to native."""
+    if executed.arms is None:
+        return [], [ArmRun(name, offered[0].label, timeout_s, True)]
+    native_s = statistics.median([s for s, _ in executed.native if s is not None])
+    samples, runs = [], [ArmRun(name, offered[0].label, native_s, False)]
+    for p, c, (seconds, _) in zip(offered[1:], costs[1:], executed.arms, strict=True):
+        measured = executed.limit if seconds is None else seconds
+        runs.append(ArmRun(name, p.label, measured, seconds is None))
+        target = math.log(max(measured, 1e-6) / max(native_s, 1e-6))
+        samples.append(ArmSample(arm_features(p.arm, c, costs[0], ctx_n), target))
+    return samples, runs
+
+
 def measure_arms(
     connector: Connector,
     queries: Sequence[LatencyQuery],
@@ -111,39 +176,40 @@ def measure_arms(
     tick: Tick,
     cache: RunCache | None = None,
     deadline: float | None = None,
+    replicas: Replicas | None = None,
 ) -> tuple[list[ArmSample], list[ArmRun]]:
     """Run every arm of every query (see the module docstring); the training tuples and what was measured.
 
-    Past `deadline` (a `time.monotonic` value) no further query is run.
+    Past `deadline` (a `time.monotonic` value) no further query is run. With `replicas`, the round is
+    planned here and its queries executed concurrently, one replica database each at a time, as Balsa
+    does; the labels come back in query order (`cache` is then not consulted: each replica measures).
     """
     samples: list[ArmSample] = []
     runs: list[ArmRun] = []
     dialect = connector.dialect
+    planned: list[tuple[LatencyQuery, list[Proposal], list[PlanCost]]] = []
     for query in queries:
         if deadline is not None and time.monotonic() > deadline:
             break
         learned_sql = query.render(planner.plan(query.ctx).plan, columns_of, dialect)
         offered = proposals(dialect, query.native_sql(dialect), learned_sql)
         costs = plan_costs(connector, offered, query.ctx)
-        native = [_run(connector, offered[0], timeout_s, cache, k) for k in range(repeats)]
-        finished = [s for s, _ in native if s is not None]
-        tick()
-        if not finished:  # the native plan itself ran past the limit: nothing to compare against
-            runs.append(ArmRun(query.name, offered[0].label, timeout_s, True))
-            continue
-        native_s = statistics.median(finished)
-        rows = {r for _, r in native if r is not None}
-        runs.append(ArmRun(query.name, offered[0].label, native_s, False))
-        limit = _limit(native_s, timeout_s, timeout_factor, min_timeout_s)
-        for p, c in zip(offered[1:], costs[1:], strict=True):
-            seconds, got = _run(connector, p, limit, cache)
-            tick()
-            if got is not None and got not in rows:
-                raise LatencyError(f"query {query.name!r}: arm {p.label} returned {got} rows, native {sorted(rows)}")
-            measured = limit if seconds is None else seconds
-            runs.append(ArmRun(query.name, p.label, measured, seconds is None))
-            target = math.log(max(measured, 1e-6) / max(native_s, 1e-6))
-            samples.append(ArmSample(arm_features(p.arm, c, costs[0], query.ctx.graph.n), target))
+        if replicas is None:
+            executed = execute_arms(connector, query.name, offered, repeats, timeout_s, timeout_factor, min_timeout_s,
+                                    cache, tick)  # fmt: skip
+            got, ran = _labelled(query.name, offered, costs, query.ctx.graph.n, executed, timeout_s)
+            samples += got
+            runs += ran
+        else:
+            planned.append((query, offered, costs))
+    if planned and replicas is not None:
+        work = [(q.name, offered, repeats, timeout_s, timeout_factor, min_timeout_s) for q, offered, _ in planned]
+        for (query, offered, costs), executed in zip(planned, replicas.map(execute_arms, work), strict=True):
+            got, ran = _labelled(query.name, offered, costs, query.ctx.graph.n, executed, timeout_s)
+            samples += got
+            runs += ran
+            for _ in range(len(offered) if executed.arms is not None else 1):  # as many ticks as serially
+                tick()
     return samples, runs
 
 

@@ -53,6 +53,7 @@ from optimizer.trained import TrainedModel
 from optimizer.training.execution import ServedLatency, compare_served, measure_arms, observe_cardinalities
 from optimizer.training.request import MissingTablesError, Progress, RequestError, TrainingRequest, TrainingStopped
 from optimizer.training.workload import Split, SplitError, Workload, split_workload
+from scaleout.replicas import replicas_from_settings
 
 MIN_ARM_TIMEOUT_S = 0.05  # an arm of a query that takes microseconds still gets this long
 
@@ -285,7 +286,7 @@ def _train_arms(run: _Executing, tuned: LearnedModel) -> tuple[ArmModel | None, 
     samples, runs = measure_arms(
         connector, executed, planner, columns_of, repeats=config.repeats, timeout_s=config.timeout_s,
         timeout_factor=config.arm_timeout_factor, min_timeout_s=MIN_ARM_TIMEOUT_S, tick=tick, cache=run.cache,
-        deadline=run.deadline,
+        deadline=run.deadline, replicas=replicas_from_settings(),
     )  # fmt: skip
     metrics: dict[str, Any] = {
         "arm_samples": len(samples), "arm_train_executions": len(runs),
