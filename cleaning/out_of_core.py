@@ -1,0 +1,153 @@
+"""Cleaning a table larger than memory: aggregates in the engine, search on a bounded sample, the program
+compiled to SQL and run on the whole table. The rlqopt process never holds the table.
+
+For functional dependencies (and denial constraints shaped like one) the blocks the search visits are the
+left-hand-side groups holding more than one right-hand value, and a group's violations are decided by an
+aggregate (``GROUP BY lhs HAVING count(DISTINCT rhs) > 1``). So the engine finds the violating groups and
+counts them; the process fetches only their rows, whole groups in key order up to `max_rows`, and up to
+`bind_rows` rows outside every violating group to bind the spec against (soft-rule support and the
+derived templates' row weights need clean groups too, which the violating rows alone would not show). A group that violates nothing is never
+fetched: every block the in-memory search would build is there in full, row for row. The program is
+optimised on the fetched rows and compiled (`cleaning.compile`); the engine runs it on the whole table in
+one transaction. Constraints that are not FD-shaped (a domain, an outlier test, a correlation) need more
+than these aggregates and are refused here.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import pandas as pd
+
+from cleaning.compile import compile_sql
+from cleaning.errors import CleaningError
+from cleaning.optimise import optimise
+from cleaning.parallel_search import search_parallel
+from cleaning.program import Program
+from cleaning.quality.denial import fd_of
+from cleaning.quality.fd import FunctionalDependency
+from cleaning.search import SearchProgress, SearchResult
+from cleaning.spec import CleaningSpec
+from connectors import Connector, quote_ident, quote_qualified
+
+
+@dataclass(frozen=True)
+class GroupCounts:
+    """What the engine counted for one FD over the whole table."""
+
+    fd: str
+    violating_groups: int
+    violating_rows: int
+
+
+@dataclass(frozen=True)
+class LargeOutcome:
+    table: str
+    rows: int  # of the whole table, counted in the engine
+    fetched_rows: int  # what the process held: the violating groups (bounded) and `bind_rows` others
+    counts: tuple[GroupCounts, ...]
+    search: SearchResult
+    program: Program
+    statements: list[str]
+    violations_after: tuple[GroupCounts, ...]
+    search_seconds: float
+    apply_seconds: float
+
+
+def _known(fd: FunctionalDependency) -> str:
+    return " AND ".join(f"{quote_ident(c)} IS NOT NULL" for c in fd.attributes())
+
+
+def _violating_keys_sql(fd: FunctionalDependency, table: str) -> str:
+    lhs = ", ".join(quote_ident(c) for c in fd.lhs)
+    return (
+        f"SELECT {lhs}, count(*) AS n FROM {quote_qualified(table)} WHERE {_known(fd)} GROUP BY {lhs} "
+        f"HAVING count(DISTINCT {quote_ident(fd.rhs)}) > 1"
+    )
+
+
+def count_violations(conn: Connector, table: str, fds: list[FunctionalDependency]) -> tuple[GroupCounts, ...]:
+    """Per FD, its violating groups and their rows: one aggregate each, in the engine."""
+    out = []
+    for fd in fds:
+        row = conn.fetch(f"SELECT count(*), coalesce(sum(n), 0) FROM ({_violating_keys_sql(fd, table)}) v").rows[0]
+        out.append(GroupCounts(fd.name, int(row[0]), int(row[1])))
+    return tuple(out)
+
+
+def _fds(spec: CleaningSpec) -> list[FunctionalDependency]:
+    fds = []
+    for c in spec.constraints:
+        fd = fd_of(c.quality)
+        if fd is None:
+            raise CleaningError(f"out-of-core cleaning needs FD-shaped constraints; {c.where} is not one")
+        fds.append(fd)
+    return fds
+
+
+def violating_predicate(
+    conn: Connector, table: str, fds: list[FunctionalDependency], max_rows: int
+) -> tuple[str, list[str]]:
+    """A WHERE condition true of every row in a violating group of any FD, whole groups in key order while
+    they fit in `max_rows` (a group is never cut: a partial block would be a different block); and what
+    was left out."""
+    parts, skipped = [], []
+    budget = max_rows
+    for fd in fds:
+        lhs = ", ".join(quote_ident(c) for c in fd.lhs)
+        keys = _violating_keys_sql(fd, table)
+        sizes = conn.fetch(f"SELECT n FROM ({keys}) v ORDER BY {lhs}").rows
+        taken, used = 0, 0
+        for (n,) in sizes:
+            if used + int(n) > budget:
+                break
+            taken, used = taken + 1, used + int(n)
+        budget -= used
+        if taken < len(sizes):
+            skipped.append(f"{fd.name}: {len(sizes) - taken} of {len(sizes)} violating groups over max_rows")
+        if taken:
+            parts.append(f"({lhs}) IN (SELECT {lhs} FROM ({keys}) v ORDER BY {lhs} LIMIT {taken})")
+    return (" OR ".join(parts) if parts else "FALSE"), skipped
+
+
+def clean_large_table(
+    conn: Connector,
+    table: str,
+    spec: CleaningSpec,
+    *,
+    max_rows: int = 1_000_000,
+    bind_rows: int = 100_000,
+    workers: int = 0,
+    apply: bool = True,
+    on_progress: Callable[[SearchProgress], None] | None = None,
+) -> LargeOutcome:
+    """Clean `table` in place holding at most about `max_rows + bind_rows` of its rows (see the module docstring)."""
+    rows = int(conn.fetch(f"SELECT count(*) FROM {quote_qualified(table)}").rows[0][0])
+    fds = _fds(spec)
+    counts = count_violations(conn, table, fds)
+    started = time.perf_counter()
+    where, skipped = violating_predicate(conn, table, fds, max_rows)
+    if skipped:
+        raise CleaningError("violating rows exceed max_rows: " + "; ".join(skipped))
+    source = quote_qualified(table)
+    violating = conn.fetch_df(f"SELECT * FROM {source} WHERE {where}")
+    # Rows outside every violating group, for binding: each FD's support, the derived templates' weights.
+    others = conn.fetch_df(f"SELECT * FROM {source} WHERE NOT ({where}) LIMIT {int(bind_rows)}")
+    sample = pd.concat([violating, others], ignore_index=True)
+    del violating, others
+    bound = spec.bind(sample)
+    result = search_parallel(sample, bound.quality, bound.templates, bound.config, workers=workers,
+                             on_progress=on_progress)  # fmt: skip
+    program = optimise(result.program, sample)
+    fetched = len(sample)
+    del sample
+    search_seconds = time.perf_counter() - started
+    statements = compile_sql(program, conn.dialect, table=table)
+    t0 = time.perf_counter()
+    if apply and statements:
+        conn.execute_atomic(statements)
+    apply_seconds = time.perf_counter() - t0
+    after = count_violations(conn, table, fds) if apply else counts
+    return LargeOutcome(table, rows, fetched, counts, result, program, statements, after, search_seconds, apply_seconds)
