@@ -384,9 +384,9 @@ def main(argv: list[str] | None = None) -> None:
         "b": lambda: bench_training(args.reps, args.queries, args.rep_rows),
         "d": lambda: _large(args),
     }
-    for part in [p for p in parts if p in args.part]:
+    for part in [p for p in parts if p in args.part]:  # the report is rewritten after each part
         rows += parts[part]()
-        write(rows, ray_start_s, "python -m bench.scale_out " + " ".join(argv))  # after each part: a late failure keeps the rest
+        write(rows, ray_start_s, "python -m bench.scale_out " + " ".join(argv))
 
 
 if __name__ == "__main__":
