@@ -22,7 +22,7 @@ from optimizer.cost_models import get_cost_model
 from optimizer.enumerators import enumerate_plan
 from optimizer.latency import LatencyQuery
 from optimizer.learned import LearnedPlan, query_graph
-from optimizer.training.execution import measure_arms
+from optimizer.training.execution import measure_arms, observe_cardinalities
 from scaleout import ray_available
 
 pytestmark = pytest.mark.skipif(not ray_available(), reason="ray is not installed (the `distributed` extra)")
@@ -99,6 +99,25 @@ def test_a_round_over_two_replicas_measures_what_the_serial_round_does(
         if abs(a.target) > math.log(4):  # a clear verdict (a rescanning nested loop) survives timing noise
             assert math.copysign(1, a.target) == math.copysign(1, b.target)
     assert np.corrcoef([s.target for s in s_samples], [s.target for s in p_samples])[0, 1] > 0.8
+
+
+def test_cardinality_samples_from_replicas_equal_the_serial_ones(
+    replicas: list[PostgresConnector], ray_local: None
+) -> None:
+    from scaleout.replicas import RayReplicas
+
+    estimator = default_estimator(replicas[0])
+    queries = [
+        LatencyQuery(f"q{i}", sql, "postgres", PlanningContext(query_graph(sql, "postgres", estimator.catalog.columns),
+                                                              estimator))
+        for i, sql in enumerate(QUERIES)
+    ]  # fmt: skip
+    serial, serial_timeouts = observe_cardinalities(replicas[0], queries, 30.0, lambda: None)
+    pool = RayReplicas([c.dsn for c in replicas])
+    parallel, parallel_timeouts = observe_cardinalities(replicas[0], queries, 30.0, lambda: None, replicas=pool)
+    pool.close()
+    assert serial_timeouts == parallel_timeouts == 0 and len(serial) == len(QUERIES)
+    assert [obs for _, obs, _ in parallel] == [obs for _, obs, _ in serial]  # true sizes: the same on every replica
 
 
 def _dies_once(connector: PostgresConnector, marker: str, value: int) -> int:

@@ -17,6 +17,7 @@ import statistics
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from connectors import Connector, QueryTimeout
 from optimizer.arms.features import PlanCost, arm_features
@@ -34,6 +35,14 @@ Tick = Callable[[], None]
 ObservedQuery = tuple[QueryGraph, list[Observation], Callable[[int], float]]
 
 
+def analyze(connector: Connector, sql: str, timeout_s: float) -> Any:
+    """EXPLAIN ANALYZE's raw plan, or None past the limit: the unit a replica runs for the cost-model samples."""
+    try:
+        return connector.explain_analyze(sql, timeout_s)
+    except QueryTimeout:
+        return None
+
+
 def observe_cardinalities(
     connector: Connector,
     queries: Sequence[LatencyQuery],
@@ -41,23 +50,33 @@ def observe_cardinalities(
     tick: Tick,
     cache: RunCache | None = None,
     deadline: float | None = None,
+    replicas: Replicas | None = None,
 ) -> tuple[list[ObservedQuery], int]:
     """Per query, the true sizes its native plan showed; and how many queries ran past `timeout_s` (skipped).
 
-    Past `deadline` (a `time.monotonic` value) no further query is run.
+    Past `deadline` (a `time.monotonic` value) no further query is run. With `replicas` the queries not in
+    `cache` run on the replicas' actors at once (the deadline then applies before they are sent).
     """
-    out: list[ObservedQuery] = []
-    timeouts = 0
     analyzed = cache.analyzed if cache is not None else {}
+    chosen: list[tuple[LatencyQuery, str]] = []
     for query in queries:
         if deadline is not None and time.monotonic() > deadline:
             break
-        sql = query.native_sql(connector.dialect)
-        try:
-            raw = analyzed.get((sql, timeout_s))
-            if raw is None:
-                raw = analyzed[(sql, timeout_s)] = connector.explain_analyze(sql, timeout_s)
-        except QueryTimeout:
+        chosen.append((query, query.native_sql(connector.dialect)))
+    missing = [sql for _, sql in chosen if (sql, timeout_s) not in analyzed]
+    if replicas is not None and missing:
+        for sql, raw in zip(missing, replicas.map(analyze, [(sql, timeout_s) for sql in missing]), strict=True):
+            if raw is not None:
+                analyzed[(sql, timeout_s)] = raw
+    out: list[ObservedQuery] = []
+    timeouts = 0
+    for query, sql in chosen:
+        raw = analyzed.get((sql, timeout_s))
+        if raw is None and replicas is None:
+            raw = analyze(connector, sql, timeout_s)
+            if raw is not None:
+                analyzed[(sql, timeout_s)] = raw
+        if raw is None:
             timeouts += 1
         else:
             graph = query.ctx.graph

@@ -227,8 +227,9 @@ def _correct(run: _Executing, estimator: Estimator) -> tuple[SelectivityCorrecti
     """Observed sub-join sizes of the executed training queries' native plans, and the correction fitted on them."""
     run.progress.phase("latency: observe cardinalities (EXPLAIN ANALYZE)", len(run.executed))
     observed, timeouts = observe_cardinalities(
-        run.connector, run.queries(run.executed), run.request.latency.timeout_s, run.tick, run.cache, run.deadline
-    )
+        run.connector, run.queries(run.executed), run.request.latency.timeout_s, run.tick, run.cache, run.deadline,
+        replicas_from_settings(),
+    )  # fmt: skip
     correction = fit_correction(observed, estimator.name)
     return correction, {
         "correction_queries": len(observed), "correction_timeouts": timeouts,
