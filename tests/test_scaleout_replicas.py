@@ -29,7 +29,8 @@ pytestmark = pytest.mark.skipif(not ray_available(), reason="ray is not installe
 
 SCHEMA = (
     "CREATE TABLE rep_a AS SELECT g AS k, g % 100 AS v FROM generate_series(1, 20000) AS t(g)",
-    "CREATE TABLE rep_b AS SELECT g % 20000 AS k FROM generate_series(1, 40000) AS t(g)",
+    # at most 30000 rows each, all of which ANALYZE reads: both replicas get the same statistics, so the same plans
+    "CREATE TABLE rep_b AS SELECT g % 20000 AS k FROM generate_series(1, 30000) AS t(g)",
     "ANALYZE rep_a",
     "ANALYZE rep_b",
 )
