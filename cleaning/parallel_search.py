@@ -35,13 +35,13 @@ from cleaning.program import Program
 from cleaning.pruning import LearnedPruner
 from cleaning.quality.base import QualityFunction
 from cleaning.search import (
-    BlockReport,
     SearchConfig,
     SearchProgress,
     SearchResult,
     _BlockSearch,
     _Counters,
     _Node,
+    _report,
     _signature,
     _working_copy,
     search,
@@ -222,23 +222,10 @@ def search_parallel(
                 pruner.features.extend(outcome.features)
                 pruner.labels.extend(outcome.labels)
                 pruner.fit()
-            c = outcome.counters
-            result.blocks.append(
-                BlockReport(
-                    len(result.blocks),
-                    round_no,
-                    block.source,
-                    len(block.rows),
-                    c.candidates,
-                    c.evaluated,
-                    c.static,
-                    c.learned,
-                    outcome.seconds,
-                    outcome.score_before,
-                    outcome.score_after,
-                    len(outcome.steps),
-                )
-            )
+            o = outcome
+            report = _report(len(result.blocks), round_no, block, o.counters, o.seconds, o.score_before, o.score_after,
+                             len(o.steps))  # fmt: skip
+            result.blocks.append(report)
             if on_progress is not None:
                 on_progress(SearchProgress(round_no, i + 1, len(blocks), len(program), outcome.score_after))
             i += 1

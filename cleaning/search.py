@@ -27,7 +27,7 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 
-from cleaning.blocks import partition
+from cleaning.blocks import Block, partition
 from cleaning.program import Program
 from cleaning.pruning import LearnedPruner, featurise, statically_pruned
 from cleaning.quality.base import CellMask, QualityFunction
@@ -217,6 +217,16 @@ class _BlockSearch:
             self._dfs(self._evaluate(root, t, x))
 
 
+def _report(
+    index: int, round_no: int, block: Block, c: _Counters, seconds: float, before: float, after: float, steps: int
+) -> BlockReport:
+    """What one searched block did: the serial and the parallel search report it alike."""
+    return BlockReport(
+        index, round_no, block.source, len(block.rows), c.candidates, c.evaluated, c.static, c.learned, seconds,
+        before, after, steps,
+    )  # fmt: skip
+
+
 def _working_copy(df: pd.DataFrame) -> pd.DataFrame:
     """The table with text held as plain Python objects: the same values, but small blocks of it factorise
     and copy several times faster than Arrow-backed strings, and search does that for every candidate."""
@@ -271,23 +281,9 @@ def search(
             changed |= bool(best.steps)
             if pruner is not None:
                 pruner.fit()
-            c = runner.counters
-            result.blocks.append(
-                BlockReport(
-                    len(result.blocks),
-                    round_no,
-                    block.source,
-                    len(block.rows),
-                    c.candidates,
-                    c.evaluated,
-                    c.static,
-                    c.learned,
-                    time.perf_counter() - t0,
-                    root.score,
-                    best.score,
-                    len(best.steps),
-                )
-            )
+            seconds = time.perf_counter() - t0
+            c, index = runner.counters, len(result.blocks)
+            result.blocks.append(_report(index, round_no, block, c, seconds, root.score, best.score, len(best.steps)))
             if on_progress is not None:
                 on_progress(SearchProgress(round_no, i + 1, len(blocks), len(program), best.score))
             if runner.stopped or stop():
