@@ -309,10 +309,10 @@ def _md_table(rows: list[Row]) -> list[str]:
             *("| " + " | ".join(cell(r.get(k)) for k in keys) + " |" for r in rows)]  # fmt: skip
 
 
-def write(rows: list[Row], ray_start_s: float | None, command: str) -> None:
+def write(rows: list[Row], ray_start_s: float | None, command: str, name: str = "scale-out") -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     keys = list(dict.fromkeys(k for r in rows for k in r))
-    with (RESULTS / "scale-out.csv").open("w", newline="") as fh:
+    with (RESULTS / f"{name}.csv").open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=keys)
         writer.writeheader()
         writer.writerows(rows)
@@ -324,7 +324,7 @@ def write(rows: list[Row], ray_start_s: float | None, command: str) -> None:
         ax.set_xticks(range(len(speedups)), [s["what"] for s in speedups], fontsize=7)
         ax.set(ylabel="serial / parallel (2 workers)", title="Speed-up with 2 Ray workers (medians, interleaved)")
         ax.legend()
-    save_figure(fig, RESULTS / "scale-out.png")
+    save_figure(fig, RESULTS / f"{name}.png")
     md = [
         "# Scale-out on Ray",
         "",
@@ -341,10 +341,10 @@ def write(rows: list[Row], ray_start_s: float | None, command: str) -> None:
         "",
         *_md_table(rows),
         "",
-        "![speed-ups](scale-out.png)",
+        f"![speed-ups]({name}.png)",
     ]
-    (RESULTS / "scale-out.md").write_text("\n".join(md) + "\n")
-    print(f"wrote {RESULTS / 'scale-out.md'}")
+    (RESULTS / f"{name}.md").write_text("\n".join(md) + "\n")
+    print(f"wrote {RESULTS / f'{name}.md'}")
 
 
 def _large(args: argparse.Namespace) -> list[Row]:
@@ -371,6 +371,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--sample-rows", type=int, default=1_000_000, help="(d) rows of the in-memory check")
     parser.add_argument("--errors", type=int, default=40, help="(d) injected typos per FD in the large table")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--report", default="scale-out", help="docs/results/REPORT.md, .csv, .png")
     args = parser.parse_args(argv)
     rows: list[Row] = []
     ray_start_s = None
@@ -386,7 +387,7 @@ def main(argv: list[str] | None = None) -> None:
     }
     for part in [p for p in parts if p in args.part]:  # the report is rewritten after each part
         rows += parts[part]()
-        write(rows, ray_start_s, "python -m bench.scale_out " + " ".join(argv))
+        write(rows, ray_start_s, "python -m bench.scale_out " + " ".join(argv), args.report)
 
 
 if __name__ == "__main__":

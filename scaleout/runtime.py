@@ -24,7 +24,7 @@ from connectors.settings import REPO_ROOT, get_settings
 T = TypeVar("T")
 T_co = TypeVar("T_co", covariant=True)
 _lock = threading.Lock()
-_START_ATTEMPTS = 3
+_START_ATTEMPTS = 5
 _remote: dict[tuple[Callable[..., Any], int], Any] = {}
 
 
