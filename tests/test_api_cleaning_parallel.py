@@ -1,0 +1,48 @@
+"""A cleaning job submitted over HTTP with `parallel: {"workers": 2}`: a real `rlqopt worker` searches on a
+local Ray instance, the events stream the search's progress, and the job writes the serial search's program."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import pytest
+from fastapi.testclient import TestClient
+
+from cleaning import optimise, parse_spec, search
+from cleaning.synthetic import dirty_table
+from connectors.postgres import PostgresConnector
+from scaleout import ray_available
+from server.jobs.store import JobStore
+from tests.api_support import WorkerProcess, api_settings, api_store, client, start_worker, wait_terminal
+from tests.test_api_cleaning import _sse, _submit
+
+__all__ = ["api_settings", "api_store", "client", "start_worker"]
+
+pytestmark = pytest.mark.skipif(not ray_available(), reason="ray is not installed (the `distributed` extra)")
+
+
+def test_parallel_job_streams_progress_and_writes_the_serial_program(
+    client: TestClient,
+    api_store: JobStore,
+    pg: PostgresConnector,
+    start_worker: Callable[[], WorkerProcess],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    table = dirty_table(entities=40, rows_per_entity=6, attributes=2, error_rate=0.06, seed=2)
+    pg.execute("DROP TABLE IF EXISTS par_dirty")
+    pg.load_df("par_dirty", table.dirty)
+    monkeypatch.setenv("RLQOPT_PARALLEL_MIN_ROWS", "0")  # the worker inherits it: this small table goes to Ray
+    worker = start_worker()
+    spec = {"constraints": [{"fd": f} for f in table.fds()]}
+    job_id = _submit(client, {"table": "par_dirty", "spec": spec, "parallel": {"workers": 2}})
+    events = _sse(client, job_id)
+    job = wait_terminal(api_store, job_id, timeout_s=600, worker=worker)
+    assert job.status == "succeeded", (job.error, worker.output()[-3000:])
+    searching = [data for kind, data in events if kind == "phase" and data.get("phase") == "searching"]
+    assert searching and searching[0]["workers"] == 2
+    progress = [data for kind, data in events if kind == "progress"]
+    assert len(progress) == job.result["blocks"] > 0
+    df = pg.fetch_df("SELECT * FROM par_dirty")
+    bound = parse_spec(spec).bind(df)
+    expected = optimise(search(df, bound.quality, bound.templates, bound.config).program, df)
+    assert job.result["program"] == {"steps": [s.to_dict() for s in expected.steps]}
