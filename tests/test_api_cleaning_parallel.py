@@ -38,11 +38,13 @@ def test_parallel_job_streams_progress_and_writes_the_serial_program(
     events = _sse(client, job_id)
     job = wait_terminal(api_store, job_id, timeout_s=600, worker=worker)
     assert job.status == "succeeded", (job.error, worker.output()[-3000:])
+    result = job.result
+    assert result is not None
     searching = [data for kind, data in events if kind == "phase" and data.get("phase") == "searching"]
     assert searching and searching[0]["workers"] == 2
     progress = [data for kind, data in events if kind == "progress"]
-    assert len(progress) == job.result["blocks"] > 0
+    assert len(progress) == result["blocks"] > 0
     df = pg.fetch_df("SELECT * FROM par_dirty")
     bound = parse_spec(spec).bind(df)
     expected = optimise(search(df, bound.quality, bound.templates, bound.config).program, df)
-    assert job.result["program"] == {"steps": [s.to_dict() for s in expected.steps]}
+    assert result["program"] == {"steps": [s.to_dict() for s in expected.steps]}
