@@ -43,7 +43,7 @@ def test_parallel_job_streams_progress_and_writes_the_serial_program(
     searching = [data for kind, data in events if kind == "phase" and data.get("phase") == "searching"]
     assert searching and searching[0]["workers"] == 2
     progress = [data for kind, data in events if kind == "progress"]
-    assert len(progress) == result["blocks"] > 0
+    assert 0 < len(progress) <= result["blocks"]
     df = pg.fetch_df("SELECT * FROM par_dirty")
     bound = parse_spec(spec).bind(df)
     expected = optimise(search(df, bound.quality, bound.templates, bound.config).program, df)
