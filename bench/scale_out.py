@@ -251,10 +251,14 @@ def _child(engine: str, where: str, n: int, errors: int, workers: int) -> dict[s
     return dict(json.loads(proc.stdout.strip().splitlines()[-1]))
 
 
-def _in_memory_program(engine: str, where: str) -> str:
-    """The in-memory search's program on the whole `li` table (the check that the pushdown changes nothing)."""
+def _in_memory_program(engine: str, where: str, n: int, errors: int) -> str:
+    """The in-memory search's program on the whole generated `li` table (the check that the pushdown changes
+    nothing); the table is generated here first, as the child will generate it again (the data is deterministic)."""
     conn = _open(engine, where)
+    for statement in lineitem_sql(engine, n, errors):
+        conn.execute(statement)
     df = conn.fetch_df("SELECT * FROM li ORDER BY l_id")
+    conn.close()  # the child opens the same database (a DuckDB file takes one writer)
     bound = parse_spec(LINEITEM_SPEC).bind(df)
     from cleaning.optimise import optimise
 
@@ -268,8 +272,10 @@ def bench_large(n: int, sample_rows: int, errors: int, tmp: str) -> list[Row]:
         places = {"postgres": stack.enter_context(scratch_database(server, "ray_large")),
                   "duckdb": os.path.join(tmp, "ray_large.duckdb")}  # fmt: skip
         for engine, where in places.items():
-            small = _child(engine, where, sample_rows, errors * sample_rows // n or 1, 0)
-            same = small["program"] == _in_memory_program(engine, where)
+            small_errors = errors * sample_rows // n or 1
+            expected = _in_memory_program(engine, where, sample_rows, small_errors)
+            small = _child(engine, where, sample_rows, small_errors, 0)
+            same = small["program"] == expected
             big = _child(engine, where, n, errors, 0)
             for label, r, check in ((f"{sample_rows} rows", small, same), (f"{n} rows", big, None)):
                 out.append({"part": "d", "what": f"out-of-core clean, {engine}, {label}", "mode": "serial",
