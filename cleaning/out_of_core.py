@@ -6,8 +6,8 @@ left-hand-side groups holding more than one right-hand value, and a group's viol
 aggregate (``GROUP BY lhs HAVING count(DISTINCT rhs) > 1``). So the engine finds the violating groups and
 counts them; the process fetches only their rows, whole groups in key order up to `max_rows`, and up to
 `bind_rows` rows outside every violating group to bind the spec against (soft-rule support and the
-derived templates' row weights need clean groups too, which the violating rows alone would not show). A group that violates nothing is never
-fetched: every block the in-memory search would build is there in full, row for row. The program is
+derived templates' row weights need clean groups too, which the violating rows alone would not show).
+Every block the in-memory search would build is there in full, row for row. The program is
 optimised on the fetched rows and compiled (`cleaning.compile`); the engine runs it on the whole table in
 one transaction. Constraints that are not FD-shaped (a domain, an outlier test, a correlation) need more
 than these aggregates and are refused here.
