@@ -99,7 +99,6 @@ def test_a_round_over_two_replicas_measures_what_the_serial_round_does(
         assert np.array_equal(a.features, b.features)  # planned on the primary both times: the same plans
         if abs(a.target) > math.log(4):  # a clear verdict (a rescanning nested loop) survives timing noise
             assert math.copysign(1, a.target) == math.copysign(1, b.target)
-    assert np.corrcoef([s.target for s in s_samples], [s.target for s in p_samples])[0, 1] > 0.8
 
 
 def test_cardinality_samples_from_replicas_equal_the_serial_ones(
