@@ -3,7 +3,10 @@ local Ray instance, the events stream the search's progress, and the job writes 
 
 from __future__ import annotations
 
+import json
+import uuid
 from collections.abc import Callable
+from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
@@ -13,12 +16,25 @@ from cleaning.synthetic import dirty_table
 from connectors.postgres import PostgresConnector
 from scaleout import ray_available
 from server.jobs.store import JobStore
-from tests.api_support import WorkerProcess, api_settings, api_store, client, start_worker, wait_terminal
-from tests.test_api_cleaning import _sse, _submit
+from tests.api_support import AUTH, WorkerProcess, api_settings, api_store, client, start_worker, wait_terminal
+from tests.test_api_cleaning import _submit
 
 __all__ = ["api_settings", "api_store", "client", "start_worker"]
 
 pytestmark = pytest.mark.skipif(not ray_available(), reason="ray is not installed (the `distributed` extra)")
+
+
+def _events(client: TestClient, job_id: uuid.UUID) -> list[tuple[str, dict[str, Any]]]:
+    """The job's event stream until it ends; blocks without an event (keep-alives while Ray starts) skipped."""
+    with client.stream("GET", f"/v1/cleaning/jobs/{job_id}/events", headers=AUTH) as resp:
+        assert resp.status_code == 200
+        text = "".join(resp.iter_text())
+    out = []
+    for block in text.strip().split("\n\n"):
+        fields = dict(line.split(": ", 1) for line in block.splitlines() if ": " in line and not line.startswith(":"))
+        if "event" in fields:
+            out.append((fields["event"], json.loads(fields["data"])))
+    return out
 
 
 def test_parallel_job_streams_progress_and_writes_the_serial_program(
@@ -35,7 +51,7 @@ def test_parallel_job_streams_progress_and_writes_the_serial_program(
     worker = start_worker()
     spec = {"constraints": [{"fd": f} for f in table.fds()]}
     job_id = _submit(client, {"table": "par_dirty", "spec": spec, "parallel": {"workers": 2}})
-    events = _sse(client, job_id)
+    events = _events(client, job_id)
     job = wait_terminal(api_store, job_id, timeout_s=600, worker=worker)
     assert job.status == "succeeded", (job.error, worker.output()[-3000:])
     result = job.result
