@@ -53,6 +53,7 @@ from optimizer.trained import TrainedModel
 from optimizer.training.execution import ServedLatency, compare_served, measure_arms, observe_cardinalities
 from optimizer.training.request import MissingTablesError, Progress, RequestError, TrainingRequest, TrainingStopped
 from optimizer.training.workload import Split, SplitError, Workload, split_workload
+from scaleout.replicas import replicas_from_settings
 
 MIN_ARM_TIMEOUT_S = 0.05  # an arm of a query that takes microseconds still gets this long
 
@@ -226,8 +227,9 @@ def _correct(run: _Executing, estimator: Estimator) -> tuple[SelectivityCorrecti
     """Observed sub-join sizes of the executed training queries' native plans, and the correction fitted on them."""
     run.progress.phase("latency: observe cardinalities (EXPLAIN ANALYZE)", len(run.executed))
     observed, timeouts = observe_cardinalities(
-        run.connector, run.queries(run.executed), run.request.latency.timeout_s, run.tick, run.cache, run.deadline
-    )
+        run.connector, run.queries(run.executed), run.request.latency.timeout_s, run.tick, run.cache, run.deadline,
+        replicas_from_settings(),
+    )  # fmt: skip
     correction = fit_correction(observed, estimator.name)
     return correction, {
         "correction_queries": len(observed), "correction_timeouts": timeouts,
@@ -285,7 +287,7 @@ def _train_arms(run: _Executing, tuned: LearnedModel) -> tuple[ArmModel | None, 
     samples, runs = measure_arms(
         connector, executed, planner, columns_of, repeats=config.repeats, timeout_s=config.timeout_s,
         timeout_factor=config.arm_timeout_factor, min_timeout_s=MIN_ARM_TIMEOUT_S, tick=tick, cache=run.cache,
-        deadline=run.deadline,
+        deadline=run.deadline, replicas=replicas_from_settings(),
     )  # fmt: skip
     metrics: dict[str, Any] = {
         "arm_samples": len(samples), "arm_train_executions": len(runs),
