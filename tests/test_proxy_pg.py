@@ -315,7 +315,9 @@ class _Slow:
 @pytest.mark.parametrize(("rewriter", "reason"), [(_Failing(), "optimizer error"), (_Slow(), "planning over budget")])
 def test_fallback_forwards_the_original(schema_dsn: str, rewriter: object, reason: str) -> None:
     info = conninfo_to_dict(schema_dsn)
-    config = ProxyConfig(listen_port=0, upstream_port=int(info.get("port", 5432)), planning_budget_s=0.3)
+    # Unguarded: with the guard on, a template's first execution runs natively and plans in the background
+    # (tests/test_proxy_guard.py), so no fallback would be counted on the request path.
+    config = ProxyConfig(listen_port=0, upstream_port=int(info.get("port", 5432)), planning_budget_s=0.3, guard=False)
     sql = JOIN4.format(50)
     with running_in_thread(ProxyServer(config, rewriter=rewriter)) as server:  # type: ignore[arg-type]
         with psycopg.connect(_dsn_to(schema_dsn, port=server.port), autocommit=True) as conn:
