@@ -100,6 +100,7 @@ _REP_SCHEMA = (
 
 
 def bench_training(reps: int, queries: int, n: int) -> list[Row]:
+    from connectors.scaleout.replicas import RayReplicas
     from optimizer.api import default_estimator
     from optimizer.context import PlanningContext
     from optimizer.cost_models import get_cost_model
@@ -107,7 +108,6 @@ def bench_training(reps: int, queries: int, n: int) -> list[Row]:
     from optimizer.latency import LatencyQuery
     from optimizer.learned import LearnedPlan, query_graph
     from optimizer.training.execution import measure_arms
-    from scaleout.replicas import RayReplicas
 
     class DPccp:  # the round's learned order: DPccp's (what a trained planner returns matters little here)
         def plan(self, ctx: PlanningContext) -> LearnedPlan:
@@ -161,7 +161,7 @@ def _noop(x: int) -> int:
 
 
 def bench_overhead(reps: int, seed: int) -> list[Row]:
-    from scaleout.runtime import RayPool
+    from connectors.scaleout.runtime import RayPool
 
     pool = RayPool(2, 3)
     pool.submit(_noop, 0).result()  # warm: the function exported, workers up
@@ -382,7 +382,7 @@ def main(argv: list[str] | None = None) -> None:
     rows: list[Row] = []
     ray_start_s = None
     if set(args.part) & {"a", "b", "c"}:
-        from scaleout.runtime import start
+        from connectors.scaleout.runtime import start
 
         ray_start_s, _ = _timed(lambda: start(2))
     parts: dict[str, Callable[[], list[Row]]] = {

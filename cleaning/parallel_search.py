@@ -48,8 +48,8 @@ from cleaning.search import (
 )
 from cleaning.templates import ActiveDomain, Template, active_domain
 from cleaning.transformations import Transformation
+from connectors.scaleout import Pool, Task, pool
 from connectors.settings import get_settings
-from scaleout import Pool, Task, pool
 
 _TASKS_PER_WORKER = 2
 _MAX_WINDOW_PER_WORKER = 256

@@ -94,8 +94,8 @@ class Settings(BaseSettings):
     duck_users: SecretStr = SecretStr("")
     duck_trust: bool = False
     duck_external_access: bool = False
-    # Scale-out on Ray (scaleout/, docs/scale-out.md). An address joins that Ray cluster (Ray's own RAY_ADDRESS
-    # is read too); empty starts a local instance sized to the job's workers. Jobs with fewer rows than
+    # Scale-out on Ray (connectors/scaleout/, docs/scale-out.md): an address joins that Ray cluster (Ray's own
+    # RAY_ADDRESS is read too); empty starts a local instance sized to the job's workers. Jobs with fewer rows than
     # `parallel_min_rows` search serially: below it Ray's start and per-task costs outweigh what two
     # workers save (docs/results/scale-out.md measures both). `replica_dsns` lists PostgreSQL databases
     # holding the same data, one executor actor each, for latency training rounds.

@@ -17,8 +17,8 @@ from cleaning.quality.base import CellMask, QualityFunction
 from cleaning.search import SearchProgress, SearchResult
 from cleaning.spec import BoundSpec
 from cleaning.synthetic import DirtyTable, dirty_table
-from scaleout import ray_available
-from scaleout.runtime import LocalPool, start
+from connectors.scaleout import ray_available
+from connectors.scaleout.runtime import LocalPool, start
 
 needs_ray = pytest.mark.skipif(not ray_available(), reason="ray is not installed (the `distributed` extra)")
 

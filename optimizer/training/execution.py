@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from connectors import Connector, QueryTimeout
+from connectors.scaleout.replicas import Replicas
 from optimizer.arms.features import PlanCost, arm_features
 from optimizer.arms.hints import Proposal, proposals
 from optimizer.arms.model import ArmModel, ArmSample
@@ -29,7 +30,6 @@ from optimizer.extract import ColumnsOf
 from optimizer.graph import QueryGraph
 from optimizer.latency import LatencyError, LatencyQuery, RunCache
 from optimizer.learned import LearnedPlanner
-from scaleout.replicas import Replicas
 
 Tick = Callable[[], None]
 ObservedQuery = tuple[QueryGraph, list[Observation], Callable[[int], float]]
@@ -146,7 +146,7 @@ def execute_arms(
     """Run one query's arms on `connector`, each under its own timeout, checking every arm returns native's rows.
 
     Everything a round executes goes through here, on the training connector or on a replica's actor
-    (`scaleout.replicas`), so the timeouts and the row-count check are the same either way."""
+    (`connectors.scaleout.replicas`), so the timeouts and the row-count check are the same either way."""
     native = [_run(connector, offered[0], timeout_s, cache, k) for k in range(repeats)]
     if tick is not None:
         tick()

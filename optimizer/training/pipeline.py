@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from connectors import Connector
+from connectors.scaleout.replicas import replicas_from_settings
 from optimizer.api import default_estimator
 from optimizer.arms.hints import arms
 from optimizer.arms.model import ArmModel, fit_arms
@@ -53,7 +54,6 @@ from optimizer.trained import TrainedModel
 from optimizer.training.execution import ServedLatency, compare_served, measure_arms, observe_cardinalities
 from optimizer.training.request import MissingTablesError, Progress, RequestError, TrainingRequest, TrainingStopped
 from optimizer.training.workload import Split, SplitError, Workload, split_workload
-from scaleout.replicas import replicas_from_settings
 
 MIN_ARM_TIMEOUT_S = 0.05  # an arm of a query that takes microseconds still gets this long
 

@@ -17,8 +17,8 @@ from functools import lru_cache
 from typing import Any, Protocol, TypeVar
 
 from connectors.base import Connector
+from connectors.scaleout.runtime import ray_available, start
 from connectors.settings import get_settings
-from scaleout.runtime import ray_available, start
 
 T = TypeVar("T")
 
