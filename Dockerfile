@@ -18,6 +18,8 @@ COPY rl rl
 COPY sim sim
 COPY bench bench
 COPY sql sql
+# rlqopt/ holds the namespace: symlinks to the folders above (docs/architecture.md, Packaging)
+COPY rlqopt rlqopt
 # Editable: the code finds sql/ (migrations, schemas, TPC-H templates) beside its packages, as in a checkout;
 # `build_ext --inplace` leaves the C relay beside its Python module in /app, which the final stage copies.
 RUN pip install --no-cache-dir -e '.[bench]' && python setup.py build_ext --inplace

@@ -75,20 +75,20 @@ bench: venv
 	test -f data/imdb-sf0.01.duckdb || $(BIN)/rlqopt workload imdb-synth --sf 0.01 --database data/imdb-sf0.01.duckdb
 	test -f data/learned-tpch-sf0.01.duckdb || \
 	  $(BIN)/rlqopt workload tpch-data --sf 0.01 --engine duckdb --database data/learned-tpch-sf0.01.duckdb
-	$(BIN)/python -m bench.architecture
-	$(BIN)/python -m bench.workloads
-	$(BIN)/python -m bench.plans
-	$(BIN)/python -m bench.learned --database data/imdb-sf0.01.duckdb
-	$(BIN)/python -m bench.learned_tpch --database data/learned-tpch-sf0.01.duckdb
-	$(BIN)/python -m bench.proxy
-	$(BIN)/python -m bench.duckdb_backend
-	$(BIN)/python -m bench.latency_workload
-	$(BIN)/python -m bench.cleaning_hospital
-	$(BIN)/python -m bench.cleaning
-	$(BIN)/python -m bench.cleaning_benchmarks
-	$(BIN)/python -m bench.sim_cloth
-	$(BIN)/python -m bench.sim_ddo
-	$(BIN)/python -m bench.sim_swirl
+	$(BIN)/python -m rlqopt.bench.architecture
+	$(BIN)/python -m rlqopt.bench.workloads
+	$(BIN)/python -m rlqopt.bench.plans
+	$(BIN)/python -m rlqopt.bench.learned --database data/imdb-sf0.01.duckdb
+	$(BIN)/python -m rlqopt.bench.learned_tpch --database data/learned-tpch-sf0.01.duckdb
+	$(BIN)/python -m rlqopt.bench.proxy
+	$(BIN)/python -m rlqopt.bench.duckdb_backend
+	$(BIN)/python -m rlqopt.bench.latency_workload
+	$(BIN)/python -m rlqopt.bench.cleaning_hospital
+	$(BIN)/python -m rlqopt.bench.cleaning
+	$(BIN)/python -m rlqopt.bench.cleaning_benchmarks
+	$(BIN)/python -m rlqopt.bench.sim_cloth
+	$(BIN)/python -m rlqopt.bench.sim_ddo
+	$(BIN)/python -m rlqopt.bench.sim_swirl
 
 clean:
 	rm -rf $(VENV) data/*.duckdb

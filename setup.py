@@ -9,7 +9,8 @@ import sys
 from setuptools import Extension, setup
 
 RELAY = Extension(
-    "server.proxy._relay", ["server/proxy/_relay.c"], extra_compile_args=["-O2", "-Wall", "-Wextra"], optional=True
+    "rlqopt.server.proxy._relay", ["server/proxy/_relay.c"], extra_compile_args=["-O2", "-Wall", "-Wextra"],
+    optional=True
 )
 
 setup(ext_modules=[RELAY] if sys.platform.startswith("linux") else [])

@@ -55,12 +55,17 @@ step "checking the wheel holds every asset: $(basename "$wheel")"
 "$build_python" - "$wheel" "$tmp/assets.txt" <<'EOF'
 import sys, zipfile
 names = set(zipfile.ZipFile(sys.argv[1]).namelist())
-wanted = set(open(sys.argv[2]).read().split())
+wanted = {"rlqopt/" + n for n in open(sys.argv[2]).read().split()}  # the checkout's paths, in the namespace
 missing = sorted(wanted - names)
 assert not missing, f"the wheel lacks {missing}"
 data = sorted(n for n in names if n.split("/")[0] in ("data", "docs", "tests"))
 assert not data, f"the wheel ships {data[:5]}"
-print(f"  {len(wanted)} assets present (sql/: {sum(n.startswith('sql/') for n in names)} files)")
+assert len(names) == len(zipfile.ZipFile(sys.argv[1]).namelist()), "the wheel holds a file twice"
+links = [i.filename for i in zipfile.ZipFile(sys.argv[1]).infolist() if (i.external_attr >> 16) & 0o170000 == 0o120000]
+assert not links, f"the wheel holds symlinks {links[:5]}"
+tops = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
+assert tops == {"rlqopt"}, f"the wheel installs {sorted(tops)}, not only rlqopt"
+print(f"  {len(wanted)} assets present (sql/: {sum(n.startswith('rlqopt/sql/') for n in names)} files)")
 EOF
 
 step "installing it into a fresh venv"
@@ -78,8 +83,11 @@ for var in $(env | grep -o '^RLQOPT_[A-Z_]*' || true); do unset "$var"; done
 unset PYTHONPATH
 export XDG_DATA_HOME="$tmp/xdg" PYTHONUNBUFFERED=1 COLUMNS=400
 cd "$tmp/work"
-where="$("$tmp/venv/bin/python" -c 'import server; print(server.__file__)')"
-case "$where" in "$site"/*) ;; *) fail "server is imported from $where, not the venv's $site" ;; esac
+where="$("$tmp/venv/bin/python" -c 'import rlqopt.server as s; print(s.__file__)')"
+case "$where" in "$site"/rlqopt/*) ;; *) fail "rlqopt.server is imported from $where, not the venv's $site/rlqopt" ;; esac
+# The old top-level names are not installed: only the namespace is.
+old="$("$tmp/venv/bin/python" -c 'import importlib.util as u; print(*(n for n in "server optimizer cleaning connectors workloads rl sim sql bench".split() if u.find_spec(n)))')"
+[ -z "$old" ] || fail "importable outside the rlqopt namespace: $old"
 
 step "rlqopt migrate (database $db)"
 "$psql_bin" "$pg/postgres" -v ON_ERROR_STOP=1 -qc "CREATE DATABASE $db"
@@ -91,10 +99,10 @@ applied="$("$psql_bin" "$jobs_dsn" -Atc 'SELECT count(*) FROM rlqopt.schema_migr
 again="$("$rlqopt" migrate --jobs-dsn "$jobs_dsn")"
 [[ "$again" == *"up to date"* ]] || fail "a second migrate said: $again"
 # Without its migrations an install must fail loudly, never report that it applied nothing.
-mv "$site/sql/migrations" "$tmp/migrations.away"
+mv "$site/rlqopt/sql/migrations" "$tmp/migrations.away"
 if "$rlqopt" migrate --jobs-dsn "$jobs_dsn" >"$tmp/missing.log" 2>&1; then fail "migrate succeeded with no migrations"; fi
 grep -q "no migrations" "$tmp/missing.log" || fail "migrate without migrations said: $(cat "$tmp/missing.log")"
-mv "$tmp/migrations.away" "$site/sql/migrations"
+mv "$tmp/migrations.away" "$site/rlqopt/sql/migrations"
 
 step "rlqopt workload tpch-data --sf 0.01"
 "$rlqopt" workload tpch-data --sf 0.01 --engine duckdb --database "$tmp/t.duckdb"

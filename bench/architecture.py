@@ -4,7 +4,7 @@ docs/architecture.md states the directions and `.importlinter` enforces them; th
 today, with each arrow's weight the number of module-to-module imports behind it, so the picture cannot go
 stale while the text says otherwise.
 
-    .venv/bin/python -m bench.architecture     # docs/results/architecture.{md,csv,png}
+    .venv/bin/python -m rlqopt.bench.architecture     # docs/results/architecture.{md,csv,png}
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import grimp
 from rich.console import Console
 from rich.table import Table
 
-from bench.results import RESULTS, save_figure, stamp
+from rlqopt.bench.results import RESULTS, save_figure, stamp
 
 PACKAGES = ("bench", "server", "optimizer", "cleaning", "sim", "rl", "connectors", "workloads")
 # Where each package sits in the picture: the layers of docs/architecture.md, top to bottom; the harness aside.
@@ -31,12 +31,12 @@ POSITION = {
 
 def package_imports(packages: Sequence[str] = PACKAGES) -> Counter[tuple[str, str]]:
     """Module-to-module imports between different packages, counted per (importer, imported) package."""
-    graph = grimp.build_graph(*packages)
+    graph = grimp.build_graph("rlqopt")  # the namespace; the packages are its children
     arrows: Counter[tuple[str, str]] = Counter()
     for module in graph.modules:
         for imported in graph.find_modules_directly_imported_by(module):
-            a, b = module.split(".")[0], imported.split(".")[0]
-            if a != b:
+            a, b = (m.removeprefix("rlqopt.").split(".")[0] for m in (module, imported))
+            if a != b and a in packages and b in packages:
                 arrows[a, b] += 1
     return arrows
 
@@ -81,7 +81,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         writer.writerows([a, b, n] for (a, b), n in rows)
     draw(arrows, args.out / "architecture.png")
     lines = [
-        "# Imports between packages", "", f"Measured: {stamp()}; `python -m bench.architecture`.", "",
+        "# Imports between packages", "", f"Measured: {stamp()}; `python -m rlqopt.bench.architecture`.", "",
         "![imports](architecture.png)", "", "| importer | imported | module imports |", "|---|---|---|",
         *(f"| {a} | {b} | {n} |" for (a, b), n in rows), "",
         "The harness arrows out of `server` (to `bench` and `workloads`) are the lazy front doors that",

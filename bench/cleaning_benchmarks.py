@@ -1,7 +1,7 @@
 """AlphaClean as a user runs it, on data it was not built on, beside Baran: cell-level P/R/F1, time, peak RSS.
 
 Every rlqopt run is the real command, ``rlqopt clean SPEC --csv DIRTY --text [--labels FILE]``, in its own
-process (this checkout's code, ``python -m server.cli``); its peak RSS is that process's. SPEC names the FD
+process (this checkout's code, ``python -m rlqopt.server.cli``); its peak RSS is that process's. SPEC names the FD
 rules and turns on what is learned from the data alone: ``fd_file: RULES``, ``formats: true`` (learned
 formats) and ``value_model: true`` (`cleaning.valuemodel`); no patterns are written. With ``--labels N`` each
 case runs once more with N labelled tuples drawn from the clean table (seeded), as ``rlqopt (N labels)``. The
@@ -18,8 +18,8 @@ Baran (PyPI ``raha==1.26`` with its README's API, 20 labelled tuples) runs on th
 environment (``--baran-venv``, made here with the pins it needs), under ``--baran-timeout``; ``--no-baran``
 leaves it out. Scores are per error type where the injector knows the types.
 
-    .venv/bin/python -m bench.cleaning_benchmarks                 # docs/results/cleaning-benchmarks.{md,csv,png}
-    .venv/bin/python -m bench.cleaning_benchmarks --cases hospital,adult --no-baran
+    .venv/bin/python -m rlqopt.bench.cleaning_benchmarks          # docs/results/cleaning-benchmarks.{md,csv,png}
+    .venv/bin/python -m rlqopt.bench.cleaning_benchmarks --cases hospital,adult --no-baran
 """
 
 from __future__ import annotations
@@ -42,9 +42,9 @@ import pandas as pd
 from rich.console import Console
 from rich.table import Table
 
-from bench.error_injection import ERROR_TYPES, FD, MIXES, exact_fds, inject
-from bench.results import RESULTS, save_figure, stamp
-from cleaning.evaluation import repair_scores
+from rlqopt.bench.error_injection import ERROR_TYPES, FD, MIXES, exact_fds, inject
+from rlqopt.bench.results import RESULTS, save_figure, stamp
+from rlqopt.cleaning.evaluation import repair_scores
 
 console = Console()
 BARAN_PINS = ("raha==1.26", "pandas==2.1.4", "numpy==1.26.4", "scikit-learn==1.3.2", "scipy==1.11.4")
@@ -166,7 +166,7 @@ def write_labels(case: Case, n: int, seed: int, path: Path) -> Path:
 def run_rlqopt(case: Case, work: Path, timeout_s: float, labels: int = 0, seed: int = 0) -> list[Row]:
     stem = work / f"{case.name.replace('/', '-')}.rlqopt{labels}"
     out = Path(f"{stem}.csv")
-    cmd = [sys.executable, "-m", "server.cli", "clean", str(_spec(case, work).resolve()), "--csv",
+    cmd = [sys.executable, "-m", "rlqopt.server.cli", "clean", str(_spec(case, work).resolve()), "--csv",
            str(case.dirty.resolve()), "--out", str(out.resolve()), "--text"]  # fmt: skip
     if labels:
         cmd += ["--labels", str(write_labels(case, labels, seed, Path(f"{stem}.labels.csv")).resolve())]
@@ -204,8 +204,8 @@ def run_baran(case: Case, work: Path, python: Path, labels: int, timeout_s: floa
 
 def _clean_tables(args: argparse.Namespace) -> dict[str, pd.DataFrame]:
     """The clean tables errors are injected into, each at most ``--rows`` rows (seeded sample)."""
-    from workloads.imdb import synth
-    from workloads.tpch.data import generate
+    from rlqopt.workloads.imdb import synth
+    from rlqopt.workloads.tpch.data import generate
 
     tables: dict[str, pd.DataFrame] = {}
     for name in ("hospital", "adult"):
@@ -283,7 +283,7 @@ def write_report(rows: list[Row], args: argparse.Namespace) -> None:
         writer.writerows(asdict(r) for r in rows)
     overall = [r for r in rows if r.scope == "all"]
     lines = ["# Cleaning on data it was not built on", "",
-             f"Measured: {stamp()}; `python -m bench.cleaning_benchmarks {' '.join(args.argv)}`.", "",
+             f"Measured: {stamp()}; `python -m rlqopt.bench.cleaning_benchmarks {' '.join(args.argv)}`.", "",
              "Cell-level precision/recall/F1 against the clean table. rlqopt gets the FD rules and learns formats "
              "and a value model from the table (0 labels, or the labelled tuples named); Baran 20 labelled tuples. "
              "Time and peak RSS per run (its own process).", "",
@@ -320,7 +320,7 @@ def _plot(rows: list[Row], path: Path) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    from connectors import Settings
+    from rlqopt.connectors import Settings
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cases", default="hospital,adult,generated")

@@ -7,15 +7,15 @@ from __future__ import annotations
 
 from rich.console import Console
 
-from connectors import Connector, ConnectorError, Settings
-from connectors.duckdb import DuckDBConnector
+from rlqopt.connectors import Connector, ConnectorError, Settings
+from rlqopt.connectors.duckdb import DuckDBConnector
 
 
 def available_engines(console: Console, duckdb_only: str) -> list[Connector]:
     """DuckDB, then PostgreSQL if reachable; else prints "PostgreSQL unavailable, <duckdb_only> on DuckDB only"."""
     conns: list[Connector] = [DuckDBConnector(":memory:")]
     try:
-        from connectors.postgres import PostgresConnector
+        from rlqopt.connectors.postgres import PostgresConnector
 
         pg = PostgresConnector(Settings().pg_dsn)
         pg.fetch("SELECT 1")

@@ -14,15 +14,15 @@ from __future__ import annotations
 import statistics
 from dataclasses import dataclass
 
-from connectors import QueryTimeout
-from connectors.postgres import PostgresConnector
-from optimizer.arms.hints import FORCED_ORDER, hint_sets
-from optimizer.context import PlanningContext
-from optimizer.cost_models import get_cost_model
-from optimizer.enumerators import enumerate_plan
-from optimizer.enumerators.quickpick import quickpick
-from optimizer.latency import LatencyQuery
-from optimizer.plan import Plan
+from rlqopt.connectors import QueryTimeout
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.optimizer.arms.hints import FORCED_ORDER, hint_sets
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import get_cost_model
+from rlqopt.optimizer.enumerators import enumerate_plan
+from rlqopt.optimizer.enumerators.quickpick import quickpick
+from rlqopt.optimizer.latency import LatencyQuery
+from rlqopt.optimizer.plan import Plan
 
 NATIVE_ORDER = "native"
 

@@ -17,8 +17,8 @@ plus TPC-H at ``--tpch-sf`` for the ``tpch`` part. Parts (``--parts``, all by de
   through the guard ``--tpch-passes`` times.
 * ``planning``: planning time by relation count: the model's hybrid planner, DPccp and left-deep DP.
 
-    .venv/bin/python -m bench.latency_workload --pg-dsn postgresql://postgres@127.0.0.1:5432/postgres
-    .venv/bin/python -m bench.latency_workload --parts oracle,cv --workloads job   # one workload, two parts
+    .venv/bin/python -m rlqopt.bench.latency_workload --pg-dsn postgresql://postgres@127.0.0.1:5432/postgres
+    .venv/bin/python -m rlqopt.bench.latency_workload --parts oracle,cv --workloads job   # one workload, two parts
 
 Each part's measurements are kept in ``--cache-dir`` with their stamp (commit, load, command), and the report
 is written from every part measured so far (``--parts ''`` writes it without measuring):
@@ -43,26 +43,26 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from bench.latency_oracle import OracleResult, oracle
-from bench.results import RESULTS, save_figure, stamp
-from connectors.pg_databases import ensure_database
-from connectors.postgres import PostgresConnector
-from optimizer.api import default_estimator
-from optimizer.context import PlanningContext
-from optimizer.enumerators import enumerate_plan
-from optimizer.latency import LatencyConfig, LatencyQuery, RunCache
-from optimizer.learned import LearnedPlanner, TrainConfig
-from optimizer.templates import template_id
-from optimizer.trained import TrainedModel
-from optimizer.training.pipeline import prepare, train_model
-from optimizer.training.request import TrainingRequest
-from optimizer.training.workload import Workload
-from server.active_model import DirectoryModel
-from server.commands.learn import BarProgress
-from server.proxy import running_in_thread
-from server.proxy.build import build_proxy
-from server.proxy.guard import Guard
-from server.workloads.resolve import job_workload, tpch_workload
+from rlqopt.bench.latency_oracle import OracleResult, oracle
+from rlqopt.bench.results import RESULTS, save_figure, stamp
+from rlqopt.connectors.pg_databases import ensure_database
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.optimizer.api import default_estimator
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.enumerators import enumerate_plan
+from rlqopt.optimizer.latency import LatencyConfig, LatencyQuery, RunCache
+from rlqopt.optimizer.learned import LearnedPlanner, TrainConfig
+from rlqopt.optimizer.templates import template_id
+from rlqopt.optimizer.trained import TrainedModel
+from rlqopt.optimizer.training.pipeline import prepare, train_model
+from rlqopt.optimizer.training.request import TrainingRequest
+from rlqopt.optimizer.training.workload import Workload
+from rlqopt.server.active_model import DirectoryModel
+from rlqopt.server.commands.learn import BarProgress
+from rlqopt.server.proxy import running_in_thread
+from rlqopt.server.proxy.build import build_proxy
+from rlqopt.server.proxy.guard import Guard
+from rlqopt.server.workloads.resolve import job_workload, tpch_workload
 
 console = Console()
 PARTS = ("oracle", "cv", "guard", "tpch", "planning")
@@ -97,7 +97,7 @@ def _part_path(cache_dir: Path, part: str) -> Path:
 def save_part(cache_dir: Path, part: str, data: Any, command: list[str], started: str) -> str:
     """Keep one part's measurements (e.g. "job-cv") with their stamp, so the report can be written from every part
     measured so far; each part is measured in one run, its comparisons side by side."""
-    stamped = f"started {started}, saved {stamp()}; `python -m bench.latency_workload {' '.join(command)}`"
+    stamped = f"started {started}, saved {stamp()}; `python -m rlqopt.bench.latency_workload {' '.join(command)}`"
     _part_path(cache_dir, part).write_text(json.dumps({"stamp": stamped, "data": data}))
     return stamped
 
@@ -131,7 +131,7 @@ def _loaded(dsn: str, probe: str) -> bool:
 
 
 def job_bench(server_dsn: str, sf: float, data_dir: Path, prefix: str = "bench") -> Bench:
-    from workloads.imdb import synth
+    from rlqopt.workloads.imdb import synth
 
     label = f"{sf:g}".replace(".", "_")
     dsn = ensure_database(server_dsn, f"{prefix}_job_sf{label}")
@@ -143,7 +143,7 @@ def job_bench(server_dsn: str, sf: float, data_dir: Path, prefix: str = "bench")
 
 
 def generated_bench(server_dsn: str, seed: int, scale: float, prefix: str = "bench") -> Bench:
-    from workloads.generated import generate_database
+    from rlqopt.workloads.generated import generate_database
 
     dsn = ensure_database(server_dsn, f"{prefix}_generated_s{seed}")
     conn = PostgresConnector(dsn)
@@ -156,7 +156,7 @@ def generated_bench(server_dsn: str, seed: int, scale: float, prefix: str = "ben
 
 
 def tpch_bench(server_dsn: str, sf: float, data_dir: Path, prefix: str = "bench") -> Bench:
-    from workloads import tpch
+    from rlqopt.workloads import tpch
 
     label = f"{sf:g}".replace(".", "_")
     dsn = ensure_database(server_dsn, f"{prefix}_tpch_sf{label}")
@@ -332,7 +332,7 @@ def run_tpch(args: argparse.Namespace, cache_path: Path) -> tuple[list[dict], di
 
 def run_planning(b: Bench, model_dir: Path, repeats: int = 5) -> list[dict[str, Any]]:
     """Planning time per query (median of `repeats`, fresh contexts): the model's hybrid, DPccp and left-deep DP."""
-    from optimizer.model_store import load_planner
+    from rlqopt.optimizer.model_store import load_planner
 
     planner: LearnedPlanner = load_planner(model_dir, b.conn)
     model = planner.model.cost_model

@@ -13,8 +13,9 @@ estimator (exact filtered base counts, 1/max(NDV) joins), all ratios relative to
 (c) the learning curve: held-out geometric mean against the number of training queries (Figure 5.2);
 (d) sensitivity to the sampling epsilon and the discount gamma (Figure 5.4).
 
-    .venv/bin/python -m bench.learned --database data/imdb.duckdb
-    .venv/bin/python -m bench.learned --database data/imdb.duckdb --cost-models cm1 --parts a --updates 500  # quick
+    .venv/bin/python -m rlqopt.bench.learned --database data/imdb.duckdb
+    .venv/bin/python -m rlqopt.bench.learned --database data/imdb.duckdb --cost-models cm1 --parts a \\
+        --updates 500  # quick
 
 Writes docs/results/learned-{costs,planning-time,curve,sensitivity}.{md,csv,png}, and learned.md (headlines) when
 part (a) runs; every report names the command, the commit and the load average it was measured at.
@@ -42,15 +43,15 @@ import numpy as np
 from rich.console import Console
 from rich.progress import Progress
 
-from bench.results import RESULTS, save_figure, stamp
-from connectors.duckdb import DuckDBConnector
-from optimizer.cardinality import TextbookEstimator
-from optimizer.context import PlanningContext
-from optimizer.cost_models import CostModel, get_cost_model, plan_cost
-from optimizer.enumerators import enumerate_plan
-from optimizer.featurize import Featurizer, Schema
-from optimizer.graph import QueryGraph
-from optimizer.learned import (
+from rlqopt.bench.results import RESULTS, save_figure, stamp
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.optimizer.cardinality import TextbookEstimator
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import CostModel, get_cost_model, plan_cost
+from rlqopt.optimizer.enumerators import enumerate_plan
+from rlqopt.optimizer.featurize import Featurizer, Schema
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.learned import (
     LearnedModel,
     LearnedPlanner,
     QuerySamples,
@@ -61,8 +62,8 @@ from optimizer.learned import (
     query_graph,
     sample_workload,
 )
-from workloads.job.queries import load_queries
-from workloads.job.splits import standard_folds, standard_split
+from rlqopt.workloads.job.queries import load_queries
+from rlqopt.workloads.job.splits import standard_folds, standard_split
 
 Row = tuple[Any, ...]  # one CSV line
 Samples = Callable[
@@ -416,7 +417,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"until {config.dp_finish} vertices remain, each candidate finished by DPccp over those; hybrid_polished = "
         "the hybrid's plan and GOO's, each re-optimised by DP over windows of 4 fragments, the cheaper; "
         f"learned = the same models with no DP, learned_greedy = no DP and width 1. Command: "
-        f"`.venv/bin/python -m bench.learned --database {args.database} --cost-models {args.cost_models} "
+        f"`.venv/bin/python -m rlqopt.bench.learned --database {args.database} --cost-models {args.cost_models} "
         f"--parts {args.parts} --updates {args.updates} --refine-rounds {args.refine_rounds} --epsilon {args.epsilon} "
         f"--completion {args.completion} --beam-width {args.beam_width} --dp-threshold {args.dp_threshold} "
         f"--dp-finish {args.dp_finish}"

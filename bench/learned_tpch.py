@@ -10,7 +10,7 @@ to order). Two kinds of held-out set:
   queries, test on this fold's test queries: join graphs the model never saw.
 
     .venv/bin/rlqopt workload tpch-data --sf 0.01 --engine duckdb --database data/learned-tpch-sf0.01.duckdb
-    .venv/bin/python -m bench.learned_tpch --database data/learned-tpch-sf0.01.duckdb
+    .venv/bin/python -m rlqopt.bench.learned_tpch --database data/learned-tpch-sf0.01.duckdb
 
 Writes docs/results/learned-tpch.{md,csv,png}.
 """
@@ -28,19 +28,19 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from rich.console import Console
 
-from bench.learned import HEURISTICS, RESULTS, Bench, CostRow, _summary, _write_csv, _write_md, learned_rows
-from bench.results import stamp
-from connectors.duckdb import DuckDBConnector
-from optimizer.cardinality import TextbookEstimator
-from optimizer.context import PlanningContext
-from optimizer.cost_models import get_cost_model
-from optimizer.enumerators import enumerate_plan
-from optimizer.extract import ColumnsOf
-from optimizer.featurize import Schema
-from optimizer.graph import QueryGraph
-from optimizer.learned import TrainConfig, featurizer_for, query_graph, sample_workload
-from workloads.tpch.queries import TEMPLATE_IDS
-from workloads.tpch.training import (
+from rlqopt.bench.learned import HEURISTICS, RESULTS, Bench, CostRow, _summary, _write_csv, _write_md, learned_rows
+from rlqopt.bench.results import stamp
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.optimizer.cardinality import TextbookEstimator
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import get_cost_model
+from rlqopt.optimizer.enumerators import enumerate_plan
+from rlqopt.optimizer.extract import ColumnsOf
+from rlqopt.optimizer.featurize import Schema
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.learned import TrainConfig, featurizer_for, query_graph, sample_workload
+from rlqopt.workloads.tpch.queries import TEMPLATE_IDS
+from rlqopt.workloads.tpch.training import (
     TEST_PER_TEMPLATE,
     TEST_SEED,
     TRAIN_PER_TEMPLATE,
@@ -134,7 +134,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     fig.savefig(args.out / "learned-tpch.png", dpi=120)
     plt.close(fig)
     command = (
-        f"`.venv/bin/python -m bench.learned_tpch --database {args.database} --sf {args.sf} "
+        f"`.venv/bin/python -m rlqopt.bench.learned_tpch --database {args.database} --sf {args.sf} "
         f"--cost-models {args.cost_models} --train-per-template {args.train_per_template} "
         f"--test-per-template {args.test_per_template} --template-folds {args.template_folds} "
         f"--updates {args.updates} --beam-width {args.beam_width}`"

@@ -7,8 +7,8 @@ with 1/max(NDV) joins, counted on a DuckDB file the workloads code builds.
 Each enumerator gets a fresh planning context, so its time includes its own
 cardinality arithmetic but not the base-table counting (done once, up front).
 
-    .venv/bin/python -m bench.plans                          # JOB and TPC-H, every model
-    .venv/bin/python -m bench.plans --workload job --cost-model cm1
+    .venv/bin/python -m rlqopt.bench.plans                   # JOB and TPC-H, every model
+    .venv/bin/python -m rlqopt.bench.plans --workload job --cost-model cm1
     rlqopt bench plans --workload job --cost-model cm1       # the same, from the CLI
 
 Writes docs/results/plans-<workload>.md and .csv, plans-<workload>-cost.png
@@ -36,18 +36,18 @@ from rich.console import Console
 from rich.progress import Progress, track
 from rich.table import Table
 
-from bench.results import RESULTS, save_figure, stamp
-from connectors import Connector, Settings
-from connectors.duckdb import DuckDBConnector
-from connectors.pg_databases import ensure_database
-from connectors.postgres import PostgresConnector
-from optimizer.cardinality import TextbookEstimator
-from optimizer.context import PlanningContext
-from optimizer.cost_models import COST_MODELS, get_cost_model
-from optimizer.engine_cost import engine_cost
-from optimizer.enumerators import ENUMERATORS, enumerate_plan, get_enumerator
-from optimizer.graph import QueryGraph
-from optimizer.rewrite import find_blocks
+from rlqopt.bench.results import RESULTS, save_figure, stamp
+from rlqopt.connectors import Connector, Settings
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.pg_databases import ensure_database
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.optimizer.cardinality import TextbookEstimator
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import COST_MODELS, get_cost_model
+from rlqopt.optimizer.engine_cost import engine_cost
+from rlqopt.optimizer.enumerators import ENUMERATORS, enumerate_plan, get_enumerator
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.rewrite import find_blocks
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -93,11 +93,11 @@ def database(workload: str, sf: float) -> DuckDBConnector:
     console.print(f"building {path} (sf {sf:g}) ...")
     conn = DuckDBConnector(path)
     if workload == "job":
-        from workloads.imdb.synth import generate_files, load_imdb_synth
+        from rlqopt.workloads.imdb.synth import generate_files, load_imdb_synth
 
         load_imdb_synth(conn, generate_files(sf, 0, data / f"imdb-synth-sf{sf:g}"), show_progress=True)
     else:
-        from workloads.tpch import generate, load_tpch
+        from rlqopt.workloads.tpch import generate, load_tpch
 
         load_tpch(conn, generate(sf, data / f"tpch-sf{sf:g}"), show_progress=True)
     return conn
@@ -105,10 +105,10 @@ def database(workload: str, sf: float) -> DuckDBConnector:
 
 def queries(workload: str) -> dict[str, str]:
     if workload == "job":
-        from workloads.job.queries import load_queries
+        from rlqopt.workloads.job.queries import load_queries
 
         return load_queries(dialect="duckdb")
-    from workloads.tpch import validation_queries
+    from rlqopt.workloads.tpch import validation_queries
 
     return {f"q{k}": sql for k, sql in validation_queries("duckdb").items()}
 
@@ -182,11 +182,11 @@ def postgres_database(workload: str, sf: float, server_dsn: str) -> PostgresConn
         data = Settings().data_dir
         console.print(f"loading {workload} sf {sf:g} into PostgreSQL database {name} ...")
         if workload == "job":
-            from workloads.imdb.synth import generate_files, load_imdb_synth
+            from rlqopt.workloads.imdb.synth import generate_files, load_imdb_synth
 
             load_imdb_synth(conn, generate_files(sf, 0, data / f"imdb-synth-sf{sf:g}"), show_progress=True)
         else:
-            from workloads.tpch import generate, load_tpch
+            from rlqopt.workloads.tpch import generate, load_tpch
 
             load_tpch(conn, generate(sf, data / f"tpch-sf{sf:g}"), show_progress=True)
     return conn
@@ -258,7 +258,7 @@ def report(workload: str, rows: list[Row], summary: list[Summary], argv: Sequenc
     lines = [
         f"# Plans: classical enumerators vs exhaustive DP on {workload.upper()}",
         "",
-        f"Command: `{' '.join(['.venv/bin/python -m bench.plans', *argv])}`",
+        f"Command: `{' '.join(['.venv/bin/python -m rlqopt.bench.plans', *argv])}`",
         "",
         f"- Data: {'synthetic IMDB' if workload == 'job' else 'TPC-H'} at sf {sf:g} in DuckDB (built by `workloads`).",
         "- Cardinalities: estimator (a), exact filtered base-table counts with 1/max(NDV) join selectivity.",

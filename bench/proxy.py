@@ -16,8 +16,8 @@ planning; later runs hit its rewrite cache. Added latency is proxy minus direct 
 time per query, reported separately from the planning time the proxy logged, and the
 query's own plan change is part of it (that is what a client would see).
 
-    .venv/bin/python -m bench.proxy                 # 10 x 3 s of pgbench per target, all JOB queries
-    .venv/bin/python -m bench.proxy --seconds 3 --rounds 1 --job-limit 10   # a quick look
+    .venv/bin/python -m rlqopt.bench.proxy          # 10 x 3 s of pgbench per target, all JOB queries
+    .venv/bin/python -m rlqopt.bench.proxy --seconds 3 --rounds 1 --job-limit 10   # a quick look
 
 Writes docs/results/proxy.md, proxy_tps.csv, proxy_job.csv and proxy.png.
 """
@@ -47,10 +47,10 @@ from rich.console import Console
 from rich.progress import Progress, track
 from rich.table import Table
 
-from bench.results import RESULTS, save_figure, stamp
-from connectors import Settings
-from connectors.pg_databases import ensure_database
-from optimizer.templates import template_id
+from rlqopt.bench.results import RESULTS, save_figure, stamp
+from rlqopt.connectors import Settings
+from rlqopt.connectors.pg_databases import ensure_database
+from rlqopt.optimizer.templates import template_id
 
 PG_BIN = Path("/usr/lib/postgresql/15/bin")
 BARE = "bare relay"  # bench.relay_floor's target name
@@ -162,7 +162,8 @@ def _pgbouncer(dsn: str, workdir: Path) -> Iterator[tuple[int, int]]:
 @contextlib.contextmanager
 def _rlqopt(dsn: str, log: Path, *, c_relay: bool = True) -> Iterator[tuple[int, int]]:
     port = _free_port()
-    cmd = [sys.executable, "-m", "server.commands.proxy", "--port", str(port), "--dsn", dsn, "--log-level", "INFO"]
+    cmd = [sys.executable, "-m", "rlqopt.server.commands.proxy", "--port", str(port), "--dsn", dsn, "--log-level",
+           "INFO"]
     cmd.append("--c-relay" if c_relay else "--no-c-relay")
     with _process(cmd, port, "rlqopt proxy", log, cwd=Path(__file__).resolve().parent.parent) as proc:
         yield port, proc.pid
@@ -173,7 +174,7 @@ def _bare_relay(dsn: str, log: Path) -> Iterator[tuple[int, int]]:
     info = conninfo_to_dict(dsn)
     port = _free_port()
     upstream = [str(info.get("host") or "127.0.0.1"), str(info.get("port") or 5432)]
-    cmd = [sys.executable, "-m", "bench.relay_floor", str(port), *upstream]
+    cmd = [sys.executable, "-m", "rlqopt.bench.relay_floor", str(port), *upstream]
     with _process(cmd, port, "bare uvloop relay", log, cwd=Path(__file__).resolve().parent.parent) as proc:
         yield port, proc.pid
 
@@ -364,9 +365,9 @@ def run_job(job_dsn: str, queries: dict[str, str], workdir: Path, repeats: int) 
 
 def _job_database(server_dsn: str, sf: float, workdir: Path) -> tuple[str, dict[str, str]]:
     """The synthetic IMDB at `sf` in its own PostgreSQL database (rebuilt each run) and the 113 JOB texts."""
-    from connectors.postgres import PostgresConnector
-    from workloads.imdb import synth
-    from workloads.job import load_queries
+    from rlqopt.connectors.postgres import PostgresConnector
+    from rlqopt.workloads.imdb import synth
+    from rlqopt.workloads.job import load_queries
 
     with psycopg.connect(server_dsn, autocommit=True) as admin:
         admin.execute("DROP DATABASE IF EXISTS rlqopt_bench_imdb WITH (FORCE)")
@@ -579,7 +580,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     server_dsn = args.dsn or Settings().pg_dsn
-    command = "python -m bench.proxy" + ("" if argv is None else " " + " ".join(argv))
+    command = "python -m rlqopt.bench.proxy" + ("" if argv is None else " " + " ".join(argv))
     if argv is None and len(sys.argv) > 1:
         command += " " + " ".join(sys.argv[1:])
     with tempfile.TemporaryDirectory(prefix="rlqopt-bench-proxy-") as tmp:

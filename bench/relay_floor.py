@@ -6,7 +6,7 @@ not speak the protocol at all, so it cannot intercept anything or close a sessio
 cleanly); it shows the CPU per transaction that any relay on this stack pays before doing
 any work of its own, which is the floor under rlqopt's relay.
 
-    python -m bench.relay_floor LISTEN_PORT UPSTREAM_HOST UPSTREAM_PORT
+    python -m rlqopt.bench.relay_floor LISTEN_PORT UPSTREAM_HOST UPSTREAM_PORT
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from connectors.settings import checkout_root
+from rlqopt.connectors.settings import checkout_root
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -36,8 +36,8 @@ def stamp() -> str:
     def git(*args: str) -> str:
         return subprocess.run(["git", *args], capture_output=True, text=True, cwd=RESULTS.parent.parent).stdout.strip()
 
-    from workloads.generated.data import GENERATOR_VERSION as GENERATED
-    from workloads.imdb.synth import GENERATOR_VERSION as IMDB
+    from rlqopt.workloads.generated.data import GENERATOR_VERSION as GENERATED
+    from rlqopt.workloads.imdb.synth import GENERATOR_VERSION as IMDB
 
     commit = git("rev-parse", "--short", "HEAD") or "unknown"
     # the reports a run has already written (its CSV and PNG come before its Markdown) are not changes to the code

@@ -14,7 +14,7 @@ start is reported on its own.
   injected FD errors, cleaned by `cleaning.out_of_core` in a child process whose peak RSS is read from
   the kernel; and the same program check against the in-memory search on a 1M-row table.
 
-    .venv/bin/python -m bench.scale_out [--part a b c d] [--rows 1000000] [--large-rows 10000000]
+    .venv/bin/python -m rlqopt.bench.scale_out [--part a b c d] [--rows 1000000] [--large-rows 10000000]
 """
 
 from __future__ import annotations
@@ -35,16 +35,16 @@ from typing import Any
 
 import matplotlib
 
-from bench.results import RESULTS, save_figure, stamp
-from cleaning import parse_spec, search
-from cleaning.out_of_core import clean_large_table
-from cleaning.parallel_search import search_parallel
-from cleaning.synthetic import dirty_table
-from connectors import Connector
-from connectors.duckdb import DuckDBConnector
-from connectors.pg_databases import scratch_database
-from connectors.postgres import PostgresConnector
-from connectors.settings import get_settings
+from rlqopt.bench.results import RESULTS, save_figure, stamp
+from rlqopt.cleaning import parse_spec, search
+from rlqopt.cleaning.out_of_core import clean_large_table
+from rlqopt.cleaning.parallel_search import search_parallel
+from rlqopt.cleaning.synthetic import dirty_table
+from rlqopt.connectors import Connector
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.pg_databases import scratch_database
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.connectors.settings import get_settings
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -100,14 +100,14 @@ _REP_SCHEMA = (
 
 
 def bench_training(reps: int, queries: int, n: int) -> list[Row]:
-    from connectors.scaleout.replicas import RayReplicas
-    from optimizer.api import default_estimator
-    from optimizer.context import PlanningContext
-    from optimizer.cost_models import get_cost_model
-    from optimizer.enumerators import enumerate_plan
-    from optimizer.latency import LatencyQuery
-    from optimizer.learned import LearnedPlan, query_graph
-    from optimizer.training.execution import measure_arms
+    from rlqopt.connectors.scaleout.replicas import RayReplicas
+    from rlqopt.optimizer.api import default_estimator
+    from rlqopt.optimizer.context import PlanningContext
+    from rlqopt.optimizer.cost_models import get_cost_model
+    from rlqopt.optimizer.enumerators import enumerate_plan
+    from rlqopt.optimizer.latency import LatencyQuery
+    from rlqopt.optimizer.learned import LearnedPlan, query_graph
+    from rlqopt.optimizer.training.execution import measure_arms
 
     class DPccp:  # the round's learned order: DPccp's (what a trained planner returns matters little here)
         def plan(self, ctx: PlanningContext) -> LearnedPlan:
@@ -161,7 +161,7 @@ def _noop(x: int) -> int:
 
 
 def bench_overhead(reps: int, seed: int) -> list[Row]:
-    from connectors.scaleout.runtime import RayPool
+    from rlqopt.connectors.scaleout.runtime import RayPool
 
     pool = RayPool(2, 3)
     pool.submit(_noop, 0).result()  # warm: the function exported, workers up
@@ -246,7 +246,7 @@ def large_child(engine: str, where: str, n: int, errors: int, workers: int) -> N
 
 
 def _child(engine: str, where: str, n: int, errors: int, workers: int) -> dict[str, Any]:
-    args = [sys.executable, "-m", "bench.scale_out", "--child", engine, where, str(n), str(errors), str(workers)]
+    args = [sys.executable, "-m", "rlqopt.bench.scale_out", "--child", engine, where, str(n), str(errors), str(workers)]
     proc = subprocess.run(args, capture_output=True, text=True, check=True)
     return dict(json.loads(proc.stdout.strip().splitlines()[-1]))
 
@@ -260,7 +260,7 @@ def _in_memory_program(engine: str, where: str, n: int, errors: int) -> str:
     df = conn.fetch_df("SELECT * FROM li ORDER BY l_id")
     conn.close()  # the child opens the same database (a DuckDB file takes one writer)
     bound = parse_spec(LINEITEM_SPEC).bind(df)
-    from cleaning.optimise import optimise
+    from rlqopt.cleaning.optimise import optimise
 
     return optimise(search(df, bound.quality, bound.templates, bound.config).program, df).to_json()
 
@@ -382,7 +382,7 @@ def main(argv: list[str] | None = None) -> None:
     rows: list[Row] = []
     ray_start_s = None
     if set(args.part) & {"a", "b", "c"}:
-        from connectors.scaleout.runtime import start
+        from rlqopt.connectors.scaleout.runtime import start
 
         ray_start_s, _ = _timed(lambda: start(2))
     parts: dict[str, Callable[[], list[Row]]] = {
@@ -393,7 +393,7 @@ def main(argv: list[str] | None = None) -> None:
     }
     for part in [p for p in parts if p in args.part]:  # the report is rewritten after each part
         rows += parts[part]()
-        write(rows, ray_start_s, "python -m bench.scale_out " + " ".join(argv), args.report)
+        write(rows, ray_start_s, "python -m rlqopt.bench.scale_out " + " ".join(argv), args.report)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Surgical cloth tensioning (thesis ch. 6): Table 6.1, Fig. 6.2, Fig. 6.3, robustness and simulator speed.
 
-    .venv/bin/python -m bench.sim_cloth                       # everything, the thesis' sizes
-    .venv/bin/python -m bench.sim_cloth --contours 1,2,9 --trials 5 --episodes 15 --parts table,speed
+    .venv/bin/python -m rlqopt.bench.sim_cloth                # everything, the thesis' sizes
+    .venv/bin/python -m rlqopt.bench.sim_cloth --contours 1,2,9 --trials 5 --episodes 15 --parts table,speed
 
 Writes docs/results/sim-cloth.{md,csv,png}, sim-cloth-sheets.png (the sheet before and after, desired and
 achieved cut, per method) and sim-cloth-contours.png (the 17 contours).
@@ -37,13 +37,13 @@ from rich.console import Console
 from rich.table import Table
 from scipy import stats
 
-from bench.results import RESULTS, save_figure, stamp
-from sim.cloth.contours import CONTOURS, contour
-from sim.cloth.env import ClothConfig, ClothEnv
-from sim.cloth.learning import EVAL_SEED, LearnConfig, train
-from sim.cloth.methods import METHODS, Prepared, prepare
-from sim.cloth.policies import Analytic, Episode, Hold, run_episode
-from sim.cloth.sheet import SheetParams
+from rlqopt.bench.results import RESULTS, save_figure, stamp
+from rlqopt.sim.cloth.contours import CONTOURS, contour
+from rlqopt.sim.cloth.env import ClothConfig, ClothEnv
+from rlqopt.sim.cloth.learning import EVAL_SEED, LearnConfig, train
+from rlqopt.sim.cloth.methods import METHODS, Prepared, prepare
+from rlqopt.sim.cloth.policies import Analytic, Episode, Hold, run_episode
+from rlqopt.sim.cloth.sheet import SheetParams
 
 TENSIONED = [m for m in METHODS if m != "none"]
 
@@ -250,7 +250,7 @@ def write(rows: list[Row], args: argparse.Namespace, out: Path) -> None:
         for r in rows:
             writer.writerow([r.part, r.contour, r.method, r.setting, f"{r.mean:.4g}", f"{r.ci:.4g}", r.n])
     lines = ["# Surgical cloth tensioning (thesis ch. 6)", "", f"_{stamp()}_", "",
-             f"Run: `python -m bench.sim_cloth {' '.join(args.argv)}`", "",
+             f"Run: `python -m rlqopt.bench.sim_cloth {' '.join(args.argv)}`", "",
              "## Table 6.1: % improvement in symmetric difference over no tension (mean ± 95% CI)", "",
              "| contour | no tension (mm²) | " + " | ".join(TENSIONED) + " |",
              "|---|---|" + "---|" * len(TENSIONED)]  # fmt: skip

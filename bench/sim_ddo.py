@@ -2,8 +2,8 @@
 (H1u, H2u, H1s, H2s), options found from the supervisor ("supervised") or from the atomic agent's own
 greedy trajectories after `--exploration-episodes` ("exploration"). Means over trials with 95% CIs.
 
-    .venv/bin/python -m bench.sim_ddo                      # the reduced run in docs/results/sim-ddo.md
-    .venv/bin/python -m bench.sim_ddo --trials 15 --horizon 100 --atomic-episodes 5000 \\
+    .venv/bin/python -m rlqopt.bench.sim_ddo               # the reduced run in docs/results/sim-ddo.md
+    .venv/bin/python -m rlqopt.bench.sim_ddo --trials 15 --horizon 100 --atomic-episodes 5000 \\
         --option-episodes 5000 --exploration-episodes 2000 --compare-at 1000  # the thesis' scale (hours of CPU)
 
 The goal: H2u's reward after 1000 episodes >= A's after 5000, and the ratio of episodes A needs to
@@ -27,17 +27,17 @@ from rich.console import Console
 from rich.table import Table
 from scipy import stats
 
-from bench.results import RESULTS, save_figure, stamp
-from sim.options.ddo import DDOConfig, fit_hierarchy
-from sim.options.dqn_options import OptionsDQNConfig
-from sim.options.experiment import OPTION_METHODS, TrialConfig, references, run_trial
+from rlqopt.bench.results import RESULTS, save_figure, stamp
+from rlqopt.sim.options.ddo import DDOConfig, fit_hierarchy
+from rlqopt.sim.options.dqn_options import OptionsDQNConfig
+from rlqopt.sim.options.experiment import OPTION_METHODS, TrialConfig, references, run_trial
 
 METHODS = ("A", *OPTION_METHODS)
 SETTINGS = ("supervised", "exploration")
 
 
 def _trial(args: tuple[int, TrialConfig]) -> dict[tuple[str, str], list[float]]:
-    from rl import configure_torch_threads
+    from rlqopt.rl import configure_torch_threads
 
     configure_torch_threads(1)
     seed, cfg = args
@@ -97,8 +97,8 @@ def draw_options(cfg: TrialConfig, path: Path, seed: int = 0, starts: int = 6) -
     import gymnasium as gym
     import matplotlib.pyplot as plt
 
-    from sim.options import fourrooms as fr
-    from sim.options.hierarchy import OptionsWrapper
+    from rlqopt.sim.options import fourrooms as fr
+    from rlqopt.sim.options.hierarchy import OptionsWrapper
 
     class Trace(gym.Wrapper[Any, Any, Any, Any]):
         def step(self, action: Any) -> Any:
@@ -213,7 +213,7 @@ def write(curves: dict[tuple[str, str], np.ndarray], cfg: TrialConfig, args: arg
     save_figure(fig, out / "sim-ddo.png")
     Console().print(table)
     h2u_at = float(mean_ci(smooth["supervised", "H2u"])[0][args.compare_at // block - 1])
-    command = " ".join(["python -m bench.sim_ddo", *(argv or [])])
+    command = " ".join(["python -m rlqopt.bench.sim_ddo", *(argv or [])])
     goal = f"H2u after {args.compare_at} episodes >= A after {cfg.atomic_episodes}" + (
         "" if (args.compare_at, cfg.atomic_episodes) == (1000, 5000) else " (the issue: 1000 against 5000)"
     )

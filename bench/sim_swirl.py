@@ -1,7 +1,7 @@
 """Figs. 3.25-3.26 of the thesis: SWIRL against sparse Q-learning and SVM behavioural cloning on parallel
 parking and acrobot, and TSC's segmentation against an HMM (hmmlearn) on the same demonstrations.
 
-    .venv/bin/python -m bench.sim_swirl            # the reduced run in docs/results/sim-swirl.md
+    .venv/bin/python -m rlqopt.bench.sim_swirl     # the reduced run in docs/results/sim-swirl.md
 
 Reward is the greedy policy's success rate on fresh starts, by the environment's own sparse reward, with
 the mean episode length beside it (steps to the goal, the budget for a failure): on acrobot even a
@@ -21,9 +21,9 @@ import numpy as np
 from rich.console import Console
 from scipy import stats
 
-from bench.results import RESULTS, save_figure, stamp
-from sim.swirl.experiment import TASKS, Curve, Task, bc_score, q_curve, swirl_model
-from sim.swirl.tsc import TSCConfig, kinematic_features, transition_state_clustering
+from rlqopt.bench.results import RESULTS, save_figure, stamp
+from rlqopt.sim.swirl.experiment import TASKS, Curve, Task, bc_score, q_curve, swirl_model
+from rlqopt.sim.swirl.tsc import TSCConfig, kinematic_features, transition_state_clustering
 
 
 def _mean_ci(values: Sequence[Sequence[float]]) -> tuple[np.ndarray, np.ndarray]:
@@ -34,7 +34,7 @@ def _mean_ci(values: Sequence[Sequence[float]]) -> tuple[np.ndarray, np.ndarray]
 
 
 def _trial(job: tuple[str, int, dict]) -> dict:
-    from rl import configure_torch_threads
+    from rlqopt.rl import configure_torch_threads
 
     configure_torch_threads(1)
     name, seed, p = job
@@ -199,7 +199,7 @@ def write(by_task: dict[str, list[dict]], plans: dict[str, dict], segmentation: 
         writer.writerow(["task", "method", "demonstrations", "rollouts", "trial", "success"])
         writer.writerows(rows)
     save_figure(fig, out / "sim-swirl.png")
-    command = " ".join(["python -m bench.sim_swirl", *(argv or [])])
+    command = " ".join(["python -m rlqopt.bench.sim_swirl", *(argv or [])])
     head = [
         "# SWIRL on parallel parking and acrobot (thesis Figs. 3.25-3.26)", "",
         f"Measured: {stamp()}; `{command}` ({wall / 60:.0f} min wall, {args.jobs} processes).", "",

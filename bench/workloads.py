@@ -1,7 +1,7 @@
 """Workload report: TPC-H and the synthetic IMDB (JOB) on PostgreSQL and DuckDB with their native optimizers.
 
-    .venv/bin/python -m bench.workloads                       # TPC-H sf 0.1; IMDB sf 0.01, 0.05, 0.1 (about 15 minutes)
-    .venv/bin/python -m bench.workloads --tpch-sf 0.01 --imdb-sf 0.005 --orders 3 --spread-sf
+    .venv/bin/python -m rlqopt.bench.workloads                # TPC-H sf 0.1; IMDB sf 0.01, 0.05, 0.1 (about 15 minutes)
+    .venv/bin/python -m rlqopt.bench.workloads --tpch-sf 0.01 --imdb-sf 0.005 --orders 3 --spread-sf
 
 What is timed, and nothing else:
   * generation: `tpch.generate` (tpchgen-cli plus the Parquet rewrite) and `synth.generate` + `synth.write`;
@@ -39,16 +39,16 @@ from rich.console import Console
 from rich.progress import track
 from rich.table import Table
 
-from bench.results import RESULTS, save_figure, stamp
-from connectors import Connector, QueryTimeout, Settings
-from connectors.duckdb import DuckDBConnector
-from connectors.pg_databases import scratch_database
-from connectors.postgres import PostgresConnector
-from workloads import tpch
-from workloads.imdb import synth
-from workloads.job import load_queries
-from workloads.job.orders import join_graph, random_order, with_join_order
-from workloads.loading import LoadReport
+from rlqopt.bench.results import RESULTS, save_figure, stamp
+from rlqopt.connectors import Connector, QueryTimeout, Settings
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.pg_databases import scratch_database
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.workloads import tpch
+from rlqopt.workloads.imdb import synth
+from rlqopt.workloads.job import load_queries
+from rlqopt.workloads.job.orders import join_graph, random_order, with_join_order
+from rlqopt.workloads.loading import LoadReport
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -243,7 +243,7 @@ def markdown(
         "",
         f"Measured: {stamp()}.",
         "",
-        "Produced by `.venv/bin/python -m bench.workloads "
+        "Produced by `.venv/bin/python -m rlqopt.bench.workloads "
         f"--tpch-sf {args.tpch_sf:g} --imdb-sf {args.imdb_sf:g} --seed {args.seed} --sample {args.sample} "
         f"--orders {args.orders} --repeats {args.repeats} --timeout {args.timeout:g} "
         f"--spread-sf {' '.join(f'{sf:g}' for sf in args.spread_sf)} --spread-orders {args.spread_orders}` "

@@ -8,16 +8,16 @@ and JSON-serialisable, with the in-memory pandas executor), `optimise`
 DuckDB). `spec` reads YAML/JSON specs and `run` ties it all to a connector.
 """
 
-from cleaning.compile import compile_sql, compile_unfused
-from cleaning.errors import CleaningError, CompileError, SpecError
-from cleaning.optimise import optimise
-from cleaning.program import Program
-from cleaning.quality.base import QualityFunction
-from cleaning.run import CleaningOutcome, clean_table
-from cleaning.search import SearchConfig, SearchProgress, SearchResult, search
-from cleaning.spec import CleaningSpec, load_spec, parse_spec
-from cleaning.templates import Template
-from cleaning.transformations import Transformation
+from rlqopt.cleaning.compile import compile_sql, compile_unfused
+from rlqopt.cleaning.errors import CleaningError, CompileError, SpecError
+from rlqopt.cleaning.optimise import optimise
+from rlqopt.cleaning.program import Program
+from rlqopt.cleaning.quality.base import QualityFunction
+from rlqopt.cleaning.run import CleaningOutcome, clean_table
+from rlqopt.cleaning.search import SearchConfig, SearchProgress, SearchResult, search
+from rlqopt.cleaning.spec import CleaningSpec, load_spec, parse_spec
+from rlqopt.cleaning.templates import Template
+from rlqopt.cleaning.transformations import Transformation
 
 __all__ = [
     "CleaningError",

@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from cleaning.quality.base import QualityFunction
-from cleaning.quality.denial import DenialConstraint, fd_of
-from cleaning.quality.misplaced import Misplaced
+from rlqopt.cleaning.quality.base import QualityFunction
+from rlqopt.cleaning.quality.denial import DenialConstraint, fd_of
+from rlqopt.cleaning.quality.misplaced import Misplaced
 
 
 @dataclass(frozen=True)

@@ -24,9 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from cleaning.labels import as_text
-from cleaning.quality.fd import FunctionalDependency
-from cleaning.valuemodel import Suspect, chosen
+from rlqopt.cleaning.labels import as_text
+from rlqopt.cleaning.quality.fd import FunctionalDependency
+from rlqopt.cleaning.valuemodel import Suspect, chosen
 
 POSTERIORS = (0.5, 0.9, 0.99, 0.999, 0.9999, 1.0)  # 1.0 and above: (almost) nothing is repaired
 SIMILARITIES = (0.0, 0.3, 0.5, 0.7)

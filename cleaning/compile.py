@@ -15,11 +15,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from cleaning.expr import And, Cond, Eq, In, Lit, Present, Stat, Value
-from cleaning.program import Program
-from cleaning.transformations import Transformation, UpdateRule, stat_reads
-from connectors import quote_ident, quote_qualified
-from connectors.base import Dialect
+from rlqopt.cleaning.expr import And, Cond, Eq, In, Lit, Present, Stat, Value
+from rlqopt.cleaning.program import Program
+from rlqopt.cleaning.transformations import Transformation, UpdateRule, stat_reads
+from rlqopt.connectors import quote_ident, quote_qualified
+from rlqopt.connectors.base import Dialect
 
 _MISSING = object()
 

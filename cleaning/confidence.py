@@ -38,8 +38,8 @@ import numpy as np
 import pandas as pd
 from scipy.stats import binom
 
-from cleaning.quality.base import QualityFunction
-from cleaning.quality.denial import fd_of
+from rlqopt.cleaning.quality.base import QualityFunction
+from rlqopt.cleaning.quality.denial import fd_of
 
 _BISECTIONS = 60
 

@@ -31,8 +31,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from cleaning.errors import CleaningError
-from connectors import Connector, quote_ident, quote_qualified
+from rlqopt.cleaning.errors import CleaningError
+from rlqopt.connectors import Connector, quote_ident, quote_qualified
 
 _FLOAT = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
 _PADDED = re.compile(r"[+-]?0[0-9]")

@@ -29,10 +29,10 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from cleaning.expr import missing, plain
-from cleaning.quality.fd import FunctionalDependency
-from cleaning.textdist import similarity
-from cleaning.transformations import ConditionalAssign
+from rlqopt.cleaning.expr import missing, plain
+from rlqopt.cleaning.quality.fd import FunctionalDependency
+from rlqopt.cleaning.textdist import similarity
+from rlqopt.cleaning.transformations import ConditionalAssign
 
 
 @dataclass(frozen=True)

@@ -22,8 +22,8 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
-from connectors import quote_ident, quote_literal
-from connectors.base import Dialect
+from rlqopt.connectors import quote_ident, quote_literal
+from rlqopt.connectors.base import Dialect
 
 
 def plain(value: Any) -> Any:
@@ -238,7 +238,7 @@ class Stat:
         return Stat(self.column, self.stat, self.exclude, table)
 
     def to_sql(self, dialect: Dialect) -> str:
-        from connectors import quote_qualified
+        from rlqopt.connectors import quote_qualified
 
         col = quote_ident(self.column)
         where = present_sql(col) + ("" if self.exclude is None else f" AND {col} <> {quote_literal(self.exclude)}")

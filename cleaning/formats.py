@@ -26,10 +26,10 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from cleaning.expr import FullMatch, missing
-from cleaning.profile import ColumnProfile, Form, escape
-from cleaning.templates import FormatTemplate
-from cleaning.transformations import Reformat
+from rlqopt.cleaning.expr import FullMatch, missing
+from rlqopt.cleaning.profile import ColumnProfile, Form, escape
+from rlqopt.cleaning.templates import FormatTemplate
+from rlqopt.cleaning.transformations import Reformat
 
 _NUMBER = r"(-?[0-9]+(?:\.[0-9]+)?)"
 _PART = {"y": "([0-9]{4})", "m": "(0[1-9]|1[0-2])", "d": "(0[1-9]|[12][0-9]|3[01])"}

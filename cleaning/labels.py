@@ -20,8 +20,8 @@ from typing import Any
 
 import pandas as pd
 
-from cleaning.errors import SpecError
-from cleaning.expr import plain
+from rlqopt.cleaning.errors import SpecError
+from rlqopt.cleaning.expr import plain
 
 ROW = "row"
 

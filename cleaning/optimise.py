@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import pandas as pd
 
-from cleaning.program import Program
-from cleaning.transformations import FindReplace, Transformation
+from rlqopt.cleaning.program import Program
+from rlqopt.cleaning.transformations import FindReplace, Transformation
 
 
 def _is_noop(step: Transformation) -> bool:

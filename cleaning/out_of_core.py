@@ -21,16 +21,16 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from cleaning.compile import compile_sql
-from cleaning.errors import CleaningError
-from cleaning.optimise import optimise
-from cleaning.parallel_search import search_parallel
-from cleaning.program import Program
-from cleaning.quality.denial import fd_of
-from cleaning.quality.fd import FunctionalDependency
-from cleaning.search import SearchProgress, SearchResult
-from cleaning.spec import CleaningSpec
-from connectors import Connector, quote_ident, quote_qualified
+from rlqopt.cleaning.compile import compile_sql
+from rlqopt.cleaning.errors import CleaningError
+from rlqopt.cleaning.optimise import optimise
+from rlqopt.cleaning.parallel_search import search_parallel
+from rlqopt.cleaning.program import Program
+from rlqopt.cleaning.quality.denial import fd_of
+from rlqopt.cleaning.quality.fd import FunctionalDependency
+from rlqopt.cleaning.search import SearchProgress, SearchResult
+from rlqopt.cleaning.spec import CleaningSpec
+from rlqopt.connectors import Connector, quote_ident, quote_qualified
 
 
 @dataclass(frozen=True)

@@ -30,11 +30,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from cleaning.blocks import Block, partition
-from cleaning.program import Program
-from cleaning.pruning import LearnedPruner
-from cleaning.quality.base import QualityFunction
-from cleaning.search import (
+from rlqopt.cleaning.blocks import Block, partition
+from rlqopt.cleaning.program import Program
+from rlqopt.cleaning.pruning import LearnedPruner
+from rlqopt.cleaning.quality.base import QualityFunction
+from rlqopt.cleaning.search import (
     SearchConfig,
     SearchProgress,
     SearchResult,
@@ -46,10 +46,10 @@ from cleaning.search import (
     _working_copy,
     search,
 )
-from cleaning.templates import ActiveDomain, Template, active_domain
-from cleaning.transformations import Transformation
-from connectors.scaleout import Pool, Task, pool
-from connectors.settings import get_settings
+from rlqopt.cleaning.templates import ActiveDomain, Template, active_domain
+from rlqopt.cleaning.transformations import Transformation
+from rlqopt.connectors.scaleout import Pool, Task, pool
+from rlqopt.connectors.settings import get_settings
 
 _TASKS_PER_WORKER = 2
 _MAX_WINDOW_PER_WORKER = 256

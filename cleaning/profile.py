@@ -35,7 +35,7 @@ from typing import Literal
 import pandas as pd
 from scipy.stats import binom
 
-from cleaning.expr import missing
+from rlqopt.cleaning.expr import missing
 
 TokenKind = Literal["digits", "letters", "space", "other"]
 Case = Literal["lower", "upper", "capital", "mixed"]

@@ -12,8 +12,8 @@ from typing import Any
 
 import pandas as pd
 
-from cleaning.errors import SpecError
-from cleaning.transformations import Transformation
+from rlqopt.cleaning.errors import SpecError
+from rlqopt.cleaning.transformations import Transformation
 
 
 @dataclass(frozen=True)

@@ -18,10 +18,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pandas as pd
 
-from cleaning.expr import Lit, plain
-from cleaning.quality.base import CellMask
-from cleaning.textdist import edit_cost
-from cleaning.transformations import Clip, ConditionalAssign, FindReplace, Transformation
+from rlqopt.cleaning.expr import Lit, plain
+from rlqopt.cleaning.quality.base import CellMask
+from rlqopt.cleaning.textdist import edit_cost
+from rlqopt.cleaning.transformations import Clip, ConditionalAssign, FindReplace, Transformation
 
 StaticRule = Callable[[Sequence[Transformation], Transformation], bool]
 

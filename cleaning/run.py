@@ -14,13 +14,13 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from cleaning.compile import compile_sql
-from cleaning.confidence import RuleConfidence
-from cleaning.optimise import optimise
-from cleaning.program import Program
-from cleaning.search import SearchProgress, SearchResult, search
-from cleaning.spec import CleaningSpec
-from connectors import Connector, quote_qualified
+from rlqopt.cleaning.compile import compile_sql
+from rlqopt.cleaning.confidence import RuleConfidence
+from rlqopt.cleaning.optimise import optimise
+from rlqopt.cleaning.program import Program
+from rlqopt.cleaning.search import SearchProgress, SearchResult, search
+from rlqopt.cleaning.spec import CleaningSpec
+from rlqopt.connectors import Connector, quote_qualified
 
 
 @dataclass(frozen=True)

@@ -27,12 +27,12 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 
-from cleaning.blocks import Block, partition
-from cleaning.program import Program
-from cleaning.pruning import LearnedPruner, featurise, statically_pruned
-from cleaning.quality.base import CellMask, QualityFunction
-from cleaning.templates import ActiveDomain, Template, active_domain
-from cleaning.transformations import Transformation
+from rlqopt.cleaning.blocks import Block, partition
+from rlqopt.cleaning.program import Program
+from rlqopt.cleaning.pruning import LearnedPruner, featurise, statically_pruned
+from rlqopt.cleaning.quality.base import CellMask, QualityFunction
+from rlqopt.cleaning.templates import ActiveDomain, Template, active_domain
+from rlqopt.cleaning.transformations import Transformation
 
 Strategy = Literal["best_first", "bfs", "dfs"]
 _EPS = 1e-12

@@ -23,26 +23,26 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from cleaning.calibrate import rule_verdict, value_thresholds
-from cleaning.confidence import RuleConfidence, rule_confidence
-from cleaning.determinants import LhsRepairs, lhs_repairs, reliability
-from cleaning.errors import SpecError
-from cleaning.expr import Cond, conjunction
-from cleaning.formats import format_template
-from cleaning.labels import Labels, parse_labels
-from cleaning.profile import profile_column
-from cleaning.quality.base import QualityFunction
-from cleaning.quality.cells import Domain, NumericRange, Pattern, type_check
-from cleaning.quality.combine import Product, WeightedSum
-from cleaning.quality.denial import fd_of, parse_dc
-from cleaning.quality.edit import EditPenalty
-from cleaning.quality.fd import FunctionalDependency, parse_fd
-from cleaning.quality.formats import FormatConformance
-from cleaning.quality.misplaced import Misplaced
-from cleaning.quality.model import ModelAccuracy
-from cleaning.quality.stats import Correlation, MADOutlier, ZScoreOutlier
-from cleaning.search import SearchConfig
-from cleaning.templates import (
+from rlqopt.cleaning.calibrate import rule_verdict, value_thresholds
+from rlqopt.cleaning.confidence import RuleConfidence, rule_confidence
+from rlqopt.cleaning.determinants import LhsRepairs, lhs_repairs, reliability
+from rlqopt.cleaning.errors import SpecError
+from rlqopt.cleaning.expr import Cond, conjunction
+from rlqopt.cleaning.formats import format_template
+from rlqopt.cleaning.labels import Labels, parse_labels
+from rlqopt.cleaning.profile import profile_column
+from rlqopt.cleaning.quality.base import QualityFunction
+from rlqopt.cleaning.quality.cells import Domain, NumericRange, Pattern, type_check
+from rlqopt.cleaning.quality.combine import Product, WeightedSum
+from rlqopt.cleaning.quality.denial import fd_of, parse_dc
+from rlqopt.cleaning.quality.edit import EditPenalty
+from rlqopt.cleaning.quality.fd import FunctionalDependency, parse_fd
+from rlqopt.cleaning.quality.formats import FormatConformance
+from rlqopt.cleaning.quality.misplaced import Misplaced
+from rlqopt.cleaning.quality.model import ModelAccuracy
+from rlqopt.cleaning.quality.stats import Correlation, MADOutlier, ZScoreOutlier
+from rlqopt.cleaning.search import SearchConfig
+from rlqopt.cleaning.templates import (
     ClipTemplate,
     ConditionalAssignTemplate,
     DefaultTemplate,
@@ -56,8 +56,8 @@ from cleaning.templates import (
     ambiguous_pairs,
     group_truth,
 )
-from cleaning.transformations import ConditionalAssign
-from cleaning.valuemodel import ValueRepairs, chosen, suspects, value_repairs
+from rlqopt.cleaning.transformations import ConditionalAssign
+from rlqopt.cleaning.valuemodel import ValueRepairs, chosen, suspects, value_repairs
 
 Kind = Literal["text", "int", "float", "other"]
 

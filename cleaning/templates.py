@@ -22,10 +22,10 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
-from cleaning.confidence import undecided
-from cleaning.expr import Cond, FullMatch, Screen, missing, plain
-from cleaning.quality.base import CellMask
-from cleaning.transformations import (
+from rlqopt.cleaning.confidence import undecided
+from rlqopt.cleaning.expr import Cond, FullMatch, Screen, missing, plain
+from rlqopt.cleaning.quality.base import CellMask
+from rlqopt.cleaning.transformations import (
     Clip,
     ConditionalAssign,
     Default,

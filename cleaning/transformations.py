@@ -16,8 +16,8 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 import pandas as pd
 
-from cleaning.errors import CompileError, SpecError
-from cleaning.expr import (
+from rlqopt.cleaning.errors import CompileError, SpecError
+from rlqopt.cleaning.expr import (
     And,
     AsciiCase,
     Clock24,
@@ -37,7 +37,7 @@ from cleaning.expr import (
     conjunction,
     plain,
 )
-from cleaning.textdist import similarity
+from rlqopt.cleaning.textdist import similarity
 
 Pairs = tuple[tuple[str, Any], ...]
 

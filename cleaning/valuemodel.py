@@ -38,9 +38,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from cleaning.expr import missing, plain
-from cleaning.textdist import similarity
-from cleaning.transformations import ConditionalAssign
+from rlqopt.cleaning.expr import missing, plain
+from rlqopt.cleaning.textdist import similarity
+from rlqopt.cleaning.transformations import ConditionalAssign
 
 ALPHA = 1.0  # Laplace smoothing: one pseudo-row per value
 _CHUNK_CELLS = 1 << 21  # posterior rows are computed in chunks of at most this many (row, value) cells

@@ -4,7 +4,7 @@ Everything above this package (optimizer, cleaning, server) talks to an engine
 only through `Connector`, so the rest of rlqopt is engine-agnostic.
 """
 
-from connectors.base import (
+from rlqopt.connectors.base import (
     ColumnStats,
     ConfigError,
     Connector,
@@ -17,9 +17,9 @@ from connectors.base import (
     TimedRun,
     UnknownTableError,
 )
-from connectors.factory import connect
-from connectors.quoting import quote_ident, quote_literal, quote_qualified
-from connectors.settings import Settings, get_settings
+from rlqopt.connectors.factory import connect
+from rlqopt.connectors.quoting import quote_ident, quote_literal, quote_qualified
+from rlqopt.connectors.settings import Settings, get_settings
 
 __all__ = [
     "ColumnStats",

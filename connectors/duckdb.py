@@ -45,7 +45,7 @@ from typing import Any
 import duckdb
 import pandas as pd
 
-from connectors.base import (
+from rlqopt.connectors.base import (
     ColumnStats,
     ConfigError,
     Dialect,
@@ -60,10 +60,10 @@ from connectors.base import (
     TimedRun,
     UnknownTableError,
 )
-from connectors.identifiers import Names
-from connectors.plan_tree import duckdb_estimates, duckdb_join_tree
-from connectors.quoting import quote_ident, quote_literal, quote_qualified
-from connectors.settings import get_settings
+from rlqopt.connectors.identifiers import Names
+from rlqopt.connectors.plan_tree import duckdb_estimates, duckdb_join_tree
+from rlqopt.connectors.quoting import quote_ident, quote_literal, quote_qualified
+from rlqopt.connectors.settings import get_settings
 
 _FORCED_OPTIMIZERS = ("join_order", "build_side_probe_side")
 # Rows a statistics sample keeps (enough to count a selectivity down to about 1e-4), and the

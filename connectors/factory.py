@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from connectors.base import Connector
-from connectors.settings import Settings, get_settings
+from rlqopt.connectors.base import Connector
+from rlqopt.connectors.settings import Settings, get_settings
 
 
 def connect(settings: Settings | None = None) -> Connector:
     settings = settings or get_settings()
     if settings.backend == "postgres":
-        from connectors.postgres import PostgresConnector
+        from rlqopt.connectors.postgres import PostgresConnector
 
         return PostgresConnector(
             settings.pg_dsn,
@@ -17,6 +17,6 @@ def connect(settings: Settings | None = None) -> Connector:
             connect_timeout_s=settings.connect_timeout_s,
             statement_timeout_s=settings.statement_timeout_s,
         )
-    from connectors.duckdb import DuckDBConnector
+    from rlqopt.connectors.duckdb import DuckDBConnector
 
     return DuckDBConnector(settings.duckdb_path, statement_timeout_s=settings.statement_timeout_s)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import string
 from collections.abc import Iterable
 
-from connectors.base import Dialect
+from rlqopt.connectors.base import Dialect
 
 _ASCII_LOWER = str.maketrans(string.ascii_uppercase, string.ascii_lowercase)
 

@@ -32,7 +32,7 @@ from psycopg import sql
 from psycopg.conninfo import conninfo_to_dict
 from psycopg_pool import ConnectionPool, PoolTimeout
 
-from connectors.base import (
+from rlqopt.connectors.base import (
     ColumnStats,
     ConfigError,
     Dialect,
@@ -46,9 +46,9 @@ from connectors.base import (
     TimedRun,
     UnknownTableError,
 )
-from connectors.plan_tree import postgres_join_tree
-from connectors.quoting import quote_qualified
-from connectors.settings import get_settings
+from rlqopt.connectors.plan_tree import postgres_join_tree
+from rlqopt.connectors.quoting import quote_qualified
+from rlqopt.connectors.settings import get_settings
 
 log = logging.getLogger("rlqopt.connectors")
 

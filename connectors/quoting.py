@@ -13,7 +13,7 @@ from datetime import date, datetime
 from decimal import Decimal
 from typing import Any
 
-from connectors.base import ConnectorError
+from rlqopt.connectors.base import ConnectorError
 
 
 def quote_ident(name: str) -> str:

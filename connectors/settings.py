@@ -20,9 +20,12 @@ import platformdirs
 from pydantic import AliasChoices, Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-# The folder the top-level packages were imported from: the checkout in a development install, site-packages
-# in a wheel. Only `checkout_root` decides what it is.
-REPO_ROOT = Path(__file__).resolve().parent.parent
+import rlqopt
+
+# The folder the rlqopt package was imported from: the checkout in a development install, site-packages in a
+# wheel. Only `checkout_root` decides what it is. Found from `rlqopt/__init__.py`, a real file in both, where
+# this module's own path in a checkout runs through the symlink `rlqopt/connectors -> ../connectors`.
+REPO_ROOT = Path(rlqopt.__file__).resolve().parent.parent
 
 
 def checkout_root(package_root: Path = REPO_ROOT) -> Path | None:

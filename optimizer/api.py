@@ -20,15 +20,15 @@ import sqlglot
 from sqlglot import exp
 from sqlglot.errors import ParseError
 
-from connectors import Connector
-from optimizer.cardinality import Estimator, StatisticsEstimator
-from optimizer.context import PlanningContext
-from optimizer.cost_models import CostModel, get_cost_model, plan_cost
-from optimizer.enumerators import Enumerator, enumerate_plan, get_enumerator
-from optimizer.extract import Block
-from optimizer.graph import QueryGraph
-from optimizer.plan import Plan, validate
-from optimizer.rewrite import PLACEHOLDER, apply_plans, find_blocks
+from rlqopt.connectors import Connector
+from rlqopt.optimizer.cardinality import Estimator, StatisticsEstimator
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import CostModel, get_cost_model, plan_cost
+from rlqopt.optimizer.enumerators import Enumerator, enumerate_plan, get_enumerator
+from rlqopt.optimizer.extract import Block
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.plan import Plan, validate
+from rlqopt.optimizer.rewrite import PLACEHOLDER, apply_plans, find_blocks
 
 _DEFAULT_ESTIMATORS: weakref.WeakKeyDictionary[Connector, StatisticsEstimator] = weakref.WeakKeyDictionary()
 

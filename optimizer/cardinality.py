@@ -29,10 +29,10 @@ from typing import Protocol
 
 from sqlglot import exp
 
-from connectors import Connector, get_settings
-from connectors.base import TableSample
-from optimizer.catalog import Catalog, TableFacts
-from optimizer.graph import ColumnRef, QueryGraph, bits
+from rlqopt.connectors import Connector, get_settings
+from rlqopt.connectors.base import TableSample
+from rlqopt.optimizer.catalog import Catalog, TableFacts
+from rlqopt.optimizer.graph import ColumnRef, QueryGraph, bits
 
 PARAM_SELECTIVITY = 0.1
 # Textbook defaults (Selinger) for join predicates the NDV rule cannot handle.

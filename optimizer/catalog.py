@@ -22,8 +22,8 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
-from connectors import Connector, TableStats, UnknownTableError, get_settings
-from connectors.base import Dialect
+from rlqopt.connectors import Connector, TableStats, UnknownTableError, get_settings
+from rlqopt.connectors.base import Dialect
 
 log = logging.getLogger("rlqopt.optimizer")
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from optimizer.cardinality import Estimator
-from optimizer.graph import QueryGraph
+from rlqopt.optimizer.cardinality import Estimator
+from rlqopt.optimizer.graph import QueryGraph
 
 
 class PlanningContext:

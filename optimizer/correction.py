@@ -27,10 +27,10 @@ from typing import Any
 import numpy as np
 from sqlglot import exp
 
-from optimizer.cardinality import Estimate, Estimator
-from optimizer.catalog import TableFacts
-from optimizer.engine_plans import PlanNode, postgres_plan
-from optimizer.graph import Edge, QueryGraph, Relation, bits
+from rlqopt.optimizer.cardinality import Estimate, Estimator
+from rlqopt.optimizer.catalog import TableFacts
+from rlqopt.optimizer.engine_plans import PlanNode, postgres_plan
+from rlqopt.optimizer.graph import Edge, QueryGraph, Relation, bits
 
 CORRECTION_NAME = "correction.json"
 MAX_LOG_FACTOR = 12.0  # e^12 ~ 1.6e5: a factor beyond this is an outlier, not a correction

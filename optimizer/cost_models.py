@@ -11,8 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
-from optimizer.context import PlanningContext
-from optimizer.plan import Plan, joins
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.plan import Plan, joins
 
 
 def _is_leaf(mask: int) -> bool:

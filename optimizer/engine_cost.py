@@ -11,11 +11,11 @@ from __future__ import annotations
 
 from sqlglot import exp
 
-from connectors import Connector
-from optimizer.cardinality import has_param
-from optimizer.graph import QueryGraph
-from optimizer.plan import Plan
-from optimizer.rewrite import render_from
+from rlqopt.connectors import Connector
+from rlqopt.optimizer.cardinality import has_param
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.plan import Plan
+from rlqopt.optimizer.rewrite import render_from
 
 
 def forced_join_sql(plan: Plan, graph: QueryGraph, dialect: str) -> str:

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from optimizer.graph import QueryGraph
+from rlqopt.optimizer.graph import QueryGraph
 
 PG_JOINS = frozenset({"Hash Join", "Merge Join", "Nested Loop"})
 

@@ -23,11 +23,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import CostModel
-from optimizer.featurize import PHYSICAL_OPS, Featurizer, QueryEncoding
-from optimizer.graph import QueryGraph
-from optimizer.plan import Join, Leaf, Plan
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import CostModel
+from rlqopt.optimizer.featurize import PHYSICAL_OPS, Featurizer, QueryEncoding
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.plan import Join, Leaf, Plan
 
 Pair = tuple[int, int]  # (left vertex mask, right vertex mask)
 

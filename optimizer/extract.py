@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 
 from sqlglot import exp
 
-from connectors.base import Dialect
-from connectors.identifiers import Names, fold, name_key
-from optimizer.catalog import ColumnsOf, TableColumns
-from optimizer.graph import ColumnRef, Edge, QueryGraph, Relation
+from rlqopt.connectors.base import Dialect
+from rlqopt.connectors.identifiers import Names, fold, name_key
+from rlqopt.optimizer.catalog import ColumnsOf, TableColumns
+from rlqopt.optimizer.graph import ColumnRef, Edge, QueryGraph, Relation
 
 _COMPARISONS: dict[type[exp.Expr], tuple[str, str]] = {
     # operator, and the operator with its sides swapped

@@ -35,9 +35,9 @@ import numpy as np
 import sqlglot
 from sqlglot import exp
 
-from optimizer.catalog import Catalog
-from optimizer.enumerators.dpccp import csg_cmp_pairs
-from optimizer.graph import Edge, QueryGraph
+from rlqopt.optimizer.catalog import Catalog
+from rlqopt.optimizer.enumerators.dpccp import csg_cmp_pairs
+from rlqopt.optimizer.graph import Edge, QueryGraph
 
 FEATURIZER_VERSION = 1
 COND_OPS = ("=", "!=", "<", ">")

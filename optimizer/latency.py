@@ -39,11 +39,11 @@ import numpy as np
 import sqlglot
 from sqlglot import exp
 
-from connectors.base import Connector, QueryTimeout
-from optimizer.context import PlanningContext
-from optimizer.enumerators import enumerate_plan
-from optimizer.extract import Block, ColumnsOf
-from optimizer.learned import (
+from rlqopt.connectors.base import Connector, QueryTimeout
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.enumerators import enumerate_plan
+from rlqopt.optimizer.extract import Block, ColumnsOf
+from rlqopt.optimizer.learned import (
     LearnedModel,
     LearnedPlanner,
     QuerySamples,
@@ -54,8 +54,8 @@ from optimizer.learned import (
     policy_guide,
     sample,
 )
-from optimizer.plan import Join, Leaf, Plan, validate
-from optimizer.rewrite import apply_plans, find_blocks
+from rlqopt.optimizer.plan import Join, Leaf, Plan, validate
+from rlqopt.optimizer.rewrite import apply_plans, find_blocks
 
 Pair = tuple[int, int]
 Tick = Callable[[], None]

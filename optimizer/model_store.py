@@ -17,15 +17,15 @@ import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
-from connectors import Connector
-from optimizer.api import default_estimator
-from optimizer.arms.model import ArmModel
-from optimizer.correction import SelectivityCorrection
-from optimizer.featurize import Featurizer, Schema
-from optimizer.learned import LearnedPlanner, featurizer_config
-from optimizer.trained import TrainedModel
-from rl import ModelLoadError, read_manifest
-from rl.persist import MANIFEST_NAME, WEIGHTS_NAME
+from rlqopt.connectors import Connector
+from rlqopt.optimizer.api import default_estimator
+from rlqopt.optimizer.arms.model import ArmModel
+from rlqopt.optimizer.correction import SelectivityCorrection
+from rlqopt.optimizer.featurize import Featurizer, Schema
+from rlqopt.optimizer.learned import LearnedPlanner, featurizer_config
+from rlqopt.optimizer.trained import TrainedModel
+from rlqopt.rl import ModelLoadError, read_manifest
+from rlqopt.rl.persist import MANIFEST_NAME, WEIGHTS_NAME
 
 Stamp = tuple[int, int]  # (manifest mtime_ns, weights mtime_ns)
 

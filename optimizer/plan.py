@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
-from optimizer.graph import QueryGraph
+from rlqopt.optimizer.graph import QueryGraph
 
 
 @dataclass(frozen=True, slots=True)

@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 from sqlglot import exp
 
-from optimizer.extract import Block, ColumnsOf, Unsupported, extract
-from optimizer.graph import QueryGraph
-from optimizer.plan import Join, Leaf, Plan
+from rlqopt.optimizer.extract import Block, ColumnsOf, Unsupported, extract
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.plan import Join, Leaf, Plan
 
 PLACEHOLDER = "__rlqopt_from_"
 

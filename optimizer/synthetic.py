@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 
 from sqlglot import exp, parse_one
 
-from optimizer.cardinality import Estimate
-from optimizer.extract import extract
-from optimizer.graph import QueryGraph, bits
+from rlqopt.optimizer.cardinality import Estimate
+from rlqopt.optimizer.extract import extract
+from rlqopt.optimizer.graph import QueryGraph, bits
 
 
 @dataclass(frozen=True)

@@ -6,8 +6,8 @@ can, so it passes the counts down.
 
 from __future__ import annotations
 
-from connectors.settings import get_settings
-from rl import configure_blas_threads, configure_torch_threads
+from rlqopt.connectors.settings import get_settings
+from rlqopt.rl import configure_blas_threads, configure_torch_threads
 
 
 def configure_threads() -> None:

@@ -12,14 +12,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from optimizer.arms.model import ArmModel
-from optimizer.correction import SelectivityCorrection
-from optimizer.cost_models import CostModel
-from optimizer.featurize import Featurizer
-from optimizer.learned import LearnedModel
+from rlqopt.optimizer.arms.model import ArmModel
+from rlqopt.optimizer.correction import SelectivityCorrection
+from rlqopt.optimizer.cost_models import CostModel
+from rlqopt.optimizer.featurize import Featurizer
+from rlqopt.optimizer.learned import LearnedModel
 
 if TYPE_CHECKING:
-    from optimizer.training.execution import ServedLatency
+    from rlqopt.optimizer.training.execution import ServedLatency
 
 
 @dataclass

@@ -5,10 +5,10 @@ simulators (a candidate is a one-hot action), online on Gymnasium envs (`DQN.lea
 or offline on a filled replay buffer (`DQN.train`). It depends on nothing else in rlqopt.
 """
 
-from rl.callbacks import Callback, CallbackList, CSVLogger, EvalCallback, Evaluation, ProgressBar
-from rl.demonstrations import margin_targets
-from rl.dqn import DQN, DQNConfig, segment_best
-from rl.env import (
+from rlqopt.rl.callbacks import Callback, CallbackList, CSVLogger, EvalCallback, Evaluation, ProgressBar
+from rlqopt.rl.demonstrations import margin_targets
+from rlqopt.rl.dqn import DQN, DQNConfig, segment_best
+from rlqopt.rl.env import (
     ActionSubset,
     Choice,
     Chooser,
@@ -23,12 +23,12 @@ from rl.env import (
     policy_for,
     transitions,
 )
-from rl.network import MLPConfig, QNetwork, QNetworkSpec, one_hot_actions, pair_features
-from rl.persist import LoadedModel, ModelLoadError, SchemaMismatchError, load_policy, read_manifest, save_policy
-from rl.policy import QPolicy, Sense
-from rl.replay import ReplayBatch, ReplayBuffer
-from rl.schedule import ExponentialSchedule, LinearSchedule
-from rl.seeding import configure_blas_threads, configure_torch_threads, seeded
+from rlqopt.rl.network import MLPConfig, QNetwork, QNetworkSpec, one_hot_actions, pair_features
+from rlqopt.rl.persist import LoadedModel, ModelLoadError, SchemaMismatchError, load_policy, read_manifest, save_policy
+from rlqopt.rl.policy import QPolicy, Sense
+from rlqopt.rl.replay import ReplayBatch, ReplayBuffer
+from rlqopt.rl.schedule import ExponentialSchedule, LinearSchedule
+from rlqopt.rl.seeding import configure_blas_threads, configure_torch_threads, seeded
 
 __all__ = [
     "DQN",

@@ -21,10 +21,10 @@ import gymnasium as gym
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
-from rl.env import EpisodeStats, Transition, evaluate
+from rlqopt.rl.env import EpisodeStats, Transition, evaluate
 
 if TYPE_CHECKING:
-    from rl.dqn import DQN
+    from rlqopt.rl.dqn import DQN
 
 
 class Callback:

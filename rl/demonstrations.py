@@ -13,8 +13,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from rl.env import Transition
-from rl.replay import ReplayBuffer
+from rlqopt.rl.env import Transition
+from rlqopt.rl.replay import ReplayBuffer
 
 
 def margin_targets(episodes: Sequence[Sequence[Transition]], gamma: float, margin: float) -> ReplayBuffer:

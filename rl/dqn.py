@@ -26,11 +26,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from rl.callbacks import Callback, CallbackList
-from rl.env import Choice, EpisodeStats, Transition, network_dims, transitions
-from rl.policy import QPolicy
-from rl.replay import ReplayBatch, ReplayBuffer
-from rl.schedule import ExponentialSchedule, LinearSchedule
+from rlqopt.rl.callbacks import Callback, CallbackList
+from rlqopt.rl.env import Choice, EpisodeStats, Transition, network_dims, transitions
+from rlqopt.rl.policy import QPolicy
+from rlqopt.rl.replay import ReplayBatch, ReplayBuffer
+from rlqopt.rl.schedule import ExponentialSchedule, LinearSchedule
 
 
 @dataclass(frozen=True)

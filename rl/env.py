@@ -30,8 +30,8 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from rl.network import MLPConfig, QNetworkSpec
-from rl.policy import QPolicy
+from rlqopt.rl.network import MLPConfig, QNetworkSpec
+from rlqopt.rl.policy import QPolicy
 
 STATE, CANDIDATES, ACTION_MASK = "state", "candidates", "action_mask"
 

@@ -15,8 +15,8 @@ from typing import Any
 
 import torch
 
-from rl.network import QNetworkSpec
-from rl.policy import QPolicy
+from rlqopt.rl.network import QNetworkSpec
+from rlqopt.rl.policy import QPolicy
 
 FORMAT = "rlqopt-qpolicy/1"
 MANIFEST_NAME = "manifest.json"

@@ -12,7 +12,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from rl.network import QNetwork, QNetworkSpec, pair_features
+from rlqopt.rl.network import QNetwork, QNetworkSpec, pair_features
 
 Sense = Literal["max", "min"]
 

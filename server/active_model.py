@@ -20,15 +20,15 @@ from pathlib import Path
 
 import psycopg
 
-from connectors import Connector
-from optimizer.api import default_estimator
-from optimizer.arms.model import ArmModel
-from optimizer.cardinality import Estimator
-from optimizer.correction import CorrectedEstimator
-from optimizer.enumerators import Enumerator
-from optimizer.model_store import load_served
-from rl import ModelLoadError
-from server.jobs.store import JobStore, ModelRecord
+from rlqopt.connectors import Connector
+from rlqopt.optimizer.api import default_estimator
+from rlqopt.optimizer.arms.model import ArmModel
+from rlqopt.optimizer.cardinality import Estimator
+from rlqopt.optimizer.correction import CorrectedEstimator
+from rlqopt.optimizer.enumerators import Enumerator
+from rlqopt.optimizer.model_store import load_served
+from rlqopt.rl import ModelLoadError
+from rlqopt.server.jobs.store import JobStore, ModelRecord
 
 log = logging.getLogger("rlqopt.models")
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import typer
 
-from server.commands import bench, clean, learn, proxy, query, serve, sim, sim_options, user_workloads, workload
+from rlqopt.server.commands import bench, clean, learn, proxy, query, serve, sim, sim_options, user_workloads, workload
 
 app = typer.Typer(
     help="rlqopt: a learned join-order optimizer and AlphaClean data cleaning for PostgreSQL and DuckDB.",

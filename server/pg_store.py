@@ -14,7 +14,7 @@ import psycopg
 from psycopg.rows import dict_row
 from psycopg_pool import ConnectionPool, PoolTimeout
 
-from connectors.base import ConfigError
+from rlqopt.connectors.base import ConfigError
 
 
 class PgStore:

@@ -18,13 +18,13 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from connectors import Settings
-from connectors.postgres import PostgresConnector
-from connectors.settings import REPO_ROOT
-from server.api.app import create_app
-from server.api.state import ApiState
-from server.jobs.migrate import migrate
-from server.jobs.store import Job, JobStore
+from rlqopt.connectors import Settings
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.connectors.settings import REPO_ROOT
+from rlqopt.server.api.app import create_app
+from rlqopt.server.api.state import ApiState
+from rlqopt.server.jobs.migrate import migrate
+from rlqopt.server.jobs.store import Job, JobStore
 
 TOKEN = "test-token-" + uuid.uuid4().hex[:8]
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -65,7 +65,7 @@ class WorkerProcess:
         stale_after_s: float = 2.0,
     ) -> None:
         self.log = log
-        args = [sys.executable, "-m", "server.cli", "worker", "--backend", "postgres", "--dsn", dsn]
+        args = [sys.executable, "-m", "rlqopt.server.cli", "worker", "--backend", "postgres", "--dsn", dsn]
         args += ["--jobs-dsn", jobs_dsn or dsn]
         args += ["--heartbeat", str(heartbeat_s), "--stale-after", str(stale_after_s)]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}

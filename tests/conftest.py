@@ -21,10 +21,10 @@ import pytest
 import torch
 from hypothesis import settings as hypothesis_settings
 
-from connectors import Settings
-from connectors.duckdb import DuckDBConnector
-from connectors.pg_databases import scratch_database
-from connectors.postgres import PostgresConnector
+from rlqopt.connectors import Settings
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.pg_databases import scratch_database
+from rlqopt.connectors.postgres import PostgresConnector
 
 pytest_plugins = ["tests.workload_fixtures"]
 

@@ -18,10 +18,10 @@ from typing import Any
 
 import yaml
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import COST_MODELS, CostModel
-from optimizer.graph import QueryGraph
-from optimizer.synthetic import FixedEstimator, problem, random_problem
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import COST_MODELS, CostModel
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.synthetic import FixedEstimator, problem, random_problem
 
 GOLDEN = Path(__file__).parent / "fixtures" / "optimizer" / "enumerator_golden.yaml"
 # (relations, extra edges): trees, a few chords, near-cliques; small enough for the brute force below.

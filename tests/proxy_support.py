@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from server.proxy import wire
-from server.proxy.cancel import CancelRegistry
-from server.proxy.conn import Conn
-from server.proxy.metrics import ProxyMetrics
-from server.proxy.pg_session import PostgresSession
+from rlqopt.server.proxy import wire
+from rlqopt.server.proxy.cancel import CancelRegistry
+from rlqopt.server.proxy.conn import Conn
+from rlqopt.server.proxy.metrics import ProxyMetrics
+from rlqopt.server.proxy.pg_session import PostgresSession
 
 
 class _Sink:

@@ -17,11 +17,11 @@ import pandas as pd
 import pytest
 from fastapi.testclient import TestClient
 
-from cleaning.program import Program
-from cleaning.quality import parse_fd
-from connectors import quote_ident
-from connectors.postgres import PostgresConnector
-from server.jobs.store import JobStore
+from rlqopt.cleaning.program import Program
+from rlqopt.cleaning.quality import parse_fd
+from rlqopt.connectors import quote_ident
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.server.jobs.store import JobStore
 from tests.api_support import (
     AUTH,
     WorkerProcess,

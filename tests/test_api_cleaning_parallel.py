@@ -11,11 +11,11 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from cleaning import optimise, parse_spec, search
-from cleaning.synthetic import dirty_table
-from connectors.postgres import PostgresConnector
-from connectors.scaleout import ray_available
-from server.jobs.store import JobStore
+from rlqopt.cleaning import optimise, parse_spec, search
+from rlqopt.cleaning.synthetic import dirty_table
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.connectors.scaleout import ray_available
+from rlqopt.server.jobs.store import JobStore
 from tests.api_support import AUTH, WorkerProcess, api_settings, api_store, client, start_worker, wait_terminal
 from tests.test_api_cleaning import _submit
 

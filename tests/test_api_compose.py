@@ -9,8 +9,8 @@ import pytest
 import typer
 import yaml
 
-from connectors.settings import REPO_ROOT
-from server.cli import app
+from rlqopt.connectors.settings import REPO_ROOT
+from rlqopt.server.cli import app
 
 COMPOSE = REPO_ROOT / "docker-compose.yml"
 

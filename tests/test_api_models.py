@@ -16,15 +16,16 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from connectors import Settings
-from connectors.duckdb import DuckDBConnector
-from connectors.postgres import PostgresConnector
-from server.api.app import create_app
-from server.api.schemas.models import TrainRequest
-from server.api.state import ApiState
-from server.jobs.handlers import build_handlers
-from server.jobs.store import JobStore
-from server.jobs.worker import Worker
+from rlqopt.connectors import Settings
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.server.api.app import create_app
+from rlqopt.server.api.schemas.models import TrainRequest
+from rlqopt.server.api.state import ApiState
+from rlqopt.server.jobs.handlers import build_handlers
+from rlqopt.server.jobs.store import JobStore
+from rlqopt.server.jobs.worker import Worker
+from rlqopt.workloads.tpch.queries import generate_queries
 from tests.api_support import AUTH, TOKEN, WorkerProcess, api_store, process_gone, wait_for, wait_terminal
 from tests.workload_fixtures import (
     TPCH_SF,
@@ -34,7 +35,6 @@ from tests.workload_fixtures import (
     tpch_files,
     tpch_pg,
 )
-from workloads.tpch.queries import generate_queries
 
 __all__ = ["api_store", "imdb_small_files", "imdb_small_pg", "tpch_duck", "tpch_files", "tpch_pg"]
 

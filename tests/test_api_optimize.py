@@ -9,11 +9,11 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from connectors import Settings
-from connectors.postgres import PostgresConnector
-from server.api.app import create_app
-from server.api.state import ApiState
-from server.jobs.store import JobStore
+from rlqopt.connectors import Settings
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.server.api.app import create_app
+from rlqopt.server.api.state import ApiState
+from rlqopt.server.jobs.store import JobStore
 from tests.api_support import AUTH, TOKEN, api_store
 from tests.workload_fixtures import imdb_small_files, imdb_small_pg
 

@@ -14,15 +14,15 @@ import pytest
 from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
 
-from connectors import Settings
-from connectors.postgres import PostgresConnector
-from server.api.app import create_app
-from server.api.routers import cleaning as cleaning_router
-from server.api.routers import models as models_router
-from server.api.routers import ops as ops_router
-from server.api.routers import optimizer as optimizer_router
-from server.api.state import ApiState
-from server.jobs.store import JobStore
+from rlqopt.connectors import Settings
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.server.api.app import create_app
+from rlqopt.server.api.routers import cleaning as cleaning_router
+from rlqopt.server.api.routers import models as models_router
+from rlqopt.server.api.routers import ops as ops_router
+from rlqopt.server.api.routers import optimizer as optimizer_router
+from rlqopt.server.api.state import ApiState
+from rlqopt.server.jobs.store import JobStore
 from tests.api_support import AUTH, MAX_BODY, api_settings, api_store, client
 
 __all__ = ["api_settings", "api_store", "client"]

@@ -21,7 +21,7 @@ import duckdb
 import psycopg
 import pytest
 
-from connectors.settings import REPO_ROOT
+from rlqopt.connectors.settings import REPO_ROOT
 
 TOKEN = "serve-test-token"
 
@@ -60,7 +60,7 @@ def _serving(
     _demo_db(database)
     port = _free_port()
     log = tmp_path / "serve.log"
-    args = [sys.executable, "-m", "server.cli", "serve", "--backend", "duckdb", "--database", str(database)]
+    args = [sys.executable, "-m", "rlqopt.server.cli", "serve", "--backend", "duckdb", "--database", str(database)]
     args += ["--jobs-dsn", pg_dsn, "--port", str(port), *options]
     with log.open("w") as fh:
         proc = subprocess.Popen(

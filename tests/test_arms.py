@@ -8,19 +8,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from connectors.postgres import PostgresConnector
-from optimizer.api import default_estimator, plan_query
-from optimizer.arms.features import FEATURE_NAMES, recost
-from optimizer.arms.hints import ARM_GUCS, Arm, arm_by_label, arms, hint_sets, proposals
-from optimizer.arms.model import ArmModel, ArmSample, fit_arms
-from optimizer.arms.predict import plan_costs, with_predictions
-from optimizer.context import PlanningContext
-from optimizer.cost_models import get_cost_model
-from optimizer.engine_plans import postgres_plan
-from optimizer.enumerators import enumerate_plan
-from optimizer.latency import LatencyQuery, RunCache
-from optimizer.learned import LearnedPlan, query_graph
-from optimizer.training.execution import choose, measure_arms
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.optimizer.api import default_estimator, plan_query
+from rlqopt.optimizer.arms.features import FEATURE_NAMES, recost
+from rlqopt.optimizer.arms.hints import ARM_GUCS, Arm, arm_by_label, arms, hint_sets, proposals
+from rlqopt.optimizer.arms.model import ArmModel, ArmSample, fit_arms
+from rlqopt.optimizer.arms.predict import plan_costs, with_predictions
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import get_cost_model
+from rlqopt.optimizer.engine_plans import postgres_plan
+from rlqopt.optimizer.enumerators import enumerate_plan
+from rlqopt.optimizer.latency import LatencyQuery, RunCache
+from rlqopt.optimizer.learned import LearnedPlan, query_graph
+from rlqopt.optimizer.training.execution import choose, measure_arms
 
 JOIN = "SELECT count(*) FROM arm_a a, arm_b b WHERE a.k = b.k AND a.v < 50"
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import pandas as pd
 import pytest
 
-from cleaning import CompileError, Program, SpecError, compile_sql, compile_unfused, optimise
-from cleaning.compile import schedule
-from cleaning.transformations import (
+from rlqopt.cleaning import CompileError, Program, SpecError, compile_sql, compile_unfused, optimise
+from rlqopt.cleaning.compile import schedule
+from rlqopt.cleaning.transformations import (
     Clip,
     ConditionalAssign,
     Default,
@@ -16,7 +16,7 @@ from cleaning.transformations import (
     MergeDuplicates,
     RegexNormalise,
 )
-from connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.duckdb import DuckDBConnector
 
 FRAME = pd.DataFrame(
     {

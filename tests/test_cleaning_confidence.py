@@ -10,10 +10,10 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from bench.error_injection import FD, ErrorMix, inject
-from cleaning import SpecError, parse_spec, search
-from cleaning.confidence import Support, estimate_support, undecided
-from server.cli import app
+from rlqopt.bench.error_injection import FD, ErrorMix, inject
+from rlqopt.cleaning import SpecError, parse_spec, search
+from rlqopt.cleaning.confidence import Support, estimate_support, undecided
+from rlqopt.server.cli import app
 
 
 def support(groups: list[dict[int, int]]) -> Support:

@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from cleaning.csvfile import LoadedCsv, field_spans, read_csv
-from connectors.duckdb import DuckDBConnector
-from server.cli import app
+from rlqopt.cleaning.csvfile import LoadedCsv, field_spans, read_csv
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.server.cli import app
 
 ROWS = [
     "id,k,v,code,amount,pad,note",

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner, Result
 
-from cleaning.csvfile import CsvError, read_csv
-from server.cli import app
+from rlqopt.cleaning.csvfile import CsvError, read_csv
+from rlqopt.server.cli import app
 
 GOOD = "k,v,n\na,x,1\na,x,2\na,y,3\nb,z,4\n"
 

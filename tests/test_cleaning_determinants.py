@@ -12,16 +12,16 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from bench.error_injection import typo
-from cleaning import Program, SpecError, compile_sql, parse_spec, search
-from cleaning.determinants import lhs_repairs, reliability
-from cleaning.expr import conjunction
-from cleaning.quality.fd import FunctionalDependency
-from cleaning.quality.misplaced import Misplaced
-from cleaning.templates import ConditionalAssignTemplate
-from connectors.duckdb import DuckDBConnector
-from connectors.postgres import PostgresConnector
-from server.cli import app
+from rlqopt.bench.error_injection import typo
+from rlqopt.cleaning import Program, SpecError, compile_sql, parse_spec, search
+from rlqopt.cleaning.determinants import lhs_repairs, reliability
+from rlqopt.cleaning.expr import conjunction
+from rlqopt.cleaning.quality.fd import FunctionalDependency
+from rlqopt.cleaning.quality.misplaced import Misplaced
+from rlqopt.cleaning.templates import ConditionalAssignTemplate
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.server.cli import app
 from tests.test_cleaning_equivalence import rows, run_sql
 
 FDS = [FunctionalDependency(("A",), "B"), FunctionalDependency(("A",), "C")]

@@ -19,9 +19,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cleaning import Program, compile_sql, optimise
-from cleaning.expr import plain
-from cleaning.transformations import (
+from rlqopt.cleaning import Program, compile_sql, optimise
+from rlqopt.cleaning.expr import plain
+from rlqopt.cleaning.transformations import (
     Clip,
     ConditionalAssign,
     Default,
@@ -31,9 +31,9 @@ from cleaning.transformations import (
     RegexNormalise,
     Transformation,
 )
-from connectors import Connector, quote_ident
-from connectors.duckdb import DuckDBConnector
-from connectors.postgres import PostgresConnector
+from rlqopt.connectors import Connector, quote_ident
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.postgres import PostgresConnector
 
 TEXT = ["ab", "ax", "b1", "c22", "dd"]
 PATTERNS = [(r"([a-z])(\d+)", r"\2\1"), (r"a(.)", r"A\1"), (r"(\d+)", r"n\1")]

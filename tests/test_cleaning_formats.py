@@ -14,15 +14,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench.error_injection import ErrorMix, inject
-from cleaning import Program, compile_sql, parse_spec, search
-from cleaning.errors import SpecError
-from cleaning.formats import format_changes
-from cleaning.profile import profile_column, tokens
-from cleaning.quality.formats import FormatConformance
-from cleaning.transformations import Reformat
-from connectors.duckdb import DuckDBConnector
-from connectors.postgres import PostgresConnector
+from rlqopt.bench.error_injection import ErrorMix, inject
+from rlqopt.cleaning import Program, compile_sql, parse_spec, search
+from rlqopt.cleaning.errors import SpecError
+from rlqopt.cleaning.formats import format_changes
+from rlqopt.cleaning.profile import profile_column, tokens
+from rlqopt.cleaning.quality.formats import FormatConformance
+from rlqopt.cleaning.transformations import Reformat
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.postgres import PostgresConnector
 from tests.test_cleaning_equivalence import duck_module, rows, run_sql  # noqa: F401  (duck_module: a fixture)
 
 SEARCH = {"k": 3, "rounds": 2, "learned_pruning": False, "seed": 0}

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from bench.cleaning_hospital import Outcome, load, run_variant, sql_matches, variants
-from connectors.duckdb import DuckDBConnector
-from connectors.postgres import PostgresConnector
+from rlqopt.bench.cleaning_hospital import Outcome, load, run_variant, sql_matches, variants
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.postgres import PostgresConnector
 
 
 @pytest.fixture(scope="module")

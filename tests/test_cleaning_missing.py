@@ -11,17 +11,17 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from cleaning import Program, compile_sql, parse_spec, search
-from cleaning.compile import schedule
-from cleaning.expr import Stat, missing, plain
-from cleaning.quality import Domain, FunctionalDependency, parse_dc, parse_fd
-from cleaning.quality import Pattern as PatternQ
-from cleaning.templates import ConditionalAssignTemplate, DefaultTemplate, FindReplaceTemplate
-from cleaning.transformations import ConditionalAssign, FindReplace
-from connectors import quote_ident
-from connectors.duckdb import DuckDBConnector
-from connectors.postgres import PostgresConnector
-from server.cli import app
+from rlqopt.cleaning import Program, compile_sql, parse_spec, search
+from rlqopt.cleaning.compile import schedule
+from rlqopt.cleaning.expr import Stat, missing, plain
+from rlqopt.cleaning.quality import Domain, FunctionalDependency, parse_dc, parse_fd
+from rlqopt.cleaning.quality import Pattern as PatternQ
+from rlqopt.cleaning.templates import ConditionalAssignTemplate, DefaultTemplate, FindReplaceTemplate
+from rlqopt.cleaning.transformations import ConditionalAssign, FindReplace
+from rlqopt.connectors import quote_ident
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.server.cli import app
 
 
 def _frame() -> pd.DataFrame:

@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import pytest
 
-from cleaning import parse_spec
-from cleaning.errors import CleaningError
-from cleaning.evaluation import repair_scores
-from cleaning.out_of_core import clean_large_table, count_violations
-from cleaning.quality import parse_fd
-from cleaning.synthetic import dirty_table
-from connectors.duckdb import DuckDBConnector
+from rlqopt.cleaning import parse_spec
+from rlqopt.cleaning.errors import CleaningError
+from rlqopt.cleaning.evaluation import repair_scores
+from rlqopt.cleaning.out_of_core import clean_large_table, count_violations
+from rlqopt.cleaning.quality import parse_fd
+from rlqopt.cleaning.synthetic import dirty_table
+from rlqopt.connectors.duckdb import DuckDBConnector
 
 
 def test_duckdb_table_is_cleaned_holding_only_its_violating_groups() -> None:

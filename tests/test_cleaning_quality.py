@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from cleaning.quality import (
+from rlqopt.cleaning.quality import (
     Correlation,
     Domain,
     EditPenalty,
@@ -23,10 +23,10 @@ from cleaning.quality import (
     parse_fd,
     type_check,
 )
-from cleaning.quality import Pattern as PatternQ
-from connectors import quote_ident
-from connectors.duckdb import DuckDBConnector
-from connectors.postgres import PostgresConnector
+from rlqopt.cleaning.quality import Pattern as PatternQ
+from rlqopt.connectors import quote_ident
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.postgres import PostgresConnector
 
 
 @pytest.fixture(scope="module")

@@ -8,16 +8,16 @@ import dataclasses
 import pandas as pd
 import pytest
 
-from cleaning import SearchConfig, SearchProgress, parse_spec, search
-from cleaning.blocks import partition
-from cleaning.evaluation import repair_scores
-from cleaning.pruning import statically_pruned
-from cleaning.quality import Pattern, WeightedSum, parse_fd
-from cleaning.search import search_block
-from cleaning.spec import BoundSpec
-from cleaning.synthetic import DirtyTable, dirty_table
-from cleaning.templates import ConditionalAssignTemplate, FindReplaceTemplate, RegexNormaliseTemplate
-from cleaning.transformations import ConditionalAssign, FindReplace
+from rlqopt.cleaning import SearchConfig, SearchProgress, parse_spec, search
+from rlqopt.cleaning.blocks import partition
+from rlqopt.cleaning.evaluation import repair_scores
+from rlqopt.cleaning.pruning import statically_pruned
+from rlqopt.cleaning.quality import Pattern, WeightedSum, parse_fd
+from rlqopt.cleaning.search import search_block
+from rlqopt.cleaning.spec import BoundSpec
+from rlqopt.cleaning.synthetic import DirtyTable, dirty_table
+from rlqopt.cleaning.templates import ConditionalAssignTemplate, FindReplaceTemplate, RegexNormaliseTemplate
+from rlqopt.cleaning.transformations import ConditionalAssign, FindReplace
 
 
 @pytest.fixture(scope="module")

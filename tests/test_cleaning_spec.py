@@ -11,10 +11,10 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from cleaning import SpecError, clean_table, load_spec, parse_spec
-from cleaning.synthetic import dirty_table
-from connectors.duckdb import DuckDBConnector
-from server.cli import app
+from rlqopt.cleaning import SpecError, clean_table, load_spec, parse_spec
+from rlqopt.cleaning.synthetic import dirty_table
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.server.cli import app
 
 FRAME = pd.DataFrame({"k": ["a", "a", "b"], "city": ["x", "y", "z"], "n": [1, 2, 3], "v": [1.0, 2.0, 3.0]}).astype(
     {"k": object, "city": object}

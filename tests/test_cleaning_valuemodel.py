@@ -15,17 +15,17 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from cleaning import Program, SpecError, compile_sql, optimise, parse_spec, search
-from cleaning.calibrate import value_thresholds
-from cleaning.determinants import reliability
-from cleaning.labels import parse_labels
-from cleaning.quality.fd import FunctionalDependency
-from cleaning.templates import ConditionalAssignTemplate, RowWeights
-from cleaning.transformations import ConditionalAssign
-from cleaning.valuemodel import Suspect, chosen, suspects
-from connectors.duckdb import DuckDBConnector
-from connectors.postgres import PostgresConnector
-from server.cli import app
+from rlqopt.cleaning import Program, SpecError, compile_sql, optimise, parse_spec, search
+from rlqopt.cleaning.calibrate import value_thresholds
+from rlqopt.cleaning.determinants import reliability
+from rlqopt.cleaning.labels import parse_labels
+from rlqopt.cleaning.quality.fd import FunctionalDependency
+from rlqopt.cleaning.templates import ConditionalAssignTemplate, RowWeights
+from rlqopt.cleaning.transformations import ConditionalAssign
+from rlqopt.cleaning.valuemodel import Suspect, chosen, suspects
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.server.cli import app
 from tests.test_cleaning_equivalence import rows, run_sql
 
 CITIES = {"z1": ("springfield", "north"), "z2": ("shelbyville", "south"), "z3": ("ogdenville", "east"),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typer.testing import CliRunner
 
-from server.cli import app
+from rlqopt.server.cli import app
 
 
 def test_sim_group_lists_its_commands() -> None:

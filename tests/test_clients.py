@@ -15,7 +15,7 @@ from collections.abc import Iterator
 import pytest
 from psycopg.conninfo import conninfo_to_dict
 
-from bench.client_matrix import (
+from rlqopt.bench.client_matrix import (
     CLIENTS,
     Cell,
     Target,
@@ -27,10 +27,10 @@ from bench.client_matrix import (
     postgres_probe,
     run_client,
 )
-from connectors.pg_databases import scratch_database
-from server.proxy import running_in_thread
-from server.proxy.build import build_proxy
-from server.proxy.duck_auth import DuckAuth
+from rlqopt.connectors.pg_databases import scratch_database
+from rlqopt.server.proxy import running_in_thread
+from rlqopt.server.proxy.build import build_proxy
+from rlqopt.server.proxy.duck_auth import DuckAuth
 
 USER, PASSWORD = "matrix", "matrix-secret"
 

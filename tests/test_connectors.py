@@ -11,7 +11,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from connectors import (
+from rlqopt.connectors import (
     ConfigError,
     Connector,
     QueryError,
@@ -22,9 +22,9 @@ from connectors import (
     quote_ident,
     quote_literal,
 )
-from connectors.duckdb import DuckDBConnector
-from connectors.plan_tree import canonical, is_bushy
-from connectors.postgres import PostgresConnector
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.plan_tree import canonical, is_bushy
+from rlqopt.connectors.postgres import PostgresConnector
 
 
 @pytest.fixture(params=["postgres", "duckdb"])

@@ -7,8 +7,8 @@ import uuid
 import psycopg
 from psycopg import sql
 
-from connectors.pg_databases import database_dsn, ensure_database, scratch_database
-from connectors.postgres import PostgresConnector
+from rlqopt.connectors.pg_databases import database_dsn, ensure_database, scratch_database
+from rlqopt.connectors.postgres import PostgresConnector
 
 
 def _exists(server_dsn: str, name: str) -> bool:

@@ -11,13 +11,13 @@ from pathlib import Path
 
 import pytest
 
-from connectors import Connector
-from connectors.duckdb import DuckDBConnector
-from connectors.postgres import PostgresConnector
-from optimizer.api import default_estimator
-from optimizer.cardinality import subjoin_sql
-from optimizer.context import PlanningContext
-from optimizer.correction import (
+from rlqopt.connectors import Connector
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.optimizer.api import default_estimator
+from rlqopt.optimizer.cardinality import subjoin_sql
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.correction import (
     CorrectedEstimator,
     Observation,
     SelectivityCorrection,
@@ -26,7 +26,7 @@ from optimizer.correction import (
     fit_correction,
     postgres_observations,
 )
-from optimizer.learned import query_graph
+from rlqopt.optimizer.learned import query_graph
 
 # Correlated on purpose: b.tag determines a.grp for the rows it joins, so an independence estimate is off.
 SCHEMA = [

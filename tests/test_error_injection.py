@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from bench.error_injection import ERROR_TYPES, FD, MIXES, ErrorMix, exact_fds, inject, reformat, typo
+from rlqopt.bench.error_injection import ERROR_TYPES, FD, MIXES, ErrorMix, exact_fds, inject, reformat, typo
 
 
 def _table(rows: int = 400) -> pd.DataFrame:

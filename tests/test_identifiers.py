@@ -17,16 +17,16 @@ import pytest
 import sqlglot
 from sqlglot import exp
 
-from connectors import Connector, quote_ident
-from connectors.base import Dialect
-from connectors.duckdb import DuckDBConnector
-from connectors.identifiers import Names, fold
-from connectors.pg_databases import scratch_database
-from connectors.postgres import PostgresConnector
-from optimizer.api import plan_query
-from optimizer.catalog import Catalog
-from optimizer.featurize import Schema
-from optimizer.rewrite import find_blocks
+from rlqopt.connectors import Connector, quote_ident
+from rlqopt.connectors.base import Dialect
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.identifiers import Names, fold
+from rlqopt.connectors.pg_databases import scratch_database
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.optimizer.api import plan_query
+from rlqopt.optimizer.catalog import Catalog
+from rlqopt.optimizer.featurize import Schema
+from rlqopt.optimizer.rewrite import find_blocks
 from tests.test_optimizer_rewrite import assert_same_result
 
 WORDS = ["user", "badge", "post", "link", "vote", "comment", "tag", "owner", "score", "history", "account", "event"]

@@ -14,14 +14,14 @@ from typing import Any
 import psycopg
 import pytest
 
-from connectors import quote_ident
-from connectors.base import Connector
-from connectors.duckdb import DuckDBConnector
-from connectors.postgres import PostgresConnector
-from server.jobs.cleaning_job import apply_statements, reserved_names, run_cleaning
-from server.jobs.migrate import migrate
-from server.jobs.store import Job, JobStore
-from server.jobs.worker import JobContext, Worker
+from rlqopt.connectors import quote_ident
+from rlqopt.connectors.base import Connector
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.server.jobs.cleaning_job import apply_statements, reserved_names, run_cleaning
+from rlqopt.server.jobs.migrate import migrate
+from rlqopt.server.jobs.store import Job, JobStore
+from rlqopt.server.jobs.worker import JobContext, Worker
 from tests.test_cleaning_confidence import false_rule_table
 
 ROWS = [("a", "c1", "k1"), ("b", "c1", "k1"), ("c", "c1", "k2"), ("d", "c2", "k3"), ("e", "c2", "k3")]

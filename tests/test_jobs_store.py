@@ -11,10 +11,10 @@ from pathlib import Path
 import psycopg
 import pytest
 
-from connectors.base import ConfigError
-from server.jobs.migrate import load_migrations, migrate
-from server.jobs.store import Job, JobStateError, JobStore
-from server.jobs.worker import JobCancelled, JobContext, Worker
+from rlqopt.connectors.base import ConfigError
+from rlqopt.server.jobs.migrate import load_migrations, migrate
+from rlqopt.server.jobs.store import Job, JobStateError, JobStore
+from rlqopt.server.jobs.worker import JobCancelled, JobContext, Worker
 
 
 @pytest.fixture(scope="module")

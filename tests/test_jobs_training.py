@@ -11,14 +11,14 @@ from pathlib import Path
 
 import pytest
 
-from connectors.duckdb import DuckDBConnector
-from connectors.settings import REPO_ROOT
-from optimizer.learned import TrainConfig
-from optimizer.training.pipeline import train_model
-from optimizer.training.request import RequestError, ThrottledProgress, TrainingRequest, TrainingStopped
-from server.api.schemas.models import TrainRequest
-from server.jobs.training_job import training_request
-from server.workloads.resolve import UnknownWorkloadError, resolve_workload, tpch_workload
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.settings import REPO_ROOT
+from rlqopt.optimizer.learned import TrainConfig
+from rlqopt.optimizer.training.pipeline import train_model
+from rlqopt.optimizer.training.request import RequestError, ThrottledProgress, TrainingRequest, TrainingStopped
+from rlqopt.server.api.schemas.models import TrainRequest
+from rlqopt.server.jobs.training_job import training_request
+from rlqopt.server.workloads.resolve import UnknownWorkloadError, resolve_workload, tpch_workload
 from tests.api_support import process_gone
 from tests.workload_fixtures import TPCH_SF
 
@@ -69,7 +69,7 @@ def test_a_training_child_dies_when_its_worker_is_sigkilled() -> None:
     child = textwrap.dedent(
         """
         import os, time
-        from server.jobs.training_child import exit_with_parent
+        from rlqopt.server.jobs.training_child import exit_with_parent
         exit_with_parent(int(os.environ["PARENT"]))
         time.sleep(120)
         """

@@ -10,12 +10,12 @@ from typing import Any, cast
 import numpy as np
 import pytest
 
-from connectors.base import Connector, QueryResult, QueryTimeout
-from connectors.duckdb import DuckDBConnector
-from optimizer.cardinality import TextbookEstimator
-from optimizer.context import PlanningContext
-from optimizer.enumerators import enumerate_plan
-from optimizer.latency import (
+from rlqopt.connectors.base import Connector, QueryResult, QueryTimeout
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.optimizer.cardinality import TextbookEstimator
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.enumerators import enumerate_plan
+from rlqopt.optimizer.latency import (
     Executor,
     LatencyConfig,
     LatencyError,
@@ -30,10 +30,17 @@ from optimizer.latency import (
     replay,
     walk,
 )
-from optimizer.learned import LearnedModel, LearnedPlanner, QuerySamples, StepSample, TrainConfig, sample_workload
-from optimizer.training.pipeline import prepare, train_model
-from optimizer.training.request import ThrottledProgress, TrainingRequest
-from server.workloads.resolve import tpch_workload
+from rlqopt.optimizer.learned import (
+    LearnedModel,
+    LearnedPlanner,
+    QuerySamples,
+    StepSample,
+    TrainConfig,
+    sample_workload,
+)
+from rlqopt.optimizer.training.pipeline import prepare, train_model
+from rlqopt.optimizer.training.request import ThrottledProgress, TrainingRequest
+from rlqopt.server.workloads.resolve import tpch_workload
 from tests.workload_fixtures import TPCH_SF
 
 FAST = LatencyConfig(rounds=1, plans_per_query=2, repeats=1, updates=30, timeout_s=5.0, seed=1)

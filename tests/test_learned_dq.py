@@ -18,14 +18,14 @@ import torch
 from sqlglot import exp
 from typer.testing import CliRunner
 
-from connectors.duckdb import DuckDBConnector
-from optimizer.cardinality import TextbookEstimator
-from optimizer.context import PlanningContext
-from optimizer.cost_models import get_cost_model, plan_cost
-from optimizer.enumerators import enumerate_plan
-from optimizer.featurize import COND_OPS, Featurizer, Schema
-from optimizer.graph import QueryGraph
-from optimizer.learned import (
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.optimizer.cardinality import TextbookEstimator
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import get_cost_model, plan_cost
+from rlqopt.optimizer.enumerators import enumerate_plan
+from rlqopt.optimizer.featurize import COND_OPS, Featurizer, Schema
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.learned import (
     LearnedModel,
     LearnedPlanner,
     LinearCompletion,
@@ -41,11 +41,11 @@ from optimizer.learned import (
     refine,
     sample,
 )
-from optimizer.learned.scoring import NumpyMLP, QueryScorer
-from optimizer.plan import render, validate
-from rl import MLPConfig, QNetworkSpec, QPolicy, SchemaMismatchError, read_manifest
-from server.cli import app
-from workloads.job.queries import load_queries
+from rlqopt.optimizer.learned.scoring import NumpyMLP, QueryScorer
+from rlqopt.optimizer.plan import render, validate
+from rlqopt.rl import MLPConfig, QNetworkSpec, QPolicy, SchemaMismatchError, read_manifest
+from rlqopt.server.cli import app
+from rlqopt.workloads.job.queries import load_queries
 
 WORDS = ["production companies", "top 250 rank", "(co-production)", "(presents)", "[us]", "[de]", "sequel", "USA"]
 

@@ -16,16 +16,16 @@ from typing import Any
 
 import pytest
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import COST_MODELS, plan_cost
-from optimizer.enumerators import enumerate_plan
-from optimizer.featurize import Schema
-from optimizer.graph import QueryGraph
-from optimizer.learned import LearnedModel, LearnedPlanner, TrainConfig, featurizer_for
-from optimizer.plan import validate
-from optimizer.synthetic import FixedEstimator, random_problem
-from rl import MLPConfig, QNetworkSpec, QPolicy
-from rl.persist import MANIFEST_NAME
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import COST_MODELS, plan_cost
+from rlqopt.optimizer.enumerators import enumerate_plan
+from rlqopt.optimizer.featurize import Schema
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.learned import LearnedModel, LearnedPlanner, TrainConfig, featurizer_for
+from rlqopt.optimizer.plan import validate
+from rlqopt.optimizer.synthetic import FixedEstimator, random_problem
+from rlqopt.rl import MLPConfig, QNetworkSpec, QPolicy
+from rlqopt.rl.persist import MANIFEST_NAME
 from tests.enumerator_golden import load_golden, problem_of
 
 

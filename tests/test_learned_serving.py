@@ -16,25 +16,25 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from connectors import Settings
-from connectors.duckdb import DuckDBConnector
-from connectors.postgres import PostgresConnector
-from optimizer.api import plan_query
-from optimizer.cardinality import TextbookEstimator
-from optimizer.context import PlanningContext
-from optimizer.cost_models import get_cost_model
-from optimizer.featurize import Schema
-from optimizer.learned import TrainConfig, featurizer_for, fit, query_graph, sample_workload
-from optimizer.model_store import load_planner
-from optimizer.plan import Leaf
-from rl import ModelLoadError, SchemaMismatchError
-from server.active_model import ActiveModel
-from server.api.app import create_app
-from server.api.state import ApiState
-from server.jobs.store import JobStore, ModelRecord
+from rlqopt.connectors import Settings
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.optimizer.api import plan_query
+from rlqopt.optimizer.cardinality import TextbookEstimator
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import get_cost_model
+from rlqopt.optimizer.featurize import Schema
+from rlqopt.optimizer.learned import TrainConfig, featurizer_for, fit, query_graph, sample_workload
+from rlqopt.optimizer.model_store import load_planner
+from rlqopt.optimizer.plan import Leaf
+from rlqopt.rl import ModelLoadError, SchemaMismatchError
+from rlqopt.server.active_model import ActiveModel
+from rlqopt.server.api.app import create_app
+from rlqopt.server.api.state import ApiState
+from rlqopt.server.jobs.store import JobStore, ModelRecord
+from rlqopt.workloads.job.queries import load_queries
 from tests.api_support import AUTH, TOKEN, api_store
 from tests.workload_fixtures import imdb_small_files, imdb_small_pg
-from workloads.job.queries import load_queries
 
 __all__ = ["api_store", "imdb_small_files", "imdb_small_pg"]
 
@@ -248,7 +248,7 @@ def test_optimize_falls_back_or_refuses_when_the_model_cannot_plan(
 def test_proxy_rewriter_plans_with_the_active_model_and_falls_back_to_its_enumerator(
     trained: Trained, imdb_small_pg: PostgresConnector, api_store: JobStore, job_dir: Path, tmp_path: Path
 ) -> None:
-    from server.proxy.rewriter import PlanQueryRewriter
+    from rlqopt.server.proxy.rewriter import PlanQueryRewriter
 
     sql = _sql(job_dir, "29a")
     learned = load_planner(trained.path, imdb_small_pg).enumerator()

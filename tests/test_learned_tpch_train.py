@@ -9,10 +9,10 @@ from pathlib import Path
 
 from typer.testing import CliRunner
 
-from connectors.duckdb import DuckDBConnector
-from server.cli import app
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.server.cli import app
+from rlqopt.workloads.tpch.queries import generate_queries
 from tests.workload_fixtures import TPCH_SF
-from workloads.tpch.queries import generate_queries
 
 TEMPLATE = 5  # six relations: customer, orders, lineitem, supplier, nation, region
 

@@ -17,11 +17,11 @@ import pytest
 import sqlglot
 from sqlglot import exp
 
-from connectors import Connector
-from connectors.duckdb import DuckDBConnector
-from optimizer.api import plan_query
-from optimizer.catalog import Catalog
-from optimizer.rewrite import find_blocks
+from rlqopt.connectors import Connector
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.optimizer.api import plan_query
+from rlqopt.optimizer.catalog import Catalog
+from rlqopt.optimizer.rewrite import find_blocks
 
 ENUMERATORS = ("dpccp", "left_deep", "geqo")
 
@@ -53,13 +53,13 @@ def _check_workload(conn: Connector, queries: dict[str, str], min_relations: int
 
 
 def _job(dialect: str, job_dir: Path) -> dict[str, str]:
-    from workloads.job.queries import load_queries
+    from rlqopt.workloads.job.queries import load_queries
 
     return load_queries(job_dir, dialect=dialect)  # type: ignore[arg-type]
 
 
 def _tpch(dialect: str) -> dict[str, str]:
-    from workloads.tpch import validation_queries
+    from rlqopt.workloads.tpch import validation_queries
 
     return {str(k): v for k, v in validation_queries(dialect, 0.01).items()}  # type: ignore[arg-type]
 

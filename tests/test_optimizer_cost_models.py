@@ -6,11 +6,11 @@ import random
 
 import pytest
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import CM3, COST_MODELS, get_cost_model, plan_cost
-from optimizer.enumerators import enumerate_plan
-from optimizer.plan import Join, Leaf, is_bushy, is_left_deep, is_right_deep
-from optimizer.synthetic import problem, random_problem
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import CM3, COST_MODELS, get_cost_model, plan_cost
+from rlqopt.optimizer.enumerators import enumerate_plan
+from rlqopt.optimizer.plan import Join, Leaf, is_bushy, is_left_deep, is_right_deep
+from rlqopt.optimizer.synthetic import problem, random_problem
 
 
 def star() -> PlanningContext:

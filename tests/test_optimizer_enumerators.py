@@ -8,14 +8,14 @@ from typing import Any
 
 import pytest
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import COST_MODELS, plan_cost
-from optimizer.enumerators import ENUMERATORS, enumerate_plan
-from optimizer.enumerators.dpccp import csg_cmp_pairs, dp_table
-from optimizer.graph import QueryGraph
-from optimizer.learned import contract, legal_pairs
-from optimizer.plan import Join, Leaf, Plan, is_left_deep, is_right_deep, is_zigzag, validate
-from optimizer.synthetic import random_problem
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import COST_MODELS, plan_cost
+from rlqopt.optimizer.enumerators import ENUMERATORS, enumerate_plan
+from rlqopt.optimizer.enumerators.dpccp import csg_cmp_pairs, dp_table
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.learned import contract, legal_pairs
+from rlqopt.optimizer.plan import Join, Leaf, Plan, is_left_deep, is_right_deep, is_zigzag, validate
+from rlqopt.optimizer.synthetic import random_problem
 from tests.enumerator_golden import brute_force, load_golden, problem_of
 
 

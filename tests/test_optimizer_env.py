@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import get_cost_model, plan_cost
-from optimizer.enumerators import enumerate_plan
-from optimizer.env import JoinOrderEnv, Pair, block_inputs, encode, legal_pairs
-from optimizer.latency import pairs_of
-from optimizer.learned import LearnedModel, LearnedPlanner, query_graph
-from rl import (
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import get_cost_model, plan_cost
+from rlqopt.optimizer.enumerators import enumerate_plan
+from rlqopt.optimizer.env import JoinOrderEnv, Pair, block_inputs, encode, legal_pairs
+from rlqopt.optimizer.latency import pairs_of
+from rlqopt.optimizer.learned import LearnedModel, LearnedPlanner, query_graph
+from rlqopt.rl import (
     DQN,
     Callback,
     Choice,
@@ -31,7 +31,7 @@ from rl import (
     episode,
     greedy_chooser,
 )
-from rl import policy_for as rl_policy_for
+from rlqopt.rl import policy_for as rl_policy_for
 from tests.test_learned_dq import JobSetup, job, trained  # noqa: F401  (fixtures)
 
 TWO = "SELECT t.title FROM title t, movie_companies mc WHERE t.id = mc.movie_id AND mc.note LIKE '%(co-production)%'"
@@ -84,7 +84,7 @@ def test_replaying_the_enumerators_plans_through_the_env_gives_the_same_plan_and
 
 def test_the_envs_rows_are_the_planners_featurisation(job: JobSetup) -> None:
     """Row k of obs["candidates"] is `Featurizer.candidates` of pair k of `legal_pairs`, with every block on."""
-    from optimizer.featurize import Featurizer
+    from rlqopt.optimizer.featurize import Featurizer
 
     featurizer = Featurizer(job.schema, job.featurizer.max_predicates, physical_block=True, index_block=True,
                             cardinality_block=True)  # fmt: skip

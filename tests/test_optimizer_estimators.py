@@ -10,9 +10,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from sqlglot import exp
 
-from connectors.duckdb import DuckDBConnector
-from connectors.postgres import PostgresConnector
-from optimizer.cardinality import (
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.optimizer.cardinality import (
     PARAM_SELECTIVITY,
     EngineEstimator,
     StatisticsEstimator,
@@ -20,12 +20,12 @@ from optimizer.cardinality import (
     TrueCardinalityEstimator,
     subjoin_sql,
 )
-from optimizer.context import PlanningContext
-from optimizer.cost_models import COST_MODELS
-from optimizer.enumerators import ENUMERATORS, enumerate_plan
-from optimizer.extract import extract
-from optimizer.graph import QueryGraph
-from optimizer.plan import validate
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import COST_MODELS
+from rlqopt.optimizer.enumerators import ENUMERATORS, enumerate_plan
+from rlqopt.optimizer.extract import extract
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.plan import validate
 from tests.fixtures.optimizer import small_tables
 
 small_duck = small_tables.small_duck

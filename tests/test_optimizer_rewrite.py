@@ -13,15 +13,15 @@ import sqlglot
 import yaml
 from sqlglot import exp
 
-from connectors import Connector
-from connectors.duckdb import DuckDBConnector
-from connectors.plan_tree import canonical
-from connectors.postgres import PostgresConnector
-from optimizer.api import plan_query
-from optimizer.extract import Unsupported, extract
-from optimizer.graph import QueryGraph
-from optimizer.plan import Join, Leaf, Plan
-from optimizer.rewrite import apply_plans
+from rlqopt.connectors import Connector
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.plan_tree import canonical
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.optimizer.api import plan_query
+from rlqopt.optimizer.extract import Unsupported, extract
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.plan import Join, Leaf, Plan
+from rlqopt.optimizer.rewrite import apply_plans
 from tests.fixtures.optimizer import small_tables
 
 FIXTURES = Path(__file__).parent / "fixtures" / "optimizer"
@@ -178,7 +178,7 @@ def test_bad_names_are_reported_not_raised(small_duck: DuckDBConnector) -> None:
 
 
 def test_engine_cost_is_explain_cost_of_the_forced_plan(small_pg: PostgresConnector) -> None:
-    from optimizer.engine_cost import engine_cost, forced_join_sql
+    from rlqopt.optimizer.engine_cost import engine_cost, forced_join_sql
 
     rw = plan_query(EQUALITY_QUERIES[0], dialect="postgres", connector=small_pg, enumerator="dpccp")
     graph = rw.blocks[0].graph

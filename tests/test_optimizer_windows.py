@@ -6,12 +6,12 @@ import random
 
 import pytest
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import COST_MODELS, plan_cost
-from optimizer.enumerators import enumerate_plan
-from optimizer.enumerators.windows import reoptimize_windows
-from optimizer.plan import Join, Plan, validate
-from optimizer.synthetic import random_problem
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import COST_MODELS, plan_cost
+from rlqopt.optimizer.enumerators import enumerate_plan
+from rlqopt.optimizer.enumerators.windows import reoptimize_windows
+from rlqopt.optimizer.plan import Join, Plan, validate
+from rlqopt.optimizer.synthetic import random_problem
 
 
 @pytest.mark.parametrize("seed", range(6))

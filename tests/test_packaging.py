@@ -9,16 +9,17 @@ from pathlib import Path
 
 import pytest
 
-from connectors.base import ConfigError
-from connectors.settings import REPO_ROOT, Settings, checkout_root, default_data_dir, default_shared_dir
-from server.jobs.migrate import MIGRATIONS_DIR, load_migrations, migrate
-from workloads.imdb.harvest import FILTERS_FILE
-from workloads.job.splits import SPLITS_FILE
-from workloads.tpch.queries import QUERY_DIR
+from rlqopt.connectors.base import ConfigError
+from rlqopt.connectors.settings import REPO_ROOT, Settings, checkout_root, default_data_dir, default_shared_dir
+from rlqopt.server.jobs.migrate import MIGRATIONS_DIR, load_migrations, migrate
+from rlqopt.workloads.imdb.harvest import FILTERS_FILE
+from rlqopt.workloads.job.splits import SPLITS_FILE
+from rlqopt.workloads.tpch.queries import QUERY_DIR
 
 SETUPTOOLS = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
 PACKAGE_DATA: dict[str, list[str]] = SETUPTOOLS["package-data"]
-TOP_LEVEL = {pattern.rstrip("*") for pattern in SETUPTOOLS["packages"]["find"]["include"]}
+# The top-level folders, each linked into the rlqopt namespace (`rlqopt/<name> -> ../<name>`).
+TOP_LEVEL = {p.name for p in (REPO_ROOT / "rlqopt").iterdir() if p.is_symlink()}
 
 
 def _pyproject(root: Path, name: str) -> Path:
@@ -69,13 +70,13 @@ def test_migrations_that_are_not_there_are_an_error_not_nothing_to_apply(tmp_pat
 
 def test_the_assets_resolve_to_the_tree_the_code_was_imported_from() -> None:
     """Read through importlib.resources, they are this checkout's files (in a wheel: site-packages' copies)."""
-    assert Path(str(MIGRATIONS_DIR)) == REPO_ROOT / "sql" / "migrations"
+    assert Path(str(MIGRATIONS_DIR)).resolve() == REPO_ROOT / "sql" / "migrations"
     assert [f"{m.version:04d}_{m.name}.sql" for m in load_migrations()] == sorted(
         p.name for p in (REPO_ROOT / "sql" / "migrations").glob("*.sql")
     )
     assert sorted(f.name for f in QUERY_DIR.iterdir()) == [f"{n:02d}.sql" for n in range(1, 23)]
-    assert Path(str(SPLITS_FILE)) == REPO_ROOT / "workloads" / "job" / "splits.json"
-    assert Path(str(FILTERS_FILE)) == REPO_ROOT / "workloads" / "imdb" / "job_filters.json"
+    assert Path(str(SPLITS_FILE)).resolve() == REPO_ROOT / "workloads" / "job" / "splits.json"
+    assert Path(str(FILTERS_FILE)).resolve() == REPO_ROOT / "workloads" / "imdb" / "job_filters.json"
 
 
 def test_every_asset_in_a_package_is_declared_package_data() -> None:
@@ -91,7 +92,17 @@ def test_every_asset_in_a_package_is_declared_package_data() -> None:
         path
         for package, patterns in PACKAGE_DATA.items()
         for pattern in patterns
-        for path in (REPO_ROOT / package.replace(".", "/")).glob(pattern)
+        for path in (REPO_ROOT / package.replace(".", "/")).resolve().glob(pattern)
     }
     assert assets, "no assets found: the listing is wrong"
     assert assets <= shipped, sorted(str(p.relative_to(REPO_ROOT)) for p in assets - shipped)
+
+
+def test_the_packages_install_under_one_rlqopt_namespace() -> None:
+    """Every top-level package folder is linked into `rlqopt/`, and setuptools packages `rlqopt` alone: a new
+    top-level package without its link would import in a checkout under its bare name and miss the wheel."""
+    packages = {p.parent.name for p in REPO_ROOT.glob("*/__init__.py")} - {"rlqopt", "tests"}
+    links = {p.name: p.readlink().as_posix() for p in (REPO_ROOT / "rlqopt").iterdir() if p.is_symlink()}
+    assert links == {name: f"../{name}" for name in packages}
+    assert SETUPTOOLS["packages"]["find"]["include"] == ["rlqopt", "rlqopt.*"]
+    assert all(key.startswith("rlqopt.") for key in PACKAGE_DATA)

@@ -16,7 +16,7 @@ from pathlib import Path
 import psycopg
 import pytest
 
-from server.proxy import ProxyConfig, ProxyServer, running_in_thread
+from rlqopt.server.proxy import ProxyConfig, ProxyServer, running_in_thread
 
 PG_BIN = Path("/usr/lib/postgresql/15/bin")
 _HBA = """\

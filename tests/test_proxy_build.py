@@ -9,8 +9,8 @@ import psycopg
 import pytest
 from psycopg.conninfo import conninfo_to_dict, make_conninfo
 
-from server.proxy import ProxyMetrics, running_in_thread
-from server.proxy.build import build_proxy
+from rlqopt.server.proxy import ProxyMetrics, running_in_thread
+from rlqopt.server.proxy.build import build_proxy
 
 
 def test_bad_backend_is_named() -> None:
@@ -56,7 +56,7 @@ def test_without_the_c_relay_extension_the_proxy_relays_in_python(
     pg_dsn: str, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     """An install without a compiler (or off Linux) has no `_relay`: the proxy says so once and relays in Python."""
-    from server.proxy import offload
+    from rlqopt.server.proxy import offload
 
     monkeypatch.setattr(offload, "UNAVAILABLE", "the C relay extension is not built (simulated)")
     caplog.set_level(logging.WARNING, logger="rlqopt.proxy")

@@ -14,8 +14,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from server.proxy import _relay, wire
-from server.proxy.offload import REASONS, Handback
+from rlqopt.server.proxy import _relay, wire
+from rlqopt.server.proxy.offload import REASONS, Handback
 from tests.proxy_support import NOTED_REPLY, socketless_session
 
 _MAX_MESSAGE = 1 << 20

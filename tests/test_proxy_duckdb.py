@@ -12,9 +12,9 @@ import duckdb
 import psycopg
 import pytest
 
-from server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer, running_in_thread
-from server.proxy.duck_auth import DuckAuth
-from server.proxy.rewriter import side_connector_factory
+from rlqopt.server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer, running_in_thread
+from rlqopt.server.proxy.duck_auth import DuckAuth
+from rlqopt.server.proxy.rewriter import side_connector_factory
 
 PSQL = Path("/usr/lib/postgresql/15/bin/psql")
 

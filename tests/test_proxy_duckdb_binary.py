@@ -24,7 +24,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from psycopg import pq
 
-from server.proxy import (
+from rlqopt.server.proxy import (
     ProxyConfig,
     ProxyServer,
     duck_binary,
@@ -34,8 +34,8 @@ from server.proxy import (
     running_in_thread,
     wire,
 )
-from server.proxy.duck_auth import DuckAuth
-from server.proxy.duck_types import PgType
+from rlqopt.server.proxy.duck_auth import DuckAuth
+from rlqopt.server.proxy.duck_types import PgType
 
 # -- value strategies: the Python values DuckDB returns for each type --------------------------
 

@@ -16,9 +16,9 @@ import psycopg
 import pytest
 import sqlalchemy as sa
 
-from connectors.pg_databases import scratch_database
-from server.proxy import ProxyConfig, ProxyServer, duck_catalog, running_in_thread
-from server.proxy.duck_auth import DuckAuth
+from rlqopt.connectors.pg_databases import scratch_database
+from rlqopt.server.proxy import ProxyConfig, ProxyServer, duck_catalog, running_in_thread
+from rlqopt.server.proxy.duck_auth import DuckAuth
 
 PSQL = Path("/usr/lib/postgresql/15/bin/psql")
 

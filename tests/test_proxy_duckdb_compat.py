@@ -10,10 +10,10 @@ import duckdb
 import psycopg
 import pytest
 
-from server.proxy import ProxyConfig, ProxyServer, duck_pg_syntax, running_in_thread
-from server.proxy.duck_auth import DuckAuth
-from server.proxy.duck_errors import SQLFailure
-from server.proxy.duck_savepoints import Command, Savepoints, parse
+from rlqopt.server.proxy import ProxyConfig, ProxyServer, duck_pg_syntax, running_in_thread
+from rlqopt.server.proxy.duck_auth import DuckAuth
+from rlqopt.server.proxy.duck_errors import SQLFailure
+from rlqopt.server.proxy.duck_savepoints import Command, Savepoints, parse
 
 # -- the rules, one construct each ---------------------------------------------------------------
 

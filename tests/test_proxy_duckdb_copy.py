@@ -11,10 +11,10 @@ import duckdb
 import psycopg
 import pytest
 
-from server.proxy import ProxyConfig, ProxyServer, running_in_thread
-from server.proxy.copy_command import CopyFormat, parse_copy
-from server.proxy.copy_format import RowWriter, parse_batch
-from server.proxy.duck_auth import DuckAuth
+from rlqopt.server.proxy import ProxyConfig, ProxyServer, running_in_thread
+from rlqopt.server.proxy.copy_command import CopyFormat, parse_copy
+from rlqopt.server.proxy.copy_format import RowWriter, parse_batch
+from rlqopt.server.proxy.duck_auth import DuckAuth
 
 PSQL = Path("/usr/lib/postgresql/15/bin/psql")
 ROWS = [

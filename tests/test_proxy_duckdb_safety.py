@@ -17,8 +17,8 @@ import duckdb
 import psycopg
 import pytest
 
-from server.proxy import ProxyConfig, ProxyServer, running_in_thread, wire
-from server.proxy.duck_auth import Credential, DuckAuth, verifier
+from rlqopt.server.proxy import ProxyConfig, ProxyServer, running_in_thread, wire
+from rlqopt.server.proxy.duck_auth import Credential, DuckAuth, verifier
 
 PSQL = Path("/usr/lib/postgresql/15/bin/psql")
 
@@ -167,7 +167,7 @@ def test_trust_on_a_non_loopback_host_refused_by_the_command(db_path: Path, tmp_
     """`rlqopt proxy` exits with the reason before it listens."""
     env = {**os.environ, "RLQOPT_DUCK_TRUST": "true", "RLQOPT_JOBS_DSN": "postgresql://nobody@127.0.0.1:1/none"}
     run = subprocess.run(
-        [sys.executable, "-m", "server.commands.proxy", "--backend", "duckdb", "--database", str(db_path),
+        [sys.executable, "-m", "rlqopt.server.commands.proxy", "--backend", "duckdb", "--database", str(db_path),
          "--host", "0.0.0.0", "--port", "0", "--no-intercept"],
         capture_output=True, text=True, timeout=60, env=env, cwd=Path(__file__).resolve().parent.parent,
     )  # fmt: skip
@@ -327,8 +327,8 @@ def test_psql_prints_postgresql_errors(proxy: ProxyServer) -> None:
 
 
 def test_the_printed_psql_line_names_a_user_that_can_log_in() -> None:
-    from server.commands.duck_logins import DuckLogins, psql_line
-    from server.proxy.duck_auth import DuckAuth
+    from rlqopt.server.commands.duck_logins import DuckLogins, psql_line
+    from rlqopt.server.proxy.duck_auth import DuckAuth
 
     configured = DuckLogins(DuckAuth.from_text("alice:alice-pw"), None)
     assert psql_line("127.0.0.1", 6432, configured) == "psql -h 127.0.0.1 -p 6432 -U alice"

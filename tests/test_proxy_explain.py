@@ -23,14 +23,21 @@ import pytest
 from psycopg import generators, pq, waiting
 from psycopg.conninfo import conninfo_to_dict, make_conninfo
 
-from connectors.base import Dialect
-from connectors.pg_databases import scratch_database
-from optimizer.arms.hints import DEFAULT_HINTS, DUCKDB_FORCED_OPTIMIZERS, POSTGRES_HINT_SETS, Arm, HintSet, Proposal
-from optimizer.templates import template_id
-from server.proxy import ProxyConfig, ProxyServer, RewriteOutcome, explain, running_in_thread
-from server.proxy.duck_auth import DuckAuth
-from server.proxy.guard import NATIVE, Guard, GuardConfig, Variant
-from server.workloads.store import ArmRow
+from rlqopt.connectors.base import Dialect
+from rlqopt.connectors.pg_databases import scratch_database
+from rlqopt.optimizer.arms.hints import (
+    DEFAULT_HINTS,
+    DUCKDB_FORCED_OPTIMIZERS,
+    POSTGRES_HINT_SETS,
+    Arm,
+    HintSet,
+    Proposal,
+)
+from rlqopt.optimizer.templates import template_id
+from rlqopt.server.proxy import ProxyConfig, ProxyServer, RewriteOutcome, explain, running_in_thread
+from rlqopt.server.proxy.duck_auth import DuckAuth
+from rlqopt.server.proxy.guard import NATIVE, Guard, GuardConfig, Variant
+from rlqopt.server.workloads.store import ArmRow
 from tests.pg_star_schema import STAR_SCHEMA
 
 PSQL = Path("/usr/lib/postgresql/15/bin/psql")

@@ -11,7 +11,7 @@ import psycopg
 import pytest
 from psycopg.conninfo import conninfo_to_dict, make_conninfo
 
-from server.proxy import ProxyConfig, ProxyServer, running_in_thread, wire
+from rlqopt.server.proxy import ProxyConfig, ProxyServer, running_in_thread, wire
 
 _TIMEOUT_S = 1.0  # the proxy's limit for a half-sent message in this module
 

@@ -20,10 +20,10 @@ import psycopg
 import pytest
 from psycopg.conninfo import conninfo_to_dict, make_conninfo
 
-from server.api.metrics import render
-from server.api.routers.ops import proxy_families
-from server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer, RewriteOutcome, running_in_thread
-from server.proxy.rewriter import side_connector_factory
+from rlqopt.server.api.metrics import render
+from rlqopt.server.api.routers.ops import proxy_families
+from rlqopt.server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer, RewriteOutcome, running_in_thread
+from rlqopt.server.proxy.rewriter import side_connector_factory
 from tests.pg_star_schema import STAR_SCHEMA
 
 PG_BIN = Path("/usr/lib/postgresql/15/bin")

@@ -8,12 +8,12 @@ from decimal import Decimal
 
 import pytest
 
-from optimizer.arms.hints import Arm, Proposal
-from optimizer.templates import template_id
-from server.proxy import duck_params, duck_types, duck_values, wire
-from server.proxy.interceptor import Decision
-from server.proxy.statement_text import is_candidate, session_switch
-from server.proxy.wire import FrameBuffer, ProtocolViolation
+from rlqopt.optimizer.arms.hints import Arm, Proposal
+from rlqopt.optimizer.templates import template_id
+from rlqopt.server.proxy import duck_params, duck_types, duck_values, wire
+from rlqopt.server.proxy.interceptor import Decision
+from rlqopt.server.proxy.statement_text import is_candidate, session_switch
+from rlqopt.server.proxy.wire import FrameBuffer, ProtocolViolation
 from tests.proxy_support import NOTED_REPLY, socketless_session
 
 # A prepared statement the interceptor decided to run as a rewrite (the state a rewritten Parse leaves).

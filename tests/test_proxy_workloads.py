@@ -20,11 +20,11 @@ import pytest
 import sqlglot
 from psycopg.conninfo import conninfo_to_dict, make_conninfo
 
-from connectors.postgres import PostgresConnector
-from optimizer.api import plan_query
-from optimizer.templates import template_id
-from server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer, running_in_thread
-from server.proxy.rewriter import side_connector_factory
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.optimizer.api import plan_query
+from rlqopt.optimizer.templates import template_id
+from rlqopt.server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer, running_in_thread
+from rlqopt.server.proxy.rewriter import side_connector_factory
 
 
 @contextmanager
@@ -75,7 +75,7 @@ def _rewritten_by_plan_query(conn: PostgresConnector, queries: dict[str, str]) -
 def test_every_job_query_through_the_proxy(
     imdb_small_pg: PostgresConnector, caplog: pytest.LogCaptureFixture, job_dir: Path
 ) -> None:
-    from workloads.job.queries import load_queries
+    from rlqopt.workloads.job.queries import load_queries
 
     queries = load_queries(job_dir, dialect="postgres")
     assert len(queries) == 113
@@ -84,7 +84,7 @@ def test_every_job_query_through_the_proxy(
 
 
 def test_every_tpch_query_through_the_proxy(tpch_pg: PostgresConnector, caplog: pytest.LogCaptureFixture) -> None:
-    from workloads.tpch import validation_queries
+    from rlqopt.workloads.tpch import validation_queries
 
     queries = {f"q{k}": v for k, v in validation_queries("postgres", 0.01).items()}
     assert len(queries) == 22

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from connectors import ConnectorError, quote_ident, quote_literal, quote_qualified
-from connectors.duckdb import DuckDBConnector
+from rlqopt.connectors import ConnectorError, quote_ident, quote_literal, quote_qualified
+from rlqopt.connectors.duckdb import DuckDBConnector
 
 
 def test_identifiers_double_embedded_quotes() -> None:

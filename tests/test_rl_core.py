@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from rl import (
+from rlqopt.rl import (
     DQN,
     DQNConfig,
     LinearSchedule,

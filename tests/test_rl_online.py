@@ -15,7 +15,7 @@ from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env
 from rich.console import Console
 
-from rl import (
+from rlqopt.rl import (
     DQN,
     ActionSubset,
     Callback,

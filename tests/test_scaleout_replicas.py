@@ -14,16 +14,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from connectors.pg_databases import scratch_database
-from connectors.postgres import PostgresConnector
-from connectors.scaleout import ray_available
-from optimizer.api import default_estimator
-from optimizer.context import PlanningContext
-from optimizer.cost_models import get_cost_model
-from optimizer.enumerators import enumerate_plan
-from optimizer.latency import LatencyQuery
-from optimizer.learned import LearnedPlan, query_graph
-from optimizer.training.execution import measure_arms, observe_cardinalities
+from rlqopt.connectors.pg_databases import scratch_database
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.connectors.scaleout import ray_available
+from rlqopt.optimizer.api import default_estimator
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import get_cost_model
+from rlqopt.optimizer.enumerators import enumerate_plan
+from rlqopt.optimizer.latency import LatencyQuery
+from rlqopt.optimizer.learned import LearnedPlan, query_graph
+from rlqopt.optimizer.training.execution import measure_arms, observe_cardinalities
 
 pytestmark = pytest.mark.skipif(not ray_available(), reason="ray is not installed (the `distributed` extra)")
 
@@ -63,7 +63,7 @@ def replicas(pg_server_dsn: str) -> Iterator[list[PostgresConnector]]:
 def ray_local() -> Iterator[None]:
     import ray
 
-    from connectors.scaleout.runtime import start
+    from rlqopt.connectors.scaleout.runtime import start
 
     start(2)
     yield
@@ -73,7 +73,7 @@ def ray_local() -> Iterator[None]:
 def test_a_round_over_two_replicas_measures_what_the_serial_round_does(
     replicas: list[PostgresConnector], ray_local: None
 ) -> None:
-    from connectors.scaleout.replicas import RayReplicas
+    from rlqopt.connectors.scaleout.replicas import RayReplicas
 
     primary = replicas[0]
     estimator = default_estimator(primary)
@@ -104,7 +104,7 @@ def test_a_round_over_two_replicas_measures_what_the_serial_round_does(
 def test_cardinality_samples_from_replicas_equal_the_serial_ones(
     replicas: list[PostgresConnector], ray_local: None
 ) -> None:
-    from connectors.scaleout.replicas import RayReplicas
+    from rlqopt.connectors.scaleout.replicas import RayReplicas
 
     estimator = default_estimator(replicas[0])
     queries = [
@@ -131,7 +131,7 @@ def _dies_once(connector: PostgresConnector, marker: str, value: int) -> int:
 def test_a_killed_replica_actor_is_restarted_and_its_call_rerun(
     replicas: list[PostgresConnector], ray_local: None, tmp_path: Path
 ) -> None:
-    from connectors.scaleout.replicas import RayReplicas
+    from rlqopt.connectors.scaleout.replicas import RayReplicas
 
     pool = RayReplicas([c.dsn for c in replicas])
     before = pool.pids()

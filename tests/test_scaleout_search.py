@@ -11,14 +11,14 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from cleaning import parse_spec, search
-from cleaning.parallel_search import search_parallel
-from cleaning.quality.base import CellMask, QualityFunction
-from cleaning.search import SearchProgress, SearchResult
-from cleaning.spec import BoundSpec
-from cleaning.synthetic import DirtyTable, dirty_table
-from connectors.scaleout import ray_available
-from connectors.scaleout.runtime import LocalPool, start
+from rlqopt.cleaning import parse_spec, search
+from rlqopt.cleaning.parallel_search import search_parallel
+from rlqopt.cleaning.quality.base import CellMask, QualityFunction
+from rlqopt.cleaning.search import SearchProgress, SearchResult
+from rlqopt.cleaning.spec import BoundSpec
+from rlqopt.cleaning.synthetic import DirtyTable, dirty_table
+from rlqopt.connectors.scaleout import ray_available
+from rlqopt.connectors.scaleout.runtime import LocalPool, start
 
 needs_ray = pytest.mark.skipif(not ray_available(), reason="ray is not installed (the `distributed` extra)")
 

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from sim.cloth.analytic import equilibrium
-from sim.cloth.contours import CONTOURS
-from sim.cloth.env import ClothConfig, ClothEnv
-from sim.cloth.geometry import area, region, symmetric_difference
-from sim.cloth.learning import EVAL_SEED, Greedy, LearnConfig, candidate_actions, learner_env, train
-from sim.cloth.policies import Analytic, run_episode
-from sim.cloth.sheet import Sheet, SheetParams
+from rlqopt.sim.cloth.analytic import equilibrium
+from rlqopt.sim.cloth.contours import CONTOURS
+from rlqopt.sim.cloth.env import ClothConfig, ClothEnv
+from rlqopt.sim.cloth.geometry import area, region, symmetric_difference
+from rlqopt.sim.cloth.learning import EVAL_SEED, Greedy, LearnConfig, candidate_actions, learner_env, train
+from rlqopt.sim.cloth.policies import Analytic, run_episode
+from rlqopt.sim.cloth.sheet import Sheet, SheetParams
 
 SMALL = SheetParams(rows=6, cols=6, spacing=4.0, heterogeneity=0.0)
 
@@ -162,7 +162,7 @@ def test_learner_env_offers_single_arm_moves_only() -> None:
 def test_cli_cuts_a_contour_and_refuses_an_unknown_method() -> None:
     from typer.testing import CliRunner
 
-    from server.cli import app
+    from rlqopt.server.cli import app
 
     done = CliRunner().invoke(app, ["sim", "cloth", "--contour", "2", "--method", "analytic", "--trials", "1"])
     assert done.exit_code == 0, done.output

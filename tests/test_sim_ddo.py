@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from sim.options.ddo import DDOConfig, OptionLevel, forward_backward, segmentation
+from rlqopt.sim.options.ddo import DDOConfig, OptionLevel, forward_backward, segmentation
 
 
 def brute_force(pi: np.ndarray, psi: np.ndarray, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:

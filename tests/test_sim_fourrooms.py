@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.options.fourrooms import CELLS, DOORS, ROOM_CELLS, FourRoomsEnv, Supervisor, demonstrate, moved
+from rlqopt.sim.options.fourrooms import CELLS, DOORS, ROOM_CELLS, FourRoomsEnv, Supervisor, demonstrate, moved
 
 
 def test_the_grid_is_four_rooms_joined_by_four_doors() -> None:

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.sim_ddo import goal_verdict
-from sim.options.dqn_options import OptionsDQNConfig, learn
-from sim.options.experiment import references
-from sim.options.fourrooms import ROOM_CELLS, FourRoomsEnv, q_features
+from rlqopt.bench.sim_ddo import goal_verdict
+from rlqopt.sim.options.dqn_options import OptionsDQNConfig, learn
+from rlqopt.sim.options.experiment import references
+from rlqopt.sim.options.fourrooms import ROOM_CELLS, FourRoomsEnv, q_features
 
 
 def test_one_room_keeps_the_agent_and_its_apples_in_that_room() -> None:

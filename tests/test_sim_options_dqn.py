@@ -6,11 +6,11 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from rl import DQNConfig, MLPConfig, QNetworkSpec, QPolicy, ReplayBuffer
-from sim.options.ddo import DDOConfig, Hierarchy, OptionLevel
-from sim.options.dqn_options import SMDPDQN
-from sim.options.fourrooms import FourRoomsEnv, coordinate_features
-from sim.options.hierarchy import OptionsWrapper
+from rlqopt.rl import DQNConfig, MLPConfig, QNetworkSpec, QPolicy, ReplayBuffer
+from rlqopt.sim.options.ddo import DDOConfig, Hierarchy, OptionLevel
+from rlqopt.sim.options.dqn_options import SMDPDQN
+from rlqopt.sim.options.fourrooms import FourRoomsEnv, coordinate_features
+from rlqopt.sim.options.hierarchy import OptionsWrapper
 
 
 def _hierarchy(end_logit: float, depth: int = 1) -> Hierarchy:

@@ -7,7 +7,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sim.swirl.swirl import Classifier, Grid, QLearner, QLearningConfig, clone_segments, learn_rewards, rollout
+from rlqopt.sim.swirl.swirl import Classifier, Grid, QLearner, QLearningConfig, clone_segments, learn_rewards, rollout
 
 LENGTH = 10
 

@@ -6,7 +6,7 @@ import itertools
 
 import numpy as np
 
-from sim.swirl.tsc import TSCConfig, transition_state_clustering
+from rlqopt.sim.swirl.tsc import TSCConfig, transition_state_clustering
 
 CORNERS = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0], [0.0, 5.0]])
 

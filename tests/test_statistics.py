@@ -16,14 +16,14 @@ import pytest
 import sqlglot
 from sqlglot import exp
 
-from connectors import Connector
-from connectors.duckdb import DuckDBConnector
-from connectors.pg_databases import scratch_database
-from connectors.postgres import PostgresConnector
-from optimizer.api import default_estimator, plan_query
-from optimizer.cardinality import StatisticsEstimator, TextbookEstimator
-from optimizer.catalog import Catalog
-from optimizer.extract import extract
+from rlqopt.connectors import Connector
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.pg_databases import scratch_database
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.optimizer.api import default_estimator, plan_query
+from rlqopt.optimizer.cardinality import StatisticsEstimator, TextbookEstimator
+from rlqopt.optimizer.catalog import Catalog
+from rlqopt.optimizer.extract import extract
 
 PG_ROWS, DUCK_ROWS = 200_000, 3_000_000
 # A key, a 1000-value modulus, 77 values with 10% NULLs, 5000 strings; a child table joining on `k`.

@@ -14,10 +14,10 @@ from collections.abc import Iterator
 
 import pytest
 
-from connectors import Connector, QueryError, QueryTimeout, Settings, connect
-from connectors.duckdb import DuckDBConnector
-from connectors.pg_databases import scratch_database
-from connectors.postgres import PostgresConnector
+from rlqopt.connectors import Connector, QueryError, QueryTimeout, Settings, connect
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.pg_databases import scratch_database
+from rlqopt.connectors.postgres import PostgresConnector
 
 SLOW_DUCK = "SELECT count(*) FROM range(100000000) a(i), range(100000) b(j) WHERE i * j = 7"
 LIMIT_S = 0.3

@@ -22,22 +22,22 @@ import pytest
 from fastapi.testclient import TestClient
 from typer.testing import CliRunner
 
-from connectors import Connector
-from connectors.duckdb import DuckDBConnector
-from connectors.pg_databases import scratch_database
-from connectors.postgres import PostgresConnector
-from connectors.settings import Settings
-from server.api.app import create_app
-from server.api.state import ApiState
-from server.cli import app
-from server.jobs.handlers import build_handlers
-from server.jobs.migrate import migrate
-from server.jobs.store import JobStore
-from server.jobs.worker import Worker
-from server.workloads.importing import split_statements
-from server.workloads.store import WorkloadStore
+from rlqopt.connectors import Connector
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.pg_databases import scratch_database
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.connectors.settings import Settings
+from rlqopt.server.api.app import create_app
+from rlqopt.server.api.state import ApiState
+from rlqopt.server.cli import app
+from rlqopt.server.jobs.handlers import build_handlers
+from rlqopt.server.jobs.migrate import migrate
+from rlqopt.server.jobs.store import JobStore
+from rlqopt.server.jobs.worker import Worker
+from rlqopt.server.workloads.importing import split_statements
+from rlqopt.server.workloads.store import WorkloadStore
+from rlqopt.workloads.generated import GeneratedWorkload, generate_database
 from tests.api_support import AUTH, TOKEN, wait_terminal
-from workloads.generated import GeneratedWorkload, generate_database
 
 SEED, SCALE = 3, 0.004
 TRAIN = ["--updates", "60", "--episodes", "1", "--refine-rounds", "0", "--hidden", "16", "--split", "none"]
@@ -139,7 +139,7 @@ def test_training_on_a_workload_taken_on_another_schema_is_refused(
     store = WorkloadStore(jobs)
     name = f"moved-{uuid.uuid4().hex[:6]}"
     try:
-        from server.workloads.importing import numbered
+        from rlqopt.server.workloads.importing import numbered
 
         store.import_workload(name, numbered(split_statements(generated.statements(), "postgres")),
                               dialect="postgres", database="elsewhere", schema_fingerprint="0123456789abcdef")

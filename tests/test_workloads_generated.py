@@ -15,16 +15,16 @@ import pytest
 import sqlglot
 from sqlglot import exp
 
-from connectors import Connector
-from connectors.duckdb import DuckDBConnector
-from connectors.pg_databases import scratch_database
-from connectors.postgres import PostgresConnector
-from connectors.quoting import quote_ident
-from server.workloads.importing import split_statements
-from workloads.generated import GeneratedWorkload, data, generate_database, generate_queries, random_schema
-from workloads.generated.__main__ import main
-from workloads.generated.schema import Schema, Table
-from workloads.job.orders import join_graph, random_order, with_join_order
+from rlqopt.connectors import Connector
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.pg_databases import scratch_database
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.connectors.quoting import quote_ident
+from rlqopt.server.workloads.importing import split_statements
+from rlqopt.workloads.generated import GeneratedWorkload, data, generate_database, generate_queries, random_schema
+from rlqopt.workloads.generated.__main__ import main
+from rlqopt.workloads.generated.schema import Schema, Table
+from rlqopt.workloads.job.orders import join_graph, random_order, with_join_order
 
 SEED = 3
 SCALE = 0.004  # the largest table about 13k rows

@@ -7,13 +7,13 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from connectors.base import Connector
-from connectors.duckdb import DuckDBConnector
-from connectors.quoting import quote_literal
-from server.cli import app
+from rlqopt.connectors.base import Connector
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.quoting import quote_literal
+from rlqopt.server.cli import app
+from rlqopt.workloads.imdb import harvest, synth, vocab
+from rlqopt.workloads.job import load_queries
 from tests.workload_fixtures import IMDB_SF
-from workloads.imdb import harvest, synth, vocab
-from workloads.job import load_queries
 
 ENGINES = ["imdb_duck", "imdb_pg"]
 

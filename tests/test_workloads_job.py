@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from sqlglot import exp
 
-from connectors.base import ConfigError, Connector
-from connectors.duckdb import DuckDBConnector
-from connectors.quoting import quote_literal
-from workloads.imdb import harvest
-from workloads.job import imdb_csv, load_queries, sort_key, splits
-from workloads.job.orders import join_graph, random_order, with_join_order
+from rlqopt.connectors.base import ConfigError, Connector
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.quoting import quote_literal
+from rlqopt.workloads.imdb import harvest
+from rlqopt.workloads.job import imdb_csv, load_queries, sort_key, splits
+from rlqopt.workloads.job.orders import join_graph, random_order, with_join_order
 
 
 @pytest.fixture(scope="module")

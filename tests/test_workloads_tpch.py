@@ -11,13 +11,13 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from connectors.base import Connector, ConnectorError
-from connectors.duckdb import DuckDBConnector
-from server.cli import app
-from workloads import tpch
-from workloads.loading import Schema, load
-from workloads.tpch import params as tpch_params
-from workloads.tpch import spec
+from rlqopt.connectors.base import Connector, ConnectorError
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.server.cli import app
+from rlqopt.workloads import tpch
+from rlqopt.workloads.loading import Schema, load
+from rlqopt.workloads.tpch import params as tpch_params
+from rlqopt.workloads.tpch import spec
 
 ENGINES = ["tpch_duck", "tpch_pg"]
 

@@ -13,12 +13,12 @@ from pathlib import Path
 
 import pytest
 
-from connectors.duckdb import DuckDBConnector
-from connectors.pg_databases import scratch_database
-from connectors.postgres import PostgresConnector
-from workloads import tpch
-from workloads.imdb import synth
-from workloads.loading import LoadReport
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.pg_databases import scratch_database
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.workloads import tpch
+from rlqopt.workloads.imdb import synth
+from rlqopt.workloads.loading import LoadReport
 
 Loader = Callable[..., LoadReport]
 

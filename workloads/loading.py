@@ -17,8 +17,8 @@ from pathlib import Path
 
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from connectors.base import Connector, ConnectorError
-from connectors.quoting import quote_ident
+from rlqopt.connectors.base import Connector, ConnectorError
+from rlqopt.connectors.quoting import quote_ident
 
 # A table as DDL names it: a bare word, or a quoted identifier (a generated user schema's "PostLinks").
 _TABLE = r'(?P<table>\w+|"(?:[^"]|"")+")'

@@ -12,15 +12,15 @@ with a missing cell in an FD's or denial constraint's attributes forms no
 group and takes part in no violation, and the per-cell checks exempt it.
 """
 
-from cleaning.quality.base import CellMask, CellPredicate, CountingQuality, QualityFunction, Separability, union
-from cleaning.quality.cells import Domain, NumericRange, Pattern, type_check
-from cleaning.quality.combine import Product, WeightedSum
-from cleaning.quality.denial import DenialConstraint, Predicate, fd_of, parse_dc
-from cleaning.quality.edit import EditPenalty
-from cleaning.quality.fd import FunctionalDependency, parse_fd
-from cleaning.quality.misplaced import Misplaced
-from cleaning.quality.model import ModelAccuracy
-from cleaning.quality.stats import Correlation, MADOutlier, ZScoreOutlier
+from rlqopt.cleaning.quality.base import CellMask, CellPredicate, CountingQuality, QualityFunction, Separability, union
+from rlqopt.cleaning.quality.cells import Domain, NumericRange, Pattern, type_check
+from rlqopt.cleaning.quality.combine import Product, WeightedSum
+from rlqopt.cleaning.quality.denial import DenialConstraint, Predicate, fd_of, parse_dc
+from rlqopt.cleaning.quality.edit import EditPenalty
+from rlqopt.cleaning.quality.fd import FunctionalDependency, parse_fd
+from rlqopt.cleaning.quality.misplaced import Misplaced
+from rlqopt.cleaning.quality.model import ModelAccuracy
+from rlqopt.cleaning.quality.stats import Correlation, MADOutlier, ZScoreOutlier
 
 __all__ = [
     "CellMask",

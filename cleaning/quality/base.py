@@ -17,8 +17,8 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 
-from connectors import quote_qualified
-from connectors.base import Connector, Dialect
+from rlqopt.connectors import quote_qualified
+from rlqopt.connectors.base import Connector, Dialect
 
 Separability = Literal["cell", "row", "pair", "table"]
 """How a function decomposes: per cell, per row, per pair of rows (FDs, DCs: what block-wise search uses),

@@ -12,10 +12,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from cleaning.expr import FullMatch, missing, plain, present_sql
-from cleaning.quality.base import CellPredicate
-from connectors import quote_ident, quote_literal
-from connectors.base import Dialect
+from rlqopt.cleaning.expr import FullMatch, missing, plain, present_sql
+from rlqopt.cleaning.quality.base import CellPredicate
+from rlqopt.connectors import quote_ident, quote_literal
+from rlqopt.connectors.base import Dialect
 
 
 def _present(df: pd.DataFrame, attr: str) -> np.ndarray:

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from cleaning.quality.base import CellMask, QualityFunction, union
-from connectors.base import Dialect
+from rlqopt.cleaning.quality.base import CellMask, QualityFunction, union
+from rlqopt.connectors.base import Dialect
 
 
 @dataclass(frozen=True, eq=False)

@@ -14,11 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from cleaning.expr import missing, present_sql
-from cleaning.quality.base import CellMask, CountingQuality, QualityFunction, Separability
-from cleaning.quality.fd import FunctionalDependency
-from connectors import quote_ident, quote_qualified
-from connectors.base import Dialect
+from rlqopt.cleaning.expr import missing, present_sql
+from rlqopt.cleaning.quality.base import CellMask, CountingQuality, QualityFunction, Separability
+from rlqopt.cleaning.quality.fd import FunctionalDependency
+from rlqopt.connectors import quote_ident, quote_qualified
+from rlqopt.connectors.base import Dialect
 
 _DC_OPS = {"EQ": "=", "IQ": "<>", "LT": "<", "GT": ">", "LTE": "<=", "GTE": ">="}
 _STRICT = {"IQ", "LT", "GT"}

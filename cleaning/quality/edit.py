@@ -7,9 +7,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from cleaning.expr import plain
-from cleaning.quality.base import CellMask, QualityFunction, Separability
-from cleaning.textdist import edit_cost
+from rlqopt.cleaning.expr import plain
+from rlqopt.cleaning.quality.base import CellMask, QualityFunction, Separability
+from rlqopt.cleaning.textdist import edit_cost
 
 
 @dataclass(frozen=True, eq=False)

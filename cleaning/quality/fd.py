@@ -15,10 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from cleaning.expr import missing, present_sql
-from cleaning.quality.base import CellMask, CountingQuality, Separability
-from connectors import quote_ident, quote_qualified
-from connectors.base import Dialect
+from rlqopt.cleaning.expr import missing, present_sql
+from rlqopt.cleaning.quality.base import CellMask, CountingQuality, Separability
+from rlqopt.connectors import quote_ident, quote_qualified
+from rlqopt.connectors.base import Dialect
 
 
 def _codes(columns: Sequence[np.ndarray]) -> tuple[np.ndarray, int]:

@@ -13,10 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from cleaning.expr import missing, present_sql
-from cleaning.quality.cells import Pattern
-from connectors import quote_ident, quote_qualified
-from connectors.base import Dialect
+from rlqopt.cleaning.expr import missing, present_sql
+from rlqopt.cleaning.quality.cells import Pattern
+from rlqopt.connectors import quote_ident, quote_qualified
+from rlqopt.connectors.base import Dialect
 
 
 @dataclass(frozen=True, eq=False)

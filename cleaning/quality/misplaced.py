@@ -14,10 +14,10 @@ from functools import cached_property
 import numpy as np
 import pandas as pd
 
-from cleaning.expr import Cond, Screen
-from cleaning.quality.base import CellMask, CountingQuality
-from connectors import quote_qualified
-from connectors.base import Dialect
+from rlqopt.cleaning.expr import Cond, Screen
+from rlqopt.cleaning.quality.base import CellMask, CountingQuality
+from rlqopt.connectors import quote_qualified
+from rlqopt.connectors.base import Dialect
 
 
 @dataclass(frozen=True, eq=False)

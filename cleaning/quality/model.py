@@ -8,8 +8,8 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 
-from cleaning.expr import missing
-from cleaning.quality.base import CellMask, QualityFunction, Separability
+from rlqopt.cleaning.expr import missing
+from rlqopt.cleaning.quality.base import CellMask, QualityFunction, Separability
 
 
 @dataclass(frozen=True, eq=False)

@@ -11,9 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from cleaning.quality.base import CellMask, CellPredicate, QualityFunction, Separability
-from connectors import quote_ident, quote_qualified
-from connectors.base import Dialect
+from rlqopt.cleaning.quality.base import CellMask, CellPredicate, QualityFunction, Separability
+from rlqopt.connectors import quote_ident, quote_qualified
+from rlqopt.connectors.base import Dialect
 
 
 @dataclass(frozen=True, eq=False)

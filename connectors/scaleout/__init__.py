@@ -7,6 +7,6 @@ actor per database replica for executing plans concurrently. Cleaning and the op
 here and never import Ray themselves.
 """
 
-from connectors.scaleout.runtime import Pool, Task, local_pool, pool, ray_available
+from rlqopt.connectors.scaleout.runtime import Pool, Task, local_pool, pool, ray_available
 
 __all__ = ["Pool", "Task", "local_pool", "pool", "ray_available"]

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any, Protocol, TypeVar
 
-from connectors.base import Connector
-from connectors.scaleout.runtime import ray_available, start
-from connectors.settings import get_settings
+from rlqopt.connectors.base import Connector
+from rlqopt.connectors.scaleout.runtime import ray_available, start
+from rlqopt.connectors.settings import get_settings
 
 T = TypeVar("T")
 
@@ -39,7 +39,7 @@ class _Replica:
     """The actor: a PostgreSQL connector of its own (one connection: a replica runs one plan at a time)."""
 
     def __init__(self, dsn: str) -> None:
-        from connectors.postgres import PostgresConnector
+        from rlqopt.connectors.postgres import PostgresConnector
 
         self.connector = PostgresConnector(dsn, max_size=1)
 

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Generic, Protocol, TypeVar
 
-from connectors.settings import REPO_ROOT, get_settings
+from rlqopt.connectors.settings import REPO_ROOT, get_settings
 
 T = TypeVar("T")
 T_co = TypeVar("T_co", covariant=True)

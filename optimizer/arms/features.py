@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from optimizer.arms.hints import Arm, hint_sets
-from optimizer.context import PlanningContext
-from optimizer.engine_plans import PlanNode
+from rlqopt.optimizer.arms.hints import Arm, hint_sets
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.engine_plans import PlanNode
 
 _PROBES = frozenset({"Index Scan", "Index Only Scan", "Bitmap Heap Scan", "Memoize"})
 _SCANS = frozenset({"Seq Scan", "Index Scan", "Index Only Scan", "Bitmap Heap Scan", "Tid Scan"})

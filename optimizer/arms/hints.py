@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from connectors.base import Dialect
+from rlqopt.connectors.base import Dialect
 
 Settings = tuple[tuple[str, str], ...]
 

@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from optimizer.arms.features import FEATURE_NAMES
-from optimizer.threads import configure_threads
-from rl import (
+from rlqopt.optimizer.arms.features import FEATURE_NAMES
+from rlqopt.optimizer.threads import configure_threads
+from rlqopt.rl import (
     DQN,
     DQNConfig,
     MLPConfig,

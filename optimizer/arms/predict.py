@@ -11,17 +11,17 @@ from dataclasses import replace
 
 import numpy as np
 
-from connectors import Connector
-from optimizer.arms.features import PlanCost, arm_features, recost
-from optimizer.arms.hints import Proposal
-from optimizer.arms.model import ArmModel
-from optimizer.context import PlanningContext
-from optimizer.engine_plans import postgres_plan
+from rlqopt.connectors import Connector
+from rlqopt.optimizer.arms.features import PlanCost, arm_features, recost
+from rlqopt.optimizer.arms.hints import Proposal
+from rlqopt.optimizer.arms.model import ArmModel
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.engine_plans import postgres_plan
 
 
 def plan_costs(connector: Connector, offered: Sequence[Proposal], ctx: PlanningContext) -> list[PlanCost]:
     """Each arm's engine plan (EXPLAIN under its settings) re-costed with `ctx`'s cardinalities (PostgreSQL)."""
-    from connectors.postgres import PostgresConnector
+    from rlqopt.connectors.postgres import PostgresConnector
 
     if not isinstance(connector, PostgresConnector):
         raise ValueError("arm plans need PostgreSQL's planner settings")

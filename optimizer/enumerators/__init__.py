@@ -12,15 +12,15 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import CostModel, plan_cost
-from optimizer.enumerators.dpccp import dpccp
-from optimizer.enumerators.geqo import geqo
-from optimizer.enumerators.goo import goo
-from optimizer.enumerators.ikkbz import ikkbz
-from optimizer.enumerators.linear_dp import left_deep_dp, right_deep_dp, zigzag_dp
-from optimizer.enumerators.quickpick import quickpick
-from optimizer.plan import Leaf, Plan
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import CostModel, plan_cost
+from rlqopt.optimizer.enumerators.dpccp import dpccp
+from rlqopt.optimizer.enumerators.geqo import geqo
+from rlqopt.optimizer.enumerators.goo import goo
+from rlqopt.optimizer.enumerators.ikkbz import ikkbz
+from rlqopt.optimizer.enumerators.linear_dp import left_deep_dp, right_deep_dp, zigzag_dp
+from rlqopt.optimizer.enumerators.quickpick import quickpick
+from rlqopt.optimizer.plan import Leaf, Plan
 
 Enumerator = Callable[[PlanningContext, CostModel, int], Plan]
 

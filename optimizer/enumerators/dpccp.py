@@ -10,9 +10,9 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import CostModel
-from optimizer.plan import Plan, from_masks
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import CostModel
+from rlqopt.optimizer.plan import Plan, from_masks
 
 
 def csg_cmp_pairs(adjacency: tuple[int, ...]) -> list[list[tuple[int, int]]]:

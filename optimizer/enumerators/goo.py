@@ -7,9 +7,9 @@ compares against (greedy descent on the one-step cost).
 
 from __future__ import annotations
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import CostModel
-from optimizer.plan import Join, Leaf, Plan
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import CostModel
+from rlqopt.optimizer.plan import Join, Leaf, Plan
 
 
 def goo(ctx: PlanningContext, model: CostModel, seed: int = 0) -> Plan:

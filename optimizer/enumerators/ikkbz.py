@@ -10,9 +10,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import CostModel, plan_cost
-from optimizer.plan import Plan, left_deep
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import CostModel, plan_cost
+from rlqopt.optimizer.plan import Plan, left_deep
 
 
 @dataclass(frozen=True)

@@ -7,9 +7,9 @@ or either (zig-zag). Sets are processed by size, so each input is final.
 
 from __future__ import annotations
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import CostModel
-from optimizer.plan import Plan, from_masks
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import CostModel
+from rlqopt.optimizer.plan import Plan, from_masks
 
 
 def _linear(ctx: PlanningContext, model: CostModel, *, leaf_right: bool, leaf_left: bool) -> Plan:

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import random
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import CostModel
-from optimizer.plan import Join, Leaf, Plan
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import CostModel
+from rlqopt.optimizer.plan import Join, Leaf, Plan
 
 TRIALS = 1000
 

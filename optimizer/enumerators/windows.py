@@ -12,10 +12,10 @@ handful of joins, where DP over the whole query grows exponentially with its rel
 
 from __future__ import annotations
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import CostModel
-from optimizer.enumerators.dpccp import dp_table
-from optimizer.plan import Join, Leaf, Plan
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import CostModel
+from rlqopt.optimizer.enumerators.dpccp import dp_table
+from rlqopt.optimizer.plan import Join, Leaf, Plan
 
 
 def reoptimize_windows(ctx: PlanningContext, model: CostModel, plan: Plan, width: int) -> Plan:

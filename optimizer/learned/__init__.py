@@ -8,12 +8,12 @@ join problem a workload query trains on (`queries`) and plan-cost comparisons (`
 The names below are the package's public surface; callers outside it import them from here.
 """
 
-from optimizer.env import Pair, block_inputs, contract, legal_pairs, physical_labels
-from optimizer.learned.evaluation import geometric_mean, relative_costs
-from optimizer.learned.model import LearnedModel, TrainConfig, featurizer_config, featurizer_for
-from optimizer.learned.planner import LearnedPlan, LearnedPlanner
-from optimizer.learned.queries import query_graph
-from optimizer.learned.sampling import (
+from rlqopt.optimizer.env import Pair, block_inputs, contract, legal_pairs, physical_labels
+from rlqopt.optimizer.learned.evaluation import geometric_mean, relative_costs
+from rlqopt.optimizer.learned.model import LearnedModel, TrainConfig, featurizer_config, featurizer_for
+from rlqopt.optimizer.learned.planner import LearnedPlan, LearnedPlanner
+from rlqopt.optimizer.learned.queries import query_graph
+from rlqopt.optimizer.learned.sampling import (
     Guide,
     Normalization,
     QuerySamples,
@@ -22,8 +22,8 @@ from optimizer.learned.sampling import (
     sample,
     sample_workload,
 )
-from optimizer.learned.states import CompletionShape, LinearCompletion
-from optimizer.learned.train import fit, fit_and_refine, policy_guide, refine, training_steps
+from rlqopt.optimizer.learned.states import CompletionShape, LinearCompletion
+from rlqopt.optimizer.learned.train import fit, fit_and_refine, policy_guide, refine, training_steps
 
 __all__ = [
     "CompletionShape",

@@ -6,11 +6,11 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import plan_cost
-from optimizer.enumerators import enumerate_plan
-from optimizer.learned.planner import LearnedPlanner
-from optimizer.plan import validate
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import plan_cost
+from rlqopt.optimizer.enumerators import enumerate_plan
+from rlqopt.optimizer.learned.planner import LearnedPlanner
+from rlqopt.optimizer.plan import validate
 
 
 def relative_costs(

@@ -12,13 +12,13 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from optimizer.cost_models import CostModel, get_cost_model
-from optimizer.enumerators import ENUMERATORS
-from optimizer.featurize import Featurizer, Schema, max_predicates_of
-from optimizer.graph import QueryGraph
-from optimizer.learned.sampling import Normalization
-from optimizer.learned.states import CompletionShape
-from rl import QPolicy, load_policy, save_policy
+from rlqopt.optimizer.cost_models import CostModel, get_cost_model
+from rlqopt.optimizer.enumerators import ENUMERATORS
+from rlqopt.optimizer.featurize import Featurizer, Schema, max_predicates_of
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.learned.sampling import Normalization
+from rlqopt.optimizer.learned.states import CompletionShape
+from rlqopt.rl import QPolicy, load_policy, save_policy
 
 
 @dataclass(frozen=True)

@@ -14,17 +14,17 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import CostModel, plan_cost
-from optimizer.enumerators import Enumerator, get_enumerator
-from optimizer.enumerators.dpccp import dp_table, dpccp
-from optimizer.enumerators.windows import reoptimize_windows
-from optimizer.env import Pair, block_inputs, contract, encode, legal_pairs
-from optimizer.graph import QueryGraph
-from optimizer.learned.model import LearnedModel
-from optimizer.learned.scoring import NumpyMLP, QueryScorer
-from optimizer.plan import Join, Leaf, Plan
-from optimizer.threads import configure_threads
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import CostModel, plan_cost
+from rlqopt.optimizer.enumerators import Enumerator, get_enumerator
+from rlqopt.optimizer.enumerators.dpccp import dp_table, dpccp
+from rlqopt.optimizer.enumerators.windows import reoptimize_windows
+from rlqopt.optimizer.env import Pair, block_inputs, contract, encode, legal_pairs
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.learned.model import LearnedModel
+from rlqopt.optimizer.learned.scoring import NumpyMLP, QueryScorer
+from rlqopt.optimizer.plan import Join, Leaf, Plan
+from rlqopt.optimizer.threads import configure_threads
 
 
 @dataclass(frozen=True)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import sqlglot
 
-from optimizer.extract import ColumnsOf
-from optimizer.graph import QueryGraph
-from optimizer.rewrite import find_blocks
+from rlqopt.optimizer.extract import ColumnsOf
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.rewrite import find_blocks
 
 
 def query_graph(sql: str, dialect: str, columns_of: ColumnsOf) -> QueryGraph:

@@ -20,12 +20,12 @@ from typing import Literal
 
 import numpy as np
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import CostModel
-from optimizer.env import JoinOrderEnv, contract
-from optimizer.featurize import Featurizer
-from optimizer.learned.states import CompletionShape, LinearCompletion
-from rl import Choice, episode
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import CostModel
+from rlqopt.optimizer.env import JoinOrderEnv, contract
+from rlqopt.optimizer.featurize import Featurizer
+from rlqopt.optimizer.learned.states import CompletionShape, LinearCompletion
+from rlqopt.rl import Choice, episode
 
 Guide = Callable[[np.ndarray, np.ndarray], int]  # (state features, candidate matrix) -> chosen row
 

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from optimizer.featurize import (
+from rlqopt.optimizer.featurize import (
     CARDINALITY_FEATURES,
     PHYSICAL_OPS,
     Featurizer,
@@ -31,7 +31,7 @@ from optimizer.featurize import (
     cardinality_values,
     vertex_vectors,
 )
-from rl import QPolicy
+from rlqopt.rl import QPolicy
 
 
 def _elu(x: np.ndarray) -> np.ndarray:

@@ -10,8 +10,8 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import CostModel
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import CostModel
 
 CompletionShape = Literal["left_deep", "zigzag"]
 

@@ -10,13 +10,13 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from optimizer.context import PlanningContext
-from optimizer.cost_models import CostModel
-from optimizer.featurize import Featurizer
-from optimizer.learned.model import LearnedModel, TrainConfig
-from optimizer.learned.sampling import Guide, QuerySamples, q_targets, sample
-from optimizer.threads import configure_threads
-from rl import DQN, DQNConfig, MLPConfig, QNetworkSpec, QPolicy, ReplayBuffer, seeded
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import CostModel
+from rlqopt.optimizer.featurize import Featurizer
+from rlqopt.optimizer.learned.model import LearnedModel, TrainConfig
+from rlqopt.optimizer.learned.sampling import Guide, QuerySamples, q_targets, sample
+from rlqopt.optimizer.threads import configure_threads
+from rlqopt.rl import DQN, DQNConfig, MLPConfig, QNetworkSpec, QPolicy, ReplayBuffer, seeded
 
 
 def fit(

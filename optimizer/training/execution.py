@@ -19,17 +19,17 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from connectors import Connector, QueryTimeout
-from connectors.scaleout.replicas import Replicas
-from optimizer.arms.features import PlanCost, arm_features
-from optimizer.arms.hints import Proposal, proposals
-from optimizer.arms.model import ArmModel, ArmSample
-from optimizer.arms.predict import plan_costs, with_predictions
-from optimizer.correction import Observation, duckdb_observations, postgres_observations
-from optimizer.extract import ColumnsOf
-from optimizer.graph import QueryGraph
-from optimizer.latency import LatencyError, LatencyQuery, RunCache
-from optimizer.learned import LearnedPlanner
+from rlqopt.connectors import Connector, QueryTimeout
+from rlqopt.connectors.scaleout.replicas import Replicas
+from rlqopt.optimizer.arms.features import PlanCost, arm_features
+from rlqopt.optimizer.arms.hints import Proposal, proposals
+from rlqopt.optimizer.arms.model import ArmModel, ArmSample
+from rlqopt.optimizer.arms.predict import plan_costs, with_predictions
+from rlqopt.optimizer.correction import Observation, duckdb_observations, postgres_observations
+from rlqopt.optimizer.extract import ColumnsOf
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.latency import LatencyError, LatencyQuery, RunCache
+from rlqopt.optimizer.learned import LearnedPlanner
 
 Tick = Callable[[], None]
 ObservedQuery = tuple[QueryGraph, list[Observation], Callable[[int], float]]
@@ -100,7 +100,7 @@ def _run(
     connector: Connector, p: Proposal, timeout_s: float, cache: RunCache | None = None, k: int = 0
 ) -> tuple[float | None, int | None]:
     """Seconds and rows of the k-th run of an arm, or (None, None) past the limit."""
-    from connectors.postgres import PostgresConnector
+    from rlqopt.connectors.postgres import PostgresConnector
 
     if not isinstance(connector, PostgresConnector):
         raise ValueError("arms with planner settings run on PostgreSQL only")

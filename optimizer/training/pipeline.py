@@ -26,19 +26,19 @@ from typing import Any
 
 import numpy as np
 
-from connectors import Connector
-from connectors.scaleout.replicas import replicas_from_settings
-from optimizer.api import default_estimator
-from optimizer.arms.hints import arms
-from optimizer.arms.model import ArmModel, fit_arms
-from optimizer.cardinality import Estimator
-from optimizer.context import PlanningContext
-from optimizer.correction import CorrectedEstimator, SelectivityCorrection, fit_correction
-from optimizer.cost_models import get_cost_model
-from optimizer.featurize import Schema
-from optimizer.graph import QueryGraph
-from optimizer.latency import LatencyQuery, RunCache, compare, fine_tune, latency_metrics
-from optimizer.learned import (
+from rlqopt.connectors import Connector
+from rlqopt.connectors.scaleout.replicas import replicas_from_settings
+from rlqopt.optimizer.api import default_estimator
+from rlqopt.optimizer.arms.hints import arms
+from rlqopt.optimizer.arms.model import ArmModel, fit_arms
+from rlqopt.optimizer.cardinality import Estimator
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.correction import CorrectedEstimator, SelectivityCorrection, fit_correction
+from rlqopt.optimizer.cost_models import get_cost_model
+from rlqopt.optimizer.featurize import Schema
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.latency import LatencyQuery, RunCache, compare, fine_tune, latency_metrics
+from rlqopt.optimizer.learned import (
     LearnedModel,
     LearnedPlanner,
     QuerySamples,
@@ -50,10 +50,16 @@ from optimizer.learned import (
     sample_workload,
     training_steps,
 )
-from optimizer.trained import TrainedModel
-from optimizer.training.execution import ServedLatency, compare_served, measure_arms, observe_cardinalities
-from optimizer.training.request import MissingTablesError, Progress, RequestError, TrainingRequest, TrainingStopped
-from optimizer.training.workload import Split, SplitError, Workload, split_workload
+from rlqopt.optimizer.trained import TrainedModel
+from rlqopt.optimizer.training.execution import ServedLatency, compare_served, measure_arms, observe_cardinalities
+from rlqopt.optimizer.training.request import (
+    MissingTablesError,
+    Progress,
+    RequestError,
+    TrainingRequest,
+    TrainingStopped,
+)
+from rlqopt.optimizer.training.workload import Split, SplitError, Workload, split_workload
 
 MIN_ARM_TIMEOUT_S = 0.05  # an arm of a query that takes microseconds still gets this long
 

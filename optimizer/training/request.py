@@ -12,10 +12,10 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal, Protocol
 
-from optimizer.cost_models import get_cost_model
-from optimizer.latency import LatencyConfig
-from optimizer.learned import TrainConfig
-from optimizer.training.workload import SPLITS
+from rlqopt.optimizer.cost_models import get_cost_model
+from rlqopt.optimizer.latency import LatencyConfig
+from rlqopt.optimizer.learned import TrainConfig
+from rlqopt.optimizer.training.workload import SPLITS
 
 Objective = Literal["cost", "latency"]
 

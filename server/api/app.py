@@ -8,10 +8,10 @@ from typing import Any
 from fastapi import FastAPI
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from server.api import problems
-from server.api.limits import BodySizeLimit
-from server.api.routers import cleaning, models, ops, optimizer, workloads
-from server.api.state import ApiState
+from rlqopt.server.api import problems
+from rlqopt.server.api.limits import BodySizeLimit
+from rlqopt.server.api.routers import cleaning, models, ops, optimizer, workloads
+from rlqopt.server.api.state import ApiState
 
 
 class _RequestMetricsMiddleware:

@@ -8,8 +8,8 @@ from typing import Annotated
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from server.api.problems import Problem
-from server.api.state import get_state
+from rlqopt.server.api.problems import Problem
+from rlqopt.server.api.state import get_state
 
 _bearer = HTTPBearer(auto_error=False, description="The token from RLQOPT_API_TOKEN.")
 

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from connectors.base import Connector, UnknownTableError
-from server.api.problems import Problem
+from rlqopt.connectors.base import Connector, UnknownTableError
+from rlqopt.server.api.problems import Problem
 
 
 def require_table(connector: Connector, table: str, *, field: str) -> list[str]:

@@ -8,11 +8,11 @@ from typing import Any
 from fastapi.responses import JSONResponse, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
-from server.api.problems import Problem, responses
-from server.api.schemas.jobs import JobAccepted
-from server.api.sse import job_events
-from server.api.state import ApiState
-from server.jobs.store import Job, JobKind, JobStateError
+from rlqopt.server.api.problems import Problem, responses
+from rlqopt.server.api.schemas.jobs import JobAccepted
+from rlqopt.server.api.sse import job_events
+from rlqopt.server.api.state import ApiState
+from rlqopt.server.jobs.store import Job, JobKind, JobStateError
 
 
 async def get_job(state: ApiState, job_id: uuid.UUID, kind: JobKind) -> Job:

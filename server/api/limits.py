@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from server.api.problems import problem_response
+from rlqopt.server.api.problems import problem_response
 
 
 class BodySizeLimit:

@@ -16,7 +16,7 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from connectors.base import ConnectorError
+from rlqopt.connectors.base import ConnectorError
 
 log = logging.getLogger("rlqopt.api")
 

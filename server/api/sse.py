@@ -13,7 +13,7 @@ from collections.abc import AsyncIterator
 
 from starlette.concurrency import run_in_threadpool
 
-from server.jobs.store import JobStore
+from rlqopt.server.jobs.store import JobStore
 
 
 def format_event(seq: int, kind: str, data: object) -> str:

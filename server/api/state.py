@@ -11,11 +11,11 @@ from dataclasses import dataclass, field
 
 from fastapi import Request
 
-from connectors.base import Connector
-from connectors.settings import Settings
-from server.api.metrics import RequestMetrics
-from server.jobs.store import JobStore
-from server.workloads.store import WorkloadStore
+from rlqopt.connectors.base import Connector
+from rlqopt.connectors.settings import Settings
+from rlqopt.server.api.metrics import RequestMetrics
+from rlqopt.server.jobs.store import JobStore
+from rlqopt.server.workloads.store import WorkloadStore
 
 
 @dataclass

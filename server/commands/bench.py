@@ -9,9 +9,9 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from optimizer.cost_models import COST_MODELS
-from optimizer.enumerators import ENUMERATORS
-from server.commands.errors import cli_error
+from rlqopt.optimizer.cost_models import COST_MODELS
+from rlqopt.optimizer.enumerators import ENUMERATORS
+from rlqopt.server.commands.errors import cli_error
 
 app = typer.Typer(help="Benchmarks: each prints a table and writes Markdown, CSV and PNG under docs/results/.")
 
@@ -43,7 +43,7 @@ def plans(
 ) -> None:
     """Classical enumerators against exhaustive DP: relative plan cost and planning time (bench/plans.py)."""
     try:
-        from bench import plans as bench_plans
+        from rlqopt.bench import plans as bench_plans
     except ModuleNotFoundError as e:  # the reports' plotting comes with the [bench] extra
         raise cli_error(Console(stderr=True), f"{e.name} is missing: pip install 'rlqopt[bench]'") from None
 

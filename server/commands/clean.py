@@ -19,13 +19,13 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.syntax import Syntax
 
-from cleaning import CleaningError, clean_table, load_spec
-from cleaning.csvfile import LoadedCsv, read_csv
-from cleaning.labels import read_labels
-from cleaning.search import SearchProgress
-from connectors import Connector, ConnectorError, Settings, connect, quote_qualified
-from server.commands.engine_options import Backend, Database, Dsn, engine_overrides
-from server.commands.errors import cli_error
+from rlqopt.cleaning import CleaningError, clean_table, load_spec
+from rlqopt.cleaning.csvfile import LoadedCsv, read_csv
+from rlqopt.cleaning.labels import read_labels
+from rlqopt.cleaning.search import SearchProgress
+from rlqopt.connectors import Connector, ConnectorError, Settings, connect, quote_qualified
+from rlqopt.server.commands.engine_options import Backend, Database, Dsn, engine_overrides
+from rlqopt.server.commands.errors import cli_error
 
 console = Console()
 errors = Console(stderr=True)
@@ -59,7 +59,7 @@ def clean(
             spec = replace(spec, labels=read_labels(labels, spec.key, encoding))
         loaded: LoadedCsv | None = None
         if csv is not None:
-            from connectors.duckdb import DuckDBConnector
+            from rlqopt.connectors.duckdb import DuckDBConnector
 
             source = read_csv(csv, encoding)
             conn: Connector = DuckDBConnector(":memory:")

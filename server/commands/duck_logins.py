@@ -10,8 +10,8 @@ from __future__ import annotations
 import secrets
 from dataclasses import dataclass
 
-from connectors import Settings
-from server.proxy.duck_auth import Credential, DuckAuth
+from rlqopt.connectors import Settings
+from rlqopt.server.proxy.duck_auth import Credential, DuckAuth
 
 GENERATED_USER = "postgres"
 

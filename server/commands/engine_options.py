@@ -11,7 +11,7 @@ from typing import Annotated
 
 import typer
 
-from connectors import ConnectorError, Settings
+from rlqopt.connectors import ConnectorError, Settings
 
 Backend = Annotated[str | None, typer.Option(help="postgres or duckdb (default: RLQOPT_BACKEND).")]
 Database = Annotated[Path | None, typer.Option(help="DuckDB file (default: RLQOPT_DUCKDB_PATH).")]

@@ -18,24 +18,24 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from connectors import Connector, ConnectorError, Settings, connect
-from connectors.duckdb import DuckDBConnector
-from optimizer.api import default_estimator
-from optimizer.context import PlanningContext
-from optimizer.cost_models import plan_cost
-from optimizer.enumerators import enumerate_plan
-from optimizer.latency import LatencyConfig
-from optimizer.learned import TrainConfig
-from optimizer.model_store import load_served
-from optimizer.plan import Plan, render
-from optimizer.rewrite import apply_plans, find_blocks
-from optimizer.training.pipeline import train_model
-from optimizer.training.request import MissingTablesError, RequestError, TrainingRequest
-from optimizer.training.workload import Workload
-from rl import ModelLoadError
-from server.active_model import directory_choice
-from server.commands.engine_options import Backend, Dsn, engine_overrides, require_duckdb_file
-from server.workloads.resolve import BUILTIN, UnknownWorkloadError, resolve_workload
+from rlqopt.connectors import Connector, ConnectorError, Settings, connect
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.optimizer.api import default_estimator
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import plan_cost
+from rlqopt.optimizer.enumerators import enumerate_plan
+from rlqopt.optimizer.latency import LatencyConfig
+from rlqopt.optimizer.learned import TrainConfig
+from rlqopt.optimizer.model_store import load_served
+from rlqopt.optimizer.plan import Plan, render
+from rlqopt.optimizer.rewrite import apply_plans, find_blocks
+from rlqopt.optimizer.training.pipeline import train_model
+from rlqopt.optimizer.training.request import MissingTablesError, RequestError, TrainingRequest
+from rlqopt.optimizer.training.workload import Workload
+from rlqopt.rl import ModelLoadError
+from rlqopt.server.active_model import directory_choice
+from rlqopt.server.commands.engine_options import Backend, Dsn, engine_overrides, require_duckdb_file
+from rlqopt.server.workloads.resolve import BUILTIN, UnknownWorkloadError, resolve_workload
 
 console = Console()
 
@@ -203,7 +203,7 @@ def _workload(name: str, sf: float, settings: Settings) -> Workload:
     (as `rlqopt workload import` with the same options wrote it)."""
     if name in BUILTIN:
         return resolve_workload(name, None, sf=sf)
-    from server.commands.user_workloads import open_store
+    from rlqopt.server.commands.user_workloads import open_store
 
     store = open_store(settings)
     try:
@@ -214,7 +214,7 @@ def _workload(name: str, sf: float, settings: Settings) -> Workload:
 
 def _check_schema(workload: Workload, conn: Connector) -> None:
     """Refuse a database whose tables changed shape since the workload was taken on it."""
-    from server.workloads.importing import schema_fingerprint
+    from rlqopt.server.workloads.importing import schema_fingerprint
 
     here = schema_fingerprint(conn)
     if workload.schema_fingerprint and workload.schema_fingerprint != here:

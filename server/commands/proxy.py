@@ -12,16 +12,16 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from connectors import ConnectorError, Settings
-from server.active_model import model_source
-from server.commands.duck_logins import DuckLogins, duck_logins, psql_line
-from server.commands.errors import cli_error
-from server.jobs.migrate import migrate
-from server.jobs.store import JobStore
-from server.proxy.build import build_proxy
-from server.proxy.recorder import CaptureConfig
-from server.proxy.server import new_event_loop
-from server.workloads.store import WorkloadStore
+from rlqopt.connectors import ConnectorError, Settings
+from rlqopt.server.active_model import model_source
+from rlqopt.server.commands.duck_logins import DuckLogins, duck_logins, psql_line
+from rlqopt.server.commands.errors import cli_error
+from rlqopt.server.jobs.migrate import migrate
+from rlqopt.server.jobs.store import JobStore
+from rlqopt.server.proxy.build import build_proxy
+from rlqopt.server.proxy.recorder import CaptureConfig
+from rlqopt.server.proxy.server import new_event_loop
+from rlqopt.server.workloads.store import WorkloadStore
 
 console = Console(stderr=True)
 log = logging.getLogger("rlqopt.proxy")
@@ -156,5 +156,5 @@ def _stores(settings: Settings, dsn: str | None) -> tuple[WorkloadStore | None, 
         return None, None
 
 
-if __name__ == "__main__":  # `python -m server.commands.proxy`: the same command without the rest of the CLI
+if __name__ == "__main__":  # `python -m rlqopt.server.commands.proxy`: the same command without the rest of the CLI
     typer.run(proxy)

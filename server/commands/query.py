@@ -9,9 +9,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from connectors import ConnectorError, Settings, connect
-from server.commands.engine_options import Backend, Database, Dsn, engine_overrides, require_duckdb_file
-from server.commands.errors import cli_error
+from rlqopt.connectors import ConnectorError, Settings, connect
+from rlqopt.server.commands.engine_options import Backend, Database, Dsn, engine_overrides, require_duckdb_file
+from rlqopt.server.commands.errors import cli_error
 
 console = Console()
 

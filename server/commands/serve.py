@@ -19,15 +19,15 @@ from typing import Annotated, Any
 import typer
 from rich.console import Console
 
-from connectors import ConnectorError, Settings, connect
-from connectors.base import Connector
-from server.commands.duck_logins import DuckLogins, duck_logins, psql_line
-from server.commands.engine_options import Backend, Database, require_duckdb_file
-from server.commands.errors import cli_error
-from server.jobs.migrate import migrate as apply_migrations
-from server.jobs.store import JobStore, jobs_dsn
-from server.jobs.worker import Worker
-from server.workloads.store import WorkloadStore
+from rlqopt.connectors import ConnectorError, Settings, connect
+from rlqopt.connectors.base import Connector
+from rlqopt.server.commands.duck_logins import DuckLogins, duck_logins, psql_line
+from rlqopt.server.commands.engine_options import Backend, Database, require_duckdb_file
+from rlqopt.server.commands.errors import cli_error
+from rlqopt.server.jobs.migrate import migrate as apply_migrations
+from rlqopt.server.jobs.store import JobStore, jobs_dsn
+from rlqopt.server.jobs.worker import Worker
+from rlqopt.server.workloads.store import WorkloadStore
 
 console = Console()
 
@@ -63,7 +63,7 @@ def _open(settings: Settings) -> tuple[JobStore, Connector]:
         store = JobStore(jobs_dsn(settings))
         require_duckdb_file(settings)
         if settings.backend == "duckdb":  # the file the proxy serves: opened with the options it opens it with
-            from connectors.duckdb import DuckDBConnector
+            from rlqopt.connectors.duckdb import DuckDBConnector
 
             return store, DuckDBConnector(
                 settings.duckdb_path,
@@ -76,7 +76,9 @@ def _open(settings: Settings) -> tuple[JobStore, Connector]:
 
 
 def _worker(settings: Settings, store: JobStore, connector: Connector) -> Worker:
-    from server.jobs.handlers import build_handlers  # pulls in the optimizer and cleaning (torch): only when needed
+    from rlqopt.server.jobs.handlers import (
+        build_handlers,  # pulls in the optimizer and cleaning (torch): only when needed
+    )
 
     return Worker(
         store,
@@ -132,9 +134,9 @@ def _proxy_server(
 ) -> Any:
     """The proxy in front of the same engine as the API: the active learned model plans (or RLQOPT_PROXY_MODEL's),
     else the default enumerator; the guard keeps its state, and capture writes, in the workload store."""
-    from server.active_model import model_source
-    from server.proxy.build import build_proxy
-    from server.proxy.recorder import CaptureConfig
+    from rlqopt.server.active_model import model_source
+    from rlqopt.server.proxy.build import build_proxy
+    from rlqopt.server.proxy.recorder import CaptureConfig
 
     return build_proxy(
         backend=settings.backend,
@@ -199,9 +201,9 @@ def serve(
     """Start the HTTP API, a job worker and the PG-wire proxy in one process; print an example curl per endpoint."""
     import uvicorn
 
-    from server.api.app import create_app
-    from server.api.state import ApiState
-    from server.proxy import ProxyMetrics, running_in_thread
+    from rlqopt.server.api.app import create_app
+    from rlqopt.server.api.state import ApiState
+    from rlqopt.server.proxy import ProxyMetrics, running_in_thread
 
     settings = _settings(
         backend=backend, duckdb_path=database, pg_dsn=dsn, jobs_dsn=jobs_dsn_opt, api_host=host, api_port=port

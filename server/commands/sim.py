@@ -24,10 +24,10 @@ def cloth(
     seed: Annotated[int, typer.Option(help="Seed of the fixed policy's search and of DQN training.")] = 0,
 ) -> None:
     """Prepare METHOD for the contour (search or train it), cut TRIALS sheets, print the errors."""
-    from sim.cloth.env import ClothConfig, ClothEnv
-    from sim.cloth.learning import LearnConfig
-    from sim.cloth.methods import METHODS, prepare
-    from sim.cloth.policies import run_episode
+    from rlqopt.sim.cloth.env import ClothConfig, ClothEnv
+    from rlqopt.sim.cloth.learning import LearnConfig
+    from rlqopt.sim.cloth.methods import METHODS, prepare
+    from rlqopt.sim.cloth.policies import run_episode
 
     if method not in METHODS:
         raise typer.BadParameter(f"choose one of {', '.join(METHODS)}", param_hint="--method")

@@ -1,7 +1,7 @@
 """`rlqopt sim ddo` and `rlqopt sim swirl`: one seeded run of the robot-learning simulations of `sim/`.
 
-Each prints a small table; the multi-trial figures with confidence intervals are `python -m bench.sim_ddo`
-and `python -m bench.sim_swirl`. (`server/cli.py` adds both to the `rlqopt sim` group of `sim.py`,
+Each prints a small table; the multi-trial figures with confidence intervals are `python -m rlqopt.bench.sim_ddo`
+and `python -m rlqopt.bench.sim_swirl`. (`server/cli.py` adds both to the `rlqopt sim` group of `sim.py`,
 beside `rlqopt sim cloth`.)
 """
 
@@ -57,11 +57,11 @@ def ddo(
     """Four Rooms: DDO options from the value-iteration supervisor, then DQN with those options."""
     import gymnasium as gym
 
-    from sim.options.ddo import DDOConfig
-    from sim.options.dqn_options import OptionsDQNConfig, learn
-    from sim.options.experiment import TrialConfig, discover
-    from sim.options.fourrooms import FourRoomsEnv, Supervisor, coordinate_features, demonstrate, q_features
-    from sim.options.hierarchy import OptionsWrapper
+    from rlqopt.sim.options.ddo import DDOConfig
+    from rlqopt.sim.options.dqn_options import OptionsDQNConfig, learn
+    from rlqopt.sim.options.experiment import TrialConfig, discover
+    from rlqopt.sim.options.fourrooms import FourRoomsEnv, Supervisor, coordinate_features, demonstrate, q_features
+    from rlqopt.sim.options.hierarchy import OptionsWrapper
 
     cfg = TrialConfig(horizon=horizon, demonstrations=demonstrations, demonstration_length=length,
                       ddo=replace(DDOConfig(), iterations=iterations))  # fmt: skip
@@ -94,8 +94,8 @@ def swirl(
     seed: Annotated[int, typer.Option()] = 0,
 ) -> None:
     """Parallel parking or acrobot: SWIRL (TSC segments, a reward per segment), or a baseline."""
-    from sim.swirl.experiment import TASKS, bc_score, q_curve, swirl_model
-    from sim.swirl.tsc import TSCConfig
+    from rlqopt.sim.swirl.experiment import TASKS, bc_score, q_curve, swirl_model
+    from rlqopt.sim.swirl.tsc import TSCConfig
 
     spec = TASKS[task.value]
     if method == SwirlMethod.bc:

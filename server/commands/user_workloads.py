@@ -16,13 +16,13 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from connectors import Connector, ConnectorError, Settings, connect
-from server.commands.engine_options import Backend, Database, Dsn, engine_overrides, require_duckdb_file
-from server.commands.errors import cli_error
-from server.jobs.migrate import migrate
-from server.jobs.store import jobs_dsn
-from server.workloads.importing import WorkloadFileError, database_label, read_queries, schema_fingerprint
-from server.workloads.store import WorkloadExistsError, WorkloadStore
+from rlqopt.connectors import Connector, ConnectorError, Settings, connect
+from rlqopt.server.commands.engine_options import Backend, Database, Dsn, engine_overrides, require_duckdb_file
+from rlqopt.server.commands.errors import cli_error
+from rlqopt.server.jobs.migrate import migrate
+from rlqopt.server.jobs.store import jobs_dsn
+from rlqopt.server.workloads.importing import WorkloadFileError, database_label, read_queries, schema_fingerprint
+from rlqopt.server.workloads.store import WorkloadExistsError, WorkloadStore
 
 console = Console(stderr=True)
 out = Console()
@@ -80,7 +80,7 @@ def import_workload(
     jobs_dsn_opt: JobsDsn = None,
 ) -> None:
     """Import a workload's queries, taken on the configured database; say which ones the optimizer can reorder."""
-    from server.workloads.validation import check_queries  # plans every query: loads the optimizer
+    from rlqopt.server.workloads.validation import check_queries  # plans every query: loads the optimizer
 
     settings = _settings(backend, database, dsn, jobs_dsn_opt)
     try:
@@ -126,7 +126,7 @@ def show_workload(
     jobs_dsn_opt: JobsDsn = None,
 ) -> None:
     """A workload's queries, and per template what the serving guard measured: native against the chosen arm."""
-    from server.proxy.guard import template_report
+    from rlqopt.server.proxy.guard import template_report
 
     with _store(_settings(None, None, dsn, jobs_dsn_opt)) as store:
         record = store.get(name)

@@ -14,14 +14,14 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from connectors import Connector, ConnectorError, Settings
-from connectors.base import Dialect
-from connectors.duckdb import DuckDBConnector
-from connectors.postgres import PostgresConnector
-from server.commands.errors import cli_error
+from rlqopt.connectors import Connector, ConnectorError, Settings
+from rlqopt.connectors.base import Dialect
+from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.postgres import PostgresConnector
+from rlqopt.server.commands.errors import cli_error
 
 if TYPE_CHECKING:
-    from workloads.loading import LoadReport
+    from rlqopt.workloads.loading import LoadReport
 
 app = typer.Typer(help="Workloads: TPC-H and IMDB data, TPC-H query streams, JOB splits.", no_args_is_help=True)
 console = Console(stderr=True)
@@ -84,7 +84,7 @@ def tpch_data(
     data_dir: DataDirOpt = None,
 ) -> None:
     """Generate TPC-H with tpchgen-cli and load it with keys, indexes and ANALYZE."""
-    from workloads import tpch
+    from rlqopt.workloads import tpch
 
     try:
         files = tpch.generate(sf, _cache_dir(sf, data_dir, f"tpch-sf{_sf_label(sf)}"))
@@ -105,7 +105,7 @@ def tpch_queries(
     output: Annotated[Path | None, typer.Option(help="Write to this file instead of stdout.")] = None,
 ) -> None:
     """Emit TPC-H queries with parameters drawn by the specification's substitution rules."""
-    from workloads import tpch
+    from rlqopt.workloads import tpch
 
     try:
         if dialect not in ("postgres", "duckdb"):
@@ -147,7 +147,7 @@ def imdb_synth(
     data_dir: DataDirOpt = None,
 ) -> None:
     """Generate the synthetic IMDB (the JOB schema) and load it with keys, indexes and ANALYZE."""
-    from workloads.imdb import synth
+    from rlqopt.workloads.imdb import synth
 
     try:
         files = synth.generate_files(sf, seed, _cache_dir(sf, data_dir, f"imdb-synth-sf{_sf_label(sf)}-seed{seed}"))
@@ -167,7 +167,7 @@ def imdb_real(
     dsn: DsnOpt = None,
 ) -> None:
     """Load the real IMDB CSVs (the May 2013 snapshot JOB was written for)."""
-    from workloads.job import imdb_csv
+    from rlqopt.workloads.job import imdb_csv
 
     try:
         imdb_csv.csv_files(csv_dir)  # fail on a missing folder before connecting
@@ -184,7 +184,7 @@ def job_splits(
     ] = None,
 ) -> None:
     """Recompute the committed JOB train/test splits from the query files."""
-    from workloads.job import splits
+    from rlqopt.workloads.job import splits
 
     try:
         path = splits.write_splits(job_dir)
@@ -200,8 +200,8 @@ def job_filters(
     ] = None,
 ) -> None:
     """Re-harvest the JOB string filters the synthetic IMDB generator draws its literals from."""
-    from workloads.imdb import harvest
-    from workloads.job import load_queries
+    from rlqopt.workloads.imdb import harvest
+    from rlqopt.workloads.job import load_queries
 
     try:
         path = harvest.write_filters(load_queries(job_dir))
@@ -226,7 +226,7 @@ def generate(
     ] = Path("generated-queries.sql"),
 ) -> None:
     """Generate a random user database (mixed-case schema, skewed and correlated data) and its join queries."""
-    from workloads.generated import generate_database
+    from rlqopt.workloads.generated import generate_database
 
     try:
         if not scale > 0:

@@ -18,17 +18,17 @@ from typing import Any
 
 import pandas as pd
 
-from cleaning.compile import compile_sql
-from cleaning.errors import SpecError
-from cleaning.optimise import optimise
-from cleaning.parallel_search import search_parallel
-from cleaning.search import SearchProgress
-from cleaning.spec import BoundSpec, CleaningSpec, parse_spec
-from connectors import quote_ident
-from connectors.base import Connector
-from connectors.settings import get_settings
-from server.jobs.store import Job
-from server.jobs.worker import JobContext, JobFailed
+from rlqopt.cleaning.compile import compile_sql
+from rlqopt.cleaning.errors import SpecError
+from rlqopt.cleaning.optimise import optimise
+from rlqopt.cleaning.parallel_search import search_parallel
+from rlqopt.cleaning.search import SearchProgress
+from rlqopt.cleaning.spec import BoundSpec, CleaningSpec, parse_spec
+from rlqopt.connectors import quote_ident
+from rlqopt.connectors.base import Connector
+from rlqopt.connectors.settings import get_settings
+from rlqopt.server.jobs.store import Job
+from rlqopt.server.jobs.worker import JobContext, JobFailed
 
 SIMPLE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,62}$")
 

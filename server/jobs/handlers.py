@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from functools import partial
 
-from connectors.base import Connector
-from connectors.settings import Settings
-from server.jobs.cleaning_job import run_cleaning
-from server.jobs.store import JobStore
-from server.jobs.training_job import run_training
-from server.jobs.worker import Handler
+from rlqopt.connectors.base import Connector
+from rlqopt.connectors.settings import Settings
+from rlqopt.server.jobs.cleaning_job import run_cleaning
+from rlqopt.server.jobs.store import JobStore
+from rlqopt.server.jobs.training_job import run_training
+from rlqopt.server.jobs.worker import Handler
 
 
 def build_handlers(connector: Connector, store: JobStore, settings: Settings) -> dict[str, Handler]:

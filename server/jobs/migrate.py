@@ -16,8 +16,8 @@ from importlib.resources.abc import Traversable
 
 import psycopg
 
-from connectors.base import ConfigError
-from sql import asset
+from rlqopt.connectors.base import ConfigError
+from rlqopt.sql import asset
 
 MIGRATIONS_DIR = asset("migrations")
 _NAME = re.compile(r"^(\d{4})_([a-z0-9_]+)\.sql$")

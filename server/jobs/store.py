@@ -15,8 +15,8 @@ from typing import Any, Literal
 
 from psycopg.types.json import Jsonb
 
-from connectors.settings import Settings
-from server.pg_store import PgStore
+from rlqopt.connectors.settings import Settings
+from rlqopt.server.pg_store import PgStore
 
 JobKind = Literal["cleaning", "training"]
 JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]

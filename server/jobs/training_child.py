@@ -1,4 +1,4 @@
-"""The training child of a job on PostgreSQL data: `python -m server.jobs.training_child`, its spec on stdin.
+"""The training child of a job on PostgreSQL data: `python -m rlqopt.server.jobs.training_child`, its spec on stdin.
 
 It prints one JSON record per progress event (``{"kind": ..., "data": ...}``) for the worker to relay,
 and anything else (errors) as plain lines. Before any work it arranges to die with the worker
@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from connectors import ConnectorError, Settings, connect
+from rlqopt.connectors import ConnectorError, Settings, connect
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
@@ -53,9 +53,9 @@ def main() -> int:
     spec = json.loads(sys.stdin.read())
     exit_with_parent(int(spec["parent_pid"]))
     # Heavy imports after the parent check: torch takes seconds to load.
-    from optimizer.training.pipeline import train_model
-    from optimizer.training.request import ThrottledProgress, TrainingRequest
-    from optimizer.training.workload import Workload
+    from rlqopt.optimizer.training.pipeline import train_model
+    from rlqopt.optimizer.training.request import ThrottledProgress, TrainingRequest
+    from rlqopt.optimizer.training.workload import Workload
 
     request = TrainingRequest.from_dict(spec["request"])
     workload = Workload.from_dict(spec["workload"])

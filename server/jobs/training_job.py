@@ -24,17 +24,17 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
-from connectors.base import Connector, ConnectorError
-from connectors.settings import REPO_ROOT, Settings
-from optimizer.latency import LatencyConfig
-from optimizer.learned import TrainConfig
-from optimizer.training.pipeline import train_model
-from optimizer.training.request import ThrottledProgress, TrainingRequest, TrainingStopped
-from optimizer.training.workload import Workload
-from server.jobs.store import Job, JobStore, jobs_dsn
-from server.jobs.worker import JobContext, JobFailed, JobInterrupted
-from server.workloads.resolve import BUILTIN, UnknownWorkloadError, resolve_workload
-from server.workloads.store import WorkloadStore
+from rlqopt.connectors.base import Connector, ConnectorError
+from rlqopt.connectors.settings import REPO_ROOT, Settings
+from rlqopt.optimizer.latency import LatencyConfig
+from rlqopt.optimizer.learned import TrainConfig
+from rlqopt.optimizer.training.pipeline import train_model
+from rlqopt.optimizer.training.request import ThrottledProgress, TrainingRequest, TrainingStopped
+from rlqopt.optimizer.training.workload import Workload
+from rlqopt.server.jobs.store import Job, JobStore, jobs_dsn
+from rlqopt.server.jobs.worker import JobContext, JobFailed, JobInterrupted
+from rlqopt.server.workloads.resolve import BUILTIN, UnknownWorkloadError, resolve_workload
+from rlqopt.server.workloads.store import WorkloadStore
 
 MANIFEST = "manifest.json"
 _TAIL = 20
@@ -142,7 +142,7 @@ def _train_in_child(
         "out": str(out),
         "parent_pid": os.getpid(),
     }
-    command = [sys.executable, "-m", "server.jobs.training_child"]
+    command = [sys.executable, "-m", "rlqopt.server.jobs.training_child"]
     # The child imports the tree this worker runs (REPO_ROOT: the checkout or site-packages), from the worker's
     # working directory, so relative settings mean the same in both.
     path = os.pathsep.join(p for p in (str(REPO_ROOT), os.environ.get("PYTHONPATH", "")) if p)

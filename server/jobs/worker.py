@@ -16,7 +16,7 @@ import uuid
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from server.jobs.store import Job, JobStore
+from rlqopt.server.jobs.store import Job, JobStore
 
 log = logging.getLogger("rlqopt.worker")
 

@@ -5,11 +5,11 @@ session gets its own upstream PostgreSQL connection (or, with the embedded backe
 its own DuckDB cursor); authentication is relayed, so the proxy never weakens it.
 """
 
-from server.proxy.config import ProxyConfig
-from server.proxy.interceptor import Interceptor
-from server.proxy.metrics import ProxyMetrics
-from server.proxy.rewriter import PlanQueryRewriter, RewriteOutcome, Rewriter
-from server.proxy.server import ProxyServer, running_in_thread
+from rlqopt.server.proxy.config import ProxyConfig
+from rlqopt.server.proxy.interceptor import Interceptor
+from rlqopt.server.proxy.metrics import ProxyMetrics
+from rlqopt.server.proxy.rewriter import PlanQueryRewriter, RewriteOutcome, Rewriter
+from rlqopt.server.proxy.server import ProxyServer, running_in_thread
 
 __all__ = [
     "Interceptor",

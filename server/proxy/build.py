@@ -14,19 +14,19 @@ from typing import TYPE_CHECKING
 
 from psycopg.conninfo import conninfo_to_dict
 
-from server.proxy.config import ProxyConfig
-from server.proxy.duck_auth import DuckAuth
-from server.proxy.guard import Guard
-from server.proxy.metrics import ProxyMetrics
-from server.proxy.recorder import CaptureConfig, Recorder
-from server.proxy.rewriter import PlanQueryRewriter, side_connector_factory
-from server.proxy.server import ProxyServer
-from server.workloads.importing import schema_fingerprint
+from rlqopt.server.proxy.config import ProxyConfig
+from rlqopt.server.proxy.duck_auth import DuckAuth
+from rlqopt.server.proxy.guard import Guard
+from rlqopt.server.proxy.metrics import ProxyMetrics
+from rlqopt.server.proxy.recorder import CaptureConfig, Recorder
+from rlqopt.server.proxy.rewriter import PlanQueryRewriter, side_connector_factory
+from rlqopt.server.proxy.server import ProxyServer
+from rlqopt.server.workloads.importing import schema_fingerprint
 
 if TYPE_CHECKING:
-    from connectors import Connector
-    from server.active_model import PlannerChoice
-    from server.workloads.store import WorkloadStore
+    from rlqopt.connectors import Connector
+    from rlqopt.server.active_model import PlannerChoice
+    from rlqopt.server.workloads.store import WorkloadStore
 
 BACKENDS = ("postgres", "duckdb")
 

@@ -11,7 +11,7 @@ import contextlib
 import secrets
 from collections.abc import Awaitable, Callable
 
-from server.proxy import wire
+from rlqopt.server.proxy import wire
 
 CancelAction = Callable[[], Awaitable[None]]
 

@@ -17,8 +17,8 @@ import re
 
 import duckdb
 
-from server.proxy.duck_catalog import CATALOG
-from server.proxy.duck_errors import SQLFailure
+from rlqopt.server.proxy.duck_catalog import CATALOG
+from rlqopt.server.proxy.duck_errors import SQLFailure
 
 _NAMED = re.compile(CATALOG, re.I)
 # A SET of where unqualified names land: its value must be names, never an expression that could spell the

@@ -15,8 +15,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from connectors.quoting import quote_ident
-from server.proxy.duck_errors import SQLFailure
+from rlqopt.connectors.quoting import quote_ident
+from rlqopt.server.proxy.duck_errors import SQLFailure
 
 _TOKEN = re.compile(
     r"""\s+|--[^\n]*|/\*.*?\*/"""

@@ -16,9 +16,9 @@ from collections.abc import Iterable, Sequence
 import pyarrow as pa
 import pyarrow.csv as pa_csv
 
-from server.proxy import wire
-from server.proxy.copy_command import CopyFormat
-from server.proxy.duck_errors import SQLFailure
+from rlqopt.server.proxy import wire
+from rlqopt.server.proxy.copy_command import CopyFormat
+from rlqopt.server.proxy.duck_errors import SQLFailure
 
 _TEXT_ESCAPES = {b"\\": b"\\\\", b"\t": b"\\t", b"\n": b"\\n", b"\r": b"\\r"}
 _TEXT_UNESCAPE = re.compile(r"\\(x[0-9a-fA-F]{1,2}|[0-7]{1,3}|.)")

@@ -26,9 +26,9 @@ import unicodedata
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from server.proxy import wire
-from server.proxy.conn import Conn
-from server.proxy.wire import ProtocolViolation
+from rlqopt.server.proxy import wire
+from rlqopt.server.proxy.conn import Conn
+from rlqopt.server.proxy.wire import ProtocolViolation
 
 MECHANISM = "SCRAM-SHA-256"
 ITERATIONS = 4096  # PostgreSQL's scram_iterations default

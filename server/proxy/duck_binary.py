@@ -24,8 +24,8 @@ from decimal import Decimal
 from math import prod
 from typing import Any
 
-from server.proxy import duck_values
-from server.proxy.duck_types import (
+from rlqopt.server.proxy import duck_values
+from rlqopt.server.proxy.duck_types import (
     BOOL,
     BYTEA,
     DATE,

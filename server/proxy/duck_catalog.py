@@ -40,8 +40,8 @@ import sqlglot
 from sqlglot import exp
 from sqlglot.errors import SqlglotError
 
-from connectors.quoting import quote_literal
-from server.proxy import duck_settings, duck_values
+from rlqopt.connectors.quoting import quote_literal
+from rlqopt.server.proxy import duck_settings, duck_values
 
 CACHE_SIZE = 1024
 # What version() says: PostgreSQL's shape (clients parse "PostgreSQL <major>.<minor>"), then what serves it.

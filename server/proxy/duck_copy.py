@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import functools
 
-from server.proxy import copy_format, duck_results, wire
-from server.proxy.copy_command import CopyCommand
-from server.proxy.duck_errors import SQLFailure
-from server.proxy.duck_execute import SessionExecution
-from server.proxy.duck_plan import Plan, Result
+from rlqopt.server.proxy import copy_format, duck_results, wire
+from rlqopt.server.proxy.copy_command import CopyCommand
+from rlqopt.server.proxy.duck_errors import SQLFailure
+from rlqopt.server.proxy.duck_execute import SessionExecution
+from rlqopt.server.proxy.duck_plan import Plan, Result
 
 _COPY_OUT_ROWS = 4096  # CopyData messages sent between waits for the client to take them
 

@@ -18,10 +18,10 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
-from server.proxy import duck_results
-from server.proxy.duck_errors import SQLFailure
-from server.proxy.duck_results import Description
-from server.proxy.wire import Column
+from rlqopt.server.proxy import duck_results
+from rlqopt.server.proxy.duck_errors import SQLFailure
+from rlqopt.server.proxy.duck_results import Description
+from rlqopt.server.proxy.wire import Column
 
 _NAME = r'(?P<name>"(?:[^"]|"")+"|[A-Za-z_][A-Za-z0-9_$]*)'
 _DECLARE = re.compile(

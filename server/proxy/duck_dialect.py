@@ -22,7 +22,7 @@ import functools
 import sqlglot
 from sqlglot.errors import SqlglotError
 
-from server.proxy import duck_pg_syntax
+from rlqopt.server.proxy import duck_pg_syntax
 
 CACHE_SIZE = 1024
 

@@ -14,20 +14,20 @@ from typing import Any
 
 import duckdb
 
-from connectors.duckdb import sealed_config
-from optimizer.arms.hints import DUCKDB_FORCED_OPTIMIZERS
-from server.proxy import copy_format, duck_catalog, duck_params, duck_results, duck_values
-from server.proxy.copy_command import CopyCommand
-from server.proxy.duck_auth import DuckAuth
-from server.proxy.duck_dialect import to_duckdb_one
-from server.proxy.duck_errors import SQLFailure, pg_error
-from server.proxy.duck_interrupt import Statement
-from server.proxy.duck_plan import ROWS, Plan, Result
-from server.proxy.duck_results import ResultEncoder
-from server.proxy.interceptor import Interceptor
-from server.proxy.metrics import ProxyMetrics
-from server.proxy.shared_lock import SharedLock
-from server.proxy.wire import Column
+from rlqopt.connectors.duckdb import sealed_config
+from rlqopt.optimizer.arms.hints import DUCKDB_FORCED_OPTIMIZERS
+from rlqopt.server.proxy import copy_format, duck_catalog, duck_params, duck_results, duck_values
+from rlqopt.server.proxy.copy_command import CopyCommand
+from rlqopt.server.proxy.duck_auth import DuckAuth
+from rlqopt.server.proxy.duck_dialect import to_duckdb_one
+from rlqopt.server.proxy.duck_errors import SQLFailure, pg_error
+from rlqopt.server.proxy.duck_interrupt import Statement
+from rlqopt.server.proxy.duck_plan import ROWS, Plan, Result
+from rlqopt.server.proxy.duck_results import ResultEncoder
+from rlqopt.server.proxy.interceptor import Interceptor
+from rlqopt.server.proxy.metrics import ProxyMetrics
+from rlqopt.server.proxy.shared_lock import SharedLock
+from rlqopt.server.proxy.wire import Column
 
 _FORCED_OPTIMIZERS = ",".join(DUCKDB_FORCED_OPTIMIZERS)
 _COUNTED = {"INSERT": "INSERT 0 {}", "UPDATE": "UPDATE {}", "DELETE": "DELETE {}"}

@@ -20,8 +20,8 @@ from typing import Any, TypeVar
 
 import duckdb
 
-from optimizer.arms.hints import Arm, Proposal
-from server.proxy import (
+from rlqopt.optimizer.arms.hints import Arm, Proposal
+from rlqopt.server.proxy import (
     catalog_writes,
     duck_catalog,
     duck_cursors,
@@ -32,12 +32,12 @@ from server.proxy import (
     duck_typeinfo,
     wire,
 )
-from server.proxy.conn import Conn
-from server.proxy.copy_command import is_copy, parse_copy
-from server.proxy.duck_dialect import to_duckdb
-from server.proxy.duck_engine import DuckEngine, failure
-from server.proxy.duck_errors import SQLFailure
-from server.proxy.duck_interrupt import (
+from rlqopt.server.proxy.conn import Conn
+from rlqopt.server.proxy.copy_command import is_copy, parse_copy
+from rlqopt.server.proxy.duck_dialect import to_duckdb
+from rlqopt.server.proxy.duck_engine import DuckEngine, failure
+from rlqopt.server.proxy.duck_errors import SQLFailure
+from rlqopt.server.proxy.duck_interrupt import (
     INTERRUPT_AGAIN_S,
     TIMEOUT_COLUMN,
     TIMEOUT_COMMAND,
@@ -46,10 +46,10 @@ from server.proxy.duck_interrupt import (
     show_ms,
     timeout_ms,
 )
-from server.proxy.duck_plan import ROWS, Local, Plan, Result, SessionState, configuration_refused
-from server.proxy.duck_results import ResultEncoder
-from server.proxy.statement_text import session_switch
-from server.proxy.wire import Column, Frame, FrameBuffer, ProtocolViolation
+from rlqopt.server.proxy.duck_plan import ROWS, Local, Plan, Result, SessionState, configuration_refused
+from rlqopt.server.proxy.duck_results import ResultEncoder
+from rlqopt.server.proxy.statement_text import session_switch
+from rlqopt.server.proxy.wire import Column, Frame, FrameBuffer, ProtocolViolation
 
 log = logging.getLogger("rlqopt.proxy")
 

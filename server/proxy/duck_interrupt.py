@@ -14,9 +14,9 @@ from collections.abc import Iterator
 
 import duckdb
 
-from server.proxy.duck_errors import SQLFailure
-from server.proxy.duck_types import TEXT
-from server.proxy.wire import Column
+from rlqopt.server.proxy.duck_errors import SQLFailure
+from rlqopt.server.proxy.duck_types import TEXT
+from rlqopt.server.proxy.wire import Column
 
 # PostgreSQL's `statement_timeout`, kept by the proxy: SET [SESSION] ... =/TO value|DEFAULT, RESET, SHOW.
 TIMEOUT_COMMAND = re.compile(

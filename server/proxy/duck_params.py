@@ -16,8 +16,8 @@ import re
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from server.proxy import duck_binary, duck_values
-from server.proxy.duck_types import TEXT, pg_type
+from rlqopt.server.proxy import duck_binary, duck_values
+from rlqopt.server.proxy.duck_types import TEXT, pg_type
 
 PARAM = re.compile(r"\$(\d+)")
 # A text parameter of unknown type is passed to DuckDB as a string, which DuckDB casts to the type the statement

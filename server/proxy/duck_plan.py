@@ -12,12 +12,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from server.proxy import duck_cursors, duck_savepoints
-from server.proxy.copy_command import CopyCommand
-from server.proxy.duck_errors import SQLFailure
-from server.proxy.duck_results import ResultEncoder
-from server.proxy.interceptor import Decision
-from server.proxy.wire import Column
+from rlqopt.server.proxy import duck_cursors, duck_savepoints
+from rlqopt.server.proxy.copy_command import CopyCommand
+from rlqopt.server.proxy.duck_errors import SQLFailure
+from rlqopt.server.proxy.duck_results import ResultEncoder
+from rlqopt.server.proxy.interceptor import Decision
+from rlqopt.server.proxy.wire import Column
 
 ROWS = frozenset({"SELECT", "EXPLAIN", "PRAGMA", "CALL", "RELATION", "LOGICAL_PLAN"})
 # The configuration a client may change. Most of DuckDB's settings (threads, memory_limit, disabled_optimizers,

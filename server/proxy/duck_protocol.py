@@ -12,12 +12,12 @@ import asyncio
 import functools
 import re
 
-from server.proxy import catalog_writes, duck_cursors, duck_params, duck_results, explain, wire
-from server.proxy.duck_copy import CopyHandling
-from server.proxy.duck_errors import SQLFailure
-from server.proxy.duck_plan import Plan, Portal, Prepared, Result
-from server.proxy.duck_types import TEXT
-from server.proxy.wire import Column, Frame, ProtocolViolation
+from rlqopt.server.proxy import catalog_writes, duck_cursors, duck_params, duck_results, explain, wire
+from rlqopt.server.proxy.duck_copy import CopyHandling
+from rlqopt.server.proxy.duck_errors import SQLFailure
+from rlqopt.server.proxy.duck_plan import Plan, Portal, Prepared, Result
+from rlqopt.server.proxy.duck_types import TEXT
+from rlqopt.server.proxy.wire import Column, Frame, ProtocolViolation
 
 _LAST_COUNT = re.compile(r"\d+$")  # the row count in a command tag (`SELECT 5`, `FETCH 5`)
 

@@ -11,10 +11,10 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from server.proxy import duck_binary, duck_values, wire
-from server.proxy.duck_errors import SQLFailure
-from server.proxy.duck_types import pg_type
-from server.proxy.wire import Column, ProtocolViolation
+from rlqopt.server.proxy import duck_binary, duck_values, wire
+from rlqopt.server.proxy.duck_errors import SQLFailure
+from rlqopt.server.proxy.duck_types import pg_type
+from rlqopt.server.proxy.wire import Column, ProtocolViolation
 
 # What DuckDB describes a result with: `cursor.description` rows, (name, type, ...) with the type as DuckDB names it.
 Description = Sequence[tuple[Any, ...]]

@@ -15,7 +15,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 
-from server.proxy.duck_errors import SQLFailure
+from rlqopt.server.proxy.duck_errors import SQLFailure
 
 _NAME = r'(?P<name>"(?:[^"]|"")+"|[A-Za-z_][A-Za-z0-9_$]*)'
 _COMMAND = re.compile(

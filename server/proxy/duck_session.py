@@ -26,12 +26,12 @@ from __future__ import annotations
 
 import logging
 
-from server.proxy import duck_catalog, duck_settings, wire
-from server.proxy.cancel import CancelRegistry
-from server.proxy.conn import Conn
-from server.proxy.duck_auth import LoginRefused, authenticate
-from server.proxy.duck_engine import DuckEngine
-from server.proxy.duck_protocol import DuckSession
+from rlqopt.server.proxy import duck_catalog, duck_settings, wire
+from rlqopt.server.proxy.cancel import CancelRegistry
+from rlqopt.server.proxy.conn import Conn
+from rlqopt.server.proxy.duck_auth import LoginRefused, authenticate
+from rlqopt.server.proxy.duck_engine import DuckEngine
+from rlqopt.server.proxy.duck_protocol import DuckSession
 
 log = logging.getLogger("rlqopt.proxy")
 

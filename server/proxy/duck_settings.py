@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 from sqlglot import exp
 
-from connectors.quoting import quote_ident, quote_literal
-from server.proxy.duck_errors import SQLFailure
+from rlqopt.connectors.quoting import quote_ident, quote_literal
+from rlqopt.server.proxy.duck_errors import SQLFailure
 
 SERVER_VERSION = "15.0"
 SERVER_VERSION_NUM = "150000"

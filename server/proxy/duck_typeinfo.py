@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import re
 
-from server.proxy.duck_types import ARRAY_OF, NAMES
+from rlqopt.server.proxy.duck_types import ARRAY_OF, NAMES
 
 _LOOKUP = re.compile(r"\s*WITH\s+RECURSIVE\s+typeinfo_tree\s*\(.*\$1::oid\[\]", re.S | re.I)
 OID_ARRAY = ARRAY_OF[26]  # `$1`, the OIDs asked for, is an oid[]

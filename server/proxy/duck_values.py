@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from server.proxy.duck_types import (
+from rlqopt.server.proxy.duck_types import (
     BOOL,
     BYTEA,
     DATE,
@@ -37,8 +37,8 @@ from server.proxy.duck_types import (
     UUID,
     PgType,
 )
-from server.proxy.duck_types import TEXT as TEXT
-from server.proxy.duck_types import type_oid as type_oid
+from rlqopt.server.proxy.duck_types import TEXT as TEXT
+from rlqopt.server.proxy.duck_types import type_oid as type_oid
 
 TextEncoder = Callable[[Any], bytes]
 

@@ -23,11 +23,11 @@ import re
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from optimizer.arms.hints import DUCKDB_FORCED_OPTIMIZERS, FORCED_ORDER, Proposal
-from server.proxy import wire
+from rlqopt.optimizer.arms.hints import DUCKDB_FORCED_OPTIMIZERS, FORCED_ORDER, Proposal
+from rlqopt.server.proxy import wire
 
 if TYPE_CHECKING:
-    from server.proxy.interceptor import Decision
+    from rlqopt.server.proxy.interceptor import Decision
 
 # PostgreSQL's EXPLAIN: an option list in parentheses (no nested ones: option values are words, numbers or
 # quoted strings), or the older ANALYZE / VERBOSE keywords; what follows is the explained statement.

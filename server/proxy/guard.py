@@ -36,7 +36,7 @@ import threading
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
-from server.workloads.store import ArmRow
+from rlqopt.server.workloads.store import ArmRow
 
 NATIVE = "native"
 

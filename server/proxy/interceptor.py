@@ -16,15 +16,15 @@ from collections import OrderedDict
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
-from optimizer.arms.hints import FORCED_ORDER, Arm, Proposal
-from optimizer.templates import template_id
-from server.proxy import explain
-from server.proxy.guard import Guard, Variant
-from server.proxy.metrics import ProxyMetrics
-from server.proxy.recorder import Recorder
-from server.proxy.rewriter import RewriteOutcome, Rewriter
-from server.proxy.statement_text import is_candidate
-from server.workloads.store import Execution
+from rlqopt.optimizer.arms.hints import FORCED_ORDER, Arm, Proposal
+from rlqopt.optimizer.templates import template_id
+from rlqopt.server.proxy import explain
+from rlqopt.server.proxy.guard import Guard, Variant
+from rlqopt.server.proxy.metrics import ProxyMetrics
+from rlqopt.server.proxy.recorder import Recorder
+from rlqopt.server.proxy.rewriter import RewriteOutcome, Rewriter
+from rlqopt.server.proxy.statement_text import is_candidate
+from rlqopt.server.workloads.store import Execution
 
 log = logging.getLogger("rlqopt.proxy")
 

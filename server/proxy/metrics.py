@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from server.proxy._relay import Counters
-    from server.proxy.guard import TemplateReport
+    from rlqopt.server.proxy._relay import Counters
+    from rlqopt.server.proxy.guard import TemplateReport
 
 
 @dataclass

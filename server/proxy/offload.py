@@ -18,7 +18,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, NamedTuple
 
 try:
-    from server.proxy import _relay
+    from rlqopt.server.proxy import _relay
 except ImportError as exc:  # not built: no compiler at install time, or not Linux (setup.py)
     _relay = None  # type: ignore[assignment]
     UNAVAILABLE: str | None = f"the C relay extension is not built ({exc})"
@@ -26,7 +26,7 @@ else:
     UNAVAILABLE = None
 
 if TYPE_CHECKING:
-    from server.proxy._relay import Counters
+    from rlqopt.server.proxy._relay import Counters
 
 REASONS = ("python", "partial", "closed", "detached")  # why the C relay handed a session back, by code
 FINAL = frozenset(REASONS.index(r) for r in ("closed", "detached"))  # such a session is never attached again

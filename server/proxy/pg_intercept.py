@@ -24,13 +24,13 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 
-from optimizer.arms.hints import ARM_GUCS, Arm, Proposal
-from server.proxy import explain, wire
-from server.proxy.interceptor import Decision
-from server.proxy.pg_state import OnDone, Pending
-from server.proxy.pg_tracking import PendingQueue
-from server.proxy.statement_text import is_candidate, session_switch
-from server.proxy.wire import Frame, ProtocolViolation
+from rlqopt.optimizer.arms.hints import ARM_GUCS, Arm, Proposal
+from rlqopt.server.proxy import explain, wire
+from rlqopt.server.proxy.interceptor import Decision
+from rlqopt.server.proxy.pg_state import OnDone, Pending
+from rlqopt.server.proxy.pg_tracking import PendingQueue
+from rlqopt.server.proxy.statement_text import is_candidate, session_switch
+from rlqopt.server.proxy.wire import Frame, ProtocolViolation
 
 log = logging.getLogger("rlqopt.proxy")
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import struct
 
-from server.proxy.pg_state import SessionState
+from rlqopt.server.proxy.pg_state import SessionState
 
 _HEADER = struct.Struct("!BI")
 # The fast path compares message types as ints: indexing bytes gives an int without a new object.

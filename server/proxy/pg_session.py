@@ -26,15 +26,15 @@ import struct
 from collections import deque
 from typing import Any
 
-from server.proxy import wire
-from server.proxy.cancel import CancelRegistry, upstream_cancel
-from server.proxy.conn import Conn
-from server.proxy.interceptor import Interceptor
-from server.proxy.metrics import ProxyMetrics
-from server.proxy.offload import FINAL, REASONS, Handback, RelayOffload
-from server.proxy.pg_intercept import Finish, Interception
-from server.proxy.pg_reply_scan import ReplyScanner
-from server.proxy.wire import Frame, FrameBuffer, ProtocolViolation
+from rlqopt.server.proxy import wire
+from rlqopt.server.proxy.cancel import CancelRegistry, upstream_cancel
+from rlqopt.server.proxy.conn import Conn
+from rlqopt.server.proxy.interceptor import Interceptor
+from rlqopt.server.proxy.metrics import ProxyMetrics
+from rlqopt.server.proxy.offload import FINAL, REASONS, Handback, RelayOffload
+from rlqopt.server.proxy.pg_intercept import Finish, Interception
+from rlqopt.server.proxy.pg_reply_scan import ReplyScanner
+from rlqopt.server.proxy.wire import Frame, FrameBuffer, ProtocolViolation
 
 log = logging.getLogger("rlqopt.proxy")
 

@@ -13,9 +13,9 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from server.proxy.conn import Conn
-from server.proxy.interceptor import Decision, Interceptor
-from server.proxy.metrics import ProxyMetrics
+from rlqopt.server.proxy.conn import Conn
+from rlqopt.server.proxy.interceptor import Decision, Interceptor
+from rlqopt.server.proxy.metrics import ProxyMetrics
 
 # A reply layout the fast mode has seen (see `pg_reply_scan`): (headers, their values, ReadyForQuery count,
 # ErrorResponse count, offset of the last ReadyForQuery's status).

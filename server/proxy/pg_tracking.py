@@ -8,9 +8,9 @@ it sends and what to do when each answer is done.
 
 from __future__ import annotations
 
-from server.proxy import wire
-from server.proxy.pg_state import OnDone, OnError, Pending, SessionState
-from server.proxy.wire import Frame
+from rlqopt.server.proxy import wire
+from rlqopt.server.proxy.pg_state import OnDone, OnError, Pending, SessionState
+from rlqopt.server.proxy.wire import Frame
 
 _HELD_MAX = 8 * 1024 * 1024  # a guarded try's answer held back (to re-run it natively if it runs out of time)
 # Responses that end the server's answer to each kind of client message.

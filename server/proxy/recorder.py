@@ -18,10 +18,10 @@ from dataclasses import dataclass
 
 import psycopg
 
-from connectors import ConnectorError
-from server.proxy.guard import Guard
-from server.workloads.importing import ImportedQuery, inline_params
-from server.workloads.store import Execution, WorkloadStore
+from rlqopt.connectors import ConnectorError
+from rlqopt.server.proxy.guard import Guard
+from rlqopt.server.workloads.importing import ImportedQuery, inline_params
+from rlqopt.server.workloads.store import Execution, WorkloadStore
 
 log = logging.getLogger("rlqopt.proxy")
 

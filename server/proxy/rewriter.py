@@ -17,13 +17,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
-from connectors import Connector
-from optimizer.arms.hints import Proposal, proposals
-from optimizer.plan import render
+from rlqopt.connectors import Connector
+from rlqopt.optimizer.arms.hints import Proposal, proposals
+from rlqopt.optimizer.plan import render
 
 if TYPE_CHECKING:
-    from optimizer.api import Rewrite
-    from server.active_model import PlannerChoice
+    from rlqopt.optimizer.api import Rewrite
+    from rlqopt.server.active_model import PlannerChoice
 
 log = logging.getLogger("rlqopt.proxy")
 
@@ -77,7 +77,10 @@ class PlanQueryRewriter:
         min_relations: int = 3,
         choose: Callable[[Connector], PlannerChoice | None] | None = None,
     ) -> None:
-        from optimizer.api import default_estimator, plan_query  # the optimizer may be absent in a partial checkout
+        from rlqopt.optimizer.api import (  # the optimizer may be absent in a partial checkout
+            default_estimator,
+            plan_query,
+        )
 
         self._plan_query = plan_query
         self._estimator_for = default_estimator
@@ -135,8 +138,8 @@ class PlanQueryRewriter:
         largest = max((b for b in result.blocks if b.graph is not None), key=lambda b: b.relations, default=None)
         if largest is None or largest.graph is None or choice.arms is None:
             return offered, ""
-        from optimizer.arms.predict import with_predictions  # numpy and torch: only once a model has arms
-        from optimizer.context import PlanningContext
+        from rlqopt.optimizer.arms.predict import with_predictions  # numpy and torch: only once a model has arms
+        from rlqopt.optimizer.context import PlanningContext
 
         ctx = PlanningContext(largest.graph, choice.estimator or self._estimator_for(connector))
         try:
@@ -165,7 +168,7 @@ def side_connector_factory(
     def for_postgres(database: str) -> Connector:
         from psycopg.conninfo import conninfo_to_dict, make_conninfo
 
-        from connectors.postgres import PostgresConnector
+        from rlqopt.connectors.postgres import PostgresConnector
 
         info = conninfo_to_dict(stats_dsn)
         if database:
@@ -173,7 +176,7 @@ def side_connector_factory(
         return PostgresConnector(make_conninfo(**info), max_size=2)  # type: ignore[arg-type]
 
     def for_duckdb(_database: str) -> Connector:
-        from connectors.duckdb import DuckDBConnector
+        from rlqopt.connectors.duckdb import DuckDBConnector
 
         assert duckdb_path is not None
         return DuckDBConnector(duckdb_path, external_access=external_access)

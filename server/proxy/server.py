@@ -15,21 +15,21 @@ import threading
 from collections.abc import Callable, Coroutine, Iterator
 from typing import TYPE_CHECKING, Any
 
-from server.proxy import offload, wire
-from server.proxy.cancel import CancelRegistry
-from server.proxy.config import ProxyConfig
-from server.proxy.conn import Conn
-from server.proxy.guard import Guard, GuardConfig
-from server.proxy.interceptor import Interceptor
-from server.proxy.metrics import ProxyMetrics
-from server.proxy.offload import RelayOffload
-from server.proxy.pg_session import PostgresSession
-from server.proxy.recorder import Recorder
-from server.proxy.rewriter import Rewriter
-from server.proxy.wire import ProtocolViolation
+from rlqopt.server.proxy import offload, wire
+from rlqopt.server.proxy.cancel import CancelRegistry
+from rlqopt.server.proxy.config import ProxyConfig
+from rlqopt.server.proxy.conn import Conn
+from rlqopt.server.proxy.guard import Guard, GuardConfig
+from rlqopt.server.proxy.interceptor import Interceptor
+from rlqopt.server.proxy.metrics import ProxyMetrics
+from rlqopt.server.proxy.offload import RelayOffload
+from rlqopt.server.proxy.pg_session import PostgresSession
+from rlqopt.server.proxy.recorder import Recorder
+from rlqopt.server.proxy.rewriter import Rewriter
+from rlqopt.server.proxy.wire import ProtocolViolation
 
 if TYPE_CHECKING:
-    from server.proxy.duck_session import DuckBackend
+    from rlqopt.server.proxy.duck_session import DuckBackend
 
 log = logging.getLogger("rlqopt.proxy")
 
@@ -93,7 +93,7 @@ class ProxyServer:
 
     async def start(self) -> None:
         if self.config.backend == "duckdb":
-            from server.proxy.duck_session import DuckBackend
+            from rlqopt.server.proxy.duck_session import DuckBackend
 
             assert self.config.duckdb_path is not None
             self._duck = DuckBackend(

@@ -17,8 +17,8 @@ from sqlglot import exp
 from sqlglot.errors import TokenError
 from sqlglot.tokens import TokenType
 
-from connectors import Connector
-from optimizer.templates import template_id
+from rlqopt.connectors import Connector
+from rlqopt.optimizer.templates import template_id
 
 
 class WorkloadFileError(ValueError):

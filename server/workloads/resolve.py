@@ -6,9 +6,9 @@ server depends on them only when a user asks to train on one. Any other name is 
 
 from __future__ import annotations
 
-from optimizer.templates import template_id
-from optimizer.training.workload import Split, Workload
-from server.workloads.store import WorkloadStore
+from rlqopt.optimizer.templates import template_id
+from rlqopt.optimizer.training.workload import Split, Workload
+from rlqopt.server.workloads.store import WorkloadStore
 
 BUILTIN = ("job", "tpch")
 
@@ -19,8 +19,8 @@ class UnknownWorkloadError(LookupError):
 
 def job_workload() -> Workload:
     """The 113 JOB queries with the committed random 90/23 split and 4 CV folds (each query its own template)."""
-    from workloads.job.queries import load_queries
-    from workloads.job.splits import standard_folds, standard_split
+    from rlqopt.workloads.job.queries import load_queries
+    from rlqopt.workloads.job.splits import standard_folds, standard_split
 
     random_split = standard_split()
     return Workload(
@@ -35,8 +35,8 @@ def job_workload() -> Workload:
 def tpch_workload(sf: float, folds: int = 4, *, train_per_template: int | None = None,
                   test_per_template: int | None = None) -> Workload:  # fmt: skip
     """Generated TPC-H queries: random holds out fresh parameters of every template, cv whole templates."""
-    from workloads.tpch.queries import TEMPLATE_IDS
-    from workloads.tpch.training import (
+    from rlqopt.workloads.tpch.queries import TEMPLATE_IDS
+    from rlqopt.workloads.tpch.training import (
         TEST_PER_TEMPLATE,
         TEST_SEED,
         TRAIN_PER_TEMPLATE,

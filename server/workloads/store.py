@@ -13,8 +13,8 @@ from datetime import datetime
 
 from psycopg.types.json import Jsonb
 
-from server.pg_store import PgStore
-from server.workloads.importing import ImportedQuery
+from rlqopt.server.pg_store import PgStore
+from rlqopt.server.workloads.importing import ImportedQuery
 
 
 class WorkloadExistsError(Exception):

@@ -11,9 +11,9 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from connectors import Connector
-from optimizer.api import plan_query
-from server.workloads.importing import ImportedQuery
+from rlqopt.connectors import Connector
+from rlqopt.optimizer.api import plan_query
+from rlqopt.server.workloads.importing import ImportedQuery
 
 
 @dataclass(frozen=True)

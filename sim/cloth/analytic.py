@@ -29,9 +29,9 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.linalg import cho_solve_banded
 
-from sim.cloth.env import MOVES, ClothEnv, encode_action
-from sim.cloth.geometry import stroke_crossings
-from sim.cloth.sheet import Sheet, banded_system, pinned_rhs
+from rlqopt.sim.cloth.env import MOVES, ClothEnv, encode_action
+from rlqopt.sim.cloth.geometry import stroke_crossings
+from rlqopt.sim.cloth.sheet import Sheet, banded_system, pinned_rhs
 
 _ANCHOR = 1e-6  # x the stiffness: holds a piece cut free of every tensioned mass where it was, not at infinity
 

@@ -25,10 +25,17 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from rl import configure_blas_threads
-from sim.cloth.contours import Contour, contour
-from sim.cloth.geometry import area, contains, distance_to_polyline, region, stroke_crossings, symmetric_difference
-from sim.cloth.sheet import Sheet, SheetParams
+from rlqopt.rl import configure_blas_threads
+from rlqopt.sim.cloth.contours import Contour, contour
+from rlqopt.sim.cloth.geometry import (
+    area,
+    contains,
+    distance_to_polyline,
+    region,
+    stroke_crossings,
+    symmetric_difference,
+)
+from rlqopt.sim.cloth.sheet import Sheet, SheetParams
 
 MOVES = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])  # hold, +x, -x, +y, -y (mm)
 

@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.wrappers import TransformReward
 
-from rl import (
+from rlqopt.rl import (
     DQN,
     ActionSubset,
     Choice,
@@ -43,9 +43,9 @@ from rl import (
     margin_targets,
     policy_for,
 )
-from rl.env import ACTION_MASK
-from sim.cloth.env import ClothConfig, ClothEnv, encode_action
-from sim.cloth.policies import Analytic, Policy
+from rlqopt.rl.env import ACTION_MASK
+from rlqopt.sim.cloth.env import ClothConfig, ClothEnv, encode_action
+from rlqopt.sim.cloth.policies import Analytic, Policy
 
 REWARD_SCALE = 0.05  # errors are tens to hundreds of mm^2; the Huber loss and Adam prefer targets near 1
 EVAL_SEED = 10_000  # the learning curve's held-out sheet, apart from every training and evaluation seed

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from sim.cloth.env import ClothConfig
-from sim.cloth.learning import Greedy, LearnConfig, Learned, train
-from sim.cloth.policies import Analytic, Centroid, Hold, Policy, search_fixed
+from rlqopt.sim.cloth.env import ClothConfig
+from rlqopt.sim.cloth.learning import Greedy, LearnConfig, Learned, train
+from rlqopt.sim.cloth.policies import Analytic, Centroid, Hold, Policy, search_fixed
 
 METHODS = ("none", "fixed", "centroid", "analytic", "dqn", "dqn-analytic")
 TUNING_SEED = 100_000  # the fixed policy's search sheet, apart from every evaluation seed

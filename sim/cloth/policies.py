@@ -13,9 +13,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from sim.cloth.analytic import follow, plan
-from sim.cloth.env import MOVES, ClothConfig, ClothEnv, encode_action
-from sim.cloth.geometry import contains
+from rlqopt.sim.cloth.analytic import follow, plan
+from rlqopt.sim.cloth.env import MOVES, ClothConfig, ClothEnv, encode_action
+from rlqopt.sim.cloth.geometry import contains
 
 
 class Policy(Protocol):

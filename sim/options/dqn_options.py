@@ -19,7 +19,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from rl import (
+from rlqopt.rl import (
     DQN,
     DQNConfig,
     LinearSchedule,

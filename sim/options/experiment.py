@@ -15,10 +15,10 @@ from typing import Literal
 
 import numpy as np
 
-from sim.options.ddo import DDOConfig, Hierarchy, MetaControl, fit_hierarchy
-from sim.options.dqn_options import OptionsDQNConfig, greedy_demonstrations, learn
-from sim.options.fourrooms import FourRoomsEnv, Supervisor, coordinate_features, demonstrate, q_features
-from sim.options.hierarchy import OptionsWrapper
+from rlqopt.sim.options.ddo import DDOConfig, Hierarchy, MetaControl, fit_hierarchy
+from rlqopt.sim.options.dqn_options import OptionsDQNConfig, greedy_demonstrations, learn
+from rlqopt.sim.options.fourrooms import FourRoomsEnv, Supervisor, coordinate_features, demonstrate, q_features
+from rlqopt.sim.options.hierarchy import OptionsWrapper
 
 Setting = Literal["supervised", "exploration"]
 OPTION_METHODS = ("H1u", "H2u", "H1s", "H2s")

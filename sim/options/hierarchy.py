@@ -19,7 +19,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sim.options.ddo import Hierarchy, OptionLevel, OptionMLPs
+from rlqopt.sim.options.ddo import Hierarchy, OptionLevel, OptionMLPs
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sim.swirl.demonstrations import Demonstration, record
+from rlqopt.sim.swirl.demonstrations import Demonstration, record
 
 TORQUE_NOISE = 0.2
 

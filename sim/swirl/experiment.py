@@ -16,12 +16,12 @@ import gymnasium as gym
 import numpy as np
 from sklearn.svm import SVC, LinearSVC
 
-from sim.swirl.acrobot import AcrobotEnv
-from sim.swirl.acrobot import demonstrate as acrobot_demos
-from sim.swirl.demonstrations import Demonstration
-from sim.swirl.parking import ParkingEnv
-from sim.swirl.parking import demonstrate as parking_demos
-from sim.swirl.swirl import (
+from rlqopt.sim.swirl.acrobot import AcrobotEnv
+from rlqopt.sim.swirl.acrobot import demonstrate as acrobot_demos
+from rlqopt.sim.swirl.demonstrations import Demonstration
+from rlqopt.sim.swirl.parking import ParkingEnv
+from rlqopt.sim.swirl.parking import demonstrate as parking_demos
+from rlqopt.sim.swirl.swirl import (
     Classifier,
     ClonedPolicy,
     Grid,
@@ -32,7 +32,7 @@ from sim.swirl.swirl import (
     learn_rewards,
     rollout,
 )
-from sim.swirl.tsc import TSCConfig, transition_state_clustering
+from rlqopt.sim.swirl.tsc import TSCConfig, transition_state_clustering
 
 
 @dataclass(frozen=True)

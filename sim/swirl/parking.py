@@ -15,7 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sim.swirl.demonstrations import Demonstration, record
+from rlqopt.sim.swirl.demonstrations import Demonstration, record
 
 WHEELBASE, SPEED, STEER, DT = 2.5, 1.0, 0.5, 0.5
 OBSTACLES = ((-10.0, -4.5), (4.5, 10.0))  # x ranges, both with |y| < 1

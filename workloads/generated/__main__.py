@@ -1,7 +1,8 @@
 """Load a generated user database into an engine and write its queries as one ``;``-separated file.
 
-    .venv/bin/python -m workloads.generated --engine duckdb --database data/generated.duckdb --seed 0 --out q.sql
-    .venv/bin/python -m workloads.generated --engine postgres --dsn postgresql://postgres@127.0.0.1/gen --scale 0.1
+    .venv/bin/python -m rlqopt.workloads.generated --engine duckdb --database data/generated.duckdb --seed 0 --out q.sql
+    .venv/bin/python -m rlqopt.workloads.generated --engine postgres --dsn postgresql://postgres@127.0.0.1/gen \\
+        --scale 0.1
 
 The file is what ``rlqopt workload import NAME --queries PATH`` takes.
 """
@@ -11,9 +12,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from connectors.factory import connect
-from connectors.settings import Settings
-from workloads.generated.workload import BENCH_SCALE, generate_database
+from rlqopt.connectors.factory import connect
+from rlqopt.connectors.settings import Settings
+from rlqopt.workloads.generated.workload import BENCH_SCALE, generate_database
 
 
 def main(argv: list[str] | None = None) -> None:

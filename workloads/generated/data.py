@@ -33,11 +33,11 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from connectors.base import Connector
-from workloads import loading
-from workloads.generated import names
-from workloads.generated.schema import Column, Schema, Table
-from workloads.imdb.sampling import foreign_keys, join, rank_of, rng_for, strings, zipf
+from rlqopt.connectors.base import Connector
+from rlqopt.workloads import loading
+from rlqopt.workloads.generated import names
+from rlqopt.workloads.generated.schema import Column, Schema, Table
+from rlqopt.workloads.imdb.sampling import foreign_keys, join, rank_of, rng_for, strings, zipf
 
 # Bump when the generator (schema, data or queries) changes, so cached files from an older version are not reused.
 GENERATOR_VERSION = 1

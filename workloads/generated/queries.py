@@ -26,11 +26,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from connectors.quoting import quote_literal
-from workloads.generated import names
-from workloads.generated.counting import Reference, cycle_rows, tree_rows
-from workloads.generated.schema import Case, Column, ColumnKind, Schema
-from workloads.imdb.sampling import choice, rng_for
+from rlqopt.connectors.quoting import quote_literal
+from rlqopt.workloads.generated import names
+from rlqopt.workloads.generated.counting import Reference, cycle_rows, tree_rows
+from rlqopt.workloads.generated.schema import Case, Column, ColumnKind, Schema
+from rlqopt.workloads.imdb.sampling import choice, rng_for
 
 FilterKind = Literal["eq", "eq_rare", "in", "range", "like"]
 Output = Literal["min", "count", "group"]

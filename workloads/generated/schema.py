@@ -24,11 +24,11 @@ from typing import Literal
 
 import numpy as np
 
-from connectors.base import Dialect
-from connectors.quoting import quote_ident
-from workloads import loading
-from workloads.generated import names
-from workloads.imdb.sampling import choice, rng_for
+from rlqopt.connectors.base import Dialect
+from rlqopt.connectors.quoting import quote_ident
+from rlqopt.workloads import loading
+from rlqopt.workloads.generated import names
+from rlqopt.workloads.imdb.sampling import choice, rng_for
 
 SqlType = Literal["int", "bigint", "double", "text", "date", "boolean"]
 # key: the primary key; ref: a foreign key; category: few values, Zipf-skewed; derived: determined by a

@@ -12,13 +12,13 @@ import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
-from connectors.base import Connector
-from connectors.settings import Settings
-from workloads.generated import data
-from workloads.generated.data import GENERATOR_VERSION
-from workloads.generated.queries import GeneratedQuery, generate_queries
-from workloads.generated.schema import Schema, random_schema
-from workloads.loading import LoadReport
+from rlqopt.connectors.base import Connector
+from rlqopt.connectors.settings import Settings
+from rlqopt.workloads.generated import data
+from rlqopt.workloads.generated.data import GENERATOR_VERSION
+from rlqopt.workloads.generated.queries import GeneratedQuery, generate_queries
+from rlqopt.workloads.generated.schema import Schema, random_schema
+from rlqopt.workloads.loading import LoadReport
 
 # The benchmark scale: a native pass over the default 42 queries took 12 s (seed 1) and 44 s (seed 2) on
 # PostgreSQL on the shared 2-core machine; seed 0 has native plans past 300 s there (docs/workloads.md).

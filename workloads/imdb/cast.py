@@ -6,9 +6,18 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from workloads.imdb import vocab
-from workloads.imdb.entities import CAP, People, Titles, fan_out
-from workloads.imdb.sampling import append_rows, assortative, choice, foreign_keys, group_position, ints, strings, zipf
+from rlqopt.workloads.imdb import vocab
+from rlqopt.workloads.imdb.entities import CAP, People, Titles, fan_out
+from rlqopt.workloads.imdb.sampling import (
+    append_rows,
+    assortative,
+    choice,
+    foreign_keys,
+    group_position,
+    ints,
+    strings,
+    zipf,
+)
 
 _ROLE_BY_GENDER: tuple[dict[str, float], ...] = (
     # male

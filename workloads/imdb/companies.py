@@ -6,12 +6,12 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from workloads.imdb import vocab
-from workloads.imdb.countries import COUNTRY_CODE, COUNTRY_CODES, COUNTRY_NAMES, COUNTRY_SHARE
-from workloads.imdb.entities import CAP, Titles, fan_out
-from workloads.imdb.harvest import Filter
-from workloads.imdb.literals import literals, unmatched
-from workloads.imdb.sampling import append_rows, choice, codes, foreign_keys, hex32, ints, join, strings
+from rlqopt.workloads.imdb import vocab
+from rlqopt.workloads.imdb.countries import COUNTRY_CODE, COUNTRY_CODES, COUNTRY_NAMES, COUNTRY_SHARE
+from rlqopt.workloads.imdb.entities import CAP, Titles, fan_out
+from rlqopt.workloads.imdb.harvest import Filter
+from rlqopt.workloads.imdb.literals import literals, unmatched
+from rlqopt.workloads.imdb.sampling import append_rows, choice, codes, foreign_keys, hex32, ints, join, strings
 
 
 def company_name(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa.Table, np.ndarray]:

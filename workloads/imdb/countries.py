@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from workloads.imdb import vocab
+from rlqopt.workloads.imdb import vocab
 
 COUNTRY_NAMES = list(vocab.COUNTRIES)
 COUNTRY_SHARE = np.array([v[2] for v in vocab.COUNTRIES.values()])

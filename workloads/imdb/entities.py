@@ -9,8 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
-from workloads.imdb import vocab
-from workloads.imdb.sampling import bounded_counts
+from rlqopt.workloads.imdb import vocab
+from rlqopt.workloads.imdb.sampling import bounded_counts
 
 # Per-parent fan-out ceilings (see `synth`'s docstring).
 CAP = {

@@ -21,7 +21,7 @@ import sqlglot
 from sqlglot import exp
 
 # Read as package data, wherever the package is installed; `write_filters` rewrites the checkout's copy.
-FILTERS_FILE = files("workloads.imdb") / "job_filters.json"
+FILTERS_FILE = files("rlqopt.workloads.imdb") / "job_filters.json"
 _CHECKOUT_FILE = Path(__file__).with_name("job_filters.json")
 
 # Fact table -> (its type column, the lookup table, the lookup's label column).

@@ -8,12 +8,12 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from workloads.imdb import vocab
-from workloads.imdb.countries import COUNTRY_LANGUAGE, COUNTRY_NAMES, COUNTRY_SHARE, LANGUAGES
-from workloads.imdb.entities import CAP, People, Titles, fan_out
-from workloads.imdb.harvest import Filter
-from workloads.imdb.literals import literals
-from workloads.imdb.sampling import append_rows, bounded_counts, choice, group_position, ints, join, strings
+from rlqopt.workloads.imdb import vocab
+from rlqopt.workloads.imdb.countries import COUNTRY_LANGUAGE, COUNTRY_NAMES, COUNTRY_SHARE, LANGUAGES
+from rlqopt.workloads.imdb.entities import CAP, People, Titles, fan_out
+from rlqopt.workloads.imdb.harvest import Filter
+from rlqopt.workloads.imdb.literals import literals
+from rlqopt.workloads.imdb.sampling import append_rows, bounded_counts, choice, group_position, ints, join, strings
 
 _MOVIE_INFO_TYPES = {
     "release dates": 14, "genres": 6, "countries": 5, "languages": 5, "runtimes": 7, "color info": 5,

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pyarrow as pa
 
-from workloads.imdb import vocab
-from workloads.imdb.entities import CAP, Titles, fan_out
-from workloads.imdb.harvest import Filter
-from workloads.imdb.literals import literals, unmatched
-from workloads.imdb.sampling import codes, foreign_keys, ints, zipf
+from rlqopt.workloads.imdb import vocab
+from rlqopt.workloads.imdb.entities import CAP, Titles, fan_out
+from rlqopt.workloads.imdb.harvest import Filter
+from rlqopt.workloads.imdb.literals import literals, unmatched
+from rlqopt.workloads.imdb.sampling import codes, foreign_keys, ints, zipf
 
 
 def keyword(rng: np.random.Generator, n: int, filters: list[Filter]) -> tuple[pa.Table, list[str]]:

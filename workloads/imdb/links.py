@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pyarrow as pa
 
-from workloads.imdb import vocab
-from workloads.imdb.entities import Titles
-from workloads.imdb.sampling import choice, ints
+from rlqopt.workloads.imdb import vocab
+from rlqopt.workloads.imdb.entities import Titles
+from rlqopt.workloads.imdb.sampling import choice, ints
 
 _LINK_SHARE = {
     "follows": 25, "followed by": 25, "features": 10, "featured in": 10, "references": 8, "referenced in": 8,

@@ -12,7 +12,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from workloads.imdb.harvest import Filter
+from rlqopt.workloads.imdb.harvest import Filter
 
 
 def _witness(pattern: str) -> str:

@@ -6,11 +6,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from workloads.imdb import vocab
-from workloads.imdb.entities import CAP, People
-from workloads.imdb.harvest import Filter
-from workloads.imdb.literals import like, literals
-from workloads.imdb.sampling import bounded_counts, choice, codes, hex32, ints, join, rank_of, strings, zipf
+from rlqopt.workloads.imdb import vocab
+from rlqopt.workloads.imdb.entities import CAP, People
+from rlqopt.workloads.imdb.harvest import Filter
+from rlqopt.workloads.imdb.literals import like, literals
+from rlqopt.workloads.imdb.sampling import bounded_counts, choice, codes, hex32, ints, join, rank_of, strings, zipf
 
 
 def _given_names(gender: np.ndarray, given: np.ndarray) -> pa.Array:

@@ -45,13 +45,13 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from rich.progress import Progress
 
-from connectors.base import Connector
-from workloads.imdb import cast, companies, info, keywords, links, people, titles, vocab
-from workloads.imdb.entities import CAP, HEAVY, HEAVY_SHARE
-from workloads.imdb.harvest import load_filters
-from workloads.imdb.sampling import ints, rng_for, zipf
-from workloads.job.imdb_csv import schema
-from workloads.loading import LoadReport, load
+from rlqopt.connectors.base import Connector
+from rlqopt.workloads.imdb import cast, companies, info, keywords, links, people, titles, vocab
+from rlqopt.workloads.imdb.entities import CAP, HEAVY, HEAVY_SHARE
+from rlqopt.workloads.imdb.harvest import load_filters
+from rlqopt.workloads.imdb.sampling import ints, rng_for, zipf
+from rlqopt.workloads.job.imdb_csv import schema
+from rlqopt.workloads.loading import LoadReport, load
 
 __all__ = [
     "CAP", "GENERATOR_VERSION", "HEAVY", "HEAVY_SHARE", "generate", "generate_files", "load_imdb_synth",

@@ -6,12 +6,12 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from workloads.imdb import vocab
-from workloads.imdb.countries import COUNTRY_NAMES, COUNTRY_SHARE
-from workloads.imdb.entities import CAP, HEAVY_SHARE, Titles
-from workloads.imdb.harvest import Filter
-from workloads.imdb.literals import literals
-from workloads.imdb.sampling import bounded_counts, choice, codes, hex32, ints, join, rank_of, strings, zipf
+from rlqopt.workloads.imdb import vocab
+from rlqopt.workloads.imdb.countries import COUNTRY_NAMES, COUNTRY_SHARE
+from rlqopt.workloads.imdb.entities import CAP, HEAVY_SHARE, Titles
+from rlqopt.workloads.imdb.harvest import Filter
+from rlqopt.workloads.imdb.literals import literals
+from rlqopt.workloads.imdb.sampling import bounded_counts, choice, codes, hex32, ints, join, rank_of, strings, zipf
 
 _KIND_POPULARITY = {"movie": 4.0, "tv series": 3.0, "tv mini series": 2.0, "video game": 1.0, "tv movie": 1.5}
 _KIND_YEAR_SCALE = {"episode": 6.0, "movie": 22.0, "tv series": 10.0, "video game": 6.0, "video movie": 9.0}

@@ -12,11 +12,11 @@ from pathlib import Path
 import duckdb
 from rich.progress import track
 
-from connectors.base import ConfigError, Connector
-from connectors.quoting import quote_literal
-from connectors.settings import Settings
-from sql import asset
-from workloads.loading import LoadReport, Schema, load
+from rlqopt.connectors.base import ConfigError, Connector
+from rlqopt.connectors.quoting import quote_literal
+from rlqopt.connectors.settings import Settings
+from rlqopt.sql import asset
+from rlqopt.workloads.loading import LoadReport, Schema, load
 
 SCHEMA_DIR = asset("job")
 

@@ -13,7 +13,7 @@ import numpy as np
 import sqlglot
 from sqlglot import exp
 
-from connectors.base import Dialect
+from rlqopt.connectors.base import Dialect
 
 
 @dataclass(frozen=True)

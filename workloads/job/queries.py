@@ -7,8 +7,8 @@ from pathlib import Path
 
 import sqlglot
 
-from connectors.base import ConfigError, Dialect
-from connectors.settings import Settings
+from rlqopt.connectors.base import ConfigError, Dialect
+from rlqopt.connectors.settings import Settings
 
 _NAME = re.compile(r"^(?P<number>\d+)(?P<variant>[a-z])$")
 

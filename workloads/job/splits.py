@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from workloads.job.queries import load_queries, sort_key
+from rlqopt.workloads.job.queries import load_queries, sort_key
 
 # Read as package data, wherever the package is installed; `write_splits` rewrites the checkout's copy.
-SPLITS_FILE = files("workloads.job") / "splits.json"
+SPLITS_FILE = files("rlqopt.workloads.job") / "splits.json"
 _CHECKOUT_FILE = Path(__file__).with_name("splits.json")
 SEED = 0
 N_TEST = 23

@@ -7,9 +7,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from connectors.base import ConfigError, Connector
-from sql import asset
-from workloads.loading import LoadReport, Schema, load
+from rlqopt.connectors.base import ConfigError, Connector
+from rlqopt.sql import asset
+from rlqopt.workloads.loading import LoadReport, Schema, load
 
 SCHEMA_DIR = asset("tpch")
 

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from workloads.tpch import spec
+from rlqopt.workloads.tpch import spec
 
 Params = dict[str, Any]
 

@@ -16,10 +16,10 @@ from typing import Any, get_args
 
 import numpy as np
 
-from connectors.base import Dialect
-from connectors.quoting import quote_literal
-from sql import asset
-from workloads.tpch import params as tpch_params
+from rlqopt.connectors.base import Dialect
+from rlqopt.connectors.quoting import quote_literal
+from rlqopt.sql import asset
+from rlqopt.workloads.tpch import params as tpch_params
 
 QUERY_DIR = asset("tpch", "queries")
 TEMPLATE_IDS = tuple(range(1, 23))

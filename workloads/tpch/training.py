@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from workloads.tpch.queries import TpchQuery, generate_queries
+from rlqopt.workloads.tpch.queries import TpchQuery, generate_queries
 
 TRAIN_SEED = 0
 TEST_SEED = 1

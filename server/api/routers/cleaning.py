@@ -15,18 +15,24 @@ from fastapi import APIRouter, Depends, Header, Request
 from fastapi.responses import JSONResponse, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
-from cleaning.errors import SpecError
-from connectors import quote_ident
-from connectors.base import Connector
-from server.api.auth import require_token
-from server.api.catalog import require_absent, require_columns, require_table
-from server.api.jobs_http import SSE_RESPONSES, accepted, cancel_job, events_response, get_job
-from server.api.problems import Problem, responses
-from server.api.schemas.cleaning import CleaningJobView, CleaningRequest, ProgramView
-from server.api.schemas.jobs import JobAccepted
-from server.api.state import get_state
-from server.jobs.cleaning_job import SIMPLE_NAME, bind_spec, parse_request_spec, reserved_names, typed_empty_frame
-from server.jobs.store import JobStateError, JobStore
+from rlqopt.cleaning.errors import SpecError
+from rlqopt.connectors import quote_ident
+from rlqopt.connectors.base import Connector
+from rlqopt.server.api.auth import require_token
+from rlqopt.server.api.catalog import require_absent, require_columns, require_table
+from rlqopt.server.api.jobs_http import SSE_RESPONSES, accepted, cancel_job, events_response, get_job
+from rlqopt.server.api.problems import Problem, responses
+from rlqopt.server.api.schemas.cleaning import CleaningJobView, CleaningRequest, ProgramView
+from rlqopt.server.api.schemas.jobs import JobAccepted
+from rlqopt.server.api.state import get_state
+from rlqopt.server.jobs.cleaning_job import (
+    SIMPLE_NAME,
+    bind_spec,
+    parse_request_spec,
+    reserved_names,
+    typed_empty_frame,
+)
+from rlqopt.server.jobs.store import JobStateError, JobStore
 
 router = APIRouter(prefix="/v1/cleaning/jobs", tags=["cleaning"], dependencies=[Depends(require_token)])
 

@@ -9,13 +9,13 @@ from fastapi import APIRouter, Depends, Header, Request
 from fastapi.responses import JSONResponse, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
-from server.api.auth import require_token
-from server.api.jobs_http import SSE_RESPONSES, accepted, cancel_job, events_response, get_job
-from server.api.problems import Problem, responses
-from server.api.schemas.jobs import JobAccepted, JobView
-from server.api.schemas.models import ModelView, TrainRequest
-from server.api.state import get_state, get_workloads
-from server.workloads.resolve import BUILTIN
+from rlqopt.server.api.auth import require_token
+from rlqopt.server.api.jobs_http import SSE_RESPONSES, accepted, cancel_job, events_response, get_job
+from rlqopt.server.api.problems import Problem, responses
+from rlqopt.server.api.schemas.jobs import JobAccepted, JobView
+from rlqopt.server.api.schemas.models import ModelView, TrainRequest
+from rlqopt.server.api.state import get_state, get_workloads
+from rlqopt.server.workloads.resolve import BUILTIN
 
 router = APIRouter(prefix="/v1/models", tags=["models"], dependencies=[Depends(require_token)])
 

@@ -9,11 +9,11 @@ from fastapi.responses import PlainTextResponse
 from pydantic import BaseModel
 from starlette.concurrency import run_in_threadpool
 
-from server.api.auth import require_token
-from server.api.metrics import Family, metric_name, render
-from server.api.problems import responses
-from server.api.state import ApiState, get_state
-from server.proxy.guard import TemplateReport
+from rlqopt.server.api.auth import require_token
+from rlqopt.server.api.metrics import Family, metric_name, render
+from rlqopt.server.api.problems import responses
+from rlqopt.server.api.state import ApiState, get_state
+from rlqopt.server.proxy.guard import TemplateReport
 
 router = APIRouter(tags=["operations"])
 

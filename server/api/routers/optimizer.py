@@ -18,18 +18,18 @@ from sqlglot import exp, parse
 from sqlglot.errors import SqlglotError
 from starlette.concurrency import run_in_threadpool
 
-from connectors.base import Connector, ConnectorError, ExplainResult
-from connectors.identifiers import Names
-from optimizer.api import Rewrite, default_estimator, plan_query
-from optimizer.context import PlanningContext
-from optimizer.cost_models import COST_MODELS, plan_cost
-from optimizer.graph import QueryGraph
-from optimizer.plan import Leaf, Plan
-from rl import ModelLoadError
-from server.active_model import PlannerChoice, active_choice, classical, model_choice
-from server.api.auth import require_token
-from server.api.problems import Problem, responses
-from server.api.schemas.optimizer import (
+from rlqopt.connectors.base import Connector, ConnectorError, ExplainResult
+from rlqopt.connectors.identifiers import Names
+from rlqopt.optimizer.api import Rewrite, default_estimator, plan_query
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import COST_MODELS, plan_cost
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.plan import Leaf, Plan
+from rlqopt.rl import ModelLoadError
+from rlqopt.server.active_model import PlannerChoice, active_choice, classical, model_choice
+from rlqopt.server.api.auth import require_token
+from rlqopt.server.api.problems import Problem, responses
+from rlqopt.server.api.schemas.optimizer import (
     Alternative,
     EngineExplain,
     ExplainResponse,
@@ -38,7 +38,7 @@ from server.api.schemas.optimizer import (
     PlanNode,
     PlanOptions,
 )
-from server.api.state import ApiState, get_state
+from rlqopt.server.api.state import ApiState, get_state
 
 router = APIRouter(prefix="/v1", tags=["optimizer"], dependencies=[Depends(require_token)])
 

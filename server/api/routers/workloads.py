@@ -5,14 +5,20 @@ from __future__ import annotations
 from fastapi import APIRouter, Depends, Request
 from starlette.concurrency import run_in_threadpool
 
-from server.api.auth import require_token
-from server.api.problems import Problem, responses
-from server.api.schemas.workloads import ImportedView, ImportRequest, QueryView, WorkloadDetail, WorkloadView
-from server.api.state import get_state, get_workloads
-from server.proxy.guard import template_report
-from server.workloads.importing import WorkloadFileError, database_label, numbered, schema_fingerprint, split_statements
-from server.workloads.store import WorkloadExistsError
-from server.workloads.validation import check_queries
+from rlqopt.server.api.auth import require_token
+from rlqopt.server.api.problems import Problem, responses
+from rlqopt.server.api.schemas.workloads import ImportedView, ImportRequest, QueryView, WorkloadDetail, WorkloadView
+from rlqopt.server.api.state import get_state, get_workloads
+from rlqopt.server.proxy.guard import template_report
+from rlqopt.server.workloads.importing import (
+    WorkloadFileError,
+    database_label,
+    numbered,
+    schema_fingerprint,
+    split_statements,
+)
+from rlqopt.server.workloads.store import WorkloadExistsError
+from rlqopt.server.workloads.validation import check_queries
 
 router = APIRouter(prefix="/v1/workloads", tags=["workloads"], dependencies=[Depends(require_token)])
 

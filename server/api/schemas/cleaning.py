@@ -7,8 +7,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.api.schemas.jobs import JobView
-from server.jobs.store import Job
+from rlqopt.server.api.schemas.jobs import JobView
+from rlqopt.server.jobs.store import Job
 
 Mode = Literal["new_table", "in_place"]
 

@@ -8,7 +8,7 @@ from typing import Any
 
 from pydantic import BaseModel
 
-from server.jobs.store import Job, JobKind, JobStatus
+from rlqopt.server.jobs.store import Job, JobKind, JobStatus
 
 
 class JobAccepted(BaseModel):

@@ -8,7 +8,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
-from server.jobs.store import ModelRecord
+from rlqopt.server.jobs.store import ModelRecord
 
 WORKLOAD_NAME = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,62}$"
 CostModelName = Literal["cm1", "cm2", "cm3", "cout"]

@@ -7,8 +7,8 @@ from typing import Annotated, Any
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
-from optimizer.cost_models import COST_MODELS
-from optimizer.enumerators import ENUMERATORS
+from rlqopt.optimizer.cost_models import COST_MODELS
+from rlqopt.optimizer.enumerators import ENUMERATORS
 
 _MAX_SQL = 100_000
 

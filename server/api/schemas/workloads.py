@@ -6,8 +6,8 @@ from datetime import datetime
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from server.api.schemas.models import WORKLOAD_NAME
-from server.workloads.store import WorkloadRecord
+from rlqopt.server.api.schemas.models import WORKLOAD_NAME
+from rlqopt.server.workloads.store import WorkloadRecord
 
 
 class ImportRequest(BaseModel):
