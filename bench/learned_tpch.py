@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Sequence
+from functools import cache, partial
 from pathlib import Path
 
 import matplotlib
@@ -105,8 +106,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         start = time.perf_counter()
         reference = {n: {m: enumerate_plan(m, ctx, model).cost for m in ("dpccp", *HEURISTICS)}
                      for n, ctx in contexts.items()}  # fmt: skip
-        samples = sample_workload(contexts, model, featurizer, config.epsilon, config.episodes, config.seed,
-                                  completion=config.completion)  # fmt: skip
+        samples = cache(partial(sample_workload, contexts, model, featurizer, config.epsilon, config.episodes,
+                                config.seed, completion=config.completion))  # fmt: skip
         for split_name, train_names, test_names in splits:
             rows += learned_rows(bench, model, samples, split_name, train_names, test_names, reference)
             for n in test_names:

@@ -160,11 +160,12 @@ def _pgbouncer(dsn: str, workdir: Path) -> Iterator[tuple[int, int]]:
 
 
 @contextlib.contextmanager
-def _rlqopt(dsn: str, log: Path, *, c_relay: bool = True) -> Iterator[tuple[int, int]]:
+def _rlqopt(dsn: str, log: Path, *, c_relay: bool = True, guard: bool = True) -> Iterator[tuple[int, int]]:
     port = _free_port()
     cmd = [sys.executable, "-m", "rlqopt.server.commands.proxy", "--port", str(port), "--dsn", dsn, "--log-level",
            "INFO"]
     cmd.append("--c-relay" if c_relay else "--no-c-relay")
+    cmd.append("--guard" if guard else "--no-guard")
     with _process(cmd, port, "rlqopt proxy", log, cwd=Path(__file__).resolve().parent.parent) as proc:
         yield port, proc.pid
 
@@ -325,7 +326,9 @@ def run_job(job_dsn: str, queries: dict[str, str], workdir: Path, repeats: int) 
     log = workdir / "rlqopt-job.log"
     info = conninfo_to_dict(job_dsn)
     results: list[tuple[str, float, float, float]] = []
-    with _rlqopt(job_dsn, log) as (port, _pid):
+    # Unguarded: the guard would run each template natively first and plan it in the background, so the first run
+    # would not include planning and the cached runs would not be the rewrite this part times.
+    with _rlqopt(job_dsn, log, guard=False) as (port, _pid):
         via = make_conninfo(**{**info, "host": "127.0.0.1", "port": port})  # type: ignore[arg-type]
         with psycopg.connect(job_dsn, autocommit=True) as direct, psycopg.connect(via, autocommit=True) as proxied:
             for name, text in track(list(queries.items()), description="JOB direct vs proxy", console=console):
@@ -544,7 +547,8 @@ def _write(
             "## JOB latency added by interception",
             "",
             f"{len(job)} queries, {len(rewritten)} rewritten. Added = proxy wall time minus direct wall time "
-            "for the same text (it includes the effect of the forced join order on execution). Direct and cached "
+            "for the same text (it includes the effect of the forced join order on execution; the proxy runs "
+            "unguarded, so every rewrite is served). Direct and cached "
             f"runs: medians of {job_repeats} interleaved runs per query; the first run happens once (it plans).",
             "",
             "| measure | p50 (ms) | p95 (ms) |",

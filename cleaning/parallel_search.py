@@ -183,7 +183,7 @@ def search_parallel(
     pruner = LearnedPruner(config.prune_threshold, config.explore, seed=config.seed) if config.learned_pruning else None
     current = _working_copy(df)
     program = Program()
-    result = SearchResult(program, quality.score(df), 0.0)
+    result = SearchResult(program, quality.score(df), 0.0, workers=chosen.workers)
     domain = active_domain(df, sorted({a for t in templates for a in t.attributes()}))
     speculator = _Speculator(chosen, chosen.put(_Shared(quality, templates, config, domain)), pruner)
     base_window = chosen.workers * _TASKS_PER_WORKER

@@ -103,6 +103,7 @@ class SearchResult:
     blocks: list[BlockReport] = field(default_factory=list)
     stopped: bool = False
     seconds: float = 0.0
+    workers: int = 1  # the workers that searched: a parallel search below its size threshold, or without Ray, has 1
 
     @property
     def evaluations(self) -> int:

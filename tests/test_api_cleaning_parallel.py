@@ -57,7 +57,8 @@ def test_parallel_job_streams_progress_and_writes_the_serial_program(
     result = job.result
     assert result is not None
     searching = [data for kind, data in events if kind == "phase" and data.get("phase") == "searching"]
-    assert searching and searching[0]["workers"] == 2
+    assert searching and searching[0]["workers_requested"] == 2
+    assert result["workers"] == 2  # searched on Ray, not the serial fallback
     progress = [data for kind, data in events if kind == "progress"]
     assert 0 < len(progress) <= result["blocks"]
     df = pg.fetch_df("SELECT * FROM par_dirty")

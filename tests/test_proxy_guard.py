@@ -81,7 +81,8 @@ def test_a_served_variant_that_turns_slower_falls_back_to_native_within_a_few_ru
     ran = _run(guard, [FAST], lambda arm, i: 1.0 if arm == NATIVE else (0.3 if i < drift else 1.5), 80)
     assert "fast" in _arms(ran[:drift])  # found and served while it was faster
     served = [i for i, c in enumerate(ran[drift:]) if c.arm == "fast" and not c.explore]
-    assert len(served) <= 5 and max(served) < 8  # off within 5 slow runs (native re-measured between), then explored
+    # off within 5 slow runs (native re-measured between), then explored
+    assert len(served) <= 5 and (not served or max(served) < 8)
 
 
 def test_a_variant_that_times_out_is_banned_for_good() -> None:

@@ -95,10 +95,13 @@ def test_a_round_over_two_replicas_measures_what_the_serial_round_does(
     (s_samples, s_runs), (p_samples, p_runs) = serial, parallel
     assert [(r.query, r.arm) for r in p_runs] == [(r.query, r.arm) for r in s_runs] and len(s_runs) == 36
     assert len(p_samples) == len(s_samples) == 33
+    decisive = 0
     for a, b in zip(s_samples, p_samples, strict=True):
         assert np.array_equal(a.features, b.features)  # planned on the primary both times: the same plans
-        if abs(a.target) > math.log(4):  # a clear verdict (a rescanning nested loop) survives timing noise
+        if abs(a.target) > math.log(2):  # a clear verdict (2x or more: a rescanning plan) survives timing noise
             assert math.copysign(1, a.target) == math.copysign(1, b.target)
+            decisive += 1
+    assert decisive > 0, "no label was clear-cut, so the replicas' labels were not compared at all"
 
 
 def test_cardinality_samples_from_replicas_equal_the_serial_ones(
@@ -140,3 +143,22 @@ def test_a_killed_replica_actor_is_restarted_and_its_call_rerun(
     assert int(marker.read_text()) in before
     assert pool.pids() != before  # one actor runs in a new process
     pool.close()
+
+
+def test_replicas_of_another_schema_are_not_used(
+    replicas: list[PostgresConnector], pg_server_dsn: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from rlqopt.connectors.scaleout import replicas as replicas_module
+    from rlqopt.connectors.settings import get_settings
+
+    with scratch_database(pg_server_dsn, "ray_other") as other_dsn, PostgresConnector(other_dsn) as other:
+        other.execute("CREATE TABLE rep_a (k int)")  # the name of a training table, another layout
+        for dsns, expect_parallel in (([c.dsn for c in replicas], True), ([replicas[0].dsn, other_dsn], False)):
+            monkeypatch.setenv("RLQOPT_REPLICA_DSNS", ",".join(dsns))
+            get_settings.cache_clear()
+            replicas_module.replicas_from_settings.cache_clear()
+            monkeypatch.setattr(replicas_module, "RayReplicas", lambda dsns, restarts=3: ("pool", tuple(dsns)))
+            got = replicas_module.replicas_for(replicas[1])
+            assert (got == ("pool", tuple(dsns))) if expect_parallel else got is None
+    get_settings.cache_clear()
+    replicas_module.replicas_from_settings.cache_clear()

@@ -11,16 +11,20 @@ one after another.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any, Protocol, TypeVar
+
+from psycopg.conninfo import conninfo_to_dict
 
 from rlqopt.connectors.base import Connector
 from rlqopt.connectors.scaleout.runtime import ray_available, start
 from rlqopt.connectors.settings import get_settings
 
 T = TypeVar("T")
+log = logging.getLogger(__name__)
 
 
 class Replicas(Protocol):
@@ -84,6 +88,25 @@ class RayReplicas:
 def replica_dsns() -> list[str]:
     """The ``replica_dsns`` setting as a list (comma-separated DSNs)."""
     return [d.strip() for d in get_settings().replica_dsns.split(",") if d.strip()]
+
+
+def replicas_for(connector: Connector) -> Replicas | None:
+    """The configured replicas if each holds the schema `connector` reads, else None (training runs serially):
+    the setting is process-wide, and plans run on another database would give wrong labels or row counts."""
+    dsns = replica_dsns()
+    if len(dsns) < 2 or not ray_available():
+        return None
+    from rlqopt.connectors.fingerprint import schema_fingerprint
+    from rlqopt.connectors.postgres import PostgresConnector
+
+    wanted = schema_fingerprint(connector)
+    for dsn in dsns:
+        with PostgresConnector(dsn, max_size=1) as replica:
+            if schema_fingerprint(replica) != wanted:
+                host, db = conninfo_to_dict(dsn).get("host", ""), conninfo_to_dict(dsn).get("dbname", "")
+                log.warning("replica %s/%s holds another schema than the training database: running serially", host, db)
+                return None
+    return replicas_from_settings()
 
 
 @lru_cache(maxsize=1)

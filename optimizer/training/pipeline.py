@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from rlqopt.connectors import Connector
-from rlqopt.connectors.scaleout.replicas import replicas_from_settings
+from rlqopt.connectors.scaleout.replicas import replicas_for
 from rlqopt.optimizer.api import default_estimator
 from rlqopt.optimizer.arms.hints import arms
 from rlqopt.optimizer.arms.model import ArmModel, fit_arms
@@ -234,7 +234,7 @@ def _correct(run: _Executing, estimator: Estimator) -> tuple[SelectivityCorrecti
     run.progress.phase("latency: observe cardinalities (EXPLAIN ANALYZE)", len(run.executed))
     observed, timeouts = observe_cardinalities(
         run.connector, run.queries(run.executed), run.request.latency.timeout_s, run.tick, run.cache, run.deadline,
-        replicas_from_settings(),
+        replicas_for(run.connector),
     )  # fmt: skip
     correction = fit_correction(observed, estimator.name)
     return correction, {
@@ -293,7 +293,7 @@ def _train_arms(run: _Executing, tuned: LearnedModel) -> tuple[ArmModel | None, 
     samples, runs = measure_arms(
         connector, executed, planner, columns_of, repeats=config.repeats, timeout_s=config.timeout_s,
         timeout_factor=config.arm_timeout_factor, min_timeout_s=MIN_ARM_TIMEOUT_S, tick=tick, cache=run.cache,
-        deadline=run.deadline, replicas=replicas_from_settings(),
+        deadline=run.deadline, replicas=replicas_for(connector),
     )  # fmt: skip
     metrics: dict[str, Any] = {
         "arm_samples": len(samples), "arm_train_executions": len(runs),

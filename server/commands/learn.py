@@ -214,7 +214,7 @@ def _workload(name: str, sf: float, settings: Settings) -> Workload:
 
 def _check_schema(workload: Workload, conn: Connector) -> None:
     """Refuse a database whose tables changed shape since the workload was taken on it."""
-    from rlqopt.server.workloads.importing import schema_fingerprint
+    from rlqopt.connectors.fingerprint import schema_fingerprint
 
     here = schema_fingerprint(conn)
     if workload.schema_fingerprint and workload.schema_fingerprint != here:

@@ -17,11 +17,12 @@ from rich.console import Console
 from rich.table import Table
 
 from rlqopt.connectors import Connector, ConnectorError, Settings, connect
+from rlqopt.connectors.fingerprint import schema_fingerprint
 from rlqopt.server.commands.engine_options import Backend, Database, Dsn, engine_overrides, require_duckdb_file
 from rlqopt.server.commands.errors import cli_error
 from rlqopt.server.jobs.migrate import migrate
 from rlqopt.server.jobs.store import jobs_dsn
-from rlqopt.server.workloads.importing import WorkloadFileError, database_label, read_queries, schema_fingerprint
+from rlqopt.server.workloads.importing import WorkloadFileError, database_label, read_queries
 from rlqopt.server.workloads.store import WorkloadExistsError, WorkloadStore
 
 console = Console(stderr=True)

@@ -123,7 +123,7 @@ def run_cleaning(job: Job, ctx: JobContext, connector: Connector) -> dict[str, A
     for rule in bound.soft_rules:
         ctx.report("soft_rule", rule=rule.rule, share=rule.support.share, dropped=rule.dropped, message=rule.message())
     workers = (payload.get("parallel") or {}).get("workers") or get_settings().parallel_workers
-    ctx.report("phase", phase="searching", rows=len(df), workers=max(workers, 1))
+    ctx.report("phase", phase="searching", rows=len(df), workers_requested=max(workers, 1))
     found = search_parallel(
         df, bound.quality, bound.templates, bound.config, workers=workers, on_progress=progress,
         should_stop=ctx.should_stop,
@@ -136,6 +136,7 @@ def run_cleaning(job: Job, ctx: JobContext, connector: Connector) -> dict[str, A
         "quality_after": found.score_after,
         "evaluations": found.evaluations,
         "search_s": found.seconds,
+        "workers": found.workers,
         "blocks": len(found.blocks),
         "soft_rules": [rule.message() for rule in bound.soft_rules],
     }

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 from psycopg.conninfo import conninfo_to_dict
 
+from rlqopt.connectors.fingerprint import schema_fingerprint
 from rlqopt.server.proxy.config import ProxyConfig
 from rlqopt.server.proxy.duck_auth import DuckAuth
 from rlqopt.server.proxy.guard import Guard
@@ -21,7 +22,6 @@ from rlqopt.server.proxy.metrics import ProxyMetrics
 from rlqopt.server.proxy.recorder import CaptureConfig, Recorder
 from rlqopt.server.proxy.rewriter import PlanQueryRewriter, side_connector_factory
 from rlqopt.server.proxy.server import ProxyServer
-from rlqopt.server.workloads.importing import schema_fingerprint
 
 if TYPE_CHECKING:
     from rlqopt.connectors import Connector

@@ -91,6 +91,7 @@ class Interceptor:
         self._cache: OrderedDict[tuple[str, str], RewriteOutcome] = OrderedDict()
         self._cache_size = cache_size
         self._cache_lock = threading.Lock()  # late planning results arrive on a worker thread
+        self._prefetching: set[tuple[str, str]] = set()  # (database, template) planned in the background now
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="rlqopt-plan")
 
     def _remember(self, key: tuple[str, str], job: Future[RewriteOutcome]) -> None:
@@ -107,14 +108,20 @@ class Interceptor:
         except Exception as exc:  # a rewriter bug must never reach a client
             return RewriteOutcome(None, f"optimizer error: {type(exc).__name__}: {exc}", 0.0, fallback=True)
 
-    def _prefetch(self, sql: str, database: str) -> None:
-        """Plan `sql` off the request path (unless cached), logged and counted as planning is when it ends."""
+    def _prefetch(self, sql: str, database: str, template: str) -> None:
+        """Plan `sql` off the request path, logged and counted as planning is when it ends. One job per template at
+        a time: a burst of a new template (new literals, many sessions) must not queue planning jobs that would
+        push other statements' planning over its budget on the shared pool."""
         key = (database, sql)
+        pending = (database, template)
         with self._cache_lock:
-            if key in self._cache:
+            if key in self._cache or pending in self._prefetching:
                 return
+            self._prefetching.add(pending)
 
         def done(job: Future[RewriteOutcome]) -> None:
+            with self._cache_lock:
+                self._prefetching.discard(pending)
             self._remember(key, job)
             if not job.cancelled():
                 self._log(sql, job.result(), False)
@@ -152,8 +159,8 @@ class Interceptor:
         template = template_id(statement)
         if wrapped is None and self.guard is not None and self.guard.unmeasured(database, template):
             # Native runs first whatever the planner offers, so this execution need not wait for planning: it
-            # plans in the background, and the next execution of the statement finds the arms cached.
-            self._prefetch(statement, database)
+            # plans in the background, and a later execution of the same text finds the arms cached.
+            self._prefetch(statement, database, template)
             self.guard.choose(database, template, (), can_retry=can_retry)
             return Decision(Proposal(Arm("native"), statement, ()), None, False, template, database, sql)
         outcome, cached = await self._outcome(statement, database)

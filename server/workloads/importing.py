@@ -1,4 +1,4 @@
-"""Reading a workload from files, and the fingerprint of the schema it is taken on.
+"""Reading a workload from files (its schema fingerprint is `connectors.fingerprint`).
 
 A folder of ``.sql`` files gives one query per file (named after the file); one file of ``;``-separated
 statements gives one query per statement (named ``q0001``, ...). Statements are split on the SQL tokenizer's
@@ -7,8 +7,6 @@ semicolons, so a ``;`` inside a string literal or a comment does not cut a query
 
 from __future__ import annotations
 
-import hashlib
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -86,12 +84,6 @@ def numbered(statements: list[str]) -> list[ImportedQuery]:
     """Statements without names of their own, named q0001, q0002, ... in order."""
     width = max(4, len(str(len(statements))))
     return [ImportedQuery(f"q{k + 1:0{width}d}", sql, template_id(sql)) for k, sql in enumerate(statements)]
-
-
-def schema_fingerprint(connector: Connector) -> str:
-    """A hash of every table's columns and types, as the engine stores them: the same schema gives the same hash."""
-    layout = {table: connector.columns(table) for table in sorted(connector.tables())}
-    return hashlib.sha256(json.dumps(layout, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def database_label(connector: Connector) -> str:

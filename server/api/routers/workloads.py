@@ -5,6 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Depends, Request
 from starlette.concurrency import run_in_threadpool
 
+from rlqopt.connectors.fingerprint import schema_fingerprint
 from rlqopt.server.api.auth import require_token
 from rlqopt.server.api.problems import Problem, responses
 from rlqopt.server.api.schemas.workloads import ImportedView, ImportRequest, QueryView, WorkloadDetail, WorkloadView
@@ -14,7 +15,6 @@ from rlqopt.server.workloads.importing import (
     WorkloadFileError,
     database_label,
     numbered,
-    schema_fingerprint,
     split_statements,
 )
 from rlqopt.server.workloads.store import WorkloadExistsError
