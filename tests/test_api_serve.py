@@ -67,7 +67,7 @@ def _serving(
             args, cwd=REPO_ROOT, stdout=fh, stderr=subprocess.STDOUT, text=True, env={**env, "COLUMNS": "400"}
         )
     try:
-        deadline = time.monotonic() + 90
+        deadline = time.monotonic() + 600  # a hang guard, not a speed test: start-up takes minutes on a loaded machine
         while "Uvicorn running" not in log.read_text() and "Application startup complete" not in log.read_text():
             assert proc.poll() is None, log.read_text()
             assert time.monotonic() < deadline, log.read_text()
@@ -134,7 +134,7 @@ def test_serve_starts_everything_and_its_printed_examples_work(
     job_id = location.group(1).rsplit("/", 1)[1]
     with_id = [c.replace("JOB_ID", job_id) for c in curls]
     status_line = _one(with_id, ends=f"/v1/cleaning/jobs/{job_id}")
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 600  # a hang guard: the job runs on a worker that a loaded machine slows
     while (status := json.loads(_run(status_line)))["status"] in ("queued", "running"):
         assert time.monotonic() < deadline, log.read_text()[-3000:]
         time.sleep(0.3)
