@@ -279,25 +279,34 @@ def test_capture_records_executions_and_the_guard_state_survives_the_proxy(
     store.forget_arms(database)
     store.delete(f"captured-{database}")
     queries = [BIG_JOIN, BIG_JOIN.replace("count(*)", "max(a.k)")]
+
+    def runs(guard: object) -> dict[tuple[str, str], int]:
+        assert isinstance(guard, Guard)
+        return {(r.template, r.arm): r.runs for r in guard.rows() if r.runs}
+
     try:
-        for round_ in range(2):
+        first: dict[tuple[str, str], int] = {}
+        for _round in range(2):
             server = build_proxy(
                 backend="postgres", upstream_dsn=guard_dsn, listen_host="127.0.0.1", listen_port=0, store=store,
                 capture=CaptureConfig(enabled=True, sample=1.0, flush_interval_s=0.2),
             )  # fmt: skip
+            # How many executions the guard counts depends on planning time (one that falls back over budget is
+            # not a guarded run), so the test compares the guard's own counts, never a fixed number.
+            assert runs(server.guard) == first  # the second proxy starts where the first one stopped
             with running_in_thread(server):
                 info = conninfo_to_dict(guard_dsn)
                 via = make_conninfo(**{**info, "host": "127.0.0.1", "port": server.port})  # type: ignore[arg-type]
                 with psycopg.connect(via, autocommit=True, cursor_factory=psycopg.ClientCursor) as conn:
                     for sql in queries * 3:
                         conn.execute(sql).fetchall()
-            assert server.guard is not None
-            if round_ == 0:
-                first = {(r.template, r.arm): r.runs for r in server.guard.rows() if r.runs}
+            last = runs(server.guard)
+            assert all(last.get(k, 0) >= n for k, n in first.items()) and sum(last.values()) > sum(first.values())
+            first = last
         saved = {(r.template, r.arm): r.runs for r in store.load_arms(database)}
-        assert saved and all(saved[k] == 2 * n for k, n in first.items())  # the second proxy went on from the first
+        assert saved == last  # every counted run was written before the proxy stopped
         executions = store.executions(database)
-        assert len(executions) == 2 * len(queries) * 3
+        assert len(executions) == sum(last.values())  # one captured execution per guarded run
         assert all(e.latency_s and e.latency_s > 0 and e.rows == 1 for e in executions)  # one aggregate row each
         captured = store.queries(f"captured-{database}")
         assert sorted(q.sql for q in captured) == sorted(queries)
