@@ -95,17 +95,17 @@ def test_a_round_over_two_replicas_measures_what_the_serial_round_does(
     (s_samples, s_runs), (p_samples, p_runs) = serial, parallel
     assert [(r.query, r.arm) for r in p_runs] == [(r.query, r.arm) for r in s_runs] and len(s_runs) == 36
     assert len(p_samples) == len(s_samples) == 33
-    parallel_median = float(np.median([b.target for b in p_samples]))
-    decisive = 0
+    clear: list[float] = []
+    rest: list[float] = []
     for a, b in zip(s_samples, p_samples, strict=True):
         assert np.array_equal(a.features, b.features)  # planned on the primary both times: the same plans
-        # A clear verdict (3x slower than native or more: a rescanning plan) survives timing noise: measured on the
-        # replicas, that arm still ranks in the slower half. A loaded machine can stretch any one timing 2x, so the
-        # test asks for a rank, never a sign or a value.
-        if a.target > math.log(3):
-            assert b.target > parallel_median, (a.target, b.target, parallel_median)
-            decisive += 1
+        # A clear verdict (3x slower than native or more: a rescanning plan) measured serially: on the replicas
+        # those arms are, on average, slower than the rest. A loaded machine can turn any one millisecond timing
+        # around, so the test compares the groups' means, never one label's sign or value.
+        (clear if a.target > math.log(3) else rest).append(b.target)
+    decisive = len(clear)
     assert decisive > 0, "no label was clear-cut, so the replicas' labels were not compared at all"
+    assert np.mean(clear) > np.mean(rest) + math.log(1.5), (clear, rest)
 
 
 def test_cardinality_samples_from_replicas_equal_the_serial_ones(
