@@ -47,9 +47,12 @@ typecheck: venv
 imports: venv
 	$(BIN)/lint-imports
 
-# pytest exits 5 when it collects no tests; that must fail, never pass as green.
+# pytest exits 5 when it collects no tests; that must fail, never pass as green. The suite runs on
+# PYTEST_WORKERS processes (pytest-xdist), a test file per process at a time: each process has its own
+# session databases, and the tests are mostly single-threaded (torch at 1 thread), so 2 workers use both cores.
+PYTEST_WORKERS ?= 2
 pytest: venv clients
-	$(BIN)/pytest -q; rc=$$?; \
+	$(BIN)/pytest -q -n $(PYTEST_WORKERS) --dist loadfile; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing"; exit 1; fi; exit $$rc
 
 test: lint typecheck imports pytest

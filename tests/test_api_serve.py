@@ -21,6 +21,7 @@ import duckdb
 import psycopg
 import pytest
 
+from rlqopt.connectors.pg_databases import scratch_database
 from rlqopt.connectors.settings import REPO_ROOT
 
 TOKEN = "serve-test-token"
@@ -53,7 +54,7 @@ def _demo_db(path: Path) -> None:
 
 @contextmanager
 def _serving(
-    pg_dsn: str, tmp_path: Path, options: list[str], env: dict[str, str]
+    jobs_dsn: str, tmp_path: Path, options: list[str], env: dict[str, str]
 ) -> Iterator[tuple[subprocess.Popen[str], Path, int]]:
     """`rlqopt serve` on a fresh demo database, once uvicorn reports start-up; stopped (Ctrl-C, then kill) after."""
     database = tmp_path / "demo.duckdb"
@@ -61,7 +62,7 @@ def _serving(
     port = _free_port()
     log = tmp_path / "serve.log"
     args = [sys.executable, "-m", "rlqopt.server.cli", "serve", "--backend", "duckdb", "--database", str(database)]
-    args += ["--jobs-dsn", pg_dsn, "--port", str(port), *options]
+    args += ["--jobs-dsn", jobs_dsn, "--port", str(port), *options]
     with log.open("w") as fh:
         proc = subprocess.Popen(
             args, cwd=REPO_ROOT, stdout=fh, stderr=subprocess.STDOUT, text=True, env={**env, "COLUMNS": "400"}
@@ -84,11 +85,19 @@ def _serving(
 
 
 @pytest.fixture
-def served(pg_dsn: str, tmp_path: Path) -> Iterator[tuple[subprocess.Popen[str], list[str], Path]]:
+def jobs_dsn(pg_server_dsn: str) -> Iterator[str]:
+    """A job queue of serve's own: the session database may hold jobs that other tests left queued, which
+    serve's worker would claim against a database that lacks their tables."""
+    with scratch_database(pg_server_dsn, "serve") as dsn:
+        yield dsn
+
+
+@pytest.fixture
+def served(jobs_dsn: str, tmp_path: Path) -> Iterator[tuple[subprocess.Popen[str], list[str], Path]]:
     if shutil.which("curl") is None:
         pytest.skip("curl is not installed: the printed examples cannot be run")
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "RLQOPT_JOBS_HEARTBEAT_S": "0.2", "RLQOPT_API_TOKEN": TOKEN}
-    with _serving(pg_dsn, tmp_path, ["--proxy-port", "0"], env) as (proc, log, _):
+    with _serving(jobs_dsn, tmp_path, ["--proxy-port", "0"], env) as (proc, log, _):
         curls = [line.strip() for line in log.read_text().splitlines() if line.strip().startswith("curl ")]
         yield proc, curls, log
 
@@ -173,10 +182,10 @@ def test_serve_starts_everything_and_its_printed_examples_work(
     assert "Traceback" not in log.read_text(), log.read_text()[-3000:]
 
 
-def test_serve_without_a_token_generates_one_and_prints_it(pg_dsn: str, tmp_path: Path) -> None:
+def test_serve_without_a_token_generates_one_and_prints_it(jobs_dsn: str, tmp_path: Path) -> None:
     """What `make demo` relies on: no configuration, a random token, printed once, that works."""
     env = {k: v for k, v in os.environ.items() if k != "RLQOPT_API_TOKEN"}
-    with _serving(pg_dsn, tmp_path, ["--no-worker", "--no-proxy"], env) as (_, log, port):
+    with _serving(jobs_dsn, tmp_path, ["--no-worker", "--no-proxy"], env) as (_, log, port):
         found = re.search(r"token: (\S+)", log.read_text())
         assert found is not None and len(found.group(1)) >= 24
         ok = subprocess.run(

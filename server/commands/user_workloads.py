@@ -14,7 +14,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.table import Table
+from rich.table import Column, Table
 
 from rlqopt.connectors import Connector, ConnectorError, Settings, connect
 from rlqopt.connectors.fingerprint import schema_fingerprint
@@ -112,7 +112,9 @@ def list_workloads(dsn: Dsn = None, jobs_dsn_opt: JobsDsn = None) -> None:
     """The stored workloads, imported and captured."""
     with _store(_settings(None, None, dsn, jobs_dsn_opt)) as store:
         records = store.list_workloads()
-    table = Table("name", "source", "queries", "templates", "dialect", "database", "schema", "updated")
+    # A name is what the other commands take: never cut to fit a narrow terminal (the other columns wrap).
+    name = Column("name", no_wrap=True, min_width=max((len(r.name) for r in records), default=4))
+    table = Table(name, "source", "queries", "templates", "dialect", "database", "schema", "updated")
     for r in records:
         table.add_row(
             r.name, r.source, str(r.queries), str(r.templates), r.dialect, r.database, r.schema_fingerprint,
