@@ -22,7 +22,8 @@ plus TPC-H at ``--tpch-sf`` for the ``tpch`` part. Parts (``--parts``, all by de
 
 Each part's measurements are kept in ``--cache-dir`` with their stamp (commit, load, command), and the report
 is written from every part measured so far (``--parts ''`` writes it without measuring):
-docs/results/latency-workload.{md,csv,png}.
+docs/results/latency-workload.{md,csv,png}. Every part the report was written from is committed beside it
+(``latency-workload-parts.json``), so a run of some parts on a fresh checkout keeps the others' sections.
 """
 
 from __future__ import annotations
@@ -90,6 +91,9 @@ class Results:
     stamps: dict[str, str] = field(default_factory=dict)  # part -> which code, load and command measured it
 
 
+PARTS_FILE = "latency-workload-parts.json"  # beside the report: every part it was written from, with its stamp
+
+
 def _part_path(cache_dir: Path, part: str) -> Path:
     return cache_dir / f"part-{part}.json"
 
@@ -98,16 +102,32 @@ def save_part(cache_dir: Path, part: str, data: Any, command: list[str], started
     """Keep one part's measurements (e.g. "job-cv") with their stamp, so the report can be written from every part
     measured so far; each part is measured in one run, its comparisons side by side."""
     stamped = f"started {started}, saved {stamp()}; `python -m rlqopt.bench.latency_workload {' '.join(command)}`"
-    _part_path(cache_dir, part).write_text(json.dumps({"stamp": stamped, "data": data}))
+    saved = {"stamp": stamped, "saved": time.time(), "data": data}
+    _part_path(cache_dir, part).write_text(json.dumps(saved))
     return stamped
 
 
-def load_parts(cache_dir: Path) -> Results:
-    """Every part measured so far (the report's sources)."""
+def merge_parts(committed: dict[str, dict], measured: dict[str, dict]) -> dict[str, dict]:
+    """Per part, the later saved of the committed one (`PARTS_FILE`, what the report was last written from) and the
+    one in the cache dir: a run of some parts on a fresh checkout keeps the report's other sections."""
+    out = dict(committed)
+    for part, saved in measured.items():
+        if part not in out or saved.get("saved", 0.0) >= out[part].get("saved", 0.0):
+            out[part] = saved
+    return out
+
+
+def read_parts(cache_dir: Path, committed_file: Path) -> dict[str, dict]:
+    """Every part measured so far: the committed ones and the cache dir's (`merge_parts`)."""
+    committed = json.loads(committed_file.read_text()) if committed_file.is_file() else {}
+    measured = {p.stem.removeprefix("part-"): json.loads(p.read_text()) for p in sorted(cache_dir.glob("part-*.json"))}
+    return merge_parts(committed, measured)
+
+
+def results_of(parts: dict[str, dict]) -> Results:
+    """The report's sources, by part name ("<workload>-<kind>")."""
     results = Results()
-    for path in sorted(cache_dir.glob("part-*.json")):
-        part = path.stem.removeprefix("part-")
-        saved = json.loads(path.read_text())
+    for part, saved in sorted(parts.items()):
         workload, _, kind = part.rpartition("-")
         data = saved["data"]
         results.stamps[part] = saved["stamp"]
@@ -239,10 +259,23 @@ def run_cv(b: Bench, args: argparse.Namespace, cache: RunCache, cache_path: Path
     return rows, learning
 
 
-def _timed(conn: psycopg.Connection[Any], sql: str) -> float:
+@dataclass(frozen=True)
+class Timed:
+    """One client-side execution: its wall time, or the client's limit when the server cancelled it there."""
+
+    seconds: float
+    timed_out: bool
+
+
+def _timed(conn: psycopg.Connection[Any], sql: str, limit_s: float) -> Timed:
+    """Run `sql` to its last row; a statement cancelled at the client's `statement_timeout` counts as `limit_s`
+    (a lower bound on its time) and the replay goes on, so one slow execution does not stop a whole replay."""
     start = time.perf_counter()
-    conn.execute(sql).fetchall()
-    return time.perf_counter() - start
+    try:
+        conn.execute(sql).fetchall()
+    except psycopg.errors.QueryCanceled:
+        return Timed(limit_s, True)
+    return Timed(time.perf_counter() - start, False)
 
 
 def _simple(dsn: str, timeout_s: float) -> psycopg.Connection[Any]:
@@ -251,14 +284,21 @@ def _simple(dsn: str, timeout_s: float) -> psycopg.Connection[Any]:
     return psycopg.connect(dsn, autocommit=True, options=options, cursor_factory=psycopg.ClientCursor)
 
 
+def proxied_first(pass_index: int, query_index: int, sample: int) -> bool:
+    """Whether the proxied execution of this sample runs before the direct one. The order alternates by query,
+    pass and sample, so neither side always runs second and finds the first one's pages in the buffer cache."""
+    return (pass_index + query_index + sample) % 2 == 1
+
+
 def replay(
     b: Bench, model_dir: Path, names: Sequence[str], passes: int, timeout_s: float, last_samples: int
 ) -> list[dict[str, Any]]:
-    """`passes` rounds of each query directly (native) and through the guarded proxy, in turn (client-side time).
+    """`passes` rounds of each query directly (native) and through the guarded proxy, interleaved per query
+    (client-side time; which side runs first alternates, `proxied_first`).
 
-    The last pass runs each query `last_samples` times each way, interleaved (the order alternating, so neither
-    side always finds the other's warm cache), and keeps the medians. Every proxied execution records what the
-    guard ran and why (`Guard.last_choice`): the arm, whether it explored, whether it ran out of time.
+    The last pass runs each query `last_samples` times each way, interleaved, and keeps the medians. Every proxied
+    execution records what the guard ran and why (`Guard.last_choice`): the arm, whether it explored, whether it
+    ran out of time. An execution the client's `timeout_s` cancels counts at `timeout_s`, flagged per side.
     """
     server = build_proxy(backend="postgres", upstream_dsn=b.conn.dsn, listen_host="127.0.0.1", listen_port=0,
                          choose=DirectoryModel(model_dir).choice, guard=True, planning_budget_s=30.0)  # fmt: skip
@@ -274,23 +314,27 @@ def replay(
             task = bars.add_task(f"{b.name}: replay through the guard", total=total)
             for k in range(passes):
                 samples = last_samples if k == passes - 1 else 1
-                for name in names:
+                for j, name in enumerate(names):
                     sql = b.workload.queries[name]
                     template = template_id(sql)
-                    native: list[float] = []
-                    served: list[float] = []
+                    native: list[Timed] = []
+                    served: list[Timed] = []
                     ran: list[dict[str, Any]] = []
                     for i in range(samples):
-                        if i % 2:
-                            served.append(_guarded(guard, proxied, sql, database, template, ran))
-                            native.append(_timed(direct, sql))
+                        if proxied_first(k, j, i):
+                            served.append(_guarded(guard, proxied, sql, database, template, ran, timeout_s))
+                            native.append(_timed(direct, sql, timeout_s))
                         else:
-                            native.append(_timed(direct, sql))
-                            served.append(_guarded(guard, proxied, sql, database, template, ran))
+                            native.append(_timed(direct, sql, timeout_s))
+                            served.append(_guarded(guard, proxied, sql, database, template, ran, timeout_s))
                         bars.advance(task)
-                    out.append({"pass": k, "query": name, "native_s": statistics.median(native),
-                                "proxied_s": statistics.median(served), "native_samples": native,
-                                "proxied_samples": served, "ran": ran})  # fmt: skip
+                    out.append({"pass": k, "query": name,
+                                "native_s": statistics.median(t.seconds for t in native),
+                                "proxied_s": statistics.median(t.seconds for t in served),
+                                "native_samples": [t.seconds for t in native],
+                                "proxied_samples": [t.seconds for t in served],
+                                "native_timeouts": sum(t.timed_out for t in native),
+                                "proxied_timeouts": sum(t.timed_out for t in served), "ran": ran})  # fmt: skip
         snapshot = server.metrics.snapshot()
     console.print(f"{b.name}: guard explorations {snapshot['guard_explorations']}, "
                   f"timeouts {snapshot['guard_timeouts']}")  # fmt: skip
@@ -298,16 +342,22 @@ def replay(
 
 
 def _guarded(
-    guard: Guard, conn: psycopg.Connection[Any], sql: str, database: str, template: str, ran: list[dict[str, Any]]
-) -> float:
+    guard: Guard,
+    conn: psycopg.Connection[Any],
+    sql: str,
+    database: str,
+    template: str,
+    ran: list[dict[str, Any]],
+    limit_s: float,
+) -> Timed:
     """One execution through the proxy; what the guard chose for it goes to `ran` (relayed: the guard was not asked,
     the statement had nothing to reorder or its planning fell back)."""
     executions, timeouts = guard.executions, guard.timeouts
-    seconds = _timed(conn, sql)
+    timed = _timed(conn, sql, limit_s)
     choice = guard.last_choice(database, template) if guard.executions > executions else None
     ran.append({"arm": choice.arm if choice else "relayed", "explore": bool(choice and choice.explore),
                 "reason": choice.reason if choice else "", "timed_out": guard.timeouts > timeouts})  # fmt: skip
-    return seconds
+    return timed
 
 
 def run_guard(b: Bench, args: argparse.Namespace, cache: RunCache, cache_path: Path) -> tuple[list[dict], dict]:
@@ -374,17 +424,49 @@ def _ran_label(run: dict[str, Any]) -> str:
 
 
 def _pass_breakdown(rows: list[dict]) -> dict[str, int]:
-    """What the guard ran in one pass's proxied executions (rows measured before the instrumentation count none)."""
+    """What the guard ran in one pass's proxied executions (rows measured before the instrumentation count none),
+    and how many executions the client's limit cancelled on each side."""
     ran = [r for row in rows for r in row.get("ran", [])]
     return {
         "executions": len(ran), "native": sum(r["arm"] == "native" for r in ran),
         "variant": sum(r["arm"] not in ("native", "relayed") and not r["explore"] for r in ran),
         "explored": sum(r["explore"] for r in ran), "timed_out": sum(r["timed_out"] for r in ran),
         "relayed": sum(r["arm"] == "relayed" for r in ran),
+        "native_client_timeouts": sum(row.get("native_timeouts", 0) for row in rows),
+        "proxied_client_timeouts": sum(row.get("proxied_timeouts", 0) for row in rows),
     }  # fmt: skip
 
 
-def _replay_summary(name: str, rows: list[dict]) -> dict[str, Any]:
+VARIANT, NATIVE_ONLY, UNRECORDED = "served a variant", "served native", "not recorded"
+
+
+def served_group(row: dict[str, Any]) -> str:
+    """Which comparison a last-pass template belongs to: `VARIANT` when any of its proxied executions ran another
+    arm than the native plan (served, explored or timed out: what the guard's choices cost or saved), `NATIVE_ONLY`
+    when all ran the native plan or were relayed untouched (its ratio is the proxy's hop plus noise, not a choice
+    of the guard's), `UNRECORDED` for replays from before the bench kept what ran."""
+    if "ran" not in row:
+        return UNRECORDED
+    return VARIANT if any(r["arm"] not in ("native", "relayed") for r in row["ran"]) else NATIVE_ONLY
+
+
+def _samples(row: dict[str, Any]) -> int:
+    return len(row["native_samples"]) if "native_samples" in row else int(row.get("samples", 1))
+
+
+def _group_summary(rows: list[dict], ratios: dict[str, float]) -> dict[str, Any]:
+    return {
+        "templates": len(rows), "native_s": sum(r["native_s"] for r in rows),
+        "proxied_s": sum(r["proxied_s"] for r in rows),
+        "geomean": statistics.geometric_mean([ratios[r["query"]] for r in rows]) if rows else float("nan"),
+        "worst": max((ratios[r["query"]] for r in rows), default=float("nan")),
+        "over_1_1": sum(ratios[r["query"]] > 1.1 for r in rows),
+    }  # fmt: skip
+
+
+def replay_summary(name: str, rows: list[dict]) -> dict[str, Any]:
+    """Bao's cumulative curve and the last pass per template (median of its samples, proxied / native), the last
+    pass split by `served_group`: the targets are on the whole workload, the split says what the guard caused."""
     passes = sorted({r["pass"] for r in rows})
     cum_native = cum_proxy = 0.0
     by_pass = []
@@ -395,15 +477,71 @@ def _replay_summary(name: str, rows: list[dict]) -> dict[str, Any]:
     last = [r for r in rows if r["pass"] == passes[-1]]
     ratios = {r["query"]: r["proxied_s"] / max(r["native_s"], 1e-9) for r in last}
     slower = sorted((r for r in last if ratios[r["query"]] > 1.1), key=lambda r: -ratios[r["query"]])
+    groups = {g: _group_summary([r for r in last if served_group(r) == g], ratios)
+              for g in (VARIANT, NATIVE_ONLY, UNRECORDED)}  # fmt: skip
     return {
         "workload": name, "by_pass": by_pass, "last_native_s": sum(r["native_s"] for r in last),
         "last_proxied_s": sum(r["proxied_s"] for r in last), "worst_last": max(ratios.values()),
-        "over_1_1_last": len(slower), "samples_last": min(len(r.get("native_samples", [0])) for r in last),
+        "over_1_1_last": len(slower), "samples_last": min(_samples(r) for r in last),
         "at_or_below_by_pass_2": len(by_pass) > 1 and by_pass[1][2] <= by_pass[1][1],
+        "groups": {g: s for g, s in groups.items() if s["templates"]},
         "breakdown": [_pass_breakdown([r for r in rows if r["pass"] == k]) for k in passes],
-        "slower": [(r["query"], ratios[r["query"]], r["native_s"],
-                    " ".join(_ran_label(x) for x in r["ran"]) if "ran" in r else "not recorded") for r in slower],
+        "slower": [(r["query"], ratios[r["query"]], r["native_s"], served_group(r),
+                    " ".join(_ran_label(x) for x in r.get("ran", []))) for r in slower],
     }  # fmt: skip
+
+
+def _met(ok: bool) -> str:
+    return "met" if ok else "missed"
+
+
+def _guard_lines(replays: list[dict[str, Any]]) -> list[str]:
+    """The guard section: the targets on the whole workload, then the last pass split by what the proxy ran."""
+    if not replays:
+        return []
+    lines = ["## The guard: the workload replayed through the proxy", "",
+             "Targets: cumulative time at or below native's by the second pass; no template slower than "
+             "1.1 x native in the last pass (TPC-H: total <= native, worst <= 1.1 x). Native runs directly on "
+             "PostgreSQL, so the proxy's hop counts against the guard; each query runs both ways in turn, which "
+             "side first alternating; the last pass keeps the median of its samples per template. An execution "
+             "the client's limit (`--timeout`) cancelled counts at that limit.", "",
+             "| workload | cumulative native / proxied by pass | by pass 2 | last pass native s | last pass "
+             "proxied s | worst in last pass | > 1.1x in last pass | samples per template in last pass |",
+             "|---|---|---|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for r in replays:
+        cum = ", ".join(f"{k + 1}: {a:.1f} / {b:.1f}" for k, a, b in r["by_pass"])
+        lines.append(f"| {r['workload']} | {cum} | {_met(r['at_or_below_by_pass_2'])} | {r['last_native_s']:.1f} | "
+                     f"{r['last_proxied_s']:.1f} | {r['worst_last']:.2f} | {r['over_1_1_last']} "
+                     f"({_met(r['over_1_1_last'] == 0)}) | {r['samples_last']} |")  # fmt: skip
+    lines += ["", "The last pass by what the proxy ran for the template: *served a variant* (any of its proxied "
+              "executions ran another arm than the native plan: served, explored or timed out), *served native* "
+              "(every execution ran the native plan or was relayed untouched: the ratio is the proxy's hop plus "
+              "measurement noise, no choice of the guard's).", "",
+              "| workload | templates | group | native s | proxied s | geomean proxied / native | worst | > 1.1x |",
+              "|---|---:|---|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for r in replays:
+        for group, g in r["groups"].items():
+            lines.append(f"| {r['workload']} | {g['templates']} | {group} | {g['native_s']:.1f} | {g['proxied_s']:.1f} "
+                         f"| {g['geomean']:.3f} | {g['worst']:.2f} | {g['over_1_1']} |")  # fmt: skip
+    lines += ["", "What the guard ran through the proxy, per pass: the native plan, a variant it served as "
+              "measured faster, an exploration (5% budget), a variant that ran out of the guard's time (then ran "
+              "natively), or the statement relayed without asking it (nothing to reorder, or planning fell back); "
+              "and the executions the client's limit cancelled, directly and through the proxy.", "",
+              "| workload | pass | proxied executions | native | variant | explored | timed out | relayed | "
+              "client timeouts direct | client timeouts proxied |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for r in replays:
+        for k, n in enumerate(r["breakdown"] if any(b["executions"] for b in r["breakdown"]) else []):
+            lines.append(f"| {r['workload']} | {k + 1} | {n['executions']} | {n['native']} | {n['variant']} | "
+                         f"{n['explored']} | {n['timed_out']} | {n['relayed']} | {n['native_client_timeouts']} | "
+                         f"{n['proxied_client_timeouts']} |")  # fmt: skip
+    for r in replays:
+        if r["slower"]:
+            worst = "; ".join(f"{q} {x:.2f}x of {1000 * n:.1f} ms, {g}" + (f" ({ran})" if ran else "")
+                              for q, x, n, g, ran in r["slower"])  # fmt: skip
+            lines += ["", f"{r['workload']}, last pass, templates > 1.1 x native (median ratio, native's median, "
+                      f"group, what the proxy ran: `*` explored, `!` timed out): {worst}."]  # fmt: skip
+    return [*lines, ""]
 
 
 def write_report(results: Results, args: argparse.Namespace, out: Path) -> None:
@@ -423,14 +561,23 @@ def write_report(results: Results, args: argparse.Namespace, out: Path) -> None:
         for name, replayed in results.guard.items():
             w.writerows([name, "guard", r["query"], r["pass"], r["native_s"], r["proxied_s"],
                          " ".join(_ran_label(x) for x in r.get("ran", []))] for r in replayed)  # fmt: skip
-    lines = [f"# The learned optimizer by measured latency (written {stamp()})", "",
-             f"PostgreSQL {_pg_version(args.pg_dsn)}, 2 cores. Each part below was measured in one run, its "
-             "comparisons side by side (medians of interleaved runs); the parts were measured as listed:", ""]
+    lines = [
+        f"# The learned optimizer by measured latency (written {stamp()})",
+        "",
+        f"PostgreSQL {_pg_version(args.pg_dsn)}, 2 cores. Each part below was measured in one run, its "
+        "comparisons side by side (medians of interleaved runs); the parts were measured as listed:",
+        "",
+    ]
     lines += [f"- {part}: {how}" for part, how in sorted(results.stamps.items())] + [""]  # fmt: skip
     cv_summaries = [_cv_summary(n, results.cv[n], results.oracle[n]) for n in results.cv if n in results.oracle]
     if results.oracle:
-        lines += ["## The oracle: how much there is to find", "", "| workload | queries | native s | oracle s | "
-                  "oracle / native | queries the oracle takes to <= 0.6 x native |", "|---|---:|---:|---:|---:|---:|"]
+        lines += [
+            "## The oracle: how much there is to find",
+            "",
+            "| workload | queries | native s | oracle s | "
+            "oracle / native | queries the oracle takes to <= 0.6 x native |",
+            "|---|---:|---:|---:|---:|---:|",
+        ]
         for name, found in results.oracle.items():
             n, o = sum(r.native_s for r in found), sum(r.best_s for r in found)
             room = sum(r.best_s <= 0.6 * r.native_s for r in found)
@@ -469,33 +616,8 @@ def write_report(results: Results, args: argparse.Namespace, out: Path) -> None:
                          f"{extra['learning_wall_s']:.0f} |")  # fmt: skip
         lines += ["", "Executions repeated across folds were measured once (a shared `RunCache`), so later folds "
                   "cost less than the first.", ""]  # fmt: skip
-    replays = [_replay_summary(n, rows) for n, rows in results.guard.items()]
-    if replays:
-        lines += ["## The guard: the workload replayed through the proxy", "",
-                  "Targets: cumulative time at or below native's by the second pass; no template slower than "
-                  "1.1 x native in the last pass (TPC-H: total <= native, worst <= 1.1 x).", "",
-                  "| workload | cumulative native / proxied by pass | last pass native s | last pass proxied s | "
-                  "worst in last pass | > 1.1x in last pass | samples per template in last pass |",
-                  "|---|---|---:|---:|---:|---:|---:|"]  # fmt: skip
-        for r in replays:
-            cum = ", ".join(f"{k + 1}: {a:.1f} / {b:.1f}" for k, a, b in r["by_pass"])
-            lines.append(f"| {r['workload']} | {cum} | {r['last_native_s']:.1f} | {r['last_proxied_s']:.1f} | "
-                         f"{r['worst_last']:.2f} | {r['over_1_1_last']} | {r['samples_last']} |")  # fmt: skip
-        lines += ["", "What the guard ran through the proxy, per pass: the native plan, a variant it served as "
-                  "measured faster, an exploration (5% budget), a variant that ran out of time (then ran natively), "
-                  "or the statement relayed without asking it (nothing to reorder, or planning fell back).", "",
-                  "| workload | pass | proxied executions | native | variant | explored | timed out | relayed |",
-                  "|---|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
-        for r in replays:
-            for k, n in enumerate(r["breakdown"] if any(b["executions"] for b in r["breakdown"]) else []):
-                lines.append(f"| {r['workload']} | {k + 1} | {n['executions']} | {n['native']} | {n['variant']} | "
-                             f"{n['explored']} | {n['timed_out']} | {n['relayed']} |")  # fmt: skip
-        for r in replays:
-            if r["slower"]:
-                worst = "; ".join(f"{q} {x:.2f}x of {1000 * n:.1f} ms ({ran})" for q, x, n, ran in r["slower"])
-                lines += ["", f"{r['workload']}, last pass, templates > 1.1 x native (median ratio, native's median, "
-                          f"what the proxy ran: `*` explored, `!` timed out): {worst}."]  # fmt: skip
-        lines.append("")
+    replays = [replay_summary(n, rows) for n, rows in results.guard.items()]
+    lines += _guard_lines(replays)
     if results.planning:
         lines += ["## Planning time by relations (median ms)", "",
                   "| relations | queries | hybrid | DPccp | left-deep | DPccp / hybrid |",
@@ -550,8 +672,12 @@ def main(argv: Sequence[str] | None = None) -> None:
                         help="runs of each query each way in the replay's last pass (medians)")  # fmt: skip
     parser.add_argument("--db-prefix", default="bench", help="the bench's databases are PREFIX_job_sf0_1, ...")
     parser.add_argument("--timeout", type=float, default=60.0, help="per execution, seconds")
-    parser.add_argument("--time-budget", type=float, default=None,
-                        help="seconds of learning executions per training (then no new training query starts)")
+    parser.add_argument(
+        "--time-budget",
+        type=float,
+        default=None,
+        help="seconds of learning executions per training (then no new training query starts)",
+    )
     parser.add_argument("--updates", type=int, default=2000)
     parser.add_argument("--latency-updates", type=int, default=500)
     parser.add_argument("--seed", type=int, default=0)
@@ -583,9 +709,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     if "tpch" in parts:
         rows, tpch_learning = run_tpch(args, args.cache_dir / "runs-tpch.json")
         save_part(args.cache_dir, "tpch-guard", {"rows": rows, "learning": tpch_learning}, args.argv, started)
-    write_report(load_parts(args.cache_dir), args, args.out)
+    parts_measured = read_parts(args.cache_dir, args.out / PARTS_FILE)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / PARTS_FILE).write_text(json.dumps(parts_measured, indent=0))
+    write_report(results_of(parts_measured), args, args.out)
     table = Table("file")
-    for f in ("latency-workload.md", "latency-workload.csv", "latency-workload.png"):
+    for f in ("latency-workload.md", "latency-workload.csv", "latency-workload.png", PARTS_FILE):
         table.add_row(str(args.out / f))
     console.print(table)
 
