@@ -43,10 +43,10 @@ from rlqopt.cleaning.search import (
     _Node,
     _report,
     _signature,
-    _working_copy,
+    _start,
     search,
 )
-from rlqopt.cleaning.templates import ActiveDomain, Template, active_domain
+from rlqopt.cleaning.templates import ActiveDomain, Template
 from rlqopt.cleaning.transformations import Transformation
 from rlqopt.connectors.scaleout import Pool, Task, pool
 from rlqopt.connectors.settings import get_settings
@@ -176,15 +176,9 @@ def search_parallel(
     chosen = executor or (pool(workers) if len(df) >= threshold else None)
     if chosen is None or (executor is None and chosen.workers <= 1):
         return search(df, quality, templates, config, on_progress=on_progress, should_stop=should_stop)
-    if not df.index.is_unique:
-        raise ValueError("search needs a DataFrame with a unique index (blocks and the edit penalty align rows by it)")
     stop = should_stop or (lambda: False)
-    started = time.perf_counter()
-    pruner = LearnedPruner(config.prune_threshold, config.explore, seed=config.seed) if config.learned_pruning else None
-    current = _working_copy(df)
-    program = Program()
-    result = SearchResult(program, quality.score(df), 0.0, workers=chosen.workers)
-    domain = active_domain(df, sorted({a for t in templates for a in t.attributes()}))
+    started, pruner, current, result, domain = _start(df, quality, templates, config, chosen.workers)
+    program = result.program
     speculator = _Speculator(chosen, chosen.put(_Shared(quality, templates, config, domain)), pruner)
     base_window = chosen.workers * _TASKS_PER_WORKER
     window = base_window

@@ -239,6 +239,19 @@ def _signature(df: pd.DataFrame) -> str:
     return hashlib.sha1(pd.util.hash_pandas_object(df, index=True).to_numpy().tobytes()).hexdigest()
 
 
+def _start(
+    df: pd.DataFrame, quality: QualityFunction, templates: Sequence[Template], config: SearchConfig, workers: int = 1
+) -> tuple[float, LearnedPruner | None, pd.DataFrame, SearchResult, ActiveDomain]:
+    """What the serial and the parallel search both begin from (the same start is half of the same program):
+    the clock, the pruner, a working copy, the empty result and the active domain."""
+    if not df.index.is_unique:
+        raise ValueError("search needs a DataFrame with a unique index (blocks and the edit penalty align rows by it)")
+    pruner = LearnedPruner(config.prune_threshold, config.explore, seed=config.seed) if config.learned_pruning else None
+    domain = active_domain(df, sorted({a for t in templates for a in t.attributes()}))
+    result = SearchResult(Program(), quality.score(df), 0.0, workers=workers)
+    return time.perf_counter(), pruner, _working_copy(df), result, domain
+
+
 def search(
     df: pd.DataFrame,
     quality: QualityFunction,
@@ -250,15 +263,9 @@ def search(
 ) -> SearchResult:
     """Find a program of block programs (each at most `config.k` long) that raises `quality` on `df`."""
     config = config or SearchConfig()
-    if not df.index.is_unique:
-        raise ValueError("search needs a DataFrame with a unique index (blocks and the edit penalty align rows by it)")
     stop = should_stop or (lambda: False)
-    started = time.perf_counter()
-    pruner = LearnedPruner(config.prune_threshold, config.explore, seed=config.seed) if config.learned_pruning else None
-    current = _working_copy(df)
-    program = Program()
-    result = SearchResult(program, quality.score(df), 0.0)
-    domain = active_domain(df, sorted({a for t in templates for a in t.attributes()}))
+    started, pruner, current, result, domain = _start(df, quality, templates, config)
+    program = result.program
     searched: set[str] = set()
     for round_no in range(config.rounds):
         blocks = partition(current, quality, config.block_by)
