@@ -4,9 +4,10 @@ compiled to SQL and run on the whole table. The rlqopt process never holds the t
 For functional dependencies (and denial constraints shaped like one) the blocks the search visits are the
 left-hand-side groups holding more than one right-hand value, and a group's violations are decided by an
 aggregate (``GROUP BY lhs HAVING count(DISTINCT rhs) > 1``). So the engine finds the violating groups and
-counts them; the process fetches only their rows, whole groups in key order up to `max_rows`, and up to
-`bind_rows` rows outside every violating group to bind the spec against (soft-rule support and the
-derived templates' row weights need clean groups too, which the violating rows alone would not show).
+counts them; the process fetches only their rows, whole groups in key order up to `max_rows`, and a seeded
+random sample of up to `bind_rows` rows outside every violating group to bind the spec against (soft-rule
+support and the derived templates' row weights need clean groups too, which the violating rows alone would
+not show).
 Every block the in-memory search would build is there in full, row for row. The program is
 optimised on the fetched rows and compiled (`cleaning.compile`); the engine runs it on the whole table in
 one transaction. Constraints that are not FD-shaped (a domain, an outlier test, a correlation) need more
@@ -112,6 +113,26 @@ def violating_predicate(
     return (" OR ".join(parts) if parts else "FALSE"), skipped
 
 
+_SAMPLE_SEED = 20
+
+
+def _others_sql(dialect: str, source: str, where: str, rows: int, bind_rows: int) -> str:
+    """Up to `bind_rows` rows outside every violating group, drawn at random with a fixed seed: the first rows
+    in storage order would be neither representative (a table loaded in key order shows one end of it) nor the
+    same on every run. A row whose group key is missing (NULL: never evidence for an FD) counts as outside."""
+    outside = f"({where}) IS NOT TRUE"
+    if dialect == "duckdb":
+        return (
+            f"SELECT * FROM (SELECT * FROM {source} WHERE {outside}) t "
+            f"USING SAMPLE reservoir({int(bind_rows)} ROWS) REPEATABLE ({_SAMPLE_SEED})"
+        )
+    percent = min(100.0, 100.0 * 1.1 * bind_rows / max(rows, 1))  # a little over: then cut to bind_rows
+    return (
+        f"SELECT * FROM {source} TABLESAMPLE BERNOULLI ({percent:.6f}) REPEATABLE ({_SAMPLE_SEED}) "
+        f"WHERE {outside} LIMIT {int(bind_rows)}"
+    )
+
+
 def clean_large_table(
     conn: Connector,
     table: str,
@@ -134,7 +155,7 @@ def clean_large_table(
     source = quote_qualified(table)
     violating = conn.fetch_df(f"SELECT * FROM {source} WHERE {where}")
     # Rows outside every violating group, for binding: each FD's support, the derived templates' weights.
-    others = conn.fetch_df(f"SELECT * FROM {source} WHERE NOT ({where}) LIMIT {int(bind_rows)}")
+    others = conn.fetch_df(_others_sql(conn.dialect, source, where, rows, bind_rows))
     sample = pd.concat([violating, others], ignore_index=True)
     del violating, others
     bound = spec.bind(sample)

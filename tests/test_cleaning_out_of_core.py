@@ -8,9 +8,10 @@ import pytest
 from rlqopt.cleaning import parse_spec
 from rlqopt.cleaning.errors import CleaningError
 from rlqopt.cleaning.evaluation import repair_scores
-from rlqopt.cleaning.out_of_core import clean_large_table, count_violations
+from rlqopt.cleaning.out_of_core import _others_sql, clean_large_table, count_violations
 from rlqopt.cleaning.quality import parse_fd
 from rlqopt.cleaning.synthetic import dirty_table
+from rlqopt.connectors.base import Connector
 from rlqopt.connectors.duckdb import DuckDBConnector
 
 
@@ -33,3 +34,25 @@ def test_duckdb_table_is_cleaned_holding_only_its_violating_groups() -> None:
     scores = repair_scores(table.dirty, cleaned, table.clean)["all"]
     assert scores.errors > 10 and scores.precision > 0.9 and scores.recall > 0.9
     duck.close()
+
+
+@pytest.mark.parametrize("engine", ["duckdb", "postgres"])
+def test_the_binding_rows_are_a_seeded_sample_of_the_whole_table(engine: str, request: pytest.FixtureRequest) -> None:
+    """Drawn from everywhere in the table (not its first rows in storage order), the same on every run, and
+    with the rows whose group key is missing: those are outside every violating group."""
+    conn: Connector = DuckDBConnector(":memory:") if engine == "duckdb" else request.getfixturevalue("pg")
+    conn.execute("DROP TABLE IF EXISTS ooc_sample")
+    conn.execute(
+        "CREATE TABLE ooc_sample AS SELECT g AS id, CASE WHEN g % 7 = 0 THEN NULL ELSE g % 50 END AS k "
+        "FROM generate_series(1, 20000) AS t(g)"
+    )
+    where = "(k) IN (SELECT 3)"  # one violating group, as violating_predicate writes it
+    sql = _others_sql(conn.dialect, "ooc_sample", where, 20000, 1000)
+    first, again = (conn.fetch(sql).rows for _ in range(2))
+    ids = sorted(int(r[0]) for r in first)
+    assert ids == sorted(int(r[0]) for r in again)  # seeded: the same rows each run
+    assert 500 < len(ids) <= 1000 and max(ids) > 15000 and min(ids) < 5000  # from the whole table
+    assert all(r[1] != 3 for r in first) and any(r[1] is None for r in first)
+    conn.execute("DROP TABLE ooc_sample")
+    if isinstance(conn, DuckDBConnector):
+        conn.close()
