@@ -2,7 +2,9 @@
 (H1u, H2u, H1s, H2s), options found from the supervisor ("supervised") or from the atomic agent's own
 greedy trajectories after `--exploration-episodes` ("exploration"). Means over trials with 95% CIs.
 
-    .venv/bin/python -m rlqopt.bench.sim_ddo               # the reduced run in docs/results/sim-ddo.md
+    .venv/bin/python -m rlqopt.bench.sim_ddo               # a quick check: 2 trials, too few to decide the goal
+    .venv/bin/python -m rlqopt.bench.sim_ddo --trials 4 --atomic-episodes 5000 --option-episodes 1000 \\
+        --exploration-episodes 2000 --compare-at 1000      # the issue's comparison in docs/results/sim-ddo.md
     .venv/bin/python -m rlqopt.bench.sim_ddo --trials 15 --horizon 100 --atomic-episodes 5000 \\
         --option-episodes 5000 --exploration-episodes 2000 --compare-at 1000  # the thesis' scale (hours of CPU)
 
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -213,7 +216,8 @@ def write(curves: dict[tuple[str, str], np.ndarray], cfg: TrialConfig, args: arg
     save_figure(fig, out / "sim-ddo.png")
     Console().print(table)
     h2u_at = float(mean_ci(smooth["supervised", "H2u"])[0][args.compare_at // block - 1])
-    command = " ".join(["python -m rlqopt.bench.sim_ddo", *(argv or [])])
+    # argparse reads sys.argv when main() is given no argv; the report records what it ran with either way
+    command = " ".join(["python -m rlqopt.bench.sim_ddo", *(sys.argv[1:] if argv is None else argv)])
     goal = f"H2u after {args.compare_at} episodes >= A after {cfg.atomic_episodes}" + (
         "" if (args.compare_at, cfg.atomic_episodes) == (1000, 5000) else " (the issue: 1000 against 5000)"
     )
