@@ -4,7 +4,8 @@ Every rlqopt run is the real command, ``rlqopt clean SPEC --csv DIRTY --text [--
 process (this checkout's code, ``python -m rlqopt.server.cli``); its peak RSS is that process's. SPEC names the FD
 rules and turns on what is learned from the data alone: ``fd_file: RULES``, ``formats: true`` (learned
 formats) and ``value_model: true`` (`cleaning.valuemodel`); no patterns are written. With ``--labels N`` each
-case runs once more with N labelled tuples drawn from the clean table (seeded), as ``rlqopt (N labels)``. The
+case runs once more with N labelled tuples drawn from the clean table (seeded), as ``rlqopt (N labels)``
+(``--labels-cases`` names the cases, as ``--baran-cases`` does Baran's). The
 cases:
 
 * ``hospital`` and ``adult`` (``--shared-dir``/datasets): their dirty file and published FD rules;
@@ -332,6 +333,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--tables", default="", help="generated tables to use (default all), e.g. tpch-part,imdb-title")
     parser.add_argument("--mixes", default=",".join(MIXES), help="error mixes of the generated cases")
     parser.add_argument("--labels", type=int, default=0, help="also run rlqopt with this many labelled tuples")
+    parser.add_argument("--labels-cases", default="", help="cases the labelled run is made on (default all)")
     parser.add_argument("--no-baran", action="store_true")
     parser.add_argument("--baran-cases", default="", help="cases Baran runs on (default all); it is slow")
     parser.add_argument("--baran-labels", type=int, default=20)
@@ -356,7 +358,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     table = Table("case", "system", "P", "R", "F1", "s", "RSS MB", "status")
     for case in cases:
         runs = run_rlqopt(case, work, args.timeout)
-        if args.labels:
+        if args.labels and (not args.labels_cases or case.name in args.labels_cases.split(",")):
             runs += run_rlqopt(case, work, args.timeout, args.labels, args.seed)
         if python is not None and (not args.baran_cases or case.name in args.baran_cases.split(",")):
             runs += run_baran(case, work, python, args.baran_labels, args.baran_timeout)
