@@ -32,17 +32,25 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+PARTS = 500
+WRONG = [i for i in range(1, PARTS + 1) if i % 23 == 0]  # the parts whose manufacturer is wrong, one per brand
+
+
 def _demo_db(path: Path) -> None:
     """A tiny TPC-H-shaped database with the tables the printed examples name.
 
-    The printed cleaning example asks for the FD c_nationkey => c_mktsegment; here it holds except in
-    every 25th row, so the job has something to repair.
+    The printed cleaning example asks `part` for the FD p_brand => p_mfgr, which TPC-H's generator makes hold
+    (brand `Brand#MN` is made by manufacturer `Manufacturer#M`); here it is broken in every 23rd part, which
+    gets the next manufacturer: one wrong part in each of 21 brands, scattered errors that the brand's other
+    parts outvote (errors concentrated in one group would leave it undecided: cleaning/confidence.py).
     """
     con = duckdb.connect(str(path))
-    con.execute("CREATE TABLE customer (c_custkey INTEGER, c_nationkey INTEGER, c_mktsegment VARCHAR)")
+    con.execute("CREATE TABLE customer AS SELECT i AS c_custkey FROM range(1, 201) t(i)")
+    con.execute("CREATE TABLE part (p_partkey INTEGER, p_mfgr VARCHAR, p_brand VARCHAR)")
     con.execute(
-        "INSERT INTO customer SELECT i, i % 5, CASE WHEN i % 25 = 0 THEN 'TYPO' ELSE 'SEGMENT' || (i % 5) END "
-        "FROM range(1, 201) t(i)"
+        "INSERT INTO part SELECT i, 'Manufacturer#' || CASE WHEN i % 23 = 0 THEN 1 + (1 + i % 5) % 5 "
+        "ELSE 1 + i % 5 END, 'Brand#' || (1 + i % 5) || (1 + (i // 5) % 5) FROM range(1, $n + 1) t(i)",
+        {"n": PARTS},
     )
     con.execute("CREATE TABLE orders (o_orderkey INTEGER, o_custkey INTEGER)")
     con.execute("INSERT INTO orders SELECT i, 1 + i % 200 FROM range(1, 1001) t(i)")
@@ -139,11 +147,9 @@ def test_serve_starts_everything_and_its_printed_examples_work(
         assert time.monotonic() < deadline, log.read_text()[-3000:]
         time.sleep(0.3)
     assert status["status"] == "succeeded", status
-    assert status["engine_scores_before"] == {"c_nationkey ⇒ c_mktsegment": pytest.approx(1 - 8 / 200)}, status
-    # The demo's FD does not hold on TPC-H data (docs/api.md): its groups that the data does not decide are left
-    # alone (cleaning/confidence.py: undecided), so the job may change little, but never for the worse.
-    after = status["engine_scores_after"]["c_nationkey ⇒ c_mktsegment"]
-    assert after >= status["engine_scores_before"]["c_nationkey ⇒ c_mktsegment"], status
+    rule = "p_brand ⇒ p_mfgr"
+    assert status["engine_scores_before"] == {rule: pytest.approx(1 - len(WRONG) / PARTS)}, status
+    assert status["engine_scores_after"][rule] > status["engine_scores_before"][rule], status
     events = _run(_one(with_id, ends="/events"))
     assert "event: progress" in events and "event: succeeded" in events.rstrip().split("\n\n")[-1]
     program = json.loads(_run(_one(with_id, ends="/program")))
@@ -159,10 +165,16 @@ def test_serve_starts_everything_and_its_printed_examples_work(
     with pytest.raises(psycopg.OperationalError, match="no password supplied"):
         psycopg.connect(host="127.0.0.1", port=port, user=user, connect_timeout=10).close()
     with psycopg.connect(host="127.0.0.1", port=port, user=user, password=password, autocommit=True) as conn:
-        typos = conn.execute("SELECT count(*) FROM customer WHERE c_mktsegment = 'TYPO'").fetchone()
-        cleaned = conn.execute(f"SELECT count(*) FROM {status['output_table']} WHERE c_mktsegment = 'TYPO'").fetchone()
-    # the source is untouched; the job wrote a copy, no dirtier (the demo's false FD decides no group: see above)
-    assert typos == (8,) and cleaned is not None and cleaned[0] <= 8
+        wrong = "SELECT p_partkey FROM {} WHERE substr(p_mfgr, 14) <> substr(p_brand, 7, 1) ORDER BY 1"
+        source = [r[0] for r in conn.execute(wrong.format("part")).fetchall()]
+        left = [r[0] for r in conn.execute(wrong.format(status["output_table"])).fetchall()]
+        changed = conn.execute(
+            f"SELECT s.p_partkey FROM part s JOIN {status['output_table']} o USING (p_partkey) "
+            "WHERE s.p_mfgr IS DISTINCT FROM o.p_mfgr OR s.p_brand IS DISTINCT FROM o.p_brand ORDER BY 1"
+        ).fetchall()
+    # the source is untouched; the job wrote a copy in which it changed cells, each one a wrong manufacturer
+    assert source == WRONG and changed, status
+    assert {r[0] for r in changed} <= set(WRONG) and len(left) < len(WRONG), (changed, left)
     metrics = _run(_one(curls, ends="/metrics"))
     assert "rlqopt_proxy_queries_total" in metrics
     assert 'rlqopt_http_requests_total{method="POST",route="/v1/optimize",status="200"} 1' in metrics

@@ -172,7 +172,7 @@ def examples(base: str, token: str) -> list[str]:
         f"curl -s {auth} {base}/v1/models",
         f"curl -s {auth} -X POST {base}/v1/models/MODEL_ID/activate",
         f"curl -s -i {auth} {json_h} {base}/v1/cleaning/jobs -d "
-        '\'{"table": "customer", "k": 1, "spec": {"constraints": [{"fd": "c_nationkey => c_mktsegment"}]}}\'',
+        '\'{"table": "part", "k": 1, "spec": {"constraints": [{"fd": "p_brand => p_mfgr"}]}}\'',
         f"curl -s {auth} {base}/v1/cleaning/jobs/JOB_ID",
         f"curl -s -N {auth} {base}/v1/cleaning/jobs/JOB_ID/events",
         f"curl -s {auth} {base}/v1/cleaning/jobs/JOB_ID/program",
