@@ -7,6 +7,7 @@ the grouping on every statement the proxy sees, so it is a few regular expressio
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import re
 
@@ -24,6 +25,12 @@ def normalise(sql: str) -> str:
     return _SPACE.sub(" ", text).strip().rstrip(";").strip().lower()
 
 
+# The proxy asks for the template of every statement it intercepts (to decide it, then to log it), and a workload's
+# texts recur: a memo of the latest texts turns those into one dictionary lookup each, off the relay's hot path.
+TEMPLATE_MEMO = 4096
+
+
+@functools.lru_cache(maxsize=TEMPLATE_MEMO)
 def template_id(sql: str) -> str:
     """A short stable id of `sql`'s template."""
     return hashlib.sha1(normalise(sql).encode()).hexdigest()[:12]

@@ -23,6 +23,7 @@ from psycopg.conninfo import conninfo_to_dict, make_conninfo
 from rlqopt.server.api.metrics import render
 from rlqopt.server.api.routers.ops import proxy_families
 from rlqopt.server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer, RewriteOutcome, running_in_thread
+from rlqopt.server.proxy.pg_session import PYTHON_STAY
 from rlqopt.server.proxy.rewriter import side_connector_factory
 from tests.pg_star_schema import STAR_SCHEMA
 
@@ -351,6 +352,35 @@ def test_ssl_refused_by_default_and_tls_when_configured(schema_dsn: str, via: st
         with conn:
             assert conn.pgconn.ssl_in_use
             assert conn.execute("SELECT count(*) FROM region").fetchone() == (5,)
+
+
+def _relay_counts(proxy: ProxyServer) -> tuple[int, int]:
+    """(sessions attached to the C relay, sessions it handed back because a message needed Python), so far."""
+    snapshot = proxy.metrics.snapshot()
+    handbacks = snapshot.get("c_relay_handbacks", {})
+    attached = snapshot.get("c_relay_attached", 0)
+    assert isinstance(handbacks, dict) and isinstance(attached, int)
+    return attached, int(handbacks.get("python", 0))
+
+
+def test_decided_statements_in_a_row_keep_the_session_off_the_c_relay(via: str, proxy: ProxyServer) -> None:
+    """Each rewritten statement needs Python: a session sending them back to back is handed back by the C thread
+    once, not once per statement; once it sends only plain statements, the C relay takes it again."""
+    if not proxy.config.c_relay:
+        pytest.skip("about the C relay")
+    with psycopg.connect(via, autocommit=True, cursor_factory=psycopg.ClientCursor) as conn:
+        conn.execute("SELECT 1").fetchall()
+        time.sleep(0.1)  # quiet: the session is on the C thread now
+        attached, handed_back = _relay_counts(proxy)
+        for limit in range(6):
+            assert conn.execute(JOIN4.format(50 + limit)).fetchall()
+        assert _relay_counts(proxy)[1] - handed_back == 1
+        for _ in range(PYTHON_STAY + 2):
+            assert conn.execute("SELECT 1").fetchall() == [(1,)]
+        deadline = time.monotonic() + 5
+        while _relay_counts(proxy)[0] == attached and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert _relay_counts(proxy)[0] > attached
 
 
 # -- pgbench --------------------------------------------------------------------------

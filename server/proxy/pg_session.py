@@ -41,6 +41,11 @@ log = logging.getLogger("rlqopt.proxy")
 _INT32 = struct.Struct("!I")
 # The fast path compares message types as ints: indexing bytes gives an int without a new object.
 _Q = b"Q"[0]
+# Client chunks a session stays on the Python relay after a statement the optimizer decided. Each decided statement
+# needs Python (it is handed back from the C thread, then tracked to its end to time it), so a session that sends
+# them one after another would otherwise move to the C thread and back for every statement: two thread hand-offs
+# and their system calls, more CPU than relaying the few messages in between in Python.
+PYTHON_STAY = 16
 
 
 class PostgresSession(Interception, ReplyScanner):
@@ -97,6 +102,7 @@ class PostgresSession(Interception, ReplyScanner):
         self._offload_key: int | None = None  # set while the C relay has this session's sockets
         self._reclaimed: asyncio.Future[None] | None = None  # the session is ending: wait for its sockets
         self._relay_done = False  # closed or detached: never attached again (EOF would just bounce back)
+        self._python_for = 0  # client chunks left before the C relay may take the session again (`PYTHON_STAY`)
         self.enabled = True
         self.status = "I"
         self.key: tuple[int, int] | None = None
@@ -245,6 +251,8 @@ class PostgresSession(Interception, ReplyScanner):
         general way.
         """
         try:
+            if self._python_for:
+                self._python_for -= 1
             if (
                 self._lean
                 and data[0] == _Q
@@ -277,8 +285,11 @@ class PostgresSession(Interception, ReplyScanner):
 
     def _maybe_offload(self) -> None:
         """Hand both sockets to the C relay if nothing here needs Python: fast mode, nothing buffered or held,
-        no rewritten prepared statement (its Binds need the helpers), and no server message half-scanned."""
+        no rewritten prepared statement (its Binds need the helpers), no server message half-scanned, and no
+        statement decided in the last `PYTHON_STAY` client chunks."""
         if self._offload is None or self._offload_key is not None or self._relay_done or not self._lean:
+            return
+        if self._python_for:  # it decided a statement lately: the next one is likely to need Python too
             return
         if self._forced or self._scan or self._skip:
             return
@@ -391,6 +402,8 @@ class PostgresSession(Interception, ReplyScanner):
             decision = await self._interceptor.decide(
                 sql, database=self.database, allow_params=allow_params, can_retry=can_retry
             )
+            if decision is not None:
+                self._python_for = PYTHON_STAY
             out: list[bytes] = []
             finish(decision, out)
             self._flush(out)
