@@ -11,6 +11,7 @@ import os
 import shutil
 import socket
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -25,6 +26,7 @@ from rlqopt.server.api.routers.ops import proxy_families
 from rlqopt.server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer, RewriteOutcome, running_in_thread
 from rlqopt.server.proxy.pg_session import PYTHON_STAY
 from rlqopt.server.proxy.rewriter import side_connector_factory
+from rlqopt.server.proxy.server import SWITCH_INTERVAL_S
 from tests.pg_star_schema import STAR_SCHEMA
 
 PG_BIN = Path("/usr/lib/postgresql/15/bin")
@@ -381,6 +383,11 @@ def test_decided_statements_in_a_row_keep_the_session_off_the_c_relay(via: str, 
         while _relay_counts(proxy)[0] == attached and time.monotonic() < deadline:
             time.sleep(0.05)
         assert _relay_counts(proxy)[0] > attached
+
+
+def test_a_running_proxy_shortens_the_interpreter_lock_hand_over(proxy: ProxyServer) -> None:
+    """Planning runs in threads of the proxy's process: the relay must not wait CPython's default 5 ms for the lock."""
+    assert sys.getswitchinterval() <= SWITCH_INTERVAL_S < 0.005
 
 
 # -- pgbench --------------------------------------------------------------------------

@@ -11,6 +11,7 @@ import contextlib
 import logging
 import ssl
 import struct
+import sys
 import threading
 from collections.abc import Callable, Coroutine, Iterator
 from typing import TYPE_CHECKING, Any
@@ -32,6 +33,12 @@ if TYPE_CHECKING:
     from rlqopt.server.proxy.duck_session import DuckBackend
 
 log = logging.getLogger("rlqopt.proxy")
+
+# The longest the relay waits for the interpreter lock while another thread of the process runs Python: a first
+# execution's background planning (the planner, the arm model), an embedding service's handlers. CPython hands the
+# lock over only every switch interval (5 ms by default), and a relay that waits that long per message adds it to
+# every statement relayed meanwhile, several times over on a query of a few milliseconds.
+SWITCH_INTERVAL_S = 0.0005
 
 
 class _ClientConn(Conn):
@@ -92,6 +99,9 @@ class ProxyServer:
         return int(self._server.sockets[0].getsockname()[1])
 
     async def start(self) -> None:
+        """Listen (and open the embedded backend or the C relay thread); the process's switch interval is lowered
+        to `SWITCH_INTERVAL_S` if it was longer."""
+        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
         if self.config.backend == "duckdb":
             from rlqopt.server.proxy.duck_session import DuckBackend
 
