@@ -240,6 +240,22 @@ def duck_file(tmp_path: Path) -> Path:
     return path
 
 
+def _counting(guard: Guard | None) -> list[str]:
+    """The arms of the runs that reach `guard`, as they come. The guard's own run counts cannot say how many
+    executions it measured: they are halved after a surprising run (a loaded machine makes some), and an
+    execution that falls back (planning over budget) is not measured at all."""
+    assert guard is not None
+    measured: list[str] = []
+    record = guard.record
+
+    def counted(database: str, template: str, arm: str, seconds: float | None) -> None:
+        measured.append(arm)
+        record(database, template, arm, seconds)
+
+    guard.record = counted  # type: ignore[method-assign]
+    return measured
+
+
 def test_duckdb_guard_measures_native_first_and_serves_correct_rows(duck_file: Path) -> None:
     from rlqopt.server.proxy.rewriter import PlanQueryRewriter, side_connector_factory
 
@@ -253,16 +269,18 @@ def test_duckdb_guard_measures_native_first_and_serves_correct_rows(duck_file: P
     with duckdb.connect(str(duck_file), read_only=True) as direct:
         expected = direct.execute(sql).fetchall()
     with running_in_thread(ProxyServer(config, rewriter=rewriter)) as server:
+        guard = server.guard
+        assert guard is not None
+        measured = _counting(guard)
         dsn = f"host=127.0.0.1 port={server.port} user=duck dbname=guard"
         with psycopg.connect(dsn, autocommit=True, cursor_factory=psycopg.ClientCursor) as conn:
             for _ in range(30):
                 assert [tuple(r) for r in conn.execute(sql).fetchall()] == expected
-        assert server.guard is not None
-        arms = {r.arm: r for r in server.guard.rows()}
+        arms = {r.arm: r for r in guard.rows()}
         unplanned = server.metrics.snapshot()["fallbacks"]  # planning over budget on a loaded machine: relayed
     rewriter.close()
     assert arms[NATIVE].runs >= 1 and "learned" in arms  # measured native, then tried the learned order
-    assert sum(r.runs for r in arms.values()) == 30 - unplanned  # every other execution measured once
+    assert measured[0] == NATIVE and len(measured) == 30 - unplanned  # every other execution measured once
 
 
 def test_capture_records_executions_and_the_guard_state_survives_the_proxy(
@@ -286,27 +304,27 @@ def test_capture_records_executions_and_the_guard_state_survives_the_proxy(
 
     try:
         first: dict[tuple[str, str], int] = {}
+        measured: list[str] = []
         for _round in range(2):
             server = build_proxy(
                 backend="postgres", upstream_dsn=guard_dsn, listen_host="127.0.0.1", listen_port=0, store=store,
                 capture=CaptureConfig(enabled=True, sample=1.0, flush_interval_s=0.2),
             )  # fmt: skip
-            # How many executions the guard counts depends on planning time (one that falls back over budget is
-            # not a guarded run), so the test compares the guard's own counts, never a fixed number.
             assert runs(server.guard) == first  # the second proxy starts where the first one stopped
+            counted = _counting(server.guard)
             with running_in_thread(server):
                 info = conninfo_to_dict(guard_dsn)
                 via = make_conninfo(**{**info, "host": "127.0.0.1", "port": server.port})  # type: ignore[arg-type]
                 with psycopg.connect(via, autocommit=True, cursor_factory=psycopg.ClientCursor) as conn:
                     for sql in queries * 3:
                         conn.execute(sql).fetchall()
-            last = runs(server.guard)
-            assert all(last.get(k, 0) >= n for k, n in first.items()) and sum(last.values()) > sum(first.values())
-            first = last
+            measured += counted
+            first = runs(server.guard)
+            assert counted and first
         saved = {(r.template, r.arm): r.runs for r in store.load_arms(database)}
-        assert saved == last  # every counted run was written before the proxy stopped
+        assert saved == first  # the guard's state as it was when the proxy stopped
         executions = store.executions(database)
-        assert len(executions) == sum(last.values())  # one captured execution per guarded run
+        assert len(executions) == len(measured)  # one captured execution per measured run
         assert all(e.latency_s and e.latency_s > 0 and e.rows == 1 for e in executions)  # one aggregate row each
         captured = store.queries(f"captured-{database}")
         assert sorted(q.sql for q in captured) == sorted(queries)
