@@ -116,17 +116,18 @@ def violating_predicate(
 _SAMPLE_SEED = 20
 
 
-def _others_sql(dialect: str, source: str, where: str, rows: int, bind_rows: int) -> str:
-    """Up to `bind_rows` rows outside every violating group, drawn at random with a fixed seed: the first rows
-    in storage order would be neither representative (a table loaded in key order shows one end of it) nor the
-    same on every run. A row whose group key is missing (NULL: never evidence for an FD) counts as outside."""
+def _others_sql(dialect: str, source: str, where: str, outside_rows: int, bind_rows: int) -> str:
+    """Up to `bind_rows` of the `outside_rows` rows outside every violating group, drawn at random with a fixed
+    seed: the first rows in storage order would be neither representative (a table loaded in key order shows one
+    end of it) nor the same on every run. A row whose group key is missing (NULL: never evidence for an FD)
+    counts as outside."""
     outside = f"({where}) IS NOT TRUE"
     if dialect == "duckdb":
         return (
             f"SELECT * FROM (SELECT * FROM {source} WHERE {outside}) t "
             f"USING SAMPLE reservoir({int(bind_rows)} ROWS) REPEATABLE ({_SAMPLE_SEED})"
         )
-    percent = min(100.0, 100.0 * 1.1 * bind_rows / max(rows, 1))  # a little over: then cut to bind_rows
+    percent = min(100.0, 100.0 * 1.1 * bind_rows / max(outside_rows, 1))  # a little over: then cut to bind_rows
     return (
         f"SELECT * FROM {source} TABLESAMPLE BERNOULLI ({percent:.6f}) REPEATABLE ({_SAMPLE_SEED}) "
         f"WHERE {outside} LIMIT {int(bind_rows)}"
@@ -155,7 +156,7 @@ def clean_large_table(
     source = quote_qualified(table)
     violating = conn.fetch_df(f"SELECT * FROM {source} WHERE {where}")
     # Rows outside every violating group, for binding: each FD's support, the derived templates' weights.
-    others = conn.fetch_df(_others_sql(conn.dialect, source, where, rows, bind_rows))
+    others = conn.fetch_df(_others_sql(conn.dialect, source, where, rows - len(violating), bind_rows))
     sample = pd.concat([violating, others], ignore_index=True)
     del violating, others
     bound = spec.bind(sample)

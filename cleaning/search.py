@@ -246,10 +246,11 @@ def _start(
     the clock, the pruner, a working copy, the empty result and the active domain."""
     if not df.index.is_unique:
         raise ValueError("search needs a DataFrame with a unique index (blocks and the edit penalty align rows by it)")
+    started = time.perf_counter()
     pruner = LearnedPruner(config.prune_threshold, config.explore, seed=config.seed) if config.learned_pruning else None
     domain = active_domain(df, sorted({a for t in templates for a in t.attributes()}))
     result = SearchResult(Program(), quality.score(df), 0.0, workers=workers)
-    return time.perf_counter(), pruner, _working_copy(df), result, domain
+    return started, pruner, _working_copy(df), result, domain
 
 
 def search(

@@ -28,9 +28,16 @@ def normalise(sql: str) -> str:
 # The proxy asks for the template of every statement it intercepts (to decide it, then to log it), and a workload's
 # texts recur: a memo of the latest texts turns those into one dictionary lookup each, off the relay's hot path.
 TEMPLATE_MEMO = 4096
+MEMO_MAX_CHARS = 65536  # longer texts (a huge IN list) are not kept: the memo must stay small in a long-lived proxy
 
 
-@functools.lru_cache(maxsize=TEMPLATE_MEMO)
 def template_id(sql: str) -> str:
     """A short stable id of `sql`'s template."""
+    return _memoised_id(sql) if len(sql) <= MEMO_MAX_CHARS else _id(sql)
+
+
+def _id(sql: str) -> str:
     return hashlib.sha1(normalise(sql).encode()).hexdigest()[:12]
+
+
+_memoised_id = functools.lru_cache(maxsize=TEMPLATE_MEMO)(_id)

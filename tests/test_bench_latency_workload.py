@@ -111,5 +111,6 @@ def test_timed_counts_a_client_timeout_at_the_limit_and_the_connection_goes_on(p
     with psycopg.connect(pg_dsn, autocommit=True, options="-c statement_timeout=50") as conn:
         timed = _timed(conn, "SELECT pg_sleep(5)", 0.05)
         assert timed.timed_out and timed.seconds == 0.05
-        again = _timed(conn, "SELECT 1", 0.05)
+        conn.execute("SET statement_timeout = 0")  # the connection goes on: a busy machine must not cancel SELECT 1
+        again = _timed(conn, "SELECT 1", 60.0)
         assert not again.timed_out

@@ -16,6 +16,7 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import psycopg
 import pytest
@@ -33,9 +34,12 @@ PG_BIN = Path("/usr/lib/postgresql/15/bin")
 
 # A plpgsql IMMUTABLE function with no arguments is folded into a constant while the
 # statement is planned, so selecting it reveals the join_collapse_limit the planner saw.
-_SCHEMA = STAR_SCHEMA + """CREATE FUNCTION planned_join_collapse_limit() RETURNS text LANGUAGE plpgsql IMMUTABLE
+_SCHEMA = (
+    STAR_SCHEMA
+    + """CREATE FUNCTION planned_join_collapse_limit() RETURNS text LANGUAGE plpgsql IMMUTABLE
   AS $$ BEGIN RETURN current_setting('join_collapse_limit'); END $$;
 """
+)
 
 JOIN4 = (
     "SELECT r.r_name, count(*) AS n, sum(o.o_total) AS total, planned_join_collapse_limit() AS planned "
@@ -370,19 +374,25 @@ def test_decided_statements_in_a_row_keep_the_session_off_the_c_relay(via: str, 
     once, not once per statement; once it sends only plain statements, the C relay takes it again."""
     if not proxy.config.c_relay:
         pytest.skip("about the C relay")
-    with psycopg.connect(via, autocommit=True, cursor_factory=psycopg.ClientCursor) as conn:
-        conn.execute("SELECT 1").fetchall()
-        time.sleep(0.1)  # quiet: the session is on the C thread now
-        attached, handed_back = _relay_counts(proxy)
-        for limit in range(6):
-            assert conn.execute(JOIN4.format(50 + limit)).fetchall()
-        assert _relay_counts(proxy)[1] - handed_back == 1
+    statements = [JOIN4.format(50 + limit) for limit in range(6)]
+
+    def back_on_the_c_relay(conn: psycopg.Connection[Any], attached: int) -> bool:
         for _ in range(PYTHON_STAY + 2):
             assert conn.execute("SELECT 1").fetchall() == [(1,)]
-        deadline = time.monotonic() + 5
+        deadline = time.monotonic() + 60  # a hang guard: the C thread takes the quiet session back
         while _relay_counts(proxy)[0] == attached and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert _relay_counts(proxy)[0] > attached
+        return _relay_counts(proxy)[0] > attached
+
+    with psycopg.connect(via, autocommit=True, cursor_factory=psycopg.ClientCursor) as conn:
+        for sql in statements:  # planned now, so below every one is decided (none falls back over budget)
+            assert conn.execute(sql).fetchall()
+        assert back_on_the_c_relay(conn, _relay_counts(proxy)[0])
+        attached, handed_back = _relay_counts(proxy)
+        for sql in statements:
+            assert conn.execute(sql).fetchall()
+        assert _relay_counts(proxy)[1] - handed_back == 1
+        assert back_on_the_c_relay(conn, attached)
 
 
 def test_a_running_proxy_shortens_the_interpreter_lock_hand_over(proxy: ProxyServer) -> None:

@@ -1,10 +1,9 @@
 """A latency-training round over two replica databases, one Ray actor each, measures what the serial round
-measures: the same arms of the same queries, the same features, and labels whose clear verdicts agree;
+measures: the same arms of the same queries, the same features, and the same clear verdicts (timeouts);
 an actor killed mid-round is restarted and its call re-run."""
 
 from __future__ import annotations
 
-import math
 import os
 import signal
 from collections.abc import Iterator
@@ -95,17 +94,14 @@ def test_a_round_over_two_replicas_measures_what_the_serial_round_does(
     (s_samples, s_runs), (p_samples, p_runs) = serial, parallel
     assert [(r.query, r.arm) for r in p_runs] == [(r.query, r.arm) for r in s_runs] and len(s_runs) == 36
     assert len(p_samples) == len(s_samples) == 33
-    clear: list[float] = []
-    rest: list[float] = []
     for a, b in zip(s_samples, p_samples, strict=True):
         assert np.array_equal(a.features, b.features)  # planned on the primary both times: the same plans
-        # A clear verdict (3x slower than native or more: a rescanning plan) measured serially: on the replicas
-        # those arms are, on average, slower than the rest. A loaded machine can turn any one millisecond timing
-        # around, so the test compares the groups' means, never one label's sign or value.
-        (clear if a.target > math.log(3) else rest).append(b.target)
-    decisive = len(clear)
-    assert decisive > 0, "no label was clear-cut, so the replicas' labels were not compared at all"
-    assert np.mean(clear) > np.mean(rest) + math.log(1.5), (clear, rest)
+    # A clear verdict is an arm that ran out of its time (2x native, measured on the same database): a rescanning
+    # plan does whatever the load, and on the replicas most of those do too. Labels are capped at that limit, so
+    # how far past it an arm is cannot be compared, and a loaded machine can turn a single timing around.
+    slow = [(s, r) for s, r in zip(s_runs, p_runs, strict=True) if s.timed_out]
+    assert slow, "no arm ran out of time serially, so the replicas' verdicts were not compared at all"
+    assert sum(r.timed_out for _, r in slow) * 2 >= len(slow), slow
 
 
 def test_cardinality_samples_from_replicas_equal_the_serial_ones(
