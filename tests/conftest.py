@@ -79,10 +79,12 @@ def pg_server_dsn() -> Iterator[str]:
     tmp = Path(tempfile.mkdtemp(prefix="rlqopt-pg-"))
     if os.geteuid() == 0:
         pg_ctl = _as_postgres_user(pg_ctl, tmp)
+    # Each pytest-xdist worker (gw0, gw1, ...) starts its own throwaway cluster: one port each.
+    port = 55432 + int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
     executor = PostgreSQLExecutor(
         executable=pg_ctl,
         host="127.0.0.1",
-        port=55432,
+        port=port,
         datadir=str(tmp / "data"),
         unixsocketdir=str(tmp),
         logfile=str(tmp / "pg.log"),
@@ -94,7 +96,7 @@ def pg_server_dsn() -> Iterator[str]:
     except Exception as exc:
         pytest.skip(f"no PostgreSQL: {dsn!r} is unreachable and a throwaway cluster failed to start: {exc}")
     try:
-        yield "postgresql://postgres@127.0.0.1:55432/postgres"
+        yield f"postgresql://postgres@127.0.0.1:{port}/postgres"
     finally:
         executor.stop()
         shutil.rmtree(tmp, ignore_errors=True)
