@@ -62,7 +62,7 @@ from rlqopt.server.active_model import DirectoryModel
 from rlqopt.server.commands.learn import BarProgress
 from rlqopt.server.proxy import running_in_thread
 from rlqopt.server.proxy.build import build_proxy
-from rlqopt.server.proxy.guard import Guard
+from rlqopt.server.proxy.guard.policy import Guard
 from rlqopt.server.workloads.resolve import job_workload, tpch_workload
 
 console = Console()

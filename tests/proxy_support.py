@@ -6,7 +6,7 @@ from rlqopt.server.proxy import wire
 from rlqopt.server.proxy.cancel import CancelRegistry
 from rlqopt.server.proxy.conn import Conn
 from rlqopt.server.proxy.metrics import ProxyMetrics
-from rlqopt.server.proxy.pg_session import PostgresSession
+from rlqopt.server.proxy.postgres.session import PostgresSession
 
 
 class _Sink:

@@ -30,7 +30,7 @@ from rlqopt.bench.client_matrix import (
 from rlqopt.connectors.pg_databases import scratch_database
 from rlqopt.server.proxy import running_in_thread
 from rlqopt.server.proxy.build import build_proxy
-from rlqopt.server.proxy.duck_auth import DuckAuth
+from rlqopt.server.proxy.duckdb.auth import DuckAuth
 
 USER, PASSWORD = "matrix", "matrix-secret"
 

@@ -248,7 +248,7 @@ def test_optimize_falls_back_or_refuses_when_the_model_cannot_plan(
 def test_proxy_rewriter_plans_with_the_active_model_and_falls_back_to_its_enumerator(
     trained: Trained, imdb_small_pg: PostgresConnector, api_store: JobStore, job_dir: Path, tmp_path: Path
 ) -> None:
-    from rlqopt.server.proxy.rewriter import PlanQueryRewriter
+    from rlqopt.server.proxy.planning.rewriter import PlanQueryRewriter
 
     sql = _sql(job_dir, "29a")
     learned = load_planner(trained.path, imdb_small_pg).enumerator()

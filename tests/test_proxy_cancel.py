@@ -22,7 +22,7 @@ import pytest
 from psycopg.conninfo import conninfo_to_dict, make_conninfo
 
 from rlqopt.server.proxy import ProxyConfig, ProxyServer, RewriteOutcome, running_in_thread, wire
-from rlqopt.server.proxy.duck_auth import DuckAuth
+from rlqopt.server.proxy.duckdb.auth import DuckAuth
 from tests.api_support import wait_for
 from tests.test_proxy_pg import _closed_handbacks, _sessions_end
 

@@ -13,8 +13,8 @@ import psycopg
 import pytest
 
 from rlqopt.server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer, running_in_thread
-from rlqopt.server.proxy.duck_auth import DuckAuth
-from rlqopt.server.proxy.rewriter import side_connector_factory
+from rlqopt.server.proxy.duckdb.auth import DuckAuth
+from rlqopt.server.proxy.planning.rewriter import side_connector_factory
 
 PSQL = Path("/usr/lib/postgresql/15/bin/psql")
 

@@ -24,18 +24,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from psycopg import pq
 
-from rlqopt.server.proxy import (
-    ProxyConfig,
-    ProxyServer,
-    duck_binary,
-    duck_params,
-    duck_types,
-    duck_values,
-    running_in_thread,
-    wire,
-)
-from rlqopt.server.proxy.duck_auth import DuckAuth
-from rlqopt.server.proxy.duck_types import PgType
+from rlqopt.server.proxy import ProxyConfig, ProxyServer, running_in_thread, wire
+from rlqopt.server.proxy.duckdb import binary as duck_binary
+from rlqopt.server.proxy.duckdb import params as duck_params
+from rlqopt.server.proxy.duckdb import types as duck_types
+from rlqopt.server.proxy.duckdb import values as duck_values
+from rlqopt.server.proxy.duckdb.auth import DuckAuth
+from rlqopt.server.proxy.duckdb.types import PgType
 
 # -- value strategies: the Python values DuckDB returns for each type --------------------------
 

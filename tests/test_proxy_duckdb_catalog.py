@@ -17,8 +17,9 @@ import pytest
 import sqlalchemy as sa
 
 from rlqopt.connectors.pg_databases import scratch_database
-from rlqopt.server.proxy import ProxyConfig, ProxyServer, duck_catalog, running_in_thread
-from rlqopt.server.proxy.duck_auth import DuckAuth
+from rlqopt.server.proxy import ProxyConfig, ProxyServer, running_in_thread
+from rlqopt.server.proxy.duckdb import catalog as duck_catalog
+from rlqopt.server.proxy.duckdb.auth import DuckAuth
 
 PSQL = Path("/usr/lib/postgresql/15/bin/psql")
 

@@ -10,10 +10,11 @@ import duckdb
 import psycopg
 import pytest
 
-from rlqopt.server.proxy import ProxyConfig, ProxyServer, duck_pg_syntax, running_in_thread
-from rlqopt.server.proxy.duck_auth import DuckAuth
-from rlqopt.server.proxy.duck_errors import SQLFailure
-from rlqopt.server.proxy.duck_savepoints import Command, Savepoints, parse
+from rlqopt.server.proxy import ProxyConfig, ProxyServer, running_in_thread
+from rlqopt.server.proxy.duckdb import pg_syntax as duck_pg_syntax
+from rlqopt.server.proxy.duckdb.auth import DuckAuth
+from rlqopt.server.proxy.duckdb.errors import SQLFailure
+from rlqopt.server.proxy.duckdb.savepoints import Command, Savepoints, parse
 
 # -- the rules, one construct each ---------------------------------------------------------------
 

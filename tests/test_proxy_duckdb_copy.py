@@ -12,9 +12,9 @@ import psycopg
 import pytest
 
 from rlqopt.server.proxy import ProxyConfig, ProxyServer, running_in_thread
-from rlqopt.server.proxy.copy_command import CopyFormat, parse_copy
-from rlqopt.server.proxy.copy_format import RowWriter, parse_batch
-from rlqopt.server.proxy.duck_auth import DuckAuth
+from rlqopt.server.proxy.duckdb.auth import DuckAuth
+from rlqopt.server.proxy.duckdb.copy_command import CopyFormat, parse_copy
+from rlqopt.server.proxy.duckdb.copy_format import RowWriter, parse_batch
 
 PSQL = Path("/usr/lib/postgresql/15/bin/psql")
 ROWS = [

@@ -19,9 +19,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rlqopt.server.proxy import ProxyConfig, ProxyServer, duck_cursors, running_in_thread
-from rlqopt.server.proxy.duck_auth import DuckAuth
-from rlqopt.server.proxy.duck_errors import SQLFailure
+from rlqopt.server.proxy import ProxyConfig, ProxyServer, running_in_thread
+from rlqopt.server.proxy.duckdb import cursors as duck_cursors
+from rlqopt.server.proxy.duckdb.auth import DuckAuth
+from rlqopt.server.proxy.duckdb.errors import SQLFailure
 
 _COUNT = st.integers(-4, 4).map(str)
 COMMANDS = st.one_of(

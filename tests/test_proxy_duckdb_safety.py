@@ -18,7 +18,7 @@ import psycopg
 import pytest
 
 from rlqopt.server.proxy import ProxyConfig, ProxyServer, running_in_thread, wire
-from rlqopt.server.proxy.duck_auth import Credential, DuckAuth, verifier
+from rlqopt.server.proxy.duckdb.auth import Credential, DuckAuth, verifier
 
 PSQL = Path("/usr/lib/postgresql/15/bin/psql")
 
@@ -328,7 +328,7 @@ def test_psql_prints_postgresql_errors(proxy: ProxyServer) -> None:
 
 def test_the_printed_psql_line_names_a_user_that_can_log_in() -> None:
     from rlqopt.server.commands.duck_logins import DuckLogins, psql_line
-    from rlqopt.server.proxy.duck_auth import DuckAuth
+    from rlqopt.server.proxy.duckdb.auth import DuckAuth
 
     configured = DuckLogins(DuckAuth.from_text("alice:alice-pw"), None)
     assert psql_line("127.0.0.1", 6432, configured) == "psql -h 127.0.0.1 -p 6432 -U alice"

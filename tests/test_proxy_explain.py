@@ -34,9 +34,10 @@ from rlqopt.optimizer.arms.hints import (
     Proposal,
 )
 from rlqopt.optimizer.templates import template_id
-from rlqopt.server.proxy import ProxyConfig, ProxyServer, RewriteOutcome, explain, running_in_thread
-from rlqopt.server.proxy.duck_auth import DuckAuth
-from rlqopt.server.proxy.guard import NATIVE, Guard, GuardConfig, Variant
+from rlqopt.server.proxy import ProxyConfig, ProxyServer, RewriteOutcome, running_in_thread
+from rlqopt.server.proxy.duckdb.auth import DuckAuth
+from rlqopt.server.proxy.guard.policy import NATIVE, Guard, GuardConfig, Variant
+from rlqopt.server.proxy.planning import explain
 from rlqopt.server.workloads.store import ArmRow
 from tests.pg_star_schema import STAR_SCHEMA
 

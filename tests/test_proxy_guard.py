@@ -21,8 +21,8 @@ from psycopg.conninfo import conninfo_to_dict, make_conninfo
 from rlqopt.optimizer.arms.hints import Arm, HintSet, Proposal
 from rlqopt.server.jobs.migrate import migrate
 from rlqopt.server.proxy import ProxyConfig, ProxyServer, RewriteOutcome, running_in_thread
-from rlqopt.server.proxy.duck_auth import DuckAuth
-from rlqopt.server.proxy.guard import NATIVE, Choice, Guard, GuardConfig, Variant, template_report
+from rlqopt.server.proxy.duckdb.auth import DuckAuth
+from rlqopt.server.proxy.guard.policy import NATIVE, Choice, Guard, GuardConfig, Variant, template_report
 from rlqopt.server.workloads.store import WorkloadStore
 
 FAST, SLOW = Variant("fast", None), Variant("slow", None)
@@ -257,7 +257,7 @@ def _counting(guard: Guard | None) -> list[str]:
 
 
 def test_duckdb_guard_measures_native_first_and_serves_correct_rows(duck_file: Path) -> None:
-    from rlqopt.server.proxy.rewriter import PlanQueryRewriter, side_connector_factory
+    from rlqopt.server.proxy.planning.rewriter import PlanQueryRewriter, side_connector_factory
 
     rewriter = PlanQueryRewriter(side_connector_factory("duckdb", stats_dsn="", duckdb_path=str(duck_file)),
                                  dialect="duckdb")  # fmt: skip
@@ -289,7 +289,7 @@ def test_capture_records_executions_and_the_guard_state_survives_the_proxy(
     """Capture on (every execution sampled): the store gets the executions, a captured workload with each distinct
     statement once, and the guard's arms, which a new proxy on the same store starts from."""
     from rlqopt.server.proxy.build import build_proxy
-    from rlqopt.server.proxy.recorder import CaptureConfig
+    from rlqopt.server.proxy.guard.recorder import CaptureConfig
 
     migrate(pg_dsn)
     store = WorkloadStore(pg_dsn)

@@ -25,8 +25,8 @@ from psycopg.conninfo import conninfo_to_dict, make_conninfo
 from rlqopt.server.api.metrics import render
 from rlqopt.server.api.routers.ops import proxy_families
 from rlqopt.server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer, RewriteOutcome, running_in_thread
-from rlqopt.server.proxy.pg_session import PYTHON_STAY
-from rlqopt.server.proxy.rewriter import side_connector_factory
+from rlqopt.server.proxy.planning.rewriter import side_connector_factory
+from rlqopt.server.proxy.postgres.session import PYTHON_STAY
 from rlqopt.server.proxy.server import SWITCH_INTERVAL_S
 from tests.pg_star_schema import STAR_SCHEMA
 

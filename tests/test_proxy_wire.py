@@ -10,9 +10,12 @@ import pytest
 
 from rlqopt.optimizer.arms.hints import Arm, Proposal
 from rlqopt.optimizer.templates import template_id
-from rlqopt.server.proxy import duck_params, duck_types, duck_values, wire
-from rlqopt.server.proxy.interceptor import Decision
-from rlqopt.server.proxy.statement_text import is_candidate, session_switch
+from rlqopt.server.proxy import wire
+from rlqopt.server.proxy.duckdb import params as duck_params
+from rlqopt.server.proxy.duckdb import types as duck_types
+from rlqopt.server.proxy.duckdb import values as duck_values
+from rlqopt.server.proxy.planning.interceptor import Decision
+from rlqopt.server.proxy.planning.statement_text import is_candidate, session_switch
 from rlqopt.server.proxy.wire import FrameBuffer, ProtocolViolation
 from tests.proxy_support import NOTED_REPLY, socketless_session
 

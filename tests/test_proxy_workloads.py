@@ -24,7 +24,7 @@ from rlqopt.connectors.postgres import PostgresConnector
 from rlqopt.optimizer.api import plan_query
 from rlqopt.optimizer.templates import template_id
 from rlqopt.server.proxy import PlanQueryRewriter, ProxyConfig, ProxyServer, running_in_thread
-from rlqopt.server.proxy.rewriter import side_connector_factory
+from rlqopt.server.proxy.planning.rewriter import side_connector_factory
 
 
 @contextmanager

@@ -11,7 +11,7 @@ import secrets
 from dataclasses import dataclass
 
 from rlqopt.connectors import Settings
-from rlqopt.server.proxy.duck_auth import Credential, DuckAuth
+from rlqopt.server.proxy.duckdb.auth import Credential, DuckAuth
 
 GENERATED_USER = "postgres"
 

@@ -19,7 +19,7 @@ from rlqopt.server.commands.errors import cli_error
 from rlqopt.server.jobs.migrate import migrate
 from rlqopt.server.jobs.store import JobStore
 from rlqopt.server.proxy.build import build_proxy
-from rlqopt.server.proxy.recorder import CaptureConfig
+from rlqopt.server.proxy.guard.recorder import CaptureConfig
 from rlqopt.server.proxy.server import new_event_loop
 from rlqopt.server.workloads.store import WorkloadStore
 

@@ -136,7 +136,7 @@ def _proxy_server(
     else the default enumerator; the guard keeps its state, and capture writes, in the workload store."""
     from rlqopt.server.active_model import model_source
     from rlqopt.server.proxy.build import build_proxy
-    from rlqopt.server.proxy.recorder import CaptureConfig
+    from rlqopt.server.proxy.guard.recorder import CaptureConfig
 
     return build_proxy(
         backend=settings.backend,

@@ -129,7 +129,7 @@ def show_workload(
     jobs_dsn_opt: JobsDsn = None,
 ) -> None:
     """A workload's queries, and per template what the serving guard measured: native against the chosen arm."""
-    from rlqopt.server.proxy.guard import template_report
+    from rlqopt.server.proxy.guard.policy import template_report
 
     with _store(_settings(None, None, dsn, jobs_dsn_opt)) as store:
         record = store.get(name)

@@ -6,9 +6,9 @@ its own DuckDB cursor); authentication is relayed, so the proxy never weakens it
 """
 
 from rlqopt.server.proxy.config import ProxyConfig
-from rlqopt.server.proxy.interceptor import Interceptor
 from rlqopt.server.proxy.metrics import ProxyMetrics
-from rlqopt.server.proxy.rewriter import PlanQueryRewriter, RewriteOutcome, Rewriter
+from rlqopt.server.proxy.planning.interceptor import Interceptor
+from rlqopt.server.proxy.planning.rewriter import PlanQueryRewriter, RewriteOutcome, Rewriter
 from rlqopt.server.proxy.server import ProxyServer, running_in_thread
 
 __all__ = [

@@ -16,11 +16,11 @@ from psycopg.conninfo import conninfo_to_dict
 
 from rlqopt.connectors.fingerprint import schema_fingerprint
 from rlqopt.server.proxy.config import ProxyConfig
-from rlqopt.server.proxy.duck_auth import DuckAuth
-from rlqopt.server.proxy.guard import Guard
+from rlqopt.server.proxy.duckdb.auth import DuckAuth
+from rlqopt.server.proxy.guard.policy import Guard
+from rlqopt.server.proxy.guard.recorder import CaptureConfig, Recorder
 from rlqopt.server.proxy.metrics import ProxyMetrics
-from rlqopt.server.proxy.recorder import CaptureConfig, Recorder
-from rlqopt.server.proxy.rewriter import PlanQueryRewriter, side_connector_factory
+from rlqopt.server.proxy.planning.rewriter import PlanQueryRewriter, side_connector_factory
 from rlqopt.server.proxy.server import ProxyServer
 
 if TYPE_CHECKING:

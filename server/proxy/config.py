@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from rlqopt.server.proxy.duck_auth import DuckAuth
+from rlqopt.server.proxy.duckdb.auth import DuckAuth
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from rlqopt.server.proxy._relay import Counters
-    from rlqopt.server.proxy.guard import TemplateReport
+    from rlqopt.server.proxy.guard.policy import TemplateReport
 
 
 @dataclass

@@ -20,17 +20,17 @@ from rlqopt.server.proxy import offload, wire
 from rlqopt.server.proxy.cancel import CancelRegistry
 from rlqopt.server.proxy.config import ProxyConfig
 from rlqopt.server.proxy.conn import Conn
-from rlqopt.server.proxy.guard import Guard, GuardConfig
-from rlqopt.server.proxy.interceptor import Interceptor
+from rlqopt.server.proxy.guard.policy import Guard, GuardConfig
+from rlqopt.server.proxy.guard.recorder import Recorder
 from rlqopt.server.proxy.metrics import ProxyMetrics
 from rlqopt.server.proxy.offload import RelayOffload
-from rlqopt.server.proxy.pg_session import PostgresSession
-from rlqopt.server.proxy.recorder import Recorder
-from rlqopt.server.proxy.rewriter import Rewriter
+from rlqopt.server.proxy.planning.interceptor import Interceptor
+from rlqopt.server.proxy.planning.rewriter import Rewriter
+from rlqopt.server.proxy.postgres.session import PostgresSession
 from rlqopt.server.proxy.wire import ProtocolViolation
 
 if TYPE_CHECKING:
-    from rlqopt.server.proxy.duck_session import DuckBackend
+    from rlqopt.server.proxy.duckdb.session import DuckBackend
 
 log = logging.getLogger("rlqopt.proxy")
 
@@ -103,7 +103,7 @@ class ProxyServer:
         to `SWITCH_INTERVAL_S` if it was longer."""
         sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
         if self.config.backend == "duckdb":
-            from rlqopt.server.proxy.duck_session import DuckBackend
+            from rlqopt.server.proxy.duckdb.session import DuckBackend
 
             assert self.config.duckdb_path is not None
             self._duck = DuckBackend(

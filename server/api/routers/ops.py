@@ -13,7 +13,7 @@ from rlqopt.server.api.auth import require_token
 from rlqopt.server.api.metrics import Family, metric_name, render
 from rlqopt.server.api.problems import responses
 from rlqopt.server.api.state import ApiState, get_state
-from rlqopt.server.proxy.guard import TemplateReport
+from rlqopt.server.proxy.guard.policy import TemplateReport
 
 router = APIRouter(tags=["operations"])
 

@@ -10,7 +10,7 @@ from rlqopt.server.api.auth import require_token
 from rlqopt.server.api.problems import Problem, responses
 from rlqopt.server.api.schemas.workloads import ImportedView, ImportRequest, QueryView, WorkloadDetail, WorkloadView
 from rlqopt.server.api.state import get_state, get_workloads
-from rlqopt.server.proxy.guard import template_report
+from rlqopt.server.proxy.guard.policy import template_report
 from rlqopt.server.workloads.importing import (
     WorkloadFileError,
     database_label,
