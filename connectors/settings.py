@@ -89,7 +89,7 @@ class Settings(BaseSettings):
     guard_explore_share: float = Field(0.05, ge=0, le=1)
     capture: bool = False
     capture_sample: float = Field(0.1, ge=0, le=1)
-    # The embedded DuckDB backend's logins (server/proxy/duck_auth.py): "user:secret,..." where a secret is a
+    # The embedded DuckDB backend's logins (server/proxy/duckdb/auth.py): "user:secret,..." where a secret is a
     # password or a PostgreSQL SCRAM verifier (SCRAM-SHA-256$<iterations>:<salt>$<StoredKey>:<ServerKey>).
     # Empty: `rlqopt proxy`/`serve` generate a password for user postgres and print it. `duck_trust` lets
     # anyone in without a password, and only on a loopback address. `duck_external_access` lets clients

@@ -5,7 +5,7 @@
  * The measured floor of a bare uvloop relay that inspects nothing is already above PgBouncer's cost,
  * so the bytes of a session that needs no editing must not enter Python at all.
  *
- * The division of labour: Python (pg_session.py) sets sessions up, authenticates, rewrites and
+ * The division of labour: Python (postgres/session.py) sets sessions up, authenticates, rewrites and
  * tracks. When a session is at a quiet point with nothing to edit or watch (fast mode, nothing
  * buffered, no rewritten prepared statements), Python pauses its transports and attaches the two
  * sockets here. This thread forwards whole client messages it can prove need no rewrite, with the
@@ -117,9 +117,9 @@ static int word_at(const char *body, size_t i, size_t n, const char *word, size_
     return 1;
 }
 
-/* The hot path's lexical filter, as in pg_session.py: a statement may be a candidate only if it holds
- * "select" and a comma or "join" (rewriter.is_candidate asks for more), and the session switch holds
- * "rlqopt"; every comparison ignores ASCII case, as the Latin-1 lower() there does for these words. */
+/* The hot path's lexical filter, as in postgres/session.py: a statement may be a candidate only if it holds
+ * "select" and a comma or "join" (planning/statement_text.py's is_candidate asks for more), and the session
+ * switch holds "rlqopt"; every comparison ignores ASCII case, as the Latin-1 lower() there does for these words. */
 static int needs_python(const char *body, size_t n) {
     int select = 0, second = 0;
     for (size_t i = 0; i < n; i++) {

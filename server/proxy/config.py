@@ -20,7 +20,7 @@ class ProxyConfig:
     `c_relay` lets the C relay thread (offload.py) forward the traffic of sessions that need
     no editing; off, every byte goes through the Python relay (same results, more CPU).
 
-    `duck_auth` holds the embedded backend's logins (trust only on loopback, checked here so a
+    `duck_auth` (duckdb/auth.py) holds the embedded backend's logins (trust only on loopback, checked here so a
     bad combination fails at start, not at the first client); `duck_external_access` lets its
     clients reach the host's files and extensions through SQL.
 
@@ -46,7 +46,7 @@ class ProxyConfig:
     planning_budget_s: float = 2.0
     rewrite_cache_size: int = 1024
     c_relay: bool = True
-    # The serving guard (server/proxy/guard.py): choose each template's arm by measured latency, native first.
+    # The serving guard (server/proxy/guard/policy.py): choose each template's arm by measured latency, native first.
     # Off, every statement the optimizer can reorder runs as its rewrite.
     guard: bool = True
     guard_explore_share: float = 0.05

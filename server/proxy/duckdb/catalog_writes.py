@@ -8,7 +8,7 @@ grant, and an in-memory database cannot be attached read-only, so the proxy refu
 not), and any SET that names it (`SET search_path`/`schema` would make it where an unqualified CREATE
 lands; `USE` too). A read of it is allowed. The check is on the client's own text: the catalog rewrite
 adds the name only where a statement reads the emulation, never as a write's target
-(`duck_catalog`), so a write that reads the catalog (`INSERT ... VALUES (current_user)`) is untouched.
+(`catalog`), so a write that reads the catalog (`INSERT ... VALUES (current_user)`) is untouched.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ already runs is never translated, so a translation cannot change what a working
 statement returns, and statements DuckDB takes cost no sqlglot parse. sqlglot keeps
 `/` as DuckDB's division (it does not turn integer division into PostgreSQL's).
 
-Before sqlglot, the rules of `duck_pg_syntax` are tried: PostgreSQL statement forms sqlglot
+Before sqlglot, the rules of `pg_syntax` are tried: PostgreSQL statement forms sqlglot
 passes through unchanged (a DROP of several tables, a PREPARE with a type list, ...).
 
 Translations are cached per statement text in a bounded LRU: drivers repeat their

@@ -35,7 +35,7 @@ from rlqopt.server.proxy.wire import Column
 
 _FORCED_OPTIMIZERS = ",".join(DUCKDB_FORCED_OPTIMIZERS)
 _COUNTED = {"INSERT": "INSERT 0 {}", "UPDATE": "UPDATE {}", "DELETE": "DELETE {}"}
-# Errors a translation to DuckDB's dialect may cure (duck_dialect.py): nothing has run when they are raised.
+# Errors a translation to DuckDB's dialect may cure (dialect.py): nothing has run when they are raised.
 _TRANSLATABLE = (duckdb.ParserException, duckdb.BinderException, duckdb.CatalogException)
 _COPY_ROWS = "__rlqopt_copy_rows"  # the view a COPY FROM batch is inserted from, on the session's own cursor
 
@@ -73,7 +73,7 @@ class DuckEngine:
         DuckDB's own `lock_configuration` is not used: it would refuse the proxy's own
         `SET disabled_optimizers` (a forced join order) as well, since it spares only
         `schema` and `search_path`. The proxy refuses clients' global settings instead
-        (`duck_plan.configuration_refused`), and `enable_external_access` cannot be turned back on.
+        (`plan.configuration_refused`), and `enable_external_access` cannot be turned back on.
         """
         if not Path(path).exists():
             raise FileNotFoundError(

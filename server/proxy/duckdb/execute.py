@@ -1,7 +1,7 @@
 """One DuckDB session's statements: planning (the optimizer's decision, the commands answered here),
 running them on the worker thread with cancel/timeout/guard, and transaction status.
 
-The base of the session's parts: COPY (`duck_copy`) and the wire protocols (`duck_protocol`)
+The base of the session's parts: COPY (`copy`) and the wire protocols (`protocol`)
 build on it, so it also holds the client I/O they share (the next frame, a flush). Kept apart
 from the protocols because the same planning and running serve a simple Query, a Parse/Bind/Execute
 and a DECLARE's query alike.
@@ -57,7 +57,7 @@ _PREPARE = re.compile(r"^\s*PREPARE\s+(?P<name>\w+)\s+AS\s+(?P<body>.*)$", re.I 
 _EXECUTE = re.compile(r"^\s*EXECUTE\s+(?P<name>\w+)\b", re.I)
 _DEALLOCATE = re.compile(r"^\s*DEALLOCATE\s+(?:PREPARE\s+)?(\w+)\s*;?\s*$", re.I)
 _T = TypeVar("_T")
-_SAVEPOINT = "SAVEPOINT"  # the kind of SAVEPOINT, RELEASE and ROLLBACK TO, answered by the proxy (duck_savepoints)
+_SAVEPOINT = "SAVEPOINT"  # the kind of SAVEPOINT, RELEASE and ROLLBACK TO, answered by the proxy (`savepoints`)
 # What PostgreSQL answers a role without pg_read/write_server_files or pg_execute_server_program.
 _COPY_FILE_REFUSED = {  # by COPY's direction: into the table (FROM a file) or out of it
     True: "must be superuser or have privileges of the pg_read_server_files role to COPY from a file",
@@ -244,7 +244,7 @@ class SessionExecution:
             if not self._b._external:  # DuckDB would refuse it too, in its own words
                 raise SQLFailure(_COPY_FILE_REFUSED[command.into], "42501")
         interceptor = self._b._interceptor
-        planned = kind in ("SELECT", "EXPLAIN")  # an EXPLAIN shows the plan of the arm it would run (explain.py)
+        planned = kind in ("SELECT", "EXPLAIN")  # an EXPLAIN shows the plan of the arm it would run (planning.explain)
         if planned and interceptor is not None and self._s.enabled and not duck_catalog.reads_catalog(sql):
             # An interrupted statement inside a transaction block would abort it: only outside one is a try re-run.
             decision = await interceptor.decide(
@@ -278,7 +278,7 @@ class SessionExecution:
     def _statements(self, sql: str) -> tuple[list[duckdb.Statement], str]:
         """DuckDB's parse of `sql` and the text it parsed: `sql`, or its translation when DuckDB's parser refuses it.
 
-        A PostgreSQL setting or catalog query is first put in the terms DuckDB runs (duck_settings, duck_catalog).
+        A PostgreSQL setting or catalog query is first put in the terms DuckDB runs (`settings`, `catalog`).
         """
         sql = duck_settings.command(sql) or duck_catalog.rewrite(sql) or sql
         try:

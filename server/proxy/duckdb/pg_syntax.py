@@ -2,7 +2,7 @@
 
 Each rule reads one statement and gives the DuckDB statements that do what PostgreSQL would, or
 None when the statement is not its construct. They are tried, like the sqlglot translation in
-`duck_dialect`, only on a statement DuckDB refused, so a statement DuckDB runs is never changed:
+`dialect`, only on a statement DuckDB refused, so a statement DuckDB runs is never changed:
 
 - `DROP TABLE|VIEW|SEQUENCE|INDEX [IF EXISTS] a, b, ...` (DuckDB drops one object at a time):
   one DROP per object, run in one transaction (the session runs a Query's statements as one).

@@ -82,7 +82,7 @@ class Portal:
 class Prepared:
     plan: Plan
     param_oids: tuple[int, ...]
-    inferred: tuple[int, ...] | None = None  # every parameter's type, as DuckDB's plan gives it (duck_params)
+    inferred: tuple[int, ...] | None = None  # every parameter's type, as DuckDB's plan gives it (`params`)
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """The PostgreSQL v3 frontend of a DuckDB session: the simple Query and the extended protocol
 (Parse/Bind/Describe/Execute/Close/Sync), and their error and transaction rules.
 
-Apart from the statements' planning and running (`duck_execute`) because this is only the
+Apart from the statements' planning and running (`execute`) because this is only the
 wire's framing of them: what each message answers, the skipping up to Sync after an error, and
 prepared statements and portals by name.
 """

@@ -6,19 +6,19 @@ rules). A statement with a forced join order runs alone, because DuckDB's
 ``disabled_optimizers`` (how a forced order is expressed) is a global setting: holding
 the others off is what keeps one session's forced order out of another's query.
 
-Results and parameters are in text or binary format, as each Bind asks (`duck_results`,
-`duck_params`); DECLARE/FETCH/CLOSE cursors are kept here (`duck_cursors`); catalog
+Results and parameters are in text or binary format, as each Bind asks (`results`,
+`params`); DECLARE/FETCH/CLOSE cursors are kept here (`cursors`); catalog
 queries get the small shims psql needs to connect and list tables (``\\dt``).
 
 Because statements queue behind each other, one that nobody waits for any more must
 stop: a statement whose client went away is interrupted, and so is one running past the
 session's ``statement_timeout`` (which DuckDB does not have, so the proxy keeps it) or
-one whose client sent a CancelRequest (see `duck_interrupt.Statement`).
+one whose client sent a CancelRequest (see `interrupt.Statement`).
 
-The parts are modules by what they hold: the shared database and its lock in `duck_engine`,
-what a statement is planned into in `duck_plan`, stopping statements and ``statement_timeout`` in
-`duck_interrupt`, a session's planning and running in `duck_execute`, COPY in `duck_copy`, and the
-simple and extended protocols in `duck_protocol`. What stays here is the entry point: the backend
+The parts are modules by what they hold: the shared database and its lock in `engine`,
+what a statement is planned into in `plan`, stopping statements and ``statement_timeout`` in
+`interrupt`, a session's planning and running in `execute`, COPY in `copy`, and the
+simple and extended protocols in `protocol`. What stays here is the entry point: the backend
 that serves a client's session (login, then the protocol loop).
 """
 

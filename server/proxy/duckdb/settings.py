@@ -10,7 +10,7 @@ backend cannot honour is refused instead of pretended: a DateStyle other than IS
 always printed in ISO), an encoding other than UTF8, ``standard_conforming_strings = off``.
 Settings that only report the server (``server_version``) are read-only, as in PostgreSQL.
 ``TimeZone`` is DuckDB's own setting and passes through; ``statement_timeout`` is kept by the
-session itself (`duck_interrupt`, `duck_execute`).
+session itself (`interrupt`, `execute`).
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ asyncpg has codecs of its own for the scalar types, but learns an array type (`i
 `date[]` ...) from a recursive query over `pg_type`, `pg_range` and `pg_attribute`
 (`asyncpg/introspection.py`) before it can read or send one. DuckDB has no such catalog,
 so that one statement is replaced by a query over a table of the array types
-`duck_types` maps DuckDB lists to: each requested array with its element (`typelem`,
+`types` maps DuckDB lists to: each requested array with its element (`typelem`,
 `typdelim`), the element below it, as PostgreSQL's answer has them.
 """
 

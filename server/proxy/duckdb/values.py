@@ -1,6 +1,6 @@
 """DuckDB values in PostgreSQL's text format, both ways: result cells out, bound parameters in.
 
-The type mapping lives in `duck_types`; `TEXT` and `type_oid` are re-exported here for the
+The type mapping lives in `types`; `TEXT` and `type_oid` are re-exported here for the
 modules that read them from this one. Pure functions, so each type's form can be checked value by value against what
 PostgreSQL itself prints (`tests/test_proxy_duckdb_binary.py`). A parameter's text is
 converted here only where PostgreSQL reads it differently from DuckDB's own cast (a date

@@ -24,7 +24,7 @@ every template is native, so every comparison has a measured baseline. Then:
   statement (a prepared statement, a transaction block), no limit is set, so only a variant already proven
   faster is chosen there.
 
-The guard itself is pure bookkeeping (no I/O); `server.proxy.recorder` persists its statistics, so its
+The guard itself is pure bookkeeping (no I/O); `server.proxy.guard.recorder` persists its statistics, so its
 choices survive restarts.
 """
 

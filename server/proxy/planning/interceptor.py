@@ -39,7 +39,7 @@ class Decision:
     template: str
     database: str
     original: str  # the client's text
-    # An EXPLAIN's (`server.proxy.explain`): the notice the client gets; the statement is neither counted nor measured.
+    # An EXPLAIN's (`planning.explain`): the notice the client gets; the statement is neither counted nor measured.
     explain: explain.Note | None = None
 
     @property
@@ -150,7 +150,7 @@ class Interceptor:
         outside a transaction block), so the guard may try variants it has not measured yet.
 
         An EXPLAIN of a statement is decided as that statement would be now, and runs as the chosen arm with
-        the client's EXPLAIN in front (`server.proxy.explain`).
+        the client's EXPLAIN in front (`server.proxy.planning.explain`).
         """
         wrapped = explain.split(sql)
         statement = sql if wrapped is None else wrapped.statement

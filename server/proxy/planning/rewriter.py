@@ -4,7 +4,7 @@ The protocol layer depends only on the small `Rewriter` protocol below, so it ca
 tested with any rewriter; `PlanQueryRewriter` adapts `optimizer.api.plan_query` to it,
 and offers the guard every arm of the statement (`optimizer.arms`) with the model's
 predicted latency for each, when the planning model has an arm model. What a proxy
-needs on top (a cache, a budget, the guard) is `server.proxy.interceptor`.
+needs on top (a cache, a budget, the guard) is `server.proxy.planning.interceptor`.
 """
 
 from __future__ import annotations

@@ -6,14 +6,14 @@ Two modes. In fast mode (the usual one) bytes are forwarded as they arrive and o
 ReadyForQuery, errors and DEALLOCATE/DISCARD tags are noted. When the proxy must send
 something of its own, it switches to tracking mode, from a quiet point (every earlier
 message answered): it keeps a queue with one entry per message the server answers
-(`pg_state.Pending`), popping entries as their last response arrives, exactly as the v3
+(`state.Pending`), popping entries as their last response arrives, exactly as the v3
 protocol orders them (after an error in the extended protocol the server skips
 everything up to Sync, and so does the queue), so that the answers to its own messages
 can be swallowed. Once the queue is empty again it returns to fast mode.
 
-The parts are modules by what they hold: fast mode's reply scanning in `pg_reply_scan`, tracking
-mode's queue in `pg_tracking`, the rewriting of decided statements (forcing the join order) in
-`pg_intercept`; what stays here is the session's lifecycle, authentication, the client's hot path,
+The parts are modules by what they hold: fast mode's reply scanning in `reply_scan`, tracking
+mode's queue in `tracking`, the rewriting of decided statements (forcing the join order) in
+`intercept`; what stays here is the session's lifecycle, authentication, the client's hot path,
 the hand-off to the C relay and the loop that feeds the parts.
 """
 
@@ -421,7 +421,7 @@ class PostgresSession(Interception, ReplyScanner):
         try:
             if not self._tracking:
                 self._client.transport.write(data)  # type: ignore[union-attr]
-                # A layout learnt for this length (see `pg_state.Shape`) replaces the walk with one unpack, at a
+                # A layout learnt for this length (see `state.Shape`) replaces the walk with one unpack, at a
                 # boundary and while no tags need watching (no rewritten statement, no helpers).
                 shape = self._shapes.get(len(data))
                 if shape is None or self._skip or self._scan or self._helpers_ready or self._forced:

@@ -1,7 +1,7 @@
 """The state that the parts of a relayed PostgreSQL session share, declared once.
 
-`PostgresSession` is one object made of parts split by what they hold (`pg_reply_scan`, `pg_tracking`,
-`pg_intercept`, and the I/O loop in `pg_session`), as mixins rather than objects of their own: the fast
+`PostgresSession` is one object made of parts split by what they hold (`reply_scan`, `tracking`,
+`intercept`, and the I/O loop in `session`), as mixins rather than objects of their own: the fast
 path reads and writes these attributes on every chunk, and a second object would add a lookup to each
 access there. Declaring them here lets each part be type-checked alone; `PostgresSession.__init__` sets them.
 """
@@ -17,7 +17,7 @@ from rlqopt.server.proxy.conn import Conn
 from rlqopt.server.proxy.metrics import ProxyMetrics
 from rlqopt.server.proxy.planning.interceptor import Decision, Interceptor
 
-# A reply layout the fast mode has seen (see `pg_reply_scan`): (headers, their values, ReadyForQuery count,
+# A reply layout the fast mode has seen (see `reply_scan`): (headers, their values, ReadyForQuery count,
 # ErrorResponse count, offset of the last ReadyForQuery's status).
 Shape = tuple[struct.Struct, tuple[int, ...], int, int, int]
 OnError = Callable[[], None] | None
@@ -44,7 +44,7 @@ class SessionState:
     _interceptor: Interceptor | None
     _up: Conn
     _pending: deque[Pending]
-    _tracking: bool  # see `pg_session`: per-message bookkeeping only while the proxy edits
+    _tracking: bool  # see `session`: per-message bookkeeping only while the proxy edits
     _lean: bool
     _syncs_out: int
     _unsynced: bool
