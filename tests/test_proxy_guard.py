@@ -9,7 +9,9 @@ gets the original rows; on DuckDB the guard measures the learned order and keeps
 from __future__ import annotations
 
 import math
+import os
 import random
+import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -230,6 +232,43 @@ def test_extended_protocol_clients_never_run_an_untried_arm(pg_guarded: tuple[Pr
     assert proxy.metrics.snapshot()["guard_timeouts"] == 0
 
 
+class _SlowRewriter:
+    """Offers one variant, but its planning holds until the test lets it go; it counts its calls."""
+
+    def __init__(self) -> None:
+        self.release = threading.Event()
+        self.calls = 0
+
+    def rewrite(self, sql: str, *, database: str) -> RewriteOutcome:
+        self.calls += 1
+        self.release.wait(120)
+        variant = Proposal(Arm("native", NESTED_LOOPS), sql, NESTED_LOOPS.settings, math.log(0.2))
+        return RewriteOutcome(None, "test arms", 0.0, proposals=(Proposal(Arm("native"), sql, ()), variant))
+
+
+def test_an_execution_never_waits_for_a_cold_plan_the_guard_runs_native_measured(guard_dsn: str) -> None:
+    """With a planning budget of ten minutes, executions that waited for the held plan would hang: each must run
+    native at once (measured), and the text is planned once however many executions ask for it meanwhile."""
+    info = conninfo_to_dict(guard_dsn)
+    rewriter = _SlowRewriter()
+    config = ProxyConfig(listen_port=0, upstream_port=int(info.get("port") or 5432), planning_budget_s=600.0)
+    with running_in_thread(ProxyServer(config, rewriter=rewriter)) as proxy:
+        via = make_conninfo(**{**info, "host": "127.0.0.1", "port": proxy.port})  # type: ignore[arg-type]
+        measured = _counting(proxy.guard)
+        # The client gives up long before the budget would, so a wait for the plan fails the test instead of hanging.
+        with psycopg.connect(via, autocommit=True, cursor_factory=psycopg.ClientCursor,
+                             options="-c statement_timeout=60000") as conn:  # fmt: skip
+            runs = 4
+            for _ in range(runs):
+                assert conn.execute(BIG_JOIN).fetchone() is not None
+            assert not rewriter.release.is_set() and rewriter.calls == 1
+            assert measured == [NATIVE] * runs
+            snapshot = proxy.metrics.snapshot()
+            assert snapshot["guard_plans_not_ready"] == runs - 1 and snapshot["fallbacks"] == 0
+            rewriter.release.set()
+        assert rewriter.calls == 1
+
+
 @pytest.fixture
 def duck_file(tmp_path: Path) -> Path:
     path = tmp_path / "guard.duckdb"
@@ -332,3 +371,21 @@ def test_capture_records_executions_and_the_guard_state_survives_the_proxy(
         store.forget_arms(database)
         store.delete(f"captured-{database}")
         store.close()
+
+
+def test_planning_threads_run_below_the_sessions_cpu_priority() -> None:
+    """Linux sets nice per thread: the planning pool's threads go PLANNING_NICE above the process, the rest stay."""
+    from rlqopt.server.proxy.planning import interceptor
+
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    seen: list[int] = []
+
+    def probe() -> None:
+        interceptor._background_priority()
+        seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+
+    thread = threading.Thread(target=probe)
+    thread.start()
+    thread.join()
+    assert seen == [min(19, before + interceptor.PLANNING_NICE)]
+    assert os.getpriority(os.PRIO_PROCESS, 0) == before

@@ -34,6 +34,8 @@ class ProxyMetrics:
     # The serving guard: executions it spent exploring, and variants that ran out of time (then ran natively).
     guard_explorations: int = 0
     guard_timeouts: int = 0
+    # Executions of a measured template that ran native (measured) because their plan was not ready in time.
+    guard_plans_not_ready: int = 0
     fallback_reasons: Counter[str] = field(default_factory=Counter)
     # Live counters of the C relay (`RelayOffload.counters`): its queries and server errors are added in.
     relay: Callable[[], Counters] | None = field(default=None, repr=False, compare=False)
@@ -66,6 +68,7 @@ class ProxyMetrics:
                 "planning_s_total": self.planning_s_total,
                 "guard_explorations": self.guard_explorations,
                 "guard_timeouts": self.guard_timeouts,
+                "guard_plans_not_ready": self.guard_plans_not_ready,
                 "fallback_reasons": dict(self.fallback_reasons),
             }
         if relay is not None:  # flat, as /metrics wants: a number, or a mapping of numbers by label

@@ -56,9 +56,12 @@ class GuardConfig:
     memory: int = 200  # an arm's statistics are halved once they hold this many runs...
     surprise: float = 3.0  # ...and before a run this many noise standard deviations from the arm's mean
     max_templates: int = 10_000  # templates beyond this run natively, unmeasured
+    plan_wait_share: float = 0.1  # an execution waits for its plan at most this share of native's latency
     seed: int = 0
 
     def __post_init__(self) -> None:
+        if self.plan_wait_share < 0:
+            raise ValueError(f"plan_wait_share must be >= 0, got {self.plan_wait_share}")
         if not 0.0 <= self.explore_share <= 1.0 or not 0.0 <= self.recheck_share < 1.0:
             raise ValueError(f"explore_share must lie in [0, 1] and recheck_share in [0, 1), got "
                              f"{self.explore_share}, {self.recheck_share}")  # fmt: skip
@@ -184,6 +187,13 @@ class Guard:
                 return len(self._templates) < self.config.max_templates
             native = state.arms.get(NATIVE)
             return native is None or native.runs == 0
+
+    def native_seconds(self, database: str, template: str) -> float | None:
+        """Native's typical latency for `template` (the geometric mean of its runs), None before it has one."""
+        with self._lock:
+            state = self._templates.get((database, template))
+            native = state.arms.get(NATIVE) if state is not None else None
+            return math.exp(native.mean) if native is not None and native.runs else None
 
     def last_choice(self, database: str, template: str) -> Choice | None:
         """What the latest execution of `template` ran, and why (a replay's record of arms and explorations)."""

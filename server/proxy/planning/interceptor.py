@@ -10,7 +10,9 @@ error or a planning time over budget runs the client's own text, counted and log
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
+import os
 import threading
 from collections import OrderedDict
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -92,15 +94,31 @@ class Interceptor:
         self._cache_size = cache_size
         self._cache_lock = threading.Lock()  # late planning results arrive on a worker thread
         self._prefetching: set[tuple[str, str]] = set()  # (database, template) planned in the background now
-        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="rlqopt-plan")
+        self._planning: dict[tuple[str, str], Future[RewriteOutcome]] = {}  # (database, text) being planned now
+        self._pool = ThreadPoolExecutor(
+            max_workers=workers, thread_name_prefix="rlqopt-plan", initializer=_background_priority
+        )
 
     def _remember(self, key: tuple[str, str], job: Future[RewriteOutcome]) -> None:
-        if job.cancelled():
-            return
         with self._cache_lock:
+            if self._planning.get(key) is job:
+                del self._planning[key]
+            if job.cancelled():
+                return
             self._cache[key] = job.result()
             while len(self._cache) > self._cache_size:
                 self._cache.popitem(last=False)
+
+    def _job(self, key: tuple[str, str]) -> Future[RewriteOutcome]:
+        """The planning of `key`'s text: the one in progress, or a new one (an execution that stops waiting for it
+        and the next one of the same text must not plan it twice). Its outcome is cached when it ends."""
+        with self._cache_lock:
+            job = self._planning.get(key)
+            if job is not None:
+                return job
+            job = self._planning[key] = self._pool.submit(self._plan, key[1], key[0])
+        job.add_done_callback(lambda f: self._remember(key, f))
+        return job
 
     def _plan(self, sql: str, database: str) -> RewriteOutcome:
         try:
@@ -122,26 +140,23 @@ class Interceptor:
         def done(job: Future[RewriteOutcome]) -> None:
             with self._cache_lock:
                 self._prefetching.discard(pending)
-            self._remember(key, job)
             if not job.cancelled():
                 self._log(sql, job.result(), False)
 
-        self._pool.submit(self._plan, sql, database).add_done_callback(done)
+        self._job(key).add_done_callback(done)
 
-    async def _outcome(self, sql: str, database: str) -> tuple[RewriteOutcome, bool]:
-        """The planning outcome of `sql` (and whether it was cached); over budget, a fallback to the original."""
+    async def _outcome(self, sql: str, database: str, budget_s: float) -> tuple[RewriteOutcome | None, bool]:
+        """The planning outcome of `sql` and whether it was cached; None when it is not ready within `budget_s`
+        (it goes on planning, and the next run of the same text finds it cached)."""
         key = (database, sql)
         with self._cache_lock:
             outcome = self._cache.get(key)
         if outcome is not None:
             return outcome, True
-        job: Future[RewriteOutcome] = self._pool.submit(self._plan, sql, database)
-        # A late answer is still worth keeping: the next run of the same text gets it.
-        job.add_done_callback(lambda f: self._remember(key, f))
         try:
-            return await asyncio.wait_for(asyncio.wrap_future(job), self._budget_s), False
+            return await asyncio.wait_for(asyncio.shield(asyncio.wrap_future(self._job(key))), budget_s), False
         except TimeoutError:
-            return RewriteOutcome(None, f"planning over budget: {self._budget_s:g}s", self._budget_s, True), False
+            return None, False
 
     async def decide(self, sql: str, *, database: str, allow_params: bool, can_retry: bool) -> Decision | None:
         """What to run for `sql`: None to relay it untouched and unmeasured (nothing to reorder, or a fallback).
@@ -157,13 +172,25 @@ class Interceptor:
         if not is_candidate(statement, allow_params=allow_params):
             return None
         template = template_id(statement)
-        if wrapped is None and self.guard is not None and self.guard.unmeasured(database, template):
-            # Native runs first whatever the planner offers, so this execution need not wait for planning: it
-            # plans in the background, and a later execution of the same text finds the arms cached.
-            self._prefetch(statement, database, template)
-            self.guard.choose(database, template, (), can_retry=can_retry)
-            return Decision(Proposal(Arm("native"), statement, ()), None, False, template, database, sql)
-        outcome, cached = await self._outcome(statement, database)
+        budget_s = self._budget_s
+        if wrapped is None and self.guard is not None:
+            if self.guard.unmeasured(database, template):
+                # Native runs first whatever the planner offers, so this execution need not wait for planning: it
+                # plans in the background, and a later execution of the same text finds the arms cached.
+                self._prefetch(statement, database, template)
+                return self._native(statement, database, template, sql, can_retry)
+            # The guard can always run native, so waiting for a plan may cost this execution only a small share
+            # of what native costs: a cold plan (a new text, a first model load) goes on in the background.
+            native_s = self.guard.native_seconds(database, template)
+            if native_s is not None:
+                budget_s = min(budget_s, self.guard.config.plan_wait_share * native_s)
+        outcome, cached = await self._outcome(statement, database, budget_s)
+        if outcome is None:
+            if wrapped is None and self.guard is not None:
+                self._metrics.add(guard_plans_not_ready=1)
+                log.debug("planning not ready within %.1f ms: the native plan runs", budget_s * 1000)
+                return self._native(statement, database, template, sql, can_retry)
+            outcome = RewriteOutcome(None, f"planning over budget: {budget_s:g}s", budget_s, True)
         self._log(statement, outcome, cached)
         arms = offered(statement, outcome, self._dialect)
         if len(arms) == 1:
@@ -187,6 +214,12 @@ class Interceptor:
         note = explain.note(chosen, dialect=self._dialect, join_order=outcome.join_order, reason=reason)
         shown = replace(chosen, sql=wrapped.prefix + chosen.sql)  # no time limit: an EXPLAIN is not re-run
         return Decision(shown, None, False, template, database, sql, note)
+
+    def _native(self, statement: str, database: str, template: str, sql: str, can_retry: bool) -> Decision:
+        """The native plan, measured: the guard counts the execution and records its latency."""
+        assert self.guard is not None
+        self.guard.choose(database, template, (), can_retry=can_retry)
+        return Decision(Proposal(Arm("native"), statement, ()), None, False, template, database, sql)
 
     def started(self, decision: Decision) -> None:
         """The session runs `decision` now (counted here, where both backends pass)."""
@@ -234,3 +267,14 @@ class Interceptor:
         self._pool.shutdown(wait=False, cancel_futures=True)
         if self.recorder is not None:
             self.recorder.close()
+
+
+PLANNING_NICE = 10  # planning threads' nice above the process's: about a tenth of the CPU when the relay wants it
+
+
+def _background_priority() -> None:
+    """Planning threads run at a lower CPU priority (Linux sets it per thread): on a busy machine the sessions'
+    relaying and the statements the server runs for them go first, planning takes what is left."""
+    with contextlib.suppress(AttributeError, OSError):
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + PLANNING_NICE))
