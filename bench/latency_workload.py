@@ -290,15 +290,27 @@ def proxied_first(pass_index: int, query_index: int, sample: int) -> bool:
     return (pass_index + query_index + sample) % 2 == 1
 
 
+def side_order(pass_index: int, query_index: int, sample: int, *, control: bool) -> list[str]:
+    """The order the sides of one sample run in: proxied and native as `proxied_first` says, and the control (a
+    second direct connection) at each of the three places in turn, by query and sample."""
+    order = ["proxied", "native"] if proxied_first(pass_index, query_index, sample) else ["native", "proxied"]
+    if control:
+        order.insert((query_index + sample) % 3, "control")
+    return order
+
+
 def replay(
     b: Bench, model_dir: Path, names: Sequence[str], passes: int, timeout_s: float, last_samples: int
 ) -> list[dict[str, Any]]:
     """`passes` rounds of each query directly (native) and through the guarded proxy, interleaved per query
     (client-side time; which side runs first alternates, `proxied_first`).
 
-    The last pass runs each query `last_samples` times each way, interleaved, and keeps the medians. Every proxied
-    execution records what the guard ran and why (`Guard.last_choice`): the arm, whether it explored, whether it
-    ran out of time. An execution the client's `timeout_s` cancels counts at `timeout_s`, flagged per side.
+    The last pass runs each query `last_samples` times each way, interleaved, and keeps the medians; it also runs
+    each query on a second direct connection (the control, in turn at each of the three places), so the report
+    can say how often native measured against native itself is off by more than a target allows (the noise
+    floor). Every proxied execution records what the guard ran and why (`Guard.last_choice`): the arm, whether it
+    explored, whether it ran out of time. An execution the client's `timeout_s` cancels counts at `timeout_s`,
+    flagged per side.
     """
     server = build_proxy(backend="postgres", upstream_dsn=b.conn.dsn, listen_host="127.0.0.1", listen_port=0,
                          choose=DirectoryModel(model_dir).choice, guard=True, planning_budget_s=30.0)  # fmt: skip
@@ -309,32 +321,43 @@ def replay(
     out = []
     with running_in_thread(server):
         via = make_conninfo(**{**info, "host": "127.0.0.1", "port": server.port})  # type: ignore[arg-type]
-        with _simple(b.conn.dsn, timeout_s) as direct, _simple(via, timeout_s) as proxied, _bars() as bars:
+        with (
+            _simple(b.conn.dsn, timeout_s) as direct,
+            _simple(b.conn.dsn, timeout_s) as control_conn,
+            _simple(via, timeout_s) as proxied,
+            _bars() as bars,
+        ):
             total = (passes - 1 + last_samples) * len(names)
             task = bars.add_task(f"{b.name}: replay through the guard", total=total)
             for k in range(passes):
-                samples = last_samples if k == passes - 1 else 1
+                last = k == passes - 1
                 for j, name in enumerate(names):
                     sql = b.workload.queries[name]
                     template = template_id(sql)
                     native: list[Timed] = []
                     served: list[Timed] = []
+                    control: list[Timed] = []
                     ran: list[dict[str, Any]] = []
-                    for i in range(samples):
-                        if proxied_first(k, j, i):
-                            served.append(_guarded(guard, proxied, sql, database, template, ran, timeout_s))
-                            native.append(_timed(direct, sql, timeout_s))
-                        else:
-                            native.append(_timed(direct, sql, timeout_s))
-                            served.append(_guarded(guard, proxied, sql, database, template, ran, timeout_s))
+                    for i in range(last_samples if last else 1):
+                        for side in side_order(k, j, i, control=last):
+                            if side == "proxied":
+                                served.append(_guarded(guard, proxied, sql, database, template, ran, timeout_s))
+                            elif side == "native":
+                                native.append(_timed(direct, sql, timeout_s))
+                            else:
+                                control.append(_timed(control_conn, sql, timeout_s))
                         bars.advance(task)
-                    out.append({"pass": k, "query": name,
-                                "native_s": statistics.median(t.seconds for t in native),
-                                "proxied_s": statistics.median(t.seconds for t in served),
-                                "native_samples": [t.seconds for t in native],
-                                "proxied_samples": [t.seconds for t in served],
-                                "native_timeouts": sum(t.timed_out for t in native),
-                                "proxied_timeouts": sum(t.timed_out for t in served), "ran": ran})  # fmt: skip
+                    row = {"pass": k, "query": name,
+                           "native_s": statistics.median(t.seconds for t in native),
+                           "proxied_s": statistics.median(t.seconds for t in served),
+                           "native_samples": [t.seconds for t in native],
+                           "proxied_samples": [t.seconds for t in served],
+                           "native_timeouts": sum(t.timed_out for t in native),
+                           "proxied_timeouts": sum(t.timed_out for t in served), "ran": ran}  # fmt: skip
+                    if control:
+                        row["control_s"] = statistics.median(t.seconds for t in control)
+                        row["control_samples"] = [t.seconds for t in control]
+                    out.append(row)
         snapshot = server.metrics.snapshot()
     console.print(f"{b.name}: guard explorations {snapshot['guard_explorations']}, "
                   f"timeouts {snapshot['guard_timeouts']}")  # fmt: skip
@@ -477,12 +500,16 @@ def replay_summary(name: str, rows: list[dict]) -> dict[str, Any]:
     last = [r for r in rows if r["pass"] == passes[-1]]
     ratios = {r["query"]: r["proxied_s"] / max(r["native_s"], 1e-9) for r in last}
     slower = sorted((r for r in last if ratios[r["query"]] > 1.1), key=lambda r: -ratios[r["query"]])
+    # The noise floor: native against native itself (a second direct connection), where the replay measured it.
+    floor = [r["control_s"] / max(r["native_s"], 1e-9) for r in last if "control_s" in r]
     groups = {g: _group_summary([r for r in last if served_group(r) == g], ratios)
               for g in (VARIANT, NATIVE_ONLY, UNRECORDED)}  # fmt: skip
     return {
         "workload": name, "by_pass": by_pass, "last_native_s": sum(r["native_s"] for r in last),
         "last_proxied_s": sum(r["proxied_s"] for r in last), "worst_last": max(ratios.values()),
         "over_1_1_last": len(slower), "samples_last": min(_samples(r) for r in last),
+        "control_over_1_1_last": sum(x > 1.1 for x in floor) if floor else None,
+        "control_worst_last": max(floor, default=None),
         "at_or_below_by_pass_2": len(by_pass) > 1 and by_pass[1][2] <= by_pass[1][1],
         "groups": {g: s for g, s in groups.items() if s["templates"]},
         "breakdown": [_pass_breakdown([r for r in rows if r["pass"] == k]) for k in passes],
@@ -504,15 +531,20 @@ def _guard_lines(replays: list[dict[str, Any]]) -> list[str]:
              "1.1 x native in the last pass (TPC-H: total <= native, worst <= 1.1 x). Native runs directly on "
              "PostgreSQL, so the proxy's hop counts against the guard; each query runs both ways in turn, which "
              "side first alternating; the last pass keeps the median of its samples per template. An execution "
-             "the client's limit (`--timeout`) cancelled counts at that limit.", "",
+             "the client's limit (`--timeout`) cancelled counts at that limit. *Noise floor*: in the last pass each "
+             "query also ran on a second direct connection (in turn at each place), and the column counts the "
+             "templates whose median there is > 1.1 x native's: what a proxy that costs nothing would show.", "",
              "| workload | cumulative native / proxied by pass | by pass 2 | last pass native s | last pass "
-             "proxied s | worst in last pass | > 1.1x in last pass | samples per template in last pass |",
-             "|---|---|---|---:|---:|---:|---:|---:|"]  # fmt: skip
+             "proxied s | worst in last pass | > 1.1x in last pass | noise floor: direct vs direct > 1.1x (worst) "
+             "| samples per template in last pass |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
     for r in replays:
         cum = ", ".join(f"{k + 1}: {a:.1f} / {b:.1f}" for k, a, b in r["by_pass"])
+        floor = ("not measured" if r.get("control_over_1_1_last") is None
+                 else f"{r['control_over_1_1_last']} ({r['control_worst_last']:.2f})")  # fmt: skip
         lines.append(f"| {r['workload']} | {cum} | {_met(r['at_or_below_by_pass_2'])} | {r['last_native_s']:.1f} | "
                      f"{r['last_proxied_s']:.1f} | {r['worst_last']:.2f} | {r['over_1_1_last']} "
-                     f"({_met(r['over_1_1_last'] == 0)}) | {r['samples_last']} |")  # fmt: skip
+                     f"({_met(r['over_1_1_last'] == 0)}) | {floor} | {r['samples_last']} |")  # fmt: skip
     lines += ["", "The last pass by what the proxy ran for the template: *served a variant* (any of its proxied "
               "executions ran another arm than the native plan: served, explored or timed out), *served native* "
               "(every execution ran the native plan or was relayed untouched: the ratio is the proxy's hop plus "

@@ -21,6 +21,7 @@ from rlqopt.bench.latency_workload import (
     replay_summary,
     results_of,
     served_group,
+    side_order,
 )
 
 
@@ -43,6 +44,25 @@ def test_proxied_first_alternates_by_query_pass_and_sample() -> None:
     for j in range(4):
         firsts = {proxied_first(4, j, i) for i in range(3)}
         assert firsts == {True, False}
+
+
+def test_side_order_puts_the_control_at_every_place_and_keeps_the_pairs_alternation() -> None:
+    assert side_order(0, 0, 0, control=False) == ["native", "proxied"]
+    orders = [side_order(4, j, i, control=True) for j in range(3) for i in range(3)]
+    assert all(sorted(o) == ["control", "native", "proxied"] for o in orders)
+    assert {o.index("control") for o in orders} == {0, 1, 2}
+    pairs = [[x for x in o if x != "control"] for o in orders]
+    assert [p[0] == "proxied" for p in pairs] == [proxied_first(4, j, i) for j in range(3) for i in range(3)]
+
+
+def test_replay_summary_reports_the_noise_floor_where_a_control_ran() -> None:
+    rows = [
+        {**_row(1, "a", 1.0, 1.0, _ran("native")), "control_s": 1.3},
+        {**_row(1, "b", 2.0, 2.0, _ran("native")), "control_s": 1.9},
+    ]
+    s = replay_summary("w", rows)
+    assert s["control_over_1_1_last"] == 1 and s["control_worst_last"] == pytest.approx(1.3)
+    assert replay_summary("w", [_row(0, "a", 1.0, 1.0, _ran("native"))])["control_over_1_1_last"] is None
 
 
 def test_served_group_tells_the_guards_choices_from_the_proxys_hop() -> None:
