@@ -31,9 +31,11 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import multiprocessing
 import statistics
 import time
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -299,9 +301,32 @@ def side_order(pass_index: int, query_index: int, sample: int, *, control: bool)
     return order
 
 
+@dataclass(frozen=True)
+class ReplayJob:
+    """What a replay needs, plain enough to hand to a fresh process."""
+
+    name: str
+    dsn: str
+    queries: dict[str, str]
+    model_dir: Path
+    names: tuple[str, ...]
+    passes: int
+    timeout_s: float
+    last_samples: int
+
+
 def replay(
     b: Bench, model_dir: Path, names: Sequence[str], passes: int, timeout_s: float, last_samples: int
 ) -> list[dict[str, Any]]:
+    """`replay_in_process` in a fresh process (spawned): the proxy and the clients run as a user's would, in a
+    process of their own, not beside the training's heap, threads and caches."""
+    job = ReplayJob(b.name, b.conn.dsn, dict(b.workload.queries), model_dir, tuple(names), passes, timeout_s,
+                    last_samples)  # fmt: skip
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(replay_in_process, job).result()
+
+
+def replay_in_process(job: ReplayJob) -> list[dict[str, Any]]:
     """`passes` rounds of each query directly (native) and through the guarded proxy, interleaved per query
     (client-side time; which side runs first alternates, `proxied_first`).
 
@@ -312,9 +337,10 @@ def replay(
     explored, whether it ran out of time. An execution the client's `timeout_s` cancels counts at `timeout_s`,
     flagged per side.
     """
-    server = build_proxy(backend="postgres", upstream_dsn=b.conn.dsn, listen_host="127.0.0.1", listen_port=0,
-                         choose=DirectoryModel(model_dir).choice, guard=True, planning_budget_s=30.0)  # fmt: skip
-    info = conninfo_to_dict(b.conn.dsn)
+    passes, timeout_s, last_samples = job.passes, job.timeout_s, job.last_samples
+    server = build_proxy(backend="postgres", upstream_dsn=job.dsn, listen_host="127.0.0.1", listen_port=0,
+                         choose=DirectoryModel(job.model_dir).choice, guard=True, planning_budget_s=30.0)  # fmt: skip
+    info = conninfo_to_dict(job.dsn)
     database = str(info.get("dbname"))
     guard = server.guard
     assert guard is not None
@@ -322,17 +348,17 @@ def replay(
     with running_in_thread(server):
         via = make_conninfo(**{**info, "host": "127.0.0.1", "port": server.port})  # type: ignore[arg-type]
         with (
-            _simple(b.conn.dsn, timeout_s) as direct,
-            _simple(b.conn.dsn, timeout_s) as control_conn,
+            _simple(job.dsn, timeout_s) as direct,
+            _simple(job.dsn, timeout_s) as control_conn,
             _simple(via, timeout_s) as proxied,
             _bars() as bars,
         ):
-            total = (passes - 1 + last_samples) * len(names)
-            task = bars.add_task(f"{b.name}: replay through the guard", total=total)
+            total = (passes - 1 + last_samples) * len(job.names)
+            task = bars.add_task(f"{job.name}: replay through the guard", total=total)
             for k in range(passes):
                 last = k == passes - 1
-                for j, name in enumerate(names):
-                    sql = b.workload.queries[name]
+                for j, name in enumerate(job.names):
+                    sql = job.queries[name]
                     template = template_id(sql)
                     native: list[Timed] = []
                     served: list[Timed] = []
@@ -359,7 +385,7 @@ def replay(
                         row["control_samples"] = [t.seconds for t in control]
                     out.append(row)
         snapshot = server.metrics.snapshot()
-    console.print(f"{b.name}: guard explorations {snapshot['guard_explorations']}, "
+    console.print(f"{job.name}: guard explorations {snapshot['guard_explorations']}, "
                   f"timeouts {snapshot['guard_timeouts']}")  # fmt: skip
     return out
 
