@@ -7,10 +7,14 @@ with its sub-tree opened down to ``width`` fragments (the largest fragment opene
 fragments, each a fixed sub-plan (`dp_table`), is the cheapest way to join them, the window's current
 shape included. Visiting the nodes bottom-up and taking a window's DP plan only when it is cheaper, the
 result is never dearer than the input, and each window costs a DP over at most ``width`` vertices: a
-handful of joins, where DP over the whole query grows exponentially with its relations.
+handful of joins, where DP over the whole query grows exponentially with its relations. A window whose
+joins are all as an exact DP over fixed sub-plans chose them (``exact``: a DP finish's joins) is skipped:
+its fragments are nodes of that DP's tree, which is the cheapest over them, so the window cannot gain.
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping
 
 from rlqopt.optimizer.context import PlanningContext
 from rlqopt.optimizer.cost_models import CostModel
@@ -18,8 +22,14 @@ from rlqopt.optimizer.enumerators.dpccp import dp_table
 from rlqopt.optimizer.plan import Join, Leaf, Plan
 
 
-def reoptimize_windows(ctx: PlanningContext, model: CostModel, plan: Plan, width: int) -> Plan:
-    """``plan`` with every window of up to ``width`` fragments replaced by its DP plan where that is cheaper."""
+def reoptimize_windows(
+    ctx: PlanningContext, model: CostModel, plan: Plan, width: int, exact: Mapping[int, tuple[int, int]] | None = None
+) -> Plan:
+    """``plan`` with every window of up to ``width`` fragments replaced by its DP plan where that is cheaper.
+
+    ``exact`` maps the union mask of each join an exact DP chose (over fixed sub-plans: a DP finish) to that
+    join's (left, right) masks; a window whose every join is such a join, split so, is left as it is.
+    """
     if width < 2:
         raise ValueError(f"a window needs at least 2 fragments, got {width}")
 
@@ -29,6 +39,8 @@ def reoptimize_windows(ctx: PlanningContext, model: CostModel, plan: Plan, width
         left, right = visit(node.left), visit(node.right)
         node = node if left is node.left and right is node.right else Join(left, right)
         fragments, inner = _window(node, width)
+        if exact and all(exact.get(j.mask) == (j.left.mask, j.right.mask) for j in inner):
+            return node
         current = sum(model.join(ctx, j.left.mask, j.right.mask) for j in inner)
         table = dp_table(ctx, model, tuple(sorted(fragments)))
         best = table[node.mask]

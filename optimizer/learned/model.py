@@ -40,6 +40,11 @@ class TrainConfig:
     dp_finish: int = 6  # DPccp finishes each candidate once this many vertices remain (1 = no finish)
     window: int = 1  # above the threshold, DP re-optimises windows of this many fragments of the plan (1 = off)
     rival: str = ""  # a classical enumerator whose plan, polished the same way, is served when cheaper ("" = none)
+    # Queries of at least this many relations descend greedily (beam width 1) and DP re-optimises windows of
+    # `greedy_window` fragments of the finished plan (0 = never): at that size the beam costs more than DPccp's
+    # 100th and bought no cost on JOB that the windows do not (docs/results/learned-planning-time.md).
+    greedy_threshold: int = 15
+    greedy_window: int = 4
 
     def __post_init__(self) -> None:
         if self.completion not in ("left_deep", "zigzag"):
@@ -52,8 +57,10 @@ class TrainConfig:
             raise ValueError("episodes, updates and beam_width must be >= 1, refine_rounds >= 0, hidden non-empty")
         if self.dp_threshold < 0 or self.dp_finish < 1:
             raise ValueError(f"dp_threshold must be >= 0 and dp_finish >= 1, got {self.dp_threshold}, {self.dp_finish}")
-        if self.window < 1:
-            raise ValueError(f"window must be >= 1, got {self.window}")
+        if self.window < 1 or self.greedy_window < 1:
+            raise ValueError(f"window and greedy_window must be >= 1, got {self.window}, {self.greedy_window}")
+        if self.greedy_threshold < 0:
+            raise ValueError(f"greedy_threshold must be >= 0, got {self.greedy_threshold}")
         if self.rival and self.rival not in ENUMERATORS:
             raise ValueError(f"rival must be one of {', '.join(ENUMERATORS)} or empty, got {self.rival!r}")
 

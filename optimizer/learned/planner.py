@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -41,6 +41,7 @@ class _Beam:
     plans: dict[int, Plan]
     pairs: list[Pair]
     cost: float
+    exact: dict[int, tuple[int, int]] = field(default_factory=dict)  # the DP finish's joins: mask -> split
 
     def child(
         self, graph: QueryGraph, left: int, right: int, join_cost: float, vertices: tuple[int, ...] | None = None
@@ -82,6 +83,13 @@ class LearnedPlanner:
     ``beam_width`` > 1 keeps that many partial plans per depth and returns the cheapest finished one, or
     the finished greedy plan when that is cheaper, under the model's cost model.
 
+    A query of at least ``greedy_threshold`` relations (0: never) descends greedily instead (width 1)
+    and its finished plan is re-optimised by DP over windows of ``greedy_window`` fragments (1: no
+    polish): the beam doubles the descent's work, which at that size is most of the planning time, and
+    on JOB's 17-relation queries the windows lowered the cost where the beam did not (see
+    docs/results/learned-planning-time.md). Windows inside the DP finish are skipped: that part of the
+    plan is optimal over its fragments already.
+
     Optionally (both off by default: on held-out JOB folds they bought little for their time, see
     docs/results/learned-planning-time.md) the learned plan is then polished by exact DP over windows of
     ``window`` fragments (`reoptimize_windows`; 1: off), which only ever lowers its cost, and the
@@ -100,6 +108,8 @@ class LearnedPlanner:
         dp_finish: int | None = None,
         window: int | None = None,
         rival: str | None = None,
+        greedy_threshold: int | None = None,
+        greedy_window: int | None = None,
     ) -> None:
         configure_threads()
         self.model = model
@@ -111,9 +121,12 @@ class LearnedPlanner:
             dp_finish=config.dp_finish if dp_finish is None else dp_finish,
             window=config.window if window is None else window,
             rival=config.rival if rival is None else rival,
+            greedy_threshold=config.greedy_threshold if greedy_threshold is None else greedy_threshold,
+            greedy_window=config.greedy_window if greedy_window is None else greedy_window,
         )
         self.beam_width, self.dp_threshold, self.dp_finish = config.beam_width, config.dp_threshold, config.dp_finish
         self.window, self._rival = config.window, get_enumerator(config.rival) if config.rival else None
+        self.greedy_threshold, self.greedy_window = config.greedy_threshold, config.greedy_window
         self._mlp = NumpyMLP.from_policy(model.policy)
         self._sign = 1.0 if model.policy.sense == "min" else -1.0  # searches minimise sign * Q
 
@@ -137,7 +150,9 @@ class LearnedPlanner:
         rest = self.dp_finish  # vertices left to the DP finish
         leaves = tuple(1 << i for i in range(graph.n))
         start = _Beam(leaves, {v: Leaf(i) for i, v in enumerate(leaves)}, legal_pairs(graph, leaves), 0.0)
-        greedy, costed = start, self.beam_width > 1
+        large = 0 < self.greedy_threshold <= graph.n
+        width, window = (1, self.greedy_window) if large else (self.beam_width, self.window)
+        greedy, costed = start, width > 1
         before_last, last_q = 0.0, math.nan  # the greedy's cost before its last learned step, and that step's Q
         while len(greedy.vertices) > rest:
             score(greedy.pairs)
@@ -148,16 +163,21 @@ class LearnedPlanner:
         best = greedy = self._finish(ctx, greedy, tables)
         if costed and graph.n > max(rest, 2):  # a beam has choices to make
             scale = (greedy.cost - before_last) / _exp(last_q)
-            beams = [self._finish(ctx, beam, tables) for beam in self._beam(ctx, start, score, q_of, scale, rest)]
-            best = min([*beams, greedy], key=_cost)
-        return LearnedPlan(self._polished(ctx, best.plans[best.vertices[0]]), time.perf_counter() - start_time)
+            beams = self._beam(ctx, start, score, q_of, scale, rest, width)
+            best = min([*(self._finish(ctx, beam, tables) for beam in beams), greedy], key=_cost)
+        polished = self._polished(ctx, best.plans[best.vertices[0]], window, best.exact)
+        return LearnedPlan(polished, time.perf_counter() - start_time)
 
-    def _polished(self, ctx: PlanningContext, learned: Plan) -> Plan:
-        """The cheaper of the learned plan and the rival's, each after window re-optimisation (learned on ties)."""
+    def _polished(self, ctx: PlanningContext, learned: Plan, window: int, exact: dict[int, tuple[int, int]]) -> Plan:
+        """The cheaper of the learned plan and the rival's, each after window re-optimisation (learned on ties).
+
+        ``exact`` holds the learned plan's joins that an exact DP built, whose windows cannot gain.
+        """
         model = self.model.cost_model
         plans = [learned] if self._rival is None else [learned, self._rival(ctx, model, 0)]
-        if self.window > 1:
-            plans = [reoptimize_windows(ctx, model, plan, self.window) for plan in plans]
+        if window > 1:
+            plans = [reoptimize_windows(ctx, model, plan, window, exact if plan is learned else None)
+                     for plan in plans]  # fmt: skip
         return min(plans, key=lambda plan: plan_cost(plan, model, ctx)) if len(plans) > 1 else plans[0]
 
     def _finish(
@@ -174,16 +194,22 @@ class LearnedPlanner:
         if table is None:
             table = tables[beam.vertices] = dp_table(ctx, self.model.cost_model, beam.vertices)
 
+        built: dict[int, tuple[int, int]] = {}
+
         def build(mask: int) -> Plan:
             fixed = beam.plans.get(mask)
-            return fixed if fixed is not None else Join(build(table[mask][1]), build(table[mask][2]))
+            if fixed is not None:
+                return fixed
+            _, left, right = table[mask]
+            built[mask] = left, right
+            return Join(build(left), build(right))
 
         full = sum(beam.vertices)
-        return _Beam((full,), {full: build(full)}, [], beam.cost + table[full][0])
+        return _Beam((full,), {full: build(full)}, [], beam.cost + table[full][0], built)
 
     def _beam(
         self, ctx: PlanningContext, start: _Beam, score: Callable[[Iterable[Pair]], None], q_of: dict[Pair, float],
-        scale: float, rest: int,
+        scale: float, rest: int, width: int,
     ) -> list[_Beam]:  # fmt: skip
         """The partial plans of ``rest`` vertices a beam search reaches, ranking children by cost so far + predicted
         cost-to-go.
@@ -210,7 +236,7 @@ class LearnedPlanner:
                 vertices = contract(parent.vertices, left, right)
                 if vertices not in kept:
                     kept[vertices] = parent.child(graph, left, right, model.join(ctx, left, right), vertices)
-                    if len(kept) == self.beam_width:
+                    if len(kept) == width:
                         break
             beams = list(kept.values())
         return beams

@@ -77,7 +77,7 @@ class QueryScorer:
 
     The per-pair blocks that are one-hot (V_cond slots, the index block of a base right input, the
     physical label) are sums of rows of W's products, stacked once per query: a pair's pre-activation
-    gathers its few rows (one `np.add.reduceat` for all pairs) instead of multiplying a mostly-zero
+    gathers its few rows (one gather and sum for all pairs) instead of multiplying a mostly-zero
     [K, slots * E + n + 3] matrix. Which edges fill a pair's slots is found from per-relation edge lists,
     walking the smaller side's relations: a planning step's pairs are mostly (sub-plan, relation), so
     that is one relation's few edges, where a vectorised test of every edge against every pair costs
@@ -89,26 +89,38 @@ class QueryScorer:
         s, a, n = featurizer.state_dim, lay.n_attributes, enc.rel_attrs.shape[0]
         w = mlp.weights[0]
         self.mlp, self.enc, self.n_slots = mlp, enc, lay.n_slots
-        self._base = w[:, :s] @ enc.state + mlp.biases[0]
+        # The attributes this query touches: a few dozen of the schema's ~1,300. Every other attribute
+        # column is zero in each of its vectors (relations, edges, the state), so the products below
+        # run over these columns only and equal the full ones (up to float32 summation order).
+        used = enc.rel_attrs.any(axis=0) | enc.rel_indexed.any(axis=0) | (enc.state != 0)
+        if enc.edge_slots.shape[0]:
+            used |= enc.edge_slots[:, :a].any(axis=0)
+        cols = np.flatnonzero(used)
+        self._rel_attrs = np.ascontiguousarray(enc.rel_attrs[:, cols], dtype=np.float32)  # [n, |used|]
+        self._base = w[:, :s][:, cols] @ enc.state[cols] + mlp.biases[0]
         # W_left over W_right: one matrix-vector product per vertex gives both of its rows.
         self._w_sides = np.ascontiguousarray(
-            np.vstack([w[:, s + lay.left : s + lay.left + a], w[:, s + lay.right : s + lay.right + a]])
+            np.vstack([w[:, s + lay.left + cols], w[:, s + lay.right + cols]]), dtype=np.float32
         )
         self._hidden = w.shape[0]
         width, self._n_edges = lay.slot_width, enc.edge_slots.shape[0]
-        # Row (slot k, edge e) of the cond part: W's slot-k columns times e's slot vector.
+        # Row (slot k, edge e) of the cond part: W's slot-k columns times e's slot vector (its used columns:
+        # the attributes, then the operator one-hots).
+        slot_cols = np.concatenate([cols, np.arange(a, width)])
         slots = w[:, s + lay.cond : s + lay.cond + lay.n_slots * width].reshape(-1, lay.n_slots, width)
-        per_slot = np.matmul(slots.transpose(1, 0, 2), enc.edge_slots.astype(np.float32).T)  # [n_slots, H, E]
+        per_slot = np.matmul(
+            slots[:, :, slot_cols].transpose(1, 0, 2), enc.edge_slots[:, slot_cols].astype(np.float32).T
+        )  # [n_slots, H, E]
         parts = [per_slot.transpose(0, 2, 1).reshape(lay.n_slots * self._n_edges, -1)]
         self._physical_at = -1
         indexed_at = offset = parts[0].shape[0]
         if lay.indexed is not None:  # row r: W's index columns times relation r's indexed attributes
-            parts.append(enc.rel_indexed @ w[:, s + lay.indexed : s + lay.indexed + a].T)
+            parts.append(enc.rel_indexed[:, cols] @ w[:, s + lay.indexed + cols].T)
             offset += n
         if lay.physical is not None:
             parts.append(w[:, s + lay.physical : s + lay.physical + len(PHYSICAL_OPS)].T)
             self._physical_at, offset = offset, offset + len(PHYSICAL_OPS)
-        parts.append(np.zeros((1, w.shape[0]), dtype=np.float32))  # every pair gathers it: no empty reduceat segment
+        parts.append(np.zeros((1, w.shape[0]), dtype=np.float32))  # the padding of `_sparse_rows`
         self._zero_row = offset
         self._w_sparse = np.ascontiguousarray(np.vstack(parts), dtype=np.float32)
         self._w_cardinality = (
@@ -123,7 +135,7 @@ class QueryScorer:
                 if edge_mask >> r & 1:
                     self._edges_of[r].append((e, edge_mask & ~(1 << r)))
         # W_left · A_v and W_right · A_v per vertex v: rows 0..n-1 are the relations, joined vertices follow.
-        sides = enc.rel_attrs @ self._w_sides.T  # [n, 2H]
+        sides = self._rel_attrs @ self._w_sides.T  # [n, 2H]
         self._vertex_row: dict[int, int] = {1 << r: r for r in range(n)}
         self._left_h = np.empty((2 * n, w.shape[0]), dtype=np.float32)
         self._right_h = np.empty_like(self._left_h)
@@ -139,25 +151,24 @@ class QueryScorer:
         while first + len(masks) > self._left_h.shape[0]:
             self._left_h = np.concatenate([self._left_h, np.empty_like(self._left_h)])
             self._right_h = np.concatenate([self._right_h, np.empty_like(self._right_h)])
-        sides = vertex_vectors(self.enc.rel_attrs, masks) @ self._w_sides.T  # [V, 2H]
+        sides = vertex_vectors(self._rel_attrs, masks) @ self._w_sides.T  # [V, 2H]
         self._left_h[first : first + len(masks)] = sides[:, : self._hidden]
         self._right_h[first : first + len(masks)] = sides[:, self._hidden :]
         self._vertex_row.update(zip(masks, range(first, first + len(masks)), strict=True))
 
-    def _sparse_rows(
-        self, pairs: Sequence[tuple[int, int]], physical: Sequence[int] | None
-    ) -> tuple[list[int], list[int]]:
-        """The `_w_sparse` rows each pair sums (all pairs' rows in one list) and where each pair's rows start.
+    def _sparse_rows(self, pairs: Sequence[tuple[int, int]], physical: Sequence[int] | None) -> tuple[list[int], int]:
+        """The `_w_sparse` rows each pair sums, as a [K, width] row-major list padded with the zero row, and width.
 
         A pair's V_cond slots are its join predicates in slot order, the first ``n_slots`` of them
         (`featurize.cond_slots`): slot-order positions sorted, as that function's cumulative count ranks them.
+        Padding to one width lets one gather and one sum over the middle axis add every pair's rows (a pair has
+        a handful), where `np.add.reduceat` over ragged segments costs several times more per call.
         """
-        rows: list[int] = []
-        starts: list[int] = []
+        per_pair: list[list[int]] = []
         edges_of, n_edges, n_slots, index_row = self._edges_of, self._n_edges, self.n_slots, self._index_row
         labels = physical if self._physical_at >= 0 else None
+        width = 1
         for j, (left, right) in enumerate(pairs):
-            starts.append(len(rows))
             side, other = (left, right) if left.bit_count() <= right.bit_count() else (right, left)
             between: list[int] = []
             while side:
@@ -165,14 +176,20 @@ class QueryScorer:
                 side ^= low
                 between += [e for e, end in edges_of[low.bit_length() - 1] if end & other]
             between.sort()
-            rows += [rank * n_edges + e for rank, e in enumerate(between[:n_slots])]
+            rows = [rank * n_edges + e for rank, e in enumerate(between[:n_slots])]
             hit = index_row.get(right)
             if hit is not None:
                 rows.append(hit)
             if labels is not None:
                 rows.append(self._physical_at + labels[j])
-            rows.append(self._zero_row)
-        return rows, starts
+            width = max(width, len(rows))
+            per_pair.append(rows)
+        zero = [self._zero_row] * width
+        flat: list[int] = []
+        for rows in per_pair:
+            flat += rows
+            flat += zero[len(rows) :]
+        return flat, width
 
     def score(
         self,
@@ -190,10 +207,10 @@ class QueryScorer:
             self._add_vertices(new)
         left_rows = [known[left] for left, _ in pairs]
         right_rows = [known[right] for _, right in pairs]
-        rows, starts = self._sparse_rows(pairs, physical)
+        rows, width = self._sparse_rows(pairs, physical)
         first = self._left_h[left_rows] + self._right_h[right_rows]
         first += self._base
-        first += np.add.reduceat(self._w_sparse[rows], starts)
+        first += self._w_sparse[np.array(rows, dtype=np.intp).reshape(k, width)].sum(axis=1)
         if self._w_cardinality is not None and cardinalities is not None:
             first += cardinality_values(cardinalities, k).astype(np.float32) @ self._w_cardinality
         return self.mlp.rest(first)
