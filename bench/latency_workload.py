@@ -15,7 +15,8 @@ plus TPC-H at ``--tpch-sf`` for the ``tpch`` part. Parts (``--parts``, all by de
   workload replayed ``--passes`` times, each query run directly (native) and through the proxy in turn.
 * ``tpch``: trained on 2 parameter sets per template, then 22 templates x 5 fresh parameter sets replayed
   through the guard ``--tpch-passes`` times.
-* ``planning``: planning time by relation count: the model's hybrid planner, DPccp and left-deep DP.
+* ``planning``: planning time by relation count: the model's hybrid planner, DPccp and left-deep DP, with the
+  cost of the hybrid's and left-deep DP's plans over DPccp's.
 
     .venv/bin/python -m rlqopt.bench.latency_workload --pg-dsn postgresql://postgres@127.0.0.1:5432/postgres
     .venv/bin/python -m rlqopt.bench.latency_workload --parts oracle,cv --workloads job   # one workload, two parts
@@ -33,8 +34,9 @@ import csv
 import json
 import statistics
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +52,7 @@ from rlqopt.connectors.pg_databases import ensure_database
 from rlqopt.connectors.postgres import PostgresConnector
 from rlqopt.optimizer.api import default_estimator
 from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import plan_cost
 from rlqopt.optimizer.enumerators import enumerate_plan
 from rlqopt.optimizer.latency import LatencyConfig, LatencyQuery, RunCache
 from rlqopt.optimizer.learned import LearnedPlanner, TrainConfig
@@ -380,23 +383,59 @@ def run_tpch(args: argparse.Namespace, cache_path: Path) -> tuple[list[dict], di
     return replay(b, model_dir, tested, args.tpch_passes, args.timeout, args.last_samples), learning
 
 
+PLANNERS = ("hybrid", "dpccp", "left_deep")
+
+
+def planning_row(name: str, fresh: Callable[[], PlanningContext], planner: LearnedPlanner, repeats: int = 5
+                 ) -> dict[str, Any]:  # fmt: skip
+    """One query's planning seconds per planner (median of `repeats`, each on a fresh context from ``fresh``, the
+    planners interleaved), and the cost of the hybrid's and left-deep DP's plans over DPccp's (the optimum) under
+    the model's cost model: ``hybrid_cost`` and ``left_deep_cost``."""
+    model = planner.model.cost_model
+    times: dict[str, list[float]] = {m: [] for m in PLANNERS}
+    cost: dict[str, float] = {}
+    relations = 0
+    for _ in range(repeats):
+        ctx = fresh()
+        relations = ctx.graph.n
+        learned = planner.plan(ctx)
+        times["hybrid"].append(learned.planning_s)
+        cost["hybrid"] = plan_cost(learned.plan, model, ctx)
+        for method in ("dpccp", "left_deep"):
+            result = enumerate_plan(method, fresh(), model)
+            times[method].append(result.planning_s)
+            cost[method] = result.cost
+    ratios = {f"{m}_cost": cost[m] / cost["dpccp"] for m in ("hybrid", "left_deep")}
+    return {"query": name, "relations": relations, **{m: statistics.median(t) for m, t in times.items()}, **ratios}
+
+
 def run_planning(b: Bench, model_dir: Path, repeats: int = 5) -> list[dict[str, Any]]:
-    """Planning time per query (median of `repeats`, fresh contexts): the model's hybrid, DPccp and left-deep DP."""
+    """`planning_row` of every query for the model's hybrid planner."""
     from rlqopt.optimizer.model_store import load_planner
 
     planner: LearnedPlanner = load_planner(model_dir, b.conn)
-    model = planner.model.cost_model
-    out = []
-    for name, q in b.queries.items():
-        times: dict[str, list[float]] = {"hybrid": [], "dpccp": [], "left_deep": []}
-        for _ in range(repeats):
-            ctx = PlanningContext(q.ctx.graph, q.ctx.estimator)
-            times["hybrid"].append(planner.plan(ctx).planning_s)
-            for method in ("dpccp", "left_deep"):
-                times[method].append(enumerate_plan(method, PlanningContext(q.ctx.graph, q.ctx.estimator), model)
-                                     .planning_s)  # fmt: skip
-        out.append({"query": name, "relations": q.ctx.graph.n, **{m: statistics.median(t) for m, t in times.items()}})
-    return out
+    return [planning_row(name, partial(PlanningContext, q.ctx.graph, q.ctx.estimator), planner, repeats)
+            for name, q in b.queries.items()]  # fmt: skip
+
+
+def planning_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """The planning section: median ms per relation count, and the geomean cost over DPccp's (rows measured before
+    the bench kept costs leave those cells empty)."""
+    lines = ["## Planning time by relations (median ms)", "",
+             "Cost: the plan's cost over DPccp's optimum under the model's cost model, geomean over the queries "
+             "(target at 17 relations: DPccp / hybrid >= 100 with a hybrid cost <= 1.05).", "",
+             "| relations | queries | hybrid | DPccp | left-deep | DPccp / hybrid | hybrid cost / DPccp | "
+             "left-deep cost / DPccp |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for n in sorted({p["relations"] for p in rows}):
+        same = [p for p in rows if p["relations"] == n]
+        med = {m: 1000 * statistics.median(p[m] for p in same) for m in PLANNERS}
+        geo = {m: f"{statistics.geometric_mean(p[m] for p in same):.3f}" if all(m in p for p in same) else ""
+               for m in ("hybrid_cost", "left_deep_cost")}  # fmt: skip
+        lines.append(f"| {n} | {len(same)} | {med['hybrid']:.2f} | {med['dpccp']:.2f} | {med['left_deep']:.2f} "
+                     f"| {med['dpccp'] / med['hybrid']:.1f} | {geo['hybrid_cost']} | {geo['left_deep_cost']} "
+                     "|")  # fmt: skip
+    return [*lines, ""]
 
 
 # ---------------------------------------------------------------- report
@@ -619,15 +658,7 @@ def write_report(results: Results, args: argparse.Namespace, out: Path) -> None:
     replays = [replay_summary(n, rows) for n, rows in results.guard.items()]
     lines += _guard_lines(replays)
     if results.planning:
-        lines += ["## Planning time by relations (median ms)", "",
-                  "| relations | queries | hybrid | DPccp | left-deep | DPccp / hybrid |",
-                  "|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
-        for n in sorted({p["relations"] for p in results.planning}):
-            same = [p for p in results.planning if p["relations"] == n]
-            med = {m: 1000 * statistics.median(p[m] for p in same) for m in ("hybrid", "dpccp", "left_deep")}
-            lines.append(f"| {n} | {len(same)} | {med['hybrid']:.2f} | {med['dpccp']:.2f} | {med['left_deep']:.2f} "
-                         f"| {med['dpccp'] / med['hybrid']:.1f} |")  # fmt: skip
-        lines.append("")
+        lines += planning_lines(results.planning)
     (out / "latency-workload.md").write_text("\n".join(lines) + "\n")
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     for s in cv_summaries:

@@ -122,7 +122,7 @@ def model_path(bench: Bench, model: CostModel, train: Sequence[str], config: Tra
     """Where ``bench.model_dir`` keeps the model of these training queries and training settings (None: no dir)."""
     if bench.model_dir is None:
         return None
-    plan_time = ("beam_width", "dp_threshold", "dp_finish", "window", "rival")
+    plan_time = ("beam_width", "dp_threshold", "dp_finish", "window", "rival", "greedy_threshold", "greedy_window")
     trained_with = {k: v for k, v in config.to_dict().items() if k not in plan_time}
     key = json.dumps([model.name, sorted(train), trained_with, bench.featurizer.describe()], sort_keys=True)
     return bench.model_dir / f"{model.name}-{hashlib.sha256(key.encode()).hexdigest()[:16]}"
@@ -151,8 +151,10 @@ def planners(trained: LearnedModel) -> dict[str, LearnedPlanner]:
     return {
         "hybrid": LearnedPlanner(trained),
         "hybrid_polished": LearnedPlanner(trained, window=4, rival="goo"),
-        "learned": LearnedPlanner(trained, dp_threshold=0, dp_finish=1, window=1, rival=""),
-        "learned_greedy": LearnedPlanner(trained, beam_width=1, dp_threshold=0, dp_finish=1, window=1, rival=""),
+        "learned": LearnedPlanner(trained, dp_threshold=0, dp_finish=1, window=1, rival="", greedy_threshold=0),
+        "learned_greedy": LearnedPlanner(
+            trained, beam_width=1, dp_threshold=0, dp_finish=1, window=1, rival="", greedy_threshold=0
+        ),
     }
 
 
@@ -414,7 +416,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"{config.completion} completion of the remainder, "
         f"targets relative to the {config.normalization}, MLP {list(config.hidden)}, seed {config.seed}; "
         f"planning: hybrid = DPccp below {config.dp_threshold} relations, above it beam width {config.beam_width} "
-        f"until {config.dp_finish} vertices remain, each candidate finished by DPccp over those; hybrid_polished = "
+        f"until {config.dp_finish} vertices remain, each candidate finished by DPccp over those (from "
+        f"{config.greedy_threshold} relations greedy descent instead, its plan re-optimised by DP over windows of "
+        f"{config.greedy_window} fragments); hybrid_polished = "
         "the hybrid's plan and GOO's, each re-optimised by DP over windows of 4 fragments, the cheaper; "
         f"learned = the same models with no DP, learned_greedy = no DP and width 1. Command: "
         f"`.venv/bin/python -m rlqopt.bench.learned --database {args.database} --cost-models {args.cost_models} "

@@ -1,9 +1,11 @@
 """The guard replay's bookkeeping in `bench.latency_workload`: which side runs first, client timeouts, the last
-pass split by what the proxy ran, and the committed parts a partial rerun keeps."""
+pass split by what the proxy ran, the committed parts a partial rerun keeps, and the planning rows' costs."""
 
 from __future__ import annotations
 
 import json
+import random
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -16,12 +18,21 @@ from rlqopt.bench.latency_workload import (
     VARIANT,
     _timed,
     merge_parts,
+    planning_lines,
+    planning_row,
     proxied_first,
     read_parts,
     replay_summary,
     results_of,
     served_group,
 )
+from rlqopt.optimizer.context import PlanningContext
+from rlqopt.optimizer.cost_models import COST_MODELS, plan_cost
+from rlqopt.optimizer.enumerators import enumerate_plan
+from rlqopt.optimizer.featurize import Schema
+from rlqopt.optimizer.learned import LearnedModel, LearnedPlanner, TrainConfig, featurizer_for
+from rlqopt.optimizer.synthetic import random_problem
+from rlqopt.rl import MLPConfig, QNetworkSpec, QPolicy
 
 
 def _ran(*arms: str, explore: bool = False) -> list[dict[str, Any]]:
@@ -114,3 +125,31 @@ def test_timed_counts_a_client_timeout_at_the_limit_and_the_connection_goes_on(p
         conn.execute("SET statement_timeout = 0")  # the connection goes on: a busy machine must not cancel SELECT 1
         again = _timed(conn, "SELECT 1", 60.0)
         assert not again.timed_out
+
+
+def test_planning_rows_carry_the_cost_over_dpccp_and_the_table_shows_it() -> None:
+    """Each planning row holds the hybrid's and left-deep DP's cost over DPccp's; the table takes their geomean per
+    relation count, and rows measured before the bench kept costs leave those cells empty."""
+    graph, est = random_problem(12, random.Random(4), extra_edges=3)
+    schema = Schema.from_catalog(est.catalog.tables, est.catalog)
+    featurizer = featurizer_for(schema, [graph], cardinality_block=True)
+    policy = QPolicy(QNetworkSpec(featurizer.state_dim, featurizer.action_dim, MLPConfig(hidden=(16, 8))), "min", 0)
+    model = LearnedModel(policy, featurizer, COST_MODELS["cm2"], TrainConfig(dp_threshold=0))
+    fresh = partial(PlanningContext, graph, est)
+    learned = planning_row("q1", fresh, LearnedPlanner(model), repeats=2)
+    exact = planning_row("q2", fresh, LearnedPlanner(model, dp_threshold=13), repeats=2)  # DPccp below the threshold
+    ctx = fresh()
+    optimum = enumerate_plan("dpccp", ctx, model.cost_model).cost
+    assert learned["relations"] == exact["relations"] == 12
+    assert learned["hybrid_cost"] == pytest.approx(plan_cost(LearnedPlanner(model).plan(ctx).plan, model.cost_model,
+                                                             ctx) / optimum)  # fmt: skip
+    assert learned["left_deep_cost"] == pytest.approx(enumerate_plan("left_deep", ctx, model.cost_model).cost / optimum)
+    assert exact["hybrid_cost"] == 1.0 and learned["hybrid_cost"] >= 1.0 - 1e-12 and learned["left_deep_cost"] >= 1.0
+    assert all(row[m] > 0 for row in (learned, exact) for m in ("hybrid", "dpccp", "left_deep"))
+    older = {"query": "q3", "relations": 5, "hybrid": 1e-4, "dpccp": 1e-4, "left_deep": 1e-4}
+    lines = planning_lines([learned, exact, older])
+    assert "hybrid cost / DPccp" in lines[4]
+    row12 = next(line for line in lines if line.startswith("| 12 |"))
+    geo = (learned["hybrid_cost"] * exact["hybrid_cost"]) ** 0.5
+    assert row12.split(" | ")[6] == f"{geo:.3f}"
+    assert next(line for line in lines if line.startswith("| 5 |")).endswith("| 1.0 |  |  |")

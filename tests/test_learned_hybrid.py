@@ -19,10 +19,11 @@ import pytest
 from rlqopt.optimizer.context import PlanningContext
 from rlqopt.optimizer.cost_models import COST_MODELS, plan_cost
 from rlqopt.optimizer.enumerators import enumerate_plan
+from rlqopt.optimizer.enumerators.windows import reoptimize_windows
 from rlqopt.optimizer.featurize import Schema
 from rlqopt.optimizer.graph import QueryGraph
 from rlqopt.optimizer.learned import LearnedModel, LearnedPlanner, TrainConfig, featurizer_for
-from rlqopt.optimizer.plan import validate
+from rlqopt.optimizer.plan import Plan, validate
 from rlqopt.optimizer.synthetic import FixedEstimator, random_problem
 from rlqopt.rl import MLPConfig, QNetworkSpec, QPolicy
 from rlqopt.rl.persist import MANIFEST_NAME
@@ -133,3 +134,49 @@ def test_the_dp_settings_travel_in_the_manifest_and_can_be_overridden(tmp_path: 
         LearnedPlanner(loaded, window=0)
     with pytest.raises(ValueError, match="rival must be one of"):
         LearnedPlanner(loaded, rival="nope")
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("model_name", sorted(COST_MODELS))
+def test_at_the_greedy_threshold_the_planner_descends_greedily_and_polishes(seed: int, model_name: str) -> None:
+    """From ``greedy_threshold`` relations on, the plan is the greedy descent's with its DP finish, polished by
+    windows of ``greedy_window`` (those inside the finish skipped at no cost); below it, the beam as configured."""
+    graph, est = random_problem(12, random.Random(300 + seed), extra_edges=1 + seed)
+    model, cm = untrained(graph, est, model_name), COST_MODELS[model_name]
+
+    def served(planner: LearnedPlanner) -> tuple[Plan, float]:
+        ctx = PlanningContext(graph, est)
+        plan = planner.plan(ctx).plan
+        validate(plan, graph)
+        return plan, plan_cost(plan, cm, ctx)
+
+    large = LearnedPlanner(model, 2, 0, 5, greedy_threshold=graph.n, greedy_window=4)
+    assert (large.greedy_threshold, large.greedy_window) == (graph.n, 4)
+    greedy, greedy_cost = served(LearnedPlanner(model, 1, 0, 5, 1, "", greedy_threshold=0))
+    ctx = PlanningContext(graph, est)
+    polished = plan_cost(reoptimize_windows(ctx, cm, greedy, 4), cm, ctx)
+    assert served(large)[1] == pytest.approx(polished, rel=1e-12)
+    assert polished <= greedy_cost * (1 + 1e-12)
+    beam = LearnedPlanner(model, 2, 0, 5, 1, "", greedy_threshold=0)
+    assert served(LearnedPlanner(model, 2, 0, 5, 1, "", greedy_threshold=graph.n + 1))[0] == served(beam)[0]
+    unpolished = LearnedPlanner(model, 2, 0, 5, greedy_threshold=graph.n, greedy_window=1)
+    assert served(unpolished)[0] == greedy
+
+
+def test_the_greedy_settings_travel_in_the_manifest_and_old_models_get_the_defaults(tmp_path: Path) -> None:
+    graph, est = random_problem(6, random.Random(2), extra_edges=2)
+    model = untrained(graph, est, "cm2", greedy_threshold=9, greedy_window=3)
+    model.save(tmp_path)
+    loaded = LearnedModel.load(tmp_path, model.featurizer)
+    planner = LearnedPlanner(loaded)
+    assert (planner.greedy_threshold, planner.greedy_window) == (9, 3)
+    assert LearnedPlanner(loaded, greedy_threshold=0).greedy_threshold == 0
+    manifest = json.loads((tmp_path / MANIFEST_NAME).read_text())
+    del manifest["train"]["greedy_threshold"], manifest["train"]["greedy_window"]
+    (tmp_path / MANIFEST_NAME).write_text(json.dumps(manifest))
+    old = LearnedPlanner(LearnedModel.load(tmp_path, model.featurizer))
+    assert (old.greedy_threshold, old.greedy_window) == (TrainConfig.greedy_threshold, TrainConfig.greedy_window)
+    with pytest.raises(ValueError, match="greedy_threshold must be >= 0"):
+        LearnedPlanner(loaded, greedy_threshold=-1)
+    with pytest.raises(ValueError, match="greedy_window must be >= 1"):
+        LearnedPlanner(loaded, greedy_window=0)

@@ -1,4 +1,5 @@
-"""Window re-optimisation: valid plans, never dearer than the input, exact when a window spans the query."""
+"""Window re-optimisation: valid plans, never dearer than the input, exact when a window spans the query, and
+windows inside an exact DP skipped at no cost."""
 
 from __future__ import annotations
 
@@ -7,10 +8,12 @@ import random
 import pytest
 
 from rlqopt.optimizer.context import PlanningContext
-from rlqopt.optimizer.cost_models import COST_MODELS, plan_cost
+from rlqopt.optimizer.cost_models import COST_MODELS, CostModel, plan_cost
 from rlqopt.optimizer.enumerators import enumerate_plan
-from rlqopt.optimizer.enumerators.windows import reoptimize_windows
-from rlqopt.optimizer.plan import Join, Plan, validate
+from rlqopt.optimizer.enumerators.dpccp import dp_table
+from rlqopt.optimizer.enumerators.windows import _window, reoptimize_windows
+from rlqopt.optimizer.graph import QueryGraph
+from rlqopt.optimizer.plan import Join, Leaf, Plan, validate
 from rlqopt.optimizer.synthetic import random_problem
 
 
@@ -51,3 +54,60 @@ def test_a_window_fixes_a_bad_local_order_and_keeps_a_good_plan_as_it_is() -> No
     assert plan_cost(reoptimize_windows(ctx, cm, bad, 2), cm, ctx) == pytest.approx(plan_cost(optimal, cm, ctx))
     with pytest.raises(ValueError, match="at least 2 fragments"):
         reoptimize_windows(ctx, cm, bad, 1)
+
+
+def _random_plan(graph: QueryGraph, rng: random.Random) -> Plan:
+    """Joins of uniformly drawn connected pairs until one plan is left (no cross products)."""
+    plans: dict[int, Plan] = {1 << i: Leaf(i) for i in range(graph.n)}
+    while len(plans) > 1:
+        pairs = [(a, b) for a in plans for b in plans if a != b and graph.neighbours(a) & b]
+        a, b = rng.choice(pairs)
+        plans[a | b] = Join(plans.pop(a), plans.pop(b))
+    return next(iter(plans.values()))
+
+
+def _exact_top(
+    ctx: PlanningContext, cm: CostModel, plan: Plan, fragments: int
+) -> tuple[Plan, dict[int, tuple[int, int]]]:
+    """``plan`` cut into ``fragments`` sub-plans, joined by DPccp over them as a DP finish does; and that DP's joins."""
+    fixed, _ = _window(plan, fragments) if isinstance(plan, Join) else ({plan.mask: plan}, [])
+    table = dp_table(ctx, cm, tuple(sorted(fixed)))
+    exact: dict[int, tuple[int, int]] = {}
+
+    def build(mask: int) -> Plan:
+        if mask in fixed:
+            return fixed[mask]
+        _, left, right = table[mask]
+        exact[mask] = left, right
+        return Join(build(left), build(right))
+
+    return build(plan.mask), exact
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("model_name", sorted(COST_MODELS))
+def test_windows_inside_an_exact_dp_are_skipped_at_no_cost(seed: int, model_name: str) -> None:
+    """Skipping the windows whose joins an exact DP chose (a DP finish's) serves the same cost as visiting them,
+    and the skip is taken: claiming a dear plan's own joins exact leaves it as it is."""
+    graph, est = random_problem(12, random.Random(200 + seed), extra_edges=seed)
+    cm, ctx = COST_MODELS[model_name], PlanningContext(graph, est)
+    for start in ("quickpick", "left_deep", "goo"):
+        for fragments in (3, 5, 6):
+            plan, exact = _exact_top(ctx, cm, enumerate_plan(start, ctx, cm, seed).plan, fragments)
+            visited = plan_cost(reoptimize_windows(ctx, cm, plan, 4), cm, ctx)
+            skipped = reoptimize_windows(ctx, cm, plan, 4, exact)
+            validate(skipped, graph)
+            assert plan_cost(skipped, cm, ctx) == pytest.approx(visited, rel=1e-12), (start, fragments)
+
+    rng = random.Random(seed)
+    dear = next(plan for plan in (_random_plan(graph, rng) for _ in range(200))
+                if plan_cost(reoptimize_windows(ctx, cm, plan, 4), cm, ctx) < plan_cost(plan, cm, ctx))  # fmt: skip
+    joins: list[Join] = []
+    stack = [dear]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, Join):
+            joins.append(node)
+            stack += [node.left, node.right]
+    claimed = {j.mask: (j.left.mask, j.right.mask) for j in joins}
+    assert reoptimize_windows(ctx, cm, dear, 4, claimed) is dear
