@@ -77,7 +77,7 @@ def test_walks_replay_the_planner_and_any_plan(workload: Workload) -> None:
 
     The greedy planner here is the Q-network's descent alone (no DP finish), which is what a walk follows.
     """
-    greedy = LearnedPlanner(workload.model, beam_width=1, dp_threshold=0, dp_finish=1)
+    greedy = LearnedPlanner(workload.model, beam_width=1, dp_threshold=0, dp_finish=1, greedy_threshold=0)
     planner = LearnedPlanner(workload.model)
     rng = np.random.default_rng(0)
     for query in workload.train:

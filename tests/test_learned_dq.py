@@ -232,8 +232,8 @@ def test_learned_plans_are_valid_for_every_job_query(job: JobSetup, trained: Lea
     learned descent alone (its greedy plan, DP-finished, is among its candidates)."""
     hybrid, learned, greedy = (
         LearnedPlanner(trained),
-        LearnedPlanner(trained, dp_threshold=0, dp_finish=1),
-        LearnedPlanner(trained, 1, 0, 1),
+        LearnedPlanner(trained, dp_threshold=0, dp_finish=1, greedy_threshold=0),
+        LearnedPlanner(trained, 1, 0, 1, greedy_threshold=0),
     )
     assert len(job.graphs) == 113 and hybrid.dp_threshold == TrainConfig.dp_threshold > 2
     cm, above = trained.cost_model, 0
@@ -270,7 +270,8 @@ def test_numpy_scorer_gives_the_torch_networks_q_on_every_feature_block(job: Job
 
 
 def test_beam_search_plans_validly_and_never_worse_than_greedy(job: JobSetup, trained: LearnedModel) -> None:
-    greedy, beam = LearnedPlanner(trained, 1, 0, 1), LearnedPlanner(trained, dp_threshold=0, dp_finish=1)
+    greedy = LearnedPlanner(trained, 1, 0, 1, greedy_threshold=0)
+    beam = LearnedPlanner(trained, dp_threshold=0, dp_finish=1, greedy_threshold=0)
     assert beam.beam_width == TrainConfig.beam_width > 1  # the default plans with a beam
     cm, better = trained.cost_model, 0
     for name, ctx in job.contexts.items():
@@ -376,7 +377,7 @@ def test_training_beats_an_untrained_network_on_held_out_queries(
     cm, held_out = trained.cost_model, [n for n in job.contexts if n not in TRAIN]
 
     def geomean_vs_dpccp(model: LearnedModel) -> float:
-        planner = LearnedPlanner(model, 1, 0, 1)  # beam 1, no exact DP: the network decides every step
+        planner = LearnedPlanner(model, 1, 0, 1, greedy_threshold=0)  # beam 1, no DP: the network decides every step
         ratios = [
             plan_cost(planner.plan(job.contexts[n]).plan, cm, job.contexts[n])
             / enumerate_plan("dpccp", job.contexts[n], cm).cost

@@ -107,7 +107,7 @@ def test_the_envs_rows_are_the_planners_featurisation(job: JobSetup) -> None:
 def test_a_greedy_rollout_in_the_env_is_the_learned_planners_greedy_plan(job: JobSetup, trained: LearnedModel) -> None:
     """The greedy planner (numpy scoring, Q reused for pairs that survive a contraction) against the policy's
     greedy rollout in the env (a full torch rescoring of every legal pair at every step), on every JOB query."""
-    planner = LearnedPlanner(trained, beam_width=1, dp_threshold=0, dp_finish=1)
+    planner = LearnedPlanner(trained, beam_width=1, dp_threshold=0, dp_finish=1, greedy_threshold=0)
     env = JoinOrderEnv(job.contexts, trained.cost_model, trained.featurizer)
     for name, ctx in job.contexts.items():
         walk = episode(env, greedy_chooser(trained.policy), options={"query": name})
