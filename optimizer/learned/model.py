@@ -41,8 +41,8 @@ class TrainConfig:
     window: int = 1  # above the threshold, DP re-optimises windows of this many fragments of the plan (1 = off)
     rival: str = ""  # a classical enumerator whose plan, polished the same way, is served when cheaper ("" = none)
     # Queries of at least this many relations descend greedily (beam width 1) and DP re-optimises windows of
-    # `greedy_window` fragments of the finished plan (0 = never): at that size the beam costs more than DPccp's
-    # 100th and bought no cost on JOB that the windows do not (docs/results/learned-planning-time.md).
+    # `greedy_window` fragments of the finished plan (0 = never): at that size the beam costs about half the
+    # planning time and bought no cost on JOB that the windows do not (docs/rl.md, "Large queries").
     greedy_threshold: int = 15
     greedy_window: int = 4
 

@@ -86,9 +86,9 @@ class LearnedPlanner:
     A query of at least ``greedy_threshold`` relations (0: never) descends greedily instead (width 1)
     and its finished plan is re-optimised by DP over windows of ``greedy_window`` fragments (1: no
     polish): the beam doubles the descent's work, which at that size is most of the planning time, and
-    on JOB's 17-relation queries the windows lowered the cost where the beam did not (see
-    docs/results/learned-planning-time.md). Windows inside the DP finish are skipped: that part of the
-    plan is optimal over its fragments already.
+    on JOB's 17-relation queries the windows lowered the cost where the beam did not (docs/rl.md, "Large
+    queries"). Windows inside the DP finish are skipped: that part of the plan is optimal over its
+    fragments already.
 
     Optionally (both off by default: on held-out JOB folds they bought little for their time, see
     docs/results/learned-planning-time.md) the learned plan is then polished by exact DP over windows of
