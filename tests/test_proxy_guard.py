@@ -8,6 +8,7 @@ gets the original rows; on DuckDB the guard measures the learned order and keeps
 
 from __future__ import annotations
 
+import asyncio
 import math
 import os
 import random
@@ -21,10 +22,13 @@ import pytest
 from psycopg.conninfo import conninfo_to_dict, make_conninfo
 
 from rlqopt.optimizer.arms.hints import Arm, HintSet, Proposal
+from rlqopt.optimizer.templates import template_id
 from rlqopt.server.jobs.migrate import migrate
 from rlqopt.server.proxy import ProxyConfig, ProxyServer, RewriteOutcome, running_in_thread
 from rlqopt.server.proxy.duckdb.auth import DuckAuth
 from rlqopt.server.proxy.guard.policy import NATIVE, Choice, Guard, GuardConfig, Variant, template_report
+from rlqopt.server.proxy.metrics import ProxyMetrics
+from rlqopt.server.proxy.planning.interceptor import Interceptor
 from rlqopt.server.workloads.store import WorkloadStore
 
 FAST, SLOW = Variant("fast", None), Variant("slow", None)
@@ -389,3 +393,37 @@ def test_planning_threads_run_below_the_sessions_cpu_priority() -> None:
     thread.join()
     assert seen == [min(19, before + interceptor.PLANNING_NICE)]
     assert os.getpriority(os.PRIO_PROCESS, 0) == before
+
+
+def _interceptor(rewriter: _SlowRewriter, guard: Guard) -> Interceptor:
+    return Interceptor(rewriter, ProxyMetrics(), budget_s=600.0, workers=1, guard=guard)
+
+
+def _measured(guard: Guard, sql: str, native_s: float) -> str:
+    """`sql`'s template, with native measured once at `native_s`."""
+    template = template_id(sql)
+    guard.choose("db", template, (), can_retry=True)
+    guard.record("db", template, NATIVE, native_s)
+    return template
+
+
+def test_a_burst_of_new_texts_of_a_measured_template_queues_one_planning_job() -> None:
+    """Executions of a measured template that do not wait for their cold plan must not each leave a planning job
+    behind: with new literals every time, the queue would grow with the request rate, each job a plan no later
+    execution asks for, and every other template's planning would wait behind them on the shared pool."""
+    rewriter, guard = _SlowRewriter(), Guard()
+    interceptor = _interceptor(rewriter, guard)
+    texts = [f"{BIG_JOIN} WHERE a.k = {i}" for i in range(8)]
+    _measured(guard, texts[0], 1e-3)
+
+    async def burst() -> list[bool]:
+        decisions = [await interceptor.decide(sql, database="db", allow_params=False, can_retry=True)
+                     for sql in texts]  # fmt: skip
+        return [d is not None and d.untouched for d in decisions]
+
+    try:
+        assert asyncio.run(burst()) == [True] * len(texts)  # each ran native at once
+    finally:
+        rewriter.release.set()
+        interceptor._pool.shutdown(wait=True)
+    assert rewriter.calls == 1

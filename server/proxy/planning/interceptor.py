@@ -14,7 +14,7 @@ import contextlib
 import logging
 import os
 import threading
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
@@ -95,29 +95,42 @@ class Interceptor:
         self._cache_lock = threading.Lock()  # late planning results arrive on a worker thread
         self._prefetching: set[tuple[str, str]] = set()  # (database, template) planned in the background now
         self._planning: dict[tuple[str, str], Future[RewriteOutcome]] = {}  # (database, text) being planned now
+        self._planning_templates: Counter[tuple[str, str]] = Counter()  # (database, template): its jobs in flight
         self._pool = ThreadPoolExecutor(
             max_workers=workers, thread_name_prefix="rlqopt-plan", initializer=_background_priority
         )
 
-    def _remember(self, key: tuple[str, str], job: Future[RewriteOutcome]) -> None:
+    def _remember(self, key: tuple[str, str], template: tuple[str, str], job: Future[RewriteOutcome]) -> None:
         with self._cache_lock:
             if self._planning.get(key) is job:
                 del self._planning[key]
+            self._planning_templates[template] -= 1
+            if self._planning_templates[template] <= 0:
+                del self._planning_templates[template]
             if job.cancelled():
                 return
             self._cache[key] = job.result()
             while len(self._cache) > self._cache_size:
                 self._cache.popitem(last=False)
 
-    def _job(self, key: tuple[str, str]) -> Future[RewriteOutcome]:
+    def _job(
+        self, key: tuple[str, str], template: str, *, one_per_template: bool = False
+    ) -> Future[RewriteOutcome] | None:
         """The planning of `key`'s text: the one in progress, or a new one (an execution that stops waiting for it
-        and the next one of the same text must not plan it twice). Its outcome is cached when it ends."""
+        and the next one of the same text must not plan it twice). Its outcome is cached when it ends.
+
+        `one_per_template`: None instead of a new job while another text of `template` is being planned (a caller
+        that need not wait: new literals on every execution must not queue a job each on the shared pool)."""
+        pending = (key[0], template)
         with self._cache_lock:
             job = self._planning.get(key)
             if job is not None:
                 return job
+            if one_per_template and pending in self._planning_templates:
+                return None
             job = self._planning[key] = self._pool.submit(self._plan, key[1], key[0])
-        job.add_done_callback(lambda f: self._remember(key, f))
+            self._planning_templates[pending] += 1
+        job.add_done_callback(lambda f: self._remember(key, pending, f))
         return job
 
     def _plan(self, sql: str, database: str) -> RewriteOutcome:
@@ -143,18 +156,26 @@ class Interceptor:
             if not job.cancelled():
                 self._log(sql, job.result(), False)
 
-        self._job(key).add_done_callback(done)
+        job = self._job(key, template)
+        assert job is not None
+        job.add_done_callback(done)
 
-    async def _outcome(self, sql: str, database: str, budget_s: float) -> tuple[RewriteOutcome | None, bool]:
+    async def _outcome(
+        self, sql: str, database: str, template: str, budget_s: float, *, can_go_native: bool
+    ) -> tuple[RewriteOutcome | None, bool]:
         """The planning outcome of `sql` and whether it was cached; None when it is not ready within `budget_s`
-        (it goes on planning, and the next run of the same text finds it cached)."""
+        (it goes on planning, and the next run of the same text finds it cached). `can_go_native`: the caller runs
+        native when the plan is not ready, so it starts no job while another text of the template is planned."""
         key = (database, sql)
         with self._cache_lock:
             outcome = self._cache.get(key)
         if outcome is not None:
             return outcome, True
+        job = self._job(key, template, one_per_template=can_go_native)
+        if job is None:
+            return None, False
         try:
-            return await asyncio.wait_for(asyncio.shield(asyncio.wrap_future(self._job(key))), budget_s), False
+            return await asyncio.wait_for(asyncio.shield(asyncio.wrap_future(job)), budget_s), False
         except TimeoutError:
             return None, False
 
@@ -184,9 +205,10 @@ class Interceptor:
             native_s = self.guard.native_seconds(database, template)
             if native_s is not None:
                 budget_s = min(budget_s, self.guard.config.plan_wait_share * native_s)
-        outcome, cached = await self._outcome(statement, database, budget_s)
+        can_go_native = wrapped is None and self.guard is not None
+        outcome, cached = await self._outcome(statement, database, template, budget_s, can_go_native=can_go_native)
         if outcome is None:
-            if wrapped is None and self.guard is not None:
+            if can_go_native:
                 self._metrics.add(guard_plans_not_ready=1)
                 log.debug("planning not ready within %.1f ms: the native plan runs", budget_s * 1000)
                 return self._native(statement, database, template, sql, can_retry)
