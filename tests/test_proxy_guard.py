@@ -382,16 +382,14 @@ def test_planning_threads_run_below_the_sessions_cpu_priority() -> None:
     from rlqopt.server.proxy.planning import interceptor
 
     before = os.getpriority(os.PRIO_PROCESS, 0)
-    seen: list[int] = []
-
-    def probe() -> None:
-        interceptor._background_priority()
-        seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
-
-    thread = threading.Thread(target=probe)
-    thread.start()
-    thread.join()
-    assert seen == [min(19, before + interceptor.PLANNING_NICE)]
+    if before >= 19:  # nothing can run below nice 19: a no-op would pass
+        pytest.skip("the test process already runs at nice 19")
+    planning = interceptor.Interceptor(_SlowRewriter(), ProxyMetrics(), budget_s=1.0)
+    try:  # the pool's own threads, as the proxy starts them
+        seen = planning._pool.submit(lambda: os.getpriority(os.PRIO_PROCESS, threading.get_native_id())).result()
+    finally:
+        planning._pool.shutdown(wait=True)
+    assert seen == min(19, before + interceptor.PLANNING_NICE) > before
     assert os.getpriority(os.PRIO_PROCESS, 0) == before
 
 
@@ -427,3 +425,24 @@ def test_a_burst_of_new_texts_of_a_measured_template_queues_one_planning_job() -
         rewriter.release.set()
         interceptor._pool.shutdown(wait=True)
     assert rewriter.calls == 1
+
+
+def test_a_plan_an_execution_stopped_waiting_for_is_still_made_and_cached() -> None:
+    """The wait is shielded: an execution that gives up on a queued plan (the one worker busy with another template's)
+    must not cancel it, or the next execution of the text would find nothing cached and give up again."""
+    rewriter, guard = _SlowRewriter(), Guard()
+    interceptor = _interceptor(rewriter, guard)
+    other = "SELECT count(*) FROM guard_c c JOIN guard_b b ON c.k = b.k JOIN guard_a a ON a.k = b.k"
+    _measured(guard, BIG_JOIN, 1e-3)
+
+    async def run() -> tuple[bool, bool]:
+        first = await interceptor.decide(other, database="db", allow_params=False, can_retry=True)  # unmeasured
+        queued = await interceptor.decide(BIG_JOIN, database="db", allow_params=False, can_retry=True)
+        return first is not None and first.untouched, queued is not None and queued.untouched
+
+    try:
+        assert asyncio.run(run()) == (True, True)
+    finally:
+        rewriter.release.set()
+        interceptor._pool.shutdown(wait=True)
+    assert rewriter.calls == 2 and ("db", BIG_JOIN) in interceptor._cache
