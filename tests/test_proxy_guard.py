@@ -13,6 +13,7 @@ import math
 import os
 import random
 import threading
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -446,3 +447,25 @@ def test_a_plan_an_execution_stopped_waiting_for_is_still_made_and_cached() -> N
         rewriter.release.set()
         interceptor._pool.shutdown(wait=True)
     assert rewriter.calls == 2 and ("db", BIG_JOIN) in interceptor._cache
+
+
+def test_a_text_whose_plan_ended_after_the_cache_was_read_is_not_planned_again() -> None:
+    """`_outcome` reads the cache, then asks `_job` for the planning: a job that ended in between (on its worker
+    thread) is cached and out of the in-flight table, and must not be started again."""
+    rewriter, guard = _SlowRewriter(), Guard()
+    rewriter.release.set()
+    interceptor = _interceptor(rewriter, guard)
+    key, template = ("db", BIG_JOIN), template_id(BIG_JOIN)
+    try:
+        first = interceptor._job(key, template)
+        assert first is not None and first.result(60).proposals
+        for _ in range(60_000):  # its done-callbacks run on the worker after result() returns here
+            if key not in interceptor._planning:
+                break
+            time.sleep(0.001)
+        assert key in interceptor._cache and key not in interceptor._planning
+        again = interceptor._job(key, template)  # as a caller that read the cache just before `first` ended
+        assert again is not None and again.result(60) == first.result()
+    finally:
+        interceptor._pool.shutdown(wait=True)
+    assert rewriter.calls == 1

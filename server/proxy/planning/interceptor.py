@@ -126,6 +126,11 @@ class Interceptor:
             job = self._planning.get(key)
             if job is not None:
                 return job
+            cached = self._cache.get(key)
+            if cached is not None:  # it ended since the caller looked in the cache: not planned again
+                done: Future[RewriteOutcome] = Future()
+                done.set_result(cached)
+                return done
             if one_per_template and pending in self._planning_templates:
                 return None
             job = self._planning[key] = self._pool.submit(self._plan, key[1], key[0])
