@@ -8,10 +8,12 @@ gets the original rows; on DuckDB the guard measures the learned order and keeps
 
 from __future__ import annotations
 
+import asyncio
 import math
 import os
 import random
 import threading
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -21,10 +23,13 @@ import pytest
 from psycopg.conninfo import conninfo_to_dict, make_conninfo
 
 from rlqopt.optimizer.arms.hints import Arm, HintSet, Proposal
+from rlqopt.optimizer.templates import template_id
 from rlqopt.server.jobs.migrate import migrate
 from rlqopt.server.proxy import ProxyConfig, ProxyServer, RewriteOutcome, running_in_thread
 from rlqopt.server.proxy.duckdb.auth import DuckAuth
 from rlqopt.server.proxy.guard.policy import NATIVE, Choice, Guard, GuardConfig, Variant, template_report
+from rlqopt.server.proxy.metrics import ProxyMetrics
+from rlqopt.server.proxy.planning.interceptor import Interceptor
 from rlqopt.server.workloads.store import WorkloadStore
 
 FAST, SLOW = Variant("fast", None), Variant("slow", None)
@@ -378,14 +383,89 @@ def test_planning_threads_run_below_the_sessions_cpu_priority() -> None:
     from rlqopt.server.proxy.planning import interceptor
 
     before = os.getpriority(os.PRIO_PROCESS, 0)
-    seen: list[int] = []
-
-    def probe() -> None:
-        interceptor._background_priority()
-        seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
-
-    thread = threading.Thread(target=probe)
-    thread.start()
-    thread.join()
-    assert seen == [min(19, before + interceptor.PLANNING_NICE)]
+    if before >= 19:  # nothing can run below nice 19: a no-op would pass
+        pytest.skip("the test process already runs at nice 19")
+    planning = interceptor.Interceptor(_SlowRewriter(), ProxyMetrics(), budget_s=1.0)
+    try:  # the pool's own threads, as the proxy starts them
+        seen = planning._pool.submit(lambda: os.getpriority(os.PRIO_PROCESS, threading.get_native_id())).result()
+    finally:
+        planning._pool.shutdown(wait=True)
+    assert seen == min(19, before + interceptor.PLANNING_NICE) > before
     assert os.getpriority(os.PRIO_PROCESS, 0) == before
+
+
+def _interceptor(rewriter: _SlowRewriter, guard: Guard) -> Interceptor:
+    return Interceptor(rewriter, ProxyMetrics(), budget_s=600.0, workers=1, guard=guard)
+
+
+def _measured(guard: Guard, sql: str, native_s: float) -> str:
+    """`sql`'s template, with native measured once at `native_s`."""
+    template = template_id(sql)
+    guard.choose("db", template, (), can_retry=True)
+    guard.record("db", template, NATIVE, native_s)
+    return template
+
+
+def test_a_burst_of_new_texts_of_a_measured_template_queues_one_planning_job() -> None:
+    """Executions of a measured template that do not wait for their cold plan must not each leave a planning job
+    behind: with new literals every time, the queue would grow with the request rate, each job a plan no later
+    execution asks for, and every other template's planning would wait behind them on the shared pool."""
+    rewriter, guard = _SlowRewriter(), Guard()
+    interceptor = _interceptor(rewriter, guard)
+    texts = [f"{BIG_JOIN} WHERE a.k = {i}" for i in range(8)]
+    _measured(guard, texts[0], 1e-3)
+
+    async def burst() -> list[bool]:
+        decisions = [await interceptor.decide(sql, database="db", allow_params=False, can_retry=True)
+                     for sql in texts]  # fmt: skip
+        return [d is not None and d.untouched for d in decisions]
+
+    try:
+        assert asyncio.run(burst()) == [True] * len(texts)  # each ran native at once
+    finally:
+        rewriter.release.set()
+        interceptor._pool.shutdown(wait=True)
+    assert rewriter.calls == 1
+
+
+def test_a_plan_an_execution_stopped_waiting_for_is_still_made_and_cached() -> None:
+    """The wait is shielded: an execution that gives up on a queued plan (the one worker busy with another template's)
+    must not cancel it, or the next execution of the text would find nothing cached and give up again."""
+    rewriter, guard = _SlowRewriter(), Guard()
+    interceptor = _interceptor(rewriter, guard)
+    other = "SELECT count(*) FROM guard_c c JOIN guard_b b ON c.k = b.k JOIN guard_a a ON a.k = b.k"
+    _measured(guard, BIG_JOIN, 1e-3)
+
+    async def run() -> tuple[bool, bool]:
+        first = await interceptor.decide(other, database="db", allow_params=False, can_retry=True)  # unmeasured
+        queued = await interceptor.decide(BIG_JOIN, database="db", allow_params=False, can_retry=True)
+        return first is not None and first.untouched, queued is not None and queued.untouched
+
+    try:
+        assert asyncio.run(run()) == (True, True)
+    finally:
+        rewriter.release.set()
+        interceptor._pool.shutdown(wait=True)
+    assert rewriter.calls == 2 and ("db", BIG_JOIN) in interceptor._cache
+
+
+def test_a_text_whose_plan_ended_after_the_cache_was_read_is_not_planned_again() -> None:
+    """`_outcome` reads the cache, then asks `_job` for the planning: a job that ended in between (on its worker
+    thread) is cached and out of the in-flight table, and must not be started again."""
+    rewriter, guard = _SlowRewriter(), Guard()
+    rewriter.release.set()
+    interceptor = _interceptor(rewriter, guard)
+    key, template = ("db", BIG_JOIN), template_id(BIG_JOIN)
+    try:
+        first = interceptor._job(key, template)
+        assert first is not None and first.result(60).proposals
+        for _ in range(60_000):  # its done-callbacks run on the worker after result() returns here
+            if key not in interceptor._planning:
+                break
+            time.sleep(0.001)
+        assert key in interceptor._cache and key not in interceptor._planning
+        again = interceptor._job(key, template)  # as a caller that read the cache just before `first` ended
+        assert again is not None and again.result(60) == first.result()
+    finally:
+        interceptor._pool.shutdown(wait=True)
+    assert rewriter.calls == 1
