@@ -29,7 +29,7 @@ from rlqopt.server.proxy import ProxyConfig, ProxyServer, RewriteOutcome, runnin
 from rlqopt.server.proxy.duckdb.auth import DuckAuth
 from rlqopt.server.proxy.guard.policy import NATIVE, Choice, Guard, GuardConfig, Variant, template_report
 from rlqopt.server.proxy.metrics import ProxyMetrics
-from rlqopt.server.proxy.planning.interceptor import Interceptor
+from rlqopt.server.proxy.planning.interceptor import Decision, Interceptor
 from rlqopt.server.workloads.store import WorkloadStore
 
 FAST, SLOW = Variant("fast", None), Variant("slow", None)
@@ -469,3 +469,23 @@ def test_a_text_whose_plan_ended_after_the_cache_was_read_is_not_planned_again()
     finally:
         interceptor._pool.shutdown(wait=True)
     assert rewriter.calls == 1
+
+
+def test_without_the_guard_a_plan_over_budget_that_has_not_started_is_dropped() -> None:
+    """Guard off, every execution waits for its plan within the budget and then runs the client's text: a job still
+    queued when its time runs out is cancelled, so a planner slower than the budget cannot pile up a queue."""
+    rewriter = _SlowRewriter()
+    metrics = ProxyMetrics()
+    interceptor = Interceptor(rewriter, metrics, budget_s=0.05, workers=1)
+    texts = [f"{BIG_JOIN} WHERE a.k = {i}" for i in range(5)]
+
+    async def run() -> list[Decision | None]:
+        return [await interceptor.decide(sql, database="db", allow_params=False, can_retry=True) for sql in texts]
+
+    try:
+        assert asyncio.run(run()) == [None] * len(texts)  # each fell back to the client's text
+    finally:
+        rewriter.release.set()
+        interceptor._pool.shutdown(wait=True)
+    assert rewriter.calls == 1  # the first, already running; the queued four were cancelled
+    assert metrics.snapshot()["fallback_reasons"] == {"planning over budget": len(texts)}
