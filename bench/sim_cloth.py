@@ -13,9 +13,9 @@ achieved cut, per method) and sim-cloth-contours.png (the 17 contours).
   The uninitialised DQN (``--episodes``) can be restricted to ``--dqn-contours`` when its training does not
   fit the budget; the analytic-initialised one fine-tunes ``--finetune-episodes``. Where a method did not run
   on every contour, the means of all methods over the contours it ran on are reported too.
-* curves (Fig. 6.2): the DQNs' greedy error on one held-out sheet every ``--eval-every`` episodes, on the
-  ``--curve-contours``, against the analytic policy's error on that sheet; "episodes to analytic" is the
-  first evaluation at or below it.
+* curves (Fig. 6.2): the DQNs' greedy error, the mean over ``--eval-sheets`` held-out sheets, every
+  ``--eval-every`` episodes, on the ``--curve-contours``, against the analytic policy's mean error on the
+  same sheets; "episodes to analytic" is the first evaluation at or below it.
 * arms (Fig. 6.3): the uninitialised DQN with 1-4 arms on ``--arms-contour``: episodes and wall time until
   its greedy error crosses below the analytic policy's with as many arms.
 * robust: the policies tuned on the nominal sheet, evaluated with the spring constant and the mass x0.8 / x1.2
@@ -105,7 +105,7 @@ def part_table(args: argparse.Namespace, base: ClothConfig, learn: LearnConfig, 
             if p.learned is not None:
                 for point in p.learned.curve:
                     rows.append(Row("curve", number, m, f"episode {point.episode}", point.error, point.seconds, 1))
-        analytic_eval = run_episode(ClothEnv(config), Analytic(), EVAL_SEED).error
+        analytic_eval = analytic_reference(config, learn.eval_episodes)
         rows.append(Row("curve", number, "analytic", "eval sheet", analytic_eval, float("nan"), 1))
         summary = ", ".join(f"{r.method} {r.mean:.1f}" for r in rows if r.contour == number and r.part == "table")
         console.print(f"contour {number} ({contour(number).name}): {time.perf_counter() - start:.0f} s, {summary}")
@@ -124,6 +124,13 @@ def part_table(args: argparse.Namespace, base: ClothConfig, learn: LearnConfig, 
     return rows, prepared_all, shown
 
 
+def analytic_reference(config: ClothConfig, sheets: int) -> float:
+    """The analytic policy's mean error on the learning curve's held-out sheets (the first seeded with EVAL_SEED,
+    the rest continuing its generator, as `rl.evaluate` draws them)."""
+    env = ClothEnv(config)
+    return float(np.mean([run_episode(env, Analytic(), EVAL_SEED if n == 0 else None).error for n in range(sheets)]))
+
+
 def crossing(curve: list[Row], target: float) -> Row | None:
     for r in curve:
         if r.mean <= target:
@@ -135,7 +142,7 @@ def part_arms(args: argparse.Namespace, base: ClothConfig, learn: LearnConfig) -
     rows = []
     for arms in args.arms:
         config = replace(base, contour=args.arms_contour, arms=arms)
-        target = run_episode(ClothEnv(config), Analytic(), EVAL_SEED).error
+        target = analytic_reference(config, learn.eval_episodes)
         learned = train(config, learn, seed=0)
         hit = next((p for p in learned.curve if p.error <= target), None)
         rows.append(Row("arms", args.arms_contour, "dqn", f"{arms} arms: analytic error", target, float("nan"), 1))
@@ -293,6 +300,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--finetune-episodes", type=int, default=30, help="analytic-initialised DQN: fine-tuning")
     parser.add_argument("--dqn-contours", type=ints, default=None, help="uninitialised DQN only here (default all)")
     parser.add_argument("--eval-every", type=int, default=5)
+    parser.add_argument("--eval-sheets", type=int, default=LearnConfig.eval_episodes,
+                        help="held-out sheets per learning-curve point (model selection averages them)")
     parser.add_argument("--robust-trials", type=int, default=3, help="sheets per perturbation (curve contours)")
     parser.add_argument("--fixed-candidates", type=int, default=8)
     parser.add_argument("--curve-contours", type=ints, default=[2, 9, 13])
@@ -309,7 +318,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     console = Console()
     spacing = 96.0 / (args.rows - 1)
     base = ClothConfig(steps=args.steps, sheet=SheetParams(rows=args.rows, cols=args.rows, spacing=spacing))
-    learn = LearnConfig(episodes=args.episodes, eval_every=args.eval_every)
+    learn = LearnConfig(episodes=args.episodes, eval_every=args.eval_every, eval_episodes=args.eval_sheets)
     rows: list[Row] = []
     shown: dict[int, dict[str, Episode]] = {}
     prepared: dict[int, dict[str, Prepared]] = {}

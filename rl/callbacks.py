@@ -143,7 +143,10 @@ class EvalCallback(Callback):
     evaluations' own time out, so it is the training time a learning curve is plotted against.
     With ``keep_best``, the online network's weights at the best evaluation so far are kept in
     ``best_weights`` (Stable-Baselines3's best model): model selection on the evaluation env, which
-    must then be held out from whatever the policy is finally measured on.
+    must then be held out from whatever the policy is finally measured on. With ``min_improvement``, a
+    later evaluation replaces the best only if its mean return is higher by more than that fraction of the
+    best's magnitude: a guard against keeping a policy that won the held-out episodes by their noise
+    (with ``initial``, the starting policy, e.g. a pre-trained one, stays unless clearly beaten).
     """
 
     def __init__(
@@ -155,9 +158,13 @@ class EvalCallback(Callback):
         stop_at: float | None = None,
         initial: bool = False,
         keep_best: bool = False,
+        min_improvement: float = 0.0,
     ) -> None:
         if every < 1 or episodes < 1:
             raise ValueError(f"EvalCallback needs every >= 1 and episodes >= 1, got {every}, {episodes}")
+        if min_improvement < 0:
+            raise ValueError(f"EvalCallback.min_improvement must be >= 0, got {min_improvement}")
+        self.min_improvement = min_improvement
         self.env, self.every, self.episodes, self.seed, self.stop_at = env, every, episodes, seed, stop_at
         self.initial, self.keep_best = initial, keep_best
         self.history: list[Evaluation] = []
@@ -185,7 +192,10 @@ class EvalCallback(Callback):
         returns, lengths = tuple(s.episode_return for s in done), tuple(s.length for s in done)
         seconds = began - self._start - self._evaluating
         self.history.append(Evaluation(step, sum(returns) / len(returns), returns, lengths, seconds))
-        if self.best is None or self.history[-1].mean_return > self.best.mean_return:
+        best = self.best
+        if best is None or self.history[-1].mean_return > best.mean_return + self.min_improvement * abs(
+            best.mean_return
+        ):
             self.best = self.history[-1]
             if self.keep_best:
                 self.best_weights = copy.deepcopy(self._algo.policy.q_net.state_dict())

@@ -363,3 +363,29 @@ def test_pretraining_on_a_demonstrator_reproduces_it_and_learn_fine_tunes_from_a
     with pytest.raises(ValueError, match="demonstrations hold"):
         DQN(policy_for(Chain(), seed=0)).learn(Chain(), 1, demonstrations=margin_targets(
             [episode(Pick(), lambda c: 0, seed=0)], 0.9, 0.1))  # fmt: skip
+
+
+def test_eval_callback_min_improvement_keeps_the_earlier_point_unless_clearly_beaten(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import rlqopt.rl.callbacks as callbacks_module
+
+    scripted = iter([-10.0, -9.9, -9.5, -8.0, -7.9] * 2)  # the mean returns of five evaluations, per callback
+
+    def fake_evaluate(env: object, policy: object, episodes: int, seed: object) -> list[EpisodeStats]:
+        return [EpisodeStats(0, 1, next(scripted), 1, True)]
+
+    monkeypatch.setattr(callbacks_module, "evaluate", fake_evaluate)
+    algo = DQN(policy_for(Chain(), seed=0), chain_config())
+    kept = {}
+    for m in (0.1, 0.0):
+        cb = EvalCallback(Chain(), every=1, episodes=1, keep_best=True, min_improvement=m)
+        cb.on_start(algo, 5)
+        for step in range(1, 6):
+            cb.on_step(step, None, 0.0)  # type: ignore[arg-type]
+        assert cb.best is not None and cb.best_weights is not None
+        kept[m] = cb.best.step
+    assert kept[0.0] == 5  # the highest return
+    assert kept[0.1] == 4  # -9.9 and -9.5 are within 10% of -10, -7.9 within 10% of -8
+    with pytest.raises(ValueError, match="min_improvement"):
+        EvalCallback(Chain(), every=1, min_improvement=-0.1)

@@ -6,9 +6,13 @@ optimizer's env runs too), so this module only says what the cloth learner sees 
 * the env is `ClothEnv` with its rewards scaled by ``REWARD_SCALE`` and, through `rl.ActionSubset`, only
   the 1 + 4 x arms actions in which at most one arm moves (hold, or one arm's +-x/+-y): four arms give 17
   candidates, not 625, and every step still moves whichever arm matters most;
-* the learning curve is an `rl.EvalCallback` on a held-out sheet (greedy; its return is minus the error),
-  which also keeps the weights of its best point: the policy returned is the one that cut the held-out sheet
-  best (model selection on a sheet no evaluation uses; DQN's greedy error is noisy between evaluations);
+* the learning curve is an `rl.EvalCallback` on ``eval_episodes`` held-out sheets (greedy; its return is
+  minus the mean error), which also keeps the weights of its best point: the policy returned is the one that
+  cut the held-out sheets best (model selection on sheets no evaluation uses). A later point replaces the
+  kept one only if its error is ``min_improvement`` (2%) lower: on one sheet, a fine-tuned policy that won
+  by the sheet's noise was kept and then lost to its own starting point on the evaluation sheets (deep
+  star, in a trial with extra observation features since dropped: 235.7 against 257.6 mm^2 on the curve
+  sheet, 25.3% against 31.3% over no tension on 3 others);
 * initialisation from the analytic policy (Q pre-training on its rollouts): the analytic plan is rolled out
   (once exactly, then with ``demo_epsilon`` random moves for coverage) through `rl.episode`; those episodes
   become `rl.margin_targets` (DQfD's large margin) for ``pretrain_steps`` updates before the network acts,
@@ -89,6 +93,9 @@ class LearnConfig:
     pretrain_steps: int = 1500  # 500 did not reproduce the analytic policy on contours 9 and 13
     finetune_epsilon: float = 0.1
     finetune_learning_rate: float = 1e-4
+    finetune_margin_updates: bool = True  # keep the margin targets in every fine-tuning update phase
+    eval_episodes: int = 2  # held-out sheets per curve point: model selection averages them
+    min_improvement: float = 0.02  # a later curve point replaces the kept one only if its error is 2% lower
     buffer: int = 100_000
 
     def dqn(self, steps: int, pretrained: bool = False) -> DQNConfig:
@@ -156,7 +163,8 @@ def train(
     policy = policy_for(env, MLPConfig(hidden=learn.hidden), seed=seed)
     steps = learn.episodes * config.steps
     every = learn.eval_every * config.steps
-    curve = EvalCallback(learner_env(config), every, 1, eval_seed, initial=True, keep_best=True)
+    curve = EvalCallback(learner_env(config), every, learn.eval_episodes, eval_seed, initial=True, keep_best=True,
+                         min_improvement=learn.min_improvement)  # fmt: skip
     demonstrations, algo = None, DQN(policy, learn.dqn(steps))
     start = time.perf_counter()  # the clock counts demonstrations, pre-training and training, not set-up
     if init_from_analytic:
@@ -174,7 +182,8 @@ def train(
         for t in (t for demo in demos for t in demo):
             algo.remember(t)
     before = time.perf_counter() - start
-    algo.learn(env, steps, curve, seed=seed * 1000 + 100, demonstrations=demonstrations)
+    kept_targets = demonstrations if learn.finetune_margin_updates else None
+    algo.learn(env, steps, curve, seed=seed * 1000 + 100, demonstrations=kept_targets)
     points = [
         CurvePoint(e.step // config.steps, -e.mean_return / REWARD_SCALE, before + e.seconds) for e in curve.history
     ]

@@ -106,7 +106,7 @@ class Episode:
     offsets: np.ndarray  # [steps + 1, arms, 2] the pinch offsets taken
 
 
-def run_episode(env: ClothEnv, policy: Policy, seed: int) -> Episode:
+def run_episode(env: ClothEnv, policy: Policy, seed: int | None) -> Episode:
     start = time.perf_counter()
     observation, _ = env.reset(seed=seed)
     policy.reset(env)
