@@ -300,8 +300,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--finetune-episodes", type=int, default=30, help="analytic-initialised DQN: fine-tuning")
     parser.add_argument("--dqn-contours", type=ints, default=None, help="uninitialised DQN only here (default all)")
     parser.add_argument("--eval-every", type=int, default=5)
-    parser.add_argument("--eval-sheets", type=int, default=LearnConfig.eval_episodes,
-                        help="held-out sheets per learning-curve point (model selection averages them)")
+    parser.add_argument(
+        "--eval-sheets",
+        type=int,
+        default=LearnConfig.eval_episodes,
+        help="held-out sheets per learning-curve point (model selection averages them)",
+    )
     parser.add_argument("--robust-trials", type=int, default=3, help="sheets per perturbation (curve contours)")
     parser.add_argument("--fixed-candidates", type=int, default=8)
     parser.add_argument("--curve-contours", type=ints, default=[2, 9, 13])

@@ -140,8 +140,9 @@ def test_env_return_is_minus_the_final_error() -> None:
 @pytest.mark.parametrize("init_from_analytic", [False, True])
 def test_dqn_trains_through_learn_and_keeps_its_best_held_out_policy(init_from_analytic: bool) -> None:
     config = ClothConfig(contour=2, steps=20, sheet=SheetParams(rows=8, cols=8, spacing=96 / 7))
-    learn = LearnConfig(episodes=3, eval_every=1, learning_starts=20, pretrain_steps=300, eval_episodes=1,
-                        min_improvement=0.0)  # every better point kept: the kept one is the curve's minimum
+    learn = LearnConfig(
+        episodes=3, eval_every=1, learning_starts=20, pretrain_steps=300, eval_episodes=1, min_improvement=0.0
+    )  # every better point kept: the kept one is the curve's minimum
     learned = train(config, learn, seed=0, init_from_analytic=init_from_analytic)
     assert [p.episode for p in learned.curve] == [0, 1, 2, 3]
     errors = [p.error for p in learned.curve]
