@@ -300,6 +300,18 @@ def _counting(guard: Guard | None) -> list[str]:
     return measured
 
 
+def _wait_planned(server: ProxyServer) -> None:
+    """Until the background planning of the first execution has ended (a fast query's executions would otherwise
+    all run native before a loaded machine finishes planning it: the guard never waits for a cold plan)."""
+    interceptor = server._interceptor
+    assert interceptor is not None
+    for _ in range(1200):
+        if interceptor._cache and not interceptor._planning:
+            return
+        time.sleep(0.1)
+    raise AssertionError("the first execution's planning did not end within 120 s")
+
+
 def test_duckdb_guard_measures_native_first_and_serves_correct_rows(duck_file: Path) -> None:
     from rlqopt.server.proxy.planning.rewriter import PlanQueryRewriter, side_connector_factory
 
@@ -318,8 +330,10 @@ def test_duckdb_guard_measures_native_first_and_serves_correct_rows(duck_file: P
         measured = _counting(guard)
         dsn = f"host=127.0.0.1 port={server.port} user=duck dbname=guard"
         with psycopg.connect(dsn, autocommit=True, cursor_factory=psycopg.ClientCursor) as conn:
-            for _ in range(30):
+            for i in range(30):
                 assert [tuple(r) for r in conn.execute(sql).fetchall()] == expected
+                if i == 0:  # the first ran native and planned in the background: later runs never wait for it
+                    _wait_planned(server)
         arms = {r.arm: r for r in guard.rows()}
         unplanned = server.metrics.snapshot()["fallbacks"]  # planning over budget on a loaded machine: relayed
     rewriter.close()

@@ -179,10 +179,19 @@ class Interceptor:
         job = self._job(key, template, one_per_template=can_go_native)
         if job is None:
             return None, False
+        # A caller that runs native meanwhile leaves the plan to finish for the next run (shielded); one that falls
+        # back to the client's text cancels it if it has not started, so a planner slower than the budget does not
+        # pile up jobs nobody waits for.
+        waiting = asyncio.wrap_future(job)
         try:
-            return await asyncio.wait_for(asyncio.shield(asyncio.wrap_future(job)), budget_s), False
+            return await asyncio.wait_for(asyncio.shield(waiting) if can_go_native else waiting, budget_s), False
         except TimeoutError:
             return None, False
+        except asyncio.CancelledError:
+            task = asyncio.current_task()
+            if job.cancelled() and (task is None or not task.cancelling()):
+                return None, False  # another waiter's time ran out first and cancelled the shared job
+            raise
 
     async def decide(self, sql: str, *, database: str, allow_params: bool, can_retry: bool) -> Decision | None:
         """What to run for `sql`: None to relay it untouched and unmeasured (nothing to reorder, or a fallback).
