@@ -93,7 +93,6 @@ class Interceptor:
         self._cache: OrderedDict[tuple[str, str], RewriteOutcome] = OrderedDict()
         self._cache_size = cache_size
         self._cache_lock = threading.Lock()  # late planning results arrive on a worker thread
-        self._prefetching: set[tuple[str, str]] = set()  # (database, template) planned in the background now
         self._planning: dict[tuple[str, str], Future[RewriteOutcome]] = {}  # (database, text) being planned now
         self._planning_templates: Counter[tuple[str, str]] = Counter()  # (database, template): its jobs in flight
         self._pool = ThreadPoolExecutor(
@@ -146,24 +145,15 @@ class Interceptor:
 
     def _prefetch(self, sql: str, database: str, template: str) -> None:
         """Plan `sql` off the request path, logged and counted as planning is when it ends. One job per template at
-        a time: a burst of a new template (new literals, many sessions) must not queue planning jobs that would
-        push other statements' planning over its budget on the shared pool."""
+        a time (`_job`'s `one_per_template`): a burst of a new template (new literals, many sessions) must not queue
+        planning jobs that would push other statements' planning over its budget on the shared pool."""
         key = (database, sql)
-        pending = (database, template)
         with self._cache_lock:
-            if key in self._cache or pending in self._prefetching:
+            if key in self._cache:
                 return
-            self._prefetching.add(pending)
-
-        def done(job: Future[RewriteOutcome]) -> None:
-            with self._cache_lock:
-                self._prefetching.discard(pending)
-            if not job.cancelled():
-                self._log(sql, job.result(), False)
-
-        job = self._job(key, template)
-        assert job is not None
-        job.add_done_callback(done)
+        job = self._job(key, template, one_per_template=True)
+        if job is not None:
+            job.add_done_callback(lambda f: None if f.cancelled() else self._log(sql, f.result(), False))
 
     async def _outcome(
         self, sql: str, database: str, template: str, budget_s: float, *, can_go_native: bool
