@@ -155,6 +155,64 @@ def test_statistics_fade_past_their_memory() -> None:
     assert native.runs <= 10 and math.exp(native.log_sum / native.runs) > 2.5  # the recent runs outweigh the old
 
 
+def _two_texts(guard: Guard, n: int, *, with_texts: bool) -> list[tuple[str, Choice]]:
+    """`n` executions alternating two texts of one template, A and B (JOB's 6a and 6c are one template): A is
+    slow natively and "fast" cuts it 5x; B is 10x quicker natively, and "fast" is 1.5x slower there."""
+    latency = {"A": {NATIVE: 10.0, "fast": 2.0}, "B": {NATIVE: 1.0, "fast": 1.5}}
+    rng = random.Random(4)
+    ran = []
+    for i in range(n):
+        text = "AB"[i % 2]
+        given = f"SELECT ... WHERE x = '{text}'" if with_texts else None
+        choice = guard.choose("db", "t", [FAST], can_retry=True, text=given)
+        seconds = latency[text][choice.arm] * math.exp(rng.gauss(0.0, 0.1))
+        timed_out = choice.timeout_s is not None and seconds > choice.timeout_s
+        guard.record("db", "t", choice.arm, None if timed_out else seconds, text=given)
+        if timed_out:
+            guard.record("db", "t", NATIVE, latency[text][NATIVE], text=given)
+        ran.append((text, choice))
+    return ran
+
+
+def test_a_variant_faster_on_one_text_is_not_served_on_another_where_it_is_slower() -> None:
+    served = {}
+    for with_texts in (False, True):
+        ran = _two_texts(Guard(GuardConfig(explore_share=0.05, seed=1)), 400, with_texts=with_texts)
+        late = ran[-200:]
+        served[with_texts] = {
+            text: sum(c.arm == "fast" and not c.explore for t, c in late if t == text) for text in "AB"
+        }  # fmt: skip
+    # Pooled over the template (no texts), B's native runs make the template's native look fast and A's make the
+    # variant look fast, so "fast" wins the template and is served on B, 1.5x slower there: the failure this fixes.
+    assert served[False]["B"] >= 50
+    # Paired by text, B runs native (but for its re-measures) and A still gets the 5x win.
+    assert served[True]["B"] <= 2 and served[True]["A"] >= 80
+
+
+def test_a_recurring_text_runs_native_once_so_its_variants_are_paired() -> None:
+    guard = Guard(GuardConfig(explore_share=0.0))
+    _run(guard, [FAST], _fixed({NATIVE: 1.0, "fast": 0.3}), 1)  # native measured on another text
+    guard.record("db", "t", "fast", 0.3)
+    guard.record("db", "t", "fast", 0.3)
+    for _ in range(3):
+        guard.record("db", "t", NATIVE, 1.0)
+    first = guard.choose("db", "t", [FAST], can_retry=True, text="B")
+    assert first.arm == "fast"  # the template's evidence serves a text seen for the first time
+    guard.record("db", "t", "fast", 0.3, text="B")
+    second = guard.choose("db", "t", [FAST], can_retry=True, text="B")
+    assert (second.arm, second.reason) == (NATIVE, "native measured on this text")
+    guard.record("db", "t", NATIVE, 1.0, text="B")
+    assert guard.choose("db", "t", [FAST], can_retry=True, text="B").arm == "fast"  # paired, and faster here
+
+
+def test_the_texts_remembered_per_template_are_bounded() -> None:
+    guard = Guard(GuardConfig(max_texts=8))
+    for i in range(100):
+        choice = guard.choose("db", "t", [FAST], can_retry=True, text=f"SELECT {i}")
+        guard.record("db", "t", choice.arm, 1.0, text=f"SELECT {i}")
+    assert len(guard._templates[("db", "t")].texts) == 8
+
+
 def test_the_state_survives_a_round_trip_through_the_store(pg_dsn: str) -> None:
     migrate(pg_dsn)
     store = WorkloadStore(pg_dsn)
@@ -292,9 +350,9 @@ def _counting(guard: Guard | None) -> list[str]:
     measured: list[str] = []
     record = guard.record
 
-    def counted(database: str, template: str, arm: str, seconds: float | None) -> None:
+    def counted(database: str, template: str, arm: str, seconds: float | None, *, text: str | None = None) -> None:
         measured.append(arm)
-        record(database, template, arm, seconds)
+        record(database, template, arm, seconds, text=text)
 
     guard.record = counted  # type: ignore[method-assign]
     return measured

@@ -19,6 +19,13 @@ every template is native, so every comparison has a measured baseline. Then:
   (a prior at the model's prediction, then its measured runs), and the budget goes where the time is: a template
   explores with probability its native latency over the typical execution's, so a 5 ms query does not spend the
   budget a 5 s query could save from.
+* **per text**: a template's texts differ in their literals, and an arm faster on one may be slower on another
+  (JOB's 6a and 6c are one template). So where a text has runs of its own, native's and an arm's, that arm is
+  judged on this text by them alone (paired: the same literals on both sides), by the same rules; elsewhere by
+  the template's runs, in which a variant's run on a text with a measured native counts as its ratio to that
+  native (the texts' own speeds cancel). A text seen again with no native run yet runs native once, to pair.
+  The per-text record is bounded (``max_texts`` per template, the least recent forgotten) and kept in memory
+  only: after a restart the template's statistics carry on, and texts pair again as they recur.
 * **timeouts**: a variant runs under a timeout of ``timeout_factor`` x native's latency; one that times out
   is banned for good, and the caller re-runs the statement natively. Where the caller cannot re-run a
   statement (a prepared statement, a transaction block), no limit is set, so only a variant already proven
@@ -30,9 +37,11 @@ choices survive restarts.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import random
 import threading
+from collections import OrderedDict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
@@ -57,6 +66,7 @@ class GuardConfig:
     surprise: float = 3.0  # ...and before a run this many noise standard deviations from the arm's mean
     max_templates: int = 10_000  # templates beyond this run natively, unmeasured
     plan_wait_share: float = 0.1  # an execution waits for its plan at most this share of native's latency
+    max_texts: int = 64  # per template, the texts whose own native and variant runs are remembered
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -72,6 +82,8 @@ class GuardConfig:
             raise ValueError("min_timeout_s, prior_sd, skeptic_sd, noise_sd and noise_dof must be > 0")
         if self.confidence < 0 or self.memory < 4 or self.surprise <= 0:
             raise ValueError("confidence must be >= 0, memory >= 4 and surprise > 0")
+        if self.max_texts < 0:
+            raise ValueError(f"max_texts must be >= 0, got {self.max_texts}")
 
 
 @dataclass
@@ -127,14 +139,46 @@ class Choice:
 
 
 @dataclass
+class _Text:
+    """One text of a template: each arm's runs on it, unadjusted (native's give the text its own baseline)."""
+
+    arms: dict[str, ArmStats] = field(default_factory=dict)
+    executions: int = 0
+
+    def stats(self, arm: str) -> ArmStats:
+        return self.arms.setdefault(arm, ArmStats())
+
+    def native_mean(self) -> float | None:
+        native = self.arms.get(NATIVE)
+        return native.mean if native is not None and native.runs else None
+
+
+@dataclass
 class _Template:
     arms: dict[str, ArmStats] = field(default_factory=dict)
     served_since_native: int = 0  # executions served by a variant since native last ran (in memory only)
+    texts: OrderedDict[str, _Text] = field(default_factory=OrderedDict)  # least recently executed first
 
     def stats(self, arm: str) -> ArmStats:
         found = self.arms.get(arm)
         if found is None:
             found = self.arms[arm] = ArmStats()
+        return found
+
+    def text(self, text: str | None, limit: int, *, add: bool) -> _Text | None:
+        """The record of `text` (its digest is the key), moved to most recent; None when `text` is None, when
+        there is no record and `add` is false, or when `limit` is 0."""
+        if text is None or limit == 0:
+            return None
+        key = hashlib.blake2b(text.encode(), digest_size=12).hexdigest()
+        found = self.texts.get(key)
+        if found is None:
+            if not add:
+                return None
+            found = self.texts[key] = _Text()
+            while len(self.texts) > limit:
+                self.texts.popitem(last=False)
+        self.texts.move_to_end(key)
         return found
 
 
@@ -166,15 +210,17 @@ class Guard:
     # -- choosing -----------------------------------------------------------------
 
     def choose(
-        self, database: str, template: str, variants: Sequence[Variant], *, can_retry: bool, preview: bool = False
-    ) -> Choice:
+        self, database: str, template: str, variants: Sequence[Variant], *, can_retry: bool, preview: bool = False,
+        text: str | None = None,
+    ) -> Choice:  # fmt: skip
         """The arm to run for one execution of `template`; `can_retry`: a timed-out variant can be re-run natively.
 
         `preview`: the arm an execution would serve now, for an EXPLAIN, which is no execution: nothing is
         counted, nothing explored, no template added (the exploration budget is a share of real executions).
+        `text`: the statement's own text (the literals that make it one of the template's texts), None if unknown.
         """
         with self._lock:
-            choice = self._choose((database, template), variants, can_retry=can_retry, preview=preview)
+            choice = self._choose((database, template), variants, can_retry=can_retry, preview=preview, text=text)
             if not preview and (database, template) in self._templates:
                 self._last[(database, template)] = choice
             return choice
@@ -200,7 +246,9 @@ class Guard:
         with self._lock:
             return self._last.get((database, template))
 
-    def _choose(self, key: tuple[str, str], variants: Sequence[Variant], *, can_retry: bool, preview: bool) -> Choice:
+    def _choose(
+        self, key: tuple[str, str], variants: Sequence[Variant], *, can_retry: bool, preview: bool, text: str | None
+    ) -> Choice:
         cfg = self.config
         if not preview:
             self.executions += 1
@@ -212,15 +260,20 @@ class Guard:
                 return Choice(NATIVE, None, False, "too many templates tracked")
             state = self._templates[key] = _Template()
         native = state.stats(NATIVE)
+        own = state.text(text, cfg.max_texts, add=not preview)
+        if own is not None and not preview:
+            own.executions += 1
         if native.runs == 0:
             return Choice(NATIVE, None, False, "native is measured first")
+        if own is not None and own.executions >= 2 and own.native_mean() is None and not preview:
+            return Choice(NATIVE, None, False, "native measured on this text")  # it recurs: pair its variants
         live = [v for v in variants if not state.stats(v.arm).banned]
         if not live:
             return Choice(NATIVE, None, False, "no variant left")
         timeout = max(cfg.min_timeout_s, cfg.timeout_factor * math.exp(native.mean))
-        served, served_mean = self._serve(state, [v.arm for v in live])
+        served, served_mean = self._serve(state, [v.arm for v in live], own)
         if not preview and can_retry and self._may_explore(native):
-            pick = self._thompson(state, live)
+            pick = self._thompson(state, live, own)
             if pick is not None and pick[0] != served and pick[1] < served_mean:
                 self.explorations += 1
                 return Choice(pick[0], timeout, True, "exploring")
@@ -234,30 +287,41 @@ class Guard:
         state.served_since_native += 1
         return Choice(served, timeout if can_retry else None, False, "measured faster with confidence")
 
-    def _noise_var(self, state: _Template) -> float:
-        """One execution's log-latency variance in this template: its arms' pooled spread, shrunk to the prior."""
+    def _noise_var(self, arms: Iterable[ArmStats]) -> float:
+        """One execution's log-latency variance: the pooled spread of `arms` (one template's, or its texts'),
+        shrunk to the prior."""
         cfg = self.config
-        dof = cfg.noise_dof + sum(max(a.runs - 1, 0) for a in state.arms.values())
-        return (cfg.noise_dof * cfg.noise_sd**2 + sum(a.squared_deviations() for a in state.arms.values())) / dof
+        dof, squares = cfg.noise_dof, cfg.noise_dof * cfg.noise_sd**2
+        for a in arms:
+            dof += max(a.runs - 1, 0)
+            squares += a.squared_deviations()
+        return squares / dof
 
-    def _measured(self, state: _Template, arm: str, prior_mean: float, prior_sd: float) -> _Posterior:
-        """log(arm / native) under a normal prior, updated by the difference of the measured means."""
+    def _measured(
+        self, state: _Template, arm: str, prior_mean: float, prior_sd: float, own: _Text | None
+    ) -> _Posterior:
+        """log(arm / native) under a normal prior, updated by the difference of the measured means: on this text
+        (`own`) where it has runs of both, else over the template."""
         native, stats = state.stats(NATIVE), state.stats(arm)
+        arms: Iterable[ArmStats] = state.arms.values()
+        if own is not None and own.native_mean() is not None and own.arms.get(arm, ArmStats()).runs:
+            native, stats = own.arms[NATIVE], own.arms[arm]
+            arms = (a for text in state.texts.values() for a in text.arms.values())
         precision, weighted = 1.0 / prior_sd**2, prior_mean / prior_sd**2
         if stats.runs:
-            var = self._noise_var(state) * (1.0 / stats.runs + 1.0 / native.runs)
+            var = self._noise_var(arms) * (1.0 / stats.runs + 1.0 / native.runs)
             precision += 1.0 / var
             weighted += (stats.mean - native.mean) / var
         return _Posterior(weighted / precision, 1.0 / precision)
 
-    def _serve(self, state: _Template, arms: Iterable[str]) -> tuple[str, float]:
+    def _serve(self, state: _Template, arms: Iterable[str], own: _Text | None = None) -> tuple[str, float]:
         """The measured arm with the lowest mean whose evidence puts it below native with confidence, else native;
         and its posterior mean log-ratio (0 for native)."""
         chosen, best = NATIVE, 0.0
         for arm in arms:
             if state.stats(arm).runs == 0:
                 continue
-            post = self._measured(state, arm, 0.0, self.config.skeptic_sd)
+            post = self._measured(state, arm, 0.0, self.config.skeptic_sd, own)
             if post.upper(self.config.confidence) < 0.0 and post.mean < best:
                 chosen, best = arm, post.mean
         return chosen, best
@@ -269,13 +333,13 @@ class Guard:
         typical = self._typical_log_s if self._typical_log_s is not None else native.mean
         return self._rng.random() < min(1.0, math.exp(native.mean - typical))
 
-    def _thompson(self, state: _Template, live: Sequence[Variant]) -> tuple[str, float] | None:
+    def _thompson(self, state: _Template, live: Sequence[Variant], own: _Text | None) -> tuple[str, float] | None:
         """The arm with the lowest draw of its log-ratio to native (prior at the model's prediction), and the draw."""
         cfg = self.config
         best: tuple[str, float] | None = None
         for v in live:
             sd = cfg.prior_sd if v.uncertainty is None or v.predicted is None else max(cfg.min_prior_sd, v.uncertainty)
-            post = self._measured(state, v.arm, v.predicted or 0.0, sd)
+            post = self._measured(state, v.arm, v.predicted or 0.0, sd, own)
             draw = self._rng.gauss(post.mean, math.sqrt(post.var))
             if best is None or draw < best[1]:
                 best = (v.arm, draw)
@@ -283,19 +347,31 @@ class Guard:
 
     # -- learning -----------------------------------------------------------------
 
-    def record(self, database: str, template: str, arm: str, seconds: float | None) -> None:
-        """One finished execution of `arm` (`seconds` None: it timed out, and the arm is banned)."""
+    def record(self, database: str, template: str, arm: str, seconds: float | None, *, text: str | None = None) -> None:
+        """One finished execution of `arm` (`seconds` None: it timed out, and the arm is banned) on `text`.
+
+        A variant's run on a text with a measured native counts in the template's statistics scaled by that
+        text's native over the template's (its ratio to its own text's native, on the template's scale)."""
         with self._lock:
             state = self._templates.get((database, template))
             if state is None:
                 return
+            cfg = self.config
             stats = state.stats(arm)
             if seconds is None:
                 stats.timeouts += 1
                 stats.banned = True
                 self.timeouts += 1
             else:
-                stats.add(seconds, self.config.memory, self.config.surprise**2 * self._noise_var(state))
+                own = state.text(text, cfg.max_texts, add=True)
+                scaled = seconds
+                if own is not None:
+                    base, native = own.native_mean(), state.arms.get(NATIVE)
+                    if arm != NATIVE and base is not None and native is not None and native.runs:
+                        scaled = seconds * math.exp(native.mean - base)
+                    texts = (a for t in state.texts.values() for a in t.arms.values())
+                    own.stats(arm).add(seconds, cfg.memory, cfg.surprise**2 * self._noise_var(texts))
+                stats.add(scaled, cfg.memory, cfg.surprise**2 * self._noise_var(state.arms.values()))
                 if arm == NATIVE:  # the typical execution: a running mean over the latest thousand or so
                     x = math.log(max(seconds, 1e-6))
                     self._native_seen = min(self._native_seen + 1, 1000)

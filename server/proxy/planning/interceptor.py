@@ -229,7 +229,7 @@ class Interceptor:
         else:
             choice = self.guard.choose(
                 database, template, [Variant(p.label, p.predicted, p.uncertainty) for p in arms[1:]],
-                can_retry=can_retry, preview=wrapped is not None,
+                can_retry=can_retry, preview=wrapped is not None, text=statement,
             )  # fmt: skip
             chosen = next(p for p in arms if p.label == choice.arm)
             timeout_s, explore, reason = choice.timeout_s, choice.explore, choice.reason
@@ -244,7 +244,7 @@ class Interceptor:
     def _native(self, statement: str, database: str, template: str, sql: str, can_retry: bool) -> Decision:
         """The native plan, measured: the guard counts the execution and records its latency."""
         assert self.guard is not None
-        self.guard.choose(database, template, (), can_retry=can_retry)
+        self.guard.choose(database, template, (), can_retry=can_retry, text=statement)
         return Decision(Proposal(Arm("native"), statement, ()), None, False, template, database, sql)
 
     def started(self, decision: Decision) -> None:
@@ -264,7 +264,7 @@ class Interceptor:
             log.warning("guard: arm %s of template %s ran out of time; banned, the native plan ran",
                         decision.arm, decision.template)  # fmt: skip
         if self.guard is not None:
-            self.guard.record(decision.database, decision.template, decision.arm, seconds)
+            self.guard.record(decision.database, decision.template, decision.arm, seconds, text=decision.original)
         if self.recorder is not None:
             self.recorder.offer(Execution(
                 decision.database, decision.template, decision.original, params, decision.arm, seconds, rows,
