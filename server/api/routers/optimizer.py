@@ -2,7 +2,9 @@
 
 The statement is parsed and its tables checked against the catalog before the optimizer sees it,
 so a bad request gets a 422 naming `sql` rather than an "unchanged" answer with a buried reason;
-the only statement ever sent to the engine is EXPLAIN of a checked SELECT.
+the SELECT is never executed, only EXPLAINed. Planning also reads the named tables' statistics
+(`Connector.stats`): catalog queries, an ANALYZE of a PostgreSQL table never analysed, and on
+DuckDB a bounded sample in a temporary table that the query's predicates are counted on.
 
 With `model`, a trained model plans instead of the named enumerator. A model id
 the client names must work (404/422 otherwise); 'active' follows the proxy's rule
