@@ -252,7 +252,9 @@ def plot(workload: str, rows: list[Row], models: Sequence[str], enumerators: Seq
     return [cost_png, time_png]
 
 
-def report(workload: str, rows: list[Row], summary: list[Summary], argv: Sequence[str], sf: float, out: Path) -> Path:
+def report(
+    workload: str, rows: list[Row], summary: list[Summary], argv: Sequence[str], sf: float, out: Path, repeats: int
+) -> Path:
     by_n = planning_by_relations(rows)
     sizes = sorted({r.relations for r in rows})
     lines = [
@@ -264,7 +266,8 @@ def report(workload: str, rows: list[Row], summary: list[Summary], argv: Sequenc
         "- Cardinalities: estimator (a), exact filtered base-table counts with 1/max(NDV) join selectivity.",
         f"- {len({r.query for r in rows})} query blocks with ≥ 3 relations; relations {sizes[0]}–{sizes[-1]}.",
         "- Relative cost = the enumerator's plan cost / DPccp's (the exhaustive bushy optimum), per cost model.",
-        "- Planning time: wall time of the search, one fresh planning context per run; base counts fetched before.",
+        f"- Planning time: wall time of the search, median of {repeats} run(s) per cell, one fresh planning "
+        "context per run; base counts fetched before.",
         *(
             [
                 "- `engine` rows: PostgreSQL's EXPLAIN total cost of each enumerator's C_out plan with the join order "
@@ -365,7 +368,7 @@ def run(
         writer.writerows(asdict(r) for r in rows)
     summary = summarise(rows)
     plot(workload, rows, [*models, "engine"] if pg_dsn else models, enumerators, out)
-    path = report(workload, rows, summary, argv, sf, out)
+    path = report(workload, rows, summary, argv, sf, out, repeats)
     print_summary(workload, summary)
     console.print(f"wrote {path} and its CSV/PNG")
     return summary
@@ -378,7 +381,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--cost-model", action="append", choices=sorted(COST_MODELS), help="repeatable; default all")
     parser.add_argument("--enumerator", action="append", choices=list(ENUMERATORS), help="repeatable; default all")
     parser.add_argument("--sf", type=float, default=0.01, help="scale factor of both data sets")
-    parser.add_argument("--repeats", type=int, default=1, help="planning runs per cell; the median time is kept")
+    parser.add_argument(
+        "--repeats", type=int, default=3, help="planning runs per cell (default 3); the median time is kept"
+    )
     parser.add_argument("--limit", type=int, default=None, help="only the first N queries (a quick look)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument(

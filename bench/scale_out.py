@@ -14,7 +14,7 @@ start is reported on its own.
   injected FD errors, cleaned by `cleaning.out_of_core` in a child process whose peak RSS is read from
   the kernel; and the same program check against the in-memory search on a 1M-row table.
 
-    .venv/bin/python -m rlqopt.bench.scale_out [--part a b c d] [--rows 1000000] [--large-rows 10000000]
+    .venv/bin/python -m rlqopt.bench.scale_out [--part a b c d] [--reps 3] [--rows 1000000] [--large-rows 10000000]
 """
 
 from __future__ import annotations
@@ -370,7 +370,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--part", nargs="+", choices=["a", "b", "c", "d"], default=["a", "b", "c", "d"])
     parser.add_argument("--rows", type=int, default=1_000_000, help="(a) table rows")
     parser.add_argument("--error-rate", type=float, default=0.0001, help="(a) share of typo'd cells")
-    parser.add_argument("--reps", type=int, default=2, help="(a, b, c) serial/parallel pairs")
+    parser.add_argument(
+        "--reps", type=int, default=3, help="(a, b) serial/parallel pairs, default 3 (the medians); (c) runs one more"
+    )
     parser.add_argument("--queries", type=int, default=8, help="(b) queries in the round")
     parser.add_argument("--rep-rows", type=int, default=200_000, help="(b) rows of the replicas' smaller table")
     parser.add_argument("--large-rows", type=int, default=10_000_000, help="(d) rows of the lineitem-like table")

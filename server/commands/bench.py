@@ -34,7 +34,7 @@ def plans(
         typer.Option("--enumerator", help=f"Repeatable; one of {', '.join(ENUMERATORS)} (default all)."),
     ] = None,
     sf: Annotated[float, typer.Option(help="Scale factor of the generated data.")] = 0.01,
-    repeats: Annotated[int, typer.Option(help="Planning runs per cell (median time kept).")] = 1,
+    repeats: Annotated[int, typer.Option(help="Planning runs per cell (median time kept).")] = 3,
     limit: Annotated[int | None, typer.Option(help="Only the first N queries of each workload.")] = None,
     out: Annotated[Path | None, typer.Option(help="Output directory (default docs/results).")] = None,
     pg_dsn: Annotated[
