@@ -72,8 +72,10 @@ demo: venv
 	   GROUP BY n_name ORDER BY revenue DESC"
 	$(BIN)/rlqopt serve --backend duckdb --database data/tpch.duckdb
 
-# Every report under docs/results/, each from its own script with its defaults (README "Benchmarks and reports").
-# Hours on 2 cores; the PostgreSQL parts need RLQOPT_PG_DSN's server, and PgBouncer comes from apt-get.
+# Every report under docs/results/, each from its own script with its defaults, or with the arguments its committed
+# report was made with where those differ (README "Benchmarks and reports"). Hours on 2 cores; the PostgreSQL parts
+# (scale_out's training round among them) need RLQOPT_PG_DSN's server, and PgBouncer comes from apt-get. scale_out
+# runs on Ray (the [distributed] extra); its part (a) did not finish in 33 minutes on the shared 2-core machine.
 bench: venv
 	test -f data/imdb-sf0.01.duckdb || $(BIN)/rlqopt workload imdb-synth --sf 0.01 --database data/imdb-sf0.01.duckdb
 	test -f data/learned-tpch-sf0.01.duckdb || \
@@ -82,6 +84,8 @@ bench: venv
 	$(BIN)/python -m rlqopt.bench.workloads
 	$(BIN)/python -m rlqopt.bench.plans
 	$(BIN)/python -m rlqopt.bench.learned --database data/imdb-sf0.01.duckdb
+	$(BIN)/python -m rlqopt.bench.learned --database data/imdb-sf0.01.duckdb --cost-models cm1,cm2,cm3 --parts a \
+	  --thesis-features --out docs/results/learned-thesis-features
 	$(BIN)/python -m rlqopt.bench.learned_tpch --database data/learned-tpch-sf0.01.duckdb
 	$(BIN)/python -m rlqopt.bench.proxy
 	$(BIN)/python -m rlqopt.bench.duckdb_backend
@@ -89,6 +93,10 @@ bench: venv
 	$(BIN)/python -m rlqopt.bench.cleaning_hospital
 	$(BIN)/python -m rlqopt.bench.cleaning
 	$(BIN)/python -m rlqopt.bench.cleaning_benchmarks
+	$(BIN)/python -m rlqopt.bench.scale_out --part a c --rows 1000000 --error-rate 0.00005 --reps 1
+	$(BIN)/python -m rlqopt.bench.scale_out --part b --reps 2 --queries 6 --report scale-out-training
+	$(BIN)/python -m rlqopt.bench.scale_out --part d --large-rows 2000000 --sample-rows 100000 --errors 20 \
+	  --report scale-out-large
 	$(BIN)/python -m rlqopt.bench.sim_cloth
 	$(BIN)/python -m rlqopt.bench.sim_ddo
 	$(BIN)/python -m rlqopt.bench.sim_swirl
