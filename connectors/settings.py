@@ -7,6 +7,8 @@ Where data and models go by default depends on how rlqopt is installed: in a sou
 development install) under ``<checkout>/data``, so ``make demo``, the tests and the benches share it
 whatever the working directory; in an installed wheel under the user data directory
 (``platformdirs.user_data_dir("rlqopt")``, e.g. ``~/.local/share/rlqopt``), never inside site-packages.
+``RLQOPT_DATA_DIR`` moves them: the models directory and the DuckDB file follow it unless set themselves
+(``RLQOPT_MODELS_DIR``, ``RLQOPT_DUCKDB_PATH``).
 """
 
 from __future__ import annotations
@@ -14,10 +16,10 @@ from __future__ import annotations
 import tomllib
 from functools import lru_cache
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import platformdirs
-from pydantic import AliasChoices, Field, SecretStr
+from pydantic import AliasChoices, Field, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 import rlqopt
@@ -50,6 +52,8 @@ def default_shared_dir(package_root: Path = REPO_ROOT) -> Path:
 
 
 _DATA_DIR = default_data_dir()
+MODELS_DIR_NAME = "models"  # models_dir's default, under data_dir
+DUCKDB_FILE_NAME = "tpch.duckdb"  # duckdb_path's default, under data_dir (what `make demo` builds)
 
 
 class Settings(BaseSettings):
@@ -58,7 +62,7 @@ class Settings(BaseSettings):
     backend: Literal["postgres", "duckdb"] = "duckdb"
     pg_dsn: str = "postgresql://postgres@127.0.0.1:5432/postgres"
     pg_pool_max: int = Field(8, ge=1)
-    duckdb_path: Path = _DATA_DIR / "tpch.duckdb"
+    duckdb_path: Path = _DATA_DIR / DUCKDB_FILE_NAME  # follows data_dir when not set (_follow_data_dir)
     data_dir: Path = _DATA_DIR
     shared_dir: Path = default_shared_dir()
     connect_timeout_s: float = Field(5.0, gt=0)
@@ -80,7 +84,7 @@ class Settings(BaseSettings):
     jobs_heartbeat_s: float = Field(1.0, gt=0)
     jobs_stale_after_s: float = Field(30.0, gt=0)
     jobs_max_attempts: int = Field(2, ge=1)
-    models_dir: Path = _DATA_DIR / "models"
+    models_dir: Path = _DATA_DIR / MODELS_DIR_NAME  # follows data_dir when not set (_follow_data_dir)
     # Serving (server/proxy): which model plans ("" the classical enumerator, "active" the job store's active
     # model, a model id or a model directory), the guard that picks each template's arm by measured latency,
     # and the opt-in capture of the statements clients run.
@@ -107,6 +111,16 @@ class Settings(BaseSettings):
     parallel_min_rows: int = Field(20_000, ge=0)
     parallel_task_retries: int = Field(3, ge=0)
     replica_dsns: str = ""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _follow_data_dir(cls, data: Any) -> Any:
+        """A data_dir that is set (environment, .env or argument) moves models_dir and duckdb_path with it,
+        unless they are set too. The sources arrive here merged, keyed by field name."""
+        if not isinstance(data, dict) or data.get("data_dir") is None:
+            return data
+        data_dir = Path(data["data_dir"])
+        return {"models_dir": data_dir / MODELS_DIR_NAME, "duckdb_path": data_dir / DUCKDB_FILE_NAME, **data}
 
     @property
     def job_dir(self) -> Path:

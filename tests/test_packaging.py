@@ -58,6 +58,52 @@ def test_these_tests_run_from_a_checkout_whose_data_stays_where_make_demo_puts_i
     assert settings.duckdb_path == REPO_ROOT / "data" / "tpch.duckdb"
 
 
+def _no_path_env(monkeypatch: pytest.MonkeyPatch) -> None:
+    for name in ("DATA_DIR", "MODELS_DIR", "DUCKDB_PATH"):
+        monkeypatch.delenv(f"RLQOPT_{name}", raising=False)
+
+
+def test_models_and_the_duckdb_file_follow_a_data_dir_set_in_the_environment(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    _no_path_env(monkeypatch)
+    monkeypatch.setenv("RLQOPT_DATA_DIR", str(tmp_path / "srv"))
+    settings = Settings(_env_file=None)
+    assert settings.data_dir == tmp_path / "srv"
+    assert settings.models_dir == tmp_path / "srv" / "models"
+    assert settings.duckdb_path == tmp_path / "srv" / "tpch.duckdb"
+
+
+def test_models_and_the_duckdb_file_follow_a_data_dir_given_as_an_argument(monkeypatch: pytest.MonkeyPatch) -> None:
+    _no_path_env(monkeypatch)
+    settings = Settings(_env_file=None, data_dir=Path("/data"))
+    assert (settings.models_dir, settings.duckdb_path) == (Path("/data/models"), Path("/data/tpch.duckdb"))
+
+
+def test_models_dir_and_duckdb_path_set_explicitly_win_over_data_dir(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    _no_path_env(monkeypatch)
+    monkeypatch.setenv("RLQOPT_DATA_DIR", str(tmp_path / "srv"))
+    monkeypatch.setenv("RLQOPT_MODELS_DIR", str(tmp_path / "models-elsewhere"))
+    monkeypatch.setenv("RLQOPT_DUCKDB_PATH", str(tmp_path / "db" / "mine.duckdb"))
+    settings = Settings(_env_file=None)
+    assert settings.models_dir == tmp_path / "models-elsewhere"
+    assert settings.duckdb_path == tmp_path / "db" / "mine.duckdb"
+    only_one = Settings(_env_file=None, data_dir=tmp_path / "a", duckdb_path=tmp_path / "b.duckdb")
+    assert only_one.duckdb_path == tmp_path / "b.duckdb"
+    assert only_one.models_dir == tmp_path / "models-elsewhere"  # the environment's, still
+
+
+def test_an_env_file_data_dir_is_followed_too(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    _no_path_env(monkeypatch)
+    env_file = tmp_path / ".env"
+    env_file.write_text(f"RLQOPT_DATA_DIR={tmp_path / 'from-file'}\n")
+    settings = Settings(_env_file=env_file)
+    assert settings.models_dir == tmp_path / "from-file" / "models"
+    assert settings.duckdb_path == tmp_path / "from-file" / "tpch.duckdb"
+
+
 def test_migrations_that_are_not_there_are_an_error_not_nothing_to_apply(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="no migrations"):
         load_migrations(tmp_path)
