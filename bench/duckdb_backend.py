@@ -3,7 +3,7 @@
 Part 1 runs the client matrix (`bench/client_matrix.py`, the cells of `tests/test_clients.py`)
 against each server: rlqopt's proxy (`rlqopt proxy --backend duckdb`, a separate process with a
 SCRAM login, as deployed), buenavista and riffq (each from PyPI into its own virtual environment
-under data/anchors/, made here; an anchor that does not install is reported as such). Each server
+under the data directory's anchors/, made here; an anchor that does not install is reported as such). Each server
 gets a fresh copy of the matrix's small TPC-H-like file.
 
 Part 2 measures, on TPC-H at `--sf`, each server against the in-process DuckDB Python API on the
@@ -52,10 +52,11 @@ from rich.table import Table
 
 from rlqopt.bench.client_matrix import CLIENTS, Cell, Target, Workdir, checks_of, cpu_probe, load_duckdb, run_matrix
 from rlqopt.bench.results import RESULTS, save_figure, stamp
+from rlqopt.connectors.settings import get_settings
 from rlqopt.workloads.tpch.queries import validation_queries
 
 REPO = Path(__file__).resolve().parent.parent
-DATA = REPO / "data"
+DATA = get_settings().data_dir  # <checkout>/data, or RLQOPT_DATA_DIR; never site-packages in a wheel
 console = Console()
 
 USER, PASSWORD = "matrix", "matrix-secret"
@@ -96,7 +97,7 @@ class Install:
 
 
 def install(anchor: Anchor) -> Install:
-    """The anchor's own virtual environment under data/anchors/, made once (pip is skipped when it is there)."""
+    """The anchor's own virtual environment under DATA/anchors/, made once (pip is skipped when it is there)."""
     venv = DATA / "anchors" / anchor.name
     python = venv / "bin" / "python"
     stamp_file = venv / ".installed"
