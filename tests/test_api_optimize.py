@@ -74,7 +74,11 @@ def test_explain_shows_the_engine_plan_of_both(imdb_client: TestClient, job_dir:
     original, rewrite = body["original"], body["rewrite"]
     assert body["changed"] and original["sql"] == sql and rewrite["sql"] != sql
     assert original["forced_join_order"] is False and rewrite["forced_join_order"] is True
-    assert original["cost"] > 0 and rewrite["cost"] > 0 and original["rows"] >= 0
+    assert original["cost"] > 0 and rewrite["cost"] > 0
+    # 10a is MIN(...)s with no GROUP BY: one result row, whatever the join order, and the engine's estimate says so.
+    assert original["rows"] == rewrite["rows"] == 1
+    assert rewrite["plan"][0]["Plan"]["Plan Rows"] == rewrite["rows"]
+    assert original["plan"][0]["Plan"]["Plan Rows"] == original["rows"]
     assert sorted(_tables(original["join_tree"])) == sorted(_tables(rewrite["join_tree"]))
     assert len(_tables(rewrite["join_tree"])) == 7  # 10a joins seven tables
     assert original["plan"][0]["Plan"]["Total Cost"] == pytest.approx(original["cost"])
