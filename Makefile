@@ -93,8 +93,8 @@ bench: venv
 	$(BIN)/python -m rlqopt.bench.cleaning_hospital
 	$(BIN)/python -m rlqopt.bench.cleaning
 	$(BIN)/python -m rlqopt.bench.cleaning_benchmarks
-	$(BIN)/python -m rlqopt.bench.scale_out --part a c --rows 1000000 --error-rate 0.00005 --reps 1
-	$(BIN)/python -m rlqopt.bench.scale_out --part b --reps 2 --queries 6 --report scale-out-training
+	$(BIN)/python -m rlqopt.bench.scale_out --part a c --rows 1000000 --error-rate 0.00005
+	$(BIN)/python -m rlqopt.bench.scale_out --part b --queries 6 --report scale-out-training
 	$(BIN)/python -m rlqopt.bench.scale_out --part d --large-rows 2000000 --sample-rows 100000 --errors 20 \
 	  --report scale-out-large
 	$(BIN)/python -m rlqopt.bench.sim_cloth
