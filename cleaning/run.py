@@ -4,22 +4,27 @@ This is the entry point a worker or the CLI calls; it holds the I/O so the
 rest of the package stays pure. `on_progress` and `should_stop` go straight
 to `search`, so a job can report progress and be cancelled (the best program
 found so far is still applied unless the caller passes ``apply=False``).
+
+With labels (`cleaning.calibrate`) the spec is searched as the labels calibrate it and, where the
+calibration changed it, also as written; the calibrated program is kept only if it is better on the
+labelled cells (more right changes less wrong ones), so labels never make the labelled cells worse.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import pandas as pd
 
+from rlqopt.cleaning.calibrate import labelled_net
 from rlqopt.cleaning.compile import compile_sql
 from rlqopt.cleaning.confidence import RuleConfidence
 from rlqopt.cleaning.optimise import optimise
 from rlqopt.cleaning.program import Program
 from rlqopt.cleaning.search import SearchProgress, SearchResult, search
-from rlqopt.cleaning.spec import CleaningSpec
+from rlqopt.cleaning.spec import BoundSpec, CleaningSpec
 from rlqopt.connectors import Connector, quote_qualified
 
 
@@ -55,10 +60,18 @@ def clean_table(
     should_stop: Callable[[], bool] | None = None,
 ) -> CleaningOutcome:
     df = read_table(conn, table)
-    bound = spec.bind(df)
-    started = time.perf_counter()
-    result = search(df, bound.quality, bound.templates, bound.config, on_progress=on_progress, should_stop=should_stop)
-    program = optimise(result.program, df)
+    plain = spec.bind(df) if spec.labels is None else None
+    started = time.perf_counter()  # with labels, the binds (calibration) count as search time
+
+    def searched(bound: BoundSpec) -> tuple[BoundSpec, SearchResult, Program]:
+        result = search(df, bound.quality, bound.templates, bound.config, on_progress=on_progress,
+                        should_stop=should_stop)  # fmt: skip
+        return bound, result, optimise(result.program, df)
+
+    if plain is not None:
+        bound, result, program = searched(plain)
+    else:
+        bound, result, program = labelled_search(df, spec, searched)
     search_seconds = time.perf_counter() - started
     statements = compile_sql(program, conn.dialect, table=table)
     sql_before = bound.constraints.measure(conn, table)
@@ -83,3 +96,26 @@ def clean_table(
         bound.soft_rules,
         bound.calibration,
     )
+
+
+def labelled_search(
+    df: pd.DataFrame, spec: CleaningSpec, searched: Callable[[BoundSpec], tuple[BoundSpec, SearchResult, Program]]
+) -> tuple[BoundSpec, SearchResult, Program]:
+    """The search of the spec as its labels calibrate it, or of the spec as written where the calibrated
+    program is no better on the labelled cells (its notes then say so)."""
+    assert spec.labels is not None
+    calibrated, notes = spec.calibrated(df)
+    plain = replace(spec, labels=None)
+    chosen = searched(replace(calibrated.bind(df), calibration=notes))
+    if calibrated.constraints == plain.constraints and calibrated.value_model == plain.value_model:
+        return chosen  # the labels changed nothing the search sees
+    cells = spec.labels.cells(df)
+    right, wrong = labelled_net(df, chosen[2].apply(df), cells)
+    unlabelled = searched(plain.bind(df))
+    right0, wrong0 = labelled_net(df, unlabelled[2].apply(df), cells)
+    verdict = (f"labels: on the labelled cells the calibrated program makes {right} right and {wrong} wrong "
+               f"changes, the program without labels {right0} and {wrong0}: ")  # fmt: skip
+    if right - wrong > right0 - wrong0:
+        return replace(chosen[0], calibration=(*notes, verdict + "the calibrated one is kept")), *chosen[1:]
+    kept = (*notes, verdict + "the calibration is not supported, the program without labels is kept")
+    return replace(unlabelled[0], calibration=kept), *unlabelled[1:]

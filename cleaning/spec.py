@@ -242,7 +242,7 @@ class CleaningSpec:
         for c in self.constraints:
             _check_constraint(c, kinds)
         if self.labels is not None:
-            calibrated, notes = self._calibrated(df)
+            calibrated, notes = self.calibrated(df)
             return replace(calibrated.bind(df), calibration=notes)
         rules = [rule_confidence(c.where, c.quality, df, self.soft_below, self.drop_below) for c in self.constraints]
         kept = [(c, r) for c, r in zip(self.constraints, rules, strict=True) if r is None or not r.dropped]
@@ -295,9 +295,10 @@ class CleaningSpec:
         found = tuple(r for r in rules if r is not None)
         return BoundSpec(quality, tuple(t.template for t in templates), self.config, base, found)
 
-    def _calibrated(self, df: pd.DataFrame) -> tuple[CleaningSpec, tuple[str, ...]]:
-        """This spec with what the labels say (`cleaning.calibrate`): the rules whose repairs they find
-        mostly wrong left out, and the value model's thresholds (and whether it runs) set by them."""
+    def calibrated(self, df: pd.DataFrame) -> tuple[CleaningSpec, tuple[str, ...]]:
+        """This spec with what the labels say (`cleaning.calibrate`), and without them: the rules whose
+        repairs they find mostly wrong left out, and the value model's thresholds (and whether it runs) set
+        by them. Binding it gives what `bind` gives this spec, less the notes."""
         assert self.labels is not None
         cells = self.labels.cells(df)
         fds = [(c, fd) for c in self.constraints if (fd := fd_of(c.quality)) is not None]

@@ -15,8 +15,8 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from rlqopt.cleaning import Program, SpecError, compile_sql, optimise, parse_spec, search
-from rlqopt.cleaning.calibrate import value_thresholds
+from rlqopt.cleaning import Program, SpecError, clean_table, compile_sql, optimise, parse_spec, search
+from rlqopt.cleaning.calibrate import RuleVerdict, value_thresholds
 from rlqopt.cleaning.determinants import reliability
 from rlqopt.cleaning.labels import parse_labels
 from rlqopt.cleaning.quality.fd import FunctionalDependency
@@ -117,6 +117,55 @@ def test_labels_drop_a_rule_whose_repairs_they_find_wrong_and_turn_on_the_value_
     assert "city ⇒ county" not in {t.name for t in bound.constraints.terms()}
     assert any("value model" in line for line in bound.calibration)
     assert "implausible" in {t.name for t in bound.constraints.terms()}
+
+
+def test_a_rule_is_dropped_only_when_the_labels_support_it() -> None:
+    """One wrong repair in one labelled cell is no evidence against a rule (adult's 20 labels dropped
+    education-num ⇒ education so, and its precision fell from 0.99 to 0.78)."""
+    assert not RuleVerdict("c", "a ⇒ b", 0, 1).dropped
+    assert not RuleVerdict("c", "a ⇒ b", 1, 2).dropped
+    assert RuleVerdict("c", "a ⇒ b", 0, 3).dropped
+    assert RuleVerdict("c", "a ⇒ b", 1, 5).dropped
+    assert not RuleVerdict("c", "a ⇒ b", 3, 3).dropped
+
+
+def _ogdenville() -> pd.DataFrame:
+    """city ⇔ county; 20 of ogdenville's 100 rows say west, so west's group (20 ogdenville, 15 capital city)
+    would vote ogdenville for the capital city rows, but the search repairs the 20 instead; row 3's city is
+    shelbyville where its county says north (springfield)."""
+    pairs = ([("springfield", "north")] * 15 + [("shelbyville", "south")] * 15 + [("ogdenville", "east")] * 100
+             + [("capital city", "west")] * 15)  # fmt: skip
+    df = pd.DataFrame(pairs, columns=["city", "county"]).astype(object)
+    df.loc[30:49, "county"] = "west"
+    df.loc[3, "city"] = "shelbyville"
+    return df
+
+
+def test_labels_never_make_the_labelled_cells_worse() -> None:
+    """Five capital city rows and row 3 labelled: county ⇒ city's lone group repair is wrong on five, so the
+    labels drop it, and city ⇒ county alone then sets row 3's (right) county to south. The search with both
+    rules leaves row 3, so the program without labels is kept."""
+    df = _ogdenville()
+    spec = {"constraints": [{"fd": "city ⇒ county"}, {"fd": "county ⇒ city"}],
+            "confidence": {"soft_below": 0, "drop_below": 0}}  # fmt: skip
+    labels = [{"row": 3, "city": "springfield", "county": "north"}]
+    labels += [{"row": r, "city": "capital city", "county": "west"} for r in range(130, 135)]
+    nets, notes = {}, ()
+    for name, s in (("plain", spec), ("labelled", {**spec, "labels": labels})):
+        conn = DuckDBConnector(":memory:")
+        conn.load_df("t", df)
+        outcome = clean_table(conn, "t", parse_spec(s), apply=False)
+        conn.close()
+        out = outcome.program.apply(df)
+        changed = [(r, c, label) for r, c, label in _cells(labels) if out.loc[r, c] != df.loc[r, c]]
+        nets[name] = sum(1 if out.loc[r, c] == label else -1 for r, c, label in changed)
+        notes = outcome.calibration
+    assert nets["labelled"] >= nets["plain"], (nets, notes)
+    assert any("dropped" in line for line in notes) and any("without labels is kept" in line for line in notes)
+
+
+def _cells(labels: list[dict[str, Any]]) -> list[tuple[int, str, str]]:
+    return [(t["row"], c, v) for t in labels for c, v in t.items() if c != "row"]
 
 
 def test_labels_are_checked() -> None:
