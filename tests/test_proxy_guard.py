@@ -177,7 +177,9 @@ def _two_texts(guard: Guard, n: int, *, with_texts: bool) -> list[tuple[str, Cho
 def test_a_variant_faster_on_one_text_is_not_served_on_another_where_it_is_slower() -> None:
     served = {}
     for with_texts in (False, True):
-        ran = _two_texts(Guard(GuardConfig(explore_share=0.05, seed=1)), 400, with_texts=with_texts)
+        guard = Guard(GuardConfig(explore_share=0.05, seed=1))
+        ran = _two_texts(guard, 400, with_texts=with_texts)
+        assert guard.timeouts == 0  # a timed-out arm is banned: that would be another test
         late = ran[-200:]
         served[with_texts] = {
             text: sum(c.arm == "fast" and not c.explore for t, c in late if t == text) for text in "AB"
@@ -203,6 +205,37 @@ def test_a_recurring_text_runs_native_once_so_its_variants_are_paired() -> None:
     assert (second.arm, second.reason) == (NATIVE, "native measured on this text")
     guard.record("db", "t", NATIVE, 1.0, text="B")
     assert guard.choose("db", "t", [FAST], can_retry=True, text="B").arm == "fast"  # paired, and faster here
+
+
+def _proven(guard: Guard, ratio: float, runs: int = 20) -> None:
+    """`runs` paired executions of "fast" at `ratio` x native, each on a text of its own (measured natively first)."""
+    for i in range(runs):
+        text = f"SELECT {i}"
+        guard.choose("db", "t", [FAST], can_retry=True, text=text)
+        guard.record("db", "t", NATIVE, 1.0 + i / 100, text=text)
+        guard.record("db", "t", "fast", ratio * (1.0 + i / 100), text=text)
+
+
+def test_one_paired_run_on_a_text_is_weighed_against_the_templates_evidence() -> None:
+    """A variant proven 1.6x faster over the template keeps being served on a prepared statement (no exploration
+    there) after one paired run that says the same within noise; one that says it is 2x slower there stops it."""
+    guard = Guard(GuardConfig(explore_share=0.0))
+    _proven(guard, 1 / 1.6)
+    for text, seconds in (("P", 0.7), ("Q", 2.0)):
+        guard.choose("db", "t", [FAST], can_retry=True, text=text)
+        guard.record("db", "t", NATIVE, 1.0, text=text)
+        guard.record("db", "t", "fast", seconds, text=text)
+    assert guard.choose("db", "t", [FAST], can_retry=False, text="P").arm == "fast"
+    assert guard.choose("db", "t", [FAST], can_retry=False, text="Q").arm == NATIVE
+
+
+def test_a_texts_timeout_is_against_its_own_native() -> None:
+    guard = Guard(GuardConfig(explore_share=0.0, recheck_share=0.0, timeout_factor=2.0))
+    _proven(guard, 0.5)
+    guard.choose("db", "t", [FAST], can_retry=True, text="slow text")
+    guard.record("db", "t", NATIVE, 10.0, text="slow text")
+    choice = guard.choose("db", "t", [FAST], can_retry=True, text="slow text")
+    assert choice.arm == "fast" and choice.timeout_s == pytest.approx(20.0)  # not 2x the template's ~1 s
 
 
 def test_the_texts_remembered_per_template_are_bounded() -> None:

@@ -20,12 +20,16 @@ every template is native, so every comparison has a measured baseline. Then:
   explores with probability its native latency over the typical execution's, so a 5 ms query does not spend the
   budget a 5 s query could save from.
 * **per text**: a template's texts differ in their literals, and an arm faster on one may be slower on another
-  (JOB's 6a and 6c are one template). So where a text has runs of its own, native's and an arm's, that arm is
-  judged on this text by them alone (paired: the same literals on both sides), by the same rules; elsewhere by
-  the template's runs, in which a variant's run on a text with a measured native counts as its ratio to that
-  native (the texts' own speeds cancel). A text seen again with no native run yet runs native once, to pair.
-  The per-text record is bounded (``max_texts`` per template, the least recent forgotten) and kept in memory
-  only: after a restart the template's statistics carry on, and texts pair again as they recur.
+  (JOB's 6a and 6c are one template). The template's evidence for an arm is its *paired* runs where it has
+  some (each run over the native latency of its own text, so the texts' own speeds cancel), else the raw means
+  as above; serving needs it to show the arm faster with confidence. On a text with runs of its own, native's
+  and the arm's, that evidence (widened by ``text_sd``, how far texts may differ) is the prior the text's runs
+  update, and the arm is not served there if the result puts it slower, nor explored as often: one paired
+  run moves a text's verdict only as far as its noise allows, and a text where the arm measures slower stops
+  getting it. A text seen again with no native run yet runs native until it has one, to pair; its timeouts are
+  against its own native where known. The per-text record is bounded (``max_texts`` per template, the least
+  recently executed forgotten) and kept in memory only: after a restart the template's raw statistics carry
+  on, and texts pair again as they recur. A prepared statement is one text whatever its parameters.
 * **timeouts**: a variant runs under a timeout of ``timeout_factor`` x native's latency; one that times out
   is banned for good, and the caller re-runs the statement natively. Where the caller cannot re-run a
   statement (a prepared statement, a transaction block), no limit is set, so only a variant already proven
@@ -42,7 +46,7 @@ import math
 import random
 import threading
 from collections import OrderedDict
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 from rlqopt.server.workloads.store import ArmRow
@@ -66,7 +70,8 @@ class GuardConfig:
     surprise: float = 3.0  # ...and before a run this many noise standard deviations from the arm's mean
     max_templates: int = 10_000  # templates beyond this run natively, unmeasured
     plan_wait_share: float = 0.1  # an execution waits for its plan at most this share of native's latency
-    max_texts: int = 64  # per template, the texts whose own native and variant runs are remembered
+    max_texts: int = 32  # per template, the texts whose own native and variant runs are remembered...
+    text_sd: float = 0.3  # ...and how far an arm's log-ratio to native may differ between a template's texts
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -82,11 +87,11 @@ class GuardConfig:
             raise ValueError("min_timeout_s, prior_sd, skeptic_sd, noise_sd and noise_dof must be > 0")
         if self.confidence < 0 or self.memory < 4 or self.surprise <= 0:
             raise ValueError("confidence must be >= 0, memory >= 4 and surprise > 0")
-        if self.max_texts < 0:
-            raise ValueError(f"max_texts must be >= 0, got {self.max_texts}")
+        if self.max_texts < 0 or self.text_sd <= 0:
+            raise ValueError(f"max_texts must be >= 0 and text_sd > 0, got {self.max_texts}, {self.text_sd}")
 
 
-@dataclass
+@dataclass(slots=True)
 class ArmStats:
     runs: int = 0
     log_sum: float = 0.0
@@ -138,7 +143,7 @@ class Choice:
     reason: str
 
 
-@dataclass
+@dataclass(slots=True)
 class _Text:
     """One text of a template: each arm's runs on it, unadjusted (native's give the text its own baseline)."""
 
@@ -157,7 +162,8 @@ class _Text:
 class _Template:
     arms: dict[str, ArmStats] = field(default_factory=dict)
     served_since_native: int = 0  # executions served by a variant since native last ran (in memory only)
-    texts: OrderedDict[str, _Text] = field(default_factory=OrderedDict)  # least recently executed first
+    texts: OrderedDict[bytes, _Text] = field(default_factory=OrderedDict)  # least recently executed first
+    paired: dict[str, ArmStats] = field(default_factory=dict)  # per variant: each run / its text's native (memory)
 
     def stats(self, arm: str) -> ArmStats:
         found = self.arms.get(arm)
@@ -165,21 +171,24 @@ class _Template:
             found = self.arms[arm] = ArmStats()
         return found
 
-    def text(self, text: str | None, limit: int, *, add: bool) -> _Text | None:
-        """The record of `text` (its digest is the key), moved to most recent; None when `text` is None, when
-        there is no record and `add` is false, or when `limit` is 0."""
+    def text(self, text: str | None, limit: int, *, execute: bool) -> _Text | None:
+        """The record of `text` (its digest is the key); None when `text` is None or `limit` is 0, or when there
+        is none and this is no execution (`execute` false: a preview neither adds a text nor reorders them)."""
         if text is None or limit == 0:
             return None
-        key = hashlib.blake2b(text.encode(), digest_size=12).hexdigest()
+        key = hashlib.blake2b(text.encode(), digest_size=12).digest()
         found = self.texts.get(key)
+        if not execute:
+            return found
         if found is None:
-            if not add:
-                return None
             found = self.texts[key] = _Text()
             while len(self.texts) > limit:
                 self.texts.popitem(last=False)
         self.texts.move_to_end(key)
         return found
+
+    def text_arms(self) -> Iterator[ArmStats]:
+        return (a for t in self.texts.values() for a in t.arms.values())
 
 
 @dataclass(frozen=True)
@@ -191,6 +200,11 @@ class _Posterior:
 
     def upper(self, z: float) -> float:
         return self.mean + z * math.sqrt(self.var)
+
+    def update(self, observed: float, var: float) -> _Posterior:
+        """With one normal observation of the log-ratio, `observed` with variance `var`."""
+        precision = 1.0 / self.var + 1.0 / var
+        return _Posterior((self.mean / self.var + observed / var) / precision, 1.0 / precision)
 
 
 class Guard:
@@ -260,17 +274,21 @@ class Guard:
                 return Choice(NATIVE, None, False, "too many templates tracked")
             state = self._templates[key] = _Template()
         native = state.stats(NATIVE)
-        own = state.text(text, cfg.max_texts, add=not preview)
-        if own is not None and not preview:
-            own.executions += 1
+        own = state.text(text, cfg.max_texts, execute=not preview)
+        seen = 0
+        if own is not None:
+            seen, own.executions = own.executions, own.executions + (not preview)
         if native.runs == 0:
             return Choice(NATIVE, None, False, "native is measured first")
-        if own is not None and own.executions >= 2 and own.native_mean() is None and not preview:
-            return Choice(NATIVE, None, False, "native measured on this text")  # it recurs: pair its variants
+        if own is not None and seen and own.native_mean() is None:  # it recurs: measure it, to pair its variants
+            if not preview:
+                state.served_since_native = 0
+            return Choice(NATIVE, None, False, "native measured on this text")
         live = [v for v in variants if not state.stats(v.arm).banned]
         if not live:
             return Choice(NATIVE, None, False, "no variant left")
-        timeout = max(cfg.min_timeout_s, cfg.timeout_factor * math.exp(native.mean))
+        base = own.native_mean() if own is not None else None
+        timeout = max(cfg.min_timeout_s, cfg.timeout_factor * math.exp(native.mean if base is None else base))
         served, served_mean = self._serve(state, [v.arm for v in live], own)
         if not preview and can_retry and self._may_explore(native):
             pick = self._thompson(state, live, own)
@@ -297,33 +315,44 @@ class Guard:
             squares += a.squared_deviations()
         return squares / dof
 
-    def _measured(
-        self, state: _Template, arm: str, prior_mean: float, prior_sd: float, own: _Text | None
-    ) -> _Posterior:
-        """log(arm / native) under a normal prior, updated by the difference of the measured means: on this text
-        (`own`) where it has runs of both, else over the template."""
-        native, stats = state.stats(NATIVE), state.stats(arm)
-        arms: Iterable[ArmStats] = state.arms.values()
-        if own is not None and own.native_mean() is not None and own.arms.get(arm, ArmStats()).runs:
-            native, stats = own.arms[NATIVE], own.arms[arm]
-            arms = (a for text in state.texts.values() for a in text.arms.values())
-        precision, weighted = 1.0 / prior_sd**2, prior_mean / prior_sd**2
+    def _measured(self, state: _Template, arm: str, prior_mean: float, prior_sd: float) -> _Posterior:
+        """log(arm / native) over the template under a normal prior, updated by its paired runs where it has
+        some, else by the difference of its raw means."""
+        native, stats, paired = state.stats(NATIVE), state.stats(arm), state.paired.get(arm)
+        post = _Posterior(prior_mean, prior_sd**2)
+        if paired is not None and paired.runs:
+            var = self._noise_var(state.text_arms()) * (1.0 / paired.runs + 1.0 / native.runs)
+            return post.update(paired.mean, var)
         if stats.runs:
-            var = self._noise_var(arms) * (1.0 / stats.runs + 1.0 / native.runs)
-            precision += 1.0 / var
-            weighted += (stats.mean - native.mean) / var
-        return _Posterior(weighted / precision, 1.0 / precision)
+            var = self._noise_var(state.arms.values()) * (1.0 / stats.runs + 1.0 / native.runs)
+            return post.update(stats.mean - native.mean, var)
+        return post
+
+    def _here(self, state: _Template, arm: str, template: _Posterior, own: _Text | None) -> _Posterior | None:
+        """log(arm / native) on one text: the template's posterior, widened by ``text_sd``, updated by the
+        text's own runs of both; None where it has none."""
+        base, here = (own.native_mean(), own.arms.get(arm)) if own is not None else (None, None)
+        if own is None or base is None or here is None or here.runs == 0:
+            return None
+        var = self._noise_var(state.text_arms()) * (1.0 / here.runs + 1.0 / own.arms[NATIVE].runs)
+        return _Posterior(template.mean, template.var + self.config.text_sd**2).update(here.mean - base, var)
 
     def _serve(self, state: _Template, arms: Iterable[str], own: _Text | None = None) -> tuple[str, float]:
-        """The measured arm with the lowest mean whose evidence puts it below native with confidence, else native;
-        and its posterior mean log-ratio (0 for native)."""
+        """The measured arm with the lowest mean whose template evidence puts it below native with confidence
+        and whose runs on this text (`own`), if any, do not put it above; else native. And its posterior mean
+        log-ratio (on the text where it has runs; 0 for native)."""
+        cfg = self.config
         chosen, best = NATIVE, 0.0
         for arm in arms:
             if state.stats(arm).runs == 0:
                 continue
-            post = self._measured(state, arm, 0.0, self.config.skeptic_sd, own)
-            if post.upper(self.config.confidence) < 0.0 and post.mean < best:
-                chosen, best = arm, post.mean
+            post = self._measured(state, arm, 0.0, cfg.skeptic_sd)
+            if post.upper(cfg.confidence) >= 0.0:
+                continue
+            here = self._here(state, arm, post, own)
+            mean = post.mean if here is None else here.mean
+            if mean < best:
+                chosen, best = arm, mean
         return chosen, best
 
     def _may_explore(self, native: ArmStats) -> bool:
@@ -334,12 +363,14 @@ class Guard:
         return self._rng.random() < min(1.0, math.exp(native.mean - typical))
 
     def _thompson(self, state: _Template, live: Sequence[Variant], own: _Text | None) -> tuple[str, float] | None:
-        """The arm with the lowest draw of its log-ratio to native (prior at the model's prediction), and the draw."""
+        """The arm with the lowest draw of its log-ratio to native (prior at the model's prediction; on this text
+        where it has runs there), and the draw."""
         cfg = self.config
         best: tuple[str, float] | None = None
         for v in live:
             sd = cfg.prior_sd if v.uncertainty is None or v.predicted is None else max(cfg.min_prior_sd, v.uncertainty)
-            post = self._measured(state, v.arm, v.predicted or 0.0, sd, own)
+            post = self._measured(state, v.arm, v.predicted or 0.0, sd)
+            post = self._here(state, v.arm, post, own) or post
             draw = self._rng.gauss(post.mean, math.sqrt(post.var))
             if best is None or draw < best[1]:
                 best = (v.arm, draw)
@@ -348,10 +379,8 @@ class Guard:
     # -- learning -----------------------------------------------------------------
 
     def record(self, database: str, template: str, arm: str, seconds: float | None, *, text: str | None = None) -> None:
-        """One finished execution of `arm` (`seconds` None: it timed out, and the arm is banned) on `text`.
-
-        A variant's run on a text with a measured native counts in the template's statistics scaled by that
-        text's native over the template's (its ratio to its own text's native, on the template's scale)."""
+        """One finished execution of `arm` (`seconds` None: it timed out, and the arm is banned) on `text`; a
+        variant's run on a text with a measured native is also one paired run (its ratio to that native)."""
         with self._lock:
             state = self._templates.get((database, template))
             if state is None:
@@ -363,15 +392,15 @@ class Guard:
                 stats.banned = True
                 self.timeouts += 1
             else:
-                own = state.text(text, cfg.max_texts, add=True)
-                scaled = seconds
+                own = state.text(text, cfg.max_texts, execute=True)
                 if own is not None:
-                    base, native = own.native_mean(), state.arms.get(NATIVE)
-                    if arm != NATIVE and base is not None and native is not None and native.runs:
-                        scaled = seconds * math.exp(native.mean - base)
-                    texts = (a for t in state.texts.values() for a in t.arms.values())
-                    own.stats(arm).add(seconds, cfg.memory, cfg.surprise**2 * self._noise_var(texts))
-                stats.add(scaled, cfg.memory, cfg.surprise**2 * self._noise_var(state.arms.values()))
+                    text_var = cfg.surprise**2 * self._noise_var(state.text_arms())
+                    base = own.native_mean()
+                    if arm != NATIVE and base is not None:
+                        paired = state.paired.setdefault(arm, ArmStats())
+                        paired.add(seconds / math.exp(base), cfg.memory, text_var)
+                    own.stats(arm).add(seconds, cfg.memory, text_var)
+                stats.add(seconds, cfg.memory, cfg.surprise**2 * self._noise_var(state.arms.values()))
                 if arm == NATIVE:  # the typical execution: a running mean over the latest thousand or so
                     x = math.log(max(seconds, 1e-6))
                     self._native_seen = min(self._native_seen + 1, 1000)
