@@ -278,20 +278,8 @@ class CleaningSpec:
         if self.key is not None and self.key not in kinds:
             raise SpecError("key", _unknown(self.key, kinds))
         parts = tuple((c.weight * (r.support.share if r is not None and r.soft else 1.0), c.quality) for c, r in kept)
-        base: QualityFunction
-        if self.combine == "product":
-            base = Product(tuple(q for _, q in parts))
-            total = 1.0
-        else:
-            base = WeightedSum(parts)
-            total = sum(w for w, _ in parts)
-        quality: QualityFunction = base
-        if self.edit_penalty > 0:
-            weight = self.edit_penalty * total
-            if isinstance(base, WeightedSum):
-                quality = WeightedSum((*base.parts, (weight, EditPenalty(df))))
-            else:
-                quality = WeightedSum(((1.0, base), (self.edit_penalty, EditPenalty(df))))
+        base = Product(tuple(q for _, q in parts)) if self.combine == "product" else WeightedSum(parts)
+        quality = with_edit_penalty(base, self.edit_penalty, df)
         found = tuple(r for r in rules if r is not None)
         return BoundSpec(quality, tuple(t.template for t in templates), self.config, base, found)
 
@@ -321,6 +309,31 @@ class CleaningSpec:
             ),
             tuple(notes),
         )
+
+
+def with_edit_penalty(base: WeightedSum | Product, penalty: float, reference: pd.DataFrame) -> QualityFunction:
+    """`base` with an `EditPenalty` against `reference` at `penalty` times the weight of its heaviest part.
+
+    Every term, like the penalty, scores 1 minus a count over the table's rows (or its present cells), so
+    repairing one row of a term of weight w gains w per row and rewriting one cell costs the penalty's
+    weight per row, both divided by the same sum of weights. Whether a repair pays is therefore decided by
+    w against the penalty's weight alone, and that must not move when
+    the spec gains terms that the repair does not touch (each learned format, each soft or misplaced-key
+    term): a penalty of `penalty` times the *total* weight grows with every term, until with ten terms at
+    0.1 it cancels a one-cell FD repair exactly and the tie keeps the error. The heaviest part is the unit
+    instead: it is what the penalty is traded against, does not change when lighter or equal terms are
+    added, scales with the weights (multiplying every weight leaves every decision as it was), and for a
+    spec of one term is that term's weight, as the total was. A repair of a term of weight w is thus made
+    when it fixes more than ``penalty * max_weight / w`` rows per unit of edit cost.
+
+    A `Product` has no weights, and one row repaired in any of its factors moves it by about one row's
+    share (the other factors are near 1), as a single part of weight 1 would: its unit is 1."""
+    if penalty <= 0:
+        return base
+    if isinstance(base, Product):
+        return WeightedSum(((1.0, base), (penalty, EditPenalty(reference))))
+    unit = max((w for w, _ in base.parts), default=0.0)
+    return WeightedSum((*base.parts, (penalty * unit, EditPenalty(reference))))
 
 
 def _fds(constraints: Iterable[ConstraintSpec]) -> list[FunctionalDependency]:

@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from rlqopt.cleaning import SpecError, clean_table, load_spec, parse_spec
+from rlqopt.cleaning import SpecError, clean_table, load_spec, parse_spec, search
 from rlqopt.cleaning.synthetic import dirty_table
 from rlqopt.connectors.duckdb import DuckDBConnector
 from rlqopt.server.cli import app
@@ -167,3 +167,21 @@ def test_clean_table_applies_in_the_engine() -> None:
         got[list(table.attributes)].astype(str).values.tolist() == table.clean[list(table.attributes)].values.tolist()
     )
     conn.close()
+
+
+@pytest.mark.parametrize("combine", ["sum", "product"])
+@pytest.mark.parametrize("extra", [0, 9, 20])
+def test_a_one_cell_fd_repair_is_made_however_many_terms_the_spec_has(combine: str, extra: int) -> None:
+    """One cell breaks k ⇒ city; `extra` other columns each have a domain that already holds (as learned
+    format terms do on their columns). Fixing the cell is worth one row of the FD and costs one rewritten
+    cell, whatever else the spec counts: the terms it does not touch must not price the repair out."""
+    rows = 20
+    df = pd.DataFrame({"k": [f"k{i % 4}" for i in range(rows)], "city": [f"c{i % 4}" for i in range(rows)]})
+    df.loc[5, "city"] = "zz"  # group k1's minority: 'c1' -> 'zz' is a full rewrite (edit cost 1)
+    for j in range(extra):
+        df[f"x{j}"] = "v"
+    domains = [{"domain": {"attr": f"x{j}", "values": ["v"]}} for j in range(extra)]
+    bound = parse_spec({"constraints": [{"fd": "k ⇒ city"}, *domains], "combine": combine}).bind(df.astype(object))
+    out = search(df, bound.quality, bound.templates, bound.config).program.apply(df)
+    assert out.loc[5, "city"] == "c1"
+    assert (out.drop(index=5) == df.drop(index=5)).all().all()
