@@ -316,15 +316,14 @@ def with_edit_penalty(base: WeightedSum | Product, penalty: float, reference: pd
 
     Every term, like the penalty, scores 1 minus a count over the table's rows (or its present cells), so
     repairing one row of a term of weight w gains w per row and rewriting one cell costs the penalty's
-    weight per row, both divided by the same sum of weights. Whether a repair pays is therefore decided by
-    w against the penalty's weight alone, and that must not move when
-    the spec gains terms that the repair does not touch (each learned format, each soft or misplaced-key
-    term): a penalty of `penalty` times the *total* weight grows with every term, until with ten terms at
-    0.1 it cancels a one-cell FD repair exactly and the tie keeps the error. The heaviest part is the unit
-    instead: it is what the penalty is traded against, does not change when lighter or equal terms are
-    added, scales with the weights (multiplying every weight leaves every decision as it was), and for a
-    spec of one term is that term's weight, as the total was. A repair of a term of weight w is thus made
-    when it fixes more than ``penalty * max_weight / w`` rows per unit of edit cost.
+    weight per row, both divided by the same sum of weights. Whether a repair pays is decided by w against
+    the penalty's weight alone, and that must not move when the spec gains terms the repair does not touch
+    (each learned format, value-model or misplaced-key term): at `penalty` times the *total* weight the
+    price grows with every term, until ten terms at 0.1 cancel a one-cell FD repair exactly and the tie
+    keeps the error. The heaviest part is the unit instead: adding lighter or equal terms leaves it as it
+    is, it scales with the weights (multiplying every weight leaves every decision as it was), and for a
+    spec of one term it is that term's weight, as the total was. A repair of a term of weight w is thus
+    made when it fixes more than ``penalty * max_weight / w`` rows per unit of edit cost.
 
     A `Product` has no weights, and one row repaired in any of its factors moves it by about one row's
     share (the other factors are near 1), as a single part of weight 1 would: its unit is 1."""
