@@ -40,14 +40,25 @@ class Labels:
     by: str
     tuples: tuple[tuple[str, tuple[tuple[str, str], ...]], ...]
 
+    def check(self, columns: Sequence[str]) -> None:
+        """What can be checked without the rows: the columns the labels name (and `by`), and that a row
+        position is a whole number. A SpecError names the first label at fault."""
+        if self.by != ROW and self.by not in columns:
+            raise SpecError("labels", f"labels name rows by {self.by!r}, which the table lacks")
+        for n, (name, values) in enumerate(self.tuples):
+            if self.by == ROW and not name.isdigit():
+                raise SpecError(f"labels[{n}]", f"row is a 0-based row position, got {name!r}")
+            for column, _ in values:
+                if column not in columns:
+                    raise SpecError(f"labels[{n}].{column}", f"unknown column {column!r}")
+
     def cells(self, df: pd.DataFrame) -> dict[tuple[int, str], str]:
         """(row position, column) -> the correct text, for the labelled cells of `df`; a label naming no row
         or no column of `df` is a SpecError."""
+        self.check(list(df.columns))
         if self.by == ROW:
             positions = {str(i): i for i in range(len(df))}
         else:
-            if self.by not in df.columns:
-                raise SpecError("labels", f"labels name rows by {self.by!r}, which the table lacks")
             positions = {}
             for i, v in enumerate(df[self.by]):
                 positions.setdefault(as_text(v), i)
@@ -56,8 +67,6 @@ class Labels:
             if name not in positions:
                 raise SpecError(f"labels[{n}]", f"no row with {self.by} {name!r}")
             for column, value in values:
-                if column not in df.columns:
-                    raise SpecError(f"labels[{n}].{column}", f"unknown column {column!r}")
                 out[positions[name], column] = value
         return out
 

@@ -147,6 +147,32 @@ def test_bad_cleaning_requests_name_the_field_and_run_nothing(
     _canary_intact(pg)
 
 
+def test_a_spec_with_labels_is_accepted_and_its_label_columns_are_checked(
+    client: TestClient, api_store: JobStore, canary: str
+) -> None:
+    """Labels name rows the submit does not read: only their columns (and row names) are checked there."""
+    spec = {"constraints": [{"fd": "city ⇒ county"}], "labels": [{"row": 1, "county": "k1"}]}
+    resp = client.post("/v1/cleaning/jobs", headers=AUTH, json={"table": "people", "spec": spec})
+    assert resp.status_code == 202, resp.text
+    before = _jobs(api_store)
+    bad_column = {**spec, "labels": [{"row": 1, "nope": "k1"}]}
+    body = _assert_problem(
+        client.post("/v1/cleaning/jobs", headers=AUTH, json={"table": "people", "spec": bad_column}),
+        422,
+        "body.spec.labels[0].nope",
+    )
+    assert "unknown column 'nope'" in body["detail"]
+    bad_row = {**spec, "labels": [{"row": "first", "county": "k1"}]}
+    _assert_problem(
+        client.post("/v1/cleaning/jobs", headers=AUTH, json={"table": "people", "spec": bad_row}), 422, "body.spec.labels[0]"
+    )
+    by_key = {**spec, "key": "nope", "labels": [{"nope": "a", "county": "k1"}]}
+    _assert_problem(
+        client.post("/v1/cleaning/jobs", headers=AUTH, json={"table": "people", "spec": by_key}), 422, "body.spec.key"
+    )
+    assert _jobs(api_store) == before
+
+
 def test_existing_output_table_is_a_conflict(client: TestClient, api_store: JobStore, canary: str) -> None:
     body = {"table": "people", "spec": {"constraints": [{"fd": "city ⇒ county"}]}, "output": {"table": "x"}}
     _assert_problem(client.post("/v1/cleaning/jobs", headers=AUTH, json=body), 409, "body.output.table")

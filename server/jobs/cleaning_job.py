@@ -71,6 +71,14 @@ def bind_spec(spec: CleaningSpec, df: pd.DataFrame, payload: dict[str, Any]) -> 
     return replace(bound, config=replace(bound.config, **overrides))
 
 
+def check_spec(spec: CleaningSpec, typed: pd.DataFrame, payload: dict[str, Any]) -> None:
+    """What can be checked of a spec on the table's columns alone (`typed_empty_frame`): all of it but the rows
+    its labels name, which the job checks when it binds against the rows it read (a bad one fails the job)."""
+    bind_spec(replace(spec, labels=None), typed, payload)
+    if spec.labels is not None:
+        spec.labels.check(list(typed.columns))
+
+
 def reserved_names(table: str, job_id: uuid.UUID, output: str | None) -> tuple[str, str]:
     """(cleaned copy, backup) names for a job; the suffix makes them unique per job."""
     suffix = job_id.hex[:8]

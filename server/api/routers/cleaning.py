@@ -27,7 +27,7 @@ from rlqopt.server.api.schemas.jobs import JobAccepted
 from rlqopt.server.api.state import get_state
 from rlqopt.server.jobs.cleaning_job import (
     SIMPLE_NAME,
-    bind_spec,
+    check_spec,
     parse_request_spec,
     reserved_names,
     typed_empty_frame,
@@ -60,7 +60,7 @@ def _validated_payload(body: CleaningRequest, job_id: uuid.UUID, connector: Conn
     if body.block_by is not None:
         require_columns(columns, [(body.block_by, "body.block_by")])
     try:
-        bind_spec(parse_request_spec(body.spec), typed, body.model_dump())
+        check_spec(parse_request_spec(body.spec), typed, body.model_dump())
     except SpecError as exc:
         raise Problem(422, "Invalid cleaning spec", exc.message, field=f"body.spec.{exc.where}") from None
     except ValueError as exc:
