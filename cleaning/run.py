@@ -44,6 +44,7 @@ class CleaningOutcome:
     apply_seconds: float
     soft_rules: tuple[RuleConfidence, ...]  # the FDs the table does not support as written
     calibration: tuple[str, ...] = ()  # what the labels set, one line each
+    searches: tuple[SearchResult, ...] = ()  # every search run (with labels, maybe two); `search` is the kept one
 
 
 def read_table(conn: Connector, table: str) -> pd.DataFrame:
@@ -61,7 +62,7 @@ def clean_table(
 ) -> CleaningOutcome:
     df = read_table(conn, table)
     plain = spec.bind(df) if spec.labels is None else None
-    started = time.perf_counter()  # with labels, the binds (calibration) count as search time
+    started = time.perf_counter()  # with labels, the binds (calibration) and both searches count as search time
 
     def searched(bound: BoundSpec) -> tuple[BoundSpec, SearchResult, Program]:
         result = search(df, bound.quality, bound.templates, bound.config, on_progress=on_progress,
@@ -70,8 +71,10 @@ def clean_table(
 
     if plain is not None:
         bound, result, program = searched(plain)
+        searches: tuple[SearchResult, ...] = (result,)
     else:
-        bound, result, program = labelled_search(df, spec, searched)
+        choice = labelled_search(df, spec, searched, should_stop=should_stop)
+        bound, result, program, searches = choice.bound, choice.result, choice.program, choice.searches
     search_seconds = time.perf_counter() - started
     statements = compile_sql(program, conn.dialect, table=table)
     sql_before = bound.constraints.measure(conn, table)
@@ -95,27 +98,60 @@ def clean_table(
         apply_seconds,
         bound.soft_rules,
         bound.calibration,
+        searches,
     )
 
 
+Searched = Callable[[BoundSpec], tuple[BoundSpec, SearchResult, Program]]
+
+
+@dataclass(frozen=True)
+class LabelledChoice:
+    """What `labelled_search` kept: the bound spec, its search and optimised program; whether that is the spec
+    as its labels calibrate it (else as written); and every search run, the kept one among them."""
+
+    bound: BoundSpec
+    result: SearchResult
+    program: Program
+    calibrated: bool
+    searches: tuple[SearchResult, ...]
+
+
 def labelled_search(
-    df: pd.DataFrame, spec: CleaningSpec, searched: Callable[[BoundSpec], tuple[BoundSpec, SearchResult, Program]]
-) -> tuple[BoundSpec, SearchResult, Program]:
+    df: pd.DataFrame, spec: CleaningSpec, searched: Searched, *, should_stop: Callable[[], bool] | None = None
+) -> LabelledChoice:
     """The search of the spec as its labels calibrate it, or of the spec as written where the calibrated
-    program is no better on the labelled cells (its notes then say so)."""
+    program is no better on the labelled cells (its notes then say so).
+
+    `searched` runs one search of a bound spec (serial `search`, or `search_parallel` in a job) and may adjust
+    the bound it is given (a job's k, gamma and block_by); it returns the bound it searched. Where
+    `should_stop` says so after the first search, the second is skipped and the calibrated program kept."""
     assert spec.labels is not None
     calibrated, notes = spec.calibrated(df)
     plain = replace(spec, labels=None)
-    chosen = searched(replace(calibrated.bind(df), calibration=notes))
+    bound, result, program = searched(replace(calibrated.bind(df), calibration=notes))
     if calibrated.constraints == plain.constraints and calibrated.value_model == plain.value_model:
-        return chosen  # the labels changed nothing the search sees
+        return LabelledChoice(bound, result, program, True, (result,))  # the labels changed nothing the search sees
+    if should_stop is not None and should_stop():
+        stopped = (*notes, "labels: stopped before the search without labels: the calibrated program is kept unchecked")
+        return LabelledChoice(replace(bound, calibration=stopped), result, program, True, (result,))
     cells = spec.labels.cells(df)
-    right, wrong = labelled_net(df, chosen[2].apply(df), cells)
-    unlabelled = searched(plain.bind(df))
-    right0, wrong0 = labelled_net(df, unlabelled[2].apply(df), cells)
+    right, wrong = labelled_net(df, program.apply(df), cells)
+    bound0, result0, program0 = searched(plain.bind(df))
+    right0, wrong0 = labelled_net(df, program0.apply(df), cells)
     verdict = (f"labels: on the labelled cells the calibrated program makes {right} right and {wrong} wrong "
                f"changes, the program without labels {right0} and {wrong0}: ")  # fmt: skip
+    both = (result, result0)
     if right - wrong > right0 - wrong0:
-        return replace(chosen[0], calibration=(*notes, verdict + "the calibrated one is kept")), *chosen[1:]
+        kept = (*notes, verdict + "the calibrated one is kept")
+        return LabelledChoice(replace(bound, calibration=kept), result, program, True, both)
     kept = (*notes, verdict + "the calibration is not supported, the program without labels is kept")
-    return replace(unlabelled[0], calibration=kept), *unlabelled[1:]
+    return LabelledChoice(replace(bound0, calibration=kept), result0, program0, False, both)
+
+
+def bind_chosen(spec: CleaningSpec, df: pd.DataFrame, calibrated: bool) -> BoundSpec:
+    """The spec bound as `labelled_search` chose it (`LabelledChoice.calibrated`), without its verdict line: to
+    measure a program found earlier on the same rows."""
+    if spec.labels is None or not calibrated:
+        return replace(spec, labels=None).bind(df)
+    return spec.bind(df)

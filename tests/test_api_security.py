@@ -164,7 +164,9 @@ def test_a_spec_with_labels_is_accepted_and_its_label_columns_are_checked(
     assert "unknown column 'nope'" in body["detail"]
     bad_row = {**spec, "labels": [{"row": "first", "county": "k1"}]}
     _assert_problem(
-        client.post("/v1/cleaning/jobs", headers=AUTH, json={"table": "people", "spec": bad_row}), 422, "body.spec.labels[0]"
+        client.post("/v1/cleaning/jobs", headers=AUTH, json={"table": "people", "spec": bad_row}),
+        422,
+        "body.spec.labels[0]",
     )
     by_key = {**spec, "key": "nope", "labels": [{"nope": "a", "county": "k1"}]}
     _assert_problem(

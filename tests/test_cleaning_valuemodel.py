@@ -20,6 +20,7 @@ from rlqopt.cleaning.calibrate import RuleVerdict, value_thresholds
 from rlqopt.cleaning.determinants import reliability
 from rlqopt.cleaning.labels import parse_labels
 from rlqopt.cleaning.quality.fd import FunctionalDependency
+from rlqopt.cleaning.run import labelled_search
 from rlqopt.cleaning.templates import ConditionalAssignTemplate, RowWeights
 from rlqopt.cleaning.transformations import ConditionalAssign
 from rlqopt.cleaning.valuemodel import Suspect, chosen, suspects
@@ -156,6 +157,7 @@ def test_labels_never_make_the_labelled_cells_worse() -> None:
         conn.load_df("t", df)
         outcome = clean_table(conn, "t", parse_spec(s), apply=False)
         conn.close()
+        assert len(outcome.searches) == (2 if name == "labelled" else 1)
         out = outcome.program.apply(df)
         changed = [(r, c, label) for r, c, label in _cells(labels) if out.loc[r, c] != df.loc[r, c]]
         nets[name] = sum(1 if out.loc[r, c] == label else -1 for r, c, label in changed)
@@ -219,3 +221,25 @@ def test_clean_command_takes_a_labels_file(tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     assert "labels: value model" in result.output, "the labels turn the value model on"
     assert pd.read_csv(out, dtype=str).loc[7, "city"] == "springfield"
+    # Both the calibrated spec and the spec as written were searched: the line says so, and sums the work.
+    line = " ".join(result.output.split())  # the console wraps long lines
+    assert "2 searches" in line and "calibration and searches" in line
+
+
+def test_a_stop_after_the_calibrated_search_skips_the_second() -> None:
+    df = _ogdenville()
+    spec = parse_spec({"constraints": [{"fd": "city ⇒ county"}, {"fd": "county ⇒ city"}],
+                       "confidence": {"soft_below": 0, "drop_below": 0},
+                       "labels": [{"row": r, "city": "capital city"} for r in range(130, 135)]})  # fmt: skip
+    bounds: list[Any] = []
+
+    def searched(bound: Any) -> Any:
+        bounds.append(bound)
+        result = search(df, bound.quality, bound.templates, bound.config)
+        return bound, result, optimise(result.program, df)
+
+    choice = labelled_search(df, spec, searched, should_stop=lambda: True)
+    assert len(bounds) == 1 and choice.calibrated and len(choice.searches) == 1
+    assert "the calibrated program is kept unchecked" in choice.bound.calibration[-1]
+    again = labelled_search(df, spec, searched)
+    assert len(bounds) == 3 and len(again.searches) == 2

@@ -14,6 +14,7 @@ from typing import Any
 import psycopg
 import pytest
 
+from rlqopt.cleaning import clean_table, parse_spec
 from rlqopt.connectors import quote_ident
 from rlqopt.connectors.base import Connector
 from rlqopt.connectors.duckdb import DuckDBConnector
@@ -21,8 +22,9 @@ from rlqopt.connectors.postgres import PostgresConnector
 from rlqopt.server.jobs.cleaning_job import apply_statements, reserved_names, run_cleaning
 from rlqopt.server.jobs.migrate import migrate
 from rlqopt.server.jobs.store import Job, JobStore
-from rlqopt.server.jobs.worker import JobContext, Worker
+from rlqopt.server.jobs.worker import JobContext, JobFailed, Worker
 from tests.test_cleaning_confidence import false_rule_table
+from tests.test_cleaning_valuemodel import _ogdenville
 
 ROWS = [("a", "c1", "k1"), ("b", "c1", "k1"), ("c", "c1", "k2"), ("d", "c2", "k3"), ("e", "c2", "k3")]
 SPEC = {"constraints": [{"fd": "city ⇒ county"}]}
@@ -45,13 +47,15 @@ def _people(conn: Connector, table: str) -> None:
     )
 
 
-def _claimed(store: JobStore, table: str, mode: str = "new_table", spec: dict[str, Any] = SPEC) -> Job:
+def _claimed(
+    store: JobStore, table: str, mode: str = "new_table", spec: dict[str, Any] = SPEC, k: int | None = 2
+) -> Job:
     job_id = uuid.uuid4()
     output, backup = reserved_names(table, job_id, None)
     payload = {
         "table": table,
         "spec": spec,
-        "k": 2,
+        "k": k,
         "gamma": None,
         "block_by": None,
         "output": {"mode": mode, "table": None},
@@ -168,3 +172,48 @@ def test_a_soft_rule_is_an_event_and_part_of_the_result(store: JobStore) -> None
     assert [(e["rule"], e["dropped"]) for e in events] == [("C ⇒ D", True)]
     assert result["soft_rules"] == [events[0]["message"]]
     assert events[0]["message"].startswith("rule C ⇒ D holds on ")
+
+
+def test_a_labelled_job_keeps_the_program_the_labels_support_and_resumes_with_it(store: JobStore) -> None:
+    """As `rlqopt clean` does (`labelled_search`): here the calibration drops county ⇒ city, and the program
+    searched without labels is better on the labelled cells, so the job keeps that one, says so in its result,
+    records the choice in its checkpoint, and a resumed apply measures the terms of the spec it chose."""
+    df = _ogdenville()
+    spec = {"constraints": [{"fd": "city ⇒ county"}, {"fd": "county ⇒ city"}],
+            "confidence": {"soft_below": 0, "drop_below": 0}}  # fmt: skip
+    labels = [{"row": 3, "city": "springfield", "county": "north"}]
+    labels += [{"row": r, "city": "capital city", "county": "west"} for r in range(130, 135)]
+    duck = DuckDBConnector(":memory:")
+    try:
+        duck.load_df("labelled", df)
+        expected = clean_table(duck, "labelled", parse_spec({**spec, "labels": labels}), apply=False)
+        job = _claimed(store, "labelled", spec={**spec, "labels": labels}, k=None)
+        result = run_cleaning(job, JobContext(store, job, "test-worker"), duck)
+        assert result["text"] == str(expected.program)
+        assert result["calibration"] == list(expected.calibration)
+        assert any("dropped" in line for line in result["calibration"])
+        assert "the program without labels is kept" in result["calibration"][-1]
+        assert result["searches"] == 2 and result["evaluations"] == sum(r.evaluations for r in expected.searches)
+        searching = [e.data for e in store.events_after(job.id) if e.kind == "phase" and e.data["phase"] == "searching"]
+        assert [e["search"] for e in searching] == [1, 2]
+        assert set(result["engine_scores_before"]) == {"city ⇒ county", "county ⇒ city"}  # the plain spec's terms
+        reloaded = store.get(job.id)
+        assert reloaded is not None and reloaded.checkpoint is not None
+        assert reloaded.checkpoint["calibrated"] is False
+        resumed = run_cleaning(reloaded, JobContext(store, reloaded, "test-worker"), duck)
+        assert resumed["engine_scores_before"] == result["engine_scores_before"]
+        assert resumed["engine_scores_after"] == result["engine_scores_after"]
+    finally:
+        duck.close()
+
+
+def test_a_label_naming_no_row_fails_the_job_with_the_label(store: JobStore) -> None:
+    duck = DuckDBConnector(":memory:")
+    try:
+        _people(duck, "people_l")
+        job = _claimed(store, "people_l", spec={**SPEC, "labels": [{"row": 99, "county": "k1"}]})
+        with pytest.raises(JobFailed, match=r"spec does not fit the table as read: labels\[0\]: no row with row '99'"):
+            run_cleaning(job, JobContext(store, job, "test-worker"), duck)
+        assert job.payload["output_table"] not in duck.tables()
+    finally:
+        duck.close()

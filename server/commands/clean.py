@@ -111,8 +111,13 @@ def clean(
         after = "n/a (dry run)" if outcome.sql_constraints_after is None else f"{outcome.sql_constraints_after:.6f}"
         console.print(f"constraints, in the engine:    {outcome.sql_constraints_before:.6f} -> {after}")
     s = outcome.search
+    searched = f"{len(s.blocks)} blocks, {s.evaluations} evaluations"
+    if len(outcome.searches) > 1:  # with labels: the calibrated spec and the spec as written were both searched
+        total = sum(r.evaluations for r in outcome.searches)
+        searched = f"{len(s.blocks)} blocks of the kept search; {len(outcome.searches)} searches, {total} evaluations"
+    timed = "search" if spec.labels is None else "calibration and search" + "es" * (len(outcome.searches) > 1)
     console.print(
-        f"{len(outcome.program)} steps from {len(s.blocks)} blocks, {s.evaluations} evaluations; "
-        f"search {outcome.search_seconds:.2f}s, apply {outcome.apply_seconds * 1000:.1f} ms, "
+        f"{len(outcome.program)} steps from {searched}; "
+        f"{timed} {outcome.search_seconds:.2f}s, apply {outcome.apply_seconds * 1000:.1f} ms, "
         f"total {time.perf_counter() - started:.2f}s" + (" (dry run: table unchanged)" if dry_run else "")
     )

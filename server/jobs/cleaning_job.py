@@ -22,7 +22,9 @@ from rlqopt.cleaning.compile import compile_sql
 from rlqopt.cleaning.errors import SpecError
 from rlqopt.cleaning.optimise import optimise
 from rlqopt.cleaning.parallel_search import search_parallel
-from rlqopt.cleaning.search import SearchProgress
+from rlqopt.cleaning.program import Program
+from rlqopt.cleaning.run import bind_chosen, labelled_search
+from rlqopt.cleaning.search import SearchProgress, SearchResult
 from rlqopt.cleaning.spec import BoundSpec, CleaningSpec, parse_spec
 from rlqopt.connectors import quote_ident
 from rlqopt.connectors.base import Connector
@@ -64,7 +66,10 @@ def typed_empty_frame(columns: Sequence[tuple[str, str]]) -> pd.DataFrame:
 
 def bind_spec(spec: CleaningSpec, df: pd.DataFrame, payload: dict[str, Any]) -> BoundSpec:
     """Bind to the table, with the request's k, gamma and block_by (when given) over the spec's search section."""
-    bound = spec.bind(df)
+    return _overridden(spec.bind(df), df, payload)
+
+
+def _overridden(bound: BoundSpec, df: pd.DataFrame, payload: dict[str, Any]) -> BoundSpec:
     overrides = {key: payload[key] for key in ("k", "gamma", "block_by") if payload.get(key) is not None}
     if overrides.get("block_by") is not None and overrides["block_by"] not in df.columns:
         raise SpecError("block_by", f"unknown column {overrides['block_by']!r}")
@@ -113,10 +118,6 @@ def run_cleaning(job: Job, ctx: JobContext, connector: Connector) -> dict[str, A
         return _resume_apply(job, ctx, connector)
     ctx.report("phase", phase="reading", table=payload["table"])
     df = connector.fetch_df(f"SELECT * FROM {quote_ident(payload['table'])}")
-    try:
-        bound = bind_spec(parse_request_spec(payload["spec"]), df, payload)
-    except SpecError as exc:
-        raise JobFailed(f"spec does not fit the table as read: {exc}") from None
 
     def progress(p: SearchProgress) -> None:
         ctx.report(
@@ -128,31 +129,56 @@ def run_cleaning(job: Job, ctx: JobContext, connector: Connector) -> dict[str, A
             score=p.score,
         )
 
-    for rule in bound.soft_rules:
-        ctx.report("soft_rule", rule=rule.rule, share=rule.support.share, dropped=rule.dropped, message=rule.message())
     workers = (payload.get("parallel") or {}).get("workers") or get_settings().parallel_workers
-    ctx.report("phase", phase="searching", rows=len(df), workers_requested=max(workers, 1))
-    found = search_parallel(
-        df, bound.quality, bound.templates, bound.config, workers=workers, on_progress=progress,
-        should_stop=ctx.should_stop,
-    )  # fmt: skip
-    program = optimise(found.program, df)
+    reported: set[str] = set()
+    searches = 0
+
+    def searched(bound: BoundSpec) -> tuple[BoundSpec, SearchResult, Program]:
+        nonlocal searches
+        bound, searches = _overridden(bound, df, payload), searches + 1
+        for rule in bound.soft_rules:
+            if rule.message() not in reported:
+                reported.add(rule.message())
+                ctx.report("soft_rule", rule=rule.rule, share=rule.support.share, dropped=rule.dropped,
+                           message=rule.message())  # fmt: skip
+        ctx.report("phase", phase="searching", rows=len(df), workers_requested=max(workers, 1), search=searches)
+        found = search_parallel(
+            df, bound.quality, bound.templates, bound.config, workers=workers, on_progress=progress,
+            should_stop=ctx.should_stop,
+        )  # fmt: skip
+        return bound, found, optimise(found.program, df)
+
+    all_found: tuple[SearchResult, ...]
+    try:
+        spec = parse_request_spec(payload["spec"])
+        if spec.labels is None:
+            bound, found, program = searched(spec.bind(df))
+            calibrated, all_found = False, (found,)
+        else:  # as `rlqopt clean` does: the calibrated program only where it is better on the labelled cells
+            choice = labelled_search(df, spec, searched, should_stop=ctx.should_stop)
+            bound, found, program = choice.bound, choice.result, choice.program
+            calibrated, all_found = choice.calibrated, choice.searches
+    except SpecError as exc:
+        raise JobFailed(f"spec does not fit the table as read: {exc}") from None
     summary = {
         "program": json.loads(program.to_json()),
         "text": str(program),
         "quality_before": found.score_before,
         "quality_after": found.score_after,
-        "evaluations": found.evaluations,
-        "search_s": found.seconds,
+        "evaluations": sum(f.evaluations for f in all_found),  # of every search run
+        "searches": len(all_found),
+        "search_s": sum(f.seconds for f in all_found),
         "workers": found.workers,
-        "blocks": len(found.blocks),
+        "blocks": len(found.blocks),  # of the kept search
         "soft_rules": [rule.message() for rule in bound.soft_rules],
+        "calibration": list(bound.calibration),
     }
     ctx.raise_if_stopped({**summary, "applied": False, "sql": []})  # stopped early: apply nothing
     program_sql = compile_sql(program, connector.dialect, table=target_table(payload))
     statements = apply_statements(payload, program_sql)
     result = {**summary, "sql": program_sql, "statements": statements, "dialect": connector.dialect}
-    ctx.checkpoint({"phase": "applying", "result": result})
+    # Which spec the program was searched under, so that a resumed apply measures it with the same terms.
+    ctx.checkpoint({"phase": "applying", "result": result, "calibrated": calibrated})
     ctx.report("phase", phase="applying", statements=len(statements))
     connector.execute_atomic(statements)
     return _measured(result, bound, connector, payload)
@@ -166,11 +192,15 @@ def _resume_apply(job: Job, ctx: JobContext, connector: Connector) -> dict[str, 
     else:
         ctx.report("phase", phase="applying", statements=len(result["statements"]), resumed=True)
         connector.execute_atomic(result["statements"])
-    # The spec is bound to the table as the search saw it: the untouched source, or the in-place backup.
+    # The spec is bound to the table as the search saw it: the untouched source, or the in-place backup; and
+    # as the search chose it (calibrated by its labels or as written; a checkpoint from before the choice was
+    # recorded binds it calibrated, as its search did).
     df = connector.fetch_df(
         f"SELECT * FROM {quote_ident(marker_table(payload) if _in_place(payload) else payload['table'])}"
     )
-    return _measured(result, bind_spec(parse_request_spec(payload["spec"]), df, payload), connector, payload)
+    spec = parse_request_spec(payload["spec"])
+    bound = _overridden(bind_chosen(spec, df, bool(job.checkpoint.get("calibrated", True))), df, payload)
+    return _measured(result, bound, connector, payload)
 
 
 def _engine_scores(bound: BoundSpec, connector: Connector, table: str) -> dict[str, float]:

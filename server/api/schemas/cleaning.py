@@ -71,6 +71,11 @@ class CleaningJobView(JobView):
         description="One line per FD the table does not support as written, e.g. 'rule A ⇒ B holds on 61% of "
         "its groups: treated as soft' (docs/cleaning.md, soft constraints)."
     )
+    calibration: list[str] | None = Field(
+        None,
+        description="With labels in the spec: one line per judgement the labels made, and which program was kept "
+        "(the calibrated one, or the one searched without labels where it is no worse on the labelled cells).",
+    )
 
     @classmethod
     def of_cleaning(cls, job: Job) -> CleaningJobView:
@@ -87,6 +92,7 @@ class CleaningJobView(JobView):
             engine_scores_before=result.get("engine_scores_before"),
             engine_scores_after=result.get("engine_scores_after"),
             soft_rules=result.get("soft_rules"),
+            calibration=result.get("calibration"),
         )
 
 
