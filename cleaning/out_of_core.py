@@ -12,25 +12,32 @@ Every block the in-memory search would build is there in full, row for row. The 
 optimised on the fetched rows and compiled (`cleaning.compile`); the engine runs it on the whole table in
 one transaction. Constraints that are not FD-shaped (a domain, an outlier test, a correlation) need more
 than these aggregates and are refused here.
+
+Labels (`cleaning.labels`) must name their rows by the spec's key: the process holds a sample, not the table,
+so a row position would point into the sample. Labels naming a row that was not fetched (one in a clean group
+outside the bind sample) are left out, and the outcome's `calibration` says how many; the rest calibrate the
+spec on the sample as `cleaning.run.labelled_search` does in memory.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import pandas as pd
 
 from rlqopt.cleaning.compile import compile_sql
 from rlqopt.cleaning.errors import CleaningError
+from rlqopt.cleaning.labels import ROW, as_text
 from rlqopt.cleaning.optimise import optimise
 from rlqopt.cleaning.parallel_search import search_parallel
 from rlqopt.cleaning.program import Program
 from rlqopt.cleaning.quality.denial import fd_of
 from rlqopt.cleaning.quality.fd import FunctionalDependency
+from rlqopt.cleaning.run import labelled_search
 from rlqopt.cleaning.search import SearchProgress, SearchResult
-from rlqopt.cleaning.spec import CleaningSpec
+from rlqopt.cleaning.spec import BoundSpec, CleaningSpec
 from rlqopt.connectors import Connector, quote_ident, quote_qualified
 
 
@@ -55,6 +62,23 @@ class LargeOutcome:
     violations_after: tuple[GroupCounts, ...]
     search_seconds: float
     apply_seconds: float
+    calibration: tuple[str, ...] = ()  # what the labels set (`cleaning.run.labelled_search`), one line each
+    searches: tuple[SearchResult, ...] = ()  # every search run (with labels, maybe two); `search` is the kept one
+
+
+def _sample_labels(spec: CleaningSpec, sample: pd.DataFrame) -> tuple[CleaningSpec, tuple[str, ...]]:
+    """The spec with only the labels that name a fetched row (by the spec's key), and a note of those left out.
+    Every row of a violating group is fetched, so only labels of rows in clean groups can be left out."""
+    labels = spec.labels
+    if labels is None:
+        return spec, ()
+    labels.check(list(sample.columns))
+    fetched = {as_text(v) for v in sample[labels.by]}
+    kept = tuple(t for t in labels.tuples if t[0] in fetched)
+    left = len(labels.tuples) - len(kept)
+    note = f"labels: {left} of {len(labels.tuples)} labelled tuples name no fetched row ({labels.by} not in the sample)"
+    notes = (note + ": not used",) if left else ()
+    return replace(spec, labels=replace(labels, tuples=kept) if kept else None), notes
 
 
 def _known(fd: FunctionalDependency) -> str:
@@ -134,6 +158,17 @@ def _others_sql(dialect: str, source: str, where: str, outside_rows: int, bind_r
     )
 
 
+def _searcher(
+    sample: pd.DataFrame, workers: int, on_progress: Callable[[SearchProgress], None] | None
+) -> Callable[[BoundSpec], tuple[BoundSpec, SearchResult, Program]]:
+    def searched(bound: BoundSpec) -> tuple[BoundSpec, SearchResult, Program]:
+        found = search_parallel(sample, bound.quality, bound.templates, bound.config, workers=workers,
+                                on_progress=on_progress)  # fmt: skip
+        return bound, found, optimise(found.program, sample)
+
+    return searched
+
+
 def clean_large_table(
     conn: Connector,
     table: str,
@@ -146,6 +181,11 @@ def clean_large_table(
     on_progress: Callable[[SearchProgress], None] | None = None,
 ) -> LargeOutcome:
     """Clean `table` in place holding at most about `max_rows + bind_rows` of its rows (see the module docstring)."""
+    if spec.labels is not None and spec.labels.by == ROW:
+        raise CleaningError(
+            "out-of-core labels must name their rows by the spec's key: a row position would be one in the fetched "
+            "sample, not in the table"
+        )
     rows = int(conn.fetch(f"SELECT count(*) FROM {quote_qualified(table)}").rows[0][0])
     fds = _fds(spec)
     counts = count_violations(conn, table, fds)
@@ -159,12 +199,17 @@ def clean_large_table(
     others = conn.fetch_df(_others_sql(conn.dialect, source, where, rows - len(violating), bind_rows))
     sample = pd.concat([violating, others], ignore_index=True)
     del violating, others
-    bound = spec.bind(sample)
-    result = search_parallel(sample, bound.quality, bound.templates, bound.config, workers=workers,
-                             on_progress=on_progress)  # fmt: skip
-    program = optimise(result.program, sample)
+    spec, left_out = _sample_labels(spec, sample)
+
+    searched = _searcher(sample, workers, on_progress)
+    if spec.labels is None:
+        bound, result, program = searched(spec.bind(sample))
+        searches: tuple[SearchResult, ...] = (result,)
+    else:  # as in memory: the calibrated program only where it is better on the labelled (fetched) cells
+        choice = labelled_search(sample, spec, searched)
+        bound, result, program, searches = choice.bound, choice.result, choice.program, choice.searches
     fetched = len(sample)
-    del sample
+    del sample, searched
     search_seconds = time.perf_counter() - started
     statements = compile_sql(program, conn.dialect, table=table)
     t0 = time.perf_counter()
@@ -172,4 +217,5 @@ def clean_large_table(
         conn.execute_atomic(statements)
     apply_seconds = time.perf_counter() - t0
     after = count_violations(conn, table, fds) if apply else counts
-    return LargeOutcome(table, rows, fetched, counts, result, program, statements, after, search_seconds, apply_seconds)
+    return LargeOutcome(table, rows, fetched, counts, result, program, statements, after, search_seconds, apply_seconds,
+                        (*left_out, *bound.calibration), searches)  # fmt: skip

@@ -3,6 +3,7 @@ bounded set of other rows), and the compiled program, run in the engine, leaves 
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from rlqopt.cleaning import parse_spec
@@ -56,3 +57,28 @@ def test_the_binding_rows_are_a_seeded_sample_of_the_whole_table(engine: str, re
     conn.execute("DROP TABLE ooc_sample")
     if isinstance(conn, DuckDBConnector):
         conn.close()
+
+
+def test_labels_name_their_rows_by_key_and_those_not_fetched_are_left_out() -> None:
+    """The process holds a sample whose rows are numbered anew, so a row position would label a different row
+    (the table's row 93 was judged on the sample's row 93, the table's id 813): positions are refused, and a
+    key label whose row was not fetched is left out, saying so, instead of failing the bind."""
+    table = dirty_table(entities=400, rows_per_entity=10, attributes=3, error_rate=0.004, seed=5)
+    dirty = np.flatnonzero((table.dirty["a0"] != table.clean["a0"]).to_numpy())[:2]
+    base = {"constraints": [{"fd": f} for f in table.fds()], "derive_templates": True}
+    duck = DuckDBConnector(":memory:")
+    try:
+        duck.load_df("big", table.dirty)
+        by_row = [{"row": int(r), "a0": table.clean["a0"].iat[r]} for r in dirty]
+        with pytest.raises(CleaningError, match="by the spec's key"):
+            clean_large_table(duck, "big", parse_spec({**base, "labels": by_row}), bind_rows=500, apply=False)
+        by_id = [{"id": int(table.dirty["id"].iat[r]), "a0": table.clean["a0"].iat[r]} for r in dirty]
+        by_id.append({"id": 999_999, "a0": "x"})
+        spec = parse_spec({**base, "key": "id", "labels": by_id})
+        out = clean_large_table(duck, "big", spec, bind_rows=500, apply=False)
+    finally:
+        duck.close()
+    assert out.calibration[0].startswith("labels: 1 of 3 labelled tuples name no fetched row"), out.calibration
+    assert "labels: rule k ⇒ a0's repairs are right in 2 of 2 labelled cells: kept" in out.calibration
+    repaired = out.program.apply(table.dirty)
+    assert [repaired["a0"].iat[r] for r in dirty] == [table.clean["a0"].iat[r] for r in dirty]
