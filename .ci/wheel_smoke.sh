@@ -2,7 +2,9 @@
 # The wheel as a new user gets it: build it from the checkout's files, install it into a fresh venv outside
 # the checkout, and from an empty working directory run what the README runs first: `rlqopt migrate`,
 # `workload tpch-data`, `serve` + GET /healthz, and one query through the proxy with psql. Then check that
-# the wheel holds its assets (sql/, the JSON files) and that nothing was written into site-packages.
+# the wheel holds its assets (sql/, the JSON files) and that nothing was written into site-packages; last, a
+# wheel built without a compiler (CC=false) installs, and the installed package imports without the C relay
+# (tests/test_proxy_build.py relays through the Python one).
 #
 # Needs PostgreSQL at $RLQOPT_SMOKE_PG (default postgresql://postgres@127.0.0.1:5432, trust auth): a
 # throwaway database is created there and dropped afterwards. Dependencies resolve through the machine's
@@ -45,6 +47,7 @@ step "copying the checkout's files"
 mkdir -p "$tmp/src" "$tmp/dist" "$tmp/work" "$tmp/xdg"
 (cd "$repo" && git ls-files -z --cached --others --exclude-standard \
   | tar --null --ignore-failed-read -T - -cf - 2>/dev/null) | tar -xf - -C "$tmp/src"
+cp -a "$tmp/src" "$tmp/src-nocc"  # untouched by the first build (an in-tree build/ would hold the compiled relay)
 
 step "building the wheel"
 pip_quiet "$build_python" -m pip wheel --no-deps --quiet --disable-pip-version-check -w "$tmp/dist" "$tmp/src"
@@ -142,5 +145,18 @@ inside="$(find "$site" -maxdepth 2 \( -name data -o -name models -o -name '*.duc
 [ -z "$inside" ] || fail "written into site-packages: $inside"
 [ -d "$XDG_DATA_HOME/rlqopt" ] || fail "nothing in the user data directory $XDG_DATA_HOME/rlqopt"
 echo "  user data directory: $(cd "$XDG_DATA_HOME/rlqopt" && ls | tr '\n' ' ')"
+
+step "a wheel built without a compiler (CC=false): it builds, and the installed package runs without the C relay"
+CC=false pip_quiet "$build_python" -m pip wheel --no-deps --quiet --disable-pip-version-check -w "$tmp/dist-nocc" \
+  "$tmp/src-nocc"
+nocc="$(ls "$tmp"/dist-nocc/rlqopt-*.whl)"
+"$build_python" - "$nocc" <<'EOF'
+import sys, zipfile
+built = [n for n in zipfile.ZipFile(sys.argv[1]).namelist() if n.startswith("rlqopt/server/proxy/_relay") and n.endswith(".so")]
+assert not built, f"CC=false still built {built}"
+EOF
+pip_quiet "$tmp/venv/bin/pip" install --quiet --no-deps --force-reinstall --disable-pip-version-check "$nocc"
+"$tmp/venv/bin/python" -c "from rlqopt.server.proxy import offload; assert offload.UNAVAILABLE; print('  ' + offload.UNAVAILABLE)" \
+  || fail "the wheel built without a compiler still has the C relay"
 
 step "passed (install ${install_s}s)"

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import logging
+import subprocess
+import sys
 from pathlib import Path
 
 import psycopg
@@ -70,3 +72,15 @@ def test_without_the_c_relay_extension_the_proxy_relays_in_python(
             assert [conn.execute("SELECT %s::int", [k]).fetchone() for k in range(3)] == [(0,), (1,), (2,)]
     assert "c_relay_attached" not in metrics.snapshot()
     assert sum("not built (simulated)" in r.getMessage() for r in caplog.records) == 1
+
+
+def test_without_the_built_extension_the_relay_module_imports_and_says_why() -> None:
+    """The real import failure, not a patched flag: a fresh interpreter where `_relay` cannot be imported (as in a
+    wheel built without a compiler; .ci/wheel_smoke.sh builds one) still imports the proxy, with the reason."""
+    code = (
+        "import sys; sys.modules['rlqopt.server.proxy._relay'] = None\n"
+        "from rlqopt.server.proxy import build, offload\n"
+        "print(offload.UNAVAILABLE)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.startswith("the C relay extension is not built (") and "rlqopt.server.proxy._relay" in out

@@ -18,7 +18,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, NamedTuple
 
 try:
-    from rlqopt.server.proxy import _relay
+    import rlqopt.server.proxy._relay as _relay  # (not `from ... import`: its error would blame a circular import)
 except ImportError as exc:  # not built: no compiler at install time, or not Linux (setup.py)
     _relay = None  # type: ignore[assignment]
     UNAVAILABLE: str | None = f"the C relay extension is not built ({exc})"
