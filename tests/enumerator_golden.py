@@ -104,11 +104,15 @@ def generate() -> list[dict[str, Any]]:
         spec = spec_of(*random_problem(n, random.Random(1000 + seed), extra_edges=extra))
         ctx = PlanningContext(*problem_of(spec))
         optimum = {name: brute_force(ctx, model) for name, model in sorted(COST_MODELS.items())}
-        cases.append({"name": f"n{n}-extra{extra}", **spec, "optimum": optimum})
+        left = {name: brute_force(ctx, model, "left") for name, model in sorted(COST_MODELS.items())}
+        cases.append({"name": f"n{n}-extra{extra}", **spec, "optimum": optimum, "left_deep_optimum": left})
     return cases
 
 
 if __name__ == "__main__":
-    header = "# Brute-force optimal plan cost per cost model; written by `python -m tests.enumerator_golden`.\n"
+    header = (
+        "# Brute-force optimal plan cost per cost model, bushy and left-deep;"
+        " written by `python -m tests.enumerator_golden`.\n"
+    )
     GOLDEN.write_text(header + yaml.safe_dump(generate(), sort_keys=False, width=120, default_flow_style=None))
     print(f"wrote {GOLDEN}")

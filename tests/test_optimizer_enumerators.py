@@ -97,6 +97,19 @@ def test_dpccp_reproduces_the_golden_optima(case: dict[str, Any]) -> None:
         assert result.cost == pytest.approx(expected, rel=1e-12, abs=0.0), name  # summation order only
 
 
+@pytest.mark.parametrize("case", load_golden(), ids=lambda c: c["name"])
+def test_left_deep_dp_reproduces_the_golden_left_deep_optima(case: dict[str, Any]) -> None:
+    """Left-deep DP's plan costs the brute-force left-deep optimum stored in the fixture, and never less than the
+    bushy optimum (which it equals only where the best plan happens to be left-deep)."""
+    graph, est = problem_of(case)
+    assert set(case["left_deep_optimum"]) == set(COST_MODELS)
+    for name, expected in case["left_deep_optimum"].items():
+        result = enumerate_plan("left_deep", PlanningContext(graph, est), COST_MODELS[name])
+        validate(result.plan, graph)
+        assert result.cost == pytest.approx(expected, rel=1e-12, abs=0.0), name
+        assert expected >= case["optimum"][name] * (1 - 1e-12), name
+
+
 @pytest.mark.parametrize("seed", range(6))
 @pytest.mark.parametrize("model_name", sorted(COST_MODELS))
 def test_dp_table_finishes_a_partly_contracted_problem_exactly(seed: int, model_name: str) -> None:
