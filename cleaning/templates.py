@@ -74,15 +74,48 @@ def ambiguous_pairs(
     """For an FD ``a ⇒ b`` whose converse ``b ⇒ a`` is also a rule: the (a, b) pairs of `df` where a's group
     decides on another b and b's group decides on another a. Such a row is two other groups' values with one
     of its cells wrong, and which one nothing in the two rules says: the one is as minimal a repair as the
-    other, so neither rule repairs it (abstaining, rather than a coin toss at half precision)."""
+    other, so neither rule repairs it (abstaining, rather than a coin toss at half precision) unless the rest
+    of the row says which (`_fits_a_better`): then the rule that repairs the wrong cell may."""
     pairs = df.loc[~missing(df[a]) & ~missing(df[b]), [a, b]].drop_duplicates()
     out = set()
+    keys: tuple[pd.Series, pd.Series] | None = None
     for x, y in ((plain(x), plain(y)) for x, y in pairs.itertuples(index=False, name=None)):
         if (x,) in forward.undecided or (y,) in reverse.undecided:
             continue
         if y not in forward.best.get((x,), {y}) and x not in reverse.best.get((y,), {x}):
-            out.add(((x,), y))
+            keys = keys or (df[a].map(plain), df[b].map(plain))
+            if not _fits_a_better(df, a, b, keys, x, y):
+                out.add(((x,), y))
     return frozenset(out)
+
+
+def _fits_a_better(df: pd.DataFrame, a: str, b: str, keys: tuple[pd.Series, pd.Series], x: Any, y: Any) -> bool:
+    """Whether the rows holding (x, y) agree with x's group (a = x, other b) on more of the other columns than
+    with y's group (b = y, other a): then b is the wrong cell (a ⇒ b may repair it) and the converse rule
+    must not change a. A column is a vote where the rows agree on its value and it is the majority of one
+    group but not the other's: a column the groups do not hold a majority on (keys, free text, a column
+    spread over values) says nothing, nor does one the rows disagree on (rows of one pair wrong in different
+    cells), so such rows stay ambiguous."""
+    ka, kb = keys
+    suspect = (ka == x) & (kb == y)
+    own_a, own_b = df[(ka == x) & (kb != y)], df[(kb == y) & (ka != x)]
+    if not suspect.any() or own_a.empty or own_b.empty:
+        return False
+    votes = 0
+    for col in df.columns:
+        if col in (a, b):
+            continue
+        held = df.loc[suspect, col]
+        if missing(held).any() or held.nunique() != 1:
+            continue
+        value = held.iloc[0]
+        votes += _majority(own_a[col], value) - _majority(own_b[col], value)
+    return votes >= 1
+
+
+def _majority(values: pd.Series, value: Any) -> int:
+    """1 if `value` holds more than half of `values`, else 0."""
+    return int(float((values == value).mean()) > 0.5)
 
 
 def group_truth(df: pd.DataFrame, lhs: Sequence[str], rhs: str, weights: RowWeights) -> GroupTruth:

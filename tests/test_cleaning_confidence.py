@@ -185,3 +185,25 @@ def test_a_row_holding_two_other_groups_values_is_left_alone_under_an_fd_and_its
     for (x,), y in ambiguous & {((x,), y) for x, y in pairs}:
         rows = (dirty["A"] == x) & (dirty["B"] == y)
         assert (repaired[rows] == dirty[rows]).all().all()
+
+
+def test_the_rest_of_the_row_says_which_cell_of_such_a_row_is_wrong() -> None:
+    """The same A ⇔ B with a third column C that each group determines (a region, say, under FDs of its own):
+    a row (a1, b2) whose C is a1's group's has the wrong b, one whose C is b2's the wrong a. Most such rows
+    are repaired, each in the right cell (two groups share a C one time in seven: those rows stay).
+    Measured: 35 of 48 fixed, 35 of 39 changes right."""
+    rng = np.random.default_rng(5)
+    a = rng.integers(0, 20, 800)
+    clean = pd.DataFrame({"A": [f"a{v}" for v in a], "B": [f"name{v}" for v in a], "C": [f"c{v % 7}" for v in a]})
+    dirty = inject(clean, ErrorMix({"fd": 0.03}), fds=[FD("A", "B"), FD("B", "A")], seed=2).dirty
+    spec = {"constraints": [{"fd": "A ⇒ B"}, {"fd": "B ⇒ A"}, {"fd": "A ⇒ C"}, {"fd": "B ⇒ C"}]}
+    bound = parse_spec(spec).bind(dirty)
+    repaired = search(dirty, bound.quality, bound.templates, bound.config).program.apply(dirty)
+    changed = (repaired != dirty).to_numpy()
+    right = (repaired.to_numpy()[changed] == clean.to_numpy()[changed]).mean()
+    # Before the rest of the row was asked, none of these rows was repaired and B ⇒ C "repaired" C on them
+    # (19 changes, all wrong); a few still are, where C's rule acts on a row whose B is the wrong cell.
+    assert right >= 0.85, right  # measured 35 of 39
+    cross = ((dirty["A"] != clean["A"]) ^ (dirty["B"] != clean["B"])) & (dirty["C"] == clean["C"])
+    fixed = cross & (repaired["A"] == clean["A"]) & (repaired["B"] == clean["B"])
+    assert cross.sum() >= 10 and fixed.sum() >= 0.6 * cross.sum(), (int(fixed.sum()), int(cross.sum()))
