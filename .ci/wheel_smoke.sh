@@ -149,7 +149,7 @@ echo "  user data directory: $(cd "$XDG_DATA_HOME/rlqopt" && ls | tr '\n' ' ')"
 step "a wheel built without a compiler (CC=false): it builds, and the installed package runs without the C relay"
 CC=false pip_quiet "$build_python" -m pip wheel --no-deps --quiet --disable-pip-version-check -w "$tmp/dist-nocc" \
   "$tmp/src-nocc"
-nocc="$(ls "$tmp"/dist-nocc/rlqopt-*.whl)"
+nocc="$(ls "$tmp"/dist-nocc/rlqopt-*.whl 2>/dev/null)" || fail "CC=false built no wheel"
 "$build_python" - "$nocc" <<'EOF'
 import sys, zipfile
 built = [n for n in zipfile.ZipFile(sys.argv[1]).namelist() if n.startswith("rlqopt/server/proxy/_relay") and n.endswith(".so")]

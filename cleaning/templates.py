@@ -75,47 +75,62 @@ def ambiguous_pairs(
     decides on another b and b's group decides on another a. Such a row is two other groups' values with one
     of its cells wrong, and which one nothing in the two rules says: the one is as minimal a repair as the
     other, so neither rule repairs it (abstaining, rather than a coin toss at half precision) unless the rest
-    of the row says which (`_fits_a_better`): then the rule that repairs the wrong cell may."""
+    of the row says which (`_RowEvidence`): then the rule that repairs the wrong cell may."""
     pairs = df.loc[~missing(df[a]) & ~missing(df[b]), [a, b]].drop_duplicates()
     out = set()
-    keys: tuple[pd.Series, pd.Series] | None = None
+    rest: _RowEvidence | None = None
     for x, y in ((plain(x), plain(y)) for x, y in pairs.itertuples(index=False, name=None)):
         if (x,) in forward.undecided or (y,) in reverse.undecided:
             continue
         if y not in forward.best.get((x,), {y}) and x not in reverse.best.get((y,), {x}):
-            keys = keys or (df[a].map(plain), df[b].map(plain))
-            if not _fits_a_better(df, a, b, keys, x, y):
+            rest = rest or _RowEvidence(df, a, b)
+            if not rest.fits_a_better(x, y):
                 out.add(((x,), y))
     return frozenset(out)
 
 
-def _fits_a_better(df: pd.DataFrame, a: str, b: str, keys: tuple[pd.Series, pd.Series], x: Any, y: Any) -> bool:
-    """Whether the rows holding (x, y) agree with x's group (a = x, other b) on more of the other columns than
-    with y's group (b = y, other a): then b is the wrong cell (a ⇒ b may repair it) and the converse rule
-    must not change a. A column is a vote where the rows agree on its value and it is the majority of one
-    group but not the other's: a column the groups do not hold a majority on (keys, free text, a column
-    spread over values) says nothing, nor does one the rows disagree on (rows of one pair wrong in different
-    cells), so such rows stay ambiguous."""
-    ka, kb = keys
-    suspect = (ka == x) & (kb == y)
-    own_a, own_b = df[(ka == x) & (kb != y)], df[(kb == y) & (ka != x)]
-    if not suspect.any() or own_a.empty or own_b.empty:
-        return False
-    votes = 0
-    for col in df.columns:
-        if col in (a, b):
-            continue
-        held = df.loc[suspect, col]
-        if missing(held).any() or held.nunique() != 1:
-            continue
-        value = held.iloc[0]
-        votes += _majority(own_a[col], value) - _majority(own_b[col], value)
-    return votes >= 1
+class _RowEvidence:
+    """What the rest of the row says about a pair (x, y) under ``a ⇔ b``, indexed once per rule pair (each
+    group's row positions), so asking it per ambiguous pair reads only those groups' rows."""
+
+    def __init__(self, df: pd.DataFrame, a: str, b: str) -> None:
+        positions = pd.Series(np.arange(len(df)))
+        self._in_a = positions.groupby(df[a].map(plain).to_numpy(), sort=False).indices
+        self._in_b = positions.groupby(df[b].map(plain).to_numpy(), sort=False).indices
+        others = [c for c in df.columns if c not in (a, b)]
+        self._values = [df[c].to_numpy(dtype=object) for c in others]
+        self._missing = [missing(df[c]) for c in others]
+
+    def fits_a_better(self, x: Any, y: Any) -> bool:
+        """Whether the rows holding (x, y) agree with x's group (a = x, other b) on more of the other columns
+        than with y's group (b = y, other a): then b is the wrong cell (a ⇒ b may repair it) and the converse
+        rule must not change a. A column is a vote where the rows agree on its value and it is the majority
+        of one group's present cells but not the other's: a column the groups hold no majority on (free text,
+        a value per row, a column spread over values) says nothing, nor does one the rows disagree on (rows
+        of one pair wrong in different cells), so such rows stay ambiguous."""
+        in_a, in_b = self._in_a.get(x), self._in_b.get(y)
+        if in_a is None or in_b is None:
+            return False
+        suspect = np.intersect1d(in_a, in_b)
+        own_a, own_b = np.setdiff1d(in_a, suspect), np.setdiff1d(in_b, suspect)
+        if not len(suspect) or not len(own_a) or not len(own_b):
+            return False
+        votes = 0
+        for values, absent in zip(self._values, self._missing, strict=True):
+            if absent[suspect].any():
+                continue
+            held = values[suspect]
+            value = held[0]
+            if not (held == value).all():
+                continue
+            votes += _majority(values[own_a], absent[own_a], value) - _majority(values[own_b], absent[own_b], value)
+        return votes >= 1
 
 
-def _majority(values: pd.Series, value: Any) -> int:
-    """1 if `value` holds more than half of `values`, else 0."""
-    return int(float((values == value).mean()) > 0.5)
+def _majority(values: np.ndarray, absent: np.ndarray, value: Any) -> int:
+    """1 if `value` holds more than half of the present `values`, else 0."""
+    present = values[~absent]
+    return int(len(present) > 0 and float((present == value).mean()) > 0.5)
 
 
 def group_truth(df: pd.DataFrame, lhs: Sequence[str], rhs: str, weights: RowWeights) -> GroupTruth:

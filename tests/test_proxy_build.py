@@ -82,5 +82,8 @@ def test_without_the_built_extension_the_relay_module_imports_and_says_why() -> 
         "from rlqopt.server.proxy import build, offload\n"
         "print(offload.UNAVAILABLE)\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    root = Path(__file__).resolve().parents[1]  # this checkout's rlqopt, whatever the working directory
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root, timeout=120
+    ).stdout
     assert out.startswith("the C relay extension is not built (") and "rlqopt.server.proxy._relay" in out
