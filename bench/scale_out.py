@@ -31,9 +31,11 @@ import sys
 import time
 from collections.abc import Callable
 from contextlib import ExitStack
+from functools import partial
 from typing import Any
 
 import matplotlib
+from psycopg.conninfo import make_conninfo
 
 from rlqopt.bench.results import RESULTS, save_figure, stamp
 from rlqopt.cleaning import parse_spec, search
@@ -80,7 +82,10 @@ def bench_search(rows: int, error_rate: float, reps: int, seed: int) -> list[Row
                 seconds, result = _timed(lambda: search_parallel(table.dirty, bound.quality, bound.templates,
                                                                  bound.config, workers=2, min_rows=0))  # fmt: skip
             programs.append(result.program)
+            searching = sum(b.seconds for b in result.blocks) if mode == "serial" else None
             out.append({"part": "a", "what": f"search {rows} rows", "mode": mode, "rep": rep, "seconds": seconds,
+                        "block_search_s": searching,
+                        "bound_2_workers": seconds / (seconds - searching / 2) if searching is not None else None,
                         "blocks": len(result.blocks), "evaluations": result.evaluations,
                         "program_steps": len(result.program), "same_program": result.program == programs[0],
                         "load": load})  # fmt: skip
@@ -99,7 +104,21 @@ _REP_SCHEMA = (
 )
 
 
-def bench_training(reps: int, queries: int, n: int) -> list[Row]:
+def _per_query_workers(dsn: str, workers: int | None) -> str:
+    """The DSN with PostgreSQL's parallel workers per query set (None: the server's own setting). Every
+    connection made from it, the Ray actors' included, runs under it."""
+    return dsn if workers is None else make_conninfo(dsn, options=f"-c max_parallel_workers_per_gather={workers}")
+
+
+def _gather_label(workers: int | None) -> str:
+    return "the server's parallel query" if workers is None else f"max_parallel_workers_per_gather={workers}"
+
+
+def bench_training(reps: int, queries: int, n: int, gather_workers: list[int | None]) -> list[Row]:
+    """One interleaved serial/parallel series per setting of PostgreSQL's parallel workers per query: with the
+    server's default a single plan may already use both of this machine's cores (a parallel scan and hash
+    join), which 2 replicas on the same 2 cores cannot improve on; with 0, each plan runs on one core, as a
+    query on its own replica machine would have its machine's cores to itself."""
     from rlqopt.connectors.scaleout.replicas import RayReplicas
     from rlqopt.optimizer.api import default_estimator
     from rlqopt.optimizer.context import PlanningContext
@@ -116,40 +135,43 @@ def bench_training(reps: int, queries: int, n: int) -> list[Row]:
     out: list[Row] = []
     server = get_settings().pg_dsn
     with ExitStack() as stack:
-        conns = []
+        dsns = []
         for i in range(2):
-            conn = PostgresConnector(stack.enter_context(scratch_database(server, f"ray_rep{i}")))
-            stack.callback(conn.close)
-            for statement in _REP_SCHEMA:
-                conn.execute(statement.format(n=n, m=2 * n))
-            conns.append(conn)
-        primary = conns[0]
-        estimator = default_estimator(primary)
+            dsn = stack.enter_context(scratch_database(server, f"ray_rep{i}"))
+            with PostgresConnector(dsn) as conn:
+                for statement in _REP_SCHEMA:
+                    conn.execute(statement.format(n=n, m=2 * n))
+            dsns.append(dsn)
         sqls = [
             f"SELECT count(*) FROM rep_a a, rep_b b WHERE a.k = b.k AND a.v < {10 + 80 * i // max(queries - 1, 1)} "
             f"AND b.w <> {i % 7}"
             for i in range(queries)
         ]
-        work = [LatencyQuery(f"q{i}", sql, "postgres",
-                             PlanningContext(query_graph(sql, "postgres", estimator.catalog.columns), estimator))
-                for i, sql in enumerate(sqls)]  # fmt: skip
-        pool = RayReplicas([c.dsn for c in conns])
-        kwargs: dict[str, Any] = {"repeats": 2, "timeout_s": 60.0, "timeout_factor": 2.0, "min_timeout_s": 0.05}
-        reference = None
-        for rep in range(reps):
-            for mode in ("serial", "parallel"):
-                load = _load()
-                replicas = pool if mode == "parallel" else None
-                seconds, (samples, runs) = _timed(lambda r=replicas: measure_arms(  # type: ignore[misc]
-                    primary, work, DPccp(), estimator.catalog.columns, tick=lambda: None, replicas=r, **kwargs))  # type: ignore[arg-type]  # fmt: skip
-                executed = [(r.query, r.arm) for r in runs]
-                reference = reference or executed
-                out.append({"part": "b", "what": f"training round, {queries} queries x 12 arms", "mode": mode,
-                            "rep": rep, "seconds": seconds, "executions": len(runs),
-                            "timeouts": sum(r.timed_out for r in runs), "same_plans": executed == reference,
-                            "labels": len(samples), "load": load})  # fmt: skip
-                print(out[-1], flush=True)
-        pool.close()
+        for workers in gather_workers:
+            conns = [PostgresConnector(_per_query_workers(d, workers)) for d in dsns]
+            primary = conns[0]
+            estimator = default_estimator(primary)
+            work = [LatencyQuery(f"q{i}", sql, "postgres",
+                                 PlanningContext(query_graph(sql, "postgres", estimator.catalog.columns), estimator))
+                    for i, sql in enumerate(sqls)]  # fmt: skip
+            pool = RayReplicas([c.dsn for c in conns])
+            round_ = partial(measure_arms, primary, work, DPccp(), estimator.catalog.columns, tick=lambda: None,  # type: ignore[arg-type]
+                             repeats=2, timeout_s=60.0, timeout_factor=2.0, min_timeout_s=0.05)  # fmt: skip
+            reference = None
+            for rep in range(reps):
+                for mode in ("serial", "parallel"):
+                    load = _load()
+                    seconds, (samples, runs) = _timed(partial(round_, replicas=pool if mode == "parallel" else None))
+                    executed = [(r.query, r.arm) for r in runs]
+                    reference = reference or executed
+                    out.append({"part": "b", "what": f"training round, {queries} queries x 12 arms, "
+                                f"{_gather_label(workers)}", "mode": mode, "rep": rep, "seconds": seconds,
+                                "executions": len(runs), "timeouts": sum(r.timed_out for r in runs),
+                                "same_plans": executed == reference, "labels": len(samples), "load": load})  # fmt: skip
+                    print(out[-1], flush=True)
+            pool.close()
+            for conn in conns:
+                conn.close()
     return out
 
 
@@ -360,6 +382,10 @@ def _large(args: argparse.Namespace) -> list[Row]:
         return bench_large(args.large_rows, args.sample_rows, args.errors, tmp)
 
 
+def _gather_settings(text: str) -> list[int | None]:
+    return [None if part.strip() == "default" else int(part) for part in text.split(",") if part.strip()]
+
+
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "--child":
@@ -375,6 +401,10 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--queries", type=int, default=8, help="(b) queries in the round")
     parser.add_argument("--rep-rows", type=int, default=200_000, help="(b) rows of the replicas' smaller table")
+    parser.add_argument(
+        "--gather-workers", default="default,0",
+        help="(b) PostgreSQL's max_parallel_workers_per_gather per series, comma-separated ('default': the server's)",
+    )  # fmt: skip
     parser.add_argument("--large-rows", type=int, default=10_000_000, help="(d) rows of the lineitem-like table")
     parser.add_argument("--sample-rows", type=int, default=1_000_000, help="(d) rows of the in-memory check")
     parser.add_argument("--errors", type=int, default=40, help="(d) injected typos per FD in the large table")
@@ -390,7 +420,7 @@ def main(argv: list[str] | None = None) -> None:
     parts: dict[str, Callable[[], list[Row]]] = {
         "c": lambda: bench_overhead(args.reps + 1, args.seed),
         "a": lambda: bench_search(args.rows, args.error_rate, args.reps, args.seed),
-        "b": lambda: bench_training(args.reps, args.queries, args.rep_rows),
+        "b": lambda: bench_training(args.reps, args.queries, args.rep_rows, _gather_settings(args.gather_workers)),
         "d": lambda: _large(args),
     }
     for part in [p for p in parts if p in args.part]:  # the report is rewritten after each part

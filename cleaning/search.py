@@ -80,7 +80,7 @@ class BlockReport:
     evaluated: int
     static_pruned: int
     learned_pruned: int
-    seconds: float
+    seconds: float  # searching the block and refitting the pruner; applying its program to the table is not in it
     score_before: float
     score_after: float
     steps: int
@@ -284,13 +284,13 @@ def search(
             t0 = time.perf_counter()
             root = _Node((), view, block_quality.score(view))
             best = runner.run(root)
+            if pruner is not None:
+                pruner.fit()
+            seconds = time.perf_counter() - t0  # the block's own work: what a parallel worker would take over
             for step in best.steps:
                 current = step.apply(current)
             program = Program(program.steps + best.steps)
             changed |= bool(best.steps)
-            if pruner is not None:
-                pruner.fit()
-            seconds = time.perf_counter() - t0
             c, index = runner.counters, len(result.blocks)
             result.blocks.append(_report(index, round_no, block, c, seconds, root.score, best.score, len(best.steps)))
             if on_progress is not None:

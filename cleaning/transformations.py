@@ -130,7 +130,9 @@ class Transformation:
             if not mask.any():
                 return df
             value = rule.value.evaluate(df)
-            out = df.copy()
+            # A shallow copy: under pandas' copy-on-write only the replaced column is new, where a deep copy
+            # (and its block consolidation) of every column was most of a large table's search time.
+            out = df.copy(deep=False)
             out[rule.target] = df[rule.target].where(~mask, value)
             return out
         cond = self.delete_cond()
