@@ -59,27 +59,33 @@ class FixedEstimator:
         return Estimate(max(1.0, rows), "fixed")
 
 
+def problem_sql(base: dict[str, int], joins: dict[tuple[str, str], float]) -> str:
+    """The query of a `problem`: its tables in a FROM list, and each join `(a, b)` as `a.b_id = b.id`."""
+    preds = [f"{a}.{b}_id = {b}.id" for a, b in joins]
+    return f"SELECT 1 FROM {', '.join(base)} WHERE {' AND '.join(preds)}"
+
+
 def problem(
     base: dict[str, int],
     filtered: dict[str, float],
     joins: dict[tuple[str, str], float],
     indexed: dict[str, set[str]] | None = None,
+    sql: str | None = None,
 ) -> tuple[QueryGraph, FixedEstimator]:
     """A graph over tables named like their aliases, joined `a.b_id = b.id`-style on each edge.
 
-    `indexed` maps a table to the other tables whose join column on its side is indexed.
+    `indexed` maps a table to the other tables whose join column on its side is indexed. The graph is
+    extracted from `sql` (default `problem_sql`'s text), as the planner extracts a user's query.
     """
     cols: dict[str, set[str]] = {t: {"id"} for t in base}
-    preds, index_cols = [], {t: set[str]() for t in base}
+    index_cols: dict[str, set[str]] = {t: set() for t in base}
     for a, b in joins:
         cols[a].add(f"{b}_id")
-        preds.append(f"{a}.{b}_id = {b}.id")
     for table, others in (indexed or {}).items():
         for other in others:
             index_cols[table].add("id" if (other, table) in joins else f"{other}_id")
     catalog = FixedCatalog({t: (rows, tuple(sorted(cols[t])), frozenset(index_cols[t])) for t, rows in base.items()})
-    sql = f"SELECT 1 FROM {', '.join(base)} WHERE {' AND '.join(preds)}"
-    select = parse_one(sql)
+    select = parse_one(sql or problem_sql(base, joins))
     assert isinstance(select, exp.Select)
     graph = extract(select, catalog.columns).graph
     sel = {frozenset(pair): s for pair, s in joins.items()}

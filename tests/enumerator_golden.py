@@ -1,8 +1,9 @@
 """Golden join problems for the enumerators: brute-force optima, computed once and committed as a fixture.
 
-The fixture (`tests/fixtures/optimizer/enumerator_golden.yaml`) holds each problem itself (table sizes,
-filtered rows, join selectivities, indexes), not a generator seed, so it stays valid when
-`optimizer.synthetic.random_problem` changes; tests rebuild the problem with `synthetic.problem` and
+The fixture (`tests/fixtures/optimizer/enumerator_golden.yaml`) holds each problem itself, sqlglot-style:
+the query as SQL, and the catalog it runs on (table sizes, filtered rows, join selectivities, indexes),
+not a generator seed, so it stays valid when `optimizer.synthetic.random_problem` changes; tests extract
+the query's join graph from the SQL (`synthetic.problem`, through the planner's own extractor) and
 compare the enumerators' costs to the stored optimum. Regenerate (only when the cost models change):
 
     .venv/bin/python -m tests.enumerator_golden
@@ -21,7 +22,7 @@ import yaml
 from rlqopt.optimizer.context import PlanningContext
 from rlqopt.optimizer.cost_models import COST_MODELS, CostModel
 from rlqopt.optimizer.graph import QueryGraph
-from rlqopt.optimizer.synthetic import FixedEstimator, problem, random_problem
+from rlqopt.optimizer.synthetic import FixedEstimator, problem, problem_sql, random_problem
 
 GOLDEN = Path(__file__).parent / "fixtures" / "optimizer" / "enumerator_golden.yaml"
 # (relations, extra edges): trees, a few chords, near-cliques; small enough for the brute force below.
@@ -77,6 +78,7 @@ def spec_of(graph: QueryGraph, est: FixedEstimator) -> dict[str, Any]:
             others += [a for a, b, _ in joins if b == table]
         indexed[table] = sorted(others)
     return {
+        "sql": problem_sql({t: rows for t, (rows, _, _) in tables.items()}, {(a, b): s for a, b, s in joins}),
         "base": {t: rows for t, (rows, _, _) in tables.items()},
         "filtered": dict(est.filtered),
         "joins": joins,
@@ -90,6 +92,7 @@ def problem_of(spec: dict[str, Any]) -> tuple[QueryGraph, FixedEstimator]:
         spec["filtered"],
         {(a, b): float(s) for a, b, s in spec["joins"]},
         {t: set(others) for t, others in spec["indexed"].items()},
+        spec["sql"],
     )
 
 
@@ -111,7 +114,7 @@ def generate() -> list[dict[str, Any]]:
 
 if __name__ == "__main__":
     header = (
-        "# Brute-force optimal plan cost per cost model, bushy and left-deep;"
+        "# Each query (SQL and its catalog) with its brute-force optimal plan cost per cost model, bushy and left-deep;"
         " written by `python -m tests.enumerator_golden`.\n"
     )
     GOLDEN.write_text(header + yaml.safe_dump(generate(), sort_keys=False, width=120, default_flow_style=None))
