@@ -96,10 +96,8 @@ bench: venv
 	$(BIN)/python -m rlqopt.bench.cleaning_benchmarks --cases hospital,adult,generated --rows 1000 \
 	  --tables hospital-clean,tpch-customer,tpch-part,tpch-supplier,imdb-title --mixes fd+typo,format+missing,all \
 	  --labels 20 --labels-cases adult --timeout 900 --no-baran --out docs/results/cleaning-no-baran
-	$(BIN)/python -m rlqopt.bench.scale_out --part a c --rows 1000000 --error-rate 0.00005
-	$(BIN)/python -m rlqopt.bench.scale_out --part b --queries 6 --report scale-out-training
-	$(BIN)/python -m rlqopt.bench.scale_out --part d --large-rows 2000000 --sample-rows 100000 --errors 20 \
-	  --report scale-out-large
+	$(BIN)/python -m rlqopt.bench.scale_out --part a b c --rows 1000000 --error-rate 0.00005 --queries 6
+	$(BIN)/python -m rlqopt.bench.scale_out --part d --report scale-out-large
 	$(BIN)/python -m rlqopt.bench.sim_cloth
 	$(BIN)/python -m rlqopt.bench.sim_ddo
 	$(BIN)/python -m rlqopt.bench.sim_swirl

@@ -17,6 +17,14 @@ the pruner refits often, waste little, and later ones run many to a task. Each t
 rows; the quality function, templates and domain go to the object store once per search. Cancellation
 is honoured between blocks (a block already sent finishes), and small tables never pay Ray's start-up:
 below `min_rows` (setting ``parallel_min_rows``) this is the serial search.
+
+Workers can only take over the blocks' own searches; applying each accepted program to the table stays
+with the coordinator, as it must for the serial program. When the first `PROBE_BLOCKS` accepted blocks
+spent less than `min_share` (setting ``parallel_min_share``) of the wall time searching, two workers would
+save at most half of that, less than shipping the blocks to them costs (the 1M-row FD table of
+docs/results/scale-out.md: 5% searching, the parallel search twice the serial time). The rest of the search
+then runs the same schedule in this process (`LocalPool`): the same pure block searches, so the same
+program, and `SearchResult.serial_after` says from which block.
 """
 
 from __future__ import annotations
@@ -49,10 +57,12 @@ from rlqopt.cleaning.search import (
 from rlqopt.cleaning.templates import ActiveDomain, Template
 from rlqopt.cleaning.transformations import Transformation
 from rlqopt.connectors.scaleout import Pool, Task, pool
+from rlqopt.connectors.scaleout.runtime import LocalPool
 from rlqopt.connectors.settings import get_settings
 
 _TASKS_PER_WORKER = 2
 _MAX_WINDOW_PER_WORKER = 256
+PROBE_BLOCKS = 16  # accepted blocks after which the search judges whether workers can pay for themselves
 
 
 @dataclass(frozen=True)
@@ -125,8 +135,17 @@ def _chunks(sizes: Sequence[int], parts: int) -> list[range]:
 @dataclass
 class _Speculator:
     pool: Pool
-    shared: Any  # the object-store handle of a `_Shared`
+    shared: _Shared
     pruner: LearnedPruner | None
+    handle: Any = None  # `shared` in the pool's object store
+
+    def __post_init__(self) -> None:
+        self.handle = self.pool.put(self.shared)
+
+    def go_local(self) -> None:
+        """Search the blocks still to come in this process (see the module docstring)."""
+        self.pool = LocalPool()
+        self.handle = self.pool.put(self.shared)
 
     def send(self, current: pd.DataFrame, blocks: Sequence[Block], start: int, count: int) -> dict[int, _Sent]:
         """Search blocks[start:start+count] on the workers against `current` and the pruner as they are now."""
@@ -142,7 +161,7 @@ class _Speculator:
             for i in members:
                 relative = np.searchsorted(rows, blocks[i].rows)
                 work.append((relative, _signature(frame.iloc[relative])))
-            task = self.pool.submit(search_blocks, frame, work, self.shared, snapshot)
+            task = self.pool.submit(search_blocks, frame, work, self.handle, snapshot)
             for position, (i, (_, sig)) in enumerate(zip(members, work, strict=True)):
                 sent[i] = _Sent(sig, fitted_on, task, position)
         return sent
@@ -161,6 +180,7 @@ def search_parallel(
     *,
     workers: int,
     min_rows: int | None = None,
+    min_share: float | None = None,
     on_progress: Callable[[SearchProgress], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     executor: Pool | None = None,
@@ -168,19 +188,24 @@ def search_parallel(
     """`cleaning.search`'s result, with each round's blocks searched on `workers` Ray workers.
 
     Serial below `min_rows` rows (default: the ``parallel_min_rows`` setting), with one worker, or
-    without Ray. `executor` replaces the Ray pool (an in-process pool runs the speculative schedule
-    without Ray, which the tests use to check the schedule itself).
+    without Ray; in-process from where the block searches prove less than `min_share` of the time
+    (default: the ``parallel_min_share`` setting; 0 never). `executor` replaces the Ray pool (an
+    in-process pool runs the speculative schedule without Ray, which the tests use to check the
+    schedule itself).
     """
     config = config or SearchConfig()
-    threshold = get_settings().parallel_min_rows if min_rows is None else min_rows
+    settings = get_settings()
+    threshold = settings.parallel_min_rows if min_rows is None else min_rows
+    share = settings.parallel_min_share if min_share is None else min_share
     chosen = executor or (pool(workers) if len(df) >= threshold else None)
     if chosen is None or (executor is None and chosen.workers <= 1):
         return search(df, quality, templates, config, on_progress=on_progress, should_stop=should_stop)
     stop = should_stop or (lambda: False)
     started, pruner, current, result, domain = _start(df, quality, templates, config, chosen.workers)
     program = result.program
-    speculator = _Speculator(chosen, chosen.put(_Shared(quality, templates, config, domain)), pruner)
+    speculator = _Speculator(chosen, _Shared(quality, templates, config, domain), pruner)
     base_window = chosen.workers * _TASKS_PER_WORKER
+    searching_s = 0.0
     window = base_window
     searched: set[str] = set()
     for round_no in range(config.rounds):
@@ -205,7 +230,7 @@ def search_parallel(
                 continue
             outcome = entry.task.result()[entry.position]
             del sent[i]
-            if not sent:
+            if not sent and result.serial_after is None:
                 window = min(window * 2, chosen.workers * _MAX_WINDOW_PER_WORKER)
             searched.add(sig)
             for step in outcome.steps:
@@ -220,6 +245,14 @@ def search_parallel(
             report = _report(len(result.blocks), round_no, block, o.counters, o.seconds, o.score_before, o.score_after,
                              len(o.steps))  # fmt: skip
             result.blocks.append(report)
+            searching_s += o.seconds
+            probed = result.serial_after is None and len(result.blocks) == PROBE_BLOCKS
+            if probed and searching_s < share * (time.perf_counter() - started):
+                _cancel(sent)
+                sent = {}
+                speculator.go_local()
+                base_window = window = 1
+                result.serial_after = len(result.blocks)
             if on_progress is not None:
                 on_progress(SearchProgress(round_no, i + 1, len(blocks), len(program), outcome.score_after))
             i += 1

@@ -104,11 +104,15 @@ class Settings(BaseSettings):
     # Scale-out on Ray (connectors/scaleout/, docs/scale-out.md): an address joins that Ray cluster (Ray's own
     # RAY_ADDRESS is read too); empty starts a local instance sized to the job's workers. Jobs with fewer rows than
     # `parallel_min_rows` search serially: below it Ray's start and per-task costs outweigh what two
-    # workers save (docs/results/scale-out.md measures both). `replica_dsns` lists PostgreSQL databases
+    # workers save (docs/results/scale-out.md measures both). A parallel search whose first blocks spent less
+    # than `parallel_min_share` of its time searching (the rest is the coordinator's: applying programs to the
+    # table, partitioning) goes on in-process: workers could save little, and their shipping costs more.
+    # `replica_dsns` lists PostgreSQL databases
     # holding the same data, one executor actor each, for latency training rounds.
     ray_address: str = Field("", validation_alias=AliasChoices("RLQOPT_RAY_ADDRESS", "RAY_ADDRESS"))
     parallel_workers: int = Field(0, ge=0)
     parallel_min_rows: int = Field(20_000, ge=0)
+    parallel_min_share: float = Field(0.2, ge=0.0, le=1.0)
     parallel_task_retries: int = Field(3, ge=0)
     replica_dsns: str = ""
 

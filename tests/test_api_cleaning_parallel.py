@@ -48,6 +48,7 @@ def test_parallel_job_streams_progress_and_writes_the_serial_program(
     pg.execute("DROP TABLE IF EXISTS par_dirty")
     pg.load_df("par_dirty", table.dirty)
     monkeypatch.setenv("RLQOPT_PARALLEL_MIN_ROWS", "0")  # the worker inherits it: this small table goes to Ray
+    monkeypatch.setenv("RLQOPT_PARALLEL_MIN_SHARE", "0")  # and stays there, however cheap its blocks
     worker = start_worker()
     spec = {"constraints": [{"fd": f} for f in table.fds()]}
     job_id = _submit(client, {"table": "par_dirty", "spec": spec, "parallel": {"workers": 2}})
@@ -59,6 +60,7 @@ def test_parallel_job_streams_progress_and_writes_the_serial_program(
     searching = [data for kind, data in events if kind == "phase" and data.get("phase") == "searching"]
     assert searching and searching[0]["workers_requested"] == 2
     assert result["workers"] == 2  # searched on Ray, not the serial fallback
+    assert result["serial_after_block"] is None
     progress = [data for kind, data in events if kind == "progress"]
     assert 0 < len(progress) <= result["blocks"]
     df = pg.fetch_df("SELECT * FROM par_dirty")

@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from rlqopt.cleaning import parse_spec, search
-from rlqopt.cleaning.parallel_search import search_parallel
+from rlqopt.cleaning.parallel_search import PROBE_BLOCKS, search_parallel
 from rlqopt.cleaning.quality.base import CellMask, QualityFunction
 from rlqopt.cleaning.search import SearchProgress, SearchResult
 from rlqopt.cleaning.spec import BoundSpec
@@ -68,6 +68,24 @@ def test_speculative_schedule_in_process_is_the_serial_program(table: DirtyTable
     assert len(progress) == len(found.blocks)
 
 
+def test_a_search_whose_blocks_are_cheap_goes_on_in_process_with_the_serial_program(
+    table: DirtyTable, serial: SearchResult
+) -> None:
+    """min_share 1: the block searches can never be all of the time, so the search leaves its workers after
+    the probe; what it finds is still the serial program."""
+    assert len(serial.blocks) > PROBE_BLOCKS  # else the probe never ends and this tests nothing
+    bound = _bound(table.dirty, table)
+    found = search_parallel(
+        table.dirty, bound.quality, bound.templates, bound.config, workers=2, executor=LocalPool(2), min_share=1.0
+    )
+    assert found.serial_after == PROBE_BLOCKS
+    _same(found, serial)
+    kept = search_parallel(
+        table.dirty, bound.quality, bound.templates, bound.config, workers=2, executor=LocalPool(2), min_share=0.0
+    )
+    assert kept.serial_after is None
+
+
 def test_below_the_size_threshold_the_search_is_serial(table: DirtyTable, serial: SearchResult) -> None:
     bound = _bound(table.dirty, table)
     found = search_parallel(table.dirty, bound.quality, bound.templates, bound.config, workers=2, min_rows=10**9)
@@ -77,7 +95,10 @@ def test_below_the_size_threshold_the_search_is_serial(table: DirtyTable, serial
 @needs_ray
 def test_ray_two_workers_find_the_serial_program(table: DirtyTable, serial: SearchResult, ray_local: None) -> None:
     bound = _bound(table.dirty, table)
-    found = search_parallel(table.dirty, bound.quality, bound.templates, bound.config, workers=2, min_rows=0)
+    found = search_parallel(
+        table.dirty, bound.quality, bound.templates, bound.config, workers=2, min_rows=0, min_share=0.0
+    )
+    assert found.serial_after is None
     _same(found, serial)
 
 
@@ -86,7 +107,7 @@ def test_ray_on_hospital_finds_the_serial_program(hospital_dir: Path, ray_local:
     dirty = pd.read_csv(hospital_dir / "dirty.csv", dtype=str, keep_default_na=False)
     bound = parse_spec({"fd_file": str(hospital_dir / "fd_rules.txt")}).bind(dirty)
     expected = search(dirty, bound.quality, bound.templates, bound.config)
-    found = search_parallel(dirty, bound.quality, bound.templates, bound.config, workers=2, min_rows=0)
+    found = search_parallel(dirty, bound.quality, bound.templates, bound.config, workers=2, min_rows=0, min_share=0.0)
     _same(found, expected)
 
 
@@ -124,6 +145,6 @@ def test_a_worker_killed_mid_search_gives_the_same_program(
     bound = _bound(table.dirty, table)
     marker = tmp_path / "killed"
     quality = _KillsItsWorkerOnce(bound.quality, marker, os.getpid())
-    found = search_parallel(table.dirty, quality, bound.templates, bound.config, workers=2, min_rows=0)
+    found = search_parallel(table.dirty, quality, bound.templates, bound.config, workers=2, min_rows=0, min_share=0.0)
     assert marker.exists() and int(marker.read_text()) != os.getpid()  # a worker did die
     _same(found, serial)
