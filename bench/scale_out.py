@@ -86,6 +86,7 @@ def bench_search(rows: int, error_rate: float, reps: int, seed: int) -> list[Row
             out.append({"part": "a", "what": f"search {rows} rows", "mode": mode, "rep": rep, "seconds": seconds,
                         "block_search_s": searching,
                         "bound_2_workers": seconds / (seconds - searching / 2) if searching is not None else None,
+                        "serial_after_block": result.serial_after,
                         "blocks": len(result.blocks), "evaluations": result.evaluations,
                         "program_steps": len(result.program), "same_program": result.program == programs[0],
                         "load": load})  # fmt: skip
