@@ -5,7 +5,9 @@ parallel, serial, ...) so both see the same machine load; Ray is started once, b
 start is reported on its own.
 
 * (a) search: `cleaning.search` against `search_parallel` with 2 workers on a generated FD table
-  (`cleaning.synthetic`, default 1M rows); the programs must be equal.
+  (`cleaning.synthetic`, default 1M rows), on Ray to the end ("parallel") and as a job runs it, in-process
+  once its probe finds the blocks' searches too small a share ("adaptive"); the programs must be equal.
+  Serial runs report the share and the speed-up ceiling it gives 2 workers.
 * (b) training round: `measure_arms` on one PostgreSQL database against the same round over 2 replica
   databases (one Ray actor each) holding the same tables; the same arms must run.
 * (c) Ray's costs: start-up, a no-op task's round trip (one at a time) and its cost in a batch of 1000,
@@ -73,19 +75,28 @@ def bench_search(rows: int, error_rate: float, reps: int, seed: int) -> list[Row
     bound = spec.bind(table.dirty)
     out: list[Row] = []
     programs = []
+    searches: dict[str, Callable[[], Any]] = {
+        "serial": lambda: search(table.dirty, bound.quality, bound.templates, bound.config),
+        # Ray to the end, however small the blocks' share (min_share 0): what 2 workers do here.
+        "parallel": lambda: search_parallel(table.dirty, bound.quality, bound.templates, bound.config, workers=2,
+                                            min_rows=0, min_share=0.0),
+        # As a job runs it: in-process from the probe on if the blocks' searches are too small a share.
+        "adaptive": lambda: search_parallel(table.dirty, bound.quality, bound.templates, bound.config, workers=2,
+                                            min_rows=0),
+    }  # fmt: skip
     for rep in range(reps):
-        for mode in ("serial", "parallel"):
+        for mode, run in searches.items():
             load = _load()
-            if mode == "serial":
-                seconds, result = _timed(lambda: search(table.dirty, bound.quality, bound.templates, bound.config))
-            else:
-                seconds, result = _timed(lambda: search_parallel(table.dirty, bound.quality, bound.templates,
-                                                                 bound.config, workers=2, min_rows=0))  # fmt: skip
+            seconds, result = _timed(run)
             programs.append(result.program)
+            # Workers can take over at most the blocks' own search time S (it includes the pruner's refit,
+            # which stays with the coordinator: an overstatement), overlapped with the coordinator's T - S.
             searching = sum(b.seconds for b in result.blocks) if mode == "serial" else None
             out.append({"part": "a", "what": f"search {rows} rows", "mode": mode, "rep": rep, "seconds": seconds,
                         "block_search_s": searching,
-                        "bound_2_workers": seconds / (seconds - searching / 2) if searching is not None else None,
+                        "search_share": searching / seconds if searching is not None else None,
+                        "ceiling_2_workers": seconds / max(seconds - searching, searching / 2)
+                        if searching is not None else None,
                         "serial_after_block": result.serial_after,
                         "blocks": len(result.blocks), "evaluations": result.evaluations,
                         "program_steps": len(result.program), "same_program": result.program == programs[0],
@@ -208,7 +219,7 @@ def bench_overhead(reps: int, seed: int) -> list[Row]:
                 seconds, _ = _timed(lambda: search(tiny.dirty, bound.quality, bound.templates, bound.config))
             else:
                 seconds, _ = _timed(lambda: search_parallel(tiny.dirty, bound.quality, bound.templates, bound.config,
-                                                            workers=2, min_rows=0))  # fmt: skip
+                                                            workers=2, min_rows=0, min_share=0.0))  # fmt: skip
             out.append({"part": "c", "what": f"tiny search job ({len(tiny.dirty)} rows), s", "mode": mode,
                         "rep": rep, "seconds": seconds, "load": load})  # fmt: skip
             print(out[-1], flush=True)
@@ -318,13 +329,24 @@ def bench_large(n: int, sample_rows: int, errors: int, tmp: str) -> list[Row]:
 
 
 def _speedups(rows: list[Row]) -> list[Row]:
+    """Per measured thing and per mode other than serial: the median serial time over that mode's median."""
     out = []
     for what in dict.fromkeys(r["what"] for r in rows if r["part"] in "ab"):
         serial = [r["seconds"] for r in rows if r["what"] == what and r["mode"] == "serial"]
-        parallel = [r["seconds"] for r in rows if r["what"] == what and r["mode"] == "parallel"]
-        if serial and parallel:
-            out.append({"what": what, "serial_s": statistics.median(serial), "parallel_s": statistics.median(parallel),
-                        "speedup": statistics.median(serial) / statistics.median(parallel), "target": 1.7})  # fmt: skip
+        for mode in dict.fromkeys(r["mode"] for r in rows if r["what"] == what and r["mode"] != "serial"):
+            other = [r["seconds"] for r in rows if r["what"] == what and r["mode"] == mode]
+            if serial and other:
+                a, b = statistics.median(serial), statistics.median(other)
+                out.append({"what": what, "mode": mode, "serial_s": a, "mode_s": b, "speedup": a / b, "target": 1.7})
+    # The one-core-per-query replicas against the serial round as the server runs it by default.
+    default = [r for r in rows if r["part"] == "b" and r["what"].endswith(_gather_label(None))]
+    single = [r for r in rows if r["part"] == "b" and r["what"].endswith(_gather_label(0))]
+    serial = [r["seconds"] for r in default if r["mode"] == "serial"]
+    parallel = [r["seconds"] for r in single if r["mode"] == "parallel"]
+    if serial and parallel:
+        out.append({"what": f"serial with {_gather_label(None)} vs parallel with {_gather_label(0)}",
+                    "mode": "parallel", "serial_s": statistics.median(serial), "mode_s": statistics.median(parallel),
+                    "speedup": statistics.median(serial) / statistics.median(parallel), "target": 1.7})  # fmt: skip
     return out
 
 
@@ -350,8 +372,8 @@ def write(rows: list[Row], ray_start_s: float | None, command: str, name: str = 
     if speedups:
         ax.bar(range(len(speedups)), [s["speedup"] for s in speedups])
         ax.axhline(1.7, color="red", linestyle="--", label="target 1.7x")
-        ax.set_xticks(range(len(speedups)), [s["what"] for s in speedups], fontsize=7)
-        ax.set(ylabel="serial / parallel (2 workers)", title="Speed-up with 2 Ray workers (medians, interleaved)")
+        ax.set_xticks(range(len(speedups)), [f"{s['what']}\n({s['mode']})" for s in speedups], fontsize=6)
+        ax.set(ylabel="serial / mode (2 workers)", title="Speed-up with 2 Ray workers (medians, interleaved)")
         ax.legend()
     save_figure(fig, RESULTS / f"{name}.png")
     md = [

@@ -19,12 +19,15 @@ is honoured between blocks (a block already sent finishes), and small tables nev
 below `min_rows` (setting ``parallel_min_rows``) this is the serial search.
 
 Workers can only take over the blocks' own searches; applying each accepted program to the table stays
-with the coordinator, as it must for the serial program. When the first `PROBE_BLOCKS` accepted blocks
-spent less than `min_share` (setting ``parallel_min_share``) of the wall time searching, two workers would
-save at most half of that, less than shipping the blocks to them costs (the 1M-row FD table of
-docs/results/scale-out.md: 5% searching, the parallel search twice the serial time). The rest of the search
-then runs the same schedule in this process (`LocalPool`): the same pure block searches, so the same
-program, and `SearchResult.serial_after` says from which block.
+with the coordinator, as it must for the serial program. So workers save at most the blocks' search time
+S (when they search while the coordinator applies), out of the serial time C + S, C being the
+coordinator's own work. When the first `PROBE_BLOCKS` accepted blocks had S under `min_share` (setting
+``parallel_min_share``) of C + S, with C measured as the coordinator's busy time (waiting on workers left
+out, so cold workers do not count against them), the saving cannot pay for shipping the blocks (the
+1M-row FD table of docs/results/scale-out.md: 5% searching, the parallel search about twice the serial
+time). The rest of the search then runs the same schedule in this process (`LocalPool`): the same pure
+block searches, so the same program; `SearchResult.serial_after` says from which block. Work already
+sent is cancelled, finished or not: at most one window of it.
 """
 
 from __future__ import annotations
@@ -56,8 +59,7 @@ from rlqopt.cleaning.search import (
 )
 from rlqopt.cleaning.templates import ActiveDomain, Template
 from rlqopt.cleaning.transformations import Transformation
-from rlqopt.connectors.scaleout import Pool, Task, pool
-from rlqopt.connectors.scaleout.runtime import LocalPool
+from rlqopt.connectors.scaleout import Pool, Task, local_pool, pool
 from rlqopt.connectors.settings import get_settings
 
 _TASKS_PER_WORKER = 2
@@ -144,7 +146,7 @@ class _Speculator:
 
     def go_local(self) -> None:
         """Search the blocks still to come in this process (see the module docstring)."""
-        self.pool = LocalPool()
+        self.pool = local_pool()
         self.handle = self.pool.put(self.shared)
 
     def send(self, current: pd.DataFrame, blocks: Sequence[Block], start: int, count: int) -> dict[int, _Sent]:
@@ -205,7 +207,8 @@ def search_parallel(
     program = result.program
     speculator = _Speculator(chosen, _Shared(quality, templates, config, domain), pruner)
     base_window = chosen.workers * _TASKS_PER_WORKER
-    searching_s = 0.0
+    searching_s = waiting_s = 0.0  # the accepted blocks' search time; the coordinator's time blocked on workers
+    coordinating_from = time.perf_counter()
     window = base_window
     searched: set[str] = set()
     for round_no in range(config.rounds):
@@ -228,7 +231,9 @@ def search_parallel(
                     window = max(base_window, window // 2)
                 sent = speculator.send(current, blocks, i, window)
                 continue
+            t0 = time.perf_counter()
             outcome = entry.task.result()[entry.position]
+            waiting_s += time.perf_counter() - t0
             del sent[i]
             if not sent and result.serial_after is None:
                 window = min(window * 2, chosen.workers * _MAX_WINDOW_PER_WORKER)
@@ -247,7 +252,8 @@ def search_parallel(
             result.blocks.append(report)
             searching_s += o.seconds
             probed = result.serial_after is None and len(result.blocks) == PROBE_BLOCKS
-            if probed and searching_s < share * (time.perf_counter() - started):
+            busy_s = time.perf_counter() - coordinating_from - waiting_s
+            if probed and searching_s < share * (busy_s + searching_s):
                 _cancel(sent)
                 sent = {}
                 speculator.go_local()

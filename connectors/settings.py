@@ -107,8 +107,8 @@ class Settings(BaseSettings):
     # workers save (docs/results/scale-out.md measures both). A parallel search whose first blocks spent less
     # than `parallel_min_share` of its time searching (the rest is the coordinator's: applying programs to the
     # table, partitioning) goes on in-process: workers could save little, and their shipping costs more.
-    # `replica_dsns` lists PostgreSQL databases
-    # holding the same data, one executor actor each, for latency training rounds.
+    # `replica_dsns` lists PostgreSQL databases holding the same data, one executor actor each, for latency
+    # training rounds.
     ray_address: str = Field("", validation_alias=AliasChoices("RLQOPT_RAY_ADDRESS", "RAY_ADDRESS"))
     parallel_workers: int = Field(0, ge=0)
     parallel_min_rows: int = Field(20_000, ge=0)

@@ -85,10 +85,13 @@ def problem(
         for other in others:
             index_cols[table].add("id" if (other, table) in joins else f"{other}_id")
     catalog = FixedCatalog({t: (rows, tuple(sorted(cols[t])), frozenset(index_cols[t])) for t, rows in base.items()})
-    select = parse_one(sql or problem_sql(base, joins))
+    select = parse_one(problem_sql(base, joins) if sql is None else sql)
     assert isinstance(select, exp.Select)
     graph = extract(select, catalog.columns).graph
     sel = {frozenset(pair): s for pair, s in joins.items()}
+    found = {frozenset((e.columns[0].alias, e.columns[1].alias)) for e in graph.edges if e.columns is not None}
+    if found != set(sel) or len(graph.edges) != len(sel):
+        raise ValueError(f"the query joins {sorted(map(sorted, found))}, the statistics {sorted(map(sorted, sel))}")
     return graph, FixedEstimator(catalog, dict(filtered), sel)
 
 

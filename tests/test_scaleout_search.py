@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import os
 import signal
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, TypeVar
 
 import pandas as pd
 import pytest
@@ -18,8 +20,9 @@ from rlqopt.cleaning.search import SearchProgress, SearchResult
 from rlqopt.cleaning.spec import BoundSpec
 from rlqopt.cleaning.synthetic import DirtyTable, dirty_table
 from rlqopt.connectors.scaleout import ray_available
-from rlqopt.connectors.scaleout.runtime import LocalPool, start
+from rlqopt.connectors.scaleout.runtime import LocalPool, Task, start
 
+T = TypeVar("T")
 needs_ray = pytest.mark.skipif(not ray_available(), reason="ray is not installed (the `distributed` extra)")
 
 
@@ -62,28 +65,41 @@ def test_speculative_schedule_in_process_is_the_serial_program(table: DirtyTable
     progress: list[SearchProgress] = []
     found = search_parallel(
         table.dirty, bound.quality, bound.templates, bound.config, workers=2, executor=LocalPool(2),
-        on_progress=progress.append,
+        min_share=0.0, on_progress=progress.append,
     )  # fmt: skip
     _same(found, serial)
     assert len(progress) == len(found.blocks)
 
 
-def test_a_search_whose_blocks_are_cheap_goes_on_in_process_with_the_serial_program(
+@dataclass
+class _CountingPool(LocalPool):
+    """The in-process pool, counting what is submitted to it (the workers' share of the search)."""
+
+    submitted: int = 0
+
+    def submit(self, fn: Callable[..., T], *args: Any) -> Task[T]:
+        self.submitted += 1
+        return super().submit(fn, *args)
+
+
+def test_a_search_whose_blocks_are_cheap_leaves_its_workers_with_the_serial_program(
     table: DirtyTable, serial: SearchResult
 ) -> None:
-    """min_share 1: the block searches can never be all of the time, so the search leaves its workers after
-    the probe; what it finds is still the serial program."""
+    """min_share 1: the block searches can never be all of the time, so after the probe the search stops
+    submitting to its pool; what it finds is still the serial program."""
     assert len(serial.blocks) > PROBE_BLOCKS  # else the probe never ends and this tests nothing
     bound = _bound(table.dirty, table)
+    leaving, staying = _CountingPool(2), _CountingPool(2)
     found = search_parallel(
-        table.dirty, bound.quality, bound.templates, bound.config, workers=2, executor=LocalPool(2), min_share=1.0
+        table.dirty, bound.quality, bound.templates, bound.config, workers=2, executor=leaving, min_share=1.0
     )
-    assert found.serial_after == PROBE_BLOCKS
-    _same(found, serial)
     kept = search_parallel(
-        table.dirty, bound.quality, bound.templates, bound.config, workers=2, executor=LocalPool(2), min_share=0.0
+        table.dirty, bound.quality, bound.templates, bound.config, workers=2, executor=staying, min_share=0.0
     )
-    assert kept.serial_after is None
+    assert found.serial_after == PROBE_BLOCKS and kept.serial_after is None
+    assert 0 < leaving.submitted < staying.submitted  # the pool got nothing after the probe
+    _same(found, serial)
+    _same(kept, serial)
 
 
 def test_below_the_size_threshold_the_search_is_serial(table: DirtyTable, serial: SearchResult) -> None:
