@@ -97,7 +97,7 @@ def bench_search(rows: int, error_rate: float, reps: int, seed: int) -> list[Row
                         "search_share": searching / seconds if searching is not None else None,
                         "ceiling_2_workers": seconds / max(seconds - searching, searching / 2)
                         if searching is not None else None,
-                        "serial_after_block": result.serial_after,
+                        "workers_from_block": result.workers_from,
                         "blocks": len(result.blocks), "evaluations": result.evaluations,
                         "program_steps": len(result.program), "same_program": result.program == programs[0],
                         "load": load})  # fmt: skip

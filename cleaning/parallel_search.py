@@ -20,14 +20,14 @@ below `min_rows` (setting ``parallel_min_rows``) this is the serial search.
 
 Workers can only take over the blocks' own searches; applying each accepted program to the table stays
 with the coordinator, as it must for the serial program. So workers save at most the blocks' search time
-S (when they search while the coordinator applies), out of the serial time C + S, C being the
-coordinator's own work. When the first `PROBE_BLOCKS` accepted blocks had S under `min_share` (setting
-``parallel_min_share``) of C + S, with C measured as the coordinator's busy time (waiting on workers left
-out, so cold workers do not count against them), the saving cannot pay for shipping the blocks (the
-1M-row FD table of docs/results/scale-out.md: 5% searching, the parallel search about twice the serial
-time). The rest of the search then runs the same schedule in this process (`LocalPool`): the same pure
-block searches, so the same program; `SearchResult.serial_after` says from which block. Work already
-sent is cancelled, finished or not: at most one window of it.
+S, out of the serial time C + S (C: the coordinator's own work), and shipping the blocks costs them more
+than that when S is small (the 1M-row FD table of docs/results/scale-out.md: S is 5% of the time, and the
+search on Ray to the end takes twice the serial time). So the search probes first, in this process
+(`LocalPool`, one block at a time, nothing shipped): once `PROBE_BLOCKS` blocks are accepted or
+`PROBE_SECONDS` have passed, it moves to the workers only if S was at least `min_share` (setting
+``parallel_min_share``; 0: workers from the start) of the time; else it goes on in-process, and never
+starts Ray. Either way it runs the same pure block searches under the same acceptance rules, so the
+program is the serial one; `SearchResult.workers_from` says from which block workers searched.
 """
 
 from __future__ import annotations
@@ -59,12 +59,13 @@ from rlqopt.cleaning.search import (
 )
 from rlqopt.cleaning.templates import ActiveDomain, Template
 from rlqopt.cleaning.transformations import Transformation
-from rlqopt.connectors.scaleout import Pool, Task, local_pool, pool
+from rlqopt.connectors.scaleout import Pool, Task, local_pool, pool, ray_available
 from rlqopt.connectors.settings import get_settings
 
 _TASKS_PER_WORKER = 2
 _MAX_WINDOW_PER_WORKER = 256
 PROBE_BLOCKS = 16  # accepted blocks after which the search judges whether workers can pay for themselves
+PROBE_SECONDS = 5.0  # or this long, whichever comes first (a table of few, long blocks decides after one)
 
 
 @dataclass(frozen=True)
@@ -144,10 +145,10 @@ class _Speculator:
     def __post_init__(self) -> None:
         self.handle = self.pool.put(self.shared)
 
-    def go_local(self) -> None:
-        """Search the blocks still to come in this process (see the module docstring)."""
-        self.pool = local_pool()
-        self.handle = self.pool.put(self.shared)
+    def use(self, pool: Pool) -> None:
+        """Search the blocks still to come on `pool` (see the module docstring)."""
+        self.pool = pool
+        self.handle = pool.put(self.shared)
 
     def send(self, current: pd.DataFrame, blocks: Sequence[Block], start: int, count: int) -> dict[int, _Sent]:
         """Search blocks[start:start+count] on the workers against `current` and the pruner as they are now."""
@@ -174,6 +175,13 @@ def _cancel(sent: dict[int, _Sent]) -> None:
         task.cancel()
 
 
+def _go_parallel(speculator: _Speculator, result: SearchResult, workers: Pool) -> int:
+    """Hand the blocks still to come to `workers`; the window to start from."""
+    speculator.use(workers)
+    result.workers, result.workers_from = workers.workers, len(result.blocks)
+    return workers.workers * _TASKS_PER_WORKER
+
+
 def search_parallel(
     df: pd.DataFrame,
     quality: QualityFunction,
@@ -190,26 +198,27 @@ def search_parallel(
     """`cleaning.search`'s result, with each round's blocks searched on `workers` Ray workers.
 
     Serial below `min_rows` rows (default: the ``parallel_min_rows`` setting), with one worker, or
-    without Ray; in-process from where the block searches prove less than `min_share` of the time
-    (default: the ``parallel_min_share`` setting; 0 never). `executor` replaces the Ray pool (an
-    in-process pool runs the speculative schedule without Ray, which the tests use to check the
-    schedule itself).
+    without Ray; in-process throughout when the probe finds the block searches under `min_share` of
+    the time (default: the ``parallel_min_share`` setting; 0: workers from the start). `executor`
+    replaces the Ray pool, whatever the table's size (an in-process pool runs the speculative schedule
+    without Ray, which the tests use to check the schedule itself).
     """
     config = config or SearchConfig()
     settings = get_settings()
     threshold = settings.parallel_min_rows if min_rows is None else min_rows
     share = settings.parallel_min_share if min_share is None else min_share
-    chosen = executor or (pool(workers) if len(df) >= threshold else None)
-    if chosen is None or (executor is None and chosen.workers <= 1):
+    if executor is None and (len(df) < threshold or workers <= 1 or not ray_available()):
         return search(df, quality, templates, config, on_progress=on_progress, should_stop=should_stop)
     stop = should_stop or (lambda: False)
-    started, pruner, current, result, domain = _start(df, quality, templates, config, chosen.workers)
+    started, pruner, current, result, domain = _start(df, quality, templates, config)
     program = result.program
-    speculator = _Speculator(chosen, _Shared(quality, templates, config, domain), pruner)
-    base_window = chosen.workers * _TASKS_PER_WORKER
-    searching_s = waiting_s = 0.0  # the accepted blocks' search time; the coordinator's time blocked on workers
-    coordinating_from = time.perf_counter()
-    window = base_window
+    probing = share > 0
+    speculator = _Speculator(local_pool(), _Shared(quality, templates, config, domain), pruner)
+    window = base_window = 1
+    if not probing:
+        window = base_window = _go_parallel(speculator, result, executor or pool(workers))
+    searching_s = 0.0  # the accepted blocks' own search time, while probing
+    probe_from = time.perf_counter()
     searched: set[str] = set()
     for round_no in range(config.rounds):
         blocks = partition(current, quality, config.block_by)
@@ -231,12 +240,10 @@ def search_parallel(
                     window = max(base_window, window // 2)
                 sent = speculator.send(current, blocks, i, window)
                 continue
-            t0 = time.perf_counter()
             outcome = entry.task.result()[entry.position]
-            waiting_s += time.perf_counter() - t0
             del sent[i]
-            if not sent and result.serial_after is None:
-                window = min(window * 2, chosen.workers * _MAX_WINDOW_PER_WORKER)
+            if not sent and not probing:
+                window = min(window * 2, speculator.pool.workers * _MAX_WINDOW_PER_WORKER)
             searched.add(sig)
             for step in outcome.steps:
                 current = step.apply(current)
@@ -251,14 +258,11 @@ def search_parallel(
                              len(o.steps))  # fmt: skip
             result.blocks.append(report)
             searching_s += o.seconds
-            probed = result.serial_after is None and len(result.blocks) == PROBE_BLOCKS
-            busy_s = time.perf_counter() - coordinating_from - waiting_s
-            if probed and searching_s < share * (busy_s + searching_s):
-                _cancel(sent)
-                sent = {}
-                speculator.go_local()
-                base_window = window = 1
-                result.serial_after = len(result.blocks)
+            elapsed = time.perf_counter() - probe_from
+            if probing and (len(result.blocks) >= PROBE_BLOCKS or elapsed >= PROBE_SECONDS):
+                probing = False  # decided: whatever was sent in-process is done, and stands as it is
+                if searching_s >= share * elapsed:
+                    window = base_window = _go_parallel(speculator, result, executor or pool(workers))
             if on_progress is not None:
                 on_progress(SearchProgress(round_no, i + 1, len(blocks), len(program), outcome.score_after))
             i += 1

@@ -104,7 +104,7 @@ class SearchResult:
     stopped: bool = False
     seconds: float = 0.0
     workers: int = 1  # the workers that searched: a parallel search below its size threshold, or without Ray, has 1
-    serial_after: int | None = None  # a parallel search's blocks before it went on in-process (parallel_search)
+    workers_from: int | None = None  # the block from which a parallel search's workers searched (None: never)
 
     @property
     def evaluations(self) -> int:

@@ -60,7 +60,7 @@ def test_parallel_job_streams_progress_and_writes_the_serial_program(
     searching = [data for kind, data in events if kind == "phase" and data.get("phase") == "searching"]
     assert searching and searching[0]["workers_requested"] == 2
     assert result["workers"] == 2  # searched on Ray, not the serial fallback
-    assert result["serial_after_block"] is None
+    assert result["workers_from_block"] == 0
     progress = [data for kind, data in events if kind == "progress"]
     assert 0 < len(progress) <= result["blocks"]
     df = pg.fetch_df("SELECT * FROM par_dirty")

@@ -82,24 +82,25 @@ class _CountingPool(LocalPool):
         return super().submit(fn, *args)
 
 
-def test_a_search_whose_blocks_are_cheap_leaves_its_workers_with_the_serial_program(
+def test_the_probe_keeps_cheap_blocks_in_process_and_hands_costly_ones_to_the_workers(
     table: DirtyTable, serial: SearchResult
 ) -> None:
-    """min_share 1: the block searches can never be all of the time, so after the probe the search stops
-    submitting to its pool; what it finds is still the serial program."""
+    """min_share 1: the blocks' searches can never be all of the time, so after the probe the search stays
+    in-process and its pool gets nothing; min_share 0: the pool gets every block from the start. Both find
+    the serial program."""
     assert len(serial.blocks) > PROBE_BLOCKS  # else the probe never ends and this tests nothing
     bound = _bound(table.dirty, table)
-    leaving, staying = _CountingPool(2), _CountingPool(2)
-    found = search_parallel(
-        table.dirty, bound.quality, bound.templates, bound.config, workers=2, executor=leaving, min_share=1.0
+    kept, handed = _CountingPool(2), _CountingPool(2)
+    alone = search_parallel(
+        table.dirty, bound.quality, bound.templates, bound.config, workers=2, executor=kept, min_share=1.0
     )
-    kept = search_parallel(
-        table.dirty, bound.quality, bound.templates, bound.config, workers=2, executor=staying, min_share=0.0
+    spread = search_parallel(
+        table.dirty, bound.quality, bound.templates, bound.config, workers=2, executor=handed, min_share=0.0
     )
-    assert found.serial_after == PROBE_BLOCKS and kept.serial_after is None
-    assert 0 < leaving.submitted < staying.submitted  # the pool got nothing after the probe
-    _same(found, serial)
-    _same(kept, serial)
+    assert kept.submitted == 0 and alone.workers_from is None and alone.workers == 1
+    assert handed.submitted > 0 and spread.workers_from == 0 and spread.workers == 2
+    _same(alone, serial)
+    _same(spread, serial)
 
 
 def test_below_the_size_threshold_the_search_is_serial(table: DirtyTable, serial: SearchResult) -> None:
@@ -114,7 +115,7 @@ def test_ray_two_workers_find_the_serial_program(table: DirtyTable, serial: Sear
     found = search_parallel(
         table.dirty, bound.quality, bound.templates, bound.config, workers=2, min_rows=0, min_share=0.0
     )
-    assert found.serial_after is None
+    assert found.workers_from == 0
     _same(found, serial)
 
 

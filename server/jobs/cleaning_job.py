@@ -169,7 +169,7 @@ def run_cleaning(job: Job, ctx: JobContext, connector: Connector) -> dict[str, A
         "searches": len(all_found),
         "search_s": sum(f.seconds for f in all_found),
         "workers": found.workers,
-        "serial_after_block": found.serial_after,  # None: the workers searched to the end
+        "workers_from_block": found.workers_from,  # None: searched in-process throughout
         "blocks": len(found.blocks),  # of the kept search
         "soft_rules": [rule.message() for rule in bound.soft_rules],
         "calibration": list(bound.calibration),
