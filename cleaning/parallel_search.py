@@ -145,10 +145,10 @@ class _Speculator:
     def __post_init__(self) -> None:
         self.handle = self.pool.put(self.shared)
 
-    def use(self, pool: Pool) -> None:
-        """Search the blocks still to come on `pool` (see the module docstring)."""
-        self.pool = pool
-        self.handle = pool.put(self.shared)
+    def use(self, target: Pool) -> None:
+        """Search the blocks still to come on `target` (see the module docstring)."""
+        self.pool = target
+        self.handle = target.put(self.shared)
 
     def send(self, current: pd.DataFrame, blocks: Sequence[Block], start: int, count: int) -> dict[int, _Sent]:
         """Search blocks[start:start+count] on the workers against `current` and the pruner as they are now."""
@@ -217,7 +217,8 @@ def search_parallel(
     window = base_window = 1
     if not probing:
         window = base_window = _go_parallel(speculator, result, executor or pool(workers))
-    searching_s = 0.0  # the accepted blocks' own search time, while probing
+    searching_s = 0.0  # the accepted blocks' own search time (the probe reads it)
+    hand_over = False
     probe_from = time.perf_counter()
     searched: set[str] = set()
     for round_no in range(config.rounds):
@@ -238,11 +239,14 @@ def search_parallel(
                 if sent:  # a miss: what was sent after this block saw a table or pruner it will not see
                     _cancel(sent)
                     window = max(base_window, window // 2)
+                if hand_over:  # the probe chose the workers; started only now that a block is left for them
+                    hand_over = False
+                    window = base_window = _go_parallel(speculator, result, executor or pool(workers))
                 sent = speculator.send(current, blocks, i, window)
                 continue
             outcome = entry.task.result()[entry.position]
             del sent[i]
-            if not sent and not probing:
+            if not sent and result.workers_from is not None:  # in-process, a window is searched serially at once
                 window = min(window * 2, speculator.pool.workers * _MAX_WINDOW_PER_WORKER)
             searched.add(sig)
             for step in outcome.steps:
@@ -260,9 +264,8 @@ def search_parallel(
             searching_s += o.seconds
             elapsed = time.perf_counter() - probe_from
             if probing and (len(result.blocks) >= PROBE_BLOCKS or elapsed >= PROBE_SECONDS):
-                probing = False  # decided: whatever was sent in-process is done, and stands as it is
-                if searching_s >= share * elapsed:
-                    window = base_window = _go_parallel(speculator, result, executor or pool(workers))
+                probing = False  # decided; nothing is pending (in-process, window 1: `sent` is empty here)
+                hand_over = searching_s >= share * elapsed
             if on_progress is not None:
                 on_progress(SearchProgress(round_no, i + 1, len(blocks), len(program), outcome.score_after))
             i += 1

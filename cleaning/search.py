@@ -103,7 +103,7 @@ class SearchResult:
     blocks: list[BlockReport] = field(default_factory=list)
     stopped: bool = False
     seconds: float = 0.0
-    workers: int = 1  # the workers that searched: a parallel search below its size threshold, or without Ray, has 1
+    workers: int = 1  # the workers that searched: 1 below the size threshold, without Ray, or kept in-process
     workers_from: int | None = None  # the block from which a parallel search's workers searched (None: never)
 
     @property
@@ -241,7 +241,7 @@ def _signature(df: pd.DataFrame) -> str:
 
 
 def _start(
-    df: pd.DataFrame, quality: QualityFunction, templates: Sequence[Template], config: SearchConfig, workers: int = 1
+    df: pd.DataFrame, quality: QualityFunction, templates: Sequence[Template], config: SearchConfig
 ) -> tuple[float, LearnedPruner | None, pd.DataFrame, SearchResult, ActiveDomain]:
     """What the serial and the parallel search both begin from (the same start is half of the same program):
     the clock, the pruner, a working copy, the empty result and the active domain."""
@@ -250,7 +250,7 @@ def _start(
     started = time.perf_counter()
     pruner = LearnedPruner(config.prune_threshold, config.explore, seed=config.seed) if config.learned_pruning else None
     domain = active_domain(df, sorted({a for t in templates for a in t.attributes()}))
-    result = SearchResult(Program(), quality.score(df), 0.0, workers=workers)
+    result = SearchResult(Program(), quality.score(df), 0.0)
     return started, pruner, _working_copy(df), result, domain
 
 

@@ -104,9 +104,10 @@ class Settings(BaseSettings):
     # Scale-out on Ray (connectors/scaleout/, docs/scale-out.md): an address joins that Ray cluster (Ray's own
     # RAY_ADDRESS is read too); empty starts a local instance sized to the job's workers. Jobs with fewer rows than
     # `parallel_min_rows` search serially: below it Ray's start and per-task costs outweigh what two
-    # workers save (docs/results/scale-out.md measures both). A parallel search whose first blocks spent less
-    # than `parallel_min_share` of its time searching (the rest is the coordinator's: applying programs to the
-    # table, partitioning) goes on in-process: workers could save little, and their shipping costs more.
+    # workers save (docs/results/scale-out.md measures both). A parallel search probes in-process first (16
+    # blocks or 5 s); if the blocks' own searches were under `parallel_min_share` of the elapsed time (the rest
+    # is the coordinator's: applying programs to the table, partitioning), it stays in-process and never starts
+    # Ray: workers could save little, and their shipping costs more (0: Ray from the start).
     # `replica_dsns` lists PostgreSQL databases holding the same data, one executor actor each, for latency
     # training rounds.
     ray_address: str = Field("", validation_alias=AliasChoices("RLQOPT_RAY_ADDRESS", "RAY_ADDRESS"))

@@ -13,7 +13,7 @@ from typing import Any, TypeVar
 import pandas as pd
 import pytest
 
-from rlqopt.cleaning import parse_spec, search
+from rlqopt.cleaning import parallel_search, parse_spec, search
 from rlqopt.cleaning.parallel_search import PROBE_BLOCKS, search_parallel
 from rlqopt.cleaning.quality.base import CellMask, QualityFunction
 from rlqopt.cleaning.search import SearchProgress, SearchResult
@@ -82,24 +82,51 @@ class _CountingPool(LocalPool):
         return super().submit(fn, *args)
 
 
-def test_the_probe_keeps_cheap_blocks_in_process_and_hands_costly_ones_to_the_workers(
-    table: DirtyTable, serial: SearchResult
+def test_the_probe_keeps_cheap_blocks_in_process_and_never_starts_ray(
+    table: DirtyTable, serial: SearchResult, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """min_share 1: the blocks' searches can never be all of the time, so after the probe the search stays
-    in-process and its pool gets nothing; min_share 0: the pool gets every block from the start. Both find
-    the serial program."""
-    assert len(serial.blocks) > PROBE_BLOCKS  # else the probe never ends and this tests nothing
+    """min_share 1: the blocks' searches can never be all of the elapsed time, so the probe keeps the search
+    in-process: no Ray pool is asked for, and each block is searched once (no speculative window)."""
+    assert len(serial.blocks) > PROBE_BLOCKS  # else the probe never decides and this tests less
+    searched: list[int] = []
+    real = parallel_search.search_blocks
+
+    def counted(*args: Any) -> list[parallel_search.BlockOutcome]:
+        out = real(*args)
+        searched.append(len(out))
+        return out
+
+    def no_ray(workers: int) -> Any:
+        raise AssertionError("the probe kept the search in-process; no pool should be started")
+
+    monkeypatch.setattr(parallel_search, "search_blocks", counted)
+    monkeypatch.setattr(parallel_search, "ray_available", lambda: True)
+    monkeypatch.setattr(parallel_search, "pool", no_ray)
     bound = _bound(table.dirty, table)
-    kept, handed = _CountingPool(2), _CountingPool(2)
     alone = search_parallel(
-        table.dirty, bound.quality, bound.templates, bound.config, workers=2, executor=kept, min_share=1.0
+        table.dirty, bound.quality, bound.templates, bound.config, workers=2, min_rows=0, min_share=1.0
     )
-    spread = search_parallel(
-        table.dirty, bound.quality, bound.templates, bound.config, workers=2, executor=handed, min_share=0.0
-    )
-    assert kept.submitted == 0 and alone.workers_from is None and alone.workers == 1
-    assert handed.submitted > 0 and spread.workers_from == 0 and spread.workers == 2
+    assert alone.workers_from is None and alone.workers == 1
+    assert sum(searched) == len(alone.blocks)
     _same(alone, serial)
+
+
+def test_after_the_probe_the_workers_take_the_rest_with_the_serial_program(
+    table: DirtyTable, serial: SearchResult, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A share the probe always clears, and no time limit: the switch comes exactly after PROBE_BLOCKS."""
+    monkeypatch.setattr(parallel_search, "PROBE_SECONDS", float("inf"))
+    bound = _bound(table.dirty, table)
+    handed = _CountingPool(2)
+    found = search_parallel(
+        table.dirty, bound.quality, bound.templates, bound.config, workers=2, executor=handed, min_share=1e-9
+    )
+    assert found.workers_from == PROBE_BLOCKS and found.workers == 2 and handed.submitted > 0
+    _same(found, serial)
+    spread = search_parallel(
+        table.dirty, bound.quality, bound.templates, bound.config, workers=2, executor=_CountingPool(2), min_share=0
+    )
+    assert spread.workers_from == 0
     _same(spread, serial)
 
 
