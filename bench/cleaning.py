@@ -35,7 +35,7 @@ from rich.table import Table
 from rlqopt.bench.engines import available_engines
 from rlqopt.bench.results import RESULTS, save_figure, stamp
 from rlqopt.cleaning import Program, compile_sql, compile_unfused, optimise, parse_spec, search
-from rlqopt.cleaning.search import search_block
+from rlqopt.cleaning.search import SearchResult, Strategy, search_block
 from rlqopt.cleaning.spec import BoundSpec
 from rlqopt.cleaning.synthetic import DirtyTable, dirty_table
 from rlqopt.connectors import Connector, quote_ident
@@ -189,20 +189,28 @@ def bench_fusion(rows: int, sample_entities: int, reps: int, seed: int) -> None:
 # -- (b) learned pruning per block ----------------------------------------------------------------------
 
 
-def bench_learned(entities: int, seed: int) -> None:
+def _median_seconds(results: Sequence[SearchResult], block: int) -> float:
+    return statistics.median(r.blocks[block].seconds for r in results)
+
+
+def bench_learned(entities: int, reps: int, seed: int) -> None:
+    """`reps` searches each way, interleaved; the search is deterministic, so each run has the same blocks and
+    the per-block and total times are medians over the runs."""
     table = dirty_table(entities, 10, attributes=4, error_rate=0.04, seed=seed)
-    runs = {}
-    for learned in (False, True):
-        bound = bind(table, learned_pruning=learned, rounds=1)
-        runs[learned] = search(table.dirty, bound.quality, bound.templates, bound.config)
+    bounds = {learned: bind(table, learned_pruning=learned, rounds=1) for learned in (False, True)}
+    results: dict[bool, list[SearchResult]] = {False: [], True: []}
+    for _ in range(reps):
+        for learned, bound in bounds.items():
+            results[learned].append(search(table.dirty, bound.quality, bound.templates, bound.config))
+    runs = {learned: rs[0] for learned, rs in results.items()}
     off, on = runs[False], runs[True]
     n = min(len(off.blocks), len(on.blocks))
     rows = [
         {
             "block": i,
             "rows": off.blocks[i].rows,
-            "no_learning_s": off.blocks[i].seconds,
-            "learning_s": on.blocks[i].seconds,
+            "no_learning_s": _median_seconds(results[False], i),
+            "learning_s": _median_seconds(results[True], i),
             "no_learning_evals": off.blocks[i].evaluated,
             "learning_evals": on.blocks[i].evaluated,
             "learned_pruned": on.blocks[i].learned_pruned,
@@ -217,7 +225,7 @@ def bench_learned(entities: int, seed: int) -> None:
             "learning": str(learned),
             "blocks": len(r.blocks),
             "evaluations": r.evaluations,
-            "search_s": r.seconds,
+            "search_s": statistics.median(x.seconds for x in results[learned]),
             "quality_after": r.score_after,
         }
         for learned, r in runs.items()
@@ -244,7 +252,9 @@ def bench_learned(entities: int, seed: int) -> None:
         f"({entities} entities x 10 rows, 4 FD-determined attributes, 4% typos); language = a conditional",
         "assignment per FD plus a find-replace per attribute (8 most frequent values). One round over the same",
         "blocks in the same order; the learned pruner (logistic regression over candidate features) is trained on",
-        "the outcomes of the blocks already searched and refitted as data grows.",
+        "the outcomes of the blocks already searched and refitted as data grows. Times are medians of",
+        f"{reps} runs each way, interleaved; a block's time is its own search and the pruner's refit, not",
+        "applying its program to the table.",
         "",
         *md_table(summary),
         "",
@@ -261,20 +271,27 @@ def bench_learned(entities: int, seed: int) -> None:
 # -- (c) strategies as the block grows -------------------------------------------------------------------
 
 
-def bench_strategies(sizes: Sequence[int], budget: int, seed: int) -> None:
+def bench_strategies(sizes: Sequence[int], budget: int, reps: int, seed: int) -> None:
     rows: list[dict[str, Any]] = []
+    strategies: tuple[Strategy, ...] = ("best_first", "bfs", "dfs")
     for size in sizes:
         table = dirty_table(1, size, attributes=3, error_rate=0.15, seed=seed + size)
         bound = bind(table, learned_pruning=False)
-        for strategy in ("best_first", "bfs", "dfs"):
-            config = dataclasses.replace(bound.config, k=3, strategy=strategy, max_evals_per_block=budget)
-            start = time.perf_counter()
-            program, score, counters = search_block(table.dirty, bound.quality, bound.templates, config)
+        seconds: dict[str, list[float]] = {s: [] for s in strategies}
+        found = {}
+        for _ in range(reps):  # interleaved: each round runs every strategy once
+            for strategy in strategies:
+                config = dataclasses.replace(bound.config, k=3, strategy=strategy, max_evals_per_block=budget)
+                start = time.perf_counter()
+                found[strategy] = search_block(table.dirty, bound.quality, bound.templates, config)
+                seconds[strategy].append(time.perf_counter() - start)
+        for strategy in strategies:
+            program, score, counters = found[strategy]
             rows.append(
                 {
                     "block_rows": size,
                     "strategy": strategy,
-                    "seconds": time.perf_counter() - start,
+                    "seconds": statistics.median(seconds[strategy]),
                     "evaluations": counters.evaluated,
                     "hit_budget": counters.evaluated >= budget,
                     "quality": score,
@@ -300,6 +317,7 @@ def bench_strategies(sizes: Sequence[int], budget: int, seed: int) -> None:
         "attributes, 15% typos) of growing size; language = conditional assignment per FD + find-replace per",
         "attribute; k=3; static and dynamic pruning on, learning off. BFS and DFS enumerate every program up to",
         f"length k and stop at {budget} evaluations (`hit_budget`), returning the best program seen (anytime).",
+        f"Seconds are medians of {reps} interleaved runs.",
         "",
         *md_table(rows),
         "",
@@ -311,13 +329,17 @@ def bench_strategies(sizes: Sequence[int], budget: int, seed: int) -> None:
 # -- (d) |Sigma| ----------------------------------------------------------------------------------------------
 
 
-def bench_sigma(attribute_counts: Sequence[int], entities: int, seed: int) -> None:
+def bench_sigma(attribute_counts: Sequence[int], entities: int, reps: int, seed: int) -> None:
     rows: list[dict[str, Any]] = []
     for d in attribute_counts:
         table = dirty_table(entities, 10, attributes=d, error_rate=0.04, seed=seed + d)
+        bounds = {learned: bind(table, learned_pruning=learned, rounds=1) for learned in (False, True)}
+        results: dict[bool, list[SearchResult]] = {False: [], True: []}
+        for _ in range(reps):
+            for learned, bound in bounds.items():
+                results[learned].append(search(table.dirty, bound.quality, bound.templates, bound.config))
         for learned in (False, True):
-            bound = bind(table, learned_pruning=learned, rounds=1)
-            result = search(table.dirty, bound.quality, bound.templates, bound.config)
+            result = results[learned][0]
             blocks = result.blocks
             nodes_candidates = sum(b.candidates for b in blocks)
             rows.append(
@@ -327,7 +349,7 @@ def bench_sigma(attribute_counts: Sequence[int], entities: int, seed: int) -> No
                     "sigma_per_block": nodes_candidates / max(len(blocks), 1),
                     "blocks": len(blocks),
                     "evaluations": result.evaluations,
-                    "seconds": result.seconds,
+                    "seconds": statistics.median(r.seconds for r in results[learned]),
                     "quality_after": result.score_after,
                 }
             )
@@ -348,7 +370,8 @@ def bench_sigma(attribute_counts: Sequence[int], entities: int, seed: int) -> No
         "with",
         "a growing number of FD-determined attributes; each attribute adds an FD, its conditional assignment and",
         "a find-replace template, so the language grows. |Sigma| is measured: candidates proposed per block",
-        "(summed over the nodes expanded in it). One round, best-first, k=3.",
+        f"(summed over the nodes expanded in it). One round, best-first, k=3. Seconds: medians of {reps} runs,",
+        "interleaved.",
         "",
         *md_table(rows),
         "",
@@ -362,7 +385,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--part", action="append", choices=["a", "b", "c", "d"], help="run only these parts")
     parser.add_argument("--rows", type=int, default=1_000_000, help="(a) table rows")
     parser.add_argument("--sample-entities", type=int, default=20, help="(a) entities the program is searched on")
-    parser.add_argument("--reps", type=int, default=3, help="(a) timed runs per point (median)")
+    parser.add_argument("--reps", type=int, default=3, help="timed runs per point (median), every part")
     parser.add_argument("--entities", type=int, default=100, help="(b) entities (10 rows each)")
     parser.add_argument("--sizes", type=int, nargs="+", default=[4, 8, 16, 32, 64], help="(c) block rows")
     parser.add_argument("--budget", type=int, default=1500, help="(c) evaluation budget for BFS/DFS")
@@ -372,9 +395,9 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     parts: dict[str, Callable[[], None]] = {
         "a": lambda: bench_fusion(args.rows, args.sample_entities, args.reps, args.seed),
-        "b": lambda: bench_learned(args.entities, args.seed),
-        "c": lambda: bench_strategies(args.sizes, args.budget, args.seed),
-        "d": lambda: bench_sigma(args.attributes, args.sigma_entities, args.seed),
+        "b": lambda: bench_learned(args.entities, args.reps, args.seed),
+        "c": lambda: bench_strategies(args.sizes, args.budget, args.reps, args.seed),
+        "d": lambda: bench_sigma(args.attributes, args.sigma_entities, args.reps, args.seed),
     }
     chosen = args.part or list(parts)
     with Progress(console=console, transient=True) as bar:
