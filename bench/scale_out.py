@@ -37,10 +37,11 @@ from functools import partial
 from typing import Any
 
 import matplotlib
+import pandas as pd
 from psycopg.conninfo import make_conninfo
 
 from rlqopt.bench.results import RESULTS, save_figure, stamp
-from rlqopt.cleaning import parse_spec, search
+from rlqopt.cleaning import Program, parse_spec, search
 from rlqopt.cleaning.out_of_core import clean_large_table
 from rlqopt.cleaning.parallel_search import search_parallel
 from rlqopt.cleaning.synthetic import dirty_table
@@ -258,6 +259,19 @@ def _open(engine: str, where: str) -> Connector:
     return PostgresConnector(where)
 
 
+def _peak_rss_mb() -> float:
+    """This process's peak resident set: the kernel's VmHWM, which belongs to this process image. getrusage's
+    ru_maxrss outlives exec on Linux, so in a child it can report the parent's peak instead of its own."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def large_child(engine: str, where: str, n: int, errors: int, workers: int) -> None:
     """In its own process, so the peak RSS is this cleaning's alone: generate, clean, print one JSON line."""
     conn = _open(engine, where)
@@ -269,7 +283,7 @@ def large_child(engine: str, where: str, n: int, errors: int, workers: int) -> N
     outcome = clean_large_table(conn, "li", parse_spec(LINEITEM_SPEC), max_rows=1_000_000, bind_rows=100_000,
                                 workers=workers)  # fmt: skip
     seconds = time.perf_counter() - t0
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    peak_mb = _peak_rss_mb()
     print(json.dumps({
         "rows": outcome.rows, "fetched_rows": outcome.fetched_rows, "generate_s": generate_s, "seconds": seconds,
         "search_s": outcome.search_seconds, "apply_s": outcome.apply_seconds, "peak_rss_mb": peak_mb,
@@ -285,9 +299,10 @@ def _child(engine: str, where: str, n: int, errors: int, workers: int) -> dict[s
     return dict(json.loads(proc.stdout.strip().splitlines()[-1]))
 
 
-def _in_memory_program(engine: str, where: str, n: int, errors: int) -> str:
-    """The in-memory search's program on the whole generated `li` table (the check that the pushdown changes
-    nothing); the table is generated here first, as the child will generate it again (the data is deterministic)."""
+def _in_memory_program(engine: str, where: str, n: int, errors: int) -> tuple[Program, pd.DataFrame]:
+    """The in-memory search's program on the whole generated `li` table, and that table (the check that the
+    pushdown changes nothing); the table is generated here first, as the child will generate it again (the data
+    is deterministic)."""
     conn = _open(engine, where)
     for statement in lineitem_sql(engine, n, errors):
         conn.execute(statement)
@@ -296,7 +311,18 @@ def _in_memory_program(engine: str, where: str, n: int, errors: int) -> str:
     bound = parse_spec(LINEITEM_SPEC).bind(df)
     from rlqopt.cleaning.optimise import optimise
 
-    return optimise(search(df, bound.quality, bound.templates, bound.config).program, df).to_json()
+    return optimise(search(df, bound.quality, bound.templates, bound.config).program, df), df
+
+
+def _same_program(found: Program, expected: Program, df: pd.DataFrame) -> bool:
+    """The same steps (in any order: a sample lists the blocks in another order than the whole table, and the
+    steps of different blocks may come out in that order) with the same effect: the same cleaned table."""
+
+    def steps(p: Program) -> list[str]:
+        return sorted(json.dumps(step.to_dict(), sort_keys=True, default=str) for step in p.steps)
+
+    same_steps = steps(found) == steps(expected)
+    return same_steps and found.apply(df).equals(expected.apply(df))
 
 
 def bench_large(n: int, sample_rows: int, errors: int, tmp: str) -> list[Row]:
@@ -307,9 +333,10 @@ def bench_large(n: int, sample_rows: int, errors: int, tmp: str) -> list[Row]:
                   "duckdb": os.path.join(tmp, "ray_large.duckdb")}  # fmt: skip
         for engine, where in places.items():
             small_errors = errors * sample_rows // n or 1
-            expected = _in_memory_program(engine, where, sample_rows, small_errors)
+            expected, table = _in_memory_program(engine, where, sample_rows, small_errors)
             small = _child(engine, where, sample_rows, small_errors, 0)
-            same = small["program"] == expected
+            same = _same_program(Program.from_json(small["program"]), expected, table)
+            del table
             big = _child(engine, where, n, errors, 0)
             for label, r, check in ((f"{sample_rows} rows", small, same), (f"{n} rows", big, None)):
                 out.append({"part": "d", "what": f"out-of-core clean, {engine}, {label}", "mode": "serial",
