@@ -18,6 +18,7 @@ from rlqopt.cleaning import clean_table, parse_spec
 from rlqopt.connectors import quote_ident
 from rlqopt.connectors.base import Connector
 from rlqopt.connectors.duckdb import DuckDBConnector
+from rlqopt.connectors.pg_databases import scratch_database
 from rlqopt.connectors.postgres import PostgresConnector
 from rlqopt.server.jobs.cleaning_job import apply_statements, reserved_names, run_cleaning
 from rlqopt.server.jobs.migrate import migrate
@@ -31,11 +32,14 @@ SPEC = {"constraints": [{"fd": "city ⇒ county"}]}
 
 
 @pytest.fixture(scope="module")
-def store(pg_dsn: str) -> Iterator[JobStore]:
-    migrate(pg_dsn)
-    s = JobStore(pg_dsn)
-    yield s
-    s.close()
+def store(pg_server_dsn: str) -> Iterator[JobStore]:
+    """A job queue of this module's own: `_claimed` takes the oldest queued job, which in the session's shared
+    database may be another module's (one an API test submitted with no worker running)."""
+    with scratch_database(pg_server_dsn, "jobs_cleaning") as dsn:
+        migrate(dsn)
+        s = JobStore(dsn)
+        yield s
+        s.close()
 
 
 def _people(conn: Connector, table: str) -> None:
@@ -128,12 +132,12 @@ def test_failed_apply_leaves_nothing_behind(store: JobStore, pg: PostgresConnect
     assert job.payload["backup_table"] not in pg.tables()
 
 
-def test_the_same_handler_cleans_a_duckdb_table(store: JobStore, pg_dsn: str) -> None:
+def test_the_same_handler_cleans_a_duckdb_table(store: JobStore) -> None:
     """Jobs in Postgres, data in embedded DuckDB: the `rlqopt serve` set-up, with an in-process worker."""
     duck = DuckDBConnector(":memory:")
     try:
         _people(duck, "people_d")
-        with psycopg.connect(pg_dsn, autocommit=True) as conn:  # leave only this job in the queue
+        with psycopg.connect(store.dsn, autocommit=True) as conn:  # leave only this job (the crash tests' are running)
             conn.execute("UPDATE rlqopt.jobs SET status = 'failed' WHERE status IN ('queued', 'running')")
         job_id = uuid.uuid4()
         output, backup = reserved_names("people_d", job_id, None)

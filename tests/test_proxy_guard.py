@@ -315,8 +315,15 @@ def test_a_bad_arm_is_abandoned_after_one_try_and_every_client_gets_the_original
     assert entry.chosen == NATIVE and entry.banned == 1  # abandoned: the one try ran out of time (2x native)
     snapshot = proxy.metrics.snapshot()
     assert snapshot["guard_timeouts"] == 1 and snapshot["rewritten"] == 1  # tried exactly once in `runs`
-    stats = {r.arm: r for r in proxy.guard.rows()}
-    assert stats[NATIVE].runs == runs  # every execution measured native's latency, the retried one too
+    # Every execution measured native's latency, the retried one too. The proxy records an execution after the
+    # client has its reply, so on a loaded machine the last records may trail the client: wait for them (bounded).
+    native_runs = 0
+    for _ in range(600):
+        native_runs = {r.arm: r for r in proxy.guard.rows()}[NATIVE].runs
+        if native_runs >= runs:
+            break
+        time.sleep(0.1)
+    assert native_runs == runs
 
 
 def test_extended_protocol_clients_never_run_an_untried_arm(pg_guarded: tuple[ProxyServer, str]) -> None:
