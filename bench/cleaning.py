@@ -189,6 +189,16 @@ def bench_fusion(rows: int, sample_entities: int, reps: int, seed: int) -> None:
 # -- (b) learned pruning per block ----------------------------------------------------------------------
 
 
+def _searches_both_ways(table: DirtyTable, reps: int) -> dict[bool, list[SearchResult]]:
+    """`reps` searches of one round without and with learned pruning, interleaved, by `learned`."""
+    bounds = {learned: bind(table, learned_pruning=learned, rounds=1) for learned in (False, True)}
+    results: dict[bool, list[SearchResult]] = {False: [], True: []}
+    for _ in range(reps):
+        for learned, bound in bounds.items():
+            results[learned].append(search(table.dirty, bound.quality, bound.templates, bound.config))
+    return results
+
+
 def _median_seconds(results: Sequence[SearchResult], block: int) -> float:
     return statistics.median(r.blocks[block].seconds for r in results)
 
@@ -197,11 +207,7 @@ def bench_learned(entities: int, reps: int, seed: int) -> None:
     """`reps` searches each way, interleaved; the search is deterministic, so each run has the same blocks and
     the per-block and total times are medians over the runs."""
     table = dirty_table(entities, 10, attributes=4, error_rate=0.04, seed=seed)
-    bounds = {learned: bind(table, learned_pruning=learned, rounds=1) for learned in (False, True)}
-    results: dict[bool, list[SearchResult]] = {False: [], True: []}
-    for _ in range(reps):
-        for learned, bound in bounds.items():
-            results[learned].append(search(table.dirty, bound.quality, bound.templates, bound.config))
+    results = _searches_both_ways(table, reps)
     runs = {learned: rs[0] for learned, rs in results.items()}
     off, on = runs[False], runs[True]
     n = min(len(off.blocks), len(on.blocks))
@@ -333,11 +339,7 @@ def bench_sigma(attribute_counts: Sequence[int], entities: int, reps: int, seed:
     rows: list[dict[str, Any]] = []
     for d in attribute_counts:
         table = dirty_table(entities, 10, attributes=d, error_rate=0.04, seed=seed + d)
-        bounds = {learned: bind(table, learned_pruning=learned, rounds=1) for learned in (False, True)}
-        results: dict[bool, list[SearchResult]] = {False: [], True: []}
-        for _ in range(reps):
-            for learned, bound in bounds.items():
-                results[learned].append(search(table.dirty, bound.quality, bound.templates, bound.config))
+        results = _searches_both_ways(table, reps)
         for learned in (False, True):
             result = results[learned][0]
             blocks = result.blocks

@@ -143,7 +143,7 @@ class _Speculator:
     handle: Any = None  # `shared` in the pool's object store
 
     def __post_init__(self) -> None:
-        self.handle = self.pool.put(self.shared)
+        self.use(self.pool)
 
     def use(self, target: Pool) -> None:
         """Search the blocks still to come on `target` (see the module docstring)."""
@@ -213,12 +213,10 @@ def search_parallel(
     started, pruner, current, result, domain = _start(df, quality, templates, config)
     program = result.program
     probing = share > 0
+    hand_over = not probing  # to the workers at the next send (share 0: the first)
     speculator = _Speculator(local_pool(), _Shared(quality, templates, config, domain), pruner)
     window = base_window = 1
-    if not probing:
-        window = base_window = _go_parallel(speculator, result, executor or pool(workers))
     searching_s = 0.0  # the accepted blocks' own search time (the probe reads it)
-    hand_over = False
     probe_from = time.perf_counter()
     searched: set[str] = set()
     for round_no in range(config.rounds):
@@ -239,7 +237,7 @@ def search_parallel(
                 if sent:  # a miss: what was sent after this block saw a table or pruner it will not see
                     _cancel(sent)
                     window = max(base_window, window // 2)
-                if hand_over:  # the probe chose the workers; started only now that a block is left for them
+                if hand_over:  # the workers were chosen; started only now that a block is left for them
                     hand_over = False
                     window = base_window = _go_parallel(speculator, result, executor or pool(workers))
                 sent = speculator.send(current, blocks, i, window)
@@ -262,10 +260,11 @@ def search_parallel(
                              len(o.steps))  # fmt: skip
             result.blocks.append(report)
             searching_s += o.seconds
-            elapsed = time.perf_counter() - probe_from
-            if probing and (len(result.blocks) >= PROBE_BLOCKS or elapsed >= PROBE_SECONDS):
-                probing = False  # decided; nothing is pending (in-process, window 1: `sent` is empty here)
-                hand_over = searching_s >= share * elapsed
+            if probing:
+                elapsed = time.perf_counter() - probe_from
+                if len(result.blocks) >= PROBE_BLOCKS or elapsed >= PROBE_SECONDS:
+                    probing = False  # decided; nothing is pending (in-process, window 1: `sent` is empty here)
+                    hand_over = searching_s >= share * elapsed
             if on_progress is not None:
                 on_progress(SearchProgress(round_no, i + 1, len(blocks), len(program), outcome.score_after))
             i += 1
