@@ -765,7 +765,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         "--time-budget",
         type=float,
         default=None,
-        help="seconds of learning executions per training (then no new training query starts)",
+        help="seconds of the executing phases per training, each an equal share of what is left",
     )
     parser.add_argument("--updates", type=int, default=2000)
     parser.add_argument("--latency-updates", type=int, default=500)

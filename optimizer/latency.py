@@ -82,7 +82,7 @@ class LatencyConfig:
     arm_timeout_factor: float = 2.0  # an arm is cancelled after this many times its query's native latency
     arm_margin: float = 0.1  # the arm model's choice replaces native only when predicted this share faster
     compare_orders: bool = True  # measure the held-out queries' join orders alone (native vs cost-only vs tuned)
-    time_budget_s: float | None = None  # executions while learning stop starting new queries after this long
+    time_budget_s: float | None = None  # seconds for the phases that execute queries, in equal shares of what is left
 
     def __post_init__(self) -> None:
         if min(self.rounds, self.plans_per_query, self.repeats, self.heldout_repeats, self.updates) < 1:

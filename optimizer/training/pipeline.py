@@ -51,6 +51,7 @@ from rlqopt.optimizer.learned import (
     training_steps,
 )
 from rlqopt.optimizer.trained import TrainedModel
+from rlqopt.optimizer.training.budget import ExecutionBudget
 from rlqopt.optimizer.training.execution import ServedLatency, compare_served, measure_arms, observe_cardinalities
 from rlqopt.optimizer.training.request import (
     MissingTablesError,
@@ -155,9 +156,8 @@ def train_model(
     contexts = _contexts(used, prepared.graphs, estimator, progress, tick)
     latency = request.objective == "latency"
     executed = train_names[: request.latency_queries] if request.latency_queries else train_names
-    budget = request.latency.time_budget_s
-    deadline = time.monotonic() + budget if budget is not None else None
-    run = _Executing(connector, columns_of, request, prepared, executed, contexts, progress, tick, cache, deadline)
+    budget = ExecutionBudget(request.latency.time_budget_s, _executing_phases(request, connector))
+    run = _Executing(connector, columns_of, request, prepared, executed, contexts, progress, tick, cache, budget)
     correction: SelectivityCorrection | None = None
     metrics: dict[str, Any] = {}
     if latency and request.latency.correct_cardinalities:
@@ -208,10 +208,18 @@ def train_model(
     return trained
 
 
+def _executing_phases(request: TrainingRequest, connector: Connector) -> int:
+    """How many phases of this training run queries, and so share its time budget (`ExecutionBudget`)."""
+    if request.objective != "latency":
+        return 0
+    config = request.latency
+    return 1 + int(config.correct_cardinalities) + int(config.arms and connector.dialect == "postgres")
+
+
 @dataclass
 class _Executing:
     """What the phases that run queries share: the engine and its catalog, the request, which training queries
-    run, their planning contexts (corrected once the correction is fitted), progress, the cache and the deadline."""
+    run, their planning contexts (corrected once the correction is fitted), progress, the cache and the time budget."""
 
     connector: Connector
     columns_of: Callable[[str], Any]
@@ -222,7 +230,7 @@ class _Executing:
     progress: Progress
     tick: Callable[..., None]
     cache: RunCache | None
-    deadline: float | None
+    budget: ExecutionBudget
 
     def queries(self, names: list[str]) -> list[LatencyQuery]:
         queries, dialect = self.prepared.workload.queries, self.prepared.workload.dialect
@@ -232,10 +240,11 @@ class _Executing:
 def _correct(run: _Executing, estimator: Estimator) -> tuple[SelectivityCorrection, dict[str, Any]]:
     """Observed sub-join sizes of the executed training queries' native plans, and the correction fitted on them."""
     run.progress.phase("latency: observe cardinalities (EXPLAIN ANALYZE)", len(run.executed))
-    observed, timeouts = observe_cardinalities(
-        run.connector, run.queries(run.executed), run.request.latency.timeout_s, run.tick, run.cache, run.deadline,
-        replicas_for(run.connector),
-    )  # fmt: skip
+    with run.budget.phase() as deadline:
+        observed, timeouts = observe_cardinalities(
+            run.connector, run.queries(run.executed), run.request.latency.timeout_s, run.tick, run.cache, deadline,
+            replicas_for(run.connector),
+        )  # fmt: skip
     correction = fit_correction(observed, estimator.name)
     return correction, {
         "correction_queries": len(observed), "correction_timeouts": timeouts,
@@ -258,9 +267,9 @@ def _fine_tune_on_latency(
         len(executed) * (config.plans_per_query + 1) * config.repeats * config.rounds + config.updates * config.rounds
     )
     progress.phase("latency: execute plans and fine-tune", steps)
-    tuned, stats = fine_tune(
-        pretrained, executed, samples, connector, columns_of, config, tick, tick, run.cache, run.deadline
-    )
+    with run.budget.phase() as deadline:
+        tuned, stats = fine_tune(pretrained, executed, samples, connector, columns_of, config, tick, tick, run.cache,
+                                 deadline)  # fmt: skip
     metrics: dict[str, Any] = {}
     held_out = run.queries(run.prepared.test)
     if config.compare_orders and held_out:
@@ -290,11 +299,12 @@ def _train_arms(run: _Executing, tuned: LearnedModel) -> tuple[ArmModel | None, 
     executed = run.queries(run.executed)
     n_arms = len(arms(connector.dialect))
     progress.phase("latency: run every hint-set arm", len(executed) * n_arms)
-    samples, runs = measure_arms(
-        connector, executed, planner, columns_of, repeats=config.repeats, timeout_s=config.timeout_s,
-        timeout_factor=config.arm_timeout_factor, min_timeout_s=MIN_ARM_TIMEOUT_S, tick=tick, cache=run.cache,
-        deadline=run.deadline, replicas=replicas_for(connector),
-    )  # fmt: skip
+    with run.budget.phase() as deadline:
+        samples, runs = measure_arms(
+            connector, executed, planner, columns_of, repeats=config.repeats, timeout_s=config.timeout_s,
+            timeout_factor=config.arm_timeout_factor, min_timeout_s=MIN_ARM_TIMEOUT_S, tick=tick, cache=run.cache,
+            deadline=deadline, replicas=replicas_for(connector),
+        )  # fmt: skip
     metrics: dict[str, Any] = {
         "arm_samples": len(samples), "arm_train_executions": len(runs),
         "arm_train_timeouts": sum(r.timed_out for r in runs),

@@ -131,7 +131,7 @@ def train(
         bool, typer.Option(help="latency: fit a cardinality correction from EXPLAIN ANALYZE of the native plans.")
     ] = True,
     time_budget: Annotated[
-        float | None, typer.Option(help="latency: seconds after which learning runs no further training query.")
+        float | None, typer.Option(help="latency: seconds for the phases that run training queries, shared among them.")
     ] = None,
     out: Annotated[
         Path | None, typer.Option(help="Model directory (default: RLQOPT_MODELS_DIR/dq-<workload>-<cm>-<split>).")

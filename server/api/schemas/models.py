@@ -30,7 +30,9 @@ class LatencyOptions(BaseModel):
     queries: int | None = Field(None, ge=1, le=100_000, description="Execute plans of the first N training queries.")
     arms: bool = Field(True, description="PostgreSQL: run each hint-set arm of the training queries, learn which wins.")
     correct_cardinalities: bool = Field(True, description="Fit a cardinality correction from EXPLAIN ANALYZE.")
-    time_budget_s: float | None = Field(None, gt=0, description="Learning runs no further training query after this.")
+    time_budget_s: float | None = Field(
+        None, gt=0, description="Seconds for the phases that run training queries, shared among them."
+    )
 
 
 class TrainRequest(BaseModel):

@@ -1,0 +1,74 @@
+"""The time budget of a latency training reaches every executing phase (`optimizer.training.budget`)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+from typing import cast
+
+import pytest
+
+from rlqopt.connectors import Connector
+from rlqopt.optimizer.latency import LatencyConfig
+from rlqopt.optimizer.training.budget import ExecutionBudget
+from rlqopt.optimizer.training.pipeline import _executing_phases
+from rlqopt.optimizer.training.request import Objective, TrainingRequest
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_each_phase_gets_an_equal_share_of_what_is_left_and_unused_time_passes_on() -> None:
+    clock = Clock()
+    budget = ExecutionBudget(90.0, 3, clock)
+    with budget.phase() as deadline:
+        assert deadline == pytest.approx(130.0)  # a third of 90 s
+        clock.now += 10.0  # finished early: 20 s pass on
+    with budget.phase() as deadline:
+        assert deadline == pytest.approx(110.0 + 40.0)  # half of the 80 s left
+        clock.now += 45.0  # the last query ran 5 s past the deadline
+    with budget.phase() as deadline:
+        assert deadline == pytest.approx(155.0 + 35.0)  # all that is left, the overrun taken out
+        clock.now += 50.0
+    assert budget.left_s == 0.0 and budget.phases == 0
+
+
+def test_the_last_phase_keeps_its_share_when_an_earlier_one_would_use_it_all() -> None:
+    """One deadline for every phase let plan fine-tuning spend the whole budget, so no arm ever ran."""
+    clock = Clock()
+    budget = ExecutionBudget(60.0, 2, clock)
+    with budget.phase() as deadline:
+        assert deadline is not None
+        clock.now = deadline  # the phase runs right up to its deadline
+    with budget.phase() as deadline:
+        assert deadline == pytest.approx(clock.now + 30.0)
+
+
+def test_no_budget_no_deadline() -> None:
+    budget = ExecutionBudget(None, 3, Clock())
+    with budget.phase() as deadline:
+        assert deadline is None
+
+
+@pytest.mark.parametrize(
+    ("objective", "correct", "arms", "dialect", "phases"),
+    [
+        ("cost", True, True, "postgres", 0),
+        ("latency", True, True, "postgres", 3),
+        ("latency", False, True, "postgres", 2),
+        ("latency", True, True, "duckdb", 2),  # DuckDB has no hint-set arms
+        ("latency", True, False, "postgres", 2),
+    ],
+)
+def test_the_budget_is_shared_by_the_phases_that_will_run(
+    objective: Objective, correct: bool, arms: bool, dialect: str, phases: int
+) -> None:
+    engine = cast(Connector, SimpleNamespace(dialect=dialect))
+    request = TrainingRequest(
+        workload="job", objective=objective, latency=LatencyConfig(correct_cardinalities=correct, arms=arms)
+    )
+    assert _executing_phases(request, engine) == phases
