@@ -100,6 +100,7 @@ bench: venv
 	$(BIN)/python -m rlqopt.bench.scale_out --part d --report scale-out-large
 	$(BIN)/python -m rlqopt.bench.sim_cloth
 	$(BIN)/python -m rlqopt.bench.sim_ddo
+	$(BIN)/python -m rlqopt.bench.sim_ddo_probe
 	$(BIN)/python -m rlqopt.bench.sim_swirl
 
 clean:
