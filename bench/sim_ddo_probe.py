@@ -5,8 +5,9 @@ curves were possible: the options themselves cap the agent (an epsilon-random pi
 episode), or the DQN over the larger action set is just slower to improve on what the options give. This probe
 separates them on the supervised setting's options (the bench's DDO settings):
 
-* fixed policies, no learning: each option chosen at every decision, options chosen uniformly, every action
-  uniformly; with the mean option duration;
+* fixed policies, no learning: each option chosen at every decision, options chosen uniformly (H2u's and H1u's),
+  every action uniformly; with the standard error over episodes, the mean duration of a decision and the share of
+  decisions that were single moves;
 * learning curves of A, H1u and H2u to ``--episodes`` (means per ``--block`` episodes, epsilon-greedy as trained);
 * the trained H2u agent greedy, epsilon-greedy over all its actions, and epsilon-random over atomic moves only.
 
@@ -21,7 +22,7 @@ import argparse
 import csv
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import replace
+from dataclasses import astuple, dataclass, replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -43,19 +44,31 @@ console = Console()
 Chooser = Callable[[np.ndarray, np.random.Generator], int]
 
 
-def evaluate(env: OptionsWrapper, choose: Chooser, episodes: int, seed: int) -> tuple[float, float]:
-    """Apples per episode and mean decision duration (steps) of a fixed way of choosing actions."""
+@dataclass(frozen=True)
+class Evaluation:
+    apples: float  # per episode
+    se: float  # its standard error over the episodes
+    steps_per_decision: float
+    moves_share: float  # of the decisions, the share that were single moves, not options
+
+
+def evaluate(env: OptionsWrapper, choose: Chooser, episodes: int, seed: int) -> Evaluation:
+    """A fixed way of choosing actions, on fresh seeded episodes."""
     rng = np.random.default_rng(seed)
-    apples, durations = 0.0, []
+    apples, durations, moves = [], [], 0
     for episode in range(episodes):
         obs, _ = env.reset(seed=10_000 + seed + episode)
-        done = False
+        total, done = 0.0, False
         while not done:
-            obs, _, terminated, truncated, info = env.step(choose(obs, rng))
-            apples += float(info["undiscounted"])
+            action = choose(obs, rng)
+            moves += action < env.n_atomic
+            obs, _, terminated, truncated, info = env.step(action)
+            total += float(info["undiscounted"])
             durations.append(int(info["duration"]))
             done = terminated or truncated
-    return apples / episodes, float(np.mean(durations))
+        apples.append(total)
+    se = float(np.std(apples, ddof=1) / np.sqrt(episodes)) if episodes > 1 else 0.0
+    return Evaluation(float(np.mean(apples)), se, float(np.mean(durations)), moves / len(durations))
 
 
 def _always(action: int, _obs: np.ndarray, _rng: np.random.Generator) -> int:
@@ -75,7 +88,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=5000)
     parser.add_argument("--block", type=int, default=500)
-    parser.add_argument("--eval-episodes", type=int, default=200)
+    parser.add_argument("--eval-episodes", type=int, default=1000)
     parser.add_argument("--horizon", type=int, default=50)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--ddo-iterations", type=int, default=8, help="as bench.sim_ddo")
@@ -95,19 +108,24 @@ def main(argv: Sequence[str] | None = None) -> None:
         return OptionsWrapper(FourRoomsEnv(cfg.horizon), hierarchies[method], coordinate_features, cfg.dqn.gamma,
                               cfg.max_option_duration, seed)  # fmt: skip
 
-    fixed: list[tuple[str, float, float]] = []
-    env = wrapped("H2u")
-    n_atomic = env.n_atomic
-    n = n_atomic + sum(env.k)
-    fixed.append(
-        ("every action uniformly", *evaluate(env, lambda _o, rng: int(rng.integers(n)), args.eval_episodes, seed))
-    )
-    fixed.append(("options uniformly", *evaluate(
-        env, lambda _o, rng: n_atomic + int(rng.integers(n - n_atomic)), args.eval_episodes, seed)))  # fmt: skip
+    def fixed_policy(method: str, choose: Chooser) -> Evaluation:  # a fresh wrapper: rows do not share its rng
+        return evaluate(wrapped(method), choose, args.eval_episodes, seed)
+
+    probe = wrapped("H2u")
+    n_atomic, k = probe.n_atomic, probe.k
+    n = n_atomic + sum(k)
+    fixed: list[tuple[str, Evaluation]] = [
+        ("every action of H2u uniformly", fixed_policy("H2u", lambda _o, rng: int(rng.integers(n)))),
+        (
+            f"H2u's {sum(k)} options uniformly",
+            fixed_policy("H2u", lambda _o, rng: n_atomic + int(rng.integers(n - n_atomic))),
+        ),
+        (f"H1u's {k[0]} options uniformly", fixed_policy("H1u", lambda _o, rng: n_atomic + int(rng.integers(k[0])))),
+    ]
     for action in range(n_atomic, n):
-        level, index = env._locate(action)
+        level, index = probe._locate(action)
         always: Chooser = partial(_always, action)
-        fixed.append((f"always level-{level} option {index}", *evaluate(env, always, args.eval_episodes, seed)))
+        fixed.append((f"always level-{level} option {index}", fixed_policy("H2u", always)))
 
     curves: dict[str, np.ndarray] = {}
     trained_h2u: QPolicy | None = None
@@ -122,18 +140,17 @@ def main(argv: Sequence[str] | None = None) -> None:
     assert trained_h2u is not None
     greedy = _greedy(trained_h2u, n)
     learned_rows = [
-        ("greedy", *evaluate(wrapped("H2u"), greedy, args.eval_episodes, seed)),
-        (f"epsilon {cfg.dqn.epsilon} over all {n} actions", *evaluate(
-            wrapped("H2u"), _epsilon(greedy, cfg.dqn.epsilon, n), args.eval_episodes, seed)),
-        (f"epsilon {cfg.dqn.epsilon} over the {n_atomic} moves only", *evaluate(
-            wrapped("H2u"), _epsilon(greedy, cfg.dqn.epsilon, n_atomic), args.eval_episodes, seed)),
+        ("greedy", fixed_policy("H2u", greedy)),
+        (f"epsilon {cfg.dqn.epsilon} over all {n} actions", fixed_policy("H2u", _epsilon(greedy, cfg.dqn.epsilon, n))),
+        (f"epsilon {cfg.dqn.epsilon} over the {n_atomic} moves only",
+         fixed_policy("H2u", _epsilon(greedy, cfg.dqn.epsilon, n_atomic))),
     ]  # fmt: skip
-    refs = references(cfg.horizon, cfg.dqn.epsilon)
+    refs = references(cfg.horizon, cfg.dqn.epsilon, seed=seed)
     write(args, argv, fixed, curves, learned_rows, refs.random, refs.supervisor_epsilon, time.time() - began)
 
 
-def write(args: argparse.Namespace, argv: Sequence[str] | None, fixed: list[tuple[str, float, float]],
-          curves: dict[str, np.ndarray], learned_rows: list[tuple[str, float, float]], random: float,
+def write(args: argparse.Namespace, argv: Sequence[str] | None, fixed: list[tuple[str, Evaluation]],
+          curves: dict[str, np.ndarray], learned_rows: list[tuple[str, Evaluation]], random: float,
           ceiling: float, wall: float) -> None:  # fmt: skip
     import matplotlib.pyplot as plt
 
@@ -141,13 +158,13 @@ def write(args: argparse.Namespace, argv: Sequence[str] | None, fixed: list[tupl
     out.mkdir(parents=True, exist_ok=True)
     with (out / "sim-ddo-probe.csv").open("w", newline="") as fh:
         writer = csv.writer(fh)
-        writer.writerow(["part", "what", "episodes", "apples_per_episode", "mean_duration"])
-        writer.writerows(["fixed", what, "", f"{a:.4f}", f"{d:.2f}"] for what, a, d in fixed)
+        writer.writerow(["part", "what", "episodes", "apples_per_episode", "se", "steps_per_decision", "moves_share"])
+        for part, rows in (("fixed", fixed), (f"trained H2u ({args.episodes})", learned_rows)):
+            writer.writerows([part, what, "", *(f"{v:.4f}" for v in astuple(e))] for what, e in rows)
         for method, curve in curves.items():
-            writer.writerows(["curve", method, (i + 1) * args.block, f"{v:.4f}", ""] for i, v in enumerate(curve))
-        writer.writerows(
-            [f"trained H2u ({args.episodes})", what, "", f"{a:.4f}", f"{d:.2f}"] for what, a, d in learned_rows
-        )
+            writer.writerows(
+                ["curve", method, (i + 1) * args.block, f"{v:.4f}", "", "", ""] for i, v in enumerate(curve)
+            )
     fig, ax = plt.subplots(figsize=(7, 4))
     for method, curve in curves.items():
         ax.plot((np.arange(len(curve)) + 1) * args.block, curve, marker="o", label=method)
@@ -166,9 +183,7 @@ def write(args: argparse.Namespace, argv: Sequence[str] | None, fixed: list[tupl
         "",
         f"## Fixed policies, no learning ({args.eval_episodes} episodes each)",
         "",
-        "| policy | apples per episode | mean steps per decision |",
-        "|---|---:|---:|",
-        *(f"| {what} | {a:.3f} | {d:.1f} |" for what, a, d in fixed),
+        *_rows("policy", fixed),
         "",
         f"## Learning curves (means per {args.block} episodes, epsilon-greedy as trained)",
         "",
@@ -180,18 +195,24 @@ def write(args: argparse.Namespace, argv: Sequence[str] | None, fixed: list[tupl
         "",
         f"## The trained H2u agent after {args.episodes} episodes",
         "",
-        "| acting | apples per episode | mean steps per decision |",
-        "|---|---:|---:|",
-        *(f"| {what} | {a:.3f} | {d:.1f} |" for what, a, d in learned_rows),
+        *_rows("acting", learned_rows),
         "",
         "![curves](sim-ddo-probe.png)",
         "",
     ]
     (out / "sim-ddo-probe.md").write_text("\n".join(lines))
-    table = Table("policy", "apples/episode", "steps/decision")
-    for what, a, d in [*fixed, *learned_rows]:
-        table.add_row(what, f"{a:.3f}", f"{d:.1f}")
+    table = Table("policy", "apples/episode", "se", "steps/decision", "single moves")
+    for what, e in [*fixed, *learned_rows]:
+        table.add_row(what, f"{e.apples:.3f}", f"{e.se:.3f}", f"{e.steps_per_decision:.1f}", f"{e.moves_share:.0%}")
     console.print(table)
+
+
+def _rows(first: str, rows: list[tuple[str, Evaluation]]) -> list[str]:
+    return [
+        f"| {first} | apples per episode | standard error | steps per decision | decisions that were single moves |",
+        "|---|---:|---:|---:|---:|",
+        *(f"| {w} | {e.apples:.3f} | {e.se:.3f} | {e.steps_per_decision:.1f} | {e.moves_share:.0%} |" for w, e in rows),
+    ]
 
 
 if __name__ == "__main__":
