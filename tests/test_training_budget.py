@@ -48,6 +48,19 @@ def test_the_last_phase_keeps_its_share_when_an_earlier_one_would_use_it_all() -
         assert deadline == pytest.approx(clock.now + 30.0)
 
 
+def test_a_phase_after_an_overrun_still_gets_half_an_equal_share() -> None:
+    clock = Clock()
+    budget = ExecutionBudget(90.0, 3, clock)
+    with budget.phase():
+        clock.now += 100.0  # a slow last query and the gradient steps after it: the whole budget and more
+    assert budget.left_s == 0.0
+    with budget.phase() as deadline:
+        assert deadline == pytest.approx(clock.now + 15.0)  # half of 90 / 3
+        clock.now += 15.0
+    with budget.phase() as deadline:
+        assert deadline == pytest.approx(clock.now + 15.0)
+
+
 def test_no_budget_no_deadline() -> None:
     budget = ExecutionBudget(None, 3, Clock())
     with budget.phase() as deadline:

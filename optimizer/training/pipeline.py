@@ -240,10 +240,11 @@ class _Executing:
 def _correct(run: _Executing, estimator: Estimator) -> tuple[SelectivityCorrection, dict[str, Any]]:
     """Observed sub-join sizes of the executed training queries' native plans, and the correction fitted on them."""
     run.progress.phase("latency: observe cardinalities (EXPLAIN ANALYZE)", len(run.executed))
+    replicas = replicas_for(run.connector)  # opening them is not the phase's time
     with run.budget.phase() as deadline:
         observed, timeouts = observe_cardinalities(
             run.connector, run.queries(run.executed), run.request.latency.timeout_s, run.tick, run.cache, deadline,
-            replicas_for(run.connector),
+            replicas,
         )  # fmt: skip
     correction = fit_correction(observed, estimator.name)
     return correction, {
@@ -299,11 +300,12 @@ def _train_arms(run: _Executing, tuned: LearnedModel) -> tuple[ArmModel | None, 
     executed = run.queries(run.executed)
     n_arms = len(arms(connector.dialect))
     progress.phase("latency: run every hint-set arm", len(executed) * n_arms)
+    replicas = replicas_for(connector)
     with run.budget.phase() as deadline:
         samples, runs = measure_arms(
             connector, executed, planner, columns_of, repeats=config.repeats, timeout_s=config.timeout_s,
             timeout_factor=config.arm_timeout_factor, min_timeout_s=MIN_ARM_TIMEOUT_S, tick=tick, cache=run.cache,
-            deadline=deadline, replicas=replicas_for(connector),
+            deadline=deadline, replicas=replicas,
         )  # fmt: skip
     metrics: dict[str, Any] = {
         "arm_samples": len(samples), "arm_train_executions": len(runs),
