@@ -2,16 +2,23 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from types import SimpleNamespace
 from typing import cast
 
 import pytest
 
 from rlqopt.connectors import Connector
+from rlqopt.connectors.duckdb import DuckDBConnector
 from rlqopt.optimizer.latency import LatencyConfig
+from rlqopt.optimizer.learned import TrainConfig
+from rlqopt.optimizer.training import pipeline
 from rlqopt.optimizer.training.budget import ExecutionBudget
-from rlqopt.optimizer.training.pipeline import _executing_phases
-from rlqopt.optimizer.training.request import Objective, TrainingRequest
+from rlqopt.optimizer.training.pipeline import _executing_phases, train_model
+from rlqopt.optimizer.training.request import Objective, ThrottledProgress, TrainingRequest
+from rlqopt.server.workloads.resolve import tpch_workload
+from tests.workload_fixtures import TPCH_SF
 
 
 class Clock:
@@ -85,3 +92,33 @@ def test_the_budget_is_shared_by_the_phases_that_will_run(
         workload="job", objective=objective, latency=LatencyConfig(correct_cardinalities=correct, arms=arms)
     )
     assert _executing_phases(request, engine) == phases
+
+
+def test_a_budgeted_training_runs_each_counted_phase_on_a_deadline_of_its_own(
+    tpch_duck: DuckDBConnector, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The wiring: `train_model` enters exactly the phases it counted (DuckDB: correction and fine-tuning)."""
+    budgets: list[Recording] = []
+
+    class Recording(ExecutionBudget):
+        def __post_init__(self) -> None:
+            super().__post_init__()
+            self.deadlines: list[float | None] = []
+            budgets.append(self)
+
+        @contextmanager
+        def phase(self) -> Iterator[float | None]:
+            with super().phase() as deadline:
+                self.deadlines.append(deadline)
+                yield deadline
+
+    monkeypatch.setattr(pipeline, "ExecutionBudget", Recording)
+    latency = LatencyConfig(rounds=1, plans_per_query=2, repeats=1, updates=10, timeout_s=5.0, time_budget_s=600.0)
+    request = TrainingRequest(
+        workload="tpch", objective="latency", train_queries=4, latency=latency,
+        train=TrainConfig(updates=20, refine_rounds=0, hidden=(16,)),
+    )  # fmt: skip
+    train_model(tpch_duck, tpch_workload(TPCH_SF), request, ThrottledProgress(lambda *_: None))
+    [budget] = budgets
+    assert len(budget.deadlines) == 2 and all(d is not None for d in budget.deadlines)
+    assert budget.phases == 0
