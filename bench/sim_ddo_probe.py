@@ -33,6 +33,7 @@ from rich.console import Console
 from rich.table import Table
 
 from rlqopt.bench.results import RESULTS, save_figure, stamp
+from rlqopt.bench.sim_ddo import blocks
 from rlqopt.rl import QPolicy, configure_torch_threads, one_hot_actions
 from rlqopt.sim.options.ddo import DDOConfig
 from rlqopt.sim.options.dqn_options import OptionsDQNConfig, learn
@@ -132,8 +133,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     for method in ("A", "H1u", "H2u"):
         learner_env: Any = FourRoomsEnv(cfg.horizon) if method == "A" else wrapped(method)
         trained = learn(learner_env, q_features, replace(cfg.dqn, episodes=args.episodes), seed)
-        returns = np.asarray(trained.returns)
-        curves[method] = returns[: len(returns) // args.block * args.block].reshape(-1, args.block).mean(axis=1)
+        curves[method] = blocks(trained.returns, args.block)
         console.print(f"{method}: {np.round(curves[method], 2).tolist()} ({time.time() - began:.0f} s)")
         if method == "H2u":
             trained_h2u = trained.policy
