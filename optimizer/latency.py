@@ -81,14 +81,15 @@ class LatencyConfig:
     arms: bool = True  # PostgreSQL: measure every query's hint-set arms and train the arm model on them
     arm_timeout_factor: float = 2.0  # an arm is cancelled after this many times its query's native latency
     arm_margin: float = 0.1  # the arm model's choice replaces native only when predicted this share faster
+    arm_risk: float = 0.1  # ... even if it ran as much slower than predicted as this share of unseen arms did
     compare_orders: bool = True  # measure the held-out queries' join orders alone (native vs cost-only vs tuned)
     time_budget_s: float | None = None  # seconds for the phases that execute queries, in equal shares of what is left
 
     def __post_init__(self) -> None:
         if min(self.rounds, self.plans_per_query, self.repeats, self.heldout_repeats, self.updates) < 1:
             raise ValueError("latency rounds, plans_per_query, repeats, heldout_repeats and updates must be >= 1")
-        if self.arm_timeout_factor <= 1.0 or not 0.0 <= self.arm_margin < 1.0:
-            raise ValueError("arm_timeout_factor must be > 1 and arm_margin in [0, 1)")
+        if self.arm_timeout_factor <= 1.0 or not 0.0 <= self.arm_margin < 1.0 or not 0.0 < self.arm_risk < 1.0:
+            raise ValueError("arm_timeout_factor must be > 1, arm_margin in [0, 1) and arm_risk in (0, 1)")
         if self.time_budget_s is not None and self.time_budget_s <= 0:
             raise ValueError(f"time_budget_s must be > 0, got {self.time_budget_s}")
         if not 0.0 <= self.explore_epsilon <= 1.0:

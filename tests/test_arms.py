@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -77,16 +78,53 @@ def test_the_arm_model_learns_a_relation_and_survives_a_round_trip(tmp_path: Pat
     samples = []
     for _ in range(400):
         x = rng.normal(size=len(FEATURE_NAMES))
-        samples.append(ArmSample(x, 0.8 * x[0] - 0.5 * x[4]))  # the recost ratio and the nested loops matter
+        samples.append(ArmSample(x, 0.8 * x[0] - 0.5 * x[4], f"q{len(samples) // 8}"))  # 50 queries of 8 arms
     model = fit_arms(samples, updates=1500, seed=1)
-    assert model.rmse < 0.15
+    assert model.rmse < 0.15 and 0.0 < model.bound < 0.5  # a learnable relation: unseen queries are close too
     probe = rng.normal(size=(20, len(FEATURE_NAMES)))
     truth = 0.8 * probe[:, 0] - 0.5 * probe[:, 4]
     assert float(np.sqrt(np.mean((model.predict(probe) - truth) ** 2))) < 0.25
     model.save(tmp_path)
     loaded = ArmModel.load(tmp_path)
     assert loaded is not None and np.allclose(loaded.predict(probe), model.predict(probe))
+    assert loaded.bound == model.bound and loaded.risk == model.risk
     assert ArmModel.load(tmp_path / "nowhere") is None
+
+
+def _offset_queries(queries: int, seed: int) -> list[ArmSample]:
+    """Queries of 6 arms whose latencies share a per-query offset (sd 0.5) that no feature shows."""
+    rng = np.random.default_rng(seed)
+    samples = []
+    for q in range(queries):
+        offset = rng.normal(scale=0.5)
+        for _ in range(6):
+            x = rng.normal(size=len(FEATURE_NAMES))
+            samples.append(ArmSample(x, 0.8 * x[0] + offset, f"s{seed}q{q}"))
+    return samples
+
+
+def test_the_bound_is_measured_on_queries_a_member_never_saw_not_on_the_fit() -> None:
+    """The networks learn each training query's offset by heart (a small fit error), but an unseen query's
+    offset is a surprise: the out-of-bag bound says so, and it holds on fresh queries about as often as asked."""
+    model = fit_arms(_offset_queries(60, seed=0), updates=2000, risk=0.1, seed=2)
+    assert model.bound > max(0.4, 1.5 * model.rmse)
+    fresh = _offset_queries(60, seed=1)
+    slower = np.array([s.target for s in fresh]) - model.predict(np.stack([s.features for s in fresh]))
+    assert float(np.mean(slower > model.bound)) < 0.25
+
+
+def test_a_model_of_a_handful_of_queries_cannot_bound_its_guesses_and_native_stays(tmp_path: Path) -> None:
+    samples = _offset_queries(5, seed=3)
+    model = fit_arms(samples, updates=200, risk=0.1)
+    assert model.bound == math.inf  # 5 out-of-bag queries cannot give a 90% quantile
+    model.save(tmp_path)
+    loaded = ArmModel.load(tmp_path)
+    assert loaded is not None and loaded.bound == math.inf
+    native, *variants = proposals("postgres", "SELECT 1", "SELECT 1")
+    offered = [native, *(replace(p, predicted=-3.0, uncertainty=np.hypot(0.1, loaded.bound)) for p in variants)]
+    assert choose(offered, margin=0.1) is native  # even a variant predicted 20x faster
+    with pytest.raises(ValueError, match="risk"):
+        fit_arms(samples, risk=1.0)
 
 
 def test_arms_run_for_real_return_the_native_rows_and_label_each_arm(arm_pg: PostgresConnector) -> None:

@@ -70,6 +70,12 @@ def test_native_runs_first_and_a_prediction_alone_never_serves_a_variant() -> No
     assert _arms(ran) == [NATIVE] * 20 and guard.explorations == 0
 
 
+def test_a_prediction_the_model_cannot_bound_gives_the_prior_of_no_prediction() -> None:
+    guard = Guard(GuardConfig())
+    assert guard._prior(Variant("fast", math.log(0.05), math.inf)) == guard._prior(Variant("fast"))
+    assert guard._prior(Variant("fast", math.log(0.5), 0.01)) == (math.log(0.5), GuardConfig().min_prior_sd)
+
+
 def test_a_predicted_win_is_explored_then_served_once_measured_faster() -> None:
     guard = Guard(GuardConfig(explore_share=0.1))
     ran = _run(guard, [Variant("fast", math.log(0.2))], _fixed({NATIVE: 1.0, "fast": 0.3}), 300)

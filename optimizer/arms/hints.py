@@ -100,7 +100,7 @@ class Proposal:
     sql: str  # the native text, or the learned order's rewrite
     settings: Settings
     predicted: float | None = None  # log(latency / native latency); None without a model
-    uncertainty: float | None = None  # how far `predicted` may be off (log-latency): the model's members' spread
+    uncertainty: float | None = None  # how much slower than `predicted` it may run (log-latency; inf: no idea)
 
     @property
     def label(self) -> str:

@@ -5,14 +5,22 @@ target log(latency / native latency), a timed-out run counting at its limit (a l
 that matters: such an arm is never chosen). Features are standardised with the training set's means and
 spreads, stored in the manifest.
 
-A handful of networks, each fitted on a bootstrap resample of the tuples from its own seed, make an
-ensemble: their mean is the prediction and their disagreement (`spread`) says how far to trust it. A
-query unlike the training ones makes the members disagree, so `choose` and the serving guard can stay
-with native exactly where the model is guessing.
+A handful of networks, each fitted on a bootstrap resample of the training *queries* (all of a query's
+arms in or out together) from its own seed, make an ensemble: their mean is the prediction and their
+disagreement (`spread`) says how far a query unlike the training ones is from anything they saw.
+
+How far to trust a prediction for a query the model has never seen cannot be read from the fit on its own
+tuples: the networks learn those by heart. So each tuple is also predicted by the members whose resample
+left its query out (out-of-bag, as in the jackknife+-after-bootstrap), and the model keeps the
+``1 - risk`` quantile of how much slower than predicted those arms ran (`bound`). `choose` and the serving
+guard add it to a prediction, so a variant replaces native only where even an arm that ran that much
+slower than predicted would still be faster. With too few out-of-bag queries for the quantile, `bound` is
+infinite and native stays: a model trained on a handful of queries proposes nothing.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,6 +50,7 @@ _FEATURIZER = {"kind": "arm-features", "version": 1, "names": list(FEATURE_NAMES
 class ArmSample:
     features: np.ndarray
     target: float  # log(latency / native latency)
+    query: str  # the statement it is an arm of: resampled, and left out, together with its other arms
 
 
 @dataclass
@@ -51,6 +60,8 @@ class ArmModel:
     scale: np.ndarray
     rmse: float  # of the ensemble's mean on its own training tuples
     samples: int
+    bound: float = math.inf  # the out-of-bag 1 - risk quantile of (target - prediction): see the module docstring
+    risk: float = 0.1
 
     def _each(self, features: np.ndarray) -> np.ndarray:
         x = torch.from_numpy(((np.atleast_2d(features) - self.mean) / self.scale).astype(np.float32))
@@ -67,7 +78,8 @@ class ArmModel:
 
     def save(self, directory: Path) -> Path:
         folder = Path(directory) / ARMS_DIR
-        extra = {"mean": self.mean.tolist(), "scale": self.scale.tolist(), "rmse": self.rmse, "samples": self.samples}
+        extra = {"mean": self.mean.tolist(), "scale": self.scale.tolist(), "rmse": self.rmse, "samples": self.samples,
+                 "bound": self.bound if math.isfinite(self.bound) else None, "risk": self.risk}  # fmt: skip
         for k, member in enumerate(self.members):
             save_policy(folder / str(k), member, _FEATURIZER, extra={**extra, "members": len(self.members)})
         return folder
@@ -81,33 +93,43 @@ class ArmModel:
         first = load_policy(folder / "0", _FEATURIZER)
         m = first.manifest
         members = [first.policy] + [load_policy(folder / str(k), _FEATURIZER).policy for k in range(1, m["members"])]
-        return cls(members, np.array(m["mean"]), np.array(m["scale"]), float(m["rmse"]), int(m["samples"]))
+        bound = math.inf if m.get("bound") is None else float(m["bound"])
+        return cls(members, np.array(m["mean"]), np.array(m["scale"]), float(m["rmse"]), int(m["samples"]), bound,
+                   float(m.get("risk", 0.1)))  # fmt: skip
 
 
 def fit_arms(
     samples: Sequence[ArmSample],
     *,
-    members: int = 5,
+    members: int = 8,
     hidden: tuple[int, ...] = (64, 32),
     updates: int = 3000,
+    risk: float = 0.1,
     seed: int = 0,
 ) -> ArmModel:
-    """Fit `members` networks, each on a bootstrap resample (Huber loss, the rl core's DQN with gamma 0)."""
+    """Fit `members` networks, each on a bootstrap resample of the queries (Huber loss, the rl core's DQN with
+    gamma 0), and calibrate `bound` on each tuple's out-of-bag prediction."""
     if not samples:
         raise ValueError("no arm samples: no training query was executed")
     if members < 1:
         raise ValueError(f"members must be >= 1, got {members}")
+    if not 0.0 < risk < 1.0:
+        raise ValueError(f"risk must be in (0, 1), got {risk}")
     configure_threads()
     x = np.stack([s.features for s in samples])
     y = np.array([s.target for s in samples])
+    names = sorted({s.query for s in samples})
+    group = np.array([names.index(s.query) for s in samples])
     mean, scale = x.mean(axis=0), x.std(axis=0)
     scale[scale < 1e-9] = 1.0
     z = ((x - mean) / scale).astype(np.float32)
     spec = QNetworkSpec(0, x.shape[1], MLPConfig(hidden=hidden))
-    fitted = []
+    fitted, in_bag = [], []
     for k in range(members):
         rng = seeded(seed * 1000 + k)
-        rows = rng.integers(len(samples), size=len(samples)) if members > 1 else np.arange(len(samples))
+        drawn = rng.integers(len(names), size=len(names)) if members > 1 else np.arange(len(names))
+        per_group = np.bincount(drawn, minlength=len(names))
+        rows = np.repeat(np.arange(len(samples)), per_group[group])
         policy = QPolicy(spec, sense="min", seed=seed * 1000 + k)
         buffer = ReplayBuffer(capacity=len(rows), feature_dim=spec.input_dim)
         for i in rows:
@@ -115,6 +137,30 @@ def fit_arms(
         config = DQNConfig(gamma=0.0, learning_rate=1e-3, batch_size=min(64, len(rows)), weight_decay=1e-4)
         DQN(policy, config).train(buffer, updates, rng)
         fitted.append(policy)
-    model = ArmModel(fitted, mean, scale, 0.0, len(samples))
-    model.rmse = float(np.sqrt(np.mean((model.predict(x) - y) ** 2)))
+        in_bag.append(per_group[group] > 0)
+    model = ArmModel(fitted, mean, scale, 0.0, len(samples), risk=risk)
+    each = model._each(x)
+    model.rmse = float(np.sqrt(np.mean((each.mean(axis=0) - y) ** 2)))
+    model.bound = out_of_bag_bound(each, np.stack(in_bag), y, group, risk)
     return model
+
+
+def out_of_bag_bound(each: np.ndarray, in_bag: np.ndarray, y: np.ndarray, group: np.ndarray, risk: float) -> float:
+    """The ``1 - risk`` quantile of (target - out-of-bag prediction), conformal style: with n residuals, the
+    ceil((n + 1)(1 - risk))-th smallest, infinite when that is past n.
+
+    `each` and `in_bag` are [members, tuples]. A tuple counts only if some member left its query out; its
+    out-of-bag queries are counted, not its tuples, for the rank, so a query with many arms does not make
+    the quantile look better supported than it is.
+    """
+    out = ~in_bag
+    seen = out.any(axis=0)
+    if not seen.any():
+        return math.inf
+    oob = (each * out).sum(axis=0)[seen] / out.sum(axis=0)[seen]
+    residuals = np.sort(y[seen] - oob)
+    queries = len(np.unique(group[seen]))
+    rank = math.ceil((queries + 1) * (1.0 - risk))
+    if rank > queries:
+        return math.inf
+    return float(np.quantile(residuals, rank / queries, method="higher"))

@@ -40,6 +40,6 @@ def with_predictions(
     guesses, spread = model.predict(rows), model.spread(rows)
     return [
         replace(p, predicted=0.0, uncertainty=0.0) if p.arm.is_native
-        else replace(p, predicted=float(g), uncertainty=float(np.hypot(s, model.rmse)))
+        else replace(p, predicted=float(g), uncertainty=float(np.hypot(s, max(model.bound, 0.0))))
         for p, g, s in zip(offered, guesses, spread, strict=True)
     ]  # fmt: skip

@@ -178,7 +178,7 @@ def _labelled(
         measured = executed.limit if seconds is None else seconds
         runs.append(ArmRun(name, p.label, measured, seconds is None))
         target = math.log(max(measured, 1e-6) / max(native_s, 1e-6))
-        samples.append(ArmSample(arm_features(p.arm, c, costs[0], ctx_n), target))
+        samples.append(ArmSample(arm_features(p.arm, c, costs[0], ctx_n), target, name))
     return samples, runs
 
 

@@ -19,6 +19,7 @@ to plan on a database with a different schema.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -313,8 +314,9 @@ def _train_arms(run: _Executing, tuned: LearnedModel) -> tuple[ArmModel | None, 
     }  # fmt: skip
     if not samples:
         return None, [], metrics
-    arm_model = fit_arms(samples, seed=config.seed)
+    arm_model = fit_arms(samples, risk=config.arm_risk, seed=config.seed)
     metrics["arm_fit_rmse"] = arm_model.rmse
+    metrics["arm_bound"] = arm_model.bound if math.isfinite(arm_model.bound) else None
     held_out = run.queries(run.prepared.test)
     served: list[ServedLatency] = []
     if held_out:

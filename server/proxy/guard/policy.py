@@ -362,14 +362,20 @@ class Guard:
         typical = self._typical_log_s if self._typical_log_s is not None else native.mean
         return self._rng.random() < min(1.0, math.exp(native.mean - typical))
 
+    def _prior(self, v: Variant) -> tuple[float, float]:
+        """The mean and width of a variant's prior: the model's prediction and uncertainty, the default width
+        without one; with an infinite one (a model that cannot bound its guess), native's mean."""
+        cfg = self.config
+        if v.predicted is None or (v.uncertainty is not None and not math.isfinite(v.uncertainty)):
+            return 0.0, cfg.prior_sd
+        return v.predicted, cfg.prior_sd if v.uncertainty is None else max(cfg.min_prior_sd, v.uncertainty)
+
     def _thompson(self, state: _Template, live: Sequence[Variant], own: _Text | None) -> tuple[str, float] | None:
         """The arm with the lowest draw of its log-ratio to native (prior at the model's prediction; on this text
         where it has runs there), and the draw."""
-        cfg = self.config
         best: tuple[str, float] | None = None
         for v in live:
-            sd = cfg.prior_sd if v.uncertainty is None or v.predicted is None else max(cfg.min_prior_sd, v.uncertainty)
-            post = self._measured(state, v.arm, v.predicted or 0.0, sd)
+            post = self._measured(state, v.arm, *self._prior(v))
             post = self._here(state, v.arm, post, own) or post
             draw = self._rng.gauss(post.mean, math.sqrt(post.var))
             if best is None or draw < best[1]:
