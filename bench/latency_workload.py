@@ -258,7 +258,7 @@ def run_cv(b: Bench, args: argparse.Namespace, cache: RunCache, cache_path: Path
         m = trained.metrics
         learning.append({"fold": fold, "train_queries": m["train_queries"], "executions": m.get("learning_executions"),
                          "learning_wall_s": m["learning_wall_s"], "total_wall_s": wall,
-                         "arm_fit_rmse": m.get("arm_fit_rmse")})  # fmt: skip
+                         "arm_fit_rmse": m.get("arm_fit_rmse"), "arm_bound": m.get("arm_bound")})  # fmt: skip
         rows += [{"fold": fold, **asdict(r)} for r in trained.heldout]
         console.print(f"{b.name} fold {fold}: served/native {m.get('heldout_served_vs_native', float('nan')):.3f}")
     return rows, learning
@@ -503,7 +503,32 @@ def _cv_summary(name: str, cv_rows: list[dict], oracle_rows: list[OracleResult])
         "capture": (native - served) / (native - oracle_total) if native > oracle_total else float("nan"),
         "oracle_room": len(room), "reached_0_6": sum(r["served_s"] <= 0.6 * r["native_s"] for r in room),
         "worst": max(ratios, default=float("nan")), "over_1_2": sum(x > 1.2 for x in ratios),
+        "variants": sum(r["arm"] != "native" for r in rows),
     }  # fmt: skip
+
+
+def learning_lines(results: Results) -> list[str]:
+    """What each training cost, and how far its arm model trusts itself (fit rmse, out-of-bag bound)."""
+    lines = ["## What learning cost", "", "| workload | fold | training queries | executions | wall s | "
+             "arm model: fit rmse | out-of-bag bound |", "|---|---|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for name, folds in results.learning.items():
+        for f in folds:
+            bound = _log_figure(f.get("arm_bound"), "inf" if f.get("arm_fit_rmse") is not None else "")
+            lines.append(f"| {name} | {f['fold']} | {f['train_queries']} | {f['executions']} | "
+                         f"{f['learning_wall_s']:.0f} | {_log_figure(f.get('arm_fit_rmse'))} | {bound} |")  # fmt: skip
+    for name, extra in results.guard_learning.items():
+        lines.append(f"| {name} (the guard's model) | none | | {extra['executions']} | "
+                     f"{extra['learning_wall_s']:.0f} | | |")  # fmt: skip
+    lines += ["", "Executions repeated across folds were measured once (a shared `RunCache`), so later folds "
+              "cost less than the first. The arm model's out-of-bag bound: how much slower than predicted (log) "
+              "its arms ran on queries a member never saw, the 90% quantile; a variant is chosen only if still "
+              "faster with it (inf: too few queries to say, native stays).", ""]  # fmt: skip
+    return lines
+
+
+def _log_figure(value: float | None, absent: str = "") -> str:
+    """A log-latency figure of the arm model (None: not measured, or for the bound, infinite)."""
+    return absent if value is None else f"{value:.2f}"
 
 
 def _ran_label(run: dict[str, Any]) -> str:
@@ -685,13 +710,13 @@ def write_report(results: Results, args: argparse.Namespace, out: Path) -> None:
                   "Targets: capture >= 70% of the oracle's saving; <= 0.6 x native wherever the oracle reaches it; "
                   "no query > 1.2 x native.", "",
                   "| workload | queries | native s | served s | oracle s | saving captured | oracle <= 0.6x | "
-                  "reached <= 0.6x | worst | > 1.2x |",
-                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+                  "reached <= 0.6x | worst | > 1.2x | served a variant |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
         for s in cv_summaries:
             lines.append(
                 f"| {s['workload']} | {s['queries']} | {s['native_s']:.1f} | {s['served_s']:.1f} | {s['oracle_s']:.1f} "
                 f"| {100 * s['capture']:.0f}% | {s['oracle_room']} | {s['reached_0_6']} | {s['worst']:.2f} "
-                f"| {s['over_1_2']} |"
+                f"| {s['over_1_2']} | {s['variants']} |"
             )
         for s in cv_summaries:
             if s["queries"] < len(results.cv[s["workload"]]):
@@ -702,17 +727,7 @@ def write_report(results: Results, args: argparse.Namespace, out: Path) -> None:
                              f"{sum(r['served_s'] for r in results.cv[s['workload']]):.1f} s.")  # fmt: skip
         lines.append("")
     if results.learning or results.guard_learning:
-        lines += ["## What learning cost", "", "| workload | fold | training queries | executions | wall s |",
-                  "|---|---|---:|---:|---:|"]  # fmt: skip
-        for name, folds in results.learning.items():
-            for f in folds:
-                lines.append(f"| {name} | {f['fold']} | {f['train_queries']} | {f['executions']} | "
-                             f"{f['learning_wall_s']:.0f} |")  # fmt: skip
-        for name, extra in results.guard_learning.items():
-            lines.append(f"| {name} (the guard's model) | none | | {extra['executions']} | "
-                         f"{extra['learning_wall_s']:.0f} |")  # fmt: skip
-        lines += ["", "Executions repeated across folds were measured once (a shared `RunCache`), so later folds "
-                  "cost less than the first.", ""]  # fmt: skip
+        lines += learning_lines(results)
     replays = [replay_summary(n, rows) for n, rows in results.guard.items()]
     lines += _guard_lines(replays)
     if results.planning:

@@ -16,7 +16,9 @@ from rlqopt.bench.latency_workload import (
     NATIVE_ONLY,
     UNRECORDED,
     VARIANT,
+    Results,
     _timed,
+    learning_lines,
     merge_parts,
     planning_lines,
     planning_row,
@@ -173,3 +175,14 @@ def test_planning_rows_carry_the_cost_over_dpccp_and_the_table_shows_it() -> Non
     geo = (learned["hybrid_cost"] * exact["hybrid_cost"]) ** 0.5
     assert row12.split(" | ")[6] == f"{geo:.3f}"
     assert next(line for line in lines if line.startswith("| 5 |")).endswith("| 1.0 |  |  |")
+
+
+def test_the_learning_table_shows_each_folds_arm_bound_infinite_where_it_could_not_be_measured() -> None:
+    fold = {"train_queries": 30, "executions": 400, "learning_wall_s": 60.0}
+    results = Results(learning={"job": [{"fold": 0, **fold, "arm_fit_rmse": 0.12, "arm_bound": 0.734},
+                                        {"fold": 1, **fold, "arm_fit_rmse": 0.1, "arm_bound": None},
+                                        {"fold": 2, **fold}]},  # no arm ran: neither figure
+                      guard_learning={"job": {"executions": 9, "learning_wall_s": 3.0}})  # fmt: skip
+    rows = [line for line in learning_lines(results) if line.startswith("| job")]
+    assert rows[0].endswith("| 0.12 | 0.73 |") and rows[1].endswith("| 0.10 | inf |")
+    assert rows[2].endswith("| 60 |  |  |") and rows[3].endswith("| 3 | | |")

@@ -9,13 +9,10 @@ A handful of networks, each fitted on a bootstrap resample of the training *quer
 arms in or out together) from its own seed, make an ensemble: their mean is the prediction and their
 disagreement (`spread`) says how far a query unlike the training ones is from anything they saw.
 
-How far to trust a prediction for a query the model has never seen cannot be read from the fit on its own
-tuples: the networks learn those by heart. So each tuple is also predicted by the members whose resample
-left its query out (out-of-bag, as in the jackknife+-after-bootstrap), and the model keeps the
-``1 - risk`` quantile of how much slower than predicted those arms ran (`bound`). `choose` and the serving
-guard add it to a prediction, so a variant replaces native only where even an arm that ran that much
-slower than predicted would still be faster. With too few out-of-bag queries for the quantile, `bound` is
-infinite and native stays: a model trained on a handful of queries proposes nothing.
+Out-of-bag predictions, each tuple's from the members that never saw its query, say how far to trust the
+model on an unseen query (`calibration`): `bound`, how much slower than predicted an arm may run, widens the
+serving guard's prior, and `accept` is the threshold below which `choose` serves the arm predicted fastest
+instead of native (minus infinity: the model never proved itself, native stays).
 """
 
 from __future__ import annotations
@@ -28,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from rlqopt.optimizer.arms.calibration import acceptance, out_of_bag, residual_bound
 from rlqopt.optimizer.arms.features import FEATURE_NAMES
 from rlqopt.optimizer.threads import configure_threads
 from rlqopt.rl import (
@@ -60,7 +58,8 @@ class ArmModel:
     scale: np.ndarray
     rmse: float  # of the ensemble's mean on its own training tuples
     samples: int
-    bound: float = math.inf  # the out-of-bag 1 - risk quantile of (target - prediction): see the module docstring
+    bound: float = math.inf  # the out-of-bag 1 - risk quantile of (target - prediction): `calibration`
+    accept: float = -math.inf  # serve the arm predicted fastest where its prediction is below this: `calibration`
     risk: float = 0.1
 
     def _each(self, features: np.ndarray) -> np.ndarray:
@@ -79,7 +78,7 @@ class ArmModel:
     def save(self, directory: Path) -> Path:
         folder = Path(directory) / ARMS_DIR
         extra = {"mean": self.mean.tolist(), "scale": self.scale.tolist(), "rmse": self.rmse, "samples": self.samples,
-                 "bound": self.bound if math.isfinite(self.bound) else None, "risk": self.risk}  # fmt: skip
+                 "bound": _finite(self.bound), "accept": _finite(self.accept), "risk": self.risk}  # fmt: skip
         for k, member in enumerate(self.members):
             save_policy(folder / str(k), member, _FEATURIZER, extra={**extra, "members": len(self.members)})
         return folder
@@ -94,8 +93,9 @@ class ArmModel:
         m = first.manifest
         members = [first.policy] + [load_policy(folder / str(k), _FEATURIZER).policy for k in range(1, m["members"])]
         bound = math.inf if m.get("bound") is None else float(m["bound"])
+        accept = -math.inf if m.get("accept") is None else float(m["accept"])
         return cls(members, np.array(m["mean"]), np.array(m["scale"]), float(m["rmse"]), int(m["samples"]), bound,
-                   float(m.get("risk", 0.1)))  # fmt: skip
+                   accept, float(m.get("risk", 0.1)))  # fmt: skip
 
 
 def fit_arms(
@@ -105,16 +105,17 @@ def fit_arms(
     hidden: tuple[int, ...] = (64, 32),
     updates: int = 3000,
     risk: float = 0.1,
+    margin: float = 0.1,
     seed: int = 0,
 ) -> ArmModel:
     """Fit `members` networks, each on a bootstrap resample of the queries (Huber loss, the rl core's DQN with
-    gamma 0), and calibrate `bound` on each tuple's out-of-bag prediction."""
+    gamma 0), and calibrate `bound` and `accept` on the out-of-bag predictions (`calibration`)."""
     if not samples:
         raise ValueError("no arm samples: no training query was executed")
     if members < 1:
         raise ValueError(f"members must be >= 1, got {members}")
-    if not 0.0 < risk < 1.0:
-        raise ValueError(f"risk must be in (0, 1), got {risk}")
+    if not 0.0 < risk < 1.0 or not 0.0 <= margin < 1.0:
+        raise ValueError(f"risk must be in (0, 1) and margin in [0, 1), got {risk} and {margin}")
     configure_threads()
     x = np.stack([s.features for s in samples])
     y = np.array([s.target for s in samples])
@@ -141,26 +142,11 @@ def fit_arms(
     model = ArmModel(fitted, mean, scale, 0.0, len(samples), risk=risk)
     each = model._each(x)
     model.rmse = float(np.sqrt(np.mean((each.mean(axis=0) - y) ** 2)))
-    model.bound = out_of_bag_bound(each, np.stack(in_bag), y, group, risk)
+    seen, oob = out_of_bag(each, np.stack(in_bag))
+    model.bound = residual_bound(oob, y[seen], group[seen], risk)
+    model.accept = acceptance(oob, y[seen], group[seen], risk=risk, margin=margin)
     return model
 
 
-def out_of_bag_bound(each: np.ndarray, in_bag: np.ndarray, y: np.ndarray, group: np.ndarray, risk: float) -> float:
-    """The ``1 - risk`` quantile of (target - out-of-bag prediction), conformal style: with n residuals, the
-    ceil((n + 1)(1 - risk))-th smallest, infinite when that is past n.
-
-    `each` and `in_bag` are [members, tuples]. A tuple counts only if some member left its query out; its
-    out-of-bag queries are counted, not its tuples, for the rank, so a query with many arms does not make
-    the quantile look better supported than it is.
-    """
-    out = ~in_bag
-    seen = out.any(axis=0)
-    if not seen.any():
-        return math.inf
-    oob = (each * out).sum(axis=0)[seen] / out.sum(axis=0)[seen]
-    residuals = np.sort(y[seen] - oob)
-    queries = len(np.unique(group[seen]))
-    rank = math.ceil((queries + 1) * (1.0 - risk))
-    if rank > queries:
-        return math.inf
-    return float(np.quantile(residuals, rank / queries, method="higher"))
+def _finite(value: float) -> float | None:
+    return value if math.isfinite(value) else None
