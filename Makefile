@@ -89,7 +89,7 @@ bench: venv
 	$(BIN)/python -m rlqopt.bench.learned_tpch --database data/learned-tpch-sf0.01.duckdb
 	$(BIN)/python -m rlqopt.bench.proxy
 	$(BIN)/python -m rlqopt.bench.duckdb_backend
-	$(BIN)/python -m rlqopt.bench.latency_workload --time-budget 120 --random-orders 1 --passes 3 --tpch-sf 0.1
+	$(BIN)/python -m rlqopt.bench.latency_workload --time-budget 120 --random-orders 1 --passes 3 --tpch-sf 0.1 --last-samples 5
 	$(BIN)/python -m rlqopt.bench.cleaning_hospital
 	$(BIN)/python -m rlqopt.bench.cleaning
 	$(BIN)/python -m rlqopt.bench.cleaning_benchmarks

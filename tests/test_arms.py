@@ -116,15 +116,17 @@ def test_the_bound_is_measured_on_queries_a_member_never_saw_not_on_the_fit() ->
 def test_a_model_of_a_handful_of_queries_cannot_bound_its_guesses_and_native_stays(tmp_path: Path) -> None:
     samples = _offset_queries(5, seed=3)
     model = fit_arms(samples, updates=200, risk=0.1)
-    assert model.bound == math.inf and model.accept == -math.inf  # 5 out-of-bag queries prove nothing at 10%
+    assert model.bound == math.inf  # 5 out-of-bag queries cannot give a 90% quantile
     model.save(tmp_path)
     loaded = ArmModel.load(tmp_path)
-    assert loaded is not None and loaded.bound == math.inf and loaded.accept == -math.inf
+    assert loaded is not None and loaded.bound == math.inf
     native, *variants = proposals("postgres", "SELECT 1", "SELECT 1")
-    offered = [native, *(replace(p, predicted=-3.0, uncertainty=math.inf) for p in variants)]
-    assert choose(offered, loaded.accept) is native  # even a variant predicted 20x faster
-    faster = [native, replace(variants[0], predicted=-0.5), replace(variants[1], predicted=-0.9)]
-    assert choose(faster, accept=-0.6) is faster[2] and choose(faster, accept=-0.95) is native
+    offered = [native, *(replace(p, predicted=-3.0, uncertainty=np.hypot(0.1, loaded.bound)) for p in variants)]
+    assert choose(offered, margin=0.1) is native  # even a variant predicted 20x faster
+    faster = [native, replace(variants[0], predicted=-0.9, uncertainty=0.1), replace(variants[1], predicted=-1.0,
+                                                                                      uncertainty=0.5)]  # fmt: skip
+    assert choose(faster, margin=0.1) is faster[1]  # the better pessimistic guess, not the better guess
+    assert choose(faster, margin=0.6) is native  # neither is surely 2.5x faster
     with pytest.raises(ValueError, match="risk"):
         fit_arms(samples, risk=1.0)
 
@@ -152,4 +154,4 @@ def test_arms_run_for_real_return_the_native_rows_and_label_each_arm(arm_pg: Pos
     model = fit_arms(samples, updates=200)
     offered = with_predictions(arm_pg, proposals("postgres", query.sql, query.sql), query.ctx, model)
     assert offered[0].predicted == 0.0 and len(plan_costs(arm_pg, offered, query.ctx)) == 12
-    assert choose(offered, accept=math.log(1e-12)) is offered[0]  # nothing is predicted that much faster
+    assert choose(offered, margin=1.0 - 1e-12) is offered[0]  # nothing is predicted that much faster

@@ -10,9 +10,8 @@ arms in or out together) from its own seed, make an ensemble: their mean is the 
 disagreement (`spread`) says how far a query unlike the training ones is from anything they saw.
 
 Out-of-bag predictions, each tuple's from the members that never saw its query, say how far to trust the
-model on an unseen query (`calibration`): `bound`, how much slower than predicted an arm may run, widens the
-serving guard's prior, and `accept` is the threshold below which `choose` serves the arm predicted fastest
-instead of native (minus infinity: the model never proved itself, native stays).
+model on an unseen query (`calibration`): `bound`, how much slower than predicted an arm may run, is added
+to a prediction before `choose` compares it with native, and widens the serving guard's prior.
 """
 
 from __future__ import annotations
@@ -25,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from rlqopt.optimizer.arms.calibration import acceptance, out_of_bag, residual_bound
+from rlqopt.optimizer.arms.calibration import out_of_bag, residual_bound
 from rlqopt.optimizer.arms.features import FEATURE_NAMES
 from rlqopt.optimizer.threads import configure_threads
 from rlqopt.rl import (
@@ -59,7 +58,6 @@ class ArmModel:
     rmse: float  # of the ensemble's mean on its own training tuples
     samples: int
     bound: float = math.inf  # the out-of-bag 1 - risk quantile of (target - prediction): `calibration`
-    accept: float = -math.inf  # serve the arm predicted fastest where its prediction is below this: `calibration`
     risk: float = 0.1
 
     def _each(self, features: np.ndarray) -> np.ndarray:
@@ -78,7 +76,7 @@ class ArmModel:
     def save(self, directory: Path) -> Path:
         folder = Path(directory) / ARMS_DIR
         extra = {"mean": self.mean.tolist(), "scale": self.scale.tolist(), "rmse": self.rmse, "samples": self.samples,
-                 "bound": _finite(self.bound), "accept": _finite(self.accept), "risk": self.risk}  # fmt: skip
+                 "bound": None if math.isinf(self.bound) else self.bound, "risk": self.risk}  # fmt: skip
         for k, member in enumerate(self.members):
             save_policy(folder / str(k), member, _FEATURIZER, extra={**extra, "members": len(self.members)})
         return folder
@@ -93,9 +91,8 @@ class ArmModel:
         m = first.manifest
         members = [first.policy] + [load_policy(folder / str(k), _FEATURIZER).policy for k in range(1, m["members"])]
         bound = math.inf if m.get("bound") is None else float(m["bound"])
-        accept = -math.inf if m.get("accept") is None else float(m["accept"])
         return cls(members, np.array(m["mean"]), np.array(m["scale"]), float(m["rmse"]), int(m["samples"]), bound,
-                   accept, float(m.get("risk", 0.1)))  # fmt: skip
+                   float(m.get("risk", 0.1)))  # fmt: skip
 
 
 def fit_arms(
@@ -105,17 +102,16 @@ def fit_arms(
     hidden: tuple[int, ...] = (64, 32),
     updates: int = 3000,
     risk: float = 0.1,
-    margin: float = 0.1,
     seed: int = 0,
 ) -> ArmModel:
     """Fit `members` networks, each on a bootstrap resample of the queries (Huber loss, the rl core's DQN with
-    gamma 0), and calibrate `bound` and `accept` on the out-of-bag predictions (`calibration`)."""
+    gamma 0), and calibrate `bound` on the out-of-bag predictions (`calibration`)."""
     if not samples:
         raise ValueError("no arm samples: no training query was executed")
     if members < 1:
         raise ValueError(f"members must be >= 1, got {members}")
-    if not 0.0 < risk < 1.0 or not 0.0 <= margin < 1.0:
-        raise ValueError(f"risk must be in (0, 1) and margin in [0, 1), got {risk} and {margin}")
+    if not 0.0 < risk < 1.0:
+        raise ValueError(f"risk must be in (0, 1), got {risk}")
     configure_threads()
     x = np.stack([s.features for s in samples])
     y = np.array([s.target for s in samples])
@@ -144,9 +140,4 @@ def fit_arms(
     model.rmse = float(np.sqrt(np.mean((each.mean(axis=0) - y) ** 2)))
     seen, oob = out_of_bag(each, np.stack(in_bag))
     model.bound = residual_bound(oob, y[seen], group[seen], risk)
-    model.accept = acceptance(oob, y[seen], group[seen], risk=risk, margin=margin)
     return model
-
-
-def _finite(value: float) -> float | None:
-    return value if math.isfinite(value) else None

@@ -232,12 +232,15 @@ def measure_arms(
     return samples, runs
 
 
-def choose(offered: Sequence[Proposal], accept: float) -> Proposal:
-    """The arm predicted fastest, where its prediction is below `accept` (the arm model's, calibrated on queries
-    its members never saw: `optimizer.arms.calibration`); else native (`offered[0]`)."""
-    guessed = [p for p in offered[1:] if p.predicted is not None]
-    best = min(guessed, key=lambda p: p.predicted or 0.0, default=None)
-    return best if best is not None and (best.predicted or 0.0) < accept else offered[0]
+def choose(offered: Sequence[Proposal], margin: float) -> Proposal:
+    """The arm predicted fastest, if even a pessimistic prediction (plus its uncertainty) is more than `margin`
+    (a share) faster than native; else native."""
+
+    def pessimistic(p: Proposal) -> float:
+        return (p.predicted or 0.0) + (p.uncertainty or 0.0) if p.predicted is not None else 0.0
+
+    best = min(offered, key=pessimistic)
+    return best if pessimistic(best) < math.log(1.0 - margin) else offered[0]
 
 
 @dataclass(frozen=True)
@@ -257,6 +260,7 @@ def compare_served(
     *,
     repeats: int,
     timeout_s: float,
+    margin: float,
     tick: Tick,
 ) -> list[ServedLatency]:
     """Per held-out query: native and the model's chosen arm, run in turn `repeats` times (medians)."""
@@ -266,7 +270,7 @@ def compare_served(
         learned_sql = query.render(planner.plan(query.ctx).plan, columns_of, dialect)
         offered = with_predictions(connector, proposals(dialect, query.native_sql(dialect), learned_sql),
                                    query.ctx, model)  # fmt: skip
-        chosen = choose(offered, model.accept)
+        chosen = choose(offered, margin)
         native_runs, served_runs = [], []
         for _ in range(repeats):
             native_runs.append(_run(connector, offered[0], timeout_s)[0] or timeout_s)

@@ -314,10 +314,9 @@ def _train_arms(run: _Executing, tuned: LearnedModel) -> tuple[ArmModel | None, 
     }  # fmt: skip
     if not samples:
         return None, [], metrics
-    arm_model = fit_arms(samples, risk=config.arm_risk, margin=config.arm_margin, seed=config.seed)
+    arm_model = fit_arms(samples, risk=config.arm_risk, seed=config.seed)
     metrics["arm_fit_rmse"] = arm_model.rmse
     metrics["arm_bound"] = arm_model.bound if math.isfinite(arm_model.bound) else None
-    metrics["arm_accept"] = arm_model.accept if math.isfinite(arm_model.accept) else None
     held_out = run.queries(run.prepared.test)
     served: list[ServedLatency] = []
     if held_out:
@@ -325,7 +324,8 @@ def _train_arms(run: _Executing, tuned: LearnedModel) -> tuple[ArmModel | None, 
         began = time.monotonic()
         served = compare_served(
             connector, held_out, planner, arm_model, columns_of, repeats=config.heldout_repeats,
-            timeout_s=config.timeout_s, tick=tick,
+            timeout_s=config.timeout_s,
+            margin=config.arm_margin, tick=tick,
         )  # fmt: skip
         native_total = sum(r.native_s for r in served)
         served_total = sum(r.served_s for r in served)
