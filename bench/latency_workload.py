@@ -521,8 +521,9 @@ def learning_lines(results: Results) -> list[str]:
                      f"{extra['learning_wall_s']:.0f} | | |")  # fmt: skip
     lines += ["", "Executions repeated across folds were measured once (a shared `RunCache`), so later folds "
               "cost less than the first. The arm model's out-of-bag bound: how much slower than predicted (log) "
-              "its arms ran on queries a member never saw, the 90% quantile; a variant is chosen only if still "
-              "faster with it (inf: too few queries to say, native stays).", ""]  # fmt: skip
+              f"its arms ran on queries a member never saw, the {1 - LatencyConfig().arm_risk:.0%} quantile; a "
+              "variant is chosen only if still faster with it (inf: too few queries to say, native stays).",
+              ""]  # fmt: skip
     return lines
 
 

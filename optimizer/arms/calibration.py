@@ -10,6 +10,11 @@ From them comes `residual_bound`: the ``1 - risk`` quantile of how much slower t
 even an arm that ran that much slower than predicted would still be faster, and the serving guard gives the
 model's prediction a prior that wide. With too few out-of-bag queries for the quantile it is infinite, and
 native stays: a model trained on a handful of queries proposes nothing.
+
+The quantile holds for an arm taken at random, not for the one `choose` picks: the arm predicted fastest of
+a dozen is more likely one the model underestimated. And a timed-out arm's target is its limit, a lower
+bound, so its residual may be smaller than the truth. Both make the bound a little optimistic for the choice
+it guards, which is why the held-out comparison and the serving guard still measure every choice.
 """
 
 from __future__ import annotations
@@ -23,21 +28,22 @@ def out_of_bag(each: np.ndarray, in_bag: np.ndarray) -> tuple[np.ndarray, np.nda
     """Which tuples some member left out ([tuples] bool) and their out-of-bag predictions (for those tuples).
 
     `each` and `in_bag` are [members, tuples]: every member's prediction, and whether its resample held the
-    tuple's query.
+    tuple's query (an in-bag member's prediction is left out even where it is not finite).
     """
     out = ~in_bag
-    seen = np.asarray(out.any(axis=0), dtype=bool)
-    return seen, (each * out).sum(axis=0)[seen] / np.maximum(out.sum(axis=0)[seen], 1)
+    seen = np.asarray(out.any(axis=0))
+    return seen, np.where(out, each, 0.0).sum(axis=0)[seen] / out.sum(axis=0)[seen]
 
 
 def residual_bound(predicted: np.ndarray, y: np.ndarray, group: np.ndarray, risk: float) -> float:
-    """The ``1 - risk`` quantile of (target - prediction): with n queries the ceil((n + 1)(1 - risk))-th of n
-    (as a share of the tuples), infinite when that is past n. Queries are counted, not tuples, so a query with
-    many arms does not make the quantile look better supported than it is."""
+    """The ``1 - risk`` quantile of (target - prediction): with n queries, the smallest residual with a share
+    ceil((n + 1)(1 - risk)) / n of the tuples' residuals at or below it, infinite when that share is past 1 (or
+    a residual is not finite). Queries are counted, not tuples, so a query with many arms does not make the
+    quantile look better supported than it is."""
     queries = len(np.unique(group))
     rank = math.ceil((queries + 1) * (1.0 - risk))
-    if queries == 0 or rank > queries:
-        return math.inf
     residuals = np.sort(y - predicted)
-    at = min(len(residuals), math.ceil(rank / queries * len(residuals))) - 1  # the smallest with that share at or below
+    if queries == 0 or rank > queries or not np.isfinite(residuals).all():
+        return math.inf
+    at = -(-rank * len(residuals) // queries) - 1  # ceil(rank / queries * tuples) - 1, in integers
     return float(residuals[at])

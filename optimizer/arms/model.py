@@ -16,6 +16,7 @@ to a prediction before `choose` compares it with native, and widens the serving 
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -39,6 +40,8 @@ from rlqopt.rl import (
     seeded,
 )
 
+log = logging.getLogger(__name__)
+
 ARMS_DIR = "arms"  # the arm model's folder inside a DQ model's directory, one sub-folder per member
 _FEATURIZER = {"kind": "arm-features", "version": 1, "names": list(FEATURE_NAMES)}
 
@@ -58,7 +61,7 @@ class ArmModel:
     rmse: float  # of the ensemble's mean on its own training tuples
     samples: int
     bound: float = math.inf  # the out-of-bag 1 - risk quantile of (target - prediction): `calibration`
-    risk: float = 0.1
+    risk: float = 0.1  # the share `bound` was computed for: kept with the model as a record of its calibration
 
     def _each(self, features: np.ndarray) -> np.ndarray:
         x = torch.from_numpy(((np.atleast_2d(features) - self.mean) / self.scale).astype(np.float32))
@@ -72,6 +75,11 @@ class ArmModel:
     def spread(self, features: np.ndarray) -> np.ndarray:
         """How much the members disagree on each row: their standard deviation, in log-latency."""
         return self._each(features).std(axis=0)
+
+    def uncertainty(self, features: np.ndarray) -> np.ndarray:
+        """How much slower than predicted each row's arm may run (log-latency): the members' spread and the
+        out-of-bag bound together (a bound below zero, a model that overestimates, counts as zero)."""
+        return np.hypot(self.spread(features), max(self.bound, 0.0))
 
     def save(self, directory: Path) -> Path:
         folder = Path(directory) / ARMS_DIR
@@ -90,6 +98,9 @@ class ArmModel:
         first = load_policy(folder / "0", _FEATURIZER)
         m = first.manifest
         members = [first.policy] + [load_policy(folder / str(k), _FEATURIZER).policy for k in range(1, m["members"])]
+        if "bound" not in m:
+            log.warning("the arm model in %s predates its out-of-bag bound: it serves no variant until retrained",
+                        folder)  # fmt: skip
         bound = math.inf if m.get("bound") is None else float(m["bound"])
         return cls(members, np.array(m["mean"]), np.array(m["scale"]), float(m["rmse"]), int(m["samples"]), bound,
                    float(m.get("risk", 0.1)))  # fmt: skip
@@ -108,15 +119,15 @@ def fit_arms(
     gamma 0), and calibrate `bound` on the out-of-bag predictions (`calibration`)."""
     if not samples:
         raise ValueError("no arm samples: no training query was executed")
-    if members < 1:
-        raise ValueError(f"members must be >= 1, got {members}")
+    if members < 2:
+        raise ValueError(f"members must be >= 2 (the bound needs members that left a query out), got {members}")
     if not 0.0 < risk < 1.0:
         raise ValueError(f"risk must be in (0, 1), got {risk}")
     configure_threads()
     x = np.stack([s.features for s in samples])
     y = np.array([s.target for s in samples])
-    names = sorted({s.query for s in samples})
-    group = np.array([names.index(s.query) for s in samples])
+    names = {name: k for k, name in enumerate(sorted({s.query for s in samples}))}
+    group = np.array([names[s.query] for s in samples])
     mean, scale = x.mean(axis=0), x.std(axis=0)
     scale[scale < 1e-9] = 1.0
     z = ((x - mean) / scale).astype(np.float32)
@@ -124,7 +135,7 @@ def fit_arms(
     fitted, in_bag = [], []
     for k in range(members):
         rng = seeded(seed * 1000 + k)
-        drawn = rng.integers(len(names), size=len(names)) if members > 1 else np.arange(len(names))
+        drawn = rng.integers(len(names), size=len(names))
         per_group = np.bincount(drawn, minlength=len(names))
         rows = np.repeat(np.arange(len(samples)), per_group[group])
         policy = QPolicy(spec, sense="min", seed=seed * 1000 + k)
