@@ -81,7 +81,7 @@ class LatencyConfig:
     arms: bool = True  # PostgreSQL: measure every query's hint-set arms and train the arm model on them
     arm_timeout_factor: float = 2.0  # an arm is cancelled after this many times its query's native latency
     arm_margin: float = 0.1  # the arm model's choice replaces native only when predicted this share faster
-    arm_risk: float = 0.1  # ... even if it ran as much slower than predicted as this share of unseen arms did
+    arm_risk: float = 0.1  # ... after adding the out-of-bag bound that only this share of unseen arms ran past
     compare_orders: bool = True  # measure the held-out queries' join orders alone (native vs cost-only vs tuned)
     time_budget_s: float | None = None  # seconds for the phases that execute queries, in equal shares of what is left
 

@@ -122,9 +122,9 @@ def test_a_model_of_a_handful_of_queries_cannot_bound_its_guesses_and_native_sta
     assert loaded is not None and loaded.bound == math.inf
     native, *variants = proposals("postgres", "SELECT 1", "SELECT 1")
     rows = np.stack([s.features for s in samples[:len(variants)]])
-    assert np.isinf(loaded.uncertainty(rows)).all()
+    assert np.isinf(loaded.estimate(rows)[1]).all()
     offered = [native, *(replace(p, predicted=-3.0, uncertainty=float(u))
-                         for p, u in zip(variants, loaded.uncertainty(rows), strict=False))]  # fmt: skip
+                         for p, u in zip(variants, loaded.estimate(rows)[1], strict=False))]  # fmt: skip
     assert choose(offered, margin=0.1) is native  # even a variant predicted 20x faster
     faster = [native, replace(variants[0], predicted=-0.9, uncertainty=0.1), replace(variants[1], predicted=-1.0,
                                                                                       uncertainty=0.5)]  # fmt: skip
@@ -136,14 +136,15 @@ def test_a_model_of_a_handful_of_queries_cannot_bound_its_guesses_and_native_sta
         fit_arms(samples, members=1)
 
 
-def test_uncertainty_joins_the_members_spread_and_the_bound_and_a_negative_bound_counts_as_zero() -> None:
+def test_the_estimates_uncertainty_joins_the_members_spread_and_the_bound_and_a_negative_bound_counts_as_zero() -> None:
     model = fit_arms(_offset_queries(12, seed=4), updates=100)
     rows = np.stack([s.features for s in _offset_queries(2, seed=5)])
     spread = model.spread(rows)
+    assert np.allclose(model.estimate(rows)[0], model.predict(rows))
     model.bound = 0.4
-    assert np.allclose(model.uncertainty(rows), np.hypot(spread, 0.4))
+    assert np.allclose(model.estimate(rows)[1], np.hypot(spread, 0.4))
     model.bound = -0.3  # the model overestimated: no credit for it, the spread alone
-    assert np.allclose(model.uncertainty(rows), spread)
+    assert np.allclose(model.estimate(rows)[1], spread)
 
 
 def test_arms_run_for_real_return_the_native_rows_and_label_each_arm(arm_pg: PostgresConnector) -> None:

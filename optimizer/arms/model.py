@@ -76,15 +76,22 @@ class ArmModel:
         """How much the members disagree on each row: their standard deviation, in log-latency."""
         return self._each(features).std(axis=0)
 
-    def uncertainty(self, features: np.ndarray) -> np.ndarray:
-        """How much slower than predicted each row's arm may run (log-latency): the members' spread and the
-        out-of-bag bound together (a bound below zero, a model that overestimates, counts as zero)."""
-        return np.hypot(self.spread(features), max(self.bound, 0.0))
+    def estimate(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`predict` and how much slower than that each row's arm may run (log-latency), from one pass of the
+        members: their spread and the out-of-bag bound together (a bound below zero, a model that
+        overestimates, counts as zero)."""
+        each = self._each(features)
+        return each.mean(axis=0), np.hypot(each.std(axis=0), max(self.bound, 0.0))
+
+    @property
+    def finite_bound(self) -> float | None:
+        """`bound` as the manifest and the metrics keep it: None where it is infinite."""
+        return None if math.isinf(self.bound) else self.bound
 
     def save(self, directory: Path) -> Path:
         folder = Path(directory) / ARMS_DIR
         extra = {"mean": self.mean.tolist(), "scale": self.scale.tolist(), "rmse": self.rmse, "samples": self.samples,
-                 "bound": None if math.isinf(self.bound) else self.bound, "risk": self.risk}  # fmt: skip
+                 "bound": self.finite_bound, "risk": self.risk}  # fmt: skip
         for k, member in enumerate(self.members):
             save_policy(folder / str(k), member, _FEATURIZER, extra={**extra, "members": len(self.members)})
         return folder

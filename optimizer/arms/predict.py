@@ -37,7 +37,7 @@ def with_predictions(
     """`offered` (native first) with the model's predictions filled in; native's is 0 by definition."""
     costs = plan_costs(connector, offered, ctx)
     rows = np.stack([arm_features(p.arm, c, costs[0], ctx.graph.n) for p, c in zip(offered, costs, strict=True)])
-    guesses, uncertain = model.predict(rows), model.uncertainty(rows)
+    guesses, uncertain = model.estimate(rows)
     return [
         replace(p, predicted=0.0, uncertainty=0.0) if p.arm.is_native
         else replace(p, predicted=float(g), uncertainty=float(u))

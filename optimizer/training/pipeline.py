@@ -19,7 +19,6 @@ to plan on a database with a different schema.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -316,7 +315,7 @@ def _train_arms(run: _Executing, tuned: LearnedModel) -> tuple[ArmModel | None, 
         return None, [], metrics
     arm_model = fit_arms(samples, risk=config.arm_risk, seed=config.seed)
     metrics["arm_fit_rmse"] = arm_model.rmse
-    metrics["arm_bound"] = arm_model.bound if math.isfinite(arm_model.bound) else None
+    metrics["arm_bound"] = arm_model.finite_bound
     held_out = run.queries(run.prepared.test)
     served: list[ServedLatency] = []
     if held_out:
