@@ -278,6 +278,7 @@ def shipped_cases(args: argparse.Namespace) -> list[Case]:
 
 def write_report(rows: list[Row], args: argparse.Namespace) -> None:
     out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
     with (out / "cleaning-benchmarks.csv").open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(asdict(rows[0])))
         writer.writeheader()
