@@ -25,6 +25,21 @@ def levenshtein(a: str, b: str) -> int:
     return previous[-1]
 
 
+def one_edit(a: str, b: str) -> bool:
+    """Whether b is a by exactly one edit: a character replaced, inserted or deleted, or two adjacent ones
+    swapped (Damerau's single error, which covers most typing mistakes)."""
+    if a == b or abs(len(a) - len(b)) > 1:
+        return False
+    if len(a) < len(b):
+        a, b = b, a
+    i = 0
+    while i < len(b) and a[i] == b[i]:
+        i += 1
+    if len(a) != len(b):
+        return a[i + 1 :] == b[i:]
+    return a[i + 1 :] == b[i + 1 :] or (a[i + 2 :] == b[i + 2 :] and a[i : i + 2] == b[i : i + 2][::-1])
+
+
 def edit_cost(old: Any, new: Any) -> float:
     """0 for equal values, 1 for a value set from or to NULL, else Levenshtein / longer length."""
     if old is None or new is None:

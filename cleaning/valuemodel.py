@@ -31,7 +31,8 @@ like any step; a key that would also select rows the model does not suspect is n
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import re
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,7 +40,8 @@ import numpy as np
 import pandas as pd
 
 from rlqopt.cleaning.expr import missing, plain
-from rlqopt.cleaning.textdist import similarity
+from rlqopt.cleaning.profile import kind_of, profile_column, tokens
+from rlqopt.cleaning.textdist import one_edit, similarity
 from rlqopt.cleaning.transformations import ConditionalAssign
 
 ALPHA = 1.0  # Laplace smoothing: one pseudo-row per value
@@ -171,11 +173,16 @@ def _column_suspects(
     log_post -= log_post.max(axis=1, keepdims=True)
     post = np.exp(log_post)
     post /= post.sum(axis=1, keepdims=True)
+    typo_best, typo_p = _typo_channel(post, own, count, wr, values)
     mine = post[at, own]
     post[at, own] = -1.0
     best = post.argmax(axis=1)
     best_p = post[at, best]
-    hit = np.flatnonzero((best_p >= floor) & (best_p > mine))
+    best_p = np.where(best_p > mine, best_p, 0.0)
+    by_typo = typo_p > best_p  # the channel's reading where it is the surer one
+    best = np.where(by_typo, typo_best, best)
+    best_p = np.where(by_typo, typo_p, best_p)
+    hit = np.flatnonzero(best_p >= floor)
     return [
         Suspect(
             int(rows[i]),
@@ -189,6 +196,63 @@ def _column_suspects(
         )
         for i in hit
     ]
+
+
+def _typo_channel(
+    post: np.ndarray, own: np.ndarray, count: np.ndarray, wr: np.ndarray, values: list[Any]
+) -> tuple[np.ndarray, np.ndarray]:
+    """A noisy channel for rare values: per row, the best of the supported values one edit away from its own
+    (`one_edit`) and its posterior among them, P(v | t) renormalised over those values (0 where none).
+
+    The context posterior alone cannot name a typo's value in a column the other attributes do not predict
+    (a container, a market segment): every value is as likely there. The channel adds what the cell itself
+    says, that a rare value one keystroke from exactly one common value is that value mistyped; where it is
+    one edit from several, the context decides between them, or the posterior stays below the threshold.
+
+    A dense domain (years, codes, counts) has legitimate rare values one edit from common ones: 1970 beside
+    1990. There a rare value is taken for a typo only when it is not written as the column's values are
+    (`_usual`); a value v that no other supported value is one edit from is a sparse neighbourhood, where a
+    legitimate value so close to it would be a coincidence."""
+    best = np.zeros(len(own), dtype=np.int64)
+    best_p = np.zeros(len(own))
+    rare = np.flatnonzero(count[own] - wr < MIN_SUPPORT)
+    supported = np.flatnonzero(count >= MIN_SUPPORT)
+    if not len(rare) or not len(supported):
+        return best, best_p
+    texts = [str(v) for v in values]
+    usual = _usual(np.array(texts, dtype=object)[own], [texts[u] for u in supported])
+    dense: dict[int, bool] = {}
+    for x in np.unique(own[rare]):
+        near = np.array([u for u in supported if u != x and one_edit(texts[x], texts[u])], dtype=np.int64)
+        if not len(near):
+            continue
+        for u in near:
+            if u not in dense:
+                dense[u] = any(one_edit(texts[u], texts[o]) for o in supported if o != u)
+        malformed = not usual(texts[x])
+        rows = rare[own[rare] == x]
+        p = post[np.ix_(rows, near)]
+        j = p.argmax(axis=1)
+        ok = np.array([malformed or not dense[u] for u in near])[j]
+        best[rows] = near[j]
+        best_p[rows] = np.where(ok, p[np.arange(len(rows)), j] / p.sum(axis=1), 0.0)
+    return best, best_p
+
+
+def _usual(present: np.ndarray, supported: list[str]) -> Callable[[str], bool]:
+    """Whether a value is written as the column's values are: in its learned format (`profile_column`), or,
+    where none is learned, in the shape of a supported value (runs of digits, letters and spaces by kind,
+    other characters as they are)."""
+    profile = profile_column(pd.Series(present))
+    if profile is not None and profile.conform is not None:
+        conform = re.compile(profile.conform)
+        return lambda text: conform.fullmatch(text) is not None
+
+    def shape(text: str) -> tuple[str, ...]:
+        return tuple(kind if (kind := kind_of(run)) != "other" else run for run in tokens(text))
+
+    shapes = {shape(v) for v in supported}
+    return lambda text: shape(text) in shapes
 
 
 def chosen(found: Sequence[Suspect], min_posterior: float, min_similarity: float) -> list[Suspect]:

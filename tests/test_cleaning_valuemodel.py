@@ -62,6 +62,39 @@ def test_value_model_leaves_a_common_value_and_a_far_one() -> None:
     assert not chosen(suspects(df), 0.99, 0.5)
 
 
+def shipments(n: int = 120) -> pd.DataFrame:
+    """A box column and a year column that nothing else in the row predicts (seeded, independent draws): the
+    context posterior is the prior there, so only the value itself can say a cell is mistyped."""
+    rng = np.random.default_rng(3)
+    boxes = ["SM BOX", "LG CASE", "MED PACK", "JUMBO JAR"]
+    return pd.DataFrame({
+        "code": [f"s{i:03d}" for i in range(n)],
+        "box": [boxes[k] for k in rng.integers(len(boxes), size=n)],
+        "year": [str(y) for y in rng.integers(1990, 2000, size=n)],
+        "depot": [f"d{k}" for k in rng.integers(3, size=n)],
+    }).astype(object)  # fmt: skip
+
+
+def test_value_model_repairs_a_typo_the_rest_of_the_row_cannot_name() -> None:
+    df = shipments()
+    df.loc[4, "box"] = "SM BXO"  # two letters swapped: one edit from SM BOX only
+    df.loc[9, "year"] = "1995x"  # not written as the years are, one edit from 1995 only
+    found = {(s.row, s.attr): s.new for s in chosen(suspects(df), 0.99, 0.5)}
+    assert found == {(4, "box"): "SM BOX", (9, "year"): "1995"}
+    out = cleaned(df, {"constraints": [{"fd": "code ⇒ box"}], "value_model": True})
+    assert out.loc[4, "box"] == "SM BOX" and out.loc[9, "year"] == "1995"
+    assert (out != df).to_numpy().sum() == 2, "nothing else changes"
+
+
+def test_a_rare_value_well_written_in_a_dense_domain_stays() -> None:
+    """1970 is one edit from 1990, a common year, but years are one edit from each other: a legitimate rare
+    year looks like that, and is kept; so is a rare year one edit from several common ones."""
+    df = shipments()
+    df.loc[5, "year"] = "1970"
+    df.loc[6, "year"] = "199"  # one deletion from each of 1990-1999: the context cannot choose
+    assert not [s for s in chosen(suspects(df), 0.99, 0.5) if s.attr == "year"]
+
+
 def test_truth_discovery_down_weights_a_row_that_disagrees_elsewhere() -> None:
     """Rows 0 and 1 tie in A ⇒ B's group k; row 1 also breaks A ⇒ C's and A ⇒ D's majorities, so it is less
     reliable, and its B value is proposed after row 0's (the search keeps the first of equal programs)."""
