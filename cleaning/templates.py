@@ -24,6 +24,7 @@ import pandas as pd
 
 from rlqopt.cleaning.confidence import undecided
 from rlqopt.cleaning.expr import Cond, FullMatch, Screen, missing, plain
+from rlqopt.cleaning.profile import tokens
 from rlqopt.cleaning.quality.base import CellMask
 from rlqopt.cleaning.transformations import (
     Clip,
@@ -100,6 +101,7 @@ class _RowEvidence:
         others = [c for c in df.columns if c not in (a, b)]
         self._values = [df[c].to_numpy(dtype=object) for c in others]
         self._missing = [missing(df[c]) for c in others]
+        self._leads: list[np.ndarray | None] = [None] * len(others)
 
     def fits_a_better(self, x: Any, y: Any) -> bool:
         """Whether the rows holding (x, y) agree with x's group (a = x, other b) on more of the other columns
@@ -107,7 +109,11 @@ class _RowEvidence:
         rule must not change a. A column is a vote where the rows agree on its value and it is the majority
         of one group's present cells but not the other's: a column the groups hold no majority on (free text,
         a value per row, a column spread over values) says nothing, nor does one the rows disagree on (rows
-        of one pair wrong in different cells), so such rows stay ambiguous."""
+        of one pair wrong in different cells), so such rows stay ambiguous.
+
+        A column whose values vote nothing (a value per row: a phone number, a code) may still vote by its
+        values' leading runs (`_lead`): identifiers often begin with the part that names their group (a
+        country's dialling code, a region's postcode prefix, a year)."""
         in_a, in_b = self._in_a.get(x), self._in_b.get(y)
         if in_a is None or in_b is None:
             return False
@@ -116,15 +122,53 @@ class _RowEvidence:
         if not len(suspect) or not len(own_a) or not len(own_b):
             return False
         votes = 0
-        for values, absent in zip(self._values, self._missing, strict=True):
+        for i, (values, absent) in enumerate(zip(self._values, self._missing, strict=True)):
             if absent[suspect].any():
                 continue
-            held = values[suspect]
-            value = held[0]
-            if not (held == value).all():
-                continue
-            votes += _majority(values[own_a], absent[own_a], value) - _majority(values[own_b], absent[own_b], value)
+            vote = _vote(values, absent, suspect, own_a, own_b)
+            if vote is None:
+                vote = _vote(self._lead(i), absent, suspect, own_a, own_b)
+            votes += vote or 0
         return votes >= 1
+
+    def _lead(self, i: int) -> np.ndarray:
+        """Column i's values by their first run (`cleaning.profile.tokens`) where more runs follow it."""
+        lead = self._leads[i]
+        if lead is None:
+            values, absent = self._values[i], self._missing[i]
+            lead = values.copy()
+            for row in np.flatnonzero(~absent):
+                runs = tokens(str(values[row]))
+                if len(runs) > 1:
+                    lead[row] = runs[0]
+            self._leads[i] = lead
+        return lead
+
+
+def _vote(
+    values: np.ndarray, absent: np.ndarray, suspect: np.ndarray, own_a: np.ndarray, own_b: np.ndarray
+) -> int | None:
+    """+1 where the suspect rows' common value is the majority of a's group only, -1 of b's only, 0 where
+    of both or neither but some group holds a majority; None where the suspect rows disagree or neither
+    group holds a majority (no evidence)."""
+    held = values[suspect]
+    value = held[0]
+    if not (held == value).all():
+        return None
+    in_a, in_b = _majority(values[own_a], absent[own_a], value), _majority(values[own_b], absent[own_b], value)
+    if not (in_a or in_b) and not (
+        _has_majority(values[own_a], absent[own_a]) or _has_majority(values[own_b], absent[own_b])
+    ):
+        return None
+    return in_a - in_b
+
+
+def _has_majority(values: np.ndarray, absent: np.ndarray) -> bool:
+    present = values[~absent]
+    if not len(present):
+        return False
+    _, counts = np.unique(present.astype(str), return_counts=True)
+    return bool(counts.max() * 2 > len(present))
 
 
 def _majority(values: np.ndarray, absent: np.ndarray, value: Any) -> int:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -207,3 +208,31 @@ def test_the_rest_of_the_row_says_which_cell_of_such_a_row_is_wrong() -> None:
     cross = ((dirty["A"] != clean["A"]) ^ (dirty["B"] != clean["B"])) & (dirty["C"] == clean["C"])
     fixed = cross & (repaired["A"] == clean["A"]) & (repaired["B"] == clean["B"])
     assert cross.sum() >= 10 and fixed.sum() >= 0.6 * cross.sum(), (int(fixed.sum()), int(cross.sum()))
+
+
+def _repaired_share(table: pd.DataFrame, clean: pd.DataFrame, spec: dict[str, Any]) -> tuple[float, bool]:
+    """The share of the wrong cells repaired, and whether every change is right."""
+    bound = parse_spec(spec).bind(table)
+    repaired = search(table, bound.quality, bound.templates, bound.config).program.apply(table)
+    changed, wrong = (repaired != table).to_numpy(), (table != clean).to_numpy()
+    return float((changed & wrong).sum() / wrong.sum()), bool(
+        (repaired.to_numpy()[changed] == clean.to_numpy()[changed]).all()
+    )
+
+
+def test_an_identifier_beginning_with_its_group_says_which_cell_is_wrong() -> None:
+    """The same A ⇔ B with a phone number per row (unique, so its value votes nothing) that begins with its
+    group's dialling code: that leading run is the rest of the row's evidence, and the ambiguous rows are
+    repaired in their wrong cells. With the leading runs drawn at random, they are left alone."""
+    rng = np.random.default_rng(5)
+    a = rng.integers(0, 20, 800)
+    tails = [f"{k:03d}-{rng.integers(1000, 9999)}" for k in range(len(a))]
+    clean = pd.DataFrame({"A": [f"a{v}" for v in a], "B": [f"name{v}" for v in a]})
+    dirty = inject(clean, ErrorMix({"fd": 0.03}), fds=[FD("A", "B"), FD("B", "A")], seed=2).dirty
+    spec = {"constraints": [{"fd": "A ⇒ B"}, {"fd": "B ⇒ A"}]}
+    coded = pd.Series([f"{v + 10}-{t}" for v, t in zip(a, tails, strict=True)])
+    scattered = pd.Series([f"{v}-{t}" for v, t in zip(rng.integers(10, 30, len(a)), tails, strict=True)])
+    share, right = _repaired_share(dirty.assign(P=coded), clean.assign(P=coded), spec)
+    assert share >= 0.7 and right, share  # measured 0.79
+    share, right = _repaired_share(dirty.assign(P=scattered), clean.assign(P=scattered), spec)
+    assert share < 0.2 and right, share  # measured 0.00
