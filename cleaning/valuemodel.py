@@ -240,12 +240,15 @@ def _typo_channel(
 
 
 def _usual(present: np.ndarray, supported: list[str]) -> Callable[[str], bool]:
-    """Whether a value is written as the column's values are: in its learned format (`profile_column`), or,
-    where none is learned, in the shape of a supported value (runs of digits, letters and spaces by kind,
-    other characters as they are)."""
+    """Whether a value is written as the column's values are: in one of its learned forms (`profile_column`),
+    whatever its digit runs' widths, or, where none is learned, in the shape of a supported value (runs of
+    digits, letters and spaces by kind, other characters as they are)."""
     profile = profile_column(pd.Series(present))
-    if profile is not None and profile.conform is not None:
-        conform = re.compile(profile.conform)
+    if profile is not None and profile.forms:
+        # a digit run of another width is usual: a rare season 11 among seasons 1 to 9 is no typo of 1
+        forms = ("".join("[0-9]+" if key == "D" else regex for key, (regex, _) in zip(f.key, f.parts(), strict=True))
+                 for f in profile.forms)  # fmt: skip
+        conform = re.compile("|".join(f"(?:{form})" for form in forms))
         return lambda text: conform.fullmatch(text) is not None
 
     def shape(text: str) -> tuple[str, ...]:

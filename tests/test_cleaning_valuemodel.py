@@ -72,6 +72,7 @@ def shipments(n: int = 120) -> pd.DataFrame:
         "box": [boxes[k] for k in rng.integers(len(boxes), size=n)],
         "year": [str(y) for y in rng.integers(1990, 2000, size=n)],
         "depot": [f"d{k}" for k in rng.integers(3, size=n)],
+        "shelf": [str(k) for k in rng.integers(1, 10, size=n)],
     }).astype(object)  # fmt: skip
 
 
@@ -88,11 +89,13 @@ def test_value_model_repairs_a_typo_the_rest_of_the_row_cannot_name() -> None:
 
 def test_a_rare_value_well_written_in_a_dense_domain_stays() -> None:
     """1970 is one edit from 1990, a common year, but years are one edit from each other: a legitimate rare
-    year looks like that, and is kept; so is a rare year one edit from several common ones."""
+    year looks like that, and is kept; so is a rare year one edit from several common ones, and a number
+    wider than the column's others."""
     df = shipments()
     df.loc[5, "year"] = "1970"
     df.loc[6, "year"] = "199"  # one deletion from each of 1990-1999: the context cannot choose
-    assert not [s for s in chosen(suspects(df), 0.99, 0.5) if s.attr == "year"]
+    df.loc[7, "shelf"] = "11"  # two digits where the shelves have one: a wider number, not a typo of shelf 1
+    assert not [s for s in chosen(suspects(df), 0.99, 0.5) if s.attr in ("year", "shelf")]
 
 
 def test_truth_discovery_down_weights_a_row_that_disagrees_elsewhere() -> None:
