@@ -16,6 +16,8 @@ quality function, as for every other template.
 - date: a date in another layout (ISO, ``M/D/Y``, ``D.M.Y``, ``YYYYMMDD``,
   ``Y/M/D``) rewritten into the dominant one, only when its month and day are valid;
 - clock: a 12-hour time as the column's 24-hour ``H:MM``;
+- case: a value whose literal words are in another case (``CUSTOMER#12`` in a column of ``Customer#12``)
+  gets them as the form writes them;
 - lower / upper, trim: the column's letter case (only for a value written wholly in the other case:
   one that mixes both is content, ``Tiresias`` in lower-case text) and no outer spaces.
 """
@@ -27,7 +29,7 @@ from dataclasses import dataclass
 import pandas as pd
 
 from rlqopt.cleaning.expr import FullMatch, missing
-from rlqopt.cleaning.profile import ColumnProfile, Form, escape
+from rlqopt.cleaning.profile import ColumnProfile, Form, escape, kind_of
 from rlqopt.cleaning.templates import FormatTemplate
 from rlqopt.cleaning.transformations import Reformat
 
@@ -109,6 +111,30 @@ def _clock_changes(attr: str, conform: str, form: Form, values: pd.Series) -> li
     return [Reformat(attr, "clock", conform, width=form.widths[0] or 1)]
 
 
+def _literal_case_changes(attr: str, conform: str, form: Form) -> list[Reformat]:
+    """A form whose words are literal (``Customer#`` and digits) gets a rewrite of a value that has those
+    words wholly in upper or lower case (``CUSTOMER#000012``) back to the literal: its other parts are kept
+    as written. A word in a case of its own (``the Red fox``) is content, as for `lower`/`upper`."""
+    pattern: list[str] = []
+    replacement: list[str] = []
+    groups, worded = 0, False
+    for part, (regex, literal) in zip(form.key, form.parts(), strict=True):
+        if not literal:
+            groups += 1
+            pattern.append(f"({regex})")
+            replacement.append(f"\\{groups}")
+        elif kind_of(part) == "letters":
+            worded = True
+            pattern.append("(?:" + "|".join(dict.fromkeys((part, part.upper(), part.lower()))) + ")")
+            replacement.append(part)
+        else:
+            pattern.append(regex)
+            replacement.append(_replacement(part))
+    if groups > 9 or not worded:
+        return []
+    return [Reformat(attr, "case", conform, "".join(pattern), "".join(replacement))]
+
+
 def format_changes(attr: str, values: pd.Series, profile: ColumnProfile) -> tuple[Reformat, ...]:
     """Every change that can bring a value of `attr` into its profile's format, deduplicated, in a fixed order."""
     conform = profile.conform
@@ -121,6 +147,7 @@ def format_changes(attr: str, values: pd.Series, profile: ColumnProfile) -> tupl
             out.extend(_number_changes(attr, conform, form))
         out.extend(_date_changes(attr, conform, form, present))
         out.extend(_clock_changes(attr, conform, form, present))
+        out.extend(_literal_case_changes(attr, conform, form))
     if profile.pad_width:  # the all-digit form's width, which need not be the most common form's
         out.append(Reformat(attr, "pad", conform, width=profile.pad_width))
     if profile.case:  # a case error writes the whole value in the other case: a mixed-case value is content

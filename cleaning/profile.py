@@ -91,17 +91,21 @@ class Form:
     share: float
 
     def regex(self) -> str:
-        out: list[str] = []
+        return "".join(regex for regex, _ in self.parts())
+
+    def parts(self) -> list[tuple[str, bool]]:
+        """Per token, its regex and whether it is literal (text written as is) rather than a class."""
+        out: list[tuple[str, bool]] = []
         widths = iter(self.widths)
         for part in self.key:
             if part == "D":
                 width = next(widths)
-                out.append(f"[0-9]{{{width}}}" if width else "[0-9]+")
+                out.append((f"[0-9]{{{width}}}" if width else "[0-9]+", False))
             elif part.startswith("L:"):
-                out.append(_CASE_CLASS[part[2:]])  # type: ignore[index]
+                out.append((_CASE_CLASS[part[2:]], False))  # type: ignore[index]
             else:
-                out.append(escape(part))
-        return "".join(out)
+                out.append((escape(part), True))
+        return out
 
     def is_number(self) -> bool:
         """Only an optional sign, digits and at most one decimal part, before any non-digit suffix."""

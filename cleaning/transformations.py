@@ -238,7 +238,7 @@ class RegexNormalise(Transformation):
         return f"regex_normalise({self.attr}: /{self.pattern}/ -> {self.replacement!r})"
 
 
-FormatChange = Literal["unit", "number", "date", "trim", "pad", "lower", "upper", "clock"]
+FormatChange = Literal["unit", "number", "date", "trim", "case", "pad", "lower", "upper", "clock"]
 
 
 @dataclass(frozen=True)
@@ -246,7 +246,7 @@ class Reformat(Transformation):
     """A learned format change (`cleaning.formats`): rewrite the cells of `attr` outside its format `conform`
     that the rewrite brings inside it, and no other cell (see `Reformable`).
 
-    `change` says which rewrite: unit, number, date and trim rewrite `pattern` into `replacement` (``\\1``
+    `change` says which rewrite: unit, number, date, trim and case rewrite `pattern` into `replacement` (``\\1``
     groups); pad puts zeros in front up to `width`; lower and upper set the ASCII case; clock turns a
     12-hour time into a 24-hour one with a `width`-digit hour. Cells fully matching `keep` are left alone.
     """

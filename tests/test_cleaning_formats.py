@@ -136,6 +136,16 @@ def test_case_change_rewrites_only_values_written_wholly_in_the_other_case() -> 
     assert out == ["the red fox", "the Red fox", "the red fox"]  # a capital inside lower-case text is content
 
 
+def test_literal_words_in_another_case_are_written_as_the_form_writes_them() -> None:
+    names = pd.Series([f"Supplier#{i:06d}" for i in range(80)])
+    profile = profile_column(names)
+    assert profile is not None
+    df = pd.DataFrame({"v": ["SUPPLIER#000012", "supplier#000013", "Supplier#00001", "SUPPLIER#12", "Supplier#000014"]})
+    out = Program(format_changes("v", names, profile)).apply(df)["v"].tolist()
+    # only the words change case; a value the rewrite leaves outside the format is left as it is
+    assert out == ["Supplier#000012", "Supplier#000013", "Supplier#00001", "SUPPLIER#12", "Supplier#000014"]
+
+
 def test_padding_uses_the_code_forms_width_when_another_form_is_more_common() -> None:
     values = pd.Series([f"AB-{i}" for i in range(60)] + [f"{i:05d}" for i in range(1, 41)])
     profile = profile_column(values)
@@ -199,7 +209,8 @@ def test_formats_spec_errors() -> None:
 POOL = [
     "00123", "123", "12345", "1234567", "12.0", "7.00", "3.5", "12 kg", "95x", "9x%", "95%", "empty",
     "2020-01-31", "01/31/2020", "31.01.2020", "20200131", "13/45/2020", "2020/01/31", "09:05", "9:05 PM",
-    "12:30 am", "13:61", "Yes", " yes", "yes ", "YES", "no", "ÉCOLE", "a  b", "x", "-4.0",
+    "12:30 am", "13:61", "Yes", " yes", "yes ", "YES", "no", "ÉCOLE", "a  b", "x", "-4.0", "CUSTOMER#017",
+    "customer#1234", "Customer#017",
 ]  # fmt: skip
 
 
@@ -215,6 +226,7 @@ def _changes() -> list[Reformat]:
         "time": ["09:05", "23:59", "00:00"] * 10,
         "word": ["yes", "no", "dark grey"] * 10,
         "upper": ["YES", "NO", "N/A"] * 10,
+        "name": ["Customer#001", "Customer#017", "Customer#123"] * 10,
     }
     out: list[Reformat] = []
     for values in columns.values():
@@ -223,7 +235,7 @@ def _changes() -> list[Reformat]:
         assert profile is not None
         out.extend(format_changes("a", series, profile))
     kinds = {c.change for c in out}
-    assert kinds == {"unit", "number", "date", "trim", "pad", "lower", "upper", "clock"}, kinds
+    assert kinds == {"unit", "number", "date", "trim", "case", "pad", "lower", "upper", "clock"}, kinds
     return out
 
 
