@@ -215,28 +215,38 @@ def _typo_channel(
     legitimate value so close to it would be a coincidence."""
     best = np.zeros(len(own), dtype=np.int64)
     best_p = np.zeros(len(own))
-    rare = np.flatnonzero(count[own] - wr < MIN_SUPPORT)
     supported = np.flatnonzero(count >= MIN_SUPPORT)
+    rare = np.flatnonzero(_rare(count[own] - wr, count.max(initial=0.0)))
     if not len(rare) or not len(supported):
         return best, best_p
     texts = [str(v) for v in values]
     usual = _usual(np.array(texts, dtype=object)[own], [texts[u] for u in supported])
     dense: dict[int, bool] = {}
-    for x in np.unique(own[rare]):
-        near = np.array([u for u in supported if u != x and one_edit(texts[x], texts[u])], dtype=np.int64)
-        if not len(near):
+    for x in map(int, np.unique(own[rare])):
+        rows = rare[own[rare] == x]
+        held = float(count[x] - wr[rows].mean())  # the other rows holding x
+        near = [int(u) for u in supported if u != x and _rare(held, count[u]) and one_edit(texts[x], texts[u])]
+        if not near:
             continue
         for u in near:
             if u not in dense:
-                dense[u] = any(one_edit(texts[u], texts[o]) for o in supported if o != u)
+                dense[u] = any(one_edit(texts[u], texts[o]) for o in supported if o not in (u, x))
         malformed = not usual(texts[x])
-        rows = rare[own[rare] == x]
         p = post[np.ix_(rows, near)]
         j = p.argmax(axis=1)
         ok = np.array([malformed or not dense[u] for u in near])[j]
-        best[rows] = near[j]
-        best_p[rows] = np.where(ok, p[np.arange(len(rows)), j] / p.sum(axis=1), 0.0)
+        best[rows] = np.asarray(near)[j]
+        # a value held by enough rows to be estimated is a reading too: where the context names it (a
+        # legitimate rare value, a state's few rows beside another's many), the channel defers
+        own_p = post[rows, x] if held >= MIN_SUPPORT else 0.0
+        best_p[rows] = np.where(ok, p[np.arange(len(rows)), j] / (p.sum(axis=1) + own_p), 0.0)
     return best, best_p
+
+
+def _rare(support: Any, rival: Any) -> Any:
+    """Whether a value held by `support` other rows is rare beside one held by `rival` rows: fewer than
+    `MIN_SUPPORT`, or fewer than a `RARE` share of them (a typo repeated)."""
+    return (support < MIN_SUPPORT) | (support < RARE * rival)
 
 
 def _usual(present: np.ndarray, supported: list[str]) -> Callable[[str], bool]:
@@ -264,7 +274,9 @@ def chosen(found: Sequence[Suspect], min_posterior: float, min_similarity: float
     least `min_posterior` likely. A common value the context disfavours is as
     likely a legitimate rare combination as an error, and the model leaves it to the rules."""
     return [
-        s for s in found if s.support < MIN_SUPPORT and s.posterior >= min_posterior and s.similarity >= min_similarity
+        s
+        for s in found
+        if _rare(s.support, s.rival) and s.posterior >= min_posterior and s.similarity >= min_similarity
     ]
 
 

@@ -98,6 +98,19 @@ def test_a_rare_value_well_written_in_a_dense_domain_stays() -> None:
     assert not [s for s in chosen(suspects(df), 0.99, 0.5) if s.attr in ("year", "shelf")]
 
 
+def test_a_typo_repeated_in_several_rows_is_rare_beside_its_value_and_a_small_state_is_not() -> None:
+    """400 rows of 20 hospitals, one of them (20 rows) in state ak, the rest in al. A typo `xl` repeated in 8
+    al rows is held by too many rows to be rare by count, but it is rare beside al's 372, and the rest of each
+    row names al: repaired. The ak rows are as rare beside al, but their hospital names ak: kept."""
+    df = pd.DataFrame({"hospital": [f"h{i // 20}" for i in range(400)], "zip": [f"3{i // 20:04d}" for i in range(400)],
+                       "city": [f"c{i // 40}" for i in range(400)], "county": [f"k{i // 80}" for i in range(400)],
+                       "state": ["ak" if i < 20 else "al" for i in range(400)]}).astype(object)  # fmt: skip
+    typos = [95, 130, 170, 210, 260, 300, 330, 390]  # rows outside the ak hospital's city and county
+    df.loc[typos, "state"] = "xl"
+    found = {(s.row, s.new) for s in chosen(suspects(df), 0.99, 0.5) if s.attr == "state"}
+    assert found == {(row, "al") for row in typos}
+
+
 def test_truth_discovery_down_weights_a_row_that_disagrees_elsewhere() -> None:
     """Rows 0 and 1 tie in A ⇒ B's group k; row 1 also breaks A ⇒ C's and A ⇒ D's majorities, so it is less
     reliable, and its B value is proposed after row 0's (the search keeps the first of equal programs)."""
