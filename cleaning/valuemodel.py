@@ -32,7 +32,7 @@ like any step; a key that would also select rows the model does not suspect is n
 from __future__ import annotations
 
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -173,7 +173,11 @@ def _column_suspects(
     log_post -= log_post.max(axis=1, keepdims=True)
     post = np.exp(log_post)
     post /= post.sum(axis=1, keepdims=True)
-    typo_best, typo_p = _typo_channel(post, own, count, wr, values)
+    texts = [str(v) for v in values]
+    written = _Written.learn(
+        np.array(texts, dtype=object)[own], [texts[u] for u in np.flatnonzero(count >= MIN_SUPPORT)]
+    )
+    typo_best, typo_p = _typo_channel(post, own, count, wr, texts, written)
     mine = post[at, own]
     post[at, own] = -1.0
     best = post.argmax(axis=1)
@@ -190,7 +194,7 @@ def _column_suspects(
             values[own[i]],
             values[best[i]],
             float(best_p[i]),
-            similarity(values[own[i]], values[best[i]]),
+            written.similarity(values[own[i]], values[best[i]]),
             float(count[own[i]] - wr[i]),
             float(count[best[i]]),
         )
@@ -199,7 +203,7 @@ def _column_suspects(
 
 
 def _typo_channel(
-    post: np.ndarray, own: np.ndarray, count: np.ndarray, wr: np.ndarray, values: list[Any]
+    post: np.ndarray, own: np.ndarray, count: np.ndarray, wr: np.ndarray, texts: list[str], written: _Written
 ) -> tuple[np.ndarray, np.ndarray]:
     """A noisy channel for rare values: per row, the best of the supported values one edit away from its own
     (`one_edit`) and its posterior among them, P(v | t) renormalised over those values (0 where none).
@@ -211,7 +215,7 @@ def _typo_channel(
 
     A dense domain (years, codes, counts) has legitimate rare values one edit from common ones: 1970 beside
     1990. There a rare value is taken for a typo only when it is not written as the column's values are
-    (`_usual`); a value v that no other supported value is one edit from is a sparse neighbourhood, where a
+    (`_Written.usual`); a value v that no other supported value is one edit from is a sparse neighbourhood, where a
     legitimate value so close to it would be a coincidence."""
     best = np.zeros(len(own), dtype=np.int64)
     best_p = np.zeros(len(own))
@@ -219,8 +223,6 @@ def _typo_channel(
     rare = np.flatnonzero(_rare(count[own] - wr, count.max(initial=0.0)))
     if not len(rare) or not len(supported):
         return best, best_p
-    texts = [str(v) for v in values]
-    usual = _usual(np.array(texts, dtype=object)[own], [texts[u] for u in supported])
     dense: dict[int, bool] = {}
     for x in map(int, np.unique(own[rare])):
         rows = rare[own[rare] == x]
@@ -231,7 +233,7 @@ def _typo_channel(
         for u in near:
             if u not in dense:
                 dense[u] = any(one_edit(texts[u], texts[o]) for o in supported if o not in (u, x))
-        malformed = not usual(texts[x])
+        malformed = not written.usual(texts[x])
         p = post[np.ix_(rows, near)]
         j = p.argmax(axis=1)
         ok = np.array([malformed or not dense[u] for u in near])[j]
@@ -249,23 +251,43 @@ def _rare(support: Any, rival: Any) -> Any:
     return (support < MIN_SUPPORT) | (support < RARE * rival)
 
 
-def _usual(present: np.ndarray, supported: list[str]) -> Callable[[str], bool]:
-    """Whether a value is written as the column's values are: in one of its learned forms (`profile_column`),
-    whatever its digit runs' widths, or, where none is learned, in the shape of a supported value (runs of
-    digits, letters and spaces by kind, other characters as they are)."""
-    profile = profile_column(pd.Series(present))
-    if profile is not None and profile.forms:
-        # a digit run of another width is usual: a rare season 11 among seasons 1 to 9 is no typo of 1
-        forms = ("".join("[0-9]+" if key == "D" else regex for key, (regex, _) in zip(f.key, f.parts(), strict=True))
-                 for f in profile.forms)  # fmt: skip
-        conform = re.compile("|".join(f"(?:{form})" for form in forms))
-        return lambda text: conform.fullmatch(text) is not None
+@dataclass(frozen=True)
+class _Written:
+    """How a column's values are written: its learned forms (`profile_column`), each with its variable parts
+    (digit and letter runs) as groups and digit runs of any width, or, where none is learned, the shapes of
+    its supported values (runs of digits, letters and spaces by kind, other characters as they are)."""
 
-    def shape(text: str) -> tuple[str, ...]:
-        return tuple(kind if (kind := kind_of(run)) != "other" else run for run in tokens(text))
+    forms: tuple[re.Pattern[str], ...]
+    shapes: frozenset[tuple[str, ...]]
 
-    shapes = {shape(v) for v in supported}
-    return lambda text: shape(text) in shapes
+    @classmethod
+    def learn(cls, present: np.ndarray, supported: list[str]) -> _Written:
+        profile = profile_column(pd.Series(present))
+        forms = tuple(
+            re.compile("".join(regex if literal else "([0-9]+)" if key == "D" else f"({regex})"
+                               for key, (regex, literal) in zip(f.key, f.parts(), strict=True)))
+            for f in (profile.forms if profile is not None else ())
+        )  # fmt: skip
+        return cls(forms, frozenset() if forms else frozenset(_shape(v) for v in supported))
+
+    def usual(self, text: str) -> bool:
+        """Written as the column's values are; a digit run of another width is (a season 11 among 1 to 9)."""
+        if self.forms:
+            return any(form.fullmatch(text) for form in self.forms)
+        return _shape(text) in self.shapes
+
+    def similarity(self, a: Any, b: Any) -> float:
+        """Edit similarity, over the variable parts where both values are written in one form: ``61 patients``
+        and ``0 patients`` share their unit, not their number."""
+        if isinstance(a, str) and isinstance(b, str):
+            for form in self.forms:
+                if (ma := form.fullmatch(a)) and (mb := form.fullmatch(b)):
+                    return similarity("\x00".join(ma.groups()), "\x00".join(mb.groups()))
+        return similarity(a, b)
+
+
+def _shape(text: str) -> tuple[str, ...]:
+    return tuple(kind if (kind := kind_of(run)) != "other" else run for run in tokens(text))
 
 
 def chosen(found: Sequence[Suspect], min_posterior: float, min_similarity: float) -> list[Suspect]:

@@ -111,6 +111,21 @@ def test_a_typo_repeated_in_several_rows_is_rare_beside_its_value_and_a_small_st
     assert found == {(row, "al") for row in typos}
 
 
+def test_values_written_in_one_form_are_compared_on_what_varies() -> None:
+    """A sample size written `N patients`: measure m0 nearly always has 0 patients, so the context names
+    `0 patients` for a row of m0 holding a rare `61 patients`. The two share ` patients`, the unit, and not
+    the number: they are not near, and the count stays."""
+    measure = [f"m{i % 4}" for i in range(200)]
+    sample = ["0 patients" if m == "m0" else f"{10 + i % 7} patients" for i, m in enumerate(measure)]
+    sample[8] = "61 patients"
+    condition = [f"c{m}" for m in measure]  # each measure's condition and name say the same again
+    df = pd.DataFrame({"measure": measure, "condition": condition, "name": condition, "sample": sample}).astype(object)
+    found = [s for s in suspects(df) if s.row == 8 and s.attr == "sample"]
+    assert found and found[0].new == "0 patients" and found[0].posterior >= 0.99, "the context names 0 patients"
+    assert found[0].similarity == 0.0
+    assert not chosen(found, 0.99, 0.5)
+
+
 def test_truth_discovery_down_weights_a_row_that_disagrees_elsewhere() -> None:
     """Rows 0 and 1 tie in A ⇒ B's group k; row 1 also breaks A ⇒ C's and A ⇒ D's majorities, so it is less
     reliable, and its B value is proposed after row 0's (the search keeps the first of equal programs)."""
