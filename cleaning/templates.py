@@ -24,7 +24,6 @@ import pandas as pd
 
 from rlqopt.cleaning.confidence import undecided
 from rlqopt.cleaning.expr import Cond, FullMatch, Screen, missing, plain
-from rlqopt.cleaning.profile import tokens
 from rlqopt.cleaning.quality.base import CellMask
 from rlqopt.cleaning.transformations import (
     Clip,
@@ -90,6 +89,10 @@ def ambiguous_pairs(
     return frozenset(out)
 
 
+# a value's first run (`profile.tokens`), where more runs follow it
+_LEAD = r"^([0-9]+(?=[^0-9])|[A-Za-z]+(?=[^A-Za-z])| +(?=[^ ])|[^0-9A-Za-z ](?=[\s\S]))"
+
+
 class _RowEvidence:
     """What the rest of the row says about a pair (x, y) under ``a ⇔ b``, indexed once per rule pair (each
     group's row positions), so asking it per ambiguous pair reads only those groups' rows."""
@@ -132,15 +135,13 @@ class _RowEvidence:
         return votes >= 1
 
     def _lead(self, i: int) -> np.ndarray:
-        """Column i's values by their first run (`cleaning.profile.tokens`) where more runs follow it."""
+        """Column i's values by their first run (`_LEAD`) where more runs follow it."""
         lead = self._leads[i]
         if lead is None:
             values, absent = self._values[i], self._missing[i]
+            first = pd.Series(values[~absent]).astype(str).str.extract(_LEAD, expand=False)
             lead = values.copy()
-            for row in np.flatnonzero(~absent):
-                runs = tokens(str(values[row]))
-                if len(runs) > 1:
-                    lead[row] = runs[0]
+            lead[~absent] = first.where(first.notna(), pd.Series(values[~absent])).to_numpy(dtype=object)
             self._leads[i] = lead
         return lead
 
@@ -165,10 +166,7 @@ def _vote(
 
 def _has_majority(values: np.ndarray, absent: np.ndarray) -> bool:
     present = values[~absent]
-    if not len(present):
-        return False
-    _, counts = np.unique(present.astype(str), return_counts=True)
-    return bool(counts.max() * 2 > len(present))
+    return len(present) > 0 and int(pd.Series(present, dtype=object).value_counts().iloc[0]) * 2 > len(present)
 
 
 def _majority(values: np.ndarray, absent: np.ndarray, value: Any) -> int:

@@ -215,32 +215,40 @@ def _typo_channel(
 
     A dense domain (years, codes, counts) has legitimate rare values one edit from common ones: 1970 beside
     1990. There a rare value is taken for a typo only when it is not written as the column's values are
-    (`_Written.usual`); a value v that no other supported value is one edit from is a sparse neighbourhood, where a
-    legitimate value so close to it would be a coincidence."""
+    (`_Written.usual`); a value v that no other supported value is one edit from is a sparse
+    neighbourhood, where a legitimate value so close to it would be a coincidence."""
     best = np.zeros(len(own), dtype=np.int64)
     best_p = np.zeros(len(own))
     supported = np.flatnonzero(count >= MIN_SUPPORT)
     rare = np.flatnonzero(_rare(count[own] - wr, count.max(initial=0.0)))
     if not len(rare) or not len(supported):
         return best, best_p
-    dense: dict[int, bool] = {}
+    by_length: dict[int, list[int]] = {}
+    for u in map(int, supported):
+        by_length.setdefault(len(texts[u]), []).append(u)
+
+    def one_edit_from(x: int) -> set[int]:
+        n = len(texts[x])
+        return {u for k in (n - 1, n, n + 1) for u in by_length.get(k, ()) if u != x and one_edit(texts[x], texts[u])}
+
+    neighbours: dict[int, set[int]] = {}  # per supported value, the supported values one edit from it
     for x in map(int, np.unique(own[rare])):
         rows = rare[own[rare] == x]
-        held = float(count[x] - wr[rows].mean())  # the other rows holding x
-        near = [int(u) for u in supported if u != x and _rare(held, count[u]) and one_edit(texts[x], texts[u])]
+        held = count[x] - wr[rows]  # per row, the other rows holding x
+        near = sorted(u for u in one_edit_from(x) if _rare(held.max(), count[u]))
         if not near:
             continue
         for u in near:
-            if u not in dense:
-                dense[u] = any(one_edit(texts[u], texts[o]) for o in supported if o not in (u, x))
+            if u not in neighbours:
+                neighbours[u] = one_edit_from(u)
         malformed = not written.usual(texts[x])
         p = post[np.ix_(rows, near)]
         j = p.argmax(axis=1)
-        ok = np.array([malformed or not dense[u] for u in near])[j]
+        ok = np.array([malformed or not neighbours[u] for u in near])[j]  # x itself, if supported, makes u dense
         best[rows] = np.asarray(near)[j]
         # a value held by enough rows to be estimated is a reading too: where the context names it (a
         # legitimate rare value, a state's few rows beside another's many), the channel defers
-        own_p = post[rows, x] if held >= MIN_SUPPORT else 0.0
+        own_p = np.where(held >= MIN_SUPPORT, post[rows, x], 0.0)
         best_p[rows] = np.where(ok, p[np.arange(len(rows)), j] / (p.sum(axis=1) + own_p), 0.0)
     return best, best_p
 

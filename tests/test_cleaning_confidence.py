@@ -9,11 +9,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from rlqopt.bench.error_injection import FD, ErrorMix, inject
 from rlqopt.cleaning import SpecError, parse_spec, search
 from rlqopt.cleaning.confidence import Support, estimate_support, undecided
+from rlqopt.cleaning.profile import tokens
+from rlqopt.cleaning.templates import _LEAD
 from rlqopt.server.cli import app
 
 
@@ -236,3 +240,12 @@ def test_an_identifier_beginning_with_its_group_says_which_cell_is_wrong() -> No
     assert share >= 0.7 and right, share  # measured 0.79
     share, right = _repaired_share(dirty.assign(P=scattered), clean.assign(P=scattered), spec)
     assert share < 0.2 and right, share  # measured 0.00
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.text(alphabet="aZ09 -#é\n", max_size=6), min_size=1, max_size=5))
+def test_a_values_leading_run_is_its_first_token_when_more_follow(values: list[str]) -> None:
+    lead = pd.Series(values, dtype=object).str.extract(_LEAD, expand=False)
+    for value, first in zip(values, lead, strict=True):
+        runs = tokens(value)
+        assert (first if isinstance(first, str) else None) == (runs[0] if len(runs) > 1 else None)
