@@ -323,7 +323,13 @@ class FullMatch:
 
 
 def _full_match(s: pd.Series, pattern: str) -> np.ndarray:
-    return _bool(s.str.fullmatch(pattern)) & np.asarray(s.notna(), dtype=bool)
+    """Matched once per distinct value: the search scores a block's columns at every step, and most columns
+    repeat their values."""
+    codes, uniques = pd.factorize(s)
+    if not len(uniques):
+        return np.zeros(len(s), dtype=bool)
+    matched = _bool(pd.Series(uniques, dtype=object).str.fullmatch(pattern))
+    return np.where(codes >= 0, matched[np.maximum(codes, 0)], False)
 
 
 def _full_match_sql(expr_sql: str, pattern: str, dialect: Dialect) -> str:

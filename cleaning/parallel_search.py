@@ -49,6 +49,7 @@ from rlqopt.cleaning.search import (
     SearchConfig,
     SearchProgress,
     SearchResult,
+    _applied,
     _BlockSearch,
     _Counters,
     _Node,
@@ -212,6 +213,7 @@ def search_parallel(
     stop = should_stop or (lambda: False)
     started, pruner, current, result, domain = _start(df, quality, templates, config)
     program = result.program
+    table_score = result.score_before
     probing = share > 0
     hand_over = not probing  # to the workers at the next send (share 0: the first)
     speculator = _Speculator(local_pool(), _Shared(quality, templates, config, domain), pruner)
@@ -247,17 +249,16 @@ def search_parallel(
             if not sent and result.workers_from is not None:  # in-process, a window is searched serially at once
                 window = min(window * 2, speculator.pool.workers * _MAX_WINDOW_PER_WORKER)
             searched.add(sig)
-            for step in outcome.steps:
-                current = step.apply(current)
-            program = Program(program.steps + outcome.steps)
-            changed |= bool(outcome.steps)
+            current, steps, table_score = _applied(current, outcome.steps, quality, table_score)
+            program = Program(program.steps + steps)
+            changed |= bool(steps)
             if pruner is not None:
                 pruner.features.extend(outcome.features)
                 pruner.labels.extend(outcome.labels)
                 pruner.fit()
             o = outcome
             report = _report(len(result.blocks), round_no, block, o.counters, o.seconds, o.score_before, o.score_after,
-                             len(o.steps))  # fmt: skip
+                             len(steps))  # fmt: skip
             result.blocks.append(report)
             searching_s += o.seconds
             if probing:

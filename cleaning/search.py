@@ -229,6 +229,22 @@ def _report(
     )  # fmt: skip
 
 
+def _applied(
+    current: pd.DataFrame, steps: Sequence[Transformation], quality: QualityFunction, table_score: float
+) -> tuple[pd.DataFrame, tuple[Transformation, ...], float]:
+    """The table with a block's steps, the steps and the table's score; or the table as it was, no steps and
+    its score, where the steps lower the table's quality. A block's program is judged on the block, but a
+    step keyed by a group's value (``if key = 1: name := ...``) rewrites that group's rows outside the block
+    too, and a block holding mostly the group's wrong rows can make the wrong value look right."""
+    if not steps:
+        return current, (), table_score
+    after = current
+    for step in steps:
+        after = step.apply(after)
+    score = quality.score(after)
+    return (after, tuple(steps), score) if score >= table_score else (current, (), table_score)
+
+
 def _working_copy(df: pd.DataFrame) -> pd.DataFrame:
     """The table with text held as plain Python objects: the same values, but small blocks of it factorise
     and copy several times faster than Arrow-backed strings, and search does that for every candidate."""
@@ -268,6 +284,7 @@ def search(
     stop = should_stop or (lambda: False)
     started, pruner, current, result, domain = _start(df, quality, templates, config)
     program = result.program
+    table_score = result.score_before
     searched: set[str] = set()
     for round_no in range(config.rounds):
         blocks = partition(current, quality, config.block_by)
@@ -288,12 +305,11 @@ def search(
             if pruner is not None:
                 pruner.fit()
             seconds = time.perf_counter() - t0  # the block's own work: what a parallel worker would take over
-            for step in best.steps:
-                current = step.apply(current)
-            program = Program(program.steps + best.steps)
-            changed |= bool(best.steps)
+            current, steps, table_score = _applied(current, best.steps, quality, table_score)
+            program = Program(program.steps + steps)
+            changed |= bool(steps)
             c, index = runner.counters, len(result.blocks)
-            result.blocks.append(_report(index, round_no, block, c, seconds, root.score, best.score, len(best.steps)))
+            result.blocks.append(_report(index, round_no, block, c, seconds, root.score, best.score, len(steps)))
             if on_progress is not None:
                 on_progress(SearchProgress(round_no, i + 1, len(blocks), len(program), best.score))
             if runner.stopped or stop():

@@ -13,7 +13,7 @@ from rlqopt.cleaning.blocks import partition
 from rlqopt.cleaning.evaluation import repair_scores
 from rlqopt.cleaning.pruning import statically_pruned
 from rlqopt.cleaning.quality import Pattern, WeightedSum, parse_fd
-from rlqopt.cleaning.search import search_block
+from rlqopt.cleaning.search import _applied, search_block
 from rlqopt.cleaning.spec import BoundSpec
 from rlqopt.cleaning.synthetic import DirtyTable, dirty_table
 from rlqopt.cleaning.templates import ConditionalAssignTemplate, FindReplaceTemplate, RegexNormaliseTemplate
@@ -119,3 +119,18 @@ def test_static_rules() -> None:
     assert statically_pruned([assign], ConditionalAssign((("k", 1),), "c", "w")) == "no_overwrite"
     assert statically_pruned([], FindReplace("c", "x", "x")) == "no_noop"
     assert statically_pruned([a], FindReplace("c", "z", "y")) is None
+
+
+def test_a_block_program_that_lowers_the_tables_quality_is_not_applied() -> None:
+    """A block's steps are judged on the block; an assignment keyed by a group's value rewrites the group's
+    rows outside it as well. Applied to the whole table, the steps are kept only where the table's quality
+    (violations and the edit penalty) does not fall."""
+    df = pd.DataFrame({"key": ["1"] * 13 + ["2"] * 3, "name": ["ar"] * 12 + ["mz"] * 4}).astype(object)
+    quality = parse_spec({"constraints": [{"fd": "key ⇒ name"}], "edit_penalty": 0.1}).bind(df).quality
+    before = quality.score(df)
+    wrong = (ConditionalAssign((("key", "1"),), "name", "mz"),)  # on a block of row 12 alone it changes nothing
+    table, steps, score = _applied(df, wrong, quality, before)
+    assert table is df and steps == () and score == before
+    right = (ConditionalAssign((("key", "1"),), "name", "ar"),)
+    table, steps, score = _applied(df, right, quality, before)
+    assert steps == right and score > before and (table["name"][:13] == "ar").all()
