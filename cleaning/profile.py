@@ -93,13 +93,14 @@ class Form:
     def regex(self) -> str:
         return "".join(regex for regex, _ in self.parts())
 
-    def parts(self) -> list[tuple[str, bool]]:
-        """Per token, its regex and whether it is literal (text written as is) rather than a class."""
+    def parts(self, any_width: bool = False) -> list[tuple[str, bool]]:
+        """Per token, its regex and whether it is literal (text written as is) rather than a class; with
+        `any_width`, a digit run of any width."""
         out: list[tuple[str, bool]] = []
         widths = iter(self.widths)
         for part in self.key:
             if part == "D":
-                width = next(widths)
+                width = 0 if any_width else next(widths)
                 out.append((f"[0-9]{{{width}}}" if width else "[0-9]+", False))
             elif part.startswith("L:"):
                 out.append((_CASE_CLASS[part[2:]], False))  # type: ignore[index]

@@ -156,12 +156,9 @@ def _vote(
     value = held[0]
     if not (held == value).all():
         return None
-    in_a, in_b = _majority(values[own_a], absent[own_a], value), _majority(values[own_b], absent[own_b], value)
-    if not (in_a or in_b) and not (
-        _has_majority(values[own_a], absent[own_a]) or _has_majority(values[own_b], absent[own_b])
-    ):
+    if not (_has_majority(values[own_a], absent[own_a]) or _has_majority(values[own_b], absent[own_b])):
         return None
-    return in_a - in_b
+    return _majority(values[own_a], absent[own_a], value) - _majority(values[own_b], absent[own_b], value)
 
 
 def _has_majority(values: np.ndarray, absent: np.ndarray) -> bool:

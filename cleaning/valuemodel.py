@@ -272,10 +272,9 @@ class _Written:
     def learn(cls, present: np.ndarray, supported: list[str]) -> _Written:
         profile = profile_column(pd.Series(present))
         forms = tuple(
-            re.compile("".join(regex if literal else "([0-9]+)" if key == "D" else f"({regex})"
-                               for key, (regex, literal) in zip(f.key, f.parts(), strict=True)))
+            re.compile("".join(regex if literal else f"({regex})" for regex, literal in f.parts(any_width=True)))
             for f in (profile.forms if profile is not None else ())
-        )  # fmt: skip
+        )
         return cls(forms, frozenset() if forms else frozenset(_shape(v) for v in supported))
 
     def usual(self, text: str) -> bool:
