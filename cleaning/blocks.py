@@ -28,6 +28,7 @@ from rlqopt.cleaning.quality.misplaced import Misplaced
 class Block:
     rows: np.ndarray
     source: str
+    terms: tuple[int, ...] = ()  # the indices in `quality.terms()` of the terms that made it (none: a partition group)
 
 
 def _components(n: int, left: np.ndarray, right: np.ndarray) -> list[np.ndarray]:
@@ -62,19 +63,22 @@ def _term_blocks(df: pd.DataFrame, term: QualityFunction) -> list[np.ndarray]:
 
 def partition(df: pd.DataFrame, quality: QualityFunction, by: str | None = None) -> list[Block]:
     """Blocks of row positions in `df`, deduplicated, in a deterministic order."""
-    blocks: list[Block] = []
-    seen: set[bytes] = set()
+    made: dict[bytes, tuple[np.ndarray, str, list[int]]] = {}
+    candidates: list[tuple[np.ndarray, str, int | None]]
     if by is not None:
         violating = np.zeros(len(df), dtype=bool)
         for cells in quality.violations(df).values():
             violating |= cells
         codes, _ = pd.factorize(df[by], use_na_sentinel=False)
-        candidates = [(np.flatnonzero(codes == c), f"{by} group") for c in np.unique(codes[violating])]
+        candidates = [(np.flatnonzero(codes == c), f"{by} group", None) for c in np.unique(codes[violating])]
     else:
-        candidates = [(rows, term.name) for term in quality.terms() for rows in _term_blocks(df, term)]
-    for rows, source in candidates:
+        candidates = [(rows, t.name, i) for i, t in enumerate(quality.terms()) for rows in _term_blocks(df, t)]
+    for rows, source, term in candidates:
+        if not len(rows):
+            continue
         sig = np.sort(rows).tobytes()
-        if len(rows) and sig not in seen:
-            seen.add(sig)
-            blocks.append(Block(np.sort(rows), source))
-    return blocks
+        if sig not in made:
+            made[sig] = (np.sort(rows), source, [])
+        if term is not None:  # the same rows from another term (FDs sharing a left-hand side): one block for both
+            made[sig][2].append(term)
+    return [Block(rows, source, tuple(terms)) for rows, source, terms in made.values()]

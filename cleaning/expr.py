@@ -16,6 +16,8 @@ quality functions, templates and statistics all skip the same cells.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -368,13 +370,32 @@ class Reformable:
         return frozenset({self.column})
 
     def evaluate(self, df: pd.DataFrame) -> np.ndarray:
+        """Judged once per distinct value of a text column for the life of the condition: the verdict reads the
+        cell alone, and the search asks it of the same values on block after block."""
+        s = df[self.column]
+        if s.dtype != object:
+            return self._judged(df)
+        values = s.to_numpy()
+        seen = _verdicts(self)
+        try:
+            new = [v for v in dict.fromkeys(values) if v not in seen]
+        except TypeError:  # a value that does not hash
+            return self._judged(df)
+        if new:
+            judged = self._judged(pd.DataFrame({self.column: pd.Series(new, dtype=object)}))
+            seen.update(zip(new, judged.tolist(), strict=True))
+        return np.fromiter((seen[v] for v in values), bool, len(values))
+
+    def _judged(self, df: pd.DataFrame) -> np.ndarray:
         s = df[self.column]
         out = ~missing(s) & ~_full_match(s, self.conform)
         if self.keep:
             out &= ~_full_match(s, self.keep)
         if not out.any():
             return out
-        return out & _full_match(self.rewrite.evaluate(df), self.conform)
+        rows = np.flatnonzero(out)  # rewritten only where it could matter: a column's few cells outside its format
+        out[rows] = _full_match(self.rewrite.evaluate(df.iloc[rows]), self.conform)
+        return out
 
     def to_sql(self, dialect: Dialect) -> str:
         col = quote_ident(self.column)
@@ -383,6 +404,12 @@ class Reformable:
             parts.append(f"NOT ({_full_match_sql(col, self.keep, dialect)})")
         parts.append(_full_match_sql(f"({self.rewrite.to_sql(dialect)})", self.conform, dialect))
         return " AND ".join(f"({p})" for p in parts)
+
+
+@functools.lru_cache(maxsize=256)
+def _verdicts(cond: Reformable) -> dict[Any, bool]:
+    """A format change's verdicts so far, per value (its steps are made afresh from the change each time)."""
+    return {}
 
 
 @dataclass(frozen=True)
@@ -411,68 +438,114 @@ def conjunction(pairs: tuple[tuple[str, Any], ...]) -> Cond:
     return parts[0] if len(parts) == 1 else And(parts)
 
 
+_Second = dict[str | None, dict[Any, list[int]]]  # a second equality's column (None: none) -> its value -> conditions
+
+
 @dataclass(frozen=True, eq=False)
 class Screen:
     """Many conditions evaluated together, fast: each is screened by its first equality (one `isin` per
     column for all of them), and only those whose screen some row passes are evaluated, on those rows.
     Repairs found on the table (one condition per misfit row) number in the hundreds, and the search
-    evaluates them at every step."""
+    evaluates them at every step. Many share their first value (a typo repeated in 50 rows, each keyed by
+    its own row's other values), so a row that passes is matched on the second equality by lookup too,
+    rather than tried against each of them."""
 
     conds: tuple[Cond, ...]
 
     def __post_init__(self) -> None:
-        by_column: dict[str, dict[Any, list[int]]] = {}
+        by_column: dict[str, dict[Any, _Second]] = {}
         rest: list[int] = []
         for i, cond in enumerate(self.conds):
-            first = cond.parts[0] if isinstance(cond, And) and cond.parts else cond
-            if isinstance(first, Eq) and first.value is not None:
-                by_column.setdefault(first.column, {}).setdefault(first.value, []).append(i)
-            else:
+            parts = cond.parts if isinstance(cond, And) else (cond,)
+            eqs = [p for p in parts[:2] if isinstance(p, Eq) and p.value is not None]
+            if not eqs or eqs[0] is not parts[0]:
                 rest.append(i)
+                continue
+            second = eqs[1] if len(eqs) > 1 else None
+            by_value = by_column.setdefault(eqs[0].column, {}).setdefault(eqs[0].value, {})
+            by_second = by_value.setdefault(second.column if second else None, {})
+            by_second.setdefault(second.value if second else None, []).append(i)
         object.__setattr__(self, "_by_column", by_column)
         object.__setattr__(self, "_rest", rest)
 
+    def hits(self, df: pd.DataFrame) -> dict[int, np.ndarray]:
+        """Per condition that some row of `df` meets, the positions of those rows (ascending)."""
+        out: dict[int, list[int]] = {}
+        by_column: dict[str, dict[Any, _Second]] = self._by_column  # type: ignore[attr-defined]
+        cells = _Cells(df)
+        for column, by_value in by_column.items():
+            values = cells(column)
+            if len(df) > _SMALL:
+                passing = [int(r) for r in np.flatnonzero(_bool(df[column].isin(list(by_value))))]
+            else:
+                passing = [r for r, v in enumerate(values) if plain(v) in by_value]
+            for row in passing:
+                for second, by_second in by_value.get(plain(values[row]), {}).items():
+                    key = None if second is None else plain(cells(second)[row])
+                    for i in by_second.get(key, ()):
+                        if _holds(self.conds[i], cells, row):
+                            out.setdefault(i, []).append(row)
+        found = {i: np.asarray(rows, dtype=np.intp) for i, rows in out.items()}
+        for i in self._rest:  # type: ignore[attr-defined]
+            rows = np.flatnonzero(self.conds[i].evaluate(df))
+            if len(rows):
+                found[i] = rows
+        return found
+
     def each(self, df: pd.DataFrame) -> dict[int, np.ndarray]:
         """Per condition that some row of `df` meets, its row mask."""
-        out: dict[int, np.ndarray] = {}
-        by_column: dict[str, dict[Any, list[int]]] = self._by_column  # type: ignore[attr-defined]
-        cells: dict[str, np.ndarray] = {}
-        for column, by_value in by_column.items():
-            values = df[column]
-            for r in np.flatnonzero(_bool(values.isin(list(by_value)))):
-                for i in by_value.get(plain(values.iat[int(r)]), ()):
-                    if _holds(self.conds[i], df, int(r), cells):
-                        out.setdefault(i, np.zeros(len(df), dtype=bool))[r] = True
-        for i in self._rest:  # type: ignore[attr-defined]
-            mask = self.conds[i].evaluate(df)
-            if mask.any():
-                out[i] = mask
+        out = {}
+        for i, rows in self.hits(df).items():
+            mask = np.zeros(len(df), dtype=bool)
+            mask[rows] = True
+            out[i] = mask
         return out
 
     def any(self, df: pd.DataFrame) -> np.ndarray:
-        out = np.zeros(len(df), dtype=bool)
-        for mask in self.each(df).values():
-            out |= mask
-        return out
+        return rows_of(self.hits(df).values(), len(df))
 
 
-def _holds(cond: Cond, df: pd.DataFrame, row: int, cells: dict[str, np.ndarray]) -> bool:
-    """`cond` on one row: equalities and presence read the cell (`cells` caches the columns read), anything
-    else evaluates on the row."""
+def rows_of(hits: Iterable[np.ndarray], n: int) -> np.ndarray:
+    """The mask of `n` rows that holds every position in `hits`."""
+    out = np.zeros(n, dtype=bool)
+    for rows in hits:
+        out[rows] = True
+    return out
 
-    def cell(column: str) -> Any:
-        if column not in cells:
-            cells[column] = df[column].to_numpy(dtype=object)
-        return plain(cells[column][row])
 
+_SMALL = 32  # rows up to which a screen looks values up one by one rather than with one `isin` per column
+
+
+class _Cells:
+    """A frame's columns as object arrays, each read once (a small frame's all at once: pandas' cost is per
+    call, and the search screens one-row blocks thousands of times)."""
+
+    def __init__(self, df: pd.DataFrame) -> None:
+        self.df = df
+        self.columns: dict[str, np.ndarray] = {}
+        if len(df) <= _SMALL and df.columns.is_unique:
+            values = df.to_numpy(dtype=object)
+            self.columns = {c: values[:, j] for j, c in enumerate(df.columns)}
+
+    def __call__(self, column: str) -> np.ndarray:
+        if column not in self.columns:
+            self.columns[column] = self.df[column].to_numpy(dtype=object)
+        return self.columns[column]
+
+    def numeric(self, column: str) -> bool:
+        return self.df.dtypes[column].kind in "biufcmM"
+
+
+def _holds(cond: Cond, cells: _Cells, row: int) -> bool:
+    """`cond` on one row: equalities and presence read the cell, anything else evaluates on the row."""
     for part in cond.parts if isinstance(cond, And) else (cond,):
         if isinstance(part, Eq) and part.value is not None:
-            if cell(part.column) != part.value:
+            if plain(cells(part.column)[row]) != part.value:
                 return False
         elif isinstance(part, Present):
-            value = cell(part.column)
-            if value is None or (value == "" and df[part.column].dtype.kind not in "biufcmM"):
+            value = plain(cells(part.column)[row])
+            if value is None or (value == "" and not cells.numeric(part.column)):
                 return False
-        elif not part.evaluate(df.iloc[row : row + 1])[0]:
+        elif not part.evaluate(cells.df.iloc[row : row + 1])[0]:
             return False
     return True

@@ -43,7 +43,7 @@ import pandas as pd
 
 from rlqopt.cleaning.blocks import Block, partition
 from rlqopt.cleaning.program import Program
-from rlqopt.cleaning.pruning import LearnedPruner
+from rlqopt.cleaning.pruning import Pruners
 from rlqopt.cleaning.quality.base import QualityFunction
 from rlqopt.cleaning.search import (
     SearchConfig,
@@ -52,10 +52,12 @@ from rlqopt.cleaning.search import (
     _applied,
     _BlockSearch,
     _Counters,
-    _Node,
+    _kind,
     _report,
+    _root,
     _signature,
     _start,
+    _term,
     search,
 )
 from rlqopt.cleaning.templates import ActiveDomain, Template
@@ -91,20 +93,24 @@ class _Shared:
 
 
 def search_blocks(
-    frame: pd.DataFrame, blocks: Sequence[tuple[np.ndarray, str]], shared: _Shared, pruner: LearnedPruner | None
+    frame: pd.DataFrame,
+    blocks: Sequence[tuple[np.ndarray, str, tuple[int, ...]]],
+    shared: _Shared,
+    pruners: Pruners | None,
 ) -> list[BlockOutcome]:
     """Search each block of `frame` (positions into it, and the block's signature) as the serial search would
     at that point: a pure function of its arguments, so a retried task returns the same outcomes."""
     out = []
-    for rows, sig in blocks:
+    for rows, sig, terms in blocks:
         t0 = time.perf_counter()
         view = frame.iloc[rows]
         quality = shared.quality.restrict(view.index)
-        local = pruner.fresh() if pruner is not None else None
+        local = pruners.of(_kind(shared.quality, terms)).fresh() if pruners is not None else None
         if local is not None:
             local.reseed(sig)
-        runner = _BlockSearch(quality, shared.templates, shared.config, local, lambda: False, shared.domain)
-        root = _Node((), view, quality.score(view))
+        runner = _BlockSearch(quality, shared.templates, shared.config, local, lambda: False, shared.domain,
+                              _term(quality, terms))  # fmt: skip
+        root = _root(view, quality)
         best = runner.run(root)
         features, labels = (local.features, local.labels) if local is not None else ([], [])
         out.append(
@@ -140,7 +146,7 @@ def _chunks(sizes: Sequence[int], parts: int) -> list[range]:
 class _Speculator:
     pool: Pool
     shared: _Shared
-    pruner: LearnedPruner | None
+    pruners: Pruners | None
     handle: Any = None  # `shared` in the pool's object store
 
     def __post_init__(self) -> None:
@@ -154,8 +160,7 @@ class _Speculator:
     def send(self, current: pd.DataFrame, blocks: Sequence[Block], start: int, count: int) -> dict[int, _Sent]:
         """Search blocks[start:start+count] on the workers against `current` and the pruner as they are now."""
         chosen = list(range(start, min(start + count, len(blocks))))
-        fitted_on = self.pruner.fitted_on if self.pruner is not None else 0
-        snapshot = self.pruner.fresh() if self.pruner is not None else None
+        snapshot = self.pruners.snapshot() if self.pruners is not None else None
         sent: dict[int, _Sent] = {}
         for part in _chunks([len(blocks[i].rows) for i in chosen], self.pool.workers * _TASKS_PER_WORKER):
             members = [chosen[j] for j in part]
@@ -164,11 +169,16 @@ class _Speculator:
             work = []
             for i in members:
                 relative = np.searchsorted(rows, blocks[i].rows)
-                work.append((relative, _signature(frame.iloc[relative])))
+                work.append((relative, _signature(frame.iloc[relative]), blocks[i].terms))
             task = self.pool.submit(search_blocks, frame, work, self.handle, snapshot)
-            for position, (i, (_, sig)) in enumerate(zip(members, work, strict=True)):
-                sent[i] = _Sent(sig, fitted_on, task, position)
+            for position, (i, (_, sig, terms)) in enumerate(zip(members, work, strict=True)):
+                sent[i] = _Sent(sig, _fitted_on(self.pruners, self.shared.quality, terms), task, position)
         return sent
+
+
+def _fitted_on(pruners: Pruners | None, quality: QualityFunction, terms: tuple[int, ...]) -> int:
+    """The state of the pruner a block's search reads (its kind's): a block searched against another is redone."""
+    return pruners.of(_kind(quality, terms)).fitted_on if pruners is not None else 0
 
 
 def _cancel(sent: dict[int, _Sent]) -> None:
@@ -211,12 +221,11 @@ def search_parallel(
     if executor is None and (len(df) < threshold or workers <= 1 or not ray_available()):
         return search(df, quality, templates, config, on_progress=on_progress, should_stop=should_stop)
     stop = should_stop or (lambda: False)
-    started, pruner, current, result, domain = _start(df, quality, templates, config)
+    started, pruners, current, result, domain, table_score = _start(df, quality, templates, config)
     program = result.program
-    table_score = result.score_before
     probing = share > 0
     hand_over = not probing  # to the workers at the next send (share 0: the first)
-    speculator = _Speculator(local_pool(), _Shared(quality, templates, config, domain), pruner)
+    speculator = _Speculator(local_pool(), _Shared(quality, templates, config, domain), pruners)
     window = base_window = 1
     searching_s = 0.0  # the accepted blocks' own search time (the probe reads it)
     probe_from = time.perf_counter()
@@ -234,8 +243,7 @@ def search_parallel(
                 i += 1
                 continue
             entry = sent.get(i)
-            fitted_on = pruner.fitted_on if pruner is not None else 0
-            if entry is None or entry.sig != sig or entry.fitted_on != fitted_on:
+            if entry is None or entry.sig != sig or entry.fitted_on != _fitted_on(pruners, quality, block.terms):
                 if sent:  # a miss: what was sent after this block saw a table or pruner it will not see
                     _cancel(sent)
                     window = max(base_window, window // 2)
@@ -252,7 +260,8 @@ def search_parallel(
             current, steps, table_score = _applied(current, outcome.steps, quality, table_score)
             program = Program(program.steps + steps)
             changed |= bool(steps)
-            if pruner is not None:
+            if pruners is not None:
+                pruner = pruners.of(_kind(quality, block.terms))
                 pruner.features.extend(outcome.features)
                 pruner.labels.extend(outcome.labels)
                 pruner.fit()

@@ -175,3 +175,24 @@ class LearnedPruner:
         model = LogisticRegression(class_weight="balanced", max_iter=200)
         model.fit((x - mean) / scale, y)
         self._weights = (mean, scale, model.coef_[0], float(model.intercept_[0]))
+
+
+@dataclass
+class Pruners:
+    """One learned pruner per kind of block: the class of the term whose violations made it. Candidates differ
+    by kind (an FD block's repairs write a value its group holds; a rare value's block is one row, where the
+    repair's value is one the block lacks), and one model fitted on the first kind pruned most of the next
+    kind's repairs before it had seen one of them (adult, 2,000 rows: 281 of 339). A kind's pruner starts
+    untrained, so it prunes nothing until its own blocks have taught it."""
+
+    start: LearnedPruner
+    by_kind: dict[str, LearnedPruner] = field(default_factory=dict)
+
+    def of(self, kind: str) -> LearnedPruner:
+        if kind not in self.by_kind:
+            self.by_kind[kind] = self.start.fresh()
+        return self.by_kind[kind]
+
+    def snapshot(self) -> Pruners:
+        """Every kind's weights without its outcomes: what blocks searched elsewhere start from."""
+        return Pruners(self.start, {kind: p.fresh() for kind, p in self.by_kind.items()})

@@ -29,8 +29,9 @@ import pandas as pd
 
 from rlqopt.cleaning.blocks import Block, partition
 from rlqopt.cleaning.program import Program
-from rlqopt.cleaning.pruning import LearnedPruner, featurise, statically_pruned
-from rlqopt.cleaning.quality.base import CellMask, QualityFunction
+from rlqopt.cleaning.pruning import LearnedPruner, Pruners, featurise, statically_pruned
+from rlqopt.cleaning.quality.base import CellMask, Change, QualityFunction, Scored, union
+from rlqopt.cleaning.quality.combine import WeightedSum
 from rlqopt.cleaning.templates import ActiveDomain, Template, active_domain
 from rlqopt.cleaning.transformations import Transformation
 
@@ -115,7 +116,24 @@ class SearchResult:
 class _Node:
     steps: tuple[Transformation, ...]
     df: pd.DataFrame
-    score: float
+    scored: Scored
+
+    @property
+    def score(self) -> float:
+        return self.scored.value
+
+
+def _run(df: pd.DataFrame, steps: Sequence[Transformation]) -> tuple[pd.DataFrame, Change | None]:
+    """`df` after `steps`, and where it changed (None where a step deleted rows: every term is scored again)."""
+    rows: np.ndarray | None = np.zeros(len(df), dtype=bool)
+    for step in steps:
+        df, touched = step.applied(df)
+        rows = None if rows is None or touched is None else rows | touched
+    return df, None if rows is None else Change(frozenset(c for t in steps for c in t.writes()), rows)
+
+
+def _root(df: pd.DataFrame, quality: QualityFunction) -> _Node:
+    return _Node((), df, quality.rescore(df))
 
 
 @dataclass
@@ -138,18 +156,44 @@ class _BlockSearch:
     pruner: LearnedPruner | None
     should_stop: Callable[[], bool]
     domain: ActiveDomain | None = None
+    focus_on: QualityFunction | None = None  # the term whose violations made the block (None: all of `quality`)
     counters: _Counters = field(default_factory=_Counters)
     best: _Node | None = None
     stopped: bool = False
+    _root: _Node | None = None
+    _at_root: dict[int, CellMask] = field(default_factory=dict)  # per term, its violations in the block as given
 
-    def _focus(self, df: pd.DataFrame) -> CellMask:
-        if self.config.dynamic_pruning:
+    def _focus(self, node: _Node) -> CellMask:
+        """The cells candidates must touch: those violating the terms that made the block, and those that the
+        block's own steps made violate. The block's rows also break other terms (a learned format, a rare
+        value), and each of those cells is in a block of its own term; proposing their repairs here too
+        multiplied a large FD block's candidates (adult, 10,000 rows: most of 600 evaluations in a 440-row
+        block were other columns' repairs). A cell a step reveals is this block's to repair: a row whose
+        wrong key is fixed joins a group whose value it disagrees with, and only the next step here can
+        make the pair pay (hospital with its DCs: 37 such repairs)."""
+        df = node.df
+        if not self.config.dynamic_pruning:
+            return {c: np.ones(len(df), dtype=bool) for c in df.columns}
+        if self.focus_on is None:
             return self.quality.violations(df)
-        return {c: np.ones(len(df), dtype=bool) for c in df.columns}
+        own = self.focus_on.violations(df)
+        if not node.steps or self._root is None:
+            return own
+        written = {c for t in node.steps for c in t.writes()} if all(t.rule() for t in node.steps) else None
+        rows = self._root.df.index.get_indexer(df.index)  # a step may have deleted rows; none are added
+        revealed = []
+        for i, term in enumerate(self.quality.terms()):
+            if written is not None and written.isdisjoint(term.attributes()):
+                continue  # a term that reads no written column reveals nothing
+            if i not in self._at_root:
+                self._at_root[i] = term.violations(self._root.df)
+            before = self._at_root[i]
+            revealed.append({c: m & ~before[c][rows] if c in before else m for c, m in term.violations(df).items()})
+        return union([own, *revealed])
 
     def _candidates(self, node: _Node) -> list[tuple[Transformation, np.ndarray | None]]:
         """The candidates to evaluate at `node`, each with its learned-pruning features (None when off)."""
-        focus = self._focus(node.df)
+        focus = self._focus(node)
         proposed = list(dict.fromkeys(t for tpl in self.templates for t in tpl.candidates(node.df, focus, self.domain)))
         self.counters.candidates += len(proposed)
         if self.config.static_pruning:
@@ -167,8 +211,8 @@ class _BlockSearch:
         if self.should_stop() or self.counters.evaluated >= self.config.max_evals_per_block:
             self.stopped = self.should_stop()
             raise _Stop
-        df = t.apply(node.df)
-        child = _Node((*node.steps, t), df, self.quality.score(df))
+        df, change = _run(node.df, [t])
+        child = _Node((*node.steps, t), df, self.quality.rescore(df, node.scored, change))
         self.counters.evaluated += 1
         if self.pruner is not None and features is not None:
             self.pruner.record(features, child.score > node.score + _EPS)
@@ -181,6 +225,7 @@ class _BlockSearch:
 
     def run(self, root: _Node) -> _Node:
         self.best = root
+        self._root, self._at_root = root, {}
         with contextlib.suppress(_Stop):
             {"best_first": self._best_first, "bfs": self._bfs, "dfs": self._dfs}[self.config.strategy](root)
         return self.best
@@ -219,6 +264,19 @@ class _BlockSearch:
             self._dfs(self._evaluate(root, t, x))
 
 
+def _term(quality: QualityFunction, terms: tuple[int, ...]) -> QualityFunction | None:
+    """What a block's candidates must repair: the terms that made it (None, a partition group: everything)."""
+    if not terms:
+        return None
+    made = quality.terms()
+    return made[terms[0]] if len(terms) == 1 else WeightedSum(tuple((1.0, made[i]) for i in terms))
+
+
+def _kind(quality: QualityFunction, terms: tuple[int, ...]) -> str:
+    """Which learned pruner a block's candidates go to (`Pruners`): the kind of the first term that made it."""
+    return type(quality.terms()[terms[0]]).__name__ if terms else "group"
+
+
 def _report(
     index: int, round_no: int, block: Block, c: _Counters, seconds: float, before: float, after: float, steps: int
 ) -> BlockReport:
@@ -230,19 +288,17 @@ def _report(
 
 
 def _applied(
-    current: pd.DataFrame, steps: Sequence[Transformation], quality: QualityFunction, table_score: float
-) -> tuple[pd.DataFrame, tuple[Transformation, ...], float]:
+    current: pd.DataFrame, steps: Sequence[Transformation], quality: QualityFunction, table_score: Scored
+) -> tuple[pd.DataFrame, tuple[Transformation, ...], Scored]:
     """The table with a block's steps, the steps and the table's score; or the table as it was, no steps and
     its score, where the steps lower the table's quality. A block's program is judged on the block, but a
     step keyed by a group's value (``if key = 1: name := ...``) rewrites that group's rows outside the block
     too, and a block holding mostly the group's wrong rows can make the wrong value look right."""
     if not steps:
         return current, (), table_score
-    after = current
-    for step in steps:
-        after = step.apply(after)
-    score = quality.score(after)
-    return (after, tuple(steps), score) if score >= table_score else (current, (), table_score)
+    after, change = _run(current, steps)
+    score = quality.rescore(after, table_score, change)
+    return (after, tuple(steps), score) if score.value >= table_score.value else (current, (), table_score)
 
 
 def _working_copy(df: pd.DataFrame) -> pd.DataFrame:
@@ -253,21 +309,25 @@ def _working_copy(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def _signature(df: pd.DataFrame) -> str:
-    return hashlib.sha1(pd.util.hash_pandas_object(df, index=True).to_numpy().tobytes()).hexdigest()
+    """The block's content: its rows' labels and values (by `repr`, which pandas' per-column hashing took
+    10 times as long to give for the one-row blocks of rare values)."""
+    return hashlib.sha1(repr((df.index.tolist(), df.to_numpy(dtype=object).tolist())).encode()).hexdigest()
 
 
 def _start(
     df: pd.DataFrame, quality: QualityFunction, templates: Sequence[Template], config: SearchConfig
-) -> tuple[float, LearnedPruner | None, pd.DataFrame, SearchResult, ActiveDomain]:
+) -> tuple[float, Pruners | None, pd.DataFrame, SearchResult, ActiveDomain, Scored]:
     """What the serial and the parallel search both begin from (the same start is half of the same program):
-    the clock, the pruner, a working copy, the empty result and the active domain."""
+    the clock, the pruners, a working copy, the empty result, the active domain and the table's score."""
     if not df.index.is_unique:
         raise ValueError("search needs a DataFrame with a unique index (blocks and the edit penalty align rows by it)")
     started = time.perf_counter()
-    pruner = LearnedPruner(config.prune_threshold, config.explore, seed=config.seed) if config.learned_pruning else None
+    start = LearnedPruner(config.prune_threshold, config.explore, seed=config.seed)
+    pruners = Pruners(start) if config.learned_pruning else None
     domain = active_domain(df, sorted({a for t in templates for a in t.attributes()}))
-    result = SearchResult(Program(), quality.score(df), 0.0)
-    return started, pruner, _working_copy(df), result, domain
+    current = _working_copy(df)
+    scored = quality.rescore(current)
+    return started, pruners, current, SearchResult(Program(), scored.value, 0.0), domain, scored
 
 
 def search(
@@ -282,9 +342,8 @@ def search(
     """Find a program of block programs (each at most `config.k` long) that raises `quality` on `df`."""
     config = config or SearchConfig()
     stop = should_stop or (lambda: False)
-    started, pruner, current, result, domain = _start(df, quality, templates, config)
+    started, pruners, current, result, domain, table_score = _start(df, quality, templates, config)
     program = result.program
-    table_score = result.score_before
     searched: set[str] = set()
     for round_no in range(config.rounds):
         blocks = partition(current, quality, config.block_by)
@@ -296,11 +355,14 @@ def search(
                 continue
             searched.add(sig)
             block_quality = quality.restrict(view.index)
+            pruner = pruners.of(_kind(quality, block.terms)) if pruners is not None else None
             if pruner is not None:
                 pruner.reseed(sig)
-            runner = _BlockSearch(block_quality, templates, config, pruner, stop, domain)
+            runner = _BlockSearch(
+                block_quality, templates, config, pruner, stop, domain, _term(block_quality, block.terms)
+            )
             t0 = time.perf_counter()
-            root = _Node((), view, block_quality.score(view))
+            root = _root(view, block_quality)
             best = runner.run(root)
             if pruner is not None:
                 pruner.fit()
@@ -333,5 +395,5 @@ def search_block(
 ) -> tuple[Program, float, _Counters]:
     """Search one block as it stands (no partitioning): the unit the strategy benchmarks time."""
     runner = _BlockSearch(quality, templates, config, pruner, lambda: False, domain)
-    best = runner.run(_Node((), df, quality.score(df)))
+    best = runner.run(_root(df, quality))
     return Program(best.steps), best.score, runner.counters

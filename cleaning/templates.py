@@ -459,10 +459,14 @@ class FoundRepairTemplate(Template):
         return Screen(tuple(r.rule().cond for r in self.repairs))
 
     def candidates(self, df: pd.DataFrame, focus: CellMask, domain: ActiveDomain | None = None) -> list[Transformation]:
-        rows = _focus_rows(df, focus, self.keys)
-        if not rows.any():
+        if not _focus_rows(df, focus, self.keys).any():
             return []
-        return [self.repairs[i] for i, touched in sorted(self._screen.each(df).items()) if (touched & rows).any()]
+        out: list[Transformation] = []
+        for i, touched in sorted(self._screen.each(df).items()):
+            cells = focus.get(self.repairs[i].target)
+            if cells is not None and (touched & cells).any():
+                out.append(self.repairs[i])
+        return out
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from rlqopt.cleaning.expr import (
     AsciiCase,
     Clock24,
     Cmp,
+    Col,
     Cond,
     Eq,
     FullMatch,
@@ -124,22 +125,28 @@ class Transformation:
         return self.inline(df).touched_rows(df)
 
     def apply(self, df: pd.DataFrame) -> pd.DataFrame:
+        return self.applied(df)[0]
+
+    def applied(self, df: pd.DataFrame) -> tuple[pd.DataFrame, np.ndarray | None]:
+        """The frame after this step, and the mask of the rows it may have changed (None: it deleted rows)."""
         rule = self.rule()
         if rule is not None:
             mask = rule.cond.evaluate(df)
             if not mask.any():
-                return df
-            value = rule.value.evaluate(df)
+                return df, mask
+            # A value read from the cell itself is computed on the rows it is written to: a format change on a
+            # whole table rewrites a few cells, and a regex over every row was most of its time.
+            value = rule.value.evaluate(df[mask] if isinstance(rule.value, Rewrite | Col) else df)
             # A shallow copy: under pandas' copy-on-write only the replaced column is new, where a deep copy
             # (and its block consolidation) of every column was most of a large table's search time.
             out = df.copy(deep=False)
             out[rule.target] = df[rule.target].where(~mask, value)
-            return out
+            return out, mask
         cond = self.delete_cond()
         if cond is not None:
             mask = cond.evaluate(df)
-            return df[~mask] if mask.any() else df
-        return self.inline(df).apply(df)
+            return (df[~mask], None) if mask.any() else (df, np.zeros(len(df), dtype=bool))
+        return self.inline(df).applied(df)
 
 
 def _jsonable(value: Any) -> Any:

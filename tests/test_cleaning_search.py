@@ -127,10 +127,11 @@ def test_a_block_program_that_lowers_the_tables_quality_is_not_applied() -> None
     (violations and the edit penalty) does not fall."""
     df = pd.DataFrame({"key": ["1"] * 13 + ["2"] * 3, "name": ["ar"] * 12 + ["mz"] * 4}).astype(object)
     quality = parse_spec({"constraints": [{"fd": "key ⇒ name"}], "edit_penalty": 0.1}).bind(df).quality
-    before = quality.score(df)
+    before = quality.rescore(df)
     wrong = (ConditionalAssign((("key", "1"),), "name", "mz"),)  # on a block of row 12 alone it changes nothing
     table, steps, score = _applied(df, wrong, quality, before)
     assert table is df and steps == () and score == before
     right = (ConditionalAssign((("key", "1"),), "name", "ar"),)
     table, steps, score = _applied(df, right, quality, before)
-    assert steps == right and score > before and (table["name"][:13] == "ar").all()
+    assert steps == right and score.value > before.value and (table["name"][:13] == "ar").all()
+    assert score.value == quality.score(table)

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Literal
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import pandas as pd
@@ -24,6 +24,27 @@ Separability = Literal["cell", "row", "pair", "table"]
 """How a function decomposes: per cell, per row, per pair of rows (FDs, DCs: what block-wise search uses),
 or only over the whole table (correlation, model accuracy)."""
 CellMask = dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class Scored:
+    """A score with the scores it was made of, so that a table changed in a few columns is re-scored only in
+    the terms that read them (`QualityFunction.rescore`). Search scores every candidate this way: a step
+    writes one column, and most terms (a learned format per column, say) read another."""
+
+    value: float
+    parts: tuple[Scored, ...] = ()
+    memo: Any = field(default=None, compare=False)  # what a term keeps to re-score itself (a per-row mask, say)
+
+
+@dataclass(frozen=True)
+class Change:
+    """How a table differs from the one a `Scored` was made on: the same rows, changed in `columns` only, and,
+    where known, only in the rows of the mask `rows`. A step rewrites one column of a few rows, so a term that
+    judges each row alone re-judges those rows, and a term that reads other columns keeps its score."""
+
+    columns: frozenset[str]
+    rows: np.ndarray | None = None
 
 
 def union(masks: Sequence[CellMask]) -> CellMask:
@@ -49,6 +70,14 @@ class QualityFunction(ABC):
     @abstractmethod
     def violations(self, df: pd.DataFrame) -> CellMask:
         """The cells currently violating this function (absent columns: none)."""
+
+    def rescore(self, df: pd.DataFrame, before: Scored | None = None, change: Change | None = None) -> Scored:
+        """`df`'s score, equal to `score(df)`. `before` is the score of the table that `df` is with `change`
+        undone: a function that reads none of the changed columns keeps it. Without both, `df` is scored
+        afresh."""
+        if before is not None and change is not None and change.columns.isdisjoint(self.attributes()):
+            return before
+        return Scored(self.score(df))
 
     def score_sql(self, table: str, dialect: Dialect) -> str | None:
         """A SELECT giving this function's score in the engine, or None when it cannot be expressed in SQL."""
@@ -105,6 +134,7 @@ class CellPredicate(CountingQuality):
     """Base for per-cell checks: one attribute, a vectorised `bad` mask, a matching SQL WHERE."""
 
     attr: str
+    row_local: ClassVar[bool] = True  # a cell's verdict reads its own row alone
 
     def attributes(self) -> tuple[str, ...]:
         return (self.attr,)
@@ -117,6 +147,25 @@ class CellPredicate(CountingQuality):
 
     def count(self, df: pd.DataFrame) -> float:
         return float(self.bad(df).sum())
+
+    def score(self, df: pd.DataFrame) -> float:
+        return self.rescore(df).value
+
+    def rescore(self, df: pd.DataFrame, before: Scored | None = None, change: Change | None = None) -> Scored:
+        """The score, keeping the mask of bad cells: where a change names its rows, only those are judged
+        again (a check whose verdict on a cell reads the whole column, like an outlier test, judges all)."""
+        if before is not None and change is not None:
+            if change.columns.isdisjoint(self.attributes()):
+                return before
+            if self.row_local and change.rows is not None and before.memo is not None:
+                bad = before.memo.copy()
+                rows = np.flatnonzero(change.rows)
+                bad[rows] = self.bad(df.iloc[rows])
+                return self._scored(df, bad)
+        return self._scored(df, self.bad(df))
+
+    def _scored(self, df: pd.DataFrame, bad: np.ndarray) -> Scored:
+        return Scored(1.0 - min(1.0, float(bad.sum()) / max(self.rows(df), 1)), memo=bad)
 
     def violations(self, df: pd.DataFrame) -> CellMask:
         return {self.attr: self.bad(df)}

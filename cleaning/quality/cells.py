@@ -6,7 +6,9 @@ a value that is not there is not a wrong value.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -16,6 +18,8 @@ from rlqopt.cleaning.expr import FullMatch, missing, plain, present_sql
 from rlqopt.cleaning.quality.base import CellPredicate
 from rlqopt.connectors import quote_ident, quote_literal
 from rlqopt.connectors.base import Dialect
+
+_MISSING, _OK, _BAD = 0, 1, 2
 
 
 def _present(df: pd.DataFrame, attr: str) -> np.ndarray:
@@ -57,8 +61,41 @@ class Pattern(CellPredicate):
 
     def bad(self, df: pd.DataFrame) -> np.ndarray:
         s = df[self.attr]
+        codes = self.codes(s)
+        if codes is not None:
+            return codes == _BAD
         ok = FullMatch(self.attr, self.regex).evaluate(df) | np.asarray(s.isin(list(self.ignore)), dtype=bool)
         return _present(df, self.attr) & ~ok
+
+    def codes(self, s: pd.Series) -> np.ndarray | None:
+        """Per cell of a text column, whether it is missing, conforms, or is bad: judged once per distinct value
+        for the life of the check, since the search judges the same values on block after block of a few rows
+        (where pandas' cost per call was most of the time). None for a column that is not text."""
+        if s.dtype != object:
+            return None
+        seen: dict[Any, int] = self._seen
+        try:
+            return np.fromiter((seen[v] if v in seen else self._judge(v) for v in s.to_numpy()), np.int8, len(s))
+        except TypeError:  # a value that does not hash
+            return None
+
+    def _judge(self, value: Any) -> int:
+        if pd.isna(value) or value == "":
+            code = _MISSING
+        elif (isinstance(value, str) and self._regex.fullmatch(value) is not None) or value in self.ignore:
+            code = _OK
+        else:
+            code = _BAD
+        self._seen[value] = code
+        return code
+
+    @cached_property
+    def _seen(self) -> dict[Any, int]:
+        return {}
+
+    @cached_property
+    def _regex(self) -> re.Pattern[str]:
+        return re.compile(self.regex)
 
     def bad_sql(self, table: str, dialect: Dialect) -> str:
         col = quote_ident(self.attr)

@@ -2,13 +2,22 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
-from rlqopt.cleaning.quality.base import CellMask, QualityFunction, union
+from rlqopt.cleaning.quality.base import CellMask, Change, QualityFunction, Scored, union
 from rlqopt.connectors.base import Dialect
+
+
+def _rescored(
+    parts: Sequence[QualityFunction], df: pd.DataFrame, before: Scored | None, change: Change | None
+) -> tuple[Scored, ...]:
+    if before is None or change is None:
+        return tuple(q.rescore(df) for q in parts)
+    return tuple(q.rescore(df, b, change) for q, b in zip(parts, before.parts, strict=True))
 
 
 @dataclass(frozen=True, eq=False)
@@ -22,8 +31,13 @@ class WeightedSum(QualityFunction):
         return tuple(dict.fromkeys(a for _, q in self.parts for a in q.attributes()))
 
     def score(self, df: pd.DataFrame) -> float:
+        return self.rescore(df).value
+
+    def rescore(self, df: pd.DataFrame, before: Scored | None = None, change: Change | None = None) -> Scored:
+        parts = _rescored([q for _, q in self.parts], df, before, change)
         total = sum(w for w, _ in self.parts)
-        return sum(w * q.score(df) for w, q in self.parts) / total if total else 1.0
+        value = sum(w * p.value for (w, _), p in zip(self.parts, parts, strict=True)) / total if total else 1.0
+        return Scored(value, parts)
 
     def violations(self, df: pd.DataFrame) -> CellMask:
         return union([q.violations(df) for _, q in self.parts])
@@ -54,7 +68,11 @@ class Product(QualityFunction):
         return tuple(dict.fromkeys(a for q in self.parts for a in q.attributes()))
 
     def score(self, df: pd.DataFrame) -> float:
-        return float(np.prod([q.score(df) for q in self.parts]))
+        return self.rescore(df).value
+
+    def rescore(self, df: pd.DataFrame, before: Scored | None = None, change: Change | None = None) -> Scored:
+        parts = _rescored(self.parts, df, before, change)
+        return Scored(float(np.prod([p.value for p in parts])), parts)
 
     def violations(self, df: pd.DataFrame) -> CellMask:
         return union([q.violations(df) for q in self.parts])

@@ -24,7 +24,8 @@ class FormatConformance(Pattern):
     name: str = "format"
 
     def rows(self, df: pd.DataFrame) -> int:
-        return int(np.count_nonzero(~missing(df[self.attr])))
+        codes = self.codes(df[self.attr])
+        return int(np.count_nonzero(codes if codes is not None else ~missing(df[self.attr])))
 
     def rows_sql(self, table: str, dialect: Dialect) -> str:
         return f"SELECT count(*) FROM {quote_qualified(table)} WHERE {present_sql(quote_ident(self.attr))}"

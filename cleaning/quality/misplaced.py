@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from rlqopt.cleaning.expr import Cond, Screen
-from rlqopt.cleaning.quality.base import CellMask, CountingQuality
+from rlqopt.cleaning.quality.base import CellMask, Change, CountingQuality, Scored
 from rlqopt.connectors import quote_qualified
 from rlqopt.connectors.base import Dialect
 
@@ -35,6 +35,10 @@ class Misplaced(CountingQuality):
             object.__setattr__(self, "name", f"misplaced({','.join(self.keys)})")
 
     def attributes(self) -> tuple[str, ...]:
+        return self._attributes
+
+    @cached_property
+    def _attributes(self) -> tuple[str, ...]:
         return tuple(dict.fromkeys(c for cond in self.conds for c in sorted(cond.columns())))
 
     @cached_property
@@ -46,6 +50,26 @@ class Misplaced(CountingQuality):
 
     def count(self, df: pd.DataFrame) -> float:
         return float(self.matching(df).sum())
+
+    def score(self, df: pd.DataFrame) -> float:
+        return self.rescore(df).value
+
+    def rescore(self, df: pd.DataFrame, before: Scored | None = None, change: Change | None = None) -> Scored:
+        """The score, keeping the mask of matching rows: where a change names its rows, only those are screened
+        again. The conditions number in the hundreds (one per rare value), each reading a few columns, so
+        together they read every column, and the search re-scores this term after every step."""
+        if before is not None and change is not None:
+            if change.columns.isdisjoint(self.attributes()):
+                return before
+            if change.rows is not None and before.memo is not None:
+                matched = before.memo.copy()
+                rows = np.flatnonzero(change.rows)
+                matched[rows] = self._screen.any(df.iloc[rows])
+                return self._scored(df, matched)
+        return self._scored(df, self._screen.any(df))
+
+    def _scored(self, df: pd.DataFrame, matched: np.ndarray) -> Scored:
+        return Scored(1.0 - min(1.0, float(matched.sum()) / max(self.rows(df), 1)), memo=matched)
 
     def violations(self, df: pd.DataFrame) -> CellMask:
         if not self.blame:

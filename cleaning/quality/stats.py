@@ -7,6 +7,7 @@ table as it stands (the same aggregates in SQL), so they need no fixed bounds.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import pandas as pd
@@ -22,6 +23,7 @@ class ZScoreOutlier(CellPredicate):
 
     threshold: float = 3.0
     name: str = "zscore"
+    row_local: ClassVar[bool] = False
 
     def bad(self, df: pd.DataFrame) -> np.ndarray:
         s = df[self.attr].astype(float)
@@ -47,6 +49,7 @@ class MADOutlier(CellPredicate):
 
     threshold: float = 3.0
     name: str = "mad"
+    row_local: ClassVar[bool] = False
 
     def bad(self, df: pd.DataFrame) -> np.ndarray:
         s = df[self.attr].astype(float)
