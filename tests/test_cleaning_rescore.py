@@ -15,7 +15,7 @@ import pytest
 
 from rlqopt.cleaning import SearchConfig, parse_spec
 from rlqopt.cleaning.blocks import partition
-from rlqopt.cleaning.expr import And, Eq, In, Present, Reformable, RegexRewrite, Screen
+from rlqopt.cleaning.expr import And, Cond, Eq, In, Present, Reformable, RegexRewrite, Screen
 from rlqopt.cleaning.pruning import LearnedPruner, Pruners
 from rlqopt.cleaning.quality import FunctionalDependency, Pattern
 from rlqopt.cleaning.search import _BlockSearch, _root, _run, _term, _working_copy
@@ -110,7 +110,7 @@ def test_a_screen_finds_the_rows_each_condition_holds_on() -> None:
             "c": rng.choice(["p", "q"], 80),
         },
     ).astype(object)
-    conds = (
+    conds: tuple[Cond, ...] = (
         And((Eq("a", "x"), Eq("b", "1"), Present("c"))),
         And((Eq("a", "x"), Eq("b", "2"))),  # the same first value, another second
         And((Eq("a", "x"), Eq("b", "1"), Eq("c", "q"))),  # the same first and second values
