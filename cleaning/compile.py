@@ -33,11 +33,6 @@ def _eq_literal(cond: Cond, column: str) -> Any:
     return _MISSING
 
 
-def _cond_of(step: Transformation) -> Cond | None:
-    rule = step.rule()
-    return rule.cond if rule is not None else step.delete_cond()
-
-
 def _keeps_present(rule: UpdateRule, column: str) -> bool:
     """Whether every cell of `column` that `rule` writes held a value before and holds one after."""
     if not isinstance(rule.value, Lit) or rule.value.value in (None, ""):
@@ -50,7 +45,25 @@ def _keeps_present(rule: UpdateRule, column: str) -> bool:
     )
 
 
-def _observes(later: Transformation, earlier: Transformation, column: str) -> bool:
+@dataclass(frozen=True)
+class _Step:
+    """What scheduling asks of a step, asked once (a step builds its rule afresh on every call)."""
+
+    rule: UpdateRule | None
+    cond: Cond | None
+    reads: frozenset[str]
+    writes: frozenset[str]
+    deletes: bool
+    stat: bool
+
+    @staticmethod
+    def of(step: Transformation) -> _Step:
+        rule = step.rule()
+        cond = rule.cond if rule is not None else step.delete_cond()
+        return _Step(rule, cond, step.reads(), step.writes(), step.delete_cond() is not None, bool(stat_reads(step)))
+
+
+def _observes(later: _Step, earlier: _Step, column: str) -> bool:
     """Whether `later` could see `earlier`'s write to `column`.
 
     Two cases are proven not to, when `earlier` writes a literal ``w``. If
@@ -61,12 +74,10 @@ def _observes(later: Transformation, earlier: Transformation, column: str) -> bo
     test reads the same before and after. These let chains of find-replaces on
     one column, and conditional assignments to one target, share an UPDATE.
     """
-    first = earlier.rule()
-    cond = _cond_of(later)
+    first, cond = earlier.rule, later.cond
     if first is None or cond is None or not isinstance(first.value, Lit):
         return True
-    later_rule = later.rule()
-    if later_rule is not None and column in later_rule.value.columns():
+    if later.rule is not None and column in later.rule.value.columns():
         return True
     parts = cond.parts if isinstance(cond, And) else (cond,)
     on_column = [part for part in parts if column in part.columns()]
@@ -84,29 +95,39 @@ def _observes(later: Transformation, earlier: Transformation, column: str) -> bo
 
 
 def schedule(program: Program) -> list[list[Transformation]]:
-    """Group steps into stages (earliest possible, order within a stage = program order)."""
+    """Group steps into stages (earliest possible, order within a stage = program order).
+
+    A step goes after every earlier step whose write it could observe, into no earlier stage than any step
+    that read or wrote what it writes, and deletes and statistics keep their order. The earlier steps are
+    found by column, not one by one (a program of 1,800 value repairs took 25 s to schedule pairwise)."""
     steps = list(program)
+    info = [_Step.of(s) for s in steps]
     stage_of: list[int] = []
-    for j, step in enumerate(steps):
-        reads, writes = step.reads(), step.writes()
-        is_delete = step.delete_cond() is not None
-        has_stat = bool(stat_reads(step))
+    writers: dict[str, list[int]] = {}
+    touched: dict[str, int] = {}  # per column, the latest stage of a step that read or wrote it
+    deletes = stats = -1  # the latest stage of a delete, and of a step reading a statistic
+    for step in info:
         stage = 0
-        for i in range(j):
-            earlier = steps[i]
-            e_reads, e_writes = earlier.reads(), earlier.writes()
-            if any(_observes(step, earlier, c) for c in reads & e_writes):
-                stage = max(stage, stage_of[i] + 1)
-            if writes & (e_reads | e_writes):
-                stage = max(stage, stage_of[i])
-            if earlier.delete_cond() is not None and has_stat:
-                stage = max(stage, stage_of[i])
-            if is_delete and stat_reads(earlier):
-                stage = max(stage, stage_of[i] + 1)
+        for c in step.reads:
+            for i in writers.get(c, ()):
+                if stage_of[i] + 1 > stage and _observes(step, info[i], c):
+                    stage = stage_of[i] + 1
+        for c in step.writes:
+            stage = max(stage, touched.get(c, 0))
+        if step.stat and deletes >= 0:
+            stage = max(stage, deletes)
+        if step.deletes and stats >= 0:
+            stage = max(stage, stats + 1)
+        for c in step.writes:
+            writers.setdefault(c, []).append(len(stage_of))
+        for c in step.reads | step.writes:
+            touched[c] = max(touched.get(c, 0), stage)
+        deletes = max(deletes, stage) if step.deletes else deletes
+        stats = max(stats, stage) if step.stat else stats
         stage_of.append(stage)
     stages: list[list[Transformation]] = [[] for _ in range(max(stage_of, default=-1) + 1)]
-    for step, stage in zip(steps, stage_of, strict=True):
-        stages[stage].append(step)
+    for s, stage in zip(steps, stage_of, strict=True):
+        stages[stage].append(s)
     return stages
 
 

@@ -33,8 +33,11 @@ def optimise(program: Program, df: pd.DataFrame | None = None) -> Program:
             steps.append(step)
             continue
         literal = step.inline(state)
-        if _is_noop(literal) or not literal.touched_rows(state).any():
+        if _is_noop(literal):
+            continue
+        after, touched = literal.applied(state)
+        if touched is not None and not touched.any():
             continue
         steps.append(literal)
-        state = literal.apply(state)
+        state = after
     return Program(tuple(steps))
