@@ -79,6 +79,6 @@ def partition(df: pd.DataFrame, quality: QualityFunction, by: str | None = None)
         sig = np.sort(rows).tobytes()
         if sig not in made:
             made[sig] = (np.sort(rows), source, [])
-        if term is not None:  # the same rows from another term (FDs sharing a left-hand side): one block for both
-            made[sig][2].append(term)
+        if term is not None and term not in made[sig][2]:  # the same rows from another term (FDs sharing a
+            made[sig][2].append(term)  # left-hand side): one block for both
     return [Block(rows, source, tuple(terms)) for rows, source, terms in made.values()]

@@ -394,7 +394,10 @@ class Reformable:
         if not out.any():
             return out
         rows = np.flatnonzero(out)  # rewritten only where it could matter: a column's few cells outside its format
-        out[rows] = _full_match(self.rewrite.evaluate(df.iloc[rows]), self.conform)
+        text = np.array([isinstance(v, str) for v in s.to_numpy(dtype=object)[rows]], dtype=bool)
+        out[rows[~text]] = False  # a value that is not text has no rewrite (as pandas' `.str` reads it)
+        if text.any():
+            out[rows[text]] = _full_match(self.rewrite.evaluate(df.iloc[rows[text]]), self.conform)
         return out
 
     def to_sql(self, dialect: Dialect) -> str:

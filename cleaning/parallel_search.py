@@ -2,15 +2,15 @@
 
 The serial search (`cleaning.search`) visits a round's blocks in order, and each block sees two things
 the blocks before it changed: the table (their programs are applied to all of it) and the learned pruner
-(refitted between blocks). This search speculates. It sends a window of the pending blocks to workers at
-once, each searched against the table and the pruner weights as they stand when the window is sent, and
-accepts the results strictly in block order, at the point where the serial search would reach each block:
-a result stands when the block's rows still hash as they did when it was sent (no earlier program touched
-them) and the pruner has not been refitted since; the first that fails sends a new window from there.
-Accepting replays the serial bookkeeping in the same order (apply to the table, hand the pruner the
-block's outcomes, refit, report progress), so the program is the serial one by construction, not by luck
-of scheduling. A block's exploration draws come from its own content (`LearnedPruner.reseed`), which is
-what makes its search independent of where it runs.
+of its kind (refitted between the blocks of that kind). This search speculates. It sends a window of the
+pending blocks to workers at once, each searched against the table and the pruner weights as they stand
+when the window is sent, and accepts the results strictly in block order, at the point where the serial
+search would reach each block: a result stands when the block's rows still hash as they did when it was
+sent (no earlier program touched them) and its kind's pruner has not been refitted since; the first that
+fails sends a new window from there. Accepting replays the serial bookkeeping in the same order (apply to
+the table, hand the pruner the block's outcomes, refit, report progress), so the program is the serial one
+by construction, not by luck of scheduling. A block's exploration draws come from its own content
+(`LearnedPruner.reseed`), which is what makes its search independent of where it runs.
 
 The window grows while whole windows are accepted and shrinks after a miss, so early blocks, after which
 the pruner refits often, waste little, and later ones run many to a task. Each task gets only its blocks'

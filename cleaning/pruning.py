@@ -4,7 +4,7 @@ Static rules are patterns over (program so far, candidate) that can never
 help: repeating a step, undoing one, or overwriting the same cells with the
 same predicate. The learned filter is a logistic regression over cheap
 features of (block, candidate), trained on whether evaluated candidates
-raised quality in the blocks already searched and shared across blocks. It
+raised quality in the blocks of the same kind already searched (`Pruners`). It
 spends a little time on features to skip the expensive part, applying the
 candidate and re-scoring the block. A small, seeded share of the candidates it
 would reject is still evaluated so that it keeps seeing fresh labels.

@@ -2,10 +2,11 @@
 
 Per block, the frontier holds materialised programs (the block as each
 program leaves it), so extending a program costs one transformation plus one
-re-score. Candidates come from the templates, restricted by dynamic pruning to
-cells that currently violate the quality function, filtered by the static
-rules and, once it has data, by the learned pruner that is shared across
-blocks. Each block's program is applied to the whole table and appended to
+re-score (incremental: `QualityFunction.rescore`). Candidates come from the
+templates, restricted by dynamic pruning to the cells that violate the terms
+that made the block (and those the block's own steps made violate), filtered
+by the static rules and, once it has data, by the learned pruner of the
+block's kind (`Pruners`). Each block's program is applied to the whole table and appended to
 the result, and the table is re-partitioned for another round while rounds
 still find repairs (a repair can expose violations a dirty key had hidden).
 
@@ -309,9 +310,10 @@ def _working_copy(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def _signature(df: pd.DataFrame) -> str:
-    """The block's content: its rows' labels and values (by `repr`, which pandas' per-column hashing took
-    10 times as long to give for the one-row blocks of rare values)."""
-    return hashlib.sha1(repr((df.index.tolist(), df.to_numpy(dtype=object).tolist())).encode()).hexdigest()
+    """The block's content: its rows' labels, its columns' types and its values (by `repr`, which pandas'
+    per-column hashing took 10 times as long to give for the one-row blocks of rare values)."""
+    content = (df.index.tolist(), [str(t) for t in df.dtypes], df.to_numpy(dtype=object).tolist())
+    return hashlib.sha1(repr(content).encode()).hexdigest()
 
 
 def _start(

@@ -22,7 +22,6 @@ from rlqopt.cleaning.expr import (
     AsciiCase,
     Clock24,
     Cmp,
-    Col,
     Cond,
     Eq,
     FullMatch,
@@ -134,13 +133,18 @@ class Transformation:
             mask = rule.cond.evaluate(df)
             if not mask.any():
                 return df, mask
-            # A value read from the cell itself is computed on the rows it is written to: a format change on a
-            # whole table rewrites a few cells, and a regex over every row was most of its time.
-            value = rule.value.evaluate(df[mask] if isinstance(rule.value, Rewrite | Col) else df)
             # A shallow copy: under pandas' copy-on-write only the replaced column is new, where a deep copy
             # (and its block consolidation) of every column was most of a large table's search time.
             out = df.copy(deep=False)
-            out[rule.target] = df[rule.target].where(~mask, value)
+            if isinstance(rule.value, Rewrite):
+                # A value read from the cell itself is computed on the rows it is written to (by position: labels
+                # may repeat outside the search): a format change rewrites a few cells of a whole table, and a
+                # regex over every row was most of its time.
+                column = df[rule.target].copy()
+                column[mask] = rule.value.evaluate(df[mask]).to_numpy()
+                out[rule.target] = column
+            else:
+                out[rule.target] = df[rule.target].where(~mask, rule.value.evaluate(df))
             return out, mask
         cond = self.delete_cond()
         if cond is not None:

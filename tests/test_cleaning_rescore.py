@@ -61,7 +61,11 @@ def _bound(df: pd.DataFrame) -> BoundSpec:
             {"fd": "code ⇒ name"},
             {"domain": {"attr": "colour", "values": ["red", "green", "blue"]}},
             {"zscore": {"attr": "n", "threshold": 2.0}},
+            {"mad": {"attr": "n"}},
+            {"range": {"attr": "n", "min": 30, "max": 70}},
+            {"dc": "t1&t2&EQ(t1.name,t2.name)&GT(t1.n,t2.n)&LT(t1.colour,t2.colour)"},
         ],
+        "lhs_repair": True,
         "formats": True,
         "value_model": {"min_posterior": 0.5},
         "edit_penalty": 0.1,
@@ -82,7 +86,8 @@ def test_rescoring_a_changed_table_equals_scoring_it_afresh(seed: int) -> None:
     df = _working_copy(_table(seed=seed))
     bound = _bound(df)
     kinds = {type(t).__name__ for t in bound.quality.terms()}
-    assert {"FunctionalDependency", "Domain", "ZScoreOutlier", "FormatConformance", "EditPenalty"} <= kinds
+    expected = {"FunctionalDependency", "DenialConstraint", "Domain", "NumericRange", "ZScoreOutlier", "MADOutlier"}
+    assert expected | {"FormatConformance", "Misplaced", "EditPenalty"} <= kinds
     domain = active_domain(df, sorted({a for t in bound.templates for a in t.attributes()}))
     candidates = _candidates(df, bound, domain)
     assert len(candidates) > 20

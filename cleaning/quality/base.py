@@ -10,7 +10,7 @@ measured inside the engine without pulling it out.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
@@ -154,21 +154,33 @@ class CellPredicate(CountingQuality):
     def rescore(self, df: pd.DataFrame, before: Scored | None = None, change: Change | None = None) -> Scored:
         """The score, keeping the mask of bad cells: where a change names its rows, only those are judged
         again (a check whose verdict on a cell reads the whole column, like an outlier test, judges all)."""
-        if before is not None and change is not None:
-            if change.columns.isdisjoint(self.attributes()):
-                return before
-            if self.row_local and change.rows is not None and before.memo is not None:
-                bad = before.memo.copy()
-                rows = np.flatnonzero(change.rows)
-                bad[rows] = self.bad(df.iloc[rows])
-                return self._scored(df, bad)
-        return self._scored(df, self.bad(df))
-
-    def _scored(self, df: pd.DataFrame, bad: np.ndarray) -> Scored:
-        return Scored(1.0 - min(1.0, float(bad.sum()) / max(self.rows(df), 1)), memo=bad)
+        return counted(self, df, self.bad, before, change, row_local=self.row_local)
 
     def violations(self, df: pd.DataFrame) -> CellMask:
         return {self.attr: self.bad(df)}
 
     def count_sql(self, table: str, dialect: Dialect) -> str:
         return f"SELECT count(*) FROM {quote_qualified(table)} WHERE {self.bad_sql(table, dialect)}"
+
+
+def counted(
+    term: CountingQuality,
+    df: pd.DataFrame,
+    judge: Callable[[pd.DataFrame], np.ndarray],
+    before: Scored | None,
+    change: Change | None,
+    *,
+    row_local: bool = True,
+) -> Scored:
+    """The score of a term that counts the rows `judge` marks, keeping the mask: where `change` names its rows
+    (and a row's verdict reads that row alone), only those rows are judged again."""
+    if before is not None and change is not None:
+        if change.columns.isdisjoint(term.attributes()):
+            return before
+        if row_local and change.rows is not None and before.memo is not None:
+            mask = before.memo.copy()
+            rows = np.flatnonzero(change.rows)
+            mask[rows] = judge(df.iloc[rows])
+            return Scored(1.0 - min(1.0, float(mask.sum()) / max(term.rows(df), 1)), memo=mask)
+    mask = judge(df)
+    return Scored(1.0 - min(1.0, float(mask.sum()) / max(term.rows(df), 1)), memo=mask)

@@ -70,7 +70,8 @@ class Pattern(CellPredicate):
     def codes(self, s: pd.Series) -> np.ndarray | None:
         """Per cell of a text column, whether it is missing, conforms, or is bad: judged once per distinct value
         for the life of the check, since the search judges the same values on block after block of a few rows
-        (where pandas' cost per call was most of the time). None for a column that is not text."""
+        (where pandas' cost per call was most of the time). None for a column not of object dtype (pandas'
+        string dtype included), which `bad` judges with pandas."""
         if s.dtype != object:
             return None
         seen: dict[Any, int] = self._seen

@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from rlqopt.cleaning.expr import Cond, Screen
-from rlqopt.cleaning.quality.base import CellMask, Change, CountingQuality, Scored
+from rlqopt.cleaning.quality.base import CellMask, Change, CountingQuality, Scored, counted
 from rlqopt.connectors import quote_qualified
 from rlqopt.connectors.base import Dialect
 
@@ -58,18 +58,7 @@ class Misplaced(CountingQuality):
         """The score, keeping the mask of matching rows: where a change names its rows, only those are screened
         again. The conditions number in the hundreds (one per rare value), each reading a few columns, so
         together they read every column, and the search re-scores this term after every step."""
-        if before is not None and change is not None:
-            if change.columns.isdisjoint(self.attributes()):
-                return before
-            if change.rows is not None and before.memo is not None:
-                matched = before.memo.copy()
-                rows = np.flatnonzero(change.rows)
-                matched[rows] = self._screen.any(df.iloc[rows])
-                return self._scored(df, matched)
-        return self._scored(df, self._screen.any(df))
-
-    def _scored(self, df: pd.DataFrame, matched: np.ndarray) -> Scored:
-        return Scored(1.0 - min(1.0, float(matched.sum()) / max(self.rows(df), 1)), memo=matched)
+        return counted(self, df, self._screen.any, before, change)
 
     def violations(self, df: pd.DataFrame) -> CellMask:
         if not self.blame:
