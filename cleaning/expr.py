@@ -17,7 +17,6 @@ quality functions, templates and statistics all skip the same cells.
 from __future__ import annotations
 
 import functools
-from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -505,15 +504,10 @@ class Screen:
         return out
 
     def any(self, df: pd.DataFrame) -> np.ndarray:
-        return rows_of(self.hits(df).values(), len(df))
-
-
-def rows_of(hits: Iterable[np.ndarray], n: int) -> np.ndarray:
-    """The mask of `n` rows that holds every position in `hits`."""
-    out = np.zeros(n, dtype=bool)
-    for rows in hits:
-        out[rows] = True
-    return out
+        out = np.zeros(len(df), dtype=bool)
+        for rows in self.hits(df).values():
+            out[rows] = True
+        return out
 
 
 _SMALL = 32  # rows up to which a screen looks values up one by one rather than with one `isin` per column

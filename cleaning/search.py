@@ -130,7 +130,15 @@ def _run(df: pd.DataFrame, steps: Sequence[Transformation]) -> tuple[pd.DataFram
     for step in steps:
         df, touched = step.applied(df)
         rows = None if rows is None or touched is None else rows | touched
-    return df, None if rows is None else Change(frozenset(c for t in steps for c in t.writes()), rows)
+    written = _written(steps)
+    return df, None if rows is None or written is None else Change(written, rows)
+
+
+def _written(steps: Sequence[Transformation]) -> frozenset[str] | None:
+    """The columns `steps` write, or None where one of them may delete rows (then any term may change)."""
+    if not all(t.rule() for t in steps):
+        return None
+    return frozenset(c for t in steps for c in t.writes())
 
 
 def _root(df: pd.DataFrame, quality: QualityFunction) -> _Node:
@@ -161,7 +169,7 @@ class _BlockSearch:
     counters: _Counters = field(default_factory=_Counters)
     best: _Node | None = None
     stopped: bool = False
-    _root: _Node | None = None
+    _given: _Node | None = None  # the block as given (the root)
     _at_root: dict[int, CellMask] = field(default_factory=dict)  # per term, its violations in the block as given
 
     def _focus(self, node: _Node) -> CellMask:
@@ -178,16 +186,16 @@ class _BlockSearch:
         if self.focus_on is None:
             return self.quality.violations(df)
         own = self.focus_on.violations(df)
-        if not node.steps or self._root is None:
+        if not node.steps or self._given is None:
             return own
-        written = {c for t in node.steps for c in t.writes()} if all(t.rule() for t in node.steps) else None
-        rows = self._root.df.index.get_indexer(df.index)  # a step may have deleted rows; none are added
+        written = _written(node.steps)
+        rows = self._given.df.index.get_indexer(df.index)  # a step may have deleted rows; none are added
         revealed = []
         for i, term in enumerate(self.quality.terms()):
             if written is not None and written.isdisjoint(term.attributes()):
                 continue  # a term that reads no written column reveals nothing
             if i not in self._at_root:
-                self._at_root[i] = term.violations(self._root.df)
+                self._at_root[i] = term.violations(self._given.df)
             before = self._at_root[i]
             revealed.append({c: m & ~before[c][rows] if c in before else m for c, m in term.violations(df).items()})
         return union([own, *revealed])
@@ -226,7 +234,7 @@ class _BlockSearch:
 
     def run(self, root: _Node) -> _Node:
         self.best = root
-        self._root, self._at_root = root, {}
+        self._given, self._at_root = root, {}
         with contextlib.suppress(_Stop):
             {"best_first": self._best_first, "bfs": self._bfs, "dfs": self._dfs}[self.config.strategy](root)
         return self.best
@@ -324,8 +332,8 @@ def _start(
     if not df.index.is_unique:
         raise ValueError("search needs a DataFrame with a unique index (blocks and the edit penalty align rows by it)")
     started = time.perf_counter()
-    start = LearnedPruner(config.prune_threshold, config.explore, seed=config.seed)
-    pruners = Pruners(start) if config.learned_pruning else None
+    start = LearnedPruner(config.prune_threshold, config.explore, seed=config.seed) if config.learned_pruning else None
+    pruners = Pruners(start) if start is not None else None
     domain = active_domain(df, sorted({a for t in templates for a in t.attributes()}))
     current = _working_copy(df)
     scored = quality.rescore(current)
