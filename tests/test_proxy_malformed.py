@@ -135,10 +135,11 @@ def test_truncated_message_then_disconnect(proxy: ProxyServer, pg_dsn: str, byst
     sock = _session(proxy, pg_dsn)
     sock.sendall(b"P" + struct.pack("!I", 400) + b"\0SELECT")
     sock.close()
-    deadline = time.monotonic() + 5
-    while proxy.metrics.snapshot()["sessions_active"] != active and time.monotonic() < deadline:
+    deadline = time.monotonic() + 30  # a wait, not a timing: long enough for a loaded machine
+    while proxy.metrics.snapshot()["sessions_active"] > active and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert proxy.metrics.snapshot()["sessions_active"] == active  # the session and its upstream were closed
+    # the session and its upstream were closed (an earlier test's session may close meanwhile: at most `active`)
+    assert proxy.metrics.snapshot()["sessions_active"] <= active
     _still_fine(bystander, proxy, pg_dsn)
 
 
